@@ -1,0 +1,5 @@
+"""``python -m halfstep``: the same as the ``halfstep`` command."""
+
+from halfstep.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The ``halfstep`` command: one module per subcommand."""

@@ -1,0 +1,118 @@
+"""The configuration file (docs/protocol.md, section 6; docs/configuration.md).
+
+TOML, read with ``tomllib`` and every number taken as an exact decimal. A key
+not given keeps its default; an unknown key or a bad value is a
+``ConfigError`` naming the file, the key and the reason, before anything runs.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from decimal import Decimal
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+from halfstep.errors import ConfigError
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
+from halfstep.protocol.model import Motor
+
+# Bounds on a motor's seconds per half-step at period 1: below a microsecond no
+# software step clock keeps up; above an hour is surely a typo.
+MIN_INTERVAL = Decimal("0.000001")
+MAX_INTERVAL = Decimal(3600)
+# More than this many half-steps per degree is no stepper we know of.
+MAX_HALFSTEPS_PER_DEGREE = Decimal(1_000_000)
+MAX_NAME_LENGTH = 40
+
+ROBOTS = ("sim",)
+
+_MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree")
+_TOP_KEYS = ("robot", "motor")
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """Everything a configuration file decides."""
+
+    arm: ArmSpec = DEFAULT_ARM
+    robot: str = "sim"
+    source: str | None = None
+
+
+DEFAULT_CONFIG = Config()
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read ``path``; ``None`` gives the defaults."""
+    if path is None:
+        return DEFAULT_CONFIG
+    name = str(path)
+    try:
+        with open(path, "rb") as file:
+            data = tomllib.load(file, parse_float=Decimal)
+    except OSError as error:
+        raise ConfigError(f"{name}: cannot read it: {error.strerror or error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{name}: not valid TOML: {error}") from None
+    return parse_config(data, name)
+
+
+def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
+    """Check and convert already-parsed TOML data."""
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{source}: {key}: unknown key; known keys are {', '.join(_TOP_KEYS)}")
+    robot = data.get("robot", "sim")
+    if not isinstance(robot, str) or robot not in ROBOTS:
+        raise ConfigError(f"{source}: robot: must be one of {', '.join(ROBOTS)}, got {robot!r}")
+    motors_data = data.get("motor", {})
+    if not isinstance(motors_data, dict):
+        raise ConfigError(f"{source}: motor: must be a table of [motor.N] tables")
+    specs = list(DEFAULT_ARM.motors)
+    for key, table in motors_data.items():
+        if key not in {m.char for m in Motor}:
+            raise ConfigError(f"{source}: motor.{key}: no such motor; motors are 0 to 5")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: motor.{key}: must be a table")
+        specs[int(key)] = _motor(table, specs[int(key)], f"{source}: motor.{key}")
+    return Config(ArmSpec(tuple(specs)), robot, source)
+
+
+def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpec:
+    for key in table:
+        if key not in _MOTOR_KEYS:
+            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(_MOTOR_KEYS)}")
+    name = table.get("name", default.name)
+    if not isinstance(name, str) or not name or len(name) > MAX_NAME_LENGTH:
+        raise ConfigError(f"{where}.name: must be a text of 1 to {MAX_NAME_LENGTH} characters")
+    interval = default.interval
+    if "interval" in table:
+        value = _number(table["interval"], f"{where}.interval", "seconds per half-step")
+        if not MIN_INTERVAL <= value <= MAX_INTERVAL:
+            raise ConfigError(
+                f"{where}.interval: must be between {MIN_INTERVAL} and {MAX_INTERVAL} "
+                f"seconds, got {value}"
+            )
+        interval = Fraction(value)
+    scale = default.halfsteps_per_degree
+    if "halfsteps_per_degree" in table:
+        value = _number(table["halfsteps_per_degree"], f"{where}.halfsteps_per_degree", "half-steps")
+        if not 0 <= value <= MAX_HALFSTEPS_PER_DEGREE:
+            raise ConfigError(
+                f"{where}.halfsteps_per_degree: must be between 0 (no degree scale) and "
+                f"{MAX_HALFSTEPS_PER_DEGREE}, got {value}"
+            )
+        scale = Fraction(value)
+    return MotorSpec(name, interval, scale)
+
+
+def _number(value: object, where: str, what: str) -> Decimal:
+    if isinstance(value, bool) or not isinstance(value, int | Decimal):
+        raise ConfigError(f"{where}: must be a number ({what}), got {value!r}")
+    number = Decimal(value)
+    if not number.is_finite():
+        raise ConfigError(f"{where}: must be a finite number, got {value}")
+    return number

@@ -1,0 +1,46 @@
+"""The instruction chain and motion plan, pure: integer nanoseconds, time passed in.
+
+Nothing here does I/O, starts a thread or reads a clock. See docs/architecture.md.
+"""
+
+from halfstep.engine.engine import (
+    MAX_QUEUED_SETS,
+    Engine,
+    InstructionView,
+    Listener,
+    QueuedView,
+    SetView,
+)
+from halfstep.engine.events import (
+    CountersReset,
+    Event,
+    InstructionStarted,
+    InstructionStopped,
+    QueueDropped,
+    SetEnd,
+    SetOver,
+    SetStarted,
+    StopReason,
+)
+from halfstep.engine.motion import Run
+from halfstep.engine.session import respond
+
+__all__ = [
+    "MAX_QUEUED_SETS",
+    "CountersReset",
+    "Engine",
+    "Event",
+    "InstructionStarted",
+    "InstructionStopped",
+    "InstructionView",
+    "Listener",
+    "QueueDropped",
+    "QueuedView",
+    "Run",
+    "SetEnd",
+    "SetOver",
+    "SetStarted",
+    "SetView",
+    "StopReason",
+    "respond",
+]

@@ -1,0 +1,440 @@
+"""The instruction chain and the motion plan (docs/protocol.md, sections 3-5).
+
+How this works. Time is an argument: every entry point takes ``now_ns`` and
+first advances to it, so events due at the same instant as a command happen
+before the command. The chain is a current set plus a queue. The current set
+holds at most one active instruction per motor; each knows when it started
+(``t0_ns``), when it ends by itself (``end_ns``, or ``None``) and its ``Run``.
+Nothing iterates over steps: counters are computed from runs, and the only
+events are instruction ends and set ends, found by a scan of six motors.
+
+Invariants:
+- at most one run per motor, owned by that motor's active instruction;
+- a motor's counter = its base + direction * (steps of its run due by now);
+- the current set exists exactly when the chain is not empty;
+- a set that is over is gone, and the next one started at the instant the last
+  one was over (not when the engine noticed);
+- a rejected command changes nothing.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+
+from halfstep.engine.events import (
+    CountersReset,
+    Event,
+    InstructionStarted,
+    InstructionStopped,
+    QueueDropped,
+    SetEnd,
+    SetOver,
+    SetStarted,
+    StopReason,
+)
+from halfstep.engine.motion import Run
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, seconds_to_ns
+from halfstep.protocol.model import (
+    MOTORS,
+    Action,
+    ChainModifier,
+    Command,
+    Instruction,
+    InstructionSet,
+    Motor,
+    Rotation,
+    SpecialAction,
+    SpecialKind,
+    Unit,
+    WaitMode,
+)
+from halfstep.protocol.replies import OK, Counters, Error, Reply
+
+# Sets waiting in the queue at most: bounds memory (a few hundred bytes each)
+# while leaving room for any scripted sequence a frontend sends in one go.
+MAX_QUEUED_SETS = 250_000
+
+# Dropped queues are freed a slice at a time, so a cancel costs the same with
+# 100,000 sets queued as with one.
+_RELEASE_PER_CALL = 512
+
+Listener = Callable[[Event], None]
+
+
+@dataclass(slots=True)
+class _Active:
+    """One motor's instruction in the current set."""
+
+    instruction: Instruction
+    motor: Motor
+    t0_ns: int
+    end_ns: int | None  # when it ends by itself; None: never
+    run: Run | None
+    carry_after: Fraction | None  # the motor's carry once it completes (H, D moves)
+    ended: bool = False
+
+
+@dataclass(slots=True)
+class _Set:
+    index: int
+    wait_mode: WaitMode  # W or N only
+    source: InstructionSet
+    actives: dict[Motor, _Active]
+
+
+@dataclass(frozen=True, slots=True)
+class _Queued:
+    index: int
+    wait_mode: WaitMode
+    instruction_set: InstructionSet
+
+
+@dataclass(frozen=True, slots=True)
+class InstructionView:
+    motor: Motor
+    instruction: Instruction
+    t0_ns: int
+    end_ns: int | None
+    ended: bool
+    run: Run | None
+
+
+@dataclass(frozen=True, slots=True)
+class SetView:
+    index: int
+    wait_mode: WaitMode
+    instructions: tuple[InstructionView, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class QueuedView:
+    index: int
+    wait_mode: WaitMode
+    instruction_set: InstructionSet
+
+
+class Engine:
+    """The arm's brain in virtual time: commands in, replies and runs out."""
+
+    def __init__(
+        self, arm: ArmSpec = DEFAULT_ARM, now_ns: int = 0, listener: Listener | None = None
+    ) -> None:
+        self._arm = arm
+        self._now_ns = now_ns
+        self._listener = listener
+        self._base = [0] * len(MOTORS)  # counter, not counting the active run
+        self._carry = [Fraction(0)] * len(MOTORS)
+        self._runs: list[Run | None] = [None] * len(MOTORS)
+        self._current: _Set | None = None
+        self._queue: deque[_Queued] = deque()
+        self._dropped: list[deque[_Queued]] = []
+        self._set_count = 0
+        self._run_count = 0
+
+    # -- inspection -------------------------------------------------------
+
+    @property
+    def arm(self) -> ArmSpec:
+        return self._arm
+
+    @property
+    def now_ns(self) -> int:
+        """The instant the engine has advanced to."""
+        return self._now_ns
+
+    @property
+    def idle(self) -> bool:
+        """True when the chain is empty."""
+        return self._current is None
+
+    def counters(self) -> tuple[int, ...]:
+        """Each motor's signed half-step counter at ``now_ns``."""
+        return tuple(self._counter(m) for m in MOTORS)
+
+    def carry(self, motor: Motor) -> Fraction:
+        """The fraction of a half-step this motor's earlier moves left over."""
+        return self._carry[motor]
+
+    def plan(self) -> tuple[Run | None, ...]:
+        """Each motor's current run, or ``None``: what a robot driver executes."""
+        return tuple(self._runs)
+
+    def current_set(self) -> SetView | None:
+        current = self._current
+        if current is None:
+            return None
+        views = tuple(
+            InstructionView(a.motor, a.instruction, a.t0_ns, a.end_ns, a.ended, a.run)
+            for a in current.actives.values()
+        )
+        return SetView(current.index, current.wait_mode, views)
+
+    @property
+    def queue_length(self) -> int:
+        return len(self._queue)
+
+    def queued_sets(self, limit: int | None = None) -> tuple[QueuedView, ...]:
+        """The queued sets in order (the first ``limit`` of them)."""
+        items: Iterator[_Queued] = iter(self._queue)
+        count = len(self._queue) if limit is None else min(limit, len(self._queue))
+        return tuple(
+            QueuedView(q.index, q.wait_mode, q.instruction_set) for q, _ in zip(items, range(count))
+        )
+
+    def next_deadline(self) -> int | None:
+        """The next instant at which something happens by itself, if any."""
+        current = self._current
+        if current is None:
+            return None
+        deadline = self._over_ns(current)
+        for active in current.actives.values():
+            if not active.ended and active.end_ns is not None:
+                if deadline is None or active.end_ns < deadline:
+                    deadline = active.end_ns
+        return deadline
+
+    # -- driving ----------------------------------------------------------
+
+    def advance(self, now_ns: int) -> None:
+        """Let time pass up to ``now_ns``, handling everything due by then."""
+        if now_ns < self._now_ns:
+            raise ValueError(f"time goes forward only: {now_ns} < {self._now_ns}")
+        while True:
+            due = self.next_deadline()
+            if due is None or due > now_ns:
+                break
+            self._now_ns = max(due, self._now_ns)
+            self._handle_due()
+        self._now_ns = now_ns
+        self._release_dropped()
+
+    def apply(self, command: Command, now_ns: int) -> Reply:
+        """Advance to ``now_ns``, then apply ``command``; return its reply.
+
+        ``command`` must be valid for this arm (from ``protocol.parse`` or
+        ``protocol.check``). A command the chain cannot take gets an ``Error``
+        reply and changes nothing.
+        """
+        self.advance(now_ns)
+        if isinstance(command, SpecialAction):
+            return self._special(command.kind)
+        return self._modify(command)
+
+    # -- commands ---------------------------------------------------------
+
+    def _special(self, kind: SpecialKind) -> Reply:
+        if kind is SpecialKind.INFO:
+            return Counters(self.counters())
+        if kind is SpecialKind.COUNTER_RESET:
+            self._reset_counters()
+        else:
+            self._stop_everything(SetEnd.REINIT)
+        return OK
+
+    def _modify(self, command: ChainModifier) -> Reply:
+        action = command.action
+        mode = command.wait_mode
+        current = self._current
+        if action is Action.APPEND and current is not None:
+            if len(self._queue) >= MAX_QUEUED_SETS:
+                return Error(f"the chain is full: {MAX_QUEUED_SETS} sets are queued already")
+            self._set_count += 1
+            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
+            self._queue.append(_Queued(self._set_count, default, command.instruction_set))
+            return OK
+        if action is Action.MERGE and current is not None:
+            self._merge(current, command)
+        else:
+            if action is Action.CANCEL:
+                self._stop_everything(SetEnd.CANCELLED)
+            self._set_count += 1
+            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
+            self._start_set(self._set_count, default, command.instruction_set, self._now_ns)
+        self._settle()
+        return OK
+
+    def _merge(self, current: _Set, command: ChainModifier) -> None:
+        now = self._now_ns
+        if command.wait_mode is not WaitMode.DEFAULT:
+            current.wait_mode = command.wait_mode
+        for instruction in command.instruction_set.instructions:
+            for motor in instruction.motors:
+                old = current.actives.get(motor)
+                if old is not None and not old.ended:
+                    self._stop(current, old, now, StopReason.REPLACED)
+                current.actives[motor] = self._start(current.index, motor, instruction, now)
+
+    def _reset_counters(self) -> None:
+        now = self._now_ns
+        for motor in MOTORS:
+            self._base[motor] -= self._counter(motor)
+        self._emit(CountersReset(now))
+        current = self._current
+        if current is not None:
+            for active in current.actives.values():
+                if not active.ended and active.instruction.rotation is Rotation.INITIAL:
+                    self._stop(current, active, now, StopReason.COUNTER_RESET)
+            self._settle()
+
+    def _stop_everything(self, why: SetEnd) -> None:
+        """Stop the current set now and drop the queue (C action, R!!)."""
+        current = self._current
+        if current is not None:
+            self._finish_set(current, self._now_ns, why)
+        if self._queue:
+            self._emit(QueueDropped(self._now_ns, len(self._queue)))
+            self._dropped.append(self._queue)
+            self._queue = deque()
+        self._current = None
+
+    # -- time -------------------------------------------------------------
+
+    def _handle_due(self) -> None:
+        """Handle everything due at ``now_ns``: instruction ends, then set ends."""
+        self._settle()
+
+    def _settle(self) -> None:
+        """Bring the chain up to ``now_ns``.
+
+        Instructions whose end is due stop first; then, if the current set is
+        over, it ends and the next one starts at this same instant, and so on
+        for sets that are over at once.
+        """
+        now = self._now_ns
+        while (current := self._current) is not None:
+            for active in current.actives.values():
+                if not active.ended and active.end_ns is not None and active.end_ns <= now:
+                    self._stop(current, active, active.end_ns, StopReason.ENDED)
+            over = self._over_ns(current)
+            if over is None or over > now:
+                return
+            why = SetEnd.ALL_ENDED if current.wait_mode is WaitMode.WAIT else SetEnd.FIRST_ENDED
+            self._finish_set(current, now, why)
+            self._current = None
+            if self._queue:
+                nxt = self._queue.popleft()
+                self._start_set(nxt.index, nxt.wait_mode, nxt.instruction_set, now)
+
+    def _over_ns(self, current: _Set) -> int | None:
+        """When the current set is over, judged on its instructions as they stand."""
+        ends = [a.end_ns for a in current.actives.values()]
+        if current.wait_mode is WaitMode.WAIT:
+            if any(e is None for e in ends):
+                return None
+            over = max(e for e in ends if e is not None)
+        else:
+            finite = [e for e in ends if e is not None]
+            if not finite:
+                return None
+            over = min(finite)
+        # A merge can make a set over "at once": not earlier than now.
+        return max(over, self._now_ns)
+
+    # -- sets and instructions --------------------------------------------
+
+    def _start_set(self, index: int, mode: WaitMode, source: InstructionSet, t0_ns: int) -> None:
+        current = _Set(index, mode, source, {})
+        self._current = current
+        self._emit(SetStarted(t0_ns, index, mode, source))
+        for instruction in source.instructions:
+            for motor in instruction.motors:
+                current.actives[motor] = self._start(index, motor, instruction, t0_ns)
+
+    def _finish_set(self, current: _Set, t_ns: int, why: SetEnd) -> None:
+        reason = StopReason.SET_OVER
+        if why in (SetEnd.CANCELLED, SetEnd.REINIT):
+            reason = StopReason.CANCELLED
+        for active in current.actives.values():
+            if not active.ended:
+                if active.end_ns is not None and active.end_ns <= t_ns:
+                    self._stop(current, active, active.end_ns, StopReason.ENDED)
+                else:
+                    self._stop(current, active, t_ns, reason)
+        self._emit(SetOver(t_ns, current.index, why))
+
+    def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
+        spec = self._arm[motor]
+        interval_ns = spec.interval_ns(instruction.period)
+        rotation = instruction.rotation
+        unit = instruction.unit
+        direction = 1 if rotation is Rotation.RIGHT else -1
+        count: int | None = 0
+        end_ns: int | None
+        carry_after: Fraction | None = None
+        if rotation is Rotation.INITIAL:
+            counter = self._counter(motor)
+            direction = -1 if counter > 0 else 1
+            count = abs(counter)
+            end_ns = t0 + count * interval_ns
+        elif unit is Unit.UNLIMITED:
+            count = None if rotation is not Rotation.STOP else 0
+            end_ns = None
+        elif unit is Unit.SECONDS:
+            duration_ns = seconds_to_ns(instruction.value)
+            if rotation is not Rotation.STOP:
+                count = duration_ns // interval_ns
+            end_ns = t0 + duration_ns
+        else:
+            exact = Fraction(instruction.value)
+            if unit is Unit.DEGREES:
+                exact *= spec.halfsteps_per_degree
+            if rotation is Rotation.STOP:
+                end_ns = t0 + round(exact) * interval_ns
+            else:
+                target = self._carry[motor] + direction * exact
+                signed = round(target)
+                carry_after = target - signed
+                count = abs(signed)
+                end_ns = t0 + count * interval_ns
+        run = None
+        if count != 0:
+            self._run_count += 1
+            run = Run(self._run_count, motor, direction, t0 + interval_ns, interval_ns, count)
+            self._runs[motor] = run
+        self._emit(InstructionStarted(t0, set_index, motor, instruction, run, end_ns))
+        return _Active(instruction, motor, t0, end_ns, run, carry_after)
+
+    def _stop(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
+        """End ``active`` at ``t_ns``: the steps due by then are made, none after."""
+        motor = active.motor
+        run = active.run
+        steps = 0
+        if run is not None:
+            run = run.truncated(t_ns)
+            steps = run.count or 0
+            self._base[motor] += run.direction * steps
+            self._runs[motor] = None
+            active.run = run
+        completed = active.end_ns is not None and active.end_ns <= t_ns
+        if completed and active.carry_after is not None:
+            self._carry[motor] = active.carry_after
+        active.ended = True
+        active.end_ns = t_ns
+        self._emit(
+            InstructionStopped(
+                t_ns, current.index, motor, active.instruction, run, steps, self._base[motor], why
+            )
+        )
+
+    def _counter(self, motor: Motor) -> int:
+        run = self._runs[motor]
+        if run is None:
+            return self._base[motor]
+        return self._base[motor] + run.direction * run.steps_until(self._now_ns)
+
+    def _emit(self, event: Event) -> None:
+        if self._listener is not None:
+            self._listener(event)
+
+    def _release_dropped(self) -> None:
+        budget = _RELEASE_PER_CALL
+        while self._dropped and budget:
+            dropped = self._dropped[-1]
+            while dropped and budget:
+                dropped.pop()
+                budget -= 1
+            if not dropped:
+                self._dropped.pop()

@@ -1,0 +1,91 @@
+"""What the language needs to know about the arm, and the unit arithmetic.
+
+Whether ``D`` is allowed for a motor, and whether a value is too large to
+represent, depend on the configured motors (docs/protocol.md, sections 2-3 and
+6). The parser checks both with columns; the engine turns the same quantities
+into steps and nanoseconds with the same functions, so the two never disagree.
+
+All arithmetic here is exact (``Fraction``); rounding is Python's ``round``,
+half to even.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from decimal import Decimal
+from fractions import Fraction
+
+from halfstep.protocol.model import Motor
+
+NS_PER_S = 1_000_000_000
+
+# Every duration and step count must fit a signed 64-bit count of nanoseconds
+# (about 292 years), so frontends in any language can hold the numbers we use.
+MAX_NS = 2**63 - 1
+
+DEFAULT_INTERVAL = Decimal("0.001")  # s per half-step at period 1 (28BYJ-48)
+DEFAULT_HALFSTEPS_PER_DEGREE = Fraction(4096, 360)  # 28BYJ-48, half-step mode
+
+_DEFAULT_NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
+
+
+@dataclass(frozen=True, slots=True)
+class MotorSpec:
+    """One motor as the language sees it.
+
+    ``interval`` is seconds per half-step at period 1. ``halfsteps_per_degree``
+    of 0 means the motor has no degree scale, so unit ``D`` is an error for it.
+    """
+
+    name: str
+    interval: Fraction
+    halfsteps_per_degree: Fraction
+    interval_ns_exact: Fraction = field(init=False, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "interval_ns_exact", self.interval * NS_PER_S)
+
+    @property
+    def has_degrees(self) -> bool:
+        return self.halfsteps_per_degree != 0
+
+    def interval_ns(self, period: Decimal | Fraction) -> int:
+        """``round(interval * period * 1e9)``: the step interval at ``period``."""
+        return round(self.interval_ns_exact * Fraction(period))
+
+
+def default_motor(motor: Motor) -> MotorSpec:
+    scale = Fraction(0) if motor is Motor.PLIER else DEFAULT_HALFSTEPS_PER_DEGREE
+    return MotorSpec(_DEFAULT_NAMES[motor], Fraction(DEFAULT_INTERVAL), scale)
+
+
+@dataclass(frozen=True, slots=True)
+class ArmSpec:
+    """The six motors, indexed by ``Motor``."""
+
+    motors: tuple[MotorSpec, ...] = tuple(default_motor(m) for m in Motor)
+
+    def __post_init__(self) -> None:
+        if len(self.motors) != len(Motor):
+            raise ValueError(f"an arm has {len(Motor)} motors, got {len(self.motors)}")
+
+    def __getitem__(self, motor: Motor) -> MotorSpec:
+        return self.motors[motor]
+
+
+DEFAULT_ARM = ArmSpec()
+
+
+def seconds_to_ns(seconds: Decimal | Fraction) -> int:
+    """Seconds to whole nanoseconds, rounded half to even."""
+    return round(Fraction(seconds) * NS_PER_S)
+
+
+def format_seconds(t_ns: int, decimals: int = 6) -> str:
+    """``t_ns`` as seconds with ``decimals`` places, truncated (never rounded up)."""
+    sign = "-" if t_ns < 0 else ""
+    whole, frac = divmod(abs(t_ns), NS_PER_S)
+    if decimals == 0:
+        return f"{sign}{whole}"
+    frac_text = f"{frac:09d}"[:decimals].ljust(decimals, "0")
+    return f"{sign}{whole}.{frac_text}"

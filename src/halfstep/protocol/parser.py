@@ -1,0 +1,347 @@
+"""Text to commands: the grammar of docs/protocol.md, sections 1-2.
+
+How this works: a line that is well formed takes a fast path, one compiled
+regular expression per instruction, so the common case costs little more than
+splitting the line. Only when a piece does not match does the slow path walk
+its fields to find the first offending character and say what is wrong there.
+Either way the result is a ``Command`` or one ``ProtocolError`` with a 1-based
+column; no other exception escapes, whatever the text.
+
+Numbers are checked by the grammar first and only then read as exact
+``Decimal``; no host float parser decides what is valid (``float`` is used once
+a value is known to be valid, as a cheap upper bound before exact arithmetic).
+"""
+
+from __future__ import annotations
+
+import re
+from decimal import Decimal
+from fractions import Fraction
+
+from halfstep.errors import ProtocolError
+from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec
+from halfstep.protocol.model import (
+    ALL_MOTORS,
+    Action,
+    ChainModifier,
+    Command,
+    Instruction,
+    InstructionSet,
+    Motor,
+    MotorSelector,
+    Rotation,
+    SpecialAction,
+    SpecialKind,
+    Unit,
+    WaitMode,
+)
+
+# A command line is at most this many bytes before its newline (section 1):
+# enough for any sensible set, small enough to bound per-client memory.
+MAX_LINE_BYTES = 4096
+
+_NUMBER = r"(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
+_INSTRUCTION = re.compile(rf"([0-5A]),([LRNI]),([HDSU]),({_NUMBER}),({_NUMBER})")
+_PRINTABLE = re.compile(r"[\x21-\x7e]*")
+_NOT_PRINTABLE = re.compile(r"[^\x21-\x7e]")
+
+_MOTORS: dict[str, MotorSelector] = {m.char: m for m in Motor}
+_MOTORS["A"] = ALL_MOTORS
+_ROTATIONS = {r.value: r for r in Rotation}
+_UNITS = {u.value: u for u in Unit}
+_ACTIONS = {a.value: a for a in Action}
+_WAIT_MODES = {w.value: w for w in WaitMode}
+_SPECIALS = {f"{k.value}!!": SpecialAction(k) for k in SpecialKind}
+
+# Field name, allowed letters, for messages.
+_FIELDS = ("motor", "rotation", "unit", "value", "period")
+_CHOICES = {
+    "motor": "0, 1, 2, 3, 4, 5, A",
+    "rotation": "L, R, N, I",
+    "unit": "H, D, S, U",
+    "action": "C, A, M",
+    "wait mode": "W, N, D",
+    "special action": "I, C, R",
+}
+_ENUM_TABLES: dict[str, dict[str, object]] = {
+    "motor": dict(_MOTORS),
+    "rotation": dict(_ROTATIONS),
+    "unit": dict(_UNITS),
+}
+
+# Small cache of number texts already read: frontends repeat the same few
+# values endlessly. Bounded; cleared wholesale when full.
+_DECIMAL_CACHE: dict[str, Decimal] = {}
+_DECIMAL_CACHE_SIZE = 1024
+
+
+def _decimal(text: str) -> Decimal:
+    value = _DECIMAL_CACHE.get(text)
+    if value is None:
+        value = Decimal(text)
+        if len(_DECIMAL_CACHE) >= _DECIMAL_CACHE_SIZE:
+            _DECIMAL_CACHE.clear()
+        _DECIMAL_CACHE[text] = value
+    return value
+
+
+def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
+    """Read one command line (without its newline).
+
+    ``arm`` decides which motors accept unit ``D`` and how large a value may
+    be (section 2). Raises ``ProtocolError`` for anything that is not a valid
+    command, and nothing else.
+    """
+    special = _SPECIALS.get(line)
+    if special is not None:
+        return special
+    if not _PRINTABLE.fullmatch(line):
+        _reject_unprintable(line)
+    if not line:
+        raise ProtocolError("empty command", 1)
+
+    bang = line.find("!")
+    if bang == -1:
+        return ChainModifier(Action.CANCEL, WaitMode.WAIT, _parse_set(line, 0, arm))
+    action, wait_mode, body = _parse_prefix(line, bang)
+    return ChainModifier(action, wait_mode, _parse_set(line, body, arm))
+
+
+def _reject_unprintable(line: str) -> None:
+    if len(line) > MAX_LINE_BYTES:
+        raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes", MAX_LINE_BYTES + 1)
+    bad = _NOT_PRINTABLE.search(line)
+    assert bad is not None
+    raise ProtocolError(
+        f"{_describe_char(bad.group())} is not allowed: commands are printable ASCII only",
+        bad.start() + 1,
+    )
+
+
+def _describe_char(char: str) -> str:
+    code = ord(char)
+    if char == " ":
+        return "a space"
+    if char == "\t":
+        return "a tab"
+    if code < 0x100:
+        return f"byte 0x{code:02X}"
+    return f"character U+{code:04X}"
+
+
+def _quote(text: str) -> str:
+    """``repr`` of user text, cut short so a message stays one readable line."""
+    if len(text) > 24:
+        return repr(text[:20]) + "..."
+    return repr(text)
+
+
+def _choice_error(what: str, text: str, column: int) -> ProtocolError:
+    if not text:
+        return ProtocolError(f"{what} is missing; expected one of {_CHOICES[what]}", column)
+    hint = ""
+    if text.upper() != text and text.upper() in _CHOICES[what].split(", "):
+        hint = " (letters are upper case only)"
+    return ProtocolError(f"{what} must be one of {_CHOICES[what]}, got {_quote(text)}{hint}", column)
+
+
+def _parse_prefix(line: str, bang: int) -> tuple[Action, WaitMode, int]:
+    """Read ``action!waitMode!``; return them and where the set begins."""
+    second = line.find("!", bang + 1)
+    if bang == 1 and second == 2:
+        # Shaped like a special action: 'X!!', maybe with something after it.
+        if line[0] in "ICR":
+            raise ProtocolError(
+                f"a special action is exactly '{line[:3]}'; nothing may follow it", 4
+            )
+        if len(line) == 3:
+            raise _choice_error("special action", line[0], 1)
+    action = _ACTIONS.get(line[:bang])
+    if action is None:
+        raise _choice_error("action", line[:bang], 1)
+    if second == -1:
+        raise ProtocolError(
+            "expected a wait mode and '!' after the action: "
+            "action and wait mode come together or not at all (e.g. 'C!W!')",
+            bang + 2,
+        )
+    if second == bang + 1:
+        raise _choice_error("wait mode", "", bang + 2)
+    wait_mode = _WAIT_MODES.get(line[bang + 1 : second])
+    if wait_mode is None:
+        raise _choice_error("wait mode", line[bang + 1 : second], bang + 2)
+    extra = line.find("!", second + 1)
+    if extra != -1:
+        raise ProtocolError("unexpected '!': the instruction set has none", extra + 1)
+    return action, wait_mode, second + 1
+
+
+def _parse_set(line: str, pos: int, arm: ArmSpec) -> InstructionSet:
+    end_of_line = len(line)
+    if pos == end_of_line:
+        raise ProtocolError("the instruction set is empty", pos + 1)
+    if end_of_line > MAX_LINE_BYTES:
+        raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes", MAX_LINE_BYTES + 1)
+    instructions: list[Instruction] = []
+    seen: set[Motor] = set()
+    while True:
+        bar = line.find("|", pos)
+        end = end_of_line if bar == -1 else bar
+        match = _INSTRUCTION.fullmatch(line, pos, end)
+        if match is None:
+            _diagnose(line, pos, end)
+        instructions.append(_instruction(match, instructions, seen, arm))  # type: ignore[arg-type]
+        if bar == -1:
+            return InstructionSet(tuple(instructions))
+        pos = bar + 1
+
+
+def _instruction(
+    match: re.Match[str], before: list[Instruction], seen: set[Motor], arm: ArmSpec
+) -> Instruction:
+    motor_text, rotation_text, unit_text, value_text, period_text = match.groups()
+    motor = _MOTORS[motor_text]
+    if motor is ALL_MOTORS:
+        if before:
+            raise ProtocolError(
+                "motor A means every motor, so it must be the only instruction in its set",
+                match.start(1) + 1,
+            )
+        motors: tuple[Motor, ...] = tuple(Motor)
+    else:
+        assert isinstance(motor, Motor)
+        if before and before[0].motor is ALL_MOTORS:
+            raise ProtocolError(
+                "motor A already gives every motor an instruction in this set",
+                match.start(1) + 1,
+            )
+        if motor in seen:
+            raise ProtocolError(
+                f"motor {motor_text} already has an instruction in this set", match.start(1) + 1
+            )
+        motors = (motor,)
+    seen.update(motors)
+    rotation = _ROTATIONS[rotation_text]
+    unit = _UNITS[unit_text]
+    if rotation is Rotation.INITIAL and unit is not Unit.UNLIMITED:
+        raise ProtocolError(f"unit must be U when rotation is I, got {_quote(unit_text)}", match.start(3) + 1)
+    if unit is Unit.DEGREES:
+        for m in motors:
+            if not arm[m].has_degrees:
+                raise ProtocolError(
+                    f"unit D needs a degree scale, and motor {m.value} ({arm[m].name}) has "
+                    "none: use H, or set halfsteps_per_degree in the configuration",
+                    match.start(3) + 1,
+                )
+    value = _decimal(value_text)
+    period = _decimal(period_text)
+    if unit is Unit.UNLIMITED and value != 0:
+        raise ProtocolError(f"value must be 0 when unit is U, got {_quote(value_text)}", match.start(4) + 1)
+    if period < 1:
+        raise ProtocolError(f"period must be at least 1, got {_quote(period_text)}", match.start(5) + 1)
+    for m in motors:
+        too_large = _too_large(arm[m], rotation, unit, value, period)
+        if too_large == "period":
+            raise ProtocolError(
+                f"period {_quote(period_text)} is too large: one half-step of motor {m.value} would "
+                "take more than 2^63-1 ns",
+                match.start(5) + 1,
+            )
+        if too_large == "value":
+            raise ProtocolError(
+                f"value {_quote(value_text)} is too large: the instruction would last more than "
+                "2^63-1 ns (about 292 years)",
+                match.start(4) + 1,
+            )
+    return Instruction(motor, rotation, unit, value, period)
+
+
+# Below this, a float estimate is trusted to be far from the limit.
+_SAFE_NS = MAX_NS / 4
+
+
+def _too_large(
+    spec: MotorSpec, rotation: Rotation, unit: Unit, value: Decimal, period: Decimal
+) -> str | None:
+    """Which field, if any, makes the instruction unrepresentable (section 2).
+
+    Floats give a cheap estimate; only near the limit is exact arithmetic done.
+    For L and R the count is bounded by floor(steps) + 1, whatever the carry.
+    """
+    approx_interval = float(spec.interval_ns_exact) * float(period)
+    if approx_interval > _SAFE_NS and spec.interval_ns(period) > MAX_NS:
+        return "period"
+    if unit is Unit.UNLIMITED:
+        return None
+    if unit is Unit.SECONDS:
+        if float(value) * 1e9 > _SAFE_NS and round(Fraction(value) * 1_000_000_000) > MAX_NS:
+            return "value"
+        return None
+    scale = spec.halfsteps_per_degree if unit is Unit.DEGREES else 1
+    if (float(value) * float(scale) + 1) * approx_interval <= _SAFE_NS:
+        return None
+    steps = Fraction(value) * scale
+    count = round(steps) if rotation is Rotation.STOP else int(steps) + 1
+    return "value" if count * spec.interval_ns(period) > MAX_NS else None
+
+
+def _diagnose(line: str, pos: int, end: int) -> None:
+    """Raise the error for the malformed instruction ``line[pos:end]``."""
+    if pos == end:
+        raise ProtocolError(
+            "an instruction is missing here: instructions are separated by a single '|'",
+            pos + 1,
+        )
+    fields = line[pos:end].split(",")
+    column = pos + 1
+    for index, text in enumerate(fields[:5]):
+        _check_field(_FIELDS[index], text, column)
+        column += len(text) + 1
+    if len(fields) < 5:
+        raise ProtocolError(
+            f"an instruction has 5 fields (motor,rotation,unit,value,period), got {len(fields)}",
+            end + 1,
+        )
+    if len(fields) > 5:
+        raise ProtocolError(
+            "unexpected ',': an instruction has exactly 5 fields (motor,rotation,unit,value,period)",
+            column - 1,
+        )
+    raise ProtocolError("malformed instruction", pos + 1)  # pragma: no cover - grammar mirror
+
+
+def _check_field(name: str, text: str, column: int) -> None:
+    if name in _ENUM_TABLES:
+        if text not in _ENUM_TABLES[name]:
+            raise _choice_error(name, text, column)
+        return
+    offset = _number_fault(text)
+    if offset is None:
+        return
+    if not text:
+        raise ProtocolError(f"{name} is missing; expected a decimal number", column)
+    bad = text[offset]
+    if bad in "+-":
+        why = f"{name} takes no sign, got {_quote(text)}"
+    elif text == ".":
+        why = f"{name} '.' has no digits"
+    else:
+        why = f"{name} must be a plain decimal number (digits and at most one '.'), got {_quote(text)}"
+    raise ProtocolError(why, column + offset)
+
+
+def _number_fault(text: str) -> int | None:
+    """Offset of the first character that keeps ``text`` from being a number."""
+    if not text:
+        return 0
+    dot_seen = False
+    for offset, char in enumerate(text):
+        if char == ".":
+            if dot_seen:
+                return offset
+            dot_seen = True
+        elif not "0" <= char <= "9":
+            return offset
+    if text == ".":
+        return 0
+    return None

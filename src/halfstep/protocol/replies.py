@@ -1,0 +1,60 @@
+"""Reply lines (docs/protocol.md, section 1): ``OK``, ``OK 0:<n> ...``, ``ERR <message>``."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from halfstep.errors import ProtocolError
+from halfstep.protocol.model import MOTORS
+
+
+@dataclass(frozen=True, slots=True)
+class Ok:
+    """An accepted instructionChainModifier, ``C!!`` or ``R!!``."""
+
+
+@dataclass(frozen=True, slots=True)
+class Counters:
+    """The reply to ``I!!``: one signed half-step counter per motor, 0 to 5."""
+
+    values: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Error:
+    """A rejected line; ``message`` says what is wrong and where."""
+
+    message: str
+
+
+Reply = Ok | Counters | Error
+
+OK = Ok()
+
+_COUNTERS = re.compile(r"OK 0:(-?\d+) 1:(-?\d+) 2:(-?\d+) 3:(-?\d+) 4:(-?\d+) 5:(-?\d+)")
+
+
+def format_reply(reply: Reply) -> str:
+    """The reply line, without its newline."""
+    if isinstance(reply, Ok):
+        return "OK"
+    if isinstance(reply, Counters):
+        return "OK " + " ".join(f"{m.value}:{n}" for m, n in zip(MOTORS, reply.values, strict=True))
+    return f"ERR {reply.message}"
+
+
+def error_reply(error: ProtocolError | Exception) -> Error:
+    return Error(str(error))
+
+
+def parse_reply(line: str) -> Reply:
+    """Read a reply line, as a client does. Raises ``ProtocolError`` if it is none."""
+    if line == "OK":
+        return OK
+    if line.startswith("ERR "):
+        return Error(line[4:])
+    match = _COUNTERS.fullmatch(line)
+    if match is None:
+        raise ProtocolError(f"not a reply line: {line[:80]!r}")
+    return Counters(tuple(int(n) for n in match.groups()))
