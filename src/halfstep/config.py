@@ -64,7 +64,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     """Check and convert already-parsed TOML data."""
     for key in data:
         if key not in _TOP_KEYS:
-            raise ConfigError(f"{source}: {key}: unknown key; known keys are {', '.join(_TOP_KEYS)}")
+            raise ConfigError(
+                f"{source}: {key}: unknown key; known keys are {', '.join(_TOP_KEYS)}"
+            )
     robot = data.get("robot", "sim")
     if not isinstance(robot, str) or robot not in ROBOTS:
         raise ConfigError(f"{source}: robot: must be one of {', '.join(ROBOTS)}, got {robot!r}")
@@ -84,7 +86,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
 def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpec:
     for key in table:
         if key not in _MOTOR_KEYS:
-            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(_MOTOR_KEYS)}")
+            raise ConfigError(
+                f"{where}.{key}: unknown key; known keys are {', '.join(_MOTOR_KEYS)}"
+            )
     name = table.get("name", default.name)
     if not isinstance(name, str) or not name or len(name) > MAX_NAME_LENGTH:
         raise ConfigError(f"{where}.name: must be a text of 1 to {MAX_NAME_LENGTH} characters")
@@ -99,7 +103,9 @@ def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpe
         interval = Fraction(value)
     scale = default.halfsteps_per_degree
     if "halfsteps_per_degree" in table:
-        value = _number(table["halfsteps_per_degree"], f"{where}.halfsteps_per_degree", "half-steps")
+        value = _number(
+            table["halfsteps_per_degree"], f"{where}.halfsteps_per_degree", "half-steps"
+        )
         if not 0 <= value <= MAX_HALFSTEPS_PER_DEGREE:
             raise ConfigError(
                 f"{where}.halfsteps_per_degree: must be between 0 (no degree scale) and "

@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="after the last line, let time run on to SECONDS (useful with --trace)",
     )
-    simulate.add_argument("script", nargs="?", metavar="SCRIPT", help="script file (default: stdin)")
+    simulate.add_argument(
+        "script", nargs="?", metavar="SCRIPT", help="script file (default: stdin)"
+    )
     simulate.set_defaults(handler=_simulate)
 
     check = commands.add_parser(

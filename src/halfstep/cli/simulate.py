@@ -56,8 +56,7 @@ def read_script(lines: Iterable[str], name: str = "<stdin>") -> list[ScriptLine]
         t_ns = parse_seconds(parts[0])
         if t_ns is None:
             raise ScriptError(
-                f"{name}:{number}: time must be plain decimal seconds (like 0.25), "
-                f"got {parts[0]!r}"
+                f"{name}:{number}: time must be plain decimal seconds (like 0.25), got {parts[0]!r}"
             )
         if t_ns < last_ns:
             raise ScriptError(

@@ -43,9 +43,9 @@ def describe(event: Event, arm: ArmSpec) -> str:
             motion = "no steps"
         else:
             total = "no end" if event.run.count is None else _steps(event.motor, event.run.count)
-            direction = "+" if event.run.direction > 0 else "-"
+            direction = "+1" if event.run.direction > 0 else "-1"
             every = format_seconds(event.run.interval_ns)
-            motion = f"{total} {direction}, one every {every} s"
+            motion = f"{total} (counter {direction} each), one every {every} s"
         until = "until stopped" if event.end_ns is None else f"until {format_seconds(event.end_ns)}"
         return f"  {who} started {what}: {motion}, {until}"
     if isinstance(event, InstructionStopped):

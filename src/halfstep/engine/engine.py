@@ -19,8 +19,9 @@ Invariants:
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -178,10 +179,10 @@ class Engine:
 
     def queued_sets(self, limit: int | None = None) -> tuple[QueuedView, ...]:
         """The queued sets in order (the first ``limit`` of them)."""
-        items: Iterator[_Queued] = iter(self._queue)
         count = len(self._queue) if limit is None else min(limit, len(self._queue))
         return tuple(
-            QueuedView(q.index, q.wait_mode, q.instruction_set) for q, _ in zip(items, range(count))
+            QueuedView(q.index, q.wait_mode, q.instruction_set)
+            for q in itertools.islice(self._queue, count)
         )
 
     def next_deadline(self) -> int | None:
@@ -191,9 +192,9 @@ class Engine:
             return None
         deadline = self._over_ns(current)
         for active in current.actives.values():
-            if not active.ended and active.end_ns is not None:
-                if deadline is None or active.end_ns < deadline:
-                    deadline = active.end_ns
+            end_ns = active.end_ns
+            if not active.ended and end_ns is not None and (deadline is None or end_ns < deadline):
+                deadline = end_ns
         return deadline
 
     # -- driving ----------------------------------------------------------

@@ -80,4 +80,6 @@ class CountersReset:
     t_ns: int
 
 
-Event = SetStarted | SetOver | InstructionStarted | InstructionStopped | QueueDropped | CountersReset
+Event = (
+    SetStarted | SetOver | InstructionStarted | InstructionStopped | QueueDropped | CountersReset
+)

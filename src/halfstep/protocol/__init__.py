@@ -35,7 +35,8 @@ from halfstep.protocol.replies import (
     parse_reply,
 )
 
-format = format_command  # noqa: A001 - the protocol's own name for it
+# The protocol's own name for it: ``protocol.format(command)``.
+format = format_command
 
 
 def check(command: Command, arm: ArmSpec = DEFAULT_ARM) -> Command:

@@ -142,7 +142,9 @@ def _choice_error(what: str, text: str, column: int) -> ProtocolError:
     hint = ""
     if text.upper() != text and text.upper() in _CHOICES[what].split(", "):
         hint = " (letters are upper case only)"
-    return ProtocolError(f"{what} must be one of {_CHOICES[what]}, got {_quote(text)}{hint}", column)
+    return ProtocolError(
+        f"{what} must be one of {_CHOICES[what]}, got {_quote(text)}{hint}", column
+    )
 
 
 def _parse_prefix(line: str, bang: int) -> tuple[Action, WaitMode, int]:
@@ -224,7 +226,9 @@ def _instruction(
     rotation = _ROTATIONS[rotation_text]
     unit = _UNITS[unit_text]
     if rotation is Rotation.INITIAL and unit is not Unit.UNLIMITED:
-        raise ProtocolError(f"unit must be U when rotation is I, got {_quote(unit_text)}", match.start(3) + 1)
+        raise ProtocolError(
+            f"unit must be U when rotation is I, got {_quote(unit_text)}", match.start(3) + 1
+        )
     if unit is Unit.DEGREES:
         for m in motors:
             if not arm[m].has_degrees:
@@ -236,15 +240,19 @@ def _instruction(
     value = _decimal(value_text)
     period = _decimal(period_text)
     if unit is Unit.UNLIMITED and value != 0:
-        raise ProtocolError(f"value must be 0 when unit is U, got {_quote(value_text)}", match.start(4) + 1)
+        raise ProtocolError(
+            f"value must be 0 when unit is U, got {_quote(value_text)}", match.start(4) + 1
+        )
     if period < 1:
-        raise ProtocolError(f"period must be at least 1, got {_quote(period_text)}", match.start(5) + 1)
+        raise ProtocolError(
+            f"period must be at least 1, got {_quote(period_text)}", match.start(5) + 1
+        )
     for m in motors:
         too_large = _too_large(arm[m], rotation, unit, value, period)
         if too_large == "period":
             raise ProtocolError(
-                f"period {_quote(period_text)} is too large: one half-step of motor {m.value} would "
-                "take more than 2^63-1 ns",
+                f"period {_quote(period_text)} is too large: one half-step of motor "
+                f"{m.value} would take more than 2^63-1 ns",
                 match.start(5) + 1,
             )
         if too_large == "value":
@@ -304,7 +312,8 @@ def _diagnose(line: str, pos: int, end: int) -> None:
         )
     if len(fields) > 5:
         raise ProtocolError(
-            "unexpected ',': an instruction has exactly 5 fields (motor,rotation,unit,value,period)",
+            "unexpected ',': an instruction has exactly 5 fields "
+            "(motor,rotation,unit,value,period)",
             column - 1,
         )
     raise ProtocolError("malformed instruction", pos + 1)  # pragma: no cover - grammar mirror
@@ -326,7 +335,10 @@ def _check_field(name: str, text: str, column: int) -> None:
     elif text == ".":
         why = f"{name} '.' has no digits"
     else:
-        why = f"{name} must be a plain decimal number (digits and at most one '.'), got {_quote(text)}"
+        why = (
+            f"{name} must be a plain decimal number (digits and at most one '.'), "
+            f"got {_quote(text)}"
+        )
     raise ProtocolError(why, column + offset)
 
 
