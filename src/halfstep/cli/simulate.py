@@ -9,12 +9,16 @@ each reply printed as ``<seconds with 6 decimals> <reply>``.
 
 from __future__ import annotations
 
+import argparse
 import re
+import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from decimal import Decimal
 
+from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.cli.trace import tracer
+from halfstep.config import load_config
 from halfstep.engine.engine import Engine
 from halfstep.engine.session import respond
 from halfstep.errors import HalfstepError
@@ -84,3 +88,71 @@ def run_script(
     if until_ns is not None and until_ns > engine.now_ns:
         engine.advance(until_ns)
     return engine
+
+
+_EPILOG = """\
+script format: one '<seconds> <command>' per line, times not decreasing;
+blank lines are skipped and '#' starts a comment. For example:
+
+  0      C!W!0,L,H,200,1     # base: 200 half-steps left
+  0.1    I!!
+  0.2005 I!!
+
+prints one '<seconds> <reply>' per command:
+
+  0.000000 OK
+  0.100000 OK 0:-100 1:0 2:0 3:0 4:0 5:0
+  0.200500 OK 0:-200 1:0 2:0 3:0 4:0 5:0
+
+with --trace, lines '<seconds> # <event>' tell what happened in between (sets
+started and over, instructions started and stopped with their steps).
+
+exit status: 0 when the script ran (ERR replies included), 2 when the script
+or the configuration is malformed (nothing is run then).
+"""
+
+
+def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparser(
+        commands,
+        "simulate",
+        help="run a script of timed commands in virtual time",
+        description="Run a script of timed commands in virtual time, as fast as the machine "
+        "allows, and print each reply with its time.",
+        epilog=_EPILOG,
+    )
+    add_config_option(parser)
+    parser.add_argument(
+        "--trace",
+        action="store_true",
+        help="also print what happens between replies, as '<seconds> # <event>' lines",
+    )
+    parser.add_argument(
+        "--until",
+        metavar="SECONDS",
+        help="after the last line, let time run on to SECONDS (useful with --trace)",
+    )
+    parser.add_argument("script", nargs="?", metavar="SCRIPT", help="script file (default: stdin)")
+    parser.set_defaults(handler=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    until_ns = None
+    if args.until is not None:
+        until_ns = parse_seconds(args.until)
+        if until_ns is None:
+            raise HalfstepError(f"--until must be plain decimal seconds, got {args.until!r}")
+    name = args.script or "<stdin>"
+    if args.script is None:
+        script = read_script(sys.stdin, name)
+    else:
+        try:
+            with open(args.script, encoding="utf-8", errors="surrogateescape") as file:
+                script = read_script(file, name)
+        except OSError as error:
+            raise HalfstepError(f"{name}: cannot read it: {error.strerror or error}") from None
+    out = sys.stdout
+    run_script(script, config.arm, out.write, trace=args.trace, until_ns=until_ns)
+    out.flush()
+    return EXIT_OK
