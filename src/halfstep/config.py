@@ -30,7 +30,37 @@ MAX_NAME_LENGTH = 40
 ROBOTS = ("sim",)
 
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree")
-_TOP_KEYS = ("robot", "motor")
+_TOP_KEYS = ("robot", "motor", "server", "timing")
+_REALTIME_MODES = ("auto", "fifo", "off")
+
+
+@dataclass(frozen=True, slots=True)
+class ServerSettings:
+    """``[server]``: where ``halfstep serve`` listens and how it bounds clients."""
+
+    host: str = "127.0.0.1"
+    port: int = 7600
+    # Enough for a lab full of frontends; each client costs a few KiB.
+    max_clients: int = 256
+    # Unread replies a client may leave queued before it is dropped: about
+    # 4,000 counter replies, far more than a frontend that reads ever has.
+    max_output_bytes: int = 256 * 1024
+
+
+@dataclass(frozen=True, slots=True)
+class TimingSettings:
+    """``[timing]``: how the step thread keeps time (docs/server.md, "Timing").
+
+    ``realtime`` is ``auto`` (SCHED_FIFO if permitted), ``fifo`` (required) or
+    ``off``. ``spin_us`` is how long before a due step the thread stops
+    sleeping and spins: small, because a FIFO thread that spins most of a CPU
+    is throttled by the kernel. ``switch_interval_us`` sets the GIL's.
+    """
+
+    realtime: str = "auto"
+    priority: int = 50
+    spin_us: int = 60
+    switch_interval_us: int = 100
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +70,8 @@ class Config:
     arm: ArmSpec = DEFAULT_ARM
     robot: str = "sim"
     source: str | None = None
+    server: ServerSettings = ServerSettings()
+    timing: TimingSettings = TimingSettings()
 
 
 DEFAULT_CONFIG = Config()
@@ -80,7 +112,59 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: motor.{key}: must be a table")
         specs[int(key)] = _motor(table, specs[int(key)], f"{source}: motor.{key}")
-    return Config(ArmSpec(tuple(specs)), robot, source)
+    server = _server(data.get("server", {}), f"{source}: server")
+    timing = _timing(data.get("timing", {}), f"{source}: timing")
+    return Config(ArmSpec(tuple(specs)), robot, source, server, timing)
+
+
+def _table(value: object, where: str, known: tuple[str, ...]) -> Mapping[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: must be a table")
+    for key in value:
+        if key not in known:
+            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(known)}")
+    return value
+
+
+def _integer(
+    table: Mapping[str, Any], key: str, default: int, where: str, *, low: int, high: int
+) -> int:
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{where}.{key}: must be a whole number, got {value!r}")
+    if not low <= value <= high:
+        raise ConfigError(f"{where}.{key}: must be between {low} and {high}, got {value}")
+    return value
+
+
+def _server(value: object, where: str) -> ServerSettings:
+    d = ServerSettings()
+    table = _table(value, where, ("host", "port", "max_clients", "max_output_bytes"))
+    host = table.get("host", d.host)
+    if not isinstance(host, str) or not host:
+        raise ConfigError(f"{where}.host: must be a host name or address, got {host!r}")
+    return ServerSettings(
+        host,
+        _integer(table, "port", d.port, where, low=0, high=65535),
+        _integer(table, "max_clients", d.max_clients, where, low=1, high=100_000),
+        _integer(table, "max_output_bytes", d.max_output_bytes, where, low=4096, high=1 << 30),
+    )
+
+
+def _timing(value: object, where: str) -> TimingSettings:
+    d = TimingSettings()
+    table = _table(value, where, ("realtime", "priority", "spin_us", "switch_interval_us"))
+    realtime = table.get("realtime", d.realtime)
+    if realtime not in _REALTIME_MODES:
+        raise ConfigError(
+            f"{where}.realtime: must be one of {', '.join(_REALTIME_MODES)}, got {realtime!r}"
+        )
+    return TimingSettings(
+        realtime,
+        _integer(table, "priority", d.priority, where, low=1, high=99),
+        _integer(table, "spin_us", d.spin_us, where, low=0, high=10_000),
+        _integer(table, "switch_interval_us", d.switch_interval_us, where, low=10, high=5000),
+    )
 
 
 def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpec:

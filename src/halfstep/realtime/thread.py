@@ -1,0 +1,186 @@
+"""The step clock: a thread that runs the dispatcher against the OS clock.
+
+How this works (see ../shared/design/realtime-notes.md for the measurements
+behind each choice). One thread owns the dispatcher's time line. It sleeps on
+an ``Event`` until ``spin_ns`` before the next due instant, then spins on
+``time.monotonic_ns`` to hit it, and hands over what is due. A command from
+another thread takes the same lock, reads the clock, applies, and sets the
+event so the thread re-plans at once. asyncio timers are never used: their
+epoll resolution is a millisecond.
+
+The thread asks for SCHED_FIFO where permitted (root, or CAP_SYS_NICE) and
+falls back to normal scheduling otherwise; ``mode`` says which runs. The GIL
+switch interval is made small, because a busy Python thread (a burst of client
+commands) would otherwise delay a due step by up to 5 ms.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import TypeVar
+
+from halfstep.config import TimingSettings
+from halfstep.errors import HalfstepError
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.replies import Error, Reply
+from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.robots.base import Robot
+
+log = logging.getLogger(__name__)
+
+DEFAULT_TIMING = TimingSettings()
+
+T = TypeVar("T")
+
+# With nothing planned the thread still looks up once a second; it costs
+# nothing measurable and bounds any missed wake-up.
+_IDLE_WAIT_S = 1.0
+
+
+class TimingMode(enum.Enum):
+    FIFO = "SCHED_FIFO"
+    NORMAL = "normal scheduling"
+
+
+class TimingError(HalfstepError):
+    """The timing mode asked for cannot be had here."""
+
+
+class StepThread:
+    """Runs a ``StepDispatcher`` in real time; thread-safe ``submit``."""
+
+    def __init__(
+        self,
+        arm: ArmSpec,
+        robot: Robot,
+        settings: TimingSettings = DEFAULT_TIMING,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self._clock_ns = clock_ns
+        self._settings = settings
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._started = threading.Event()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
+        self._mode = TimingMode.NORMAL
+        self._start_error: BaseException | None = None
+        self.dispatcher = StepDispatcher(arm, robot, clock_ns())
+
+    @property
+    def mode(self) -> TimingMode:
+        return self._mode
+
+    def describe(self) -> str:
+        """The timing mode in a few words, for the start-up line."""
+        s = self._settings
+        mode = self._mode.value
+        if self._mode is TimingMode.FIFO:
+            mode += f" priority {s.priority}"
+        return (
+            f"step thread with {mode}, spin {s.spin_us} us, "
+            f"GIL switch interval {s.switch_interval_us} us"
+        )
+
+    def start(self) -> None:
+        """Start the thread; return once it runs and knows its timing mode."""
+        sys.setswitchinterval(self._settings.switch_interval_us / 1e6)
+        self._thread = threading.Thread(target=self._main, name="halfstep-steps", daemon=True)
+        self._thread.start()
+        self._started.wait()
+        if self._start_error is not None:
+            raise self._start_error
+
+    def submit(self, line: bytes | str | Overlong) -> Reply:
+        """Apply one client line now; return its reply. Any thread may call."""
+        with self._lock:
+            now = self._clock_ns()
+            try:
+                reply = self.dispatcher.command(line, now)
+            except Exception as error:
+                self._internal_error(now, error)
+                reply = Error(f"internal error ({type(error).__name__}); every motor was stopped")
+        self._wake.set()
+        return reply
+
+    def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
+        """Run ``function(dispatcher, now_ns)`` under the lock, e.g. to inspect."""
+        with self._lock:
+            now = self._clock_ns()
+            self.dispatcher.poll(now)
+            return function(self.dispatcher, now)
+
+    def stop(self, why: str = "shutting down") -> None:
+        """Stop every motor, then the thread. Safe to call twice."""
+        with self._lock:
+            if not self._stopping:
+                self._stopping = True
+                self.dispatcher.halt(self._clock_ns(), why)
+        self._wake.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+
+    # -- the thread ---------------------------------------------------------
+
+    def _main(self) -> None:
+        try:
+            self._mode = self._setup_scheduling()
+        except BaseException as error:
+            self._start_error = error
+            self._started.set()
+            return
+        self._started.set()
+        spin_ns = self._settings.spin_us * 1000
+        clock = self._clock_ns
+        while True:
+            with self._lock:
+                if self._stopping:
+                    return
+                self._wake.clear()
+                now = clock()
+                try:
+                    self.dispatcher.poll(now)
+                except Exception as error:
+                    self._internal_error(now, error)
+                wake_at = self.dispatcher.next_wake_ns()
+            if wake_at is None:
+                self._wake.wait(_IDLE_WAIT_S)
+                continue
+            remaining = wake_at - clock()
+            if remaining > spin_ns and self._wake.wait((remaining - spin_ns) / 1e9):
+                continue
+            while clock() < wake_at and not self._wake.is_set():
+                pass
+
+    def _setup_scheduling(self) -> TimingMode:
+        wanted = self._settings.realtime
+        if wanted == "off":
+            return TimingMode.NORMAL
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._settings.priority))
+        except (OSError, AttributeError) as error:
+            if wanted == "fifo":
+                raise TimingError(
+                    f"SCHED_FIFO was required but is not permitted: {error}"
+                ) from None
+            log.info("SCHED_FIFO not permitted (%s); using normal scheduling", error)
+            return TimingMode.NORMAL
+        return TimingMode.FIFO
+
+    def _internal_error(self, now: int, error: Exception) -> None:
+        """A bug: stop the motors before anything else, then say so loudly."""
+        try:
+            self.dispatcher.robot.stop()
+        finally:
+            log.critical("internal error; stopping every motor", exc_info=error)
+            try:
+                self.dispatcher.halt(now, "internal error")
+            except Exception:
+                log.critical("could not halt the engine cleanly", exc_info=True)
