@@ -12,13 +12,13 @@ import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli import check, simulate
+from halfstep.cli import check, serve, simulate
 from halfstep.cli.common import EXIT_OK, EXIT_USAGE
 from halfstep.errors import HalfstepError
 
 # Each module here has ``add_parser(commands)``, which adds its subcommand and
 # sets ``handler``: a function of the parsed arguments returning an exit status.
-_COMMANDS = (simulate, check)
+_COMMANDS = (serve, simulate, check)
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
@@ -27,6 +27,7 @@ halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
 
 _EPILOG = """\
 examples:
+  halfstep serve                        the backend, simulated robot, 127.0.0.1:7600
   halfstep simulate script.txt          run a script in virtual time
   echo '0 C!W!0,L,H,200,1' | halfstep simulate --trace
   halfstep check commands.txt           lint a file of commands

@@ -1,0 +1,153 @@
+"""``halfstep serve``: the real-time backend (docs/server.md).
+
+Start-up order: configuration, robot (opened), step thread (timing mode
+known), TCP server; then one start-up line. Shutdown on SIGINT or SIGTERM:
+every motor stops first, then the server closes, then the robot is released;
+exit status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import time
+from dataclasses import replace
+
+from halfstep import __version__
+from halfstep.cli.common import EXIT_OK, add_config_option, subparser
+from halfstep.config import Config, load_config
+from halfstep.errors import HalfstepError
+from halfstep.realtime.thread import StepThread
+from halfstep.robots.registry import ROBOT_NAMES, make_robot
+from halfstep.server.tcp import TcpServer
+
+log = logging.getLogger("halfstep.serve")
+
+_LOG_LEVELS = ("debug", "info", "warning", "error")
+
+_EPILOG = """\
+examples:
+  halfstep serve                         simulated robot on 127.0.0.1:7600
+  halfstep serve --port 7700 --log-level debug
+  halfstep serve --config arm.toml       motors, robot and limits from a file
+
+then, from another terminal:
+  printf 'C!W!0,L,D,40,1\\nI!!\\n' | nc 127.0.0.1 7600
+  halfstep send 'C!W!0,L,D,40,1' 'I!!'
+  halfstep shell
+
+Options given here win over the configuration file. SIGINT (Ctrl-C) and
+SIGTERM stop every motor first, release the robot and exit with status 0.
+Listening on anything but loopback exposes the arm to the network: there is
+no authentication (see docs/server.md, "Security").
+"""
+
+
+def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparser(
+        commands,
+        "serve",
+        help="run the real-time backend: TCP clients in, half-steps out",
+        description="Run the real-time backend: one engine, any number of TCP clients, a "
+        "step clock that times every half-step.",
+        epilog=_EPILOG,
+    )
+    parser.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default 7600; 0 picks a free one)")
+    add_config_option(parser)
+    parser.add_argument(
+        "--robot", choices=ROBOT_NAMES, help="robot driver (default: the configuration's, sim)"
+    )
+    parser.add_argument(
+        "--max-clients", type=int, metavar="N", help="connections served at once (default 256)"
+    )
+    parser.add_argument(
+        "--realtime",
+        choices=("auto", "fifo", "off"),
+        help="SCHED_FIFO for the step thread: if permitted (auto, default), required, or not",
+    )
+    parser.add_argument(
+        "--log-level", choices=_LOG_LEVELS, default="info", help="log detail (default info)"
+    )
+    parser.set_defaults(handler=run_command)
+
+
+def _settings(args: argparse.Namespace) -> Config:
+    config = load_config(args.config)
+    server = config.server
+    if args.host is not None:
+        server = replace(server, host=args.host)
+    if args.port is not None:
+        if not 0 <= args.port <= 65535:
+            raise HalfstepError(f"--port must be between 0 and 65535, got {args.port}")
+        server = replace(server, port=args.port)
+    if args.max_clients is not None:
+        if args.max_clients < 1:
+            raise HalfstepError(f"--max-clients must be at least 1, got {args.max_clients}")
+        server = replace(server, max_clients=args.max_clients)
+    timing = config.timing
+    if args.realtime is not None:
+        timing = replace(timing, realtime=args.realtime)
+    robot = args.robot or config.robot
+    return replace(config, server=server, timing=timing, robot=robot)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    config = _settings(args)
+    robot = make_robot(config.robot, time.monotonic_ns)
+    robot.open()
+    try:
+        steps = StepThread(config.arm, robot, config.timing)
+        steps.start()
+        try:
+            asyncio.run(_serve(config, steps))
+        finally:
+            steps.stop("shutting down")
+    finally:
+        robot.close()
+    log.info("stopped")
+    return EXIT_OK
+
+
+async def _serve(config: Config, steps: StepThread) -> None:
+    server = TcpServer(steps, config.server)
+    try:
+        await server.start()
+    except OSError as error:
+        where = f"{config.server.host}:{config.server.port}"
+        raise HalfstepError(f"cannot listen on {where}: {error.strerror or error}") from None
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    received: list[str] = []
+
+    def on_signal(name: str) -> None:
+        received.append(name)
+        # Motors first, before anything else happens.
+        steps.stop(f"{name} received")
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal, sig.name)
+    host, port = server.address
+    log.info(
+        "halfstep %s serving on %s:%d (robot: %s; timing: %s; max %d clients)",
+        __version__,
+        host,
+        port,
+        config.robot,
+        steps.describe(),
+        config.server.max_clients,
+    )
+    try:
+        await stop.wait()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await server.close()
+    log.info("%s: every motor stopped, server closed", received[0] if received else "stop")

@@ -1,0 +1,183 @@
+"""The line protocol over TCP, for any number of clients (docs/server.md).
+
+How this works. Each connection has its own ``LineReader`` (the framing of
+docs/protocol.md, section 1) and its lines are applied in order, one reply
+each, written at once: pipelining needs nothing more. Fairness and bounds:
+- a connection handles at most ``_LINES_PER_TURN`` lines before letting the
+  others run; while it has lines left it stops reading, so a flood cannot
+  grow memory;
+- a client's unread replies are capped (``max_output_bytes``); past that it
+  is dropped with a logged reason, so a client that never reads cannot stall
+  the engine or anyone else;
+- past ``max_clients`` a new connection gets one ``ERR`` line and is closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+from typing import Protocol
+
+from halfstep.config import ServerSettings
+from halfstep.protocol.lines import LineReader, Overlong
+from halfstep.protocol.replies import Error, Reply, format_reply
+
+log = logging.getLogger(__name__)
+
+# Lines one connection may handle before yielding to the others: small enough
+# that a pipelining client cannot hold the loop for more than about a
+# millisecond, large enough that it is not slowed by the yield.
+_LINES_PER_TURN = 64
+
+
+class Backend(Protocol):
+    """Whatever applies a line and answers it: the step thread, in practice."""
+
+    def submit(self, line: bytes | str | Overlong) -> Reply: ...
+
+
+class _Connection(asyncio.Protocol):
+    def __init__(self, server: TcpServer) -> None:
+        self._server = server
+        self._reader = LineReader()
+        self._lines: collections.deque[bytes | Overlong] = collections.deque()
+        self._transport: asyncio.Transport | None = None
+        self._scheduled = False
+        self._closed = False
+        self._eof = False
+        self.peer = "?"
+
+    # asyncio.Protocol
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self._transport = transport
+        self.peer = _peer_name(transport)
+        if not self._server._admit(self):
+            limit = self._server.settings.max_clients
+            log.warning("%s: refused: already %d clients (max_clients)", self.peer, limit)
+            transport.write(f"ERR too many clients (the limit is {limit}); try later\n".encode())
+            self._closed = True
+            transport.close()
+            return
+        log.debug("%s: connected", self.peer)
+
+    def data_received(self, data: bytes) -> None:
+        if self._closed:
+            return
+        self._lines.extend(self._reader.feed(data))
+        self._handle_some()
+
+    def eof_received(self) -> bool | None:
+        # A client that half-closes still gets the replies to what it sent;
+        # the connection closes once they are written.
+        self._eof = True
+        if not self._lines and self._transport is not None:
+            self._transport.close()
+        return True
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._closed = True
+        self._lines.clear()
+        self._server._forget(self)
+        log.debug("%s: disconnected%s", self.peer, f" ({exc})" if exc else "")
+
+    # ours
+
+    def _handle_some(self) -> None:
+        self._scheduled = False
+        transport = self._transport
+        if transport is None or self._closed:
+            return
+        backend = self._server.backend
+        limit = self._server.settings.max_output_bytes
+        for _ in range(min(len(self._lines), _LINES_PER_TURN)):
+            line = self._lines.popleft()
+            reply = backend.submit(line)
+            if isinstance(reply, Error):
+                log.info("%s: rejected %s: %s", self.peer, _show(line), reply.message)
+            transport.write(format_reply(reply).encode("ascii") + b"\n")
+            if transport.get_write_buffer_size() > limit:
+                log.warning(
+                    "%s: dropped: more than %d bytes of replies left unread", self.peer, limit
+                )
+                self._closed = True
+                transport.abort()
+                return
+        if self._lines:
+            transport.pause_reading()
+            self._scheduled = True
+            asyncio.get_running_loop().call_soon(self._handle_some)
+        elif self._eof:
+            transport.close()
+        elif not transport.is_reading():
+            transport.resume_reading()
+
+    def close(self) -> None:
+        self._closed = True
+        if self._transport is not None:
+            self._transport.close()
+
+
+def _peer_name(transport: asyncio.BaseTransport) -> str:
+    peer = transport.get_extra_info("peername")
+    if isinstance(peer, tuple) and len(peer) >= 2:
+        host = f"[{peer[0]}]" if ":" in str(peer[0]) else str(peer[0])
+        return f"{host}:{peer[1]}"
+    return str(peer)
+
+
+def _show(line: bytes | Overlong) -> str:
+    if isinstance(line, Overlong):
+        return "an over-long line"
+    text = line[:60].decode("latin-1")
+    return repr(text + ("..." if len(line) > 60 else ""))
+
+
+class TcpServer:
+    """Serves the line protocol on one TCP address."""
+
+    def __init__(self, backend: Backend, settings: ServerSettings) -> None:
+        self.backend = backend
+        self.settings = settings
+        self._clients: set[_Connection] = set()
+        self._server: asyncio.Server | None = None
+
+    @property
+    def client_count(self) -> int:
+        return len(self._clients)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The address actually bound (port 0 picks a free one)."""
+        assert self._server is not None
+        host, port = self._server.sockets[0].getsockname()[:2]
+        return str(host), int(port)
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._server = await loop.create_server(
+            lambda: _Connection(self),
+            self.settings.host,
+            self.settings.port,
+            reuse_address=True,
+            backlog=max(100, min(self.settings.max_clients, 4096)),
+        )
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for client in list(self._clients):
+            client.close()
+        if self._server is not None:
+            await self._server.wait_closed()
+
+    def _admit(self, client: _Connection) -> bool:
+        if len(self._clients) >= self.settings.max_clients:
+            return False
+        self._clients.add(client)
+        return True
+
+    def _forget(self, client: _Connection) -> None:
+        self._clients.discard(client)
