@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import os
 import signal
 import time
 from dataclasses import replace
@@ -121,7 +122,8 @@ async def _serve(config: Config, steps: StepThread) -> None:
         await server.start()
     except OSError as error:
         where = f"{config.server.host}:{config.server.port}"
-        raise HalfstepError(f"cannot listen on {where}: {error.strerror or error}") from None
+        reason = os.strerror(error.errno).lower() if error.errno else str(error)
+        raise HalfstepError(f"cannot listen on {where}: {reason}") from None
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
