@@ -101,7 +101,9 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
         raise ProtocolError("empty command", 1)
 
     bang = line.find("!")
-    if bang == -1:
+    # A comma before the first '!' means there is no prefix: a bare set with a
+    # stray '!', which the set's own fields then report at the right column.
+    if bang == -1 or line.find(",", 0, bang) != -1:
         return ChainModifier(Action.CANCEL, WaitMode.WAIT, _parse_set(line, 0, arm))
     action, wait_mode, body = _parse_prefix(line, bang)
     return ChainModifier(action, wait_mode, _parse_set(line, body, arm))
@@ -172,9 +174,7 @@ def _parse_prefix(line: str, bang: int) -> tuple[Action, WaitMode, int]:
     wait_mode = _WAIT_MODES.get(line[bang + 1 : second])
     if wait_mode is None:
         raise _choice_error("wait mode", line[bang + 1 : second], bang + 2)
-    extra = line.find("!", second + 1)
-    if extra != -1:
-        raise ProtocolError("unexpected '!': the instruction set has none", extra + 1)
+    # A '!' further on is reported by the set's fields, after any earlier fault.
     return action, wait_mode, second + 1
 
 
@@ -332,6 +332,8 @@ def _check_field(name: str, text: str, column: int) -> None:
     bad = text[offset]
     if bad in "+-":
         why = f"{name} takes no sign, got {_quote(text)}"
+    elif bad == "!":
+        why = "unexpected '!': the instruction set has none"
     elif text == ".":
         why = f"{name} '.' has no digits"
     else:
