@@ -12,7 +12,13 @@ from halfstep.protocol.model import ChainModifier, Command, Instruction, Instruc
 
 
 def format_decimal(value: Decimal) -> str:
-    """A plain decimal, never an exponent (``Decimal('1E+3')`` is ``1000``)."""
+    """A plain decimal, never an exponent (``Decimal('1E+3')`` is ``1000``).
+
+    A negative zero (``Decimal(0) * -1``) is still zero, and the grammar takes
+    no sign, so it is written without its sign.
+    """
+    if value.is_zero():
+        value = value.copy_abs()
     return format(value, "f")
 
 
