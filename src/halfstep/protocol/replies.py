@@ -32,7 +32,11 @@ Reply = Ok | Counters | Error
 
 OK = Ok()
 
-_COUNTERS = re.compile(r"OK 0:(-?\d+) 1:(-?\d+) 2:(-?\d+) 3:(-?\d+) 4:(-?\d+) 5:(-?\d+)")
+# ASCII digits only (``\d`` would take any Unicode digit), and at most 19 of
+# them: counters fit a signed 64-bit integer, and int() refuses a few thousand
+# digits with a ValueError, which must not escape parse_reply.
+_N = r"(-?[0-9]{1,19})"
+_COUNTERS = re.compile(rf"OK 0:{_N} 1:{_N} 2:{_N} 3:{_N} 4:{_N} 5:{_N}")
 
 
 def format_reply(reply: Reply) -> str:
