@@ -1,0 +1,86 @@
+"""Talk to ``halfstep serve`` from Python, without formatting a line by hand.
+
+    from halfstep.client import Client, move, append
+
+    with Client() as arm:                     # 127.0.0.1:7600, 5 s timeout
+        arm.move(0, degrees=-40)              # C!W!0,L,D,40,1
+        arm.send(append(move(1, seconds=5.2, period=3)))  # A!W!1,R,S,5.2,3
+        print(arm.counters())                 # (-455, 0, 0, 0, 0, 0)
+
+``Client`` blocks; ``AsyncClient`` is the same over asyncio. The builders
+(``move``, ``jog``, ``stop``, ``home``, ``instruction``, ``cancel``,
+``append``, ``merge``, ``info``, ``reset_counters``, ``reinit``) return typed
+commands from ``halfstep.protocol``. See docs/client.md.
+"""
+
+from halfstep.client.aio import AsyncClient
+from halfstep.client.builders import (
+    ALL,
+    append,
+    as_command,
+    as_decimal,
+    as_motor,
+    cancel,
+    home,
+    info,
+    instruction,
+    jog,
+    merge,
+    move,
+    reinit,
+    reset_counters,
+    stop,
+)
+from halfstep.client.sync import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    DEFAULT_TIMEOUT,
+    STOP_ALL,
+    Client,
+    ClientError,
+    ClientTimeout,
+    CommandError,
+    ConnectError,
+    ConnectionLost,
+    Sendable,
+)
+from halfstep.protocol.model import Motor, Rotation, Unit, WaitMode
+from halfstep.protocol.replies import Counters, Error, Ok, Reply
+
+__all__ = [
+    "ALL",
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "DEFAULT_TIMEOUT",
+    "STOP_ALL",
+    "AsyncClient",
+    "Client",
+    "ClientError",
+    "ClientTimeout",
+    "CommandError",
+    "ConnectError",
+    "ConnectionLost",
+    "Counters",
+    "Error",
+    "Motor",
+    "Ok",
+    "Reply",
+    "Rotation",
+    "Sendable",
+    "Unit",
+    "WaitMode",
+    "append",
+    "as_command",
+    "as_decimal",
+    "as_motor",
+    "cancel",
+    "home",
+    "info",
+    "instruction",
+    "jog",
+    "merge",
+    "move",
+    "reinit",
+    "reset_counters",
+    "stop",
+]
