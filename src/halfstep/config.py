@@ -7,6 +7,7 @@ not given keeps its default; an unknown key or a bad value is a
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from typing import Any
 from halfstep.errors import ConfigError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.model import Motor
+from halfstep.robots.gpio.settings import GpioSettings, parse_gpio
 
 # Bounds on a motor's seconds per half-step at period 1: below a microsecond no
 # software step clock keeps up; above an hour is surely a typo.
@@ -27,11 +29,13 @@ MAX_INTERVAL = Decimal(3600)
 MAX_HALFSTEPS_PER_DEGREE = Decimal(1_000_000)
 MAX_NAME_LENGTH = 40
 
-ROBOTS = ("sim",)
+ROBOTS = ("sim", "gpio")
 
-_MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree")
-_TOP_KEYS = ("robot", "motor", "server", "timing")
+_MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
+_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http")
 _REALTIME_MODES = ("auto", "fifo", "off")
+# An origin as browsers send it: scheme://host[:port], nothing after.
+_ORIGIN = re.compile(r"https?://[^/?#\s@]+")
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +68,19 @@ class TimingSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class HttpSettings:
+    """``[http]``: the web panel and its WebSocket (docs/web.md).
+
+    It listens on the ``[server]`` host. ``origins`` are the browser origins,
+    besides the panel's own, whose pages may open the WebSocket.
+    """
+
+    enabled: bool = True
+    port: int = 7601
+    origins: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """Everything a configuration file decides."""
 
@@ -72,6 +89,8 @@ class Config:
     source: str | None = None
     server: ServerSettings = ServerSettings()
     timing: TimingSettings = TimingSettings()
+    gpio: GpioSettings | None = None  # set when robot = "gpio"
+    http: HttpSettings = HttpSettings()
 
 
 DEFAULT_CONFIG = Config()
@@ -89,6 +108,10 @@ def load_config(path: str | Path | None) -> Config:
         raise ConfigError(f"{name}: cannot read it: {error.strerror or error}") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{name}: not valid TOML: {error}") from None
+    except UnicodeDecodeError as error:  # tomllib decodes the bytes itself
+        raise ConfigError(
+            f"{name}: not valid TOML: not UTF-8 text (byte {error.start + 1})"
+        ) from None
     return parse_config(data, name)
 
 
@@ -106,15 +129,20 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     if not isinstance(motors_data, dict):
         raise ConfigError(f"{source}: motor: must be a table of [motor.N] tables")
     specs = list(DEFAULT_ARM.motors)
+    drivers: dict[Motor, object] = {}
     for key, table in motors_data.items():
         if key not in {m.char for m in Motor}:
             raise ConfigError(f"{source}: motor.{key}: no such motor; motors are 0 to 5")
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: motor.{key}: must be a table")
         specs[int(key)] = _motor(table, specs[int(key)], f"{source}: motor.{key}")
+        if "driver" in table:
+            drivers[Motor(int(key))] = table["driver"]
+    gpio = parse_gpio(data.get("gpio"), drivers, source, required=robot == "gpio")
     server = _server(data.get("server", {}), f"{source}: server")
     timing = _timing(data.get("timing", {}), f"{source}: timing")
-    return Config(ArmSpec(tuple(specs)), robot, source, server, timing)
+    http = _http(data.get("http", {}), f"{source}: http")
+    return Config(ArmSpec(tuple(specs)), robot, source, server, timing, gpio, http=http)
 
 
 def _table(value: object, where: str, known: tuple[str, ...]) -> Mapping[str, Any]:
@@ -164,6 +192,28 @@ def _timing(value: object, where: str) -> TimingSettings:
         _integer(table, "priority", d.priority, where, low=1, high=99),
         _integer(table, "spin_us", d.spin_us, where, low=0, high=10_000),
         _integer(table, "switch_interval_us", d.switch_interval_us, where, low=10, high=5000),
+    )
+
+
+def _http(value: object, where: str) -> HttpSettings:
+    d = HttpSettings()
+    table = _table(value, where, ("enabled", "port", "origins"))
+    enabled = table.get("enabled", d.enabled)
+    if not isinstance(enabled, bool):
+        raise ConfigError(f"{where}.enabled: must be true or false, got {enabled!r}")
+    origins = table.get("origins", list(d.origins))
+    if not isinstance(origins, list):
+        raise ConfigError(f"{where}.origins: must be a list of origins, got {origins!r}")
+    for origin in origins:
+        if not isinstance(origin, str) or not _ORIGIN.fullmatch(origin):
+            raise ConfigError(
+                f"{where}.origins: each must be an origin such as 'http://arm.local:7601' "
+                f"(scheme://host[:port], no path), got {origin!r}"
+            )
+    return HttpSettings(
+        enabled,
+        _integer(table, "port", d.port, where, low=0, high=65535),
+        tuple(origin.lower() for origin in origins),
     )
 
 

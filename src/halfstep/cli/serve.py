@@ -101,7 +101,7 @@ def run_command(args: argparse.Namespace) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     config = _settings(args)
-    robot = make_robot(config.robot, time.monotonic_ns)
+    robot = make_robot(config.robot, time.monotonic_ns, gpio=config.gpio)
     robot.open()
     try:
         steps = StepThread(config.arm, robot, config.timing)

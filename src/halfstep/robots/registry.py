@@ -1,17 +1,37 @@
-"""Robot drivers by name, as the configuration's ``robot`` key chooses them."""
+"""Robot drivers by name, as the configuration's ``robot`` key chooses them.
+
+A driver's hardware library is imported only when that driver is built.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from halfstep.robots.base import Robot, RobotError
 from halfstep.robots.sim import SimRobot
 
-ROBOT_NAMES = ("sim",)
+if TYPE_CHECKING:
+    from halfstep.robots.gpio.settings import GpioSettings
+
+ROBOT_NAMES = ("sim", "gpio")
 
 
-def make_robot(name: str, clock_ns: Callable[[], int] | None = None) -> Robot:
+def make_robot(
+    name: str,
+    clock_ns: Callable[[], int] | None = None,
+    *,
+    gpio: GpioSettings | None = None,
+) -> Robot:
     """Build (not open) the driver called ``name``."""
     if name == "sim":
         return SimRobot(clock_ns)
+    if name == "gpio":
+        if gpio is None:
+            raise RobotError(
+                "the gpio robot needs its [gpio] and [motor.N.driver] tables in the configuration"
+            )
+        from halfstep.robots.gpio.driver import GpioRobot
+
+        return GpioRobot(gpio)
     raise RobotError(f"no robot driver called {name!r}; drivers: {', '.join(ROBOT_NAMES)}")

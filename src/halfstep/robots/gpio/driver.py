@@ -1,0 +1,372 @@
+"""The GPIO robot: stepper drivers on Linux GPIO lines through libgpiod v2.
+
+How this works. ``open`` resolves the chip and every pin, then requests all
+lines in one request, once; ``close`` releases them. Each motor has a small
+handler that knows its driver's waveform:
+- ``uln2003``: four coils; a step moves one phase along the 8-phase half-step
+  sequence (or the 4-phase two-coil full-step one) and writes all four lines
+  in one call;
+- ``stepdir``: DIR written when the direction changes, then a STEP pulse of
+  ``pulse_us`` (DIR set up well before the rising edge: a call takes longer
+  than any driver's setup time).
+Direction +1 (rotation R, counter up) means phase forward, or DIR active.
+
+The ``gpiod`` module is imported here and only here, and can be passed in:
+the tests pass a recording fake with the same API.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import glob
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.robots.base import RobotError
+from halfstep.robots.gpio.settings import Driver, GpioSettings, NotWired, Pin, StepDir, Uln2003
+
+# IN1..IN4 for a 28BYJ-48 on a ULN2003 board.
+HALF_STEP_PHASES = (
+    (1, 0, 0, 0),
+    (1, 1, 0, 0),
+    (0, 1, 0, 0),
+    (0, 1, 1, 0),
+    (0, 0, 1, 0),
+    (0, 0, 1, 1),
+    (0, 0, 0, 1),
+    (1, 0, 0, 1),
+)
+FULL_STEP_PHASES = ((1, 1, 0, 0), (0, 1, 1, 0), (0, 0, 1, 1), (1, 0, 0, 1))
+
+_INSTALL_HINT = "the gpio robot needs the gpiod package: pip install 'halfstep[gpio]'"
+
+
+def import_gpiod() -> Any:
+    try:
+        import gpiod
+    except ImportError:
+        raise RobotError(_INSTALL_HINT) from None
+    return gpiod
+
+
+class _Handler:
+    """One motor's lines; ``write`` is the request's ``set_values``."""
+
+    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+        raise NotImplementedError
+
+    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
+        pass
+
+    def reset(self) -> None:
+        pass
+
+
+class _NotWired(_Handler):
+    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+        pass
+
+
+class _Coils(_Handler):
+    def __init__(self, offsets: tuple[int, ...], mode: str, active: Any, inactive: Any) -> None:
+        phases = HALF_STEP_PHASES if mode == "half" else FULL_STEP_PHASES
+        self._writes = [
+            {o: active if bit else inactive for o, bit in zip(offsets, phase, strict=True)}
+            for phase in phases
+        ]
+        self._off = dict.fromkeys(offsets, inactive)
+        self._index = 0
+
+    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+        index = (self._index + direction) % len(self._writes)
+        write(self._writes[index])
+        self._index = index
+
+    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
+        write(self._off)
+
+    def reset(self) -> None:
+        self._index = 0
+
+
+class _StepDir(_Handler):
+    def __init__(
+        self,
+        step: int,
+        dir_: int,
+        enable: int | None,
+        *,
+        pulse_ns: int,
+        values: tuple[Any, Any],
+        wait_ns: Callable[[int], None],
+    ) -> None:
+        active, inactive = values
+        self._high = {step: active}
+        self._low = {step: inactive}
+        self._dir_line = dir_
+        self._enable = enable
+        self._pulse_ns = pulse_ns
+        self._active = active
+        self._inactive = inactive
+        self._wait_ns = wait_ns
+        self._direction = 0  # unknown until the first step
+        self._enabled = False
+
+    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+        setup: dict[int, Any] = {}
+        if direction != self._direction:
+            setup[self._dir_line] = self._active if direction > 0 else self._inactive
+        if self._enable is not None and not self._enabled:
+            setup[self._enable] = self._active
+        if setup:
+            write(setup)
+            self._direction = direction
+            self._enabled = True
+        write(self._high)
+        self._wait_ns(self._pulse_ns)
+        write(self._low)
+
+    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
+        if self._enable is not None and self._enabled:
+            write({self._enable: self._inactive})
+            self._enabled = False
+
+    def reset(self) -> None:
+        self._direction = 0
+        self._enabled = False
+
+
+def _spin_ns(duration_ns: int) -> None:
+    """Busy-wait: a STEP pulse is a few microseconds, far below any sleep."""
+    end = time.perf_counter_ns() + duration_ns
+    while time.perf_counter_ns() < end:
+        pass
+
+
+class GpioRobot:
+    """Six motors on GPIO lines (``robot = "gpio"``)."""
+
+    def __init__(
+        self,
+        settings: GpioSettings,
+        *,
+        gpiod_module: Any = None,
+        wait_ns: Callable[[int], None] = _spin_ns,
+    ) -> None:
+        if len(settings.drivers) != len(MOTORS):
+            raise RobotError("the gpio robot needs one driver per motor")
+        self._settings = settings
+        self._gpiod = gpiod_module
+        self._wait_ns = wait_ns
+        self._request: Any = None
+        self._write: Callable[[dict[int, Any]], None] | None = None
+        self._handlers: list[_Handler] = []
+        self._energised = [False] * len(MOTORS)
+
+    @property
+    def name(self) -> str:
+        return "gpio"
+
+    # -- Robot ------------------------------------------------------------------
+
+    def open(self) -> None:
+        if self._request is not None:
+            return
+        gpiod = self._module()
+        path = self._resolve_chip()
+        try:
+            chip = gpiod.Chip(path)
+        except (OSError, ValueError) as error:
+            raise RobotError(f"gpio: cannot open chip {path}: {_reason(error)}") from None
+        try:
+            offsets = self._offsets(chip)
+            self._request = self._request_lines(gpiod, chip, offsets)
+        finally:
+            chip.close()
+        self._write = self._request.set_values
+        self._handlers = [
+            self._handler(gpiod, driver, offsets[motor])
+            for motor, driver in zip(MOTORS, self._settings.drivers, strict=True)
+        ]
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        write = self._write
+        if write is None:
+            raise RobotError("gpio: the robot is not open")
+        try:
+            self._handlers[motor].step(write, direction)
+        except OSError as error:
+            raise RobotError(f"gpio: write failed: {_reason(error)}") from None
+        self._energised[motor] = True
+
+    def idle(self, motor: Motor) -> None:
+        if self._settings.release_when_idle:
+            self._release(motor)
+
+    def stop(self) -> None:
+        """No more steps are coming; coils are released when configured so."""
+        if self._settings.release_when_idle:
+            for motor in MOTORS:
+                self._release(motor)
+
+    def reinit(self) -> None:
+        """De-energise, request the lines again and reset every phase."""
+        for motor in MOTORS:
+            self._release(motor)
+        self._close_request()
+        self.open()
+        for handler in self._handlers:
+            handler.reset()
+
+    def close(self) -> None:
+        for motor in MOTORS:
+            self._release(motor)
+        self._close_request()
+
+    # -- internals --------------------------------------------------------------
+
+    def _module(self) -> Any:
+        if self._gpiod is None:
+            self._gpiod = import_gpiod()
+        return self._gpiod
+
+    def _resolve_chip(self) -> str:
+        chip = self._settings.chip
+        if chip.startswith("/"):
+            return chip
+        if os.path.exists(f"/dev/{chip}"):
+            return f"/dev/{chip}"
+        gpiod = self._module()
+        seen = []
+        for path in sorted(glob.glob("/dev/gpiochip*")):
+            try:
+                with gpiod.Chip(path) as candidate:
+                    info = candidate.get_info()
+            except OSError:
+                continue
+            seen.append(f"{path} ({info.label})")
+            if chip in (info.label, info.name):
+                return path
+        listing = ", ".join(seen) if seen else "none"
+        raise RobotError(f"gpio: no chip called {chip!r}; chips here: {listing}")
+
+    def _offsets(self, chip: Any) -> list[tuple[int, ...]]:
+        """Each motor's line offsets, checked against the chip."""
+        offsets: list[tuple[int, ...]] = []
+        owner: dict[int, str] = {}
+        for motor, driver in zip(MOTORS, self._settings.drivers, strict=True):
+            resolved = []
+            for pin, role in zip(driver.all_pins, driver.roles(), strict=True):
+                who = f"motor {motor.value} {role} (pin {pin!r})"
+                offset = self._offset(chip, pin, who)
+                if offset in owner:
+                    raise RobotError(
+                        f"gpio: line {offset} is used twice: {owner[offset]} and {who}"
+                    )
+                owner[offset] = who
+                resolved.append(offset)
+            offsets.append(tuple(resolved))
+        return offsets
+
+    @staticmethod
+    def _offset(chip: Any, pin: Pin, who: str) -> int:
+        try:
+            return int(chip.line_offset_from_id(pin))
+        except (OSError, ValueError) as error:
+            lines = chip.get_info().num_lines
+            raise RobotError(
+                f"gpio: {who}: no such line on this chip ({lines} lines): {_reason(error)}"
+            ) from None
+
+    def _request_lines(self, gpiod: Any, chip: Any, offsets: list[tuple[int, ...]]) -> Any:
+        line = gpiod.line
+        config: dict[int, Any] = {}
+        for driver, motor_offsets in zip(self._settings.drivers, offsets, strict=True):
+            for offset, active_low in zip(motor_offsets, _active_low(driver), strict=True):
+                config[offset] = gpiod.LineSettings(
+                    direction=line.Direction.OUTPUT,
+                    active_low=active_low,
+                    output_value=line.Value.INACTIVE,
+                )
+        if not config:
+            return _NoLines()
+        try:
+            return chip.request_lines(config=config, consumer=self._settings.consumer)
+        except OSError as error:
+            if error.errno == errno.EBUSY:
+                raise RobotError(f"gpio: {self._busy_line(chip, offsets)}") from None
+            raise RobotError(f"gpio: cannot request the lines: {_reason(error)}") from None
+
+    def _busy_line(self, chip: Any, offsets: list[tuple[int, ...]]) -> str:
+        for motor, driver, motor_offsets in zip(
+            MOTORS, self._settings.drivers, offsets, strict=True
+        ):
+            for offset, role in zip(motor_offsets, driver.roles(), strict=True):
+                try:
+                    info = chip.get_line_info(offset)
+                except OSError:
+                    continue
+                if info.used:
+                    by = f" by {info.consumer!r}" if info.consumer else ""
+                    return f"line {offset} (motor {motor.value} {role}) is busy: used{by}"
+        return "a line is busy (used by another program)"
+
+    def _handler(self, gpiod: Any, driver: Driver, offsets: tuple[int, ...]) -> _Handler:
+        active, inactive = gpiod.line.Value.ACTIVE, gpiod.line.Value.INACTIVE
+        if isinstance(driver, Uln2003):
+            return _Coils(offsets, driver.mode, active, inactive)
+        if isinstance(driver, StepDir):
+            enable = offsets[2] if driver.enable is not None else None
+            pulse_ns = driver.pulse_us * 1000
+            return _StepDir(
+                offsets[0],
+                offsets[1],
+                enable,
+                pulse_ns=pulse_ns,
+                values=(active, inactive),
+                wait_ns=self._wait_ns,
+            )
+        assert isinstance(driver, NotWired)
+        return _NotWired()
+
+    def _release(self, motor: Motor) -> None:
+        write = self._write
+        if write is None or not self._energised[motor]:
+            return
+        # stop and close never raise; a broken line shows at the next step.
+        with contextlib.suppress(OSError):
+            self._handlers[motor].release(write)
+        self._energised[motor] = False
+
+    def _close_request(self) -> None:
+        request, self._request, self._write = self._request, None, None
+        if request is not None:
+            with contextlib.suppress(OSError):
+                request.release()
+
+
+class _NoLines:
+    """The request of a robot whose motors are all ``kind = "none"``."""
+
+    def set_values(self, values: dict[int, Any]) -> None:
+        pass
+
+    def release(self) -> None:
+        pass
+
+
+def _active_low(driver: Driver) -> tuple[bool, ...]:
+    if isinstance(driver, StepDir):
+        flags = (driver.invert_step, driver.invert_dir)
+        return flags if driver.enable is None else (*flags, driver.invert_enable)
+    return tuple(False for _ in driver.all_pins)
+
+
+def _reason(error: BaseException) -> str:
+    if isinstance(error, OSError) and error.errno:
+        return os.strerror(error.errno).lower()
+    return str(error) or type(error).__name__
