@@ -1,0 +1,243 @@
+"""The configuration file (decisions.md, section 6): TOML, exact numbers, clear errors."""
+
+from __future__ import annotations
+
+from decimal import Decimal
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from halfstep.config import DEFAULT_CONFIG, load_config
+from halfstep.errors import ConfigError
+from halfstep.protocol import parse
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.model import Motor
+
+SCALE = Fraction(4096, 360)
+NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "arm.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _error(tmp_path: Path, text: str) -> str:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: "), message  # names the file first
+    return message
+
+
+# -- defaults ----------------------------------------------------------------
+
+
+def test_no_file_gives_the_defaults() -> None:
+    config = load_config(None)
+    assert config is DEFAULT_CONFIG
+    assert config.arm == DEFAULT_ARM
+    assert config.robot == "sim"
+
+
+def test_the_defaults() -> None:
+    for motor in Motor:
+        spec = DEFAULT_ARM[motor]
+        assert spec.name == NAMES[motor]
+        assert spec.interval == Fraction(1, 1000)
+        assert spec.interval_ns(Decimal(1)) == 1_000_000
+        assert spec.halfsteps_per_degree == (0 if motor is Motor.PLIER else SCALE)
+    assert not DEFAULT_ARM[Motor.PLIER].has_degrees
+
+
+def test_an_empty_file_keeps_every_default(tmp_path: Path) -> None:
+    config = load_config(_write(tmp_path, "# nothing here\n"))
+    assert config.arm == DEFAULT_ARM
+    assert config.robot == "sim"
+    assert config.source == str(tmp_path / "arm.toml")
+
+
+def test_an_empty_motor_table_keeps_its_defaults(tmp_path: Path) -> None:
+    assert load_config(_write(tmp_path, "[motor.3]\n")).arm == DEFAULT_ARM
+
+
+# -- each key ------------------------------------------------------------------
+
+
+def test_each_motor_key_and_only_that_key_changes(tmp_path: Path) -> None:
+    config = load_config(
+        _write(
+            tmp_path,
+            'robot = "sim"\n'
+            "[motor.0]\n"
+            'name = "turntable"\n'
+            "[motor.2]\n"
+            "interval = 0.0025\n"
+            "[motor.5]\n"
+            "halfsteps_per_degree = 2\n",
+        )
+    )
+    arm = config.arm
+    assert (arm[Motor.BASE].name, arm[Motor.BASE].interval) == ("turntable", Fraction(1, 1000))
+    assert arm[Motor.BASE].halfsteps_per_degree == SCALE
+    assert (arm[Motor.ELBOW].name, arm[Motor.ELBOW].interval) == ("elbow", Fraction(1, 400))
+    assert arm[Motor.ELBOW].halfsteps_per_degree == SCALE
+    assert arm[Motor.PLIER].halfsteps_per_degree == 2
+    assert arm[Motor.PLIER].interval == Fraction(1, 1000)
+    for motor in (Motor.SHOULDER, Motor.WRIST, Motor.HAND):
+        assert arm[motor] == DEFAULT_ARM[motor]
+    # The degree scale is what makes unit D valid for a motor.
+    parse("5,L,D,10,1", arm)
+
+
+def test_a_zero_degree_scale_makes_unit_d_an_error(tmp_path: Path) -> None:
+    arm = load_config(_write(tmp_path, "[motor.1]\nhalfsteps_per_degree = 0\n")).arm
+    assert not arm[Motor.SHOULDER].has_degrees
+    parse("0,L,D,10,1", arm)
+    with pytest.raises(Exception, match="degree scale"):
+        parse("1,L,D,10,1", arm)
+
+
+@pytest.mark.parametrize(
+    ("text", "interval", "period", "interval_ns"),
+    [
+        ("0.0003", Fraction(3, 10_000), "1", 300_000),
+        ("0.0003", Fraction(3, 10_000), "1.5", 450_000),
+        ("1e-3", Fraction(1, 1000), "1", 1_000_000),
+        ("0.1", Fraction(1, 10), "3", 300_000_000),
+        ("1", Fraction(1), "1", 1_000_000_000),  # an integer is a number too
+        ("0.000001", Fraction(1, 10**6), "1", 1000),
+        ("3600", Fraction(3600), "1", 3600 * 10**9),
+    ],
+)
+def test_numbers_are_read_exactly(
+    tmp_path: Path, text: str, interval: Fraction, period: str, interval_ns: int
+) -> None:
+    spec = load_config(_write(tmp_path, f"[motor.4]\ninterval = {text}\n")).arm[Motor.HAND]
+    assert spec.interval == interval  # a float would not be: Fraction(0.0003) != 3/10000
+    assert spec.interval_ns(Decimal(period)) == interval_ns
+
+
+def test_a_degree_scale_is_read_exactly(tmp_path: Path) -> None:
+    spec = load_config(_write(tmp_path, "[motor.0]\nhalfsteps_per_degree = 11.3778\n")).arm[0]
+    assert spec.halfsteps_per_degree == Fraction(113_778, 10_000)
+
+
+# -- errors ----------------------------------------------------------------------
+
+
+def test_an_unknown_top_level_key(tmp_path: Path) -> None:
+    message = _error(tmp_path, "speed = 3\n")
+    assert ": speed: unknown key" in message
+
+
+def test_an_unknown_key_in_a_motor_table(tmp_path: Path) -> None:
+    message = _error(tmp_path, "[motor.0]\ninterval = 0.002\nspeed = 3\n")
+    assert ": motor.0.speed: unknown key" in message
+    assert "interval" in message  # says which keys there are
+
+
+@pytest.mark.parametrize("key", ["6", "A", "-1", "base", "00"])
+def test_a_motor_that_does_not_exist(tmp_path: Path, key: str) -> None:
+    message = _error(tmp_path, f'[motor."{key}"]\ninterval = 0.002\n')
+    assert f": motor.{key}: no such motor" in message
+
+
+def test_motor_must_be_a_table_of_tables(tmp_path: Path) -> None:
+    assert ": motor: must be a table" in _error(tmp_path, "motor = 5\n")
+    assert ": motor.0: must be a table" in _error(tmp_path, "[motor]\n0 = 5\n")
+
+
+@pytest.mark.parametrize(
+    ("body", "where", "reason"),
+    [
+        ("interval = true", "motor.1.interval", "must be a number"),
+        ('interval = "0.001"', "motor.1.interval", "must be a number"),
+        ("interval = [0.001]", "motor.1.interval", "must be a number"),
+        ("halfsteps_per_degree = false", "motor.1.halfsteps_per_degree", "must be a number"),
+        ('halfsteps_per_degree = "11"', "motor.1.halfsteps_per_degree", "must be a number"),
+        ("name = 5", "motor.1.name", "must be a text"),
+        ("name = true", "motor.1.name", "must be a text"),
+    ],
+)
+def test_a_value_of_the_wrong_type(tmp_path: Path, body: str, where: str, reason: str) -> None:
+    message = _error(tmp_path, f"[motor.1]\n{body}\n")
+    assert f": {where}: {reason}" in message
+
+
+@pytest.mark.parametrize(
+    ("body", "where", "reason"),
+    [
+        ("interval = 0", "motor.3.interval", "must be between"),
+        ("interval = -0.001", "motor.3.interval", "must be between"),
+        ("interval = 0.0000009", "motor.3.interval", "must be between"),
+        ("interval = 3600.001", "motor.3.interval", "must be between"),
+        ("interval = inf", "motor.3.interval", "must be a finite number"),
+        ("interval = nan", "motor.3.interval", "must be a finite number"),
+        ("halfsteps_per_degree = -1", "motor.3.halfsteps_per_degree", "must be between"),
+        ("halfsteps_per_degree = 1000001", "motor.3.halfsteps_per_degree", "must be between"),
+        ("halfsteps_per_degree = -inf", "motor.3.halfsteps_per_degree", "must be a finite"),
+        ('name = ""', "motor.3.name", "must be a text of 1 to 40 characters"),
+        (f'name = "{"x" * 41}"', "motor.3.name", "must be a text of 1 to 40 characters"),
+    ],
+)
+def test_a_value_out_of_range(tmp_path: Path, body: str, where: str, reason: str) -> None:
+    message = _error(tmp_path, f"[motor.3]\n{body}\n")
+    assert f": {where}: {reason}" in message
+
+
+def test_an_out_of_range_value_is_shown(tmp_path: Path) -> None:
+    message = _error(tmp_path, "[motor.3]\ninterval = 3601\n")
+    assert message.endswith("got 3601")
+
+
+def test_the_limits_themselves_are_allowed(tmp_path: Path) -> None:
+    arm = load_config(
+        _write(
+            tmp_path,
+            f'[motor.0]\ninterval = 0.000001\nhalfsteps_per_degree = 1000000\nname = "{"n" * 40}"\n'
+            "[motor.1]\ninterval = 3600\nhalfsteps_per_degree = 0\n",
+        )
+    ).arm
+    assert arm[0].interval == Fraction(1, 10**6)
+    assert arm[0].halfsteps_per_degree == 10**6
+    assert arm[1].interval == 3600
+
+
+def test_an_unknown_robot(tmp_path: Path) -> None:
+    message = _error(tmp_path, 'robot = "teleport"\n')
+    assert ": robot: must be one of" in message
+    assert "'teleport'" in message
+
+
+def test_invalid_toml(tmp_path: Path) -> None:
+    message = _error(tmp_path, "[motor.0\ninterval = 0.001\n")
+    assert "not valid TOML" in message
+    assert "line 1" in message
+
+
+def test_a_key_given_twice_is_invalid_toml(tmp_path: Path) -> None:
+    assert "not valid TOML" in _error(tmp_path, "[motor.0]\ninterval = 0.001\ninterval = 0.002\n")
+
+
+def test_a_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "nowhere.toml"
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value) == f"{path}: cannot read it: No such file or directory"
+
+
+def test_a_directory_is_not_a_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read it"):
+        load_config(tmp_path)
+
+
+def test_a_file_that_is_not_utf8(tmp_path: Path) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_bytes(b'[motor.0]\nname = "\xff"\n')
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert str(caught.value) == f"{path}: not valid TOML: not UTF-8 text (byte 19)"
