@@ -697,3 +697,29 @@ def test_protocol_error_shape() -> None:
     assert error.column == 9
     assert error.message == "unit must be one of H, D, S, U, got 'T'"
     assert error.args == ("column 9: unit must be one of H, D, S, U, got 'T'",)
+
+
+# --- a line means the same whatever came before -----------------------------
+
+
+def test_result_does_not_depend_on_earlier_lines_or_arms() -> None:
+    plier_arm = arm_with(Fraction(2))
+    expected = chain("C", "W", ins("5", "L", "D", "1", "1"))
+    for _ in range(2):
+        assert parse("5,L,D,1,1", plier_arm) == expected
+        assert rejected("5,L,D,1,1").column == 5
+        assert rejected("5,L,D,1,1", ArmSpec()).column == 5  # equal to the default, not it
+    # An instruction seen alone before must still be checked for its place in a set.
+    assert parse("0,L,H,1,1") == chain("C", "W", ins("0", "L", "H", "1", "1"))
+    assert parse("A,L,H,1,1") == chain("C", "W", ins("A", "L", "H", "1", "1"))
+    assert str(rejected("1,L,H,1,1|0,L,H,1,1|0,L,H,1,1")) == (
+        "column 21: motor 0 already has an instruction in this set"
+    )
+    assert str(rejected("0,L,H,1,1|A,L,H,1,1")) == (
+        "column 11: motor A means every motor, so it must be the only instruction in its set"
+    )
+    assert str(rejected("A,L,H,1,1|0,L,H,1,1")) == (
+        "column 11: motor A already gives every motor an instruction in this set"
+    )
+    # The same error twice is the same error.
+    assert str(rejected("C!W!0,L,T,1,1")) == str(rejected("C!W!0,L,T,1,1"))

@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 import pytest
 
-from halfstep.protocol import MAX_LINE_BYTES, LineReader, Overlong
+from halfstep.errors import ProtocolError
+from halfstep.protocol import MAX_LINE_BYTES, LineReader, Overlong, parse
 
 Out = list[bytes | Overlong]
 
@@ -190,3 +191,14 @@ def test_a_small_limit() -> None:
     assert reader.feed(b"defghi") == []  # 9 bytes: could be 8 and a CR
     assert reader.feed(b"j") == [Overlong(8)]  # 10 bytes: too long whatever follows
     assert reader.feed(b"\nok\n") == [b"ok"]
+
+
+def test_a_kept_lone_cr_makes_the_line_invalid_later() -> None:
+    (line,) = LineReader().feed(b"C!W!0,L,H,1\r,1\r\n")
+    assert line == b"C!W!0,L,H,1\r,1"
+    assert isinstance(line, bytes)
+    with pytest.raises(ProtocolError) as info:
+        parse(line.decode("latin-1"))
+    assert str(info.value) == (
+        "column 12: byte 0x0D is not allowed: commands are printable ASCII only"
+    )
