@@ -12,13 +12,13 @@ import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli import check, serve, simulate
+from halfstep.cli import check, send, serve, shell, simulate
 from halfstep.cli.common import EXIT_OK, EXIT_USAGE
 from halfstep.errors import HalfstepError
 
 # Each module here has ``add_parser(commands)``, which adds its subcommand and
 # sets ``handler``: a function of the parsed arguments returning an exit status.
-_COMMANDS = (serve, simulate, check)
+_COMMANDS = (serve, send, shell, simulate, check)
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
