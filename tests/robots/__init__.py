@@ -1,0 +1,1 @@
+"""Tests of the robot drivers: one contract suite every driver passes."""
