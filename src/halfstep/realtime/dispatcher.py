@@ -102,17 +102,25 @@ class StepDispatcher:
 
     def next_wake_ns(self) -> int | None:
         """When ``poll`` next has something to do, or ``None``."""
+        heap = self._heap
+        while heap and self._scheduled[heap[0][1]] != heap[0][0]:
+            heapq.heappop(heap)  # stale (a cut run's next step): no reason to wake
         wake = self.engine.next_deadline()
-        if self._heap and (wake is None or self._heap[0][0] < wake):
-            wake = self._heap[0][0]
+        if heap and (wake is None or heap[0][0] < wake):
+            wake = heap[0][0]
         return wake
 
     def halt(self, now_ns: int, why: str) -> None:
-        """Stop every motor now (shutdown, internal errors); the robot first."""
+        """Stop every motor now (shutdown, internal errors); the robot first.
+
+        The engine stops at the last instant handed over, not at ``now_ns``:
+        steps that fell due since were never made, so the counters must not
+        count them.
+        """
         self._robot.stop()
         log.warning("all motors stopped: %s", why)
         try:
-            self.engine.apply(_STOP_ALL, max(now_ns, self.engine.now_ns))
+            self.engine.apply(_STOP_ALL, self.engine.now_ns)
         finally:
             self._drop_pending()
 
