@@ -147,6 +147,10 @@ def _spin_ns(duration_ns: int) -> None:
         pass
 
 
+def _list_chips() -> list[str]:
+    return sorted(glob.glob("/dev/gpiochip*"))
+
+
 class GpioRobot:
     """Six motors on GPIO lines (``robot = "gpio"``)."""
 
@@ -156,12 +160,14 @@ class GpioRobot:
         *,
         gpiod_module: Any = None,
         wait_ns: Callable[[int], None] = _spin_ns,
+        list_chips: Callable[[], list[str]] = _list_chips,
     ) -> None:
         if len(settings.drivers) != len(MOTORS):
             raise RobotError("the gpio robot needs one driver per motor")
         self._settings = settings
         self._gpiod = gpiod_module
         self._wait_ns = wait_ns
+        self._list_chips = list_chips
         self._request: Any = None
         self._write: Callable[[dict[int, Any]], None] | None = None
         self._handlers: list[_Handler] = []
@@ -238,11 +244,12 @@ class GpioRobot:
         chip = self._settings.chip
         if chip.startswith("/"):
             return chip
-        if os.path.exists(f"/dev/{chip}"):
+        paths = self._list_chips()
+        if f"/dev/{chip}" in paths:
             return f"/dev/{chip}"
         gpiod = self._module()
         seen = []
-        for path in sorted(glob.glob("/dev/gpiochip*")):
+        for path in paths:
             try:
                 with gpiod.Chip(path) as candidate:
                     info = candidate.get_info()
