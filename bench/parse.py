@@ -8,7 +8,11 @@ stay within 4x of the bare split.
 Two mixes of 20,000 lines (bench/mixes.py): a realistic one, in which lines
 repeat as they do from a frontend, and one in which every line and every
 instruction is distinct. Each is parsed with the parser's caches as shipped and
-with every cache turned off (sizes set to 0), so the cold cost shows too.
+with every cache turned off (sizes set to 0), so the cold cost shows too. The
+caches are emptied before each repetition: what they save comes only from
+repetition within the 20,000 lines. The three measurements are interleaved,
+repetition by repetition, so a busy machine slows all of them alike; the ratio
+of the best times is the one least disturbed by other load.
 """
 
 from __future__ import annotations
@@ -70,27 +74,30 @@ def _per_line(timing: Timing) -> str:
 
 
 def bench_mix(title: str, lines: list[str]) -> dict[str, float]:
+    """Split, parse with caches, parse without: interleaved, so load hits all three."""
     print(f"  {title}: {len(lines):,} lines, {len(set(lines)) / len(lines):.0%} distinct")
     ops = len(lines)
-    split = measure(lambda: bare_split(lines), ops, REPEAT)
-    clear_caches()
-    warm = measure(lambda: parse_all(lines), ops, REPEAT)
-    with caches_off():
-        cold = measure(lambda: parse_all(lines), ops, REPEAT)
+    samples: dict[str, list[float]] = {"split": [], "cached": [], "uncached": []}
+    for _ in range(REPEAT):
+        samples["split"] += measure(lambda: bare_split(lines), ops, 1).samples
+        clear_caches()  # what the caches save comes from repetition within the mix
+        samples["cached"] += measure(lambda: parse_all(lines), ops, 1).samples
+        with caches_off():
+            samples["uncached"] += measure(lambda: parse_all(lines), ops, 1).samples
+    split, warm, cold = (Timing(tuple(samples[k])) for k in ("split", "cached", "uncached"))
     print(row("bare split('|') + split(',')", split, "line"))
     print(row("parse, caches as shipped", warm, "line") + f"   {_per_line(warm)}")
     print(row("parse, every cache off", cold, "line") + f"   {_per_line(cold)}")
-    ratios = {
-        "cached": warm.median / split.median,
-        "uncached": cold.median / split.median,
-    }
-    print(ratio_row("parse / split, caches as shipped", ratios["cached"], "target <= 4x"))
-    print(ratio_row("parse / split, every cache off", ratios["uncached"], "target <= 4x"))
+    ratios = {}
+    for name, timing in (("caches as shipped", warm), ("every cache off", cold)):
+        best, median = timing.best / split.best, timing.median / split.median
+        ratios[name] = best
+        print(ratio_row(f"parse / split, {name}", best, f"of bests; {median:.2f}x of medians"))
     return ratios
 
 
 def main() -> None:
-    heading("parse: protocol.parse vs a bare split (ratios of medians)")
+    heading("parse: protocol.parse vs a bare split (target: within 4x)")
     names = ", ".join(caches()) or "none"
     print(f"  parser caches: {names}")
     bench_mix("realistic mix", command_mix(LINES))

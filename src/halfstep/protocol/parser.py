@@ -22,6 +22,7 @@ from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec
 from halfstep.protocol.model import (
     ALL_MOTORS,
+    MOTORS,
     Action,
     ChainModifier,
     Command,
@@ -42,7 +43,6 @@ MAX_LINE_BYTES = 4096
 
 _NUMBER = r"(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
 _INSTRUCTION = re.compile(rf"([0-5A]),([LRNI]),([HDSU]),({_NUMBER}),({_NUMBER})")
-_PRINTABLE = re.compile(r"[\x21-\x7e]*")
 _NOT_PRINTABLE = re.compile(r"[^\x21-\x7e]")
 
 _MOTORS: dict[str, MotorSelector] = {m.char: m for m in Motor}
@@ -79,10 +79,50 @@ def _decimal(text: str) -> Decimal:
     value = _DECIMAL_CACHE.get(text)
     if value is None:
         value = Decimal(text)
-        if len(_DECIMAL_CACHE) >= _DECIMAL_CACHE_SIZE:
+        if len(_DECIMAL_CACHE) < _DECIMAL_CACHE_SIZE:
+            _DECIMAL_CACHE[text] = value
+        else:
             _DECIMAL_CACHE.clear()
-        _DECIMAL_CACHE[text] = value
     return value
+
+
+# Frontends also send the same lines and instructions over and over, so what
+# a line or an instruction turned out to be is remembered, per arm (the arm
+# decides validity). Only successes are kept: a line in error is parsed again
+# and reported exactly as the first time. Commands are immutable, so sharing
+# them is safe. Each cache is bounded and cleared wholesale when full; a size
+# of 0 turns it off (bench/parse.py does, to measure the cold cost).
+_LINE_CACHE_SIZE = 4096
+_LINE_CACHE_MAX_LEN = 256  # longer lines are rare: not worth their memory
+_INSTRUCTION_CACHE_SIZE = 4096
+_MAX_ARMS = 16
+
+
+class _ArmCache:
+    """What parsing has learnt for one arm, and that arm's numbers as floats."""
+
+    __slots__ = ("arm", "instructions", "interval_ns", "lines", "scale")
+
+    def __init__(self, arm: ArmSpec) -> None:
+        self.arm = arm  # held, so no other arm can take its id while cached
+        self.lines: dict[str, ChainModifier] = {}
+        self.instructions: dict[str, Instruction] = {}
+        self.interval_ns = tuple(float(m.interval_ns_exact) for m in arm.motors)
+        self.scale = tuple(float(m.halfsteps_per_degree) for m in arm.motors)
+
+
+# Keyed by id(arm): hashing an ArmSpec would cost more than a parse. An entry
+# holds its arm, so the id cannot be reused while the entry exists.
+_ARM_CACHE: dict[int, _ArmCache] = {}
+
+
+def _arm_cache(arm: ArmSpec) -> _ArmCache:
+    cache = _ARM_CACHE.get(id(arm))
+    if cache is None:
+        if len(_ARM_CACHE) >= _MAX_ARMS:
+            _ARM_CACHE.clear()
+        cache = _ARM_CACHE[id(arm)] = _ArmCache(arm)
+    return cache
 
 
 def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
@@ -95,7 +135,23 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
     special = _SPECIALS.get(line)
     if special is not None:
         return special
-    if not _PRINTABLE.fullmatch(line):
+    cache = _arm_cache(arm)
+    lines = cache.lines
+    command = lines.get(line)
+    if command is None:
+        command = _parse_modifier(line, cache)
+        if len(line) <= _LINE_CACHE_MAX_LEN:
+            if len(lines) < _LINE_CACHE_SIZE:
+                lines[line] = command
+            else:
+                lines.clear()
+    return command
+
+
+def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
+    """``parse`` for any line that is not a special action."""
+    # Printable ASCII but for the space is 0x21-0x7E (str.isprintable allows 0x20).
+    if not (line.isascii() and line.isprintable()) or " " in line:
         _reject_unprintable(line)
     if not line:
         raise ProtocolError("empty command", 1)
@@ -104,9 +160,9 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
     # A comma before the first '!' means there is no prefix: a bare set with a
     # stray '!', which the set's own fields then report at the right column.
     if bang == -1 or line.find(",", 0, bang) != -1:
-        return ChainModifier(Action.CANCEL, WaitMode.WAIT, _parse_set(line, 0, arm))
+        return ChainModifier(Action.CANCEL, WaitMode.WAIT, _parse_set(line, 0, cache))
     action, wait_mode, body = _parse_prefix(line, bang)
-    return ChainModifier(action, wait_mode, _parse_set(line, body, arm))
+    return ChainModifier(action, wait_mode, _parse_set(line, body, cache))
 
 
 def _reject_unprintable(line: str) -> None:
@@ -178,7 +234,7 @@ def _parse_prefix(line: str, bang: int) -> tuple[Action, WaitMode, int]:
     return action, wait_mode, second + 1
 
 
-def _parse_set(line: str, pos: int, arm: ArmSpec) -> InstructionSet:
+def _parse_set(line: str, pos: int, cache: _ArmCache) -> InstructionSet:
     end_of_line = len(line)
     if pos == end_of_line:
         raise ProtocolError("the instruction set is empty", pos + 1)
@@ -186,43 +242,63 @@ def _parse_set(line: str, pos: int, arm: ArmSpec) -> InstructionSet:
         raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes", MAX_LINE_BYTES + 1)
     instructions: list[Instruction] = []
     seen: set[Motor] = set()
+    known = cache.instructions
     while True:
         bar = line.find("|", pos)
         end = end_of_line if bar == -1 else bar
-        match = _INSTRUCTION.fullmatch(line, pos, end)
-        if match is None:
-            _diagnose(line, pos, end)
-        instructions.append(_instruction(match, instructions, seen, arm))  # type: ignore[arg-type]
+        text = line[pos:end]
+        instruction = known.get(text)
+        if instruction is not None:
+            # Valid on its own already; only its place in this set is left to check.
+            _place(instruction.motor, text[0], instructions, seen, pos + 1)
+        else:
+            match = _INSTRUCTION.fullmatch(line, pos, end)
+            if match is None:
+                _diagnose(line, pos, end)
+            instruction = _instruction(match, instructions, seen, cache)  # type: ignore[arg-type]
+            if len(known) < _INSTRUCTION_CACHE_SIZE:
+                known[text] = instruction
+            else:
+                known.clear()
+        instructions.append(instruction)
         if bar == -1:
             return InstructionSet(tuple(instructions))
         pos = bar + 1
 
 
-def _instruction(
-    match: re.Match[str], before: list[Instruction], seen: set[Motor], arm: ArmSpec
-) -> Instruction:
-    motor_text, rotation_text, unit_text, value_text, period_text = match.groups()
-    motor = _MOTORS[motor_text]
+def _place(
+    motor: MotorSelector, motor_text: str, before: list[Instruction], seen: set[Motor], column: int
+) -> tuple[Motor, ...]:
+    """Check that ``motor`` may join the set so far; return the motors it drives."""
     if motor is ALL_MOTORS:
         if before:
             raise ProtocolError(
                 "motor A means every motor, so it must be the only instruction in its set",
-                match.start(1) + 1,
+                column,
             )
-        motors: tuple[Motor, ...] = tuple(Motor)
+        motors: tuple[Motor, ...] = MOTORS
     else:
         assert isinstance(motor, Motor)
         if before and before[0].motor is ALL_MOTORS:
             raise ProtocolError(
-                "motor A already gives every motor an instruction in this set",
-                match.start(1) + 1,
+                "motor A already gives every motor an instruction in this set", column
             )
         if motor in seen:
             raise ProtocolError(
-                f"motor {motor_text} already has an instruction in this set", match.start(1) + 1
+                f"motor {motor_text} already has an instruction in this set", column
             )
         motors = (motor,)
     seen.update(motors)
+    return motors
+
+
+def _instruction(
+    match: re.Match[str], before: list[Instruction], seen: set[Motor], cache: _ArmCache
+) -> Instruction:
+    motor_text, rotation_text, unit_text, value_text, period_text = match.groups()
+    motor = _MOTORS[motor_text]
+    motors = _place(motor, motor_text, before, seen, match.start(1) + 1)
+    arm = cache.arm
     rotation = _ROTATIONS[rotation_text]
     unit = _UNITS[unit_text]
     if rotation is Rotation.INITIAL and unit is not Unit.UNLIMITED:
@@ -247,6 +323,17 @@ def _instruction(
         raise ProtocolError(
             f"period must be at least 1, got {_quote(period_text)}", match.start(5) + 1
         )
+    # The float estimate of _too_large, done first with this arm's floats: when
+    # it finds every motor far from the limit, so would _too_large.
+    approx_value = float(value_text)
+    approx_period = float(period_text)
+    for m in motors:
+        if not _surely_fits(
+            unit, approx_value, approx_period, cache.interval_ns[m], cache.scale[m]
+        ):
+            break
+    else:
+        return Instruction(motor, rotation, unit, value, period)
     for m in motors:
         too_large = _too_large(arm[m], rotation, unit, value, period)
         if too_large == "period":
@@ -266,6 +353,26 @@ def _instruction(
 
 # Below this, a float estimate is trusted to be far from the limit.
 _SAFE_NS = MAX_NS / 4
+
+
+def _surely_fits(
+    unit: Unit, approx_value: float, approx_period: float, interval_ns: float, scale: float
+) -> bool:
+    """True when _too_large's float estimate alone would let the instruction pass.
+
+    The same float expressions as _too_large, on the same numbers (``float`` of
+    a decimal text and of its ``Decimal`` are one correctly rounded value).
+    """
+    approx_interval = interval_ns * approx_period
+    if not approx_interval <= _SAFE_NS:
+        return False
+    if unit is Unit.UNLIMITED:
+        return True
+    if unit is Unit.SECONDS:
+        return approx_value * 1e9 <= _SAFE_NS
+    if unit is not Unit.DEGREES:
+        scale = 1.0
+    return (approx_value * scale + 1) * approx_interval <= _SAFE_NS
 
 
 def _too_large(
