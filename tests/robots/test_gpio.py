@@ -458,3 +458,23 @@ def test_against_a_gpio_sim_chip() -> None:  # pragma: no cover - needs the kern
     robot.open()
     robot.step(Motor.BASE, 1, 0)
     robot.close()
+
+
+@pytest.mark.parametrize("name", ["gpio-uln2003.toml", "gpio-stepdir.toml"])
+def test_example_configurations_load_and_open(name: str) -> None:
+    from pathlib import Path
+
+    from halfstep.config import load_config
+
+    path = Path(__file__).resolve().parents[2] / "examples" / name
+    config = load_config(path)
+    assert config.robot == "gpio" and config.gpio is not None
+    fake = FakeGpiod()
+    fake.add_chip("/dev/gpiochip4", "gpiochip4", "pinctrl-rp1")
+    robot = GpioRobot(
+        config.gpio, gpiod_module=fake, wait_ns=lambda ns: None, list_chips=lambda: list(fake.chips)
+    )
+    robot.open()
+    robot.step(Motor.BASE, 1, 0)
+    robot.close()
+    assert fake.live_requests == []
