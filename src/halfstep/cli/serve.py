@@ -1,9 +1,9 @@
 """``halfstep serve``: the real-time backend (docs/server.md).
 
 Start-up order: configuration, robot (opened), step thread (timing mode
-known), TCP server; then one start-up line. Shutdown on SIGINT or SIGTERM:
-every motor stops first, then the server closes, then the robot is released;
-exit status 0.
+known), TCP server, web panel (unless ``--no-http``, docs/web.md); then one
+start-up line. Shutdown on SIGINT or SIGTERM: every motor stops first, then
+the servers close, then the robot is released; exit status 0.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import os
 import signal
 import time
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
@@ -23,6 +24,9 @@ from halfstep.errors import HalfstepError
 from halfstep.realtime.thread import StepThread
 from halfstep.robots.registry import ROBOT_NAMES, make_robot
 from halfstep.server.tcp import TcpServer
+
+if TYPE_CHECKING:
+    from halfstep.web import WebServer
 
 log = logging.getLogger("halfstep.serve")
 
@@ -34,7 +38,7 @@ examples:
   halfstep serve --port 7700 --log-level debug
   halfstep serve --config arm.toml       motors, robot and limits from a file
 
-then, from another terminal:
+then open the web panel, http://127.0.0.1:7601/, or from another terminal:
   printf 'C!W!0,L,D,40,1\\nI!!\\n' | nc 127.0.0.1 7600
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
   halfstep shell
@@ -65,6 +69,15 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--max-clients", type=int, metavar="N", help="connections served at once (default 256)"
     )
     parser.add_argument(
+        "--http-port",
+        type=int,
+        metavar="P",
+        help="web panel and WebSocket port, on --host (default 7601; 0 picks a free one)",
+    )
+    parser.add_argument(
+        "--no-http", action="store_true", help="no web panel: serve the TCP port only"
+    )
+    parser.add_argument(
         "--realtime",
         choices=("auto", "fifo", "off"),
         help="SCHED_FIFO for the step thread: if permitted (auto, default), required, or not",
@@ -92,7 +105,14 @@ def _settings(args: argparse.Namespace) -> Config:
     if args.realtime is not None:
         timing = replace(timing, realtime=args.realtime)
     robot = args.robot or config.robot
-    return replace(config, server=server, timing=timing, robot=robot)
+    http = config.http
+    if args.http_port is not None:
+        if not 0 <= args.http_port <= 65535:
+            raise HalfstepError(f"--http-port must be between 0 and 65535, got {args.http_port}")
+        http = replace(http, port=args.http_port)
+    if args.no_http:
+        http = replace(http, enabled=False)
+    return replace(config, server=server, timing=timing, robot=robot, http=http)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -124,6 +144,11 @@ async def _serve(config: Config, steps: StepThread) -> None:
         where = f"{config.server.host}:{config.server.port}"
         reason = os.strerror(error.errno).lower() if error.errno else str(error)
         raise HalfstepError(f"cannot listen on {where}: {reason}") from None
+    try:
+        web = await _start_web(config, steps)
+    except BaseException:
+        await server.close()
+        raise
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
@@ -138,10 +163,11 @@ async def _serve(config: Config, steps: StepThread) -> None:
         loop.add_signal_handler(sig, on_signal, sig.name)
     host, port = server.address
     log.info(
-        "halfstep %s serving on %s:%d (robot: %s; timing: %s; max %d clients)",
+        "halfstep %s serving on %s:%d, web panel %s (robot: %s; timing: %s; max %d clients)",
         __version__,
         host,
         port,
+        web.url if web is not None else "off",
         config.robot,
         steps.describe(),
         config.server.max_clients,
@@ -151,5 +177,23 @@ async def _serve(config: Config, steps: StepThread) -> None:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+        if web is not None:
+            await web.close()
         await server.close()
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
+
+
+async def _start_web(config: Config, steps: StepThread) -> WebServer | None:
+    """The web panel on the TCP host (docs/web.md), unless it is off."""
+    if not config.http.enabled:
+        return None
+    from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
+
+    web = WebServer(steps, config.arm, config.http, config.server)
+    try:
+        await web.start()
+    except OSError as error:
+        where = f"{config.server.host}:{config.http.port}"
+        reason = os.strerror(error.errno).lower() if error.errno else str(error)
+        raise HalfstepError(f"cannot listen on {where} (web panel): {reason}") from None
+    return web

@@ -1,0 +1,130 @@
+"""The aiohttp application: the panel's files, ``/ws``, and its server.
+
+Routes: ``/`` is the panel (``static/index.html``), ``/static/...`` its
+script, style and icon, ``/ws`` the WebSocket (``ws.py``). Everything is
+served from the package itself, so the panel works with no network at all.
+Every HTTP answer carries a Content-Security-Policy that lets the page load
+and connect to this server only.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from aiohttp import web
+
+from halfstep.config import HttpSettings, ServerSettings
+from halfstep.protocol.arm import ArmSpec
+from halfstep.web.stream import Backend, StatusStream
+from halfstep.web.ws import Access, WebSocketEndpoint
+
+STATIC = Path(__file__).with_name("static")
+
+# Seconds aiohttp waits, on shutdown, for handlers that are still running:
+# the sockets are closed first, so this only bounds a stuck client.
+_SHUTDOWN_TIMEOUT_S = 2.0
+
+_HEADERS = {
+    "Content-Security-Policy": (
+        "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
+        "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+    ),
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    # The files change with the installed version; a reload must see it.
+    "Cache-Control": "no-cache",
+}
+
+ENDPOINT: web.AppKey[WebSocketEndpoint] = web.AppKey("endpoint", WebSocketEndpoint)
+STREAM: web.AppKey[StatusStream] = web.AppKey("stream", StatusStream)
+
+
+def is_loopback_address(host: str) -> bool:
+    """Whether listening on ``host`` reaches this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def make_app(
+    backend: Backend, arm: ArmSpec, http: HttpSettings, server: ServerSettings
+) -> web.Application:
+    """The application for ``backend``; ``server`` gives the host and bounds."""
+    access = Access(
+        origins=frozenset(http.origins),
+        loopback_only=is_loopback_address(server.host),
+        max_clients=server.max_clients,
+        max_output_bytes=server.max_output_bytes,
+    )
+    stream = StatusStream(backend, arm)
+    endpoint = WebSocketEndpoint(backend, stream, access, arm)
+    app = web.Application()
+    app[STREAM] = stream
+    app[ENDPOINT] = endpoint
+    app.router.add_get("/", _index)
+    app.router.add_get("/ws", endpoint.handle)
+    app.router.add_static("/static/", STATIC)
+    app.on_response_prepare.append(_add_headers)
+    app.on_shutdown.append(_close_sockets)
+    return app
+
+
+async def _index(request: web.Request) -> web.StreamResponse:
+    return web.FileResponse(STATIC / "index.html")
+
+
+async def _add_headers(request: web.Request, response: web.StreamResponse) -> None:
+    if response.status != 101:
+        response.headers.update(_HEADERS)
+
+
+async def _close_sockets(app: web.Application) -> None:
+    await app[ENDPOINT].close_all()
+    await app[STREAM].close()
+
+
+class WebServer:
+    """Serves the panel and ``/ws`` on ``server.host``, port ``http.port``."""
+
+    def __init__(
+        self, backend: Backend, arm: ArmSpec, http: HttpSettings, server: ServerSettings
+    ) -> None:
+        self.app = make_app(backend, arm, http, server)
+        self._host = server.host
+        self._port = http.port
+        self._runner: web.AppRunner | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The address actually bound (port 0 picks a free one)."""
+        assert self._runner is not None
+        host, port = self._runner.addresses[0][:2]
+        return str(host), int(port)
+
+    @property
+    def url(self) -> str:
+        """The panel's address, as a browser on this machine would open it."""
+        host, port = self.address
+        return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
+
+    async def start(self) -> None:
+        runner = web.AppRunner(
+            self.app, access_log=None, handle_signals=False, shutdown_timeout=_SHUTDOWN_TIMEOUT_S
+        )
+        await runner.setup()
+        site = web.TCPSite(runner, self._host, self._port, reuse_address=True)
+        try:
+            await site.start()
+        except BaseException:
+            await runner.cleanup()
+            raise
+        self._runner = runner
+
+    async def close(self) -> None:
+        runner, self._runner = self._runner, None
+        if runner is not None:
+            await runner.cleanup()

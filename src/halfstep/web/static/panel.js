@@ -1,0 +1,417 @@
+// The halfstep web panel (docs/web.md). Plain JavaScript, no framework, and
+// no request to anything but the server that served this page.
+//
+// How this works. One WebSocket to /ws carries the line protocol: each
+// command is one message, each reply one message, in order, so the panel
+// keeps a FIFO of the commands waiting for their reply. Messages that start
+// with "{" are status objects and redraw the panel. The socket reconnects by
+// itself; while it is down every control but STOP ALL is disabled.
+//
+// Safety rules for jogging: a jog starts on press and stops on release, and
+// also when the pointer leaves the button, the press is cancelled, the button
+// or the window loses focus, or the page is hidden, so no lost release can
+// leave a motor running. Jogs use M!D! (merge, keep the wait mode): they
+// replace only that motor's instruction and leave the others running.
+(() => {
+  'use strict';
+
+  const MOTORS = [0, 1, 2, 3, 4, 5];
+  const DEFAULT_NAMES = ['base', 'shoulder', 'elbow', 'wrist', 'hand', 'plier'];
+  const STOP_ALL = 'C!W!A,N,U,0,1';
+  const LOG_LIMIT = 300; // console entries kept on the page
+  const HISTORY_LIMIT = 100; // console commands remembered
+  const HISTORY_KEY = 'halfstep.history';
+  const RETRY_MIN_MS = 500;
+  const RETRY_MAX_MS = 5000;
+
+  const $ = (id) => document.getElementById(id);
+  const el = (tag, className, text) => {
+    const node = document.createElement(tag);
+    if (className) node.className = className;
+    if (text !== undefined) node.textContent = text;
+    return node;
+  };
+
+  // -- the connection ------------------------------------------------------
+
+  let socket = null;
+  let pending = []; // log entries waiting for their reply, oldest first
+  let retries = 0;
+  let retryTimer = null;
+
+  function connected() {
+    return socket !== null && socket.readyState === WebSocket.OPEN;
+  }
+
+  function setConnection(state, text) {
+    const conn = $('conn');
+    conn.dataset.state = state;
+    conn.textContent = text;
+    document.body.classList.toggle('offline', state !== 'connected');
+    for (const control of document.querySelectorAll('.control, .nudge input, .nudge select')) {
+      control.disabled = state !== 'connected';
+    }
+  }
+
+  function connect() {
+    retryTimer = null;
+    setConnection('connecting', retries ? `reconnecting (try ${retries + 1})…` : 'connecting…');
+    const scheme = location.protocol === 'https:' ? 'wss://' : 'ws://';
+    // deadman=1: the server stops this page's jogs if the socket is lost.
+    const ws = new WebSocket(scheme + location.host + '/ws?deadman=1');
+    socket = ws;
+    ws.onopen = () => {
+      retries = 0;
+      setConnection('connected', 'connected');
+    };
+    ws.onmessage = (event) => receive(event.data);
+    ws.onclose = () => {
+      if (socket !== ws) return;
+      socket = null;
+      jogging.clear();
+      for (const entry of pending) finish(entry, 'no reply: the connection was lost', 'lost');
+      pending = [];
+      const delay = Math.min(RETRY_MIN_MS * 2 ** retries, RETRY_MAX_MS);
+      retries += 1;
+      setConnection('disconnected', `disconnected: reconnecting in ${(delay / 1000).toFixed(1)} s`);
+      retryTimer = setTimeout(connect, delay);
+    };
+  }
+
+  function receive(data) {
+    if (typeof data === 'string' && data.startsWith('{')) {
+      let message;
+      try {
+        message = JSON.parse(data);
+      } catch (error) {
+        return;
+      }
+      if (message.type === 'status') showStatus(message);
+      return;
+    }
+    const entry = pending.shift();
+    if (entry) finish(entry, data, data.startsWith('ERR') ? 'err' : 'ok');
+  }
+
+  // Sends one command; every command gets a console entry with its reply.
+  function send(command, source) {
+    const entry = addEntry(command, source);
+    if (!connected()) {
+      finish(entry, 'not sent: not connected', 'lost');
+      return false;
+    }
+    socket.send(command);
+    pending.push(entry);
+    return true;
+  }
+
+  // -- the console ---------------------------------------------------------
+
+  function addEntry(command, source) {
+    const log = $('log');
+    const entry = el('li', `entry from-${source}`);
+    entry.append(el('span', 'source', source), el('code', 'cmd', command), el('span', 'reply', '…'));
+    const stick = log.scrollTop + log.clientHeight >= log.scrollHeight - 4;
+    log.append(entry);
+    while (log.children.length > LOG_LIMIT) log.firstElementChild.remove();
+    if (stick) log.scrollTop = log.scrollHeight;
+    return entry;
+  }
+
+  function finish(entry, text, kind) {
+    const reply = entry.querySelector('.reply');
+    reply.textContent = text;
+    entry.classList.add(kind);
+  }
+
+  let history = [];
+  try {
+    history = JSON.parse(localStorage.getItem(HISTORY_KEY) || '[]').slice(-HISTORY_LIMIT);
+  } catch (error) {
+    history = [];
+  }
+  let historyAt = history.length;
+
+  function remember(command) {
+    if (history[history.length - 1] !== command) history.push(command);
+    history = history.slice(-HISTORY_LIMIT);
+    historyAt = history.length;
+    try {
+      localStorage.setItem(HISTORY_KEY, JSON.stringify(history));
+    } catch (error) {
+      // private mode or full: the history lives for this page only
+    }
+  }
+
+  function setupConsole() {
+    const input = $('command');
+    $('console-form').addEventListener('submit', (event) => {
+      event.preventDefault();
+      const command = input.value.trim();
+      if (!command) return;
+      remember(command);
+      send(command, 'console');
+      input.value = '';
+    });
+    input.addEventListener('keydown', (event) => {
+      if (event.key === 'ArrowUp' && historyAt > 0) {
+        historyAt -= 1;
+      } else if (event.key === 'ArrowDown' && historyAt < history.length) {
+        historyAt += 1;
+      } else {
+        return;
+      }
+      event.preventDefault();
+      input.value = history[historyAt] || '';
+    });
+    $('show-panel').addEventListener('change', (event) => {
+      $('log').classList.toggle('console-only', !event.target.checked);
+    });
+  }
+
+  // -- motion controls -----------------------------------------------------
+
+  const jogging = new Map(); // motor -> 'L' | 'R'
+
+  function period() {
+    return $('period').value.trim() || '1';
+  }
+
+  function jogStart(motor, dir) {
+    if (jogging.get(motor) === dir) return;
+    jogging.set(motor, dir);
+    send(`M!D!${motor},${dir},U,0,${period()}`, 'jog');
+  }
+
+  function jogStop(motor) {
+    if (!jogging.has(motor)) return;
+    jogging.delete(motor);
+    send(`M!D!${motor},N,U,0,1`, 'jog');
+  }
+
+  function jogStopAll() {
+    for (const motor of [...jogging.keys()]) jogStop(motor);
+  }
+
+  function stopAll() {
+    jogging.clear();
+    send(STOP_ALL, 'stop');
+  }
+
+  function setupJog(button, motor) {
+    const dir = button.dataset.dir;
+    button.addEventListener('pointerdown', (event) => {
+      if (event.button !== 0 || button.disabled) return;
+      event.preventDefault();
+      button.focus();
+      jogStart(motor, dir);
+    });
+    for (const type of ['pointerup', 'pointerleave', 'pointercancel', 'blur']) {
+      button.addEventListener(type, () => jogStop(motor));
+    }
+    button.addEventListener('keydown', (event) => {
+      if ((event.key === ' ' || event.key === 'Enter') && !event.repeat) jogStart(motor, dir);
+      if (event.key === ' ' || event.key === 'Enter') event.preventDefault();
+    });
+    button.addEventListener('keyup', (event) => {
+      if (event.key === ' ' || event.key === 'Enter') jogStop(motor);
+    });
+    button.addEventListener('contextmenu', (event) => event.preventDefault());
+  }
+
+  function buildRows() {
+    const template = $('motor-row');
+    const rows = $('motor-rows');
+    for (const motor of MOTORS) {
+      const row = template.content.firstElementChild.cloneNode(true);
+      const name = DEFAULT_NAMES[motor];
+      row.dataset.motor = String(motor);
+      row.querySelector('.motor-num').textContent = String(motor);
+      row.querySelector('.motor-name').textContent = name;
+      for (const button of row.querySelectorAll('.jog-btn')) {
+        setupJog(button, motor);
+        button.setAttribute('aria-label', `jog motor ${motor} ${button.dataset.dir === 'L' ? 'left' : 'right'}, press and hold`);
+      }
+      const value = row.querySelector('.nudge-value');
+      const unit = row.querySelector('.nudge-unit');
+      value.setAttribute('aria-label', `nudge amount for motor ${motor}`);
+      unit.setAttribute('aria-label', `nudge unit for motor ${motor}`);
+      for (const button of row.querySelectorAll('.nudge-btn')) {
+        const dir = button.dataset.dir;
+        button.setAttribute('aria-label', `nudge motor ${motor} ${dir === 'L' ? 'left' : 'right'}`);
+        button.addEventListener('click', () => {
+          const amount = value.value.trim() || '0';
+          send(`M!D!${motor},${dir},${unit.value},${amount},${period()}`, 'nudge');
+        });
+      }
+      rows.append(row);
+    }
+  }
+
+  function setupButtons() {
+    $('stop-all').addEventListener('click', stopAll);
+    // Escape stops everything from anywhere, inputs and the dialog included.
+    document.addEventListener(
+      'keydown',
+      (event) => {
+        if (event.key === 'Escape') stopAll();
+      },
+      true,
+    );
+    window.addEventListener('blur', jogStopAll);
+    document.addEventListener('visibilitychange', () => {
+      if (document.hidden) jogStopAll();
+    });
+    // A release anywhere ends every jog, even one whose button lost the event.
+    document.addEventListener('pointerup', jogStopAll);
+    $('reset-counters').addEventListener('click', () => send('C!!', 'button'));
+    const dialog = $('reinit-dialog');
+    $('reinit').addEventListener('click', () => dialog.showModal());
+    dialog.addEventListener('close', () => {
+      if (dialog.returnValue === 'confirm') send('R!!', 'button');
+      dialog.returnValue = '';
+    });
+  }
+
+  // -- status --------------------------------------------------------------
+
+  function showStatus(status) {
+    for (const m of status.motors) {
+      const row = document.querySelector(`#motor-rows tr[data-motor="${m.motor}"]`);
+      if (!row) continue;
+      row.querySelector('.motor-name').textContent = m.name;
+      row.querySelector('.counter').textContent = String(m.counter);
+      row.querySelector('.degrees').textContent = m.degrees === null ? '–' : `${m.degrees.toFixed(1)}°`;
+      row.classList.toggle('running', m.running);
+      const degrees = row.querySelector('.nudge-unit option[value="D"]');
+      degrees.disabled = m.halfsteps_per_degree === null;
+      if (degrees.disabled && row.querySelector('.nudge-unit').value === 'D') {
+        row.querySelector('.nudge-unit').value = 'H';
+      }
+    }
+    showFault(status.fault);
+    showChain(status);
+    drawArm(status.motors);
+  }
+
+  function showFault(fault) {
+    const banner = $('fault');
+    banner.hidden = fault === null;
+    banner.textContent = fault === null ? '' : `robot fault: ${fault}. Re-init (R!!) to recover.`;
+  }
+
+  const WAIT_MODES = { W: 'W: over when all have ended', N: 'N: over when one has ended' };
+
+  function showChain(status) {
+    const current = $('current');
+    current.replaceChildren();
+    if (status.current === null) {
+      current.append(el('p', 'muted', 'idle: the chain is empty'));
+    } else {
+      const set = status.current;
+      const head = el('p', 'set-head');
+      head.append(el('strong', '', `current set #${set.index}`), ` · wait mode ${WAIT_MODES[set.wait_mode] || set.wait_mode}`);
+      const list = el('ul', 'instructions');
+      for (const i of set.instructions) {
+        const item = el('li', i.state);
+        item.append(el('span', 'motor-tag', `${i.motor} ${nameOf(status, i.motor)}`), el('code', '', i.text), el('span', 'state', i.state));
+        list.append(item);
+      }
+      current.append(head, list);
+    }
+    $('queue-length').textContent = String(status.queue_length);
+    const queued = $('queued');
+    queued.replaceChildren();
+    for (const q of status.queued) {
+      const item = el('li');
+      item.append(el('span', 'set-index', `#${q.index}`), el('span', 'mode', q.wait_mode), el('code', '', q.text));
+      queued.append(item);
+    }
+    const more = status.queue_length - status.queued.length;
+    if (more > 0) queued.append(el('li', 'muted', `… and ${more} more`));
+  }
+
+  function nameOf(status, motor) {
+    const m = status.motors.find((x) => x.motor === motor);
+    return m ? m.name : DEFAULT_NAMES[motor];
+  }
+
+  // -- the drawing ---------------------------------------------------------
+
+  const SVG = 'http://www.w3.org/2000/svg';
+  const LINKS = [70, 60, 32]; // shoulder-elbow, elbow-wrist, wrist-hand, in drawing units
+  const SHOULDER = [160, 205];
+
+  function angleOf(m) {
+    if (m.degrees !== null) return m.degrees;
+    return m.counter / (4096 / 360);
+  }
+
+  function drawArm(motors) {
+    const deg = motors.map(angleOf);
+    $('dial-needle').setAttribute('transform', `rotate(${deg[0]})`);
+    let [x, y] = SHOULDER;
+    let heading = 0; // degrees from straight up, clockwise
+    const points = [[x, y]];
+    for (let k = 0; k < 3; k += 1) {
+      heading += deg[k + 1];
+      const rad = (heading * Math.PI) / 180;
+      x += LINKS[k] * Math.sin(rad);
+      y -= LINKS[k] * Math.cos(rad);
+      points.push([x, y]);
+    }
+    $('links').setAttribute('points', points.map((p) => p.map((v) => v.toFixed(1)).join(',')).join(' '));
+    const joints = $('joints');
+    if (!joints.children.length) {
+      for (let k = 0; k < 4; k += 1) {
+        const g = document.createElementNS(SVG, 'g');
+        const circle = document.createElementNS(SVG, 'circle');
+        circle.setAttribute('r', k === 3 ? '7' : '6');
+        circle.setAttribute('class', 'joint');
+        const text = document.createElementNS(SVG, 'text');
+        text.setAttribute('class', 'label');
+        text.setAttribute('x', '10');
+        text.setAttribute('y', '-8');
+        text.textContent = k === 3 ? '4' : String(k + 1);
+        g.append(circle, text);
+        if (k === 3) {
+          const tick = document.createElementNS(SVG, 'line');
+          tick.setAttribute('class', 'tick');
+          tick.setAttribute('x2', '0');
+          tick.setAttribute('y2', '-7');
+          g.append(tick);
+        }
+        joints.append(g);
+      }
+    }
+    [...joints.children].forEach((g, k) => {
+      g.setAttribute('transform', `translate(${points[k][0].toFixed(1)} ${points[k][1].toFixed(1)})`);
+    });
+    joints.children[3].querySelector('.tick').setAttribute('transform', `rotate(${deg[4]})`);
+    // The plier: two jaws past the hand, opening with the plier's steps.
+    const open = Math.max(4, Math.min(40, 12 + motors[5].counter / 20));
+    const [hx, hy] = points[3];
+    for (const [id, sign] of [['jaw-a', -1], ['jaw-b', 1]]) {
+      const rad = ((heading + sign * open) * Math.PI) / 180;
+      const jaw = $(id);
+      jaw.setAttribute('x1', hx.toFixed(1));
+      jaw.setAttribute('y1', hy.toFixed(1));
+      jaw.setAttribute('x2', (hx + 22 * Math.sin(rad)).toFixed(1));
+      jaw.setAttribute('y2', (hy - 22 * Math.cos(rad)).toFixed(1));
+    }
+  }
+
+  // -- start ---------------------------------------------------------------
+
+  document.addEventListener('DOMContentLoaded', () => {
+    buildRows();
+    setupButtons();
+    setupConsole();
+    drawArm(MOTORS.map((motor) => ({ motor, counter: 0, degrees: motor === 5 ? null : 0 })));
+    setConnection('connecting', 'connecting…');
+    connect();
+  });
+
+  // For the browser tests and the curious: what the panel is waiting for.
+  window.halfstepPanel = { pending: () => pending.length, jogging: () => [...jogging.keys()], retryTimer: () => retryTimer };
+})();

@@ -1,0 +1,363 @@
+"""The line protocol over WebSocket, at ``/ws`` (docs/web.md).
+
+How this works. Each message a client sends is one command line; its reply
+is one text message, exactly the TCP reply line (``OK``, ``OK 0:.. 5:..``,
+``ERR ...``), and replies go out in the order the commands came. Unless the
+client asked for ``?status=0``, status messages (JSON objects, so they never
+start like a reply) go out too, from the one ``StatusStream``.
+
+Bounds, so no client can stall the others or grow memory:
+- a message over ``MAX_LINE_BYTES`` gets one ``ERR`` like an over-long TCP
+  line; one over ``MAX_MESSAGE_BYTES`` closes the socket (1009), as aiohttp
+  then refuses to read it at all;
+- replies waiting to be written are capped in bytes (``[server]
+  max_output_bytes``), and one write may take ``SEND_TIMEOUT_S`` at most; past
+  either the client is dropped, with a log line. Statuses never queue: a
+  client that is behind gets only the newest one.
+
+Who may connect: see ``origin_refusal``.
+
+The dead man's switch (``?deadman=1``, what the panel uses): the motors this
+socket set turning with no end (``L``/``R`` with unit ``U``, by a ``C`` or
+``M``) and that still run that very instruction when the socket closes are
+stopped then, each with ``M!D!<m>,N,U,0,1``. A browser that crashes, a
+laptop that sleeps or a network that fails mid-jog cannot leave a motor
+turning.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import ipaddress
+import logging
+from dataclasses import dataclass
+
+from aiohttp import WSCloseCode, WSMsgType, web
+
+from halfstep.errors import ProtocolError
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import (
+    Action,
+    ChainModifier,
+    Instruction,
+    Motor,
+    Rotation,
+    SpecialKind,
+    Unit,
+)
+from halfstep.protocol.parser import MAX_LINE_BYTES, parse
+from halfstep.protocol.replies import Error, format_reply
+from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.web.stream import Backend, StatusStream
+
+log = logging.getLogger(__name__)
+
+# Past this a message is not even read (aiohttp closes with 1009); up to it,
+# an over-long one is answered like an over-long TCP line.
+MAX_MESSAGE_BYTES = 64 * 1024
+# One write that takes longer than this means the client stopped reading.
+SEND_TIMEOUT_S = 10.0
+# Messages one client may have handled before the others get a turn (as TCP).
+_MESSAGES_PER_TURN = 64
+# A ping this often finds clients that vanished without closing.
+_HEARTBEAT_S = 20.0
+# How long closing waits for the client's close frame.
+_CLOSE_TIMEOUT_S = 2.0
+
+_EMPTY = Error("empty message: send one command per message")
+
+
+@dataclass(frozen=True, slots=True)
+class Access:
+    """Who may open ``/ws``, from the configuration."""
+
+    origins: frozenset[str]  # [http] origins, lower case
+    loopback_only: bool  # the server listens on a loopback address only
+    max_clients: int
+    max_output_bytes: int
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether a Host header (name, optional port) names this machine."""
+    name = host.lower()
+    if name.startswith("["):
+        name = name[1 : name.find("]")] if "]" in name else name[1:]
+    elif name.count(":") == 1:
+        name = name.split(":", 1)[0]
+    if name == "localhost" or name.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False
+
+
+def origin_refusal(origin: str | None, host: str | None, access: Access) -> str | None:
+    """Why a WebSocket with this Origin and Host is refused, or ``None``.
+
+    A browser always sends ``Origin`` with a WebSocket, so a request without
+    one is no web page and is let in (it could use the TCP port as well). A
+    page may open the socket if it is the panel itself (its origin is this
+    server as the browser reached it: ``http://`` + the Host header) or one of
+    ``[http] origins``. On a loopback-only server the Host must also be a
+    loopback name: a page of another site that had its name re-pointed at
+    127.0.0.1 (DNS rebinding) would otherwise pass as the panel.
+    """
+    if origin is None:
+        return None
+    seen = origin.lower()
+    if seen in access.origins:
+        return None
+    if host is None:
+        return "the request has no Host header"
+    own = f"http://{host.lower()}"
+    if seen != own:
+        return f"origin {origin!r} is neither the panel's own ({own}) nor in [http] origins"
+    if access.loopback_only and not is_loopback_host(host):
+        return f"Host {host!r} is not a loopback name and the server listens on loopback only"
+    return None
+
+
+class _Client:
+    """One WebSocket: its reply queue, its newest status, its writer task."""
+
+    def __init__(
+        self, ws: web.WebSocketResponse, request: web.Request, access: Access, *, deadman: bool
+    ) -> None:
+        self.ws = ws
+        self.deadman = deadman
+        # With the dead man's switch: each motor this socket left turning with
+        # no end, and the instruction that does it.
+        self.unlimited: dict[Motor, Instruction] = {}
+        self.peer = _peer_name(request)
+        self._request = request
+        self._limit = access.max_output_bytes
+        self._replies: collections.deque[str] = collections.deque()
+        self._reply_bytes = 0
+        self._status: str | None = None
+        self._wake = asyncio.Event()
+        self.dropped = False
+
+    def send_reply(self, text: str) -> None:
+        self._replies.append(text)
+        self._reply_bytes += len(text)
+        if self._reply_bytes > self._limit:
+            self.drop(f"more than {self._limit} bytes of replies left unread")
+        self._wake.set()
+
+    def send_status(self, text: str) -> None:
+        self._status = text
+        self._wake.set()
+
+    def drop(self, why: str) -> None:
+        if self.dropped:
+            return
+        self.dropped = True
+        log.warning("%s: WebSocket dropped: %s", self.peer, why)
+        self._replies.clear()
+        self._status = None
+        transport = self._request.transport
+        if transport is not None:
+            transport.abort()
+
+    async def write(self) -> None:
+        """Send what is queued, replies first, until the socket goes."""
+        while not self.dropped:
+            await self._wake.wait()
+            self._wake.clear()
+            while not self.dropped and (self._replies or self._status is not None):
+                if self._replies:
+                    text = self._replies.popleft()
+                    self._reply_bytes -= len(text)
+                else:
+                    assert self._status is not None
+                    text, self._status = self._status, None
+                try:
+                    await asyncio.wait_for(self.ws.send_str(text), SEND_TIMEOUT_S)
+                except TimeoutError:
+                    self.drop(f"a write took more than {SEND_TIMEOUT_S:g} s")
+                except (ConnectionError, RuntimeError):
+                    return  # closing or closed: the reader sees it too
+
+
+class WebSocketEndpoint:
+    """The ``/ws`` handler and the set of clients it serves."""
+
+    def __init__(
+        self, backend: Backend, stream: StatusStream, access: Access, arm: ArmSpec
+    ) -> None:
+        self._backend = backend
+        self._arm = arm
+        self._closing = False
+        self._stream = stream
+        self._access = access
+        self._clients: set[_Client] = set()
+
+    @property
+    def client_count(self) -> int:
+        return len(self._clients)
+
+    async def handle(self, request: web.Request) -> web.StreamResponse:
+        refusal = origin_refusal(request.headers.get("Origin"), request.host, self._access)
+        if refusal is not None:
+            log.warning("%s: WebSocket refused: %s", _peer_name(request), refusal)
+            return web.Response(status=403, text=f"forbidden: {refusal}\n")
+        status = request.query.get("status", "1")
+        deadman = request.query.get("deadman", "0")
+        for key, value in (("status", status), ("deadman", deadman)):
+            if value not in ("0", "1"):
+                return web.Response(status=400, text=f"{key} must be 0 or 1, got {value!r}\n")
+        if len(self._clients) >= self._access.max_clients:
+            log.warning(
+                "%s: WebSocket refused: already %d clients (max_clients)",
+                _peer_name(request),
+                len(self._clients),
+            )
+            return web.Response(status=503, text="too many clients; try later\n")
+        ws = web.WebSocketResponse(
+            max_msg_size=MAX_MESSAGE_BYTES,
+            compress=False,
+            heartbeat=_HEARTBEAT_S,
+            timeout=_CLOSE_TIMEOUT_S,
+        )
+        await ws.prepare(request)
+        client = _Client(ws, request, self._access, deadman=deadman == "1")
+        self._clients.add(client)
+        writer = asyncio.create_task(client.write(), name=f"ws-writer {client.peer}")
+        if status == "1":
+            self._stream.subscribe(client)
+        log.info(
+            "%s: WebSocket connected (status %s, dead man's switch %s)",
+            client.peer,
+            "on" if status == "1" else "off",
+            "on" if client.deadman else "off",
+        )
+        try:
+            await self._read(client)
+        finally:
+            if not self._closing:
+                self._release(client)
+            self._stream.unsubscribe(client)
+            self._clients.discard(client)
+            writer.cancel()
+            await asyncio.gather(writer, return_exceptions=True)
+            if not ws.closed and not client.dropped:
+                await ws.close()
+            log.info("%s: WebSocket disconnected", client.peer)
+        return ws
+
+    async def close_all(self) -> None:
+        """Close every socket (server shutdown: the motors are stopped already)."""
+        self._closing = True
+        await asyncio.gather(
+            *(
+                c.ws.close(code=WSCloseCode.GOING_AWAY, message=b"server shutting down")
+                for c in list(self._clients)
+            ),
+            return_exceptions=True,
+        )
+
+    async def _read(self, client: _Client) -> None:
+        handled = 0
+        async for message in client.ws:
+            if message.type is WSMsgType.TEXT:
+                data = message.data.encode("utf-8")
+            elif message.type is WSMsgType.BINARY:
+                data = message.data
+            else:
+                if message.type is WSMsgType.ERROR:
+                    log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
+                break
+            self._answer(client, data)
+            if client.dropped:
+                break
+            handled += 1
+            if handled % _MESSAGES_PER_TURN == 0:
+                await asyncio.sleep(0)
+
+    def _answer(self, client: _Client, data: bytes) -> None:
+        # One trailing newline is allowed, so a client that sends TCP lines works.
+        if data.endswith(b"\n"):
+            data = data[:-1]
+            if data.endswith(b"\r"):
+                data = data[:-1]
+        line: bytes | Overlong = Overlong() if len(data) > MAX_LINE_BYTES else data
+        reply = _EMPTY if not data else self._backend.submit(line)
+        if isinstance(reply, Error):
+            log.info("%s: rejected %s: %s", client.peer, _show(line), reply.message)
+        else:
+            self._stream.poke()
+            if client.deadman and isinstance(line, bytes):
+                self._track(client, line)
+        client.send_reply(format_reply(reply))
+
+    def _track(self, client: _Client, line: bytes) -> None:
+        """Keep ``client.unlimited`` up to date with an accepted line."""
+        try:
+            command = parse(line.decode("latin-1"), self._arm)
+        except ProtocolError:
+            return
+        if not isinstance(command, ChainModifier):
+            if command.kind is SpecialKind.REINIT:
+                client.unlimited.clear()
+            return
+        if command.action is Action.APPEND:
+            return  # queued, not running: nothing of it turns yet
+        if command.action is Action.CANCEL:
+            client.unlimited.clear()
+        for instruction in command.instruction_set.instructions:
+            endless = instruction.unit is Unit.UNLIMITED and instruction.rotation in (
+                Rotation.LEFT,
+                Rotation.RIGHT,
+            )
+            for motor in instruction.motors:
+                if endless:
+                    client.unlimited[motor] = instruction
+                else:
+                    client.unlimited.pop(motor, None)
+
+    def _release(self, client: _Client) -> None:
+        """The dead man's switch: stop what this socket left turning."""
+        if not client.unlimited:
+            return
+        unlimited = dict(client.unlimited)
+
+        def still_turning(dispatcher: StepDispatcher, now_ns: int) -> list[Motor]:
+            current = dispatcher.engine.current_set()
+            if current is None:
+                return []
+            views = {view.motor: view for view in current.instructions}
+            return [
+                motor
+                for motor, instruction in unlimited.items()
+                if (view := views.get(motor)) is not None
+                and not view.ended
+                and view.instruction == instruction
+            ]
+
+        for motor in self._backend.call(still_turning):
+            reply = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
+            log.warning(
+                "%s: closed while motor %d turned with no end: stopped it (%s)",
+                client.peer,
+                motor.value,
+                format_reply(reply),
+            )
+
+
+def _peer_name(request: web.Request) -> str:
+    transport = request.transport
+    peer = transport.get_extra_info("peername") if transport is not None else None
+    if isinstance(peer, tuple) and len(peer) >= 2:
+        host = f"[{peer[0]}]" if ":" in str(peer[0]) else str(peer[0])
+        return f"ws {host}:{peer[1]}"
+    return f"ws {request.remote or '?'}"
+
+
+def _show(line: bytes | Overlong) -> str:
+    if isinstance(line, Overlong):
+        return "an over-long message"
+    text = line[:60].decode("latin-1")
+    return repr(text + ("..." if len(line) > 60 else ""))
