@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from decimal import Decimal
 
@@ -26,6 +26,10 @@ from halfstep.protocol.arm import ArmSpec, format_seconds, seconds_to_ns
 from halfstep.protocol.replies import format_reply
 
 _SECONDS = re.compile(r"[0-9]+(?:\.[0-9]*)?|\.[0-9]+")
+# Only ASCII blanks separate and surround the fields: any other byte belongs to
+# the command, so the parser rejects it just as the wire does (section 1).
+_BLANKS = " \t\r\n\f\v"
+_SEPARATOR = re.compile(r"[ \t\f\v]+")
 
 
 class ScriptError(HalfstepError):
@@ -51,10 +55,10 @@ def read_script(lines: Iterable[str], name: str = "<stdin>") -> list[ScriptLine]
     script: list[ScriptLine] = []
     last_ns = 0
     for number, raw in enumerate(lines, start=1):
-        text = raw.split("#", 1)[0].strip()
+        text = raw.split("#", 1)[0].strip(_BLANKS)
         if not text:
             continue
-        parts = text.split(None, 1)
+        parts = _SEPARATOR.split(text, maxsplit=1)
         if len(parts) < 2:
             raise ScriptError(f"{name}:{number}: expected '<seconds> <command>', got {text!r}")
         t_ns = parse_seconds(parts[0])
@@ -70,6 +74,15 @@ def read_script(lines: Iterable[str], name: str = "<stdin>") -> list[ScriptLine]
         last_ns = t_ns
         script.append(ScriptLine(number, t_ns, parts[1]))
     return script
+
+
+def _lines(stream: Iterable[bytes]) -> Iterator[str]:
+    """Each byte one character (Latin-1), as ``respond`` reads the wire.
+
+    So a byte outside printable ASCII is reported as that byte at its column,
+    the same as by ``halfstep check`` and ``halfstep serve``.
+    """
+    return (line.decode("latin-1") for line in stream)
 
 
 def run_script(
@@ -145,11 +158,11 @@ def run_command(args: argparse.Namespace) -> int:
             raise HalfstepError(f"--until must be plain decimal seconds, got {args.until!r}")
     name = args.script or "<stdin>"
     if args.script is None:
-        script = read_script(sys.stdin, name)
+        script = read_script(_lines(sys.stdin.buffer), name)
     else:
         try:
-            with open(args.script, encoding="utf-8", errors="surrogateescape") as file:
-                script = read_script(file, name)
+            with open(args.script, "rb") as file:
+                script = read_script(_lines(file), name)
         except OSError as error:
             raise HalfstepError(f"{name}: cannot read it: {error.strerror or error}") from None
     out = sys.stdout
