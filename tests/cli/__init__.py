@@ -1,0 +1,1 @@
+"""Tests of the offline commands, ``halfstep simulate`` and ``halfstep check``."""
