@@ -52,6 +52,19 @@ _UNITS = {u.value: u for u in Unit}
 _ACTIONS = {a.value: a for a in Action}
 _WAIT_MODES = {w.value: w for w in WaitMode}
 _SPECIALS = {f"{k.value}!!": SpecialAction(k) for k in SpecialKind}
+# The motors an instruction drives, by its motor letter.
+_DRIVES: dict[str, tuple[Motor, ...]] = {m.char: (m,) for m in Motor}
+_DRIVES["A"] = MOTORS
+
+# Enum members the fast path tests, bound once: in Python 3.11 each
+# ``Unit.SECONDS`` is a descriptor call, and a parse made a dozen of them.
+_CANCEL = Action.CANCEL
+_WAIT = WaitMode.WAIT
+_INITIAL = Rotation.INITIAL
+_STOP = Rotation.STOP
+_DEGREES = Unit.DEGREES
+_SECONDS = Unit.SECONDS
+_UNLIMITED = Unit.UNLIMITED
 
 # Field name, allowed letters, for messages.
 _FIELDS = ("motor", "rotation", "unit", "value", "period")
@@ -101,7 +114,7 @@ _MAX_ARMS = 16
 class _ArmCache:
     """What parsing has learnt for one arm, and that arm's numbers as floats."""
 
-    __slots__ = ("arm", "instructions", "interval_ns", "lines", "scale")
+    __slots__ = ("arm", "has_degrees", "instructions", "interval_ns", "lines", "scale")
 
     def __init__(self, arm: ArmSpec) -> None:
         self.arm = arm  # held, so no other arm can take its id while cached
@@ -109,6 +122,7 @@ class _ArmCache:
         self.instructions: dict[str, Instruction] = {}
         self.interval_ns = tuple(float(m.interval_ns_exact) for m in arm.motors)
         self.scale = tuple(float(m.halfsteps_per_degree) for m in arm.motors)
+        self.has_degrees = tuple(m.has_degrees for m in arm.motors)
 
 
 # Keyed by id(arm): hashing an ArmSpec would cost more than a parse. An entry
@@ -116,12 +130,10 @@ class _ArmCache:
 _ARM_CACHE: dict[int, _ArmCache] = {}
 
 
-def _arm_cache(arm: ArmSpec) -> _ArmCache:
-    cache = _ARM_CACHE.get(id(arm))
-    if cache is None:
-        if len(_ARM_CACHE) >= _MAX_ARMS:
-            _ARM_CACHE.clear()
-        cache = _ARM_CACHE[id(arm)] = _ArmCache(arm)
+def _new_arm_cache(arm: ArmSpec) -> _ArmCache:
+    if len(_ARM_CACHE) >= _MAX_ARMS:
+        _ARM_CACHE.clear()
+    cache = _ARM_CACHE[id(arm)] = _ArmCache(arm)
     return cache
 
 
@@ -135,7 +147,7 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
     special = _SPECIALS.get(line)
     if special is not None:
         return special
-    cache = _arm_cache(arm)
+    cache = _ARM_CACHE.get(id(arm)) or _new_arm_cache(arm)  # an _ArmCache is never falsy
     lines = cache.lines
     command = lines.get(line)
     if command is None:
@@ -160,7 +172,7 @@ def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
     # A comma before the first '!' means there is no prefix: a bare set with a
     # stray '!', which the set's own fields then report at the right column.
     if bang == -1 or line.find(",", 0, bang) != -1:
-        return ChainModifier(Action.CANCEL, WaitMode.WAIT, _parse_set(line, 0, cache))
+        return ChainModifier(_CANCEL, _WAIT, _parse_set(line, 0, cache))
     action, wait_mode, body = _parse_prefix(line, bang)
     return ChainModifier(action, wait_mode, _parse_set(line, body, cache))
 
@@ -250,7 +262,10 @@ def _parse_set(line: str, pos: int, cache: _ArmCache) -> InstructionSet:
         instruction = known.get(text)
         if instruction is not None:
             # Valid on its own already; only its place in this set is left to check.
-            _place(instruction.motor, text[0], instructions, seen, pos + 1)
+            if instructions:
+                _place(instruction.motor, text[0], instructions, seen, pos + 1)
+            else:
+                seen.update(_DRIVES[text[0]])
         else:
             match = _INSTRUCTION.fullmatch(line, pos, end)
             if match is None:
@@ -297,25 +312,30 @@ def _instruction(
 ) -> Instruction:
     motor_text, rotation_text, unit_text, value_text, period_text = match.groups()
     motor = _MOTORS[motor_text]
-    motors = _place(motor, motor_text, before, seen, match.start(1) + 1)
+    if before:
+        motors = _place(motor, motor_text, before, seen, match.start(1) + 1)
+    else:  # the first instruction of a set always has its place
+        motors = _DRIVES[motor_text]
+        seen.update(motors)
     arm = cache.arm
     rotation = _ROTATIONS[rotation_text]
     unit = _UNITS[unit_text]
-    if rotation is Rotation.INITIAL and unit is not Unit.UNLIMITED:
+    if rotation is _INITIAL and unit is not _UNLIMITED:
         raise ProtocolError(
             f"unit must be U when rotation is I, got {_quote(unit_text)}", match.start(3) + 1
         )
-    if unit is Unit.DEGREES:
+    if unit is _DEGREES:
         for m in motors:
-            if not arm[m].has_degrees:
+            if not cache.has_degrees[m]:
                 raise ProtocolError(
                     f"unit D needs a degree scale, and motor {m.value} ({arm[m].name}) has "
                     "none: use H, or set halfsteps_per_degree in the configuration",
                     match.start(3) + 1,
                 )
-    value = _decimal(value_text)
-    period = _decimal(period_text)
-    if unit is Unit.UNLIMITED and value != 0:
+    # A cached 0 is falsy and takes the call: the same value, a little later.
+    value = _DECIMAL_CACHE.get(value_text) or _decimal(value_text)
+    period = _DECIMAL_CACHE.get(period_text) or _decimal(period_text)
+    if unit is _UNLIMITED and value != 0:
         raise ProtocolError(
             f"value must be 0 when unit is U, got {_quote(value_text)}", match.start(4) + 1
         )
@@ -366,11 +386,11 @@ def _surely_fits(
     approx_interval = interval_ns * approx_period
     if not approx_interval <= _SAFE_NS:
         return False
-    if unit is Unit.UNLIMITED:
+    if unit is _UNLIMITED:
         return True
-    if unit is Unit.SECONDS:
+    if unit is _SECONDS:
         return approx_value * 1e9 <= _SAFE_NS
-    if unit is not Unit.DEGREES:
+    if unit is not _DEGREES:
         scale = 1.0
     return (approx_value * scale + 1) * approx_interval <= _SAFE_NS
 
