@@ -22,6 +22,7 @@ and its reply is the last one the server sends there.
 
 from __future__ import annotations
 
+import os
 import selectors
 import socket
 import threading
@@ -201,7 +202,11 @@ def format_address(host: str, port: int) -> str:
 
 
 def connect_error(address: str, error: OSError) -> ConnectError:
-    reason = error.strerror or str(error) or type(error).__name__
+    """``cannot connect to <address>: <reason>``, the same from socket and from asyncio."""
+    if isinstance(error, socket.gaierror) or not error.errno:
+        reason = error.strerror or str(error) or type(error).__name__
+    else:
+        reason = os.strerror(error.errno)  # asyncio words it "Connect call failed (...)"
     hint = "; is 'halfstep serve' running?" if isinstance(error, ConnectionRefusedError) else ""
     return ConnectError(f"cannot connect to {address}: {reason}{hint}")
 
