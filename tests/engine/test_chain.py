@@ -495,3 +495,21 @@ def test_a_cancel_costs_the_same_with_100000_queued_sets_as_with_one() -> None:
     engine.advance(6 * MS)
     assert engine.counters() == counters((0, 5), (2, 1))
     assert engine.idle
+
+
+def test_a_merge_that_leaves_every_instruction_ended_ends_a_wait_set_at_once() -> None:
+    rig = Rig()
+    rig.send("C!W!0,R,H,1,1|1,R,U,0,1", 0)
+    rig.send("A!W!2,R,H,1,1", 0)
+    rig.send("M!D!1,N,H,0,1", 4 * MS)  # the endless one is replaced by one over at once
+    stops = [(e.motor, e.t_ns, e.steps, e.why) for e in rig.of(InstructionStopped)]
+    assert stops == [
+        (Motor.BASE, MS, 1, StopReason.ENDED),
+        (Motor.SHOULDER, 4 * MS, 4, StopReason.REPLACED),
+        (Motor.SHOULDER, 4 * MS, 0, StopReason.ENDED),
+    ]
+    assert [(e.t_ns, e.set_index, e.why) for e in rig.of(SetOver)] == [
+        (4 * MS, 1, SetEnd.ALL_ENDED)
+    ]
+    assert rig.of(SetStarted)[-1].t_ns == 4 * MS
+    assert rig.at(S) == counters((0, 1), (1, 4), (2, 1))
