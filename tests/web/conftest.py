@@ -1,0 +1,70 @@
+"""A real step thread on the simulated robot, and the web app in front of it.
+
+Each test runs its own ``asyncio.run`` and talks to the app through aiohttp's
+own ``TestServer``/``TestClient`` on 127.0.0.1, a free port. No plugin: the
+event loop is made and closed by the test itself.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import pytest
+from aiohttp import ClientWebSocketResponse, WSMsgType
+from aiohttp.test_utils import TestClient, TestServer
+
+from halfstep.config import HttpSettings, ServerSettings, TimingSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.realtime import StepThread
+from halfstep.robots import SimRobot
+from halfstep.web import make_app
+
+TIMEOUT_S = 10.0  # per receive: generous, the VM is noisy
+
+
+@pytest.fixture
+def steps() -> Iterator[StepThread]:
+    switch = sys.getswitchinterval()
+    thread = StepThread(DEFAULT_ARM, SimRobot(), TimingSettings(realtime="off"))
+    thread.start()
+    try:
+        yield thread
+    finally:
+        thread.stop("test over")
+        sys.setswitchinterval(switch)
+
+
+@asynccontextmanager
+async def web_client(
+    steps: StepThread,
+    http: HttpSettings | None = None,
+    server: ServerSettings | None = None,
+) -> AsyncIterator[TestClient[Any, Any]]:
+    app = make_app(steps, DEFAULT_ARM, http or HttpSettings(), server or ServerSettings())
+    async with TestClient(TestServer(app, host="127.0.0.1")) as client:
+        yield client
+
+
+def run(test: Callable[[], Awaitable[None]]) -> None:
+    asyncio.run(asyncio.wait_for(test(), 30))
+
+
+async def receive_text(ws: ClientWebSocketResponse, timeout: float = TIMEOUT_S) -> str:
+    message = await ws.receive(timeout)
+    assert message.type is WSMsgType.TEXT, message
+    assert isinstance(message.data, str)
+    return message.data
+
+
+async def replies(ws: ClientWebSocketResponse, count: int) -> list[str]:
+    """The next ``count`` replies, skipping status messages."""
+    out: list[str] = []
+    while len(out) < count:
+        text = await receive_text(ws)
+        if not text.startswith("{"):
+            out.append(text)
+    return out

@@ -1,0 +1,51 @@
+"""The ``[http]`` table of the configuration (src/halfstep/config.py)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from halfstep.config import HttpSettings, parse_config
+from halfstep.errors import ConfigError
+
+
+def test_the_panel_is_on_by_default_on_port_7601() -> None:
+    assert parse_config({}).http == HttpSettings(enabled=True, port=7601, origins=())
+
+
+def test_every_key_is_read() -> None:
+    data = {"http": {"enabled": False, "port": 0, "origins": ["http://Arm.Lab:8080", "https://x"]}}
+    assert parse_config(data, "arm.toml").http == HttpSettings(
+        enabled=False, port=0, origins=("http://arm.lab:8080", "https://x")
+    )
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        (
+            {"colour": 1},
+            "arm.toml: http.colour: unknown key; known keys are enabled, port, origins",
+        ),
+        ({"enabled": "yes"}, "arm.toml: http.enabled: must be true or false, got 'yes'"),
+        ({"port": 65536}, "arm.toml: http.port: must be between 0 and 65535, got 65536"),
+        ({"port": True}, "arm.toml: http.port: must be a whole number, got True"),
+        ({"origins": "http://a"}, "arm.toml: http.origins: must be a list of origins"),
+        ({"origins": ["http://a/panel"]}, "got 'http://a/panel'"),
+        ({"origins": ["ftp://a"]}, "(scheme://host[:port], no path), got 'ftp://a'"),
+        ({"origins": ["*"]}, "got '*'"),
+        ({"origins": [7601]}, "got 7601"),
+    ],
+)
+def test_a_bad_value_names_the_file_the_key_and_the_reason(
+    table: dict[str, Any], message: str
+) -> None:
+    with pytest.raises(ConfigError) as error:
+        parse_config({"http": table}, "arm.toml")
+    assert message in str(error.value)
+
+
+def test_http_must_be_a_table() -> None:
+    with pytest.raises(ConfigError, match=r"^arm.toml: http: must be a table$"):
+        parse_config({"http": 1}, "arm.toml")
