@@ -21,6 +21,7 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.realtime import StepDispatcher, StepThread, TimingMode
+from halfstep.realtime.thread import TimingError
 from halfstep.robots import SimRobot, StepRecord
 
 MS = 1_000_000
@@ -301,3 +302,15 @@ def test_realtime_off_is_normal_scheduling(start: StartFn) -> None:
     assert "normal scheduling" in arm.steps.describe()
     assert arm.submit("C!W!0,R,H,3,1") == OK
     arm.wait_counters((3, 0, 0, 0, 0, 0))
+
+
+def test_realtime_fifo_runs_fifo_or_fails_clearly(start: StartFn) -> None:
+    try:
+        arm = start(realtime="fifo")
+    except TimingError as error:  # not root, no CAP_SYS_NICE
+        assert "SCHED_FIFO was required but is not permitted" in str(error)
+        return
+    assert arm.steps.mode is TimingMode.FIFO
+    assert "SCHED_FIFO priority 50" in arm.steps.describe()
+    assert arm.submit("C!W!5,L,H,3,1") == OK
+    arm.wait_counters((0, 0, 0, 0, 0, -3))

@@ -1,0 +1,176 @@
+"""A live server for each test: StepThread + TcpServer on 127.0.0.1, port 0.
+
+The server's asyncio loop runs in a background thread (``asyncio.run``, so the
+loop is closed cleanly); tests talk to it with plain blocking sockets. Every
+socket a test opens through ``ServerRig.connect`` is closed at teardown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from typing import Any
+
+import pytest
+
+from halfstep.config import ServerSettings, TimingSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.realtime import StepThread
+from halfstep.robots import SimRobot
+from halfstep.server import TcpServer
+
+TIMEOUT_S = 15.0  # per socket operation: generous, the VM is noisy
+
+
+class Client:
+    """A blocking line client."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self._buffer = b""
+
+    @property
+    def name(self) -> str:
+        host, port = self.sock.getsockname()[:2]
+        return f"{host}:{port}"
+
+    def send(self, data: bytes | str) -> None:
+        self.sock.sendall(data.encode() if isinstance(data, str) else data)
+
+    def line(self) -> str:
+        while b"\n" not in self._buffer:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise EOFError(f"connection closed; unfinished: {self._buffer[:80]!r}")
+            self._buffer += chunk
+        line, _, self._buffer = self._buffer.partition(b"\n")
+        return line.decode("ascii")
+
+    def lines(self, count: int) -> list[str]:
+        return [self.line() for _ in range(count)]
+
+    def ask(self, *lines: str) -> list[str]:
+        """Send ``lines`` in one write; return their replies."""
+        self.send("".join(f"{line}\n" for line in lines))
+        return self.lines(len(lines))
+
+    def rest(self) -> bytes:
+        """Everything until the server closes (raises on timeout)."""
+        data = self._buffer
+        self._buffer = b""
+        while chunk := self.sock.recv(65536):
+            data += chunk
+        return data
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class ServerRig:
+    """A step thread and a TCP server, started and stopped together."""
+
+    def __init__(self, settings: ServerSettings) -> None:
+        self.robot = SimRobot(time.monotonic_ns)
+        # Normal scheduling: these tests are about the server, not timing.
+        self.steps = StepThread(DEFAULT_ARM, self.robot, TimingSettings(realtime="off"))
+        self.server = TcpServer(self.steps, settings)
+        self.clients: list[Client] = []
+        self._ready = threading.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="test-server-loop")
+        self.address: tuple[str, int] = ("", 0)
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as error:  # reported by start() or stop()
+            self._error = error
+            self._ready.set()
+
+    async def _main(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        await self.server.start()
+        self._ready.set()
+        try:
+            await self._stop.wait()
+        finally:
+            await self.server.close()
+
+    def start(self) -> None:
+        self.robot.open()
+        self.steps.start()
+        self._thread.start()
+        assert self._ready.wait(TIMEOUT_S), "server did not start"
+        if self._error is not None:
+            raise self._error
+        self.address = self.server.address
+
+    def stop(self) -> None:
+        for client in self.clients:
+            client.close()
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(TIMEOUT_S)
+        assert not self._thread.is_alive(), "server loop did not stop"
+        self.steps.stop("test over")
+        self.robot.close()
+        if self._error is not None:
+            raise self._error
+
+    def connect(self, *, rcvbuf: int | None = None) -> Client:
+        """A connected client, closed at teardown (``rcvbuf`` is set before connecting)."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        client = Client(sock)
+        self.clients.append(client)
+        if rcvbuf is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        sock.settimeout(TIMEOUT_S)
+        sock.connect(self.address)
+        return client
+
+    def wait_clients(self, count: int) -> None:
+        wait_for(lambda: self.server.client_count == count, f"{count} clients")
+
+
+def wait_for(predicate: Callable[[], bool], what: str, timeout_s: float = TIMEOUT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"waited {timeout_s} s for {what}")
+        time.sleep(0.005)
+
+
+ServeFn = Callable[..., ServerRig]
+
+
+@pytest.fixture
+def serve() -> Iterator[ServeFn]:
+    """``serve(**server_settings)`` starts a server; all are stopped at teardown."""
+    switch_interval = sys.getswitchinterval()  # the step thread changes it process-wide
+    rigs: list[ServerRig] = []
+
+    def serve(**settings: Any) -> ServerRig:
+        rig = ServerRig(replace(ServerSettings(host="127.0.0.1", port=0), **settings))
+        rigs.append(rig)
+        rig.start()
+        return rig
+
+    yield serve
+    try:
+        for rig in rigs:
+            rig.stop()
+    finally:
+        sys.setswitchinterval(switch_interval)
+
+
+@pytest.fixture
+def server(serve: ServeFn) -> ServerRig:
+    return serve()

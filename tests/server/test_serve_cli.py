@@ -1,0 +1,195 @@
+"""``halfstep serve`` as a real subprocess: start-up, logs, signals, exit statuses."""
+
+from __future__ import annotations
+
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from .conftest import TIMEOUT_S, Client
+
+STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: sim; timing: [^;]*;")
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+
+
+class Serve:
+    """A ``halfstep serve`` process and its log (stderr), read as it comes."""
+
+    def __init__(self, *args: str) -> None:
+        command = [sys.executable, "-m", "halfstep", "serve", "--log-level", "info", *args]
+        self.proc = subprocess.Popen(
+            command,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.log: list[str] = []
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self._lines.put(line.rstrip("\n"))
+        self._lines.put(None)
+
+    def wait_log(
+        self, pattern: str | re.Pattern[str], timeout_s: float = TIMEOUT_S
+    ) -> re.Match[str]:
+        """The first log line (from now on) that matches ``pattern``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                pytest.fail(f"no log line matching {pattern!r} in {timeout_s} s; log: {self.log}")
+            if line is None:
+                pytest.fail(f"the server exited before logging {pattern!r}; log: {self.log}")
+            self.log.append(line)
+            match = re.search(pattern, line)
+            if match is not None:
+                return match
+
+    def finish(self, timeout_s: float = TIMEOUT_S) -> int:
+        """Wait for exit; the whole log is then in ``self.log``."""
+        status = self.proc.wait(timeout_s)
+        self._reader.join(timeout_s)
+        while (line := self._lines.get_nowait()) is not None:
+            self.log.append(line)
+        return status
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(TIMEOUT_S)
+        self._reader.join(TIMEOUT_S)
+        if self.proc.stderr is not None:
+            self.proc.stderr.close()
+
+
+@pytest.fixture
+def started() -> Iterator[list[Serve]]:
+    """Processes started by a test; killed (if still running) and reaped at the end."""
+    processes: list[Serve] = []
+    yield processes
+    for process in processes:
+        process.close()
+
+
+def serve(started: list[Serve], *args: str) -> tuple[Serve, tuple[str, int]]:
+    # No web panel: these tests are about the TCP port (and 7601 may be taken).
+    process = Serve("--port", "0", "--no-http", *args)
+    started.append(process)
+    match = process.wait_log(STARTUP)
+    return process, (match["host"], int(match["port"]))
+
+
+def connect(address: tuple[str, int]) -> Client:
+    return Client(socket.create_connection(address, timeout=TIMEOUT_S))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_serve_answers_logs_rejections_and_stops_on_signal(
+    started: list[Serve], sig: signal.Signals
+) -> None:
+    process, address = serve(started)
+    client = connect(address)
+    try:
+        assert client.ask("I!!", "X1", "C!W!0,R,U,0,1") == [
+            ZEROS,
+            "ERR column 1: motor must be one of 0, 1, 2, 3, 4, 5, A, got 'X1'",
+            "OK",
+        ]
+        process.wait_log(re.escape(f"{client.name}: rejected 'X1': column 1: motor must be"))
+        process.proc.send_signal(sig)
+        assert process.finish() == 0
+        assert client.rest() == b""  # the server closed the connection
+    finally:
+        client.close()
+    log = "\n".join(process.log)
+    assert f"all motors stopped: {sig.name} received" in log
+    assert f"{sig.name}: every motor stopped, server closed" in log
+    assert "Traceback" not in log
+
+
+def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
+    process, _ = serve(started, "--realtime", "off")
+    assert "normal scheduling" in process.log[-1]
+    process.proc.send_signal(signal.SIGTERM)
+    assert process.finish() == 0
+
+
+def test_busy_port_is_a_clear_error_with_status_2() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        result = subprocess.run(
+            [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S * 2,
+            check=False,
+        )
+    assert result.returncode == 2
+    assert f"halfstep: cannot listen on 127.0.0.1:{port}: " in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def run_serve(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http", *args],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S * 2,
+        check=False,
+    )
+
+
+def test_missing_config_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "nowhere.toml"
+    result = run_serve("--config", str(path))
+    assert result.returncode == 2
+    assert f"halfstep: {path}: cannot read it" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("[motor.0\n", "not valid TOML"),
+        ("[motor.0]\nspeed = 3\n", "motor.0.speed: unknown key"),
+        ("[server]\nport = 99999\n", "server.port: must be between 0 and 65535"),
+    ],
+)
+def test_bad_config_names_the_file_and_exits_2(tmp_path: Path, text: str, says: str) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_text(text)
+    result = run_serve("--config", str(path))
+    assert result.returncode == 2
+    assert f"halfstep: {path}: " in result.stderr
+    assert says in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_bad_port_option_exits_2() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "halfstep", "serve", "--port", "70000"],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S * 2,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "--port must be between 0 and 65535" in result.stderr
