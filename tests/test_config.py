@@ -159,8 +159,8 @@ def test_motor_must_be_a_table_of_tables(tmp_path: Path) -> None:
         ("interval = [0.001]", "motor.1.interval", "must be a number"),
         ("halfsteps_per_degree = false", "motor.1.halfsteps_per_degree", "must be a number"),
         ('halfsteps_per_degree = "11"', "motor.1.halfsteps_per_degree", "must be a number"),
-        ("name = 5", "motor.1.name", "must be a text"),
-        ("name = true", "motor.1.name", "must be a text"),
+        ("name = 5", "motor.1.name", "must be 1 to 40 printable ASCII characters"),
+        ("name = true", "motor.1.name", "must be 1 to 40 printable ASCII characters"),
     ],
 )
 def test_a_value_of_the_wrong_type(tmp_path: Path, body: str, where: str, reason: str) -> None:
@@ -180,8 +180,12 @@ def test_a_value_of_the_wrong_type(tmp_path: Path, body: str, where: str, reason
         ("halfsteps_per_degree = -1", "motor.3.halfsteps_per_degree", "must be between"),
         ("halfsteps_per_degree = 1000001", "motor.3.halfsteps_per_degree", "must be between"),
         ("halfsteps_per_degree = -inf", "motor.3.halfsteps_per_degree", "must be a finite"),
-        ('name = ""', "motor.3.name", "must be a text of 1 to 40 characters"),
-        (f'name = "{"x" * 41}"', "motor.3.name", "must be a text of 1 to 40 characters"),
+        ('name = ""', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        (f'name = "{"x" * 41}"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        # A name shows inside reply lines: a newline would split a reply in two.
+        ('name = "pl\\nier"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        ('name = "plier\\t"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        ('name = " plier"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
     ],
 )
 def test_a_value_out_of_range(tmp_path: Path, body: str, where: str, reason: str) -> None:

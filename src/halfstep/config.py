@@ -28,6 +28,7 @@ MAX_INTERVAL = Decimal(3600)
 # More than this many half-steps per degree is no stepper we know of.
 MAX_HALFSTEPS_PER_DEGREE = Decimal(1_000_000)
 MAX_NAME_LENGTH = 40
+_NAME = re.compile(rf"[\x21-\x7e](?:[\x20-\x7e]{{0,{MAX_NAME_LENGTH - 2}}}[\x21-\x7e])?")
 
 ROBOTS = ("sim", "gpio")
 
@@ -224,8 +225,13 @@ def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpe
                 f"{where}.{key}: unknown key; known keys are {', '.join(_MOTOR_KEYS)}"
             )
     name = table.get("name", default.name)
-    if not isinstance(name, str) or not name or len(name) > MAX_NAME_LENGTH:
-        raise ConfigError(f"{where}.name: must be a text of 1 to {MAX_NAME_LENGTH} characters")
+    # Names appear inside reply lines (error messages): printable ASCII only,
+    # so a name can never break the one-line-per-reply rule.
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ConfigError(
+            f"{where}.name: must be 1 to {MAX_NAME_LENGTH} printable ASCII characters "
+            f"with no space at either end, got {name!r}"
+        )
     interval = default.interval
     if "interval" in table:
         value = _number(table["interval"], f"{where}.interval", "seconds per half-step")

@@ -131,7 +131,7 @@ def test_the_line_length_limit(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert status == 1
     first, second, third = out.splitlines()
     assert first.startswith("1: OK C!W!0,L,H,0.000")
-    assert second == "2: ERR line is longer than 4096 bytes"
+    assert second == "2: ERR line is longer than 4096 bytes; it was discarded up to its newline"
     assert third == "3: OK I!!"
 
 

@@ -17,6 +17,7 @@ from halfstep.protocol import (
     ALL_MOTORS,
     DEFAULT_ARM,
     MAX_LINE_BYTES,
+    OVERLONG_MESSAGE,
     Action,
     ArmSpec,
     ChainModifier,
@@ -680,12 +681,12 @@ def test_line_of_4096_bytes_is_accepted() -> None:
 
 @pytest.mark.parametrize("length", [4097, 4098, 10_000], ids=["4097", "4098", "10000"])
 def test_longer_line_is_rejected(length: int) -> None:
-    assert str(rejected(padded(length))) == "column 4097: line is longer than 4096 bytes"
+    assert str(rejected(padded(length))) == OVERLONG_MESSAGE
 
 
 def test_longer_line_with_unprintable_byte_is_rejected() -> None:
     line = padded(5000)[:-1] + "\x00"
-    assert str(rejected(line)) == "column 4097: line is longer than 4096 bytes"
+    assert str(rejected(line)) == OVERLONG_MESSAGE
 
 
 # --- errors are ProtocolError with a column -----------------------------------

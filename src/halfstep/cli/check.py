@@ -17,7 +17,7 @@ from halfstep.config import load_config
 from halfstep.errors import HalfstepError, ProtocolError
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.formatter import format_command
-from halfstep.protocol.parser import MAX_LINE_BYTES, parse
+from halfstep.protocol.parser import parse
 
 
 def check_lines(
@@ -32,8 +32,6 @@ def check_lines(
         if not line:
             continue
         try:
-            if len(line) > MAX_LINE_BYTES:
-                raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes")
             command = parse(line.decode("latin-1"), arm)
         except ProtocolError as error:
             invalid += 1

@@ -24,7 +24,7 @@ from halfstep.protocol.model import (
     Unit,
     WaitMode,
 )
-from halfstep.protocol.parser import MAX_LINE_BYTES, parse
+from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE, parse
 from halfstep.protocol.replies import (
     OK,
     Counters,
@@ -51,6 +51,7 @@ __all__ = [
     "MAX_NS",
     "MOTORS",
     "OK",
+    "OVERLONG_MESSAGE",
     "Action",
     "AllMotors",
     "ArmSpec",

@@ -51,7 +51,9 @@ class MotorSpec:
 
     def interval_ns(self, period: Decimal | Fraction) -> int:
         """``round(interval * period * 1e9)``: the step interval at ``period``."""
-        return round(self.interval_ns_exact * Fraction(period))
+        exact = self.interval_ns_exact
+        numerator, denominator = period.as_integer_ratio()
+        return round_ratio(exact.numerator * numerator, exact.denominator * denominator)
 
 
 def default_motor(motor: Motor) -> MotorSpec:
@@ -78,7 +80,21 @@ DEFAULT_ARM = ArmSpec()
 
 def seconds_to_ns(seconds: Decimal | Fraction) -> int:
     """Seconds to whole nanoseconds, rounded half to even."""
-    return round(Fraction(seconds) * NS_PER_S)
+    numerator, denominator = seconds.as_integer_ratio()
+    return round_ratio(numerator * NS_PER_S, denominator)
+
+
+def round_ratio(numerator: int, denominator: int) -> int:
+    """``round(Fraction(numerator, denominator))`` (half to even); ``denominator > 0``.
+
+    The same exact result in plain integers: building a ``Fraction`` costs more
+    than everything else the engine does to start an instruction.
+    """
+    quotient, remainder = divmod(numerator, denominator)
+    twice = 2 * remainder
+    if twice > denominator or (twice == denominator and quotient & 1):
+        quotient += 1
+    return quotient
 
 
 def format_seconds(t_ns: int, decimals: int = 6) -> str:

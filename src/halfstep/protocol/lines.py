@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from halfstep.protocol.parser import MAX_LINE_BYTES
+from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,6 +22,8 @@ class Overlong:
 
     @property
     def message(self) -> str:
+        if self.limit == MAX_LINE_BYTES:
+            return OVERLONG_MESSAGE
         return f"line is longer than {self.limit} bytes; it was discarded up to its newline"
 
 

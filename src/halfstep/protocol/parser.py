@@ -40,6 +40,9 @@ from halfstep.protocol.model import (
 # A command line is at most this many bytes before its newline (section 1):
 # enough for any sensible set, small enough to bound per-client memory.
 MAX_LINE_BYTES = 4096
+# The one message for an over-long line, wherever it is found (the wire's line
+# reader, check, simulate): the line as a whole is at fault, so no column.
+OVERLONG_MESSAGE = f"line is longer than {MAX_LINE_BYTES} bytes; it was discarded up to its newline"
 
 _NUMBER = r"(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
 _INSTRUCTION = re.compile(rf"([0-5A]),([LRNI]),([HDSU]),({_NUMBER}),({_NUMBER})")
@@ -162,6 +165,8 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
 
 def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
     """``parse`` for any line that is not a special action."""
+    if len(line) > MAX_LINE_BYTES:
+        raise ProtocolError(OVERLONG_MESSAGE)
     # Printable ASCII but for the space is 0x21-0x7E (str.isprintable allows 0x20).
     if not (line.isascii() and line.isprintable()) or " " in line:
         _reject_unprintable(line)
@@ -178,8 +183,6 @@ def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
 
 
 def _reject_unprintable(line: str) -> None:
-    if len(line) > MAX_LINE_BYTES:
-        raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes", MAX_LINE_BYTES + 1)
     bad = _NOT_PRINTABLE.search(line)
     assert bad is not None
     raise ProtocolError(
@@ -250,8 +253,6 @@ def _parse_set(line: str, pos: int, cache: _ArmCache) -> InstructionSet:
     end_of_line = len(line)
     if pos == end_of_line:
         raise ProtocolError("the instruction set is empty", pos + 1)
-    if end_of_line > MAX_LINE_BYTES:
-        raise ProtocolError(f"line is longer than {MAX_LINE_BYTES} bytes", MAX_LINE_BYTES + 1)
     instructions: list[Instruction] = []
     seen: set[Motor] = set()
     known = cache.instructions
