@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv run test lint types pytest bench clean
+.PHONY: venv browser run test lint types pytest bench clean
 
 venv: $(STAMP)
 
@@ -25,7 +25,11 @@ lint: venv
 types: venv
 	$(BIN)/mypy --strict src
 
-pytest: venv
+# The browser tests drive Debian's chromium; Playwright's own downloads are never used.
+browser:
+	command -v chromium >/dev/null || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
+
+pytest: venv browser
 	$(BIN)/pytest
 
 test: lint types pytest

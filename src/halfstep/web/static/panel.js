@@ -339,12 +339,37 @@
   // -- the drawing ---------------------------------------------------------
 
   const SVG = 'http://www.w3.org/2000/svg';
-  const LINKS = [70, 60, 32]; // shoulder-elbow, elbow-wrist, wrist-hand, in drawing units
-  const SHOULDER = [160, 205];
+  const LINKS = [78, 64, 36]; // shoulder-elbow, elbow-wrist, wrist-hand, in drawing units
+  const SHOULDER = [190, 212];
+  const JAW = 24;
+
+  function svg(tag, attributes, text) {
+    const node = document.createElementNS(SVG, tag);
+    for (const [key, value] of Object.entries(attributes)) node.setAttribute(key, value);
+    if (text !== undefined) node.textContent = text;
+    return node;
+  }
 
   function angleOf(m) {
-    if (m.degrees !== null) return m.degrees;
-    return m.counter / (4096 / 360);
+    return m.degrees !== null ? m.degrees : 0;
+  }
+
+  // Joints 1 to 3 are numbered circles; the hand (4) is a dial whose tick
+  // shows its rotation; the plier (5) is two jaws past it.
+  function buildJoints(joints) {
+    for (let k = 0; k < 3; k += 1) {
+      const g = svg('g', {});
+      g.append(svg('circle', { r: '9', class: 'joint' }), svg('text', { class: 'joint-num', y: '4', 'text-anchor': 'middle' }, String(k + 1)));
+      joints.append(g);
+    }
+    const hand = svg('g', {});
+    hand.append(
+      svg('circle', { r: '9', class: 'joint hand' }),
+      svg('line', { class: 'tick', x1: '0', y1: '0', x2: '0', y2: '-8' }),
+      svg('text', { class: 'label', x: '12', y: '16' }, '4'),
+    );
+    joints.append(hand);
+    joints.append(svg('text', { class: 'label', id: 'plier-label' }, '5'));
   }
 
   function drawArm(motors) {
@@ -362,43 +387,28 @@
     }
     $('links').setAttribute('points', points.map((p) => p.map((v) => v.toFixed(1)).join(',')).join(' '));
     const joints = $('joints');
-    if (!joints.children.length) {
-      for (let k = 0; k < 4; k += 1) {
-        const g = document.createElementNS(SVG, 'g');
-        const circle = document.createElementNS(SVG, 'circle');
-        circle.setAttribute('r', k === 3 ? '7' : '6');
-        circle.setAttribute('class', 'joint');
-        const text = document.createElementNS(SVG, 'text');
-        text.setAttribute('class', 'label');
-        text.setAttribute('x', '10');
-        text.setAttribute('y', '-8');
-        text.textContent = k === 3 ? '4' : String(k + 1);
-        g.append(circle, text);
-        if (k === 3) {
-          const tick = document.createElementNS(SVG, 'line');
-          tick.setAttribute('class', 'tick');
-          tick.setAttribute('x2', '0');
-          tick.setAttribute('y2', '-7');
-          g.append(tick);
-        }
-        joints.append(g);
-      }
+    if (!joints.children.length) buildJoints(joints);
+    for (let k = 0; k < 4; k += 1) {
+      joints.children[k].setAttribute('transform', `translate(${points[k][0].toFixed(1)} ${points[k][1].toFixed(1)})`);
     }
-    [...joints.children].forEach((g, k) => {
-      g.setAttribute('transform', `translate(${points[k][0].toFixed(1)} ${points[k][1].toFixed(1)})`);
-    });
     joints.children[3].querySelector('.tick').setAttribute('transform', `rotate(${deg[4]})`);
-    // The plier: two jaws past the hand, opening with the plier's steps.
-    const open = Math.max(4, Math.min(40, 12 + motors[5].counter / 20));
+    // The jaws open with the plier's steps (it has no degree scale).
+    const open = Math.max(6, Math.min(40, 14 + motors[5].counter / 20));
     const [hx, hy] = points[3];
+    const base = (heading * Math.PI) / 180;
+    const bx = hx + 9 * Math.sin(base);
+    const by = hy - 9 * Math.cos(base);
     for (const [id, sign] of [['jaw-a', -1], ['jaw-b', 1]]) {
       const rad = ((heading + sign * open) * Math.PI) / 180;
       const jaw = $(id);
-      jaw.setAttribute('x1', hx.toFixed(1));
-      jaw.setAttribute('y1', hy.toFixed(1));
-      jaw.setAttribute('x2', (hx + 22 * Math.sin(rad)).toFixed(1));
-      jaw.setAttribute('y2', (hy - 22 * Math.cos(rad)).toFixed(1));
+      jaw.setAttribute('x1', bx.toFixed(1));
+      jaw.setAttribute('y1', by.toFixed(1));
+      jaw.setAttribute('x2', (bx + JAW * Math.sin(rad)).toFixed(1));
+      jaw.setAttribute('y2', (by - JAW * Math.cos(rad)).toFixed(1));
     }
+    const label = $('plier-label');
+    label.setAttribute('x', (bx + (JAW + 10) * Math.sin(base) - 3).toFixed(1));
+    label.setAttribute('y', (by - (JAW + 10) * Math.cos(base) + 4).toFixed(1));
   }
 
   // -- start ---------------------------------------------------------------

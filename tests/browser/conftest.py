@@ -1,0 +1,158 @@
+"""A real ``halfstep serve`` and Debian's Chromium, headless, for the panel tests.
+
+The browser is Debian's ``chromium`` package (``make test`` installs it),
+driven by Playwright's sync API; Playwright's own browser downloads are never
+used. Tests skip, saying why, only when ``/usr/bin/chromium`` is missing.
+One server and one browser serve the whole module; each test gets a new page
+and starts from a stopped arm with counters at 0.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+STARTED = re.compile(r"serving on (\S+):(\d+), web panel (\S+) \(")
+ROOT = Path(__file__).parents[2]
+ARTIFACTS = ROOT / "test-artifacts"
+
+if not os.access(CHROMIUM, os.X_OK):
+    pytest.skip(
+        f"Debian's chromium is not installed ({CHROMIUM}); `make test` installs it "
+        "(apt-get install chromium)",
+        allow_module_level=True,
+    )
+
+from playwright.sync_api import (  # noqa: E402
+    BrowserContext,
+    Locator,
+    Page,
+    expect,
+    sync_playwright,
+)
+
+
+class Serve:
+    """``halfstep serve`` as a process; its log goes to a file."""
+
+    def __init__(self, log_path: Path, *args: str) -> None:
+        self.log_path = log_path
+        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
+        with open(log_path, "wb") as log:
+            self.process = subprocess.Popen(
+                [*command, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            )
+        deadline = time.monotonic() + 20
+        while (match := STARTED.search(self.log)) is None:
+            assert self.process.poll() is None, f"exited: {self.log}"
+            assert time.monotonic() < deadline, f"no start-up line: {self.log}"
+            time.sleep(0.05)
+        self.tcp = (match.group(1), int(match.group(2)))
+        self.url = match.group(3)
+
+    @property
+    def log(self) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def ask(self, *lines: str) -> list[str]:
+        """Send ``lines`` over TCP; return their replies."""
+        with socket.create_connection(self.tcp, timeout=10) as tcp:
+            tcp.sendall("".join(f"{line}\n" for line in lines).encode())
+            data = b""
+            while data.count(b"\n") < len(lines):
+                chunk = tcp.recv(65536)
+                assert chunk, "connection closed"
+                data += chunk
+        return data.decode().splitlines()
+
+    def counters(self) -> list[int]:
+        (reply,) = self.ask("I!!")
+        return [int(field.split(":")[1]) for field in reply.split()[1:]]
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+        return self.process.wait(15)
+
+
+@dataclass
+class Panel:
+    page: Page
+    serve: Serve
+    errors: list[str]
+
+    def row(self, motor: int) -> Locator:
+        return self.page.locator(f'#motor-rows tr[data-motor="{motor}"]')
+
+    def counter(self, motor: int) -> int:
+        return int(self.row(motor).locator(".counter").inner_text())
+
+
+@pytest.fixture(scope="module")
+def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
+    server = Serve(tmp_path_factory.mktemp("serve") / "serve.log", "--http-port", "0")
+    try:
+        yield server
+    finally:
+        assert server.stop() == 0, server.log
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
+    profile = tmp_path_factory.mktemp("chromium-profile")  # a fresh user-data dir
+    with sync_playwright() as playwright:
+        context = playwright.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=CHROMIUM,
+            args=CHROMIUM_ARGS,
+            headless=True,
+            viewport={"width": 1360, "height": 900},
+        )
+        context.set_default_timeout(10_000)
+        try:
+            yield context
+        finally:
+            context.close()
+
+
+def open_panel(browser: BrowserContext, serve: Serve) -> Panel:
+    page = browser.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.goto(serve.url)
+    expect(page.locator("#conn")).to_have_attribute("data-state", "connected")
+    expect(page.locator('#motor-rows tr[data-motor="0"] .motor-name')).to_have_text("base")
+    return Panel(page, serve, errors)
+
+
+@pytest.fixture
+def panel(browser: BrowserContext, serve: Serve) -> Iterator[Panel]:
+    assert serve.ask("C!W!A,N,S,0,1", "C!!") == ["OK", "OK"]
+    opened = open_panel(browser, serve)
+    try:
+        yield opened
+        assert opened.errors == [], "the page logged errors"
+    finally:
+        opened.page.close()

@@ -1,0 +1,241 @@
+"""The web panel in a real browser, against a real ``halfstep serve``.
+
+What a person does: open the page, jog a motor and watch its counter, let go,
+press STOP ALL (or Escape), type a command and read its reply. Bounds are in
+seconds; what must hold exactly (a stopped counter stays put, the server
+agrees with the page) is checked exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Callable
+
+import pytest
+from playwright.sync_api import BrowserContext, expect
+
+from .conftest import ARTIFACTS, ROOT, Panel, Serve, open_panel
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
+
+
+def settled(panel: Panel, motor: int) -> int:
+    """The motor's counter once it has stopped: equal on the page and the server."""
+    expect(panel.row(motor)).not_to_have_class("running")
+    value = panel.counter(motor)
+    time.sleep(0.3)
+    assert panel.counter(motor) == value, "a stopped motor moved"
+    assert panel.serve.counters()[motor] == value
+    return value
+
+
+def log_entries(panel: Panel) -> list[tuple[str, str]]:
+    entries = panel.page.locator("#log .entry")
+    return [
+        (entry.locator(".cmd").inner_text(), entry.locator(".reply").inner_text())
+        for entry in entries.all()
+    ]
+
+
+def test_the_page_loads_with_every_control(panel: Panel) -> None:
+    page = panel.page
+    expect(page).to_have_title("halfstep panel")
+    names = page.locator("#motor-rows .motor-name").all_inner_texts()
+    assert names == ["base", "shoulder", "elbow", "wrist", "hand", "plier"]
+    assert page.locator("#motor-rows .counter").all_inner_texts() == ["0"] * 6
+    expect(panel.row(5).locator(".degrees")).to_have_text("\u2013")  # the plier has no scale
+    expect(panel.row(5).locator('.nudge-unit option[value="D"]')).to_be_disabled()
+    expect(page.locator("#stop-all")).to_be_visible()
+    expect(page.locator("#current")).to_contain_text("idle")
+
+
+def test_holding_a_jog_button_moves_the_counter_and_releasing_stops_it(panel: Panel) -> None:
+    page = panel.page
+    button = panel.row(0).locator('.jog-btn[data-dir="R"]')
+    button.hover()
+    page.mouse.down()
+    wait_until(lambda: panel.counter(0) > 50)
+    expect(panel.row(0)).to_have_class("running")
+    page.mouse.up()
+    value = settled(panel, 0)
+    assert value > 50
+    assert ("M!D!0,R,U,0,1", "OK") in log_entries(panel)
+    assert ("M!D!0,N,U,0,1", "OK") in log_entries(panel)
+    # Left goes the other way, at the period asked for.
+    page.fill("#period", "2")
+    panel.row(0).locator('.jog-btn[data-dir="L"]').hover()
+    page.mouse.down()
+    wait_until(lambda: panel.counter(0) < value - 20)
+    page.mouse.up()
+    assert settled(panel, 0) < value
+    assert ("M!D!0,L,U,0,2", "OK") in log_entries(panel)
+
+
+def test_a_jog_stops_when_the_pointer_leaves_the_button(panel: Panel) -> None:
+    page = panel.page
+    panel.row(1).locator('.jog-btn[data-dir="L"]').hover()
+    page.mouse.down()
+    wait_until(lambda: panel.counter(1) < -20)
+    page.mouse.move(5, 880)  # away, still pressed
+    settled(panel, 1)
+    page.mouse.up()
+
+
+def test_jogging_one_motor_leaves_the_others_running(panel: Panel) -> None:
+    assert panel.serve.ask("C!W!2,R,U,0,1") == ["OK"]
+    expect(panel.row(2)).to_have_class("running")
+    panel.row(3).locator('.jog-btn[data-dir="R"]').hover()
+    panel.page.mouse.down()
+    wait_until(lambda: panel.counter(3) > 20)
+    panel.page.mouse.up()
+    settled(panel, 3)
+    expect(panel.row(2)).to_have_class("running")
+
+
+def test_stop_all_stops_every_motor(panel: Panel) -> None:
+    page = panel.page
+    assert panel.serve.ask("C!W!1,R,U,0,1|2,L,U,0,2|5,R,U,0,1") == ["OK"]
+    wait_until(lambda: panel.counter(1) > 20)
+    expect(page.locator("#current")).to_contain_text("1,R,U,0,1")
+    page.click("#stop-all")
+    for motor in (1, 2, 5):
+        settled(panel, motor)
+    assert ("C!W!A,N,U,0,1", "OK") in log_entries(panel)
+    expect(page.locator("#current")).to_contain_text("A,N,U,0,1")
+
+
+def test_escape_stops_every_motor_even_from_the_console(panel: Panel) -> None:
+    page = panel.page
+    page.fill("#command", "C!W!3,R,U,0,1")
+    page.press("#command", "Enter")
+    wait_until(lambda: panel.counter(3) > 20)
+    page.press("#command", "Escape")
+    settled(panel, 3)
+    assert log_entries(panel)[-1] == ("C!W!A,N,U,0,1", "OK")
+
+
+def test_the_console_sends_a_command_and_shows_its_reply(panel: Panel) -> None:
+    page = panel.page
+    page.fill("#command", "I!!")
+    page.press("#command", "Enter")
+    last = page.locator("#log .entry").last
+    expect(last.locator(".reply")).to_have_text("OK 0:0 1:0 2:0 3:0 4:0 5:0")
+    page.fill("#command", "C!W!0,L,T,40,1")
+    page.press("#command", "Enter")
+    expect(last.locator(".reply")).to_have_text(
+        "ERR column 9: unit must be one of H, D, S, U, got 'T'"
+    )
+    expect(page.locator("#log .entry").last).to_have_class("entry from-console err")
+    expect(page.locator("#command")).to_have_value("")
+    page.press("#command", "ArrowUp")
+    expect(page.locator("#command")).to_have_value("C!W!0,L,T,40,1")
+    page.press("#command", "ArrowUp")
+    expect(page.locator("#command")).to_have_value("I!!")
+    page.press("#command", "ArrowDown")
+    page.press("#command", "ArrowDown")
+    expect(page.locator("#command")).to_have_value("")
+
+
+def test_nudges_move_by_half_steps_or_degrees(panel: Panel) -> None:
+    row = panel.row(4)
+    row.locator(".nudge-value").fill("25")
+    row.locator('.nudge-btn[data-dir="R"]').click()
+    wait_until(lambda: panel.serve.counters()[4] == 25)
+    row.locator(".nudge-unit").select_option("D")
+    row.locator(".nudge-value").fill("10")
+    row.locator('.nudge-btn[data-dir="L"]').click()
+    # 10 degrees are 10 * 4096/360 = 113.8 half-steps; the carry keeps the total exact.
+    wait_until(lambda: panel.serve.counters()[4] in (25 - 113, 25 - 114))
+    expect(row.locator(".counter")).to_have_text(str(panel.serve.counters()[4]))
+    assert ("M!D!4,L,D,10,1", "OK") in log_entries(panel)
+
+
+def test_counter_reset_and_a_confirmed_reinit(panel: Panel) -> None:
+    page = panel.page
+    assert panel.serve.ask("C!W!0,R,H,30,1") == ["OK"]
+    expect(panel.row(0).locator(".counter")).to_have_text("30")
+    page.click("#reset-counters")
+    expect(panel.row(0).locator(".counter")).to_have_text("0")
+    page.click("#reinit")
+    expect(page.locator("#reinit-dialog")).to_be_visible()
+    page.click('#reinit-dialog button[value="cancel"]')
+    expect(page.locator("#reinit-dialog")).to_be_hidden()
+    assert "R!!" not in [command for command, _ in log_entries(panel)]
+    page.click("#reinit")
+    page.click("#reinit-confirm")
+    expect(page.locator("#log .entry").last).to_contain_text("R!!")
+    expect(page.locator("#log .entry").last.locator(".reply")).to_have_text("OK")
+
+
+def test_a_lost_page_stops_the_jog_it_left_running(
+    browser: BrowserContext, serve: Serve, panel: Panel
+) -> None:
+    other = open_panel(browser, serve)
+    other.row(2).locator('.jog-btn[data-dir="R"]').hover()
+    other.page.mouse.down()
+    wait_until(lambda: serve.counters()[2] > 20)
+    # The release is lost (as when a network fails): only the server can stop it.
+    other.page.evaluate("WebSocket.prototype.send = function () {}")
+    other.page.mouse.up()
+    time.sleep(0.3)
+    assert serve.counters()[2] > 20 + 100, "the motor still turns"
+    other.page.close()
+    settled(panel, 2)
+
+
+def test_the_panel_reconnects_by_itself(
+    browser: BrowserContext, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    folder = tmp_path_factory.mktemp("reconnect")
+    first = Serve(folder / "first.log", "--http-port", "0")
+    port = first.url.rsplit(":", 1)[1].strip("/")
+    page = browser.new_page()
+    try:
+        page.goto(first.url)
+        expect(page.locator("#conn")).to_have_attribute("data-state", "connected")
+        assert first.stop() == 0
+        expect(page.locator("#conn")).to_have_attribute("data-state", "disconnected")
+        expect(page.locator("#conn")).to_contain_text("reconnecting")
+        expect(page.locator(".jog-btn").first).to_be_disabled()
+        second = Serve(folder / "second.log", "--http-port", port)
+        try:
+            expect(page.locator("#conn")).to_have_attribute(
+                "data-state", "connected", timeout=15_000
+            )
+            expect(page.locator(".jog-btn").first).to_be_enabled()
+        finally:
+            assert second.stop() == 0
+    finally:
+        page.close()
+
+
+def test_screenshot(panel: Panel) -> None:
+    """A picture of the panel at work, kept in test-artifacts/ (and for docs/web.md)."""
+    page = panel.page
+    pose = "C!W!0,L,D,35,1|1,R,D,30,1|2,R,D,45,1|3,L,D,25,1|4,R,D,60,1|5,R,H,150,1"
+    assert panel.serve.ask(pose) == ["OK"]
+    wait_until(lambda: panel.serve.counters()[2] == 512)
+    for command in ["I!!", "C!W!0,L,T,40,1", "C!N!0,R,S,60,40|5,N,S,60,1"]:
+        page.fill("#command", command)
+        page.press("#command", "Enter")
+    page.fill("#command", "A!W!1,L,D,10,2")
+    page.press("#command", "Enter")
+    page.fill("#command", "A!W!2,R,H,500,1|3,L,H,500,1")
+    page.press("#command", "Enter")
+    expect(page.locator("#queue-length")).to_have_text("2")
+    page.locator("#command").fill("I!!")
+    ARTIFACTS.mkdir(exist_ok=True)
+    shot = ARTIFACTS / "panel.png"
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.stat().st_size > 10_000
+    if os.environ.get("HALFSTEP_DOCS_SCREENSHOT") == "1":
+        (ROOT / "docs" / "images").mkdir(exist_ok=True)
+        shutil.copyfile(shot, ROOT / "docs" / "images" / "panel.png")
+    page.click("#stop-all")
