@@ -8,6 +8,7 @@ seconds). Lateness is measured in bench/, not here.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import threading
 import time
@@ -314,3 +315,28 @@ def test_realtime_fifo_runs_fifo_or_fails_clearly(start: StartFn) -> None:
     assert "SCHED_FIFO priority 50" in arm.steps.describe()
     assert arm.submit("C!W!5,L,H,3,1") == OK
     arm.wait_counters((0, 0, 0, 0, 0, -3))
+
+
+def refuse_fifo(pid: int, policy: int, param: object) -> None:
+    raise PermissionError(1, "Operation not permitted")
+
+
+def test_without_permission_auto_falls_back_to_normal_scheduling(
+    start: StartFn, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", refuse_fifo)
+    caplog.set_level(logging.INFO)
+    arm = start(realtime="auto")
+    assert arm.steps.mode is TimingMode.NORMAL
+    assert "SCHED_FIFO not permitted" in caplog.text
+    assert "normal scheduling" in arm.steps.describe()
+    assert arm.submit("C!W!0,R,H,3,1") == OK
+    arm.wait_counters((3, 0, 0, 0, 0, 0))
+
+
+def test_without_permission_fifo_is_a_clear_error(
+    start: StartFn, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", refuse_fifo)
+    with pytest.raises(TimingError, match="SCHED_FIFO was required but is not permitted"):
+        start(realtime="fifo")

@@ -183,13 +183,21 @@ def test_bad_config_names_the_file_and_exits_2(tmp_path: Path, text: str, says: 
     assert "Traceback" not in result.stderr
 
 
-def test_bad_port_option_exits_2() -> None:
+@pytest.mark.parametrize(
+    ("option", "says"),
+    [
+        (("--port", "70000"), "--port must be between 0 and 65535, got 70000"),
+        (("--max-clients", "0"), "--max-clients must be at least 1, got 0"),
+    ],
+)
+def test_bad_option_value_exits_2(option: tuple[str, str], says: str) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "halfstep", "serve", "--port", "70000"],
+        [sys.executable, "-m", "halfstep", "serve", "--no-http", *option],
         capture_output=True,
         text=True,
         timeout=TIMEOUT_S * 2,
         check=False,
     )
     assert result.returncode == 2
-    assert "--port must be between 0 and 65535" in result.stderr
+    assert f"halfstep: {says}" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -181,7 +181,6 @@ def test_a_client_that_never_reads_is_dropped(
     # A tiny receive window, so the unread replies pile up in the server.
     silent = server.connect(rcvbuf=1024)
     server.wait_clients(2)
-    finished = threading.Event()
 
     def never_read() -> None:
         batch = b"I!!\n" * 2500
@@ -190,13 +189,12 @@ def test_a_client_that_never_reads_is_dropped(
                 silent.send(batch)
         except OSError:
             pass  # dropped while still sending: what we expect
-        finally:
-            finished.set()
 
     thread = threading.Thread(target=never_read)
     thread.start()
     slowest = 0.0
-    deadline = time.monotonic() + TIMEOUT_S
+    # The kernel absorbs a megabyte or two of replies first: ~60,000 lines here.
+    deadline = time.monotonic() + 40.0
     while server.server.client_count == 2:
         t0 = time.monotonic()
         assert reader.ask("I!!") == [ZEROS]
