@@ -88,6 +88,14 @@ def test_a_jog_stops_when_the_pointer_leaves_the_button(panel: Panel) -> None:
     page.mouse.up()
 
 
+def test_a_jog_works_from_the_keyboard(panel: Panel) -> None:
+    panel.row(5).locator('.jog-btn[data-dir="R"]').focus()
+    panel.page.keyboard.down(" ")
+    wait_until(lambda: panel.counter(5) > 20)
+    panel.page.keyboard.up(" ")
+    settled(panel, 5)
+
+
 def test_jogging_one_motor_leaves_the_others_running(panel: Panel) -> None:
     assert panel.serve.ask("C!W!2,R,U,0,1") == ["OK"]
     expect(panel.row(2)).to_have_class("running")
@@ -221,7 +229,7 @@ def test_screenshot(panel: Panel) -> None:
     page = panel.page
     pose = "C!W!0,L,D,35,1|1,R,D,30,1|2,R,D,45,1|3,L,D,25,1|4,R,D,60,1|5,R,H,150,1"
     assert panel.serve.ask(pose) == ["OK"]
-    wait_until(lambda: panel.serve.counters()[2] == 512)
+    wait_until(lambda: panel.serve.counters()[4] == 683)  # the longest move is over
     for command in ["I!!", "C!W!0,L,T,40,1", "C!N!0,R,S,60,40|5,N,S,60,1"]:
         page.fill("#command", command)
         page.press("#command", "Enter")

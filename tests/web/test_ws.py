@@ -100,6 +100,19 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThre
     run(test)
 
 
+def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepThread) -> None:
+    async def test() -> None:
+        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+            await ws.send_bytes(b"I!!\xff")  # raw bytes go in binary frames: an ERR
+            assert (await receive_text(ws)).startswith("ERR column 4: ")
+            await ws.send_frame(b"I!!\xff", WSMsgType.TEXT)
+            message = await ws.receive(10)
+            assert message.type is WSMsgType.CLOSE
+            assert message.data == WSCloseCode.INVALID_TEXT
+
+    run(test)
+
+
 def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
     steps: StepThread,
 ) -> None:
