@@ -252,6 +252,23 @@ def test_past_max_clients_a_connection_is_refused_with_err(
     assert newcomer.ask("I!!") == [ZEROS]
 
 
+def test_a_refused_client_that_talks_first_still_reads_its_err(serve: ServeFn) -> None:
+    # Like `printf 'I!!\n' | nc host port`: the line is sent before anything is
+    # read. Closing with that line unread would reset the connection, and the
+    # client would see a reset instead of the ERR line.
+    server = serve(max_clients=1)
+    first = server.connect()
+    assert first.ask("I!!") == [ZEROS]
+    for _ in range(5):
+        refused = server.connect()
+        refused.send(b"I!!\n" * 10)
+        time.sleep(0.02)  # the ERR arrives and the server is done before we read
+        assert refused.rest() == b"ERR too many clients (the limit is 1); try later\n"
+        refused.close()
+    assert first.ask("I!!") == [ZEROS]
+    assert server.server.client_count == 1
+
+
 def test_a_client_vanishing_mid_line_is_harmless(
     server: ServerRig, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -30,6 +30,11 @@ log = logging.getLogger(__name__)
 # millisecond, large enough that it is not slowed by the yield.
 _LINES_PER_TURN = 64
 
+# How long a refused client has to read its ERR line. It is half-closed and
+# what it sends is read and dropped meanwhile: closing with its first line
+# still unread would reset the connection, and it would never see the ERR.
+_REFUSED_GRACE_S = 1.0
+
 
 class Backend(Protocol):
     """Whatever applies a line and answers it: the step thread, in practice."""
@@ -59,7 +64,8 @@ class _Connection(asyncio.Protocol):
             log.warning("%s: refused: already %d clients (max_clients)", self.peer, limit)
             transport.write(f"ERR too many clients (the limit is {limit}); try later\n".encode())
             self._closed = True
-            transport.close()
+            transport.write_eof()
+            asyncio.get_running_loop().call_later(_REFUSED_GRACE_S, transport.close)
             return
         log.debug("%s: connected", self.peer)
 
@@ -142,6 +148,7 @@ class TcpServer:
         self.backend = backend
         self.settings = settings
         self._clients: set[_Connection] = set()
+        self._refused: set[_Connection] = set()  # until their grace period is over
         self._server: asyncio.Server | None = None
 
     @property
@@ -168,16 +175,18 @@ class TcpServer:
     async def close(self) -> None:
         if self._server is not None:
             self._server.close()
-        for client in list(self._clients):
+        for client in [*self._clients, *self._refused]:
             client.close()
         if self._server is not None:
             await self._server.wait_closed()
 
     def _admit(self, client: _Connection) -> bool:
         if len(self._clients) >= self.settings.max_clients:
+            self._refused.add(client)
             return False
         self._clients.add(client)
         return True
 
     def _forget(self, client: _Connection) -> None:
         self._clients.discard(client)
+        self._refused.discard(client)
