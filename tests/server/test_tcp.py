@@ -38,7 +38,7 @@ def test_replies_in_order(server: ServerRig) -> None:
     client = server.connect()
     assert client.ask(
         "I!!",
-        "C!W!0,R,H,2,1000",  # a step a second: nothing has moved by the next I!!
+        "C!W!0,R,H,2,100000",  # a step every 100 s: nothing moves during this test
         "X1",
         "C!W!0,R,T,5,1",
         "C!!",
@@ -230,6 +230,7 @@ def test_200_clients_at_once(server: ServerRig) -> None:
         thread.start()
     for thread in threads:
         thread.join(TIMEOUT_S * 2)
+    assert not any(thread.is_alive() for thread in threads)
     assert failures == []
     assert server.server.client_count == count
 
