@@ -354,3 +354,29 @@ def test_the_server_closes_its_sockets_on_shutdown(steps: StepThread) -> None:
             await ws.close()
 
     run(test)
+
+
+def test_a_failing_sample_is_logged_and_the_stream_goes_on(
+    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from halfstep.web import stream
+
+    calls = []
+    real = stream.take_sample
+
+    def flaky(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
+        calls.append(now_ns)
+        if len(calls) == 1:
+            raise RuntimeError("a bug")
+        return real(dispatcher, now_ns)
+
+    monkeypatch.setattr(stream, "take_sample", flaky)
+
+    async def test() -> None:
+        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
+            status = json.loads(await receive_text(ws))
+            assert status["type"] == "status"
+
+    with caplog.at_level(logging.CRITICAL, "halfstep.web.stream"):
+        run(test)
+    assert "status stream: sampling failed" in caplog.text

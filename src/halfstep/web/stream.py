@@ -101,9 +101,16 @@ class StatusStream:
     async def _run(self) -> None:
         while True:
             started = time.monotonic()
-            sample = self._backend.call(take_sample)
-            self._publish(sample)
-            period = MOVING_PERIOD_S if sample.moving else IDLE_PERIOD_S
+            try:
+                sample = self._backend.call(take_sample)
+                self._publish(sample)
+                moving = sample.moving
+            except Exception:
+                # A bug here costs the panels their status, never the motion:
+                # say so loudly and try again at the idle pace.
+                log.critical("status stream: sampling failed", exc_info=True)
+                moving = False
+            period = MOVING_PERIOD_S if moving else IDLE_PERIOD_S
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._poked.wait(), period)
             self._poked.clear()
