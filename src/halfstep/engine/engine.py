@@ -37,7 +37,7 @@ from halfstep.engine.events import (
     StopReason,
 )
 from halfstep.engine.motion import Run
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, seconds_to_ns
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, round_ratio, seconds_to_ns
 from halfstep.protocol.model import (
     MOTORS,
     Action,
@@ -63,6 +63,24 @@ MAX_QUEUED_SETS = 250_000
 _RELEASE_PER_CALL = 512
 
 Listener = Callable[[Event], None]
+
+# Enum members read on every command, bound once: in Python 3.11 each
+# ``Unit.SECONDS`` is a descriptor call, and a command made dozens of them.
+_RIGHT = Rotation.RIGHT
+_STOP = Rotation.STOP
+_INITIAL = Rotation.INITIAL
+_DEGREES = Unit.DEGREES
+_SECONDS = Unit.SECONDS
+_UNLIMITED = Unit.UNLIMITED
+_WAIT = WaitMode.WAIT
+_DEFAULT = WaitMode.DEFAULT
+_APPEND = Action.APPEND
+_MERGE = Action.MERGE
+_CANCEL = Action.CANCEL
+_ENDED = StopReason.ENDED
+_REPLACED = StopReason.REPLACED
+
+_NO_CARRY = Fraction(0)
 
 
 @dataclass(slots=True)
@@ -127,7 +145,7 @@ class Engine:
         self._now_ns = now_ns
         self._listener = listener
         self._base = [0] * len(MOTORS)  # counter, not counting the active run
-        self._carry = [Fraction(0)] * len(MOTORS)
+        self._carry = [_NO_CARRY] * len(MOTORS)
         self._runs: list[Run | None] = [None] * len(MOTORS)
         self._current: _Set | None = None
         self._queue: deque[_Queued] = deque()
@@ -239,40 +257,41 @@ class Engine:
         action = command.action
         mode = command.wait_mode
         current = self._current
-        if action is Action.APPEND and current is not None:
+        if action is _APPEND and current is not None:
             if len(self._queue) >= MAX_QUEUED_SETS:
                 return Error(f"the chain is full: {MAX_QUEUED_SETS} sets are queued already")
             self._set_count += 1
-            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
+            default = _WAIT if mode is _DEFAULT else mode
             self._queue.append(_Queued(self._set_count, default, command.instruction_set))
             return OK
-        if action is Action.MERGE and current is not None:
+        if action is _MERGE and current is not None:
             self._merge(current, command)
         else:
-            if action is Action.CANCEL:
+            if action is _CANCEL:
                 self._stop_everything(SetEnd.CANCELLED)
             self._set_count += 1
-            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
+            default = _WAIT if mode is _DEFAULT else mode
             self._start_set(self._set_count, default, command.instruction_set, self._now_ns)
         self._settle()
         return OK
 
     def _merge(self, current: _Set, command: ChainModifier) -> None:
         now = self._now_ns
-        if command.wait_mode is not WaitMode.DEFAULT:
+        if command.wait_mode is not _DEFAULT:
             current.wait_mode = command.wait_mode
         for instruction in command.instruction_set.instructions:
             for motor in instruction.motors:
                 old = current.actives.get(motor)
                 if old is not None and not old.ended:
-                    self._stop(current, old, now, StopReason.REPLACED)
+                    self._stop(current, old, now, _REPLACED)
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
 
     def _reset_counters(self) -> None:
         now = self._now_ns
         for motor in MOTORS:
             self._base[motor] -= self._counter(motor)
-        self._emit(CountersReset(now))
+        if self._listener is not None:
+            self._emit(CountersReset(now))
         current = self._current
         if current is not None:
             for active in current.actives.values():
@@ -286,7 +305,8 @@ class Engine:
         if current is not None:
             self._finish_set(current, self._now_ns, why)
         if self._queue:
-            self._emit(QueueDropped(self._now_ns, len(self._queue)))
+            if self._listener is not None:
+                self._emit(QueueDropped(self._now_ns, len(self._queue)))
             self._dropped.append(self._queue)
             self._queue = deque()
         self._current = None
@@ -308,11 +328,11 @@ class Engine:
         while (current := self._current) is not None:
             for active in current.actives.values():
                 if not active.ended and active.end_ns is not None and active.end_ns <= now:
-                    self._stop(current, active, active.end_ns, StopReason.ENDED)
+                    self._stop(current, active, active.end_ns, _ENDED)
             over = self._over_ns(current)
             if over is None or over > now:
                 return
-            why = SetEnd.ALL_ENDED if current.wait_mode is WaitMode.WAIT else SetEnd.FIRST_ENDED
+            why = SetEnd.ALL_ENDED if current.wait_mode is _WAIT else SetEnd.FIRST_ENDED
             self._finish_set(current, now, why)
             self._current = None
             if self._queue:
@@ -321,25 +341,33 @@ class Engine:
 
     def _over_ns(self, current: _Set) -> int | None:
         """When the current set is over, judged on its instructions as they stand."""
-        ends = [a.end_ns for a in current.actives.values()]
-        if current.wait_mode is WaitMode.WAIT:
-            if any(e is None for e in ends):
+        over: int | None = None
+        if current.wait_mode is _WAIT:  # the latest end, if every one has an end
+            for active in current.actives.values():
+                end = active.end_ns
+                if end is None:
+                    return None
+                if over is None or end > over:
+                    over = end
+            assert over is not None, "a set has at least one instruction"
+        else:  # the earliest end, if any
+            for active in current.actives.values():
+                end = active.end_ns
+                if end is not None and (over is None or end < over):
+                    over = end
+            if over is None:
                 return None
-            over = max(e for e in ends if e is not None)
-        else:
-            finite = [e for e in ends if e is not None]
-            if not finite:
-                return None
-            over = min(finite)
         # A merge can make a set over "at once": not earlier than now.
-        return max(over, self._now_ns)
+        now = self._now_ns
+        return over if over > now else now
 
     # -- sets and instructions --------------------------------------------
 
     def _start_set(self, index: int, mode: WaitMode, source: InstructionSet, t0_ns: int) -> None:
         current = _Set(index, mode, source, {})
         self._current = current
-        self._emit(SetStarted(t0_ns, index, mode, source))
+        if self._listener is not None:
+            self._emit(SetStarted(t0_ns, index, mode, source))
         for instruction in source.instructions:
             for motor in instruction.motors:
                 current.actives[motor] = self._start(index, motor, instruction, t0_ns)
@@ -351,43 +379,52 @@ class Engine:
         for active in current.actives.values():
             if not active.ended:
                 if active.end_ns is not None and active.end_ns <= t_ns:
-                    self._stop(current, active, active.end_ns, StopReason.ENDED)
+                    self._stop(current, active, active.end_ns, _ENDED)
                 else:
                     self._stop(current, active, t_ns, reason)
-        self._emit(SetOver(t_ns, current.index, why))
+        if self._listener is not None:
+            self._emit(SetOver(t_ns, current.index, why))
 
     def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
         spec = self._arm[motor]
         interval_ns = spec.interval_ns(instruction.period)
         rotation = instruction.rotation
         unit = instruction.unit
-        direction = 1 if rotation is Rotation.RIGHT else -1
+        direction = 1 if rotation is _RIGHT else -1
         count: int | None = 0
         end_ns: int | None
         carry_after: Fraction | None = None
-        if rotation is Rotation.INITIAL:
+        if rotation is _INITIAL:
             counter = self._counter(motor)
             direction = -1 if counter > 0 else 1
             count = abs(counter)
             end_ns = t0 + count * interval_ns
-        elif unit is Unit.UNLIMITED:
-            count = None if rotation is not Rotation.STOP else 0
+        elif unit is _UNLIMITED:
+            count = None if rotation is not _STOP else 0
             end_ns = None
-        elif unit is Unit.SECONDS:
+        elif unit is _SECONDS:
             duration_ns = seconds_to_ns(instruction.value)
-            if rotation is not Rotation.STOP:
+            if rotation is not _STOP:
                 count = duration_ns // interval_ns
             end_ns = t0 + duration_ns
         else:
-            exact = Fraction(instruction.value)
-            if unit is Unit.DEGREES:
-                exact *= spec.halfsteps_per_degree
-            if rotation is Rotation.STOP:
-                end_ns = t0 + round(exact) * interval_ns
+            # Half-steps as an exact ratio of integers (Fraction arithmetic is
+            # the same numbers at several times the cost).
+            numerator, denominator = instruction.value.as_integer_ratio()
+            if unit is _DEGREES:
+                scale = spec.halfsteps_per_degree
+                numerator *= scale.numerator
+                denominator *= scale.denominator
+            if rotation is _STOP:
+                end_ns = t0 + round_ratio(numerator, denominator) * interval_ns
             else:
-                target = self._carry[motor] + direction * exact
-                signed = round(target)
-                carry_after = target - signed
+                # target = carry + direction * steps; the carry is what rounding leaves.
+                carry = self._carry[motor]
+                target_d = carry.denominator * denominator
+                target_n = carry.numerator * denominator + direction * numerator * carry.denominator
+                signed = round_ratio(target_n, target_d)
+                left = target_n - signed * target_d
+                carry_after = Fraction(left, target_d) if left else _NO_CARRY
                 count = abs(signed)
                 end_ns = t0 + count * interval_ns
         run = None
@@ -395,7 +432,8 @@ class Engine:
             self._run_count += 1
             run = Run(self._run_count, motor, direction, t0 + interval_ns, interval_ns, count)
             self._runs[motor] = run
-        self._emit(InstructionStarted(t0, set_index, motor, instruction, run, end_ns))
+        if self._listener is not None:
+            self._emit(InstructionStarted(t0, set_index, motor, instruction, run, end_ns))
         return _Active(instruction, motor, t0, end_ns, run, carry_after)
 
     def _stop(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
@@ -414,11 +452,19 @@ class Engine:
             self._carry[motor] = active.carry_after
         active.ended = True
         active.end_ns = t_ns
-        self._emit(
-            InstructionStopped(
-                t_ns, current.index, motor, active.instruction, run, steps, self._base[motor], why
+        if self._listener is not None:
+            self._emit(
+                InstructionStopped(
+                    t_ns,
+                    current.index,
+                    motor,
+                    active.instruction,
+                    run,
+                    steps,
+                    self._base[motor],
+                    why,
+                )
             )
-        )
 
     def _counter(self, motor: Motor) -> int:
         run = self._runs[motor]
