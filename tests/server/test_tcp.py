@@ -341,7 +341,7 @@ def test_rejected_lines_are_logged_with_the_client_address(
 
 
 def test_a_big_pipeline_does_not_starve_other_clients(server: ServerRig) -> None:
-    count = 50_000
+    count = 20_000  # some 300 turns of the server's per-connection line budget
     big = server.connect()
     other = server.connect()
     received: list[bytes] = []
@@ -349,12 +349,15 @@ def test_a_big_pipeline_does_not_starve_other_clients(server: ServerRig) -> None
     def read_all() -> None:
         size = 0
         expected = (len(ZEROS) + 1) * count
-        while size < expected:
-            chunk = big.sock.recv(1 << 20)
-            if not chunk:
-                break
-            received.append(chunk)
-            size += len(chunk)
+        try:
+            while size < expected:
+                chunk = big.sock.recv(1 << 20)
+                if not chunk:
+                    break
+                received.append(chunk)
+                size += len(chunk)
+        except OSError:  # timed out, or closed by the test's failure path
+            pass
 
     reader = threading.Thread(target=read_all)
     reader.start()
@@ -365,7 +368,10 @@ def test_a_big_pipeline_does_not_starve_other_clients(server: ServerRig) -> None
         assert other.ask(f"X{round_}") == [bad_motor(f"X{round_}")]
         slowest = max(slowest, time.monotonic() - t0)
     reader.join(TIMEOUT_S * 2)
-    assert not reader.is_alive()
+    if reader.is_alive():
+        big.sock.shutdown(socket.SHUT_RDWR)  # end the reader before failing
+        reader.join(TIMEOUT_S)
+        pytest.fail("the pipelining client did not get its replies in time")
     assert b"".join(received) == f"{ZEROS}\n".encode() * count
     assert slowest < 5.0
 
