@@ -200,7 +200,11 @@ class StepDispatcher:
         while self._maybe_idle:
             motor = self._maybe_idle.pop()
             if not self._pending[motor] and self.engine.plan()[motor] is None:
-                self._robot.idle(motor)
+                try:
+                    self._robot.idle(motor)
+                except RobotError as error:
+                    self._on_fault(self.engine.now_ns, f"motor {motor.value}: {error}")
+                    return
 
     def _on_fault(self, now_ns: int, why: str) -> None:
         self._fault = why
