@@ -4,9 +4,14 @@ How this works (see ../shared/design/realtime-notes.md for the measurements
 behind each choice). One thread owns the dispatcher's time line. It sleeps on
 an ``Event`` until ``spin_ns`` before the next due instant, then spins on
 ``time.monotonic_ns`` to hit it, and hands over what is due. A command from
-another thread takes the same lock, reads the clock, applies, and sets the
-event so the thread re-plans at once. asyncio timers are never used: their
-epoll resolution is a millisecond.
+another thread takes the same lock, reads the clock and applies; if that
+moved the next due instant before the one the thread waits for, it sets the
+event so the thread re-plans at once. A command that does not (``I!!``, a
+later append) leaves the thread asleep: each needless wake-up costs GIL and
+lock hand-offs, and under a flood of ``I!!`` they halved the replies served
+and raised the p99 step lateness by half (docs/performance.md, "Real-time
+backend"). asyncio timers are never used: their epoll resolution is a
+millisecond.
 
 The thread asks for SCHED_FIFO where permitted (root, or CAP_SYS_NICE) and
 falls back to normal scheduling otherwise; ``mode`` says which runs. The GIL
@@ -67,6 +72,7 @@ class StepThread:
         self._settings = settings
         self._lock = threading.Lock()
         self._wake = threading.Event()
+        self._planned: int | None = None  # the instant the thread waits for, under the lock
         self._started = threading.Event()
         self._stopping = False
         self._thread: threading.Thread | None = None
@@ -107,7 +113,11 @@ class StepThread:
             except Exception as error:
                 self._internal_error(now, error)
                 reply = Error(f"internal error ({type(error).__name__}); every motor was stopped")
-        self._wake.set()
+            wake_at = self.dispatcher.next_wake_ns()
+            planned = self._planned
+            rouse = wake_at is not None and (planned is None or wake_at < planned)
+        if rouse:
+            self._wake.set()
         return reply
 
     def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
@@ -150,6 +160,7 @@ class StepThread:
                 except Exception as error:
                     self._internal_error(now, error)
                 wake_at = self.dispatcher.next_wake_ns()
+                self._planned = wake_at
             if wake_at is None:
                 self._wake.wait(_IDLE_WAIT_S)
                 continue
