@@ -7,7 +7,7 @@ import time
 
 from bench import machine
 
-MODULES = ("bench.parse", "bench.simulate", "bench.engine")
+MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.realtime")
 
 
 def main() -> None:
