@@ -108,9 +108,9 @@ def _decimal(text: str) -> Decimal:
 # and reported exactly as the first time. Commands are immutable, so sharing
 # them is safe. Each cache is bounded and cleared wholesale when full; a size
 # of 0 turns it off (bench/parse.py does, to measure the cold cost).
-_LINE_CACHE_SIZE = 4096
+_LINE_CACHE_SIZE = 1024
 _LINE_CACHE_MAX_LEN = 256  # longer lines are rare: not worth their memory
-_INSTRUCTION_CACHE_SIZE = 4096
+_INSTRUCTION_CACHE_SIZE = 1024
 _MAX_ARMS = 16
 
 
