@@ -110,9 +110,15 @@ class StatusStream:
                 # say so loudly and try again at the idle pace.
                 log.critical("status stream: sampling failed", exc_info=True)
                 moving = False
+            # The period counts from the last sample, not from the end of the
+            # work, so a slow sample or a late wake-up does not lower the rate.
             period = MOVING_PERIOD_S if moving else IDLE_PERIOD_S
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._poked.wait(), period)
+            wait = period - (time.monotonic() - started)
+            if wait > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._poked.wait(), wait)
+            else:
+                await asyncio.sleep(0)  # behind already: still let the others run
             self._poked.clear()
             spare = MIN_PERIOD_S - (time.monotonic() - started)
             if spare > 0:
