@@ -22,7 +22,7 @@ from halfstep.config import load_config
 from halfstep.engine.engine import Engine
 from halfstep.engine.session import respond
 from halfstep.errors import HalfstepError
-from halfstep.protocol.arm import ArmSpec, format_seconds, seconds_to_ns
+from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds, seconds_to_ns
 from halfstep.protocol.replies import format_reply
 
 _SECONDS = re.compile(r"[0-9]+(?:\.[0-9]*)?|\.[0-9]+")
@@ -47,6 +47,10 @@ def parse_seconds(text: str) -> int | None:
     """A plain decimal number of seconds as nanoseconds, or ``None``."""
     if not _SECONDS.fullmatch(text):
         return None
+    whole, _, fraction = text.partition(".")
+    if len(fraction) <= 9 and len(whole) <= 18:
+        # Whole nanoseconds, so nothing to round: the same as the exact path, in ints.
+        return int(whole or "0") * NS_PER_S + int(fraction.ljust(9, "0"))
     return seconds_to_ns(Decimal(text))
 
 
