@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -44,6 +45,35 @@ def measure(batch: Callable[[], object], ops: int, repeat: int = 7) -> Timing:
         batch()
         samples.append((time.perf_counter_ns() - start) / ops)
     return Timing(tuple(samples))
+
+
+def measure_with_cpu(batch: Callable[[], object], repeat: int) -> tuple[Timing, Timing]:
+    """Wall-clock and CPU time of each of ``repeat`` runs of ``batch``."""
+    wall = []
+    cpu = []
+    for _ in range(repeat):
+        cpu_start = time.process_time_ns()
+        start = time.perf_counter_ns()
+        batch()
+        wall.append(float(time.perf_counter_ns() - start))
+        cpu.append(float(time.process_time_ns() - cpu_start))
+    return Timing(tuple(wall)), Timing(tuple(cpu))
+
+
+def run_child(command: list[str], repeat: int) -> tuple[Timing, Timing]:
+    """Wall-clock and CPU time (user + system) of each of ``repeat`` runs of ``command``."""
+    wall = []
+    cpu = []
+    for _ in range(repeat):
+        start = time.perf_counter_ns()
+        child = subprocess.Popen(command, stdout=subprocess.DEVNULL)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall.append(float(time.perf_counter_ns() - start))
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode != 0:
+            raise subprocess.CalledProcessError(child.returncode, command)
+        cpu.append((usage.ru_utime + usage.ru_stime) * 1e9)
+    return Timing(tuple(wall)), Timing(tuple(cpu))
 
 
 def measure_each(run: Callable[[], None], setup: Callable[[], object], repeat: int) -> Timing:
@@ -104,8 +134,9 @@ def heading(title: str) -> None:
 
 
 def machine() -> str:
-    """The machine the figures come from, for the report."""
+    """The machine the figures come from, and how busy it is, for the report."""
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     return (
         f"{os.cpu_count()} CPUs, {platform.machine()}, "
-        f"Python {platform.python_version()} ({sys.implementation.name})"
+        f"Python {platform.python_version()} ({sys.implementation.name}); load average {load}"
     )
