@@ -5,9 +5,10 @@
 - A cancel (``C!W!...``) with 100,000 sets queued against one with a single
   set queued: the ``apply`` alone. The dropped queue is released by the later
   ``advance`` calls, a slice at a time; their cost is reported separately,
-  beside an ``advance`` with nothing to release. Just before each timed cancel
-  the same cancel runs on a small engine, so both cases start with the code in
-  the CPU caches (building a queue of 100,000 sets evicts it).
+  beside an ``advance`` with nothing to release. Both cases queue 100,000 sets
+  in all (the single-set case on a second engine), and just before each timed
+  cancel the same cancel runs on a small engine, so both start from the same
+  memory and cache state.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from halfstep.protocol.parser import parse
 MOVES = 2_000
 REPEAT = 7
 QUEUED = 100_000
-CANCEL_REPEAT = 5
+CANCEL_REPEAT = 7
 INTERVAL_NS = 1_000_000  # the default motor: 1 ms per half-step at period 1
 
 
@@ -62,7 +63,13 @@ def _calls_per_move(command: Command, steps: int) -> int:
 
 
 class _Cancel:
-    """An engine with ``queued`` sets waiting behind an endless jog."""
+    """An engine with ``queued`` sets waiting behind an endless jog.
+
+    Both cases are built alike: with one set queued, the other 99,999 are
+    queued on a second engine kept alive beside it, so the two cases have the
+    same memory in use and the same history of CPU caches, and differ only in
+    the length of the queue the cancel drops.
+    """
 
     def __init__(self, queued: int) -> None:
         self.queued = queued
@@ -70,18 +77,22 @@ class _Cancel:
         self.append = parse("A!W!1,R,H,10,1")
         self.cancel = parse("C!W!2,L,H,10,1")
         self.engine = Engine()
+        self.ballast = Engine()
         self.now = 0
 
     def setup(self) -> None:
         self.engine = Engine()
+        self.ballast = Engine()
         self.now = 1_000
         self.engine.apply(self.jog, 0)
+        self.ballast.apply(self.jog, 0)
         for _ in range(self.queued):
             self.engine.apply(self.append, self.now)
+        for _ in range(QUEUED - self.queued):
+            self.ballast.apply(self.append, self.now)
         assert self.engine.queue_length == self.queued
-        # Queueing 100,000 sets leaves the CPU caches full of other things; a
-        # cancel on a small engine first brings the code back into them, so
-        # that both cases time the cancel and not the cache misses.
+        # Queueing leaves the CPU caches full of other things; a cancel on a
+        # small engine first brings the code back into them.
         warm = Engine()
         warm.apply(self.jog, 0)
         warm.apply(self.append, 1)
@@ -109,7 +120,7 @@ def bench_cancel() -> None:
     print(f"  C!W!... with sets queued behind an endless jog; {CANCEL_REPEAT} runs each")
     one = _Cancel(1)
     many = _Cancel(QUEUED)
-    t_one = measure_each(one.run, one.setup, CANCEL_REPEAT * 20)
+    t_one = measure_each(one.run, one.setup, CANCEL_REPEAT)
     t_many = measure_each(many.run, many.setup, CANCEL_REPEAT)
     print(row("cancel, 1 set queued", t_one, "cancel"))
     print(row(f"cancel, {QUEUED:,} sets queued", t_many, "cancel"))
