@@ -33,7 +33,7 @@ user-space design can hide. So each measurement also runs a watchdog per CPU
 (``bench._load stalls``) and every figure is given twice: over everything,
 and over what no stall touched.
 
-    .venv/bin/python -m bench.realtime            # about 110 s
+    .venv/bin/python -m bench.realtime            # about 95 s
     .venv/bin/python -m bench.realtime --quick    # about 25 s
     .venv/bin/python -m bench.realtime --spin-us 100 --switch-interval-us 50
 """
@@ -581,7 +581,7 @@ def _u(ns: float) -> str:
 def _lateness_section(seconds: float, timing: dict[str, Any], floors: bool) -> dict[str, Any]:
     heading(
         f"1. Step lateness, us: 6 motors at ~1 kHz (periods {', '.join(PERIODS)} ms), "
-        f"{seconds:g} s a row"
+        f"{seconds:g} s a row ({seconds / 2:g} s for the floors)"
     )
     print(
         f"  {'':<36}{'------------ all steps ------------':>36} |"
@@ -596,7 +596,9 @@ def _lateness_section(seconds: float, timing: dict[str, Any], floors: bool) -> d
     for load in (False, True):
         print(f"  {'50 clients flooding I!!' if load else 'idle'}")
         for kind, name in (LATENESS_KINDS if floors else KINDS).items():
-            found = _in_child("lateness", kind=kind, load=load, seconds=seconds, timing=timing)
+            # The floors are references, not the subject: half as long.
+            length = seconds / 2 if kind.startswith("bare") else seconds
+            found = _in_child("lateness", kind=kind, load=load, seconds=length, timing=timing)
             stalls = Stalls(found["gaps"])
             every = _stats(_late(found["steps"]))
             clear = _stats(_late(found["steps"], stalls))
@@ -819,10 +821,16 @@ def main(argv: list[str] | None = None) -> None:
     }
     if timing:
         print(f"  step thread timing changed from the defaults: {timing}")
-    _lateness_section(seconds, timing, floors=not args.quick)
-    _round_trip_section(requests, timing)
-    _cancel_section(cycles, timing)
-    _idle_section(seconds)
+    sections: list[Callable[[], object]] = [
+        lambda: _lateness_section(seconds, timing, floors=not args.quick),
+        lambda: _round_trip_section(requests, timing),
+        lambda: _cancel_section(cycles, timing),
+        lambda: _idle_section(seconds),
+    ]
+    for section in sections:
+        began = time.monotonic()
+        section()
+        print(f"  ({time.monotonic() - began:.1f} s)")
     print(f"\nreal-time benchmarks: {time.monotonic() - start:.1f} s")
 
 
