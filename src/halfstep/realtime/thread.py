@@ -8,10 +8,10 @@ another thread takes the same lock, reads the clock and applies; if that
 moved the next due instant before the one the thread waits for, it sets the
 event so the thread re-plans at once. A command that does not (``I!!``, a
 later append) leaves the thread asleep: each needless wake-up costs GIL and
-lock hand-offs, and under a flood of ``I!!`` they halved the replies served
-and raised the p99 step lateness by half (docs/performance.md, "Real-time
-backend"). asyncio timers are never used: their epoll resolution is a
-millisecond.
+lock hand-offs: under a flood of ``I!!`` they halved the replies served and
+cost the step thread about a quarter more CPU (docs/performance.md,
+"Real-time backend"). asyncio timers are never used: their epoll resolution
+is a millisecond.
 
 The thread asks for SCHED_FIFO where permitted (root, or CAP_SYS_NICE) and
 falls back to normal scheduling otherwise; ``mode`` says which runs. The GIL
