@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import itertools
 import socket
 import threading
@@ -47,7 +48,6 @@ class CoreServer:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._gate: asyncio.Event | None = None
         self._stop: asyncio.Event | None = None
-        self._handlers: set[asyncio.Task[None]] = set()
         self._writers: set[asyncio.StreamWriter] = set()
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="core-server", daemon=True)
@@ -117,21 +117,29 @@ class CoreServer:
         self._ready.set()
         async with server:
             await self._stop.wait()
-            server.close()
             # End each connection as a client would, so every handler returns by
             # itself (a cancelled handler is logged as an error by asyncio 3.11).
+            # A handler that starts from now on sees _stopping and closes at once.
             self._stopping = True
             self._gate.set()
-            for writer in list(self._writers):
-                writer.close()
-            for task in list(self._handlers):
-                await task
+            me = asyncio.current_task()
+            while others := asyncio.all_tasks() - {me}:
+                for writer in list(self._writers):
+                    writer.close()
+                _, pending = await asyncio.wait(others, timeout=WAIT_S)
+                assert not pending, f"test server tasks did not end: {pending}"
+            # Only now, with no await since the check above, stop listening: in
+            # 3.11 a connection still being accepted when the server closes fails
+            # an assertion in Server._attach, swallowed, and its socket leaks.
+            server.close()
             await server.wait_closed()
 
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._handlers.add(task)
+        if self._stopping:
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+            return
         self._writers.add(writer)
         self.connections += 1
         queue: asyncio.Queue[bytes | Overlong | None] = asyncio.Queue()
@@ -145,7 +153,6 @@ class CoreServer:
             with contextlib.suppress(OSError):
                 await writer.wait_closed()
             self._writers.discard(writer)
-            self._handlers.discard(task)
 
     async def _receive(
         self, reader: asyncio.StreamReader, queue: asyncio.Queue[bytes | Overlong | None]
@@ -192,6 +199,7 @@ def server() -> Iterator[CoreServer]:
         yield core
     finally:
         core.stop()
+        gc.collect()  # a socket left open would warn now, in this test, not in a later one
 
 
 @pytest.fixture

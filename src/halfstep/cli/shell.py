@@ -81,7 +81,7 @@ class Shell:
         try:
             reply = self.client.send(line)
         except ConnectError as error:
-            self.note(f"{error}; not sent")
+            self.note(f"{error} {line!r} was not sent.")
         except ClientError as error:
             self.note(
                 f"{error}; {line!r} may or may not have been applied. The next command reconnects."
@@ -219,7 +219,7 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         if not sys.stdin.isatty():
             return run_shell(shell, piped_reader(sys.stdin))
-        save_history = load_history()
+        save_history = load_history(HISTORY_FILE)
         shell.note(
             f"connected to {client.address}; type help for examples, Ctrl-C stops every motor"
         )
