@@ -23,6 +23,7 @@ import itertools
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from decimal import Decimal
 from fractions import Fraction
 
 from halfstep.engine.events import (
@@ -81,6 +82,7 @@ _ENDED = StopReason.ENDED
 _REPLACED = StopReason.REPLACED
 
 _NO_CARRY = Fraction(0)
+_MAX_INTERVALS = 1024
 
 
 @dataclass(slots=True)
@@ -152,6 +154,8 @@ class Engine:
         self._dropped: list[deque[_Queued]] = []
         self._set_count = 0
         self._run_count = 0
+        # Step interval by (motor, period): frontends use a handful of periods.
+        self._intervals: dict[tuple[Motor, Decimal], int] = {}
 
     # -- inspection -------------------------------------------------------
 
@@ -387,7 +391,12 @@ class Engine:
 
     def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
         spec = self._arm[motor]
-        interval_ns = spec.interval_ns(instruction.period)
+        key = (motor, instruction.period)
+        interval_ns = self._intervals.get(key)
+        if interval_ns is None:
+            if len(self._intervals) >= _MAX_INTERVALS:
+                self._intervals.clear()
+            interval_ns = self._intervals[key] = spec.interval_ns(instruction.period)
         rotation = instruction.rotation
         unit = instruction.unit
         direction = 1 if rotation is _RIGHT else -1

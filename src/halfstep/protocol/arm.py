@@ -99,6 +99,9 @@ def round_ratio(numerator: int, denominator: int) -> int:
 
 def format_seconds(t_ns: int, decimals: int = 6) -> str:
     """``t_ns`` as seconds with ``decimals`` places, truncated (never rounded up)."""
+    if decimals == 6 and t_ns >= 0:  # every reply line of simulate: the short way
+        whole, frac = divmod(t_ns, NS_PER_S)
+        return f"{whole}.{frac // 1000:06d}"
     sign = "-" if t_ns < 0 else ""
     whole, frac = divmod(abs(t_ns), NS_PER_S)
     if decimals == 0:
