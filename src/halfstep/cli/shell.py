@@ -139,7 +139,7 @@ def prompt_reader(prompt: str = PROMPT) -> Callable[[], str | None]:
 
 
 def load_history(path: Path = HISTORY_FILE, length: int = HISTORY_LENGTH) -> Callable[[], None]:
-    """Load readline with the history at ``path``; return what saves it.
+    """Load readline with the history at ``path``; return what saves its last ``length`` lines.
 
     Without readline (or with an unreadable file) the shell still works; the
     returned function then does what it can, silently.
