@@ -284,7 +284,7 @@ def test_threads_sharing_a_client_each_get_their_own_replies(server: CoreServer)
 
 
 class _Interrupting:
-    """Stands for the client's socket; raises KeyboardInterrupt at a chosen call."""
+    """Stands for the client's socket: sends ``send_bytes``, then one KeyboardInterrupt."""
 
     def __init__(self, sock: Any, *, send_bytes: int | None = None) -> None:
         self._sock = sock
@@ -297,6 +297,7 @@ class _Interrupting:
         if self._send_bytes is None:
             return int(self._sock.send(data))
         if self._send_bytes == 0:
+            self._send_bytes = None  # one Ctrl-C; the socket works on afterwards
             raise KeyboardInterrupt
         sent = int(self._sock.send(bytes(data[: self._send_bytes])))
         self._send_bytes = 0
@@ -346,3 +347,14 @@ def test_the_next_send_after_ctrl_c_retires_the_connection_in_order(server: Core
     assert server.lines == [b"C!W! ", b"I!!"]
     assert server.connections == 2
     client.close()
+
+
+def test_close_after_ctrl_c_ends_a_half_line_so_it_never_runs(server: CoreServer) -> None:
+    client = Client(port=server.port)
+    client.connect()
+    client._sock = _Interrupting(client._sock, send_bytes=13)  # type: ignore[assignment]
+    with pytest.raises(KeyboardInterrupt):
+        client.send("C!W!0,R,H,10,1")
+    client.close()
+    assert server.wait_for_lines(1) == [b"C!W!0,R,H,10, "]  # one more byte: a valid move
+    assert not client.connected

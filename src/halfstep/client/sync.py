@@ -22,6 +22,7 @@ and its reply is the last one the server sends there.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import socket
@@ -399,10 +400,19 @@ class Client(builders.CommandMethods[Reply]):
         return f"connection to {self.address} lost{progress}: {reason}"
 
     def _abandon(self) -> None:
+        """Close at once; a half-written line is first ended so it can never run."""
+        sock = self._sock
+        half_line = self._interrupted and not self._fully_sent
+        self._sock = None
         self._interrupted = False
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._fully_sent = True
+        if sock is None:
+            return
+        if half_line:
+            with contextlib.suppress(OSError):  # best effort, never waiting
+                sock.setblocking(False)
+                sock.send(_POISON)
+        sock.close()
 
     def _retire(self, tail: bytes) -> Reply | None:
         """End an interrupted connection in order (see the module); return its last reply.
