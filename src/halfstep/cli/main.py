@@ -27,12 +27,17 @@ halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
 
 _EPILOG = """\
 examples:
-  halfstep serve                        the backend, simulated robot, 127.0.0.1:7600
+  halfstep serve                        the backend, simulated robot, 127.0.0.1:7600,
+                                        web panel on http://127.0.0.1:7601/
+  halfstep send 'C!W!0,L,D,40,1' 'I!!'  send commands, print each reply
+  halfstep shell                        type commands; Ctrl-C stops every motor
   halfstep simulate script.txt          run a script in virtual time
   echo '0 C!W!0,L,H,200,1' | halfstep simulate --trace
   halfstep check commands.txt           lint a file of commands
 
-docs: README.md, docs/protocol.md (the language), docs/simulate.md
+'halfstep COMMAND --help' tells more about each command.
+docs: README.md, docs/protocol.md (the language), docs/server.md, docs/client.md,
+docs/web.md, docs/hardware.md, docs/simulate.md, docs/check.md, docs/configuration.md
 """
 
 
