@@ -256,6 +256,11 @@ def test_stop_halts_and_joins(start: StartFn, caplog: pytest.LogCaptureFixture) 
     assert arm.steps.dispatcher.engine.idle
     arm.steps.stop("again")  # safe twice
     assert arm.robot.stops == 1
+    # A line arriving while the server closes is refused, not acknowledged.
+    assert arm.steps.submit("C!W!0,R,H,10,1") == Error(
+        "the backend is shutting down; nothing was done"
+    )
+    assert arm.robot.steps_made == made
 
 
 def test_idle_thread_answers_and_stops_promptly(start: StartFn) -> None:

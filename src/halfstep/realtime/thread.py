@@ -105,8 +105,15 @@ class StepThread:
             raise self._start_error
 
     def submit(self, line: bytes | str | Overlong) -> Reply:
-        """Apply one client line now; return its reply. Any thread may call."""
+        """Apply one client line now; return its reply. Any thread may call.
+
+        Once ``stop`` has begun nothing moves any more, so a line that comes
+        in between (the server is still closing) gets an ``ERR`` saying so
+        rather than an ``OK`` for motion that will never happen.
+        """
         with self._lock:
+            if self._stopping:
+                return Error("the backend is shutting down; nothing was done")
             now = self._clock_ns()
             try:
                 reply = self.dispatcher.command(line, now)
