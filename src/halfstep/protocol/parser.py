@@ -17,6 +17,7 @@ from __future__ import annotations
 import re
 from decimal import Decimal
 from fractions import Fraction
+from typing import TypeVar
 
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec
@@ -117,12 +118,26 @@ _MAX_ARMS = 16
 class _ArmCache:
     """What parsing has learnt for one arm, and that arm's numbers as floats."""
 
-    __slots__ = ("arm", "has_degrees", "instructions", "interval_ns", "lines", "scale")
+    __slots__ = (
+        "arm",
+        "has_degrees",
+        "instructions",
+        "instructions_seen",
+        "interval_ns",
+        "lines",
+        "lines_seen",
+        "scale",
+    )
 
     def __init__(self, arm: ArmSpec) -> None:
         self.arm = arm  # held, so no other arm can take its id while cached
         self.lines: dict[str, ChainModifier] = {}
         self.instructions: dict[str, Instruction] = {}
+        # Texts parsed once: only a text seen again is worth keeping a command
+        # for. A set of strings costs the garbage collector nothing; commands
+        # kept for lines that never come back would (it showed in bench/parse).
+        self.lines_seen: set[str] = set()
+        self.instructions_seen: set[str] = set()
         self.interval_ns = tuple(float(m.interval_ns_exact) for m in arm.motors)
         self.scale = tuple(float(m.halfsteps_per_degree) for m in arm.motors)
         self.has_degrees = tuple(m.has_degrees for m in arm.motors)
@@ -138,6 +153,22 @@ def _new_arm_cache(arm: ArmSpec) -> _ArmCache:
         _ARM_CACHE.clear()
     cache = _ARM_CACHE[id(arm)] = _ArmCache(arm)
     return cache
+
+
+_T = TypeVar("_T")
+
+
+def _keep(known: dict[str, _T], seen: set[str], text: str, value: _T, size: int) -> None:
+    """Remember ``value`` for ``text`` if ``text`` was parsed before; else note it."""
+    if text in seen:
+        if len(known) < size:
+            known[text] = value
+        else:
+            known.clear()
+    elif len(seen) < size:
+        seen.add(text)
+    else:
+        seen.clear()
 
 
 def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
@@ -156,10 +187,7 @@ def parse(line: str, arm: ArmSpec = DEFAULT_ARM) -> Command:
     if command is None:
         command = _parse_modifier(line, cache)
         if len(line) <= _LINE_CACHE_MAX_LEN:
-            if len(lines) < _LINE_CACHE_SIZE:
-                lines[line] = command
-            else:
-                lines.clear()
+            _keep(lines, cache.lines_seen, line, command, _LINE_CACHE_SIZE)
     return command
 
 
@@ -272,10 +300,7 @@ def _parse_set(line: str, pos: int, cache: _ArmCache) -> InstructionSet:
             if match is None:
                 _diagnose(line, pos, end)
             instruction = _instruction(match, instructions, seen, cache)  # type: ignore[arg-type]
-            if len(known) < _INSTRUCTION_CACHE_SIZE:
-                known[text] = instruction
-            else:
-                known.clear()
+            _keep(known, cache.instructions_seen, text, instruction, _INSTRUCTION_CACHE_SIZE)
         instructions.append(instruction)
         if bar == -1:
             return InstructionSet(tuple(instructions))
