@@ -105,10 +105,11 @@ def _decimal(text: str) -> Decimal:
 
 # Frontends also send the same lines and instructions over and over, so what
 # a line or an instruction turned out to be is remembered, per arm (the arm
-# decides validity). Only successes are kept: a line in error is parsed again
-# and reported exactly as the first time. Commands are immutable, so sharing
-# them is safe. Each cache is bounded and cleared wholesale when full; a size
-# of 0 turns it off (bench/parse.py does, to measure the cold cost).
+# decides validity), from the second time its text is parsed. Only successes
+# are kept: a line in error is parsed again and reported exactly as the first
+# time. Commands are immutable, so sharing them is safe. Each cache is bounded
+# and cleared wholesale when full; a size of 0 turns it off (bench/parse.py
+# does, to measure the cold cost).
 _LINE_CACHE_SIZE = 1024
 _LINE_CACHE_MAX_LEN = 256  # longer lines are rare: not worth their memory
 _INSTRUCTION_CACHE_SIZE = 1024
