@@ -22,9 +22,12 @@ be counted as the server's and they would compete for its GIL. So
   runs ``bare_steps`` as a thread inside a server process.
 - ``stalls --cpu N``: a watchdog pinned to CPU N, at SCHED_FIFO priority 1
   (below the step thread's, above every normal task) where permitted, waking
-  every 0.5 ms; every gap over 1 ms is a time this CPU ran nothing of ours (on
-  this VM: the whole machine stops for 5-90 ms, about twice a second). Prints
-  ``ready``, runs until stdin closes, prints the gaps as ``[start_ns, end_ns]``.
+  every 2 ms; every gap over 3 ms is a time this CPU ran nothing of ours (on
+  this VM: the whole machine stops for 5-120 ms, several times a second).
+  Prints ``ready``, runs until stdin closes, prints the gaps as
+  ``[start_ns, end_ns]``. Each wake-up costs some 50 us of CPU on this VM, so
+  waking more often would disturb what is measured (every 0.5 ms: 10% of a
+  CPU; every 2 ms: 3%).
 
 Each prints one JSON line on stdout when done. Blocking sockets with
 ``TCP_NODELAY`` for the probes (the least client overhead); a raw asyncio
@@ -236,7 +239,7 @@ def main(argv: list[str] | None = None) -> None:
         print("ready", flush=True)
         result = bare_steps(args.seconds, args.spin_us)
     elif args.mode == "stalls":
-        result = _stalls(args.cpu, 0.0005, 1_000_000)
+        result = _stalls(args.cpu, 0.002, 3_000_000)
     elif args.mode == "rtt":
         result = _rtt(args.host, args.port, args.requests, args.warmup)
     else:

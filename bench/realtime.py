@@ -624,7 +624,7 @@ def _lateness_section(seconds: float, timing: dict[str, Any], floors: bool) -> d
         "  lost: steps due by the cancel (from the plan) minus steps delivered. CPU: the server\n"
         "  process, % of one core (for the own-process floor, with the step process); step:\n"
         "  the step thread (loop) alone. stall: time the per-CPU watchdogs saw the machine run\n"
-        "  nothing of ours for over 1 ms; 'clear' leaves out steps whose due-to-arrival span\n"
+        "  nothing of ours for over 3 ms; 'clear' leaves out steps whose due-to-arrival span\n"
         f"  overlaps a stall or the {Stalls.RECOVERY_NS // 1_000_000} ms after it. "
         "I!!/s: replies the flooding clients got."
     )
