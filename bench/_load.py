@@ -6,8 +6,9 @@ be counted as the server's and they would compete for its GIL. So
 
 - ``flood HOST PORT --clients N --depth D``: N connections, each keeping D
   ``I!!`` lines in flight and sending the next as soon as a reply comes (as
-  fast as they can). Prints ``ready`` once every client has had a reply, then
-  runs until its stdin closes and prints ``{"replies": ..., "seconds": ...}``.
+  fast as they can; with ``--rate R``, at most R lines a second in all).
+  Prints ``ready`` once every client has had a reply, then runs until its
+  stdin closes and prints ``{"replies": ..., "seconds": ...}``.
 - ``rtt HOST PORT --requests N --warmup W``: one connection, one ``I!!`` at a
   time; prints when each was sent and its round trip (send to reply
   received), in ns.
@@ -51,10 +52,12 @@ REQUEST = b"I!!\n"
 
 
 class _Flooder(asyncio.Protocol):
-    def __init__(self, depth: int, first_reply: asyncio.Future[None]) -> None:
+    def __init__(self, depth: int, first_reply: asyncio.Future[None], interval_s: float) -> None:
         self.depth = depth
         self.replies = 0
         self._first = first_reply
+        self._interval = interval_s
+        self._next = 0.0
         self._transport: asyncio.Transport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -68,7 +71,16 @@ class _Flooder(asyncio.Protocol):
             if not self._first.done():
                 self._first.set_result(None)
             self.replies += count
-            assert self._transport is not None
+            if not self._interval:
+                self._send(count)
+                return
+            loop = asyncio.get_running_loop()
+            for _ in range(count):  # paced: one line per interval at most
+                self._next = max(self._next + self._interval, loop.time())
+                loop.call_at(self._next, self._send, 1)
+
+    def _send(self, count: int) -> None:
+        if self._transport is not None and not self._transport.is_closing():
             self._transport.write(REQUEST * count)
 
     def connection_lost(self, exc: Exception | None) -> None:
@@ -76,13 +88,16 @@ class _Flooder(asyncio.Protocol):
             self._first.set_exception(ConnectionError(f"connection lost: {exc}"))
 
 
-async def _flood(host: str, port: int, clients: int, depth: int) -> dict[str, float]:
+async def _flood(host: str, port: int, clients: int, depth: int, rate: float) -> dict[str, float]:
+    interval = clients / rate if rate > 0 else 0.0
     loop = asyncio.get_running_loop()
     flooders: list[_Flooder] = []
     firsts: list[asyncio.Future[None]] = []
     for _ in range(clients):
         first: asyncio.Future[None] = loop.create_future()
-        _, protocol = await loop.create_connection(lambda f=first: _Flooder(depth, f), host, port)
+        _, protocol = await loop.create_connection(
+            lambda f=first: _Flooder(depth, f, interval), host, port
+        )
         flooders.append(protocol)
         firsts.append(first)
     await asyncio.gather(*firsts)
@@ -226,6 +241,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--spin-us", type=int, default=60)
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--depth", type=int, default=1)
+    parser.add_argument("--rate", type=float, default=0.0, help="lines/s in all; 0: no limit")
     parser.add_argument("--requests", type=int, default=3000)
     parser.add_argument("--warmup", type=int, default=200)
     parser.add_argument("--cycles", type=int, default=200)
@@ -234,7 +250,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     result: dict[str, object]
     if args.mode == "flood":
-        result = dict(asyncio.run(_flood(args.host, args.port, args.clients, args.depth)))
+        flood = _flood(args.host, args.port, args.clients, args.depth, args.rate)
+        result = dict(asyncio.run(flood))
     elif args.mode == "bare":
         print("ready", flush=True)
         result = bare_steps(args.seconds, args.spin_us)

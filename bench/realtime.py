@@ -301,9 +301,16 @@ async def _serving(kind: str, timing: dict[str, Any]) -> tuple[_RecordingRobot, 
     return robot, backend, server
 
 
-async def _flood(port: int) -> asyncio.subprocess.Process:
+async def _flood(port: int, rate: float) -> asyncio.subprocess.Process:
     flood = await _client(
-        "flood", port, "--clients", str(FLOOD_CLIENTS), "--depth", str(FLOOD_DEPTH)
+        "flood",
+        port,
+        "--clients",
+        str(FLOOD_CLIENTS),
+        "--depth",
+        str(FLOOD_DEPTH),
+        "--rate",
+        str(rate),
     )
     assert flood.stdout is not None
     if await flood.stdout.readline() != b"ready\n":
@@ -356,7 +363,7 @@ async def _step_bare(kind: str, seconds: float, spin_us: int) -> dict[str, Any]:
 
 
 async def _lateness(
-    kind: str, load: bool, seconds: float, timing: dict[str, Any]
+    kind: str, load: bool, seconds: float, timing: dict[str, Any], rate: float = 0.0
 ) -> dict[str, Any]:
     robot = _RecordingRobot()
     backend: Backend | _Direct
@@ -367,7 +374,7 @@ async def _lateness(
         backend = _start_backend(kind, robot, timing)
     server = TcpServer(backend, ServerSettings(port=0, max_clients=FLOOD_CLIENTS + 8))
     await server.start()
-    flood = await _flood(server.address[1]) if load else None
+    flood = await _flood(server.address[1], rate) if load else None
     watchdogs = _Watchdogs()
     await watchdogs.start()
     wall0, cpu0 = time.monotonic_ns(), _process_cpu_ns()
@@ -578,7 +585,9 @@ def _u(ns: float) -> str:
     return f"{us:.1f}" if us < 100 else f"{us:,.0f}"
 
 
-def _lateness_section(seconds: float, timing: dict[str, Any], floors: bool) -> dict[str, Any]:
+def _lateness_section(
+    seconds: float, timing: dict[str, Any], floors: bool, rate: float
+) -> dict[str, Any]:
     heading(
         f"1. Step lateness, us: 6 motors at ~1 kHz (periods {', '.join(PERIODS)} ms), "
         f"{seconds:g} s a row ({seconds / 2:g} s for the floors)"
@@ -594,11 +603,14 @@ def _lateness_section(seconds: float, timing: dict[str, Any], floors: bool) -> d
     )
     figures: dict[str, Any] = {}
     for load in (False, True):
-        print(f"  {'50 clients flooding I!!' if load else 'idle'}")
+        paced = f", at most {rate:,.0f} a second in all" if rate > 0 else ""
+        print(f"  {f'50 clients flooding I!!{paced}' if load else 'idle'}")
         for kind, name in (LATENESS_KINDS if floors else KINDS).items():
             # The floors are references, not the subject: half as long.
             length = seconds / 2 if kind.startswith("bare") else seconds
-            found = _in_child("lateness", kind=kind, load=load, seconds=length, timing=timing)
+            found = _in_child(
+                "lateness", kind=kind, load=load, seconds=length, timing=timing, rate=rate
+            )
             stalls = Stalls(found["gaps"])
             every = _stats(_late(found["steps"]))
             clear = _stats(_late(found["steps"], stalls))
@@ -792,6 +804,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--quick", action="store_true", help="short runs, no floor rows (about 25 s in all)"
     )
+    parser.add_argument(
+        "--flood-rate",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="cap the flooding clients at R I!! a second in all (default: as fast as they can)",
+    )
     parser.add_argument("--spin-us", type=int, help="TimingSettings.spin_us (default 60)")
     parser.add_argument(
         "--switch-interval-us", type=int, help="TimingSettings.switch_interval_us (default 100)"
@@ -822,7 +841,7 @@ def main(argv: list[str] | None = None) -> None:
     if timing:
         print(f"  step thread timing changed from the defaults: {timing}")
     sections: list[Callable[[], object]] = [
-        lambda: _lateness_section(seconds, timing, floors=not args.quick),
+        lambda: _lateness_section(seconds, timing, not args.quick, args.flood_rate),
         lambda: _round_trip_section(requests, timing),
         lambda: _cancel_section(cycles, timing),
         lambda: _idle_section(seconds),
