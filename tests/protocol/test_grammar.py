@@ -255,9 +255,9 @@ REJECTED: list[tuple[str, str, int, str]] = [
     ("wait-missing", "A!!0,L,H,1,1", 3, "wait mode is missing; expected one of W, N, D"),
     ("action-missing", "!W!0,L,H,1,1", 1, "action is missing; expected one of C, A, M"),
     ("action-unknown", "X!W!0,L,H,1,1", 1, "action must be one of C, A, M, got 'X'"),
-    ("action-two-letters", "CC!W!0,L,H,1,1", 1, "action must be one of C, A, M, got 'CC'"),
+    ("action-two-letters", "CC!W!0,L,H,1,1", 2, "expected '!' after the action 'C', got 'C'"),
     ("wait-unknown", "C!X!0,L,H,1,1", 3, "wait mode must be one of W, N, D, got 'X'"),
-    ("wait-two-letters", "C!WW!0,L,H,1,1", 3, "wait mode must be one of W, N, D, got 'WW'"),
+    ("wait-two-letters", "C!WW!0,L,H,1,1", 4, "expected '!' after the wait mode 'W', got 'W'"),
     # upper case only
     ("lower-action", "c!W!0,L,H,1,1", 1, "action must be one of C, A, M, got 'c'" + UPPER),
     ("lower-wait", "C!w!0,L,H,1,1", 3, "wait mode must be one of W, N, D, got 'w'" + UPPER),
@@ -283,7 +283,7 @@ REJECTED: list[tuple[str, str, int, str]] = [
     ("X!!", "X!!", 1, "special action must be one of I, C, R, got 'X'"),
     ("A!!", "A!!", 1, "special action must be one of I, C, R, got 'A'"),
     ("M!!", "M!!", 1, "special action must be one of I, C, R, got 'M'"),
-    ("I!", "I!", 1, "action must be one of C, A, M, got 'I'"),
+    ("I!", "I!", 1, "action must be one of C, A, M, got 'I' (the special action is written 'I!!')"),
     ("lone-bang", "!", 1, "action is missing; expected one of C, A, M"),
     ("double-bang", "!!", 1, "action is missing; expected one of C, A, M"),
     ("empty-line", "", 1, "empty command"),
@@ -293,7 +293,7 @@ REJECTED: list[tuple[str, str, int, str]] = [
     ("unit-missing", "0,L,,1,1", 5, "unit is missing; expected one of H, D, S, U"),
     # motors and rotations
     ("motor-6", "6,L,H,1,1", 1, "motor must be one of 0, 1, 2, 3, 4, 5, A, got '6'"),
-    ("motor-10", "10,L,H,1,1", 1, "motor must be one of 0, 1, 2, 3, 4, 5, A, got '10'"),
+    ("motor-10", "10,L,H,1,1", 2, "expected ',' after the motor '1', got '0'"),
     ("motor-missing", ",L,H,1,1", 1, "motor is missing; expected one of 0, 1, 2, 3, 4, 5, A"),
     ("rotation-X", "0,X,H,1,1", 3, "rotation must be one of L, R, N, I, got 'X'"),
     ("rotation-missing", "0,,H,1,1", 3, "rotation is missing; expected one of L, R, N, I"),
@@ -463,7 +463,7 @@ def test_action_and_wait_mode_come_together() -> None:
 
 
 def test_long_text_is_cut_short_in_messages() -> None:
-    error = rejected("0,L,H,1,1|0,L,H,1,abcdefghijklmnopqrstuvwxyz")
+    error = rejected("0,L,H,1,1|1,L,H,1,abcdefghijklmnopqrstuvwxyz")
     assert str(error) == f"column 19: period {NOT_PLAIN} 'abcdefghijklmnopqrst'..."
 
 

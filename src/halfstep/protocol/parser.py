@@ -20,7 +20,7 @@ from fractions import Fraction
 from typing import TypeVar
 
 from halfstep.errors import ProtocolError
-from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec
+from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec, seconds_to_ns
 from halfstep.protocol.model import (
     ALL_MOTORS,
     MOTORS,
@@ -198,7 +198,7 @@ def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
         raise ProtocolError(OVERLONG_MESSAGE)
     # Printable ASCII but for the space is 0x21-0x7E (str.isprintable allows 0x20).
     if not (line.isascii() and line.isprintable()) or " " in line:
-        _reject_unprintable(line)
+        _reject_unprintable(line, cache)
     if not line:
         raise ProtocolError("empty command", 1)
 
@@ -211,9 +211,23 @@ def _parse_modifier(line: str, cache: _ArmCache) -> ChainModifier:
     return ChainModifier(action, wait_mode, _parse_set(line, body, cache))
 
 
-def _reject_unprintable(line: str) -> None:
+def _reject_unprintable(line: str, cache: _ArmCache) -> None:
+    """Raise for a line with a byte outside printable ASCII, at the leftmost fault.
+
+    A fault in the whole fields before the bad byte's own field comes first;
+    only then the bad byte itself.
+    """
     bad = _NOT_PRINTABLE.search(line)
     assert bad is not None
+    # Where the field holding the bad byte begins (just after a separator).
+    start = max(line.rfind(separator, 0, bad.start()) for separator in ",|!") + 1
+    # 'I!' and 'R!' begin a special action: their fault, if any, is what follows.
+    if start and line[:start] not in ("I!", "R!"):
+        try:
+            parse(line[:start], cache.arm)
+        except ProtocolError as error:
+            if error.column is not None and error.column <= start:
+                raise
     raise ProtocolError(
         f"{_describe_char(bad.group())} is not allowed: commands are printable ASCII only",
         bad.start() + 1,
@@ -241,9 +255,19 @@ def _quote(text: str) -> str:
 def _choice_error(what: str, text: str, column: int) -> ProtocolError:
     if not text:
         return ProtocolError(f"{what} is missing; expected one of {_CHOICES[what]}", column)
+    choices = _CHOICES[what].split(", ")
+    if len(text) > 1 and text[0] in choices:
+        # A valid letter with more after it: the first offending character is
+        # the second one.
+        separator = "!" if what in ("action", "wait mode") else ","
+        return ProtocolError(
+            f"expected {separator!r} after the {what} {text[0]!r}, got {text[1]!r}", column + 1
+        )
     hint = ""
-    if text.upper() != text and text.upper() in _CHOICES[what].split(", "):
+    if text.upper() != text and text.upper() in choices:
         hint = " (letters are upper case only)"
+    elif what == "action" and text in ("I", "R"):
+        hint = f" (the special action is written '{text}!!')"
     return ProtocolError(
         f"{what} must be one of {_CHOICES[what]}, got {_quote(text)}{hint}", column
     )
@@ -264,6 +288,11 @@ def _parse_prefix(line: str, bang: int) -> tuple[Action, WaitMode, int]:
     if action is None:
         raise _choice_error("action", line[:bang], 1)
     if second == -1:
+        if line[bang + 1 : bang + 2] in _WAIT_MODES:
+            got = f"got {line[bang + 2]!r}" if bang + 2 < len(line) else "the line ends"
+            raise ProtocolError(
+                f"expected '!' after the wait mode {line[bang + 1]!r}, {got}", bang + 3
+            )
         raise ProtocolError(
             "expected a wait mode and '!' after the action: "
             "action and wait mode come together or not at all (e.g. 'C!W!')",
@@ -299,7 +328,7 @@ def _parse_set(line: str, pos: int, cache: _ArmCache) -> InstructionSet:
         else:
             match = _INSTRUCTION.fullmatch(line, pos, end)
             if match is None:
-                _diagnose(line, pos, end)
+                _diagnose(line, pos, end, before=instructions, seen=seen, cache=cache)
             instruction = _instruction(match, instructions, seen, cache)  # type: ignore[arg-type]
             _keep(known, cache.instructions_seen, text, instruction, _INSTRUCTION_CACHE_SIZE)
         instructions.append(instruction)
@@ -337,6 +366,11 @@ def _place(
 def _instruction(
     match: re.Match[str], before: list[Instruction], seen: set[Motor], cache: _ArmCache
 ) -> Instruction:
+    """The fast path's instruction: its five fields are well formed.
+
+    The checks go in column order (unit, value, period), so the error a line
+    gets is the leftmost one, as on the slow path.
+    """
     motor_text, rotation_text, unit_text, value_text, period_text = match.groups()
     motor = _MOTORS[motor_text]
     if before:
@@ -344,34 +378,17 @@ def _instruction(
     else:  # the first instruction of a set always has its place
         motors = _DRIVES[motor_text]
         seen.update(motors)
-    arm = cache.arm
     rotation = _ROTATIONS[rotation_text]
     unit = _UNITS[unit_text]
-    if rotation is _INITIAL and unit is not _UNLIMITED:
-        raise ProtocolError(
-            f"unit must be U when rotation is I, got {_quote(unit_text)}", match.start(3) + 1
+    if rotation is _INITIAL or unit is _DEGREES:
+        _check_unit(
+            rotation, unit, motors, unit_text=unit_text, column=match.start(3) + 1, cache=cache
         )
-    if unit is _DEGREES:
-        for m in motors:
-            if not cache.has_degrees[m]:
-                raise ProtocolError(
-                    f"unit D needs a degree scale, and motor {m.value} ({arm[m].name}) has "
-                    "none: use H, or set halfsteps_per_degree in the configuration",
-                    match.start(3) + 1,
-                )
     # A cached 0 is falsy and takes the call: the same value, a little later.
     value = _DECIMAL_CACHE.get(value_text) or _decimal(value_text)
     period = _DECIMAL_CACHE.get(period_text) or _decimal(period_text)
-    if unit is _UNLIMITED and value != 0:
-        raise ProtocolError(
-            f"value must be 0 when unit is U, got {_quote(value_text)}", match.start(4) + 1
-        )
-    if period < 1:
-        raise ProtocolError(
-            f"period must be at least 1, got {_quote(period_text)}", match.start(5) + 1
-        )
-    # The float estimate of _too_large, done first with this arm's floats: when
-    # it finds every motor far from the limit, so would _too_large.
+    # The float estimate, with this arm's floats: when it finds every motor
+    # far from the limit, so would the exact checks.
     approx_value = float(value_text)
     approx_period = float(period_text)
     for m in motors:
@@ -380,22 +397,109 @@ def _instruction(
         ):
             break
     else:
+        if unit is _UNLIMITED and value != 0:
+            raise _u_needs_zero(value_text, match.start(4) + 1)
+        if period < 1:
+            raise _period_below_one(period_text, match.start(5) + 1)
         return Instruction(motor, rotation, unit, value, period)
+    _check_value(
+        rotation, unit, motors, value, value_text=value_text, column=match.start(4) + 1, cache=cache
+    )
+    _check_period(
+        rotation,
+        unit,
+        motors,
+        value_field=(value, value_text, match.start(4) + 1),
+        period_field=(period, period_text, match.start(5) + 1),
+        cache=cache,
+    )
+    return Instruction(motor, rotation, unit, value, period)
+
+
+def _check_unit(
+    rotation: Rotation,
+    unit: Unit,
+    motors: tuple[Motor, ...],
+    *,
+    unit_text: str,
+    column: int,
+    cache: _ArmCache,
+) -> None:
+    if rotation is _INITIAL and unit is not _UNLIMITED:
+        raise ProtocolError(f"unit must be U when rotation is I, got {_quote(unit_text)}", column)
+    if unit is _DEGREES:
+        for m in motors:
+            if not cache.has_degrees[m]:
+                raise ProtocolError(
+                    f"unit D needs a degree scale, and motor {m.value} ({cache.arm[m].name}) "
+                    "has none: use H, or set halfsteps_per_degree in the configuration",
+                    column,
+                )
+
+
+def _u_needs_zero(value_text: str, column: int) -> ProtocolError:
+    return ProtocolError(f"value must be 0 when unit is U, got {_quote(value_text)}", column)
+
+
+def _period_below_one(period_text: str, column: int) -> ProtocolError:
+    return ProtocolError(f"period must be at least 1, got {_quote(period_text)}", column)
+
+
+def _value_too_large(value_text: str, column: int) -> ProtocolError:
+    return ProtocolError(
+        f"value {_quote(value_text)} is too large: the instruction would last more than "
+        "2^63-1 ns (about 292 years)",
+        column,
+    )
+
+
+def _check_value(
+    rotation: Rotation,
+    unit: Unit,
+    motors: tuple[Motor, ...],
+    value: Decimal,
+    *,
+    value_text: str,
+    column: int,
+    cache: _ArmCache,
+) -> None:
+    """The value's own rules: 0 with U; not too large even at period 1."""
+    if unit is _UNLIMITED:
+        if value != 0:
+            raise _u_needs_zero(value_text, column)
+        return
     for m in motors:
-        too_large = _too_large(arm[m], rotation, unit, value, period)
-        if too_large == "period":
+        if _lasts_too_long(cache.arm[m], rotation, unit, value, Decimal(1)):
+            raise _value_too_large(value_text, column)
+
+
+def _check_period(
+    rotation: Rotation,
+    unit: Unit,
+    motors: tuple[Motor, ...],
+    *,
+    value_field: tuple[Decimal, str, int],
+    period_field: tuple[Decimal, str, int],
+    cache: _ArmCache,
+) -> None:
+    """The period's rules: at least 1; an interval, and a duration, that fit."""
+    value, value_text, value_column = value_field
+    period, period_text, column = period_field
+    if period < 1:
+        raise _period_below_one(period_text, column)
+    for m in motors:
+        spec = cache.arm[m]
+        if float(spec.interval_ns_exact) * float(period) > _SAFE_NS and (
+            spec.interval_ns(period) > MAX_NS
+        ):
             raise ProtocolError(
                 f"period {_quote(period_text)} is too large: one half-step of motor "
                 f"{m.value} would take more than 2^63-1 ns",
-                match.start(5) + 1,
+                column,
             )
-        if too_large == "value":
-            raise ProtocolError(
-                f"value {_quote(value_text)} is too large: the instruction would last more than "
-                "2^63-1 ns (about 292 years)",
-                match.start(4) + 1,
-            )
-    return Instruction(motor, rotation, unit, value, period)
+        if _lasts_too_long(spec, rotation, unit, value, period):
+            # Value and period together: the value comes first on the line.
+            raise _value_too_large(value_text, value_column)
 
 
 # Below this, a float estimate is trusted to be far from the limit.
@@ -405,11 +509,7 @@ _SAFE_NS = MAX_NS / 4
 def _surely_fits(
     unit: Unit, approx_value: float, approx_period: float, interval_ns: float, scale: float
 ) -> bool:
-    """True when _too_large's float estimate alone would let the instruction pass.
-
-    The same float expressions as _too_large, on the same numbers (``float`` of
-    a decimal text and of its ``Decimal`` are one correctly rounded value).
-    """
+    """True when a float estimate finds the instruction far from every limit."""
     approx_interval = interval_ns * approx_period
     if not approx_interval <= _SAFE_NS:
         return False
@@ -422,55 +522,85 @@ def _surely_fits(
     return (approx_value * scale + 1) * approx_interval <= _SAFE_NS
 
 
-def _too_large(
+def _lasts_too_long(
     spec: MotorSpec, rotation: Rotation, unit: Unit, value: Decimal, period: Decimal
-) -> str | None:
-    """Which field, if any, makes the instruction unrepresentable (section 2).
+) -> bool:
+    """Would the instruction last more than MAX_NS at ``period`` (section 2)?
 
     Floats give a cheap estimate; only near the limit is exact arithmetic done.
     For L and R the count is bounded by floor(steps) + 1, whatever the carry.
     """
+    if unit is _UNLIMITED:
+        return False
+    if unit is _SECONDS:
+        return float(value) * 1e9 > _SAFE_NS and seconds_to_ns(value) > MAX_NS
+    scale = spec.halfsteps_per_degree if unit is _DEGREES else 1
     approx_interval = float(spec.interval_ns_exact) * float(period)
-    if approx_interval > _SAFE_NS and spec.interval_ns(period) > MAX_NS:
-        return "period"
-    if unit is Unit.UNLIMITED:
-        return None
-    if unit is Unit.SECONDS:
-        if float(value) * 1e9 > _SAFE_NS and round(Fraction(value) * 1_000_000_000) > MAX_NS:
-            return "value"
-        return None
-    scale = spec.halfsteps_per_degree if unit is Unit.DEGREES else 1
     if (float(value) * float(scale) + 1) * approx_interval <= _SAFE_NS:
-        return None
+        return False
     steps = Fraction(value) * scale
-    count = round(steps) if rotation is Rotation.STOP else int(steps) + 1
-    return "value" if count * spec.interval_ns(period) > MAX_NS else None
+    count = round(steps) if rotation is _STOP else int(steps) + 1
+    return count * spec.interval_ns(period) > MAX_NS
 
 
-def _diagnose(line: str, pos: int, end: int) -> None:
-    """Raise the error for the malformed instruction ``line[pos:end]``."""
+def _diagnose(
+    line: str, pos: int, end: int, *, before: list[Instruction], seen: set[Motor], cache: _ArmCache
+) -> None:
+    """Raise the error for the malformed instruction ``line[pos:end]``.
+
+    Fields are read left to right and each rule is checked as soon as the
+    fields it needs are read, so the error is at the leftmost fault.
+    """
     if pos == end:
         raise ProtocolError(
             "an instruction is missing here: instructions are separated by a single '|'",
             pos + 1,
         )
     fields = line[pos:end].split(",")
+    columns = []
     column = pos + 1
-    for index, text in enumerate(fields[:5]):
-        _check_field(_FIELDS[index], text, column)
+    for text in fields:
+        columns.append(column)
         column += len(text) + 1
+    motors: tuple[Motor, ...] = ()
+    rotation = _INITIAL
+    unit = _UNLIMITED
+    value = Decimal(0)
+    for index, text in enumerate(fields[:5]):
+        _check_field(_FIELDS[index], text, columns[index])
+        if index == 0:
+            motor = _MOTORS[text]
+            motors = _place(motor, text, before, seen, columns[0]) if before else _DRIVES[text]
+        elif index == 1:
+            rotation = _ROTATIONS[text]
+        elif index == 2:
+            unit = _UNITS[text]
+            _check_unit(rotation, unit, motors, unit_text=text, column=columns[2], cache=cache)
+        elif index == 3:
+            value = Decimal(text)
+            _check_value(
+                rotation, unit, motors, value, value_text=text, column=columns[3], cache=cache
+            )
+        else:
+            value_field = (value, fields[3], columns[3])
+            period_field = (Decimal(text), text, columns[4])
+            _check_period(
+                rotation,
+                unit,
+                motors,
+                value_field=value_field,
+                period_field=period_field,
+                cache=cache,
+            )
     if len(fields) < 5:
         raise ProtocolError(
             f"an instruction has 5 fields (motor,rotation,unit,value,period), got {len(fields)}",
             end + 1,
         )
-    if len(fields) > 5:
-        raise ProtocolError(
-            "unexpected ',': an instruction has exactly 5 fields "
-            "(motor,rotation,unit,value,period)",
-            column - 1,
-        )
-    raise ProtocolError("malformed instruction", pos + 1)  # pragma: no cover - grammar mirror
+    raise ProtocolError(
+        "unexpected ',': an instruction has exactly 5 fields (motor,rotation,unit,value,period)",
+        columns[5] - 1,
+    )
 
 
 def _check_field(name: str, text: str, column: int) -> None:
