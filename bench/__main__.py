@@ -7,7 +7,7 @@ import time
 
 from bench import machine
 
-MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.realtime")
+MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.gpio", "bench.realtime")
 
 
 def main() -> None:
