@@ -27,7 +27,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from halfstep.config import TimingSettings
@@ -127,6 +127,10 @@ class StepThread:
             self._wake.set()
         return reply
 
+    def submit_many(self, lines: Sequence[bytes | str | Overlong]) -> list[Reply]:
+        """``submit`` each line in order (the step process does it in one round trip)."""
+        return [self.submit(line) for line in lines]
+
     def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
         """Run ``function(dispatcher, now_ns)`` under the lock, e.g. to inspect."""
         with self._lock:
@@ -178,19 +182,7 @@ class StepThread:
                 pass
 
     def _setup_scheduling(self) -> TimingMode:
-        wanted = self._settings.realtime
-        if wanted == "off":
-            return TimingMode.NORMAL
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._settings.priority))
-        except (OSError, AttributeError) as error:
-            if wanted == "fifo":
-                raise TimingError(
-                    f"SCHED_FIFO was required but is not permitted: {error}"
-                ) from None
-            log.info("SCHED_FIFO not permitted (%s); using normal scheduling", error)
-            return TimingMode.NORMAL
-        return TimingMode.FIFO
+        return setup_scheduling(self._settings)
 
     def _internal_error(self, now: int, error: Exception) -> None:
         """A bug: stop the motors before anything else, then say so loudly."""
@@ -202,3 +194,22 @@ class StepThread:
                 self.dispatcher.halt(now, "internal error")
             except Exception:
                 log.critical("could not halt the engine cleanly", exc_info=True)
+
+
+def setup_scheduling(settings: TimingSettings) -> TimingMode:
+    """Ask for SCHED_FIFO for the calling thread as ``settings`` says; the mode had.
+
+    Shared by the step thread and the step process (which calls it in its
+    only thread). Raises ``TimingError`` when ``fifo`` is required and refused.
+    """
+    wanted = settings.realtime
+    if wanted == "off":
+        return TimingMode.NORMAL
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
+    except (OSError, AttributeError) as error:
+        if wanted == "fifo":
+            raise TimingError(f"SCHED_FIFO was required but is not permitted: {error}") from None
+        log.info("SCHED_FIFO not permitted (%s); using normal scheduling", error)
+        return TimingMode.NORMAL
+    return TimingMode.FIFO

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import functools
 import ipaddress
 import logging
 from dataclasses import dataclass
@@ -322,22 +323,9 @@ class WebSocketEndpoint:
         """The dead man's switch: stop what this socket left turning."""
         if not client.unlimited:
             return
-        unlimited = dict(client.unlimited)
-
-        def still_turning(dispatcher: StepDispatcher, now_ns: int) -> list[Motor]:
-            current = dispatcher.engine.current_set()
-            if current is None:
-                return []
-            views = {view.motor: view for view in current.instructions}
-            return [
-                motor
-                for motor, instruction in unlimited.items()
-                if (view := views.get(motor)) is not None
-                and not view.ended
-                and view.instruction == instruction
-            ]
-
-        for motor in self._backend.call(still_turning):
+        # A partial of a module-level function: it may cross to the step process.
+        check = functools.partial(still_turning, dict(client.unlimited))
+        for motor in self._backend.call(check):
             reply = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
             log.warning(
                 "%s: closed while motor %d turned with no end: stopped it (%s)",
@@ -345,6 +333,23 @@ class WebSocketEndpoint:
                 motor.value,
                 format_reply(reply),
             )
+
+
+def still_turning(
+    unlimited: dict[Motor, Instruction], dispatcher: StepDispatcher, now_ns: int
+) -> list[Motor]:
+    """Which of ``unlimited``'s motors still run that same endless instruction."""
+    current = dispatcher.engine.current_set()
+    if current is None:
+        return []
+    views = {view.motor: view for view in current.instructions}
+    return [
+        motor
+        for motor, instruction in unlimited.items()
+        if (view := views.get(motor)) is not None
+        and not view.ended
+        and view.instruction == instruction
+    ]
 
 
 def _peer_name(request: web.Request) -> str:
