@@ -17,10 +17,12 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
-from typing import Protocol
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
 
 from halfstep.config import ServerSettings
 from halfstep.protocol.lines import LineReader, Overlong
+from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
 
 log = logging.getLogger(__name__)
@@ -36,10 +38,22 @@ _LINES_PER_TURN = 64
 _REFUSED_GRACE_S = 1.0
 
 
+# The longest reply line a single line can get, newline included: an ERR
+# quotes at most the line itself, plus its explanation.
+_REPLY_BOUND = 2 * MAX_LINE_BYTES + 256
+
+
 class Backend(Protocol):
-    """Whatever applies a line and answers it: the step thread, in practice."""
+    """Whatever applies a line and answers it: the step thread or process."""
 
     def submit(self, line: bytes | str | Overlong) -> Reply: ...
+
+
+@runtime_checkable
+class BatchBackend(Backend, Protocol):
+    """A backend that applies several lines in one go (one round trip)."""
+
+    def submit_many(self, lines: Sequence[bytes | str | Overlong]) -> list[Reply]: ...
 
 
 class _Connection(asyncio.Protocol):
@@ -98,12 +112,19 @@ class _Connection(asyncio.Protocol):
             return
         backend = self._server.backend
         limit = self._server.settings.max_output_bytes
-        for _ in range(min(len(self._lines), _LINES_PER_TURN)):
+        turn = min(len(self._lines), _LINES_PER_TURN)
+        # In one batch only as many lines as cannot overflow the reply limit:
+        # past it a client is dropped with no later line applied, as if one
+        # line were handled at a time.
+        batch = min(turn, (limit - transport.get_write_buffer_size()) // _REPLY_BOUND)
+        if batch > 1 and isinstance(backend, BatchBackend):
+            lines = [self._lines.popleft() for _ in range(batch)]
+            for line, reply in zip(lines, backend.submit_many(lines), strict=True):
+                self._write(transport, line, reply)
+            turn -= batch
+        for _ in range(turn):
             line = self._lines.popleft()
-            reply = backend.submit(line)
-            if isinstance(reply, Error):
-                log.info("%s: rejected %s: %s", self.peer, _show(line), reply.message)
-            transport.write(format_reply(reply).encode("ascii") + b"\n")
+            self._write(transport, line, backend.submit(line))
             if transport.get_write_buffer_size() > limit:
                 log.warning(
                     "%s: dropped: more than %d bytes of replies left unread", self.peer, limit
@@ -119,6 +140,11 @@ class _Connection(asyncio.Protocol):
             transport.close()
         elif not transport.is_reading():
             transport.resume_reading()
+
+    def _write(self, transport: asyncio.Transport, line: bytes | Overlong, reply: Reply) -> None:
+        if isinstance(reply, Error):
+            log.info("%s: rejected %s: %s", self.peer, _show(line), reply.message)
+        transport.write(format_reply(reply).encode("ascii") + b"\n")
 
     def close(self) -> None:
         self._closed = True
