@@ -245,3 +245,25 @@ def test_a_file_that_is_not_utf8(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as caught:
         load_config(path)
     assert str(caught.value) == f"{path}: not valid TOML: not UTF-8 text (byte 19)"
+
+
+# -- [timing] ------------------------------------------------------------------
+
+
+def test_the_step_clock_is_chosen_in_timing(tmp_path: Path) -> None:
+    for clock in ("process", "thread"):
+        config = load_config(_write(tmp_path, f'[timing]\nclock = "{clock}"\n'))
+        assert config.timing.clock == clock
+        assert config.timing.realtime == DEFAULT_CONFIG.timing.realtime
+
+
+@pytest.mark.parametrize("value", ['"fork"', "1", "true", '"Process"'])
+def test_an_unknown_step_clock(tmp_path: Path, value: str) -> None:
+    message = _error(tmp_path, f"[timing]\nclock = {value}\n")
+    assert ": timing.clock: must be one of process, thread, got " in message
+
+
+def test_timing_keys_are_named_when_unknown(tmp_path: Path) -> None:
+    message = _error(tmp_path, "[timing]\nclocks = 1\n")
+    assert ": timing.clocks: unknown key; known keys are realtime, priority" in message
+    assert message.endswith("clock")

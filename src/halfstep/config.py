@@ -35,6 +35,7 @@ ROBOTS = ("sim", "gpio")
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
 _TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http")
 _REALTIME_MODES = ("auto", "fifo", "off")
+STEP_CLOCKS = ("process", "thread")
 # An origin as browsers send it: scheme://host[:port], nothing after.
 _ORIGIN = re.compile(r"https?://[^/?#\s@]+")
 
@@ -59,13 +60,16 @@ class TimingSettings:
     ``realtime`` is ``auto`` (SCHED_FIFO if permitted), ``fifo`` (required) or
     ``off``. ``spin_us`` is how long before a due step the thread stops
     sleeping and spins: small, because a FIFO thread that spins most of a CPU
-    is throttled by the kernel. ``switch_interval_us`` sets the GIL's.
+    is throttled by the kernel. ``switch_interval_us`` sets the GIL's (the
+    thread clock only). ``clock`` is ``process`` (the step clock in a process
+    of its own, out of the server's GIL) or ``thread``.
     """
 
     realtime: str = "auto"
     priority: int = 50
     spin_us: int = 60
     switch_interval_us: int = 100
+    clock: str = "thread"
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,17 +186,21 @@ def _server(value: object, where: str) -> ServerSettings:
 
 def _timing(value: object, where: str) -> TimingSettings:
     d = TimingSettings()
-    table = _table(value, where, ("realtime", "priority", "spin_us", "switch_interval_us"))
+    table = _table(value, where, ("realtime", "priority", "spin_us", "switch_interval_us", "clock"))
     realtime = table.get("realtime", d.realtime)
     if realtime not in _REALTIME_MODES:
         raise ConfigError(
             f"{where}.realtime: must be one of {', '.join(_REALTIME_MODES)}, got {realtime!r}"
         )
+    clock = table.get("clock", d.clock)
+    if clock not in STEP_CLOCKS:
+        raise ConfigError(f"{where}.clock: must be one of {', '.join(STEP_CLOCKS)}, got {clock!r}")
     return TimingSettings(
         realtime,
         _integer(table, "priority", d.priority, where, low=1, high=99),
         _integer(table, "spin_us", d.spin_us, where, low=0, high=10_000),
         _integer(table, "switch_interval_us", d.switch_interval_us, where, low=10, high=5000),
+        clock,
     )
 
 

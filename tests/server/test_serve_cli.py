@@ -130,6 +130,44 @@ def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
     assert process.finish() == 0
 
 
+@pytest.mark.parametrize(
+    ("clock", "says"), [("process", "step process"), ("thread", "step thread")]
+)
+def test_step_clock_option_picks_the_clock(started: list[Serve], clock: str, says: str) -> None:
+    process, address = serve(started, "--step-clock", clock, "--realtime", "off")
+    assert f"timing: {says} with normal scheduling, spin 60 us" in process.log[-1]
+    client = connect(address)
+    try:
+        assert client.ask("C!W!1,L,H,5,1", "bad")[0] == "OK"
+        deadline = time.monotonic() + TIMEOUT_S
+        while client.ask("I!!") != ["OK 0:0 1:-5 2:0 3:0 4:0 5:0"]:
+            assert time.monotonic() < deadline, "the five steps never happened"
+            time.sleep(0.01)
+    finally:
+        client.close()
+    process.proc.send_signal(signal.SIGINT)
+    assert process.finish() == 0
+    log = "\n".join(process.log)
+    assert "all motors stopped: SIGINT received" in log
+    assert "Traceback" not in log
+
+
+@pytest.mark.parametrize("clock", ["process", "thread"])
+def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path, clock: str) -> None:
+    drivers = "".join(
+        f'[motor.{m}.driver]\nkind = "uln2003"\npins = [{4 * m}, {4 * m + 1}, {4 * m + 2}, '
+        f"{4 * m + 3}]\n"
+        for m in range(6)
+    )
+    path = tmp_path / "arm.toml"
+    path.write_text(f'robot = "gpio"\n[gpio]\nchip = "/dev/no-such-gpiochip"\n{drivers}')
+    result = run_serve("--config", str(path), "--step-clock", clock)
+    assert result.returncode == 2, result.stderr
+    assert "halfstep: gpio: " in result.stderr
+    assert "/dev/no-such-gpiochip" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 def test_busy_port_is_a_clear_error_with_status_2() -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))

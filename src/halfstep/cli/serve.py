@@ -1,9 +1,11 @@
 """``halfstep serve``: the real-time backend (docs/server.md).
 
-Start-up order: configuration, robot (opened), step thread (timing mode
+Start-up order: configuration, robot (opened) and step clock (timing mode
 known), TCP server, web panel (unless ``--no-http``, docs/web.md); then one
-start-up line. Shutdown on SIGINT or SIGTERM: every motor stops first, then
-the servers close, then the robot is released; exit status 0.
+start-up line. The step clock is a process of its own by default (it opens
+the robot itself) or, with ``--step-clock thread``, a thread of this one.
+Shutdown on SIGINT or SIGTERM: every motor stops first, then the servers
+close, then the robot is released; exit status 0.
 """
 
 from __future__ import annotations
@@ -14,13 +16,18 @@ import logging
 import os
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
 from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
-from halfstep.config import Config, load_config
+from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.replies import Reply
+from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.realtime.process import RobotSpec, StepProcess
 from halfstep.realtime.thread import StepThread
 from halfstep.robots.registry import ROBOT_NAMES, make_robot
 from halfstep.server.tcp import TcpServer
@@ -29,6 +36,21 @@ if TYPE_CHECKING:
     from halfstep.web import WebServer
 
 log = logging.getLogger("halfstep.serve")
+
+T = TypeVar("T")
+
+
+class StepClock(Protocol):
+    """What serve needs of a step clock: ``StepThread`` or ``StepProcess``."""
+
+    def submit(self, line: bytes | str | Overlong) -> Reply: ...
+
+    def call(self, function: Callable[[StepDispatcher, int], T]) -> T: ...
+
+    def describe(self) -> str: ...
+
+    def stop(self, why: str = ...) -> None: ...
+
 
 _LOG_LEVELS = ("debug", "info", "warning", "error")
 
@@ -80,7 +102,13 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--realtime",
         choices=("auto", "fifo", "off"),
-        help="SCHED_FIFO for the step thread: if permitted (auto, default), required, or not",
+        help="SCHED_FIFO for the step clock: if permitted (auto, default), required, or not",
+    )
+    parser.add_argument(
+        "--step-clock",
+        choices=STEP_CLOCKS,
+        help="where the step clock runs: its own process, out of the server's GIL, or a "
+        "thread of the server (default: the configuration's, process)",
     )
     parser.add_argument(
         "--log-level", choices=_LOG_LEVELS, default="info", help="log detail (default info)"
@@ -104,6 +132,8 @@ def _settings(args: argparse.Namespace) -> Config:
     timing = config.timing
     if args.realtime is not None:
         timing = replace(timing, realtime=args.realtime)
+    if args.step_clock is not None:
+        timing = replace(timing, clock=args.step_clock)
     robot = args.robot or config.robot
     http = config.http
     if args.http_port is not None:
@@ -121,6 +151,8 @@ def run_command(args: argparse.Namespace) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     config = _settings(args)
+    if config.timing.clock == "process":
+        return _run_with_process(config)
     robot = make_robot(config.robot, time.monotonic_ns, gpio=config.gpio)
     robot.open()
     try:
@@ -136,7 +168,19 @@ def run_command(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-async def _serve(config: Config, steps: StepThread) -> None:
+def _run_with_process(config: Config) -> int:
+    """The step clock in its own process: the child builds and opens the robot."""
+    steps = StepProcess(config.arm, RobotSpec(config.robot, config.gpio), config.timing)
+    steps.start()  # the robot's RobotError, if it would not open
+    try:
+        asyncio.run(_serve(config, steps))
+    finally:
+        steps.stop("shutting down")  # the child closes the robot
+    log.info("stopped")
+    return EXIT_OK
+
+
+async def _serve(config: Config, steps: StepClock) -> None:
     server = TcpServer(steps, config.server)
     try:
         await server.start()
@@ -183,7 +227,7 @@ async def _serve(config: Config, steps: StepThread) -> None:
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
-async def _start_web(config: Config, steps: StepThread) -> WebServer | None:
+async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
     """The web panel on the TCP host (docs/web.md), unless it is off."""
     if not config.http.enabled:
         return None
