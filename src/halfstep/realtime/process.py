@@ -63,6 +63,7 @@ T = TypeVar("T")
 _IDLE_WAIT_S = 1.0  # with nothing planned the child still looks up once a second
 _START_TIMEOUT_S = 60.0  # spawning re-imports halfstep: slow on a loaded machine
 _STOP_TIMEOUT_S = 5.0
+_REPLY_SPIN_NS = 100_000  # how long the parent spins for a reply before it blocks
 
 SHUTTING_DOWN = Error("the backend is shutting down; nothing was done")
 CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart the server")
@@ -240,6 +241,13 @@ class StepProcess:
         assert conn is not None, "start() first"
         try:
             conn.send(request)
+            # Spin briefly for the reply before blocking: it mostly comes in
+            # well under this, and a blocked parent costs a second wake-up
+            # per round trip (measured here: 78 -> 47 us p50 idle).
+            fd = conn.fileno()
+            give_up = time.monotonic_ns() + _REPLY_SPIN_NS
+            while not select.select([fd], [], [], 0)[0] and time.monotonic_ns() < give_up:
+                pass
             ok, value = conn.recv()
         except (EOFError, OSError):
             self._died()
