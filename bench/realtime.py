@@ -7,7 +7,9 @@ What is measured, each beside a baseline measured in the same run:
    default 1 ms, so steps are rarely coalesced), for ``--seconds``: p50, p99,
    p99.9, max, steps lost (due by the cancel that ends the run, by the plan,
    minus delivered) and the CPU of the server process. Idle, then while 50
-   clients in another process send ``I!!`` as fast as they can. Baseline: the
+   clients in another process send ``I!!`` as fast as they can. Both step
+   clocks: the step process (``StepProcess``, the default) and the step
+   thread (``StepThread``). Baseline: the
    same dispatcher woken by ``loop.call_at`` on the server's event loop (a
    plain asyncio-timer stepper), in the same process shape, under the same
    load. Two floors (not with ``--quick``): the same schedule stepped by the
@@ -19,8 +21,9 @@ What is measured, each beside a baseline measured in the same run:
    the time the server read the cancel line (0 if that step had arrived
    before); the read time is taken by a wrapper around the backend, at the
    call of ``submit``. Baseline: the asyncio-timer stepper.
-4. Idle CPU of ``python -m halfstep serve`` with no motion; baseline: an
-   asyncio TCP server (the same ``TcpServer``) with no step thread.
+4. Idle CPU of ``python -m halfstep serve`` with no motion, with each step
+   clock (and its children); baseline: an asyncio TCP server (the same
+   ``TcpServer``) with no step clock.
 
 Every server runs in a process of its own (``--child``), started fresh for
 each measurement; the clients run in yet another (``bench._load``), so their
@@ -67,6 +70,7 @@ from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Reply
 from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.realtime.process import StepProcess
 from halfstep.realtime.thread import StepThread
 from halfstep.robots.sim import SimRobot
 from halfstep.server.tcp import TcpServer
@@ -88,7 +92,12 @@ TARGET_RTT_P99_NS = 1_000_000
 TARGET_CANCEL_P99_NS = 1_000_000
 TARGET_IDLE_CPU = 0.01
 
-KINDS = {"thread": "step thread", "asyncio": "asyncio call_at (baseline)"}
+KINDS = {
+    "process": "step process",
+    "thread": "step thread",
+    "asyncio": "asyncio call_at (baseline)",
+}
+CLOCKS = ("process", "thread")  # the subjects; the rest are references
 LATENESS_KINDS = {
     **KINDS,
     "bare-thread": "floor: bare thread, same process",
@@ -146,6 +155,92 @@ class _Thread(StepThread):
                 return time.clock_gettime_ns(time.pthread_getcpuclockid(thread.ident))
         return None
 
+    def sync(self) -> None:
+        """The robot and the marks are here already."""
+
+
+# -- the step process: robot and dispatcher live in its child ---------------
+
+
+def _recording_robot(clock_ns: Callable[[], int]) -> _RecordingRobot:
+    """Built in the step process's child (a module-level function: it is pickled)."""
+    return _RecordingRobot()
+
+
+def _install_marks(dispatcher: StepDispatcher, now_ns: int) -> None:
+    """In the child: note the ``now`` of each motion and cancel line, as
+    ``_MarkingDispatcher`` does (the child builds a plain ``StepDispatcher``)."""
+    marks: list[tuple[str, int]] = []
+    command = dispatcher.command
+
+    def marking(line: bytes | str | Overlong, now: int) -> Reply:
+        reply = command(line, now)
+        if not isinstance(line, Overlong) and line in _MarkingDispatcher.watched:
+            marks.append((line.decode() if isinstance(line, bytes) else line, now))
+        return reply
+
+    dispatcher.command = marking  # type: ignore[method-assign]
+    dispatcher.marks = marks  # type: ignore[attr-defined]
+
+
+def _fetch(dispatcher: StepDispatcher, now_ns: int) -> tuple[Any, ...]:
+    robot = dispatcher.robot
+    assert isinstance(robot, _RecordingRobot)
+    marks = dispatcher.marks  # type: ignore[attr-defined]
+    return robot.due, robot.at, robot.steps_made, list(marks)
+
+
+def _child_cpu_ns(dispatcher: StepDispatcher, now_ns: int) -> int:
+    return time.process_time_ns()  # the child has one thread: the step loop
+
+
+def _plan(dispatcher: StepDispatcher, now_ns: int) -> Any:
+    return dispatcher.engine.plan()
+
+
+class _Marks:
+    def __init__(self) -> None:
+        self.marks: list[tuple[str, int]] = []
+
+
+class _Process:
+    """The production step process; ``sync`` copies what its child's robot
+    recorded into ``robot`` here, and the marks into ``dispatcher.marks``."""
+
+    def __init__(self, robot: _RecordingRobot, settings: TimingSettings) -> None:
+        self._robot = robot
+        self._steps = StepProcess(DEFAULT_ARM, _recording_robot, settings)
+        self.dispatcher = _Marks()
+
+    def start(self) -> None:
+        self._steps.start()
+        self._steps.call(_install_marks)
+
+    @property
+    def mode(self) -> Any:
+        return self._steps.mode
+
+    def submit(self, line: bytes | str | Overlong) -> Reply:
+        return self._steps.submit(line)
+
+    def submit_many(self, lines: Sequence[bytes | str | Overlong]) -> list[Reply]:
+        return self._steps.submit_many(lines)
+
+    def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
+        return self._steps.call(function)
+
+    def stop(self, why: str = "shutting down") -> None:
+        self._steps.stop(why)
+
+    def cpu_ns(self) -> int | None:
+        return self._steps.call(_child_cpu_ns)
+
+    def sync(self) -> None:
+        due, at, made, marks = self._steps.call(_fetch)
+        self._robot.due, self._robot.at = due, at
+        self._robot.steps_made = made
+        self.dispatcher.marks = marks
+
 
 class _AsyncioStepper:
     """The baseline: the same dispatcher, woken by ``loop.call_at`` per due step."""
@@ -174,6 +269,9 @@ class _AsyncioStepper:
     def cpu_ns(self) -> int | None:
         return None
 
+    def sync(self) -> None:
+        """The robot and the marks are here already."""
+
     def _tick(self) -> None:
         self._handle = None
         self._when = None
@@ -191,7 +289,7 @@ class _AsyncioStepper:
         self._handle = None if wake is None else self._loop.call_at(wake / 1e9, self._tick)
 
 
-Backend = _Thread | _AsyncioStepper
+Backend = _Thread | _Process | _AsyncioStepper
 
 
 class _Direct:
@@ -228,11 +326,17 @@ def _start_backend(kind: str, robot: _RecordingRobot, timing: dict[str, Any]) ->
         thread = _Thread(DEFAULT_ARM, robot, TimingSettings(**timing))
         thread.start()
         return thread
+    if kind == "process":
+        process = _Process(robot, TimingSettings(**timing))
+        process.start()
+        return process
     return _AsyncioStepper(DEFAULT_ARM, robot)
 
 
 def _mode(backend: Backend) -> str:
-    return backend.mode.value if isinstance(backend, _Thread) else "asyncio event loop"
+    if isinstance(backend, _Thread | _Process):
+        return str(backend.mode.value)
+    return "asyncio event loop"
 
 
 async def _client(mode: str, port: int, *args: str) -> asyncio.subprocess.Process:
@@ -325,10 +429,11 @@ async def _step_halfstep(
     """Six motors through ``backend`` for ``seconds``, then the cancel."""
     thread0 = backend.cpu_ns()
     backend.submit(MOTION)
-    plan = backend.call(lambda dispatcher, now: dispatcher.engine.plan())
+    plan = backend.call(_plan)
     await asyncio.sleep(seconds)
     backend.submit(CANCEL)
     thread1 = backend.cpu_ns()
+    backend.sync()
     cancel_ns = next(now for text, now in reversed(backend.dispatcher.marks) if text == CANCEL)
     return {
         "steps": _steps(robot),
@@ -391,7 +496,7 @@ async def _lateness(
         flood.stdin.close()
         result["flood"] = await _result(flood)
     thread_cpu = result.pop("thread_cpu_ns")
-    if kind == "bare-process":
+    if kind in {"bare-process", "process"}:
         cpu += thread_cpu  # the step process's CPU is the backend's too
     result["cpu"] = cpu / wall
     result["thread_cpu"] = None if thread_cpu is None else thread_cpu / wall
@@ -414,6 +519,7 @@ async def _round_trips(
     )
     result = await _result(probe)
     backend.submit(CANCEL)
+    backend.sync()
     result["gaps"] = await watchdogs.stop()
     result["steps"] = _steps(robot)
     result["mode"] = _mode(backend)
@@ -442,6 +548,7 @@ async def _cancel_latency(kind: str, cycles: int, timing: dict[str, Any]) -> dic
     )
     await _result(probe)
     gaps = await watchdogs.stop()
+    backend.sync()
     backend.stop()
     await server.close()
     motions = [event for event in timed.events if event[0] == MOTION]
@@ -634,24 +741,28 @@ def _lateness_section(
             }
     print(
         "  lost: steps due by the cancel (from the plan) minus steps delivered. CPU: the server\n"
-        "  process, % of one core (for the own-process floor, with the step process); step:\n"
-        "  the step thread (loop) alone. stall: time the per-CPU watchdogs saw the machine run\n"
-        "  nothing of ours for over 3 ms; 'clear' leaves out steps whose due-to-arrival span\n"
+        "  process, % of one core (for the step process and the own-process floor, with their\n"
+        "  child); step: the step loop alone (the thread, or the child). stall: time the\n"
+        "  per-CPU watchdogs saw the machine run nothing of ours for over 3 ms; 'clear'\n"
+        "  leaves out steps whose due-to-arrival span\n"
         f"  overlaps a stall or the {Stalls.RECOVERY_NS // 1_000_000} ms after it. "
         "I!!/s: replies the flooding clients got."
     )
-    for load, target in ((False, TARGET_P99_IDLE_NS), (True, TARGET_P99_LOAD_NS)):
-        which = "load" if load else "idle"
-        ours, base = figures[f"thread-{which}"], figures[f"asyncio-{which}"]
-        for part in ("every", "clear"):
-            ratio = base[part]["p99"] / max(1, ours[part]["p99"])
-            ok = ours[part]["p99"] <= target and ours["lost"] == 0
-            print(
-                f"  {which}, {'all steps' if part == 'every' else 'clear of stalls'}: "
-                f"baseline p99 / step thread p99 = {ratio:.1f}x; "
-                f"target p99 <= {human_ns(target)}, no step lost: {_verdict(ok)}"
-            )
-    print(f"  (step thread timing: {figures['thread-idle']['mode']})")
+    for clock in CLOCKS:
+        for load, target in ((False, TARGET_P99_IDLE_NS), (True, TARGET_P99_LOAD_NS)):
+            which = "load" if load else "idle"
+            ours, base = figures[f"{clock}-{which}"], figures[f"asyncio-{which}"]
+            for part in ("every", "clear"):
+                ratio = base[part]["p99"] / max(1, ours[part]["p99"])
+                ok = ours[part]["p99"] <= target and ours["lost"] == 0
+                print(
+                    f"  {KINDS[clock]}, {which}, "
+                    f"{'all steps' if part == 'every' else 'clear of stalls'}: "
+                    f"baseline p99 / ours = {ratio:.1f}x; "
+                    f"target p99 <= {human_ns(target)}, no step lost: {_verdict(ok)}"
+                )
+    for clock in CLOCKS:
+        print(f"  ({KINDS[clock]} timing: {figures[f'{clock}-idle']['mode']})")
     if not floors:
         print("  (the floor rows are left out with --quick)")
     return figures
@@ -687,13 +798,14 @@ def _round_trip_section(requests: int, timing: dict[str, Any]) -> None:
         "  stall: share of the probe's time the machine stalled; step p99: lateness of the\n"
         "  steps meanwhile, clear of stalls."
     )
-    for i, part in enumerate(("all requests", "clear of stalls")):
-        ratio = p99["thread"][i] / max(1, p99["asyncio"][i])
-        ok = p99["thread"][i] <= TARGET_RTT_P99_NS
-        print(
-            f"  {part}: step thread p99 / baseline p99 = {ratio:.2f}x; "
-            f"target p99 <= {human_ns(TARGET_RTT_P99_NS)}: {_verdict(ok)}"
-        )
+    for clock in CLOCKS:
+        for i, part in enumerate(("all requests", "clear of stalls")):
+            ratio = p99[clock][i] / max(1, p99["asyncio"][i])
+            ok = p99[clock][i] <= TARGET_RTT_P99_NS
+            print(
+                f"  {KINDS[clock]}, {part}: p99 / baseline p99 = {ratio:.2f}x; "
+                f"target p99 <= {human_ns(TARGET_RTT_P99_NS)}: {_verdict(ok)}"
+            )
 
 
 def _cancel_section(cycles: int, timing: dict[str, Any]) -> None:
@@ -722,9 +834,13 @@ def _cancel_section(cycles: int, timing: dict[str, Any]) -> None:
         "  step at the robot (0 when it had arrived before). reply p99: that submit call,\n"
         "  clear of stalls. after: steps due after the cancel's instant that still arrived."
     )
-    for i, part in enumerate(("all cancels", "clear of stalls")):
-        ok = p99["thread"][i] <= TARGET_CANCEL_P99_NS
-        print(f"  {part}: target p99 <= {human_ns(TARGET_CANCEL_P99_NS)}: {_verdict(ok)}")
+    for clock in CLOCKS:
+        for i, part in enumerate(("all cancels", "clear of stalls")):
+            ok = p99[clock][i] <= TARGET_CANCEL_P99_NS
+            print(
+                f"  {KINDS[clock]}, {part}: target p99 <= {human_ns(TARGET_CANCEL_P99_NS)}: "
+                f"{_verdict(ok)}"
+            )
 
 
 def _task_cpu_ns(pid: int) -> int:
@@ -745,15 +861,35 @@ def _wait_for(stream: Any, marker: str) -> str:
             return str(line)
 
 
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                # the fields after the command's closing parenthesis: state, ppid, ...
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    found.append(int(entry.name))
+    return found
+
+
+def _tree_cpu_ns(pid: int) -> int:
+    """CPU time of ``pid`` and of its children (the step process, for one)."""
+    return _task_cpu_ns(pid) + sum(_task_cpu_ns(child) for child in _children(pid))
+
+
 def _idle_section(seconds: float) -> None:
-    heading(f"4. Idle CPU, no motion, no client, {seconds:g} s (both measured at once)")
-    serve = subprocess.Popen(
-        [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--http-port", "0"],
-        cwd=ROOT,
-        stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
-        text=True,
-    )
+    heading(f"4. Idle CPU, no motion, no client, {seconds:g} s (all measured at once)")
+    command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--http-port", "0"]
+    serves = {
+        clock: subprocess.Popen(
+            [*command, "--step-clock", clock],
+            cwd=ROOT,
+            stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            text=True,
+        )
+        for clock in CLOCKS
+    }
     base = subprocess.Popen(
         [sys.executable, "-m", "bench.realtime", "--child", "idle_server", "{}"],
         cwd=ROOT,
@@ -761,29 +897,32 @@ def _idle_section(seconds: float) -> None:
         stdout=subprocess.PIPE,
         text=True,
     )
+    everyone = [*serves.values(), base]
     try:
-        started = _wait_for(serve.stderr, "serving on")
+        started = {clock: _wait_for(p.stderr, "serving on") for clock, p in serves.items()}
         _wait_for(base.stdout, "ready")
         time.sleep(0.5)
         wall0 = time.monotonic_ns()
-        cpu0 = {p.pid: _task_cpu_ns(p.pid) for p in (serve, base)}
+        cpu0 = {p.pid: _tree_cpu_ns(p.pid) for p in everyone}
         time.sleep(seconds)
         wall = time.monotonic_ns() - wall0
-        share = {p.pid: (_task_cpu_ns(p.pid) - cpu0[p.pid]) / wall for p in (serve, base)}
+        share = {p.pid: (_tree_cpu_ns(p.pid) - cpu0[p.pid]) / wall for p in everyone}
     finally:
-        serve.terminate()
+        for serve in serves.values():
+            serve.terminate()
         assert base.stdin is not None
         base.stdin.close()
-        serve.wait(10)
-        base.wait(10)
-    timing = started.split("timing: ", 1)[-1].split(";")[0]
-    print(f"  {'halfstep serve --port 0 --http-port 0':<44} {share[serve.pid]:8.3%} of a core")
-    print(
-        f"  {'asyncio TcpServer, no step thread (baseline)':<44} {share[base.pid]:8.3%} of a core"
-    )
-    print(f"  ({timing})")
-    ok = share[serve.pid] <= TARGET_IDLE_CPU
-    print(f"  target <= {TARGET_IDLE_CPU:.0%} of a core: {_verdict(ok)}")
+        for process in everyone:
+            process.wait(10)
+    for clock, serve in serves.items():
+        name = f"halfstep serve --step-clock {clock}"
+        print(f"  {name:<44} {share[serve.pid]:8.3%} of a core")
+    print(f"  {'asyncio TcpServer, no step clock (baseline)':<44} {share[base.pid]:8.3%} of a core")
+    for clock in CLOCKS:
+        timing = started[clock].split("timing: ", 1)[-1].split(";")[0]
+        print(f"  ({timing}; with its children)")
+        ok = share[serves[clock].pid] <= TARGET_IDLE_CPU
+        print(f"  {KINDS[clock]}: target <= {TARGET_IDLE_CPU:.0%} of a core: {_verdict(ok)}")
 
 
 def describe_machine() -> str:
@@ -839,7 +978,7 @@ def main(argv: list[str] | None = None) -> None:
         if value is not None
     }
     if timing:
-        print(f"  step thread timing changed from the defaults: {timing}")
+        print(f"  step clock timing changed from the defaults: {timing}")
     sections: list[Callable[[], object]] = [
         lambda: _lateness_section(seconds, timing, not args.quick, args.flood_rate),
         lambda: _round_trip_section(requests, timing),
