@@ -376,7 +376,7 @@ def _child_main(conn: Connection, log_conn: Connection, job: _Job) -> None:
         gc.freeze()  # what start-up made is never collected: shorter GC pauses
         child.run()
     except _Terminated:
-        log.warning("step process: SIGTERM received")
+        log.warning("step process: SIGTERM received; stopping every motor")
     finally:
         try:
             robot.stop()
