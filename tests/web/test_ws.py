@@ -380,3 +380,31 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
     with caplog.at_level(logging.CRITICAL, "halfstep.web.stream"):
         run(test)
     assert "status stream: sampling failed" in caplog.text
+
+
+def test_a_stopped_step_clock_is_not_logged_again_by_the_stream(
+    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from halfstep.realtime.process import StepClockStopped
+    from halfstep.web import stream
+
+    calls = []
+    real = stream.take_sample
+
+    def stopped_once(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
+        calls.append(now_ns)
+        if len(calls) == 1:
+            raise StepClockStopped("the step clock stopped")
+        return real(dispatcher, now_ns)
+
+    monkeypatch.setattr(stream, "take_sample", stopped_once)
+
+    async def test() -> None:
+        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
+            status = json.loads(await receive_text(ws))
+            assert status["type"] == "status"
+
+    with caplog.at_level(logging.CRITICAL, "halfstep.web.stream"):
+        run(test)
+    assert len(calls) >= 2
+    assert "sampling failed" not in caplog.text

@@ -27,6 +27,7 @@ from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.replies import Reply
 from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.realtime.process import StepClockStopped
 from halfstep.web.status import Sample, status_body, take_sample
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,9 @@ class StatusStream:
                 sample = self._backend.call(take_sample)
                 self._publish(sample)
                 moving = sample.moving
+            except StepClockStopped:
+                # Said once, at CRITICAL, by the step clock: nothing moves now.
+                moving = False
             except Exception:
                 # A bug here costs the panels their status, never the motion:
                 # say so loudly and try again at the idle pace.

@@ -51,6 +51,7 @@ from halfstep.protocol.model import (
 from halfstep.protocol.parser import MAX_LINE_BYTES, parse
 from halfstep.protocol.replies import Error, format_reply
 from halfstep.realtime.dispatcher import StepDispatcher
+from halfstep.realtime.process import StepClockStopped
 from halfstep.web.stream import Backend, StatusStream
 
 log = logging.getLogger(__name__)
@@ -325,7 +326,11 @@ class WebSocketEndpoint:
             return
         # A partial of a module-level function: it may cross to the step process.
         check = functools.partial(still_turning, dict(client.unlimited))
-        for motor in self._backend.call(check):
+        try:
+            turning = self._backend.call(check)
+        except StepClockStopped:
+            return  # the step process is gone: nothing turns any more
+        for motor in turning:
             reply = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
             log.warning(
                 "%s: closed while motor %d turned with no end: stopped it (%s)",
