@@ -267,3 +267,7 @@ def test_timing_keys_are_named_when_unknown(tmp_path: Path) -> None:
     message = _error(tmp_path, "[timing]\nclocks = 1\n")
     assert ": timing.clocks: unknown key; known keys are realtime, priority" in message
     assert message.endswith("clock")
+
+
+def test_the_step_clock_is_a_process_by_default() -> None:
+    assert DEFAULT_CONFIG.timing.clock == "process"

@@ -55,7 +55,7 @@ class ServerSettings:
 
 @dataclass(frozen=True, slots=True)
 class TimingSettings:
-    """``[timing]``: how the step thread keeps time (docs/server.md, "Timing").
+    """``[timing]``: how the step clock keeps time (docs/server.md, "Timing").
 
     ``realtime`` is ``auto`` (SCHED_FIFO if permitted), ``fifo`` (required) or
     ``off``. ``spin_us`` is how long before a due step the thread stops
@@ -69,7 +69,7 @@ class TimingSettings:
     priority: int = 50
     spin_us: int = 60
     switch_interval_us: int = 100
-    clock: str = "thread"
+    clock: str = "process"
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,9 +1,10 @@
 """What a status message says (docs/web.md, "Status messages").
 
-``take_sample`` runs under the step thread's lock (through
-``StepThread.call``) and only copies what it needs: counters, the views of the
+``take_sample`` runs in the step clock, between steps (through the backend's
+``call``; in the step process its result crosses a pipe, so it is plain
+picklable data) and only copies what it needs: counters, the views of the
 current set and the first queued sets, which motors have a run, the fault.
-Turning that into the JSON message happens outside the lock, in
+Turning that into the JSON message happens outside the step clock, in
 ``status_body``. The body leaves out the time on purpose: two bodies compare
 equal exactly when a frontend would draw the same thing, which is how the
 stream knows an idle arm has nothing new to say.

@@ -1,7 +1,7 @@
 """The status stream: one sampler for every WebSocket that wants status.
 
 How this works. While at least one client subscribes, one task samples the
-engine through ``Backend.call`` (under the step thread's lock, briefly) and
+engine through ``Backend.call`` (in the step clock, between steps, briefly) and
 sends the same JSON text to every subscriber:
 - while any motor is stepping, every sample goes out, ``MOVING_PERIOD_S``
   apart, so a panel's counters run smoothly;
@@ -44,7 +44,7 @@ MIN_PERIOD_S = 0.01
 
 
 class Backend(Protocol):
-    """The step thread, as the web package uses it."""
+    """The step clock (process or thread), as the web package uses it."""
 
     def submit(self, line: bytes | str | Overlong) -> Reply: ...
 
