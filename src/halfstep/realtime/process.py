@@ -441,18 +441,33 @@ class _Child:
         """Apply every request waiting, in order; ``False`` once told to stop."""
         conn = self._conn
         while True:
+            reply: tuple[bool, Any]
             try:
                 request = conn.recv()
             except (EOFError, OSError):
                 self._halt("the server process went away")
                 return False
-            kind, argument = request
-            if kind == "stop":
-                self._halt(argument)
-                conn.send((True, None))
-                return False
+            except Exception as error:
+                # Read whole but it does not unpickle here (a function this
+                # process cannot load): the caller gets the error, the loop
+                # serves on.
+                reply = (False, _picklable(error))
+            else:
+                kind, argument = request
+                if kind == "stop":
+                    self._halt(argument)
+                    conn.send((True, None))
+                    return False
+                reply = self._apply(kind, argument)
             try:
-                conn.send(self._apply(kind, argument))
+                try:
+                    conn.send(reply)
+                except (EOFError, OSError):
+                    raise
+                except Exception as error:
+                    # A result that does not pickle (nothing was sent): the
+                    # caller gets the error, the loop serves on.
+                    conn.send((False, _picklable(error)))
             except (EOFError, OSError):
                 self._halt("the server process went away")
                 return False

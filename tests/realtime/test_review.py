@@ -1,0 +1,72 @@
+"""Review findings for the step process: each test shows one bug, now fixed."""
+
+from __future__ import annotations
+
+import functools
+import threading
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from halfstep.config import TimingSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.replies import OK, Counters
+from halfstep.realtime import StepDispatcher, StepProcess
+from halfstep.realtime.process import StepClockStopped
+from halfstep.robots import SimRobot
+
+
+def recording_robot(clock_ns: Callable[[], int]) -> SimRobot:
+    return SimRobot(clock_ns, record=True)
+
+
+def unpicklable_result(d: StepDispatcher, now: int) -> object:
+    return threading.Lock()  # cannot cross the pipe back
+
+
+@pytest.fixture
+def steps() -> Iterator[StepProcess]:
+    process = StepProcess(DEFAULT_ARM, recording_robot, TimingSettings(realtime="off"))
+    process.start()
+    yield process
+    process.stop("test over")
+
+
+def test_a_call_whose_result_does_not_pickle_raises_and_the_child_serves_on(
+    steps: StepProcess,
+) -> None:
+    # Before the fix the child's reply could not be pickled, the exception
+    # escaped its loop and the step clock died: every later line got ERR.
+    assert steps.submit("C!W!0,R,U,0,1") == OK
+    with pytest.raises(Exception) as raised:
+        steps.call(unpicklable_result)
+    assert not isinstance(raised.value, StepClockStopped)
+    reply = steps.submit("I!!")
+    assert isinstance(reply, Counters), reply
+    assert steps.submit("C!W!A,N,S,0,1") == OK
+
+
+def _explode() -> None:
+    raise ValueError("this does not load in the step process")
+
+
+class _Unloadable:
+    """Pickles in the parent; unpickling it in the child raises."""
+
+    def __reduce__(self) -> tuple[Callable[[], None], tuple[()]]:
+        return (_explode, ())
+
+
+def takes_unloadable(thing: object, d: StepDispatcher, now: int) -> None:
+    return None
+
+
+def test_a_request_that_does_not_unpickle_in_the_child_raises_and_the_child_serves_on(
+    steps: StepProcess,
+) -> None:
+    # Before the fix the child's recv raised, the exception escaped its loop
+    # and the step clock died.
+    with pytest.raises(ValueError, match="does not load"):
+        steps.call(functools.partial(takes_unloadable, _Unloadable()))
+    reply = steps.submit("I!!")
+    assert isinstance(reply, Counters), reply
