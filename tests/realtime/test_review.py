@@ -70,3 +70,22 @@ def test_a_request_that_does_not_unpickle_in_the_child_raises_and_the_child_serv
         steps.call(functools.partial(takes_unloadable, _Unloadable()))
     reply = steps.submit("I!!")
     assert isinstance(reply, Counters), reply
+
+
+def test_the_dispatcher_heap_stays_bounded_under_reschedules() -> None:
+    # Each reschedule leaves a stale heap entry, popped only once it reaches
+    # the top. While another motor's live step sits there, the stale entries
+    # of a motor told again and again to take a slow step (due far ahead)
+    # piled up without bound: one per command.
+    clock = [0]
+    dispatcher = StepDispatcher(DEFAULT_ARM, SimRobot(lambda: clock[0]), 0)
+    assert dispatcher.command("C!W!1,R,U,0,1", 0) == OK
+    now = 0
+    for _ in range(5000):
+        now += 50_000
+        assert dispatcher.command("M!D!0,R,H,1,100000000", now) == OK
+        dispatcher.next_wake_ns()
+    assert len(dispatcher._heap) <= 100
+    reply = dispatcher.command("I!!", now)
+    assert isinstance(reply, Counters)
+    assert reply.values[:2] == (0, 250), "the running motor kept its exact steps"

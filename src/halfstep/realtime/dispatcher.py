@@ -39,6 +39,8 @@ from halfstep.robots.base import Robot, RobotError
 log = logging.getLogger(__name__)
 
 _STOP_ALL = parse("C!W!A,N,S,0,1")  # every motor stops now; the set is over at once
+# Past this many heap entries (six at most are live) the stale ones are dropped.
+_HEAP_COMPACT_AT = 64
 
 
 @dataclass(slots=True)
@@ -187,7 +189,14 @@ class StepDispatcher:
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due
             if due is not None:
-                heapq.heappush(self._heap, (due, motor.value))
+                heap = self._heap
+                heapq.heappush(heap, (due, motor.value))
+                if len(heap) > _HEAP_COMPACT_AT:
+                    # Stale entries below a live top are never popped until
+                    # due: rebuild from the live ones, in place (callers
+                    # hold the list).
+                    heap[:] = [(d, m) for m, d in enumerate(self._scheduled) if d is not None]
+                    heapq.heapify(heap)
         if due is None:
             self._maybe_idle.add(motor)
 
