@@ -330,6 +330,16 @@ class WebSocketEndpoint:
             turning = self._backend.call(check)
         except StepClockStopped:
             return  # the step process is gone: nothing turns any more
+        except Exception:
+            # A bug in the check: it must not leave a motor turning, nor
+            # escape the handler's clean-up. Stop every motor this socket set
+            # turning, as if each still ran its instruction.
+            log.critical(
+                "%s: dead man's switch check failed; stopping its motors",
+                client.peer,
+                exc_info=True,
+            )
+            turning = list(client.unlimited)
         for motor in turning:
             reply = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
             log.warning(

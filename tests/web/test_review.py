@@ -1,0 +1,80 @@
+"""Review findings for the WebSocket endpoint: each test shows one bug, now fixed."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from typing import TypeVar
+
+import pytest
+
+from halfstep.config import HttpSettings, ServerSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import Motor
+from halfstep.protocol.replies import Reply
+from halfstep.realtime import StepDispatcher, StepThread
+from halfstep.web import make_app
+
+from .conftest import replies, run
+
+T = TypeVar("T")
+
+
+class _CheckFails:
+    """The step thread, but the dead man's switch check raises (a bug)."""
+
+    def __init__(self, steps: StepThread) -> None:
+        self._steps = steps
+        self.failing = False
+
+    def submit(self, line: bytes | str | Overlong) -> Reply:
+        return self._steps.submit(line)
+
+    def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
+        if self.failing:
+            raise RuntimeError("a bug in the check")
+        return self._steps.call(function)
+
+
+def _turning(steps: StepThread, motor: int) -> bool:
+    def look(dispatcher: StepDispatcher, now_ns: int) -> bool:
+        return dispatcher.engine.plan()[Motor(motor)] is not None
+
+    return steps.call(look)
+
+
+def test_a_failing_dead_mans_check_still_stops_the_motor_and_cleans_up(
+    steps: StepThread, caplog: pytest.LogCaptureFixture
+) -> None:
+    # Before the fix the exception escaped the handler's finally: the motor
+    # kept turning, and the client stayed counted with its writer task pending.
+    from aiohttp.test_utils import TestClient, TestServer
+
+    backend = _CheckFails(steps)
+
+    async def test() -> None:
+        app = make_app(backend, DEFAULT_ARM, HttpSettings(), ServerSettings())
+        async with TestClient(TestServer(app, host="127.0.0.1")) as client:
+            async with client.ws_connect("/ws?status=0&deadman=1") as ws:
+                await ws.send_str("M!D!0,R,U,0,1")
+                assert await replies(ws, 1) == ["OK"]
+                assert _turning(steps, 0)
+                backend.failing = True
+            for _ in range(500):
+                if not _turning(steps, 0):
+                    break
+                await asyncio.sleep(0.01)
+            assert not _turning(steps, 0), "the dead man's switch let the motor turn"
+            backend.failing = False
+            async with client.ws_connect("/ws?status=0") as ws:
+                await ws.send_str("I!!")
+                assert len(await replies(ws, 1)) == 1
+
+    with caplog.at_level(logging.WARNING):
+        run(test)
+    assert any(
+        r.levelno == logging.CRITICAL and "dead man's switch" in r.getMessage()
+        for r in caplog.records
+    )
