@@ -186,7 +186,7 @@ async def _serve(config: Config, steps: StepClock) -> None:
         await server.start()
     except OSError as error:
         where = f"{config.server.host}:{config.server.port}"
-        reason = os.strerror(error.errno).lower() if error.errno else str(error)
+        reason = _reason(error)
         raise HalfstepError(f"cannot listen on {where}: {reason}") from None
     try:
         web = await _start_web(config, steps)
@@ -238,6 +238,15 @@ async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
         await web.start()
     except OSError as error:
         where = f"{config.server.host}:{config.http.port}"
-        reason = os.strerror(error.errno).lower() if error.errno else str(error)
+        reason = _reason(error)
         raise HalfstepError(f"cannot listen on {where} (web panel): {reason}") from None
     return web
+
+
+def _reason(error: OSError) -> str:
+    """Why listening failed, in a few words."""
+    if error.errno is not None and error.errno > 0:
+        return os.strerror(error.errno).lower()
+    # getaddrinfo's errors (socket.gaierror) carry negative EAI_* numbers,
+    # which os.strerror does not know: its own text names the cause.
+    return (error.strerror or str(error)).lower()
