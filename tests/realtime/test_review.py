@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 import threading
 from collections.abc import Callable, Iterator
 
@@ -89,3 +90,34 @@ def test_the_dispatcher_heap_stays_bounded_under_reschedules() -> None:
     reply = dispatcher.command("I!!", now)
     assert isinstance(reply, Counters)
     assert reply.values[:2] == (0, 250), "the running motor kept its exact steps"
+
+
+def test_a_child_log_record_with_the_server_gone_is_no_logging_error(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # The child halts when the server goes away and says so; the log pipe is
+    # gone then, and each record came out as a "--- Logging error ---"
+    # traceback (BrokenPipeError) on stderr instead of the record itself.
+    from multiprocessing import Pipe
+
+    from halfstep.realtime.process import _PipeHandler
+
+    reader, writer = Pipe(duplex=False)
+    reader.close()
+    handler = _PipeHandler(writer)
+    record = logging.LogRecord(
+        "halfstep.realtime.dispatcher",
+        logging.WARNING,
+        __file__,
+        1,
+        "all motors stopped: %s",
+        ("the server process went away",),
+        None,
+    )
+    try:
+        handler.handle(record)
+    finally:
+        writer.close()
+    err = capsys.readouterr().err
+    assert "Logging error" not in err
+    assert "all motors stopped: the server process went away" in err

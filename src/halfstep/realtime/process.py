@@ -30,6 +30,7 @@ thread does, and the child keeps serving.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import multiprocessing
@@ -324,6 +325,12 @@ class _PipeHandler(logging.Handler):
                     "processName": "halfstep-steps",
                 }
             )
+        except OSError:
+            # The server is gone (the child is halting for that): no pipe to
+            # log to, so the record goes to stderr plainly, not as a
+            # "--- Logging error ---" traceback.
+            with contextlib.suppress(Exception):
+                sys.stderr.write(f"{record.levelname} {record.name}: {record.getMessage()}\n")
         except Exception:  # logging must never take the step loop down
             self.handleError(record)
 
