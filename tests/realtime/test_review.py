@@ -121,3 +121,31 @@ def test_a_child_log_record_with_the_server_gone_is_no_logging_error(
     err = capsys.readouterr().err
     assert "Logging error" not in err
     assert "all motors stopped: the server process went away" in err
+
+
+def _hang(d: StepDispatcher, now: int) -> None:
+    import time
+
+    time.sleep(30)  # a child that stops answering
+
+
+def test_a_child_that_stops_answering_is_killed_and_the_server_goes_on(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    # Before: the parent waited in recv for ever, holding the lock, so the
+    # event loop and even the signal handlers were stuck.
+    import halfstep.realtime.process as process_module
+
+    monkeypatch.setattr(process_module, "_REPLY_TIMEOUT_S", 1.0)
+    steps = StepProcess(DEFAULT_ARM, recording_robot, TimingSettings(realtime="off"))
+    steps.start()
+    try:
+        with caplog.at_level(logging.CRITICAL), pytest.raises(StepClockStopped):
+            steps.call(_hang)
+        assert "did not answer in 1.0 s; killing it" in caplog.text
+        assert steps.pid is not None
+        reply = steps.submit("I!!")
+        assert reply.__class__.__name__ == "Error"
+        assert "the step clock stopped" in getattr(reply, "message", "")
+    finally:
+        steps.stop("test over")

@@ -65,6 +65,9 @@ _IDLE_WAIT_S = 1.0  # with nothing planned the child still looks up once a secon
 _START_TIMEOUT_S = 60.0  # spawning re-imports halfstep: slow on a loaded machine
 _STOP_TIMEOUT_S = 5.0
 _REPLY_SPIN_NS = 100_000  # how long the parent spins for a reply before it blocks
+# A child that has not answered in this long is hung (no request takes more
+# than milliseconds): it is killed, so the server never blocks for ever.
+_REPLY_TIMEOUT_S = 10.0
 
 SHUTTING_DOWN = Error("the backend is shutting down; nothing was done")
 CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart the server")
@@ -249,6 +252,8 @@ class StepProcess:
             give_up = time.monotonic_ns() + _REPLY_SPIN_NS
             while not select.select([fd], [], [], 0)[0] and time.monotonic_ns() < give_up:
                 pass
+            if not conn.poll(_REPLY_TIMEOUT_S):
+                self._hung()
             ok, value = conn.recv()
         except (EOFError, OSError):
             self._died()
@@ -267,6 +272,16 @@ class StepProcess:
                 "commands are refused until the server is restarted",
                 code,
             )
+
+    def _hung(self) -> None:
+        """The child did not answer: kill it, so nothing waits on it again."""
+        log.critical("the step process did not answer in %s s; killing it", _REPLY_TIMEOUT_S)
+        process = self._process
+        if process is not None and process.is_alive():
+            process.kill()
+            process.join(_STOP_TIMEOUT_S)
+        self._died()
+        raise StepClockStopped(f"the step clock did not answer in {_REPLY_TIMEOUT_S} s")
 
     def _abandon(self) -> None:
         """A child that did not start: make sure it is gone."""
