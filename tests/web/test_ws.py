@@ -48,7 +48,9 @@ async def eventually(condition: Any, timeout: float = 5.0) -> None:
 
 
 def test_replies_come_one_per_command_in_order(steps: StepThread) -> None:
-    commands = ["C!W!0,R,H,20,1", "I!!", "C!W!0,L,T,40,1", "C!!", "I!!", "R!!", "5,R,D,10,1"]
+    # Period 1000: one half-step a second, so none falls between C!! and I!!
+    # even on a loaded machine (the counters after C!! must read 0).
+    commands = ["C!W!0,R,H,20,1000", "I!!", "C!W!0,L,T,40,1", "C!!", "I!!", "R!!", "5,R,D,10,1"]
 
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
