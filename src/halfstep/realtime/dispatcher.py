@@ -112,6 +112,23 @@ class StepDispatcher:
             wake = heap[0][0]
         return wake
 
+    def internal_error(self, now_ns: int, error: Exception) -> None:
+        """A bug (any exception that is not bad input or a robot fault).
+
+        The motors stop before anything else; then it is logged loudly and
+        the engine is halted. Shared by every step clock, so they all react
+        to a bug the same way. Never raises.
+        """
+        try:
+            self._robot.stop()
+        except Exception:
+            log.critical("the robot's stop failed too", exc_info=True)
+        log.critical("internal error; stopping every motor", exc_info=error)
+        try:
+            self.halt(now_ns, "internal error")
+        except Exception:
+            log.critical("could not halt the engine cleanly", exc_info=True)
+
     def halt(self, now_ns: int, why: str) -> None:
         """Stop every motor now (shutdown, internal errors); the robot first.
 

@@ -442,7 +442,7 @@ class _Child:
             try:
                 dispatcher.poll(now)
             except Exception as error:
-                self._internal_error(now, error)
+                self.dispatcher.internal_error(now, error)
             wake_at = dispatcher.next_wake_ns()
             if wake_at is None:
                 ready = bool(select.select([fd], [], [], _IDLE_WAIT_S)[0])
@@ -516,7 +516,7 @@ class _Child:
         try:
             return self.dispatcher.command(line, now)
         except Exception as error:
-            self._internal_error(now, error)
+            self.dispatcher.internal_error(now, error)
             return Error(f"internal error ({type(error).__name__}); every motor was stopped")
 
     def _halt(self, why: str) -> None:
@@ -524,17 +524,6 @@ class _Child:
             self.dispatcher.halt(self._clock(), why)
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
-
-    def _internal_error(self, now: int, error: Exception) -> None:
-        """A bug: stop the motors before anything else, then say so loudly."""
-        try:
-            self.dispatcher.robot.stop()
-        finally:
-            log.critical("internal error; stopping every motor", exc_info=error)
-            try:
-                self.dispatcher.halt(now, "internal error")
-            except Exception:
-                log.critical("could not halt the engine cleanly", exc_info=True)
 
 
 def _picklable(error: Exception) -> Exception:

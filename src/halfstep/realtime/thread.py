@@ -118,7 +118,7 @@ class StepThread:
             try:
                 reply = self.dispatcher.command(line, now)
             except Exception as error:
-                self._internal_error(now, error)
+                self.dispatcher.internal_error(now, error)
                 reply = Error(f"internal error ({type(error).__name__}); every motor was stopped")
             wake_at = self.dispatcher.next_wake_ns()
             planned = self._planned
@@ -169,7 +169,7 @@ class StepThread:
                 try:
                     self.dispatcher.poll(now)
                 except Exception as error:
-                    self._internal_error(now, error)
+                    self.dispatcher.internal_error(now, error)
                 wake_at = self.dispatcher.next_wake_ns()
                 self._planned = wake_at
             if wake_at is None:
@@ -183,17 +183,6 @@ class StepThread:
 
     def _setup_scheduling(self) -> TimingMode:
         return setup_scheduling(self._settings)
-
-    def _internal_error(self, now: int, error: Exception) -> None:
-        """A bug: stop the motors before anything else, then say so loudly."""
-        try:
-            self.dispatcher.robot.stop()
-        finally:
-            log.critical("internal error; stopping every motor", exc_info=error)
-            try:
-                self.dispatcher.halt(now, "internal error")
-            except Exception:
-                log.critical("could not halt the engine cleanly", exc_info=True)
 
 
 def setup_scheduling(settings: TimingSettings) -> TimingMode:
