@@ -181,18 +181,6 @@ def _run_with_process(config: Config) -> int:
 
 
 async def _serve(config: Config, steps: StepClock) -> None:
-    server = TcpServer(steps, config.server)
-    try:
-        await server.start()
-    except OSError as error:
-        where = f"{config.server.host}:{config.server.port}"
-        reason = _reason(error)
-        raise HalfstepError(f"cannot listen on {where}: {reason}") from None
-    try:
-        web = await _start_web(config, steps)
-    except BaseException:
-        await server.close()
-        raise
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
@@ -203,8 +191,29 @@ async def _serve(config: Config, steps: StepClock) -> None:
         steps.stop(f"{name} received")
         stop.set()
 
+    # Installed before anything listens, so a signal during start-up still
+    # stops the motors first and shuts down cleanly.
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal, sig.name)
+    try:
+        await _run_servers(config, steps, stop)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
+
+
+async def _run_servers(config: Config, steps: StepClock, stop: asyncio.Event) -> None:
+    server = TcpServer(steps, config.server)
+    try:
+        await server.start()
+    except OSError as error:
+        raise _listen_error(config.server.host, config.server.port, error) from None
+    try:
+        web = await _start_web(config, steps)
+    except BaseException:
+        await server.close()
+        raise
     host, port = server.address
     log.info(
         "halfstep %s serving on %s:%d, web panel %s (robot: %s; timing: %s; max %d clients)",
@@ -219,12 +228,13 @@ async def _serve(config: Config, steps: StepClock) -> None:
     try:
         await stop.wait()
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(sig)
         if web is not None:
             await web.close()
         await server.close()
-    log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
+
+
+def _listen_error(host: str, port: int, error: OSError, what: str = "") -> HalfstepError:
+    return HalfstepError(f"cannot listen on {host}:{port}{what}: {_reason(error)}")
 
 
 async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
@@ -237,9 +247,7 @@ async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
     try:
         await web.start()
     except OSError as error:
-        where = f"{config.server.host}:{config.http.port}"
-        reason = _reason(error)
-        raise HalfstepError(f"cannot listen on {where} (web panel): {reason}") from None
+        raise _listen_error(config.server.host, config.http.port, error, " (web panel)") from None
     return web
 
 
