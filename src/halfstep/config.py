@@ -35,7 +35,7 @@ ROBOTS = ("sim", "gpio")
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
 _TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http")
 _REALTIME_MODES = ("auto", "fifo", "off")
-STEP_CLOCKS = ("process", "thread")
+STEP_CLOCKS = ("process",)
 # An origin as browsers send it: scheme://host[:port], nothing after.
 _ORIGIN = re.compile(r"https?://[^/?#\s@]+")
 
@@ -58,11 +58,13 @@ class TimingSettings:
     """``[timing]``: how the step clock keeps time (docs/server.md, "Timing").
 
     ``realtime`` is ``auto`` (SCHED_FIFO if permitted), ``fifo`` (required) or
-    ``off``. ``spin_us`` is how long before a due step the thread stops
-    sleeping and spins: small, because a FIFO thread that spins most of a CPU
-    is throttled by the kernel. ``switch_interval_us`` sets the GIL's (the
-    thread clock only). ``clock`` is ``process`` (the step clock in a process
-    of its own, out of the server's GIL) or ``thread``.
+    ``off``. ``spin_us`` is how long before a due step the step process
+    stops sleeping and spins: small, because a FIFO thread that spins most of
+    a CPU is throttled by the kernel. ``lead_ns`` (``lead_ms`` in the file)
+    raises the time commands take effect after they arrive above the robot
+    driver's own. ``switch_interval_us`` and ``clock`` are kept so older
+    files still load: the step thread they chose is gone (the engine runs in
+    the server, the robot in the step process).
     """
 
     realtime: str = "auto"
@@ -70,6 +72,11 @@ class TimingSettings:
     spin_us: int = 60
     switch_interval_us: int = 100
     clock: str = "process"
+    lead_ns: int = 0  # 0: the robot driver's own lead
+
+    @property
+    def lead_ms(self) -> Decimal:
+        return Decimal(self.lead_ns) / 1_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,21 +193,34 @@ def _server(value: object, where: str) -> ServerSettings:
 
 def _timing(value: object, where: str) -> TimingSettings:
     d = TimingSettings()
-    table = _table(value, where, ("realtime", "priority", "spin_us", "switch_interval_us", "clock"))
+    table = _table(
+        value, where, ("realtime", "priority", "spin_us", "switch_interval_us", "clock", "lead_ms")
+    )
     realtime = table.get("realtime", d.realtime)
     if realtime not in _REALTIME_MODES:
         raise ConfigError(
             f"{where}.realtime: must be one of {', '.join(_REALTIME_MODES)}, got {realtime!r}"
         )
     clock = table.get("clock", d.clock)
+    if clock == "thread":
+        raise ConfigError(
+            f"{where}.clock: the step thread is gone (since 0.2 the engine runs in the server "
+            'and the motors in the step process): remove the key, or set it to "process"'
+        )
     if clock not in STEP_CLOCKS:
         raise ConfigError(f"{where}.clock: must be one of {', '.join(STEP_CLOCKS)}, got {clock!r}")
+    lead_ms = table.get("lead_ms", Decimal(0))
+    if isinstance(lead_ms, bool) or not isinstance(lead_ms, int | Decimal):
+        raise ConfigError(f"{where}.lead_ms: must be a number of milliseconds, got {lead_ms!r}")
+    if not 0 <= lead_ms <= 1000:
+        raise ConfigError(f"{where}.lead_ms: must be between 0 and 1000, got {lead_ms}")
     return TimingSettings(
         realtime,
         _integer(table, "priority", d.priority, where, low=1, high=99),
         _integer(table, "spin_us", d.spin_us, where, low=0, high=10_000),
         _integer(table, "switch_interval_us", d.switch_interval_us, where, low=10, high=5000),
         clock,
+        int(Decimal(lead_ms) * 1_000_000),
     )
 
 

@@ -15,41 +15,23 @@ import asyncio
 import logging
 import os
 import signal
-import time
-from collections.abc import Callable
 from dataclasses import replace
-from typing import TYPE_CHECKING, Protocol, TypeVar
+from decimal import Decimal
+from typing import TYPE_CHECKING
 
 from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
-from halfstep.protocol.lines import Overlong
-from halfstep.protocol.replies import Reply
-from halfstep.realtime.dispatcher import StepDispatcher
-from halfstep.realtime.process import RobotSpec, StepProcess
-from halfstep.realtime.thread import StepThread
-from halfstep.robots.registry import ROBOT_NAMES, make_robot
+from halfstep.realtime.clock import StepClock
+from halfstep.realtime.process import Hello, RobotSpec, StepProcess
+from halfstep.robots.registry import ROBOT_NAMES
 from halfstep.server.tcp import TcpServer
 
 if TYPE_CHECKING:
     from halfstep.web import WebServer
 
 log = logging.getLogger("halfstep.serve")
-
-T = TypeVar("T")
-
-
-class StepClock(Protocol):
-    """What serve needs of a step clock: ``StepThread`` or ``StepProcess``."""
-
-    def submit(self, line: bytes | str | Overlong) -> Reply: ...
-
-    def call(self, function: Callable[[StepDispatcher, int], T]) -> T: ...
-
-    def describe(self) -> str: ...
-
-    def stop(self, why: str = ...) -> None: ...
 
 
 _LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -107,8 +89,8 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--step-clock",
         choices=STEP_CLOCKS,
-        help="where the step clock runs: its own process, out of the server's GIL, or a "
-        "thread of the server (default: the configuration's, process)",
+        help="where the robot driver runs: a process of its own, out of the server's GIL "
+        "(the only choice; kept so older command lines still work)",
     )
     parser.add_argument(
         "--log-level", choices=_LOG_LEVELS, default="info", help="log detail (default info)"
@@ -151,44 +133,40 @@ def run_command(args: argparse.Namespace) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     config = _settings(args)
-    if config.timing.clock == "process":
-        return _run_with_process(config)
-    robot = make_robot(config.robot, time.monotonic_ns, gpio=config.gpio)
-    robot.open()
+    executor = StepProcess(RobotSpec(config.robot, config.gpio), config.timing)
+    hello = executor.start()  # the robot's RobotError, if it would not open
     try:
-        steps = StepThread(config.arm, robot, config.timing)
-        steps.start()
-        try:
-            asyncio.run(_serve(config, steps))
-        finally:
-            steps.stop("shutting down")
+        _check_intervals(config, hello)
+        asyncio.run(_serve(config, executor))
     finally:
-        robot.close()
+        executor.stop_now("shutting down")  # a no-op once closed
     log.info("stopped")
     return EXIT_OK
 
 
-def _run_with_process(config: Config) -> int:
-    """The step clock in its own process: the child builds and opens the robot."""
-    steps = StepProcess(config.arm, RobotSpec(config.robot, config.gpio), config.timing)
-    steps.start()  # the robot's RobotError, if it would not open
-    try:
-        asyncio.run(_serve(config, steps))
-    finally:
-        steps.stop("shutting down")  # the child closes the robot
-    log.info("stopped")
-    return EXIT_OK
+def _check_intervals(config: Config, hello: Hello) -> None:
+    """Refuse a motor that alone would step faster than the robot keeps up with."""
+    for index, motor in enumerate(config.arm.motors):
+        rate = 1_000_000_000 / motor.interval_ns(Decimal(1))
+        if rate > hello.max_step_rate:
+            raise HalfstepError(
+                f"motor {index} ({motor.name}): an interval of {float(motor.interval):g} s "
+                f"is {rate:,.0f} half-steps a second; the {hello.robot} robot's step clock "
+                f"keeps up with {hello.max_step_rate:,} in all "
+                '(docs/server.md, "The step clock\'s limit")'
+            )
 
 
-async def _serve(config: Config, steps: StepClock) -> None:
+async def _serve(config: Config, executor: StepProcess) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
+    clock = StepClock(config.arm, executor, lead_ns=config.timing.lead_ns)
 
     def on_signal(name: str) -> None:
         received.append(name)
         # Motors first, before anything else happens.
-        steps.stop(f"{name} received")
+        clock.stop_now(f"{name} received")
         stop.set()
 
     # Installed before anything listens, so a signal during start-up still
@@ -196,21 +174,25 @@ async def _serve(config: Config, steps: StepClock) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
-        await _run_servers(config, steps, stop)
+        clock.start()
+        try:
+            await _run_servers(config, clock, stop)
+        finally:
+            await clock.close("shutting down")
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
-async def _run_servers(config: Config, steps: StepClock, stop: asyncio.Event) -> None:
-    server = TcpServer(steps, config.server)
+async def _run_servers(config: Config, clock: StepClock, stop: asyncio.Event) -> None:
+    server = TcpServer(clock, config.server)
     try:
         await server.start()
     except OSError as error:
         raise _listen_error(config.server.host, config.server.port, error) from None
     try:
-        web = await _start_web(config, steps)
+        web = await _start_web(config, clock)
     except BaseException:
         await server.close()
         raise
@@ -222,7 +204,7 @@ async def _run_servers(config: Config, steps: StepClock, stop: asyncio.Event) ->
         port,
         web.url if web is not None else "off",
         config.robot,
-        steps.describe(),
+        clock.describe(),
         config.server.max_clients,
     )
     try:
@@ -237,13 +219,13 @@ def _listen_error(host: str, port: int, error: OSError, what: str = "") -> Halfs
     return HalfstepError(f"cannot listen on {host}:{port}{what}: {_reason(error)}")
 
 
-async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
+async def _start_web(config: Config, clock: StepClock) -> WebServer | None:
     """The web panel on the TCP host (docs/web.md), unless it is off."""
     if not config.http.enabled:
         return None
     from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
 
-    web = WebServer(steps, config.arm, config.http, config.server)
+    web = WebServer(clock, config.arm, config.http, config.server)
     try:
         await web.start()
     except OSError as error:

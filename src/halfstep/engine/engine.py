@@ -290,6 +290,15 @@ class Engine:
                     self._stop(current, old, now, _REPLACED)
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
 
+    def correct(self, motor: Motor, delta: int) -> None:
+        """Move ``motor``'s counter by ``delta`` half-steps, with no motion.
+
+        For the steps a driver really made when they differ from the plan (a
+        cut delivered late, a fault): the counter then counts what the motor
+        did (docs/server.md, "Timing"). Nothing else changes.
+        """
+        self._base[motor] += delta
+
     def _reset_counters(self) -> None:
         now = self._now_ns
         for motor in MOTORS:

@@ -1,12 +1,30 @@
-"""The real-time shell around the engine: the step clock (docs/server.md, "Timing").
+"""The real-time shell around the engine (docs/server.md, "Timing").
 
-``StepDispatcher`` hands each step of the engine's runs to the robot, given
-the time; ``StepProcess`` runs it against the OS clock in a process of its
-own, ``StepThread`` in a thread of the server's.
+``StepClock`` is the one engine, in the server's event loop, one lead ahead
+of the motors; it sends the plan to an executor that runs the robot driver:
+``StepProcess`` (a process of its own) or ``LocalExecutor`` (this process:
+tests). ``RobotHost`` is the loop both executors share.
 """
 
-from halfstep.realtime.dispatcher import StepDispatcher
-from halfstep.realtime.process import RobotSpec, StepProcess
-from halfstep.realtime.thread import StepThread, TimingMode
+from halfstep.realtime.clock import CLOCK_STOPPED, SHUTTING_DOWN, Executor, StepClock
+from halfstep.realtime.host import Done, Fault, RobotHost
+from halfstep.realtime.local import LocalExecutor
+from halfstep.realtime.process import Hello, RobotSpec, StepClockStopped, StepProcess
+from halfstep.realtime.scheduling import TimingError, TimingMode
 
-__all__ = ["RobotSpec", "StepDispatcher", "StepProcess", "StepThread", "TimingMode"]
+__all__ = [
+    "CLOCK_STOPPED",
+    "SHUTTING_DOWN",
+    "Done",
+    "Executor",
+    "Fault",
+    "Hello",
+    "LocalExecutor",
+    "RobotHost",
+    "RobotSpec",
+    "StepClock",
+    "StepClockStopped",
+    "StepProcess",
+    "TimingError",
+    "TimingMode",
+]

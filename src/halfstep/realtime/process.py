@@ -1,57 +1,62 @@
-"""The step clock in a process of its own: the dispatcher out of the GIL's way.
+"""The step process: the robot driver in a process of its own, out of the GIL.
 
-Why. In a thread the step clock shares the GIL with the asyncio server: under
-a flood of client commands its p99 lateness was several times the 250 us
-target (docs/performance.md, "Real-time backend"). In its own process nothing
-but the step loop competes for its interpreter.
+Why. A driver that toggles lines per step needs a loop that nothing else
+competes with for its interpreter; in the server's process it would share the
+GIL with the event loop, and under a flood of clients its p99 lateness was
+several times the target (docs/performance.md).
 
-How this works. ``StepProcess`` starts a child with the ``spawn`` context (no
-asyncio state, no threads, no open sockets inherited). The child builds the
-robot itself from a picklable description (``RobotSpec``: the driver's name
-and its gpio settings; tests may pass a module-level factory), opens it and
-reports back either its timing mode or the open failure, which ``start()``
-raises in the parent. Then the child runs one loop, single-threaded: wait on
-the pipe until ``spin_us`` before the next due instant (``select`` on its fd),
-spin to that instant while checking the pipe, hand over what is due, apply
-each request in order. The child's ``time.monotonic_ns`` is the only clock.
+How this works. ``StepProcess.start()`` spawns a child (the ``spawn``
+context: no asyncio state, threads or sockets inherited) with one end of a
+socket pair. The child builds the robot from a picklable description
+(``RobotSpec``), opens it and answers ``hello`` with its timing mode, lead
+and step-rate limit, or the open failure, which ``start()`` raises. From then
+on nothing waits for an answer in the normal path: the server sends batches
+of plan changes; the child sends back reports (runs over, faults), its log
+records, and a heartbeat every ``BEAT_S``.
 
-Requests and replies are small pickled tuples on a ``multiprocessing`` pipe;
-the parent serialises its callers with a lock, so one request is in flight at
-a time. The child's log records come back on a second pipe, read by a parent
-thread that blocks in ``recv`` (no GIL held while waiting) and hands them to
-the parent's logging.
+The child's loop, single-threaded: ``select`` on its socket until
+``spin_us`` before the robot's next wake-up, spin to it while checking the
+socket, poll the robot (a bounded amount of work), read every message
+waiting, write what it can. It never blocks on a write: what the server has
+not read waits in a buffer; log records past ``CHILD_LOG_BACKLOG`` bytes are
+dropped and counted.
 
-Failure paths. The parent gone (EOF on the pipe): the child stops every motor,
-closes the robot and exits. The child gone: ``submit`` answers an ``ERR``
-saying the step clock stopped and logs CRITICAL once. A bug in the child (an
-exception that is not a ``RobotError``) stops the motors first, as the step
-thread does, and the child keeps serving.
+Failure paths, none of which blocks the event loop:
+- the server gone (EOF, a parent that is no longer its parent, or the
+  parent-death signal): the child stops every motor and exits at once;
+- the child gone (EOF): the server's ``on_dead`` is told; every later line
+  gets ``CLOCK_STOPPED``;
+- the child silent for ``HANG_S`` (stopped, or stuck in a driver): it is
+  killed with SIGKILL and treated as gone;
+- SIGTERM sent to the child itself: it stops every motor and exits.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import ctypes
 import gc
 import logging
 import multiprocessing
+import os
 import select
 import signal
+import socket
 import sys
-import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 from types import FrameType
-from typing import Any, TypeVar
+from typing import Any, Protocol
 
 from halfstep.config import TimingSettings
+from halfstep.engine.plan import PlanChange
 from halfstep.errors import HalfstepError
-from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.lines import Overlong
-from halfstep.protocol.replies import Error, Reply
-from halfstep.realtime.dispatcher import StepDispatcher
-from halfstep.realtime.thread import TimingMode, setup_scheduling
+from halfstep.realtime.host import Report, RobotHost
+from halfstep.realtime.scheduling import TimingMode, setup_scheduling
+from halfstep.realtime.wire import FrameReader, WireError, frame
 from halfstep.robots.base import Robot
 from halfstep.robots.gpio.settings import GpioSettings
 
@@ -59,18 +64,23 @@ log = logging.getLogger(__name__)
 
 DEFAULT_TIMING = TimingSettings()
 
-T = TypeVar("T")
-
-_IDLE_WAIT_S = 1.0  # with nothing planned the child still looks up once a second
+# The child's heartbeat: how often it says it is alive when it has nothing
+# else to say.
+BEAT_S = 0.1
+# Silent for this long and the child is hung (SIGSTOP, a driver stuck in a
+# system call): it is killed. Far above a machine stall (up to 120 ms seen
+# here), well below the 1 s a client waits at most for its ERR.
+HANG_S = 0.6
 _START_TIMEOUT_S = 60.0  # spawning re-imports halfstep: slow on a loaded machine
-_STOP_TIMEOUT_S = 5.0
-_REPLY_SPIN_NS = 100_000  # how long the parent spins for a reply before it blocks
-# A child that has not answered in this long is hung (no request takes more
-# than milliseconds): it is killed, so the server never blocks for ever.
-_REPLY_TIMEOUT_S = 10.0
-
-SHUTTING_DOWN = Error("the backend is shutting down; nothing was done")
-CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart the server")
+_STOP_TIMEOUT_S = 2.0
+# Bytes the server may have queued for a child that does not read before it
+# counts as hung: thousands of turns of plan changes.
+_OUTBOX_LIMIT = 8 * 1024 * 1024
+# In the child: log records beyond this backlog are dropped (and counted), so
+# a server that does not read can never stall the step loop.
+CHILD_LOG_BACKLOG = 256 * 1024
+_RECV_BYTES = 256 * 1024
+_PR_SET_PDEATHSIG = 1
 
 
 class StepClockStopped(HalfstepError):
@@ -94,241 +104,462 @@ class RobotSpec:
 RobotFactory = Callable[[Callable[[], int]], Robot]
 
 
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """What the child says once its robot is open."""
+
+    mode: TimingMode
+    robot: str
+    lead_ns: int
+    max_step_rate: int
+    pid: int
+
+
+class Listener(Protocol):
+    """Who hears what the step process says (the step clock)."""
+
+    def on_reports(self, reports: Sequence[Report]) -> None: ...
+
+    def on_dead(self, why: str) -> None: ...
+
+
 class StepProcess:
-    """Runs a ``StepDispatcher`` in real time in a child process; thread-safe."""
+    """The server's side of the step process. Use from the event loop's thread."""
 
     def __init__(
         self,
-        arm: ArmSpec,
         robot: RobotFactory,
         settings: TimingSettings = DEFAULT_TIMING,
     ) -> None:
-        self._arm = arm
         self._robot = robot
         self._settings = settings
-        self._lock = threading.Lock()
-        self._conn: Connection | None = None
         self._process: multiprocessing.process.BaseProcess | None = None
-        self._logs: threading.Thread | None = None
-        self._mode = TimingMode.NORMAL
-        self._stopping = False
-        self._dead = False
+        self._sock: socket.socket | None = None
+        self._reader = FrameReader()
+        self._outbox = bytearray()
+        self._hello: Hello | None = None
+        self._listener: Listener | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._watchdog: asyncio.TimerHandle | None = None
+        self._last_heard = 0.0
+        self._reinits: deque[asyncio.Future[str | None]] = deque()
+        self._stopped: asyncio.Future[None] | None = None  # the child's "stopped", or EOF
+        self._closing = False
+        self.dead: str | None = None  # why, once the child is gone
+
+    # -- facts ------------------------------------------------------------------
 
     @property
-    def mode(self) -> TimingMode:
-        return self._mode
+    def hello(self) -> Hello:
+        assert self._hello is not None, "start() first"
+        return self._hello
 
     @property
     def pid(self) -> int | None:
-        """The child's process id, once started."""
         return self._process.pid if self._process is not None else None
 
     def describe(self) -> str:
         """The timing mode in a few words, for the start-up line."""
-        mode = self._mode.value
-        if self._mode is TimingMode.FIFO:
+        hello = self.hello
+        mode = hello.mode.value
+        if hello.mode is TimingMode.FIFO:
             mode += f" priority {self._settings.priority}"
         return f"step process with {mode}, spin {self._settings.spin_us} us"
 
-    def start(self) -> None:
-        """Start the child; return once its robot is open and its timing mode known.
+    # -- life -------------------------------------------------------------------
+
+    def start(self) -> Hello:
+        """Spawn the child; return once its robot is open (before the loop runs).
 
         Raises what the child could not get past: the robot's ``RobotError``
         (it would not open), a ``TimingError`` (SCHED_FIFO required, refused).
         """
         context = multiprocessing.get_context("spawn")
-        conn, child_conn = context.Pipe(duplex=True)
-        log_reader, log_writer = context.Pipe(duplex=False)
+        ours, theirs = socket.socketpair()
         level = logging.getLogger("halfstep").getEffectiveLevel()
         process = context.Process(
             target=_child_main,
-            args=(child_conn, log_writer, _Job(self._arm, self._robot, self._settings, level)),
+            args=(theirs, _Job(self._robot, self._settings, level, os.getpid())),
             name="halfstep-steps",
             daemon=True,
         )
         process.start()
-        child_conn.close()
-        log_writer.close()
-        self._logs = threading.Thread(
-            target=_relay_logs, args=(log_reader,), name="halfstep-step-logs", daemon=True
-        )
-        self._logs.start()
+        theirs.close()
         self._process = process
-        self._conn = conn
+        self._sock = ours
         try:
-            if not conn.poll(_START_TIMEOUT_S):
-                raise StepClockStopped(f"the step process did not start in {_START_TIMEOUT_S} s")
-            ok, value = conn.recv()
-        except (EOFError, OSError):
-            self._abandon()
-            raise StepClockStopped("the step process died while starting") from None
-        except StepClockStopped:
+            hello = self._wait_hello(ours)
+        except BaseException:
             self._abandon()
             raise
-        if not ok:
-            self._abandon()
-            assert isinstance(value, BaseException)
-            raise value
-        self._mode = TimingMode(value)
+        self._hello = hello
+        return hello
 
-    def submit(self, line: bytes | str | Overlong) -> Reply:
-        """Apply one client line now; return its reply. Any thread may call."""
-        with self._lock:
-            if self._stopping:
-                return SHUTTING_DOWN
-            if self._dead:
-                return CLOCK_STOPPED
+    def attach(self, listener: Listener) -> None:
+        """Start listening from the running event loop."""
+        sock = self._sock
+        assert sock is not None, "start() first"
+        self._listener = listener
+        self._loop = asyncio.get_running_loop()
+        sock.setblocking(False)
+        self._loop.add_reader(sock.fileno(), self._readable)
+        self._last_heard = time.monotonic()
+        self._stopped = self._loop.create_future()
+        self._watchdog = self._loop.call_later(BEAT_S, self._watch)
+        if self._outbox:
+            self._loop.add_writer(sock.fileno(), self._writable)
+
+    def send(self, changes: Sequence[PlanChange]) -> None:
+        """Hand plan changes to the child. Never blocks."""
+        self._put(("plan", list(changes)))
+
+    def reinit(self) -> asyncio.Future[str | None]:
+        """``R!!`` in the robot: the future's result is why it failed, or ``None``."""
+        assert self._loop is not None, "attach() first"
+        future: asyncio.Future[str | None] = self._loop.create_future()
+        if self.dead is not None:
+            future.set_result(f"the step clock stopped ({self.dead})")
+            return future
+        self._reinits.append(future)
+        self._put(("reinit", None))
+        return future
+
+    async def close(self, why: str = "shutting down") -> None:
+        """Stop every motor, then the child; wait for it (never for long)."""
+        self.stop_now(why)
+        if self._stopped is not None and not self._stopped.done():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(self._stopped), _STOP_TIMEOUT_S)
+        await self._reap()
+        self._detach()
+
+    def stop_now(self, why: str) -> None:
+        """Tell the child to stop every motor and exit, at once. Safe to call twice."""
+        if self._closing:
+            return
+        self._closing = True
+        if self.dead is None and self._sock is not None:
+            self._put(("stop", why))
+            if self._outbox and self._loop is None:  # not attached: write it out now
+                with contextlib.suppress(OSError):
+                    self._sock.setblocking(True)
+                    self._sock.settimeout(_STOP_TIMEOUT_S)
+                    self._sock.sendall(self._outbox)
+                self._outbox.clear()
+
+    # -- the server's side of the socket -------------------------------------------
+
+    def _put(self, message: Any) -> None:
+        if self.dead is not None or self._sock is None:
+            return
+        self._outbox += frame(message)
+        if len(self._outbox) > _OUTBOX_LIMIT:
+            self._hung(f"it read nothing of {len(self._outbox):,} bytes")
+            return
+        self._flush()
+
+    def _flush(self) -> None:
+        sock = self._sock
+        if sock is None or not self._outbox:
+            return
+        try:
+            sent = sock.send(self._outbox)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as error:
+            self._gone(f"its socket failed: {error}")
+            return
+        del self._outbox[:sent]
+        if self._outbox and self._loop is not None:
+            self._loop.add_writer(sock.fileno(), self._writable)
+
+    def _writable(self) -> None:
+        self._flush()
+        if not self._outbox and self._loop is not None and self._sock is not None:
+            self._loop.remove_writer(self._sock.fileno())
+
+    def _readable(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        while True:
             try:
-                reply: Reply = self._ask(("submit", line))
-            except StepClockStopped:
-                return CLOCK_STOPPED
-            return reply
-
-    def submit_many(self, lines: Sequence[bytes | str | Overlong]) -> list[Reply]:
-        """Apply several lines in order, in one round trip; one reply each."""
-        with self._lock:
-            if self._stopping:
-                return [SHUTTING_DOWN] * len(lines)
-            if self._dead:
-                return [CLOCK_STOPPED] * len(lines)
+                data = sock.recv(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as error:
+                self._gone(f"its socket failed: {error}")
+                return
+            if not data:
+                self._gone("it closed its end")
+                return
+            self._last_heard = time.monotonic()
             try:
-                replies: list[Reply] = self._ask(("many", list(lines)))
-            except StepClockStopped:
-                return [CLOCK_STOPPED] * len(lines)
-            return replies
+                messages = self._reader.feed(data)
+            except (WireError, Exception) as error:
+                self._hung(f"it sent what cannot be read ({error})")
+                return
+            for message in messages:
+                self._receive(message)
+            if self._sock is None:
+                return
 
-    def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
-        """Run ``function(dispatcher, now_ns)`` in the child, between steps.
+    def _receive(self, message: tuple[Any, ...]) -> None:
+        kind = message[0]
+        listener = self._listener
+        if kind == "reports":
+            if listener is not None:
+                listener.on_reports(message[1])
+        elif kind == "log":
+            record = logging.makeLogRecord(message[1])
+            logging.getLogger(record.name).handle(record)
+        elif kind == "reinit":
+            if self._reinits:
+                self._reinits.popleft().set_result(message[1])
+        elif kind == "stopped":
+            if listener is not None and message[1]:
+                listener.on_reports(message[1])
+            if self._stopped is not None and not self._stopped.done():
+                self._stopped.set_result(None)
+        # "beat": nothing but the time it came, noted above
 
-        ``function`` and its result cross the pipe: a module-level function
-        (or a ``functools.partial`` of one) and picklable values. Raises
-        ``StepClockStopped`` once the child is gone, and whatever the function
-        raised.
-        """
-        with self._lock:
-            if self._dead or self._stopping:
-                raise StepClockStopped("the step clock is not running")
-            result: T = self._ask(("call", function))
-            return result
+    def _watch(self) -> None:
+        silent = time.monotonic() - self._last_heard
+        if silent > HANG_S:
+            self._readable()  # what came meanwhile counts, if anything did
+            silent = time.monotonic() - self._last_heard
+        if self.dead is not None:
+            return
+        if silent > HANG_S:
+            self._hung(f"it said nothing for {silent:.1f} s")
+            return
+        assert self._loop is not None
+        self._watchdog = self._loop.call_later(BEAT_S, self._watch)
 
-    def stop(self, why: str = "shutting down") -> None:
-        """Stop every motor, then the child, and join it. Safe to call twice."""
-        with self._lock:
-            first = not self._stopping
-            self._stopping = True
-            conn = self._conn
-            if first and conn is not None and not self._dead:
-                try:
-                    conn.send(("stop", why))
-                    if conn.poll(_STOP_TIMEOUT_S):
-                        conn.recv()
-                except (EOFError, OSError):
-                    pass
+    def _hung(self, why: str) -> None:
+        """Kill the child (never waits): nothing may wait on it again."""
         process = self._process
         if process is not None and process.pid is not None:
-            process.join(_STOP_TIMEOUT_S)
-            if process.is_alive():
-                log.error("the step process did not stop in %s s; killing it", _STOP_TIMEOUT_S)
-                process.kill()
-                process.join(_STOP_TIMEOUT_S)
-        if self._logs is not None:
-            self._logs.join(_STOP_TIMEOUT_S)
-        if conn is not None:
-            conn.close()
-            self._conn = None
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(process.pid, signal.SIGKILL)
+        self._gone(f"it did not answer: {why}; killed")
 
-    # -- internals ----------------------------------------------------------
-
-    def _ask(self, request: tuple[str, Any]) -> Any:
-        """One round trip, under the lock. Raises what the child raised."""
-        conn = self._conn
-        assert conn is not None, "start() first"
-        try:
-            conn.send(request)
-            # Spin briefly for the reply before blocking: it mostly comes in
-            # well under this, and a blocked parent costs a second wake-up
-            # per round trip (measured here: 78 -> 47 us p50 idle).
-            fd = conn.fileno()
-            give_up = time.monotonic_ns() + _REPLY_SPIN_NS
-            while not select.select([fd], [], [], 0)[0] and time.monotonic_ns() < give_up:
-                pass
-            if not conn.poll(_REPLY_TIMEOUT_S):
-                self._hung()
-            ok, value = conn.recv()
-        except (EOFError, OSError):
-            self._died()
-            raise StepClockStopped("the step clock stopped") from None
-        if not ok:
-            raise value
-        return value
-
-    def _died(self) -> None:
-        if not self._dead:
-            self._dead = True
-            process = self._process
-            code = process.exitcode if process is not None else None
+    def _gone(self, why: str) -> None:
+        if self.dead is not None:
+            return
+        self.dead = why
+        if self._closing:
+            log.debug("the step process is gone (%s)", why)
+        else:
             log.critical(
-                "the step process died (exit code %s): every motor is stopped; "
+                "the step process stopped (%s): every motor is stopped; "
                 "commands are refused until the server is restarted",
-                code,
+                why,
             )
+        self._detach()
+        for future in self._reinits:
+            if not future.done():
+                future.set_result(f"the step clock stopped ({why})")
+        self._reinits.clear()
+        if self._stopped is not None and not self._stopped.done():
+            self._stopped.set_result(None)
+        if self._listener is not None:
+            self._listener.on_dead(why)
 
-    def _hung(self) -> None:
-        """The child did not answer: kill it, so nothing waits on it again."""
-        log.critical("the step process did not answer in %s s; killing it", _REPLY_TIMEOUT_S)
+    def _detach(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+            self._watchdog = None
+        sock = self._sock
+        if sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(sock.fileno())
+                self._loop.remove_writer(sock.fileno())
+            sock.close()
+            self._sock = None
+        self._outbox.clear()
+
+    async def _reap(self) -> None:
         process = self._process
-        if process is not None and process.is_alive():
+        if process is None or process.pid is None:
+            return
+        deadline = time.monotonic() + _STOP_TIMEOUT_S
+        while process.is_alive() and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if process.is_alive():
+            log.error("the step process did not stop in %s s; killing it", _STOP_TIMEOUT_S)
             process.kill()
-            process.join(_STOP_TIMEOUT_S)
-        self._died()
-        raise StepClockStopped(f"the step clock did not answer in {_REPLY_TIMEOUT_S} s")
+            while process.is_alive() and time.monotonic() < deadline + _STOP_TIMEOUT_S:
+                await asyncio.sleep(0.01)
+
+    def _wait_hello(self, sock: socket.socket) -> Hello:
+        sock.settimeout(_START_TIMEOUT_S)
+        reader = FrameReader()
+        try:
+            while True:
+                data = sock.recv(_RECV_BYTES)
+                if not data:
+                    raise StepClockStopped("the step process died while starting")
+                for message in reader.feed(data):
+                    if message[0] == "log":
+                        record = logging.makeLogRecord(message[1])
+                        logging.getLogger(record.name).handle(record)
+                    elif message[0] == "hello":
+                        hello: Hello = message[1]
+                        return hello
+                    elif message[0] == "failed":
+                        raise message[1]
+        except TimeoutError:
+            raise StepClockStopped(
+                f"the step process did not start in {_START_TIMEOUT_S} s"
+            ) from None
+        except OSError as error:
+            raise StepClockStopped(f"the step process died while starting: {error}") from None
 
     def _abandon(self) -> None:
         """A child that did not start: make sure it is gone."""
-        self._dead = True
+        self.dead = "it did not start"
         process = self._process
         if process is not None:
             process.join(_STOP_TIMEOUT_S)
             if process.is_alive():
                 process.kill()
                 process.join(_STOP_TIMEOUT_S)
-        if self._logs is not None:
-            self._logs.join(_STOP_TIMEOUT_S)
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
 
 
-# -- the parent's log relay ------------------------------------------------
+# -- the child ---------------------------------------------------------------
 
 
-def _relay_logs(reader: Connection) -> None:
-    """Hand the child's log records to this process's logging, until EOF."""
+class _Terminated(BaseException):
+    """SIGTERM reached the child (sent to it, or its parent died)."""
+
+
+def _on_sigterm(signum: int, frame_: FrameType | None) -> None:
+    raise _Terminated
+
+
+@dataclass(frozen=True, slots=True)
+class _Job:
+    """What the child is given, besides its socket."""
+
+    robot: RobotFactory
+    settings: TimingSettings
+    log_level: int
+    parent_pid: int
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel for SIGTERM when the parent dies (Linux), if it can."""
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+def _child_main(sock: socket.socket, job: _Job) -> None:
+    # Ctrl-C reaches the whole process group: the server decides the order
+    # (motors first), so the child ignores it. SIGTERM stops the motors.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    _die_with_parent()
+    out = _Outbox(sock)
+    root = logging.getLogger()
+    root.handlers[:] = [_SocketLogHandler(out)]
+    root.setLevel(job.log_level)
+    clock = time.monotonic_ns
     try:
-        while True:
-            try:
-                fields = reader.recv()
-            except (EOFError, OSError):
-                return
-            record = logging.makeLogRecord(fields)
-            logging.getLogger(record.name).handle(record)
+        if os.getppid() != job.parent_pid:
+            return  # the server died while this process was starting
+        try:
+            robot = job.robot(clock)
+            robot.open()
+        except BaseException as error:
+            _send_start_error(out, error)
+            return
+        try:
+            mode = setup_scheduling(job.settings)
+        except BaseException as error:
+            robot.close()
+            _send_start_error(out, error)
+            return
+        _Child(sock, out, RobotHost(robot), job, clock).run(mode)
+    except _Terminated:
+        pass
     finally:
-        reader.close()
+        out.drain(_STOP_TIMEOUT_S)
+        sock.close()
 
 
-class _PipeHandler(logging.Handler):
-    """In the child: each record, formatted, down the log pipe."""
+def _send_start_error(out: _Outbox, error: BaseException) -> None:
+    import pickle
 
-    def __init__(self, conn: Connection) -> None:
+    try:
+        pickle.dumps(error)
+    except Exception:  # an exception that does not pickle: say what it was
+        error = StepClockStopped(f"{type(error).__name__}: {error}")
+    out.put(("failed", error))
+
+
+class _Outbox:
+    """The child's writes: never blocking, log records dropped past a backlog."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self._buffer = bytearray()
+        self.dropped_logs = 0
+        self.broken = False
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self._buffer)
+
+    def put(self, message: Any) -> None:
+        self._buffer += frame(message)
+        self.flush()
+
+    def put_log(self, fields: dict[str, Any]) -> None:
+        if len(self._buffer) > CHILD_LOG_BACKLOG:
+            self.dropped_logs += 1
+            return
+        self.put(("log", fields))
+
+    def flush(self) -> None:
+        if not self._buffer or self.broken:
+            return
+        try:
+            sent = self._sock.send(self._buffer, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self.broken = True
+            self._buffer.clear()
+            return
+        del self._buffer[:sent]
+
+    def drain(self, timeout_s: float) -> None:
+        """At exit: write what is left, for at most ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self._buffer and not self.broken and time.monotonic() < deadline:
+            with contextlib.suppress(OSError):
+                select.select([], [self._sock], [], 0.05)
+            self.flush()
+
+
+class _SocketLogHandler(logging.Handler):
+    """In the child: each record, formatted, to the server (or dropped)."""
+
+    def __init__(self, out: _Outbox) -> None:
         super().__init__()
-        self._conn = conn
+        self._out = out
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
             exc_text = None
             if record.exc_info:
                 exc_text = logging.Formatter().formatException(record.exc_info)
-            self._conn.send(
+            self._out.put_log(
                 {
                     "name": record.name,
                     "levelno": record.levelno,
@@ -340,201 +571,127 @@ class _PipeHandler(logging.Handler):
                     "processName": "halfstep-steps",
                 }
             )
-        except OSError:
-            # The server is gone (the child is halting for that): no pipe to
-            # log to, so the record goes to stderr plainly, not as a
-            # "--- Logging error ---" traceback.
+        except Exception:  # logging must never take the step loop down
             with contextlib.suppress(Exception):
                 sys.stderr.write(f"{record.levelname} {record.name}: {record.getMessage()}\n")
-        except Exception:  # logging must never take the step loop down
-            self.handleError(record)
-
-
-# -- the child ---------------------------------------------------------------
-
-
-class _Terminated(BaseException):
-    """SIGTERM reached the child itself: stop the motors and leave."""
-
-
-def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    raise _Terminated
-
-
-@dataclass(frozen=True, slots=True)
-class _Job:
-    """What the child is given, besides its two pipes."""
-
-    arm: ArmSpec
-    robot: RobotFactory
-    settings: TimingSettings
-    log_level: int
-
-
-def _child_main(conn: Connection, log_conn: Connection, job: _Job) -> None:
-    # Ctrl-C reaches the whole process group: the parent decides the order
-    # (motors first), so the child ignores it. SIGTERM sent to the child
-    # itself (a whole-group kill) still stops the motors on the way out.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    root = logging.getLogger()
-    root.handlers[:] = [_PipeHandler(log_conn)]
-    root.setLevel(job.log_level)
-    clock = time.monotonic_ns
-    try:
-        robot = job.robot(clock)
-        robot.open()
-    except BaseException as error:
-        _send_start_error(conn, error)
-        return
-    try:
-        try:
-            mode = setup_scheduling(job.settings)
-        except BaseException as error:
-            _send_start_error(conn, error)
-            return
-        child = _Child(conn, job.arm, robot, job.settings, clock)
-        conn.send((True, mode.value))
-        gc.freeze()  # what start-up made is never collected: shorter GC pauses
-        child.run()
-    except _Terminated:
-        log.warning("step process: SIGTERM received; stopping every motor")
-    finally:
-        try:
-            robot.stop()
-        finally:
-            robot.close()
-            conn.close()
-            log_conn.close()
-
-
-def _send_start_error(conn: Connection, error: BaseException) -> None:
-    try:
-        conn.send((False, error))
-    except Exception:  # an exception that does not pickle: say what it was
-        conn.send((False, StepClockStopped(f"{type(error).__name__}: {error}")))
 
 
 class _Child:
-    """The step loop: one thread, the only owner of the dispatcher and the clock."""
+    """The step loop: one thread, the only owner of the robot and the clock."""
 
     def __init__(
         self,
-        conn: Connection,
-        arm: ArmSpec,
-        robot: Robot,
-        settings: TimingSettings,
+        sock: socket.socket,
+        out: _Outbox,
+        host: RobotHost,
+        job: _Job,
         clock: Callable[[], int],
     ) -> None:
-        self._conn = conn
+        self._sock = sock
+        self._out = out
+        self._host = host
+        self._job = job
         self._clock = clock
-        self._spin_ns = settings.spin_us * 1000
-        self.dispatcher = StepDispatcher(arm, robot, clock())
+        self._spin_ns = job.settings.spin_us * 1000
+        self._reader = FrameReader()
+        self._last_said = 0
+        self._reports: list[Report] = []
 
-    def run(self) -> None:
-        conn = self._conn
-        fd = conn.fileno()
+    def run(self, mode: TimingMode) -> None:
+        robot = self._host.robot
+        hello = Hello(mode, robot.name, robot.lead_ns, robot.max_step_rate, os.getpid())
+        self._out.put(("hello", hello))
+        gc.freeze()  # what start-up made is never collected: shorter GC pauses
+        try:
+            self._loop()
+        except _Terminated:
+            self._halt("SIGTERM received (sent to the step process, or its server died)")
+        finally:
+            self._host.robot.close()
+
+    def _loop(self) -> None:
+        fd = self._sock.fileno()
         clock = self._clock
+        host = self._host
         spin_ns = self._spin_ns
-        dispatcher = self.dispatcher
+        beat_ns = int(BEAT_S * 1e9)
+        fds = [fd, *host.robot.fds()]
         while True:
             now = clock()
-            try:
-                dispatcher.poll(now)
-            except Exception as error:
-                self.dispatcher.internal_error(now, error)
-            wake_at = dispatcher.next_wake_ns()
-            if wake_at is None:
-                ready = bool(select.select([fd], [], [], _IDLE_WAIT_S)[0])
+            self._reports.extend(host.poll(now))
+            self._say(now, beat_ns)
+            wake = host.next_wake_ns()
+            now = clock()
+            if wake is None or wake - now > beat_ns:
+                timeout_ns = beat_ns
             else:
-                ready = False
-                remaining = wake_at - clock()
-                if remaining > spin_ns:
-                    ready = bool(select.select([fd], [], [], (remaining - spin_ns) / 1e9)[0])
-                if not ready:
-                    while clock() < wake_at:
-                        if select.select([fd], [], [], 0)[0]:
-                            ready = True
-                            break
-            if ready and not self._serve():
+                timeout_ns = max(0, wake - now - spin_ns)
+            writers = [fd] if self._out.waiting else []
+            ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]
+            if not ready and wake is not None and wake - clock() <= spin_ns:
+                while clock() < wake:
+                    if select.select(fds, [], [], 0)[0]:
+                        break
+                ready = select.select(fds, [], [], 0)[0]
+            if fd in ready and not self._read():
+                return
+            if os.getppid() != self._job.parent_pid:
+                self._halt("the server process went away")
                 return
 
-    def _serve(self) -> bool:
-        """Apply every request waiting, in order; ``False`` once told to stop."""
-        conn = self._conn
-        while True:
-            reply: tuple[bool, Any]
-            try:
-                request = conn.recv()
-            except (EOFError, OSError):
-                self._halt("the server process went away")
-                return False
-            except Exception as error:
-                # Read whole but it does not unpickle here (a function this
-                # process cannot load): the caller gets the error, the loop
-                # serves on.
-                reply = (False, _picklable(error))
-            else:
-                kind, argument = request
-                if kind == "stop":
-                    self._halt(argument)
-                    conn.send((True, None))
-                    return False
-                reply = self._apply(kind, argument)
-            try:
-                try:
-                    conn.send(reply)
-                except (EOFError, OSError):
-                    raise
-                except Exception as error:
-                    # A result that does not pickle (nothing was sent): the
-                    # caller gets the error, the loop serves on.
-                    conn.send((False, _picklable(error)))
-            except (EOFError, OSError):
-                self._halt("the server process went away")
-                return False
-            if not conn.poll(0):
-                return True
+    def _say(self, now: int, beat_ns: int) -> None:
+        """Send the reports gathered, or a heartbeat when it is time for one."""
+        out = self._out
+        if self._reports:
+            out.put(("reports", self._reports))
+            self._reports = []
+            self._last_said = now
+        elif now - self._last_said >= beat_ns:
+            if out.dropped_logs:
+                dropped, out.dropped_logs = out.dropped_logs, 0
+                log.warning("step process: %d log records dropped (server not reading)", dropped)
+            out.put(("beat",))
+            self._last_said = now
+        else:
+            out.flush()
 
-    def _apply(self, kind: str, argument: Any) -> tuple[bool, Any]:
-        if kind == "submit":
-            return True, self._command(argument)
-        if kind == "many":
-            return True, [self._command(line) for line in argument]
-        if kind == "call":
-            now = self._clock()
-            try:
-                self.dispatcher.poll(now)
-                result = argument(self.dispatcher, now)
-            except Exception as error:
-                return False, _picklable(error)
-            return True, result
-        return False, ValueError(f"unknown request {kind!r}")
-
-    def _command(self, line: bytes | str | Overlong) -> Reply:
-        now = self._clock()
+    def _read(self) -> bool:
+        """Handle every message waiting; ``False`` once the child must exit."""
         try:
-            return self.dispatcher.command(line, now)
+            data = self._sock.recv(_RECV_BYTES, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            data = b""
+        if not data:
+            self._halt("the server process went away")
+            return False
+        try:
+            messages = self._reader.feed(data)
         except Exception as error:
-            self.dispatcher.internal_error(now, error)
-            return Error(f"internal error ({type(error).__name__}); every motor was stopped")
+            self._halt(f"the server sent what cannot be read ({error})")
+            return False
+        for kind, argument in messages:
+            if kind == "plan":
+                self._reports.extend(self._host.execute(argument, self._clock()))
+            elif kind == "reinit":
+                self._flush_reports()
+                self._out.put(("reinit", self._host.reinit()))
+            elif kind == "stop":
+                reports = self._host.halt(argument)
+                self._out.put(("stopped", reports))
+                return False
+        return True
+
+    def _flush_reports(self) -> None:
+        if self._reports:
+            self._out.put(("reports", self._reports))
+            self._reports = []
 
     def _halt(self, why: str) -> None:
-        try:
-            self.dispatcher.halt(self._clock(), why)
-        except Exception:
-            log.critical("could not halt the engine cleanly", exc_info=True)
-
-
-def _picklable(error: Exception) -> Exception:
-    import pickle
-
-    try:
-        pickle.dumps(error)
-    except Exception:
-        return RuntimeError(f"{type(error).__name__}: {error}")
-    return error
+        self._reports.extend(self._host.halt(why))
+        self._flush_reports()
 
 
 if sys.platform == "win32":  # pragma: no cover - the project runs on Linux
-    raise ImportError("halfstep.realtime.process needs select() on pipes (POSIX)")
+    raise ImportError("halfstep.realtime.process needs select() on sockets (POSIX)")

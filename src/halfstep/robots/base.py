@@ -1,15 +1,28 @@
-"""The robot interface every driver implements (docs/robots.md).
+"""The interfaces robot drivers implement (docs/architecture.md, "Robots").
 
-The step clock calls a driver from one thread only, in this order: ``open``
-once, then any number of ``step``, ``idle``, ``stop`` and ``reinit``, then
-``close`` once. ``step`` is the hot path: it must do the least it can (one
-write of a motor's lines) and never block.
+``Robot`` is what the step clock drives: the engine's plan. A driver is given
+plan changes (``RunStarted``, ``RunCut``, ``StopAll`` from
+``halfstep.engine.plan``) *before* the steps they describe are due, by the
+lead it declares (``lead_ns``), and reports every run it ends with the steps
+really made (``RunDone``). A driver whose hardware times steps (a
+microcontroller) translates runs into its own commands; a driver that must
+toggle lines per step is a ``StepDriver`` inside a ``StepTimer``
+(``halfstep.robots.steps``), which does the per-step timing for it.
+
+The step process calls a ``Robot`` from its one thread only, in this order:
+``open`` once; then any number of ``execute``, ``poll`` (at ``next_wake_ns``,
+or when one of ``fds()`` is readable), ``stop`` and ``reinit``; then
+``close`` once. Every call but ``stop`` and ``close`` may raise
+``RobotError``: the step process then stops every motor and reports a fault
+that clients see until ``R!!`` recovers it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
+from halfstep.engine.plan import PlanChange, RunDone
 from halfstep.errors import HalfstepError
 from halfstep.protocol.model import Motor
 
@@ -20,12 +33,74 @@ class RobotError(HalfstepError):
 
 @runtime_checkable
 class Robot(Protocol):
-    """A six-motor arm that makes half-steps when told to."""
+    """A six-motor arm that executes the engine's plan."""
 
     @property
     def name(self) -> str:
         """A short name for logs: ``sim``, ``gpio``."""
         ...
+
+    @property
+    def lead_ns(self) -> int:
+        """The least time ahead of a step that its plan change must arrive."""
+        ...
+
+    @property
+    def max_step_rate(self) -> int:
+        """Half-steps a second, all motors together, the driver keeps up with."""
+        ...
+
+    def fds(self) -> Sequence[int]:
+        """File descriptors whose input ``poll`` must handle (a serial port)."""
+        ...
+
+    def open(self) -> None:
+        """Acquire the hardware. Raises ``RobotError`` with the reason."""
+        ...
+
+    def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
+        """Take plan changes, in order; return the runs they ended."""
+        ...
+
+    def poll(self, now_ns: int) -> list[RunDone]:
+        """Do what is due by ``now_ns``; return the runs that ended.
+
+        A driver may do a bounded part of what is due and ask to be called
+        again at once (``next_wake_ns() <= now``): the step process checks its
+        pipe between calls, so no amount of work keeps it deaf.
+        """
+        ...
+
+    def next_wake_ns(self) -> int | None:
+        """When ``poll`` next has something to do, or ``None``."""
+        ...
+
+    def stop(self) -> list[RunDone]:
+        """Every motor stops at once (emergency and shutdown path). Never raises."""
+        ...
+
+    def reinit(self) -> None:
+        """The protocol's re-init order (``R!!``). Raises ``RobotError``."""
+        ...
+
+    def close(self) -> None:
+        """Release the hardware. Safe to call twice. Never raises."""
+        ...
+
+
+@runtime_checkable
+class StepDriver(Protocol):
+    """Motors that make one half-step when told (GPIO lines, the simulation).
+
+    A ``StepTimer`` calls it at each step's due time, from one thread, in
+    this order: ``open`` once, then any number of ``step``, ``idle``,
+    ``stop`` and ``reinit``, then ``close`` once. ``step`` is the hot path:
+    it must do the least it can (one write of a motor's lines) and never
+    block.
+    """
+
+    @property
+    def name(self) -> str: ...
 
     def open(self) -> None:
         """Acquire the hardware. Raises ``RobotError`` with the reason."""
@@ -44,7 +119,7 @@ class Robot(Protocol):
         ...
 
     def stop(self) -> None:
-        """Every motor stops at once (emergency and shutdown path). Never raises."""
+        """No more steps are coming for now. Never raises."""
         ...
 
     def reinit(self) -> None:

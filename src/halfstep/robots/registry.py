@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from halfstep.robots.base import Robot, RobotError
 from halfstep.robots.sim import SimRobot
+from halfstep.robots.steps import StepTimer
 
 if TYPE_CHECKING:
     from halfstep.robots.gpio.settings import GpioSettings
@@ -25,7 +26,7 @@ def make_robot(
 ) -> Robot:
     """Build (not open) the driver called ``name``."""
     if name == "sim":
-        return SimRobot(clock_ns)
+        return StepTimer(SimRobot(clock_ns))
     if name == "gpio":
         if gpio is None:
             raise RobotError(
@@ -33,5 +34,5 @@ def make_robot(
             )
         from halfstep.robots.gpio.driver import GpioRobot
 
-        return GpioRobot(gpio)
+        return StepTimer(GpioRobot(gpio))
     raise RobotError(f"no robot driver called {name!r}; drivers: {', '.join(ROBOT_NAMES)}")

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import functools
 import logging
-from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+import time
+from typing import Protocol
 
 from halfstep.config import ServerSettings
 from halfstep.protocol.lines import LineReader, Overlong
@@ -27,10 +28,11 @@ from halfstep.protocol.replies import Error, Reply, format_reply
 
 log = logging.getLogger(__name__)
 
-# Lines one connection may handle before yielding to the others: small enough
-# that a pipelining client cannot hold the loop for more than about a
-# millisecond, large enough that it is not slowed by the yield.
-_LINES_PER_TURN = 64
+# Lines one connection may handle before yielding to the others, and the
+# time its turn may take: with 50 clients pipelining, a lone client's line
+# waits one turn of each, so about 50 x 0.2 ms (docs/server.md, "Fairness").
+_LINES_PER_TURN = 32
+_TURN_NS = 200_000
 
 # How long a refused client has to read its ERR line. It is half-closed and
 # what it sends is read and dropped meanwhile: closing with its first line
@@ -44,16 +46,16 @@ _REPLY_BOUND = 2 * MAX_LINE_BYTES + 256
 
 
 class Backend(Protocol):
-    """Whatever applies a line and answers it: the step thread or process."""
+    """Whatever applies a line and answers it: the step clock.
 
-    def submit(self, line: bytes | str | Overlong) -> Reply: ...
+    ``submit`` answers at once, or with a future (``R!!``, whose reply waits
+    for the robot); ``flush`` sends what a turn of lines changed, as one
+    message.
+    """
 
+    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]: ...
 
-@runtime_checkable
-class BatchBackend(Backend, Protocol):
-    """A backend that applies several lines in one go (one round trip)."""
-
-    def submit_many(self, lines: Sequence[bytes | str | Overlong]) -> list[Reply]: ...
+    def flush(self) -> None: ...
 
 
 class _Connection(asyncio.Protocol):
@@ -65,6 +67,7 @@ class _Connection(asyncio.Protocol):
         self._scheduled = False
         self._closed = False
         self._eof = False
+        self._waiting: asyncio.Future[Reply] | None = None  # a reply still to come
         self.peer = "?"
 
     # asyncio.Protocol
@@ -93,7 +96,7 @@ class _Connection(asyncio.Protocol):
         # A client that half-closes still gets the replies to what it sent;
         # the connection closes once they are written.
         self._eof = True
-        if not self._lines and self._transport is not None:
+        if not self._lines and self._waiting is None and self._transport is not None:
             self._transport.close()
         return True
 
@@ -108,31 +111,36 @@ class _Connection(asyncio.Protocol):
     def _handle_some(self) -> None:
         self._scheduled = False
         transport = self._transport
-        if transport is None or self._closed:
+        if transport is None or self._closed or self._waiting is not None:
             return
         backend = self._server.backend
         limit = self._server.settings.max_output_bytes
-        turn = min(len(self._lines), _LINES_PER_TURN)
-        # In one batch only as many lines as cannot overflow the reply limit:
-        # past it a client is dropped with no later line applied, as if one
-        # line were handled at a time.
-        batch = min(turn, (limit - transport.get_write_buffer_size()) // _REPLY_BOUND)
-        if batch > 1 and isinstance(backend, BatchBackend):
-            lines = [self._lines.popleft() for _ in range(batch)]
-            for line, reply in zip(lines, backend.submit_many(lines), strict=True):
+        give_up = time.monotonic_ns() + _TURN_NS
+        lines = self._lines
+        try:
+            for _ in range(min(len(lines), _LINES_PER_TURN)):
+                line = lines.popleft()
+                reply = backend.submit(line)
+                if isinstance(reply, asyncio.Future):
+                    # Lines after it wait for its reply: they may depend on it.
+                    self._waiting = reply
+                    reply.add_done_callback(functools.partial(self._answered, line))
+                    break
                 self._write(transport, line, reply)
-            turn -= batch
-        for _ in range(turn):
-            line = self._lines.popleft()
-            self._write(transport, line, backend.submit(line))
-            if transport.get_write_buffer_size() > limit:
-                log.warning(
-                    "%s: dropped: more than %d bytes of replies left unread", self.peer, limit
-                )
-                self._closed = True
-                transport.abort()
-                return
-        if self._lines:
+                if transport.get_write_buffer_size() > limit:
+                    log.warning(
+                        "%s: dropped: more than %d bytes of replies left unread", self.peer, limit
+                    )
+                    self._closed = True
+                    transport.abort()
+                    return
+                if time.monotonic_ns() > give_up:
+                    break
+        finally:
+            backend.flush()
+        if self._waiting is not None:
+            transport.pause_reading()
+        elif lines:
             transport.pause_reading()
             self._scheduled = True
             asyncio.get_running_loop().call_soon(self._handle_some)
@@ -140,6 +148,14 @@ class _Connection(asyncio.Protocol):
             transport.close()
         elif not transport.is_reading():
             transport.resume_reading()
+
+    def _answered(self, line: bytes | Overlong, reply: asyncio.Future[Reply]) -> None:
+        self._waiting = None
+        transport = self._transport
+        if transport is None or self._closed:
+            return
+        self._write(transport, line, reply.result())
+        self._handle_some()
 
     def _write(self, transport: asyncio.Transport, line: bytes | Overlong, reply: Reply) -> None:
         if isinstance(reply, Error):

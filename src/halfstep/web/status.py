@@ -1,8 +1,7 @@
 """What a status message says (docs/web.md, "Status messages").
 
-``take_sample`` runs in the step clock, between steps (through the backend's
-``call``; in the step process its result crosses a pipe, so it is plain
-picklable data) and only copies what it needs: counters, the views of the
+``take_sample`` runs on the step clock's engine (through the backend's
+``call``) and only copies what it needs: counters, the views of the
 current set and the first queued sets, which motors have a run, the fault.
 Turning that into the JSON message happens outside the step clock, in
 ``status_body``. The body leaves out the time on purpose: two bodies compare
@@ -16,10 +15,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from halfstep.engine.engine import QueuedView, SetView
+from halfstep.engine.plan import Planner
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.formatter import format_instruction, format_set
 from halfstep.protocol.model import MOTORS
-from halfstep.realtime.dispatcher import StepDispatcher
 
 # Queued sets a status message spells out; the rest are only counted. Enough
 # to show what comes next; a frontend that needs them all can keep its own.
@@ -47,9 +46,9 @@ class Sample:
         return any(self.running)
 
 
-def take_sample(dispatcher: StepDispatcher, now_ns: int) -> Sample:
-    """For ``StepThread.call``: the least work that can be done under the lock."""
-    engine = dispatcher.engine
+def take_sample(planner: Planner, now_ns: int) -> Sample:
+    """For ``StepClock.call``: a copy of what the status shows."""
+    engine = planner.engine
     return Sample(
         now_ns,
         engine.counters(),
@@ -57,7 +56,7 @@ def take_sample(dispatcher: StepDispatcher, now_ns: int) -> Sample:
         engine.current_set(),
         engine.queue_length,
         engine.queued_sets(QUEUED_SHOWN),
-        dispatcher.fault,
+        planner.fault,
     )
 
 

@@ -1,7 +1,7 @@
 """The status stream: one sampler for every WebSocket that wants status.
 
 How this works. While at least one client subscribes, one task samples the
-engine through ``Backend.call`` (in the step clock, between steps, briefly) and
+engine through ``Backend.call`` (the step clock's engine, brought up to now) and
 sends the same JSON text to every subscriber:
 - while any motor is stepping, every sample goes out, ``MOVING_PERIOD_S``
   apart, so a panel's counters run smoothly;
@@ -23,10 +23,10 @@ import time
 from collections.abc import Callable
 from typing import Protocol, TypeVar
 
+from halfstep.engine.plan import Planner
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.replies import Reply
-from halfstep.realtime.dispatcher import StepDispatcher
 from halfstep.realtime.process import StepClockStopped
 from halfstep.web.status import Sample, status_body, take_sample
 
@@ -46,9 +46,11 @@ MIN_PERIOD_S = 0.01
 class Backend(Protocol):
     """The step clock (process or thread), as the web package uses it."""
 
-    def submit(self, line: bytes | str | Overlong) -> Reply: ...
+    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]: ...
 
-    def call(self, function: Callable[[StepDispatcher, int], T]) -> T: ...
+    def flush(self) -> None: ...
+
+    def call(self, function: Callable[[Planner, int], T]) -> T: ...
 
 
 class Subscriber(Protocol):

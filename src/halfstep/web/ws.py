@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
 
+from halfstep.engine.plan import Planner
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
@@ -50,7 +51,6 @@ from halfstep.protocol.model import (
 )
 from halfstep.protocol.parser import MAX_LINE_BYTES, parse
 from halfstep.protocol.replies import Error, format_reply
-from halfstep.realtime.dispatcher import StepDispatcher
 from halfstep.realtime.process import StepClockStopped
 from halfstep.web.stream import Backend, StatusStream
 
@@ -240,7 +240,7 @@ class WebSocketEndpoint:
             await self._read(client)
         finally:
             if not self._closing:
-                self._release(client)
+                await self._release(client)
             self._stream.unsubscribe(client)
             self._clients.discard(client)
             writer.cancel()
@@ -272,21 +272,25 @@ class WebSocketEndpoint:
                 if message.type is WSMsgType.ERROR:
                     log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
                 break
-            self._answer(client, data)
+            await self._answer(client, data)
             if client.dropped:
                 break
             handled += 1
             if handled % _MESSAGES_PER_TURN == 0:
                 await asyncio.sleep(0)
 
-    def _answer(self, client: _Client, data: bytes) -> None:
+    async def _answer(self, client: _Client, data: bytes) -> None:
         # One trailing newline is allowed, so a client that sends TCP lines works.
         if data.endswith(b"\n"):
             data = data[:-1]
             if data.endswith(b"\r"):
                 data = data[:-1]
         line: bytes | Overlong = Overlong() if len(data) > MAX_LINE_BYTES else data
-        reply = _EMPTY if not data else self._backend.submit(line)
+        answer = _EMPTY if not data else self._backend.submit(line)
+        self._backend.flush()
+        # R!! answers once the robot has re-initialised; the messages after
+        # it wait, as on TCP.
+        reply = await answer if isinstance(answer, asyncio.Future) else answer
         if isinstance(reply, Error):
             log.info("%s: rejected %s: %s", client.peer, _show(line), reply.message)
         else:
@@ -320,7 +324,7 @@ class WebSocketEndpoint:
                 else:
                     client.unlimited.pop(motor, None)
 
-    def _release(self, client: _Client) -> None:
+    async def _release(self, client: _Client) -> None:
         """The dead man's switch: stop what this socket left turning."""
         if not client.unlimited:
             return
@@ -341,7 +345,9 @@ class WebSocketEndpoint:
             )
             turning = list(client.unlimited)
         for motor in turning:
-            reply = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
+            answer = self._backend.submit(f"M!D!{motor.value},N,U,0,1")
+            self._backend.flush()
+            reply = await answer if isinstance(answer, asyncio.Future) else answer
             log.warning(
                 "%s: closed while motor %d turned with no end: stopped it (%s)",
                 client.peer,
@@ -351,10 +357,10 @@ class WebSocketEndpoint:
 
 
 def still_turning(
-    unlimited: dict[Motor, Instruction], dispatcher: StepDispatcher, now_ns: int
+    unlimited: dict[Motor, Instruction], planner: Planner, now_ns: int
 ) -> list[Motor]:
     """Which of ``unlimited``'s motors still run that same endless instruction."""
-    current = dispatcher.engine.current_set()
+    current = planner.engine.current_set()
     if current is None:
         return []
     views = {view.motor: view for view in current.instructions}

@@ -1,0 +1,363 @@
+"""The plan a robot driver executes, and the one place lines meet the engine.
+
+How this works. The ``Planner`` owns the engine. Each client line is parsed
+once and applied once, at the instant it takes effect (the shell passes its
+arrival time plus the lead, docs/server.md "Timing"). What the engine decides
+leaves as ``PlanChange`` values, collected until the shell takes them (one
+batch per turn of lines):
+
+- ``RunStarted(run)``: a motor makes ``run``'s steps (first step, interval,
+  count or no end);
+- ``RunCut(run_id, motor, count, at_ns)``: that run keeps its first ``count``
+  steps (those due at or before ``at_ns``) and makes none after;
+- ``StopAll()``: every motor stops at once, whatever was planned (shutdown,
+  a fault, an internal error).
+
+Because the engine runs ahead of the motors by the lead, a cut reaches the
+driver before any step past it is due, and the driver never has to undo a
+step. If a stall delivers a cut late anyway, or a driver stops early (a
+fault), the driver reports what it really made: every run ends in the driver
+with a ``RunDone`` giving its real step count. The ``Ledger`` pairs that with
+the count the engine gave the run when it stopped it, and the difference goes
+into the motor's counter (``Engine.correct``), so the counters never diverge
+from the steps the motors made. In the normal path the two are equal and
+nothing is corrected.
+
+Invariants:
+- every run the engine makes is announced once with ``RunStarted``, and cut
+  at most once per stop, in the order the engine decided them;
+- a rejected line adds no change and changes nothing (docs/protocol.md 1);
+- after the ledger has both ends of a run, the motor's counter counts the
+  steps the driver reported, not the steps planned.
+
+Time is passed in: this module reads no clock and can be tested exactly.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Iterable
+from dataclasses import dataclass
+from fractions import Fraction
+
+from halfstep.engine.engine import Engine
+from halfstep.engine.events import Event, InstructionStarted, InstructionStopped, StopReason
+from halfstep.engine.motion import Run
+from halfstep.errors import ProtocolError
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import (
+    Action,
+    ChainModifier,
+    Command,
+    InstructionSet,
+    Motor,
+    Rotation,
+    SpecialAction,
+    SpecialKind,
+    Unit,
+)
+from halfstep.protocol.parser import parse
+from halfstep.protocol.replies import OK, Error, Reply
+
+# -- what travels to the driver, and back ------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RunStarted:
+    """Make this run's steps: step k at ``run.first_ns + (k - 1) * interval``."""
+
+    run: Run
+
+
+@dataclass(frozen=True, slots=True)
+class RunCut:
+    """Run ``run_id`` keeps its first ``count`` steps, those due by ``at_ns``."""
+
+    run_id: int
+    motor: Motor
+    count: int
+    at_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class StopAll:
+    """Every motor stops at once, whatever was planned."""
+
+
+PlanChange = RunStarted | RunCut | StopAll
+
+
+@dataclass(frozen=True, slots=True)
+class RunDone:
+    """A run is over in the driver: the motor really made ``steps`` of it."""
+
+    run_id: int
+    motor: Motor
+    direction: int
+    steps: int
+
+
+@dataclass(frozen=True, slots=True)
+class Correction:
+    """A motor's counter moved to match the steps its driver really made."""
+
+    motor: Motor
+    run_id: int
+    direction: int
+    planned: int  # the steps the engine counted for the run
+    made: int  # the steps the driver reported
+
+    @property
+    def delta(self) -> int:
+        return self.made - self.planned
+
+
+class Ledger:
+    """Pairs each run's count in the engine with its count in the driver.
+
+    ``engine_final`` is called when the engine stops a run (it then counts
+    ``steps`` of it); ``driver_final`` when the driver reports the run over.
+    Either may come first. Once both are known the pair is forgotten, so the
+    ledger holds only runs that are live on one side: at most a few per
+    motor.
+    """
+
+    def __init__(self) -> None:
+        self._engine: dict[int, tuple[Motor, int, int]] = {}  # run_id -> motor, direction, steps
+        self._driver: dict[int, RunDone] = {}
+
+    def __len__(self) -> int:
+        return len(self._engine) + len(self._driver)
+
+    def engine_final(
+        self, run_id: int, motor: Motor, direction: int, steps: int
+    ) -> Correction | None:
+        done = self._driver.pop(run_id, None)
+        if done is None:
+            self._engine[run_id] = (motor, direction, steps)
+            return None
+        return _compare(run_id, motor, direction, steps, done.steps)
+
+    def driver_final(self, done: RunDone) -> Correction | None:
+        known = self._engine.pop(done.run_id, None)
+        if known is None:
+            self._driver[done.run_id] = done
+            return None
+        motor, direction, steps = known
+        return _compare(done.run_id, motor, direction, steps, done.steps)
+
+    def clear(self) -> None:
+        self._engine.clear()
+        self._driver.clear()
+
+
+def _compare(
+    run_id: int, motor: Motor, direction: int, planned: int, made: int
+) -> Correction | None:
+    return None if planned == made else Correction(motor, run_id, direction, planned, made)
+
+
+# -- the step rate a command asks for ----------------------------------------
+
+
+def _moves(instruction_rotation: Rotation, unit: Unit, value: object) -> bool:
+    """Whether an instruction can make steps (a conservative reading)."""
+    if instruction_rotation is Rotation.STOP:
+        return False
+    return not (unit in (Unit.HALF_STEPS, Unit.DEGREES) and value == 0)
+
+
+def set_rate(instruction_set: InstructionSet, arm: ArmSpec) -> Fraction:
+    """Half-steps a second, all motors together, this set can ask for."""
+    rate = Fraction(0)
+    for instruction in instruction_set.instructions:
+        if not _moves(instruction.rotation, instruction.unit, instruction.value):
+            continue
+        for motor in instruction.motors:
+            rate += Fraction(1_000_000_000, arm[motor].interval_ns(instruction.period))
+    return rate
+
+
+def run_rate(run: Run) -> Fraction:
+    return Fraction(1_000_000_000, run.interval_ns)
+
+
+# -- the planner --------------------------------------------------------------
+
+
+class Outcome(enum.Enum):
+    """What a line needs beyond its reply."""
+
+    DONE = "done"
+    REINIT = "reinit"  # R!!: the reply waits for the robot's re-init
+
+
+_STOP_ALL = parse("C!W!A,N,S,0,1")  # every motor stops now; the set is over at once
+
+
+class Planner:
+    """The one engine: lines in, replies and plan changes out, time passed in."""
+
+    def __init__(self, arm: ArmSpec, now_ns: int, *, max_step_rate: int | None = None) -> None:
+        self._changes: list[PlanChange] = []
+        self._ledger = Ledger()
+        self._corrections: list[Correction] = []
+        self._max_rate = max_step_rate
+        self._fault: str | None = None
+        self.engine = Engine(arm, now_ns, listener=self._on_event)
+
+    # -- inspection -----------------------------------------------------------
+
+    @property
+    def arm(self) -> ArmSpec:
+        return self.engine.arm
+
+    @property
+    def fault(self) -> str | None:
+        """Why the robot failed, until ``R!!`` recovers it; ``None`` when fine."""
+        return self._fault
+
+    @property
+    def max_step_rate(self) -> int | None:
+        return self._max_rate
+
+    def next_deadline(self) -> int | None:
+        """When the engine next decides something by itself (a set end)."""
+        return self.engine.next_deadline()
+
+    @property
+    def pending(self) -> bool:
+        """Whether plan changes wait to be taken."""
+        return bool(self._changes)
+
+    def take_changes(self) -> list[PlanChange]:
+        """The plan changes made since the last call, in order."""
+        changes, self._changes = self._changes, []
+        return changes
+
+    def take_corrections(self) -> list[Correction]:
+        """The counter corrections made since the last call (for the log)."""
+        corrections, self._corrections = self._corrections, []
+        return corrections
+
+    # -- driving ----------------------------------------------------------------
+
+    def advance(self, now_ns: int) -> None:
+        self.engine.advance(now_ns)
+
+    def line(self, line: bytes | str | Overlong, now_ns: int) -> tuple[Reply, Outcome]:
+        """Parse and apply one client line at ``now_ns``.
+
+        ``Outcome.REINIT`` means the line was ``R!!``: the chain is already
+        empty, and the reply is what ``reinit_done`` returns once the robot
+        has re-initialised.
+        """
+        self.engine.advance(now_ns)
+        if isinstance(line, Overlong):
+            return Error(line.message), Outcome.DONE
+        text = line.decode("latin-1") if isinstance(line, bytes) else line
+        try:
+            command = parse(text, self.engine.arm)
+        except ProtocolError as error:
+            return Error(str(error)), Outcome.DONE
+        return self.command(command, now_ns)
+
+    def command(self, command: Command, now_ns: int) -> tuple[Reply, Outcome]:
+        """Apply one parsed command at ``now_ns``."""
+        engine = self.engine
+        if isinstance(command, SpecialAction) and command.kind is SpecialKind.REINIT:
+            engine.apply(command, now_ns)
+            return OK, Outcome.REINIT
+        if isinstance(command, ChainModifier):
+            if self._fault is not None:
+                engine.advance(now_ns)
+                return Error(
+                    f"robot fault: {self._fault}; send R!! to re-initialise it"
+                ), Outcome.DONE
+            refusal = self._too_fast(command, now_ns)
+            if refusal is not None:
+                return refusal, Outcome.DONE
+        return engine.apply(command, now_ns), Outcome.DONE
+
+    def reinit_done(self, error: str | None) -> Reply:
+        """The robot's re-init after ``R!!`` is over: ``error`` says why it failed."""
+        if error is not None:
+            self._fault = f"re-init failed: {error}"
+            return Error(f"re-init failed: {error}")
+        self._fault = None
+        return OK
+
+    def driver_done(self, done: Iterable[RunDone]) -> None:
+        """The driver reports runs over, with the steps really made."""
+        for item in done:
+            self._correct(self._ledger.driver_final(item))
+
+    def robot_fault(self, why: str, now_ns: int) -> None:
+        """The robot failed: it has stopped every motor; so does the plan."""
+        self._fault = why
+        self.halt(now_ns)
+
+    def halt(self, now_ns: int) -> None:
+        """Stop every motor at once (shutdown, faults, internal errors).
+
+        The driver is told ``StopAll`` first; the engine then stops at
+        ``now_ns``. Steps the engine counted but the driver never made are
+        corrected when the driver reports its runs over.
+        """
+        self._changes.append(StopAll())
+        self.engine.apply(_STOP_ALL, max(now_ns, self.engine.now_ns))
+
+    # -- internals ----------------------------------------------------------------
+
+    def _too_fast(self, command: ChainModifier, now_ns: int) -> Error | None:
+        limit = self._max_rate
+        if limit is None:
+            return None
+        engine = self.engine
+        engine.advance(now_ns)
+        rate = set_rate(command.instruction_set, engine.arm)
+        if command.action is Action.MERGE and not engine.idle:
+            taken = {m for i in command.instruction_set.instructions for m in i.motors}
+            for run in engine.plan():
+                if run is not None and run.motor not in taken:
+                    rate += run_rate(run)
+        if rate <= limit:
+            return None
+        return Error(
+            f"too fast: this would make {float(rate):,.0f} half-steps a second in all; "
+            f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
+            "period, or move fewer motors at once)"
+        )
+
+    def _on_event(self, event: Event) -> None:
+        if isinstance(event, InstructionStarted):
+            if event.run is not None:
+                self._changes.append(RunStarted(event.run))
+        elif isinstance(event, InstructionStopped) and event.run is not None:
+            run = event.run
+            planned = event.steps
+            if event.why is not StopReason.ENDED:  # a run that ends by itself needs no cut
+                self._changes.append(RunCut(run.run_id, run.motor, planned, event.t_ns))
+            self._correct(self._ledger.engine_final(run.run_id, run.motor, run.direction, planned))
+
+    def _correct(self, correction: Correction | None) -> None:
+        if correction is None:
+            return
+        self.engine.correct(correction.motor, correction.direction * correction.delta)
+        self._corrections.append(correction)
+
+
+__all__ = [
+    "Correction",
+    "Ledger",
+    "Outcome",
+    "PlanChange",
+    "Planner",
+    "RunCut",
+    "RunDone",
+    "RunStarted",
+    "StopAll",
+    "run_rate",
+    "set_rate",
+]

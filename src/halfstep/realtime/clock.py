@@ -1,0 +1,294 @@
+"""The step clock: the one engine, where the lines arrive (docs/server.md, "Timing").
+
+How this works. ``StepClock`` lives in the server's event loop. It owns the
+``Planner`` (the engine) and an executor that runs the robot driver: the step
+process, or ``LocalExecutor`` in the same process. Its time line is the OS
+clock plus the lead: a line that arrives at ``t`` takes effect at ``t + lead``,
+so the plan changes it makes reach the driver before any step they describe
+is due.
+
+- ``submit(line)`` parses and applies the line at once and returns its reply:
+  no inter-process round trip for any line but ``R!!``, whose reply (a
+  future) waits for the robot's re-init.
+- ``flush()`` sends the plan changes made since the last flush as one
+  message; the servers call it after each turn of lines (and a ``call_soon``
+  makes sure it happens anyway).
+- A timer wakes the engine one lead before each instant at which it decides
+  something by itself (a set that ends, the next one that starts), so those
+  changes too leave one lead ahead.
+- Reports from the driver come back through ``on_reports``: runs over with the
+  steps really made (the planner corrects a counter that differs, logged at
+  WARNING), and faults.
+
+All of it runs in the event loop's thread: nothing here blocks, and nothing
+needs a lock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol, TypeVar
+
+from halfstep.engine.plan import Correction, Outcome, PlanChange, Planner, StopAll
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.replies import Error, Reply
+from halfstep.realtime.host import Done, Fault, Report
+from halfstep.realtime.process import Hello, Listener, StepClockStopped
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+SHUTTING_DOWN = Error("the backend is shutting down; nothing was done")
+CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart the server")
+
+# The most lead ``[timing] lead_ms`` may ask for: more and commands feel late.
+MAX_LEAD_NS = 1_000_000_000
+
+
+class Executor(Protocol):
+    """What runs the robot: the step process, or ``LocalExecutor``."""
+
+    @property
+    def hello(self) -> Hello: ...
+
+    @property
+    def dead(self) -> str | None: ...
+
+    def describe(self) -> str: ...
+
+    def attach(self, listener: Listener) -> None: ...
+
+    def send(self, changes: Sequence[PlanChange]) -> None: ...
+
+    def reinit(self) -> asyncio.Future[str | None]: ...
+
+    def stop_now(self, why: str) -> None: ...
+
+    async def close(self, why: str = ...) -> None: ...
+
+
+class StepClock:
+    """The engine in real time, one lead ahead of the motors."""
+
+    def __init__(
+        self,
+        arm: ArmSpec,
+        executor: Executor,
+        *,
+        lead_ns: int = 0,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        hello = executor.hello
+        self._executor = executor
+        self._clock_ns = clock_ns
+        self.lead_ns = max(hello.lead_ns, lead_ns)
+        self.planner = Planner(arm, clock_ns() + self.lead_ns, max_step_rate=hello.max_step_rate)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at: int | None = None
+        self._flush_soon = False
+        self._stopping = False
+        self._dead: str | None = None
+        self.corrections = 0  # counter corrections made, for tests and the log
+
+    # -- facts --------------------------------------------------------------------
+
+    @property
+    def robot_name(self) -> str:
+        return self._executor.hello.robot
+
+    @property
+    def dead(self) -> str | None:
+        """Why the step clock stopped for good, or ``None`` while it runs."""
+        return self._dead
+
+    @property
+    def fault(self) -> str | None:
+        return self.planner.fault
+
+    def describe(self) -> str:
+        return f"{self._executor.describe()}, lead {self.lead_ns / 1e6:g} ms"
+
+    def now_ns(self) -> int:
+        """The engine's time line now: the OS clock plus the lead."""
+        return self._clock_ns() + self.lead_ns
+
+    # -- life ---------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Begin, from the running event loop."""
+        self._loop = asyncio.get_running_loop()
+        self._executor.attach(self)
+
+    def stop_now(self, why: str) -> None:
+        """Every motor stops at once (a signal): safe to call twice."""
+        if self._stopping:
+            return
+        self._stopping = True
+        self._halt()
+        self._executor.stop_now(why)
+
+    async def close(self, why: str = "shutting down") -> None:
+        """Stop every motor, then the driver; safe to call twice."""
+        if not self._stopping:
+            self._stopping = True
+            self._halt()
+        self._cancel_timer()
+        await self._executor.close(why)
+
+    # -- lines ----------------------------------------------------------------------
+
+    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
+        """Apply one client line now; its reply, or a future of it for ``R!!``."""
+        if self._stopping:
+            return SHUTTING_DOWN
+        if self._dead is not None:
+            return CLOCK_STOPPED
+        now = self.now_ns()
+        try:
+            reply, outcome = self.planner.line(line, now)
+        except Exception as error:
+            self._internal_error(error)
+            return Error(f"internal error ({type(error).__name__}); every motor was stopped")
+        if outcome is Outcome.REINIT:
+            self.flush()  # the chain is empty already: the motors stop first
+            return self._reinit()
+        self._later()
+        return reply
+
+    def submit_many(
+        self, lines: Sequence[bytes | str | Overlong]
+    ) -> list[Reply | asyncio.Future[Reply]]:
+        replies = [self.submit(line) for line in lines]
+        self.flush()
+        return replies
+
+    def call(self, function: Callable[[Planner, int], T]) -> T:
+        """``function(planner, now_ns)`` on the engine brought up to now."""
+        if self._dead is not None:
+            raise StepClockStopped(self._dead)
+        now = self.now_ns()
+        self.planner.advance(now)
+        self._later()
+        return function(self.planner, now)
+
+    def flush(self) -> None:
+        """Send the plan changes made so far, as one message."""
+        self._flush_soon = False
+        changes = self.planner.take_changes()
+        if changes and self._dead is None:
+            self._executor.send(changes)
+        self._log_corrections(self.planner.take_corrections())
+        self._arm_timer()
+
+    # -- the executor's reports ---------------------------------------------------------
+
+    def on_reports(self, reports: Sequence[Report]) -> None:
+        for report in reports:
+            if isinstance(report, Done):
+                self.planner.driver_done(report.runs)
+            elif isinstance(report, Fault):
+                log.error("robot fault: %s", report.message)
+                self.planner.robot_fault(report.message, self.now_ns())
+        self.flush()
+
+    def on_dead(self, why: str) -> None:
+        self._dead = why
+        self._cancel_timer()
+        try:
+            self.planner.halt(self.now_ns())
+        except Exception:
+            log.critical("could not halt the engine cleanly", exc_info=True)
+        self.planner.take_changes()
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _reinit(self) -> asyncio.Future[Reply]:
+        assert self._loop is not None, "start() first"
+        reply: asyncio.Future[Reply] = self._loop.create_future()
+
+        def done(outcome: asyncio.Future[str | None]) -> None:
+            if not reply.done():
+                reply.set_result(self.planner.reinit_done(outcome.result()))
+
+        self._executor.reinit().add_done_callback(done)
+        return reply
+
+    def _later(self) -> None:
+        """Make sure what the last line changed is flushed this turn."""
+        if self.planner.pending and not self._flush_soon and self._loop is not None:
+            self._flush_soon = True
+            self._loop.call_soon(self._flush_if_needed)
+
+    def _flush_if_needed(self) -> None:
+        if self._flush_soon:
+            self.flush()
+
+    def _arm_timer(self) -> None:
+        """Wake one lead before the engine's next deadline."""
+        loop = self._loop
+        deadline = self.planner.next_deadline()
+        if loop is None or deadline is None or self._dead is not None:
+            self._cancel_timer()
+            return
+        if deadline == self._timer_at and self._timer is not None:
+            return
+        self._cancel_timer()
+        self._timer_at = deadline
+        wall_ns = deadline - self.lead_ns
+        delay_s = (wall_ns - self._clock_ns()) / 1e9
+        self._timer = loop.call_later(max(0.0, delay_s), self._tick)
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer = None
+        self._timer_at = None
+
+    def _tick(self) -> None:
+        self._timer = None
+        self._timer_at = None
+        if self._dead is not None or self._stopping:
+            return
+        try:
+            self.planner.advance(self.now_ns())
+        except Exception as error:
+            self._internal_error(error)
+        self.flush()
+
+    def _halt(self) -> None:
+        try:
+            self.planner.halt(self.now_ns())
+        except Exception:
+            log.critical("could not halt the engine cleanly", exc_info=True)
+            self._executor.send([StopAll()])
+        self.flush()
+
+    def _internal_error(self, error: Exception) -> None:
+        """A bug: the motors stop before anything else, then it is logged."""
+        self._executor.send([StopAll()])
+        log.critical("internal error; stopping every motor", exc_info=error)
+        try:
+            self.planner.halt(self.now_ns())
+        except Exception:
+            log.critical("could not halt the engine cleanly", exc_info=True)
+        self.flush()
+
+    def _log_corrections(self, corrections: list[Correction]) -> None:
+        for c in corrections:
+            self.corrections += 1
+            log.warning(
+                "motor %d made %d half-steps of run %d where the plan counted %d "
+                "(a plan change reached it late, or it stopped early): "
+                "its counter now counts the %d made",
+                c.motor.value,
+                c.made,
+                c.run_id,
+                c.planned,
+                c.made,
+            )

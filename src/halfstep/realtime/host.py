@@ -1,0 +1,130 @@
+"""Runs one robot driver: plan changes in, reports out, time passed in.
+
+How this works. The step process (and the in-process executor of the tests)
+hands the host what arrives from the server, ``execute(changes, now)``, and
+calls ``poll(now)`` at ``next_wake_ns()``. Each returns reports for the
+server: ``Done`` (runs over, with the steps really made) and ``Fault`` (the
+robot failed; every motor is stopped).
+
+Faults. A ``RobotError`` from the driver, or any other exception (a bug), stops
+every motor before anything else; the host reports the fault and then, until
+``reinit`` succeeds, ends every run it is given at once with no step, so the
+server's counters never count a step that was not made. A bug is logged with
+its traceback at CRITICAL.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from halfstep.engine.plan import PlanChange, RunDone, RunStarted
+from halfstep.robots.base import Robot, RobotError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Done:
+    """Runs over in the driver."""
+
+    runs: tuple[RunDone, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """The robot failed and every motor is stopped; ``R!!`` may recover it."""
+
+    message: str
+
+
+Report = Done | Fault
+
+
+class RobotHost:
+    """One driver, driven by the time passed in; never raises."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self._fault: str | None = None
+
+    @property
+    def fault(self) -> str | None:
+        return self._fault
+
+    def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[Report]:
+        if self._fault is not None:
+            # Nothing moves until R!!: a run given meanwhile ends with no step.
+            runs = tuple(
+                RunDone(c.run.run_id, c.run.motor, c.run.direction, 0)
+                for c in changes
+                if isinstance(c, RunStarted)
+            )
+            return [Done(runs)] if runs else []
+        try:
+            return _done(self.robot.execute(changes, now_ns))
+        except Exception as error:
+            return self._failed(error)
+
+    def poll(self, now_ns: int) -> list[Report]:
+        if self._fault is not None:
+            return []
+        try:
+            return _done(self.robot.poll(now_ns))
+        except Exception as error:
+            return self._failed(error)
+
+    def next_wake_ns(self) -> int | None:
+        if self._fault is not None:
+            return None
+        try:
+            return self.robot.next_wake_ns()
+        except Exception as error:  # a bug: the next poll reports it
+            log.critical("the robot's next_wake_ns failed", exc_info=error)
+            return 0
+
+    def reinit(self) -> str | None:
+        """``R!!``: re-initialise the robot; the reason it failed, or ``None``."""
+        try:
+            self.robot.reinit()
+        except RobotError as error:
+            self._fault = f"re-init failed: {error}"
+            log.error("robot re-init failed: %s", error)
+            return str(error)
+        except Exception as error:
+            self._fault = "re-init failed: internal error"
+            log.critical("robot re-init failed with a bug", exc_info=error)
+            return f"internal error ({type(error).__name__})"
+        if self._fault is not None:
+            log.info("robot recovered by re-init")
+        self._fault = None
+        return None
+
+    def halt(self, why: str) -> list[Report]:
+        """Stop every motor at once (shutdown, the server gone)."""
+        log.warning("all motors stopped: %s", why)
+        return self._stop()
+
+    def _failed(self, error: Exception) -> list[Report]:
+        """Motors first, then the report."""
+        reports = self._stop()
+        if isinstance(error, RobotError):
+            why = str(error)
+            log.error("robot fault, stopping every motor: %s", why)
+        else:
+            why = f"internal error ({type(error).__name__}) in the step clock"
+            log.critical("internal error; every motor stopped", exc_info=error)
+        self._fault = why
+        return [Fault(why), *reports]
+
+    def _stop(self) -> list[Report]:
+        try:
+            return _done(self.robot.stop())
+        except Exception:
+            log.critical("the robot's stop failed", exc_info=True)
+            return []
+
+
+def _done(runs: list[RunDone]) -> list[Report]:
+    return [Done(tuple(runs))] if runs else []

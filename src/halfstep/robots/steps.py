@@ -1,0 +1,227 @@
+"""Software step timing: a ``Robot`` made of a ``StepDriver`` and a heap.
+
+How this works. ``execute`` queues each started run for its motor and
+shortens a queued run when it is cut. A heap holds each busy motor's next due
+step. ``poll(now)`` hands the driver every step due by ``now``, in time order,
+at most ``STEPS_PER_POLL`` at a time (the step process looks at its pipe
+between calls, so even a clock that is behind keeps listening). A run that
+has made all its steps ends with a ``RunDone``.
+
+Invariants (time only going forward):
+- each motor's steps reach the driver in due order, none before it is due;
+- no step due after a cut is handed over once the cut has arrived; a cut that
+  arrives late (the driver already made steps past it) ends the run at once
+  and its ``RunDone`` says how many steps were really made;
+- every run ends with exactly one ``RunDone``.
+
+Limits. ``max_step_rate`` is what one Python loop delivers with room to
+spare on a small machine (docs/server.md, "The step clock's limit"); the
+planner refuses a command that would ask for more. If the clock falls further
+behind than ``behind_limit_ns`` anyway (a much slower machine, a long stall),
+``poll`` raises ``RobotError`` naming the cause: every motor stops and the
+robot is in fault until ``R!!``.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.robots.base import RobotError, StepDriver
+
+MS = 1_000_000
+
+# Steps handed over in one poll at most: about 0.3 ms of work here, so the
+# step process reads its pipe at least that often however much is due.
+STEPS_PER_POLL = 256
+# Lead a software step clock needs: the planner's timer wakes up to about a
+# millisecond late (epoll's resolution) and the pipe and the child's wake-up
+# take a few hundred microseconds more (docs/server.md, "Timing").
+DEFAULT_LEAD_NS = 3 * MS
+# Half-steps a second, all motors together: the step loop was measured to
+# deliver 300,000 a second here before it fell behind; a third of that leaves
+# room for a slower machine (a Raspberry Pi) and for the GPIO writes.
+DEFAULT_MAX_STEP_RATE = 100_000
+# Behind by more than this and the clock is not keeping up: a stall that
+# long already makes the motors stutter; past it the robot faults.
+DEFAULT_BEHIND_LIMIT_NS = 500 * MS
+
+
+@dataclass(slots=True)
+class _Pending:
+    run: Run
+    count: int | None  # as last told: a cut lowers it
+    delivered: int = 0
+
+    def next_due(self) -> int | None:
+        count = self.count
+        if count is not None and self.delivered >= count:
+            return None
+        return self.run.first_ns + self.delivered * self.run.interval_ns
+
+    def done(self) -> RunDone:
+        return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
+
+
+class StepTimer:
+    """A ``Robot`` that times every half-step itself and tells ``driver``."""
+
+    def __init__(
+        self,
+        driver: StepDriver,
+        *,
+        lead_ns: int = DEFAULT_LEAD_NS,
+        max_step_rate: int = DEFAULT_MAX_STEP_RATE,
+        behind_limit_ns: int = DEFAULT_BEHIND_LIMIT_NS,
+    ) -> None:
+        self.driver = driver
+        self._lead_ns = lead_ns
+        self._max_rate = max_step_rate
+        self._behind_ns = behind_limit_ns
+        self._pending: list[deque[_Pending]] = [deque() for _ in MOTORS]
+        self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
+        self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
+        self._maybe_idle: set[Motor] = set()
+        self.steps_made = 0
+
+    # -- Robot ------------------------------------------------------------------
+
+    @property
+    def name(self) -> str:
+        return self.driver.name
+
+    @property
+    def lead_ns(self) -> int:
+        return self._lead_ns
+
+    @property
+    def max_step_rate(self) -> int:
+        return self._max_rate
+
+    def fds(self) -> Sequence[int]:
+        return ()
+
+    def open(self) -> None:
+        self.driver.open()
+
+    def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
+        done: list[RunDone] = []
+        for change in changes:
+            if isinstance(change, RunStarted):
+                self._start(change.run)
+            elif isinstance(change, RunCut):
+                self._cut(change, done)
+            elif isinstance(change, StopAll):
+                done.extend(self._stop_all())
+        self._release_idle()
+        return done
+
+    def poll(self, now_ns: int) -> list[RunDone]:
+        done: list[RunDone] = []
+        heap = self._heap
+        scheduled = self._scheduled
+        budget = STEPS_PER_POLL
+        while heap and heap[0][0] <= now_ns and budget:
+            due_ns, index = heapq.heappop(heap)
+            if scheduled[index] != due_ns:
+                continue  # stale: the motor was rescheduled since
+            scheduled[index] = None
+            motor = MOTORS[index]
+            pending = self._pending[motor][0]
+            self.driver.step(motor, pending.run.direction, due_ns)
+            pending.delivered += 1
+            self.steps_made += 1
+            budget -= 1
+            self._schedule(motor, done)
+        if not budget and heap:
+            late = now_ns - heap[0][0]
+            if late > self._behind_ns:
+                raise RobotError(
+                    f"the step clock fell {late // MS} ms behind: this machine does not "
+                    f"keep up with the steps asked for (the limit is {self._max_rate:,} "
+                    "half-steps a second in all)"
+                )
+        self._release_idle()
+        return done
+
+    def next_wake_ns(self) -> int | None:
+        heap = self._heap
+        while heap and self._scheduled[heap[0][1]] != heap[0][0]:
+            heapq.heappop(heap)  # stale (a cut run's next step): no reason to wake
+        return heap[0][0] if heap else None
+
+    def stop(self) -> list[RunDone]:
+        done = self._stop_all()
+        self._maybe_idle.clear()
+        return done
+
+    def reinit(self) -> None:
+        self.driver.reinit()
+
+    def close(self) -> None:
+        self.driver.close()
+
+    # -- internals ----------------------------------------------------------------
+
+    def _start(self, run: Run) -> None:
+        queue = self._pending[run.motor]
+        queue.append(_Pending(run, run.count))
+        if len(queue) == 1:
+            self._schedule(run.motor, None)
+
+    def _cut(self, cut: RunCut, done: list[RunDone]) -> None:
+        queue = self._pending[cut.motor]
+        for pending in queue:
+            if pending.run.run_id == cut.run_id:
+                # A late cut (steps already made past it) ends the run now,
+                # with the steps really made: the planner corrects the counter.
+                pending.count = max(cut.count, pending.delivered)
+                self._schedule(cut.motor, done)
+                return
+
+    def _stop_all(self) -> list[RunDone]:
+        try:
+            self.driver.stop()
+        finally:
+            done = [p.done() for queue in self._pending for p in queue]
+            for queue in self._pending:
+                queue.clear()
+            self._heap.clear()
+            self._scheduled = [None] * len(MOTORS)
+        return done
+
+    def _schedule(self, motor: Motor, done: list[RunDone] | None) -> None:
+        """Make the heap hold exactly ``motor``'s next due step, if any."""
+        queue = self._pending[motor]
+        while queue and queue[0].next_due() is None:
+            finished = queue.popleft()
+            if done is not None:
+                done.append(finished.done())
+        due = queue[0].next_due() if queue else None
+        if due != self._scheduled[motor]:
+            self._scheduled[motor] = due
+            if due is not None:
+                heapq.heappush(self._heap, (due, motor.value))
+                if len(self._heap) > 64:
+                    # Stale entries below a live top are never popped until
+                    # due: rebuild from the live ones.
+                    self._heap[:] = [(d, m) for m, d in enumerate(self._scheduled) if d is not None]
+                    heapq.heapify(self._heap)
+        if due is None:
+            self._maybe_idle.add(motor)
+
+    def _release_idle(self) -> None:
+        """Tell the driver which motors have nothing left to do.
+
+        Done once a whole call is through, so a motor whose run is replaced at
+        once by another is not released in between.
+        """
+        while self._maybe_idle:
+            motor = self._maybe_idle.pop()
+            if not self._pending[motor]:
+                self.driver.idle(motor)
