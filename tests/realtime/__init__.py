@@ -1,1 +1,2 @@
-"""Tests of the step clock: the dispatcher in virtual time, the thread in real time."""
+"""Tests of the real-time shell: the whole path in virtual time, the step clock
+in an event loop, and the step process for real (loose bounds only)."""

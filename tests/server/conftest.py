@@ -1,4 +1,4 @@
-"""A live server for each test: StepThread + TcpServer on 127.0.0.1, port 0.
+"""A live server for each test: StepClock + TcpServer on 127.0.0.1, port 0.
 
 The server's asyncio loop runs in a background thread (``asyncio.run``, so the
 loop is closed cleanly); tests talk to it with plain blocking sockets. Every
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,10 +17,10 @@ from typing import Any
 
 import pytest
 
-from halfstep.config import ServerSettings, TimingSettings
+from halfstep.config import ServerSettings
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.realtime import StepThread
-from halfstep.robots import SimRobot
+from halfstep.realtime import LocalExecutor, StepClock
+from halfstep.robots import SimRobot, StepTimer
 from halfstep.server import TcpServer
 
 TIMEOUT_S = 15.0  # per socket operation: generous, the VM is noisy
@@ -72,12 +71,13 @@ class Client:
 
 
 class ServerRig:
-    """A step thread and a TCP server, started and stopped together."""
+    """A step clock (the robot in this process) and a TCP server, together."""
 
     def __init__(self, settings: ServerSettings) -> None:
         self.robot = SimRobot(time.monotonic_ns)
-        # Normal scheduling: these tests are about the server, not timing.
-        self.steps = StepThread(DEFAULT_ARM, self.robot, TimingSettings(realtime="off"))
+        # The robot in this process: these tests are about the server, not timing.
+        self.executor = LocalExecutor(StepTimer(self.robot), time.monotonic_ns)
+        self.steps = StepClock(DEFAULT_ARM, self.executor)
         self.server = TcpServer(self.steps, settings)
         self.clients: list[Client] = []
         self._ready = threading.Event()
@@ -97,16 +97,17 @@ class ServerRig:
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
+        self.steps.start()
         await self.server.start()
         self._ready.set()
         try:
             await self._stop.wait()
         finally:
             await self.server.close()
+            await self.steps.close("test over")
 
     def start(self) -> None:
-        self.robot.open()
-        self.steps.start()
+        self.executor.open()
         self._thread.start()
         assert self._ready.wait(TIMEOUT_S), "server did not start"
         if self._error is not None:
@@ -120,8 +121,6 @@ class ServerRig:
             self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(TIMEOUT_S)
         assert not self._thread.is_alive(), "server loop did not stop"
-        self.steps.stop("test over")
-        self.robot.close()
         if self._error is not None:
             raise self._error
 
@@ -154,7 +153,6 @@ ServeFn = Callable[..., ServerRig]
 @pytest.fixture
 def serve() -> Iterator[ServeFn]:
     """``serve(**server_settings)`` starts a server; all are stopped at teardown."""
-    switch_interval = sys.getswitchinterval()  # the step thread changes it process-wide
     rigs: list[ServerRig] = []
 
     def serve(**settings: Any) -> ServerRig:
@@ -164,11 +162,8 @@ def serve() -> Iterator[ServeFn]:
         return rig
 
     yield serve
-    try:
-        for rig in rigs:
-            rig.stop()
-    finally:
-        sys.setswitchinterval(switch_interval)
+    for rig in rigs:
+        rig.stop()
 
 
 @pytest.fixture

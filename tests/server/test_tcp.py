@@ -85,35 +85,15 @@ def test_pipelining_2000_commands_in_one_write(server: ServerRig) -> None:
     assert client.ask(*lines) == expected
 
 
-def test_a_pipelined_turn_goes_to_the_backend_in_batches(
-    server: ServerRig, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    batches: list[int] = []
-    submit_many = server.steps.submit_many
-
-    def spy(lines: list[bytes]) -> list[object]:
-        batches.append(len(lines))
-        return submit_many(lines)  # type: ignore[return-value]
-
-    monkeypatch.setattr(server.steps, "submit_many", spy)
+def test_the_plan_changes_of_a_pipelined_turn_go_out_together(server: ServerRig) -> None:
     client = server.connect()
-    lines = [f"X{i}" if i % 3 else "I!!" for i in range(300)]
-    expected = [bad_motor(f"X{i}") if i % 3 else ZEROS for i in range(300)]
-    assert client.ask(*lines) == expected
-    assert sum(batches) <= 300
-    assert max(batches) > 1, "pipelined lines were never batched"
-    assert all(size <= 64 for size in batches), "a batch larger than a turn"
-
-
-def test_with_a_small_reply_limit_lines_go_one_at_a_time(
-    serve: ServeFn, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    server = serve(max_output_bytes=4096)  # no room for two worst-case replies
-    batches: list[int] = []
-    monkeypatch.setattr(server.steps, "submit_many", lambda lines: batches.append(len(lines)))
-    client = server.connect()
-    assert client.ask(*["I!!"] * 50) == [ZEROS] * 50
-    assert batches == []
+    lines = [f"M!W!{i % 6},{'R' if i % 2 else 'L'},H,1,1" for i in range(96)]
+    assert client.ask(*lines, "I!!")[:-1] == ["OK"] * 96
+    batches = server.executor.sent
+    changes = sum(len(batch) for batch in batches)
+    assert changes >= 96, "every line started a run"
+    assert len(batches) < 96, "each line's changes went out on their own"
+    assert max(len(batch) for batch in batches) > 2
 
 
 def test_crlf_and_blank_lines(server: ServerRig) -> None:

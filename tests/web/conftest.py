@@ -1,4 +1,4 @@
-"""A real step thread on the simulated robot, and the web app in front of it.
+"""A step clock on the simulated robot (in this process), and the web app in front.
 
 Each test runs its own ``asyncio.run`` and talks to the app through aiohttp's
 own ``TestServer``/``TestClient`` on 127.0.0.1, a free port. No plugin: the
@@ -8,7 +8,7 @@ event loop is made and closed by the test itself.
 from __future__ import annotations
 
 import asyncio
-import sys
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -17,33 +17,37 @@ import pytest
 from aiohttp import ClientWebSocketResponse, WSMsgType
 from aiohttp.test_utils import TestClient, TestServer
 
-from halfstep.config import HttpSettings, ServerSettings, TimingSettings
+from halfstep.config import HttpSettings, ServerSettings
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.realtime import StepThread
-from halfstep.robots import SimRobot
+from halfstep.realtime import LocalExecutor, StepClock
+from halfstep.robots import SimRobot, StepTimer
 from halfstep.web import make_app
 
 TIMEOUT_S = 10.0  # per receive: generous, the VM is noisy
 
 
 @pytest.fixture
-def steps() -> Iterator[StepThread]:
-    switch = sys.getswitchinterval()
-    thread = StepThread(DEFAULT_ARM, SimRobot(), TimingSettings(realtime="off"))
-    thread.start()
-    try:
-        yield thread
-    finally:
-        thread.stop("test over")
-        sys.setswitchinterval(switch)
+def steps() -> Iterator[StepClock]:
+    """A step clock; ``web_client`` (or ``started``) starts it in the test's loop."""
+    executor = LocalExecutor(StepTimer(SimRobot(time.monotonic_ns)), time.monotonic_ns)
+    executor.open()
+    yield StepClock(DEFAULT_ARM, executor)
+
+
+def started(steps: StepClock) -> StepClock:
+    """``steps``, started in the running loop if it is not yet."""
+    if not steps.started:
+        steps.start()
+    return steps
 
 
 @asynccontextmanager
 async def web_client(
-    steps: StepThread,
+    steps: StepClock,
     http: HttpSettings | None = None,
     server: ServerSettings | None = None,
 ) -> AsyncIterator[TestClient[Any, Any]]:
+    started(steps)
     app = make_app(steps, DEFAULT_ARM, http or HttpSettings(), server or ServerSettings())
     async with TestClient(TestServer(app, host="127.0.0.1")) as client:
         yield client

@@ -6,7 +6,7 @@ import ast
 import re
 from pathlib import Path
 
-from halfstep.realtime import StepThread
+from halfstep.realtime import StepClock
 from halfstep.web.app import STATIC
 
 from .conftest import run, web_client
@@ -14,7 +14,7 @@ from .conftest import run, web_client
 SRC = Path(__file__).parents[2] / "src" / "halfstep"
 
 
-def test_the_panel_and_its_files_are_served(steps: StepThread) -> None:
+def test_the_panel_and_its_files_are_served(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             page = await client.get("/")

@@ -14,7 +14,8 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import Reply
-from halfstep.realtime import StepDispatcher, StepThread
+from halfstep.engine.plan import Planner
+from halfstep.realtime import StepClock
 from halfstep.web import make_app
 
 from .conftest import replies, run
@@ -25,28 +26,28 @@ T = TypeVar("T")
 class _CheckFails:
     """The step thread, but the dead man's switch check raises (a bug)."""
 
-    def __init__(self, steps: StepThread) -> None:
+    def __init__(self, steps: StepClock) -> None:
         self._steps = steps
         self.failing = False
 
     def submit(self, line: bytes | str | Overlong) -> Reply:
         return self._steps.submit(line)
 
-    def call(self, function: Callable[[StepDispatcher, int], T]) -> T:
+    def call(self, function: Callable[[Planner, int], T]) -> T:
         if self.failing:
             raise RuntimeError("a bug in the check")
         return self._steps.call(function)
 
 
-def _turning(steps: StepThread, motor: int) -> bool:
-    def look(dispatcher: StepDispatcher, now_ns: int) -> bool:
+def _turning(steps: StepClock, motor: int) -> bool:
+    def look(dispatcher: Planner, now_ns: int) -> bool:
         return dispatcher.engine.plan()[Motor(motor)] is not None
 
     return steps.call(look)
 
 
 def test_a_failing_dead_mans_check_still_stops_the_motor_and_cleans_up(
-    steps: StepThread, caplog: pytest.LogCaptureFixture
+    steps: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
     # Before the fix the exception escaped the handler's finally: the motor
     # kept turning, and the client stayed counted with its writer task pending.

@@ -19,7 +19,8 @@ from aiohttp.test_utils import TestClient
 from halfstep.config import HttpSettings, ServerSettings
 from halfstep.protocol.model import Motor
 from halfstep.protocol.parser import MAX_LINE_BYTES
-from halfstep.realtime import StepDispatcher, StepThread
+from halfstep.engine.plan import Planner
+from halfstep.realtime import StepClock
 from halfstep.web.ws import MAX_MESSAGE_BYTES
 
 from .conftest import receive_text, replies, run, web_client
@@ -33,8 +34,8 @@ def own_origin(client: TestClient[Any, Any]) -> str:
     return f"http://127.0.0.1:{client.port}"
 
 
-def running(steps: StepThread, motor: int) -> bool:
-    def look(dispatcher: StepDispatcher, now_ns: int) -> bool:
+def running(steps: StepClock, motor: int) -> bool:
+    def look(dispatcher: Planner, now_ns: int) -> bool:
         return dispatcher.engine.plan()[Motor(motor)] is not None
 
     return steps.call(look)
@@ -47,7 +48,7 @@ async def eventually(condition: Any, timeout: float = 5.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def test_replies_come_one_per_command_in_order(steps: StepThread) -> None:
+def test_replies_come_one_per_command_in_order(steps: StepClock) -> None:
     # Period 1000: one half-step a second, so none falls between C!! and I!!
     # even on a loaded machine (the counters after C!! must read 0).
     commands = ["C!W!0,R,H,20,1000", "I!!", "C!W!0,L,T,40,1", "C!!", "I!!", "R!!", "5,R,D,10,1"]
@@ -66,7 +67,7 @@ def test_replies_come_one_per_command_in_order(steps: StepThread) -> None:
     run(test)
 
 
-def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepThread) -> None:
+def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             for message in ["", "c!!", "I!! ", "I!!\nI!!", "\u00e9", "{}"]:
@@ -85,7 +86,7 @@ def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepThread) -> None
     run(test)
 
 
-def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThread) -> None:
+def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("I!!" + "!" * (MAX_LINE_BYTES - 3))  # exactly the limit
@@ -102,7 +103,7 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThre
     run(test)
 
 
-def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepThread) -> None:
+def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_bytes(b"I!!\xff")  # raw bytes go in binary frames: an ERR
@@ -116,7 +117,7 @@ def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepThread) -> Non
 
 
 def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
-    steps: StepThread,
+    steps: StepClock,
 ) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws") as ws:
@@ -190,7 +191,7 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
     run(test)
 
 
-def test_status_shows_the_chain(steps: StepThread) -> None:
+def test_status_shows_the_chain(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws") as ws:
             for command in ["C!N!0,R,H,100000,1|5,N,S,100,1", "A!W!1,L,S,5.2,3", "A!N!2,R,D,40,1"]:
@@ -223,7 +224,7 @@ def test_status_shows_the_chain(steps: StepThread) -> None:
     run(test)
 
 
-def test_a_client_may_opt_out_of_status(steps: StepThread) -> None:
+def test_a_client_may_opt_out_of_status(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("C!W!0,R,U,0,1")
@@ -254,7 +255,7 @@ def test_a_client_may_opt_out_of_status(steps: StepThread) -> None:
     ids=["own", "none", "other", "null", "scheme", "configured", "case", "rebind", "localhost"],
 )
 def test_only_allowed_origins_may_open_the_socket(
-    steps: StepThread,
+    steps: StepClock,
     caplog: pytest.LogCaptureFixture,
     origin: str | None,
     host: str | None,
@@ -288,7 +289,7 @@ def test_only_allowed_origins_may_open_the_socket(
     run(test)
 
 
-def test_past_max_clients_a_socket_is_refused(steps: StepThread) -> None:
+def test_past_max_clients_a_socket_is_refused(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps, server=ServerSettings(max_clients=1)) as client:
             async with client.ws_connect("/ws?status=0") as ws:
@@ -304,7 +305,7 @@ def test_past_max_clients_a_socket_is_refused(steps: StepThread) -> None:
     run(test)
 
 
-def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepThread) -> None:
+def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             async with client.ws_connect("/ws?status=0&deadman=1") as ws:
@@ -327,7 +328,7 @@ def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepT
     run(test)
 
 
-def test_many_clients_each_get_their_own_replies(steps: StepThread) -> None:
+def test_many_clients_each_get_their_own_replies(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             sockets = [await client.ws_connect(f"/ws?status={k % 2}") for k in range(8)]
@@ -344,7 +345,7 @@ def test_many_clients_each_get_their_own_replies(steps: StepThread) -> None:
     run(test)
 
 
-def test_the_server_closes_its_sockets_on_shutdown(steps: StepThread) -> None:
+def test_the_server_closes_its_sockets_on_shutdown(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             ws = await client.ws_connect("/ws")
@@ -359,14 +360,14 @@ def test_the_server_closes_its_sockets_on_shutdown(steps: StepThread) -> None:
 
 
 def test_a_failing_sample_is_logged_and_the_stream_goes_on(
-    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    steps: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     from halfstep.web import stream
 
     calls = []
     real = stream.take_sample
 
-    def flaky(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
+    def flaky(dispatcher: Planner, now_ns: int) -> stream.Sample:
         calls.append(now_ns)
         if len(calls) == 1:
             raise RuntimeError("a bug")
@@ -385,7 +386,7 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
 
 
 def test_a_stopped_step_clock_is_not_logged_again_by_the_stream(
-    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    steps: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     from halfstep.realtime.process import StepClockStopped
     from halfstep.web import stream
@@ -393,7 +394,7 @@ def test_a_stopped_step_clock_is_not_logged_again_by_the_stream(
     calls = []
     real = stream.take_sample
 
-    def stopped_once(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
+    def stopped_once(dispatcher: Planner, now_ns: int) -> stream.Sample:
         calls.append(now_ns)
         if len(calls) == 1:
             raise StepClockStopped("the step clock stopped")

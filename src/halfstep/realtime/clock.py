@@ -120,6 +120,10 @@ class StepClock:
 
     # -- life ---------------------------------------------------------------------
 
+    @property
+    def started(self) -> bool:
+        return self._loop is not None
+
     def start(self) -> None:
         """Begin, from the running event loop."""
         self._loop = asyncio.get_running_loop()

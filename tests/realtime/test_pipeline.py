@@ -1,0 +1,196 @@
+"""From a line to a step, in virtual time: the lead, cuts ahead of time, corrections.
+
+Exact results only: the rig owns the clock (see ``rig.py``). The default
+motor makes a half-step every millisecond at period 1; the lead is 3 ms.
+"""
+
+from __future__ import annotations
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from halfstep.protocol.model import Motor
+from halfstep.protocol.replies import OK, Counters, Error
+from halfstep.robots import RobotError, SimRobot
+
+from .rig import LEAD, MS, Rig
+
+ZERO = Counters((0, 0, 0, 0, 0, 0))
+
+
+def due_times(rig: Rig, motor: int) -> list[int]:
+    return [s.due_ns for s in rig.robot.steps if s.motor == motor]
+
+
+def test_a_line_takes_effect_one_lead_after_it_arrives() -> None:
+    rig = Rig()
+    assert rig.line("C!W!0,R,H,4,1", 10 * MS) == OK
+    rig.run_to(100 * MS)
+    assert due_times(rig, 0) == [(10 + 3 + k) * MS for k in (1, 2, 3, 4)]
+    assert all(s.at_ns == s.due_ns for s in rig.robot.steps), "no step before or after due"
+
+
+def test_counters_are_told_at_the_instant_the_line_takes_effect() -> None:
+    rig = Rig()
+    rig.line("C!W!0,R,U,0,1", 0)
+    # I!! at 5 ms takes effect at 8 ms: steps due at 4, 5, 6, 7 and 8 ms.
+    assert rig.line("I!!", 5 * MS) == Counters((5, 0, 0, 0, 0, 0))
+    assert rig.made()[0] == 2  # the motor itself is at 5 ms: steps at 4 and 5 ms
+
+
+def test_a_cancel_makes_no_step_past_arrival_plus_lead() -> None:
+    rig = Rig()
+    rig.line("C!W!0,R,U,0,1|1,L,U,0,2", 0)
+    rig.line("C!W!A,N,H,0,1", 20 * MS)
+    rig.run_to(200 * MS)
+    last = max(s.due_ns for s in rig.robot.steps)
+    assert last <= 20 * MS + LEAD
+    assert list(rig.counters) == rig.made() == [20, -10, 0, 0, 0, 0]
+    assert rig.planner.take_corrections() == []
+
+
+def test_a_set_end_reaches_the_robot_before_the_steps_past_it() -> None:
+    rig = Rig()
+    # Nowait: the set is over when motor 0's three steps are made, so motor 1
+    # stops then too, and the queued set starts at that very instant.
+    rig.line("C!N!0,R,H,3,1|1,R,U,0,1", 0)
+    rig.line("A!W!2,L,H,2,1", 0)
+    rig.run_to(100 * MS)
+    assert rig.made() == [3, 3, -2, 0, 0, 0]
+    assert due_times(rig, 2) == [LEAD + 4 * MS, LEAD + 5 * MS]
+    assert list(rig.counters) == rig.made()
+    assert rig.planner.take_corrections() == []
+
+
+def test_a_rejected_line_sends_nothing() -> None:
+    rig = Rig()
+    rig.line("C!W!0,R,U,0,1", 0)
+    sent = len(rig.executor.sent)
+    reply = rig.line("C!W!0,R,T,5,1", 2 * MS)
+    assert isinstance(reply, Error)
+    assert len(rig.executor.sent) == sent
+
+
+def test_a_cut_delivered_late_is_corrected_to_the_steps_made() -> None:
+    rig = Rig()
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_to(10 * MS)
+    rig.delay_ns = 12 * MS  # a stall: the cut reaches the robot 9 ms after it was due
+    rig.line("C!W!0,N,H,0,1", 10 * MS)
+    rig.run_to(100 * MS)
+    # The plan cut the run at 13 ms (10 steps); the robot went on until the
+    # cut came at 22 ms: steps at 4 to 21 ms.
+    assert rig.made()[0] == 18
+    (correction,) = rig.planner.take_corrections()
+    assert (correction.motor, correction.planned, correction.made) == (Motor.BASE, 10, 18)
+    assert rig.counters[0] == 18
+    assert rig.line("I!!", 200 * MS) == Counters((18, 0, 0, 0, 0, 0))
+
+
+def test_a_run_that_starts_late_still_makes_every_step() -> None:
+    rig = Rig()
+    rig.delay_ns = 10 * MS
+    rig.line("C!W!0,L,H,5,1", 0)
+    rig.run_to(100 * MS)
+    assert rig.made()[0] == -5
+    assert rig.counters[0] == -5
+    assert rig.planner.take_corrections() == []
+
+
+class StepFails(SimRobot):
+    """Fails on the step after ``good`` steps."""
+
+    def __init__(self, rig_clock: Rig | None = None, good: int = 3) -> None:
+        super().__init__(record=True)
+        self.good = good
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        if self.steps_made >= self.good:
+            raise RobotError("the driver board stopped answering")
+        super().step(motor, direction, due_ns)
+
+
+def test_a_fault_stops_every_motor_and_the_counters_count_what_was_made() -> None:
+    rig = Rig(robot=StepFails(good=7))
+    rig.line("C!W!0,R,U,0,1|1,L,U,0,1", 0)
+    rig.run_to(50 * MS)
+    assert rig.faults == ["the driver board stopped answering"]
+    assert sum(abs(p) for p in rig.made()) == 7
+    assert list(rig.counters) == rig.made()
+    reply = rig.line("C!W!2,R,H,1,1", 60 * MS)
+    assert reply == Error(
+        "robot fault: the driver board stopped answering; send R!! to re-initialise it"
+    )
+    assert rig.planner.engine.idle
+    rig.robot.good = 1_000
+    assert rig.line("R!!", 70 * MS) == OK
+    assert rig.line("C!W!2,R,H,1,1", 80 * MS) == OK
+    rig.run_to(200 * MS)
+    assert rig.made()[2] == 1
+
+
+def test_a_failed_reinit_is_the_reply_and_the_fault_stays() -> None:
+    robot = SimRobot(record=True, fail_reinit="bus timeout")
+    rig = Rig(robot=robot)
+    assert rig.line("R!!", 0) == Error("re-init failed: bus timeout")
+    assert rig.planner.fault == "re-init failed: bus timeout"
+    robot.fail_reinit = None
+    assert rig.line("R!!", MS) == OK
+    assert rig.planner.fault is None
+
+
+def test_a_command_past_the_step_rate_limit_is_refused_and_changes_nothing() -> None:
+    rig = Rig(max_step_rate=2_500)
+    reply = rig.line("C!W!A,R,U,0,1", 0)
+    assert isinstance(reply, Error)
+    assert reply.message.startswith("too fast: this would make 6,000 half-steps a second")
+    assert rig.planner.engine.idle
+    assert rig.line("C!W!0,R,U,0,1|1,R,U,0,1", MS) == OK  # 2,000 a second
+    # A merge adds to what runs: 2,000 + 1,000 is too much; replacing one is not.
+    assert isinstance(rig.line("M!W!2,R,U,0,1", 2 * MS), Error)
+    assert rig.line("M!W!1,R,U,0,2", 3 * MS) == OK  # 1,000 + 500
+    assert rig.line("A!W!A,R,U,0,6", 4 * MS) == OK  # queued alone: 1,000
+
+
+_LINES = st.sampled_from(
+    [
+        "C!W!0,R,H,5,1",
+        "C!N!1,L,U,0,1|2,R,H,3,2",
+        "A!W!0,L,H,2,1|3,R,S,0.004,1",
+        "M!W!4,R,U,0,1",
+        "M!D!1,N,U,0,1",
+        "A!N!A,L,H,1.5,3",
+        "C!W!0,I,U,0,1|5,R,D,0,1",
+        "C!W!A,N,H,0,1",
+        "I!!",
+        "R!!",
+        "X!!",
+    ]
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 8 * MS), _LINES, st.sampled_from([0, 0, 0, 2 * MS, 9 * MS])),
+        max_size=25,
+    )
+)
+def test_counters_always_equal_the_steps_made(script: list[tuple[int, str, int]]) -> None:
+    """Whatever the lines and however late the plan reaches the robot."""
+    rig = Rig()
+    now = 0
+    for gap, text, delay in script:
+        now += gap
+        rig.delay_ns = delay
+        rig.line(text, now)
+    rig.delay_ns = 0
+    rig.line("C!W!A,N,H,0,1", now + MS)
+    rig.run_to(now + 500 * MS)
+    assert list(rig.counters) == rig.made()
+    assert len(rig.planner._ledger) == 0, "every run ended on both sides"
+    assert rig.line("I!!", now + 600 * MS) == Counters(tuple(rig.made()))
+
+
+def test_the_idle_rig_says_zero() -> None:
+    assert Rig().line("I!!", 0) == ZERO
