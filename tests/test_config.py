@@ -250,23 +250,50 @@ def test_a_file_that_is_not_utf8(tmp_path: Path) -> None:
 # -- [timing] ------------------------------------------------------------------
 
 
-def test_the_step_clock_is_chosen_in_timing(tmp_path: Path) -> None:
-    for clock in ("process", "thread"):
-        config = load_config(_write(tmp_path, f'[timing]\nclock = "{clock}"\n'))
-        assert config.timing.clock == clock
-        assert config.timing.realtime == DEFAULT_CONFIG.timing.realtime
+def test_the_step_clock_may_still_be_named(tmp_path: Path) -> None:
+    config = load_config(_write(tmp_path, '[timing]\nclock = "process"\n'))
+    assert config.timing.clock == "process"
+    assert config.timing.realtime == DEFAULT_CONFIG.timing.realtime
+
+
+def test_the_step_thread_is_gone_and_the_error_says_what_to_do(tmp_path: Path) -> None:
+    message = _error(tmp_path, '[timing]\nclock = "thread"\n')
+    assert message.endswith(
+        ': timing.clock: the step thread is gone (since 0.2 the engine runs in the server '
+        'and the motors in the step process): remove the key, or set it to "process"'
+    )
 
 
 @pytest.mark.parametrize("value", ['"fork"', "1", "true", '"Process"'])
 def test_an_unknown_step_clock(tmp_path: Path, value: str) -> None:
     message = _error(tmp_path, f"[timing]\nclock = {value}\n")
-    assert ": timing.clock: must be one of process, thread, got " in message
+    assert ": timing.clock: must be one of process, got " in message
 
 
 def test_timing_keys_are_named_when_unknown(tmp_path: Path) -> None:
     message = _error(tmp_path, "[timing]\nclocks = 1\n")
     assert ": timing.clocks: unknown key; known keys are realtime, priority" in message
-    assert message.endswith("clock")
+    assert message.endswith("clock, lead_ms")
+
+
+@pytest.mark.parametrize(("value", "lead_ns"), [("0", 0), ("2.5", 2_500_000), ("1000", 10**9)])
+def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: int) -> None:
+    config = load_config(_write(tmp_path, f"[timing]\nlead_ms = {value}\n"))
+    assert config.timing.lead_ns == lead_ns
+
+
+@pytest.mark.parametrize(
+    ("value", "says"),
+    [
+        ("-1", "must be between 0 and 1000, got -1"),
+        ("1000.5", "must be between 0 and 1000, got 1000.5"),
+        ('"3"', "must be a number of milliseconds, got '3'"),
+        ("true", "must be a number of milliseconds, got True"),
+    ],
+)
+def test_a_bad_lead_is_refused(tmp_path: Path, value: str, says: str) -> None:
+    message = _error(tmp_path, f"[timing]\nlead_ms = {value}\n")
+    assert message.endswith(f": timing.lead_ms: {says}")
 
 
 def test_the_step_clock_is_a_process_by_default() -> None:

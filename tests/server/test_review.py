@@ -22,8 +22,6 @@ def test_a_host_that_does_not_resolve_says_why_with_status_2() -> None:
             "--port",
             "0",
             "--no-http",
-            "--step-clock",
-            "thread",
         ],
         capture_output=True,
         text=True,

@@ -130,12 +130,9 @@ def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
     assert process.finish() == 0
 
 
-@pytest.mark.parametrize(
-    ("clock", "says"), [("process", "step process"), ("thread", "step thread")]
-)
-def test_step_clock_option_picks_the_clock(started: list[Serve], clock: str, says: str) -> None:
-    process, address = serve(started, "--step-clock", clock, "--realtime", "off")
-    assert f"timing: {says} with normal scheduling, spin 60 us" in process.log[-1]
+def test_the_step_clock_option_still_takes_process(started: list[Serve]) -> None:
+    process, address = serve(started, "--step-clock", "process", "--realtime", "off")
+    assert "timing: step process with normal scheduling, spin 60 us, lead 3 ms" in process.log[-1]
     client = connect(address)
     try:
         assert client.ask("C!W!1,L,H,5,1", "bad")[0] == "OK"
@@ -152,8 +149,7 @@ def test_step_clock_option_picks_the_clock(started: list[Serve], clock: str, say
     assert "Traceback" not in log
 
 
-@pytest.mark.parametrize("clock", ["process", "thread"])
-def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path, clock: str) -> None:
+def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path) -> None:
     drivers = "".join(
         f'[motor.{m}.driver]\nkind = "uln2003"\npins = [{4 * m}, {4 * m + 1}, {4 * m + 2}, '
         f"{4 * m + 3}]\n"
@@ -161,7 +157,7 @@ def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path, cloc
     )
     path = tmp_path / "arm.toml"
     path.write_text(f'robot = "gpio"\n[gpio]\nchip = "/dev/no-such-gpiochip"\n{drivers}')
-    result = run_serve("--config", str(path), "--step-clock", clock)
+    result = run_serve("--config", str(path))
     assert result.returncode == 2, result.stderr
     assert "halfstep: gpio: " in result.stderr
     assert "/dev/no-such-gpiochip" in result.stderr

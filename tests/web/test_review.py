@@ -18,20 +18,23 @@ from halfstep.engine.plan import Planner
 from halfstep.realtime import StepClock
 from halfstep.web import make_app
 
-from .conftest import replies, run
+from .conftest import replies, run, started
 
 T = TypeVar("T")
 
 
 class _CheckFails:
-    """The step thread, but the dead man's switch check raises (a bug)."""
+    """The step clock, but the dead man's switch check raises (a bug)."""
 
     def __init__(self, steps: StepClock) -> None:
         self._steps = steps
         self.failing = False
 
-    def submit(self, line: bytes | str | Overlong) -> Reply:
+    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
         return self._steps.submit(line)
+
+    def flush(self) -> None:
+        self._steps.flush()
 
     def call(self, function: Callable[[Planner, int], T]) -> T:
         if self.failing:
@@ -56,6 +59,7 @@ def test_a_failing_dead_mans_check_still_stops_the_motor_and_cleans_up(
     backend = _CheckFails(steps)
 
     async def test() -> None:
+        started(steps)
         app = make_app(backend, DEFAULT_ARM, HttpSettings(), ServerSettings())
         async with TestClient(TestServer(app, host="127.0.0.1")) as client:
             async with client.ws_connect("/ws?status=0&deadman=1") as ws:
