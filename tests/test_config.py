@@ -259,7 +259,7 @@ def test_the_step_clock_may_still_be_named(tmp_path: Path) -> None:
 def test_the_step_thread_is_gone_and_the_error_says_what_to_do(tmp_path: Path) -> None:
     message = _error(tmp_path, '[timing]\nclock = "thread"\n')
     assert message.endswith(
-        ': timing.clock: the step thread is gone (since 0.2 the engine runs in the server '
+        ": timing.clock: the step thread is gone (since 0.2 the engine runs in the server "
         'and the motors in the step process): remove the key, or set it to "process"'
     )
 

@@ -12,11 +12,11 @@ import sys
 from typing import Any
 
 import pytest
+from halfstep.realtime.dispatcher import StepDispatcher
 
 from halfstep.config import parse_config
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.realtime.dispatcher import StepDispatcher
 from halfstep.robots import Robot, RobotError, make_robot
 from halfstep.robots.gpio import (
     FULL_STEP_PHASES,

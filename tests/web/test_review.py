@@ -10,11 +10,11 @@ from typing import TypeVar
 import pytest
 
 from halfstep.config import HttpSettings, ServerSettings
+from halfstep.engine.plan import Planner
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import Reply
-from halfstep.engine.plan import Planner
 from halfstep.realtime import StepClock
 from halfstep.web import make_app
 

@@ -17,9 +17,9 @@ from aiohttp import WSCloseCode, WSMsgType
 from aiohttp.test_utils import TestClient
 
 from halfstep.config import HttpSettings, ServerSettings
+from halfstep.engine.plan import Planner
 from halfstep.protocol.model import Motor
 from halfstep.protocol.parser import MAX_LINE_BYTES
-from halfstep.engine.plan import Planner
 from halfstep.realtime import StepClock
 from halfstep.web.ws import MAX_MESSAGE_BYTES
 

@@ -286,7 +286,9 @@ class StepClock:
     def _log_corrections(self, corrections: list[Correction]) -> None:
         for c in corrections:
             self.corrections += 1
-            log.warning(
+            # Shutting down stops the motors one lead early: expected, not news.
+            log.log(
+                logging.INFO if self._stopping else logging.WARNING,
                 "motor %d made %d half-steps of run %d where the plan counted %d "
                 "(a plan change reached it late, or it stopped early): "
                 "its counter now counts the %d made",

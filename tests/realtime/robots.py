@@ -1,0 +1,88 @@
+"""Robots for the step-process tests, built in the child by module-level factories.
+
+A factory crosses to the child by name (it is pickled), so each lives here,
+at module level. A journal file is the evidence that outlives the child:
+what it was asked to stop, and the positions its motors really reached.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+
+from halfstep.protocol.model import Motor
+from halfstep.robots import Robot, RobotError, SimRobot, StepTimer
+
+
+class JournalRobot(SimRobot):
+    """Notes ``stop``, ``close`` and the final positions in a file."""
+
+    def __init__(
+        self,
+        clock_ns: Callable[[], int],
+        journal: str,
+        *,
+        step_cost_s: float = 0.0,
+        fail_at_step: int | None = None,
+        fail_reinit: str | None = None,
+    ) -> None:
+        super().__init__(clock_ns, fail_reinit=fail_reinit)
+        self.journal = journal
+        self.step_cost_s = step_cost_s
+        self.fail_at_step = fail_at_step
+
+    def note(self, what: str) -> None:
+        with open(self.journal, "a", encoding="ascii") as file:
+            file.write(what + "\n")
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        if self.fail_at_step is not None and self.steps_made == self.fail_at_step:
+            self.fail_at_step = None
+            raise RobotError("the driver board stopped answering")
+        if self.step_cost_s:
+            until = time.perf_counter() + self.step_cost_s
+            while time.perf_counter() < until:
+                pass
+        super().step(motor, direction, due_ns)
+
+    def stop(self) -> None:
+        super().stop()
+        self.note("stop " + " ".join(map(str, self.positions)))
+
+    def close(self) -> None:
+        super().close()
+        self.note("close " + " ".join(map(str, self.positions)))
+
+
+def _journal(journal: str, options: dict[str, object], clock_ns: Callable[[], int]) -> Robot:
+    return StepTimer(JournalRobot(clock_ns, journal, **options))  # type: ignore[arg-type]
+
+
+def journal_robot(journal: str, **options: object) -> Callable[[Callable[[], int]], Robot]:
+    """A picklable factory of a ``JournalRobot`` in a ``StepTimer``."""
+    return functools.partial(_journal, journal, options)
+
+
+class _Refusing(SimRobot):
+    def open(self) -> None:
+        raise RobotError("cannot open /dev/gpiochip9: no such device")
+
+
+def refusing_robot(clock_ns: Callable[[], int]) -> Robot:
+    return StepTimer(_Refusing(clock_ns))
+
+
+def read_journal(path: str) -> list[str]:
+    try:
+        with open(path, encoding="ascii") as file:
+            return file.read().splitlines()
+    except FileNotFoundError:
+        return []
+
+
+def last_positions(path: str) -> list[int]:
+    """The positions the last ``stop``/``close`` line of the journal gives."""
+    lines = [line for line in read_journal(path) if line.startswith(("stop", "close"))]
+    assert lines, "the robot never stopped or closed"
+    return [int(v) for v in lines[-1].split()[1:]]
