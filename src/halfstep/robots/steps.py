@@ -3,9 +3,9 @@
 How this works. ``execute`` queues each started run for its motor and
 shortens a queued run when it is cut. A heap holds each busy motor's next due
 step. ``poll(now)`` hands the driver every step due by ``now``, in time order,
-at most ``STEPS_PER_POLL`` at a time (the step process looks at its pipe
-between calls, so even a clock that is behind keeps listening). A run that
-has made all its steps ends with a ``RunDone``.
+at most ``STEPS_PER_POLL`` or ``POLL_BUDGET_NS`` of work at a time (the step
+process looks at its socket between calls, so even a clock that is behind
+keeps listening). A run that has made all its steps ends with a ``RunDone``.
 
 Invariants (time only going forward):
 - each motor's steps reach the driver in due order, none before it is due;
@@ -25,8 +25,9 @@ robot is in fault until ``R!!``.
 from __future__ import annotations
 
 import heapq
+import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from halfstep.engine.motion import Run
@@ -36,9 +37,11 @@ from halfstep.robots.base import RobotError, StepDriver
 
 MS = 1_000_000
 
-# Steps handed over in one poll at most: about 0.3 ms of work here, so the
-# step process reads its pipe at least that often however much is due.
+# Steps handed over in one poll at most, and the time one poll may take: the
+# step process reads its socket (and says it is alive) between polls, so a
+# driver that is slow or behind never makes it deaf.
 STEPS_PER_POLL = 256
+POLL_BUDGET_NS = 2 * MS
 # Lead a software step clock needs: the planner's timer wakes up to about a
 # millisecond late (epoll's resolution) and the pipe and the child's wake-up
 # take a few hundred microseconds more (docs/server.md, "Timing").
@@ -78,8 +81,10 @@ class StepTimer:
         lead_ns: int = DEFAULT_LEAD_NS,
         max_step_rate: int = DEFAULT_MAX_STEP_RATE,
         behind_limit_ns: int = DEFAULT_BEHIND_LIMIT_NS,
+        work_clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.driver = driver
+        self._work_clock_ns = work_clock_ns  # bounds the time one poll takes
         self._lead_ns = lead_ns
         self._max_rate = max_step_rate
         self._behind_ns = behind_limit_ns
@@ -126,6 +131,8 @@ class StepTimer:
         heap = self._heap
         scheduled = self._scheduled
         budget = STEPS_PER_POLL
+        work_clock = self._work_clock_ns
+        give_up = work_clock() + POLL_BUDGET_NS
         while heap and heap[0][0] <= now_ns and budget:
             due_ns, index = heapq.heappop(heap)
             if scheduled[index] != due_ns:
@@ -138,6 +145,8 @@ class StepTimer:
             self.steps_made += 1
             budget -= 1
             self._schedule(motor, done)
+            if not budget & 15 and work_clock() > give_up:
+                budget = 0
         if not budget and heap:
             late = now_ns - heap[0][0]
             if late > self._behind_ns:
