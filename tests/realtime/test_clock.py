@@ -1,0 +1,176 @@
+"""StepClock in a real event loop, with the robot in this process (LocalExecutor).
+
+What the clock decides (which steps, the counters, the replies) is asserted
+exactly; how soon, only with generous bounds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Awaitable, Callable, Sequence
+
+import pytest
+
+from halfstep.engine.plan import PlanChange, StopAll
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.replies import OK, Counters, Error, Reply
+from halfstep.realtime import CLOCK_STOPPED, SHUTTING_DOWN, LocalExecutor, StepClock
+from halfstep.robots import SimRobot, StepTimer
+
+DEADLINE_S = 10.0
+
+
+def run(test: Callable[[], Awaitable[None]]) -> None:
+    asyncio.run(asyncio.wait_for(test(), 60))
+
+
+class Stalling(LocalExecutor):
+    """Plan changes reach the robot ``stall_s`` late (a machine stall)."""
+
+    stall_s = 0.0
+
+    def send(self, changes: Sequence[PlanChange]) -> None:
+        if self.stall_s and self._loop is not None:
+            self._loop.call_later(self.stall_s, super().send, list(changes))
+        else:
+            super().send(changes)
+
+
+def make(executor_class: type[LocalExecutor] = LocalExecutor) -> tuple[SimRobot, StepClock]:
+    robot = SimRobot(time.monotonic_ns, record=True)
+    executor = executor_class(StepTimer(robot), time.monotonic_ns)
+    executor.open()
+    return robot, StepClock(DEFAULT_ARM, executor)
+
+
+async def answer(clock: StepClock, line: str) -> Reply:
+    reply = clock.submit(line)
+    clock.flush()
+    return await reply if isinstance(reply, asyncio.Future) else reply
+
+
+async def settle(clock: StepClock, robot: SimRobot) -> None:
+    """Until nothing is planned and the robot has made every step planned."""
+    deadline = time.monotonic() + DEADLINE_S
+    while True:
+        planned = clock.call(lambda p, now: (p.engine.idle, p.engine.counters()))
+        if planned[0] and list(planned[1]) == robot.positions:
+            return
+        assert time.monotonic() < deadline, f"never settled: {planned} {robot.positions}"
+        await asyncio.sleep(0.01)
+
+
+def test_lines_are_answered_at_once_and_the_robot_follows() -> None:
+    robot, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert clock.submit("C!W!0,R,H,30,1|1,L,H,10,3") == OK
+        assert isinstance(clock.submit("I!!"), Counters)  # answered with no round trip
+        clock.flush()
+        await settle(clock, robot)
+        assert robot.positions[:2] == [30, -10]
+        await clock.close("test over")
+
+    run(test)
+
+
+def test_a_queued_set_starts_by_itself_one_lead_ahead() -> None:
+    robot, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,H,5,1") == OK
+        assert await answer(clock, "A!W!1,L,H,4,1") == OK
+        await settle(clock, robot)  # no line after these: the clock's timer did it
+        assert robot.positions[:2] == [5, -4]
+        await clock.close("test over")
+
+    run(test)
+
+
+def test_r_answers_when_the_robot_has_re_initialised() -> None:
+    robot, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        reply = clock.submit("R!!")
+        assert isinstance(reply, asyncio.Future)
+        assert await reply == OK
+        assert robot.reinits == 1
+        robot.fail_reinit = "bus timeout"
+        assert await answer(clock, "R!!") == Error("re-init failed: bus timeout")
+        await clock.close("test over")
+
+    run(test)
+
+
+def test_a_late_plan_change_is_corrected_and_logged(caplog: pytest.LogCaptureFixture) -> None:
+    robot, clock = make(Stalling)
+    executor = clock._executor
+    assert isinstance(executor, Stalling)
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        await asyncio.sleep(0.05)
+        executor.stall_s = 0.05  # far longer than the 3 ms lead
+        assert await answer(clock, "C!W!0,N,H,0,1") == OK
+        await asyncio.sleep(0.2)
+        executor.stall_s = 0
+        await settle(clock, robot)
+        assert clock.corrections == 1
+        assert await answer(clock, "I!!") == Counters((robot.positions[0], 0, 0, 0, 0, 0))
+        await clock.close("test over")
+
+    with caplog.at_level(logging.WARNING, logger="halfstep.realtime.clock"):
+        run(test)
+    (record,) = [r for r in caplog.records if "half-steps of run" in r.getMessage()]
+    assert record.levelno == logging.WARNING
+    assert record.getMessage().startswith("motor 0 made ")
+
+
+def test_an_internal_error_stops_the_motors_first_and_the_clock_serves_on(
+    caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    robot, clock = make()
+    sent: list[list[PlanChange]] = clock._executor.sent  # type: ignore[attr-defined]
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        real = clock.planner.line
+
+        def broken(*args: object) -> object:
+            raise ZeroDivisionError("a bug")
+
+        monkeypatch.setattr(clock.planner, "line", broken)
+        reply = await answer(clock, "I!!")
+        assert reply == Error("internal error (ZeroDivisionError); every motor was stopped")
+        assert isinstance(sent[-2][0], StopAll), "the motors stopped before anything else"
+        monkeypatch.setattr(clock.planner, "line", real)
+        await settle(clock, robot)
+        assert await answer(clock, "I!!") == Counters((robot.positions[0], 0, 0, 0, 0, 0))
+        await clock.close("test over")
+
+    with caplog.at_level(logging.CRITICAL, logger="halfstep"):
+        run(test)
+    assert any(r.levelno == logging.CRITICAL and r.exc_info for r in caplog.records)
+
+
+def test_a_dead_executor_and_a_closed_clock_say_so() -> None:
+    _, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        clock.on_dead("it was killed")
+        assert clock.dead == "it was killed"
+        assert await answer(clock, "I!!") == CLOCK_STOPPED
+        assert not any(clock.planner.engine.plan()), "the engine stopped every motor"
+        await clock.close("test over")
+        assert await answer(clock, "I!!") == SHUTTING_DOWN
+
+    run(test)
