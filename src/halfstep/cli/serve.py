@@ -23,6 +23,7 @@ from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
+from halfstep.logs import setup_logging
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.process import Hello, RobotSpec, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
@@ -128,10 +129,14 @@ def _settings(args: argparse.Namespace) -> Config:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=args.log_level.upper(),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    logs = setup_logging(args.log_level.upper())
+    try:
+        return _run(args)
+    finally:
+        logs.close()
+
+
+def _run(args: argparse.Namespace) -> int:
     config = _settings(args)
     executor = StepProcess(RobotSpec(config.robot, config.gpio), config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open

@@ -22,6 +22,7 @@ import time
 from typing import Protocol
 
 from halfstep.config import ServerSettings
+from halfstep.logs import Summary
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -104,6 +105,7 @@ class _Connection(asyncio.Protocol):
         self._closed = True
         self._lines.clear()
         self._server._forget(self)
+        self._server.rejected.flush(self.peer)
         log.debug("%s: disconnected%s", self.peer, f" ({exc})" if exc else "")
 
     # ours
@@ -159,7 +161,14 @@ class _Connection(asyncio.Protocol):
 
     def _write(self, transport: asyncio.Transport, line: bytes | Overlong, reply: Reply) -> None:
         if isinstance(reply, Error):
-            log.info("%s: rejected %s: %s", self.peer, _show(line), reply.message)
+            self._server.rejected.event(
+                self.peer,
+                logging.INFO,
+                "%s: rejected %s: %s",
+                self.peer,
+                _show(line),
+                reply.message,
+            )
         transport.write(format_reply(reply).encode("ascii") + b"\n")
 
     def close(self) -> None:
@@ -191,6 +200,7 @@ class TcpServer:
         self.settings = settings
         self._clients: set[_Connection] = set()
         self._refused: set[_Connection] = set()  # until their grace period is over
+        self.rejected = Summary(log, "lines rejected")
         self._server: asyncio.Server | None = None
 
     @property

@@ -38,6 +38,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 
 from halfstep.engine.plan import Planner
 from halfstep.errors import ProtocolError
+from halfstep.logs import Summary
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
@@ -196,6 +197,7 @@ class WebSocketEndpoint:
         self._stream = stream
         self._access = access
         self._clients: set[_Client] = set()
+        self._rejected = Summary(log, "messages rejected")
 
     @property
     def client_count(self) -> int:
@@ -247,6 +249,7 @@ class WebSocketEndpoint:
             await asyncio.gather(writer, return_exceptions=True)
             if not ws.closed and not client.dropped:
                 await ws.close()
+            self._rejected.flush(client.peer)
             log.info("%s: WebSocket disconnected", client.peer)
         return ws
 
@@ -292,7 +295,14 @@ class WebSocketEndpoint:
         # it wait, as on TCP.
         reply = await answer if isinstance(answer, asyncio.Future) else answer
         if isinstance(reply, Error):
-            log.info("%s: rejected %s: %s", client.peer, _show(line), reply.message)
+            self._rejected.event(
+                client.peer,
+                logging.INFO,
+                "%s: rejected %s: %s",
+                client.peer,
+                _show(line),
+                reply.message,
+            )
         else:
             self._stream.poke()
             if client.deadman and isinstance(line, bytes):

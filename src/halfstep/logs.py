@@ -1,0 +1,173 @@
+"""Logging that never blocks the server, and never floods (docs/server.md, "Logs").
+
+How this works. ``setup_logging`` puts a ``DroppingQueueHandler`` on the
+root logger: a record is put on a bounded queue and the caller goes on at
+once; a thread of its own writes the queue to stderr. If stderr blocks (a
+pipe nobody reads, a slow terminal) only that thread waits; once the queue
+is full, records are dropped and counted, and the count is logged as soon as
+the writer catches up. The event loop and the step clock never wait on a
+write.
+
+``Summary`` rate-limits what is expected in bulk, such as rejected lines:
+the first is logged in full, the rest of an interval are counted and said in
+one line ("N lines rejected from PEER in the last S s").
+"""
+
+from __future__ import annotations
+
+import logging
+import logging.handlers
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import TextIO
+
+# Records waiting for stderr at most: a few MB; past it they are dropped.
+QUEUE_RECORDS = 10_000
+# One summary line per peer and kind of event per this many seconds.
+SUMMARY_S = 10.0
+
+_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+class DroppingQueueHandler(logging.handlers.QueueHandler):
+    """A ``QueueHandler`` that drops (and counts) rather than block or complain."""
+
+    def __init__(self, records: queue.Queue[logging.LogRecord]) -> None:
+        super().__init__(records)
+        self._lock_dropped = threading.Lock()
+        self.dropped = 0
+
+    def enqueue(self, record: logging.LogRecord) -> None:
+        try:
+            self.queue.put_nowait(record)
+        except queue.Full:
+            with self._lock_dropped:
+                self.dropped += 1
+
+    def take_dropped(self) -> int:
+        with self._lock_dropped:
+            dropped, self.dropped = self.dropped, 0
+        return dropped
+
+
+class _Output(logging.StreamHandler):  # type: ignore[type-arg]
+    """stderr; a write that fails (stderr closed) is dropped, never a traceback."""
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        pass
+
+
+class _Writer(threading.Thread):
+    """Writes the queue out; says how many records were dropped."""
+
+    def __init__(
+        self,
+        records: queue.Queue[logging.LogRecord | None],
+        output: logging.Handler,
+        source: DroppingQueueHandler,
+    ) -> None:
+        super().__init__(name="halfstep-log-writer", daemon=True)
+        self._records = records
+        self._output = output
+        self._source = source
+
+    def run(self) -> None:
+        while (record := self._records.get()) is not None:
+            dropped = self._source.take_dropped()
+            if dropped:
+                self._output.handle(
+                    logging.makeLogRecord(
+                        {
+                            "name": "halfstep.logs",
+                            "levelno": logging.WARNING,
+                            "levelname": "WARNING",
+                            "msg": f"{dropped} log records were dropped: "
+                            "the log was not read fast enough",
+                        }
+                    )
+                )
+            self._output.handle(record)
+
+
+class Logging:
+    """What ``setup_logging`` installed; ``close`` writes out what is queued."""
+
+    def __init__(
+        self,
+        handler: DroppingQueueHandler,
+        records: queue.Queue[logging.LogRecord | None],
+        writer: _Writer,
+    ) -> None:
+        self.handler = handler
+        self._records = records
+        self._writer = writer
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop logging here; wait ``timeout_s`` at most for what is queued."""
+        logging.getLogger().removeHandler(self.handler)
+        try:
+            self._records.put(None, timeout=timeout_s)
+        except queue.Full:
+            return  # stderr blocks: what is left is dropped with the process
+        self._writer.join(timeout_s)
+
+
+def setup_logging(level: str | int, stream: TextIO | None = None) -> Logging:
+    """Log at ``level`` to ``stream`` (stderr) through a queue; see the module doc."""
+    records: queue.Queue[logging.LogRecord | None] = queue.Queue(QUEUE_RECORDS)
+    handler = DroppingQueueHandler(records)  # type: ignore[arg-type]
+    output = _Output(stream if stream is not None else sys.stderr)
+    output.setFormatter(logging.Formatter(_FORMAT))
+    writer = _Writer(records, output, handler)
+    root = logging.getLogger()
+    for old in list(root.handlers):
+        root.removeHandler(old)
+    root.addHandler(handler)
+    root.setLevel(level)
+    writer.start()
+    return Logging(handler, records, writer)
+
+
+class Summary:
+    """Says the first event of an interval in full, then counts the rest."""
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        what: str,
+        interval_s: float = SUMMARY_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._log = logger
+        self._what = what
+        self._interval = interval_s
+        self._clock = clock
+        self._started: dict[str, float] = {}
+        self._counts: dict[str, int] = {}
+
+    def event(self, peer: str, level: int, message: str, *args: object) -> None:
+        """One event from ``peer``: logged now, or counted for the summary."""
+        now = self._clock()
+        started = self._started.get(peer)
+        if started is not None and now - started < self._interval:
+            self._counts[peer] = self._counts.get(peer, 0) + 1
+            return
+        self.flush(peer)
+        self._started[peer] = now
+        self._log.log(level, message, *args)
+
+    def flush(self, peer: str) -> None:
+        """Say what was counted for ``peer`` (when it goes, or its interval is over)."""
+        count = self._counts.pop(peer, 0)
+        started = self._started.pop(peer, None)
+        if count and started is not None:
+            self._log.info(
+                "%d more %s from %s in the last %.0f s",
+                count,
+                self._what,
+                peer,
+                self._clock() - started,
+            )

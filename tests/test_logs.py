@@ -1,0 +1,91 @@
+"""Logging never blocks, and expected events in bulk are summed up (halfstep.logs)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+
+import pytest
+
+from halfstep.logs import Summary, setup_logging
+
+
+def test_a_log_nobody_reads_never_blocks_the_caller() -> None:
+    read_end, write_end = os.pipe()
+    stream = os.fdopen(write_end, "w", buffering=1)
+    logs = setup_logging("INFO", stream)
+    try:
+        log = logging.getLogger("halfstep.test")
+        started = time.monotonic()
+        for i in range(50_000):  # some MB: far more than the pipe holds
+            log.info("line %d rejected: %s", i, "x" * 100)
+        took = time.monotonic() - started
+        assert took < 10, f"logging blocked for {took:.1f} s"
+        assert logs.handler.dropped > 0
+        started = time.monotonic()
+        logs.close(timeout_s=0.5)  # the writer is stuck: close does not wait for it
+        assert time.monotonic() - started < 3
+    finally:
+        os.close(read_end)  # the stuck writer's writes fail now: it drains silently
+        logs.close(timeout_s=10)
+        logging.getLogger().handlers.clear()
+        with contextlib.suppress(BrokenPipeError):
+            stream.close()
+
+
+def test_dropped_records_are_counted_in_the_log_once_it_is_read() -> None:
+    read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
+    stream = os.fdopen(write_end, "w", buffering=1)
+    logs = setup_logging("INFO", stream)
+    log = logging.getLogger("halfstep.test")
+    try:
+        for i in range(30_000):
+            log.info("record %d %s", i, "y" * 200)
+        got = b""
+        deadline = time.monotonic() + 20
+        while b"log records were dropped" not in got and time.monotonic() < deadline:
+            try:
+                got += os.read(read_end, 1 << 20)
+            except BlockingIOError:
+                log.info("one more")
+                time.sleep(0.01)
+        assert b"log records were dropped: the log was not read fast enough" in got
+    finally:
+        os.close(read_end)
+        logs.close(timeout_s=10)
+        logging.getLogger().handlers.clear()
+        with contextlib.suppress(BrokenPipeError):
+            stream.close()
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_a_summary_says_the_first_in_full_and_counts_the_rest(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    clock = _Clock()
+    summary = Summary(logging.getLogger("halfstep.test"), "lines rejected", 10, clock)
+    with caplog.at_level(logging.INFO, logger="halfstep.test"):
+        for i in range(1000):
+            summary.event("peer-a", logging.INFO, "peer-a: rejected %d", i)
+            clock.now += 0.001
+        summary.event("peer-b", logging.INFO, "peer-b: rejected %d", 0)
+        clock.now += 10
+        summary.event("peer-a", logging.INFO, "peer-a: rejected %s", "again")
+        summary.flush("peer-a")
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == [
+        "peer-a: rejected 0",
+        "peer-b: rejected 0",
+        "999 more lines rejected from peer-a in the last 11 s",
+        "peer-a: rejected again",
+    ]
