@@ -1,1 +1,5 @@
-"""Tests of the robot drivers: one contract suite every driver passes."""
+"""Robot driver tests; the shared contracts get pytest's assertion messages."""
+
+import pytest
+
+pytest.register_assert_rewrite(f"{__name__}.contract")

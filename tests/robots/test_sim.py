@@ -5,24 +5,68 @@ from __future__ import annotations
 import pytest
 
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.robots import Robot, RobotError, SimRobot, StepRecord
+from halfstep.robots import (
+    Robot,
+    RobotError,
+    SimRobot,
+    StepDriver,
+    StepRecord,
+    StepTimer,
+    make_robot,
+)
 from halfstep.robots.sim import RECENT_STEPS
 
-from .contract import MS, RobotContract
+from .contract import MS, Made, RobotContract, StepDriverContract, VirtualClock
+
+
+def sim_steps(robot: Robot) -> list[Made]:
+    assert isinstance(robot, StepTimer)
+    driver = robot.driver
+    assert isinstance(driver, SimRobot)
+    assert driver.steps_made == len(driver.steps), "more steps than the sim kept"
+    return [(s.motor, s.direction, s.at_ns) for s in driver.steps]
 
 
 class TestSimContract(RobotContract):
-    def make_robot(self) -> Robot:
-        return SimRobot()
+    """The robot ``robot = "sim"`` builds."""
+
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        return make_robot("sim", clock)
+
+    def steps_made(self, robot: Robot) -> list[Made] | None:
+        return sim_steps(robot)
 
 
 class TestRecordingSimContract(RobotContract):
-    def make_robot(self) -> Robot:
-        return SimRobot(lambda: 0, record=True)
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        return StepTimer(SimRobot(clock, record=True))
+
+    def steps_made(self, robot: Robot) -> list[Made] | None:
+        return sim_steps(robot)
+
+
+class TestUnseenSimContract(RobotContract):
+    """The contract as a driver whose steps cannot be seen meets it."""
+
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        return make_robot("sim")
 
 
 class TestFailingReinitSimContract(RobotContract):
-    def make_robot(self) -> Robot:
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        return StepTimer(SimRobot(clock, fail_reinit="the bus is down"))
+
+    def steps_made(self, robot: Robot) -> list[Made] | None:
+        return sim_steps(robot)
+
+
+class TestSimStepDriverContract(StepDriverContract):
+    def make_driver(self) -> StepDriver:
+        return SimRobot()
+
+
+class TestFailingReinitSimStepDriverContract(StepDriverContract):
+    def make_driver(self) -> StepDriver:
         return SimRobot(fail_reinit="the bus is down")
 
 
