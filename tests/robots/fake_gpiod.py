@@ -53,6 +53,7 @@ class LineInfo:
 class Write:
     t_ns: int
     values: dict[int, int]  # offset -> logical 0/1
+    request: int = 0  # which request wrote it: its index in ``FakeGpiod.requests``
 
 
 @dataclass
@@ -161,6 +162,7 @@ class FakeRequest:
         self.config = config
         self.consumer = consumer
         self.released = False
+        self.index = len(gpiod.requests)
 
     def set_values(self, values: dict[int, Value]) -> None:
         if self.released:
@@ -174,7 +176,7 @@ class FakeRequest:
             bit = 1 if value is Value.ACTIVE else 0
             logical[offset] = bit
             self._state.levels[offset] = bit ^ int(self._state.active_low[offset])
-        self._gpiod.writes.append(Write(self._gpiod.clock_ns(), logical))
+        self._gpiod.writes.append(Write(self._gpiod.clock_ns(), logical, self.index))
 
     def release(self) -> None:
         if not self.released:

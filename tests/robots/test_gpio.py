@@ -14,10 +14,12 @@ from typing import Any
 import pytest
 
 from halfstep.config import parse_config
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import Planner, RunCut, RunDone, RunStarted
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.realtime.dispatcher import StepDispatcher
-from halfstep.robots import Robot, RobotError, make_robot
+from halfstep.protocol.replies import OK, Error
+from halfstep.robots import Robot, RobotError, StepDriver, StepTimer, make_robot
 from halfstep.robots.gpio import (
     FULL_STEP_PHASES,
     HALF_STEP_PHASES,
@@ -28,7 +30,7 @@ from halfstep.robots.gpio import (
     Uln2003,
 )
 
-from .contract import RobotContract
+from .contract import Made, RobotContract, StepDriverContract, VirtualClock
 from .fake_gpiod import FakeGpiod, Write
 
 MS = 1_000_000
@@ -48,14 +50,6 @@ def mixed_settings(release: bool = True, **stepdir: Any) -> GpioSettings:
     return GpioSettings(release_when_idle=release, drivers=tuple(drivers))
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = 0
-
-    def __call__(self) -> int:
-        return self.now
-
-
 def robot_on(fake: FakeGpiod, settings: GpioSettings) -> GpioRobot:
     return GpioRobot(
         settings, gpiod_module=fake, wait_ns=lambda ns: None, list_chips=lambda: list(fake.chips)
@@ -69,9 +63,81 @@ def coil_writes(fake: FakeGpiod, motor: int) -> list[tuple[int, ...]]:
     ]
 
 
-class TestGpioContract(RobotContract):
-    def make_robot(self) -> Robot:
+def steps_on_the_lines(fake: FakeGpiod, settings: GpioSettings) -> list[Made]:
+    """The steps the motors made, read back from the lines: a phase moved, a STEP edge.
+
+    A coil write must move the phase by exactly one (either way) from the last
+    one written by the same request; a new request (``reinit``) starts from
+    phase 0 again.
+    """
+    made: list[Made] = []
+    request = -1
+    phase: dict[Motor, int] = {}
+    dir_level: dict[Motor, int] = {}
+    for write in fake.writes:
+        if write.request != request:
+            request, phase, dir_level = write.request, dict.fromkeys(MOTORS, 0), {}
+        for motor, driver in zip(MOTORS, settings.drivers, strict=True):
+            if isinstance(driver, Uln2003):
+                if set(write.values) != set(driver.pins):
+                    continue
+                levels = tuple(write.values[p] for p in driver.pins)
+                if not any(levels):
+                    continue  # released
+                phases = HALF_STEP_PHASES if driver.mode == "half" else FULL_STEP_PHASES
+                new = phases.index(levels)
+                step = (new - phase[motor]) % len(phases)
+                assert step in (1, len(phases) - 1), f"motor {motor.value}: a phase skipped"
+                phase[motor] = new
+                made.append((motor, 1 if step == 1 else -1, write.t_ns))
+            elif isinstance(driver, StepDir):
+                if driver.dir in write.values:
+                    dir_level[motor] = write.values[driver.dir]
+                if write.values.get(driver.step) == 1:
+                    made.append((motor, 1 if dir_level[motor] else -1, write.t_ns))
+    return made
+
+
+class GpioContract(RobotContract):
+    """The gpio robot as ``robot = "gpio"`` builds it, on a fake chip in virtual time."""
+
+    settings: GpioSettings
+
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        self.fake = FakeGpiod(clock)
+        return StepTimer(robot_on(self.fake, self.settings))
+
+    def steps_made(self, robot: Robot) -> list[Made] | None:
+        return steps_on_the_lines(self.fake, self.settings)
+
+
+class TestGpioContract(GpioContract):
+    settings = mixed_settings()
+
+
+class TestGpioHeldCoilsContract(GpioContract):
+    settings = uln_settings(release=False)
+
+
+class TestGpioStepDriverContract(StepDriverContract):
+    def make_driver(self) -> StepDriver:
         return robot_on(FakeGpiod(), mixed_settings())
+
+
+def test_the_line_reader_sees_what_the_driver_was_told() -> None:
+    fake = FakeGpiod(VirtualClock(7))
+    settings = mixed_settings()
+    robot = robot_on(fake, settings)
+    robot.open()
+    told = [(Motor.BASE, 1), (Motor.BASE, 1), (Motor.BASE, -1), (Motor.PLIER, -1)]
+    told += [(Motor.PLIER, 1), (Motor.PLIER, 1), (Motor.HAND, -1)]
+    for motor, direction in told:
+        robot.step(motor, direction, 0)
+    robot.idle(Motor.BASE)
+    robot.reinit()
+    robot.step(Motor.BASE, -1, 0)
+    told.append((Motor.BASE, -1))
+    assert steps_on_the_lines(fake, settings) == [(m, d, 7) for m, d in told]
 
 
 # -- waveforms ------------------------------------------------------------------
@@ -178,68 +244,168 @@ def test_every_line_is_an_output_requested_once_and_inactive() -> None:
 # -- through the step clock, in virtual time --------------------------------------
 
 
-def run_until_idle(dispatcher: StepDispatcher, clock: Clock) -> None:
-    while (wake := dispatcher.next_wake_ns()) is not None:
-        clock.now = wake
-        dispatcher.poll(wake)
+class Rig:
+    """The one engine (a ``Planner``), and the gpio robot in a ``StepTimer`` on a fake chip."""
+
+    def __init__(self, settings: GpioSettings) -> None:
+        self.clock = VirtualClock()
+        self.fake = FakeGpiod(self.clock)
+        self.gpio = robot_on(self.fake, settings)
+        self.timer = StepTimer(self.gpio)
+        self.timer.open()
+        self.planner = Planner(parse_config({}).arm, 0)
+        self.done: list[RunDone] = []
+
+    def line(self, text: str, t_ns: int) -> object:
+        self.clock.now = t_ns
+        reply, _ = self.planner.line(text, t_ns)
+        self._report(self.timer.execute(self.planner.take_changes(), t_ns))
+        return reply
+
+    def run_until_idle(self, end_ns: int | None = None) -> None:
+        """Poll at each wake-up of the driver or the engine (up to ``end_ns``)."""
+        while wakes := [
+            w for w in (self.timer.next_wake_ns(), self.planner.next_deadline()) if w is not None
+        ]:
+            if end_ns is not None and min(wakes) > end_ns:
+                break
+            self.poll(min(wakes))
+
+    def poll(self, t_ns: int) -> None:
+        """The engine runs ahead of the motors: its changes up to ``t_ns`` go first."""
+        self.clock.now = t_ns
+        self.planner.advance(max(t_ns, self.planner.engine.now_ns))
+        self._report(self.timer.execute(self.planner.take_changes(), t_ns))
+        self._report(self.timer.poll(t_ns))
+
+    def _report(self, done: list[RunDone]) -> None:
+        self.done += done
+        self.planner.driver_done(done)
+
+    def writes(self, offsets: tuple[int, ...]) -> list[tuple[int, tuple[int, ...]]]:
+        return [
+            (w.t_ns, tuple(w.values[o] for o in offsets))
+            for w in self.fake.writes
+            if set(w.values) == set(offsets)
+        ]
 
 
 def test_writes_happen_at_their_due_times() -> None:
-    clock = Clock()
-    fake = FakeGpiod(clock)
-    robot = robot_on(fake, mixed_settings())
-    robot.open()
-    dispatcher = StepDispatcher(parse_config({}).arm, robot, 0)
-    assert dispatcher.command("C!W!0,R,H,3,1|1,L,H,2,2", 0).__class__.__name__ == "Ok"
-    run_until_idle(dispatcher, clock)
-    base = [(w.t_ns, tuple(w.values[o] for o in COILS[0])) for w in fake.writes if 0 in w.values]
-    shoulder = [
-        (w.t_ns, tuple(w.values[o] for o in COILS[1])) for w in fake.writes if 4 in w.values
-    ]
+    rig = Rig(mixed_settings())
+    assert rig.line("C!W!0,R,H,3,1|1,L,H,2,2", 0) == OK
+    rig.run_until_idle()
     # Steps at t0 + k * interval; then the coils are released when idle.
-    assert base == [
+    assert rig.writes(COILS[0]) == [
         (1 * MS, HALF_STEP_PHASES[1]),
         (2 * MS, HALF_STEP_PHASES[2]),
         (3 * MS, HALF_STEP_PHASES[3]),
         (3 * MS, (0, 0, 0, 0)),
     ]
-    assert shoulder == [
+    assert rig.writes(COILS[1]) == [
         (2 * MS, HALF_STEP_PHASES[7]),
         (4 * MS, HALF_STEP_PHASES[6]),
         (4 * MS, (0, 0, 0, 0)),
     ]
-    assert dispatcher.engine.counters()[:2] == (3, -2)
+    assert sorted((d.motor, d.direction, d.steps) for d in rig.done) == [
+        (Motor.BASE, 1, 3),
+        (Motor.SHOULDER, -1, 2),
+    ]
+    assert rig.planner.engine.counters()[:2] == (3, -2)
+    assert rig.planner.take_corrections() == []
+
+
+def test_a_chain_on_one_motor_is_not_released_between_sets() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,H,2,1", 0)
+    rig.line("A!W!0,L,H,2,1", 0)
+    rig.run_until_idle()
+    assert rig.writes(COILS[0]) == [
+        (1 * MS, HALF_STEP_PHASES[1]),
+        (2 * MS, HALF_STEP_PHASES[2]),
+        (3 * MS, HALF_STEP_PHASES[1]),
+        (4 * MS, HALF_STEP_PHASES[0]),
+        (4 * MS, (0, 0, 0, 0)),
+    ]
+    assert rig.planner.engine.counters()[0] == 0
+
+
+def test_a_cancel_ahead_of_time_makes_no_step_past_the_cut() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_until_idle(2 * MS)
+    # The cancel takes effect at 4.5 ms (arrival + lead): steps 3 and 4 are still made.
+    rig.line("C!W!0,N,S,0,1", 4 * MS + 500_000)
+    assert rig.done == []  # the run is cut, not over: two steps are still to come
+    rig.run_until_idle()
+    assert rig.writes(COILS[0]) == [
+        (1 * MS, HALF_STEP_PHASES[1]),
+        (2 * MS, HALF_STEP_PHASES[2]),
+        (3 * MS, HALF_STEP_PHASES[3]),
+        (4 * MS, HALF_STEP_PHASES[4]),
+        (4 * MS, (0, 0, 0, 0)),
+    ]
+    assert [d.steps for d in rig.done] == [4]
+    assert rig.planner.engine.counters()[0] == 4
+
+
+def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.clock.now = 6 * MS  # a stall: the cut below reaches the driver after step 6
+    rig._report(rig.timer.poll(6 * MS))
+    rig.planner.line("C!W!0,N,S,0,1", 3 * MS + 500_000)
+    changes = rig.planner.take_changes()
+    assert [c for c in changes if isinstance(c, RunCut)] == [RunCut(1, Motor.BASE, 3, 3_500_000)]
+    rig.clock.now = 6 * MS + 1
+    rig._report(rig.timer.execute(changes, 6 * MS + 1))
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 6)]
+    assert len(rig.writes(COILS[0])) == 7  # six steps, then released
+    assert rig.writes(COILS[0])[-1] == (6 * MS + 1, (0, 0, 0, 0))
+    (correction,) = rig.planner.take_corrections()
+    assert (correction.planned, correction.made) == (3, 6)
+    assert rig.planner.engine.counters()[0] == 6
 
 
 def test_coils_held_when_release_when_idle_is_false() -> None:
-    clock = Clock()
-    fake = FakeGpiod(clock)
-    robot = robot_on(fake, uln_settings(release=False))
-    robot.open()
-    dispatcher = StepDispatcher(parse_config({}).arm, robot, 0)
-    dispatcher.command("C!W!2,R,H,2,1", 0)
-    run_until_idle(dispatcher, clock)
-    assert coil_writes(fake, 2) == [HALF_STEP_PHASES[1], HALF_STEP_PHASES[2]]
-    robot.stop()
-    assert fake.levels(COILS[2]) == HALF_STEP_PHASES[2]
-    robot.close()  # close always de-energises
-    assert fake.levels(COILS[2]) == (0, 0, 0, 0)
+    rig = Rig(uln_settings(release=False))
+    rig.line("C!W!2,R,H,2,1", 0)
+    rig.run_until_idle()
+    assert rig.writes(COILS[2]) == [(MS, HALF_STEP_PHASES[1]), (2 * MS, HALF_STEP_PHASES[2])]
+    assert rig.timer.stop() == []
+    assert rig.fake.levels(COILS[2]) == HALF_STEP_PHASES[2]
+    rig.timer.close()  # close always de-energises
+    assert rig.fake.levels(COILS[2]) == (0, 0, 0, 0)
 
 
 def test_stepdir_enable_released_when_idle() -> None:
-    clock = Clock()
-    fake = FakeGpiod(clock)
-    robot = robot_on(fake, mixed_settings())
-    robot.open()
-    dispatcher = StepDispatcher(parse_config({}).arm, robot, 0)
-    dispatcher.command("C!W!5,R,H,1,1", 0)
-    run_until_idle(dispatcher, clock)
-    assert [(w.t_ns, w.values) for w in fake.writes] == [
+    rig = Rig(mixed_settings())
+    rig.line("C!W!5,R,H,1,1", 0)
+    rig.run_until_idle()
+    assert [(w.t_ns, w.values) for w in rig.fake.writes] == [
         (MS, {PLIER_DIR: 1, PLIER_ENABLE: 1}),
         (MS, {PLIER_STEP: 1}),
         (MS, {PLIER_STEP: 0}),
         (MS, {PLIER_ENABLE: 0}),
     ]
+
+
+def test_stepdir_pulses_at_their_due_times_both_ways() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!5,R,H,2,2", 0)
+    rig.line("A!W!5,L,H,1,1", 0)
+    rig.run_until_idle()
+    assert [(w.t_ns, w.values) for w in rig.fake.writes] == [
+        (2 * MS, {PLIER_DIR: 1, PLIER_ENABLE: 1}),
+        (2 * MS, {PLIER_STEP: 1}),
+        (2 * MS, {PLIER_STEP: 0}),
+        (4 * MS, {PLIER_STEP: 1}),
+        (4 * MS, {PLIER_STEP: 0}),
+        (5 * MS, {PLIER_DIR: 0}),
+        (5 * MS, {PLIER_STEP: 1}),
+        (5 * MS, {PLIER_STEP: 0}),
+        (5 * MS, {PLIER_ENABLE: 0}),
+    ]
+    assert rig.planner.engine.counters()[5] == 1
 
 
 # -- start-up validation -------------------------------------------------------------
@@ -369,7 +535,10 @@ def test_without_the_extra_a_clear_message(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_registry_builds_the_gpio_robot_only_with_its_settings() -> None:
-    assert isinstance(make_robot("gpio", gpio=uln_settings()), GpioRobot)
+    robot = make_robot("gpio", gpio=uln_settings())
+    assert isinstance(robot, StepTimer)
+    assert isinstance(robot.driver, GpioRobot)
+    assert robot.name == "gpio"
     with pytest.raises(RobotError, match=r"\[gpio\] and \[motor.N.driver\]"):
         make_robot("gpio")
 
@@ -378,47 +547,54 @@ def test_registry_builds_the_gpio_robot_only_with_its_settings() -> None:
 
 
 def test_a_failed_write_stops_everything_and_r_recovers() -> None:
-    clock = Clock()
-    fake = FakeGpiod(clock)
-    robot = robot_on(fake, uln_settings())
-    robot.open()
-    dispatcher = StepDispatcher(parse_config({}).arm, robot, 0)
-    dispatcher.command("C!W!0,R,U,0,1|1,R,U,0,1", 0)
-    clock.now = 2 * MS
-    dispatcher.poll(clock.now)
-    fake.fail_writes = OSError(errno.EIO, "Input/output error")
-    clock.now = 3 * MS
-    dispatcher.poll(clock.now)
-    assert dispatcher.fault == "motor 0: gpio: write failed: input/output error"
-    assert dispatcher.engine.idle  # every motor stopped, the chain emptied
-    assert dispatcher.next_wake_ns() is None
-    reply = dispatcher.command("C!W!2,R,H,5,1", 4 * MS)
-    assert reply.__class__.__name__ == "Error"
-    assert "robot fault: motor 0: gpio: write failed" in getattr(reply, "message", "")
-    # R!! while the line is still broken: the lines are requested again, the
-    # release fails quietly, and the fault is reported again at the next step.
-    fake.fail_writes = None
-    assert dispatcher.command("R!!", 5 * MS).__class__.__name__ == "Ok"
-    assert dispatcher.fault is None
-    assert len(fake.requests) == 2 and fake.requests[0].released
-    assert len(fake.live_requests) == 1
-    assert dispatcher.command("C!W!2,R,H,1,1", 6 * MS).__class__.__name__ == "Ok"
+    rig = Rig(uln_settings())
+    rig.line("C!W!0,R,U,0,1|1,R,U,0,1", 0)
+    rig.run_until_idle(2 * MS)
+    rig.fake.fail_writes = OSError(errno.EIO, "Input/output error")
+    rig.clock.now = 3 * MS
+    with pytest.raises(RobotError) as caught:
+        rig.timer.poll(3 * MS)
+    assert str(caught.value) == "gpio: write failed: input/output error"
+    # The step process stops every motor: each run ends with the steps really made.
+    done = rig.timer.stop()
+    assert sorted((d.motor, d.steps) for d in done) == [(Motor.BASE, 2), (Motor.SHOULDER, 2)]
+    assert rig.timer.next_wake_ns() is None
+    rig.planner.robot_fault(str(caught.value), 3 * MS)
+    rig._report(rig.timer.execute(rig.planner.take_changes(), 3 * MS))
+    rig._report(done)
+    assert rig.planner.engine.idle
+    assert rig.planner.engine.counters()[:2] == (2, 2)  # the counters follow the motors
+    reply = rig.line("C!W!2,R,H,5,1", 4 * MS)
+    assert isinstance(reply, Error)
+    assert "robot fault: gpio: write failed" in reply.message
+    # R!! once the line works again: the lines are requested again.
+    rig.fake.fail_writes = None
+    assert rig.line("R!!", 5 * MS) == OK
+    rig.timer.reinit()
+    assert rig.planner.reinit_done(None) == OK
+    assert len(rig.fake.requests) == 2 and rig.fake.requests[0].released
+    assert len(rig.fake.live_requests) == 1
+    assert rig.line("C!W!2,R,H,1,1", 6 * MS) == OK
+    rig.run_until_idle()
+    assert rig.writes(COILS[2]) == [(7 * MS, HALF_STEP_PHASES[1]), (7 * MS, (0, 0, 0, 0))]
+    assert rig.planner.engine.counters()[:3] == (2, 2, 1)
 
 
-def test_reinit_failure_is_an_err_with_the_reason() -> None:
-    fake = FakeGpiod()
-    robot = robot_on(fake, uln_settings())
-    robot.open()
-    dispatcher = StepDispatcher(parse_config({}).arm, robot, 0)
+def test_reinit_failure_is_a_robot_error_with_the_reason() -> None:
+    rig = Rig(uln_settings())
     # Another program grabs a line while ours are released for the re-init.
-    fake.chips["/dev/gpiochip0"].busy[0] = "other"
-    reply = dispatcher.command("R!!", 0)
-    assert getattr(reply, "message", "") == (
+    rig.fake.chips["/dev/gpiochip0"].busy[0] = "other"
+    with pytest.raises(RobotError) as caught:
+        rig.timer.reinit()
+    assert str(caught.value) == "gpio: line 0 (motor 0 IN1) is busy: used by 'other'"
+    assert rig.planner.reinit_done(str(caught.value)) == Error(
         "re-init failed: gpio: line 0 (motor 0 IN1) is busy: used by 'other'"
     )
-    assert dispatcher.fault is not None
-    del fake.chips["/dev/gpiochip0"].busy[0]
-    assert dispatcher.command("R!!", 1).__class__.__name__ == "Ok"
+    assert rig.planner.fault is not None
+    del rig.fake.chips["/dev/gpiochip0"].busy[0]
+    rig.timer.reinit()
+    assert rig.planner.reinit_done(None) == OK
+    assert rig.planner.fault is None
 
 
 def test_reinit_resets_the_phase() -> None:

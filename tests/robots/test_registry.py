@@ -6,26 +6,40 @@ import pytest
 
 from halfstep.config import ROBOTS
 from halfstep.protocol.model import Motor
-from halfstep.robots import ROBOT_NAMES, Robot, RobotError, SimRobot, make_robot
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import RunStarted
+from halfstep.robots import ROBOT_NAMES, Robot, RobotError, SimRobot, StepTimer, make_robot
+from halfstep.robots.steps import DEFAULT_LEAD_NS, DEFAULT_MAX_STEP_RATE
 
 
 def test_sim_by_name() -> None:
     robot = make_robot("sim")
-    assert isinstance(robot, SimRobot)
     assert isinstance(robot, Robot)
+    assert isinstance(robot, StepTimer)  # a per-step driver behind the step timer
+    assert isinstance(robot.driver, SimRobot)
     assert robot.name == "sim"
-    assert not robot.opened  # built, not opened
+    assert (robot.lead_ns, robot.max_step_rate) == (DEFAULT_LEAD_NS, DEFAULT_MAX_STEP_RATE)
+    assert not robot.driver.opened  # built, not opened
+    robot.open()
+    assert robot.driver.opened
 
 
 def test_clock_is_handed_to_the_driver() -> None:
     robot = make_robot("sim", lambda: 1_000)
-    assert isinstance(robot, SimRobot)
-    robot.step(Motor.BASE, 1, 400)
-    assert robot.steps[-1].late_ns == 600
+    assert isinstance(robot, StepTimer)
+    assert isinstance(robot.driver, SimRobot)
+    robot.open()
+    robot.execute([RunStarted(Run(1, Motor.BASE, 1, 400, 400, 1))], 0)
+    assert robot.poll(1_000) != []
+    assert robot.driver.steps[-1].due_ns == 400
+    assert robot.driver.steps[-1].late_ns == 600
 
 
 def test_each_call_builds_a_new_driver() -> None:
-    assert make_robot("sim") is not make_robot("sim")
+    one, two = make_robot("sim"), make_robot("sim")
+    assert one is not two
+    assert isinstance(one, StepTimer) and isinstance(two, StepTimer)
+    assert one.driver is not two.driver
 
 
 @pytest.mark.parametrize("name", ["stepper", "", "SIM", "sim "])
