@@ -14,8 +14,7 @@ from typing import Any
 import pytest
 
 from halfstep.config import parse_config
-from halfstep.engine.motion import Run
-from halfstep.engine.plan import Planner, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Planner, RunCut, RunDone
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.protocol.replies import OK, Error

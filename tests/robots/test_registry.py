@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from halfstep.config import ROBOTS
-from halfstep.protocol.model import Motor
 from halfstep.engine.motion import Run
 from halfstep.engine.plan import RunStarted
+from halfstep.protocol.model import Motor
 from halfstep.robots import ROBOT_NAMES, Robot, RobotError, SimRobot, StepTimer, make_robot
 from halfstep.robots.steps import DEFAULT_LEAD_NS, DEFAULT_MAX_STEP_RATE
 
