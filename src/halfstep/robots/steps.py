@@ -87,6 +87,9 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
+        # Runs over but not yet returned: a call that raises (a failed step, the
+        # clock behind) leaves them here, and the ``stop`` that follows reports them.
+        self._ended: list[RunDone] = []
         self.steps_made = 0
 
     # -- Robot ------------------------------------------------------------------
@@ -110,19 +113,17 @@ class StepTimer:
         self.driver.open()
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         for change in changes:
             if isinstance(change, RunStarted):
                 self._start(change.run)
             elif isinstance(change, RunCut):
-                self._cut(change, done)
+                self._cut(change)
             elif isinstance(change, StopAll):
-                done.extend(self._stop_all())
+                self._stop_all()
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def poll(self, now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         heap = self._heap
         scheduled = self._scheduled
         budget = STEPS_PER_POLL
@@ -137,7 +138,7 @@ class StepTimer:
             pending.delivered += 1
             self.steps_made += 1
             budget -= 1
-            self._schedule(motor, done)
+            self._schedule(motor)
         if not budget and heap:
             late = now_ns - heap[0][0]
             if late > self._behind_ns:
@@ -147,7 +148,7 @@ class StepTimer:
                     "half-steps a second in all)"
                 )
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap
@@ -156,9 +157,9 @@ class StepTimer:
         return heap[0][0] if heap else None
 
     def stop(self) -> list[RunDone]:
-        done = self._stop_all()
+        self._stop_all()
         self._maybe_idle.clear()
-        return done
+        return self._take_ended()
 
     def reinit(self) -> None:
         self.driver.reinit()
@@ -172,36 +173,41 @@ class StepTimer:
         queue = self._pending[run.motor]
         queue.append(_Pending(run, run.count))
         if len(queue) == 1:
-            self._schedule(run.motor, None)
+            self._schedule(run.motor)
 
-    def _cut(self, cut: RunCut, done: list[RunDone]) -> None:
+    def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
         for pending in queue:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
                 pending.count = max(cut.count, pending.delivered)
-                self._schedule(cut.motor, done)
+                self._schedule(cut.motor)
                 return
 
-    def _stop_all(self) -> list[RunDone]:
+    def _stop_all(self) -> None:
         try:
             self.driver.stop()
         finally:
-            done = [p.done() for queue in self._pending for p in queue]
+            self._ended.extend(p.done() for queue in self._pending for p in queue)
             for queue in self._pending:
                 queue.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
+
+    def _take_ended(self) -> list[RunDone]:
+        done, self._ended = self._ended, []
         return done
 
-    def _schedule(self, motor: Motor, done: list[RunDone] | None) -> None:
-        """Make the heap hold exactly ``motor``'s next due step, if any."""
+    def _schedule(self, motor: Motor) -> None:
+        """Make the heap hold exactly ``motor``'s next due step, if any.
+
+        Runs at the head of the motor's queue with nothing left to make end
+        here (a run with no steps, a cut, the last step made).
+        """
         queue = self._pending[motor]
         while queue and queue[0].next_due() is None:
-            finished = queue.popleft()
-            if done is not None:
-                done.append(finished.done())
+            self._ended.append(queue.popleft().done())
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due

@@ -1,0 +1,645 @@
+"""StepTimer in virtual time: exact steps, cuts, queues, idles and faults.
+
+A ``StepTimer`` drives a recording ``SimRobot`` on a clock the test owns; plan
+changes are written by hand (the runs the engine would make), so every case
+says exactly which steps must have reached the driver, and when.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+
+import pytest
+from hypothesis import event, example, given, settings
+from hypothesis import strategies as st
+
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.robots import RobotError, SimRobot, StepTimer
+from halfstep.robots.steps import STEPS_PER_POLL
+
+from .contract import MS, US, VirtualClock, make_run
+
+Step = tuple[Motor, int, int]  # motor, direction, due_ns
+
+
+class Rig:
+    """A StepTimer around a recording SimRobot, on a virtual clock."""
+
+    def __init__(self, robot: SimRobot | None = None, **timer: int) -> None:
+        self.clock = VirtualClock()
+        self.robot = robot if robot is not None else SimRobot(self.clock, record=True)
+        self.timer = StepTimer(self.robot, **timer)
+        self.timer.open()
+        self.done: list[RunDone] = []
+
+    def execute(self, changes: Sequence[PlanChange], t_ns: int) -> list[RunDone]:
+        self.clock.now = t_ns
+        done = self.timer.execute(changes, t_ns)
+        self.done += done
+        return done
+
+    def start(self, *runs: Run, t_ns: int = 0) -> list[RunDone]:
+        return self.execute([RunStarted(r) for r in runs], t_ns)
+
+    def poll(self, t_ns: int) -> list[RunDone]:
+        self.clock.now = t_ns
+        done = self.timer.poll(t_ns)
+        self.done += done
+        return done
+
+    def run_to(self, end_ns: int) -> int:
+        """Poll at each wake-up up to ``end_ns``, then at ``end_ns``; the number of polls."""
+        polls = 0
+        while (wake := self.timer.next_wake_ns()) is not None and wake <= end_ns:
+            assert wake >= self.clock.now, "a wake-up in the past"
+            self.poll(wake)
+            polls += 1
+        self.poll(end_ns)
+        return polls
+
+    def made(self) -> list[Step]:
+        return [(s.motor, s.direction, s.due_ns) for s in self.robot.steps]
+
+    def dues(self, motor: Motor) -> list[int]:
+        return [s.due_ns for s in self.robot.steps if s.motor is motor]
+
+    def ends(self) -> dict[int, int]:
+        counts = Counter(d.run_id for d in self.done)
+        assert all(n == 1 for n in counts.values()), f"a run ended twice: {counts}"
+        return {d.run_id: d.steps for d in self.done}
+
+
+def steps_of(run: Run, count: int | None = None) -> list[Step]:
+    n = run.count if count is None else count
+    assert n is not None
+    return [(run.motor, run.direction, run.step_ns(k)) for k in range(1, n + 1)]
+
+
+def by_time(steps: list[Step]) -> list[Step]:
+    return sorted(steps, key=lambda s: (s[2], s[0]))
+
+
+# -- steps due by t, and none after ------------------------------------------------
+
+
+def test_steps_due_by_each_poll_in_time_order_and_none_after() -> None:
+    rig = Rig()
+    base = make_run(1, Motor.BASE, 1, count=4)
+    shoulder = make_run(2, Motor.SHOULDER, -1, first_ns=1500 * US, interval_ns=1500 * US, count=3)
+    plier = make_run(3, Motor.PLIER, 1, first_ns=3 * MS, interval_ns=3 * MS, count=2)
+    rig.start(base, shoulder, plier)
+    everything = by_time(steps_of(base) + steps_of(shoulder) + steps_of(plier))
+    for t in (0, MS - 1, MS, 2 * MS + 700 * US, 3 * MS, 4 * MS + 499 * US, 5 * MS, 6 * MS):
+        rig.poll(t)
+        assert rig.made() == [s for s in everything if s[2] <= t], f"at {t}"
+        assert all(s.at_ns == t or s.at_ns < t for s in rig.robot.steps)
+    assert rig.timer.steps_made == len(everything) == 9
+    assert rig.ends() == {1: 4, 2: 3, 3: 2}
+    assert rig.timer.next_wake_ns() is None
+
+
+def test_late_steps_carry_their_due_time_and_arrival() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.SHOULDER, -1, first_ns=2 * MS, interval_ns=2 * MS, count=3))
+    assert rig.poll(5 * MS) == []
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [(2 * MS, 5 * MS), (4 * MS, 5 * MS)]
+    assert rig.poll(6 * MS) == [RunDone(1, Motor.SHOULDER, -1, 3)]
+
+
+def test_wake_to_wake_hands_every_step_over_exactly_on_time() -> None:
+    rig = Rig()
+    runs = [
+        make_run(1, Motor.BASE, 1, count=7),
+        make_run(2, Motor.SHOULDER, -1, first_ns=1300 * US, interval_ns=1300 * US, count=5),
+        make_run(3, Motor.ELBOW, 1, first_ns=1700 * US, interval_ns=1700 * US, count=4),
+        make_run(4, Motor.WRIST, -1, first_ns=10**12 + 3, interval_ns=7, count=3),
+    ]
+    rig.start(*runs)
+    polls = rig.run_to(10**13)
+    assert all(s.at_ns == s.due_ns for s in rig.robot.steps)
+    assert rig.made() == by_time([s for r in runs for s in steps_of(r)])
+    assert polls <= 19  # one wake-up per step at most (fewer where steps coincide)
+
+
+def test_next_wake_is_the_earliest_step_due() -> None:
+    rig = Rig()
+    assert rig.timer.next_wake_ns() is None
+    rig.start(make_run(1, Motor.BASE, first_ns=5 * MS, count=2))
+    assert rig.timer.next_wake_ns() == 5 * MS
+    rig.start(make_run(2, Motor.HAND, first_ns=3 * MS, count=1), t_ns=MS)
+    assert rig.timer.next_wake_ns() == 3 * MS
+    rig.poll(3 * MS)
+    assert rig.timer.next_wake_ns() == 5 * MS
+    rig.poll(5 * MS)
+    assert rig.timer.next_wake_ns() == 6 * MS
+
+
+def test_a_huge_run_costs_only_the_steps_due() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=10**12), make_run(2, Motor.ELBOW, count=None))
+    rig.poll(7 * MS)
+    assert rig.timer.steps_made == 14
+    assert rig.timer.next_wake_ns() == 8 * MS
+
+
+# -- cuts ----------------------------------------------------------------------------
+
+
+def test_a_cut_ahead_of_time_keeps_the_steps_up_to_it() -> None:
+    rig = Rig()
+    run = make_run(1, Motor.ELBOW, -1, count=None)
+    rig.start(run)
+    rig.run_to(2 * MS)
+    assert rig.execute([RunCut(1, Motor.ELBOW, 5, 5 * MS)], 2 * MS + 1) == []
+    assert rig.timer.next_wake_ns() == 3 * MS
+    rig.run_to(4 * MS)
+    assert rig.done == []
+    assert rig.poll(5 * MS) == [RunDone(1, Motor.ELBOW, -1, 5)]  # with its last step
+    rig.run_to(10**9)
+    assert rig.made() == steps_of(run, 5)
+    assert rig.timer.next_wake_ns() is None
+
+
+def test_a_cut_at_a_due_instant_keeps_that_step() -> None:
+    rig = Rig()
+    run = make_run(1, Motor.BASE, -1, count=None)
+    rig.start(run)
+    rig.run_to(3 * MS)
+    rig.execute([RunCut(1, Motor.BASE, 4, 4 * MS)], 3 * MS + 1)
+    rig.run_to(10**9)
+    assert rig.dues(Motor.BASE) == [MS, 2 * MS, 3 * MS, 4 * MS]
+    assert rig.ends() == {1: 4}
+
+
+def test_the_next_wake_after_a_cut_is_the_new_plan_not_the_old_step() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=None))
+    rig.run_to(5 * MS)
+    assert rig.timer.next_wake_ns() == 6 * MS
+    rig.execute([RunCut(1, Motor.BASE, 5, 5 * MS)], 5 * MS + 1)
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 5)]
+    assert rig.timer.next_wake_ns() is None  # the stale 6 ms entry wakes nobody
+
+
+def test_a_late_cut_ends_the_run_at_once_with_the_steps_made() -> None:
+    rig = Rig()
+    run = make_run(1, Motor.WRIST, 1, count=None)
+    rig.start(run, make_run(2, Motor.HAND, count=None))
+    rig.poll(9 * MS)  # a stall: the cut to 4 steps arrives after step 9
+    done = rig.execute([RunCut(1, Motor.WRIST, 4, 4 * MS)], 9 * MS + 1)
+    assert done == [RunDone(1, Motor.WRIST, 1, 9)]
+    rig.run_to(20 * MS)
+    assert rig.dues(Motor.WRIST) == [k * MS for k in range(1, 10)]
+    assert len(rig.dues(Motor.HAND)) == 20  # the other motor is not disturbed
+    assert rig.ends() == {1: 9}
+
+
+def test_a_cut_of_a_finished_run_is_ignored() -> None:
+    rig = Rig()
+    rig.start(make_run(1, count=2))
+    rig.run_to(5 * MS)
+    assert rig.execute([RunCut(1, Motor.BASE, 1, MS)], 6 * MS) == []
+    assert rig.ends() == {1: 2}
+
+
+def test_a_cut_of_an_unknown_run_is_ignored() -> None:
+    rig = Rig()
+    rig.start(make_run(1, count=3))
+    assert rig.execute([RunCut(99, Motor.BASE, 0, 0)], 0) == []
+    rig.run_to(10 * MS)
+    assert rig.ends() == {1: 3}
+
+
+def test_cut_and_replace_in_one_batch() -> None:
+    rig = Rig()
+    old = make_run(1, Motor.BASE, 1, count=None)
+    new = make_run(2, Motor.BASE, -1, first_ns=6 * MS, count=2)
+    rig.start(old)
+    rig.run_to(4 * MS)
+    done = rig.execute([RunCut(1, Motor.BASE, 5, 5 * MS), RunStarted(new)], 4 * MS + 1)
+    assert done == []
+    rig.run_to(10 * MS)
+    assert rig.made() == steps_of(old, 5) + steps_of(new)
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 5), RunDone(2, Motor.BASE, -1, 2)]
+
+
+# -- a run queued behind another on the same motor --------------------------------------
+
+
+def test_a_run_queued_behind_another_starts_when_it_ends() -> None:
+    rig = Rig()
+    first = make_run(1, Motor.HAND, 1, count=3)
+    second = make_run(2, Motor.HAND, -1, first_ns=4 * MS, interval_ns=2 * MS, count=2)
+    rig.start(first, second)
+    assert rig.timer.next_wake_ns() == MS
+    assert rig.run_to(3 * MS) == 3
+    assert rig.done == [RunDone(1, Motor.HAND, 1, 3)]
+    assert rig.timer.next_wake_ns() == 4 * MS
+    rig.run_to(10 * MS)
+    assert rig.made() == steps_of(first) + steps_of(second)
+    assert all(s.at_ns == s.due_ns for s in rig.robot.steps)
+    assert rig.ends() == {1: 3, 2: 2}
+
+
+def test_a_queued_run_waits_for_the_cut_of_an_endless_one() -> None:
+    rig = Rig()
+    endless = make_run(1, Motor.ELBOW, 1, count=None)
+    rig.start(endless)
+    rig.run_to(2 * MS)
+    after = make_run(2, Motor.ELBOW, -1, first_ns=6 * MS, count=2)
+    rig.start(after, t_ns=2 * MS + 1)  # behind the endless run: nothing of it yet
+    rig.run_to(5 * MS)
+    rig.execute([RunCut(1, Motor.ELBOW, 5, 5 * MS)], 5 * MS + 1)
+    assert rig.done == [RunDone(1, Motor.ELBOW, 1, 5)]
+    rig.run_to(10 * MS)
+    assert rig.made() == steps_of(endless, 5) + steps_of(after)
+
+
+def test_a_late_cut_lets_the_queued_run_catch_up_in_order() -> None:
+    rig = Rig()
+    endless = make_run(1, Motor.ELBOW, 1, count=None)
+    after = make_run(2, Motor.ELBOW, -1, first_ns=4 * MS, count=3)
+    rig.start(endless, after)
+    rig.poll(5 * MS)  # steps 1..5 of the endless run; the cut at 3 comes late
+    rig.execute([RunCut(1, Motor.ELBOW, 3, 3 * MS)], 5 * MS + 1)
+    assert rig.done == [RunDone(1, Motor.ELBOW, 1, 5)]
+    rig.poll(6 * MS)
+    # The queued run's overdue steps follow at once, in their order.
+    assert rig.made() == steps_of(endless, 5) + steps_of(after, 3)
+    assert rig.ends() == {1: 5, 2: 3}
+
+
+def test_a_queued_run_cut_to_nothing_ends_without_a_step() -> None:
+    rig = Rig()
+    first = make_run(1, Motor.HAND, 1, count=2)
+    rig.start(first, make_run(2, Motor.HAND, -1, first_ns=3 * MS, count=None))
+    rig.execute([RunCut(2, Motor.HAND, 0, 2 * MS)], MS // 2)
+    rig.run_to(100 * MS)
+    assert rig.made() == steps_of(first)
+    assert rig.ends() == {1: 2, 2: 0}
+    assert rig.timer.next_wake_ns() is None
+
+
+def test_a_run_with_no_steps_ends_at_once() -> None:
+    rig = Rig()
+    assert rig.start(make_run(1, Motor.WRIST, count=0)) == [RunDone(1, Motor.WRIST, 1, 0)]
+    assert rig.timer.next_wake_ns() is None
+
+
+# -- idle -------------------------------------------------------------------------------
+
+
+def test_idle_once_a_motor_has_nothing_left() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=3), make_run(2, Motor.SHOULDER, count=5))
+    rig.poll(3 * MS)
+    assert rig.robot.idles == [Motor.BASE]
+    rig.poll(4 * MS)
+    assert rig.robot.idles == [Motor.BASE]
+    rig.poll(10 * MS)
+    assert rig.robot.idles == [Motor.BASE, Motor.SHOULDER]
+    rig.poll(10**9)
+    assert rig.robot.idles == [Motor.BASE, Motor.SHOULDER]  # once, not again
+
+
+def test_no_idle_between_a_cut_and_the_next_run_in_the_same_execute() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=None))
+    rig.run_to(5 * MS)
+    # Cut at the present (the run ends now) and a new run in one batch.
+    new = make_run(2, Motor.BASE, -1, first_ns=6 * MS, count=2)
+    rig.execute([RunCut(1, Motor.BASE, 5, 5 * MS), RunStarted(new)], 5 * MS)
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 5)]
+    assert rig.robot.idles == []
+    rig.run_to(6 * MS)
+    assert rig.robot.idles == []
+    rig.run_to(10 * MS)
+    assert rig.robot.idles == [Motor.BASE]
+
+
+def test_idle_between_a_cut_and_a_run_in_a_later_execute() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=None))
+    rig.run_to(2 * MS)
+    rig.execute([RunCut(1, Motor.BASE, 2, 2 * MS)], 2 * MS)
+    assert rig.robot.idles == [Motor.BASE]
+
+
+def test_no_idle_between_runs_queued_on_one_motor() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=2), make_run(2, Motor.BASE, -1, first_ns=3 * MS))
+    rig.run_to(2 * MS)  # the first run's last step: the second is queued
+    assert rig.robot.idles == []
+    rig.run_to(100 * MS)
+    assert rig.robot.idles == [Motor.BASE]
+
+
+def test_a_cut_ahead_of_time_idles_with_the_last_step_not_before() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.PLIER, count=None))
+    rig.execute([RunCut(1, Motor.PLIER, 3, 3 * MS)], MS // 2)
+    rig.run_to(3 * MS - 1)
+    assert rig.robot.idles == []
+    rig.run_to(3 * MS)
+    assert rig.robot.idles == [Motor.PLIER]
+
+
+def test_motors_with_no_run_are_never_idled() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.ELBOW, count=1))
+    rig.run_to(10**9)
+    assert rig.robot.idles == [Motor.ELBOW]
+
+
+def test_stop_all_stops_the_driver_and_idles_nothing() -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.HAND, count=None))
+    rig.run_to(2 * MS)
+    done = rig.execute([StopAll()], 2 * MS + 1)
+    assert sorted(done, key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 2),
+        RunDone(2, Motor.HAND, 1, 2),
+    ]
+    assert rig.robot.stops == 1
+    assert rig.robot.idles == []
+    assert rig.timer.stop() == []
+    assert rig.robot.stops == 2
+
+
+# -- falling behind and faults ----------------------------------------------------------
+
+
+def test_falling_behind_past_the_limit_is_a_robot_error() -> None:
+    rig = Rig(behind_limit_ns=10 * MS)
+    run = make_run(1, Motor.BASE, first_ns=US, interval_ns=US, count=10_000)
+    rig.start(run)
+    with pytest.raises(RobotError) as caught:
+        rig.poll(20 * MS)
+    assert str(caught.value) == (
+        "the step clock fell 19 ms behind: this machine does not keep up with the steps "
+        "asked for (the limit is 100,000 half-steps a second in all)"
+    )
+    assert rig.made() == steps_of(run, STEPS_PER_POLL)  # what it did before giving up
+    assert rig.timer.stop() == [RunDone(1, Motor.BASE, 1, STEPS_PER_POLL)]
+
+
+def test_behind_but_within_the_limit_catches_up() -> None:
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(make_run(1, Motor.BASE, first_ns=US, interval_ns=US, count=2_000))
+    polls = 0
+    while (wake := rig.timer.next_wake_ns()) is not None:
+        rig.poll(max(wake, 9 * MS))
+        polls += 1
+    assert polls == 8  # 2,000 steps, 256 a poll
+    assert rig.ends() == {1: 2_000}
+
+
+def test_a_long_stall_with_little_due_is_no_fault() -> None:
+    # Behind by a second, but one poll catches up: nothing to report.
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(make_run(1, Motor.BASE, count=3))
+    assert rig.poll(10**9) == [RunDone(1, Motor.BASE, 1, 3)]
+
+
+class FailingSim(SimRobot):
+    """A recording sim whose ``fail_at``-th step (1-based) raises ``RobotError``."""
+
+    def __init__(self, clock: VirtualClock, fail_at: int) -> None:
+        super().__init__(clock, record=True)
+        self.fail_at = fail_at
+        self.calls = 0
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise RobotError("coil open")
+        super().step(motor, direction, due_ns)
+
+
+def test_a_failing_step_is_not_counted_and_stop_reports_every_run() -> None:
+    clock = VirtualClock()
+    rig = Rig(FailingSim(clock, fail_at=3))
+    rig.clock = clock
+    rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.SHOULDER, count=None))
+    with pytest.raises(RobotError, match="coil open"):
+        rig.poll(5 * MS)
+    assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, 1, MS)]
+    assert sorted(rig.timer.stop(), key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 1),
+        RunDone(2, Motor.SHOULDER, 1, 1),
+    ]
+
+
+def test_a_run_that_ended_in_a_failing_poll_still_ends() -> None:
+    # Run 1 makes its last step, then the driver fails on run 2's: the poll
+    # raises, and run 1's end must not be lost with it.
+    clock = VirtualClock()
+    rig = Rig(FailingSim(clock, fail_at=2))
+    rig.clock = clock
+    rig.start(make_run(1, Motor.BASE, count=1), make_run(2, Motor.SHOULDER, first_ns=2 * MS))
+    with pytest.raises(RobotError, match="coil open"):
+        rig.poll(5 * MS)
+    done = rig.timer.stop()
+    assert sorted(done, key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 1),
+        RunDone(2, Motor.SHOULDER, 1, 0),
+    ]
+    assert rig.timer.stop() == []
+
+
+def test_a_run_that_ended_before_falling_behind_still_ends() -> None:
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(
+        make_run(1, Motor.BASE, first_ns=US, count=1),
+        make_run(2, Motor.ELBOW, first_ns=2 * US, interval_ns=US, count=10_000),
+    )
+    with pytest.raises(RobotError, match="fell 19 ms behind"):
+        rig.poll(20 * MS)
+    done = sorted(rig.timer.stop(), key=lambda d: d.run_id)
+    assert done == [RunDone(1, Motor.BASE, 1, 1), RunDone(2, Motor.ELBOW, 1, STEPS_PER_POLL - 1)]
+
+
+def test_open_reinit_close_reach_the_driver() -> None:
+    rig = Rig(SimRobot(fail_reinit="bus down"))
+    assert rig.robot.opened
+    with pytest.raises(RobotError, match="bus down"):
+        rig.timer.reinit()
+    rig.robot.fail_reinit = None
+    rig.timer.reinit()
+    assert rig.robot.reinits == 1
+    rig.timer.close()
+    assert rig.robot.closed
+
+
+def test_lead_rate_and_limit_are_the_given_ones() -> None:
+    timer = StepTimer(SimRobot(), lead_ns=2 * MS, max_step_rate=5_000)
+    assert (timer.lead_ns, timer.max_step_rate, timer.name, timer.fds()) == (
+        2 * MS,
+        5_000,
+        "sim",
+        (),
+    )
+
+
+# -- random plan changes at random instants ------------------------------------------------
+
+# When a cut takes effect, from now: before it (a late cut, if steps were made
+# since) or ahead of it.
+offsets = st.builds(
+    lambda ms, part: ms * MS + part, st.integers(-8, 2), st.sampled_from([0, 1, MS // 2])
+)
+delays = st.integers(0, 6 * MS)
+ops = st.lists(
+    st.one_of(
+        st.tuples(
+            st.just("start"),
+            st.sampled_from([Motor.BASE, Motor.SHOULDER, Motor.PLIER]),  # often the same one
+            st.sampled_from([1, -1]),
+            st.integers(1, 3 * MS),  # delay before the first step
+            st.sampled_from([US, 300 * US, MS, 1700 * US]),  # interval
+            st.none() | st.integers(0, 12),  # count
+        ),
+        st.tuples(st.just("cut"), st.integers(0, 50), offsets),
+        st.tuples(st.just("poll"), st.sampled_from([0, 1, MS // 2, MS, 3 * MS, 6 * MS]) | delays),
+        st.tuples(st.just("wake"), st.integers(0, 3)),
+        st.tuples(st.just("stop_all")),
+        st.tuples(st.just("stop")),
+    ),
+    min_size=3,
+    max_size=40,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(ops)
+@example(  # a late cut with a run queued behind
+    [
+        ("start", Motor.BASE, -1, 1, MS, 3),
+        ("start", Motor.BASE, 1, 1, MS, None),
+        ("poll", 8 * MS),
+        ("cut", 0, -3 * MS),
+        ("poll", MS),
+        ("stop_all",),
+        ("start", Motor.BASE, 1, 1, 300 * US, 4),
+        ("wake", 2),
+        ("stop",),
+    ]
+)
+def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]) -> None:
+    rig = Rig(behind_limit_ns=10**15)  # the end catches up all at once: not a fault here
+    runs: dict[int, Run] = {}
+    order: dict[Motor, list[int]] = {m: [] for m in MOTORS}  # run ids by motor, as started
+    tail: dict[Motor, int] = dict.fromkeys(MOTORS, 0)  # the last step due on each motor so far
+    ended: set[int] = set()
+    cuts: dict[int, int] = {}  # run_id -> the count its cut said
+    made_at_cut: dict[int, int] = {}  # run_id -> its steps already made when the cut came
+    batch: list[PlanChange] = []
+
+    def live(run_id: int) -> bool:
+        return run_id in runs and run_id not in ended and run_id not in cuts
+
+    def made_of(run_id: int) -> int:
+        motor = runs[run_id].motor
+        before = order[motor][: order[motor].index(run_id)]
+        if not all(r in ended for r in before):
+            return 0  # still queued
+        done = {d.run_id: d.steps for d in rig.done}
+        return len(rig.dues(motor)) - sum(done[r] for r in before)
+
+    def note(done: list[RunDone]) -> None:
+        for item in done:
+            assert item.run_id not in ended, "a run ended twice"
+            ended.add(item.run_id)
+
+    for op in ops:
+        now = rig.clock.now
+        if op[0] == "start":
+            _, motor, direction, delay, interval, count = op
+            if any(runs[r].count is None and live(r) for r in order[motor]):
+                continue  # the engine cuts an endless run before it queues another
+            run_id = len(runs) + 1
+            if any(live(r) for r in order[motor]):
+                event("a run queued behind another")
+            first = max(now, tail[motor]) + delay
+            run = Run(run_id, motor, direction, first, interval, count)
+            runs[run_id] = run
+            order[motor].append(run_id)
+            tail[motor] = first if count is None else first + max(count - 1, 0) * interval
+            batch.append(RunStarted(run))
+        elif op[0] == "cut":
+            _, pick, offset = op
+            candidates = [r for r in runs if live(r)]
+            if not candidates:
+                continue
+            run = runs[candidates[pick % len(candidates)]]
+            count = run.steps_until(now + offset)  # offset < 0: maybe a late cut
+            cuts[run.run_id] = count
+            made_at_cut[run.run_id] = made_of(run.run_id)
+            batch.append(RunCut(run.run_id, run.motor, count, now + offset))
+            # A run queued behind it on the motor starts after the cut, at the earliest.
+            tail[run.motor] = max(tail[run.motor], now + max(offset, 0))
+        elif op[0] == "stop_all":
+            batch.append(StopAll())
+            for motor in MOTORS:
+                tail[motor] = max(tail[motor], now)
+        elif op[0] == "stop":
+            note(rig.execute(batch, now))
+            batch = []
+            done = rig.timer.stop()
+            rig.done += done
+            note(done)
+            assert rig.timer.next_wake_ns() is None
+            for motor in MOTORS:
+                tail[motor] = max(tail[motor], now)
+        else:
+            note(rig.execute(batch, now))
+            batch = []
+            if op[0] == "poll":
+                note(rig.poll(now + op[1]))
+            else:
+                for _ in range(op[1] + 1):
+                    wake = rig.timer.next_wake_ns()
+                    if wake is None:
+                        break
+                    note(rig.poll(max(wake, rig.clock.now)))
+    note(rig.execute(batch, rig.clock.now))
+    # The endless runs are cut now; what is left then runs to its end.
+    now = rig.clock.now
+    endless = [r for r in runs if runs[r].count is None and live(r)]
+    for run_id in endless:
+        cuts[run_id] = runs[run_id].steps_until(now)
+        made_at_cut[run_id] = made_of(run_id)
+    note(rig.execute([RunCut(r, runs[r].motor, cuts[r], now) for r in endless], now))
+    end = max(now, *tail.values()) + 100 * MS  # every step left is due by then
+    for _ in range(10_000):
+        if rig.timer.next_wake_ns() is None:
+            break
+        note(rig.poll(end))
+
+    # Every run ended exactly once.
+    assert ended == set(runs)
+    steps = {d.run_id: d.steps for d in rig.done}
+    assert len(steps) == len(rig.done)
+    # Each motor made exactly the steps its runs report, run after run, each at
+    # or after its due time.
+    for motor in MOTORS:
+        expected = [s for r in order[motor] for s in steps_of(runs[r], steps[r])]
+        made = [(s.motor, s.direction, s.due_ns) for s in rig.robot.steps if s.motor is motor]
+        assert made == expected
+        signed = sum(runs[r].direction * steps[r] for r in order[motor])
+        assert rig.robot.positions[motor] == signed
+    assert all(s.at_ns >= s.due_ns for s in rig.robot.steps), "a step made early"
+    for run_id, run in runs.items():
+        if run.count is not None:
+            assert steps[run_id] <= run.count
+        if run_id in cuts:
+            cut, made = cuts[run_id], made_at_cut[run_id]
+            if made > cut:  # a late cut ends the run at once, with what was made
+                event("a late cut")
+                assert steps[run_id] == made
+            else:  # no step past the cut (a stop may end it sooner)
+                assert steps[run_id] <= cut
+    assert rig.timer.next_wake_ns() is None
