@@ -347,6 +347,21 @@ def test_a_cancel_ahead_of_time_makes_no_step_past_the_cut() -> None:
     assert rig.planner.engine.counters()[0] == 4
 
 
+def test_a_replacing_command_keeps_the_coils_energised() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_until_idle(5 * MS)
+    rig.line("C!W!0,L,H,2,1", 5 * MS)  # the cut and the new run in one batch
+    rig.run_until_idle()
+    assert rig.writes(COILS[0]) == [
+        *((k * MS, HALF_STEP_PHASES[k]) for k in range(1, 6)),
+        (6 * MS, HALF_STEP_PHASES[4]),
+        (7 * MS, HALF_STEP_PHASES[3]),
+        (7 * MS, (0, 0, 0, 0)),  # released once, at the very end
+    ]
+    assert rig.planner.engine.counters()[0] == 3
+
+
 def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
     rig = Rig(mixed_settings())
     rig.line("C!W!0,R,U,0,1", 0)
