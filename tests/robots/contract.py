@@ -191,13 +191,13 @@ class RobotContract:
         assert self.execute(robot, clock, [RunStarted(first)], 0) == []
         assert self.drive(robot, clock, 3 * MS) == []
         assert self.ends(robot.stop()) == {1: 3}
-        worked = self._reinit(robot)
-        second = make_run(2, Motor.SHOULDER, 1, first_ns=5 * MS, count=2)
-        done = self.execute(robot, clock, [RunStarted(second)], 4 * MS)
-        done += self.drive(robot, clock, 10 * MS)
-        if worked:
+        if self._reinit(robot):  # after a failed one the step process only stops and closes
+            second = make_run(2, Motor.SHOULDER, 1, first_ns=5 * MS, count=2)
+            done = self.execute(robot, clock, [RunStarted(second)], 4 * MS)
+            done += self.drive(robot, clock, 10 * MS)
             assert self.ends(done) == {2: 2}
             self.check_made(robot, due(first, 3) + due(second))
+        robot.stop()
         robot.close()
 
     def test_idle_robot_has_nothing_to_do(self, opened: Robot, clock: VirtualClock) -> None:

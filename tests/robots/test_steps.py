@@ -95,7 +95,7 @@ def test_steps_due_by_each_poll_in_time_order_and_none_after() -> None:
     for t in (0, MS - 1, MS, 2 * MS + 700 * US, 3 * MS, 4 * MS + 499 * US, 5 * MS, 6 * MS):
         rig.poll(t)
         assert rig.made() == [s for s in everything if s[2] <= t], f"at {t}"
-        assert all(s.at_ns == t or s.at_ns < t for s in rig.robot.steps)
+        assert all(s.due_ns <= s.at_ns <= t for s in rig.robot.steps)
     assert rig.timer.steps_made == len(everything) == 9
     assert rig.ends() == {1: 4, 2: 3, 3: 2}
     assert rig.timer.next_wake_ns() is None
