@@ -1,7 +1,9 @@
 """The GPIO driver against a recording fake of the gpiod API (tests/robots/fake_gpiod.py).
 
-Exact coil and pulse sequences, their due times through the step clock in
-virtual time, start-up validation, faults and recovery.
+The Robot contract (the driver in a ``StepTimer``, its steps read back from
+the fake's lines), exact coil and pulse sequences, their due times from the
+engine's plan through the ``StepTimer`` in virtual time, start-up validation,
+faults and recovery.
 """
 
 from __future__ import annotations
