@@ -12,7 +12,8 @@ Invariants (time only going forward):
 - no step due after a cut is handed over once the cut has arrived; a cut that
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
-- every run ends with exactly one ``RunDone``.
+- every run ends with exactly one ``RunDone``, even a run that ended inside
+  a call that then raised: the ``stop`` that follows reports it.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
