@@ -35,7 +35,7 @@ class Rig:
         self.now_ns = 0
         self.lead_ns = lead_ns
         self.robot = robot if robot is not None else SimRobot(self.clock, record=True)
-        self.timer = StepTimer(self.robot)
+        self.timer = StepTimer(self.robot, work_clock_ns=self.clock)
         self.executor = LocalExecutor(self.timer, self.clock)
         self.executor.listen(self)
         self.executor.open()

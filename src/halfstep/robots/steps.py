@@ -12,7 +12,8 @@ Invariants (time only going forward):
 - no step due after a cut is handed over once the cut has arrived; a cut that
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
-- every run ends with exactly one ``RunDone``.
+- every run ends with exactly one ``RunDone``, even a run that ended inside
+  a call that then raised: the ``stop`` that follows reports it.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
@@ -92,6 +93,9 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
+        # Runs over but not yet returned: a call that raises (a failed step, the
+        # clock behind) leaves them here, and the ``stop`` that follows reports them.
+        self._ended: list[RunDone] = []
         self.steps_made = 0
 
     # -- Robot ------------------------------------------------------------------
@@ -115,19 +119,17 @@ class StepTimer:
         self.driver.open()
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         for change in changes:
             if isinstance(change, RunStarted):
                 self._start(change.run)
             elif isinstance(change, RunCut):
-                self._cut(change, done)
+                self._cut(change)
             elif isinstance(change, StopAll):
-                done.extend(self._stop_all())
+                self._stop_all()
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def poll(self, now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         heap = self._heap
         scheduled = self._scheduled
         budget = STEPS_PER_POLL
@@ -144,7 +146,7 @@ class StepTimer:
             pending.delivered += 1
             self.steps_made += 1
             budget -= 1
-            self._schedule(motor, done)
+            self._schedule(motor)
             if not budget & 15 and work_clock() > give_up:
                 budget = 0
         if not budget and heap:
@@ -156,7 +158,7 @@ class StepTimer:
                     "half-steps a second in all)"
                 )
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap
@@ -165,9 +167,9 @@ class StepTimer:
         return heap[0][0] if heap else None
 
     def stop(self) -> list[RunDone]:
-        done = self._stop_all()
+        self._stop_all()
         self._maybe_idle.clear()
-        return done
+        return self._take_ended()
 
     def reinit(self) -> None:
         self.driver.reinit()
@@ -181,36 +183,41 @@ class StepTimer:
         queue = self._pending[run.motor]
         queue.append(_Pending(run, run.count))
         if len(queue) == 1:
-            self._schedule(run.motor, None)
+            self._schedule(run.motor)
 
-    def _cut(self, cut: RunCut, done: list[RunDone]) -> None:
+    def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
         for pending in queue:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
                 pending.count = max(cut.count, pending.delivered)
-                self._schedule(cut.motor, done)
+                self._schedule(cut.motor)
                 return
 
-    def _stop_all(self) -> list[RunDone]:
+    def _stop_all(self) -> None:
         try:
             self.driver.stop()
         finally:
-            done = [p.done() for queue in self._pending for p in queue]
+            self._ended.extend(p.done() for queue in self._pending for p in queue)
             for queue in self._pending:
                 queue.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
+
+    def _take_ended(self) -> list[RunDone]:
+        done, self._ended = self._ended, []
         return done
 
-    def _schedule(self, motor: Motor, done: list[RunDone] | None) -> None:
-        """Make the heap hold exactly ``motor``'s next due step, if any."""
+    def _schedule(self, motor: Motor) -> None:
+        """Make the heap hold exactly ``motor``'s next due step, if any.
+
+        Runs at the head of the motor's queue with nothing left to make end
+        here (a run with no steps, a cut, the last step made).
+        """
         queue = self._pending[motor]
         while queue and queue[0].next_due() is None:
-            finished = queue.popleft()
-            if done is not None:
-                done.append(finished.done())
+            self._ended.append(queue.popleft().done())
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due
