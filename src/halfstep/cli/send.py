@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from typing import Protocol, TextIO, cast
 
 from halfstep.cli.common import EXIT_INVALID, EXIT_OK, subparser
-from halfstep.client.sync import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, Client, ClientError
+from halfstep.client import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, Client, ClientError
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply

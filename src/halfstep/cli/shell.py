@@ -30,7 +30,7 @@ from typing import TextIO
 
 from halfstep.cli.common import EXIT_OK, subparser
 from halfstep.cli.send import add_connection_options
-from halfstep.client.sync import STOP_ALL, Client, ClientError, ConnectError
+from halfstep.client import STOP_ALL, Client, ClientError, ConnectError
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import format_reply
 

@@ -31,12 +31,12 @@ from halfstep.client.builders import (
     reset_counters,
     stop,
 )
-from halfstep.client.sync import (
+from halfstep.client.sync import Client
+from halfstep.client.wire import (
     DEFAULT_HOST,
     DEFAULT_PORT,
     DEFAULT_TIMEOUT,
     STOP_ALL,
-    Client,
     ClientError,
     ClientTimeout,
     CommandError,

@@ -23,10 +23,9 @@ from collections.abc import Awaitable, Iterable
 from types import TracebackType
 
 from halfstep.client import builders
-from halfstep.client.sync import (
-    DEFAULT_HOST,
-    DEFAULT_PORT,
-    DEFAULT_TIMEOUT,
+from halfstep.client.base import ClientBase
+from halfstep.client.wire import (
+    CHUNK_BYTES,
     STOP_ALL,
     ClientError,
     ClientTimeout,
@@ -37,16 +36,12 @@ from halfstep.client.sync import (
     connect_error,
     counters_of,
     encode_line,
-    format_address,
     raise_for_errors,
 )
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import Command
 from halfstep.protocol.replies import Reply
 
 __all__ = ["AsyncClient"]
-
-_CHUNK = 64 * 1024
 
 
 class _Connection:
@@ -62,35 +57,18 @@ class _Connection:
         self.task: asyncio.Task[None] | None = None
 
 
-class AsyncClient(builders.CommandMethods[Awaitable[Reply]]):
+class AsyncClient(ClientBase[Awaitable[Reply]]):
     """``async with AsyncClient() as c: await c.send("I!!")``.
 
     The same arguments and methods as ``halfstep.client.Client``, awaited.
     Several tasks may send at once; each gets its own replies.
     """
 
-    def __init__(
-        self,
-        host: str = DEFAULT_HOST,
-        port: int = DEFAULT_PORT,
-        timeout: float | None = DEFAULT_TIMEOUT,
-        *,
-        check: bool = False,
-        arm: ArmSpec = DEFAULT_ARM,
-    ) -> None:
-        self.host = host
-        self.port = port
-        self.timeout = timeout
-        self.check = check
-        self.arm = arm
+    def _init_connection(self) -> None:
         self._connection: _Connection | None = None
         self._connecting = asyncio.Lock()
 
     # -- connection ---------------------------------------------------------
-
-    @property
-    def address(self) -> str:
-        return format_address(self.host, self.port)
 
     @property
     def connected(self) -> bool:
@@ -158,7 +136,7 @@ class AsyncClient(builders.CommandMethods[Awaitable[Reply]]):
                     break
                 done.append(future.result())
             raise type(error)(str(error), done) from None
-        if self.check if check is None else check:
+        if self._checks(check):
             raise_for_errors(lines, replies)
         return replies
 
@@ -202,7 +180,7 @@ class AsyncClient(builders.CommandMethods[Awaitable[Reply]]):
     async def _read(self, connection: _Connection) -> None:
         try:
             while connection.failure is None:
-                data = await connection.reader.read(_CHUNK)
+                data = await connection.reader.read(CHUNK_BYTES)
                 if not data:
                     raise ConnectionLost(f"connection to {self.address} lost: the server closed it")
                 for reply in connection.decoder.feed(data):
