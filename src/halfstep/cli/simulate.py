@@ -15,8 +15,10 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from decimal import Decimal
+from pathlib import Path
 
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
+from halfstep.cli.plot import TimedCommand, check_plot_path, plot_data, write_plot
 from halfstep.cli.trace import tracer
 from halfstep.config import load_config
 from halfstep.engine.engine import Engine
@@ -124,6 +126,10 @@ prints one '<seconds> <reply>' per command:
 with --trace, lines '<seconds> # <event>' tell what happened in between (sets
 started and over, instructions started and stopped with their steps).
 
+with --plot run.svg (or .png), also draws each moving motor's position against
+time, set starts and command instants marked (docs/teach.md); run.csv writes
+the same samples as numbers.
+
 exit status: 0 when the script ran (ERR replies included), 2 when the script
 or the configuration is malformed (nothing is run then).
 """
@@ -149,27 +155,46 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="SECONDS",
         help="after the last line, let time run on to SECONDS (useful with --trace)",
     )
+    parser.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="also draw each motor's position against time: FILE.svg or FILE.png "
+        "(needs matplotlib: pip install 'halfstep[plot]'), or its numbers as FILE.csv",
+    )
     parser.add_argument("script", nargs="?", metavar="SCRIPT", help="script file (default: stdin)")
     parser.set_defaults(handler=run_command)
 
 
+def load_script(path: str | None) -> list[ScriptLine]:
+    """The script in ``path`` (stdin if ``None``), checked whole."""
+    if path is None:
+        return read_script(_lines(sys.stdin.buffer), "<stdin>")
+    try:
+        with open(path, "rb") as file:
+            return read_script(_lines(file), path)
+    except OSError as error:
+        raise HalfstepError(f"{path}: cannot read it: {error.strerror or error}") from None
+
+
+def timed(script: list[ScriptLine]) -> list[TimedCommand]:
+    return [TimedCommand(line.number, line.t_ns, line.command) for line in script]
+
+
 def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
+    if args.plot is not None:
+        check_plot_path(args.plot)  # before anything runs: a bad suffix or no matplotlib
     until_ns = None
     if args.until is not None:
         until_ns = parse_seconds(args.until)
         if until_ns is None:
             raise HalfstepError(f"--until must be plain decimal seconds, got {args.until!r}")
-    name = args.script or "<stdin>"
-    if args.script is None:
-        script = read_script(_lines(sys.stdin.buffer), name)
-    else:
-        try:
-            with open(args.script, "rb") as file:
-                script = read_script(_lines(file), name)
-        except OSError as error:
-            raise HalfstepError(f"{name}: cannot read it: {error.strerror or error}") from None
+    script = load_script(args.script)
     out = sys.stdout
     run_script(script, config.arm, out.write, trace=args.trace, until_ns=until_ns)
     out.flush()
+    if args.plot is not None:
+        title = f"simulate {Path(args.script).name if args.script else '<stdin>'}"
+        data = plot_data(timed(script), config.arm, until_ns=until_ns, title=title)
+        write_plot(data, args.plot)
     return EXIT_OK
