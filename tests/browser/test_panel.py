@@ -115,8 +115,14 @@ def test_stop_all_stops_every_motor(panel: Panel) -> None:
     page.click("#stop-all")
     for motor in (1, 2, 5):
         settled(panel, motor)
-    assert ("C!W!A,N,U,0,1", "OK") in log_entries(panel)
-    expect(page.locator("#current")).to_contain_text("A,N,U,0,1")
+    assert ("C!W!A,N,H,0,1", "OK") in log_entries(panel)
+    # The chain is left empty: no "running" badge, and the next set runs at once.
+    expect(page.locator("#current")).to_contain_text("idle: the chain is empty")
+    expect(page.locator("#current .running")).to_have_count(0)
+    expect(page.locator("#motor-rows tr.running")).to_have_count(0)
+    before = panel.serve.counters()[0]
+    assert panel.serve.ask("A!W!0,R,H,10,1") == ["OK"]
+    wait_until(lambda: panel.serve.counters()[0] == before + 10, timeout=5)
 
 
 def test_escape_stops_every_motor_even_from_the_console(panel: Panel) -> None:
@@ -126,7 +132,8 @@ def test_escape_stops_every_motor_even_from_the_console(panel: Panel) -> None:
     wait_until(lambda: panel.counter(3) > 20)
     page.press("#command", "Escape")
     settled(panel, 3)
-    assert log_entries(panel)[-1] == ("C!W!A,N,U,0,1", "OK")
+    assert log_entries(panel)[-1] == ("C!W!A,N,H,0,1", "OK")
+    expect(page.locator("#current")).to_contain_text("idle: the chain is empty")
 
 
 def test_the_console_sends_a_command_and_shows_its_reply(panel: Panel) -> None:

@@ -100,7 +100,7 @@ def test_builders_give_the_canonical_line(build: Callable[[], object], expected:
 
 
 def test_stop_all_is_the_spec_line() -> None:
-    assert STOP_ALL == "C!W!A,N,U,0,1"
+    assert STOP_ALL == "C!W!A,N,H,0,1"
 
 
 # Floats are taken at their repr: what was typed, exactly.

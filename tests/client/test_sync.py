@@ -128,7 +128,7 @@ def test_convenience_methods_send_what_the_builders_build(server: CoreServer) ->
     assert server.lines == [
         b"C!W!0,L,D,40,1",
         b"C!W!1,L,U,0,2",
-        b"C!W!A,N,U,0,1",
+        b"C!W!A,N,H,0,1",
         b"C!W!2,N,S,1,1",
         b"C!W!0,I,U,0,4",
         b"C!N!0,R,H,1,1",
@@ -139,6 +139,21 @@ def test_convenience_methods_send_what_the_builders_build(server: CoreServer) ->
         b"R!!",
         STOP_ALL.encode(),
     ]
+
+
+@pytest.mark.parametrize("stop", ["emergency_stop", "stop"])
+def test_after_a_stop_the_chain_is_empty_and_an_appended_move_runs_at_once(
+    server: CoreServer, stop: str
+) -> None:
+    with Client(port=server.port) as client:
+        assert client.send("C!W!0,L,U,0,1|1,R,U,0,1") == Ok()
+        assert getattr(client, stop)() == Ok()
+        stopped = client.counters()
+        assert server.engine.idle  # nothing left in the chain
+        assert client.send("A!W!0,R,H,10,1") == Ok()
+        # One line is one millisecond: 10 half-steps at period 1 take 10 lines.
+        replies = client.send_many(["I!!"] * 12)
+    assert replies[-1] == Counters((stopped[0] + 10, stopped[1], 0, 0, 0, 0))
 
 
 @pytest.mark.parametrize(

@@ -180,7 +180,7 @@ examples:
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
   printf 'C!W!0,L,D,40,1\\nI!!\\n' | halfstep send
   halfstep send --port 7700 - < moves.txt
-  halfstep send 'C!W!A,N,U,0,1'            stop every motor
+  halfstep send 'C!W!A,N,H,0,1'            stop every motor, leave the chain empty
 
 Each reply is printed on its own line, in the order of the commands:
 

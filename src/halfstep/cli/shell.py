@@ -5,9 +5,10 @@ shown. ``help`` prints a summary, ``quit``, ``exit`` or end of input leaves.
 
 Ctrl-C is the emergency brake: whatever the shell was doing (waiting at the
 prompt or for a reply), the first thing it does next is send stop-all,
-``C!W!A,N,U,0,1``, and only then does it say so. After a Ctrl-C in the middle
-of an exchange the stop goes behind every line already sent, on the same
-connection, so nothing sent earlier runs after it (see halfstep.client.sync).
+``C!W!A,N,H,0,1`` (every motor still, the chain empty), and only then does it
+say so. After a Ctrl-C in the middle of an exchange the stop goes behind every
+line already sent, on the same connection, so nothing sent earlier runs after
+it (see halfstep.client.sync).
 
 A lost connection is reported, not retried on its own: the command it cut
 short may or may not have been applied, so it is not sent again. The next

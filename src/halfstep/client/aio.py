@@ -145,7 +145,7 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
         return counters_of(await self.send(builders.info(), check=False))
 
     async def emergency_stop(self) -> Reply:
-        """Send stop-all, ``C!W!A,N,U,0,1``, behind what was sent and ahead of the rest."""
+        """Send stop-all, ``C!W!A,N,H,0,1``, behind what was sent and ahead of the rest."""
         return await self.send(STOP_ALL, check=False)
 
     def _submit(self, command: Command) -> Awaitable[Reply]:

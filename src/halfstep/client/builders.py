@@ -422,7 +422,14 @@ class CommandMethods(Generic[R]):
         return self._submit(cancel(jog(motor, direction, period, arm=self.arm), arm=self.arm))
 
     def stop(self, motor: MotorLike = ALL, *, seconds: Number | None = None) -> R:
-        """Send ``cancel(stop(...))``: ``C!W!A,N,U,0,1`` by default."""
+        """Cancel everything and stop: ``C!W!A,N,H,0,1`` by default, the chain then empty.
+
+        With ``seconds``, ``cancel(stop(motor, seconds=s))``: hold still that
+        long. Never ``A,N,U,0,1``, whose set would never end (docs/protocol.md 5.1).
+        """
+        if seconds is None:
+            halt = instruction(motor, Rotation.STOP, Unit.HALF_STEPS, arm=self.arm)
+            return self._submit(cancel(halt, arm=self.arm))
         return self._submit(cancel(stop(motor, seconds=seconds, arm=self.arm), arm=self.arm))
 
     def home(self, motor: MotorLike = ALL, period: Number = 1) -> R:

@@ -134,7 +134,7 @@ class Client(ClientBase[Reply]):
         return counters_of(self.send(builders.info(), check=False))
 
     def emergency_stop(self) -> Reply:
-        """Send stop-all, ``C!W!A,N,U,0,1``, ahead of anything not yet sent.
+        """Send stop-all, ``C!W!A,N,H,0,1``, ahead of anything not yet sent.
 
         After an exchange cut short by a Ctrl-C, the stop goes on that same
         connection, behind every line already sent there, so nothing sent

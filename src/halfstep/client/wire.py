@@ -62,7 +62,13 @@ CHUNK_BYTES = 64 * 1024
 # (docs/protocol.md, section 2): the half command gets an ERR and never runs.
 POISON = b" \n"
 
-STOP_ALL = format_command(builders.cancel(builders.stop()))  # C!W!A,N,U,0,1
+# Stop every motor now and leave the chain empty: a stop of length 0 ends at
+# once, so its set is over and the next command starts at once (docs/protocol.md
+# 5.1). ``A,N,U,0,1`` would stop the motors too, but its set never ends, and
+# every set appended after it would wait.
+STOP_ALL = format_command(
+    builders.cancel(builders.instruction(builders.ALL, "N", "H", 0))
+)  # C!W!A,N,H,0,1
 
 Sendable = Command | Instruction | InstructionSet | str | bytes
 

@@ -17,7 +17,7 @@
 
   const MOTORS = [0, 1, 2, 3, 4, 5];
   const DEFAULT_NAMES = ['base', 'shoulder', 'elbow', 'wrist', 'hand', 'plier'];
-  const STOP_ALL = 'C!W!A,N,U,0,1';
+  const STOP_ALL = 'C!W!A,N,H,0,1'; // every motor still, the chain empty
   const LOG_LIMIT = 300; // console entries kept on the page
   const HISTORY_LIMIT = 100; // console commands remembered
   const HISTORY_KEY = 'halfstep.history';
