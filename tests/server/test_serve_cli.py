@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
 import re
 import signal
@@ -181,8 +183,54 @@ def test_busy_port_is_a_clear_error_with_status_2() -> None:
             check=False,
         )
     assert result.returncode == 2
-    assert f"halfstep: cannot listen on 127.0.0.1:{port}: " in result.stderr
-    assert "Traceback" not in result.stderr
+    # One line: nothing before it (no "all motors stopped"), nothing after.
+    assert result.stderr == f"halfstep: cannot listen on 127.0.0.1:{port}: address already in use\n"
+
+
+@pytest.mark.parametrize("clock", ["process", "thread"])
+def test_a_busy_web_panel_port_is_one_line_too(clock: str) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        result = run_serve_with("--port", "0", "--http-port", str(port), "--step-clock", clock)
+    assert result.returncode == 2
+    assert result.stderr == (
+        f"halfstep: cannot listen on 127.0.0.1:{port} (web panel): address already in use\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "config"),
+    [
+        (["--port", "7655", "--http-port", "7655"], ""),
+        (["--config", "{path}"], "[server]\nport = 7656\n[http]\nport = 7656\n"),
+    ],
+)
+def test_the_same_port_for_tcp_and_the_panel_is_named_as_such(
+    tmp_path: Path, args: list[str], config: str
+) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_text(config)
+    result = run_serve_with(*(arg.format(path=path) for arg in args))
+    assert result.returncode == 2
+    port = 7655 if not config else 7656
+    assert result.stderr == (
+        f"halfstep: the TCP server and the web panel cannot share port {port} (--port and "
+        "--http-port, or [server] port and [http] port): give each its own, or turn the panel "
+        "off with --no-http\n"
+    )
+
+
+def run_serve_with(*args: str) -> subprocess.CompletedProcess[str]:
+    """``halfstep serve`` with only these options (and real-time off)."""
+    return subprocess.run(
+        [sys.executable, "-m", "halfstep", "serve", "--realtime", "off", *args],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S * 2,
+        check=False,
+    )
 
 
 def run_serve(*args: str) -> subprocess.CompletedProcess[str]:
@@ -239,3 +287,61 @@ def test_bad_option_value_exits_2(option: tuple[str, str], says: str) -> None:
     assert result.returncode == 2
     assert f"halfstep: {says}" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+# A second Ctrl-C (or SIGTERM) while the first one's shutdown runs: the
+# shutdown goes on and the exit status is still 0, with no traceback. A
+# terminal sends SIGINT to the whole process group (the step process too), so
+# the signals go to the group here. The gap between the two sweeps the
+# shutdown: early, in the servers' close, in the step clock's stop.
+GAPS_S = (0.0, 0.0005, 0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3)
+
+
+def _signal_twice(args: list[str], first: signal.Signals, second: signal.Signals, gap_s: float):
+    command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
+    proc = subprocess.Popen(
+        [*command, *args],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a process group of its own, as at a terminal
+    )
+    try:
+        assert proc.stderr is not None
+        log: list[str] = []
+        for line in proc.stderr:
+            log.append(line)
+            if "serving on" in line:
+                break
+        else:
+            pytest.fail(f"no start-up line: {log}")
+        os.killpg(proc.pid, first)
+        time.sleep(gap_s)
+        with contextlib.suppress(ProcessLookupError):  # already gone: a fine outcome too
+            os.killpg(proc.pid, second)
+        status = proc.wait(TIMEOUT_S * 2)
+        log.extend(proc.stderr)
+        return status, "".join(log)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(TIMEOUT_S)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+@pytest.mark.parametrize(
+    "args", [["--no-http"], ["--http-port", "0"], ["--no-http", "--step-clock", "thread"]]
+)
+def test_a_second_ctrl_c_during_shutdown_still_exits_0(args: list[str]) -> None:
+    outcomes = [_signal_twice(args, signal.SIGINT, signal.SIGINT, gap_s) for gap_s in GAPS_S]
+    for (status, log), gap_s in zip(outcomes, GAPS_S, strict=True):
+        assert (status, "Traceback" in log) == (0, False), f"gap {gap_s} s: {log}"
+        assert "SIGINT: every motor stopped, server closed" in log, log
+
+
+def test_sigterm_then_sigint_during_shutdown_still_exits_0() -> None:
+    for gap_s in GAPS_S[::3]:
+        status, log = _signal_twice(["--no-http"], signal.SIGTERM, signal.SIGINT, gap_s)
+        assert (status, "Traceback" in log) == (0, False), f"gap {gap_s} s: {log}"

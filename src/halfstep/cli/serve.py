@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from typing import TYPE_CHECKING, Protocol, TypeVar
 
@@ -142,6 +143,12 @@ def _settings(args: argparse.Namespace) -> Config:
         http = replace(http, port=args.http_port)
     if args.no_http:
         http = replace(http, enabled=False)
+    if http.enabled and http.port == server.port != 0:
+        raise HalfstepError(
+            f"the TCP server and the web panel cannot share port {server.port} "
+            "(--port and --http-port, or [server] port and [http] port): give each its own, "
+            "or turn the panel off with --no-http"
+        )
     return replace(config, server=server, timing=timing, robot=robot, http=http)
 
 
@@ -180,12 +187,18 @@ def _run_with_process(config: Config) -> int:
     return EXIT_OK
 
 
+_SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 async def _serve(config: Config, steps: StepClock) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
 
     def on_signal(name: str) -> None:
+        if received:
+            log.info("%s again: already shutting down", name)
+            return
         received.append(name)
         # Motors first, before anything else happens.
         steps.stop(f"{name} received")
@@ -193,13 +206,25 @@ async def _serve(config: Config, steps: StepClock) -> None:
 
     # Installed before anything listens, so a signal during start-up still
     # stops the motors first and shuts down cleanly.
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in _SHUTDOWN_SIGNALS:
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
         await _run_servers(config, steps, stop)
+    except HalfstepError:
+        # Start-up failed (a port taken): no command was taken in, so no motor
+        # moved, and the error is the one line to print. The step clock's own
+        # "all motors stopped" would come first and mislead.
+        with _quiet_step_clock():
+            steps.stop("start-up failed")
+        raise
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        # The shutdown goes on after the loop (the step clock, the robot, the
+        # interpreter's exit): another Ctrl-C must not cut it short with a
+        # KeyboardInterrupt, or a default handler's exit status. SIG_IGN, not
+        # a Python handler: the interpreter resets those while it exits.
+        for sig in _SHUTDOWN_SIGNALS:
             loop.remove_signal_handler(sig)
+            signal.signal(sig, signal.SIG_IGN)
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
@@ -231,6 +256,23 @@ async def _run_servers(config: Config, steps: StepClock, stop: asyncio.Event) ->
         if web is not None:
             await web.close()
         await server.close()
+
+
+@contextlib.contextmanager
+def _quiet_step_clock() -> Iterator[None]:
+    """No step-clock record below ERROR reaches the log meanwhile."""
+
+    def keep(record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR or not record.name.startswith("halfstep.realtime")
+
+    handlers = logging.getLogger().handlers
+    for handler in handlers:
+        handler.addFilter(keep)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(keep)
 
 
 def _listen_error(host: str, port: int, error: OSError, what: str = "") -> HalfstepError:
