@@ -7,7 +7,14 @@ import time
 
 from bench import machine
 
-MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.gpio", "bench.realtime")
+MODULES = (
+    "bench.parse",
+    "bench.simulate",
+    "bench.engine",
+    "bench.gpio",
+    "bench.realtime",
+    "bench.play",
+)
 
 
 def main() -> None:

@@ -21,7 +21,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # Examples that talk to a live server, build the venv, or stand for a user's program.
-SKIP = re.compile(r"\bnc\b|halfstep (serve|send|shell)|make |sleep |your-frontend|<space>")
+SKIP = re.compile(
+    r"\bnc\b|halfstep (serve|send|shell)|halfstep play (?!--dry-run)|halfstep pose (go|save)"
+    r"|make |sleep |your-frontend|<space>"
+)
 
 
 @dataclass(frozen=True)

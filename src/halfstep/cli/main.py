@@ -12,13 +12,13 @@ import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli import check, send, serve, shell, simulate
+from halfstep.cli import check, play, send, serve, shell, simulate
 from halfstep.cli.common import EXIT_OK, EXIT_USAGE
 from halfstep.errors import HalfstepError
 
 # Each module here has ``add_parser(commands)``, which adds its subcommand and
 # sets ``handler``: a function of the parsed arguments returning an exit status.
-_COMMANDS = (serve, send, shell, simulate, check)
+_COMMANDS = (serve, send, shell, simulate, play, check)
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
@@ -32,12 +32,15 @@ examples:
   halfstep send 'C!W!0,L,D,40,1' 'I!!'  send commands, print each reply
   halfstep shell                        type commands; Ctrl-C stops every motor
   halfstep simulate script.txt          run a script in virtual time
+  halfstep simulate --plot run.svg script.txt   ... and draw it
+  halfstep play script.txt              play the script on the arm, each line at its time
   echo '0 C!W!0,L,H,200,1' | halfstep simulate --trace
   halfstep check commands.txt           lint a file of commands
 
 'halfstep COMMAND --help' tells more about each command.
 docs: README.md, docs/protocol.md (the language), docs/server.md, docs/client.md,
-docs/web.md, docs/hardware.md, docs/simulate.md, docs/check.md, docs/configuration.md
+docs/web.md, docs/hardware.md, docs/simulate.md, docs/teach.md, docs/check.md,
+docs/configuration.md
 """
 
 
