@@ -1,33 +1,68 @@
-"""Parsing: lines per second of ``protocol.parse`` beside a bare split.
+"""Parsing: lines per second of ``protocol.parse`` beside a bare split, and the parser before.
 
 The baseline is the least any reader of this language must do: split each line
 at ``|`` and each piece at ``,``. ``parse`` does that and also checks every
 rule of docs/protocol.md section 2 and builds typed commands; the target is to
 stay within 4x of the bare split.
 
+"Before" is the parser as it was until issue 11 (three caches, one of them
+keyed by ``id(arm)``, and a fast path with checks of its own), read from git at
+``BEFORE_COMMIT`` into a module of its own, used here only. "After" is
+``protocol.Parser``. Both run in the same minutes on the same lines, so the
+ratio between them holds however busy the machine is. The promise of issue 11:
+a line never seen before is not more than 1.2x slower after than before.
+
 Two mixes of 20,000 lines (bench/mixes.py): a realistic one, in which lines
 repeat as they do from a frontend, and one in which every line and every
-instruction is distinct. Each is parsed with the parser's caches as shipped and
-with every cache turned off (sizes set to 0), so the cold cost shows too. The
-caches are emptied before each repetition: what they save comes only from
-repetition within the 20,000 lines. The three measurements are interleaved,
-repetition by repetition, so a busy machine slows all of them alike; the ratio
-of the best times is the one least disturbed by other load.
+instruction is distinct. Each is parsed with the caches as shipped and with
+every cache turned off, so the cold cost shows too. The caches are emptied
+before each repetition: what they save comes only from repetition within the
+20,000 lines. All measurements are interleaved, repetition by repetition, so a
+busy machine slows all of them alike; the ratio of the best times is the one
+least disturbed by other load.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import subprocess
+import types
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 from bench import Timing, heading, human_ns, measure, ratio_row, row
 from bench.mixes import command_mix
 from halfstep.errors import ProtocolError
-from halfstep.protocol import parser
-from halfstep.protocol.parser import parse
+from halfstep.protocol import Parser
+from halfstep.protocol.model import Command
 
 LINES = 20_000
-REPEAT = 9
+REPEAT = 15
+
+# The last commit with the parser before issue 11.
+BEFORE_COMMIT = "850120c501198420e359e98dff6354ce41b7a681"
+BEFORE_PATH = "src/halfstep/protocol/parser.py"
+
+
+def load_before() -> types.ModuleType:
+    """The parser of ``BEFORE_COMMIT``, as a module of its own (from git: needs a clone)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        source = subprocess.run(
+            ["git", "show", f"{BEFORE_COMMIT}:{BEFORE_PATH}"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as error:
+        raise SystemExit(
+            f"bench.parse reads the parser before from git ({BEFORE_COMMIT[:7]}), "
+            f"and could not: {error}; run it in a clone of the repository"
+        ) from None
+    module = types.ModuleType("bench_parser_before")
+    exec(compile(source, f"{BEFORE_COMMIT[:7]}:{BEFORE_PATH}", "exec"), module.__dict__)
+    return module
 
 
 def bare_split(lines: list[str]) -> None:
@@ -36,7 +71,7 @@ def bare_split(lines: list[str]) -> None:
             piece.split(",")
 
 
-def parse_all(lines: list[str]) -> None:
+def parse_all(parse: Callable[[str], Command], lines: list[str]) -> None:
     for line in lines:
         try:  # noqa: SIM105 - contextlib.suppress would cost more than some parses
             parse(line)
@@ -44,67 +79,96 @@ def parse_all(lines: list[str]) -> None:
             pass
 
 
-@contextlib.contextmanager
-def caches_off() -> Iterator[None]:
-    """Every ``_..._CACHE_SIZE`` of the parser set to 0, its caches emptied."""
-    sizes = {name: value for name, value in vars(parser).items() if name.endswith("_CACHE_SIZE")}
-    clear_caches()
-    try:
-        for name in sizes:
-            setattr(parser, name, 0)
-        yield
-    finally:
-        for name, value in sizes.items():
-            setattr(parser, name, value)
-        clear_caches()
+class Before:
+    """The parser before: its caches are module globals, sized and emptied by name."""
 
+    def __init__(self, module: types.ModuleType) -> None:
+        self.module = module
 
-def clear_caches() -> None:
-    for name, value in vars(parser).items():
-        if name.endswith("_CACHE") and isinstance(value, dict):
-            value.clear()
+    def parse(self, line: str) -> Command:
+        result: Command = self.module.parse(line)
+        return result
 
+    def clear(self) -> None:
+        for name, value in vars(self.module).items():
+            if name.endswith("_CACHE") and isinstance(value, dict):
+                value.clear()
 
-def caches() -> list[str]:
-    return sorted(name for name in vars(parser) if name.endswith("_CACHE_SIZE"))
+    @contextlib.contextmanager
+    def caches_off(self) -> Iterator[None]:
+        """Every ``_..._CACHE_SIZE`` set to 0, its caches emptied."""
+        names = [name for name in vars(self.module) if name.endswith("_CACHE_SIZE")]
+        sizes = {name: getattr(self.module, name) for name in names}
+        self.clear()
+        try:
+            for name in names:
+                setattr(self.module, name, 0)
+            yield
+        finally:
+            for name, size in sizes.items():
+                setattr(self.module, name, size)
+            self.clear()
 
 
 def _per_line(timing: Timing) -> str:
     return f"{1e9 / timing.best:,.0f} lines/s at best"
 
 
-def bench_mix(title: str, lines: list[str]) -> dict[str, float]:
-    """Split, parse with caches, parse without: interleaved, so load hits all three."""
+def bench_mix(title: str, lines: list[str], before: Before) -> dict[str, Timing]:
+    """Split, and each parser with and without its caches: interleaved, so load hits all."""
     print(f"  {title}: {len(lines):,} lines, {len(set(lines)) / len(lines):.0%} distinct")
     ops = len(lines)
-    samples: dict[str, list[float]] = {"split": [], "cached": [], "uncached": []}
+    samples: dict[str, list[float]] = {
+        name: [] for name in ("split", "before", "before cold", "after", "after cold")
+    }
     for _ in range(REPEAT):
         samples["split"] += measure(lambda: bare_split(lines), ops, 1).samples
-        clear_caches()  # what the caches save comes from repetition within the mix
-        samples["cached"] += measure(lambda: parse_all(lines), ops, 1).samples
-        with caches_off():
-            samples["uncached"] += measure(lambda: parse_all(lines), ops, 1).samples
-    split, warm, cold = (Timing(tuple(samples[k])) for k in ("split", "cached", "uncached"))
+        before.clear()  # what the caches save comes from repetition within the mix
+        samples["before"] += measure(lambda: parse_all(before.parse, lines), ops, 1).samples
+        with before.caches_off():
+            samples["before cold"] += measure(
+                lambda: parse_all(before.parse, lines), ops, 1
+            ).samples
+        warm = Parser().parse  # a fresh parser: an empty cache
+        samples["after"] += measure(lambda warm=warm: parse_all(warm, lines), ops, 1).samples
+        cold = Parser(cache_size=0).parse
+        samples["after cold"] += measure(lambda cold=cold: parse_all(cold, lines), ops, 1).samples
+    timings = {name: Timing(tuple(values)) for name, values in samples.items()}
+    split = timings["split"]
     print(row("bare split('|') + split(',')", split, "line"))
-    print(row("parse, caches as shipped", warm, "line") + f"   {_per_line(warm)}")
-    print(row("parse, every cache off", cold, "line") + f"   {_per_line(cold)}")
-    ratios = {}
-    for name, timing in (("caches as shipped", warm), ("every cache off", cold)):
+    for name, label in (
+        ("before", "before, caches as shipped"),
+        ("before cold", "before, every cache off"),
+        ("after", "after, cache as shipped"),
+        ("after cold", "after, cache off"),
+    ):
+        timing = timings[name]
+        print(row(label, timing, "line") + f"   {_per_line(timing)}")
+    for name in ("before", "before cold", "after", "after cold"):
+        timing = timings[name]
         best, median = timing.best / split.best, timing.median / split.median
-        ratios[name] = best
-        print(ratio_row(f"parse / split, {name}", best, f"of bests; {median:.2f}x of medians"))
-    return ratios
+        print(ratio_row(f"{name} / split", best, f"of bests; {median:.2f}x of medians"))
+    for warmth in ("", " cold"):
+        after, prior = timings["after" + warmth], timings["before" + warmth]
+        best, median = after.best / prior.best, after.median / prior.median
+        label = f"after / before{warmth or ', caches as shipped'}"
+        print(ratio_row(label, best, f"of bests; {median:.2f}x of medians"))
+    return timings
 
 
 def main() -> None:
-    heading("parse: protocol.parse vs a bare split (target: within 4x)")
-    names = ", ".join(caches()) or "none"
-    print(f"  parser caches: {names}")
-    bench_mix("realistic mix", command_mix(LINES))
-    bench_mix("all-distinct mix", command_mix(LINES, distinct=True))
+    heading("parse: protocol.parse vs a bare split (target: within 4x), and before vs after")
+    before = Before(load_before())
+    print(f"  before: {BEFORE_COMMIT[:7]}:{BEFORE_PATH}; after: protocol.Parser")
+    bench_mix("realistic mix", command_mix(LINES), before)
+    distinct = bench_mix("all-distinct mix", command_mix(LINES, distinct=True), before)
+    slowdown = distinct["after"].best / distinct["before"].best
+    verdict = "kept" if slowdown <= 1.2 else "NOT kept"
+    print(f"  a line never seen before: {slowdown:.2f}x before's time (at most 1.2x: {verdict})")
     one = ["A!W!2,R,H,150,1|3,L,H,150,1"] * 1000
-    timing = measure(lambda: parse_all(one), len(one), REPEAT)
-    print(f"  one line over and over ({one[0]}): median {human_ns(timing.median)}/line")
+    for name, parse in (("before", before.parse), ("after", Parser().parse)):
+        timing = measure(lambda parse=parse: parse_all(parse, one), len(one), REPEAT)
+        print(f"  one line over and over ({one[0]}), {name}: median {human_ns(timing.median)}/line")
 
 
 if __name__ == "__main__":

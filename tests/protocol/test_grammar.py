@@ -540,6 +540,10 @@ TOO_LARGE: list[tuple[str, str, int, str]] = [
     ("N-H-huge", f"0,N,H,{HUGE},1", 7, f"value {HUGE_QUOTED} {TOO_LARGE_VALUE}"),
     ("A-H-huge", f"A,L,H,{HUGE}.5,1", 7, f"value {HUGE_QUOTED} {TOO_LARGE_VALUE}"),
     ("prefixed-huge", f"M!N!0,L,H,{HUGE},1", 11, f"value {HUGE_QUOTED} {TOO_LARGE_VALUE}"),
+    # Too large at any period comes before a period below 1, on either path.
+    ("H-over-period-0", "0,L,H,9223372036855,0", 7, f"value '9223372036855' {TOO_LARGE_VALUE}"),
+    ("D-over-period-half", "0,L,D,1000000000000,.5", 7, f"value '1000000000000' {TOO_LARGE_VALUE}"),
+    ("H-over-period-0x", "0,L,H,9223372036855,0x", 7, f"value '9223372036855' {TOO_LARGE_VALUE}"),
     (
         "period-just-over",
         "0,L,U,0,9223372036854.775808",

@@ -24,7 +24,7 @@ from halfstep.protocol.model import (
     Unit,
     WaitMode,
 )
-from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE, parse
+from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE, Parser, parse
 from halfstep.protocol.replies import (
     OK,
     Counters,
@@ -67,6 +67,7 @@ __all__ = [
     "MotorSpec",
     "Ok",
     "Overlong",
+    "Parser",
     "ProtocolError",
     "Reply",
     "Rotation",
