@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from typing import Protocol, TextIO, cast
 
 from halfstep.cli.common import EXIT_INVALID, EXIT_OK, subparser
-from halfstep.client.sync import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, Client, ClientError
+from halfstep.client import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, Client, ClientError
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -180,7 +180,7 @@ examples:
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
   printf 'C!W!0,L,D,40,1\\nI!!\\n' | halfstep send
   halfstep send --port 7700 - < moves.txt
-  halfstep send 'C!W!A,N,U,0,1'            stop every motor
+  halfstep send 'C!W!A,N,H,0,1'            stop every motor, leave the chain empty
 
 Each reply is printed on its own line, in the order of the commands:
 

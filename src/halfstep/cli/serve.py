@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import signal
+from collections.abc import Iterator
 from dataclasses import replace
 from decimal import Decimal
 from typing import TYPE_CHECKING
@@ -125,6 +127,12 @@ def _settings(args: argparse.Namespace) -> Config:
         http = replace(http, port=args.http_port)
     if args.no_http:
         http = replace(http, enabled=False)
+    if http.enabled and http.port == server.port != 0:
+        raise HalfstepError(
+            f"the TCP server and the web panel cannot share port {server.port} "
+            "(--port and --http-port, or [server] port and [http] port): give each its own, "
+            "or turn the panel off with --no-http"
+        )
     return replace(config, server=server, timing=timing, robot=robot, http=http)
 
 
@@ -162,6 +170,9 @@ def _check_intervals(config: Config, hello: Hello) -> None:
             )
 
 
+_SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 async def _serve(config: Config, executor: StepProcess) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -169,6 +180,9 @@ async def _serve(config: Config, executor: StepProcess) -> None:
     clock = StepClock(config.arm, executor, lead_ns=config.timing.lead_ns)
 
     def on_signal(name: str) -> None:
+        if received:
+            log.info("%s again: already shutting down", name)
+            return
         received.append(name)
         # Motors first, before anything else happens.
         clock.stop_now(f"{name} received")
@@ -176,17 +190,29 @@ async def _serve(config: Config, executor: StepProcess) -> None:
 
     # Installed before anything listens, so a signal during start-up still
     # stops the motors first and shuts down cleanly.
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in _SHUTDOWN_SIGNALS:
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
         clock.start()
         try:
             await _run_servers(config, clock, stop)
+        except HalfstepError:
+            # Start-up failed (a port taken): no command was taken in, so no
+            # motor moved, and the error is the one line to print. The step
+            # clock's own "all motors stopped" would come first and mislead.
+            with _quiet_step_clock():
+                await clock.close("start-up failed")
+            raise
         finally:
-            await clock.close("shutting down")
+            await clock.close("shutting down")  # nothing more once closed
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        # The shutdown goes on after the loop (the step clock, the robot, the
+        # interpreter's exit): another Ctrl-C must not cut it short with a
+        # KeyboardInterrupt, or a default handler's exit status. SIG_IGN, not
+        # a Python handler: the interpreter resets those while it exits.
+        for sig in _SHUTDOWN_SIGNALS:
             loop.remove_signal_handler(sig)
+            signal.signal(sig, signal.SIG_IGN)
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
@@ -218,6 +244,23 @@ async def _run_servers(config: Config, clock: StepClock, stop: asyncio.Event) ->
         if web is not None:
             await web.close()
         await server.close()
+
+
+@contextlib.contextmanager
+def _quiet_step_clock() -> Iterator[None]:
+    """No step-clock record below ERROR reaches the log meanwhile."""
+
+    def keep(record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR or not record.name.startswith("halfstep.realtime")
+
+    handlers = logging.getLogger().handlers
+    for handler in handlers:
+        handler.addFilter(keep)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(keep)
 
 
 def _listen_error(host: str, port: int, error: OSError, what: str = "") -> HalfstepError:
