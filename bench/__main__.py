@@ -1,20 +1,36 @@
-"""``python -m bench`` (``make bench``): every benchmark, one after the other."""
+"""``python -m bench`` (``make bench``): every benchmark, one after the other.
+
+``python -m bench --quick`` (under 2 minutes): the real-time benchmarks in
+their short form (``bench.realtime --quick``, still beside the baseline) and
+``bench.gpio``; the pure-core benchmarks (``bench.parse``, ``bench.simulate``,
+``bench.engine``, about 70 s together) have no short form and run only in the
+full mode.
+"""
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import time
 
 from bench import machine
 
 MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.gpio", "bench.realtime")
+QUICK = ("bench.gpio", "bench.realtime")
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="the short form, under 2 minutes")
+    args = parser.parse_args()
     print(f"halfstep benchmarks on {machine()}")
     start = time.perf_counter_ns()
-    for name in MODULES:
-        importlib.import_module(name).main()
+    for name in QUICK if args.quick else MODULES:
+        module = importlib.import_module(name)
+        if name == "bench.realtime":
+            module.main(["--quick"] if args.quick else [])
+        else:
+            module.main()
     print(f"\nall benchmarks: {(time.perf_counter_ns() - start) / 1e9:.1f} s")
 
 

@@ -1,0 +1,70 @@
+"""A fake GPIO chip for the benchmarks, and the GPIO driver on it (not a benchmark).
+
+The chip's ``set_values`` does nothing, so what a step costs through it is the
+driver's own Python cost (choosing the phase, the call). ``bench.gpio`` times
+that; ``bench.realtime`` uses it as the "gpio-like" driver whose steps it
+records in the step process. Only ``halfstep.robots.gpio`` is imported: it is
+the same in the baseline tree, whose step process imports this module too.
+"""
+
+from __future__ import annotations
+
+import types
+from typing import Any
+
+from halfstep.robots.gpio.driver import GpioRobot
+from halfstep.robots.gpio.settings import GpioSettings, StepDir, Uln2003
+
+
+class _Value:
+    ACTIVE = object()
+    INACTIVE = object()
+
+
+class _Request:
+    def set_values(self, values: dict[int, Any]) -> None:
+        pass
+
+    def release(self) -> None:
+        pass
+
+
+class _Chip:
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def get_info(self) -> Any:
+        return types.SimpleNamespace(name="gpiochip0", label="bench", num_lines=64)
+
+    def line_offset_from_id(self, pin: int | str) -> int:
+        return int(pin)
+
+    def request_lines(self, config: dict[int, Any], consumer: str) -> _Request:
+        return _Request()
+
+    def close(self) -> None:
+        pass
+
+
+FAKE_GPIOD = types.SimpleNamespace(
+    Chip=_Chip,
+    LineSettings=lambda **kwargs: kwargs,
+    line=types.SimpleNamespace(
+        Direction=types.SimpleNamespace(OUTPUT="out"),
+        Value=_Value,
+    ),
+)
+
+
+def gpio_robot(*, opened: bool = True) -> GpioRobot:
+    drivers: list[Any] = [Uln2003((4 * m, 4 * m + 1, 4 * m + 2, 4 * m + 3)) for m in range(5)]
+    drivers.append(StepDir(40, 41, 42, pulse_us=1))
+    robot = GpioRobot(
+        GpioSettings(drivers=tuple(drivers)),
+        gpiod_module=FAKE_GPIOD,
+        wait_ns=lambda ns: None,  # the pulse wait is the pulse width, not driver cost
+        list_chips=lambda: ["/dev/gpiochip0"],
+    )
+    if opened:
+        robot.open()
+    return robot

@@ -1,0 +1,172 @@
+"""Throughput and fairness: a lone client's ``I!!`` beside clients that never pause.
+
+- *50 TCP clients pipelining*: each keeps ``PIPELINE_DEPTH`` ``I!!`` lines in
+  flight, sending one more for each reply (``bench._load flood --depth``):
+  the lines answered a second in all, and meanwhile the lone probe's round
+  trip and the step lateness;
+- *200 busy WebSockets*: each sends 100 ``I!!`` messages at once, waits for
+  the 100 replies, and again (``bench._load websockets``); the lone TCP
+  probe's round trip.
+
+Six motors step all along. The probe is ``harness.probe`` (one ``I!!`` at a
+time, 1 ms apart).
+
+    .venv/bin/python -m bench.realtime.fairness [--quick]
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from bench.realtime.harness import HOST, Figure, Load, Server, Session, Stats, ms, probe
+from bench.realtime.latency import HEAD, SETTLE_S, _row
+
+TITLE = "Throughput and fairness, 6 motors stepping"
+PIPELINE_CLIENTS = 50
+PIPELINE_DEPTH = 64
+WEBSOCKETS = 200
+WEBSOCKET_BURST = 100
+TARGET_FAIR_NS = 20_000_000
+TARGET_THROUGHPUT_RATIO = 5.0
+
+
+def body(quick: bool) -> Any:
+    seconds = 3.0 if quick else 10.0
+
+    def run(server: Server) -> dict[str, Any]:
+        design = server.design
+        out: dict[str, Any] = {}
+        flood = Load(
+            design,
+            "flood",
+            HOST,
+            str(server.port),
+            "--clients",
+            str(PIPELINE_CLIENTS),
+            "--depth",
+            str(PIPELINE_DEPTH),
+        )
+        flood.wait_ready()
+        time.sleep(SETTLE_S)
+        out["pipelined"] = probe(server.port, seconds)
+        out["pipelined_load"] = flood.stop()
+        sockets = Load(
+            design,
+            "websockets",
+            HOST,
+            str(server.http_port),
+            "--clients",
+            str(WEBSOCKETS),
+            "--depth",
+            str(WEBSOCKET_BURST),
+        )
+        out["flood_stopped"] = time.monotonic()
+        sockets.wait_ready(timeout_s=120)
+        out["websockets_ready"] = time.monotonic()
+        time.sleep(SETTLE_S)
+        out["websockets"] = probe(server.port, seconds)
+        out["websockets_load"] = sockets.stop()
+        return out
+
+    return run
+
+
+def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
+    rtt: dict[tuple[str, str], Stats] = {}
+    late: dict[str, Stats] = {}
+    rate: dict[tuple[str, str], float] = {}
+    print("  lone client's round trip, ms, every round pooled; load: lines/s answered, each round")
+    print(HEAD)
+    names = {
+        "pipelined": f"under {PIPELINE_CLIENTS} TCP clients pipelining {PIPELINE_DEPTH} lines",
+        "websockets": f"under {WEBSOCKETS} WebSockets sending {WEBSOCKET_BURST} at a time",
+    }
+    for kind, title in names.items():
+        print(f"  {title}")
+        for key, found in sessions.items():
+            label = found[0].design.label
+            done = [s for s in found if s.raw is not None]
+            if not done:
+                print(f"    {label:<28} failed: {found[0].error}")
+                continue
+            probes = [s.raw[kind] for s in done]
+            stats = Stats.of([x for p in probes for x in p.rtts])
+            rtt[key, kind] = stats
+            loads = [s.raw[f"{kind}_load"] for s in done]
+            rates = [load["replies"] / load["seconds"] for load in loads]
+            rate[key, kind] = sum(rates) / len(rates)
+            errors = sum(p.errors for p in probes)
+            shown = ", ".join(f"{r:,.0f}" for r in rates)
+            print(
+                _row(label, stats, f"load {shown}" + (f"; probe errors {errors}" if errors else ""))
+            )
+            recorded = [s for s in done if s.record is not None]
+            if kind == "pipelined" and recorded:
+                late[key] = Stats.of(
+                    [
+                        x
+                        for s in recorded
+                        for x in s.record.lateness(*s.raw[kind].window)  # type: ignore[union-attr]
+                    ]
+                )
+    print(f"  step lateness under the {PIPELINE_CLIENTS} pipelining clients, ms")
+    print(HEAD)
+    for key, found in sessions.items():
+        if key in late:
+            print(_row(found[0].design.label, late[key]))
+    figures = []
+    base_rate, new_rate = rate.get(("base", "pipelined")), rate.get(("new", "pipelined"))
+    ratio = None if base_rate is None or new_rate is None else new_rate / base_rate
+    figures.append(
+        Figure(
+            f"lines/s, {PIPELINE_CLIENTS} clients pipelining",
+            "-" if base_rate is None else f"{base_rate:,.0f}",
+            "-"
+            if new_rate is None
+            else f"{new_rate:,.0f}" + ("" if ratio is None else f" ({ratio:.1f}x)"),
+            f">= {TARGET_THROUGHPUT_RATIO:g}x the baseline",
+            None if ratio is None else ratio >= TARGET_THROUGHPUT_RATIO,
+        )
+    )
+    for kind, name in (
+        ("pipelined", f"under {PIPELINE_CLIENTS} pipelining TCP clients"),
+        ("websockets", f"under {WEBSOCKETS} busy WebSockets"),
+    ):
+        base, new = rtt.get(("base", kind)), rtt.get(("new", kind))
+        figures.append(
+            Figure(
+                f"lone I!! p50/p99, {name}",
+                "-" if base is None else f"{ms(base.p50)} / {ms(base.p99)}",
+                "-" if new is None else f"{ms(new.p50)} / {ms(new.p99)}",
+                f"p99 <= {ms(TARGET_FAIR_NS)} ms",
+                None if new is None else new.p99 <= TARGET_FAIR_NS,
+            )
+        )
+    base_ws, new_ws = rate.get(("base", "websockets")), rate.get(("new", "websockets"))
+    figures.append(
+        Figure(
+            f"lines/s, {WEBSOCKETS} busy WebSockets",
+            "-" if base_ws is None else f"{base_ws:,.0f}",
+            "-" if new_ws is None else f"{new_ws:,.0f}",
+            "not lower than the baseline",
+            None if base_ws is None or new_ws is None else new_ws >= base_ws,
+        )
+    )
+    base_late, new_late = late.get("base"), late.get("new")
+    figures.append(
+        Figure(
+            "step lateness p99, pipelining flood",
+            "-" if base_late is None else ms(base_late.p99),
+            "-" if new_late is None else ms(new_late.p99),
+            "no worse than the baseline",
+            None if base_late is None or new_late is None else new_late.p99 <= base_late.p99,
+        )
+    )
+    return figures
+
+
+if __name__ == "__main__":
+    from bench.realtime import main
+
+    main(modules=("fairness",))

@@ -1,0 +1,136 @@
+"""``halfstep serve`` with a robot that records every step (run by the harness).
+
+    python -m bench.realtime.recording OUT serve --port 0 ...
+
+runs the real ``halfstep serve`` of whichever tree is first on ``PYTHONPATH``
+(this one, or the baseline's worktree), with one change: the robot factory
+that ``serve`` hands its step process (``halfstep.cli.serve.RobotSpec``) is
+replaced by ``RecordingSpec``. That builds, in the step process, the GPIO
+driver (``GpioRobot``, the real code, on the fake chip of ``bench.gpio``)
+wrapped in ``Recorder``, which notes each step's due time, the clock when it
+arrived and the motor's net position. The new design's step process wraps it
+in its ``StepTimer`` (the same as ``make_robot("sim")`` does for the
+simulated driver); the baseline's calls it per step directly.
+
+When the step process closes the robot (shutdown, SIGTERM), the recorder
+writes its arrays to ``OUT``: a small binary file read by
+``harness.read_record``. Both designs call the robot only from the step
+process's one thread, and both close it on the way out.
+
+Nothing but the standard library and ``halfstep`` is imported here: the step
+process unpickles ``RecordingSpec`` and so imports this module.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+ENV = "HALFSTEP_BENCH_RECORD"
+MAGIC = b"HSREC1\n"
+
+
+class Recorder:
+    """A per-step driver that records each step, then does what ``inner`` does."""
+
+    def __init__(self, inner: Any, path: str, clock_ns: Callable[[], int]) -> None:
+        self._inner = inner
+        self._path = path
+        self._clock = clock_ns
+        self.motor = array("b")
+        self.due = array("q")
+        self.at = array("q")
+        self.positions = [0] * 6
+        self.stops = 0
+        self._written = False
+
+    @property
+    def name(self) -> str:
+        return "sim"  # what the server's start-up line and replies name
+
+    def open(self) -> None:
+        self._inner.open()
+
+    def step(self, motor: Any, direction: int, due_ns: int) -> None:
+        self._inner.step(motor, direction, due_ns)
+        self.at.append(self._clock())
+        self.due.append(due_ns)
+        self.motor.append(int(motor))
+        self.positions[int(motor)] += direction
+
+    def idle(self, motor: Any) -> None:
+        self._inner.idle(motor)
+
+    def stop(self) -> None:
+        self.stops += 1
+        self._inner.stop()
+
+    def reinit(self) -> None:
+        self._inner.reinit()
+
+    def close(self) -> None:
+        try:
+            self._inner.close()
+        finally:
+            if not self._written:
+                self._written = True
+                self._write()
+
+    def _write(self) -> None:
+        head = json.dumps(
+            {"n": len(self.due), "positions": self.positions, "stops": self.stops}
+        ).encode()
+        temporary = self._path + ".part"
+        with open(temporary, "wb") as out:
+            out.write(MAGIC)
+            out.write(len(head).to_bytes(4, "little"))
+            out.write(head)
+            self.motor.tofile(out)
+            self.due.tofile(out)
+            self.at.tofile(out)
+        os.replace(temporary, self._path)
+
+
+def _gpio_driver() -> Any:
+    from bench.fakechip import gpio_robot  # the driver's own cost per step
+
+    return gpio_robot(opened=False)
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingSpec:
+    """Stands in for ``halfstep.realtime.process.RobotSpec`` (same fields)."""
+
+    name: str
+    gpio: Any = None
+
+    def __call__(self, clock_ns: Callable[[], int]) -> Any:
+        recorder = Recorder(_gpio_driver(), os.environ[ENV], clock_ns)
+        try:
+            from halfstep.robots.steps import StepTimer  # the new design's step timing
+        except ImportError:
+            return recorder  # the baseline: the robot is called per step
+        return StepTimer(recorder)
+
+
+def main() -> int:
+    path = sys.argv[1]
+    os.environ[ENV] = os.path.abspath(path)  # the step process inherits it
+    from halfstep.cli import serve
+    from halfstep.cli.main import main as halfstep_main
+
+    serve.RobotSpec = RecordingSpec  # type: ignore[attr-defined]
+    started = time.monotonic_ns()
+    status = halfstep_main(sys.argv[2:])
+    print(f"recording: serve ran {(time.monotonic_ns() - started) / 1e9:.1f} s", file=sys.stderr)
+    return status
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
