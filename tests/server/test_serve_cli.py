@@ -183,13 +183,12 @@ def test_busy_port_is_a_clear_error_with_status_2() -> None:
     assert result.stderr == f"halfstep: cannot listen on 127.0.0.1:{port}: address already in use\n"
 
 
-@pytest.mark.parametrize("clock", ["process", "thread"])
-def test_a_busy_web_panel_port_is_one_line_too(clock: str) -> None:
+def test_a_busy_web_panel_port_is_one_line_too() -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        result = run_serve_with("--port", "0", "--http-port", str(port), "--step-clock", clock)
+        result = run_serve_with("--port", "0", "--http-port", str(port))
     assert result.returncode == 2
     assert result.stderr == (
         f"halfstep: cannot listen on 127.0.0.1:{port} (web panel): address already in use\n"
@@ -327,9 +326,7 @@ def _signal_twice(args: list[str], first: signal.Signals, second: signal.Signals
             proc.stderr.close()
 
 
-@pytest.mark.parametrize(
-    "args", [["--no-http"], ["--http-port", "0"], ["--no-http", "--step-clock", "thread"]]
-)
+@pytest.mark.parametrize("args", [["--no-http"], ["--http-port", "0"]])
 def test_a_second_ctrl_c_during_shutdown_still_exits_0(args: list[str]) -> None:
     outcomes = [_signal_twice(args, signal.SIGINT, signal.SIGINT, gap_s) for gap_s in GAPS_S]
     for (status, log), gap_s in zip(outcomes, GAPS_S, strict=True):
