@@ -12,13 +12,13 @@ import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli import check, play, send, serve, shell, simulate
+from halfstep.cli import check, play, pose, send, serve, shell, simulate
 from halfstep.cli.common import EXIT_OK, EXIT_USAGE
 from halfstep.errors import HalfstepError
 
 # Each module here has ``add_parser(commands)``, which adds its subcommand and
 # sets ``handler``: a function of the parsed arguments returning an exit status.
-_COMMANDS = (serve, send, shell, simulate, play, check)
+_COMMANDS = (serve, send, shell, simulate, play, pose, check)
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
@@ -34,6 +34,7 @@ examples:
   halfstep simulate script.txt          run a script in virtual time
   halfstep simulate --plot run.svg script.txt   ... and draw it
   halfstep play script.txt              play the script on the arm, each line at its time
+  halfstep pose go home                 every motor to the pose saved as 'home'
   echo '0 C!W!0,L,H,200,1' | halfstep simulate --trace
   halfstep check commands.txt           lint a file of commands
 

@@ -10,9 +10,8 @@ timing of the network and the step clock.
 
 Stopping. A line answered ``ERR`` stops the play (unless ``--keep-going``)
 and so does Ctrl-C (or SIGTERM); either way every motor is stopped and the
-chain left empty: the client's emergency stop, which goes behind every line
-already sent, then ``C!W!A,N,H,0,1``, a set that is over as soon as it
-starts.
+chain left empty by the client's stop-all, ``C!W!A,N,H,0,1`` (after a Ctrl-C
+its emergency stop, which goes behind every line already sent).
 """
 
 from __future__ import annotations
@@ -37,16 +36,15 @@ from halfstep.cli.plot import (
 )
 from halfstep.cli.send import EXIT_INTERRUPTED, add_connection_options
 from halfstep.cli.simulate import ScriptLine, load_script
-from halfstep.client import Client, ClientError
+from halfstep.client import STOP_ALL, Client, ClientError
 from halfstep.config import load_config
 from halfstep.engine.engine import Engine
 from halfstep.engine.session import respond
 from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds
 from halfstep.protocol.replies import Error, Reply, format_reply
 
-# Stops every motor and is over at once (0 half-steps), so the chain is empty
-# after it; the client's STOP_ALL (unit U) leaves a set that never ends.
-EMPTY_STOP = "C!W!A,N,H,0,1"
+# Stops every motor and is over at once (0 half-steps): the chain is empty after it.
+EMPTY_STOP = STOP_ALL
 
 # The longest sleep between two looks at the clock: the progress bar's
 # refresh, and how soon a Ctrl-C is seen on systems that retry sleeps.
@@ -163,7 +161,7 @@ def play_live(
         progress.draw(clock() - start_ns, index)
     if result.stopped_at is not None:
         result.stop_ns = clock() - start_ns
-        client.send(EMPTY_STOP)
+        client.send(EMPTY_STOP, check=False)
     progress.clear()
     return result
 
@@ -190,9 +188,8 @@ def play_dry(
 
 
 def stop_everything(client: Client) -> None:
-    """After a Ctrl-C: stop every motor behind what was sent, then empty the chain."""
+    """After a Ctrl-C: stop every motor, behind what was sent; the chain is left empty."""
     client.emergency_stop()
-    client.send(EMPTY_STOP)
 
 
 # -- the command ---------------------------------------------------------------

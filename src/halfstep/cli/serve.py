@@ -25,6 +25,7 @@ from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
+from halfstep.poses import PoseFile, poses_path
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.replies import Reply
 from halfstep.realtime.dispatcher import StepDispatcher
@@ -285,7 +286,8 @@ async def _start_web(config: Config, steps: StepClock) -> WebServer | None:
         return None
     from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
 
-    web = WebServer(steps, config.arm, config.http, config.server)
+    poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
+    web = WebServer(steps, config.arm, config.http, config.server, poses)
     try:
         await web.start()
     except OSError as error:

@@ -15,7 +15,9 @@ from pathlib import Path
 from aiohttp import web
 
 from halfstep.config import HttpSettings, ServerSettings
+from halfstep.poses import PoseFile
 from halfstep.protocol.arm import ArmSpec
+from halfstep.web.poses import PoseRoutes
 from halfstep.web.stream import Backend, StatusStream
 from halfstep.web.ws import Access, WebSocketEndpoint
 
@@ -51,9 +53,16 @@ def is_loopback_address(host: str) -> bool:
 
 
 def make_app(
-    backend: Backend, arm: ArmSpec, http: HttpSettings, server: ServerSettings
+    backend: Backend,
+    arm: ArmSpec,
+    http: HttpSettings,
+    server: ServerSettings,
+    poses: PoseFile | None = None,
 ) -> web.Application:
-    """The application for ``backend``; ``server`` gives the host and bounds."""
+    """The application for ``backend``; ``server`` gives the host and bounds.
+
+    With ``poses``, ``/poses`` serves the panel's named poses (``poses.py``).
+    """
     access = Access(
         origins=frozenset(http.origins),
         loopback_only=is_loopback_address(server.host),
@@ -68,6 +77,8 @@ def make_app(
     app.router.add_get("/", _index)
     app.router.add_get("/ws", endpoint.handle)
     app.router.add_static("/static/", STATIC)
+    if poses is not None:
+        PoseRoutes(poses, arm, access).add_to(app)
     app.on_response_prepare.append(_add_headers)
     app.on_shutdown.append(_close_sockets)
     return app
@@ -91,9 +102,14 @@ class WebServer:
     """Serves the panel and ``/ws`` on ``server.host``, port ``http.port``."""
 
     def __init__(
-        self, backend: Backend, arm: ArmSpec, http: HttpSettings, server: ServerSettings
+        self,
+        backend: Backend,
+        arm: ArmSpec,
+        http: HttpSettings,
+        server: ServerSettings,
+        poses: PoseFile | None = None,
     ) -> None:
-        self.app = make_app(backend, arm, http, server)
+        self.app = make_app(backend, arm, http, server, poses)
         self._host = server.host
         self._port = http.port
         self._runner: web.AppRunner | None = None
