@@ -69,7 +69,10 @@
       if (socket !== ws) return;
       socket = null;
       jogging.clear();
-      for (const entry of pending) finish(entry, 'no reply: the connection was lost', 'lost');
+      for (const entry of pending) {
+        finish(entry, 'no reply: the connection was lost', 'lost');
+        if (entry.onReply) entry.onReply(null);
+      }
       pending = [];
       const delay = Math.min(RETRY_MIN_MS * 2 ** retries, RETRY_MAX_MS);
       retries += 1;
@@ -91,19 +94,29 @@
     }
     const entry = pending.shift();
     if (entry) finish(entry, data, data.startsWith('ERR') ? 'err' : 'ok');
+    if (entry && entry.onReply) entry.onReply(data);
   }
 
+  // Listeners of other scripts (teach.js), through window.halfstepPanel.
+  const listeners = { send: [], status: [], stopAll: [] };
+
   // Sends one command; every command gets a console entry with its reply.
-  function send(command, source) {
+  // onReply, if given, gets the reply text, or null if none will come.
+  function send(command, source, onReply) {
     const entry = addEntry(command, source);
     if (!connected()) {
       finish(entry, 'not sent: not connected', 'lost');
+      if (onReply) onReply(null);
       return false;
     }
+    // A command a listener sends from here goes out before this one.
+    for (const listener of listeners.send) listener(command, source);
     socket.send(command);
+    entry.onReply = onReply || null;
     pending.push(entry);
     return true;
   }
+
 
   // -- the console ---------------------------------------------------------
 
@@ -195,6 +208,7 @@
 
   function stopAll() {
     jogging.clear();
+    for (const listener of listeners.stopAll) listener();
     send(STOP_ALL, 'stop');
   }
 
@@ -292,6 +306,7 @@
     showFault(status.fault);
     showChain(status);
     drawArm(status.motors);
+    for (const listener of listeners.status) listener(status);
   }
 
   function showFault(fault) {
@@ -423,5 +438,15 @@
   });
 
   // For the browser tests and the curious: what the panel is waiting for.
-  window.halfstepPanel = { pending: () => pending.length, jogging: () => [...jogging.keys()], retryTimer: () => retryTimer };
+  // The hooks of teach.js: send, and listen to what is sent, each status, STOP ALL.
+  window.halfstepPanel = {
+    pending: () => pending.length,
+    jogging: () => [...jogging.keys()],
+    retryTimer: () => retryTimer,
+    connected,
+    send,
+    onSend: (listener) => listeners.send.push(listener),
+    onStatus: (listener) => listeners.status.push(listener),
+    onStopAll: (listener) => listeners.stopAll.push(listener),
+  };
 })();
