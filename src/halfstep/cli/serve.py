@@ -26,6 +26,7 @@ from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
 from halfstep.logs import setup_logging
+from halfstep.poses import PoseFile, poses_path
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.process import Hello, RobotSpec, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
@@ -273,7 +274,8 @@ async def _start_web(config: Config, clock: StepClock) -> WebServer | None:
         return None
     from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
 
-    web = WebServer(clock, config.arm, config.http, config.server)
+    poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
+    web = WebServer(clock, config.arm, config.http, config.server, poses)
     try:
         await web.start()
     except OSError as error:
