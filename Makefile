@@ -1,16 +1,27 @@
 # The two commands a fresh machine needs: `make run` and `make test`.
-PYTHON ?= python3.11
+# The Python: the first 3.11 or newer found (tools/find-pythons: python3.13,
+# 3.12, 3.11, python3, then pyenv's), or `make PYTHON=/path/to/python3.x`.
+ifeq ($(origin PYTHON),undefined)
+PYTHON := $(shell tools/find-pythons --first)
+endif
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv browser run test lint types pytest bench clean
+NO_PYTHON := make: no Python 3.11 or newer found (tried python3.14 to python3.11, \
+  python3, and ~/.pyenv/versions/*/bin/python3). Install one (Debian, Raspberry Pi OS: \
+  apt-get install python3 python3-venv) or name it: make PYTHON=/path/to/python3.12 ...
+
+NO_VENV := make: $(PYTHON) -m venv failed; on Debian, apt-get install python3-venv
+
+.PHONY: venv browser run test lint types pytest bench clean test-pythons
 
 venv: $(STAMP)
 
 # Reinstall only when the project's metadata changes.
 $(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@test -x $(BIN)/python || test -n "$(PYTHON)" || { echo "$(NO_PYTHON)" >&2; exit 1; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || { echo "$(NO_VENV)" >&2; exit 1; }
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
@@ -34,8 +45,19 @@ pytest: venv browser
 
 test: lint types pytest
 
+# The tests on every Python 3.11 or newer found, each in a venv of its own
+# (.venv-3.12, ...). The browser tests are left out: they test the page, and
+# they run in `make test`.
+test-pythons:
+	@pythons=$$(tools/find-pythons) || { echo "$(NO_PYTHON)" >&2; exit 1; }; \
+	echo "$$pythons" | while read -r version python; do \
+	  echo "== Python $$version: $$python"; \
+	  $(MAKE) --no-print-directory VENV=.venv-$$version PYTHON=$$python venv || exit 1; \
+	  .venv-$$version/bin/pytest -q -p no:cacheprovider --ignore=tests/browser || exit 1; \
+	done
+
 bench: venv
 	$(BIN)/python -m bench
 
 clean:
-	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-3.* .mypy_cache .pytest_cache .ruff_cache
