@@ -8,18 +8,19 @@ not given keeps its default; an unknown key or a bad value is a
 from __future__ import annotations
 
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from halfstep.errors import ConfigError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.model import Motor
-from halfstep.robots.gpio.settings import GpioSettings, parse_gpio
+
+if TYPE_CHECKING:
+    from halfstep.robots.gpio.settings import GpioSettings
 
 # Bounds on a motor's seconds per half-step at period 1: below a microsecond no
 # software step clock keeps up; above an hour is surely a typo.
@@ -105,6 +106,8 @@ def load_config(path: str | Path | None) -> Config:
     """Read ``path``; ``None`` gives the defaults."""
     if path is None:
         return DEFAULT_CONFIG
+    import tomllib  # only with a file: the defaults start faster without it
+
     name = str(path)
     try:
         with open(path, "rb") as file:
@@ -143,6 +146,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
         specs[int(key)] = _motor(table, specs[int(key)], f"{source}: motor.{key}")
         if "driver" in table:
             drivers[Motor(int(key))] = table["driver"]
+    # Imported here: the robots package is not needed to start check or simulate.
+    from halfstep.robots.gpio.settings import parse_gpio
+
     gpio = parse_gpio(data.get("gpio"), drivers, source, required=robot == "gpio")
     server = _server(data.get("server", {}), f"{source}: server")
     timing = _timing(data.get("timing", {}), f"{source}: timing")

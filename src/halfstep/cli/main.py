@@ -8,17 +8,29 @@ line, ``halfstep: <message>``, with exit status 2.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli import check, play, pose, send, serve, shell, simulate
 from halfstep.cli.common import EXIT_OK, EXIT_USAGE
 from halfstep.errors import HalfstepError
 
-# Each module here has ``add_parser(commands)``, which adds its subcommand and
-# sets ``handler``: a function of the parsed arguments returning an exit status.
-_COMMANDS = (serve, send, shell, simulate, play, pose, check)
+# Each command's module has ``add_parser(commands)``, which adds its subcommand
+# and sets ``handler``: a function of the parsed arguments returning an exit
+# status. Only the module of the command being run is imported (the others
+# load the server, the client, asyncio...): ``--help``, ``check`` and
+# ``simulate`` start within 0.1 s of a bare interpreter (docs/performance.md).
+# The line of help is the module's own; a test keeps the two the same.
+_COMMANDS = {
+    "serve": "run the real-time backend: TCP clients in, half-steps out",
+    "send": "send commands to a running backend and print each reply",
+    "shell": "type commands to a running backend and see each reply; Ctrl-C stops all",
+    "simulate": "run a script of timed commands in virtual time",
+    "play": "play a timed script on a running backend, each line at its time",
+    "pose": "list, save and go to named poses (the six counters under a name)",
+    "check": "validate command lines offline, one verdict per line",
+}
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
@@ -45,7 +57,8 @@ docs/configuration.md
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser, complete for ``command`` (every one if ``None``); the others by name only."""
     parser = argparse.ArgumentParser(
         prog="halfstep",
         description=_DESCRIPTION,
@@ -55,13 +68,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"halfstep {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    for module in _COMMANDS:
-        module.add_parser(commands)
+    for name, help in _COMMANDS.items():
+        if command is None or name == command:
+            importlib.import_module(f"halfstep.cli.{name}").add_parser(commands)
+        else:
+            commands.add_parser(name, help=help)
     return parser
 
 
+def _command_of(argv: Sequence[str]) -> str:
+    """The subcommand named in ``argv``, or "" for none (``--help``, a typo)."""
+    # halfstep's own options take no value, so the first word that is not
+    # an option is the command.
+    first = next((word for word in argv if not word.startswith("-")), "")
+    return first if first in _COMMANDS else ""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    words = sys.argv[1:] if argv is None else argv
+    args = build_parser(_command_of(words)).parse_args(words)
     try:
         status: int = args.handler(args)
     except HalfstepError as error:

@@ -16,9 +16,9 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
-from halfstep.cli.plot import TimedCommand, check_plot_path, plot_data, write_plot
 from halfstep.cli.trace import tracer
 from halfstep.config import load_config
 from halfstep.engine.engine import Engine
@@ -32,6 +32,10 @@ _SECONDS = re.compile(r"[0-9]+(?:\.[0-9]*)?|\.[0-9]+")
 # the command, so the parser rejects it just as the wire does (section 1).
 _BLANKS = " \t\r\n\f\v"
 _SEPARATOR = re.compile(r"[ \t\f\v]+")
+
+
+if TYPE_CHECKING:
+    from halfstep.cli.plot import TimedCommand
 
 
 class ScriptError(HalfstepError):
@@ -177,12 +181,16 @@ def load_script(path: str | None) -> list[ScriptLine]:
 
 
 def timed(script: list[ScriptLine]) -> list[TimedCommand]:
+    from halfstep.cli.plot import TimedCommand
+
     return [TimedCommand(line.number, line.t_ns, line.command) for line in script]
 
 
 def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.plot is not None:
+        from halfstep.cli.plot import check_plot_path  # only with --plot: it starts faster
+
         check_plot_path(args.plot)  # before anything runs: a bad suffix or no matplotlib
     until_ns = None
     if args.until is not None:
@@ -195,6 +203,8 @@ def run_command(args: argparse.Namespace) -> int:
     out.flush()
     if args.plot is not None:
         title = f"simulate {Path(args.script).name if args.script else '<stdin>'}"
+        from halfstep.cli.plot import plot_data, write_plot
+
         data = plot_data(timed(script), config.arm, until_ns=until_ns, title=title)
         write_plot(data, args.plot)
     return EXIT_OK
