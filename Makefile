@@ -47,10 +47,13 @@ test: lint types pytest
 
 # The tests on every Python 3.11 or newer found, each in a venv of its own
 # (.venv-3.12, ...). The browser tests are left out: they test the page, and
-# they run in `make test`.
+# they run in `make test`. SKIP_PYTHONS="3.11" leaves versions out (CI: the
+# one `make test` has just run on).
 test-pythons:
 	@pythons=$$(tools/find-pythons) || { echo "$(NO_PYTHON)" >&2; exit 1; }; \
 	echo "$$pythons" | while read -r version python; do \
+	  case " $(SKIP_PYTHONS) " in *" $$version "*) \
+	    echo "== Python $$version: left out (SKIP_PYTHONS)"; continue ;; esac; \
 	  echo "== Python $$version: $$python"; \
 	  $(MAKE) --no-print-directory VENV=.venv-$$version PYTHON=$$python venv || exit 1; \
 	  .venv-$$version/bin/pytest -q -p no:cacheprovider --ignore=tests/browser || exit 1; \

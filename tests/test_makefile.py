@@ -103,3 +103,17 @@ def test_the_make_variable_python_wins(tmp_path: Path) -> None:
         check=False,
     )
     assert f"{chosen} -m venv {tmp_path / 'venv'}" in result.stdout
+
+
+def test_test_pythons_leaves_out_the_versions_it_is_told_to(tmp_path: Path) -> None:
+    assert MAKE is not None
+    fake_python(tmp_path / "bin" / "python3.12", "3.12")
+    env = {"PATH": str(tmp_path / "bin"), "HOME": str(tmp_path / "home")}
+    result = subprocess.run(
+        [MAKE, "-s", "-C", str(ROOT), "test-pythons", "SKIP_PYTHONS=3.11 3.12"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
+    assert (result.returncode, result.stdout) == (0, "== Python 3.12: left out (SKIP_PYTHONS)\n")
