@@ -155,6 +155,22 @@ def test_ctrl_c_at_the_prompt_stops_everything_before_the_next_line(
     assert streams.notes.getvalue() == STOPPED
 
 
+@pytest.mark.parametrize("failed", [False, True])
+def test_at_a_terminal_the_ctrl_c_note_starts_a_line_of_its_own(
+    server: CoreServer, client: Client, streams: Streams, refused_port: int, failed: bool
+) -> None:
+    # The terminal shows "halfstep> C!W!0,L^C" with the cursor after it.
+    if failed:
+        client = Client(port=refused_port)
+    shell = Shell(client, streams.out, streams.notes, at_terminal=True)
+    read = scripted(KeyboardInterrupt)
+    assert run_shell(shell, read) == 0
+    notes = streams.notes.getvalue()
+    assert notes.startswith("\nhalfstep: Ctrl-C: ")
+    assert notes.count("\n") == 2  # its own line, and nothing glued after it
+    assert notes == "\n" + STOPPED or "could not be sent" in notes
+
+
 def test_ctrl_c_while_waiting_for_a_reply_stops_on_the_same_connection(
     server: CoreServer, client: Client, streams: Streams
 ) -> None:
@@ -280,11 +296,14 @@ def test_at_a_terminal_there_is_a_prompt_a_greeting_and_history(
         def isatty(self) -> bool:
             return True
 
-    typed = iter(["I!!", "quit"])
+    typed = iter(["I!!", "", "   ", "C!!", " C!! ", "I!!", "exit"])
+    auto: list[bool] = []
+    monkeypatch.setattr(gnu_readline, "set_auto_history", auto.append)
 
     def fake_input(prompt: str = "") -> str:
         line = next(typed)
-        gnu_readline.add_history(line)  # as the real input() does with readline loaded
+        if auto != [False]:
+            gnu_readline.add_history(line)  # as the real input() does by default
         return line
 
     history = tmp_path / "history"
@@ -293,11 +312,12 @@ def test_at_a_terminal_there_is_a_prompt_a_greeting_and_history(
     monkeypatch.setattr(shell_module, "HISTORY_FILE", history)
     assert main(["shell", "--port", str(server.port)]) == 0
     assert capsys.readouterr() == (
-        ZERO,
+        ZERO + "OK\n" * 2 + ZERO,
         f"halfstep: connected to {server.address}; type help for examples, "
         "Ctrl-C stops every motor\n",
     )
-    assert history.read_text() == "I!!\nquit\n"
+    # No blank lines, no exit, no line twice in a row.
+    assert history.read_text() == "I!!\nC!!\nI!!\n"
 
 
 def test_help_shows_an_example_session(capsys: pytest.CaptureFixture[str]) -> None:

@@ -64,10 +64,15 @@ QUIT = ("quit", "exit")
 class Shell:
     """What the shell does with a line, and with a Ctrl-C."""
 
-    def __init__(self, client: Client, out: TextIO, notes: TextIO) -> None:
+    def __init__(
+        self, client: Client, out: TextIO, notes: TextIO, *, at_terminal: bool = False
+    ) -> None:
         self.client = client
         self.out = out
         self.notes = notes
+        # At a terminal a Ctrl-C leaves the cursor after the prompt, a half-typed
+        # line or the echoed ^C: the note about it starts a line of its own.
+        self.at_terminal = at_terminal
 
     def execute(self, text: str) -> bool:
         """Act on one typed line; ``False`` means leave."""
@@ -96,9 +101,12 @@ class Shell:
         try:
             reply = self.client.emergency_stop()
         except ClientError as error:
-            self.note(f"Ctrl-C: stop-all {STOP_ALL} could not be sent: {error}")
+            said = f"Ctrl-C: stop-all {STOP_ALL} could not be sent: {error}"
         else:
-            self.note(f"Ctrl-C: sent stop-all {STOP_ALL}: {format_reply(reply)}")
+            said = f"Ctrl-C: sent stop-all {STOP_ALL}: {format_reply(reply)}"
+        if self.at_terminal:
+            self.notes.write("\n")
+        self.note(said)
 
     def _print(self, text: str) -> None:
         self.out.write(text)
@@ -131,12 +139,26 @@ def prompt_reader(prompt: str = PROMPT) -> Callable[[], str | None]:
 
     def read() -> str | None:
         try:
-            return input(prompt)
+            line = input(prompt)
         except EOFError:
             print()
             return None
+        remember(line)
+        return line
 
     return read
+
+
+def remember(line: str) -> None:
+    """Keep a typed line in readline's history, unless blank, ``quit``/``exit`` or a repeat."""
+    readline = sys.modules.get("readline")
+    text = line.strip()
+    if readline is None or not text or text in QUIT:
+        return
+    last = readline.get_current_history_length()
+    if last and readline.get_history_item(last) == text:
+        return
+    readline.add_history(text)
 
 
 def load_history(path: Path = HISTORY_FILE, length: int = HISTORY_LENGTH) -> Callable[[], None]:
@@ -151,6 +173,7 @@ def load_history(path: Path = HISTORY_FILE, length: int = HISTORY_LENGTH) -> Cal
         return lambda: None
     file = path.expanduser()
     readline.set_history_length(length)
+    readline.set_auto_history(False)  # ``remember`` chooses what is kept
     with contextlib.suppress(OSError):  # no history yet, or unreadable: start afresh
         readline.read_history_file(file)
 
@@ -192,7 +215,8 @@ an example session:
   halfstep: Ctrl-C: sent stop-all {STOP_ALL}: OK
   halfstep> quit
 
-History is kept in {HISTORY_FILE} (the last {HISTORY_LENGTH} lines). Without a terminal
+History is kept in {HISTORY_FILE} (the last {HISTORY_LENGTH} commands; blank lines,
+quit and exit, and a line repeated right after itself are not kept). Without a terminal
 the shell reads stdin plainly and prints only the replies.
 
 exit status: 0 on quit or end of input, 2 when the backend cannot be reached
@@ -216,9 +240,9 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run_command(args: argparse.Namespace) -> int:
     client = Client(args.host, args.port, args.timeout)
     client.connect()  # a ConnectError reaches main: one line, exit status 2
-    shell = Shell(client, sys.stdout, sys.stderr)
+    shell = Shell(client, sys.stdout, sys.stderr, at_terminal=sys.stdin.isatty())
     try:
-        if not sys.stdin.isatty():
+        if not shell.at_terminal:
             return run_shell(shell, piped_reader(sys.stdin))
         save_history = load_history(HISTORY_FILE)
         shell.note(
