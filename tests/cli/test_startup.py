@@ -33,6 +33,7 @@ HEAVY = (
     "halfstep.cli.send",
     "halfstep.cli.shell",
     "halfstep.cli.play",
+    "halfstep.cli.pose",
     "halfstep.cli.plot",
 )
 
