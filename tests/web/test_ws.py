@@ -23,7 +23,7 @@ from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.realtime import StepClock
 from halfstep.web.ws import MAX_MESSAGE_BYTES
 
-from .conftest import receive_text, replies, run, web_client
+from .conftest import TIMEOUT_S, receive_text, replies, run, web_client
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 COUNTERS = re.compile(r"OK 0:-?\d+ 1:-?\d+ 2:-?\d+ 3:-?\d+ 4:-?\d+ 5:-?\d+")
@@ -95,6 +95,8 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepCloc
             assert await receive_text(ws) == OVERLONG
             await ws.send_str("I!!")
             assert await receive_text(ws) == ZEROS
+            await ws.send_str("I" * MAX_MESSAGE_BYTES)  # 64 KiB exactly: still read
+            assert await receive_text(ws) == OVERLONG
             await ws.send_str("I" * (MAX_MESSAGE_BYTES + 1))
             message = await ws.receive(10)
             assert message.type is WSMsgType.CLOSE
@@ -385,29 +387,38 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
     assert "status stream: sampling failed" in caplog.text
 
 
-def test_a_stopped_step_clock_is_not_logged_again_by_the_stream(
-    steps: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+def test_a_dead_step_clock_is_said_once_and_every_socket_closes_with_1011(
+    steps: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from halfstep.realtime.process import StepClockStopped
-    from halfstep.web import stream
-
-    calls = []
-    real = stream.take_sample
-
-    def stopped_once(dispatcher: Planner, now_ns: int) -> stream.Sample:
-        calls.append(now_ns)
-        if len(calls) == 1:
-            raise StepClockStopped("the step clock stopped")
-        return real(dispatcher, now_ns)
-
-    monkeypatch.setattr(stream, "take_sample", stopped_once)
-
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
-            status = json.loads(await receive_text(ws))
-            assert status["type"] == "status"
+        async with web_client(steps) as client:
+            async with client.ws_connect("/ws") as ws:
+                await ws.send_str("C!W!0,R,U,0,1")
+                while True:  # until the status shows the motor running
+                    text = await receive_text(ws)
+                    if text.startswith("{") and json.loads(text)["moving"]:
+                        break
+                steps.on_dead("it was killed")
+                while True:
+                    status = json.loads(await receive_text(ws))
+                    if status.get("step_clock") == "stopped":
+                        break
+                assert status["moving"] is False
+                assert not any(m["running"] for m in status["motors"])
+                assert status["fault"] == (
+                    "the step clock stopped (it was killed); every motor is stopped; "
+                    "restart the server"
+                )
+                closing = await ws.receive(TIMEOUT_S)
+                assert closing.type is WSMsgType.CLOSE
+                assert closing.data == 1011
+                assert closing.extra == "the step clock stopped; restart the server"
+            # A panel that reconnects is told the same, and closed again.
+            async with client.ws_connect("/ws") as again:
+                status = json.loads(await receive_text(again))
+                assert status["step_clock"] == "stopped"
+                assert (await again.receive(TIMEOUT_S)).data == 1011
 
     with caplog.at_level(logging.CRITICAL, "halfstep.web.stream"):
         run(test)
-    assert len(calls) >= 2
     assert "sampling failed" not in caplog.text

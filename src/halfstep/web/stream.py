@@ -26,6 +26,7 @@ from typing import Protocol, TypeVar
 from halfstep.engine.plan import Planner
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import MOTORS
 from halfstep.protocol.replies import Reply
 from halfstep.realtime.process import StepClockStopped
 from halfstep.web.status import Sample, status_body, take_sample
@@ -41,6 +42,8 @@ MOVING_PERIOD_S = 1 / 30
 IDLE_PERIOD_S = 0.1
 # However many commands poke the stream, it samples at most this often.
 MIN_PERIOD_S = 0.01
+# The close reason of every socket once the step clock is gone (code 1011).
+CLOCK_GONE = "the step clock stopped; restart the server"
 
 
 class Backend(Protocol):
@@ -56,6 +59,10 @@ class Backend(Protocol):
 class Subscriber(Protocol):
     def send_status(self, text: str) -> None: ...
 
+    def send_last(self, text: str, reason: str) -> None:
+        """The last status there will be: send it, then close with ``reason``."""
+        ...
+
 
 class StatusStream:
     """Samples the engine and fans one JSON text out to the subscribers."""
@@ -68,13 +75,18 @@ class StatusStream:
         self._poked = asyncio.Event()
         self._last_body: dict[str, object] | None = None
         self._last_text: str | None = None
+        self._last_sample: Sample | None = None
         self._seq = 0
+        self.stopped: str | None = None  # why the step clock is gone, once it is
 
     @property
     def subscriber_count(self) -> int:
         return len(self._subscribers)
 
     def subscribe(self, subscriber: Subscriber) -> None:
+        if self.stopped is not None and self._last_text is not None:
+            subscriber.send_last(self._last_text, CLOCK_GONE)
+            return
         self._subscribers.add(subscriber)
         if self._task is None:
             self._last_body = None  # the first sample goes out, whatever it is
@@ -108,9 +120,11 @@ class StatusStream:
                 sample = self._backend.call(take_sample)
                 self._publish(sample)
                 moving = sample.moving
-            except StepClockStopped:
+            except StepClockStopped as error:
                 # Said once, at CRITICAL, by the step clock: nothing moves now.
-                moving = False
+                # The panels are told so, once, and their sockets closed.
+                self._say_gone(str(error))
+                return
             except Exception:
                 # A bug here costs the panels their status, never the motion:
                 # say so loudly and try again at the idle pace.
@@ -130,14 +144,35 @@ class StatusStream:
             if spare > 0:
                 await asyncio.sleep(spare)
 
-    def _publish(self, sample: Sample) -> None:
+    def _say_gone(self, why: str) -> None:
+        last = self._last_sample
+        counters = last.counters if last is not None else (0,) * len(MOTORS)
+        sample = Sample(
+            last.now_ns if last is not None else 0,
+            counters,
+            (False,) * len(MOTORS),
+            None,
+            0,
+            (),
+            f"the step clock stopped ({why}); every motor is stopped; restart the server",
+        )
+        self.stopped = why
+        self._publish(sample, last=True)
+
+    def _publish(self, sample: Sample, *, last: bool = False) -> None:
+        self._last_sample = sample
         body = status_body(sample, self._arm)
         if not sample.moving and body == self._last_body:
             return
         self._last_body = body
         self._seq += 1
         message = {"type": "status", "seq": self._seq, "t_ns": sample.now_ns, **body}
+        if last:
+            message["step_clock"] = "stopped"
         text = json.dumps(message, separators=(",", ":"))
         self._last_text = text
         for subscriber in list(self._subscribers):
-            subscriber.send_status(text)
+            if last:
+                subscriber.send_last(text, CLOCK_GONE)
+            else:
+                subscriber.send_status(text)

@@ -32,6 +32,7 @@ import collections
 import functools
 import ipaddress
 import logging
+import time
 from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
@@ -62,8 +63,11 @@ log = logging.getLogger(__name__)
 MAX_MESSAGE_BYTES = 64 * 1024
 # One write that takes longer than this means the client stopped reading.
 SEND_TIMEOUT_S = 10.0
-# Messages one client may have handled before the others get a turn (as TCP).
-_MESSAGES_PER_TURN = 64
+# Messages one client may have handled, and the time it may take, before the
+# others get a turn (as TCP): with 200 busy sockets a lone one waits about
+# 200 short turns (docs/server.md, "Fairness").
+_MESSAGES_PER_TURN = 16
+_TURN_NS = 200_000
 # A ping this often finds clients that vanished without closing.
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
@@ -140,6 +144,7 @@ class _Client:
         self._replies: collections.deque[str] = collections.deque()
         self._reply_bytes = 0
         self._status: str | None = None
+        self._close_reason: str | None = None
         self._wake = asyncio.Event()
         self.dropped = False
 
@@ -152,6 +157,12 @@ class _Client:
 
     def send_status(self, text: str) -> None:
         self._status = text
+        self._wake.set()
+
+    def send_last(self, text: str, reason: str) -> None:
+        """The step clock is gone: this status, then a close with ``reason``."""
+        self._status = text
+        self._close_reason = reason
         self._wake.set()
 
     def drop(self, why: str) -> None:
@@ -183,6 +194,11 @@ class _Client:
                     self.drop(f"a write took more than {SEND_TIMEOUT_S:g} s")
                 except (ConnectionError, RuntimeError):
                     return  # closing or closed: the reader sees it too
+            if self._close_reason is not None and not self.dropped:
+                await self.ws.close(
+                    code=WSCloseCode.INTERNAL_ERROR, message=self._close_reason.encode()
+                )
+                return
 
 
 class WebSocketEndpoint:
@@ -221,7 +237,9 @@ class WebSocketEndpoint:
             )
             return web.Response(status=503, text="too many clients; try later\n")
         ws = web.WebSocketResponse(
-            max_msg_size=MAX_MESSAGE_BYTES,
+            # aiohttp refuses a message of max_msg_size bytes itself: one more, so
+            # exactly 64 KiB is still read (and answered like an over-long line).
+            max_msg_size=MAX_MESSAGE_BYTES + 1,
             compress=False,
             heartbeat=_HEARTBEAT_S,
             timeout=_CLOSE_TIMEOUT_S,
@@ -266,6 +284,7 @@ class WebSocketEndpoint:
 
     async def _read(self, client: _Client) -> None:
         handled = 0
+        turn_ends = time.monotonic_ns() + _TURN_NS
         async for message in client.ws:
             if message.type is WSMsgType.TEXT:
                 data = message.data.encode("utf-8")
@@ -279,8 +298,10 @@ class WebSocketEndpoint:
             if client.dropped:
                 break
             handled += 1
-            if handled % _MESSAGES_PER_TURN == 0:
+            if handled % _MESSAGES_PER_TURN == 0 or time.monotonic_ns() > turn_ends:
+                handled = 0
                 await asyncio.sleep(0)
+                turn_ends = time.monotonic_ns() + _TURN_NS
 
     async def _answer(self, client: _Client, data: bytes) -> None:
         # One trailing newline is allowed, so a client that sends TCP lines works.
