@@ -159,6 +159,11 @@ class Summary:
         self._started[peer] = now
         self._log.log(level, message, *args)
 
+    def flush_all(self) -> None:
+        """Say every count still open (at shutdown)."""
+        for peer in list(self._started):
+            self.flush(peer)
+
     def flush(self, peer: str) -> None:
         """Say what was counted for ``peer`` (when it goes, or its interval is over)."""
         count = self._counts.pop(peer, 0)

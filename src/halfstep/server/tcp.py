@@ -79,10 +79,22 @@ class _Connection(asyncio.Protocol):
         self.peer = _peer_name(transport)
         if not self._server._admit(self):
             limit = self._server.settings.max_clients
-            log.warning("%s: refused: already %d clients (max_clients)", self.peer, limit)
-            transport.write(f"ERR too many clients (the limit is {limit}); try later\n".encode())
+            self._server.refusals.event(
+                _host_of(self.peer),
+                logging.WARNING,
+                "%s: refused: already %d clients (max_clients)",
+                self.peer,
+                limit,
+            )
             self._closed = True
-            transport.write_eof()
+            try:
+                transport.write(
+                    f"ERR too many clients (the limit is {limit}); try later\n".encode()
+                )
+                transport.write_eof()
+            except OSError:  # it is gone already (a client that connects and closes)
+                transport.abort()
+                return
             asyncio.get_running_loop().call_later(_REFUSED_GRACE_S, transport.close)
             return
         log.debug("%s: connected", self.peer)
@@ -121,6 +133,8 @@ class _Connection(asyncio.Protocol):
         lines = self._lines
         try:
             for _ in range(min(len(lines), _LINES_PER_TURN)):
+                if self._closed:
+                    return  # gone meanwhile: writing on would only log warnings
                 line = lines.popleft()
                 reply = backend.submit(line)
                 if isinstance(reply, asyncio.Future):
@@ -185,6 +199,11 @@ def _peer_name(transport: asyncio.BaseTransport) -> str:
     return str(peer)
 
 
+def _host_of(peer: str) -> str:
+    """The address of ``host:port`` (a summary per host, whatever its ports)."""
+    return peer.rsplit(":", 1)[0]
+
+
 def _show(line: bytes | Overlong) -> str:
     if isinstance(line, Overlong):
         return "an over-long line"
@@ -201,6 +220,7 @@ class TcpServer:
         self._clients: set[_Connection] = set()
         self._refused: set[_Connection] = set()  # until their grace period is over
         self.rejected = Summary(log, "lines rejected")
+        self.refusals = Summary(log, "connections refused")
         self._server: asyncio.Server | None = None
 
     @property
@@ -229,6 +249,8 @@ class TcpServer:
             self._server.close()
         for client in [*self._clients, *self._refused]:
             client.close()
+        self.rejected.flush_all()
+        self.refusals.flush_all()
         if self._server is not None:
             await self._server.wait_closed()
 

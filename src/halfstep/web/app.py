@@ -18,6 +18,7 @@ from halfstep.config import HttpSettings, ServerSettings
 from halfstep.poses import PoseFile
 from halfstep.protocol.arm import ArmSpec
 from halfstep.web.poses import PoseRoutes
+from halfstep.web.quiet import expected_errors, quiet_aiohttp
 from halfstep.web.stream import Backend, StatusStream
 from halfstep.web.ws import Access, WebSocketEndpoint
 
@@ -71,7 +72,8 @@ def make_app(
     )
     stream = StatusStream(backend, arm)
     endpoint = WebSocketEndpoint(backend, stream, access, arm)
-    app = web.Application()
+    quiet_aiohttp()
+    app = web.Application(middlewares=[expected_errors])
     app[STREAM] = stream
     app[ENDPOINT] = endpoint
     app.router.add_get("/", _index)
