@@ -1,0 +1,120 @@
+"""``halfstep serve`` never hangs and never goes silent: a log nobody reads, a kill.
+
+Real subprocesses, generous bounds (docs/server.md, "Never hang").
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+from .conftest import TIMEOUT_S, Client
+
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _connect(port: int) -> Client:
+    deadline = time.monotonic() + TIMEOUT_S * 3
+    while True:
+        sock = socket.socket()
+        sock.settimeout(TIMEOUT_S)
+        try:
+            sock.connect(("127.0.0.1", port))
+        except OSError:
+            sock.close()
+            assert time.monotonic() < deadline, "the server never listened"
+            time.sleep(0.05)
+            continue
+        return Client(sock)
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children", encoding="ascii") as file:
+            return [int(p) for p in file.read().split()]
+    except FileNotFoundError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as file:
+            return file.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_log_nobody_reads_never_stops_the_server() -> None:
+    port = _free_port()
+    # stderr is a pipe this test never reads: it fills after a few kB.
+    with subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "halfstep",
+            "serve",
+            "--port",
+            str(port),
+            "--no-http",
+            "--log-level",
+            "debug",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    ) as proc:
+        try:
+            client = _connect(port)
+            assert client.ask("C!W!0,R,U,0,1") == ["OK"]
+            for _ in range(10):  # 5,000 rejected lines, each a log record
+                replies = client.ask(*["bad line"] * 500)
+                assert all(r.startswith("ERR ") for r in replies)
+            started = time.monotonic()
+            assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # stop all still works
+            assert time.monotonic() - started < 2
+            first = client.ask("I!!")
+            time.sleep(0.2)
+            assert client.ask("I!!") == first, "a motor still turned after the stop"
+            client.close()
+            proc.send_signal(signal.SIGTERM)
+            started = time.monotonic()
+            assert proc.wait(TIMEOUT_S) == 0
+            assert time.monotonic() - started < 5
+        finally:
+            proc.kill()
+
+
+def test_the_step_process_stops_and_exits_when_serve_is_killed() -> None:
+    port = _free_port()
+    with subprocess.Popen(
+        [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    ) as proc:
+        try:
+            client = _connect(port)
+            assert client.ask("C!W!A,R,U,0,1") == ["OK"]  # every motor turning
+            children = _children(proc.pid)
+            assert children, "no step process"
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(TIMEOUT_S)
+            killed = time.monotonic()
+            while any(_alive(c) for c in children) and time.monotonic() - killed < 5:
+                time.sleep(0.01)
+            took = time.monotonic() - killed
+            assert not any(_alive(c) for c in children)
+            assert took < 1.0, f"the step process outlived serve by {took:.2f} s"
+            client.close()
+        finally:
+            proc.kill()
