@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from .conftest import TIMEOUT_S, Client
 
@@ -118,3 +119,32 @@ def test_the_step_process_stops_and_exits_when_serve_is_killed() -> None:
             client.close()
         finally:
             proc.kill()
+
+
+def test_a_motor_faster_than_the_step_clock_is_refused_at_start(tmp_path: Path) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_text("[motor.2]\ninterval = 0.000005\n")
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "halfstep",
+            "serve",
+            "--config",
+            str(path),
+            "--port",
+            "0",
+            "--no-http",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S * 3,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert result.stderr.endswith(
+        "halfstep: motor 2 (elbow): an interval of 5e-06 s is 200,000 half-steps a second; "
+        "the sim robot's step clock keeps up with 100,000 in all "
+        '(docs/server.md, "The step clock\'s limit")\n'
+    )
+    assert "Traceback" not in result.stderr

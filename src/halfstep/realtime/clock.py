@@ -165,13 +165,6 @@ class StepClock:
         self._later()
         return reply
 
-    def submit_many(
-        self, lines: Sequence[bytes | str | Overlong]
-    ) -> list[Reply | asyncio.Future[Reply]]:
-        replies = [self.submit(line) for line in lines]
-        self.flush()
-        return replies
-
     def call(self, function: Callable[[Planner, int], T]) -> T:
         """``function(planner, now_ns)`` on the engine brought up to now."""
         if self._dead is not None:
