@@ -31,9 +31,10 @@ log = logging.getLogger(__name__)
 
 # Lines one connection may handle before yielding to the others, and the
 # time its turn may take: with 50 clients pipelining, a lone client's line
-# waits one turn of each, so about 50 x 0.2 ms (docs/server.md, "Fairness").
-_LINES_PER_TURN = 32
-_TURN_NS = 200_000
+# waits about one turn of each (reading and handling: two a loop iteration),
+# so 50 x 2 x 0.1 ms (docs/server.md, section 4).
+_LINES_PER_TURN = 16
+_TURN_NS = 100_000
 
 # How long a refused client has to read its ERR line. It is half-closed and
 # what it sends is read and dropped meanwhile: closing with its first line
@@ -174,6 +175,8 @@ class _Connection(asyncio.Protocol):
         self._handle_some()
 
     def _write(self, transport: asyncio.Transport, line: bytes | Overlong, reply: Reply) -> None:
+        if transport.is_closing():
+            return  # the client is gone: a write would only log a warning
         if isinstance(reply, Error):
             self._server.rejected.event(
                 self.peer,

@@ -65,9 +65,9 @@ MAX_MESSAGE_BYTES = 64 * 1024
 SEND_TIMEOUT_S = 10.0
 # Messages one client may have handled, and the time it may take, before the
 # others get a turn (as TCP): with 200 busy sockets a lone one waits about
-# 200 short turns (docs/server.md, "Fairness").
+# 200 short turns (docs/server.md, section 4).
 _MESSAGES_PER_TURN = 16
-_TURN_NS = 200_000
+_TURN_NS = 100_000
 # A ping this often finds clients that vanished without closing.
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
