@@ -47,7 +47,7 @@ CLOCK_GONE = "the step clock stopped; restart the server"
 
 
 class Backend(Protocol):
-    """The step clock (process or thread), as the web package uses it."""
+    """The step clock, as the web package uses it."""
 
     def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]: ...
 
@@ -78,10 +78,6 @@ class StatusStream:
         self._last_sample: Sample | None = None
         self._seq = 0
         self.stopped: str | None = None  # why the step clock is gone, once it is
-
-    @property
-    def subscriber_count(self) -> int:
-        return len(self._subscribers)
 
     def subscribe(self, subscriber: Subscriber) -> None:
         if self.stopped is not None and self._last_text is not None:
