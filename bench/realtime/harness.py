@@ -38,13 +38,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.realtime.recording import CANCEL_LINE, MAGIC
+
 ROOT = Path(__file__).resolve().parent.parent.parent
 BASELINE_COMMIT = "59c482f"
 HOST = "127.0.0.1"
 PERIODS = ("1", "1.03", "1.07", "1.11", "1.13", "1.17")
 # Six motors at about 1 kHz each, periods a little apart so steps rarely coincide.
 MOTION = "C!W!" + "|".join(f"{motor},R,U,0,{period}" for motor, period in enumerate(PERIODS))
-CANCEL = "C!W!A,N,U,0,1"
+CANCEL = CANCEL_LINE  # the server notes when it hands this line to its step clock
 MAX_CLIENTS = 300  # 200 WebSockets and 50 TCP clients at once, with room
 START_TIMEOUT_S = 60.0
 
@@ -116,6 +118,7 @@ class Record:
     due: array[int]
     at: array[int]
     positions: list[int]
+    marks: list[int] = field(default_factory=list)  # cancel lines handed to the step clock
 
     # Steps are recorded as they are made, so ``at`` never decreases.
 
@@ -142,8 +145,6 @@ def _bisect(values: array[int], x: int) -> int:
 
 
 def read_record(path: Path) -> Record:
-    from bench.realtime.recording import MAGIC
-
     with path.open("rb") as data:
         if data.read(len(MAGIC)) != MAGIC:
             raise RuntimeError(f"{path}: not a step record")
@@ -261,6 +262,10 @@ def stop_server(server: Server) -> Record | None:
         return None
     record = read_record(server.record_path)
     server.record_path.unlink()
+    marks = server.record_path.with_name(server.record_path.name + ".marks")
+    with contextlib.suppress(OSError, ValueError):
+        record.marks = json.loads(marks.read_text())
+        marks.unlink()
     return record
 
 

@@ -78,12 +78,12 @@ def settle(port: int, limit_s: float = 30.0) -> float:
 
 def _row(label: str, stats: Stats, extra: str = "") -> str:
     return (
-        f"    {label:<28}{stats.n:>7}{ms(stats.p50):>9}{ms(stats.p99):>9}"
+        f"    {label:<34}{stats.n:>7}{ms(stats.p50):>9}{ms(stats.p99):>9}"
         f"{ms(stats.p999):>9}{ms(stats.max):>9}  {extra}"
     )
 
 
-HEAD = f"    {'':<28}{'n':>7}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}"
+HEAD = f"    {'':<34}{'n':>7}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}"
 
 
 def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
@@ -97,7 +97,7 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
             label = found[0].design.label
             done = [s for s in found if s.raw is not None]
             if not done:
-                print(f"    {label:<28} failed: {found[0].error}")
+                print(f"    {label:<34} failed: {found[0].error}")
                 continue
             probes: list[Probe] = [s.raw[load] for s in done]
             stats = Stats.of([x for p in probes for x in p.rtts])

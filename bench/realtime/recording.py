@@ -14,7 +14,9 @@ simulated driver); the baseline's calls it per step directly.
 
 When the step process closes the robot (shutdown, SIGTERM), the recorder
 writes its arrays to ``OUT``: a small binary file read by
-``harness.read_record``. Both designs call the robot only from the step
+``harness.read_record``. The server process also notes when it handed each
+cancel line (``CANCEL_LINE``) to its step clock, in ``OUT.marks`` (JSON), as
+the cancel's arrival for ``cancel``. Both designs call the robot only from the step
 process's one thread, and both close it on the way out.
 
 Nothing but the standard library and ``halfstep`` is imported here: the step
@@ -33,6 +35,9 @@ from dataclasses import dataclass
 from typing import Any
 
 ENV = "HALFSTEP_BENCH_RECORD"
+# The lines whose hand-over to the step clock is noted (the cancel's arrival).
+CANCEL_LINE = "C!W!A,N,U,0,1"
+MARKED = frozenset({CANCEL_LINE, CANCEL_LINE.encode()})
 MAGIC = b"HSREC1\n"
 
 
@@ -119,15 +124,61 @@ class RecordingSpec:
         return StepTimer(recorder)
 
 
+def _mark_lines(marks: list[int]) -> None:
+    """Note when the server hands each ``MARKED`` line to its step clock.
+
+    The new design's ``StepClock.submit`` (its ``submit_many`` calls it), or
+    the baseline's ``StepProcess.submit`` and ``submit_many``: in both, the
+    call the TCP server makes in the turn that read the line.
+    """
+    try:
+        from halfstep.realtime.clock import StepClock
+    except ImportError:
+        from halfstep.realtime.process import StepProcess
+
+        _wrap_many(StepProcess, marks)
+        _wrap_one(StepProcess, marks)
+        return
+    _wrap_one(StepClock, marks)
+
+
+def _wrap_one(backend: Any, marks: list[int]) -> None:
+    submit = backend.submit
+
+    def marked(self: Any, line: Any) -> Any:
+        if line in MARKED:
+            marks.append(time.monotonic_ns())
+        return submit(self, line)
+
+    backend.submit = marked
+
+
+def _wrap_many(backend: Any, marks: list[int]) -> None:
+    submit_many = backend.submit_many
+
+    def marked(self: Any, lines: Any) -> Any:
+        now = time.monotonic_ns()
+        marks.extend(now for line in lines if line in MARKED)
+        return submit_many(self, lines)
+
+    backend.submit_many = marked
+
+
 def main() -> int:
-    path = sys.argv[1]
-    os.environ[ENV] = os.path.abspath(path)  # the step process inherits it
+    path = os.path.abspath(sys.argv[1])
+    os.environ[ENV] = path  # the step process inherits it
     from halfstep.cli import serve
     from halfstep.cli.main import main as halfstep_main
 
     serve.RobotSpec = RecordingSpec  # type: ignore[attr-defined]
+    marks: list[int] = []
+    _mark_lines(marks)
     started = time.monotonic_ns()
-    status = halfstep_main(sys.argv[2:])
+    try:
+        status = halfstep_main(sys.argv[2:])
+    finally:
+        with open(path + ".marks", "w") as out:
+            json.dump(marks, out)
     print(f"recording: serve ran {(time.monotonic_ns() - started) / 1e9:.1f} s", file=sys.stderr)
     return status
 
