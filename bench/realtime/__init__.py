@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -64,7 +66,13 @@ def main(argv: Sequence[str] | None = None, modules: Sequence[str] = MODULES) ->
     parser.add_argument(
         "--rounds", type=int, help="sessions per design, alternating (default 2; 1 with --quick)"
     )
+    parser.add_argument(
+        "--config",
+        metavar="TOML",
+        help="a configuration file for both designs' serve (e.g. [timing] spin_us)",
+    )
     args = parser.parse_args(argv)
+    serve_args = ["--config", str(Path(args.config).resolve())] if args.config else []
     chosen = [importlib.import_module(f"bench.realtime.{name}") for name in args.only or modules]
     rounds = args.rounds or (1 if args.quick else 2)
     started = time.monotonic()
@@ -84,7 +92,7 @@ def main(argv: Sequence[str] | None = None, modules: Sequence[str] = MODULES) ->
                 bodies = {m.__name__: m.body(args.quick) for m in chosen}
                 began = time.monotonic()
                 session = run_session(
-                    design, Path(temp), lambda server, b=bodies: _run_all(server, b)
+                    design, Path(temp), lambda server, b=bodies: _run_all(server, b), serve_args
                 )
                 sessions[design.key].append(session)
                 print(
@@ -95,16 +103,14 @@ def main(argv: Sequence[str] | None = None, modules: Sequence[str] = MODULES) ->
                 )
                 if session.error:
                     print(f"    FAILED: {session.error}")
-                noted = [w for w in session.warnings if "SIGTERM received" not in w]
-                if noted:
-                    print(f"    {len(noted)} log lines at WARNING or above, the first:")
-                    for line in noted[:3]:
-                        print(f"      {line[:150]}")
+                for kind, count in _log_kinds(session.warnings).most_common(5):
+                    print(f"    logged {count} x {kind[:130]}")
     figures: list[Figure] = []
     for module in chosen:
         heading(module.TITLE)
         figures.extend(module.report(_part(sessions, module.__name__), args.quick))
     figures.append(_counter_figure(sessions))
+    figures.append(_late_cut_figure(sessions))
     heading("Summary: figure, baseline, plan, target (judged on the plan design)")
     figure_table(figures)
     print(f"  load average at the end {load_average()}")
@@ -123,6 +129,16 @@ def _run_all(server: Any, bodies: dict[str, Any]) -> dict[str, Any]:
     return found
 
 
+def _log_kinds(lines: list[str]) -> Counter[str]:
+    """Log lines at WARNING or above, by message with its numbers left out."""
+    kinds: Counter[str] = Counter()
+    for line in lines:
+        # "2026-12-16 05:13:14,767 WARNING asyncio: socket.send() raised exception."
+        message = line.split(" ", 2)[-1]
+        kinds[re.sub(r"\d+", "N", message)] += 1
+    return kinds
+
+
 def _part(sessions: dict[str, list[Session]], name: str) -> dict[str, list[Session]]:
     """Each session with its ``raw`` narrowed to one benchmark's."""
     return {
@@ -130,6 +146,35 @@ def _part(sessions: dict[str, list[Session]], name: str) -> dict[str, list[Sessi
         for key, found in sessions.items()
         if found
     }
+
+
+_CORRECTION = re.compile(r"made (\d+) half-steps of run \d+ where the plan counted (\d+)")
+
+
+def _late_cut_figure(sessions: dict[str, list[Session]]) -> Figure:
+    """The plan design's counter corrections: runs whose steps went past their cut."""
+
+    def tally(key: str) -> str:
+        found = sessions.get(key) or []
+        if not found:
+            return "-"
+        extra = [
+            int(m.group(1)) - int(m.group(2))
+            for s in found
+            for line in s.warnings
+            if (m := _CORRECTION.search(line))
+        ]
+        if not extra:
+            return "none"
+        return f"{len(extra)} runs, <= {max(extra)} steps"
+
+    return Figure(
+        "counter corrections logged (steps made past a cut)",
+        tally("base"),
+        tally("new"),
+        "(none expected with the lead; each is logged and corrected)",
+        None,
+    )
 
 
 def _counter_figure(sessions: dict[str, list[Session]]) -> Figure:

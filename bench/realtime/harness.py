@@ -184,7 +184,7 @@ def env_for(design: Design) -> dict[str, str]:
     return env
 
 
-def start_server(design: Design, workdir: Path) -> Server:
+def start_server(design: Design, workdir: Path, serve_args: Sequence[str] = ()) -> Server:
     record = workdir / f"steps-{design.key}-{time.monotonic_ns()}.bin"
     command = [
         sys.executable,
@@ -200,6 +200,7 @@ def start_server(design: Design, workdir: Path) -> Server:
         "0",
         "--max-clients",
         str(MAX_CLIENTS),
+        *serve_args,
     ]
     process = subprocess.Popen(
         command,
@@ -503,11 +504,13 @@ def lead_of(timing: str) -> int:
     return round(float(timing.rsplit("lead ", 1)[1].split(maxsplit=1)[0]) * 1e6)
 
 
-def run_session(design: Design, workdir: Path, body: Any) -> Session:
+def run_session(
+    design: Design, workdir: Path, body: Any, serve_args: Sequence[str] = ()
+) -> Session:
     """Start a server of ``design``, six motors stepping; ``body(server)``; then the check
     every session ends with: every motor stopped, ``I!!`` against the steps made."""
     load = load_average()
-    server = start_server(design, workdir)
+    server = start_server(design, workdir, serve_args)
     timing = server.describe_timing()
     session = Session(design, timing, lead_of(timing), load)
     try:
