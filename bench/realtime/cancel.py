@@ -33,7 +33,7 @@ QUIET_S = 0.02  # after a cancel's reply, before the next motion: past lead + sl
 
 
 def body(quick: bool) -> Any:
-    cycles = 60 if quick else 300
+    cycles = 40 if quick else 300
 
     def run(server: Server) -> dict[str, Any]:
         client = Line(server.port)

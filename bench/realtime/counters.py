@@ -50,7 +50,7 @@ def script(count: int, seed: int = SEED) -> list[str]:
 
 
 def body(quick: bool) -> Any:
-    count = 100 if quick else 400
+    count = 60 if quick else 400
 
     def run(server: Server) -> dict[str, Any]:
         client = Line(server.port)

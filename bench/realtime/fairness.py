@@ -32,7 +32,7 @@ TARGET_THROUGHPUT_RATIO = 5.0
 
 
 def body(quick: bool) -> Any:
-    seconds = 3.0 if quick else 10.0
+    seconds = 2.0 if quick else 10.0
 
     def run(server: Server) -> dict[str, Any]:
         design = server.design

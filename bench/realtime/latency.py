@@ -46,8 +46,8 @@ LOAD_NAMES = {
 
 
 def body(quick: bool) -> Any:
-    seconds = 3.0 if quick else 10.0
-    bulk_seconds = 5.0 if quick else 10.0
+    seconds = 2.0 if quick else 10.0
+    bulk_seconds = 4.0 if quick else 10.0
 
     def run(server: Server) -> dict[str, Any]:
         design = server.design
