@@ -60,12 +60,14 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     found: dict[tuple[str, str], Stats] = {}
     lead: dict[str, int] = {}
     print("  the cancel line to the last step after it, ms, every round pooled")
-    print("  (from: the client sending it; the server handing it to its step clock)")
+    print("  (from: the client sending it; the server handing it to its step clock;")
+    print("  cut's trip: from that hand-over to the cut's arrival in the step process)")
     print(HEAD)
     for key, listed in sessions.items():
         label = listed[0].design.label
         sent_to_last: list[int] = []
         read_to_last: list[int] = []
+        delivered: list[int] = []  # hand-over to the cut's arrival in the step process
         refused = 0
         for session in listed:
             raw, record = session.raw, session.record
@@ -81,6 +83,9 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
                 i = bisect.bisect_left(marks, sent)
                 if i < len(marks) and marks[i] < raw["motions"][k + 1]:
                     read_to_last.append(0 if last is None else max(0, last - marks[i]))
+                    j = bisect.bisect_left(record.cuts, marks[i])
+                    if j < len(record.cuts) and record.cuts[j] < raw["motions"][k + 1]:
+                        delivered.append(record.cuts[j] - marks[i])
         if not sent_to_last:
             print(f"    {label:<28} failed: {listed[0].error or 'no record'}")
             continue
@@ -90,6 +95,11 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
         if read_to_last:
             found[key, "read"] = Stats.of(read_to_last)
             print(_row(f"{label}, handed", found[key, "read"]))
+        if delivered:
+            found[key, "delivered"] = Stats.of(delivered)
+            print(
+                _row(f"{label}, cut's trip", found[key, "delivered"], "(within the lead: on time)")
+            )
     new = found.get(("new", "read"))
     base = found.get(("base", "read"))
     target = lead.get("new", 0) + SLACK_NS

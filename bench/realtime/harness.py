@@ -119,6 +119,7 @@ class Record:
     at: array[int]
     positions: list[int]
     marks: list[int] = field(default_factory=list)  # cancel lines handed to the step clock
+    cuts: list[int] = field(default_factory=list)  # the new design: cuts reaching the driver
 
     # Steps are recorded as they are made, so ``at`` never decreases.
 
@@ -154,7 +155,7 @@ def read_record(path: Path) -> Record:
         motor.fromfile(data, n)
         due.fromfile(data, n)
         at.fromfile(data, n)
-    return Record(motor, due, at, head["positions"])
+    return Record(motor, due, at, head["positions"], cuts=head.get("cuts", []))
 
 
 @dataclass

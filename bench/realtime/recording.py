@@ -14,10 +14,12 @@ simulated driver); the baseline's calls it per step directly.
 
 When the step process closes the robot (shutdown, SIGTERM), the recorder
 writes its arrays to ``OUT``: a small binary file read by
-``harness.read_record``. The server process also notes when it handed each
-cancel line (``CANCEL_LINE``) to its step clock, in ``OUT.marks`` (JSON), as
-the cancel's arrival for ``cancel``. Both designs call the robot only from the step
-process's one thread, and both close it on the way out.
+``harness.read_record``; with them, for the new design, when each batch of
+plan changes holding a cut reached the step process. The server process
+also notes when it handed each cancel line (``CANCEL_LINE``) to its step
+clock, in ``OUT.marks`` (JSON), as the cancel's arrival for ``cancel``. Both
+designs call the robot only from the step process's one thread, and both
+close it on the way out.
 
 Nothing but the standard library and ``halfstep`` is imported here: the step
 process unpickles ``RecordingSpec`` and so imports this module.
@@ -53,6 +55,7 @@ class Recorder:
         self.at = array("q")
         self.positions = [0] * 6
         self.stops = 0
+        self.cuts: list[int] = []  # the new design: when cuts reached the step process
         self._written = False
 
     @property
@@ -89,7 +92,12 @@ class Recorder:
 
     def _write(self) -> None:
         head = json.dumps(
-            {"n": len(self.due), "positions": self.positions, "stops": self.stops}
+            {
+                "n": len(self.due),
+                "positions": self.positions,
+                "stops": self.stops,
+                "cuts": self.cuts,
+            }
         ).encode()
         temporary = self._path + ".part"
         with open(temporary, "wb") as out:
@@ -118,10 +126,20 @@ class RecordingSpec:
     def __call__(self, clock_ns: Callable[[], int]) -> Any:
         recorder = Recorder(_gpio_driver(), os.environ[ENV], clock_ns)
         try:
+            from halfstep.engine.plan import RunCut
             from halfstep.robots.steps import StepTimer  # the new design's step timing
         except ImportError:
             return recorder  # the baseline: the robot is called per step
-        return StepTimer(recorder)
+
+        class NotingTimer(StepTimer):
+            """Notes when each batch of plan changes holding a cut reached the step process."""
+
+            def execute(self, changes: Any, now_ns: int) -> Any:
+                if any(isinstance(change, RunCut) for change in changes):
+                    recorder.cuts.append(clock_ns())
+                return super().execute(changes, now_ns)
+
+        return NotingTimer(recorder)
 
 
 def _mark_lines(marks: list[int]) -> None:
@@ -170,7 +188,7 @@ def main() -> int:
     from halfstep.cli import serve
     from halfstep.cli.main import main as halfstep_main
 
-    serve.RobotSpec = RecordingSpec  # type: ignore[attr-defined]
+    serve.RobotSpec = RecordingSpec  # type: ignore[attr-defined,assignment,unused-ignore]
     marks: list[int] = []
     _mark_lines(marks)
     started = time.monotonic_ns()
