@@ -15,7 +15,14 @@ import time
 
 from bench import machine
 
-MODULES = ("bench.parse", "bench.simulate", "bench.engine", "bench.gpio", "bench.realtime")
+MODULES = (
+    "bench.parse",
+    "bench.simulate",
+    "bench.engine",
+    "bench.gpio",
+    "bench.realtime",
+    "bench.play",
+)
 QUICK = ("bench.gpio", "bench.realtime")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
 import re
 import signal
@@ -130,12 +132,9 @@ def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
     assert process.finish() == 0
 
 
-@pytest.mark.parametrize(
-    ("clock", "says"), [("process", "step process"), ("thread", "step thread")]
-)
-def test_step_clock_option_picks_the_clock(started: list[Serve], clock: str, says: str) -> None:
-    process, address = serve(started, "--step-clock", clock, "--realtime", "off")
-    assert f"timing: {says} with normal scheduling, spin 60 us" in process.log[-1]
+def test_the_step_clock_option_still_takes_process(started: list[Serve]) -> None:
+    process, address = serve(started, "--step-clock", "process", "--realtime", "off")
+    assert "timing: step process with normal scheduling, spin 60 us, lead 3 ms" in process.log[-1]
     client = connect(address)
     try:
         assert client.ask("C!W!1,L,H,5,1", "bad")[0] == "OK"
@@ -152,8 +151,7 @@ def test_step_clock_option_picks_the_clock(started: list[Serve], clock: str, say
     assert "Traceback" not in log
 
 
-@pytest.mark.parametrize("clock", ["process", "thread"])
-def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path, clock: str) -> None:
+def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path) -> None:
     drivers = "".join(
         f'[motor.{m}.driver]\nkind = "uln2003"\npins = [{4 * m}, {4 * m + 1}, {4 * m + 2}, '
         f"{4 * m + 3}]\n"
@@ -161,7 +159,7 @@ def test_a_robot_that_will_not_open_exits_2_with_its_reason(tmp_path: Path, cloc
     )
     path = tmp_path / "arm.toml"
     path.write_text(f'robot = "gpio"\n[gpio]\nchip = "/dev/no-such-gpiochip"\n{drivers}')
-    result = run_serve("--config", str(path), "--step-clock", clock)
+    result = run_serve("--config", str(path))
     assert result.returncode == 2, result.stderr
     assert "halfstep: gpio: " in result.stderr
     assert "/dev/no-such-gpiochip" in result.stderr
@@ -181,8 +179,53 @@ def test_busy_port_is_a_clear_error_with_status_2() -> None:
             check=False,
         )
     assert result.returncode == 2
-    assert f"halfstep: cannot listen on 127.0.0.1:{port}: " in result.stderr
-    assert "Traceback" not in result.stderr
+    # One line: nothing before it (no "all motors stopped"), nothing after.
+    assert result.stderr == f"halfstep: cannot listen on 127.0.0.1:{port}: address already in use\n"
+
+
+def test_a_busy_web_panel_port_is_one_line_too() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        result = run_serve_with("--port", "0", "--http-port", str(port))
+    assert result.returncode == 2
+    assert result.stderr == (
+        f"halfstep: cannot listen on 127.0.0.1:{port} (web panel): address already in use\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "config"),
+    [
+        (["--port", "7655", "--http-port", "7655"], ""),
+        (["--config", "{path}"], "[server]\nport = 7656\n[http]\nport = 7656\n"),
+    ],
+)
+def test_the_same_port_for_tcp_and_the_panel_is_named_as_such(
+    tmp_path: Path, args: list[str], config: str
+) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_text(config)
+    result = run_serve_with(*(arg.format(path=path) for arg in args))
+    assert result.returncode == 2
+    port = 7655 if not config else 7656
+    assert result.stderr == (
+        f"halfstep: the TCP server and the web panel cannot share port {port} (--port and "
+        "--http-port, or [server] port and [http] port): give each its own, or turn the panel "
+        "off with --no-http\n"
+    )
+
+
+def run_serve_with(*args: str) -> subprocess.CompletedProcess[str]:
+    """``halfstep serve`` with only these options (and real-time off)."""
+    return subprocess.run(
+        [sys.executable, "-m", "halfstep", "serve", "--realtime", "off", *args],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S * 2,
+        check=False,
+    )
 
 
 def run_serve(*args: str) -> subprocess.CompletedProcess[str]:
@@ -239,3 +282,59 @@ def test_bad_option_value_exits_2(option: tuple[str, str], says: str) -> None:
     assert result.returncode == 2
     assert f"halfstep: {says}" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+# A second Ctrl-C (or SIGTERM) while the first one's shutdown runs: the
+# shutdown goes on and the exit status is still 0, with no traceback. A
+# terminal sends SIGINT to the whole process group (the step process too), so
+# the signals go to the group here. The gap between the two sweeps the
+# shutdown: early, in the servers' close, in the step clock's stop.
+GAPS_S = (0.0, 0.0005, 0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3)
+
+
+def _signal_twice(args: list[str], first: signal.Signals, second: signal.Signals, gap_s: float):
+    command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
+    proc = subprocess.Popen(
+        [*command, *args],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a process group of its own, as at a terminal
+    )
+    try:
+        assert proc.stderr is not None
+        log: list[str] = []
+        for line in proc.stderr:
+            log.append(line)
+            if "serving on" in line:
+                break
+        else:
+            pytest.fail(f"no start-up line: {log}")
+        os.killpg(proc.pid, first)
+        time.sleep(gap_s)
+        with contextlib.suppress(ProcessLookupError):  # already gone: a fine outcome too
+            os.killpg(proc.pid, second)
+        status = proc.wait(TIMEOUT_S * 2)
+        log.extend(proc.stderr)
+        return status, "".join(log)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(TIMEOUT_S)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+@pytest.mark.parametrize("args", [["--no-http"], ["--http-port", "0"]])
+def test_a_second_ctrl_c_during_shutdown_still_exits_0(args: list[str]) -> None:
+    outcomes = [_signal_twice(args, signal.SIGINT, signal.SIGINT, gap_s) for gap_s in GAPS_S]
+    for (status, log), gap_s in zip(outcomes, GAPS_S, strict=True):
+        assert (status, "Traceback" in log) == (0, False), f"gap {gap_s} s: {log}"
+        assert "SIGINT: every motor stopped, server closed" in log, log
+
+
+def test_sigterm_then_sigint_during_shutdown_still_exits_0() -> None:
+    for gap_s in GAPS_S[::3]:
+        status, log = _signal_twice(["--no-http"], signal.SIGTERM, signal.SIGINT, gap_s)
+        assert (status, "Traceback" in log) == (0, False), f"gap {gap_s} s: {log}"

@@ -17,12 +17,13 @@ from aiohttp import WSCloseCode, WSMsgType
 from aiohttp.test_utils import TestClient
 
 from halfstep.config import HttpSettings, ServerSettings
+from halfstep.engine.plan import Planner
 from halfstep.protocol.model import Motor
 from halfstep.protocol.parser import MAX_LINE_BYTES
-from halfstep.realtime import StepDispatcher, StepThread
+from halfstep.realtime import StepClock
 from halfstep.web.ws import MAX_MESSAGE_BYTES
 
-from .conftest import receive_text, replies, run, web_client
+from .conftest import TIMEOUT_S, receive_text, replies, run, web_client
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 COUNTERS = re.compile(r"OK 0:-?\d+ 1:-?\d+ 2:-?\d+ 3:-?\d+ 4:-?\d+ 5:-?\d+")
@@ -33,8 +34,8 @@ def own_origin(client: TestClient[Any, Any]) -> str:
     return f"http://127.0.0.1:{client.port}"
 
 
-def running(steps: StepThread, motor: int) -> bool:
-    def look(dispatcher: StepDispatcher, now_ns: int) -> bool:
+def running(steps: StepClock, motor: int) -> bool:
+    def look(dispatcher: Planner, now_ns: int) -> bool:
         return dispatcher.engine.plan()[Motor(motor)] is not None
 
     return steps.call(look)
@@ -47,7 +48,7 @@ async def eventually(condition: Any, timeout: float = 5.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def test_replies_come_one_per_command_in_order(steps: StepThread) -> None:
+def test_replies_come_one_per_command_in_order(steps: StepClock) -> None:
     # Period 1000: one half-step a second, so none falls between C!! and I!!
     # even on a loaded machine (the counters after C!! must read 0).
     commands = ["C!W!0,R,H,20,1000", "I!!", "C!W!0,L,T,40,1", "C!!", "I!!", "R!!", "5,R,D,10,1"]
@@ -66,7 +67,7 @@ def test_replies_come_one_per_command_in_order(steps: StepThread) -> None:
     run(test)
 
 
-def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepThread) -> None:
+def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             for message in ["", "c!!", "I!! ", "I!!\nI!!", "\u00e9", "{}"]:
@@ -85,7 +86,7 @@ def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepThread) -> None
     run(test)
 
 
-def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThread) -> None:
+def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("I!!" + "!" * (MAX_LINE_BYTES - 3))  # exactly the limit
@@ -94,6 +95,8 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThre
             assert await receive_text(ws) == OVERLONG
             await ws.send_str("I!!")
             assert await receive_text(ws) == ZEROS
+            await ws.send_str("I" * MAX_MESSAGE_BYTES)  # 64 KiB exactly: still read
+            assert await receive_text(ws) == OVERLONG
             await ws.send_str("I" * (MAX_MESSAGE_BYTES + 1))
             message = await ws.receive(10)
             assert message.type is WSMsgType.CLOSE
@@ -102,7 +105,7 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepThre
     run(test)
 
 
-def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepThread) -> None:
+def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_bytes(b"I!!\xff")  # raw bytes go in binary frames: an ERR
@@ -116,7 +119,7 @@ def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepThread) -> Non
 
 
 def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
-    steps: StepThread,
+    steps: StepClock,
 ) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws") as ws:
@@ -190,7 +193,7 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
     run(test)
 
 
-def test_status_shows_the_chain(steps: StepThread) -> None:
+def test_status_shows_the_chain(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws") as ws:
             for command in ["C!N!0,R,H,100000,1|5,N,S,100,1", "A!W!1,L,S,5.2,3", "A!N!2,R,D,40,1"]:
@@ -223,7 +226,7 @@ def test_status_shows_the_chain(steps: StepThread) -> None:
     run(test)
 
 
-def test_a_client_may_opt_out_of_status(steps: StepThread) -> None:
+def test_a_client_may_opt_out_of_status(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("C!W!0,R,U,0,1")
@@ -254,7 +257,7 @@ def test_a_client_may_opt_out_of_status(steps: StepThread) -> None:
     ids=["own", "none", "other", "null", "scheme", "configured", "case", "rebind", "localhost"],
 )
 def test_only_allowed_origins_may_open_the_socket(
-    steps: StepThread,
+    steps: StepClock,
     caplog: pytest.LogCaptureFixture,
     origin: str | None,
     host: str | None,
@@ -288,7 +291,7 @@ def test_only_allowed_origins_may_open_the_socket(
     run(test)
 
 
-def test_past_max_clients_a_socket_is_refused(steps: StepThread) -> None:
+def test_past_max_clients_a_socket_is_refused(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps, server=ServerSettings(max_clients=1)) as client:
             async with client.ws_connect("/ws?status=0") as ws:
@@ -304,7 +307,7 @@ def test_past_max_clients_a_socket_is_refused(steps: StepThread) -> None:
     run(test)
 
 
-def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepThread) -> None:
+def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             async with client.ws_connect("/ws?status=0&deadman=1") as ws:
@@ -327,7 +330,7 @@ def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepT
     run(test)
 
 
-def test_many_clients_each_get_their_own_replies(steps: StepThread) -> None:
+def test_many_clients_each_get_their_own_replies(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             sockets = [await client.ws_connect(f"/ws?status={k % 2}") for k in range(8)]
@@ -344,7 +347,7 @@ def test_many_clients_each_get_their_own_replies(steps: StepThread) -> None:
     run(test)
 
 
-def test_the_server_closes_its_sockets_on_shutdown(steps: StepThread) -> None:
+def test_the_server_closes_its_sockets_on_shutdown(steps: StepClock) -> None:
     async def test() -> None:
         async with web_client(steps) as client:
             ws = await client.ws_connect("/ws")
@@ -359,14 +362,14 @@ def test_the_server_closes_its_sockets_on_shutdown(steps: StepThread) -> None:
 
 
 def test_a_failing_sample_is_logged_and_the_stream_goes_on(
-    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    steps: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     from halfstep.web import stream
 
     calls = []
     real = stream.take_sample
 
-    def flaky(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
+    def flaky(dispatcher: Planner, now_ns: int) -> stream.Sample:
         calls.append(now_ns)
         if len(calls) == 1:
             raise RuntimeError("a bug")
@@ -384,29 +387,38 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
     assert "status stream: sampling failed" in caplog.text
 
 
-def test_a_stopped_step_clock_is_not_logged_again_by_the_stream(
-    steps: StepThread, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+def test_a_dead_step_clock_is_said_once_and_every_socket_closes_with_1011(
+    steps: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from halfstep.realtime.process import StepClockStopped
-    from halfstep.web import stream
-
-    calls = []
-    real = stream.take_sample
-
-    def stopped_once(dispatcher: StepDispatcher, now_ns: int) -> stream.Sample:
-        calls.append(now_ns)
-        if len(calls) == 1:
-            raise StepClockStopped("the step clock stopped")
-        return real(dispatcher, now_ns)
-
-    monkeypatch.setattr(stream, "take_sample", stopped_once)
-
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
-            status = json.loads(await receive_text(ws))
-            assert status["type"] == "status"
+        async with web_client(steps) as client:
+            async with client.ws_connect("/ws") as ws:
+                await ws.send_str("C!W!0,R,U,0,1")
+                while True:  # until the status shows the motor running
+                    text = await receive_text(ws)
+                    if text.startswith("{") and json.loads(text)["moving"]:
+                        break
+                steps.on_dead("it was killed")
+                while True:
+                    status = json.loads(await receive_text(ws))
+                    if status.get("step_clock") == "stopped":
+                        break
+                assert status["moving"] is False
+                assert not any(m["running"] for m in status["motors"])
+                assert status["fault"] == (
+                    "the step clock stopped (it was killed); every motor is stopped; "
+                    "restart the server"
+                )
+                closing = await ws.receive(TIMEOUT_S)
+                assert closing.type is WSMsgType.CLOSE
+                assert closing.data == 1011
+                assert closing.extra == "the step clock stopped; restart the server"
+            # A panel that reconnects is told the same, and closed again.
+            async with client.ws_connect("/ws") as again:
+                status = json.loads(await receive_text(again))
+                assert status["step_clock"] == "stopped"
+                assert (await again.receive(TIMEOUT_S)).data == 1011
 
     with caplog.at_level(logging.CRITICAL, "halfstep.web.stream"):
         run(test)
-    assert len(calls) >= 2
     assert "sampling failed" not in caplog.text

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import signal
+from collections.abc import Iterator
 from dataclasses import replace
 from decimal import Decimal
 from typing import TYPE_CHECKING
@@ -23,6 +25,8 @@ from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import STEP_CLOCKS, Config, load_config
 from halfstep.errors import HalfstepError
+from halfstep.logs import setup_logging
+from halfstep.poses import PoseFile, poses_path
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.process import Hello, RobotSpec, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
@@ -124,14 +128,24 @@ def _settings(args: argparse.Namespace) -> Config:
         http = replace(http, port=args.http_port)
     if args.no_http:
         http = replace(http, enabled=False)
+    if http.enabled and http.port == server.port != 0:
+        raise HalfstepError(
+            f"the TCP server and the web panel cannot share port {server.port} "
+            "(--port and --http-port, or [server] port and [http] port): give each its own, "
+            "or turn the panel off with --no-http"
+        )
     return replace(config, server=server, timing=timing, robot=robot, http=http)
 
 
 def run_command(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=args.log_level.upper(),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    logs = setup_logging(args.log_level.upper())
+    try:
+        return _run(args)
+    finally:
+        logs.close()
+
+
+def _run(args: argparse.Namespace) -> int:
     config = _settings(args)
     executor = StepProcess(RobotSpec(config.robot, config.gpio), config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open
@@ -157,6 +171,9 @@ def _check_intervals(config: Config, hello: Hello) -> None:
             )
 
 
+_SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 async def _serve(config: Config, executor: StepProcess) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -164,6 +181,9 @@ async def _serve(config: Config, executor: StepProcess) -> None:
     clock = StepClock(config.arm, executor, lead_ns=config.timing.lead_ns)
 
     def on_signal(name: str) -> None:
+        if received:
+            log.info("%s again: already shutting down", name)
+            return
         received.append(name)
         # Motors first, before anything else happens.
         clock.stop_now(f"{name} received")
@@ -171,17 +191,29 @@ async def _serve(config: Config, executor: StepProcess) -> None:
 
     # Installed before anything listens, so a signal during start-up still
     # stops the motors first and shuts down cleanly.
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in _SHUTDOWN_SIGNALS:
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
         clock.start()
         try:
             await _run_servers(config, clock, stop)
+        except HalfstepError:
+            # Start-up failed (a port taken): no command was taken in, so no
+            # motor moved, and the error is the one line to print. The step
+            # clock's own "all motors stopped" would come first and mislead.
+            with _quiet_step_clock():
+                await clock.close("start-up failed")
+            raise
         finally:
-            await clock.close("shutting down")
+            await clock.close("shutting down")  # nothing more once closed
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        # The shutdown goes on after the loop (the step clock, the robot, the
+        # interpreter's exit): another Ctrl-C must not cut it short with a
+        # KeyboardInterrupt, or a default handler's exit status. SIG_IGN, not
+        # a Python handler: the interpreter resets those while it exits.
+        for sig in _SHUTDOWN_SIGNALS:
             loop.remove_signal_handler(sig)
+            signal.signal(sig, signal.SIG_IGN)
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
@@ -215,6 +247,23 @@ async def _run_servers(config: Config, clock: StepClock, stop: asyncio.Event) ->
         await server.close()
 
 
+@contextlib.contextmanager
+def _quiet_step_clock() -> Iterator[None]:
+    """No step-clock record below ERROR reaches the log meanwhile."""
+
+    def keep(record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR or not record.name.startswith("halfstep.realtime")
+
+    handlers = logging.getLogger().handlers
+    for handler in handlers:
+        handler.addFilter(keep)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(keep)
+
+
 def _listen_error(host: str, port: int, error: OSError, what: str = "") -> HalfstepError:
     return HalfstepError(f"cannot listen on {host}:{port}{what}: {_reason(error)}")
 
@@ -225,7 +274,8 @@ async def _start_web(config: Config, clock: StepClock) -> WebServer | None:
         return None
     from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
 
-    web = WebServer(clock, config.arm, config.http, config.server)
+    poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
+    web = WebServer(clock, config.arm, config.http, config.server, poses)
     try:
         await web.start()
     except OSError as error:

@@ -120,6 +120,10 @@ class StepClock:
 
     # -- life ---------------------------------------------------------------------
 
+    @property
+    def started(self) -> bool:
+        return self._loop is not None
+
     def start(self) -> None:
         """Begin, from the running event loop."""
         self._loop = asyncio.get_running_loop()
@@ -160,13 +164,6 @@ class StepClock:
             return self._reinit()
         self._later()
         return reply
-
-    def submit_many(
-        self, lines: Sequence[bytes | str | Overlong]
-    ) -> list[Reply | asyncio.Future[Reply]]:
-        replies = [self.submit(line) for line in lines]
-        self.flush()
-        return replies
 
     def call(self, function: Callable[[Planner, int], T]) -> T:
         """``function(planner, now_ns)`` on the engine brought up to now."""
@@ -282,7 +279,9 @@ class StepClock:
     def _log_corrections(self, corrections: list[Correction]) -> None:
         for c in corrections:
             self.corrections += 1
-            log.warning(
+            # Shutting down stops the motors one lead early: expected, not news.
+            log.log(
+                logging.INFO if self._stopping else logging.WARNING,
                 "motor %d made %d half-steps of run %d where the plan counted %d "
                 "(a plan change reached it late, or it stopped early): "
                 "its counter now counts the %d made",

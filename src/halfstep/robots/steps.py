@@ -3,16 +3,17 @@
 How this works. ``execute`` queues each started run for its motor and
 shortens a queued run when it is cut. A heap holds each busy motor's next due
 step. ``poll(now)`` hands the driver every step due by ``now``, in time order,
-at most ``STEPS_PER_POLL`` at a time (the step process looks at its pipe
-between calls, so even a clock that is behind keeps listening). A run that
-has made all its steps ends with a ``RunDone``.
+at most ``STEPS_PER_POLL`` or ``POLL_BUDGET_NS`` of work at a time (the step
+process looks at its socket between calls, so even a clock that is behind
+keeps listening). A run that has made all its steps ends with a ``RunDone``.
 
 Invariants (time only going forward):
 - each motor's steps reach the driver in due order, none before it is due;
 - no step due after a cut is handed over once the cut has arrived; a cut that
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
-- every run ends with exactly one ``RunDone``.
+- every run ends with exactly one ``RunDone``, even a run that ended inside
+  a call that then raised: the ``stop`` that follows reports it.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
@@ -25,8 +26,9 @@ robot is in fault until ``R!!``.
 from __future__ import annotations
 
 import heapq
+import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from halfstep.engine.motion import Run
@@ -36,9 +38,11 @@ from halfstep.robots.base import RobotError, StepDriver
 
 MS = 1_000_000
 
-# Steps handed over in one poll at most: about 0.3 ms of work here, so the
-# step process reads its pipe at least that often however much is due.
+# Steps handed over in one poll at most, and the time one poll may take: the
+# step process reads its socket (and says it is alive) between polls, so a
+# driver that is slow or behind never makes it deaf.
 STEPS_PER_POLL = 256
+POLL_BUDGET_NS = 2 * MS
 # Lead a software step clock needs: the planner's timer wakes up to about a
 # millisecond late (epoll's resolution) and the pipe and the child's wake-up
 # take a few hundred microseconds more (docs/server.md, "Timing").
@@ -78,8 +82,10 @@ class StepTimer:
         lead_ns: int = DEFAULT_LEAD_NS,
         max_step_rate: int = DEFAULT_MAX_STEP_RATE,
         behind_limit_ns: int = DEFAULT_BEHIND_LIMIT_NS,
+        work_clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.driver = driver
+        self._work_clock_ns = work_clock_ns  # bounds the time one poll takes
         self._lead_ns = lead_ns
         self._max_rate = max_step_rate
         self._behind_ns = behind_limit_ns
@@ -87,6 +93,9 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
+        # Runs over but not yet returned: a call that raises (a failed step, the
+        # clock behind) leaves them here, and the ``stop`` that follows reports them.
+        self._ended: list[RunDone] = []
         self.steps_made = 0
 
     # -- Robot ------------------------------------------------------------------
@@ -110,22 +119,22 @@ class StepTimer:
         self.driver.open()
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         for change in changes:
             if isinstance(change, RunStarted):
                 self._start(change.run)
             elif isinstance(change, RunCut):
-                self._cut(change, done)
+                self._cut(change)
             elif isinstance(change, StopAll):
-                done.extend(self._stop_all())
+                self._stop_all()
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def poll(self, now_ns: int) -> list[RunDone]:
-        done: list[RunDone] = []
         heap = self._heap
         scheduled = self._scheduled
         budget = STEPS_PER_POLL
+        work_clock = self._work_clock_ns
+        give_up = work_clock() + POLL_BUDGET_NS
         while heap and heap[0][0] <= now_ns and budget:
             due_ns, index = heapq.heappop(heap)
             if scheduled[index] != due_ns:
@@ -137,7 +146,9 @@ class StepTimer:
             pending.delivered += 1
             self.steps_made += 1
             budget -= 1
-            self._schedule(motor, done)
+            self._schedule(motor)
+            if not budget & 15 and work_clock() > give_up:
+                budget = 0
         if not budget and heap:
             late = now_ns - heap[0][0]
             if late > self._behind_ns:
@@ -147,7 +158,7 @@ class StepTimer:
                     "half-steps a second in all)"
                 )
         self._release_idle()
-        return done
+        return self._take_ended()
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap
@@ -156,9 +167,9 @@ class StepTimer:
         return heap[0][0] if heap else None
 
     def stop(self) -> list[RunDone]:
-        done = self._stop_all()
+        self._stop_all()
         self._maybe_idle.clear()
-        return done
+        return self._take_ended()
 
     def reinit(self) -> None:
         self.driver.reinit()
@@ -172,36 +183,41 @@ class StepTimer:
         queue = self._pending[run.motor]
         queue.append(_Pending(run, run.count))
         if len(queue) == 1:
-            self._schedule(run.motor, None)
+            self._schedule(run.motor)
 
-    def _cut(self, cut: RunCut, done: list[RunDone]) -> None:
+    def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
         for pending in queue:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
                 pending.count = max(cut.count, pending.delivered)
-                self._schedule(cut.motor, done)
+                self._schedule(cut.motor)
                 return
 
-    def _stop_all(self) -> list[RunDone]:
+    def _stop_all(self) -> None:
         try:
             self.driver.stop()
         finally:
-            done = [p.done() for queue in self._pending for p in queue]
+            self._ended.extend(p.done() for queue in self._pending for p in queue)
             for queue in self._pending:
                 queue.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
+
+    def _take_ended(self) -> list[RunDone]:
+        done, self._ended = self._ended, []
         return done
 
-    def _schedule(self, motor: Motor, done: list[RunDone] | None) -> None:
-        """Make the heap hold exactly ``motor``'s next due step, if any."""
+    def _schedule(self, motor: Motor) -> None:
+        """Make the heap hold exactly ``motor``'s next due step, if any.
+
+        Runs at the head of the motor's queue with nothing left to make end
+        here (a run with no steps, a cut, the last step made).
+        """
         queue = self._pending[motor]
         while queue and queue[0].next_due() is None:
-            finished = queue.popleft()
-            if done is not None:
-                done.append(finished.done())
+            self._ended.append(queue.popleft().done())
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due

@@ -22,6 +22,7 @@ import time
 from typing import Protocol
 
 from halfstep.config import ServerSettings
+from halfstep.logs import Summary
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -30,9 +31,10 @@ log = logging.getLogger(__name__)
 
 # Lines one connection may handle before yielding to the others, and the
 # time its turn may take: with 50 clients pipelining, a lone client's line
-# waits one turn of each, so about 50 x 0.2 ms (docs/server.md, "Fairness").
-_LINES_PER_TURN = 32
-_TURN_NS = 200_000
+# waits about one turn of each (reading and handling: two a loop iteration),
+# so 50 x 2 x 0.1 ms (docs/server.md, section 4).
+_LINES_PER_TURN = 16
+_TURN_NS = 100_000
 
 # How long a refused client has to read its ERR line. It is half-closed and
 # what it sends is read and dropped meanwhile: closing with its first line
@@ -78,10 +80,22 @@ class _Connection(asyncio.Protocol):
         self.peer = _peer_name(transport)
         if not self._server._admit(self):
             limit = self._server.settings.max_clients
-            log.warning("%s: refused: already %d clients (max_clients)", self.peer, limit)
-            transport.write(f"ERR too many clients (the limit is {limit}); try later\n".encode())
+            self._server.refusals.event(
+                _host_of(self.peer),
+                logging.WARNING,
+                "%s: refused: already %d clients (max_clients)",
+                self.peer,
+                limit,
+            )
             self._closed = True
-            transport.write_eof()
+            try:
+                transport.write(
+                    f"ERR too many clients (the limit is {limit}); try later\n".encode()
+                )
+                transport.write_eof()
+            except OSError:  # it is gone already (a client that connects and closes)
+                transport.abort()
+                return
             asyncio.get_running_loop().call_later(_REFUSED_GRACE_S, transport.close)
             return
         log.debug("%s: connected", self.peer)
@@ -104,6 +118,7 @@ class _Connection(asyncio.Protocol):
         self._closed = True
         self._lines.clear()
         self._server._forget(self)
+        self._server.rejected.flush(self.peer)
         log.debug("%s: disconnected%s", self.peer, f" ({exc})" if exc else "")
 
     # ours
@@ -119,6 +134,8 @@ class _Connection(asyncio.Protocol):
         lines = self._lines
         try:
             for _ in range(min(len(lines), _LINES_PER_TURN)):
+                if self._closed:
+                    return  # gone meanwhile: writing on would only log warnings
                 line = lines.popleft()
                 reply = backend.submit(line)
                 if isinstance(reply, asyncio.Future):
@@ -158,8 +175,17 @@ class _Connection(asyncio.Protocol):
         self._handle_some()
 
     def _write(self, transport: asyncio.Transport, line: bytes | Overlong, reply: Reply) -> None:
+        if transport.is_closing():
+            return  # the client is gone: a write would only log a warning
         if isinstance(reply, Error):
-            log.info("%s: rejected %s: %s", self.peer, _show(line), reply.message)
+            self._server.rejected.event(
+                self.peer,
+                logging.INFO,
+                "%s: rejected %s: %s",
+                self.peer,
+                _show(line),
+                reply.message,
+            )
         transport.write(format_reply(reply).encode("ascii") + b"\n")
 
     def close(self) -> None:
@@ -174,6 +200,11 @@ def _peer_name(transport: asyncio.BaseTransport) -> str:
         host = f"[{peer[0]}]" if ":" in str(peer[0]) else str(peer[0])
         return f"{host}:{peer[1]}"
     return str(peer)
+
+
+def _host_of(peer: str) -> str:
+    """The address of ``host:port`` (a summary per host, whatever its ports)."""
+    return peer.rsplit(":", 1)[0]
 
 
 def _show(line: bytes | Overlong) -> str:
@@ -191,6 +222,8 @@ class TcpServer:
         self.settings = settings
         self._clients: set[_Connection] = set()
         self._refused: set[_Connection] = set()  # until their grace period is over
+        self.rejected = Summary(log, "lines rejected")
+        self.refusals = Summary(log, "connections refused")
         self._server: asyncio.Server | None = None
 
     @property
@@ -219,6 +252,8 @@ class TcpServer:
             self._server.close()
         for client in [*self._clients, *self._refused]:
             client.close()
+        self.rejected.flush_all()
+        self.refusals.flush_all()
         if self._server is not None:
             await self._server.wait_closed()
 

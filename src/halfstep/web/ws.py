@@ -32,12 +32,14 @@ import collections
 import functools
 import ipaddress
 import logging
+import time
 from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
 
 from halfstep.engine.plan import Planner
 from halfstep.errors import ProtocolError
+from halfstep.logs import Summary
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
@@ -61,8 +63,11 @@ log = logging.getLogger(__name__)
 MAX_MESSAGE_BYTES = 64 * 1024
 # One write that takes longer than this means the client stopped reading.
 SEND_TIMEOUT_S = 10.0
-# Messages one client may have handled before the others get a turn (as TCP).
-_MESSAGES_PER_TURN = 64
+# Messages one client may have handled, and the time it may take, before the
+# others get a turn (as TCP): with 200 busy sockets a lone one waits about
+# 200 short turns (docs/server.md, section 4).
+_MESSAGES_PER_TURN = 16
+_TURN_NS = 100_000
 # A ping this often finds clients that vanished without closing.
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
@@ -139,6 +144,7 @@ class _Client:
         self._replies: collections.deque[str] = collections.deque()
         self._reply_bytes = 0
         self._status: str | None = None
+        self._close_reason: str | None = None
         self._wake = asyncio.Event()
         self.dropped = False
 
@@ -151,6 +157,12 @@ class _Client:
 
     def send_status(self, text: str) -> None:
         self._status = text
+        self._wake.set()
+
+    def send_last(self, text: str, reason: str) -> None:
+        """The step clock is gone: this status, then a close with ``reason``."""
+        self._status = text
+        self._close_reason = reason
         self._wake.set()
 
     def drop(self, why: str) -> None:
@@ -182,6 +194,11 @@ class _Client:
                     self.drop(f"a write took more than {SEND_TIMEOUT_S:g} s")
                 except (ConnectionError, RuntimeError):
                     return  # closing or closed: the reader sees it too
+            if self._close_reason is not None and not self.dropped:
+                await self.ws.close(
+                    code=WSCloseCode.INTERNAL_ERROR, message=self._close_reason.encode()
+                )
+                return
 
 
 class WebSocketEndpoint:
@@ -196,6 +213,7 @@ class WebSocketEndpoint:
         self._stream = stream
         self._access = access
         self._clients: set[_Client] = set()
+        self._rejected = Summary(log, "messages rejected")
 
     @property
     def client_count(self) -> int:
@@ -219,7 +237,9 @@ class WebSocketEndpoint:
             )
             return web.Response(status=503, text="too many clients; try later\n")
         ws = web.WebSocketResponse(
-            max_msg_size=MAX_MESSAGE_BYTES,
+            # aiohttp refuses a message of max_msg_size bytes itself: one more, so
+            # exactly 64 KiB is still read (and answered like an over-long line).
+            max_msg_size=MAX_MESSAGE_BYTES + 1,
             compress=False,
             heartbeat=_HEARTBEAT_S,
             timeout=_CLOSE_TIMEOUT_S,
@@ -247,6 +267,7 @@ class WebSocketEndpoint:
             await asyncio.gather(writer, return_exceptions=True)
             if not ws.closed and not client.dropped:
                 await ws.close()
+            self._rejected.flush(client.peer)
             log.info("%s: WebSocket disconnected", client.peer)
         return ws
 
@@ -263,6 +284,7 @@ class WebSocketEndpoint:
 
     async def _read(self, client: _Client) -> None:
         handled = 0
+        turn_ends = time.monotonic_ns() + _TURN_NS
         async for message in client.ws:
             if message.type is WSMsgType.TEXT:
                 data = message.data.encode("utf-8")
@@ -276,8 +298,10 @@ class WebSocketEndpoint:
             if client.dropped:
                 break
             handled += 1
-            if handled % _MESSAGES_PER_TURN == 0:
+            if handled % _MESSAGES_PER_TURN == 0 or time.monotonic_ns() > turn_ends:
+                handled = 0
                 await asyncio.sleep(0)
+                turn_ends = time.monotonic_ns() + _TURN_NS
 
     async def _answer(self, client: _Client, data: bytes) -> None:
         # One trailing newline is allowed, so a client that sends TCP lines works.
@@ -292,7 +316,14 @@ class WebSocketEndpoint:
         # it wait, as on TCP.
         reply = await answer if isinstance(answer, asyncio.Future) else answer
         if isinstance(reply, Error):
-            log.info("%s: rejected %s: %s", client.peer, _show(line), reply.message)
+            self._rejected.event(
+                client.peer,
+                logging.INFO,
+                "%s: rejected %s: %s",
+                client.peer,
+                _show(line),
+                reply.message,
+            )
         else:
             self._stream.poke()
             if client.deadman and isinstance(line, bytes):
