@@ -17,8 +17,8 @@ driver on a fake chip, its steps recorded in the step process):
 Each target is printed with "met" or "NOT MET"; nothing is asserted. Every
 load is on 127.0.0.1 and bounded in clients and time.
 
-    .venv/bin/python -m bench.realtime              # about 5 minutes
-    .venv/bin/python -m bench.realtime --quick      # about 1.5 minutes
+    .venv/bin/python -m bench.realtime              # about 6.5 minutes
+    .venv/bin/python -m bench.realtime --quick      # about 80 s
     .venv/bin/python -m bench.realtime --only fairness --design new
 """
 
