@@ -116,7 +116,7 @@ def test_a_late_plan_change_is_corrected_and_logged(caplog: pytest.LogCaptureFix
         clock.start()
         assert await answer(clock, "C!W!0,R,U,0,1") == OK
         await asyncio.sleep(0.05)
-        executor.stall_s = 0.05  # far longer than the 3 ms lead
+        executor.stall_s = 0.05  # far longer than the 5 ms lead
         assert await answer(clock, "C!W!0,N,H,0,1") == OK
         await asyncio.sleep(0.2)
         executor.stall_s = 0

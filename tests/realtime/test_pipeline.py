@@ -1,7 +1,7 @@
 """From a line to a step, in virtual time: the lead, cuts ahead of time, corrections.
 
 Exact results only: the rig owns the clock (see ``rig.py``). The default
-motor makes a half-step every millisecond at period 1; the lead is 3 ms.
+motor makes a half-step every millisecond at period 1; the rig's lead is 3 ms.
 """
 
 from __future__ import annotations

@@ -277,7 +277,7 @@ def test_an_unknown_driver_fails_start() -> None:
 
 def test_describe_says_the_timing_and_the_lead(tmp_path: Path) -> None:
     _, clock = started(journal_robot(str(tmp_path / "journal")))
-    assert clock.describe() == "step process with normal scheduling, spin 60 us, lead 3 ms"
+    assert clock.describe() == "step process with normal scheduling, spin 60 us, lead 5 ms"
     run(lambda: clock.close("test over"))
 
 

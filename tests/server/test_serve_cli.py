@@ -134,7 +134,7 @@ def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
 
 def test_the_step_clock_option_still_takes_process(started: list[Serve]) -> None:
     process, address = serve(started, "--step-clock", "process", "--realtime", "off")
-    assert "timing: step process with normal scheduling, spin 60 us, lead 3 ms" in process.log[-1]
+    assert "timing: step process with normal scheduling, spin 60 us, lead 5 ms" in process.log[-1]
     client = connect(address)
     try:
         assert client.ask("C!W!1,L,H,5,1", "bad")[0] == "OK"

@@ -1,11 +1,11 @@
 """``halfstep serve``: the real-time backend (docs/server.md).
 
-Start-up order: configuration, robot (opened) and step clock (timing mode
-known), TCP server, web panel (unless ``--no-http``, docs/web.md); then one
-start-up line. The step clock is a process of its own by default (it opens
-the robot itself) or, with ``--step-clock thread``, a thread of this one.
-Shutdown on SIGINT or SIGTERM: every motor stops first, then the servers
-close, then the robot is released; exit status 0.
+Start-up order: configuration, the step process (it builds and opens the
+robot itself, then says its timing mode, lead and step-rate limit), the
+step clock (the engine, in this process's event loop), TCP server, web panel
+(unless ``--no-http``, docs/web.md); then one start-up line. Shutdown on
+SIGINT or SIGTERM: every motor stops first, then the servers close, then the
+step process releases the robot and exits; exit status 0.
 """
 
 from __future__ import annotations

@@ -43,10 +43,10 @@ MS = 1_000_000
 # driver that is slow or behind never makes it deaf.
 STEPS_PER_POLL = 256
 POLL_BUDGET_NS = 2 * MS
-# Lead a software step clock needs: the planner's timer wakes up to about a
-# millisecond late (epoll's resolution) and the pipe and the child's wake-up
-# take a few hundred microseconds more (docs/server.md, "Timing").
-DEFAULT_LEAD_NS = 3 * MS
+# Lead a software step clock needs: a plan change took p50 0.8 ms, p99 5 ms
+# (max 8) from the server to the step process on a 2-CPU machine at load 8,
+# mostly the server waiting for a CPU (docs/server.md, section 3.1).
+DEFAULT_LEAD_NS = 5 * MS
 # Half-steps a second, all motors together: the step loop was measured to
 # deliver 300,000 a second here before it fell behind; a third of that leaves
 # room for a slower machine (a Raspberry Pi) and for the GPIO writes.
