@@ -231,6 +231,28 @@ def test_the_panel_reconnects_by_itself(
         page.close()
 
 
+def test_while_disconnected_nothing_shows_as_running(
+    browser: BrowserContext, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    server = Serve(tmp_path_factory.mktemp("gone") / "serve.log", "--http-port", "0")
+    page = browser.new_page()
+    try:
+        page.goto(server.url)
+        expect(page.locator("#conn")).to_have_attribute("data-state", "connected")
+        assert server.ask("C!W!2,R,U,0,1|3,L,U,0,1") == ["OK"]
+        expect(page.locator("#motor-rows tr.running")).to_have_count(2)
+        expect(page.locator("#current .running")).to_have_count(2)
+        server.process.kill()  # gone at once: no last status says the motors stopped
+        expect(page.locator("#conn")).to_have_attribute("data-state", "disconnected")
+        expect(page.locator("#motor-rows tr.running")).to_have_count(0)
+        expect(page.locator("#current .running")).to_have_count(0)
+        expect(page.locator("#current")).to_have_text("not connected: the chain is not known")
+        expect(page.locator("#queue-length")).to_have_text("?")
+    finally:
+        page.close()
+        server.process.wait(15)
+
+
 def test_screenshot(panel: Panel) -> None:
     """A picture of the panel at work, kept in test-artifacts/ (and for docs/web.md)."""
     page = panel.page
@@ -248,6 +270,7 @@ def test_screenshot(panel: Panel) -> None:
     page.locator("#command").fill("I!!")
     ARTIFACTS.mkdir(exist_ok=True)
     shot = ARTIFACTS / "panel.png"
+    page.evaluate("window.scrollTo(0, 0)")  # the bar where it is at the top
     page.screenshot(path=str(shot), full_page=True)
     assert shot.stat().st_size > 10_000
     if os.environ.get("HALFSTEP_DOCS_SCREENSHOT") == "1":

@@ -74,6 +74,7 @@
         if (entry.onReply) entry.onReply(null);
       }
       pending = [];
+      forgetState();
       const delay = Math.min(RETRY_MIN_MS * 2 ** retries, RETRY_MAX_MS);
       retries += 1;
       setConnection('disconnected', `disconnected: reconnecting in ${(delay / 1000).toFixed(1)} s`);
@@ -309,6 +310,17 @@
     for (const listener of listeners.status) listener(status);
   }
 
+  // Disconnected, the panel no longer knows what runs: no green dot, no
+  // "running" badge, until the next status says so again. The counters stay,
+  // as last known.
+  function forgetState() {
+    for (const row of document.querySelectorAll('#motor-rows tr.running')) row.classList.remove('running');
+    const current = $('current');
+    current.replaceChildren(el('p', 'muted', 'not connected: the chain is not known'));
+    $('queue-length').textContent = '?';
+    $('queued').replaceChildren();
+  }
+
   function showFault(fault) {
     const banner = $('fault');
     banner.hidden = fault === null;
@@ -354,9 +366,16 @@
   // -- the drawing ---------------------------------------------------------
 
   const SVG = 'http://www.w3.org/2000/svg';
-  const LINKS = [78, 64, 36]; // shoulder-elbow, elbow-wrist, wrist-hand, in drawing units
-  const SHOULDER = [190, 212];
-  const JAW = 24;
+  // The drawing's geometry (index.html: viewBox 0 0 504 396, ground line at
+  // y = 392). Whatever the angles, nothing drawn is farther from the shoulder
+  // than REACH: the links, the hand's circle (9), the jaws (JAW), the plier's
+  // label beyond them (10) and half a glyph or a stroke (7). The shoulder is
+  // REACH + 4 from the top and the right edge and from the ground line, and
+  // clear of the dial on its left, so no pose leaves the drawing.
+  const LINKS = [64, 52, 30]; // shoulder-elbow, elbow-wrist, wrist-hand, in drawing units
+  const JAW = 20;
+  const REACH = LINKS[0] + LINKS[1] + LINKS[2] + 9 + JAW + 10 + 7; // 192
+  const SHOULDER = [308, 196];
 
   function svg(tag, attributes, text) {
     const node = document.createElementNS(SVG, tag);
@@ -443,6 +462,8 @@
     pending: () => pending.length,
     jogging: () => [...jogging.keys()],
     retryTimer: () => retryTimer,
+    drawArm, // drawArm([{ motor, counter, degrees }, ...]): the sketch at any counters
+    reach: REACH,
     connected,
     send,
     onSend: (listener) => listeners.send.push(listener),

@@ -1,0 +1,117 @@
+// The layout checks of test_layout.py, run in the page; each returns a list
+// of problems as text, [] when all is well.
+/* eslint-disable no-unused-vars */
+
+// Boxes are the elements' border boxes; a box "inside" another may touch its
+// edge; two boxes "overlap" when they share more than half a pixel. Checked:
+// no sideways scroll, no card over another, nothing out of its card or the
+// bar, no control over another.
+const checkLayout = () => {
+  const problems = [];
+  const name = (e) => e.id ? '#' + e.id : e.tagName.toLowerCase() + (e.className && typeof e.className === 'string' ? '.' + e.className.trim().split(/\s+/).join('.') : '') + (e.textContent ? ' "' + e.textContent.trim().slice(0, 24) + '"' : '');
+  const box = (e) => e.getBoundingClientRect();
+  const shown = (e) => {
+    if (e.closest('[hidden], dialog:not([open]), template, .visually-hidden')) return false;
+    const r = box(e);
+    return r.width > 0 && r.height > 0 && getComputedStyle(e).visibility !== 'hidden';
+  };
+  const inside = (r, outer, slack = 0.5) => r.left >= outer.left - slack && r.right <= outer.right + slack && r.top >= outer.top - slack && r.bottom <= outer.bottom + slack;
+  const overlap = (a, b) => Math.min(a.right, b.right) - Math.max(a.left, b.left) > 0.5 && Math.min(a.bottom, b.bottom) - Math.max(a.top, b.top) > 0.5;
+  const width = document.documentElement.clientWidth;
+  if (document.documentElement.scrollWidth > width) problems.push(`the page scrolls sideways: ${document.documentElement.scrollWidth} px wide in a ${width} px window`);
+  const cards = [...document.querySelectorAll('main > .card, .bar')].filter(shown);
+  for (const [i, a] of cards.entries()) {
+    if (box(a).left < -0.5 || box(a).right > width + 0.5) problems.push(`${name(a)} is outside the window`);
+    for (const b of cards.slice(i + 1)) if (overlap(box(a), box(b)) && !(a.matches('.bar') || b.matches('.bar'))) problems.push(`${name(a)} overlaps ${name(b)}`);
+  }
+  for (const card of cards) {
+    const outer = box(card);
+    for (const e of card.querySelectorAll('*')) {
+      if (!shown(e)) continue;
+      const scroller = e.parentElement.closest('.log, .queued');
+      const r = box(e);
+      if (scroller && scroller !== e && card.contains(scroller)) {
+        const s = box(scroller);  // scrolled out of sight is fine, sideways out is not
+        if (r.left < s.left - 0.5 || r.right > s.right + 0.5) problems.push(`${name(e)} sticks out of ${name(scroller)} sideways`);
+        continue;
+      }
+      if (!inside(r, outer)) problems.push(`${name(e)} sticks out of ${name(card)}: ${Math.round(r.left)}..${Math.round(r.right)} x ${Math.round(r.top)}..${Math.round(r.bottom)} in ${Math.round(outer.left)}..${Math.round(outer.right)} x ${Math.round(outer.top)}..${Math.round(outer.bottom)}`);
+    }
+  }
+  const controls = [...document.querySelectorAll('button, input, select, textarea')].filter(shown);
+  for (const [i, a] of controls.entries()) for (const b of controls.slice(i + 1)) {
+    if (overlap(box(a), box(b))) problems.push(`${name(a)} overlaps ${name(b)}`);
+  }
+  const bar = [...document.querySelector('.bar').children].filter(shown);
+  for (const [i, a] of bar.entries()) for (const b of bar.slice(i + 1)) if (overlap(box(a), box(b))) problems.push(`in the bar, ${name(a)} overlaps ${name(b)}`);
+  return problems;
+};
+
+// Every shown control, scrolled to the middle of the window: is the element
+// at its centre the control (or inside it, or its label)?
+const checkClickable = () => {
+  const problems = [];
+  const controls = [...document.querySelectorAll('button, input, select, textarea, summary')].filter((e) => {
+    if (e.closest('[hidden], dialog:not([open]), template, .visually-hidden')) return false;
+    const r = e.getBoundingClientRect();
+    return r.width > 0 && r.height > 0;
+  });
+  for (const e of controls) {
+    e.scrollIntoView({ block: 'center', inline: 'center' });
+    const r = e.getBoundingClientRect();
+    const x = r.left + r.width / 2;
+    const y = r.top + r.height / 2;
+    const hit = document.elementFromPoint(x, y);
+    if (!(hit === e || e.contains(hit) || (hit && hit.control === e))) {
+      const what = hit ? (hit.id ? '#' + hit.id : hit.tagName.toLowerCase() + '.' + hit.className) : 'nothing';
+      problems.push(`${e.id || e.getAttribute('aria-label') || e.textContent.trim() || e.tagName}: a click at its centre lands on ${what}`);
+    }
+  }
+  window.scrollTo(0, 0);
+  return problems;
+};
+
+// The sketch as drawn now: the drawn elements' boxes, in the drawing's own
+// units, must lie inside it and above the ground line.
+const checkDrawn = (what = 'the sketch') => {
+  const svgEl = document.getElementById('drawing');
+  const vb = svgEl.viewBox.baseVal;
+  const ground = Number(document.getElementById('ground').getAttribute('y1'));
+  const toUser = svgEl.getScreenCTM().inverse();
+  const point = (x, y) => new DOMPoint(x, y).matrixTransform(toUser);
+  const problems = [];
+  for (const e of svgEl.querySelectorAll('#links, #joints *, #plier line, #dial-needle')) {
+    const r = e.getBoundingClientRect();
+    if (r.width === 0 && r.height === 0) continue;
+    const a = point(r.left, r.top);
+    const b = point(r.right, r.bottom);
+    if (a.x < vb.x - 0.5 || a.y < vb.y - 0.5 || b.x > vb.x + vb.width + 0.5 || b.y > ground + 0.5) {
+      const at = `${a.x.toFixed(1)},${a.y.toFixed(1)}..${b.x.toFixed(1)},${b.y.toFixed(1)}`;
+      problems.push(`${what}: ${e.id || e.getAttribute('class') || e.tagName} at ${at} leaves the drawing (0,0..${vb.width},${ground})`);
+    }
+  }
+  return problems;
+};
+
+// The sketch at each pose (six values: degrees for 0 to 4, the plier's
+// counter), drawn by the panel's own drawArm.
+const checkSketch = (poses) => {
+  const problems = [];
+  for (const pose of poses) {
+    window.halfstepPanel.drawArm(pose.map((value, motor) => ({ motor, counter: motor === 5 ? value : 0, degrees: motor === 5 ? null : value })));
+    problems.push(...checkDrawn(`pose ${JSON.stringify(pose)}`));
+    if (problems.length > 10) break;
+  }
+  return problems;
+};
+
+// The console's placeholder fits its box: it is read whole.
+const checkPlaceholder = () => {
+  const input = document.getElementById('command');
+  const style = getComputedStyle(input);
+  const context = document.createElement('canvas').getContext('2d');
+  context.font = `${style.fontSize} ${style.fontFamily}`;
+  const room = input.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight);
+  const needed = context.measureText(input.placeholder).width;
+  return needed <= room ? [] : [`the console's placeholder needs ${needed.toFixed(0)} px, it has ${room.toFixed(0)}`];
+};
