@@ -24,9 +24,5 @@ class ProtocolError(HalfstepError):
         super().__init__(f"column {column}: {message}" if column is not None else message)
 
 
-class CommandRejected(HalfstepError):
-    """A well-formed command that the engine cannot take in its current state."""
-
-
 class ConfigError(HalfstepError):
     """A configuration file that cannot be used; the message names file and key."""

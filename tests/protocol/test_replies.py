@@ -14,10 +14,8 @@ from halfstep.protocol import (
     Ok,
     Reply,
     format_reply,
-    parse,
     parse_reply,
 )
-from halfstep.protocol.replies import error_reply
 
 FORMATTED: list[tuple[str, Reply, str]] = [
     ("ok", OK, "OK"),
@@ -55,14 +53,6 @@ def test_format_reply(reply: Reply, line: str) -> None:
 )
 def test_parse_reply(reply: Reply, line: str) -> None:
     assert parse_reply(line) == reply
-
-
-def test_error_reply_of_a_parse_error_is_the_documented_line() -> None:
-    with pytest.raises(ProtocolError) as info:
-        parse("C!W!0,L,T,1,1")
-    reply = error_reply(info.value)
-    assert reply == Error("column 9: unit must be one of H, D, S, U, got 'T'")
-    assert format_reply(reply) == "ERR column 9: unit must be one of H, D, S, U, got 'T'"
 
 
 def test_counters_need_six_values() -> None:

@@ -37,8 +37,8 @@ from halfstep.engine.events import (
     SetStarted,
     StopReason,
 )
-from halfstep.engine.motion import Run
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, round_ratio, seconds_to_ns
+from halfstep.engine.motion import NO_CARRY, Run, plan_instruction
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import (
     MOTORS,
     Action,
@@ -50,7 +50,6 @@ from halfstep.protocol.model import (
     Rotation,
     SpecialAction,
     SpecialKind,
-    Unit,
     WaitMode,
 )
 from halfstep.protocol.replies import OK, Counters, Error, Reply
@@ -66,13 +65,7 @@ _RELEASE_PER_CALL = 512
 Listener = Callable[[Event], None]
 
 # Enum members read on every command, bound once: in Python 3.11 each
-# ``Unit.SECONDS`` is a descriptor call, and a command made dozens of them.
-_RIGHT = Rotation.RIGHT
-_STOP = Rotation.STOP
-_INITIAL = Rotation.INITIAL
-_DEGREES = Unit.DEGREES
-_SECONDS = Unit.SECONDS
-_UNLIMITED = Unit.UNLIMITED
+# ``WaitMode.WAIT`` is a descriptor call, and a command made dozens of them.
 _WAIT = WaitMode.WAIT
 _DEFAULT = WaitMode.DEFAULT
 _APPEND = Action.APPEND
@@ -81,7 +74,6 @@ _CANCEL = Action.CANCEL
 _ENDED = StopReason.ENDED
 _REPLACED = StopReason.REPLACED
 
-_NO_CARRY = Fraction(0)
 _MAX_INTERVALS = 1024
 
 
@@ -107,13 +99,6 @@ class _Set:
 
 
 @dataclass(frozen=True, slots=True)
-class _Queued:
-    index: int
-    wait_mode: WaitMode
-    instruction_set: InstructionSet
-
-
-@dataclass(frozen=True, slots=True)
 class InstructionView:
     motor: Motor
     instruction: Instruction
@@ -132,6 +117,8 @@ class SetView:
 
 @dataclass(frozen=True, slots=True)
 class QueuedView:
+    """A set waiting in the queue (the queue holds these, so a view is the set itself)."""
+
     index: int
     wait_mode: WaitMode
     instruction_set: InstructionSet
@@ -147,11 +134,11 @@ class Engine:
         self._now_ns = now_ns
         self._listener = listener
         self._base = [0] * len(MOTORS)  # counter, not counting the active run
-        self._carry = [_NO_CARRY] * len(MOTORS)
+        self._carry = [NO_CARRY] * len(MOTORS)
         self._runs: list[Run | None] = [None] * len(MOTORS)
         self._current: _Set | None = None
-        self._queue: deque[_Queued] = deque()
-        self._dropped: list[deque[_Queued]] = []
+        self._queue: deque[QueuedView] = deque()
+        self._dropped: list[deque[QueuedView]] = []
         self._set_count = 0
         self._run_count = 0
         # Step interval by (motor, period): frontends use a handful of periods.
@@ -202,10 +189,7 @@ class Engine:
     def queued_sets(self, limit: int | None = None) -> tuple[QueuedView, ...]:
         """The queued sets in order (the first ``limit`` of them)."""
         count = len(self._queue) if limit is None else min(limit, len(self._queue))
-        return tuple(
-            QueuedView(q.index, q.wait_mode, q.instruction_set)
-            for q in itertools.islice(self._queue, count)
-        )
+        return tuple(itertools.islice(self._queue, count))
 
     def next_deadline(self) -> int | None:
         """The next instant at which something happens by itself, if any."""
@@ -230,7 +214,7 @@ class Engine:
             if due is None or due > now_ns:
                 break
             self._now_ns = max(due, self._now_ns)
-            self._handle_due()
+            self._settle()
         self._now_ns = now_ns
         self._release_dropped()
 
@@ -266,7 +250,7 @@ class Engine:
                 return Error(f"the chain is full: {MAX_QUEUED_SETS} sets are queued already")
             self._set_count += 1
             default = _WAIT if mode is _DEFAULT else mode
-            self._queue.append(_Queued(self._set_count, default, command.instruction_set))
+            self._queue.append(QueuedView(self._set_count, default, command.instruction_set))
             return OK
         if action is _MERGE and current is not None:
             self._merge(current, command)
@@ -325,10 +309,6 @@ class Engine:
         self._current = None
 
     # -- time -------------------------------------------------------------
-
-    def _handle_due(self) -> None:
-        """Handle everything due at ``now_ns``: instruction ends, then set ends."""
-        self._settle()
 
     def _settle(self) -> None:
         """Bring the chain up to ``now_ns``.
@@ -399,60 +379,40 @@ class Engine:
             self._emit(SetOver(t_ns, current.index, why))
 
     def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
-        spec = self._arm[motor]
-        key = (motor, instruction.period)
+        interval_ns = self._interval_ns(motor, instruction.period)
+        planned = plan_instruction(
+            instruction,
+            self._arm[motor],
+            t0_ns=t0,
+            interval_ns=interval_ns,
+            counter=self._counter(motor),
+            carry=self._carry[motor],
+        )
+        run = None
+        if planned.count != 0:
+            self._run_count += 1
+            run = Run(
+                self._run_count,
+                motor,
+                planned.direction,
+                t0 + interval_ns,
+                interval_ns,
+                planned.count,
+            )
+            self._runs[motor] = run
+        if self._listener is not None:
+            self._emit(InstructionStarted(t0, set_index, motor, instruction, run, planned.end_ns))
+        return _Active(instruction, motor, t0, planned.end_ns, run, planned.carry_after)
+
+    def _interval_ns(self, motor: Motor, period: Decimal) -> int:
+        """The motor's step interval at ``period``, remembered (a bounded dict)."""
+        key = (motor, period)
         interval_ns = self._intervals.get(key)
         if interval_ns is None:
             if len(self._intervals) >= _MAX_INTERVALS:
                 self._intervals.clear()
-            interval_ns = self._intervals[key] = spec.interval_ns(instruction.period)
-        rotation = instruction.rotation
-        unit = instruction.unit
-        direction = 1 if rotation is _RIGHT else -1
-        count: int | None = 0
-        end_ns: int | None
-        carry_after: Fraction | None = None
-        if rotation is _INITIAL:
-            counter = self._counter(motor)
-            direction = -1 if counter > 0 else 1
-            count = abs(counter)
-            end_ns = t0 + count * interval_ns
-        elif unit is _UNLIMITED:
-            count = None if rotation is not _STOP else 0
-            end_ns = None
-        elif unit is _SECONDS:
-            duration_ns = seconds_to_ns(instruction.value)
-            if rotation is not _STOP:
-                count = duration_ns // interval_ns
-            end_ns = t0 + duration_ns
-        else:
-            # Half-steps as an exact ratio of integers (Fraction arithmetic is
-            # the same numbers at several times the cost).
-            numerator, denominator = instruction.value.as_integer_ratio()
-            if unit is _DEGREES:
-                scale = spec.halfsteps_per_degree
-                numerator *= scale.numerator
-                denominator *= scale.denominator
-            if rotation is _STOP:
-                end_ns = t0 + round_ratio(numerator, denominator) * interval_ns
-            else:
-                # target = carry + direction * steps; the carry is what rounding leaves.
-                carry = self._carry[motor]
-                target_d = carry.denominator * denominator
-                target_n = carry.numerator * denominator + direction * numerator * carry.denominator
-                signed = round_ratio(target_n, target_d)
-                left = target_n - signed * target_d
-                carry_after = Fraction(left, target_d) if left else _NO_CARRY
-                count = abs(signed)
-                end_ns = t0 + count * interval_ns
-        run = None
-        if count != 0:
-            self._run_count += 1
-            run = Run(self._run_count, motor, direction, t0 + interval_ns, interval_ns, count)
-            self._runs[motor] = run
-        if self._listener is not None:
-            self._emit(InstructionStarted(t0, set_index, motor, instruction, run, end_ns))
-        return _Active(instruction, motor, t0, end_ns, run, carry_after)
+            interval_ns = self._intervals[key] = self._arm[motor].interval_ns(period)
+        return interval_ns
 
     def _stop(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
         """End ``active`` at ``t_ns``: the steps due by then are made, none after."""

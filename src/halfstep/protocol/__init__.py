@@ -35,9 +35,6 @@ from halfstep.protocol.replies import (
     parse_reply,
 )
 
-# The protocol's own name for it: ``protocol.format(command)``.
-format = format_command
-
 
 def check(command: Command, arm: ArmSpec = DEFAULT_ARM) -> Command:
     """Validate a command built by code as the parser would; return it."""
@@ -76,7 +73,6 @@ __all__ = [
     "Unit",
     "WaitMode",
     "check",
-    "format",
     "format_command",
     "format_instruction",
     "format_reply",

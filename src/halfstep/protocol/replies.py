@@ -48,10 +48,6 @@ def format_reply(reply: Reply) -> str:
     return f"ERR {reply.message}"
 
 
-def error_reply(error: ProtocolError | Exception) -> Error:
-    return Error(str(error))
-
-
 def parse_reply(line: str) -> Reply:
     """Read a reply line, as a client does. Raises ``ProtocolError`` if it is none."""
     if line == "OK":
