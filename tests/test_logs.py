@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import subprocess
+import sys
 import time
 
 import pytest
@@ -89,3 +91,27 @@ def test_a_summary_says_the_first_in_full_and_counts_the_rest(
         "999 more lines rejected from peer-a in the last 11 s",
         "peer-a: rejected again",
     ]
+
+
+_EXIT_WITH_A_FULL_PIPE = """
+import logging
+from halfstep.logs import setup_logging
+logs = setup_logging("INFO")
+for i in range(5000):  # about 600 kB: the pipe takes 64 kB
+    logging.getLogger("halfstep.test").info("record %d %s", i, "x" * 100)
+logs.close(timeout_s=0.5)
+"""
+
+
+def test_the_process_exits_with_a_log_nobody_reads() -> None:
+    # logging.shutdown at exit once waited for ever on a handler's lock that
+    # the blocked writer held.
+    with subprocess.Popen(
+        [sys.executable, "-c", _EXIT_WITH_A_FULL_PIPE],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,  # never read
+    ) as proc:
+        try:
+            assert proc.wait(20) == 0
+        finally:
+            proc.kill()

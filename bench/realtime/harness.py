@@ -54,6 +54,22 @@ START_TIMEOUT_S = 60.0
 # -- the designs --------------------------------------------------------------------
 
 
+# Run first in each child: SIGTERM to it when the benchmark dies (the
+# parent-death signal survives the exec), so a benchmark killed by a
+# timeout leaves no serve, and no step process jogging motors, behind.
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys; "
+    "ctypes.CDLL(None).prctl(1, signal.SIGTERM, 0, 0, 0); "  # PR_SET_PDEATHSIG
+    "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"
+)
+
+
+def dies_with_us(command: list[str]) -> list[str]:
+    """``command`` (a ``python ...`` command line) run so that it dies with us."""
+    assert command[0] == sys.executable
+    return [sys.executable, "-c", _DIE_WITH_PARENT, *command[1:]]
+
+
 @dataclass(frozen=True, slots=True)
 class Design:
     key: str  # "base" or "new"
@@ -204,7 +220,7 @@ def start_server(design: Design, workdir: Path, serve_args: Sequence[str] = ()) 
         *serve_args,
     ]
     process = subprocess.Popen(
-        command,
+        dies_with_us(command),
         cwd=ROOT,
         env=env_for(design),
         stdin=subprocess.DEVNULL,
@@ -345,7 +361,7 @@ class Load:
 
     def __init__(self, design: Design, *args: str) -> None:
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "bench._load", *args],
+            dies_with_us([sys.executable, "-m", "bench._load", *args]),
             cwd=ROOT,
             env=env_for(design),
             stdin=subprocess.PIPE,

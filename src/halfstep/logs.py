@@ -10,13 +10,15 @@ write.
 
 ``Summary`` rate-limits what is expected in bulk, such as rejected lines:
 the first is logged in full, the rest of an interval are counted and said in
-one line ("N lines rejected from PEER in the last S s").
+one line ("N more lines rejected from HOST in the last S s"), per host, so a
+client that reconnects for each line is summed up too.
 """
 
 from __future__ import annotations
 
 import logging
 import logging.handlers
+import os
 import queue
 import sys
 import threading
@@ -53,32 +55,38 @@ class DroppingQueueHandler(logging.handlers.QueueHandler):
         return dropped
 
 
-class _Output(logging.StreamHandler):  # type: ignore[type-arg]
-    """stderr; a write that fails (stderr closed) is dropped, never a traceback."""
-
-    def handleError(self, record: logging.LogRecord) -> None:
-        pass
-
-
 class _Writer(threading.Thread):
-    """Writes the queue out; says how many records were dropped."""
+    """Writes the queue out; says how many records were dropped.
+
+    It is no ``logging.Handler``: a handler's lock, held while a write blocks
+    on a full pipe, would make ``logging.shutdown`` (at exit) wait for ever.
+    It writes to the stream's file descriptor itself, past the stream's
+    buffer (whose lock the interpreter's exit would wait for too); a write
+    that fails (stderr closed) is dropped, never a traceback.
+    """
 
     def __init__(
         self,
         records: queue.Queue[logging.LogRecord | None],
-        output: logging.Handler,
+        stream: TextIO,
         source: DroppingQueueHandler,
     ) -> None:
         super().__init__(name="halfstep-log-writer", daemon=True)
         self._records = records
-        self._output = output
+        self._stream = stream
+        self._formatter = logging.Formatter(_FORMAT)
         self._source = source
+        try:
+            stream.flush()
+            self._fd: int | None = stream.fileno()
+        except (AttributeError, OSError, ValueError):
+            self._fd = None  # no file descriptor (a StringIO in tests): write to it
 
     def run(self) -> None:
         while (record := self._records.get()) is not None:
             dropped = self._source.take_dropped()
             if dropped:
-                self._output.handle(
+                self._write(
                     logging.makeLogRecord(
                         {
                             "name": "halfstep.logs",
@@ -89,7 +97,23 @@ class _Writer(threading.Thread):
                         }
                     )
                 )
-            self._output.handle(record)
+            self._write(record)
+
+    def _write(self, record: logging.LogRecord) -> None:
+        try:
+            text = self._formatter.format(record) + "\n"
+        except Exception:  # a record that does not format is not worth a crash
+            text = f"{record.levelname} {record.name}: (a record that did not format)\n"
+        data = text.encode("utf-8", "backslashreplace")
+        try:
+            if self._fd is None:
+                self._stream.write(text)
+                self._stream.flush()
+                return
+            while data:
+                data = data[os.write(self._fd, data) :]
+        except (OSError, ValueError):
+            pass  # stderr is gone: nothing to tell it
 
 
 class Logging:
@@ -119,9 +143,7 @@ def setup_logging(level: str | int, stream: TextIO | None = None) -> Logging:
     """Log at ``level`` to ``stream`` (stderr) through a queue; see the module doc."""
     records: queue.Queue[logging.LogRecord | None] = queue.Queue(QUEUE_RECORDS)
     handler = DroppingQueueHandler(records)  # type: ignore[arg-type]
-    output = _Output(stream if stream is not None else sys.stderr)
-    output.setFormatter(logging.Formatter(_FORMAT))
-    writer = _Writer(records, output, handler)
+    writer = _Writer(records, stream if stream is not None else sys.stderr, handler)
     root = logging.getLogger()
     for old in list(root.handlers):
         root.removeHandler(old)
@@ -129,6 +151,11 @@ def setup_logging(level: str | int, stream: TextIO | None = None) -> Logging:
     root.setLevel(level)
     writer.start()
     return Logging(handler, records, writer)
+
+
+def host_of(peer: str) -> str:
+    """``host`` of ``host:port``: events are summed up per host, whatever its ports."""
+    return peer.rsplit(":", 1)[0]
 
 
 class Summary:

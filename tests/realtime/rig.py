@@ -69,7 +69,8 @@ class Rig:
         reply, outcome = self.planner.line(text, at_ns + self.lead_ns)
         self._send()
         if outcome.value == "reinit":
-            error = self.executor.host.reinit()
+            error, reports = self.executor.host.reinit()
+            self.on_reports(reports)
             reply = self.planner.reinit_done(error)
         return reply
 

@@ -174,3 +174,43 @@ def test_a_dead_executor_and_a_closed_clock_say_so() -> None:
         assert await answer(clock, "I!!") == SHUTTING_DOWN
 
     run(test)
+
+
+def test_a_chain_of_instant_sets_does_not_freeze_the_event_loop() -> None:
+    """Never block the event loop (GUIDE): the engine now runs in it.
+
+    A client may queue up to 250,000 sets; sets that take no time (or a
+    microsecond) are all due at once when the set before them ends, and one
+    ``advance`` works through every one of them (about 100 us each for six
+    motors): 20,000 of them freeze every client for about 2 s here, 250,000
+    for about 30 s.
+    """
+    import asyncio
+    import time
+
+    from halfstep.protocol.arm import DEFAULT_ARM
+    from halfstep.realtime import LocalExecutor, StepClock
+
+    async def test() -> None:
+        robot = SimRobot(time.monotonic_ns)
+        executor = LocalExecutor(StepTimer(robot), time.monotonic_ns)
+        executor.open()
+        clock = StepClock(DEFAULT_ARM, executor)
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        clock.flush()
+        worst = 0.0
+        deadline = time.monotonic() + 30
+        while not clock.call(lambda p, now: p.engine.idle) and time.monotonic() < deadline:
+            before = time.monotonic()
+            await asyncio.sleep(0.001)
+            worst = max(worst, time.monotonic() - before)
+        assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+        await clock.close()
+
+    asyncio.run(asyncio.wait_for(test(), 60))

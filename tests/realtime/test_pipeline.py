@@ -194,3 +194,84 @@ def test_counters_always_equal_the_steps_made(script: list[tuple[int, str, int]]
 
 def test_the_idle_rig_says_zero() -> None:
     assert Rig().line("I!!", 0) == ZERO
+
+
+class ReinitJournal(SimRobot):
+    """Notes when the re-init order reached the robot."""
+
+    def __init__(self) -> None:
+        super().__init__(record=True)
+        self.reinit_at: list[int] = []
+        self.steps_at_reinit: list[int] = []
+        self.now = lambda: 0
+
+    def reinit(self) -> None:
+        super().reinit()
+        self.reinit_at.append(self.now())
+        self.steps_at_reinit.append(self.steps_made)
+
+
+def test_r_bang_bang_sends_the_re_init_order_only_after_every_motor_stopped() -> None:
+    """decisions.md 4: ``R!!`` stops every motor, empties the chain, *then* re-inits.
+
+    Before, the engine cut the runs at arrival + lead, the driver is told to
+    re-init at arrival, and the StepTimer went on stepping for up to a lead
+    after the re-init order (with gpio: after the phases were reset and the
+    lines re-requested).
+    """
+    robot = ReinitJournal()
+    rig = Rig(robot=robot)
+    robot.now = rig.clock
+    assert rig.line("C!W!0,R,U,0,1", 0) == OK
+    rig.run_to(10 * MS)
+    assert rig.line("R!!", 10 * MS) == OK
+    rig.run_to(100 * MS)
+    (made_before,) = robot.steps_at_reinit
+    after = robot.steps_made - made_before
+    assert after == 0, f"{after} half-steps made after the re-init order"
+
+
+def test_a_late_correction_does_not_undo_a_counter_reset() -> None:
+    """C!! sets every counter to 0; a correction for steps made before it must not leak past it.
+
+    A stall delays a cut (as in test_a_cut_delivered_late_is_corrected...);
+    a C!! arrives while the cut is still in flight and takes effect after the
+    motor has already stopped. The motor does not move after the reset, so
+    I!! must say 0 (a late correction once added +8 on top of the reset).
+    """
+    rig = Rig()
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_to(10 * MS)
+    rig.delay_ns = 12 * MS  # the cut reaches the robot at 22 ms
+    rig.line("C!W!0,N,H,0,1", 10 * MS)  # cut at 13 ms: 10 steps planned
+    rig.delay_ns = 0
+    rig.line("C!!", 20 * MS)  # takes effect at 23 ms: the motor stops at 22 ms
+    rig.run_to(100 * MS)
+    assert rig.made()[0] == 18  # every one of them made before the reset
+    assert rig.line("I!!", 200 * MS) == Counters((0, 0, 0, 0, 0, 0))
+
+
+def test_a_failed_re_init_leaves_no_steps_counted_that_were_not_made() -> None:
+    """A failed R!! puts the host in fault *without stopping the robot*.
+
+    The runs R!! cut still have a lead's worth of steps queued in the
+    StepTimer; the host no longer polls it, so they are neither made nor
+    reported: I!! (which keeps working in a fault, docs/server.md 2) counts
+    them, and the runs stay open in the ledger. When a later R!! succeeds,
+    the host polls again and the StepTimer makes those old steps at once,
+    after the re-init.
+    """
+    robot = ReinitJournal()
+    robot.fail_reinit = "bus timeout"
+    rig = Rig(robot=robot)
+    robot.now = rig.clock
+    assert rig.line("C!W!0,R,U,0,1", 0) == OK
+    rig.run_to(10 * MS)
+    assert rig.line("R!!", 10 * MS) != OK
+    rig.run_to(100 * MS)
+    assert list(rig.counters) == rig.made(), "counted while in fault, never made"
+    assert len(rig.planner._ledger) == 0, "every run ended on both sides"
+    robot.fail_reinit = None
+    assert rig.line("R!!", 200 * MS) == OK
+    rig.run_to(300 * MS)
+    assert robot.steps_made == robot.steps_at_reinit[-1], "steps made after the re-init"

@@ -12,6 +12,7 @@ import asyncio
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -23,10 +24,16 @@ from pathlib import Path
 import pytest
 
 from halfstep.config import TimingSettings, parse_config
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import RunStarted, StopAll
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
+from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.realtime import CLOCK_STOPPED, RobotSpec, StepClock, StepProcess, TimingMode
-from halfstep.robots import RobotError
+from halfstep.realtime.host import Done, RobotHost
+from halfstep.realtime.process import DEFAULT_TIMING, _Child, _Job, _Outbox
+from halfstep.realtime.wire import FrameReader, frame
+from halfstep.robots import RobotError, SimRobot, StepTimer
 
 from .robots import journal_robot, last_positions, read_journal, refusing_robot
 
@@ -293,3 +300,39 @@ def _alive(pid: int | None) -> bool:
             return file.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_the_child_reports_the_runs_a_stop_all_ended_before_it_exits() -> None:
+    """A shutdown sends [StopAll, cuts] then "stop"; both usually arrive in one read.
+
+    The Done reports the StopAll made are gathered in ``_Child._reports`` and
+    the "stop" branch returns without sending them, so the server never hears
+    the real step counts (docs/server.md 3.2 promises the correction, at INFO,
+    on a shutdown too).
+    """
+    ours, theirs = socket.socketpair()
+    timer = StepTimer(SimRobot(record=True), work_clock_ns=lambda: 0)
+    child = _Child(
+        theirs, _Outbox(theirs), RobotHost(timer), _Job(None, DEFAULT_TIMING, 0, 0), lambda: 0
+    )  # type: ignore[arg-type]
+    ms = 1_000_000
+    run = Run(1, Motor.BASE, 1, ms, ms, None)
+    ours.sendall(frame(("plan", [RunStarted(run)])))
+    assert child._read()
+    timer.poll(5 * ms)  # five steps made
+    ours.sendall(frame(("plan", [StopAll()])) + frame(("stop", "shutting down")))
+    assert not child._read()
+    child._out.flush()
+    ours.setblocking(False)
+    messages = FrameReader().feed(ours.recv(1 << 20))
+    ours.close()
+    theirs.close()
+    runs = [
+        r
+        for kind, *rest in messages
+        if kind in ("reports", "stopped")
+        for report in rest[0]
+        if isinstance(report, Done)
+        for r in report.runs
+    ]
+    assert [(r.run_id, r.steps) for r in runs] == [(1, 5)]

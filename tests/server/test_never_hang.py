@@ -5,6 +5,7 @@ Real subprocesses, generous bounds (docs/server.md, "Never hang").
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -148,3 +149,73 @@ def test_a_motor_faster_than_the_step_clock_is_refused_at_start(tmp_path: Path) 
         '(docs/server.md, "The step clock\'s limit")\n'
     )
     assert "Traceback" not in result.stderr
+
+
+def test_serve_exits_on_sigterm_with_a_full_log_pipe() -> None:
+    port = _free_port()
+    with subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "halfstep",
+            "serve",
+            "--port",
+            str(port),
+            "--no-http",
+            "--log-level",
+            "debug",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,  # never read
+    ) as proc:
+        try:
+            client = _connect(port)
+            assert client.ask("C!W!0,R,U,0,1") == ["OK"]
+            # Each connection is two debug records: far past a 64 KiB pipe.
+            for _ in range(600):
+                other = _connect(port)
+                assert other.ask("I!!")[0].startswith("OK ")
+                other.close()
+            assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # the server still answers
+            client.close()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(10) == 0, "serve did not exit after SIGTERM"
+        finally:
+            proc.kill()
+
+
+_BENCH_DRIVER = """
+import socket, sys, time
+from pathlib import Path
+from bench.realtime.harness import new_design, start_server
+server = start_server(new_design(), Path(sys.argv[1]))
+with socket.create_connection(("127.0.0.1", server.port)) as s:
+    s.sendall(b"C!W!0,R,U,0,1\\n")
+    s.recv(100)
+print(server.process.pid, flush=True)
+time.sleep(120)
+"""
+
+
+def test_serve_and_its_step_process_do_not_outlive_a_killed_benchmark(tmp_path: Path) -> None:
+    root = Path(__file__).resolve().parents[2]
+    with subprocess.Popen(
+        [sys.executable, "-c", _BENCH_DRIVER, str(tmp_path)],
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root)},
+        stdout=subprocess.PIPE,
+        text=True,
+    ) as bench:
+        assert bench.stdout is not None
+        serve_pid = int(bench.stdout.readline())
+        try:
+            bench.kill()
+            bench.wait(TIMEOUT_S)
+            deadline = time.monotonic() + 5
+            while _alive(serve_pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not _alive(serve_pid), "serve outlived the benchmark that started it"
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(serve_pid, signal.SIGKILL)

@@ -46,3 +46,17 @@ def test_a_client_that_closes_with_a_backlog_logs_no_send_warnings(
         time.sleep(0.5)
     assert not [r for r in caplog.records if "socket.send() raised" in r.getMessage()]
     assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
+
+
+def test_rejected_lines_are_summed_up_per_host_not_per_connection(
+    serve: ServeFn, caplog: pytest.LogCaptureFixture
+) -> None:
+    server = serve()
+    with caplog.at_level(logging.INFO):
+        for _ in range(50):
+            client = server.connect()
+            assert client.ask("bad line")[0].startswith("ERR ")
+            client.close()
+        time.sleep(0.5)
+    full = [r for r in caplog.records if ": rejected 'bad line'" in r.getMessage()]
+    assert len(full) <= 2, f"{len(full)} records for 50 bad lines from one host in a second"

@@ -205,18 +205,30 @@ class Engine:
 
     # -- driving ----------------------------------------------------------
 
-    def advance(self, now_ns: int) -> None:
-        """Let time pass up to ``now_ns``, handling everything due by then."""
+    def advance(self, now_ns: int, *, max_sets: int | None = None) -> bool:
+        """Let time pass up to ``now_ns``, handling everything due by then.
+
+        With ``max_sets``, at most that many sets end in this call (a chain of
+        sets that take no time can hold thousands that are over at once):
+        ``False`` means time stopped at the instant reached, with more due by
+        ``now_ns``; call again. ``True``: the engine is at ``now_ns``.
+        """
         if now_ns < self._now_ns:
             raise ValueError(f"time goes forward only: {now_ns} < {self._now_ns}")
+        budget = max_sets
         while True:
             due = self.next_deadline()
             if due is None or due > now_ns:
                 break
             self._now_ns = max(due, self._now_ns)
-            self._settle()
+            budget = self._settle(budget)
+            if budget == 0:
+                next_due = self.next_deadline()
+                if next_due is not None and next_due <= now_ns:
+                    return False
         self._now_ns = now_ns
         self._release_dropped()
+        return True
 
     def apply(self, command: Command, now_ns: int) -> Reply:
         """Advance to ``now_ns``, then apply ``command``; return its reply.
@@ -310,12 +322,13 @@ class Engine:
 
     # -- time -------------------------------------------------------------
 
-    def _settle(self) -> None:
-        """Bring the chain up to ``now_ns``.
+    def _settle(self, budget: int | None = None) -> int | None:
+        """Bring the chain up to ``now_ns``; return what is left of ``budget``.
 
         Instructions whose end is due stop first; then, if the current set is
         over, it ends and the next one starts at this same instant, and so on
-        for sets that are over at once.
+        for sets that are over at once, ``budget`` sets at most (``None``: no
+        limit).
         """
         now = self._now_ns
         while (current := self._current) is not None:
@@ -323,14 +336,17 @@ class Engine:
                 if not active.ended and active.end_ns is not None and active.end_ns <= now:
                     self._stop(current, active, active.end_ns, _ENDED)
             over = self._over_ns(current)
-            if over is None or over > now:
-                return
+            if over is None or over > now or budget == 0:
+                return budget
+            if budget is not None:
+                budget -= 1
             why = SetEnd.ALL_ENDED if current.wait_mode is _WAIT else SetEnd.FIRST_ENDED
             self._finish_set(current, now, why)
             self._current = None
             if self._queue:
                 nxt = self._queue.popleft()
                 self._start_set(nxt.index, nxt.wait_mode, nxt.instruction_set, now)
+        return budget
 
     def _over_ns(self, current: _Set) -> int | None:
         """When the current set is over, judged on its instructions as they stand."""

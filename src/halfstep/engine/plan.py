@@ -35,13 +35,20 @@ Time is passed in: this module reads no clock and can be tested exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections.abc import Iterable
 from dataclasses import dataclass
 from fractions import Fraction
 
 from halfstep.engine.engine import Engine
-from halfstep.engine.events import Event, InstructionStarted, InstructionStopped, StopReason
+from halfstep.engine.events import (
+    CountersReset,
+    Event,
+    InstructionStarted,
+    InstructionStopped,
+    StopReason,
+)
 from halfstep.engine.motion import Run
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import ArmSpec
@@ -102,15 +109,33 @@ class RunDone:
 class Correction:
     """A motor's counter moved to match the steps its driver really made."""
 
-    motor: Motor
-    run_id: int
-    direction: int
+    run: Run  # as the engine ended it
     planned: int  # the steps the engine counted for the run
     made: int  # the steps the driver reported
+    expected: bool = False  # the driver was told to stop at once (StopAll)
+
+    @property
+    def motor(self) -> Motor:
+        return self.run.motor
+
+    @property
+    def run_id(self) -> int:
+        return self.run.run_id
 
     @property
     def delta(self) -> int:
         return self.made - self.planned
+
+    def counted_delta(self, reset_ns: int | None) -> int:
+        """The change to the counter: of the steps in question (``planned`` and
+        ``made`` differ by them), those due after the last counter reset; a
+        step due by the reset counts no more, made or not (``C!!``)."""
+        low, high = sorted((self.planned, self.made))  # steps low+1 .. high differ
+        if reset_ns is not None and reset_ns >= self.run.first_ns:
+            due_by_reset = (reset_ns - self.run.first_ns) // self.run.interval_ns + 1
+            low = max(low, due_by_reset)
+        counted = max(0, high - low)
+        return counted if self.made > self.planned else -counted
 
 
 class Ledger:
@@ -124,38 +149,34 @@ class Ledger:
     """
 
     def __init__(self) -> None:
-        self._engine: dict[int, tuple[Motor, int, int]] = {}  # run_id -> motor, direction, steps
+        self._engine: dict[int, tuple[Run, int]] = {}  # run_id -> the run, its steps
         self._driver: dict[int, RunDone] = {}
 
     def __len__(self) -> int:
         return len(self._engine) + len(self._driver)
 
-    def engine_final(
-        self, run_id: int, motor: Motor, direction: int, steps: int
-    ) -> Correction | None:
-        done = self._driver.pop(run_id, None)
+    def engine_final(self, run: Run, steps: int) -> Correction | None:
+        done = self._driver.pop(run.run_id, None)
         if done is None:
-            self._engine[run_id] = (motor, direction, steps)
+            self._engine[run.run_id] = (run, steps)
             return None
-        return _compare(run_id, motor, direction, steps, done.steps)
+        return _compare(run, steps, done.steps)
 
     def driver_final(self, done: RunDone) -> Correction | None:
         known = self._engine.pop(done.run_id, None)
         if known is None:
             self._driver[done.run_id] = done
             return None
-        motor, direction, steps = known
-        return _compare(done.run_id, motor, direction, steps, done.steps)
+        run, steps = known
+        return _compare(run, steps, done.steps)
 
     def clear(self) -> None:
         self._engine.clear()
         self._driver.clear()
 
 
-def _compare(
-    run_id: int, motor: Motor, direction: int, planned: int, made: int
-) -> Correction | None:
-    return None if planned == made else Correction(motor, run_id, direction, planned, made)
+def _compare(run: Run, planned: int, made: int) -> Correction | None:
+    return None if planned == made else Correction(run, planned, made)
 
 
 # -- the step rate a command asks for ----------------------------------------
@@ -205,6 +226,8 @@ class Planner:
         self._corrections: list[Correction] = []
         self._max_rate = max_step_rate
         self._fault: str | None = None
+        self._halted: set[int] = set()  # runs a StopAll ended: a correction is expected
+        self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self.engine = Engine(arm, now_ns, listener=self._on_event)
 
     # -- inspection -----------------------------------------------------------
@@ -243,8 +266,9 @@ class Planner:
 
     # -- driving ----------------------------------------------------------------
 
-    def advance(self, now_ns: int) -> None:
-        self.engine.advance(now_ns)
+    def advance(self, now_ns: int, *, max_sets: int | None = None) -> bool:
+        """Let time pass (``Engine.advance``); ``False``: more is due, call again."""
+        return self.engine.advance(now_ns, max_sets=max_sets)
 
     def line(self, line: bytes | str | Overlong, now_ns: int) -> tuple[Reply, Outcome]:
         """Parse and apply one client line at ``now_ns``.
@@ -267,6 +291,10 @@ class Planner:
         """Apply one parsed command at ``now_ns``."""
         engine = self.engine
         if isinstance(command, SpecialAction) and command.kind is SpecialKind.REINIT:
+            # decisions.md 4: every motor stops, the chain empties, *then* the
+            # re-init order: the driver stops at once (not one lead later),
+            # and the counters are corrected to the steps it made.
+            self._expect_halt()
             engine.apply(command, now_ns)
             return OK, Outcome.REINIT
         if isinstance(command, ChainModifier):
@@ -292,6 +320,7 @@ class Planner:
         """The driver reports runs over, with the steps really made."""
         for item in done:
             self._correct(self._ledger.driver_final(item))
+            self._halted.discard(item.run_id)
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -305,7 +334,7 @@ class Planner:
         ``now_ns``. Steps the engine counted but the driver never made are
         corrected when the driver reports its runs over.
         """
-        self._changes.append(StopAll())
+        self._expect_halt()
         self.engine.apply(_STOP_ALL, max(now_ns, self.engine.now_ns))
 
     # -- internals ----------------------------------------------------------------
@@ -330,6 +359,11 @@ class Planner:
             "period, or move fewer motors at once)"
         )
 
+    def _expect_halt(self) -> None:
+        """``StopAll`` to the driver; the runs it cuts short are expected to differ."""
+        self._changes.append(StopAll())
+        self._halted.update(run.run_id for run in self.engine.plan() if run is not None)
+
     def _on_event(self, event: Event) -> None:
         if isinstance(event, InstructionStarted):
             if event.run is not None:
@@ -339,12 +373,17 @@ class Planner:
             planned = event.steps
             if event.why is not StopReason.ENDED:  # a run that ends by itself needs no cut
                 self._changes.append(RunCut(run.run_id, run.motor, planned, event.t_ns))
-            self._correct(self._ledger.engine_final(run.run_id, run.motor, run.direction, planned))
+            self._correct(self._ledger.engine_final(run, planned))
+        elif isinstance(event, CountersReset):
+            self._reset_ns = event.t_ns
 
     def _correct(self, correction: Correction | None) -> None:
         if correction is None:
             return
-        self.engine.correct(correction.motor, correction.direction * correction.delta)
+        if correction.run_id in self._halted:
+            correction = dataclasses.replace(correction, expected=True)
+        delta = correction.counted_delta(self._reset_ns)
+        self.engine.correct(correction.motor, correction.run.direction * delta)
         self._corrections.append(correction)
 
 

@@ -46,8 +46,10 @@ T = TypeVar("T")
 SHUTTING_DOWN = Error("the backend is shutting down; nothing was done")
 CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart the server")
 
-# The most lead ``[timing] lead_ms`` may ask for: more and commands feel late.
-MAX_LEAD_NS = 1_000_000_000
+# Sets the engine ends in one go when it lets time pass by itself: a chain
+# of sets that take no time could otherwise hold the event loop for seconds
+# (about 0.1 ms a set); the rest follow at the loop's next turn.
+SETS_PER_TURN = 64
 
 
 class Executor(Protocol):
@@ -92,6 +94,7 @@ class StepClock:
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at: int | None = None
         self._flush_soon = False
+        self._catching_up = False
         self._stopping = False
         self._dead: str | None = None
         self.corrections = 0  # counter corrections made, for tests and the log
@@ -166,17 +169,44 @@ class StepClock:
         return reply
 
     def call(self, function: Callable[[Planner, int], T]) -> T:
-        """``function(planner, now_ns)`` on the engine brought up to now."""
+        """``function(planner, now_ns)`` on the engine brought up to now (or
+        as near as one turn's work takes it: a status sample must not wait)."""
         if self._dead is not None:
             raise StepClockStopped(self._dead)
         now = self.now_ns()
-        self.planner.advance(now)
+        self._advance(now)
         self._later()
         return function(self.planner, now)
 
     def flush(self) -> None:
-        """Send the plan changes made so far, as one message."""
+        """Bring the engine up to now, then send its plan changes as one message.
+
+        Advancing here, at the end of every turn of lines, means what the
+        engine decides by itself goes out at the next turn of any client too,
+        not only when the timer (which runs after every ready turn) comes.
+        """
         self._flush_soon = False
+        if self._dead is None and not self._stopping:
+            try:
+                self._advance(self.now_ns())
+            except Exception as error:
+                self._internal_error(error)
+                return
+        self._send_changes()
+
+    def _advance(self, now_ns: int) -> None:
+        """Let the engine's time pass, a turn's worth of sets at a time."""
+        reached = self.planner.advance(now_ns, max_sets=SETS_PER_TURN)
+        if not reached and not self._catching_up and self._loop is not None:
+            self._catching_up = True  # one chain of catch-up turns, however many ask
+            self._loop.call_soon(self._catch_up)
+
+    def _catch_up(self) -> None:
+        self._catching_up = False
+        if self._dead is None and not self._stopping:
+            self.flush()
+
+    def _send_changes(self) -> None:
         changes = self.planner.take_changes()
         if changes and self._dead is None:
             self._executor.send(changes)
@@ -252,10 +282,6 @@ class StepClock:
         self._timer_at = None
         if self._dead is not None or self._stopping:
             return
-        try:
-            self.planner.advance(self.now_ns())
-        except Exception as error:
-            self._internal_error(error)
         self.flush()
 
     def _halt(self) -> None:
@@ -274,17 +300,27 @@ class StepClock:
             self.planner.halt(self.now_ns())
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
-        self.flush()
+        self._send_changes()
 
     def _log_corrections(self, corrections: list[Correction]) -> None:
         for c in corrections:
             self.corrections += 1
-            # Shutting down stops the motors one lead early: expected, not news.
-            log.log(
-                logging.INFO if self._stopping else logging.WARNING,
+            if c.expected or self._stopping:
+                # Told to stop at once (R!!, a fault, a shutdown): the motors
+                # stopped before the planned instant; expected, not news.
+                log.info(
+                    "motor %d stopped at once after %d half-steps of run %d (the plan "
+                    "counted %d by its stop): its counter counts the %d made",
+                    c.motor.value,
+                    c.made,
+                    c.run_id,
+                    c.planned,
+                    c.made,
+                )
+                continue
+            log.warning(
                 "motor %d made %d half-steps of run %d where the plan counted %d "
-                "(a plan change reached it late, or it stopped early): "
-                "its counter now counts the %d made",
+                "(a plan change reached it late): its counter now counts the %d made",
                 c.motor.value,
                 c.made,
                 c.run_id,

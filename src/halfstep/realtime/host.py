@@ -84,22 +84,28 @@ class RobotHost:
             log.critical("the robot's next_wake_ns failed", exc_info=error)
             return 0
 
-    def reinit(self) -> str | None:
-        """``R!!``: re-initialise the robot; the reason it failed, or ``None``."""
+    def reinit(self) -> tuple[str | None, list[Report]]:
+        """``R!!``: re-initialise the robot; why it failed (or ``None``), and reports.
+
+        The server has stopped every motor first (``StopAll``); should a run
+        still be queued, it is stopped too, so nothing planned before the
+        re-init is made after it.
+        """
+        reports = self._stop() if self.robot.next_wake_ns() is not None else []
         try:
             self.robot.reinit()
         except RobotError as error:
             self._fault = f"re-init failed: {error}"
             log.error("robot re-init failed: %s", error)
-            return str(error)
+            return str(error), reports
         except Exception as error:
             self._fault = "re-init failed: internal error"
             log.critical("robot re-init failed with a bug", exc_info=error)
-            return f"internal error ({type(error).__name__})"
+            return f"internal error ({type(error).__name__})", reports
         if self._fault is not None:
             log.info("robot recovered by re-init")
         self._fault = None
-        return None
+        return None, reports
 
     def halt(self, why: str) -> list[Report]:
         """Stop every motor at once (shutdown, the server gone)."""

@@ -67,7 +67,9 @@ class LocalExecutor:
     def reinit(self) -> asyncio.Future[str | None]:
         loop = self._loop or asyncio.get_running_loop()
         future: asyncio.Future[str | None] = loop.create_future()
-        future.set_result(self.host.reinit())
+        error, reports = self.host.reinit()
+        self._report(reports)
+        future.set_result(error)
         return future
 
     def stop_now(self, why: str) -> None:

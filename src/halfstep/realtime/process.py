@@ -675,9 +675,12 @@ class _Child:
             if kind == "plan":
                 self._reports.extend(self._host.execute(argument, self._clock()))
             elif kind == "reinit":
+                failed, reports = self._host.reinit()
+                self._reports.extend(reports)
                 self._flush_reports()
-                self._out.put(("reinit", self._host.reinit()))
+                self._out.put(("reinit", failed))
             elif kind == "stop":
+                self._flush_reports()  # what the changes before it ended, first
                 reports = self._host.halt(argument)
                 self._out.put(("stopped", reports))
                 return False

@@ -22,7 +22,7 @@ import time
 from typing import Protocol
 
 from halfstep.config import ServerSettings
-from halfstep.logs import Summary
+from halfstep.logs import Summary, host_of
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -81,7 +81,7 @@ class _Connection(asyncio.Protocol):
         if not self._server._admit(self):
             limit = self._server.settings.max_clients
             self._server.refusals.event(
-                _host_of(self.peer),
+                host_of(self.peer),
                 logging.WARNING,
                 "%s: refused: already %d clients (max_clients)",
                 self.peer,
@@ -118,7 +118,6 @@ class _Connection(asyncio.Protocol):
         self._closed = True
         self._lines.clear()
         self._server._forget(self)
-        self._server.rejected.flush(self.peer)
         log.debug("%s: disconnected%s", self.peer, f" ({exc})" if exc else "")
 
     # ours
@@ -179,7 +178,7 @@ class _Connection(asyncio.Protocol):
             return  # the client is gone: a write would only log a warning
         if isinstance(reply, Error):
             self._server.rejected.event(
-                self.peer,
+                host_of(self.peer),
                 logging.INFO,
                 "%s: rejected %s: %s",
                 self.peer,
@@ -200,11 +199,6 @@ def _peer_name(transport: asyncio.BaseTransport) -> str:
         host = f"[{peer[0]}]" if ":" in str(peer[0]) else str(peer[0])
         return f"{host}:{peer[1]}"
     return str(peer)
-
-
-def _host_of(peer: str) -> str:
-    """The address of ``host:port`` (a summary per host, whatever its ports)."""
-    return peer.rsplit(":", 1)[0]
 
 
 def _show(line: bytes | Overlong) -> str:

@@ -39,7 +39,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 
 from halfstep.engine.plan import Planner
 from halfstep.errors import ProtocolError
-from halfstep.logs import Summary
+from halfstep.logs import Summary, host_of
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
@@ -267,7 +267,6 @@ class WebSocketEndpoint:
             await asyncio.gather(writer, return_exceptions=True)
             if not ws.closed and not client.dropped:
                 await ws.close()
-            self._rejected.flush(client.peer)
             log.info("%s: WebSocket disconnected", client.peer)
         return ws
 
@@ -317,7 +316,7 @@ class WebSocketEndpoint:
         reply = await answer if isinstance(answer, asyncio.Future) else answer
         if isinstance(reply, Error):
             self._rejected.event(
-                client.peer,
+                host_of(client.peer),
                 logging.INFO,
                 "%s: rejected %s: %s",
                 client.peer,
