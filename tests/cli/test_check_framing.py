@@ -1,8 +1,9 @@
-"""Framing edge cases of decisions.md, section 1, through ``halfstep check``.
+"""``halfstep check`` at the edges of line framing (decisions.md, section 1).
 
-Added by an audit of the implementation against decisions.md: each expected
-verdict was worked out by hand from the rules first, then compared with the
-program. The timing and chain rules are pinned by ``tests/golden/audit-*``.
+Where the 4096-byte limit falls (bytes before the dropped ``\r``, bytes not
+characters), and the column of a bad byte or of a line's first fault. Each
+expected verdict was worked out by hand from the rules. The timing and chain
+rules at their edges are pinned by ``tests/golden/audit-*``.
 """
 
 from __future__ import annotations
