@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
@@ -34,7 +34,7 @@ _NAME = re.compile(rf"[\x21-\x7e](?:[\x20-\x7e]{{0,{MAX_NAME_LENGTH - 2}}}[\x21-
 ROBOTS = ("sim", "gpio")
 
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
-_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http")
+_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http", "auth")
 _REALTIME_MODES = ("auto", "fifo", "off")
 STEP_CLOCKS = ("process",)
 # An origin as browsers send it: scheme://host[:port], nothing after.
@@ -52,6 +52,9 @@ class ServerSettings:
     # Unread replies a client may leave queued before it is dropped: about
     # 4,000 counter replies, far more than a frontend that reads ever has.
     max_output_bytes: int = 256 * 1024
+    # PEM files: with both, TCP and the web panel are served over TLS.
+    tls_cert: str | None = None
+    tls_key: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +97,23 @@ class HttpSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class AuthSettings:
+    """``[auth]``: who may connect (docs/server.md, "Security").
+
+    ``tokens`` are inline ``name = "<hash>"`` entries, ``tokens_file`` a file
+    of ``NAME HASH`` lines (``halfstep token new`` writes it), a path relative
+    to the configuration file. ``insecure`` allows a non-loopback host with
+    no token. ``session_hours`` is how long a web panel login lasts.
+    """
+
+    tokens: tuple[tuple[str, str], ...] = ()
+    tokens_file: str | None = None
+    trust_loopback: bool = True
+    insecure: bool = False
+    session_hours: int = 12
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """Everything a configuration file decides."""
 
@@ -104,6 +124,7 @@ class Config:
     timing: TimingSettings = TimingSettings()
     gpio: GpioSettings | None = None  # set when robot = "gpio"
     http: HttpSettings = HttpSettings()
+    auth: AuthSettings = AuthSettings()
 
 
 DEFAULT_CONFIG = Config()
@@ -160,7 +181,10 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     server = _server(data.get("server", {}), f"{source}: server")
     timing = _timing(data.get("timing", {}), f"{source}: timing")
     http = _http(data.get("http", {}), f"{source}: http")
-    return Config(ArmSpec(tuple(specs)), robot, source, server, timing, gpio, http=http)
+    base = Path(source).parent if source != "<config>" else Path()
+    server = _tls_paths(server, base, f"{source}: server")
+    auth = _auth(data.get("auth", {}), base, f"{source}: auth")
+    return Config(ArmSpec(tuple(specs)), robot, source, server, timing, gpio, http=http, auth=auth)
 
 
 def _table(value: object, where: str, known: tuple[str, ...]) -> Mapping[str, Any]:
@@ -185,7 +209,9 @@ def _integer(
 
 def _server(value: object, where: str) -> ServerSettings:
     d = ServerSettings()
-    table = _table(value, where, ("host", "port", "max_clients", "max_output_bytes"))
+    table = _table(
+        value, where, ("host", "port", "max_clients", "max_output_bytes", "tls_cert", "tls_key")
+    )
     host = table.get("host", d.host)
     if not isinstance(host, str) or not host:
         raise ConfigError(f"{where}.host: must be a host name or address, got {host!r}")
@@ -194,6 +220,53 @@ def _server(value: object, where: str) -> ServerSettings:
         _integer(table, "port", d.port, where, low=0, high=65535),
         _integer(table, "max_clients", d.max_clients, where, low=1, high=100_000),
         _integer(table, "max_output_bytes", d.max_output_bytes, where, low=4096, high=1 << 30),
+        _path(table, "tls_cert", where),
+        _path(table, "tls_key", where),
+    )
+
+
+def _path(table: Mapping[str, Any], key: str, where: str) -> str | None:
+    value = table.get(key)
+    if value is not None and (not isinstance(value, str) or not value):
+        raise ConfigError(f"{where}.{key}: must be a file name, got {value!r}")
+    return value
+
+
+def _relative(path: str | None, base: Path) -> str | None:
+    return None if path is None else str(base / Path(path).expanduser())
+
+
+def _tls_paths(server: ServerSettings, base: Path, where: str) -> ServerSettings:
+    if (server.tls_cert is None) != (server.tls_key is None):
+        raise ConfigError(f"{where}: tls_cert and tls_key go together: set both or neither")
+    return replace(
+        server, tls_cert=_relative(server.tls_cert, base), tls_key=_relative(server.tls_key, base)
+    )
+
+
+def _auth(value: object, base: Path, where: str) -> AuthSettings:
+    d = AuthSettings()
+    table = _table(
+        value, where, ("tokens", "tokens_file", "trust_loopback", "insecure", "session_hours")
+    )
+    tokens = table.get("tokens", {})
+    if not isinstance(tokens, dict) or not all(isinstance(v, str) for v in tokens.values()):
+        raise ConfigError(
+            f'{where}.tokens: must be a table of name = "<hash>" entries '
+            "(halfstep token new NAME --hash-only prints one)"
+        )
+    flags = {}
+    for key in ("trust_loopback", "insecure"):
+        flag = table.get(key, getattr(d, key))
+        if not isinstance(flag, bool):
+            raise ConfigError(f"{where}.{key}: must be true or false, got {flag!r}")
+        flags[key] = flag
+    return AuthSettings(
+        tuple(tokens.items()),
+        _relative(_path(table, "tokens_file", where), base),
+        flags["trust_loopback"],
+        flags["insecure"],
+        _integer(table, "session_hours", d.session_hours, where, low=1, high=24 * 366),
     )
 
 

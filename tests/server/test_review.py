@@ -19,6 +19,7 @@ def test_a_host_that_does_not_resolve_says_why_with_status_2() -> None:
             "serve",
             "--host",
             "no-such-host.invalid",
+            "--insecure",
             "--port",
             "0",
             "--no-http",

@@ -30,6 +30,8 @@ _COMMANDS = {
     "play": "play a timed script on a running backend, each line at its time",
     "pose": "list, save and go to named poses (the six counters under a name)",
     "check": "validate command lines offline, one verdict per line",
+    "token": "make, list or remove the tokens a server accepts",
+    "cert": "make a self-signed TLS certificate for serve",
 }
 
 _DESCRIPTION = """\
@@ -49,6 +51,7 @@ examples:
   halfstep pose go home                 every motor to the pose saved as 'home'
   echo '0 C!W!0,L,H,200,1' | halfstep simulate --trace
   halfstep check commands.txt           lint a file of commands
+  halfstep token new laptop --file tokens   a token for a client off loopback
 
 'halfstep COMMAND --help' tells more about each command.
 docs: README.md, docs/protocol.md (the language), docs/server.md, docs/client.md,

@@ -30,6 +30,7 @@ from halfstep.poses import PoseFile, poses_path
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.process import Hello, RobotSpec, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
+from halfstep.server.security import Security, is_wildcard_host, machine_addresses, prepare
 from halfstep.server.tcp import TcpServer
 
 if TYPE_CHECKING:
@@ -51,10 +52,15 @@ then open the web panel, http://127.0.0.1:7601/, or from another terminal:
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
   halfstep shell
 
+remote clients (docs/server.md, "Security"):
+  halfstep token new laptop --file tokens     prints the token once
+  halfstep cert new --name arm.local          cert.pem and key.pem, self-signed
+  halfstep serve --host 0.0.0.0 --tokens-file tokens --tls-cert cert.pem --tls-key key.pem
+
 Options given here win over the configuration file. SIGINT (Ctrl-C) and
 SIGTERM stop every motor first, release the robot and exit with status 0.
-Listening on anything but loopback exposes the arm to the network: there is
-no authentication (see docs/server.md, "Security").
+A host other than loopback needs a token ([auth]), or --insecure; loopback
+clients need none unless [auth] trust_loopback = false.
 """
 
 
@@ -97,6 +103,21 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "(the only choice; kept so older command lines still work)",
     )
     parser.add_argument(
+        "--tokens-file",
+        metavar="FILE",
+        help="the tokens clients off loopback must send ('halfstep token new'); as [auth] "
+        "tokens_file",
+    )
+    parser.add_argument(
+        "--tls-cert", metavar="PEM", help="serve TCP and the panel over TLS with this certificate"
+    )
+    parser.add_argument("--tls-key", metavar="PEM", help="the certificate's private key")
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="listen off loopback with no token: anyone on the network can move the arm",
+    )
+    parser.add_argument(
         "--log-level", choices=_LOG_LEVELS, default="info", help="log detail (default info)"
     )
     parser.set_defaults(handler=run_command)
@@ -111,6 +132,13 @@ def _settings(args: argparse.Namespace) -> Config:
         if not 0 <= args.port <= 65535:
             raise HalfstepError(f"--port must be between 0 and 65535, got {args.port}")
         server = replace(server, port=args.port)
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise HalfstepError("--tls-cert and --tls-key go together: give both")
+    if args.tls_cert is not None:
+        server = replace(server, tls_cert=args.tls_cert, tls_key=args.tls_key)
+    auth = config.auth
+    if args.tokens_file is not None:
+        auth = replace(auth, tokens_file=args.tokens_file)
     if args.max_clients is not None:
         if args.max_clients < 1:
             raise HalfstepError(f"--max-clients must be at least 1, got {args.max_clients}")
@@ -134,7 +162,7 @@ def _settings(args: argparse.Namespace) -> Config:
             "(--port and --http-port, or [server] port and [http] port): give each its own, "
             "or turn the panel off with --no-http"
         )
-    return replace(config, server=server, timing=timing, robot=robot, http=http)
+    return replace(config, server=server, timing=timing, robot=robot, http=http, auth=auth)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -147,11 +175,12 @@ def run_command(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     config = _settings(args)
+    security = prepare(config, insecure=args.insecure)  # before the robot: a refusal moves nothing
     executor = StepProcess(RobotSpec(config.robot, config.gpio), config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open
     try:
         _check_intervals(config, hello)
-        asyncio.run(_serve(config, executor))
+        asyncio.run(_serve(config, executor, security))
     finally:
         executor.stop_now("shutting down")  # a no-op once closed
     log.info("stopped")
@@ -174,7 +203,7 @@ def _check_intervals(config: Config, hello: Hello) -> None:
 _SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-async def _serve(config: Config, executor: StepProcess) -> None:
+async def _serve(config: Config, executor: StepProcess, security: Security) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     received: list[str] = []
@@ -196,7 +225,7 @@ async def _serve(config: Config, executor: StepProcess) -> None:
     try:
         clock.start()
         try:
-            await _run_servers(config, clock, stop)
+            await _run_servers(config, clock, stop, security)
         except HalfstepError:
             # Start-up failed (a port taken): no command was taken in, so no
             # motor moved, and the error is the one line to print. The step
@@ -217,27 +246,35 @@ async def _serve(config: Config, executor: StepProcess) -> None:
     log.info("%s: every motor stopped, server closed", received[0] if received else "stop")
 
 
-async def _run_servers(config: Config, clock: StepClock, stop: asyncio.Event) -> None:
-    server = TcpServer(clock, config.server)
+async def _run_servers(
+    config: Config, clock: StepClock, stop: asyncio.Event, security: Security
+) -> None:
+    server = TcpServer(clock, config.server, security.auth, security.ssl)
     try:
         await server.start()
     except OSError as error:
         raise _listen_error(config.server.host, config.server.port, error) from None
     try:
-        web = await _start_web(config, clock)
+        web = await _start_web(config, clock, security)
     except BaseException:
         await server.close()
         raise
     host, port = server.address
+    panel = web.url if web is not None else "off"
+    if web is not None and is_wildcard_host(host):
+        # 0.0.0.0 is no address to open: say which ones are.
+        addresses = machine_addresses()
+        panel = f"{web.url_for(addresses[0])} (every interface: {', '.join(addresses)})"
     log.info(
-        "halfstep %s serving on %s:%d, web panel %s (robot: %s; timing: %s; max %d clients)",
+        "halfstep %s serving on %s:%d, web panel %s (robot: %s; timing: %s; max %d clients%s)",
         __version__,
         host,
         port,
-        web.url if web is not None else "off",
+        panel,
         config.robot,
         clock.describe(),
         config.server.max_clients,
+        _auth_summary(security),
     )
     try:
         await stop.wait()
@@ -268,14 +305,23 @@ def _listen_error(host: str, port: int, error: OSError, what: str = "") -> Halfs
     return HalfstepError(f"cannot listen on {host}:{port}{what}: {_reason(error)}")
 
 
-async def _start_web(config: Config, clock: StepClock) -> WebServer | None:
+def _auth_summary(security: Security) -> str:
+    auth = security.auth
+    tls = "; TLS" if security.ssl is not None else ""
+    if not auth.required:
+        return f"; no tokens{tls}"
+    local = ", loopback trusted" if auth.trust_loopback else ""
+    return f"; {len(auth.tokens)} token(s){local}{tls}"
+
+
+async def _start_web(config: Config, clock: StepClock, security: Security) -> WebServer | None:
     """The web panel on the TCP host (docs/web.md), unless it is off."""
     if not config.http.enabled:
         return None
     from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
 
     poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
-    web = WebServer(clock, config.arm, config.http, config.server, poses)
+    web = WebServer(clock, config.arm, config.http, config.server, poses, security=security)
     try:
         await web.start()
     except OSError as error:

@@ -19,6 +19,7 @@ import collections
 import functools
 import logging
 import time
+from ssl import SSLContext
 from typing import Protocol
 
 from halfstep.config import ServerSettings
@@ -26,6 +27,8 @@ from halfstep.logs import Summary
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
+from halfstep.server.auth import Authenticator
+from halfstep.server.gate import AuthGate
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +73,7 @@ class _Connection(asyncio.Protocol):
         self._closed = False
         self._eof = False
         self._waiting: asyncio.Future[Reply] | None = None  # a reply still to come
+        self._gate: AuthGate | None = None  # before AUTH (docs/protocol.md, 1.3)
         self.peer = "?"
 
     # asyncio.Protocol
@@ -99,24 +103,52 @@ class _Connection(asyncio.Protocol):
             asyncio.get_running_loop().call_later(_REFUSED_GRACE_S, transport.close)
             return
         log.debug("%s: connected", self.peer)
+        auth = self._server.auth
+        if auth is not None:
+            limit = self._server.settings.max_output_bytes
+            host = _peer_host(transport)
+            self._gate = AuthGate(
+                auth, transport, self.peer, host, max_output_bytes=limit, deliver=self._pass
+            )
 
     def data_received(self, data: bytes) -> None:
         if self._closed:
             return
-        self._lines.extend(self._reader.feed(data))
+        lines = self._reader.feed(data)
+        if self._gate is not None and not self._gate.open:
+            # Not authenticated yet: the gate answers, nothing reaches the engine.
+            lines = self._gate.feed(lines)
+            if not lines:
+                return
+        self._lines.extend(lines)
         self._handle_some()
+
+    def _pass(self, lines: list[bytes | Overlong]) -> None:
+        """Lines the gate lets through after it waited (or none: maybe it is over)."""
+        if self._closed:
+            return
+        if lines:
+            self._lines.extend(lines)
+            self._handle_some()
+        elif self._eof and not self._lines and self._transport is not None:
+            self._transport.close()
 
     def eof_received(self) -> bool | None:
         # A client that half-closes still gets the replies to what it sent;
         # the connection closes once they are written.
         self._eof = True
-        if not self._lines and self._waiting is None and self._transport is not None:
+        idle = self._gate is None or self._gate.idle
+        if idle and not self._lines and self._waiting is None and self._transport is not None:
             self._transport.close()
-        return True
+        # Over TLS there is no half-close: asyncio closes the connection anyway
+        # (and warns if asked to keep it open).
+        return self._server.ssl is None
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._closed = True
         self._lines.clear()
+        if self._gate is not None:
+            self._gate.close()
         self._server._forget(self)
         self._server.rejected.flush(self.peer)
         log.debug("%s: disconnected%s", self.peer, f" ({exc})" if exc else "")
@@ -207,9 +239,16 @@ def _host_of(peer: str) -> str:
     return peer.rsplit(":", 1)[0]
 
 
+def _peer_host(transport: asyncio.BaseTransport) -> str | None:
+    peer = transport.get_extra_info("peername")
+    return str(peer[0]) if isinstance(peer, tuple) and peer else None
+
+
 def _show(line: bytes | Overlong) -> str:
     if isinstance(line, Overlong):
         return "an over-long line"
+    if line[:4].upper() == b"AUTH":
+        return "an AUTH line"  # it may hold a token: never logged
     text = line[:60].decode("latin-1")
     return repr(text + ("..." if len(line) > 60 else ""))
 
@@ -217,9 +256,17 @@ def _show(line: bytes | Overlong) -> str:
 class TcpServer:
     """Serves the line protocol on one TCP address."""
 
-    def __init__(self, backend: Backend, settings: ServerSettings) -> None:
+    def __init__(
+        self,
+        backend: Backend,
+        settings: ServerSettings,
+        auth: Authenticator | None = None,
+        ssl: SSLContext | None = None,
+    ) -> None:
         self.backend = backend
         self.settings = settings
+        self.auth = auth  # None: no AUTH line at all, everyone in (as before tokens)
+        self.ssl = ssl
         self._clients: set[_Connection] = set()
         self._refused: set[_Connection] = set()  # until their grace period is over
         self.rejected = Summary(log, "lines rejected")
@@ -244,6 +291,7 @@ class TcpServer:
             self.settings.host,
             self.settings.port,
             reuse_address=True,
+            ssl=self.ssl,
             backlog=max(100, min(self.settings.max_clients, 4096)),
         )
 

@@ -1,7 +1,9 @@
 """The aiohttp application: the panel's files, ``/ws``, and its server.
 
 Routes: ``/`` is the panel (``static/index.html``), ``/static/...`` its
-script, style and icon, ``/ws`` the WebSocket (``ws.py``). Everything is
+script, style and icon, ``/ws`` the WebSocket (``ws.py``); ``/login``,
+``/logout`` and ``/session`` (``login.py``), which also names every request
+and sends one with no name from ``/`` to ``/login``. Everything is
 served from the package itself, so the panel works with no network at all.
 Every HTTP answer carries a Content-Security-Policy that lets the page load
 and connect to this server only.
@@ -10,6 +12,8 @@ and connect to this server only.
 from __future__ import annotations
 
 import ipaddress
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from aiohttp import web
@@ -17,6 +21,9 @@ from aiohttp import web
 from halfstep.config import HttpSettings, ServerSettings
 from halfstep.poses import PoseFile
 from halfstep.protocol.arm import ArmSpec
+from halfstep.server.auth import Authenticator, TokenStore
+from halfstep.server.security import Security
+from halfstep.web.login import Login
 from halfstep.web.poses import PoseRoutes
 from halfstep.web.quiet import expected_errors, quiet_aiohttp
 from halfstep.web.stream import Backend, StatusStream
@@ -31,7 +38,7 @@ _SHUTDOWN_TIMEOUT_S = 2.0
 _HEADERS = {
     "Content-Security-Policy": (
         "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
-        "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+        "connect-src 'self'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
     ),
     "X-Content-Type-Options": "nosniff",
     "Referrer-Policy": "no-referrer",
@@ -41,6 +48,7 @@ _HEADERS = {
 
 ENDPOINT: web.AppKey[WebSocketEndpoint] = web.AppKey("endpoint", WebSocketEndpoint)
 STREAM: web.AppKey[StatusStream] = web.AppKey("stream", StatusStream)
+LOGIN: web.AppKey[Login] = web.AppKey("login", Login)
 
 
 def is_loopback_address(host: str) -> bool:
@@ -59,23 +67,38 @@ def make_app(
     http: HttpSettings,
     server: ServerSettings,
     poses: PoseFile | None = None,
+    security: Security | None = None,
+    *,
+    clock: Callable[[], float] = time.monotonic,
 ) -> web.Application:
     """The application for ``backend``; ``server`` gives the host and bounds.
 
     With ``poses``, ``/poses`` serves the panel's named poses (``poses.py``).
+    ``security`` holds the tokens and TLS; without it no token is asked.
     """
+    security = security or Security(Authenticator(TokenStore()), None)
     access = Access(
         origins=frozenset(http.origins),
         loopback_only=is_loopback_address(server.host),
         max_clients=server.max_clients,
         max_output_bytes=server.max_output_bytes,
+        scheme=security.scheme,
+    )
+    login = Login(
+        security.auth,
+        tls=security.ssl is not None,
+        clock=clock,
+        own_origin=lambda request: f"{security.scheme}://{request.host.lower()}",
     )
     stream = StatusStream(backend, arm)
-    endpoint = WebSocketEndpoint(backend, stream, access, arm)
+    endpoint = WebSocketEndpoint(backend, stream, access, arm, login)
+    login.close_session = endpoint.close_session
     quiet_aiohttp()
     app = web.Application(middlewares=[expected_errors])
     app[STREAM] = stream
     app[ENDPOINT] = endpoint
+    app[LOGIN] = login
+    login.install(app)
     app.router.add_get("/", _index)
     app.router.add_get("/ws", endpoint.handle)
     app.router.add_static("/static/", STATIC)
@@ -87,6 +110,9 @@ def make_app(
 
 
 async def _index(request: web.Request) -> web.StreamResponse:
+    name, _ = await request.app[LOGIN].identify(request)
+    if name is None:
+        raise web.HTTPSeeOther("/login")
     return web.FileResponse(STATIC / "index.html")
 
 
@@ -110,8 +136,11 @@ class WebServer:
         http: HttpSettings,
         server: ServerSettings,
         poses: PoseFile | None = None,
+        security: Security | None = None,
     ) -> None:
-        self.app = make_app(backend, arm, http, server, poses)
+        self.app = make_app(backend, arm, http, server, poses, security)
+        self._ssl = security.ssl if security is not None else None
+        self._scheme = security.scheme if security is not None else "http"
         self._host = server.host
         self._port = http.port
         self._runner: web.AppRunner | None = None
@@ -126,15 +155,22 @@ class WebServer:
     @property
     def url(self) -> str:
         """The panel's address, as a browser on this machine would open it."""
-        host, port = self.address
-        return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
+        return self.url_for(self.address[0])
+
+    def url_for(self, host: str) -> str:
+        """The panel's address through ``host``."""
+        port = self.address[1]
+        scheme = self._scheme
+        return f"{scheme}://[{host}]:{port}/" if ":" in host else f"{scheme}://{host}:{port}/"
 
     async def start(self) -> None:
         runner = web.AppRunner(
             self.app, access_log=None, handle_signals=False, shutdown_timeout=_SHUTDOWN_TIMEOUT_S
         )
         await runner.setup()
-        site = web.TCPSite(runner, self._host, self._port, reuse_address=True)
+        site = web.TCPSite(
+            runner, self._host, self._port, reuse_address=True, ssl_context=self._ssl
+        )
         try:
             await site.start()
         except BaseException:

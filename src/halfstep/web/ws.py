@@ -54,6 +54,8 @@ from halfstep.protocol.model import (
 from halfstep.protocol.parser import MAX_LINE_BYTES, parse
 from halfstep.protocol.replies import Error, format_reply
 from halfstep.realtime.process import StepClockStopped
+from halfstep.server.auth import Authenticator, Presence, TokenStore
+from halfstep.web.login import COOKIE, Login, unauthorized
 from halfstep.web.stream import Backend, StatusStream
 
 log = logging.getLogger(__name__)
@@ -84,6 +86,7 @@ class Access:
     loopback_only: bool  # the server listens on a loopback address only
     max_clients: int
     max_output_bytes: int
+    scheme: str = "http"  # "https" under TLS: the panel's own origin
 
 
 def is_loopback_host(host: str) -> bool:
@@ -119,7 +122,7 @@ def origin_refusal(origin: str | None, host: str | None, access: Access) -> str 
         return None
     if host is None:
         return "the request has no Host header"
-    own = f"http://{host.lower()}"
+    own = f"{access.scheme}://{host.lower()}"
     if seen != own:
         return f"origin {origin!r} is neither the panel's own ({own}) nor in [http] origins"
     if access.loopback_only and not is_loopback_host(host):
@@ -147,6 +150,8 @@ class _Client:
         self._close_reason: str | None = None
         self._wake = asyncio.Event()
         self.dropped = False
+        self.session: str | None = None  # the login session's id, if any
+        self.presence: Presence | None = None
 
     def send_reply(self, text: str) -> None:
         self._replies.append(text)
@@ -205,8 +210,18 @@ class WebSocketEndpoint:
     """The ``/ws`` handler and the set of clients it serves."""
 
     def __init__(
-        self, backend: Backend, stream: StatusStream, access: Access, arm: ArmSpec
+        self,
+        backend: Backend,
+        stream: StatusStream,
+        access: Access,
+        arm: ArmSpec,
+        login: Login | None = None,
     ) -> None:
+        # Who may connect; without a login, anyone (a server with no token).
+        self._login = login or Login(
+            Authenticator(TokenStore()), tls=False, own_origin=lambda request: None
+        )
+        self._roster = self._login.auth.roster
         self._backend = backend
         self._arm = arm
         self._closing = False
@@ -224,6 +239,12 @@ class WebSocketEndpoint:
         if refusal is not None:
             log.warning("%s: WebSocket refused: %s", _peer_name(request), refusal)
             return web.Response(status=403, text=f"forbidden: {refusal}\n")
+        name, session = await self._login.identify(request)
+        if name is None:
+            # Before any upgrade: a handshake with no session or token gets nothing.
+            log.warning("%s: WebSocket refused: not authenticated", _peer_name(request))
+            why = "the session has ended" if request.cookies.get(COOKIE) else "no session"
+            return unauthorized(f"{why}: log in (/login) or send Authorization: Bearer")
         status = request.query.get("status", "1")
         deadman = request.query.get("deadman", "0")
         for key, value in (("status", status), ("deadman", deadman)):
@@ -246,13 +267,16 @@ class WebSocketEndpoint:
         )
         await ws.prepare(request)
         client = _Client(ws, request, self._access, deadman=deadman == "1")
+        client.session = session.id if session is not None else None
+        client.presence = self._roster.add(name, "web")
         self._clients.add(client)
         writer = asyncio.create_task(client.write(), name=f"ws-writer {client.peer}")
         if status == "1":
             self._stream.subscribe(client)
         log.info(
-            "%s: WebSocket connected (status %s, dead man's switch %s)",
+            "%s: WebSocket connected as %r (status %s, dead man's switch %s)",
             client.peer,
+            name,
             "on" if status == "1" else "off",
             "on" if client.deadman else "off",
         )
@@ -263,6 +287,7 @@ class WebSocketEndpoint:
                 await self._release(client)
             self._stream.unsubscribe(client)
             self._clients.discard(client)
+            self._roster.remove(client.presence)
             writer.cancel()
             await asyncio.gather(writer, return_exceptions=True)
             if not ws.closed and not client.dropped:
@@ -278,6 +303,17 @@ class WebSocketEndpoint:
             *(
                 c.ws.close(code=WSCloseCode.GOING_AWAY, message=b"server shutting down")
                 for c in list(self._clients)
+            ),
+            return_exceptions=True,
+        )
+
+    async def close_session(self, session: str) -> None:
+        """Close the sockets a session opened (it logged out)."""
+        await asyncio.gather(
+            *(
+                c.ws.close(code=WSCloseCode.POLICY_VIOLATION, message=b"logged out")
+                for c in list(self._clients)
+                if c.session == session
             ),
             return_exceptions=True,
         )
@@ -416,5 +452,7 @@ def _peer_name(request: web.Request) -> str:
 def _show(line: bytes | Overlong) -> str:
     if isinstance(line, Overlong):
         return "an over-long message"
+    if line[:4].upper() == b"AUTH":
+        return "an AUTH line"  # it may hold a token: never logged
     text = line[:60].decode("latin-1")
     return repr(text + ("..." if len(line) > 60 else ""))

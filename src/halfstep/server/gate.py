@@ -1,0 +1,201 @@
+"""The pre-auth state of a TCP connection (docs/protocol.md, "Authentication").
+
+How this works. A connection of a server with tokens starts closed unless its
+peer is trusted (loopback, by default). Until it is open, its lines come here
+and never reach the engine: an ``AUTH <token>`` line is checked (through the
+per-address ``FailureLimiter``, so a guess may wait, or be refused outright),
+any other line gets ``ERR`` and does nothing. Once a token is right, the
+connection answers ``OK`` and every later line goes to the engine as usual.
+A trusted connection may still send ``AUTH`` as its first line (a client
+configured with a token always does); it is checked the same way, and a wrong
+token leaves the connection as trusted as it was.
+
+While an attempt waits, reading stops and later lines wait behind it, so the
+replies keep their order and memory stays bounded. A connection that is not
+open within ``AUTH_TIMEOUT_S`` is closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+from collections.abc import Callable
+
+from halfstep.protocol.lines import Overlong
+from halfstep.server.auth import Authenticator, Presence, parse_auth_line
+
+log = logging.getLogger("halfstep.server.auth")
+
+AUTH_TIMEOUT_S = 30.0
+
+OK_LINE = b"OK\n"
+# Says nothing about which part was wrong: the word, the form or the token.
+FAILED = b"ERR authentication failed\n"
+LOCKED = b"ERR too many failed attempts from this address; try again later\n"
+NOT_YET = b"ERR not authenticated: the first line must be AUTH <token> (docs/protocol.md)\n"
+
+Line = bytes | Overlong
+
+
+class AuthGate:
+    """Lines of one connection until it is open; see the module."""
+
+    def __init__(
+        self,
+        auth: Authenticator,
+        transport: asyncio.Transport,
+        peer: str,
+        host: str | None,
+        *,
+        max_output_bytes: int,
+        deliver: Callable[[list[Line]], None],
+    ) -> None:
+        self._auth = auth
+        self._transport = transport
+        self._peer = peer
+        self._host = host or peer
+        self._limit = max_output_bytes
+        self._deliver = deliver
+        self._pending: collections.deque[Line] = collections.deque()
+        self._timer: asyncio.TimerHandle | None = None
+        self._closed = False
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        trusted = auth.trusted_name(host)
+        self.name: str | None = trusted
+        self._presence: Presence | None = None
+        if trusted is not None:
+            self._presence = auth.roster.add(trusted, "tcp")
+            self._deadline: asyncio.TimerHandle | None = None
+        else:
+            self._deadline = loop.call_later(AUTH_TIMEOUT_S, self._too_late)
+        # A trusted connection still looks at its first line, for AUTH.
+        self._first = True
+
+    @property
+    def open(self) -> bool:
+        """Whether lines now go straight to the engine."""
+        return self.name is not None and not self._first and not self._pending
+
+    @property
+    def idle(self) -> bool:
+        return not self._pending and self._timer is None
+
+    def feed(self, lines: list[Line]) -> list[Line]:
+        """Take ``lines``; return those that go on to the engine now."""
+        self._pending.extend(lines)
+        return self._run()
+
+    def close(self) -> None:
+        self._closed = True
+        self._pending.clear()
+        if self._timer is not None:
+            self._auth.limiter.release(self._host)
+        for timer in (self._timer, self._deadline):
+            if timer is not None:
+                timer.cancel()
+        self._timer = self._deadline = None
+        self._auth.roster.remove(self._presence)
+        self._presence = None
+
+    # inside
+
+    def _run(self) -> list[Line]:
+        while self._pending and self._timer is None and not self._closed:
+            if self.name is not None and not self._first:
+                passed = list(self._pending)
+                self._pending.clear()
+                return passed
+            line = self._pending[0]
+            parsed = parse_auth_line(line) if isinstance(line, bytes) else None
+            if parsed is None:
+                self._first = False
+                if self.name is None:
+                    self._pending.popleft()
+                    self._write(NOT_YET)
+                    log.info("%s: line refused: not authenticated", self._peer)
+                continue  # a trusted connection's line goes on to the engine
+            now = self._loop.time()
+            decision = self._auth.limiter.begin(self._host, now)
+            if decision.refused:
+                self._pending.popleft()
+                self._first = False
+                log.debug("%s: authentication refused: address locked out", self._peer)
+                self._write(LOCKED)
+                continue
+            if decision.at > now:
+                self._transport.pause_reading()
+                self._timer = self._loop.call_at(decision.at, self._resume)
+                return []
+            self._pending.popleft()
+            self._check(parsed.token)
+        return []
+
+    def _resume(self) -> None:
+        self._timer = None
+        if self._closed:
+            return
+        line = self._pending.popleft()
+        parsed = parse_auth_line(line) if isinstance(line, bytes) else None
+        assert parsed is not None
+        if self._auth.limiter.locked(self._host, self._loop.time()):
+            self._auth.limiter.release(self._host)
+            self._first = False
+            self._write(LOCKED)
+        else:
+            self._check(parsed.token)
+        passed = self._run()
+        if not self._closed and self._timer is None:
+            self._transport.resume_reading()
+        self._deliver(passed)
+
+    def _check(self, token: bytes | None) -> None:
+        self._first = False
+        name = self._auth.tokens.verify(token) if token is not None else None
+        now = self._loop.time()
+        if not self._auth.required and token is not None:
+            name = self.name
+        locked = self._auth.limiter.finish(self._host, now, ok=name is not None)
+        if name is None:
+            log.warning("%s: authentication failed", self._peer)
+            if locked:
+                policy = self._auth.limiter.policy
+                log.warning(
+                    "%s: %d failed attempts: address %s refused for %g s",
+                    self._peer,
+                    policy.max_failures,
+                    self._host,
+                    policy.lockout,
+                )
+            self._write(FAILED)
+            return
+        if self.name != name:
+            log.info("%s: authenticated as %r", self._peer, name)
+        self.name = name
+        self._auth.roster.remove(self._presence)
+        self._presence = self._auth.roster.add(name, "tcp")
+        if self._deadline is not None:
+            self._deadline.cancel()
+            self._deadline = None
+        self._write(OK_LINE)
+
+    def _write(self, data: bytes) -> None:
+        if self._closed:
+            return
+        self._transport.write(data)
+        if self._transport.get_write_buffer_size() > self._limit:
+            log.warning(
+                "%s: dropped: more than %d bytes of replies left unread", self._peer, self._limit
+            )
+            self.close()
+            self._transport.abort()
+
+    def _too_late(self) -> None:
+        self._deadline = None
+        if self._closed or self.name is not None:
+            return
+        log.info("%s: closed: not authenticated within %g s", self._peer, AUTH_TIMEOUT_S)
+        self._write(b"ERR not authenticated in time; closing\n")
+        self.close()
+        self._transport.close()

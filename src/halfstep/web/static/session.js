@@ -1,0 +1,45 @@
+// Who this panel is and who else is connected (GET /session), and the logout.
+//
+// Names of tokens only, never tokens. Refreshed every few seconds; a session
+// that has ended sends the page to the login.
+'use strict';
+
+(function () {
+  const REFRESH_MS = 5000;
+  const who = document.getElementById('who');
+  const logout = document.getElementById('logout');
+  if (who === null || logout === null) {
+    return;
+  }
+
+  function describe(entry) {
+    const count = entry.count > 1 ? ' \u00d7' + entry.count : '';
+    return entry.name + ' (' + entry.via + count + ')';
+  }
+
+  async function refresh() {
+    let response;
+    try {
+      response = await fetch('/session', { cache: 'no-store', credentials: 'same-origin' });
+    } catch (error) {
+      return; // the server is away: the connection badge says so
+    }
+    if (response.status === 401) {
+      location.assign('/login?m=expired');
+      return;
+    }
+    if (!response.ok) {
+      return;
+    }
+    const session = await response.json();
+    logout.hidden = !session.login;
+    const others = session.connected.map(describe).join(', ');
+    who.textContent = 'you: ' + session.name + (others ? ' \u00b7 connected: ' + others : '');
+    who.title = session.tokens
+      ? 'clients by the name of their token'
+      : 'this server asks no token';
+  }
+
+  refresh();
+  setInterval(refresh, REFRESH_MS);
+})();
