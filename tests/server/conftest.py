@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
+from ssl import SSLContext
 from typing import Any
 
 import pytest
@@ -22,6 +23,7 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.realtime import LocalExecutor, StepClock
 from halfstep.robots import SimRobot, StepTimer
 from halfstep.server import TcpServer
+from halfstep.server.auth import Authenticator
 
 TIMEOUT_S = 15.0  # per socket operation: generous, the VM is noisy
 
@@ -73,12 +75,17 @@ class Client:
 class ServerRig:
     """A step clock (the robot in this process) and a TCP server, together."""
 
-    def __init__(self, settings: ServerSettings) -> None:
+    def __init__(
+        self,
+        settings: ServerSettings,
+        auth: Authenticator | None = None,
+        ssl: SSLContext | None = None,
+    ) -> None:
         self.robot = SimRobot(time.monotonic_ns)
         # The robot in this process: these tests are about the server, not timing.
         self.executor = LocalExecutor(StepTimer(self.robot), time.monotonic_ns)
         self.steps = StepClock(DEFAULT_ARM, self.executor)
-        self.server = TcpServer(self.steps, settings)
+        self.server = TcpServer(self.steps, settings, auth, ssl)
         self.clients: list[Client] = []
         self._ready = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -124,11 +131,16 @@ class ServerRig:
         if self._error is not None:
             raise self._error
 
-    def connect(self, *, rcvbuf: int | None = None) -> Client:
-        """A connected client, closed at teardown (``rcvbuf`` is set before connecting)."""
+    def connect(self, *, rcvbuf: int | None = None, source: str | None = None) -> Client:
+        """A connected client, closed at teardown (``rcvbuf`` is set before connecting).
+
+        ``source``: the local address to connect from (any 127.x.x.x on Linux).
+        """
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         client = Client(sock)
         self.clients.append(client)
+        if source is not None:
+            sock.bind((source, 0))
         if rcvbuf is not None:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         sock.settimeout(TIMEOUT_S)
@@ -155,8 +167,10 @@ def serve() -> Iterator[ServeFn]:
     """``serve(**server_settings)`` starts a server; all are stopped at teardown."""
     rigs: list[ServerRig] = []
 
-    def serve(**settings: Any) -> ServerRig:
-        rig = ServerRig(replace(ServerSettings(host="127.0.0.1", port=0), **settings))
+    def serve(
+        *, auth: Authenticator | None = None, ssl: SSLContext | None = None, **settings: Any
+    ) -> ServerRig:
+        rig = ServerRig(replace(ServerSettings(host="127.0.0.1", port=0), **settings), auth, ssl)
         rigs.append(rig)
         rig.start()
         return rig

@@ -291,7 +291,7 @@ class _Peer:
 class LimiterPolicy:
     """How failures are limited per peer address (defaults: docs/server.md)."""
 
-    free: int = 3  # failures answered at once
+    free: int = 3  # attempts answered at once (at least 1)
     first_delay: float = 0.05  # then each attempt waits this, doubled each time...
     max_delay: float = 2.0  # ...up to this
     max_failures: int = 8  # then the address is refused outright for...
@@ -341,8 +341,9 @@ class FailureLimiter:
         if now < state.locked_until:
             return Decision(refused=True)
         at = max(now, state.next_at)
-        state.next_at = at + self._delay(state.failures + state.pending)
         state.pending += 1
+        # The next attempt waits as if this one failed.
+        state.next_at = at + self._delay(state.failures + state.pending)
         return Decision(refused=False, at=at)
 
     def release(self, peer: str) -> None:

@@ -28,6 +28,8 @@ from halfstep.server.auth import Authenticator, Presence, parse_auth_line
 log = logging.getLogger("halfstep.server.auth")
 
 AUTH_TIMEOUT_S = 30.0
+# Lines the gate answers before letting the other connections run (as tcp.py).
+_LINES_PER_TURN = 64
 
 OK_LINE = b"OK\n"
 # Says nothing about which part was wrong: the word, the form or the token.
@@ -58,7 +60,7 @@ class AuthGate:
         self._limit = max_output_bytes
         self._deliver = deliver
         self._pending: collections.deque[Line] = collections.deque()
-        self._timer: asyncio.TimerHandle | None = None
+        self._timer: asyncio.TimerHandle | asyncio.Handle | None = None
         self._closed = False
         loop = asyncio.get_running_loop()
         self._loop = loop
@@ -90,7 +92,7 @@ class AuthGate:
     def close(self) -> None:
         self._closed = True
         self._pending.clear()
-        if self._timer is not None:
+        if isinstance(self._timer, asyncio.TimerHandle):  # an attempt waits
             self._auth.limiter.release(self._host)
         for timer in (self._timer, self._deadline):
             if timer is not None:
@@ -102,7 +104,14 @@ class AuthGate:
     # inside
 
     def _run(self) -> list[Line]:
+        handled = 0
         while self._pending and self._timer is None and not self._closed:
+            if handled == _LINES_PER_TURN:
+                # A flood of lines waits its turn: the other connections run first.
+                self._transport.pause_reading()
+                self._timer = self._loop.call_soon(self._next_turn)
+                return []
+            handled += 1
             if self.name is not None and not self._first:
                 passed = list(self._pending)
                 self._pending.clear()
@@ -131,6 +140,15 @@ class AuthGate:
             self._pending.popleft()
             self._check(parsed.token)
         return []
+
+    def _next_turn(self) -> None:
+        self._timer = None
+        if self._closed:
+            return
+        passed = self._run()
+        if not self._closed and self._timer is None:
+            self._transport.resume_reading()
+        self._deliver(passed)
 
     def _resume(self) -> None:
         self._timer = None

@@ -1,0 +1,231 @@
+"""The AUTH line over TCP (src/halfstep/server/gate.py), end to end.
+
+Exact about replies, counters and the chain; time bounds are generous.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import statistics
+import time
+
+import pytest
+
+from halfstep.server.auth import (
+    Authenticator,
+    LimiterPolicy,
+    StoredToken,
+    TokenStore,
+    hash_token,
+    new_token,
+)
+
+from .conftest import TIMEOUT_S, ServeFn, ServerRig
+
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+FAILED = "ERR authentication failed"
+LOCKED = "ERR too many failed attempts from this address; try again later"
+NOT_YET = "ERR not authenticated: the first line must be AUTH <token> (docs/protocol.md)"
+
+GOOD = new_token()
+OTHER = new_token()
+
+
+def authenticator(
+    *, trust_loopback: bool = False, policy: LimiterPolicy | None = None
+) -> Authenticator:
+    tokens = [
+        StoredToken.parse("laptop", hash_token(GOOD), "test"),
+        StoredToken.parse("phone", hash_token(OTHER), "test"),
+    ]
+    return Authenticator(
+        TokenStore(tokens), trust_loopback=trust_loopback, policy=policy or LimiterPolicy()
+    )
+
+
+@pytest.fixture
+def guarded(serve: ServeFn) -> ServerRig:
+    return serve(auth=authenticator())
+
+
+def test_no_line_before_auth_reaches_the_engine(serve: ServeFn) -> None:
+    # A limit that does not engage here: this test is about the replies.
+    guarded = serve(auth=authenticator(policy=LimiterPolicy(max_failures=99, max_delay=0.01)))
+    client = guarded.connect()
+    lines = [
+        "I!!",
+        "C!W!0,L,D,40,1",
+        "A!W!1,R,H,10,1",
+        "AUT",  # a truncated AUTH
+        "auth",
+        "AUTH",
+        "AUTH ",
+        f"AUTH {GOOD[:-1]}",
+        f"AUTH {GOOD}x",
+        f"AUTH  {GOOD}",
+        f"AUTH {GOOD} extra",
+        f"AUTH\t{GOOD}",
+        "R!!",
+    ]
+    replies = client.ask(*lines)
+    assert replies == [
+        NOT_YET,
+        NOT_YET,
+        NOT_YET,
+        NOT_YET,
+        FAILED,
+        FAILED,
+        FAILED,
+        FAILED,
+        FAILED,
+        FAILED,
+        FAILED,
+        FAILED,
+        NOT_YET,
+    ]
+    # Binary garbage, an over-long line, a NUL: ERR each, the server stays up.
+    client.send(b"\x00\xff\xfe\x80garbage\n" + b"x" * 5000 + b"\n" + b"AUTH \xff\x00\n")
+    assert client.lines(3) == [NOT_YET, NOT_YET, FAILED]
+    # Nothing moved, nothing queued; a good token opens the connection.
+    assert client.ask(f"AUTH {GOOD}") == ["OK"]
+    time.sleep(0.1)  # the base would have made about 100 half-steps by now
+    assert client.ask("I!!") == [ZEROS]
+
+
+def test_auth_then_commands_in_one_write_keep_their_order(guarded: ServerRig) -> None:
+    client = guarded.connect()
+    assert client.ask(f"AUTH {OTHER}", "I!!", "C!W!0,L,H,2,1000", "AUTH x", "C!!") == [
+        "OK",
+        ZEROS,
+        "OK",
+        # Once open, an AUTH line is an engine line like any other: refused.
+        "ERR column 5: a space is not allowed: commands are printable ASCII only",
+        "OK",
+    ]
+
+
+def test_an_auth_line_after_auth_goes_to_the_engine_and_is_not_logged(
+    guarded: ServerRig, caplog: pytest.LogCaptureFixture
+) -> None:
+    client = guarded.connect()
+    with caplog.at_level(logging.DEBUG):
+        assert client.ask(f"AUTH {GOOD}", "I!!") == ["OK", ZEROS]
+        (reply,) = client.ask(f"AUTH {OTHER}")
+    assert reply.startswith("ERR ")
+    assert GOOD not in caplog.text and OTHER not in caplog.text
+    assert "authenticated as 'laptop'" in caplog.text
+
+
+def test_a_wrong_token_is_logged_with_the_peer_never_the_token(
+    guarded: ServerRig, caplog: pytest.LogCaptureFixture
+) -> None:
+    client = guarded.connect()
+    wrong = new_token()
+    with caplog.at_level(logging.DEBUG):
+        assert client.ask(f"AUTH {wrong}") == [FAILED]
+    failures = [r for r in caplog.records if "authentication failed" in r.getMessage()]
+    assert len(failures) == 1
+    assert failures[0].getMessage().startswith(client.name)
+    assert wrong not in caplog.text
+
+
+def test_loopback_is_trusted_by_the_setting(serve: ServeFn) -> None:
+    rig = serve(auth=authenticator(trust_loopback=True))
+    client = rig.connect()
+    assert client.ask("I!!") == [ZEROS]
+    # A client that always authenticates gets a true answer, and stays trusted.
+    other = rig.connect()
+    assert other.ask(f"AUTH {new_token()}", "I!!") == [FAILED, ZEROS]
+    third = rig.connect()
+    assert third.ask(f"AUTH {GOOD}", "I!!") == ["OK", ZEROS]
+    assert rig.server.auth is not None
+    names = {(p.name, p.via) for p in rig.server.auth.roster}
+    assert ("laptop", "tcp") in names and ("local", "tcp") in names
+
+
+def test_a_server_without_tokens_answers_auth_ok(serve: ServeFn) -> None:
+    rig = serve(auth=Authenticator(TokenStore()))
+    assert rig.connect().ask("AUTH anything", "I!!") == ["OK", ZEROS]
+    assert rig.connect().ask("I!!") == [ZEROS]
+
+
+def test_ten_thousand_wrong_tokens_engage_the_limit_and_slow_no_one_else(
+    guarded: ServerRig, caplog: pytest.LogCaptureFixture
+) -> None:
+    friend = guarded.connect(source="127.0.0.1")
+    assert friend.ask(f"AUTH {GOOD}") == ["OK"]
+
+    def round_trips(count: int) -> list[float]:
+        times = []
+        for _ in range(count):
+            start = time.perf_counter()
+            assert friend.ask("I!!") == [ZEROS]
+            times.append(time.perf_counter() - start)
+        return times
+
+    idle = statistics.median(round_trips(200))
+    attacker = guarded.connect(source="127.0.0.2")
+    wrong = [new_token() for _ in range(10_000)]
+    started = time.monotonic()
+    with caplog.at_level(logging.DEBUG):
+        attacker.send("".join(f"AUTH {token}\n" for token in wrong))
+        busy: list[float] = []
+        replies: list[str] = []
+        attacker.sock.setblocking(False)
+        while len(replies) < len(wrong):
+            busy.extend(round_trips(5))
+            try:
+                chunk = attacker.sock.recv(1 << 20)
+            except BlockingIOError:
+                continue
+            assert chunk, "the attacker was disconnected"
+            attacker._buffer += chunk
+            *done, attacker._buffer = attacker._buffer.split(b"\n")
+            replies.extend(line.decode() for line in done)
+            assert time.monotonic() - started < 60, f"{len(replies)} replies in 60 s"
+    elapsed = time.monotonic() - started
+    assert replies[:8] == [FAILED] * 8
+    assert replies[8:] == [LOCKED] * (len(wrong) - 8)
+    assert elapsed < 30, elapsed  # the limit refuses without checking: quick
+    # Others are not slowed: the median round trip during the flood.
+    assert statistics.median(busy) < max(2 * idle, idle + 0.002), (idle, statistics.median(busy))
+    # Even the right token is refused from that address now, not from others.
+    attacker.sock.setblocking(True)
+    attacker.sock.settimeout(TIMEOUT_S)
+    assert attacker.ask(f"AUTH {GOOD}") == [LOCKED]
+    assert guarded.connect(source="127.0.0.3").ask(f"AUTH {GOOD}") == ["OK"]
+    # Every failure is logged with the peer; no token ever.
+    text = caplog.text
+    assert not any(token in text for token in wrong)
+    assert GOOD not in text
+    failed = [
+        r.getMessage() for r in caplog.records if r.getMessage().endswith("authentication failed")
+    ]
+    assert len(failed) == 8 and all(m.startswith("127.0.0.2:") for m in failed)
+    assert "refused for 60 s" in text
+    assert friend.ask("I!!") == [ZEROS]
+
+
+def test_a_connection_that_never_authenticates_is_closed(
+    guarded: ServerRig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # AUTH_TIMEOUT_S is read when the connection opens.
+    from halfstep.server import gate
+
+    monkeypatch.setattr(gate, "AUTH_TIMEOUT_S", 0.3)
+    client = guarded.connect()
+    assert client.rest() == b"ERR not authenticated in time; closing\n"
+
+
+def test_a_client_that_never_reads_its_errs_is_dropped(serve: ServeFn) -> None:
+    rig = serve(auth=authenticator(), max_output_bytes=4096)
+    client = rig.connect(rcvbuf=4096)
+    client.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    rig.wait_clients(1)
+    try:
+        for _ in range(200):
+            client.send(b"I!!\n" * 1000)
+    except (BrokenPipeError, ConnectionResetError, TimeoutError):
+        pass
+    rig.wait_clients(0)
