@@ -127,7 +127,15 @@ class Login:
         return name
 
     def _foreign(self, request: web.Request) -> bool:
-        """A POST from another site's page (browsers send Origin with every POST)."""
+        """A POST from another site's page.
+
+        Browsers say where a request comes from with ``Sec-Fetch-Site``; with
+        the panel's ``no-referrer`` policy, a form's ``Origin`` may be ``null``,
+        so that header decides only where the first is missing.
+        """
+        site = request.headers.get("Sec-Fetch-Site")
+        if site is not None:
+            return site not in ("same-origin", "none")
         origin = request.headers.get("Origin")
         return origin is not None and origin.lower() != self._own_origin(request)
 

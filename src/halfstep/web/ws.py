@@ -222,6 +222,7 @@ class WebSocketEndpoint:
             Authenticator(TokenStore()), tls=False, own_origin=lambda request: None
         )
         self._roster = self._login.auth.roster
+        self._closing_tasks: set[asyncio.Task[bool]] = set()
         self._backend = backend
         self._arm = arm
         self._closing = False
@@ -308,15 +309,14 @@ class WebSocketEndpoint:
         )
 
     async def close_session(self, session: str) -> None:
-        """Close the sockets a session opened (it logged out)."""
-        await asyncio.gather(
-            *(
-                c.ws.close(code=WSCloseCode.POLICY_VIOLATION, message=b"logged out")
-                for c in list(self._clients)
-                if c.session == session
-            ),
-            return_exceptions=True,
-        )
+        """Close the sockets a session opened (it logged out), without waiting for them."""
+        for client in list(self._clients):
+            if client.session == session:
+                closing = asyncio.create_task(
+                    client.ws.close(code=WSCloseCode.POLICY_VIOLATION, message=b"logged out")
+                )
+                self._closing_tasks.add(closing)
+                closing.add_done_callback(self._closing_tasks.discard)
 
     async def _read(self, client: _Client) -> None:
         handled = 0

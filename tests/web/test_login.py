@@ -1,0 +1,221 @@
+"""Login, session cookie, bearer tokens and 401 on ``/ws`` (src/halfstep/web/login.py)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import aiohttp
+import pytest
+from aiohttp.test_utils import TestClient, TestServer
+
+from halfstep.config import HttpSettings, ServerSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.realtime import StepThread
+from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_token, new_token
+from halfstep.server.security import Security
+from halfstep.web import make_app
+
+from .conftest import receive_text, replies, run
+
+GOOD = new_token()
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@asynccontextmanager
+async def guarded(
+    steps: StepThread, clock: Clock, *, trust_loopback: bool = False
+) -> AsyncIterator[TestClient[Any, Any]]:
+    tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
+    auth = Authenticator(tokens, trust_loopback=trust_loopback, session_lifetime=3600.0)
+    app = make_app(
+        steps, DEFAULT_ARM, HttpSettings(), ServerSettings(), Security(auth, None), clock=clock
+    )
+    async with TestClient(TestServer(app, host="127.0.0.1")) as client:
+        yield client
+
+
+def own(client: TestClient[Any, Any]) -> str:
+    return f"http://127.0.0.1:{client.port}"
+
+
+async def login(client: TestClient[Any, Any], token: str = GOOD) -> aiohttp.ClientResponse:
+    return await client.post(
+        "/login", data={"token": token}, headers={"Origin": own(client)}, allow_redirects=False
+    )
+
+
+async def refused(client: TestClient[Any, Any], **kwargs: Any) -> int:
+    with pytest.raises(aiohttp.WSServerHandshakeError) as caught:
+        await client.ws_connect("/ws?status=0", **kwargs)
+    return caught.value.status
+
+
+def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            assert await refused(client) == 401
+            assert await refused(client, headers={"Origin": own(client)}) == 401
+            assert await refused(client, headers={"Authorization": f"Bearer {GOOD}x"}) == 401
+            assert await refused(client, headers={"Authorization": "Basic Zm9vOmJhcg=="}) == 401
+            response = await client.get("/ws", headers={"Connection": "Upgrade"})
+            assert response.status == 401
+            assert response.headers["WWW-Authenticate"] == 'Bearer realm="halfstep"'
+            assert "Sec-WebSocket-Accept" not in response.headers
+            # The panel sends to the login; the login page is there.
+            page = await client.get("/", allow_redirects=False)
+            assert page.status == 303 and page.headers["Location"] == "/login"
+            form = await client.get("/login")
+            assert form.status == 200 and 'name="token"' in await form.text()
+            assert (await client.get("/session")).status == 401
+        assert steps.submit("I!!").values == (0, 0, 0, 0, 0, 0)  # type: ignore[union-attr]
+
+    run(test)
+
+
+def test_a_program_uses_a_bearer_token(steps: StepThread, caplog: pytest.LogCaptureFixture) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            headers = {"Authorization": f"Bearer {GOOD}"}
+            async with client.ws_connect("/ws?status=0", headers=headers) as ws:
+                await ws.send_str("I!!")
+                assert await receive_text(ws) == ZEROS
+                session = await client.get("/session", headers=headers)
+                assert await session.json() == {
+                    "name": "laptop",
+                    "login": False,
+                    "tokens": True,
+                    "connected": [{"name": "laptop", "via": "web", "count": 1}],
+                }
+
+    with caplog.at_level(logging.DEBUG):
+        run(test)
+    assert GOOD not in caplog.text
+
+
+def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            wrong = await login(client, new_token())
+            assert wrong.status == 303 and wrong.headers["Location"] == "/login?m=failed"
+            assert "Set-Cookie" not in wrong.headers
+            assert "not accepted" in await (await client.get("/login?m=failed")).text()
+
+            response = await login(client)
+            assert response.status == 303 and response.headers["Location"] == "/"
+            cookie = response.headers["Set-Cookie"]
+            assert cookie.startswith("halfstep_session=")
+            assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+            assert "Secure" not in cookie  # no TLS here; under TLS it is (test_tls.py)
+            assert GOOD not in cookie
+            assert (await client.get("/", allow_redirects=False)).status == 200
+            ws = await client.ws_connect("/ws?status=0", headers={"Origin": own(client)})
+            await ws.send_str("I!!")
+            assert await replies(ws, 1) == [ZEROS]
+            who = await (await client.get("/session")).json()
+            assert who["name"] == "laptop" and who["login"] is True
+
+            out = await client.post(
+                "/logout", headers={"Origin": own(client)}, allow_redirects=False
+            )
+            assert out.status == 303 and out.headers["Location"] == "/login?m=out"
+            # Its socket is closed, and no new one opens.
+            message = await ws.receive(10)
+            assert message.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED)
+            assert ws.close_code == aiohttp.WSCloseCode.POLICY_VIOLATION
+            await ws.close()
+            assert await refused(client, headers={"Origin": own(client)}) == 401
+            assert (await client.get("/", allow_redirects=False)).status == 303
+
+    run(test)
+
+
+def test_an_old_cookie_after_logout_is_refused(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            cookie = (await login(client)).cookies["halfstep_session"].value
+            await client.post("/logout", headers={"Origin": own(client)}, allow_redirects=False)
+            client.session.cookie_jar.clear()
+            headers = {"Cookie": f"halfstep_session={cookie}"}
+            assert await refused(client, headers=headers) == 401
+
+    run(test)
+
+
+def test_a_session_expires(steps: StepThread) -> None:
+    clock = Clock()
+
+    async def test() -> None:
+        async with guarded(steps, clock) as client:
+            await login(client)
+            clock.now += 3599
+            async with client.ws_connect("/ws?status=0") as ws:
+                await ws.send_str("I!!")
+                assert await receive_text(ws) == ZEROS
+            clock.now += 1
+            assert await refused(client) == 401
+            assert (await client.get("/session")).status == 401
+            assert (await client.get("/", allow_redirects=False)).status == 303
+
+    run(test)
+
+
+def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            await login(client)
+            foreign = {"Origin": "http://evil.example"}
+            assert await refused(client, headers=foreign) == 403
+            # Nor may another site's page log in or out.
+            response = await client.post(
+                "/login", data={"token": GOOD}, headers=foreign, allow_redirects=False
+            )
+            assert response.headers["Location"] == "/login?m=origin"
+            cross = {"Origin": "null", "Sec-Fetch-Site": "cross-site"}
+            response = await client.post(
+                "/login", data={"token": GOOD}, headers=cross, allow_redirects=False
+            )
+            assert response.headers["Location"] == "/login?m=origin"
+            out = await client.post("/logout", headers=foreign, allow_redirects=False)
+            assert out.status == 403
+            async with client.ws_connect("/ws?status=0", headers={"Origin": own(client)}) as ws:
+                await ws.send_str("I!!")
+                assert await receive_text(ws) == ZEROS
+
+    run(test)
+
+
+def test_too_many_wrong_logins_lock_the_address_out(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock()) as client:
+            locations = [(await login(client, new_token())).headers["Location"] for _ in range(8)]
+            assert locations == ["/login?m=failed"] * 7 + ["/login?m=locked"]
+            assert (await login(client)).headers["Location"] == "/login?m=locked"
+            headers = {"Authorization": f"Bearer {GOOD}"}
+            assert await refused(client, headers=headers) == 401
+
+    run(test)
+
+
+def test_loopback_is_trusted_by_default(steps: StepThread) -> None:
+    async def test() -> None:
+        async with guarded(steps, Clock(), trust_loopback=True) as client:
+            assert (await client.get("/", allow_redirects=False)).status == 200
+            async with client.ws_connect("/ws?status=0") as ws:
+                await ws.send_str("I!!")
+                assert await receive_text(ws) == ZEROS
+                who = await (await client.get("/session")).json()
+                assert who["name"] == "local" and who["login"] is False
+                assert who["connected"] == [{"name": "local", "via": "web", "count": 1}]
+
+    run(test)
