@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 import aiohttp
@@ -12,6 +13,7 @@ import pytest
 from aiohttp.test_utils import TestClient, TestServer
 
 from halfstep.config import HttpSettings, ServerSettings
+from halfstep.poses import PoseFile
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.realtime import StepThread
 from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_token, new_token
@@ -39,7 +41,12 @@ async def guarded(
     tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
     auth = Authenticator(tokens, trust_loopback=trust_loopback, session_lifetime=3600.0)
     app = make_app(
-        steps, DEFAULT_ARM, HttpSettings(), ServerSettings(), Security(auth, None), clock=clock
+        steps,
+        DEFAULT_ARM,
+        HttpSettings(),
+        ServerSettings(),
+        security=Security(auth, None),
+        clock=clock,
     )
     async with TestClient(TestServer(app, host="127.0.0.1")) as client:
         yield client
@@ -217,5 +224,31 @@ def test_loopback_is_trusted_by_default(steps: StepThread) -> None:
                 who = await (await client.get("/session")).json()
                 assert who["name"] == "local" and who["login"] is False
                 assert who["connected"] == [{"name": "local", "via": "web", "count": 1}]
+
+    run(test)
+
+
+def test_every_other_route_needs_a_login_too(steps: StepThread, tmp_path: Path) -> None:
+    tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
+    auth = Authenticator(tokens, trust_loopback=False)
+    poses = PoseFile(tmp_path / "poses.toml")
+    app = make_app(
+        steps, DEFAULT_ARM, HttpSettings(), ServerSettings(), poses, security=Security(auth, None)
+    )
+
+    async def test() -> None:
+        async with TestClient(TestServer(app, host="127.0.0.1")) as client:
+            for method, path in [
+                ("GET", "/poses"),
+                ("PUT", "/poses/home"),
+                ("DELETE", "/poses/home"),
+                ("GET", "/poses/home/move"),
+                ("GET", "/no-such-page"),
+            ]:
+                response = await client.request(method, path, headers={"Origin": own(client)})
+                assert response.status == 401, (method, path)
+            assert (await client.get("/static/panel.js")).status == 200
+            bearer = {"Authorization": f"Bearer {GOOD}"}
+            assert (await client.get("/poses", headers=bearer)).status == 200
 
     run(test)

@@ -67,8 +67,8 @@ def make_app(
     http: HttpSettings,
     server: ServerSettings,
     poses: PoseFile | None = None,
-    security: Security | None = None,
     *,
+    security: Security | None = None,
     clock: Callable[[], float] = time.monotonic,
 ) -> web.Application:
     """The application for ``backend``; ``server`` gives the host and bounds.
@@ -136,9 +136,10 @@ class WebServer:
         http: HttpSettings,
         server: ServerSettings,
         poses: PoseFile | None = None,
+        *,
         security: Security | None = None,
     ) -> None:
-        self.app = make_app(backend, arm, http, server, poses, security)
+        self.app = make_app(backend, arm, http, server, poses, security=security)
         self._ssl = security.ssl if security is not None else None
         self._scheme = security.scheme if security is not None else "http"
         self._host = server.host
