@@ -34,7 +34,7 @@ from halfstep.cli.plot import (
     readings_of,
     write_plot,
 )
-from halfstep.cli.send import EXIT_INTERRUPTED, add_connection_options
+from halfstep.cli.send import EXIT_INTERRUPTED, add_connection_options, connection_options
 from halfstep.cli.simulate import ScriptLine, load_script
 from halfstep.client import STOP_ALL, Client, ClientError
 from halfstep.config import load_config
@@ -248,7 +248,7 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def _client(args: argparse.Namespace, arm: ArmSpec) -> Client:
     """The connection, from the shared connection options."""
-    return Client(args.host, args.port, args.timeout, arm=arm)
+    return Client(args.host, args.port, args.timeout, arm=arm, **connection_options(args))
 
 
 def _raise_interrupt(signum: int, frame: FrameType | None) -> None:

@@ -19,10 +19,12 @@ import os
 import select
 import sys
 from collections.abc import Iterable, Iterator
-from typing import Protocol, TextIO, cast
+from typing import Any, Protocol, TextIO, cast
 
 from halfstep.cli.common import EXIT_INVALID, EXIT_OK, subparser
 from halfstep.client import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, Client, ClientError
+from halfstep.client.wire import auth_line
+from halfstep.errors import HalfstepError
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -84,6 +86,52 @@ def add_connection_options(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"seconds to wait to connect and for each reply (default {DEFAULT_TIMEOUT:g})",
     )
+    parser.add_argument(
+        "--tls",
+        action="store_true",
+        help="speak TLS, trusting the system's certificate authorities",
+    )
+    parser.add_argument(
+        "--ca",
+        metavar="FILE",
+        help="speak TLS, trusting only this PEM certificate (a self-signed server's own)",
+    )
+    parser.add_argument(
+        "--token-file",
+        metavar="FILE",
+        help=f"read the token from FILE (default: ${TOKEN_VARIABLE}, if set); never on the "
+        "command line, where other users see it",
+    )
+
+
+TOKEN_VARIABLE = "HALFSTEP_TOKEN"
+
+
+def read_token(args: argparse.Namespace) -> str | None:
+    """The token of ``--token-file``, else of ``$HALFSTEP_TOKEN``, else ``None``."""
+    if args.token_file is not None:
+        try:
+            with open(args.token_file, encoding="utf-8") as file:
+                token = file.readline().strip()
+        except (OSError, UnicodeDecodeError) as error:
+            reason = error.strerror if isinstance(error, OSError) else "not UTF-8 text"
+            raise HalfstepError(f"--token-file: cannot read {args.token_file}: {reason}") from None
+        if not token:
+            raise HalfstepError(f"--token-file: {args.token_file} is empty")
+        return token
+    token = os.environ.get(TOKEN_VARIABLE, "").strip()
+    return token or None
+
+
+def connection_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``Client`` keyword arguments from the connection options: token and TLS."""
+    token = read_token(args)
+    if token is not None:
+        try:
+            auth_line(token)
+        except ValueError as error:
+            raise HalfstepError(f"the token: {error}") from None
+    return {"token": token, "tls": bool(args.tls), "ca_file": args.ca}
 
 
 # -- input ------------------------------------------------------------------
@@ -180,6 +228,7 @@ examples:
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
   printf 'C!W!0,L,D,40,1\\nI!!\\n' | halfstep send
   halfstep send --port 7700 - < moves.txt
+  HALFSTEP_TOKEN=hs_... halfstep send --host arm.local --ca cert.pem 'I!!'
   halfstep send 'C!W!A,N,H,0,1'            stop every motor, leave the chain empty
 
 Each reply is printed on its own line, in the order of the commands:
@@ -221,7 +270,7 @@ def run_command(args: argparse.Namespace) -> int:
     batches = command_batches(args.commands or ["-"], stdin)
     try:
         # A ClientError (a HalfstepError) reaches main: one line, exit status 2.
-        with Client(args.host, args.port, args.timeout) as client:
+        with Client(args.host, args.port, args.timeout, **connection_options(args)) as client:
             rejected = send_all(client, batches, sys.stdout)
     except KeyboardInterrupt:
         print("halfstep: interrupted", file=sys.stderr)

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TextIO
 
 from halfstep.cli.common import EXIT_OK, subparser
-from halfstep.cli.send import add_connection_options
+from halfstep.cli.send import add_connection_options, connection_options
 from halfstep.client import STOP_ALL, Client, ClientError, ConnectError
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import format_reply
@@ -238,7 +238,7 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_command(args: argparse.Namespace) -> int:
-    client = Client(args.host, args.port, args.timeout)
+    client = Client(args.host, args.port, args.timeout, **connection_options(args))
     client.connect()  # a ConnectError reaches main: one line, exit status 2
     shell = Shell(client, sys.stdout, sys.stderr, at_terminal=sys.stdin.isatty())
     try:

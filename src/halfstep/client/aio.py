@@ -166,16 +166,45 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
                 await self._dispose(connection)
             try:
                 reader, writer = await asyncio.wait_for(
-                    asyncio.open_connection(self.host, self.port), self.timeout
+                    asyncio.open_connection(self.host, self.port, ssl=self.ssl), self.timeout
                 )
             except TimeoutError:
                 raise ConnectError(f"cannot connect to {self.address}: timed out") from None
             except OSError as error:
                 raise connect_error(self.address, error) from None
+            if self._auth is not None:
+                await self._authenticate(reader, writer)
             connection = _Connection(reader, writer)
             connection.task = asyncio.create_task(self._read(connection))
             self._connection = connection
             return connection
+
+    async def _authenticate(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        """Send the ``AUTH`` line and wait for its answer; close and raise if refused."""
+        assert self._auth is not None
+        error: ClientError | None = None
+        try:
+            writer.write(self._auth)
+            line = await asyncio.wait_for(reader.readline(), self.timeout)
+            if not line.endswith(b"\n"):
+                raise ConnectionLost(
+                    f"connection to {self.address} lost: the server closed it before answering AUTH"
+                )
+            (reply,) = ReplyDecoder().feed(line)
+            refused = self._auth_refused(reply)
+            if refused is not None:
+                error = ConnectError(str(refused))
+        except TimeoutError:
+            error = ClientTimeout(f"no answer to AUTH from {self.address}")
+        except ClientError as failure:
+            error = failure
+        except (OSError, ValueError) as failure:
+            error = ConnectionLost(f"connection to {self.address} lost: {failure}")
+        if error is not None:
+            writer.close()
+            raise error
 
     async def _read(self, connection: _Connection) -> None:
         try:

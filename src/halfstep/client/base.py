@@ -7,12 +7,22 @@ An option both clients need is added here, once.
 
 from __future__ import annotations
 
+import ssl
 from abc import abstractmethod
 from typing import TypeVar
 
 from halfstep.client import builders
-from halfstep.client.wire import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_TIMEOUT, format_address
+from halfstep.client.wire import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    DEFAULT_TIMEOUT,
+    ConnectError,
+    auth_line,
+    format_address,
+)
+from halfstep.errors import HalfstepError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
+from halfstep.protocol.replies import Error, Reply
 
 __all__ = ["ClientBase"]
 
@@ -26,6 +36,12 @@ class ClientBase(builders.CommandMethods[R]):
     ever. With ``check=True`` an ``ERR`` reply raises ``CommandError`` (each
     send may override it). ``arm`` is what the convenience methods validate
     against (pass the server's configured arm if it differs from the default).
+
+    ``token`` is sent in an ``AUTH`` line as each connection opens (a server
+    off loopback asks for one; docs/server.md, "Security"); a wrong one is a
+    ``ConnectError``. ``tls=True`` speaks TLS, trusting the system's CAs, or
+    only ``ca_file``'s (which implies TLS; for a self-signed certificate, the
+    certificate itself); an ``ssl.SSLContext`` is used as it is.
     """
 
     def __init__(
@@ -36,13 +52,30 @@ class ClientBase(builders.CommandMethods[R]):
         *,
         check: bool = False,
         arm: ArmSpec = DEFAULT_ARM,
+        token: str | None = None,
+        tls: bool | ssl.SSLContext = False,
+        ca_file: str | None = None,
     ) -> None:
         self.host = host
         self.port = port
         self.timeout = timeout
         self.check = check
         self.arm = arm
+        self._auth = auth_line(token) if token is not None else None
+        self.ssl: ssl.SSLContext | None = None
+        if isinstance(tls, ssl.SSLContext):
+            self.ssl = tls
+        elif tls or ca_file is not None:
+            from halfstep.server.tls import client_context
+
+            self.ssl = client_context(ca_file)
         self._init_connection()
+
+    def _auth_refused(self, reply: Reply) -> HalfstepError | None:
+        """The error for an ``AUTH`` line's reply, or ``None`` if it was ``OK``."""
+        if isinstance(reply, Error):
+            return ConnectError(f"{self.address} refused the token: {reply.message}")
+        return None
 
     @abstractmethod
     def _init_connection(self) -> None:

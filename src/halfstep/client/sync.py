@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import selectors
 import socket
+import ssl
 import threading
 from collections.abc import Iterable
 from types import TracebackType
@@ -88,8 +89,42 @@ class Client(ClientBase[Reply]):
                 raise connect_error(self.address, error) from None
             # One small line per command: send it now, not after Nagle's delay.
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.ssl is not None or self._auth is not None:
+                sock = self._secure(sock)
             self._sock = sock
             self._decoder = ReplyDecoder()
+
+    def _secure(self, sock: socket.socket) -> socket.socket:
+        """TLS and the ``AUTH`` line, if asked for, on a new connection."""
+        try:
+            if self.ssl is not None:
+                sock = self.ssl.wrap_socket(sock, server_hostname=self.host)
+            if self._auth is None:
+                return sock
+            sock.sendall(self._auth)
+            decoder = ReplyDecoder()
+            replies: list[Reply] = []
+            while not replies:
+                chunk = sock.recv(CHUNK_BYTES)
+                if not chunk:
+                    raise ConnectionLost(
+                        f"connection to {self.address} lost: the server closed it before "
+                        "answering AUTH"
+                    )
+                replies = decoder.feed(chunk)
+        except OSError as error:
+            sock.close()
+            if isinstance(error, TimeoutError):
+                raise ClientTimeout(f"no answer to AUTH from {self.address}") from None
+            raise connect_error(self.address, error) from None
+        except ClientError:
+            sock.close()
+            raise
+        refused = self._auth_refused(replies[0])
+        if refused is not None or len(replies) > 1:
+            sock.close()
+            raise refused or ClientError(f"{self.address} answered AUTH twice")
+        return sock
 
     def close(self) -> None:
         """Close the connection. Lines sent but not yet applied may then be dropped."""
@@ -185,6 +220,9 @@ class Client(ClientBase[Reply]):
                                 self._lost("the server closed it", replies, expected), replies
                             )
                         replies.extend(self._decoder.feed(chunk))
+                        # TLS: records already decrypted wait in the socket, not the kernel.
+                        while isinstance(sock, ssl.SSLSocket) and sock.pending():
+                            replies.extend(self._decoder.feed(sock.recv(sock.pending())))
             if len(replies) > expected:
                 raise ClientError(
                     f"{self.address} sent more replies than commands: is it a halfstep server?",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import socket
+import ssl
 from collections.abc import Sequence
 
 from halfstep.client import builders
@@ -201,6 +202,10 @@ def format_address(host: str, port: int) -> str:
 
 def connect_error(address: str, error: OSError) -> ConnectError:
     """``cannot connect to <address>: <reason>``, the same from socket and from asyncio."""
+    if isinstance(error, ssl.SSLError | ssl.CertificateError):
+        from halfstep.server.tls import describe_ssl_error
+
+        return ConnectError(f"cannot connect to {address}: {describe_ssl_error(error)}")
     if isinstance(error, socket.gaierror) or not error.errno:
         reason = error.strerror or str(error) or type(error).__name__
     else:
@@ -215,3 +220,11 @@ def counters_of(reply: Reply, line: str = "I!!") -> tuple[int, ...]:
     if isinstance(reply, Error):
         raise CommandError(reply, line, 0, (reply,))
     raise ClientError("the server answered I!! with a plain OK: is it a halfstep server?")
+
+
+def auth_line(token: str) -> bytes:
+    """The connection-level ``AUTH`` line for ``token`` (docs/protocol.md, section 1.3)."""
+    token = token.strip()
+    if not token or any(c.isspace() for c in token) or not token.isascii():
+        raise ValueError("a token is one word of ASCII characters ('halfstep token new' makes one)")
+    return f"AUTH {token}\n".encode("ascii")

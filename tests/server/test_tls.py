@@ -1,0 +1,214 @@
+"""TLS on the TCP port and the web panel; ``halfstep cert new`` (src/halfstep/server/tls.py)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import ssl
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import aiohttp
+import pytest
+
+from halfstep.client import AsyncClient, Client, ConnectError
+from halfstep.config import HttpSettings, ServerSettings
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.replies import format_reply
+from halfstep.realtime import StepThread
+from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_token, new_token
+from halfstep.server.security import Security
+from halfstep.server.tls import client_context, server_context
+from halfstep.web import WebServer
+
+from .conftest import TIMEOUT_S, ServeFn
+
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+TOKEN = new_token()
+
+
+@pytest.fixture(scope="module")
+def pem(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
+    """A self-signed certificate for 127.0.0.1 and localhost, by ``halfstep cert new``."""
+    folder = tmp_path_factory.mktemp("tls")
+    result = subprocess.run(
+        [sys.executable, "-m", "halfstep", "cert", "new", "--name", "localhost",
+         "--name", "127.0.0.1", "--out", str(folder)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    return str(folder / "cert.pem"), str(folder / "key.pem")
+
+
+def auth() -> Authenticator:
+    tokens = TokenStore([StoredToken.parse("laptop", hash_token(TOKEN), "test")])
+    return Authenticator(tokens, trust_loopback=False)
+
+
+def test_cert_new_writes_a_certificate_and_a_private_key(pem: tuple[str, str]) -> None:
+    cert, key = pem
+    assert os.stat(key).st_mode & 0o777 == 0o600
+    assert Path(cert).read_text().startswith("-----BEGIN CERTIFICATE-----")
+    assert "PRIVATE KEY" in Path(key).read_text()
+    server_context(cert, key)  # a pair that goes together
+    again = subprocess.run(
+        [sys.executable, "-m", "halfstep", "cert", "new", "--out", str(Path(cert).parent)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert again.returncode == 2 and "exists; pass --force" in again.stderr
+
+
+def test_a_trusting_client_works_an_untrusting_one_does_not_connect(
+    serve: ServeFn, pem: tuple[str, str]
+) -> None:
+    cert, key = pem
+    rig = serve(auth=auth(), ssl=server_context(cert, key))
+    host, port = rig.address
+    with Client(host, port, TIMEOUT_S, token=TOKEN, ca_file=cert) as client:
+        assert format_reply(client.send("I!!")) == ZEROS
+        replies = client.send_many(["I!!"] * 3000)  # many TLS records at once
+        assert {format_reply(reply) for reply in replies} == {ZEROS}
+    with pytest.raises(ConnectError, match="certificate is not trusted"):
+        Client(host, port, TIMEOUT_S, token=TOKEN, tls=True).connect()
+    with pytest.raises(ConnectError, match="refused the token: authentication failed"):
+        Client(host, port, TIMEOUT_S, token=new_token(), ca_file=cert).connect()
+    # The raw socket: the handshake fails with the system's CAs.
+    with (
+        socket.create_connection((host, port), timeout=TIMEOUT_S) as raw,
+        pytest.raises(ssl.SSLCertVerificationError),
+    ):
+        ssl.create_default_context().wrap_socket(raw, server_hostname=host)
+
+
+def test_the_asyncio_client_over_tls(serve: ServeFn, pem: tuple[str, str]) -> None:
+    cert, key = pem
+    rig = serve(auth=auth(), ssl=server_context(cert, key))
+    host, port = rig.address
+
+    async def test() -> None:
+        async with AsyncClient(host, port, TIMEOUT_S, token=TOKEN, ca_file=cert) as client:
+            assert format_reply(await client.send("I!!")) == ZEROS
+        with pytest.raises(ConnectError, match="certificate is not trusted"):
+            await AsyncClient(host, port, TIMEOUT_S, token=TOKEN, tls=True).connect()
+        with pytest.raises(ConnectError, match="refused the token"):
+            await AsyncClient(host, port, TIMEOUT_S, token="hs_wrong", ca_file=cert).connect()
+
+    asyncio.run(test())
+
+
+def test_plain_tcp_to_a_tls_port_gets_no_command_through(
+    serve: ServeFn, pem: tuple[str, str]
+) -> None:
+    cert, key = pem
+    # Even a trusted (loopback) client: TLS comes before anything.
+    rig = serve(
+        auth=Authenticator(auth().tokens, trust_loopback=True), ssl=server_context(cert, key)
+    )
+    with socket.create_connection(rig.address, timeout=TIMEOUT_S) as plain:
+        data = b""
+        try:
+            plain.sendall(b"C!W!0,R,H,100,1\nI!!\n")
+            while chunk := plain.recv(4096):
+                data += chunk
+        except OSError:  # reset, or a broken pipe: the server dropped it
+            pass
+    assert b"OK" not in data
+    assert rig.steps.submit("I!!").values == (0, 0, 0, 0, 0, 0)  # type: ignore[union-attr]
+    with Client(*rig.address, TIMEOUT_S, ca_file=cert) as client:
+        assert format_reply(client.send("I!!")) == ZEROS
+
+
+def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
+    steps_thread: StepThread, pem: tuple[str, str]
+) -> None:
+    cert, key = pem
+    security = Security(auth(), server_context(cert, key))
+    server = ServerSettings(host="127.0.0.1", port=0)
+    web = WebServer(steps_thread, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
+
+    async def test() -> None:
+        await web.start()
+        try:
+            url = web.url
+            assert url.startswith("https://127.0.0.1:")
+            trusted = client_context(cert)
+            async with aiohttp.ClientSession(cookie_jar=aiohttp.CookieJar(unsafe=True)) as s:
+                origin = url.rstrip("/")
+                response = await s.post(
+                    url + "login", data={"token": TOKEN}, ssl=trusted,
+                    headers={"Origin": origin}, allow_redirects=False,
+                )  # fmt: skip
+                cookie = response.headers["Set-Cookie"]
+                assert "Secure" in cookie and "HttpOnly" in cookie
+                wss = url.replace("https://", "wss://") + "ws?status=0"
+                async with s.ws_connect(wss, ssl=trusted, headers={"Origin": origin}) as ws:
+                    await ws.send_str("I!!")
+                    message = await ws.receive(TIMEOUT_S)
+                    assert message.data == ZEROS
+                with pytest.raises(aiohttp.ClientConnectorCertificateError):
+                    await s.get(url, ssl=ssl.create_default_context())
+        finally:
+            await web.close()
+
+    asyncio.run(test())
+
+
+@pytest.fixture
+def steps_thread() -> Any:
+    from halfstep.config import TimingSettings
+    from halfstep.robots import SimRobot
+
+    switch = sys.getswitchinterval()
+    thread = StepThread(DEFAULT_ARM, SimRobot(), TimingSettings(realtime="off"))
+    thread.start()
+    try:
+        yield thread
+    finally:
+        thread.stop("test over")
+        sys.setswitchinterval(switch)
+
+
+def test_the_readme_remote_setup(tmp_path: Path) -> None:
+    """README, "From another machine": the four commands (the laptop is this machine)."""
+    import os
+    import re
+
+    from .test_serve_cli import Serve
+
+    def halfstep(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "halfstep", *args],
+            capture_output=True, text=True, timeout=60, check=False, cwd=tmp_path,
+            env={**os.environ, **(env or {})}, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+
+    made = halfstep("token", "new", "laptop", "--file", "tokens")
+    assert made.returncode == 0, made.stderr
+    token = made.stdout.strip()
+    assert halfstep("cert", "new", "--name", "127.0.0.1").returncode == 0
+    process = Serve(
+        "--host", "0.0.0.0", "--tokens-file", str(tmp_path / "tokens"),
+        "--tls-cert", str(tmp_path / "cert.pem"), "--tls-key", str(tmp_path / "key.pem"),
+        "--port", "0", "--http-port", "0", "--step-clock", "thread", "--realtime", "off",
+    )  # fmt: skip
+    try:
+        line = process.wait_log(r"serving on 0\.0\.0\.0:(\d+).*web panel (https://\S+)")
+        assert "1 token(s)" in process.log[-1] and "TLS" in process.log[-1]
+        assert not any("no TLS" in entry for entry in process.log)
+        port = line[1]
+        sent = halfstep(
+            "send", "--host", "127.0.0.1", "--port", port, "--ca", "cert.pem", "I!!",
+            env={"HALFSTEP_TOKEN": token},
+        )  # fmt: skip
+        assert (sent.returncode, sent.stdout) == (0, ZEROS + "\n"), sent.stderr
+        untrusting = halfstep("send", "--port", port, "--tls", "I!!", env={"HALFSTEP_TOKEN": token})
+        assert untrusting.returncode == 2
+        assert re.search(r"certificate is not trusted .*--ca FILE", untrusting.stderr)
+        process.proc.send_signal(2)
+        assert process.finish() == 0
+        assert token not in "\n".join(process.log)
+    finally:
+        process.close()
