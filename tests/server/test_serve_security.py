@@ -43,7 +43,7 @@ def new_token(path: Path, name: str) -> str:
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.1"])
 def test_off_loopback_with_no_token_fails_with_one_line(host: str) -> None:
-    result = halfstep("serve", "--host", host, "--port", "0", "--no-http", "--step-clock", "thread")
+    result = halfstep("serve", "--host", host, "--port", "0", "--no-http")
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1, result.stderr
     assert result.stderr.startswith(f"halfstep: refusing to listen on {host} with no token: ")
@@ -53,7 +53,7 @@ def test_off_loopback_with_no_token_fails_with_one_line(host: str) -> None:
 def test_insecure_starts_with_the_warning_and_names_real_addresses(tmp_path: Path) -> None:
     process = Serve(
         "--host", "0.0.0.0", "--insecure", "--port", "0", "--http-port", "0",
-        "--step-clock", "thread", "--realtime", "off",
+        "--realtime", "off",
     )  # fmt: skip
     try:
         line = process.wait_log(r"serving on 0\.0\.0\.0:(\d+)")
@@ -76,7 +76,7 @@ def test_insecure_starts_with_the_warning_and_names_real_addresses(tmp_path: Pat
 def test_the_insecure_config_key_does_the_same(tmp_path: Path) -> None:
     config = tmp_path / "arm.toml"
     config.write_text('[server]\nhost = "0.0.0.0"\n[auth]\ninsecure = true\n')
-    process = Serve("--config", str(config), "--port", "0", "--no-http", "--step-clock", "thread")
+    process = Serve("--config", str(config), "--port", "0", "--no-http")
     try:
         process.wait_log(r"serving on 0\.0\.0\.0:")
         assert any("anyone on the network can move the arm" in line for line in process.log)
@@ -93,7 +93,6 @@ def test_a_token_lets_serve_listen_off_loopback(tmp_path: Path) -> None:
     config.write_text('[auth]\ntokens_file = "tokens"\ntrust_loopback = false\n')
     process = Serve(
         "--config", str(config), "--host", "0.0.0.0", "--port", "0", "--no-http",
-        "--step-clock", "thread",
     )  # fmt: skip
     try:
         match = process.wait_log(r"serving on 0\.0\.0\.0:(\d+).*1 token\(s\)")
@@ -177,7 +176,7 @@ def test_auth_and_tls_settings_are_checked(tmp_path: Path) -> None:
 def test_a_plain_token_in_the_config_is_refused(tmp_path: Path) -> None:
     config = tmp_path / "arm.toml"
     config.write_text('[auth.tokens]\nlab = "hs_not_a_hash"\n')
-    result = halfstep("serve", "--config", str(config), "--no-http", "--step-clock", "thread")
+    result = halfstep("serve", "--config", str(config), "--no-http")
     assert result.returncode == 2
     assert "not a stored token hash" in result.stderr
     assert "hs_not_a_hash" not in result.stderr

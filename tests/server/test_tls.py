@@ -8,8 +8,8 @@ import socket
 import ssl
 import subprocess
 import sys
+import time
 from pathlib import Path
-from typing import Any
 
 import aiohttp
 import pytest
@@ -18,7 +18,7 @@ from halfstep.client import AsyncClient, Client, ConnectError
 from halfstep.config import HttpSettings, ServerSettings
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import format_reply
-from halfstep.realtime import StepThread
+from halfstep.realtime import LocalExecutor, StepClock
 from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_token, new_token
 from halfstep.server.security import Security
 from halfstep.server.tls import client_context, server_context
@@ -116,13 +116,13 @@ def test_plain_tcp_to_a_tls_port_gets_no_command_through(
         except OSError:  # reset, or a broken pipe: the server dropped it
             pass
     assert b"OK" not in data
-    assert rig.steps.submit("I!!").values == (0, 0, 0, 0, 0, 0)  # type: ignore[union-attr]
+    time.sleep(0.1)  # the base would have made about 100 half-steps by now
     with Client(*rig.address, TIMEOUT_S, ca_file=cert) as client:
         assert format_reply(client.send("I!!")) == ZEROS
 
 
 def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
-    steps_thread: StepThread, pem: tuple[str, str]
+    steps_thread: StepClock, pem: tuple[str, str]
 ) -> None:
     cert, key = pem
     security = Security(auth(), server_context(cert, key))
@@ -130,6 +130,7 @@ def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
     web = WebServer(steps_thread, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
 
     async def test() -> None:
+        steps_thread.start()
         await web.start()
         try:
             url = web.url
@@ -152,23 +153,19 @@ def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
                     await s.get(url, ssl=ssl.create_default_context())
         finally:
             await web.close()
+            await steps_thread.close("test over")
 
     asyncio.run(test())
 
 
 @pytest.fixture
-def steps_thread() -> Any:
-    from halfstep.config import TimingSettings
-    from halfstep.robots import SimRobot
+def steps_thread() -> StepClock:
+    """A step clock with the robot in this process; the test starts it in its loop."""
+    from halfstep.robots import SimRobot, StepTimer
 
-    switch = sys.getswitchinterval()
-    thread = StepThread(DEFAULT_ARM, SimRobot(), TimingSettings(realtime="off"))
-    thread.start()
-    try:
-        yield thread
-    finally:
-        thread.stop("test over")
-        sys.setswitchinterval(switch)
+    executor = LocalExecutor(StepTimer(SimRobot(time.monotonic_ns)), time.monotonic_ns)
+    executor.open()
+    return StepClock(DEFAULT_ARM, executor)
 
 
 def test_the_readme_remote_setup(tmp_path: Path) -> None:
@@ -192,7 +189,7 @@ def test_the_readme_remote_setup(tmp_path: Path) -> None:
     process = Serve(
         "--host", "0.0.0.0", "--tokens-file", str(tmp_path / "tokens"),
         "--tls-cert", str(tmp_path / "cert.pem"), "--tls-key", str(tmp_path / "key.pem"),
-        "--port", "0", "--http-port", "0", "--step-clock", "thread", "--realtime", "off",
+        "--port", "0", "--http-port", "0", "--realtime", "off",
     )  # fmt: skip
     try:
         line = process.wait_log(r"serving on 0\.0\.0\.0:(\d+).*web panel (https://\S+)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -15,12 +16,13 @@ from aiohttp.test_utils import TestClient, TestServer
 from halfstep.config import HttpSettings, ServerSettings
 from halfstep.poses import PoseFile
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.realtime import StepThread
+from halfstep.protocol.replies import format_reply
+from halfstep.realtime import StepClock
 from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_token, new_token
 from halfstep.server.security import Security
 from halfstep.web import make_app
 
-from .conftest import receive_text, replies, run
+from .conftest import receive_text, replies, run, started
 
 GOOD = new_token()
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
@@ -36,8 +38,9 @@ class Clock:
 
 @asynccontextmanager
 async def guarded(
-    steps: StepThread, clock: Clock, *, trust_loopback: bool = False
+    steps: StepClock, clock: Clock, *, trust_loopback: bool = False
 ) -> AsyncIterator[TestClient[Any, Any]]:
+    started(steps)
     tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
     auth = Authenticator(tokens, trust_loopback=trust_loopback, session_lifetime=3600.0)
     app = make_app(
@@ -68,7 +71,7 @@ async def refused(client: TestClient[Any, Any], **kwargs: Any) -> int:
     return caught.value.status
 
 
-def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepThread) -> None:
+def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             assert await refused(client) == 401
@@ -85,12 +88,14 @@ def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepThr
             form = await client.get("/login")
             assert form.status == 200 and 'name="token"' in await form.text()
             assert (await client.get("/session")).status == 401
-        assert steps.submit("I!!").values == (0, 0, 0, 0, 0, 0)  # type: ignore[union-attr]
+            reply = steps.submit("I!!")
+            assert not isinstance(reply, asyncio.Future)
+            assert format_reply(reply) == ZEROS
 
     run(test)
 
 
-def test_a_program_uses_a_bearer_token(steps: StepThread, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_program_uses_a_bearer_token(steps: StepClock, caplog: pytest.LogCaptureFixture) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             headers = {"Authorization": f"Bearer {GOOD}"}
@@ -110,7 +115,7 @@ def test_a_program_uses_a_bearer_token(steps: StepThread, caplog: pytest.LogCapt
     assert GOOD not in caplog.text
 
 
-def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepThread) -> None:
+def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             wrong = await login(client, new_token())
@@ -147,7 +152,7 @@ def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepThre
     run(test)
 
 
-def test_an_old_cookie_after_logout_is_refused(steps: StepThread) -> None:
+def test_an_old_cookie_after_logout_is_refused(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             cookie = (await login(client)).cookies["halfstep_session"].value
@@ -159,7 +164,7 @@ def test_an_old_cookie_after_logout_is_refused(steps: StepThread) -> None:
     run(test)
 
 
-def test_a_session_expires(steps: StepThread) -> None:
+def test_a_session_expires(steps: StepClock) -> None:
     clock = Clock()
 
     async def test() -> None:
@@ -177,7 +182,7 @@ def test_a_session_expires(steps: StepThread) -> None:
     run(test)
 
 
-def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepThread) -> None:
+def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             await login(client)
@@ -202,7 +207,7 @@ def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepThread) -> None:
     run(test)
 
 
-def test_too_many_wrong_logins_lock_the_address_out(steps: StepThread) -> None:
+def test_too_many_wrong_logins_lock_the_address_out(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock()) as client:
             locations = [(await login(client, new_token())).headers["Location"] for _ in range(8)]
@@ -214,7 +219,7 @@ def test_too_many_wrong_logins_lock_the_address_out(steps: StepThread) -> None:
     run(test)
 
 
-def test_loopback_is_trusted_by_default(steps: StepThread) -> None:
+def test_loopback_is_trusted_by_default(steps: StepClock) -> None:
     async def test() -> None:
         async with guarded(steps, Clock(), trust_loopback=True) as client:
             assert (await client.get("/", allow_redirects=False)).status == 200
@@ -228,15 +233,21 @@ def test_loopback_is_trusted_by_default(steps: StepThread) -> None:
     run(test)
 
 
-def test_every_other_route_needs_a_login_too(steps: StepThread, tmp_path: Path) -> None:
+def test_every_other_route_needs_a_login_too(steps: StepClock, tmp_path: Path) -> None:
     tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
     auth = Authenticator(tokens, trust_loopback=False)
     poses = PoseFile(tmp_path / "poses.toml")
-    app = make_app(
-        steps, DEFAULT_ARM, HttpSettings(), ServerSettings(), poses, security=Security(auth, None)
-    )
 
     async def test() -> None:
+        started(steps)
+        app = make_app(
+            steps,
+            DEFAULT_ARM,
+            HttpSettings(),
+            ServerSettings(),
+            poses,
+            security=Security(auth, None),
+        )
         async with TestClient(TestServer(app, host="127.0.0.1")) as client:
             for method, path in [
                 ("GET", "/poses"),

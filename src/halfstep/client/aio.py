@@ -204,6 +204,8 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
             error = ConnectionLost(f"connection to {self.address} lost: {failure}")
         if error is not None:
             writer.close()
+            with contextlib.suppress(Exception):  # closed, as far as it goes
+                await asyncio.wait_for(writer.wait_closed(), self.timeout)
             raise error
 
     async def _read(self, connection: _Connection) -> None:
