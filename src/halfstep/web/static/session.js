@@ -34,7 +34,8 @@
     const session = await response.json();
     logout.hidden = !session.login;
     const others = session.connected.map(describe).join(', ');
-    who.textContent = 'you: ' + session.name + (others ? ' \u00b7 connected: ' + others : '');
+    const you = session.tokens ? 'you: ' + session.name : 'no token needed';
+    who.textContent = you + (others ? ' \u00b7 connected: ' + others : '');
     who.title = session.tokens
       ? 'clients by the name of their token'
       : 'this server asks no token';
