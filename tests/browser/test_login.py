@@ -85,7 +85,8 @@ def test_log_in_jog_log_out_jog_refused(
         expect(page).to_have_url(serve.url)
         expect(page.locator("#conn")).to_have_attribute("data-state", "connected")
         expect(page.locator("#who")).to_contain_text("you: laptop")
-        expect(page.locator("#who")).to_contain_text("laptop (web)")
+        # Refreshed every few seconds: the panel's own socket shows soon.
+        expect(page.locator("#who")).to_contain_text("laptop (web)", timeout=12_000)
         cookies = [c for c in browser.cookies() if c["name"] == "halfstep_session"]
         assert len(cookies) == 1
         assert cookies[0]["httpOnly"] is True and cookies[0]["sameSite"] == "Strict"

@@ -42,5 +42,6 @@
   }
 
   refresh();
+  setTimeout(refresh, 1000); // once more when the panel's own socket is likely open
   setInterval(refresh, REFRESH_MS);
 })();
