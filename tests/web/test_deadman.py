@@ -1,4 +1,4 @@
-"""Review findings for the WebSocket endpoint: each test shows one bug, now fixed."""
+"""The dead man's switch stops what a lost socket left turning, even when its check fails."""
 
 from __future__ import annotations
 

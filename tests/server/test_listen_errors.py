@@ -1,4 +1,4 @@
-"""Review findings for ``halfstep serve``: each test shows one bug, now fixed."""
+"""``halfstep serve`` says why it cannot listen: a host that does not resolve."""
 
 from __future__ import annotations
 
