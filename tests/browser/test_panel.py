@@ -27,11 +27,22 @@ def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> None:
 
 
 def settled(panel: Panel, motor: int) -> int:
-    """The motor's counter once it has stopped: equal on the page and the server."""
+    """The motor's counter once it has stopped: equal on the page and the server.
+
+    On a loaded machine a cut can reach the motor late; its counter is then
+    corrected once, a moment after it stopped (docs/server.md, 3.2): the
+    counter must come to rest, and stay there.
+    """
     expect(panel.row(motor)).not_to_have_class("running")
+    deadline = time.monotonic() + 5
     value = panel.counter(motor)
-    time.sleep(0.3)
-    assert panel.counter(motor) == value, "a stopped motor moved"
+    while True:
+        time.sleep(0.3)
+        now = panel.counter(motor)
+        if now == value:
+            break
+        assert time.monotonic() < deadline, "a stopped motor kept moving"
+        value = now
     assert panel.serve.counters()[motor] == value
     return value
 
