@@ -214,7 +214,7 @@ def test_the_limits_themselves_are_allowed(tmp_path: Path) -> None:
 def test_an_unknown_robot(tmp_path: Path) -> None:
     message = _error(tmp_path, 'robot = "teleport"\n')
     assert ": robot: must be one of" in message
-    assert "'teleport'" in message
+    assert '"teleport"' in message
 
 
 def test_invalid_toml(tmp_path: Path) -> None:
@@ -287,8 +287,8 @@ def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: 
     [
         ("-1", "must be between 0 and 1000, got -1"),
         ("1000.5", "must be between 0 and 1000, got 1000.5"),
-        ('"3"', "must be a number of milliseconds, got '3'"),
-        ("true", "must be a number of milliseconds, got True"),
+        ('"3"', 'must be a number of milliseconds, got "3"'),
+        ("true", "must be a number of milliseconds, got true"),
     ],
 )
 def test_a_bad_lead_is_refused(tmp_path: Path, value: str, says: str) -> None:
@@ -298,3 +298,20 @@ def test_a_bad_lead_is_refused(tmp_path: Path, value: str, says: str) -> None:
 
 def test_the_step_clock_is_a_process_by_default() -> None:
     assert DEFAULT_CONFIG.timing.clock == "process"
+
+
+@pytest.mark.parametrize(
+    ("toml", "says"),
+    [
+        ("[server]\nport = true\n", "server.port: must be a whole number, got true"),
+        ('[server]\nport = "7600"\n', 'server.port: must be a whole number, got "7600"'),
+        ("[server]\nport = [7600]\n", "server.port: must be a whole number, got [7600]"),
+        ("[server]\nport = 1.5\n", "server.port: must be a whole number, got 1.5"),
+        ("[server]\nport = {a = 1}\n", "server.port: must be a whole number, got { a = 1 }"),
+        ("[server]\nhost = false\n", "server.host: must be a host name or address, got false"),
+        ("[http]\nenabled = 1979-05-27\n", "http.enabled: must be true or false, got 1979-05-27"),
+        ('robot = "a\\tb"\n', 'robot: must be one of sim, gpio, got "a\\u0009b"'),
+    ],
+)
+def test_errors_quote_the_value_as_the_file_writes_it(tmp_path: Path, toml: str, says: str) -> None:
+    assert says in _error(tmp_path, toml)  # TOML's true and "text", not Python's True and 'text'

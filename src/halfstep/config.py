@@ -15,7 +15,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from halfstep.errors import ConfigError
+from halfstep.errors import ConfigError, toml_value
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.model import Motor
 
@@ -160,7 +160,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
             )
     robot = data.get("robot", "sim")
     if not isinstance(robot, str) or robot not in ROBOTS:
-        raise ConfigError(f"{source}: robot: must be one of {', '.join(ROBOTS)}, got {robot!r}")
+        raise ConfigError(
+            f"{source}: robot: must be one of {', '.join(ROBOTS)}, got {toml_value(robot)}"
+        )
     motors_data = data.get("motor", {})
     if not isinstance(motors_data, dict):
         raise ConfigError(f"{source}: motor: must be a table of [motor.N] tables")
@@ -201,7 +203,7 @@ def _integer(
 ) -> int:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{where}.{key}: must be a whole number, got {value!r}")
+        raise ConfigError(f"{where}.{key}: must be a whole number, got {toml_value(value)}")
     if not low <= value <= high:
         raise ConfigError(f"{where}.{key}: must be between {low} and {high}, got {value}")
     return value
@@ -214,7 +216,7 @@ def _server(value: object, where: str) -> ServerSettings:
     )
     host = table.get("host", d.host)
     if not isinstance(host, str) or not host:
-        raise ConfigError(f"{where}.host: must be a host name or address, got {host!r}")
+        raise ConfigError(f"{where}.host: must be a host name or address, got {toml_value(host)}")
     return ServerSettings(
         host,
         _integer(table, "port", d.port, where, low=0, high=65535),
@@ -278,7 +280,8 @@ def _timing(value: object, where: str) -> TimingSettings:
     realtime = table.get("realtime", d.realtime)
     if realtime not in _REALTIME_MODES:
         raise ConfigError(
-            f"{where}.realtime: must be one of {', '.join(_REALTIME_MODES)}, got {realtime!r}"
+            f"{where}.realtime: must be one of {', '.join(_REALTIME_MODES)}, "
+            f"got {toml_value(realtime)}"
         )
     clock = table.get("clock", d.clock)
     if clock == "thread":
@@ -287,10 +290,14 @@ def _timing(value: object, where: str) -> TimingSettings:
             'and the motors in the step process): remove the key, or set it to "process"'
         )
     if clock not in STEP_CLOCKS:
-        raise ConfigError(f"{where}.clock: must be one of {', '.join(STEP_CLOCKS)}, got {clock!r}")
+        raise ConfigError(
+            f"{where}.clock: must be one of {', '.join(STEP_CLOCKS)}, got {toml_value(clock)}"
+        )
     lead_ms = table.get("lead_ms", Decimal(0))
     if isinstance(lead_ms, bool) or not isinstance(lead_ms, int | Decimal):
-        raise ConfigError(f"{where}.lead_ms: must be a number of milliseconds, got {lead_ms!r}")
+        raise ConfigError(
+            f"{where}.lead_ms: must be a number of milliseconds, got {toml_value(lead_ms)}"
+        )
     if not 0 <= lead_ms <= 1000:
         raise ConfigError(f"{where}.lead_ms: must be between 0 and 1000, got {lead_ms}")
     return TimingSettings(
@@ -308,15 +315,15 @@ def _http(value: object, where: str) -> HttpSettings:
     table = _table(value, where, ("enabled", "port", "origins"))
     enabled = table.get("enabled", d.enabled)
     if not isinstance(enabled, bool):
-        raise ConfigError(f"{where}.enabled: must be true or false, got {enabled!r}")
+        raise ConfigError(f"{where}.enabled: must be true or false, got {toml_value(enabled)}")
     origins = table.get("origins", list(d.origins))
     if not isinstance(origins, list):
-        raise ConfigError(f"{where}.origins: must be a list of origins, got {origins!r}")
+        raise ConfigError(f"{where}.origins: must be a list of origins, got {toml_value(origins)}")
     for origin in origins:
         if not isinstance(origin, str) or not _ORIGIN.fullmatch(origin):
             raise ConfigError(
-                f"{where}.origins: each must be an origin such as 'http://arm.local:7601' "
-                f"(scheme://host[:port], no path), got {origin!r}"
+                f'{where}.origins: each must be an origin such as "http://arm.local:7601" '
+                f"(scheme://host[:port], no path), got {toml_value(origin)}"
             )
     return HttpSettings(
         enabled,
@@ -337,7 +344,7 @@ def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpe
     if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise ConfigError(
             f"{where}.name: must be 1 to {MAX_NAME_LENGTH} printable ASCII characters "
-            f"with no space at either end, got {name!r}"
+            f"with no space at either end, got {toml_value(name)}"
         )
     interval = default.interval
     if "interval" in table:
@@ -364,7 +371,7 @@ def _motor(table: Mapping[str, Any], default: MotorSpec, where: str) -> MotorSpe
 
 def _number(value: object, where: str, what: str) -> Decimal:
     if isinstance(value, bool) or not isinstance(value, int | Decimal):
-        raise ConfigError(f"{where}: must be a number ({what}), got {value!r}")
+        raise ConfigError(f"{where}: must be a number ({what}), got {toml_value(value)}")
     number = Decimal(value)
     if not number.is_finite():
         raise ConfigError(f"{where}: must be a finite number, got {value}")

@@ -26,3 +26,27 @@ class ProtocolError(HalfstepError):
 
 class ConfigError(HalfstepError):
     """A configuration file that cannot be used; the message names file and key."""
+
+
+def toml_value(value: object) -> str:
+    """``value`` as it is written in a TOML file, for messages about one.
+
+    A configuration error quotes what the file holds, in the file's own terms:
+    ``got true``, ``got "yes"``, ``got [0, 0]``, never Python's ``True`` or
+    ``'yes'``.
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        # Control characters as TOML escapes keep the message on one line.
+        return '"' + "".join(c if c.isprintable() else f"\\u{ord(c):04X}" for c in escaped) + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(item) for item in value) + "]"
+    if isinstance(value, dict):
+        inner = ", ".join(f"{key} = {toml_value(item)}" for key, item in value.items())
+        return "{ " + inner + " }" if inner else "{}"
+    isoformat = getattr(value, "isoformat", None)
+    if callable(isoformat):  # dates and times
+        return str(isoformat())
+    return str(value)  # int, Decimal

@@ -506,7 +506,7 @@ def test_busy_line_names_motor_pin_and_user() -> None:
     [
         (
             {"kind": "l298"},
-            "motor.0.driver.kind: must be one of uln2003, stepdir, none, got 'l298'",
+            'motor.0.driver.kind: must be one of uln2003, stepdir, none, got "l298"',
         ),
         ({"kind": "uln2003", "pins": [1, 2, 3]}, "motor.0.driver.pins: must be a list of 4 pins"),
         ({"kind": "uln2003", "pins": [1, 2, 3, 4], "mode": "micro"}, "motor.0.driver.mode"),

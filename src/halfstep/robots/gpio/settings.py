@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from halfstep.errors import ConfigError
+from halfstep.errors import ConfigError, toml_value
 from halfstep.protocol.model import Motor
 
 Pin = int | str
@@ -112,13 +112,17 @@ def parse_gpio(
     defaults = GpioSettings()
     chip = table.get("chip", defaults.chip)
     if not isinstance(chip, str) or not chip:
-        raise ConfigError(f"{where}.chip: must be a chip path, name or label, got {chip!r}")
+        raise ConfigError(
+            f"{where}.chip: must be a chip path, name or label, got {toml_value(chip)}"
+        )
     release = table.get("release_when_idle", defaults.release_when_idle)
     if not isinstance(release, bool):
-        raise ConfigError(f"{where}.release_when_idle: must be true or false, got {release!r}")
+        raise ConfigError(
+            f"{where}.release_when_idle: must be true or false, got {toml_value(release)}"
+        )
     consumer = table.get("consumer", defaults.consumer)
     if not isinstance(consumer, str) or not consumer:
-        raise ConfigError(f"{where}.consumer: must be a non-empty text, got {consumer!r}")
+        raise ConfigError(f"{where}.consumer: must be a non-empty text, got {toml_value(consumer)}")
     parsed: dict[Motor, Driver] = {}
     for motor, value in drivers.items():
         parsed[motor] = _driver(value, motor, f"{source}: motor.{motor.value}.driver")
@@ -140,7 +144,9 @@ def _driver(value: object, motor: Motor, where: str) -> Driver:
         raise ConfigError(f"{where}: must be a table")
     kind = value.get("kind")
     if kind not in DRIVER_KINDS:
-        raise ConfigError(f"{where}.kind: must be one of {', '.join(DRIVER_KINDS)}, got {kind!r}")
+        raise ConfigError(
+            f"{where}.kind: must be one of {', '.join(DRIVER_KINDS)}, got {toml_value(kind)}"
+        )
     if kind == "none":
         _known(value, ("kind",), where)
         return NotWired()
@@ -153,7 +159,7 @@ def _driver(value: object, motor: Motor, where: str) -> Driver:
         default_mode = "full" if motor is Motor.PLIER else "half"
         mode = value.get("mode", default_mode)
         if mode not in ("half", "full"):
-            raise ConfigError(f'{where}.mode: must be "half" or "full", got {mode!r}')
+            raise ConfigError(f'{where}.mode: must be "half" or "full", got {toml_value(mode)}')
         return Uln2003((checked[0], checked[1], checked[2], checked[3]), mode)
     _known(value, _STEPDIR_KEYS, where)
     for key in ("step", "dir"):
@@ -168,13 +174,13 @@ def _driver(value: object, motor: Motor, where: str) -> Driver:
     ):
         raise ConfigError(
             f"{where}.pulse_us: must be a whole number of microseconds from 1 to {MAX_PULSE_US}, "
-            f"got {pulse_us!r}"
+            f"got {toml_value(pulse_us)}"
         )
     flags = {}
     for key, default in (("invert_step", False), ("invert_dir", False), ("invert_enable", True)):
         flag = value.get(key, default)
         if not isinstance(flag, bool):
-            raise ConfigError(f"{where}.{key}: must be true or false, got {flag!r}")
+            raise ConfigError(f"{where}.{key}: must be true or false, got {toml_value(flag)}")
         flags[key] = flag
     return StepDir(
         _pin(value["step"], f"{where}.step"),
@@ -195,7 +201,9 @@ def _known(table: Mapping[str, Any], keys: tuple[str, ...], where: str) -> None:
 
 def _pin(value: object, where: str) -> Pin:
     if isinstance(value, bool) or not isinstance(value, int | str):
-        raise ConfigError(f"{where}: must be a line offset (like 17) or a line name, got {value!r}")
+        raise ConfigError(
+            f"{where}: must be a line offset (like 17) or a line name, got {toml_value(value)}"
+        )
     if isinstance(value, int) and not 0 <= value <= 1023:
         raise ConfigError(f"{where}: line offset must be between 0 and 1023, got {value}")
     if isinstance(value, str) and not value:
@@ -210,7 +218,7 @@ def _check_pins_unique(drivers: Mapping[Motor, Driver], source: str) -> None:
             who = f"motor {motor.value} {role}"
             if pin in owner:
                 raise ConfigError(
-                    f"{source}: motor.{motor.value}.driver: pin {pin!r} ({who}) is already "
-                    f"used by {owner[pin]}"
+                    f"{source}: motor.{motor.value}.driver: pin {toml_value(pin)} ({who}) "
+                    f"is already used by {owner[pin]}"
                 )
             owner[pin] = who
