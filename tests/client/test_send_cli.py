@@ -12,6 +12,7 @@ import pytest
 
 from halfstep.cli import send
 from halfstep.cli.main import main
+from halfstep.cli.send import READING_A_TERMINAL
 from halfstep.client import Client
 from halfstep.protocol import Overlong
 
@@ -46,6 +47,26 @@ def test_reads_stdin_when_no_command_is_given(
     assert main(["send", "--port", str(server.port)]) == 0
     assert capsys.readouterr() == (ZERO + "OK\n" + ZERO, "")
     assert server.lines == [b"I!!", b"C!!", b"I!!"]
+
+
+def test_at_a_terminal_it_says_that_it_reads_commands_from_it(server: CoreServer) -> None:
+    main_fd, terminal = os.openpty()
+    try:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "halfstep", "send", "--port", str(server.port)],
+            stdin=terminal,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        os.close(terminal)
+        assert child.stderr is not None
+        note = child.stderr.readline().decode()  # before any input: not a silent wait
+        assert note == READING_A_TERMINAL + "\n"
+        os.write(main_fd, b"I!!\n\x04")  # a line, then Ctrl-D
+        out, err = child.communicate(timeout=30)
+    finally:
+        os.close(main_fd)
+    assert (child.returncode, out, err) == (0, ZERO.encode(), b"")
 
 
 def test_a_dash_reads_stdin_in_its_place(

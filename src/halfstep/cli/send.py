@@ -238,7 +238,8 @@ Each reply is printed on its own line, in the order of the commands:
   ERR column 9: unit must be one of H, D, S, U, got 'T'
 
 Commands from arguments and stdin are framed like the wire: one per line,
-blank lines skipped. They are pipelined, up to {BATCH} at a time.
+blank lines skipped. They are pipelined, up to {BATCH} at a time. With no CMD
+at a terminal, send says so and reads what is typed until Ctrl-D.
 
 exit status: 0 when every reply is OK, 1 when any is ERR, 2 when the
 backend cannot be reached or the connection fails (the replies that came are
@@ -265,9 +266,19 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.set_defaults(handler=run_command)
 
 
+READING_A_TERMINAL = (
+    "halfstep: reading commands from the terminal, one per line, each sent as it is typed; "
+    "Ctrl-D ends (give commands as arguments to send them at once)"
+)
+
+
 def run_command(args: argparse.Namespace) -> int:
     stdin = cast(_ChunkReader, sys.stdin.buffer)
-    batches = command_batches(args.commands or ["-"], stdin)
+    arguments = args.commands or ["-"]
+    if "-" in arguments and sys.stdin.isatty():
+        # Waiting silently at a terminal looks like a hang: say what it waits for.
+        print(READING_A_TERMINAL, file=sys.stderr, flush=True)
+    batches = command_batches(arguments, stdin)
     try:
         # A ClientError (a HalfstepError) reaches main: one line, exit status 2.
         with Client(args.host, args.port, args.timeout, **connection_options(args)) as client:
