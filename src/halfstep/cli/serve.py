@@ -48,8 +48,8 @@ examples:
   halfstep serve --config arm.toml       motors, robot and limits from a file
 
 then open the web panel, http://127.0.0.1:7601/, or from another terminal:
-  printf 'C!W!0,L,D,40,1\\nI!!\\n' | nc 127.0.0.1 7600
   halfstep send 'C!W!0,L,D,40,1' 'I!!'
+  printf 'C!W!0,L,D,40,1\\nI!!\\n' | halfstep send
   halfstep shell
 
 remote clients (docs/server.md, "Security"):
