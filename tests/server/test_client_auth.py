@@ -98,3 +98,17 @@ def test_send_help_names_the_token_and_tls_options(capsys: pytest.CaptureFixture
     text = capsys.readouterr().out
     for option in ("--tls", "--ca FILE", "--token-file FILE", "HALFSTEP_TOKEN"):
         assert option in text
+
+
+def test_shell_takes_the_token_from_the_environment(
+    guarded: ServerRig, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = str(guarded.address[1])
+    monkeypatch.setenv("HALFSTEP_TOKEN", TOKEN)
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(b"I!!\n")))
+    assert main(["shell", "--port", port]) == 0
+    assert capsys.readouterr().out == ZEROS + "\n"
+    monkeypatch.setenv("HALFSTEP_TOKEN", new_token())
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(b"I!!\n")))
+    assert main(["shell", "--port", port]) == 2
+    assert "refused the token: authentication failed" in capsys.readouterr().err
