@@ -301,6 +301,9 @@ def _play(
         with _client(args, arm) as client:
             try:
                 play_live(script, client, out, progress, keep_going=args.keep_going, result=result)
+            except ClientError:
+                progress.clear()  # the error's one line starts a line of its own
+                raise
             except KeyboardInterrupt:
                 progress.clear()
                 signal.signal(signal.SIGINT, signal.SIG_IGN)  # the stop goes out whole

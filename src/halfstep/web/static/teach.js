@@ -205,7 +205,8 @@
   // -- playing ---------------------------------------------------------------
 
   let script = null; // {name, lines}
-  let play = null; // {start, index, waiting, timer, keepGoing, sent: [line]}
+  let play = null; // {script, start, index, waiting, timer, keepGoing, total, sent: [line], rejected}
+  let playedName = null; // the script of the last play
 
   function setPlayState(text) {
     $('play-state').textContent = text;
@@ -241,7 +242,8 @@
       return;
     }
     const total = script.lines[script.lines.length - 1].t;
-    play = { start: performance.now(), index: 0, waiting: false, timer: null, keepGoing: $('play-keep-going').checked, total, sent: [], rejected: false };
+    play = { script, start: performance.now(), index: 0, waiting: false, timer: null, keepGoing: $('play-keep-going').checked, total, sent: [], rejected: false };
+    $('play-file').disabled = true;
     $('play-progress').max = Math.max(total, 1);
     $('play').disabled = true;
     $('play-stop').disabled = false;
@@ -252,13 +254,13 @@
   function progress() {
     const elapsed = Math.min(performance.now() - play.start, play.total);
     $('play-progress').value = elapsed;
-    setPlayState(`${play.index} of ${script.lines.length} lines sent · ${seconds(elapsed)} / ${seconds(play.total)} s · ${seconds(play.total - elapsed)} s left`);
+    setPlayState(`${play.index} of ${play.script.lines.length} lines sent · ${seconds(elapsed)} / ${seconds(play.total)} s · ${seconds(play.total - elapsed)} s left`);
   }
 
   function tick() {
     if (!play) return;
     play.timer = null;
-    const lines = script.lines;
+    const lines = play.script.lines;
     while (!play.waiting && play.index < lines.length && lines[play.index].t <= performance.now() - play.start) {
       sendLine(lines[play.index]);
       play.index += 1;
@@ -296,7 +298,7 @@
       if (current.waiting) {
         current.waiting = false;
         tick();
-      } else if (current.index >= script.lines.length && line === current.sent[current.sent.length - 1]) {
+      } else if (current.index >= current.script.lines.length && line === current.sent[current.sent.length - 1]) {
         finishPlay(current.rejected ? 'played, with ERR replies' : 'played');
       }
     });
@@ -305,7 +307,9 @@
 
   function endPlay(text) {
     if (play.timer !== null) clearTimeout(play.timer);
+    playedName = play.script.name;
     play = null;
+    $('play-file').disabled = false;
     $('play').disabled = false;
     $('play-stop').disabled = true;
     document.body.classList.remove('playing');
@@ -316,7 +320,7 @@
   function finishPlay(text) {
     if (!play) return;
     $('play-progress').value = $('play-progress').max;
-    endPlay(`${script.name}: ${text}`);
+    endPlay(`${play.script.name}: ${text}`);
   }
 
   // Stops the play; with `motors`, every motor too (the chain left empty).
@@ -343,8 +347,12 @@
   }
 
   function onStatus(status) {
-    if (!play || status.current === null) {
-      showScriptLine(play ? shownLine : null);
+    if (!play) {
+      showScriptLine(null);
+      return;
+    }
+    if (status.current === null) {
+      hideScriptLine();
       return;
     }
     const running = new Set(status.current.instructions.map((i) => normal(i.text)));
@@ -363,23 +371,26 @@
     showScriptLine(shownLine);
   }
 
+  function hideScriptLine() {
+    const tag = $('script-line');
+    if (tag) tag.remove();
+  }
+
   function showScriptLine(line) {
     if (line === null) {
       shownLine = null;
       shownIndex = null;
+      hideScriptLine();
+      return;
     }
     const current = $('current');
     if (!current) return;
     let tag = $('script-line');
-    if (line === null) {
-      if (tag) tag.remove();
-      return;
-    }
     if (!tag || tag.parentNode !== current) {
       tag = el('p', { id: 'script-line', class: 'script-line' });
       current.prepend(tag);
     }
-    tag.replaceChildren(`▶ ${script ? script.name : 'script'} line ${line.number}: `, el('code', {}, line.command));
+    tag.replaceChildren(`▶ ${play ? play.script.name : playedName} line ${line.number}: `, el('code', {}, line.command));
   }
 
   // -- poses -----------------------------------------------------------------
@@ -444,7 +455,7 @@
       setPoseState('a name is 1 to 40 letters, digits, - or _');
       return;
     }
-    const now = await readCounters('pose');
+    const now = await readCounters('teach');
     if (now === null) {
       setPoseState('could not read the counters');
       return;
@@ -460,7 +471,7 @@
   }
 
   async function goTo(name, speed) {
-    const now = await readCounters('pose');
+    const now = await readCounters('teach');
     if (now === null) {
       setPoseState('could not read the counters');
       return;
