@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
@@ -278,3 +279,33 @@ def test_a_malformed_script_sends_nothing(
         "",
         f"halfstep: {script}:2: expected '<seconds> <command>', got 'I!!'\n",
     )
+
+
+def _hang_up_on_the_second_line(listener: socket.socket) -> None:
+    """Answer the first line OK, then close without answering."""
+    connection, _ = listener.accept()
+    with connection:
+        data = b""
+        while data.count(b"\n") < 1:
+            data += connection.recv(4096)
+        connection.sendall(b"OK\n")
+        while data.count(b"\n") < 2:
+            chunk = connection.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+
+
+def test_a_lost_connection_is_one_line_after_the_replies_that_came(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        port = listener.getsockname()[1]
+        peer = threading.Thread(target=_hang_up_on_the_second_line, args=(listener,))
+        peer.start()
+        script = _write(tmp_path, "0 C!W!0,R,H,10,1\n0.05 I!!\n0.1 I!!\n")
+        assert main(["play", "--port", str(port), str(script)]) == 2
+        peer.join(10)
+    out, err = capsys.readouterr()
+    assert out == "0.000000 OK\n"
+    assert err.startswith(f"halfstep: connection to 127.0.0.1:{port} lost")
