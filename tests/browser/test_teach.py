@@ -20,7 +20,27 @@ from halfstep.cli.simulate import read_script
 from halfstep.poses import PoseFile
 
 from .conftest import ARTIFACTS, ROOT, Panel, Serve, open_panel
-from .test_panel import log_entries, settled, wait_until
+from .test_panel import log_entries, wait_until
+
+
+def settled(panel: Panel, motor: int) -> int:
+    """The motor's counter once the server says it has stopped, and the page agrees.
+
+    Read from the server until it stays put for 0.3 s: on a busy machine a
+    stop takes effect a little after the page has shown it (the step
+    clock's lead).
+    """
+    value = panel.serve.counters()[motor]
+    deadline = time.monotonic() + 15
+    while True:
+        time.sleep(0.3)
+        now = panel.serve.counters()[motor]
+        if now == value:
+            break
+        assert time.monotonic() < deadline, "the motor never stopped"
+        value = now
+    expect(panel.row(motor).locator(".counter")).to_have_text(str(value))
+    return value
 
 
 @pytest.fixture(scope="module")
