@@ -6,7 +6,8 @@
 // Record keeps each command the panel sends (jogs, nudges, console lines,
 // buttons, go-to-pose) with its time since Record was pressed, as a script
 // in halfstep simulate's format. A jog is kept as the move it made: the
-// counter is read (I!!) just before it starts and just after it stops, and
+// counter is read (I!!) just before it starts and after it stops (until two
+// readings agree), and
 // the jog becomes one `M!D!m,R,H,<half-steps>,<period>` at its start, so a
 // replay ends exactly where the recording did, whatever the timing of the
 // release. STOP ALL is not recorded.
@@ -22,6 +23,8 @@
 
   const STOP = 'C!W!A,N,H,0,1'; // every motor still, the chain empty
   const SLICE_MS = 100; // the progress bar's refresh while waiting for a line
+  const SETTLE_MS = 150; // between two readings of a jogged motor's counter after its stop
+  const SETTLE_TRIES = 20;
   const SECONDS = /^(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)$/;
   const COUNTERS = /^OK 0:(-?\d+) 1:(-?\d+) 2:(-?\d+) 3:(-?\d+) 4:(-?\d+) 5:(-?\d+)$/;
   const JOG = /^M!D!([0-5]),([LRN]),U,0,([0-9.]+)$/;
@@ -149,12 +152,27 @@
       const line = rec.jogs.get(motor);
       if (!line) return;
       rec.jogs.delete(motor);
-      // After the stop has gone out: this runs once the current send is over.
-      queueMicrotask(() => readCounters('record').then((c) => {
-        line.after = c ? c[motor] : null;
+      // After the stop has gone out (this runs once the current send is over),
+      // until the count stays put: on a busy machine the server may correct
+      // it a moment later with the steps the motor really made.
+      queueMicrotask(() => settledCounter(motor).then((after) => {
+        line.after = after;
         settleJog(line);
       }));
     }
+  }
+
+  // The motor's counter once two readings SETTLE_MS apart agree (null if none can be read).
+  async function settledCounter(motor) {
+    let last = null;
+    for (let tries = 0; tries < SETTLE_TRIES; tries += 1) {
+      const c = await readCounters('record');
+      if (c === null) return null;
+      if (c[motor] === last) return last;
+      last = c[motor];
+      await new Promise((resolve) => setTimeout(resolve, SETTLE_MS));
+    }
+    return last;
   }
 
   function settleJog(line) {
