@@ -87,10 +87,14 @@ BY_PAGE = {page.name: [b for b in _examples(page) if _runnable(b)] for page in P
 @pytest.mark.parametrize("page", [name for name, blocks in BY_PAGE.items() if blocks])
 def test_example_output_matches_the_page(page: str, tmp_path: Path) -> None:
     (tmp_path / "examples").symlink_to(ROOT / "examples")
+    (tmp_path / "tmp").mkdir()
     bin_dir = str(Path(sys.executable).parent)
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ.get('PATH', '')}"}
     for example in (e for block in BY_PAGE[page] for e in block):
         command = example.command.replace(".venv/bin/halfstep", "halfstep")
+        # The pages write scratch files in /tmp; each run gets its own, so runs
+        # on one machine at once never read each other's files.
+        command = command.replace("/tmp/", f"{tmp_path}/tmp/")
         done = subprocess.run(
             ["bash", "-c", command],
             cwd=tmp_path,
@@ -102,7 +106,9 @@ def test_example_output_matches_the_page(page: str, tmp_path: Path) -> None:
             check=False,
         )
         shown = [line.rstrip() for line in example.output.splitlines()]
-        printed = [line.rstrip() for line in done.stdout.splitlines()]
+        printed = [
+            line.rstrip().replace(f"{tmp_path}/tmp/", "/tmp/") for line in done.stdout.splitlines()
+        ]
         assert printed == shown, f"{example.page}:{example.line}: {example.command}"
 
 
