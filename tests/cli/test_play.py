@@ -45,9 +45,9 @@ SCRIPT = """\
 
 
 class Serve:
-    def __init__(self, log_path: Path) -> None:
+    def __init__(self, log_path: Path, *args: str) -> None:
         self.log_path = log_path
-        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http"]
+        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http", *args]
         with open(log_path, "wb") as log:
             self.process = subprocess.Popen(
                 [*command, "--realtime", "off"],

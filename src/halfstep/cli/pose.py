@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from halfstep.cli.common import EXIT_INVALID, EXIT_OK, add_config_option, subparser
-from halfstep.cli.send import add_connection_options
+from halfstep.cli.send import add_connection_options, connection_options
 from halfstep.client import Client
 from halfstep.config import load_config
 from halfstep.errors import HalfstepError
@@ -87,7 +87,9 @@ def run_command(args: argparse.Namespace) -> int:
             raise HalfstepError(f"no pose {args.name!r} in {path}")
         print(f"deleted {args.name}")
         return EXIT_OK
-    with Client(args.host, args.port, args.timeout, arm=config.arm) as client:
+    with Client(
+        args.host, args.port, args.timeout, arm=config.arm, **connection_options(args)
+    ) as client:
         counters = client.counters()
         if args.action == "save":
             poses.save(args.name, counters)
