@@ -213,6 +213,7 @@ def test_teach_screenshot(panel: Panel, serve: Serve, tmp_path: Path) -> None:
     _play_file(panel, path, 12)
     wait_until(lambda: serve.counters()[1] > 150)
     expect(page.locator("#script-line")).to_contain_text("pick-and-place.script line ")
+    page.evaluate("window.scrollTo(0, 0)")  # the sticky header stays at the top of the picture
     ARTIFACTS.mkdir(exist_ok=True)
     shot = ARTIFACTS / "teach.png"
     page.screenshot(path=str(shot), full_page=True)
