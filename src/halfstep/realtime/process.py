@@ -438,6 +438,8 @@ class _Terminated(BaseException):
 
 
 def _on_sigterm(signum: int, frame_: FrameType | None) -> None:
+    # Once: a second SIGTERM during the way out must not cut it short.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise _Terminated
 
 
@@ -463,6 +465,13 @@ def _child_main(sock: socket.socket, job: _Job) -> None:
     # (motors first), so the child ignores it. SIGTERM stops the motors.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        _child_body(sock, job)
+    except _Terminated:
+        pass  # SIGTERM while starting or on the way out: nothing runs any more
+
+
+def _child_body(sock: socket.socket, job: _Job) -> None:
     _die_with_parent()
     out = _Outbox(sock)
     root = logging.getLogger()
