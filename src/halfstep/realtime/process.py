@@ -465,10 +465,9 @@ def _child_main(sock: socket.socket, job: _Job) -> None:
     # (motors first), so the child ignores it. SIGTERM stops the motors.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
+    # SIGTERM while starting or on the way out: nothing runs any more.
+    with contextlib.suppress(_Terminated):
         _child_body(sock, job)
-    except _Terminated:
-        pass  # SIGTERM while starting or on the way out: nothing runs any more
 
 
 def _child_body(sock: socket.socket, job: _Job) -> None:
