@@ -21,6 +21,7 @@ from halfstep.protocol.model import Motor
 
 if TYPE_CHECKING:
     from halfstep.robots.gpio.settings import GpioSettings
+    from halfstep.robots.klipper.settings import KlipperSettings
 
 # Bounds on a motor's seconds per half-step at period 1: below a microsecond no
 # software step clock keeps up; above an hour is surely a typo.
@@ -31,10 +32,10 @@ MAX_HALFSTEPS_PER_DEGREE = Decimal(1_000_000)
 MAX_NAME_LENGTH = 40
 _NAME = re.compile(rf"[\x21-\x7e](?:[\x20-\x7e]{{0,{MAX_NAME_LENGTH - 2}}}[\x21-\x7e])?")
 
-ROBOTS = ("sim", "gpio")
+ROBOTS = ("sim", "gpio", "klipper")
 
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
-_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http", "auth")
+_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http", "auth", "klipper")
 _REALTIME_MODES = ("auto", "fifo", "off")
 STEP_CLOCKS = ("process",)
 # An origin as browsers send it: scheme://host[:port], nothing after.
@@ -125,6 +126,7 @@ class Config:
     gpio: GpioSettings | None = None  # set when robot = "gpio"
     http: HttpSettings = HttpSettings()
     auth: AuthSettings = AuthSettings()
+    klipper: KlipperSettings | None = None  # set when a [klipper] table is given
 
 
 DEFAULT_CONFIG = Config()
@@ -178,6 +180,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
             drivers[Motor(int(key))] = table["driver"]
     # Imported here: the robots package is not needed to start check or simulate.
     from halfstep.robots.gpio.settings import parse_gpio
+    from halfstep.robots.klipper.settings import parse_klipper
 
     gpio = parse_gpio(data.get("gpio"), drivers, source, required=robot == "gpio")
     server = _server(data.get("server", {}), f"{source}: server")
@@ -186,7 +189,18 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     base = Path(source).parent if source != "<config>" else Path()
     server = _tls_paths(server, base, f"{source}: server")
     auth = _auth(data.get("auth", {}), base, f"{source}: auth")
-    return Config(ArmSpec(tuple(specs)), robot, source, server, timing, gpio, http=http, auth=auth)
+    klipper = parse_klipper(data.get("klipper"), source, required=robot == "klipper")
+    return Config(
+        ArmSpec(tuple(specs)),
+        robot,
+        source,
+        server,
+        timing,
+        gpio,
+        http=http,
+        auth=auth,
+        klipper=klipper,
+    )
 
 
 def _table(value: object, where: str, known: tuple[str, ...]) -> Mapping[str, Any]:

@@ -59,6 +59,7 @@ from halfstep.realtime.scheduling import TimingMode, setup_scheduling
 from halfstep.realtime.wire import FrameReader, WireError, frame
 from halfstep.robots.base import Robot
 from halfstep.robots.gpio.settings import GpioSettings
+from halfstep.robots.klipper.settings import KlipperSettings
 
 log = logging.getLogger(__name__)
 
@@ -93,11 +94,12 @@ class RobotSpec:
 
     name: str
     gpio: GpioSettings | None = None
+    klipper: KlipperSettings | None = None
 
     def __call__(self, clock_ns: Callable[[], int]) -> Robot:
         from halfstep.robots.registry import make_robot
 
-        return make_robot(self.name, clock_ns, gpio=self.gpio)
+        return make_robot(self.name, clock_ns, gpio=self.gpio, klipper=self.klipper)
 
 
 # Anything picklable that builds a robot (not opened) given the clock.

@@ -14,8 +14,9 @@ from halfstep.robots.steps import StepTimer
 
 if TYPE_CHECKING:
     from halfstep.robots.gpio.settings import GpioSettings
+    from halfstep.robots.klipper.settings import KlipperSettings
 
-ROBOT_NAMES = ("sim", "gpio")
+ROBOT_NAMES = ("sim", "gpio", "klipper")
 
 
 def make_robot(
@@ -23,6 +24,7 @@ def make_robot(
     clock_ns: Callable[[], int] | None = None,
     *,
     gpio: GpioSettings | None = None,
+    klipper: KlipperSettings | None = None,
 ) -> Robot:
     """Build (not open) the driver called ``name``."""
     if name == "sim":
@@ -35,4 +37,13 @@ def make_robot(
         from halfstep.robots.gpio.driver import GpioRobot
 
         return StepTimer(GpioRobot(gpio))
+    if name == "klipper":
+        if klipper is None:
+            raise RobotError(
+                "the klipper robot needs its [klipper] table (serial = ...) and a "
+                "[klipper.motor.N] table per motor wired in the configuration"
+            )
+        from halfstep.robots.klipper.driver import KlipperRobot
+
+        return KlipperRobot(klipper, clock_ns)
     raise RobotError(f"no robot driver called {name!r}; drivers: {', '.join(ROBOT_NAMES)}")

@@ -1,0 +1,749 @@
+"""A fake Klipper MCU on a pty, written by the project from the protocol.
+
+It serves its own data dictionary (with message ids of its own choosing,
+some negative, some two bytes long), acks and naks blocks by sequence
+number, keeps a 32-bit tick counter that wraps, queues and times steps as
+``queue_step`` describes, stops steppers through trsync (trigger and
+timeout), and shuts down, as the firmware does, on every limit the host must
+never reach:
+
+- ``queue_step`` with count 0 ("Invalid count parameter"); a count above
+  65535 is read in 16 bits (as the firmware does) and recorded in
+  ``violations``;
+- a first step (or a trsync timeout) already in the past ("Timer too close");
+- a chained move whose first step lies more than 1 ms before the end of the
+  one before ("Stepper too far in past");
+- more queued moves than ``move_count``, all steppers together ("Move queue
+  overflow");
+- ``reset_step_clock`` while the stepper steps ("Can't reset time when
+  stepper active");
+- any schedule more than 2**31 ticks away (it reads as the past).
+
+Time. ``clock_ns`` is the host's time line (``time.monotonic_ns`` or a test's
+virtual clock); the MCU's tick is ``tick0 + (clock_ns() - boot) * freq / 1e9``.
+Steps are computed when the fake looks (each ``settle``, each command), in
+tick order, so a test in virtual time gets exact, repeatable ticks. In
+virtual time call ``settle()`` after the host writes; ``serving()`` runs a
+thread for calls that wait for answers (``open``, ``stop``, ``reinit``). In
+real time, ``start()`` runs the thread for good.
+
+The serial port is a symlink (as /dev/serial/by-id/... is) to the pty's
+slave; ``reset`` (or ``config_reset`` in ``linux`` mode) re-creates the pty
+as a rebooting board re-enumerates, and ``unplug()`` makes it vanish.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+import time
+import tty
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from halfstep.robots.klipper.codec import (
+    IDENTIFY_FORMAT,
+    IDENTIFY_RESPONSE_FORMAT,
+    CodecError,
+    Deframer,
+    MessageFormat,
+    build_dictionary_json,
+    decode_vlq,
+    encode_block,
+)
+
+# The command formats this fake serves, with the flag "runs in shutdown".
+COMMANDS: dict[str, bool] = {
+    IDENTIFY_FORMAT: True,
+    "get_uptime": True,
+    "get_clock": True,
+    "get_config": True,
+    "allocate_oids count=%c": False,
+    "finalize_config crc=%u": False,
+    "emergency_stop": True,
+    "clear_shutdown": True,
+    "config_stepper oid=%c step_pin=%c dir_pin=%c invert_step=%c step_pulse_ticks=%u": False,
+    "queue_step oid=%c interval=%u count=%hu add=%hi": False,
+    "set_next_step_dir oid=%c dir=%c": False,
+    "reset_step_clock oid=%c clock=%u": False,
+    "stepper_get_position oid=%c": False,
+    "stepper_stop_on_trigger oid=%c trsync_oid=%c": False,
+    "config_trsync oid=%c": False,
+    "trsync_start oid=%c report_clock=%u report_ticks=%u expire_reason=%c": False,
+    "trsync_set_timeout oid=%c clock=%u": False,
+    "trsync_trigger oid=%c reason=%c": False,
+    "config_digital_out oid=%c pin=%u value=%c default_value=%c max_duration=%u": False,
+    "update_digital_out oid=%c value=%c": False,
+}
+RESPONSES = (
+    IDENTIFY_RESPONSE_FORMAT,
+    "uptime high=%u clock=%u",
+    "clock clock=%u",
+    "config is_config=%c crc=%u is_shutdown=%c move_count=%hu",
+    "shutdown clock=%u static_string_id=%hu",
+    "is_shutdown static_string_id=%hu",
+    "stepper_position oid=%c pos=%i",
+    "trsync_state oid=%c can_trigger=%c trigger_reason=%c clock=%u",
+    "stats count=%u sum=%u sumsq=%u",
+    "starting",
+)
+SHUTDOWN_REASONS = (
+    "Invalid count parameter",
+    "Timer too close",
+    "Stepper too far in past",
+    "Move queue overflow",
+    "Can't reset time when stepper active",
+    "Can't assign oid",
+    "Invalid oid type",
+    "oids already allocated",
+    "Invalid command",
+    "Command parser error",
+    "Command request",
+    "Shutdown cleared when not shutdown",
+    "Can't add signal that is already active",
+    "config_reset only available when shutdown",
+    "Not an output pin",
+)
+U32 = 1 << 32
+STATS_TICKS_S = 5  # the MCU reports stats every 5 s of its own, unasked
+
+
+class McuShutdown(Exception):
+    pass
+
+
+@dataclass
+class Step:
+    tick: int  # 64-bit, on the MCU's extended clock
+    dir: int  # the DIR pin's value: 1 or 0
+
+
+@dataclass
+class _Move:
+    interval: int
+    count: int
+    dir: int
+
+
+@dataclass
+class _Stepper:
+    oid: int
+    step_pin: str
+    dir_pin: str
+    pulse_ticks: int
+    queue: deque[_Move] = field(default_factory=deque)
+    remaining: int = 0  # steps left in the loaded move (0: idle)
+    interval: int = 0
+    next_tick: int = 0  # the next step, or the last one made when idle
+    last_step: int | None = None
+    next_dir: int = 0
+    queued_dir: int = 0  # the direction of the last move queued
+    dir: int = 0  # the DIR pin now
+    need_reset: bool = False
+    position: int = 0
+    signal: int | None = None  # the trsync that stops it
+    steps: list[Step] = field(default_factory=list)
+
+
+@dataclass
+class _Trsync:
+    oid: int
+    can_trigger: bool = False
+    expire: int | None = None
+    expire_reason: int = 0
+    trigger_reason: int = 0
+    signals: list[int] = field(default_factory=list)
+    triggers: int = 0
+
+
+class FakeMcu:
+    """A Klipper MCU for tests; see the module docstring."""
+
+    def __init__(
+        self,
+        directory: str | Path,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        *,
+        freq: int = 16_000_000,
+        move_count: int = 256,
+        tick0: int = 0,
+        linux: bool = False,
+        pins: int = 32,
+    ) -> None:
+        self.path = Path(directory) / "mcu-serial"
+        self.clock_ns = clock_ns
+        self.freq = freq
+        self.move_count_config = move_count
+        self.tick0 = tick0
+        self.linux = linux
+        self.pin_names = [f"P{chr(65 + i // 16)}{i % 16}" for i in range(pins)]
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.boots = 0
+        self.violations: list[str] = []
+        self.log: list[tuple[int, str, dict[str, int | bytes]]] = []  # (tick, name, params)
+        # faults to inject
+        self.lose_inbound = 0  # next n blocks from the host vanish
+        self.corrupt_inbound = 0  # next n blocks from the host arrive with a bad CRC
+        self.lose_outbound = 0  # next n blocks to the host vanish (acks, responses)
+        self.mute = False  # answer nothing (a hung board)
+        self._build_dictionary()
+        self._boot()
+
+    # -- the dictionary ------------------------------------------------------
+
+    def _build_dictionary(self) -> None:
+        commands: dict[str, int] = {}
+        self.formats: dict[int, MessageFormat] = {}
+        self.flags: dict[str, bool] = {}
+        # Ids of its own choosing: identify is 1 (fixed); the rest from 90 up
+        # (two-byte VLQs) and a few negative ones.
+        next_id = 90
+        for index, text in enumerate(COMMANDS):
+            msgid = 1 if text == IDENTIFY_FORMAT else (-(index + 2) if index % 5 == 3 else next_id)
+            if msgid == next_id:
+                next_id += 1
+            commands[text] = msgid
+            message = MessageFormat.parse(msgid, text)
+            self.formats[msgid] = message
+            self.flags[message.name] = COMMANDS[text]
+        responses: dict[str, int] = {}
+        self.responses: dict[str, MessageFormat] = {}
+        for index, text in enumerate(RESPONSES):
+            msgid = 0 if index == 0 else 40 + index * 3
+            responses[text] = msgid
+            message = MessageFormat.parse(msgid, text)
+            self.responses[message.name] = message
+        self.static = {text: index + 2 for index, text in enumerate(SHUTDOWN_REASONS)}
+        constants: dict[str, int | str] = {
+            "CLOCK_FREQ": self.freq,
+            "MCU": "linux" if self.linux else "fake",
+            "RECEIVE_WINDOW": 192,
+            "SERIAL_BAUD": 250000,
+        }
+        commands_out = dict(commands)
+        if self.linux:
+            commands_out["config_reset"] = 200
+            self.formats[200] = MessageFormat.parse(200, "config_reset")
+            self.flags["config_reset"] = True
+        else:
+            commands_out["reset"] = 201
+            self.formats[201] = MessageFormat.parse(201, "reset")
+            self.flags["reset"] = True
+        self.dictionary = build_dictionary_json(
+            commands_out,
+            responses,
+            enumerations={
+                "pin": {f"{name}": index for index, name in enumerate(self.pin_names)},
+                "static_string_id": self.static,
+            },
+            constants=constants,
+            version="fake-1",
+        )
+
+    # -- life ------------------------------------------------------------------
+
+    def _boot(self) -> None:
+        """Power on (or reboot): a fresh pty, a fresh state."""
+        self._close_pty()
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        tmp = self.path.with_suffix(".new")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        tmp.symlink_to(os.ttyname(slave))
+        tmp.replace(self.path)
+        self.boots += 1
+        self.boot_ns = self.clock_ns()
+        self.expect_seq = 0
+        self.deframer = Deframer()
+        self.shutdown_reason: str | None = None
+        self.oid_count: int | None = None
+        self.finalized = False
+        self.crc = 0
+        self.move_count = 0
+        self.steppers: dict[int, _Stepper] = {}
+        self.trsyncs: dict[int, _Trsync] = {}
+        self.outputs: dict[int, tuple[str, int, int]] = {}  # oid -> pin, value, default
+        self.moves_used = 0
+        self._next_stats = self.freq * STATS_TICKS_S
+        self._out = bytearray()
+
+    def _close_pty(self) -> None:
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._master = self._slave = None
+
+    def unplug(self) -> None:
+        """The board vanishes: the port closes and its path is gone."""
+        with self._lock:
+            self._close_pty()
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+
+    def close(self) -> None:
+        self.stop()
+        self.unplug()
+
+    # -- time ---------------------------------------------------------------------
+
+    def tick(self) -> int:
+        """Now, on the MCU's 64-bit tick line (the wire carries its low 32 bits)."""
+        return self.tick0 + (self.clock_ns() - self.boot_ns) * self.freq // 1_000_000_000
+
+    def _extend(self, clock32: int, now: int) -> int:
+        """A 32-bit clock read as the firmware does: within 2**31 of now."""
+        diff = (clock32 - now) % U32
+        if diff >= 1 << 31:
+            diff -= U32
+        return now + diff
+
+    # -- threads ---------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Serve in a thread of its own (real time)."""
+        if self._thread is not None:
+            return
+        self._running = True
+        self._thread = threading.Thread(target=self._serve, name="fake-mcu", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(5)
+            self._thread = None
+
+    @contextlib.contextmanager
+    def serving(self) -> Iterator[None]:
+        """Serve in a thread for the duration (calls that wait for answers)."""
+        self.start()
+        try:
+            yield
+        finally:
+            self.stop()
+            self.settle()
+
+    def _serve(self) -> None:
+        while self._running:
+            master = self._master
+            if master is None:
+                time.sleep(0.001)
+                continue
+            with contextlib.suppress(OSError, ValueError):
+                select.select([master], [], [], 0.001)
+            self.settle()
+
+    def settle(self) -> None:
+        """Read and handle what the host wrote; make the steps due by now."""
+        with self._lock:
+            master = self._master
+            if master is None:
+                return
+            while True:
+                try:
+                    data = os.read(master, 4096)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break  # the host end is closed: nothing to read
+                if not data:
+                    break
+                self._receive(data)
+            self._run(self.tick())
+            self._flush()
+
+    # -- blocks in and out ---------------------------------------------------------------
+
+    def _receive(self, data: bytes) -> None:
+        for block in self.deframer.feed(data):
+            if self.mute:
+                continue
+            if self.lose_inbound:
+                self.lose_inbound -= 1
+                continue
+            if self.corrupt_inbound:
+                self.corrupt_inbound -= 1
+                self.deframer.errors += 1
+                self._send_empty()  # a NAK: the seq still expected
+                continue
+            if block.seq != self.expect_seq:
+                self._send_empty()  # NAK: says which seq is expected
+                continue
+            self.expect_seq = (self.expect_seq + 1) & 0x0F
+            self._send_empty()  # ACK
+            with contextlib.suppress(McuShutdown):
+                self._dispatch(block.payload)
+
+    def _send_empty(self) -> None:
+        self._send_block(b"")
+
+    def _send_block(self, payload: bytes) -> None:
+        if self.mute:
+            return
+        if self.lose_outbound:
+            self.lose_outbound -= 1
+            return
+        self._out += encode_block(self.expect_seq, payload)
+
+    def _flush(self) -> None:
+        if self._master is None or not self._out:
+            return
+        try:
+            written = os.write(self._master, self._out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._out.clear()
+            return
+        del self._out[:written]
+
+    def send(self, name: str, **values: int | bytes) -> None:
+        out = bytearray()
+        self.responses[name].encode(out, values)
+        self._send_block(bytes(out))
+
+    # -- commands ------------------------------------------------------------------------
+
+    def _dispatch(self, payload: bytes) -> None:
+        pos = 0
+        while pos < len(payload):
+            try:
+                msgid, pos = decode_vlq(payload, pos)
+                message = self.formats.get(msgid)
+                if message is None:
+                    self.shutdown("Invalid command")
+                    return
+                start = pos
+                params, pos = message.decode(payload, pos)
+                raw = []
+                for _ in message.params if message.name == "queue_step" else ():
+                    value, start = decode_vlq(payload, start)
+                    raw.append(value)
+            except CodecError:
+                self.shutdown("Command parser error")
+                return
+            now = self.tick()
+            self._run(now)
+            values = {k: v for k, v in params.items() if isinstance(v, int)}
+            self.log.append((now, message.name, dict(params)))
+            if self.shutdown_reason is not None and not self.flags[message.name]:
+                self.send("is_shutdown", static_string_id=self.static[self.shutdown_reason])
+                continue
+            handler = getattr(self, "_cmd_" + message.name)
+            if raw and raw[2] > 0xFFFF:
+                self.violations.append(f"queue_step count={raw[2]} (read as {raw[2] & 0xFFFF})")
+            handler(now, **values)
+            if message.name in ("reset", "config_reset"):
+                return
+
+    def shutdown(self, reason: str) -> None:
+        if self.shutdown_reason is None:
+            self.shutdown_reason = reason
+            for stepper in self.steppers.values():
+                self._stop_stepper(stepper)
+            for trsync in self.trsyncs.values():
+                trsync.can_trigger = False
+                trsync.expire = None
+                trsync.signals.clear()
+            for oid, (pin, _value, default) in self.outputs.items():
+                self.outputs[oid] = (pin, default, default)
+        self.send("shutdown", clock=self.tick() % U32, static_string_id=self.static[reason])
+        raise McuShutdown(reason)
+
+    def _stepper(self, oid: int) -> _Stepper:
+        stepper = self.steppers.get(oid)
+        if stepper is None:
+            self.shutdown("Invalid oid type")
+        assert stepper is not None
+        return stepper
+
+    def _trsync(self, oid: int) -> _Trsync:
+        trsync = self.trsyncs.get(oid)
+        if trsync is None:
+            self.shutdown("Invalid oid type")
+        assert trsync is not None
+        return trsync
+
+    def _assign(self, oid: int) -> None:
+        if (
+            self.oid_count is None
+            or oid >= self.oid_count
+            or self.finalized
+            or oid in self.steppers
+            or oid in self.trsyncs
+            or oid in self.outputs
+        ):
+            self.shutdown("Can't assign oid")
+
+    def _pin(self, number: int) -> str:
+        if not 0 <= number < len(self.pin_names):
+            self.shutdown("Not an output pin")
+        return self.pin_names[number]
+
+    def _cmd_identify(self, now: int, offset: int, count: int) -> None:
+        data = self.dictionary[offset : offset + count]
+        self.send("identify_response", offset=offset, data=data)
+
+    def _cmd_get_uptime(self, now: int) -> None:
+        self.send("uptime", high=now >> 32, clock=now % U32)
+
+    def _cmd_get_clock(self, now: int) -> None:
+        self.send("clock", clock=now % U32)
+
+    def _cmd_get_config(self, now: int) -> None:
+        self.send(
+            "config",
+            is_config=int(self.finalized),
+            crc=self.crc,
+            is_shutdown=int(self.shutdown_reason is not None),
+            move_count=self.move_count,
+        )
+
+    def _cmd_allocate_oids(self, now: int, count: int) -> None:
+        if self.oid_count is not None:
+            self.shutdown("oids already allocated")
+        self.oid_count = count
+
+    def _cmd_finalize_config(self, now: int, crc: int) -> None:
+        self.finalized = True
+        self.crc = crc
+        self.move_count = self.move_count_config
+
+    def _cmd_emergency_stop(self, now: int) -> None:
+        self.shutdown("Command request")
+
+    def _cmd_clear_shutdown(self, now: int) -> None:
+        if self.shutdown_reason is None:
+            self.shutdown("Shutdown cleared when not shutdown")
+        self.shutdown_reason = None
+
+    def _cmd_reset(self, now: int) -> None:
+        self._reboot()
+
+    def _cmd_config_reset(self, now: int) -> None:
+        if self.shutdown_reason is None:
+            self.shutdown("config_reset only available when shutdown")
+        self._reboot()
+
+    def _reboot(self) -> None:
+        self._flush()
+        self._boot()
+
+    def _cmd_config_stepper(  # noqa: PLR0917 - the command's parameters
+        self,
+        now: int,
+        oid: int,
+        step_pin: int,
+        dir_pin: int,
+        invert_step: int,
+        step_pulse_ticks: int,
+    ) -> None:
+        self._assign(oid)
+        self.steppers[oid] = _Stepper(
+            oid, self._pin(step_pin), self._pin(dir_pin), step_pulse_ticks
+        )
+
+    def _cmd_config_trsync(self, now: int, oid: int) -> None:
+        self._assign(oid)
+        self.trsyncs[oid] = _Trsync(oid)
+
+    def _cmd_config_digital_out(  # noqa: PLR0917 - the command's parameters
+        self, now: int, oid: int, pin: int, value: int, default_value: int, max_duration: int
+    ) -> None:
+        self._assign(oid)
+        self.outputs[oid] = (self._pin(pin), value, default_value)
+
+    def _cmd_update_digital_out(self, now: int, oid: int, value: int) -> None:
+        if oid not in self.outputs:
+            self.shutdown("Invalid oid type")
+        pin, _, default = self.outputs[oid]
+        self.outputs[oid] = (pin, value, default)
+
+    def _cmd_set_next_step_dir(self, now: int, oid: int, dir: int) -> None:
+        self._stepper(oid).next_dir = 1 if dir else 0
+
+    def _cmd_reset_step_clock(self, now: int, oid: int, clock: int) -> None:
+        stepper = self._stepper(oid)
+        if stepper.remaining:
+            self.shutdown("Can't reset time when stepper active")
+        stepper.next_tick = self._extend(clock, now)
+        stepper.need_reset = False
+
+    def _cmd_queue_step(self, now: int, oid: int, interval: int, count: int, add: int) -> None:
+        stepper = self._stepper(oid)
+        if self.moves_used >= self.move_count:
+            self.shutdown("Move queue overflow")
+        if not count:
+            self.shutdown("Invalid count parameter")
+        if add:
+            self.violations.append("queue_step with add != 0")
+        direction = stepper.next_dir
+        if stepper.remaining:
+            self.moves_used += 1
+            stepper.queue.append(_Move(interval, count, direction))
+            stepper.queued_dir = direction
+        elif stepper.need_reset:
+            return  # ignored until reset_step_clock, as after a trsync stop
+        else:
+            stepper.queued_dir = direction
+            stepper.dir = direction
+            stepper.remaining = count
+            stepper.interval = interval
+            stepper.next_tick += interval
+            if stepper.next_tick < now:
+                self.shutdown("Timer too close")
+
+    def _cmd_stepper_get_position(self, now: int, oid: int) -> None:
+        stepper = self._stepper(oid)
+        self.send("stepper_position", oid=oid, pos=stepper.position)
+
+    def _cmd_stepper_stop_on_trigger(self, now: int, oid: int, trsync_oid: int) -> None:
+        stepper = self._stepper(oid)
+        trsync = self._trsync(trsync_oid)
+        if stepper.signal is not None:
+            self.shutdown("Can't add signal that is already active")
+        stepper.signal = trsync_oid
+        trsync.signals.append(oid)
+
+    def _cmd_trsync_start(
+        self, now: int, oid: int, report_clock: int, report_ticks: int, expire_reason: int
+    ) -> None:
+        trsync = self._trsync(oid)
+        for stepper_oid in trsync.signals:
+            self.steppers[stepper_oid].signal = None
+        trsync.signals.clear()
+        trsync.can_trigger = True
+        trsync.expire = None
+        trsync.expire_reason = expire_reason
+        trsync.trigger_reason = 0
+
+    def _cmd_trsync_set_timeout(self, now: int, oid: int, clock: int) -> None:
+        trsync = self._trsync(oid)
+        if not trsync.can_trigger:
+            return
+        expire = self._extend(clock, now)
+        if expire < now:
+            self.shutdown("Timer too close")
+        trsync.expire = expire
+
+    def _cmd_trsync_trigger(self, now: int, oid: int, reason: int) -> None:
+        trsync = self._trsync(oid)
+        self._trigger(trsync, reason)
+        trsync.can_trigger = False
+        trsync.expire = None
+        self.send(
+            "trsync_state", oid=oid, can_trigger=0, trigger_reason=trsync.trigger_reason, clock=0
+        )
+
+    # -- the timers -------------------------------------------------------------------
+
+    def _trigger(self, trsync: _Trsync, reason: int) -> bool:
+        if not trsync.can_trigger:
+            return False
+        trsync.trigger_reason = reason
+        trsync.can_trigger = False
+        trsync.triggers += 1
+        for oid in trsync.signals:
+            stepper = self.steppers[oid]
+            stepper.signal = None
+            self._stop_stepper(stepper)
+        trsync.signals.clear()
+        return True
+
+    def _stop_stepper(self, stepper: _Stepper) -> None:
+        self.moves_used -= len(stepper.queue)
+        stepper.queue.clear()
+        stepper.remaining = 0
+        stepper.next_tick = 0
+        stepper.need_reset = True
+        stepper.next_dir = stepper.queued_dir = stepper.dir = 0
+
+    def _run(self, until: int) -> None:
+        """Make every step and fire every timer due by ``until``, in tick order."""
+        if self.shutdown_reason is not None:
+            return
+        try:
+            while True:
+                best: tuple[int, int, object] | None = None
+                for stepper in self.steppers.values():
+                    if stepper.remaining and stepper.next_tick <= until:
+                        candidate = (stepper.next_tick, 1, stepper)
+                        if best is None or candidate[:2] < best[:2]:
+                            best = candidate
+                for trsync in self.trsyncs.values():
+                    if trsync.expire is not None and trsync.expire <= until:
+                        candidate = (trsync.expire, 0, trsync)
+                        if best is None or candidate[:2] < best[:2]:
+                            best = candidate
+                if self._next_stats <= until and (best is None or self._next_stats < best[0]):
+                    self._next_stats += self.freq * STATS_TICKS_S
+                    self.send("stats", count=0, sum=0, sumsq=0)
+                    continue
+                if best is None:
+                    return
+                at, _, item = best
+                if isinstance(item, _Trsync):
+                    item.expire = None
+                    if self._trigger(item, item.expire_reason):
+                        self.send(
+                            "trsync_state",
+                            oid=item.oid,
+                            can_trigger=0,
+                            trigger_reason=item.trigger_reason,
+                            clock=at % U32,
+                        )
+                else:
+                    assert isinstance(item, _Stepper)
+                    self._step(item, at)
+        except McuShutdown:
+            return
+
+    def _step(self, stepper: _Stepper, at: int) -> None:
+        stepper.steps.append(Step(at, stepper.dir))
+        stepper.position += 1 if stepper.dir else -1
+        stepper.last_step = at
+        stepper.remaining -= 1
+        if stepper.remaining:
+            stepper.next_tick = at + stepper.interval
+            return
+        stepper.next_tick = at
+        if not stepper.queue:
+            return
+        move = stepper.queue.popleft()
+        self.moves_used -= 1
+        stepper.dir = move.dir
+        stepper.remaining = move.count
+        stepper.interval = move.interval
+        stepper.next_tick = at + move.interval
+        unstep = at + stepper.pulse_ticks
+        if stepper.next_tick < unstep - self.freq // 1000:
+            self.shutdown("Stepper too far in past")
+
+    # -- what tests look at ---------------------------------------------------------------
+
+    def stepper_on(self, step_pin: str) -> _Stepper:
+        with self._lock:
+            for stepper in self.steppers.values():
+                if stepper.step_pin == step_pin:
+                    return stepper
+        raise KeyError(step_pin)
+
+    def sent(self, name: str) -> list[dict[str, int | bytes]]:
+        with self._lock:
+            return [params for _, n, params in self.log if n == name]
+
+    def ns_of(self, tick: int) -> int:
+        """The host time of a 64-bit tick (inverse of ``tick``, rounded down)."""
+        return self.boot_ns + (tick - self.tick0) * 1_000_000_000 // self.freq

@@ -1,0 +1,120 @@
+"""A KlipperRobot against the fake MCU, in virtual time (or real time)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from halfstep.engine.motion import Run
+from halfstep.engine.plan import PlanChange, RunDone, RunStarted
+from halfstep.protocol.model import Motor
+from halfstep.robots.klipper.driver import KlipperRobot
+from halfstep.robots.klipper.settings import KlipperMotor, KlipperSettings
+
+from .fake_mcu import FakeMcu, Step
+
+MS = 1_000_000
+US = 1_000
+
+
+class VirtualClock:
+    def __init__(self, start: int = 5_000 * MS) -> None:
+        self.now = start
+
+    def __call__(self) -> int:
+        return self.now
+
+
+def motors(count: int = 6) -> tuple[tuple[Motor, KlipperMotor], ...]:
+    """Motor n on pins P?(3n), (3n+1), enable (3n+2) of the fake."""
+    names = [f"P{chr(65 + i // 16)}{i % 16}" for i in range(32)]
+    return tuple(
+        (Motor(n), KlipperMotor(names[3 * n], names[3 * n + 1], names[3 * n + 2]))
+        for n in range(count)
+    )
+
+
+def step_pin(motor: int) -> str:
+    index = 3 * motor
+    return f"P{chr(65 + index // 16)}{index % 16}"
+
+
+@dataclass
+class Rig:
+    mcu: FakeMcu
+    robot: KlipperRobot
+    clock: VirtualClock
+    done: list[RunDone] = field(default_factory=list)
+    next_id: int = 1
+
+    @classmethod
+    def make(
+        cls,
+        directory: Path,
+        *,
+        freq: int = 16_000_000,
+        move_count: int = 256,
+        tick0: int = 0,
+        linux: bool = False,
+        count: int = 6,
+        **settings: int,
+    ) -> Rig:
+        clock = VirtualClock()
+        mcu = FakeMcu(directory, clock, freq=freq, move_count=move_count, tick0=tick0, linux=linux)
+        robot = KlipperRobot(
+            KlipperSettings(str(mcu.path), motors=motors(count), **settings),  # type: ignore[arg-type]
+            clock,
+        )
+        rig = cls(mcu, robot, clock)
+        with mcu.serving():
+            robot.open()
+        return rig
+
+    def run(
+        self,
+        motor: int,
+        count: int | None,
+        *,
+        after_ns: int = 10 * MS,
+        interval_ns: int = MS,
+        direction: int = 1,
+        first_ns: int | None = None,
+    ) -> Run:
+        first = self.clock.now + after_ns if first_ns is None else first_ns
+        run = Run(self.next_id, Motor(motor), direction, first, interval_ns, count)
+        self.next_id += 1
+        return run
+
+    def execute(self, changes: Sequence[PlanChange]) -> list[RunDone]:
+        done = self.robot.execute(changes, self.clock.now)
+        self.done += done
+        self.mcu.settle()
+        return done
+
+    def start(self, *runs: Run) -> None:
+        self.execute([RunStarted(run) for run in runs])
+
+    def advance(self, duration_ns: int, step_ns: int = MS) -> None:
+        end = self.clock.now + duration_ns
+        while self.clock.now < end:
+            self.clock.now = min(end, self.clock.now + step_ns)
+            self.mcu.settle()
+            wake = self.robot.next_wake_ns()
+            if wake is not None and wake <= self.clock.now:
+                pass
+            self.done += self.robot.poll(self.clock.now)
+            self.mcu.settle()
+
+    def steps(self, motor: int) -> list[Step]:
+        return self.mcu.stepper_on(step_pin(motor)).steps
+
+    def ideal_ticks(self, run: Run, count: int) -> list[float]:
+        mcu = self.mcu
+        return [
+            mcu.tick0 + (run.step_ns(k) - mcu.boot_ns) * mcu.freq / 1e9 for k in range(1, count + 1)
+        ]
+
+    def done_for(self, runs: Iterable[Run]) -> dict[int, int]:
+        ids = {run.run_id for run in runs}
+        return {d.run_id: d.steps for d in self.done if d.run_id in ids}
