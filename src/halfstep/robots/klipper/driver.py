@@ -389,7 +389,9 @@ class KlipperRobot:
     def next_wake_ns(self) -> int | None:
         if self._fd is None:
             return None
-        wakes = [self._next_clock_ns]
+        # Clock samples need no wake of their own: the step process polls at
+        # least every heartbeat (0.1 s) and ``poll`` asks for them when due.
+        wakes: list[int] = []
         timeout = self._transport.next_timeout_ns()
         if timeout is not None:
             wakes.append(timeout)
@@ -404,7 +406,7 @@ class KlipperRobot:
                 front = axis.runs[0] if axis.runs else None
                 if front is not None and not axis.wired and front.limit is not None:
                     wakes.append(front.run.step_ns(front.limit) if front.limit else now)
-        return min(wakes)
+        return min(wakes) if wakes else None
 
     # -- the plan, per motor ----------------------------------------------------------------
 

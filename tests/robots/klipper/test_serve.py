@@ -1,0 +1,95 @@
+"""``halfstep serve --robot klipper`` end to end, against the fake MCU in real time.
+
+The server and its step process are real subprocesses; the fake MCU runs in
+a thread of the test on a pty. Bounds are generous (a loaded VM); counts are
+exact: what ``I!!`` reports is what the MCU made.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from server.test_serve_cli import Serve, connect
+
+from .fake_mcu import FakeMcu
+from .rig import step_pin
+
+STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: klipper;")
+
+
+def _config(path: Path, serial: Path) -> Path:
+    lines = ['robot = "klipper"', "[klipper]", f'serial = "{serial}"']
+    for motor in range(6):
+        pins = [f"P{chr(65 + i // 16)}{i % 16}" for i in range(3 * motor, 3 * motor + 3)]
+        lines += [
+            f"[klipper.motor.{motor}]",
+            f'step_pin = "{pins[0]}"',
+            f'dir_pin = "{pins[1]}"',
+            f'enable_pin = "{pins[2]}"',
+        ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture
+def mcu(tmp_path: Path) -> Iterator[FakeMcu]:
+    fake = FakeMcu(tmp_path)
+    fake.start()
+    yield fake
+    fake.close()
+
+
+def _counts(reply: str) -> list[int]:
+    assert reply.startswith("OK "), reply
+    return [int(field.split(":")[1]) for field in reply[3:].split()]
+
+
+def _wait_idle(client, motors: int = 6) -> list[int]:  # type: ignore[no-untyped-def]
+    """I!! until the counters stop changing."""
+    last = None
+    for _ in range(200):
+        counts = _counts(client.ask("I!!")[0])
+        if counts == last:
+            return counts
+        last = counts
+        time.sleep(0.05)
+    pytest.fail("the motors never stopped")
+
+
+def test_serve_drives_the_mcu_and_counts_what_it_made(tmp_path: Path, mcu: FakeMcu) -> None:
+    config = _config(tmp_path / "arm.toml", mcu.path)
+    process = Serve("--port", "0", "--no-http", "--config", str(config), "--robot", "klipper")
+    try:
+        match = process.wait_log(STARTUP, timeout_s=60)
+        client = connect((match["host"], int(match["port"])))
+        try:
+            # A set on three motors, both ways.
+            assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|2,R,H,50,2") == ["OK"]
+            counts = _wait_idle(client)
+            assert counts == [120, -80, 50, 0, 0, 0]
+            assert len(mcu.stepper_on(step_pin(0)).steps) == 120
+            assert len(mcu.stepper_on(step_pin(1)).steps) == 80
+            # A cancel of endless runs: the counters are what the MCU made.
+            assert client.ask("C!W!3,R,U,0,1|4,L,U,0,1") == ["OK"]
+            time.sleep(0.3)
+            assert client.ask("C!W!3,N,U,0,1|4,N,U,0,1") == ["OK"]
+            counts = _wait_idle(client)
+            made3 = len(mcu.stepper_on(step_pin(3)).steps)
+            made4 = len(mcu.stepper_on(step_pin(4)).steps)
+            assert counts[3] == made3 > 100
+            assert counts[4] == -made4 < -100
+            assert mcu.shutdown_reason is None
+            assert mcu.violations == []
+        finally:
+            client.close()
+        process.proc.terminate()
+        assert process.finish() == 0
+    finally:
+        process.close()
+    log = "\n".join(process.log)
+    assert "Traceback" not in log
