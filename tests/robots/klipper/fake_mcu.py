@@ -435,7 +435,9 @@ class FakeMcu:
                 self.shutdown("Command parser error")
                 return
             now = self.tick()
-            self._run(now)
+            # What is due before this tick happens first; a command and a step
+            # at the same tick: the command first.
+            self._run(now - 1)
             values = {k: v for k, v in params.items() if isinstance(v, int)}
             self.log.append((now, message.name, dict(params)))
             if self.shutdown_reason is not None and not self.flags[message.name]:

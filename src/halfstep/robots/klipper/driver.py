@@ -82,9 +82,11 @@ SEND_MARGIN_NS = 300_000
 # cut came back late, say) starts that much later, logged; later than this,
 # and the host has stalled past what the MCU held: a fault.
 MAX_SHIFT_NS = 2 * MS
-# Runs are reported over this long after their last step's tick, so a step
-# that is still on its way is never counted early.
-DONE_MARGIN_NS = 2 * MS
+# Runs are reported over once their last step's tick has passed on the
+# clock estimate (the robot contract: a run ends at its last step). The
+# estimate is within microseconds of the MCU's clock; if the MCU shut down in
+# that instant, the last step would be counted though not made.
+DONE_MARGIN_NS = 0
 # The queue is topped up to ``queue_ns`` once less than this share of it is left.
 REFILL_AT = 0.75
 # How often the driver wakes while motors move, to top up the MCU's queue.
@@ -387,20 +389,31 @@ class KlipperRobot:
         return self._take_done()
 
     def next_wake_ns(self) -> int | None:
-        if self._fd is None:
+        if self._fd is None or self._fault is not None:
             return None
+        # Answers already here (acks, above all) are taken now, so a window
+        # that is in fact acknowledged asks for no retransmit wake-up.
+        now = self._clock()
+        try:
+            self._read(now)
+        except _PortLost as error:
+            self._lost(str(error))
+            return now
+        if self._done or self._fault is not None:
+            return now
         # Clock samples need no wake of their own: the step process polls at
         # least every heartbeat (0.1 s) and ``poll`` asks for them when due.
         wakes: list[int] = []
         timeout = self._transport.next_timeout_ns()
         if timeout is not None:
             wakes.append(timeout)
-        if self._out:
-            wakes.append(self._clock())
-        now = self._clock()
+        if self._out or self._transport.can_send:
+            wakes.append(now)
         for axis in self._axes:
             if axis.state == _State.CUTTING and axis.cut_tick is not None:
-                wakes.append(self._sync.ns_at(axis.cut_tick) + SEND_MARGIN_NS)
+                # The MCU reports the stop at once; the port's input wakes the
+                # step process then. This wake is for a report that is lost.
+                wakes.append(self._sync.ns_at(axis.cut_tick) + 1000)
             if axis.runs or axis.state != _State.IDLE or axis.verify is not None:
                 wakes.append(now + SERVICE_NS)
                 front = axis.runs[0] if axis.runs else None

@@ -25,6 +25,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from halfstep.robots.klipper.codec import (
+    BLOCK_MIN,
     IDENTIFY,
     PAYLOAD_MAX,
     SYNC,
@@ -99,6 +100,19 @@ class Transport:
     @property
     def errors(self) -> int:
         return self._deframer.errors
+
+    @property
+    def can_send(self) -> bool:
+        """Messages wait and the window has room for a block now."""
+        return (
+            bool(self._pending)
+            and len(self._window) < MAX_BLOCKS_IN_FLIGHT
+            and (
+                not self._window
+                or sum(len(sent.block) for sent in self._window) + BLOCK_MIN + len(self._pending[0])
+                <= self.receive_window
+            )
+        )
 
     def oldest_unacked_ns(self) -> int | None:
         return self._window[0].first_ns if self._window else None

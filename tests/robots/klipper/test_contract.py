@@ -1,0 +1,178 @@
+"""The robot contract (tests/robots/contract.py) for the klipper driver, on the fake MCU.
+
+The fake MCU runs at 1 GHz here, so a tick is a nanosecond and the steps it
+makes can be checked against their due times exactly. Every call to the
+robot is followed by the fake reading what the robot wrote; the calls that
+wait for answers (``open``, ``stop``, ``reinit``) run with the fake serving
+in a thread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.robots import Robot
+from halfstep.robots.klipper.driver import KlipperRobot
+from halfstep.robots.klipper.settings import KlipperSettings
+
+from ..contract import MS, Made, RobotContract, VirtualClock, due, make_run
+from .fake_mcu import FakeMcu
+from .rig import motors, step_pin
+
+
+class SettledRobot:
+    """A KlipperRobot whose fake MCU keeps up with every call."""
+
+    def __init__(self, robot: KlipperRobot, mcu: FakeMcu) -> None:
+        self.robot = robot
+        self.mcu = mcu
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+    @property
+    def name(self) -> str:
+        return self.robot.name
+
+    @property
+    def lead_ns(self) -> int:
+        return self.robot.lead_ns
+
+    @property
+    def max_step_rate(self) -> int:
+        return self.robot.max_step_rate
+
+    def fds(self) -> Sequence[int]:
+        return self.robot.fds()
+
+    def open(self) -> None:
+        with self.mcu.serving():
+            self.robot.open()
+
+    def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
+        self.mcu.settle()
+        done = self.robot.execute(changes, now_ns)
+        self.mcu.settle()
+        return done
+
+    def poll(self, now_ns: int) -> list[RunDone]:
+        self.mcu.settle()
+        done = self.robot.poll(now_ns)
+        self.mcu.settle()
+        return done
+
+    def next_wake_ns(self) -> int | None:
+        return self.robot.next_wake_ns()
+
+    def stop(self) -> list[RunDone]:
+        with self.mcu.serving():
+            return self.robot.stop()
+
+    def reinit(self) -> None:
+        with self.mcu.serving():
+            self.robot.reinit()
+
+    def close(self) -> None:
+        self.robot.close()
+
+
+class TestKlipperContract(RobotContract):
+    @pytest.fixture(autouse=True)
+    def _directory(self, tmp_path: Path) -> Iterator[None]:
+        self._tmp = tmp_path
+        self._mcus: list[FakeMcu] = []
+        yield
+        for mcu in self._mcus:
+            mcu.close()
+
+    def make_robot(self, clock: VirtualClock) -> Robot:
+        directory = self._tmp / f"mcu{len(self._mcus)}"
+        directory.mkdir()
+        mcu = FakeMcu(directory, clock, freq=1_000_000_000)
+        self._mcus.append(mcu)
+        robot = KlipperRobot(KlipperSettings(str(mcu.path), motors=motors()), clock)
+        return SettledRobot(robot, mcu)  # type: ignore[return-value]
+
+    def steps_made(self, robot: Robot) -> list[Made] | None:
+        assert isinstance(robot, SettledRobot)
+        mcu = robot.mcu
+        made: list[Made] = []
+        for motor in MOTORS:
+            try:
+                stepper = mcu.stepper_on(step_pin(motor.value))
+            except KeyError:
+                continue
+            made += [(motor, 1 if s.dir else -1, mcu.ns_of(s.tick)) for s in stepper.steps]
+        return sorted(made, key=lambda s: (s[2], s[0]))
+
+    # -- where a hardware-timed driver answers later -----------------------------
+    #
+    # A stop on the MCU (a trsync trigger) is known only when the MCU says so
+    # and the position it then reports has come back, a round trip later: the
+    # runs it ends are reported by a later poll, not by the ``execute`` that
+    # asked (the brief: counts after a trsync stop come from
+    # stepper_get_position). These versions of the contract's tests check the
+    # same counts and steps once that answer is in.
+
+    def test_a_cut_at_the_present_ends_the_run_at_once(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
+        run = make_run(1, count=None)
+        self.execute(opened, clock, [RunStarted(run)], 0)
+        self.drive(opened, clock, 3 * MS)
+        done = self.execute(opened, clock, [RunCut(1, Motor.BASE, 3, 3 * MS)], 3 * MS)
+        done += self.drive(opened, clock, 100 * MS)
+        assert done == [RunDone(1, Motor.BASE, 1, 3)]
+        self.check_made(opened, due(run, 3))
+        assert opened.next_wake_ns() is None
+
+    def test_a_late_cut_ends_the_run_at_once_with_the_steps_made(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
+        run = make_run(1, Motor.WRIST, -1, count=None)
+        self.execute(opened, clock, [RunStarted(run)], 0)
+        self.drive(opened, clock, 8 * MS)
+        assert self.made_count(opened) == 8
+        done = self.execute(opened, clock, [RunCut(1, Motor.WRIST, 5, 5 * MS)], 8 * MS + 1)
+        done += self.drive(opened, clock, 100 * MS)
+        assert done == [RunDone(1, Motor.WRIST, -1, 8)]
+        self.check_made(opened, due(run, 8))
+        assert opened.next_wake_ns() is None
+
+    def test_stop_all_ends_every_run_with_the_steps_made(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
+        runs = self._three_runs_and_a_queued_one(opened, clock)
+        done = self.execute(opened, clock, [StopAll()], 4 * MS + 2)
+        done += self.drive(opened, clock, 100 * MS)
+        assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
+        assert opened.next_wake_ns() is None
+        self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
+
+    def test_stop_all_then_a_new_run_in_one_batch(self, opened: Robot, clock: VirtualClock) -> None:
+        runs = self._three_runs_and_a_queued_one(opened, clock)
+        new = make_run(9, Motor.BASE, -1, first_ns=6 * MS, count=2)
+        done = self.execute(opened, clock, [StopAll(), RunStarted(new)], 5 * MS)
+        done += self.drive(opened, clock, 100 * MS)
+        # The stop leaves the host at 5 ms: the steps due at that very instant
+        # are made by the MCU before it arrives, and counted.
+        assert self.ends(done) == {1: 5, 2: 3, 4: 1, 5: 0, 9: 2}
+        self.check_made(
+            opened,
+            due(runs[0], 5) + due(runs[1], 3) + due(runs[2]) + due(runs[3], 1) + due(new),
+        )
+
+    def test_poll_is_bounded_and_next_wake_says_when_to_come_back(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
+        pytest.skip(
+            "steps already due cannot be sent to an MCU (it would shut down: Timer too "
+            "close); the klipper driver faults instead (test_wire.py, the stall tests), and "
+            "its polls are bounded by SEGMENTS_PER_POLL"
+        )
