@@ -257,3 +257,35 @@ def test_unwired_motors_are_counted(tmp_path: Path) -> None:
     finally:
         rig.robot.close()
         rig.mcu.close()
+
+
+def test_an_idle_motor_keeps_its_dead_mans_switch_renewed(rig: Rig) -> None:
+    # A timeout that fired on an idle motor would make the MCU drop the next
+    # run's steps (it then wants reset_step_clock): the switch is renewed.
+    first = rig.run(0, 10)
+    rig.start(first)
+    rig.advance(600 * MS)  # well past the 500 ms timeout, idle
+    assert sum(t.triggers for t in rig.mcu.trsyncs.values()) == 0
+    second = rig.run(0, 10, direction=-1)
+    rig.start(second)
+    rig.advance(50 * MS)
+    assert rig.done_for([first, second]) == {first.run_id: 10, second.run_id: 10}
+    assert len(rig.steps(0)) == 20
+    _healthy(rig)
+
+
+def test_a_cut_too_close_to_time_ends_the_run_with_the_steps_made(rig: Rig) -> None:
+    # The cut's tick lies inside the send margin: the motor is stopped at
+    # once, one step short of the cut; the run ends there (it is not resumed
+    # for a step that could only come late), and says so.
+    run = rig.run(1, None, interval_ns=200_000)
+    rig.start(run)
+    rig.advance(run.first_ns - rig.clock.now + 5 * MS, step_ns=MS)  # 26 steps made
+    rig.clock.now += 50_000
+    count = run.steps_until(rig.clock.now) + 1  # the next step, 150 us away
+    rig.execute([RunCut(run.run_id, run.motor, count, run.step_ns(count))])
+    rig.advance(20 * MS)
+    made = len(rig.steps(1))
+    assert made == count - 1
+    assert rig.done_for([run]) == {run.run_id: made}
+    _healthy(rig)

@@ -9,8 +9,8 @@ is right as long as the estimate is within 2**31 ticks.
 Each ``get_clock`` is a sample: the host's send and receive times and the
 MCU's tick. The tick was read somewhere in between, so the midpoint is used
 and samples whose round trip is far above the best recent one (a delayed
-answer) are left out. The rate comes from a least-squares line through the
-kept samples once they span ``MIN_SPAN_NS`` (a crystal is off by tens of
+answer) are left out; the offset comes from the fastest of them. The rate
+comes from a least-squares line through the kept samples once they span ``MIN_SPAN_NS`` (a crystal is off by tens of
 ppm: 50 us a second), the nominal ``CLOCK_FREQ`` before that.
 
 Pure: samples in, estimates out.
@@ -93,12 +93,14 @@ class ClockSync:
                 if abs(fitted / nominal - 1) <= MAX_RATE_ERROR:
                     rate = fitted
         self._rate = rate
-        # The line goes through the mean of the kept samples, anchored at the newest.
-        n = len(kept)
-        mean_t_abs = sum(s.host_ns for s in kept) / n
-        mean_c_abs = sum(s.tick for s in kept) / n
-        self._ref_ns = kept[-1].host_ns
-        self._ref_tick = mean_c_abs + (self._ref_ns - mean_t_abs) * rate
+        # The offset from the fastest round trips only: a slow answer was
+        # delayed on one leg or the other, and its midpoint is off by up to
+        # half the delay. The line is anchored at the newest sample.
+        fastest = [s for s in kept if s.rtt_ns <= best * 1.25 + 20_000]
+        ref_ns = self._samples[-1].host_ns
+        offsets = [s.tick - (s.host_ns - ref_ns) * rate for s in fastest]
+        self._ref_ns = ref_ns
+        self._ref_tick = sum(offsets) / len(offsets)
 
     def tick_at(self, host_ns: int) -> float:
         """The MCU's tick at host time ``host_ns`` (a real number)."""

@@ -70,18 +70,18 @@ log = logging.getLogger(__name__)
 
 MS = 1_000_000
 U32 = 1 << 32
-# The lead this driver asks of the engine: a cut must reach the MCU before
-# the tick it names. It covers the step process's wake-up (up to ~1 ms late
-# with epoll), the serial write and the USB round trip (~1 ms), with room
-# for a loaded machine (docs/klipper.md, "Lead time").
-DEFAULT_LEAD_NS = 5 * MS
 # Anything the MCU is told to do at a tick is sent at least this far ahead
-# of it (plus the round trip measured).
-SEND_MARGIN_NS = 300_000
+# of it, plus twice the round trip measured: a timer the MCU is given in the
+# past shuts it down ("Timer too close"), and Klipper's Linux MCU on a loaded
+# machine took commands up to ~1 ms late here.
+SEND_MARGIN_NS = 400_000
 # A run whose next step would be late by no more than this (the report of a
 # cut came back late, say) starts that much later, logged; later than this,
 # and the host has stalled past what the MCU held: a fault.
 MAX_SHIFT_NS = 2 * MS
+# A run that has not begun may start this much late (plan changes that
+# reached the step process late), logged, before it is a fault.
+MAX_START_SHIFT_NS = 50 * MS
 # Runs are reported over once their last step's tick has passed on the
 # clock estimate (the robot contract: a run ends at its last step). The
 # estimate is within microseconds of the MCU's clock; if the MCU shut down in
@@ -157,6 +157,12 @@ class _RunState:
     starts: list[int] = field(default_factory=list)  # each segment's k0, for bisect
     shifted_ns: int = 0
     stop_all: bool = False
+    cut: bool = False  # a RunCut named it: a stop of its motor ends it
+
+    @property
+    def over_when_stopped(self) -> bool:
+        """Whether a stop of the motor ends this run (rather than pausing it)."""
+        return self.stop_all or self.cut or (self.limit is not None and self.queued >= self.limit)
 
     def ideal(self, k: int) -> float:
         assert self.tau1 is not None
@@ -237,12 +243,10 @@ class KlipperRobot:
         self,
         settings: KlipperSettings,
         clock_ns: Callable[[], int] | None = None,
-        *,
-        lead_ns: int = DEFAULT_LEAD_NS,
     ) -> None:
         self.settings = settings
         self._clock = clock_ns or time.monotonic_ns
-        self._lead_ns = lead_ns
+        self._lead_ns = settings.lead_ns
         self._axes = [_Axis(m, settings.motor(m)) for m in MOTORS]
         self._epoll = select.epoll()
         self._serial: Any = None
@@ -443,6 +447,7 @@ class KlipperRobot:
         if index is None:
             return  # over already (reported)
         rs = axis.runs[index]
+        rs.cut = True
         if rs.limit is None or cut.count < rs.limit:
             rs.limit = cut.count
         if not axis.wired:
@@ -606,7 +611,7 @@ class KlipperRobot:
         for rs in axis.runs:
             rs.truncate(rs.made_by(cut_tick - 1))
             expected += rs.sign * rs.queued
-            if rs.stop_all or (rs.limit is not None and rs.queued >= rs.limit):
+            if rs.over_when_stopped:
                 finished.append(rs)
             else:
                 kept.append(rs)
@@ -662,13 +667,14 @@ class KlipperRobot:
         kept: deque[_RunState] = deque()
         while axis.runs:
             rs = axis.runs.popleft()
-            if rs.stop_all or (rs.limit is not None and rs.queued >= rs.limit):
+            if rs.over_when_stopped:
                 made = rs.queued
-                if rs.limit is not None and made > rs.limit:
+                if rs.cut and rs.limit is not None and made != rs.limit:
                     log.warning(
-                        "klipper: motor %d made %d steps past its cut (the cut came late)",
+                        "klipper: motor %d made %d steps %s its cut (the cut came late)",
                         axis.motor.value,
-                        made - rs.limit,
+                        abs(made - rs.limit),
+                        "past" if made > rs.limit else "short of",
                     )
                 self._done.append(rs.done(made))
                 axis.base_pos += rs.sign * made
@@ -718,7 +724,7 @@ class KlipperRobot:
     # -- keeping the MCU's queue filled ------------------------------------------------------
 
     def _margin_ns(self) -> int:
-        return SEND_MARGIN_NS + self._transport.rtt_ns
+        return SEND_MARGIN_NS + 2 * self._transport.rtt_ns
 
     def _service(self, now_ns: int) -> None:
         if self._fd is None or self._fault is not None:
@@ -800,7 +806,9 @@ class KlipperRobot:
         earliest = sync.tick_at(now_ns + self._margin_ns())
         if target < earliest:
             late_ns = int((earliest - target) / sync.rate)
-            if late_ns > MAX_SHIFT_NS:
+            # A run not begun yet may start late (its counts stay exact); a
+            # run that ran dry mid-way means the host stalled past the queue.
+            if late_ns > (MAX_START_SHIFT_NS if rs.queued == 0 else MAX_SHIFT_NS):
                 self._fault = (
                     f"the host fell {late_ns // MS} ms behind motor {axis.motor.value}: a stall "
                     f"longer than the {self.settings.queue_ns // MS} ms of steps the MCU holds "
@@ -877,8 +885,13 @@ class KlipperRobot:
         axis.armed = True
 
     def _renew(self, axis: _Axis, now_ns: int) -> None:
-        """Push the dead man's switch ahead while the motor has steps to make."""
-        if not axis.armed or not axis.runs:
+        """Push the dead man's switch ahead while the trsync is armed.
+
+        Idle motors too: a timeout that fired while a motor was idle would
+        set the stepper to ignore the next run's steps, and its report could
+        arrive after that run had begun.
+        """
+        if not axis.armed:
             return
         deadline = int(self._sync.tick_at(now_ns + self.settings.deadman_ns))
         if deadline - axis.deadline >= self._sync.rate * (self.settings.deadman_ns // 4):
@@ -1347,4 +1360,4 @@ def _port_error(path: str, error: OSError) -> str:
     return f"the serial port {path} failed: {error.strerror or error}"
 
 
-__all__ = ["DEFAULT_LEAD_NS", "KlipperRobot"]
+__all__ = ["KlipperRobot"]

@@ -20,6 +20,7 @@ from halfstep.protocol.model import Motor
 _KEYS = (
     "serial",
     "baud",
+    "lead_ms",
     "queue_ms",
     "deadman_ms",
     "max_error_us",
@@ -48,6 +49,9 @@ DEFAULT_DEADMAN_MS = 500
 # Each step lands within this of its exact time (or one tick, if more).
 DEFAULT_MAX_ERROR_US = Decimal(1)
 DEFAULT_MAX_STEP_RATE = 40_000
+# The driver's lead (docs/klipper.md, "Lead time"): a cut reaches the MCU
+# before the tick it names; lower it for snappier cancels on an idle machine.
+DEFAULT_LEAD_MS = 5
 DEFAULT_STEP_PULSE_US = Decimal(2)
 
 
@@ -80,6 +84,7 @@ class KlipperSettings:
     max_error_ns: int = int(DEFAULT_MAX_ERROR_US * 1000)
     max_step_rate: int = DEFAULT_MAX_STEP_RATE
     connect_timeout_ns: int = 10_000_000_000
+    lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
 
     def motor(self, motor: Motor) -> KlipperMotor | None:
         for number, settings in self.motors:
@@ -195,6 +200,9 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
     rate = value.get("max_step_rate", DEFAULT_MAX_STEP_RATE)
     if isinstance(rate, bool) or not isinstance(rate, int) or not 1 <= rate <= 10_000_000:
         raise ConfigError(f"{where}.max_step_rate: must be a whole number from 1 to 10000000")
+    lead_ms = _number(
+        value, "lead_ms", Decimal(DEFAULT_LEAD_MS), where, low=Decimal(1), high=Decimal(1000)
+    )
     timeout = _number(
         value, "connect_timeout_s", Decimal(10), where, low=Decimal("0.1"), high=Decimal(600)
     )
@@ -223,6 +231,7 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         int(error_us * 1000),
         rate,
         int(timeout * 1_000_000_000),
+        int(lead_ms * 1_000_000),
     )
 
 
