@@ -10,8 +10,9 @@ Each ``get_clock`` is a sample: the host's send and receive times and the
 MCU's tick. The tick was read somewhere in between, so the midpoint is used
 and samples whose round trip is far above the best recent one (a delayed
 answer) are left out; the offset comes from the fastest of them. The rate
-comes from a least-squares line through the kept samples once they span ``MIN_SPAN_NS`` (a crystal is off by tens of
-ppm: 50 us a second), the nominal ``CLOCK_FREQ`` before that.
+comes from a least-squares line through the kept samples once they span
+``MIN_SPAN_NS`` (a crystal is off by tens of ppm: 50 us a second), the
+nominal ``CLOCK_FREQ`` before that.
 
 Pure: samples in, estimates out.
 """
