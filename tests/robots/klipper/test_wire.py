@@ -264,3 +264,22 @@ def test_a_silent_mcu_is_a_fault(rig: Rig) -> None:
         rig.advance(5000 * MS, step_ns=10 * MS)
     assert "stopped answering" in str(caught.value)
     rig.robot.stop()
+
+
+def test_a_lost_report_of_a_stop_is_asked_for_again(rig: Rig) -> None:
+    from halfstep.engine.plan import RunCut
+
+    run = rig.run(1, None)
+    rig.start(run)
+    rig.advance(50 * MS)
+    at = rig.clock.now - 10 * MS  # late: the motor is stopped at once
+    rig.mcu.lose_outbound = 2  # the trigger's ack and its trsync_state report
+    rig.execute([RunCut(run.run_id, run.motor, run.steps_until(at), at)])
+    rig.advance(400 * MS)
+    assert rig.done_for([run]) == {run.run_id: len(rig.steps(1))}
+    assert rig.mcu.sent("trsync_trigger")[-1]["reason"] == 3  # asked again
+    again = rig.run(1, 5)
+    rig.start(again)
+    rig.advance(30 * MS)
+    assert rig.done_for([again]) == {again.run_id: 5}
+    _healthy(rig)

@@ -98,8 +98,9 @@ CLOCK_SLOW_NS = 1000 * MS
 # Silent this long while something is unacked, or with no clock answer, and
 # the MCU is gone.
 LINK_TIMEOUT_NS = 1500 * MS
-# Answers the driver waits for (position, trigger) are asked again after this.
-RETRY_NS = 50 * MS
+# Answers the driver waits for (position, trigger) are asked again after this
+# (MCU responses are never sent again; on USB they are not lost in practice).
+RETRY_NS = 250 * MS
 # Waiting for answers in open, reinit and stop, in real time.
 STOP_WAIT_S = 0.3
 REQUEST_TIMEOUT_S = 2.0
@@ -226,6 +227,10 @@ class _Axis:
     base_pos: int = 0  # the MCU position before the first run in ``runs``
     position: int | None = None  # an answer to stepper_get_position
     verify: tuple[int, list[_RunState]] | None = None  # expected position, runs it ends
+    # Answers still to come: only the answer to the latest question counts
+    # (one asked again may come twice, the first one late).
+    triggers_asked: int = 0
+    positions_asked: int = 0
 
     @property
     def wired(self) -> bool:
@@ -482,11 +487,19 @@ class KlipperRobot:
         else:
             self._trigger(axis, now_ns, REASON_CUT)
 
+    def _ask_trigger(self, axis: _Axis, reason: int) -> None:
+        axis.triggers_asked += 1  # each is answered by a trsync_state with clock 0
+        self._send("trsync_trigger", oid=axis.trsync, reason=reason)
+
+    def _ask_position(self, axis: _Axis) -> None:
+        axis.positions_asked += 1
+        self._send("stepper_get_position", oid=axis.oid)
+
     def _trigger(self, axis: _Axis, now_ns: int, reason: int) -> None:
         axis.state = _State.TRIGGERED
         axis.asked_ns = now_ns
         axis.stop_tick = int(self._sync.tick_at(now_ns + self._transport.rtt_ns // 2))
-        self._send("trsync_trigger", oid=axis.trsync, reason=reason)
+        self._ask_trigger(axis, reason)
 
     def _stop_all(self, now_ns: int, *, urgent: bool) -> None:
         for axis in self._axes:
@@ -546,6 +559,9 @@ class KlipperRobot:
         elif name == "stepper_position":
             for axis in self._axes:
                 if axis.wired and axis.oid == message.int("oid"):
+                    axis.positions_asked = max(0, axis.positions_asked - 1)
+                    if axis.positions_asked:
+                        continue  # a later question is on its way: wait for its answer
                     axis.position = message.int("pos")
                     if axis.verify is not None:
                         self._verify(axis, axis.position)
@@ -564,6 +580,12 @@ class KlipperRobot:
 
     def _on_triggered(self, axis: _Axis, clock32: int, now_ns: int) -> None:
         was = axis.state
+        if not clock32 and axis.triggers_asked:
+            # The answer to a trsync_trigger of ours: it counts only while we
+            # wait for one; one that comes after (asked twice) is stale.
+            axis.triggers_asked -= 1
+            if was != _State.TRIGGERED:
+                return
         if not axis.armed and was == _State.IDLE:
             return  # a report for a trsync that was not ours to watch
         axis.armed = False
@@ -591,7 +613,7 @@ class KlipperRobot:
             axis.state = _State.POSITION
             axis.asked_ns = now_ns
             axis.position = None
-            self._send("stepper_get_position", oid=axis.oid)
+            self._ask_position(axis)
         else:
             axis.state = _State.IDLE
 
@@ -620,7 +642,7 @@ class KlipperRobot:
         axis.verify = (expected, finished)
         axis.asked_ns = now_ns
         axis.position = None
-        self._send("stepper_get_position", oid=axis.oid)
+        self._ask_position(axis)
 
     def _verify(self, axis: _Axis, position: int) -> None:
         assert axis.verify is not None
@@ -916,10 +938,10 @@ class KlipperRobot:
                 self._trigger(axis, now_ns, REASON_CUT)  # its report was lost
         elif axis.state == _State.TRIGGERED:
             axis.asked_ns = now_ns
-            self._send("trsync_trigger", oid=axis.trsync, reason=REASON_STOP)
+            self._ask_trigger(axis, REASON_STOP)
         elif axis.state == _State.POSITION:
             axis.asked_ns = now_ns
-            self._send("stepper_get_position", oid=axis.oid)
+            self._ask_position(axis)
 
     # -- the link -------------------------------------------------------------------------------
 
@@ -1321,9 +1343,10 @@ class KlipperRobot:
             axis.state = _State.IDLE
             self._axis_stopped(axis)
             axis.position = None
+            axis.triggers_asked = axis.positions_asked = 0  # a new link: none in flight
             if axis.wired:
-                self._send("trsync_trigger", oid=axis.trsync, reason=REASON_STOP)
-                self._send("stepper_get_position", oid=axis.oid)
+                self._ask_trigger(axis, REASON_STOP)
+                self._ask_position(axis)
         self._request_until(
             lambda: all(a.position is not None for a in self._axes if a.wired), deadline
         )

@@ -1,0 +1,105 @@
+"""``[klipper]`` in the configuration file (src/halfstep/robots/klipper/settings.py)."""
+
+from __future__ import annotations
+
+from decimal import Decimal
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from halfstep.config import load_config, parse_config
+from halfstep.errors import ConfigError
+from halfstep.protocol.model import Motor
+
+EXAMPLE = Path(__file__).parents[3] / "examples" / "klipper-ramps.toml"
+
+
+def _config(**klipper: Any) -> dict[str, Any]:
+    table = {"serial": "/dev/ttyACM0", **klipper}
+    return {"robot": "klipper", "klipper": table}
+
+
+def test_the_example_loads() -> None:
+    config = load_config(EXAMPLE)
+    assert config.robot == "klipper"
+    assert config.klipper is not None
+    assert [m for m, _ in config.klipper.motors] == list(Motor)
+    motor = config.klipper.motor(Motor.SHOULDER)
+    assert motor is not None
+    assert (motor.step_pin, motor.dir_pin, motor.enable_pin) == ("PF6", "PF7", "PF2")
+    assert motor.invert_dir
+    assert motor.invert_enable
+
+
+def test_defaults() -> None:
+    config = parse_config(_config(motor={"2": {"step_pin": "PA0", "dir_pin": "PA1"}}))
+    settings = config.klipper
+    assert settings is not None
+    assert settings.baud == 250_000
+    assert settings.lead_ns == 5_000_000
+    assert settings.queue_ns == 250_000_000
+    assert settings.deadman_ns == 500_000_000
+    assert settings.max_error_ns == 1000
+    motor = settings.motor(Motor.ELBOW)
+    assert motor is not None
+    assert motor.step_pulse_ns == 2000
+    assert motor.enable_pin is None
+    assert settings.motor(Motor.BASE) is None  # not wired: counted only
+
+
+def test_numbers_in_decimals() -> None:
+    config = parse_config(
+        _config(lead_ms=Decimal("2.5"), max_error_us=Decimal("0.25"), queue_ms=100, deadman_ms=100)
+    )
+    assert config.klipper is not None
+    assert config.klipper.lead_ns == 2_500_000
+    assert config.klipper.max_error_ns == 250
+
+
+@pytest.mark.parametrize(
+    ("data", "says"),
+    [
+        ({"robot": "klipper"}, "needs a [klipper] table with serial ="),
+        (_config(serial=""), "klipper.serial: missing or not a path"),
+        (_config(speed=3), "klipper.speed: unknown key; known keys are serial"),
+        (_config(baud=True), "klipper.baud: must be a whole number"),
+        (_config(lead_ms=0), "klipper.lead_ms: must be between 1 and 1000"),
+        (_config(queue_ms=300, deadman_ms=200), "deadman_ms: must be at least queue_ms"),
+        (_config(motor={"7": {}}), "klipper.motor.7: no such motor; motors are 0 to 5"),
+        (_config(motor={"0": {"dir_pin": "PA1"}}), "klipper.motor.0.step_pin: missing"),
+        (_config(motor={"0": {"step_pin": 3, "dir_pin": "PA1"}}), "must be the MCU's pin name"),
+        (
+            _config(motor={"0": {"step_pin": "PA0", "dir_pin": "PA0"}}),
+            "klipper.motor.0: a pin is used twice",
+        ),
+        (
+            _config(
+                motor={
+                    "0": {"step_pin": "PA0", "dir_pin": "PA1"},
+                    "1": {"step_pin": "PA2", "dir_pin": "PA0"},
+                }
+            ),
+            "klipper.motor.1: pin 'PA0' is already used by motor 0",
+        ),
+        (
+            _config(motor={"0": {"step_pin": "PA0", "dir_pin": "PA1", "invert_dir": "yes"}}),
+            "invert_dir: must be true or false",
+        ),
+        (
+            _config(motor={"0": {"step_pin": "PA0", "dir_pin": "PA1", "step_pulse_us": 500}}),
+            "step_pulse_us: must be between 0 and 100",
+        ),
+    ],
+)
+def test_mistakes_name_the_key(data: dict[str, Any], says: str) -> None:
+    with pytest.raises(ConfigError) as caught:
+        parse_config(data, "arm.toml")
+    assert says in str(caught.value)
+    assert str(caught.value).startswith("arm.toml: ")
+
+
+def test_a_klipper_table_is_allowed_with_another_robot() -> None:
+    config = parse_config({"robot": "sim", "klipper": {"serial": "/dev/x"}})
+    assert config.klipper is not None
+    assert config.robot == "sim"
