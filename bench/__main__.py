@@ -22,6 +22,7 @@ MODULES = (
     "bench.gpio",
     "bench.realtime",
     "bench.play",
+    "bench.klipper",  # opt-in rows: HALFSTEP_KLIPPER_MCU names a klipper.elf
 )
 QUICK = ("bench.gpio", "bench.realtime")
 

@@ -215,9 +215,17 @@ def timing(elf: Path, shim: Path, directory: Path) -> None:
     print("1. step time error, 6 motors x 2000 steps at about 1 kHz (two runs each, alternated)")
     floor: list[int] = []
     errors: list[int] = []
+    failures: list[str] = []
     for index in range(2):
-        floor += _bare(elf, shim, directory, f"bare{index}")
-        errors += _driven(elf, shim, directory, f"driver{index}")
+        for name, run, into in (("bare", _bare, floor), ("driver", _driven, errors)):
+            try:
+                into.extend(run(elf, shim, directory, f"{name}{index}"))
+            except Exception as error:  # the Linux MCU shuts itself down on a loaded machine
+                failures.append(f"{name}: {error}")
+    for failure in failures:
+        print(f"  a run failed: {failure}")
+    if not floor or not errors:
+        return
     print(f"  {'bare script (the fixture floor)':<34} {len(floor):6} edges  {_percentiles(floor)}")
     print(f"  {'klipper driver':<34} {len(errors):6} edges  {_percentiles(errors)}")
     p99 = sorted(abs(e) for e in errors)[int(len(errors) * 0.99)]

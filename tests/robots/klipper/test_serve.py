@@ -78,9 +78,17 @@ def test_serve_drives_the_mcu_and_counts_what_it_made(tmp_path: Path, mcu: FakeM
             assert client.ask("C!W!3,R,U,0,1|4,L,U,0,1") == ["OK"]
             time.sleep(0.3)
             assert client.ask("C!W!3,N,U,0,1|4,N,U,0,1") == ["OK"]
-            counts = _wait_idle(client)
-            made3 = len(mcu.stepper_on(step_pin(3)).steps)
-            made4 = len(mcu.stepper_on(step_pin(4)).steps)
+            _wait_idle(client)
+            # A cut that reached the MCU late (a loaded machine) is corrected to
+            # what the MCU made when its position comes back: wait for it.
+            deadline = time.monotonic() + 10
+            while True:
+                counts = _counts(client.ask("I!!")[0])
+                made3 = len(mcu.stepper_on(step_pin(3)).steps)
+                made4 = len(mcu.stepper_on(step_pin(4)).steps)
+                if (counts[3], counts[4]) == (made3, -made4) or time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
             assert counts[3] == made3 > 100
             assert counts[4] == -made4 < -100
             assert mcu.shutdown_reason is None

@@ -94,6 +94,9 @@ SERVICE_NS = 5 * MS
 # Clock samples: fast at first (to fit the rate), then once a second.
 CLOCK_FAST_NS = 100 * MS
 CLOCK_FAST_COUNT = 20
+# Clock samples taken at connect, back to back: the fastest round trips among
+# them give the offset (a loaded machine delays some answers by milliseconds).
+HANDSHAKE_SAMPLES = 16
 CLOCK_SLOW_NS = 1000 * MS
 # Silent this long while something is unacked, or with no clock answer, and
 # the MCU is gone.
@@ -1241,7 +1244,7 @@ class KlipperRobot:
         assert self._uptime is not None
         high, low = self._uptime
         self._sync.start(sent, self._clock(), (high << 32) | low)
-        for _ in range(4):
+        for _ in range(HANDSHAKE_SAMPLES):
             self._clock_sent_ns = self._clock()
             self._send("get_clock")
             self._request_until(lambda: self._clock_sent_ns is None, deadline)

@@ -14,7 +14,8 @@ that number, so every block is an ack.
   window on a nak or a duplicate ack, at most once per round trip.
 - Joining an MCU that is already running: its expected sequence number is
   unknown, so the first block is a probe (``identify`` of zero bytes, which
-  changes nothing) and the number in its ack or nak is adopted.
+  changes nothing) and the number in its ack or nak (an empty block; a
+  message block may be older than the probe) is adopted.
 
 Pure: bytes and times in, bytes out; the driver does the I/O.
 """
@@ -194,7 +195,12 @@ class Transport:
         expected = block.seq
         window = self._window
         if not self._synced:
-            # The probe's ack (or nak) names the sequence number the MCU expects.
+            # The probe's ack (or nak) names the sequence number the MCU
+            # expects. Only an empty block is one: a message block may be
+            # older than the probe (a report sent before we opened the port),
+            # and its number would be off by one if the probe was taken.
+            if block.payload or not self._probe_sent:
+                return b""
             self._synced = True
             window.clear()
             self._next_seq = expected
