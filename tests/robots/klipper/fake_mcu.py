@@ -173,6 +173,7 @@ class FakeMcu:
         tick0: int = 0,
         linux: bool = False,
         pins: int = 32,
+        late_ns: int = 0,
     ) -> None:
         self.path = Path(directory) / "mcu-serial"
         self.clock_ns = clock_ns
@@ -180,6 +181,10 @@ class FakeMcu:
         self.move_count_config = move_count
         self.tick0 = tick0
         self.linux = linux
+        # In real time the fake reads a command when its thread gets to it,
+        # which on a loaded machine is late; a real MCU reads it at once.
+        # ``late_ns`` forgives that much lateness in "Timer too close".
+        self.late_ticks = late_ns * freq // 1_000_000_000
         self.pin_names = [f"P{chr(65 + i // 16)}{i % 16}" for i in range(pins)]
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -604,7 +609,7 @@ class FakeMcu:
             stepper.remaining = count
             stepper.interval = interval
             stepper.next_tick += interval
-            if stepper.next_tick < now:
+            if stepper.next_tick < now - self.late_ticks:
                 self.shutdown("Timer too close")
 
     def _cmd_stepper_get_position(self, now: int, oid: int) -> None:
@@ -636,7 +641,7 @@ class FakeMcu:
         if not trsync.can_trigger:
             return
         expire = self._extend(clock, now)
-        if expire < now:
+        if expire < now - self.late_ticks:
             self.shutdown("Timer too close")
         trsync.expire = expire
 

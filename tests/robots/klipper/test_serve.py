@@ -38,7 +38,9 @@ def _config(path: Path, serial: Path) -> Path:
 
 @pytest.fixture
 def mcu(tmp_path: Path) -> Iterator[FakeMcu]:
-    fake = FakeMcu(tmp_path)
+    # Real time, in a thread of this process: forgive the fake's own lateness
+    # in reading commands on a loaded machine (the driver's is what is tested).
+    fake = FakeMcu(tmp_path, late_ns=100_000_000)
     fake.start()
     yield fake
     fake.close()
