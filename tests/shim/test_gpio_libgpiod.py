@@ -73,6 +73,9 @@ def test_gpio_robot_drives_libgpiod_and_the_lines_show_every_step(tmp_path: Path
                     break
                 time.sleep(0.05)
             assert counts == [40, -30, 25, -5, 16, 0]
+            # I!! counts at its arrival plus the lead: the last steps are a
+            # lead away on the lines. Let them be made before stopping.
+            time.sleep(0.2)
         finally:
             client.close()
         process.proc.terminate()
