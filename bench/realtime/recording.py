@@ -122,6 +122,7 @@ class RecordingSpec:
 
     name: str
     gpio: Any = None
+    klipper: Any = None
 
     def __call__(self, clock_ns: Callable[[], int]) -> Any:
         recorder = Recorder(_gpio_driver(), os.environ[ENV], clock_ns)
