@@ -121,8 +121,7 @@ class RecordingSpec:
     """Stands in for ``halfstep.realtime.process.RobotSpec`` (same fields)."""
 
     name: str
-    gpio: Any = None
-    klipper: Any = None
+    settings: Any = None  # the baseline passes its gpio settings here
 
     def __call__(self, clock_ns: Callable[[], int]) -> Any:
         recorder = Recorder(_gpio_driver(), os.environ[ENV], clock_ns)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
@@ -32,10 +32,9 @@ MAX_HALFSTEPS_PER_DEGREE = Decimal(1_000_000)
 MAX_NAME_LENGTH = 40
 _NAME = re.compile(rf"[\x21-\x7e](?:[\x20-\x7e]{{0,{MAX_NAME_LENGTH - 2}}}[\x21-\x7e])?")
 
-ROBOTS = ("sim", "gpio", "klipper")
 
 _MOTOR_KEYS = ("name", "interval", "halfsteps_per_degree", "driver")
-_TOP_KEYS = ("robot", "motor", "server", "timing", "gpio", "http", "auth", "klipper")
+_TOP_KEYS = ("robot", "motor", "server", "timing", "http", "auth")  # and the drivers' tables
 _REALTIME_MODES = ("auto", "fifo", "off")
 STEP_CLOCKS = ("process",)
 # An origin as browsers send it: scheme://host[:port], nothing after.
@@ -123,10 +122,24 @@ class Config:
     source: str | None = None
     server: ServerSettings = ServerSettings()
     timing: TimingSettings = TimingSettings()
-    gpio: GpioSettings | None = None  # set when robot = "gpio"
     http: HttpSettings = HttpSettings()
     auth: AuthSettings = AuthSettings()
-    klipper: KlipperSettings | None = None  # set when a [klipper] table is given
+    # Each driver's settings by driver name, opaque here: the driver reads
+    # and uses them (robots/registry.py).
+    robot_settings: Mapping[str, object] = field(default_factory=dict)
+
+    @property
+    def settings(self) -> object | None:
+        """The chosen robot driver's settings, if it has any."""
+        return self.robot_settings.get(self.robot)
+
+    @property
+    def gpio(self) -> GpioSettings | None:
+        return self.robot_settings.get("gpio")  # type: ignore[return-value]
+
+    @property
+    def klipper(self) -> KlipperSettings | None:
+        return self.robot_settings.get("klipper")  # type: ignore[return-value]
 
 
 DEFAULT_CONFIG = Config()
@@ -155,15 +168,17 @@ def load_config(path: str | Path | None) -> Config:
 
 def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     """Check and convert already-parsed TOML data."""
+    # Imported here: the robots package is not needed to start check or simulate.
+    from halfstep.robots.registry import DRIVER_TABLES, ROBOT_NAMES, read_driver_settings
+
+    known = (*_TOP_KEYS, *DRIVER_TABLES)
     for key in data:
-        if key not in _TOP_KEYS:
-            raise ConfigError(
-                f"{source}: {key}: unknown key; known keys are {', '.join(_TOP_KEYS)}"
-            )
+        if key not in known:
+            raise ConfigError(f"{source}: {key}: unknown key; known keys are {', '.join(known)}")
     robot = data.get("robot", "sim")
-    if not isinstance(robot, str) or robot not in ROBOTS:
+    if not isinstance(robot, str) or robot not in ROBOT_NAMES:
         raise ConfigError(
-            f"{source}: robot: must be one of {', '.join(ROBOTS)}, got {toml_value(robot)}"
+            f"{source}: robot: must be one of {', '.join(ROBOT_NAMES)}, got {toml_value(robot)}"
         )
     motors_data = data.get("motor", {})
     if not isinstance(motors_data, dict):
@@ -178,28 +193,22 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
         specs[int(key)] = _motor(table, specs[int(key)], f"{source}: motor.{key}")
         if "driver" in table:
             drivers[Motor(int(key))] = table["driver"]
-    # Imported here: the robots package is not needed to start check or simulate.
-    from halfstep.robots.gpio.settings import parse_gpio
-    from halfstep.robots.klipper.settings import parse_klipper
-
-    gpio = parse_gpio(data.get("gpio"), drivers, source, required=robot == "gpio")
+    robot_settings = read_driver_settings(data, drivers, source, robot)
     server = _server(data.get("server", {}), f"{source}: server")
     timing = _timing(data.get("timing", {}), f"{source}: timing")
     http = _http(data.get("http", {}), f"{source}: http")
     base = Path(source).parent if source != "<config>" else Path()
     server = _tls_paths(server, base, f"{source}: server")
     auth = _auth(data.get("auth", {}), base, f"{source}: auth")
-    klipper = parse_klipper(data.get("klipper"), source, required=robot == "klipper")
     return Config(
         ArmSpec(tuple(specs)),
         robot,
         source,
         server,
         timing,
-        gpio,
         http=http,
         auth=auth,
-        klipper=klipper,
+        robot_settings=robot_settings,
     )
 
 

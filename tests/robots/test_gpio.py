@@ -551,7 +551,7 @@ def test_without_the_extra_a_clear_message(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_registry_builds_the_gpio_robot_only_with_its_settings() -> None:
-    robot = make_robot("gpio", gpio=uln_settings())
+    robot = make_robot("gpio", None, uln_settings())
     assert isinstance(robot, StepTimer)
     assert isinstance(robot.driver, GpioRobot)
     assert robot.name == "gpio"

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from halfstep.config import ROBOTS
+from halfstep.config import parse_config
 from halfstep.engine.motion import Run
 from halfstep.engine.plan import RunStarted
+from halfstep.errors import ConfigError
 from halfstep.protocol.model import Motor
 from halfstep.robots import ROBOT_NAMES, Robot, RobotError, SimRobot, StepTimer, make_robot
 from halfstep.robots.steps import DEFAULT_LEAD_NS, DEFAULT_MAX_STEP_RATE
@@ -57,4 +58,11 @@ def test_sim_is_listed() -> None:
 
 
 def test_configuration_accepts_exactly_the_registered_drivers() -> None:
-    assert set(ROBOTS) == set(ROBOT_NAMES)
+    # One list: the configuration asks the registry, so a driver added there
+    # is a robot the configuration accepts, and its table a known key.
+    with pytest.raises(ConfigError) as caught:
+        parse_config({"robot": "nope"}, "arm.toml")
+    assert str(caught.value) == (
+        f'arm.toml: robot: must be one of {", ".join(ROBOT_NAMES)}, got "nope"'
+    )
+    assert parse_config({"robot": "sim"}).settings is None

@@ -176,7 +176,7 @@ def run_command(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     config = _settings(args)
     security = prepare(config, insecure=args.insecure)  # before the robot: a refusal moves nothing
-    executor = StepProcess(RobotSpec(config.robot, config.gpio, config.klipper), config.timing)
+    executor = StepProcess(RobotSpec(config.robot, config.settings), config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open
     try:
         _check_intervals(config, hello)

@@ -58,8 +58,6 @@ from halfstep.realtime.host import Report, RobotHost
 from halfstep.realtime.scheduling import TimingMode, setup_scheduling
 from halfstep.realtime.wire import FrameReader, WireError, frame
 from halfstep.robots.base import Robot
-from halfstep.robots.gpio.settings import GpioSettings
-from halfstep.robots.klipper.settings import KlipperSettings
 
 log = logging.getLogger(__name__)
 
@@ -93,13 +91,12 @@ class RobotSpec:
     """What the child needs to build the robot: the driver's name and settings."""
 
     name: str
-    gpio: GpioSettings | None = None
-    klipper: KlipperSettings | None = None
+    settings: object | None = None  # the driver's own, opaque here
 
     def __call__(self, clock_ns: Callable[[], int]) -> Robot:
         from halfstep.robots.registry import make_robot
 
-        return make_robot(self.name, clock_ns, gpio=self.gpio, klipper=self.klipper)
+        return make_robot(self.name, clock_ns, self.settings)
 
 
 # Anything picklable that builds a robot (not opened) given the clock.

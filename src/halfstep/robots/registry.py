@@ -1,49 +1,117 @@
-"""Robot drivers by name, as the configuration's ``robot`` key chooses them.
+"""Robot drivers by name: the one place a new driver is added.
 
-A driver's hardware library is imported only when that driver is built.
+Each ``Driver`` says how its settings are read from the configuration (the
+table it owns, if any) and how it is built. The configuration keeps a
+driver's settings opaque (``Config.robot_settings``), the step process gets
+the name and the settings (``RobotSpec``), and ``serve --robot`` offers the
+names listed here. A driver's hardware library is imported only when that
+driver is built, and its settings module only when a configuration file is
+read.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
 
+from halfstep.protocol.model import Motor
 from halfstep.robots.base import Robot, RobotError
-from halfstep.robots.sim import SimRobot
-from halfstep.robots.steps import StepTimer
 
-if TYPE_CHECKING:
-    from halfstep.robots.gpio.settings import GpioSettings
-    from halfstep.robots.klipper.settings import KlipperSettings
-
-ROBOT_NAMES = ("sim", "gpio", "klipper")
+Clock = Callable[[], int] | None
+# (its table's data or None, the [motor.N.driver] tables, the file's name,
+# whether this driver is the one chosen) -> its settings, or None
+ReadSettings = Callable[[object, Mapping[Motor, object], str, bool], object | None]
 
 
-def make_robot(
-    name: str,
-    clock_ns: Callable[[], int] | None = None,
-    *,
-    gpio: GpioSettings | None = None,
-    klipper: KlipperSettings | None = None,
-) -> Robot:
-    """Build (not open) the driver called ``name``."""
-    if name == "sim":
-        return StepTimer(SimRobot(clock_ns))
-    if name == "gpio":
-        if gpio is None:
-            raise RobotError(
-                "the gpio robot needs its [gpio] and [motor.N.driver] tables in the configuration"
-            )
-        from halfstep.robots.gpio.driver import GpioRobot
+@dataclass(frozen=True, slots=True)
+class Driver:
+    name: str
+    table: str | None  # the configuration table it owns, if any
+    read: ReadSettings | None
+    build: Callable[[Any, Clock], Robot]
 
-        return StepTimer(GpioRobot(gpio))
-    if name == "klipper":
-        if klipper is None:
-            raise RobotError(
-                "the klipper robot needs its [klipper] table (serial = ...) and a "
-                "[klipper.motor.N] table per motor wired in the configuration"
-            )
-        from halfstep.robots.klipper.driver import KlipperRobot
 
-        return KlipperRobot(klipper, clock_ns)
-    raise RobotError(f"no robot driver called {name!r}; drivers: {', '.join(ROBOT_NAMES)}")
+def _build_sim(settings: object, clock_ns: Clock) -> Robot:
+    from halfstep.robots.sim import SimRobot
+    from halfstep.robots.steps import StepTimer
+
+    return StepTimer(SimRobot(clock_ns))
+
+
+def _read_gpio(
+    table: object, drivers: Mapping[Motor, object], source: str, chosen: bool
+) -> object | None:
+    from halfstep.robots.gpio.settings import parse_gpio
+
+    return parse_gpio(table, drivers, source, required=chosen)
+
+
+def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
+    if settings is None:
+        raise RobotError(
+            "the gpio robot needs its [gpio] and [motor.N.driver] tables in the configuration"
+        )
+    from halfstep.robots.gpio.driver import GpioRobot
+    from halfstep.robots.steps import StepTimer
+
+    return StepTimer(GpioRobot(settings))
+
+
+def _read_klipper(
+    table: object, drivers: Mapping[Motor, object], source: str, chosen: bool
+) -> object | None:
+    from halfstep.robots.klipper.settings import parse_klipper
+
+    return parse_klipper(table, source, required=chosen)
+
+
+def _build_klipper(settings: Any, clock_ns: Clock) -> Robot:
+    if settings is None:
+        raise RobotError(
+            "the klipper robot needs its [klipper] table (serial = ...) and a "
+            "[klipper.motor.N] table per motor wired in the configuration"
+        )
+    from halfstep.robots.klipper.driver import KlipperRobot
+
+    return KlipperRobot(settings, clock_ns)
+
+
+DRIVERS: dict[str, Driver] = {
+    driver.name: driver
+    for driver in (
+        Driver("sim", None, None, _build_sim),
+        Driver("gpio", "gpio", _read_gpio, _build_gpio),
+        Driver("klipper", "klipper", _read_klipper, _build_klipper),
+    )
+}
+ROBOT_NAMES = tuple(DRIVERS)
+# The configuration's top-level tables that belong to drivers.
+DRIVER_TABLES = tuple(d.table for d in DRIVERS.values() if d.table is not None)
+
+
+def read_driver_settings(
+    data: Mapping[str, Any], drivers: Mapping[Motor, object], source: str, robot: str
+) -> dict[str, object]:
+    """Every driver's settings a configuration gives, by driver name.
+
+    A driver's table is checked whenever it is given (a typo is found early,
+    whichever robot is chosen), and required for the chosen driver.
+    """
+    settings: dict[str, object] = {}
+    for driver in DRIVERS.values():
+        if driver.read is None:
+            continue
+        table = data.get(driver.table) if driver.table is not None else None
+        value = driver.read(table, drivers, source, driver.name == robot)
+        if value is not None:
+            settings[driver.name] = value
+    return settings
+
+
+def make_robot(name: str, clock_ns: Clock = None, settings: object | None = None) -> Robot:
+    """Build (not open) the driver called ``name`` with its ``settings``."""
+    driver = DRIVERS.get(name)
+    if driver is None:
+        raise RobotError(f"no robot driver called {name!r}; drivers: {', '.join(ROBOT_NAMES)}")
+    return driver.build(settings, clock_ns)
