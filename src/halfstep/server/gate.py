@@ -28,6 +28,8 @@ from halfstep.server.auth import Authenticator, Presence, parse_auth_line
 log = logging.getLogger("halfstep.server.auth")
 
 AUTH_TIMEOUT_S = 30.0
+# How long a connection closed for not authenticating has to read its ERR.
+_CLOSE_GRACE_S = 2.0
 # Lines the gate answers before letting the other connections run (as tcp.py).
 _LINES_PER_TURN = 64
 
@@ -215,5 +217,10 @@ class AuthGate:
             return
         log.info("%s: closed: not authenticated within %g s", self._peer, AUTH_TIMEOUT_S)
         self._write(b"ERR not authenticated in time; closing\n")
+        if self._closed:
+            return  # the write found it not reading: dropped already
         self.close()
         self._transport.close()
+        # A peer that does not read would keep a closing transport (and its
+        # client slot) for ever: give it a moment to read the ERR, then go.
+        self._loop.call_later(_CLOSE_GRACE_S, self._transport.abort)
