@@ -245,6 +245,8 @@ class StepProcess:
                     self._sock.settimeout(_STOP_TIMEOUT_S)
                     self._sock.sendall(self._outbox)
                 self._outbox.clear()
+                if self._process is not None:  # and let it finish (no event loop to wait in)
+                    self._process.join(_STOP_TIMEOUT_S)
 
     # -- the server's side of the socket -------------------------------------------
 
@@ -467,6 +469,9 @@ def _child_main(sock: socket.socket, job: _Job) -> None:
     # SIGTERM while starting or on the way out: nothing runs any more.
     with contextlib.suppress(_Terminated):
         _child_body(sock, job)
+        # Done: a SIGTERM now (the server's exit terminates its children)
+        # has nothing left to stop, and must not print a traceback.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _child_body(sock: socket.socket, job: _Job) -> None:
