@@ -64,16 +64,6 @@ _RELEASE_PER_CALL = 512
 
 Listener = Callable[[Event], None]
 
-# Enum members read on every command, bound once: in Python 3.11 each
-# ``WaitMode.WAIT`` is a descriptor call, and a command made dozens of them.
-_WAIT = WaitMode.WAIT
-_DEFAULT = WaitMode.DEFAULT
-_APPEND = Action.APPEND
-_MERGE = Action.MERGE
-_CANCEL = Action.CANCEL
-_ENDED = StopReason.ENDED
-_REPLACED = StopReason.REPLACED
-
 _MAX_INTERVALS = 1024
 
 
@@ -257,33 +247,33 @@ class Engine:
         action = command.action
         mode = command.wait_mode
         current = self._current
-        if action is _APPEND and current is not None:
+        if action is Action.APPEND and current is not None:
             if len(self._queue) >= MAX_QUEUED_SETS:
                 return Error(f"the chain is full: {MAX_QUEUED_SETS} sets are queued already")
             self._set_count += 1
-            default = _WAIT if mode is _DEFAULT else mode
+            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
             self._queue.append(QueuedView(self._set_count, default, command.instruction_set))
             return OK
-        if action is _MERGE and current is not None:
+        if action is Action.MERGE and current is not None:
             self._merge(current, command)
         else:
-            if action is _CANCEL:
+            if action is Action.CANCEL:
                 self._stop_everything(SetEnd.CANCELLED)
             self._set_count += 1
-            default = _WAIT if mode is _DEFAULT else mode
+            default = WaitMode.WAIT if mode is WaitMode.DEFAULT else mode
             self._start_set(self._set_count, default, command.instruction_set, self._now_ns)
         self._settle()
         return OK
 
     def _merge(self, current: _Set, command: ChainModifier) -> None:
         now = self._now_ns
-        if command.wait_mode is not _DEFAULT:
+        if command.wait_mode is not WaitMode.DEFAULT:
             current.wait_mode = command.wait_mode
         for instruction in command.instruction_set.instructions:
             for motor in instruction.motors:
                 old = current.actives.get(motor)
                 if old is not None and not old.ended:
-                    self._stop(current, old, now, _REPLACED)
+                    self._stop(current, old, now, StopReason.REPLACED)
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
 
     def correct(self, motor: Motor, delta: int) -> None:
@@ -334,13 +324,13 @@ class Engine:
         while (current := self._current) is not None:
             for active in current.actives.values():
                 if not active.ended and active.end_ns is not None and active.end_ns <= now:
-                    self._stop(current, active, active.end_ns, _ENDED)
+                    self._stop(current, active, active.end_ns, StopReason.ENDED)
             over = self._over_ns(current)
             if over is None or over > now or budget == 0:
                 return budget
             if budget is not None:
                 budget -= 1
-            why = SetEnd.ALL_ENDED if current.wait_mode is _WAIT else SetEnd.FIRST_ENDED
+            why = SetEnd.ALL_ENDED if current.wait_mode is WaitMode.WAIT else SetEnd.FIRST_ENDED
             self._finish_set(current, now, why)
             self._current = None
             if self._queue:
@@ -351,7 +341,7 @@ class Engine:
     def _over_ns(self, current: _Set) -> int | None:
         """When the current set is over, judged on its instructions as they stand."""
         over: int | None = None
-        if current.wait_mode is _WAIT:  # the latest end, if every one has an end
+        if current.wait_mode is WaitMode.WAIT:  # the latest end, if every one has an end
             for active in current.actives.values():
                 end = active.end_ns
                 if end is None:
@@ -388,7 +378,7 @@ class Engine:
         for active in current.actives.values():
             if not active.ended:
                 if active.end_ns is not None and active.end_ns <= t_ns:
-                    self._stop(current, active, active.end_ns, _ENDED)
+                    self._stop(current, active, active.end_ns, StopReason.ENDED)
                 else:
                     self._stop(current, active, t_ns, reason)
         if self._listener is not None:
