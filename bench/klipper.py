@@ -240,7 +240,7 @@ def timing(elf: Path, shim: Path, directory: Path) -> None:
 
 def counts_and_stops(elf: Path, shim: Path, directory: Path, lead_ms: int = 5) -> None:
     from halfstep.engine.motion import Run
-    from halfstep.engine.plan import RunCut, RunStarted, StopAll
+    from halfstep.engine.plan import Halt, RunCut, RunStarted
     from halfstep.protocol.model import Motor
 
     print(
@@ -272,7 +272,7 @@ def counts_and_stops(elf: Path, shim: Path, directory: Path, lead_ms: int = 5) -
             _loop(robot, rng.uniform(0.1, 0.4), done)
             arrival = time.monotonic_ns()
             if _round % 2:
-                changes = [StopAll()]
+                changes = [Halt()]
             else:
                 at = arrival + lead
                 changes = []
@@ -284,7 +284,7 @@ def counts_and_stops(elf: Path, shim: Path, directory: Path, lead_ms: int = 5) -
             done += robot.execute(changes, arrival)  # type: ignore[attr-defined]
             _loop(robot, 0.15, done)
             if not _round % 2:  # the runs not cut end too
-                done += robot.execute([StopAll()], time.monotonic_ns())  # type: ignore[attr-defined]
+                done += robot.execute([Halt()], time.monotonic_ns())  # type: ignore[attr-defined]
                 _loop(robot, 0.1, done)
             ends = {d.run_id: d for d in done}
             edges = firmware.all_edges()  # the host polls nothing meanwhile: keep it short

@@ -7,7 +7,7 @@ length of the run and removed afterwards (``baseline_tree``). Each runs as a
 subprocess, ``python -m bench.realtime.recording OUT serve ...``, with
 ``PYTHONPATH=<its src>:<this tree>``: the real ``halfstep serve`` of that
 tree, its step process and TCP and WebSocket servers as shipped, the only
-change the robot (``recording.RecordingSpec``: the GPIO driver on a fake chip,
+change the robot (``recording.RecordingRecipe``: the GPIO driver on a fake chip,
 recording each step's due and arrival time in the step process).
 
 Probes run here, on a blocking socket with ``TCP_NODELAY``, one ``I!!`` at a

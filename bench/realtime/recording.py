@@ -4,8 +4,8 @@
 
 runs the real ``halfstep serve`` of whichever tree is first on ``PYTHONPATH``
 (this one, or the baseline's worktree), with one change: the robot factory
-that ``serve`` hands its step process (``halfstep.cli.serve.RobotSpec``) is
-replaced by ``RecordingSpec``. That builds, in the step process, the GPIO
+that ``serve`` hands its step process (``halfstep.cli.serve.RobotRecipe``) is
+replaced by ``RecordingRecipe``. That builds, in the step process, the GPIO
 driver (``GpioRobot``, the real code, on the fake chip of ``bench.gpio``)
 wrapped in ``Recorder``, which notes each step's due time, the clock when it
 arrived and the motor's net position. The new design's step process wraps it
@@ -22,7 +22,7 @@ designs call the robot only from the step process's one thread, and both
 close it on the way out.
 
 Nothing but the standard library and ``halfstep`` is imported here: the step
-process unpickles ``RecordingSpec`` and so imports this module.
+process unpickles ``RecordingRecipe`` and so imports this module.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class Recorder:
         self.due = array("q")
         self.at = array("q")
         self.positions = [0] * 6
-        self.stops = 0
+        self.idle_all_calls = 0
         self.cuts: list[int] = []  # the new design: when cuts reached the step process
         self._written = False
 
@@ -75,9 +75,9 @@ class Recorder:
     def idle(self, motor: Any) -> None:
         self._inner.idle(motor)
 
-    def stop(self) -> None:
-        self.stops += 1
-        self._inner.stop()
+    def idle_all(self) -> None:
+        self.idle_all_calls += 1
+        self._inner.idle_all()
 
     def reinit(self) -> None:
         self._inner.reinit()
@@ -95,7 +95,7 @@ class Recorder:
             {
                 "n": len(self.due),
                 "positions": self.positions,
-                "stops": self.stops,
+                "stops": self.idle_all_calls,
                 "cuts": self.cuts,
             }
         ).encode()
@@ -117,8 +117,8 @@ def _gpio_driver() -> Any:
 
 
 @dataclass(frozen=True, slots=True)
-class RecordingSpec:
-    """Stands in for ``halfstep.realtime.process.RobotSpec`` (same fields)."""
+class RecordingRecipe:
+    """Stands in for ``halfstep.realtime.process.RobotRecipe`` (same fields)."""
 
     name: str
     settings: Any = None  # the baseline passes its gpio settings here
@@ -188,7 +188,7 @@ def main() -> int:
     from halfstep.cli import serve
     from halfstep.cli.main import main as halfstep_main
 
-    serve.RobotSpec = RecordingSpec  # type: ignore[attr-defined,assignment,unused-ignore]
+    serve.RobotRecipe = RecordingRecipe  # type: ignore[attr-defined,assignment,unused-ignore]
     marks: list[int] = []
     _mark_lines(marks)
     started = time.monotonic_ns()

@@ -16,7 +16,7 @@ from halfstep.robots import Robot, RobotError, SimRobot, StepTimer
 
 
 class JournalRobot(SimRobot):
-    """Notes ``stop``, ``close`` and the final positions in a file."""
+    """Notes ``halt``, ``close`` and the final positions in a file."""
 
     def __init__(
         self,
@@ -46,9 +46,9 @@ class JournalRobot(SimRobot):
                 pass
         super().step(motor, direction, due_ns)
 
-    def stop(self) -> None:
-        super().stop()
-        self.note("stop " + " ".join(map(str, self.positions)))
+    def idle_all(self) -> None:
+        super().idle_all()
+        self.note("halt " + " ".join(map(str, self.positions)))
 
     def close(self) -> None:
         super().close()
@@ -82,7 +82,7 @@ def read_journal(path: str) -> list[str]:
 
 
 def last_positions(path: str) -> list[int]:
-    """The positions the last ``stop``/``close`` line of the journal gives."""
-    lines = [line for line in read_journal(path) if line.startswith(("stop", "close"))]
+    """The positions the last ``halt``/``close`` line of the journal gives."""
+    lines = [line for line in read_journal(path) if line.startswith(("halt", "close"))]
     assert lines, "the robot never stopped or closed"
     return [int(v) for v in lines[-1].split()[1:]]

@@ -13,7 +13,7 @@ from collections.abc import Awaitable, Callable, Sequence
 
 import pytest
 
-from halfstep.engine.plan import PlanChange, StopAll
+from halfstep.engine.plan import Halt, PlanChange
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.realtime import CLOCK_STOPPED, SHUTTING_DOWN, LocalExecutor, StepClock
@@ -149,7 +149,7 @@ def test_an_internal_error_stops_the_motors_first_and_the_clock_serves_on(
         monkeypatch.setattr(clock.planner, "line", broken)
         reply = await answer(clock, "I!!")
         assert reply == Error("internal error (ZeroDivisionError); every motor was stopped")
-        assert isinstance(sent[-2][0], StopAll), "the motors stopped before anything else"
+        assert isinstance(sent[-2][0], Halt), "the motors stopped before anything else"
         monkeypatch.setattr(clock.planner, "line", real)
         await settle(clock, robot)
         assert await answer(clock, "I!!") == Counters((robot.positions[0], 0, 0, 0, 0, 0))

@@ -25,11 +25,11 @@ import pytest
 
 from halfstep.config import TimingSettings, parse_config
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import RunStarted, StopAll
+from halfstep.engine.plan import Halt, RunStarted
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply
-from halfstep.realtime import CLOCK_STOPPED, RobotSpec, StepClock, StepProcess, TimingMode
+from halfstep.realtime import CLOCK_STOPPED, RobotRecipe, StepClock, StepProcess, TimingMode
 from halfstep.realtime.host import Done, RobotHost
 from halfstep.realtime.process import DEFAULT_TIMING, _Child, _Job, _Outbox
 from halfstep.realtime.wire import FrameReader, frame
@@ -266,7 +266,7 @@ def test_the_child_stops_and_exits_when_its_server_is_killed_while_behind(
             parent.kill()
     assert not _alive(child)
     assert took < 1.0, f"the child outlived its server by {took:.2f} s"
-    assert any(line.startswith("stop") for line in read_journal(journal))
+    assert any(line.startswith("halt") for line in read_journal(journal))
 
 
 def test_a_robot_that_will_not_open_fails_start() -> None:
@@ -277,7 +277,7 @@ def test_a_robot_that_will_not_open_fails_start() -> None:
 
 
 def test_an_unknown_driver_fails_start() -> None:
-    process = StepProcess(RobotSpec("nope"), TIMING)
+    process = StepProcess(RobotRecipe("nope"), TIMING)
     with pytest.raises(RobotError, match="no robot driver called 'nope'"):
         process.start()
 
@@ -302,11 +302,11 @@ def _alive(pid: int | None) -> bool:
         return False
 
 
-def test_the_child_reports_the_runs_a_stop_all_ended_before_it_exits() -> None:
-    """A shutdown sends [StopAll, cuts] then "stop"; both usually arrive in one read.
+def test_the_child_reports_the_runs_a_halt_ended_before_it_exits() -> None:
+    """A shutdown sends [Halt, cuts] then "halt"; both usually arrive in one read.
 
-    The Done reports the StopAll made are gathered in ``_Child._reports`` and
-    the "stop" branch returns without sending them, so the server never hears
+    The Done reports the Halt made are gathered in ``_Child._reports`` and
+    the "halt" branch returns without sending them, so the server never hears
     the real step counts (docs/server.md 3.2 promises the correction, at INFO,
     on a shutdown too).
     """
@@ -320,7 +320,7 @@ def test_the_child_reports_the_runs_a_stop_all_ended_before_it_exits() -> None:
     ours.sendall(frame(("plan", [RunStarted(run)])))
     assert child._read()
     timer.poll(5 * ms)  # five steps made
-    ours.sendall(frame(("plan", [StopAll()])) + frame(("stop", "shutting down")))
+    ours.sendall(frame(("plan", [Halt()])) + frame(("halt", "shutting down")))
     assert not child._read()
     child._out.flush()
     ours.setblocking(False)
@@ -330,7 +330,7 @@ def test_the_child_reports_the_runs_a_stop_all_ended_before_it_exits() -> None:
     runs = [
         r
         for kind, *rest in messages
-        if kind in ("reports", "stopped")
+        if kind in ("reports", "halted")
         for report in rest[0]
         if isinstance(report, Done)
         for r in report.runs

@@ -6,7 +6,7 @@ fresh, unopened robot on the given virtual clock from ``make_robot(clock)``,
 and, where the steps can be seen (a per-step driver: the simulation, a fake
 GPIO chip), returns them from ``steps_made(robot)``; the suite then checks
 every step exactly, in virtual time. The suite calls the robot only in the
-documented order: ``open`` once, then ``execute``, ``poll``, ``stop`` and
+documented order: ``open`` once, then ``execute``, ``poll``, ``halt`` and
 ``reinit``, then ``close``; it advances the clock only forward and polls at
 ``next_wake_ns()`` as the step process does.
 
@@ -22,7 +22,7 @@ from collections.abc import Iterator, Sequence
 import pytest
 
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import Robot, RobotError, StepDriver
 from halfstep.robots.steps import STEPS_PER_POLL
@@ -190,14 +190,14 @@ class RobotContract:
         first = make_run(1, Motor.SHOULDER, -1, count=None)
         assert self.execute(robot, clock, [RunStarted(first)], 0) == []
         assert self.drive(robot, clock, 3 * MS) == []
-        assert self.ends(robot.stop()) == {1: 3}
+        assert self.ends(robot.halt()) == {1: 3}
         if self._reinit(robot):  # after a failed one the step process only stops and closes
             second = make_run(2, Motor.SHOULDER, 1, first_ns=5 * MS, count=2)
             done = self.execute(robot, clock, [RunStarted(second)], 4 * MS)
             done += self.drive(robot, clock, 10 * MS)
             assert self.ends(done) == {2: 2}
             self.check_made(robot, due(first, 3) + due(second))
-        robot.stop()
+        robot.halt()
         robot.close()
 
     def test_idle_robot_has_nothing_to_do(self, opened: Robot, clock: VirtualClock) -> None:
@@ -219,11 +219,11 @@ class RobotContract:
         robot.close()
         robot.close()
 
-    def test_close_after_stop(self, robot: Robot, clock: VirtualClock) -> None:
+    def test_close_after_halt(self, robot: Robot, clock: VirtualClock) -> None:
         robot.open()
         self.execute(robot, clock, [RunStarted(make_run(1, Motor.WRIST, -1))], 0)
         self.poll(robot, clock, MS)
-        robot.stop()
+        robot.halt()
         robot.close()
 
     # -- runs ------------------------------------------------------------------
@@ -385,47 +385,49 @@ class RobotContract:
         assert self.ends(self.drive(robot, clock, 4 * MS + 1)) == {3: 4}
         return runs
 
-    def test_stop_all_ends_every_run_with_the_steps_made(
+    def test_a_planned_halt_ends_every_run_with_the_steps_made(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        done = self.execute(opened, clock, [StopAll()], 4 * MS + 2)
+        done = self.execute(opened, clock, [Halt()], 4 * MS + 2)
         assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
         assert opened.next_wake_ns() is None
         assert self.drive(opened, clock, 100 * MS) == []
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
-    def test_stop_all_then_a_new_run_in_one_batch(self, opened: Robot, clock: VirtualClock) -> None:
+    def test_a_planned_halt_then_a_new_run_in_one_batch(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
         new = make_run(9, Motor.BASE, -1, first_ns=6 * MS, count=2)
-        done = self.execute(opened, clock, [StopAll(), RunStarted(new)], 5 * MS)
+        done = self.execute(opened, clock, [Halt(), RunStarted(new)], 5 * MS)
         assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
         assert self.drive(opened, clock, 100 * MS) == [RunDone(9, Motor.BASE, -1, 2)]
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]) + due(new))
 
-    def test_stop_ends_every_run_with_the_steps_made(
+    def test_halt_now_ends_every_run_with_the_steps_made(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        assert self.ends(opened.stop()) == {1: 4, 2: 2, 4: 0, 5: 0}
+        assert self.ends(opened.halt()) == {1: 4, 2: 2, 4: 0, 5: 0}
         assert opened.next_wake_ns() is None
-        assert opened.stop() == []
+        assert opened.halt() == []
         assert self.drive(opened, clock, 100 * MS) == []
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
-    def test_stop_never_raises(self, opened: Robot, clock: VirtualClock) -> None:
-        assert opened.stop() == []
-        assert opened.stop() == []  # twice in a row
+    def test_halt_never_raises(self, opened: Robot, clock: VirtualClock) -> None:
+        assert opened.halt() == []
+        assert opened.halt() == []  # twice in a row
         self.execute(opened, clock, [RunStarted(make_run(1, Motor.SHOULDER))], 0)
         self.poll(opened, clock, MS)
-        assert self.ends(opened.stop()) == {1: 1}  # mid-move
+        assert self.ends(opened.halt()) == {1: 1}  # mid-move
         self._reinit(opened)
-        assert opened.stop() == []  # after a re-init, whatever its outcome
+        assert opened.halt() == []  # after a re-init, whatever its outcome
 
-    def test_runs_after_a_stop(self, opened: Robot, clock: VirtualClock) -> None:
+    def test_runs_after_a_halt(self, opened: Robot, clock: VirtualClock) -> None:
         self.execute(opened, clock, [RunStarted(make_run(1, count=None))], 0)
         self.drive(opened, clock, 2 * MS)
-        opened.stop()
+        opened.halt()
         run = make_run(2, Motor.BASE, -1, first_ns=3 * MS, count=2)
         self.execute(opened, clock, [RunStarted(run)], 2 * MS)
         assert self.ends(self.drive(opened, clock, 100 * MS)) == {2: 2}
@@ -520,7 +522,7 @@ class StepDriverContract:
                 t_ns += MS
                 driver.step(motor, direction, t_ns)
             driver.idle(motor)
-        driver.stop()
+        driver.idle_all()
         self._reinit(driver)
         driver.close()
 
@@ -534,13 +536,13 @@ class StepDriverContract:
             opened.idle(motor)
             opened.idle(motor)
 
-    def test_stop_never_raises(self, opened: StepDriver) -> None:
-        opened.stop()
-        opened.stop()
+    def test_idle_all_never_raises(self, opened: StepDriver) -> None:
+        opened.idle_all()
+        opened.idle_all()
         opened.step(MOTORS[1], 1, MS)
-        opened.stop()
+        opened.idle_all()
         self._reinit(opened)
-        opened.stop()
+        opened.idle_all()
 
     def test_close_twice_is_safe(self, driver: StepDriver) -> None:
         driver.open()

@@ -387,7 +387,7 @@ def test_coils_held_when_release_when_idle_is_false() -> None:
     rig.line("C!W!2,R,H,2,1", 0)
     rig.run_until_idle()
     assert rig.writes(COILS[2]) == [(MS, HALF_STEP_PHASES[1]), (2 * MS, HALF_STEP_PHASES[2])]
-    assert rig.timer.stop() == []
+    assert rig.timer.halt() == []
     assert rig.fake.levels(COILS[2]) == HALF_STEP_PHASES[2]
     rig.timer.close()  # close always de-energises
     assert rig.fake.levels(COILS[2]) == (0, 0, 0, 0)
@@ -572,7 +572,7 @@ def test_a_failed_write_stops_everything_and_r_recovers() -> None:
         rig.timer.poll(3 * MS)
     assert str(caught.value) == "gpio: write failed: input/output error"
     # The step process stops every motor: each run ends with the steps really made.
-    done = rig.timer.stop()
+    done = rig.timer.halt()
     assert sorted((d.motor, d.steps) for d in done) == [(Motor.BASE, 2), (Motor.SHOULDER, 2)]
     assert rig.timer.next_wake_ns() is None
     rig.planner.robot_fault(str(caught.value), 3 * MS)

@@ -140,10 +140,10 @@ def test_idles_are_recorded_only_when_recording() -> None:
 
 def test_stops_and_reinits_are_counted() -> None:
     robot = SimRobot()
-    robot.stop()
-    robot.stop()
+    robot.idle_all()
+    robot.idle_all()
     robot.reinit()
-    assert (robot.stops, robot.reinits) == (2, 1)
+    assert (robot.idle_all_calls, robot.reinits) == (2, 1)
 
 
 def test_fail_reinit_raises_robot_error_with_the_reason() -> None:
@@ -156,9 +156,9 @@ def test_fail_reinit_raises_robot_error_with_the_reason() -> None:
     assert robot.reinits == 1
 
 
-def test_positions_survive_reinit_and_stop() -> None:
+def test_positions_survive_reinit_and_idle_all() -> None:
     robot = SimRobot()
     robot.step(Motor.SHOULDER, 1, 0)
-    robot.stop()
+    robot.idle_all()
     robot.reinit()
     assert robot.positions[Motor.SHOULDER] == 1

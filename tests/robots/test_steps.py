@@ -15,7 +15,7 @@ from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
 from halfstep.robots.steps import STEPS_PER_POLL
@@ -355,19 +355,19 @@ def test_motors_with_no_run_are_never_idled() -> None:
     assert rig.robot.idles == [Motor.ELBOW]
 
 
-def test_stop_all_stops_the_driver_and_idles_nothing() -> None:
+def test_halt_idles_the_driver_and_idles_no_motor() -> None:
     rig = Rig()
     rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.HAND, count=None))
     rig.run_to(2 * MS)
-    done = rig.execute([StopAll()], 2 * MS + 1)
+    done = rig.execute([Halt()], 2 * MS + 1)
     assert sorted(done, key=lambda d: d.run_id) == [
         RunDone(1, Motor.BASE, 1, 2),
         RunDone(2, Motor.HAND, 1, 2),
     ]
-    assert rig.robot.stops == 1
+    assert rig.robot.idle_all_calls == 1
     assert rig.robot.idles == []
-    assert rig.timer.stop() == []
-    assert rig.robot.stops == 2
+    assert rig.timer.halt() == []
+    assert rig.robot.idle_all_calls == 2
 
 
 # -- falling behind and faults ----------------------------------------------------------
@@ -384,7 +384,7 @@ def test_falling_behind_past_the_limit_is_a_robot_error() -> None:
         "asked for (the limit is 100,000 half-steps a second in all)"
     )
     assert rig.made() == steps_of(run, STEPS_PER_POLL)  # what it did before giving up
-    assert rig.timer.stop() == [RunDone(1, Motor.BASE, 1, STEPS_PER_POLL)]
+    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, STEPS_PER_POLL)]
 
 
 def test_behind_but_within_the_limit_catches_up() -> None:
@@ -428,7 +428,7 @@ def test_a_failing_step_is_not_counted_and_stop_reports_every_run() -> None:
     with pytest.raises(RobotError, match="coil open"):
         rig.poll(5 * MS)
     assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, 1, MS)]
-    assert sorted(rig.timer.stop(), key=lambda d: d.run_id) == [
+    assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
         RunDone(1, Motor.BASE, 1, 1),
         RunDone(2, Motor.SHOULDER, 1, 1),
     ]
@@ -443,12 +443,12 @@ def test_a_run_that_ended_in_a_failing_poll_still_ends() -> None:
     rig.start(make_run(1, Motor.BASE, count=1), make_run(2, Motor.SHOULDER, first_ns=2 * MS))
     with pytest.raises(RobotError, match="coil open"):
         rig.poll(5 * MS)
-    done = rig.timer.stop()
+    done = rig.timer.halt()
     assert sorted(done, key=lambda d: d.run_id) == [
         RunDone(1, Motor.BASE, 1, 1),
         RunDone(2, Motor.SHOULDER, 1, 0),
     ]
-    assert rig.timer.stop() == []
+    assert rig.timer.halt() == []
 
 
 def test_a_run_that_ended_before_falling_behind_still_ends() -> None:
@@ -459,7 +459,7 @@ def test_a_run_that_ended_before_falling_behind_still_ends() -> None:
     )
     with pytest.raises(RobotError, match="fell 19 ms behind"):
         rig.poll(20 * MS)
-    done = sorted(rig.timer.stop(), key=lambda d: d.run_id)
+    done = sorted(rig.timer.halt(), key=lambda d: d.run_id)
     assert done == [RunDone(1, Motor.BASE, 1, 1), RunDone(2, Motor.ELBOW, 1, STEPS_PER_POLL - 1)]
 
 
@@ -506,8 +506,8 @@ ops = st.lists(
         st.tuples(st.just("cut"), st.integers(0, 50), offsets),
         st.tuples(st.just("poll"), st.sampled_from([0, 1, MS // 2, MS, 3 * MS, 6 * MS]) | delays),
         st.tuples(st.just("wake"), st.integers(0, 3)),
-        st.tuples(st.just("stop_all")),
-        st.tuples(st.just("stop")),
+        st.tuples(st.just("halt_change")),
+        st.tuples(st.just("halt")),
     ),
     min_size=3,
     max_size=40,
@@ -523,10 +523,10 @@ ops = st.lists(
         ("poll", 8 * MS),
         ("cut", 0, -3 * MS),
         ("poll", MS),
-        ("stop_all",),
+        ("halt_change",),
         ("start", Motor.BASE, 1, 1, 300 * US, 4),
         ("wake", 2),
-        ("stop",),
+        ("halt",),
     ]
 )
 def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]) -> None:
@@ -582,14 +582,14 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]
             batch.append(RunCut(run.run_id, run.motor, count, now + offset))
             # A run queued behind it on the motor starts after the cut, at the earliest.
             tail[run.motor] = max(tail[run.motor], now + max(offset, 0))
-        elif op[0] == "stop_all":
-            batch.append(StopAll())
+        elif op[0] == "halt_change":
+            batch.append(Halt())
             for motor in MOTORS:
                 tail[motor] = max(tail[motor], now)
-        elif op[0] == "stop":
+        elif op[0] == "halt":
             note(rig.execute(batch, now))
             batch = []
-            done = rig.timer.stop()
+            done = rig.timer.halt()
             rig.done += done
             note(done)
             assert rig.timer.next_wake_ns() is None

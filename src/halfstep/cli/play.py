@@ -187,7 +187,7 @@ def play_dry(
     return result
 
 
-def stop_everything(client: Client) -> None:
+def send_stop_all(client: Client) -> None:
     """After a Ctrl-C: stop every motor, behind what was sent; the chain is left empty."""
     client.emergency_stop()
 
@@ -318,7 +318,7 @@ def _play(
 def _interrupted(client: Client, result: PlayResult, script: list[ScriptLine]) -> None:
     where = f"after {len(result.played)} of {len(script)} lines"
     try:
-        stop_everything(client)
+        send_stop_all(client)
     except ClientError as error:
         print(f"halfstep: interrupted {where}; the stop failed: {error}", file=sys.stderr)
         return

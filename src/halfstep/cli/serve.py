@@ -28,7 +28,7 @@ from halfstep.errors import HalfstepError
 from halfstep.logs import setup_logging
 from halfstep.poses import PoseFile, poses_path
 from halfstep.realtime.clock import StepClock
-from halfstep.realtime.process import Hello, RobotSpec, StepProcess
+from halfstep.realtime.process import Hello, RobotRecipe, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
 from halfstep.server.security import Security, is_wildcard_host, machine_addresses, prepare
 from halfstep.server.tcp import TcpServer
@@ -176,13 +176,13 @@ def run_command(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     config = _settings(args)
     security = prepare(config, insecure=args.insecure)  # before the robot: a refusal moves nothing
-    executor = StepProcess(RobotSpec(config.robot, config.settings), config.timing)
+    executor = StepProcess(RobotRecipe(config.robot, config.settings), config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open
     try:
         _check_intervals(config, hello)
         asyncio.run(_serve(config, executor, security))
     finally:
-        executor.stop_now("shutting down")  # a no-op once closed
+        executor.halt("shutting down")  # a no-op once closed
     log.info("stopped")
     return EXIT_OK
 
@@ -215,7 +215,7 @@ async def _serve(config: Config, executor: StepProcess, security: Security) -> N
             return
         received.append(name)
         # Motors first, before anything else happens.
-        clock.stop_now(f"{name} received")
+        clock.halt(f"{name} received")
         stop.set()
 
     # Installed before anything listens, so a signal during start-up still

@@ -10,7 +10,7 @@ batch per turn of lines):
   count or no end);
 - ``RunCut(run_id, motor, count, at_ns)``: that run keeps its first ``count``
   steps (those due at or before ``at_ns``) and makes none after;
-- ``StopAll()``: every motor stops at once, whatever was planned (shutdown,
+- ``Halt()``: every motor stops at once, whatever was planned (shutdown,
   a fault, an internal error).
 
 Because the engine runs ahead of the motors by the lead, a cut reaches the
@@ -88,11 +88,11 @@ class RunCut:
 
 
 @dataclass(frozen=True, slots=True)
-class StopAll:
+class Halt:
     """Every motor stops at once, whatever was planned."""
 
 
-PlanChange = RunStarted | RunCut | StopAll
+PlanChange = RunStarted | RunCut | Halt
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +112,7 @@ class Correction:
     run: Run  # as the engine ended it
     planned: int  # the steps the engine counted for the run
     made: int  # the steps the driver reported
-    expected: bool = False  # the driver was told to stop at once (StopAll)
+    expected: bool = False  # the driver was told to stop at once (Halt)
 
     @property
     def motor(self) -> Motor:
@@ -226,7 +226,7 @@ class Planner:
         self._corrections: list[Correction] = []
         self._max_rate = max_step_rate
         self._fault: str | None = None
-        self._halted: set[int] = set()  # runs a StopAll ended: a correction is expected
+        self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
         self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self.engine = Engine(arm, now_ns, listener=self._on_event)
 
@@ -330,7 +330,7 @@ class Planner:
     def halt(self, now_ns: int) -> None:
         """Stop every motor at once (shutdown, faults, internal errors).
 
-        The driver is told ``StopAll`` first; the engine then stops at
+        The driver is told ``Halt`` first; the engine then stops at
         ``now_ns``. Steps the engine counted but the driver never made are
         corrected when the driver reports its runs over.
         """
@@ -360,8 +360,8 @@ class Planner:
         )
 
     def _expect_halt(self) -> None:
-        """``StopAll`` to the driver; the runs it cuts short are expected to differ."""
-        self._changes.append(StopAll())
+        """``Halt`` to the driver; the runs it cuts short are expected to differ."""
+        self._changes.append(Halt())
         self._halted.update(run.run_id for run in self.engine.plan() if run is not None)
 
     def _on_event(self, event: Event) -> None:
@@ -389,6 +389,7 @@ class Planner:
 
 __all__ = [
     "Correction",
+    "Halt",
     "Ledger",
     "Outcome",
     "PlanChange",
@@ -396,7 +397,6 @@ __all__ = [
     "RunCut",
     "RunDone",
     "RunStarted",
-    "StopAll",
     "run_rate",
     "set_rate",
 ]

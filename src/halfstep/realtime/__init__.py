@@ -9,7 +9,7 @@ tests). ``RobotHost`` is the loop both executors share.
 from halfstep.realtime.clock import CLOCK_STOPPED, SHUTTING_DOWN, Executor, StepClock
 from halfstep.realtime.host import Done, Fault, RobotHost
 from halfstep.realtime.local import LocalExecutor
-from halfstep.realtime.process import Hello, RobotSpec, StepClockStopped, StepProcess
+from halfstep.realtime.process import Hello, RobotRecipe, StepClockStopped, StepProcess
 from halfstep.realtime.scheduling import TimingError, TimingMode
 
 __all__ = [
@@ -21,7 +21,7 @@ __all__ = [
     "Hello",
     "LocalExecutor",
     "RobotHost",
-    "RobotSpec",
+    "RobotRecipe",
     "StepClock",
     "StepClockStopped",
     "StepProcess",

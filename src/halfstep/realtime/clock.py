@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Protocol, TypeVar
 
-from halfstep.engine.plan import Correction, Outcome, PlanChange, Planner, StopAll
+from halfstep.engine.plan import Correction, Halt, Outcome, PlanChange, Planner
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.replies import Error, Reply
@@ -69,7 +69,7 @@ class Executor(Protocol):
 
     def reinit(self) -> asyncio.Future[str | None]: ...
 
-    def stop_now(self, why: str) -> None: ...
+    def halt(self, why: str) -> None: ...
 
     async def close(self, why: str = ...) -> None: ...
 
@@ -132,13 +132,13 @@ class StepClock:
         self._loop = asyncio.get_running_loop()
         self._executor.attach(self)
 
-    def stop_now(self, why: str) -> None:
+    def halt(self, why: str) -> None:
         """Every motor stops at once (a signal): safe to call twice."""
         if self._stopping:
             return
         self._stopping = True
         self._halt()
-        self._executor.stop_now(why)
+        self._executor.halt(why)
 
     async def close(self, why: str = "shutting down") -> None:
         """Stop every motor, then the driver; safe to call twice."""
@@ -289,12 +289,12 @@ class StepClock:
             self.planner.halt(self.now_ns())
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
-            self._executor.send([StopAll()])
+            self._executor.send([Halt()])
         self.flush()
 
     def _internal_error(self, error: Exception) -> None:
         """A bug: the motors stop before anything else, then it is logged."""
-        self._executor.send([StopAll()])
+        self._executor.send([Halt()])
         log.critical("internal error; stopping every motor", exc_info=error)
         try:
             self.planner.halt(self.now_ns())

@@ -87,11 +87,11 @@ class RobotHost:
     def reinit(self) -> tuple[str | None, list[Report]]:
         """``R!!``: re-initialise the robot; why it failed (or ``None``), and reports.
 
-        The server has stopped every motor first (``StopAll``); should a run
+        The server has stopped every motor first (``Halt``); should a run
         still be queued, it is stopped too, so nothing planned before the
         re-init is made after it.
         """
-        reports = self._stop() if self.robot.next_wake_ns() is not None else []
+        reports = self._halt_robot() if self.robot.next_wake_ns() is not None else []
         try:
             self.robot.reinit()
         except RobotError as error:
@@ -110,11 +110,11 @@ class RobotHost:
     def halt(self, why: str) -> list[Report]:
         """Stop every motor at once (shutdown, the server gone)."""
         log.warning("all motors stopped: %s", why)
-        return self._stop()
+        return self._halt_robot()
 
     def _failed(self, error: Exception) -> list[Report]:
         """Motors first, then the report."""
-        reports = self._stop()
+        reports = self._halt_robot()
         if isinstance(error, RobotError):
             why = str(error)
             log.error("robot fault, stopping every motor: %s", why)
@@ -124,11 +124,11 @@ class RobotHost:
         self._fault = why
         return [Fault(why), *reports]
 
-    def _stop(self) -> list[Report]:
+    def _halt_robot(self) -> list[Report]:
         try:
-            return _done(self.robot.stop())
+            return _done(self.robot.halt())
         except Exception:
-            log.critical("the robot's stop failed", exc_info=True)
+            log.critical("the robot's halt failed", exc_info=True)
             return []
 
 

@@ -72,7 +72,7 @@ class LocalExecutor:
         future.set_result(error)
         return future
 
-    def stop_now(self, why: str) -> None:
+    def halt(self, why: str) -> None:
         self._report(self.host.halt(why))
 
     async def close(self, why: str = "shutting down") -> None:

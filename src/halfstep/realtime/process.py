@@ -8,7 +8,7 @@ several times the target (docs/performance.md).
 How this works. ``StepProcess.start()`` spawns a child (the ``spawn``
 context: no asyncio state, threads or sockets inherited) with one end of a
 socket pair. The child builds the robot from a picklable description
-(``RobotSpec``), opens it and answers ``hello`` with its timing mode, lead
+(``RobotRecipe``), opens it and answers ``hello`` with its timing mode, lead
 and step-rate limit, or the open failure, which ``start()`` raises. From then
 on nothing waits for an answer in the normal path: the server sends batches
 of plan changes; the child sends back reports (runs over, faults), its log
@@ -87,8 +87,8 @@ class StepClockStopped(HalfstepError):
 
 
 @dataclass(frozen=True, slots=True)
-class RobotSpec:
-    """What the child needs to build the robot: the driver's name and settings."""
+class RobotRecipe:
+    """A picklable recipe for the robot the child builds: the driver's name and settings."""
 
     name: str
     settings: object | None = None  # the driver's own, opaque here
@@ -142,7 +142,7 @@ class StepProcess:
         self._watchdog: asyncio.TimerHandle | None = None
         self._last_heard = 0.0
         self._reinits: deque[asyncio.Future[str | None]] = deque()
-        self._stopped: asyncio.Future[None] | None = None  # the child's "stopped", or EOF
+        self._halted: asyncio.Future[None] | None = None  # the child's "halted", or EOF
         self._closing = False
         self.dead: str | None = None  # why, once the child is gone
 
@@ -203,7 +203,7 @@ class StepProcess:
         sock.setblocking(False)
         self._loop.add_reader(sock.fileno(), self._readable)
         self._last_heard = time.monotonic()
-        self._stopped = self._loop.create_future()
+        self._halted = self._loop.create_future()
         self._watchdog = self._loop.call_later(BEAT_S, self._watch)
         if self._outbox:
             self._loop.add_writer(sock.fileno(), self._writable)
@@ -225,20 +225,20 @@ class StepProcess:
 
     async def close(self, why: str = "shutting down") -> None:
         """Stop every motor, then the child; wait for it (never for long)."""
-        self.stop_now(why)
-        if self._stopped is not None and not self._stopped.done():
+        self.halt(why)
+        if self._halted is not None and not self._halted.done():
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.shield(self._stopped), _STOP_TIMEOUT_S)
+                await asyncio.wait_for(asyncio.shield(self._halted), _STOP_TIMEOUT_S)
         await self._reap()
         self._detach()
 
-    def stop_now(self, why: str) -> None:
+    def halt(self, why: str) -> None:
         """Tell the child to stop every motor and exit, at once. Safe to call twice."""
         if self._closing:
             return
         self._closing = True
         if self.dead is None and self._sock is not None:
-            self._put(("stop", why))
+            self._put(("halt", why))
             if self._outbox and self._loop is None:  # not attached: write it out now
                 with contextlib.suppress(OSError):
                     self._sock.setblocking(True)
@@ -317,11 +317,11 @@ class StepProcess:
         elif kind == "reinit":
             if self._reinits:
                 self._reinits.popleft().set_result(message[1])
-        elif kind == "stopped":
+        elif kind == "halted":
             if listener is not None and message[1]:
                 listener.on_reports(message[1])
-            if self._stopped is not None and not self._stopped.done():
-                self._stopped.set_result(None)
+            if self._halted is not None and not self._halted.done():
+                self._halted.set_result(None)
         # "beat": nothing but the time it came, noted above
 
     def _watch(self) -> None:
@@ -362,8 +362,8 @@ class StepProcess:
             if not future.done():
                 future.set_result(f"the step clock stopped ({why})")
         self._reinits.clear()
-        if self._stopped is not None and not self._stopped.done():
-            self._stopped.set_result(None)
+        if self._halted is not None and not self._halted.done():
+            self._halted.set_result(None)
         if self._listener is not None:
             self._listener.on_dead(why)
 
@@ -691,10 +691,10 @@ class _Child:
                 self._reports.extend(reports)
                 self._flush_reports()
                 self._out.put(("reinit", failed))
-            elif kind == "stop":
+            elif kind == "halt":
                 self._flush_reports()  # what the changes before it ended, first
                 reports = self._host.halt(argument)
-                self._out.put(("stopped", reports))
+                self._out.put(("halted", reports))
                 return False
         return True
 

@@ -1,7 +1,7 @@
 """The interfaces robot drivers implement (docs/architecture.md, "Robots").
 
 ``Robot`` is what the step clock drives: the engine's plan. A driver is given
-plan changes (``RunStarted``, ``RunCut``, ``StopAll`` from
+plan changes (``RunStarted``, ``RunCut``, ``Halt`` from
 ``halfstep.engine.plan``) *before* the steps they describe are due, by the
 lead it declares (``lead_ns``), and reports every run it ends with the steps
 really made (``RunDone``). A driver whose hardware times steps (a
@@ -11,8 +11,8 @@ toggle lines per step is a ``StepDriver`` inside a ``StepTimer``
 
 The step process calls a ``Robot`` from its one thread only, in this order:
 ``open`` once; then any number of ``execute``, ``poll`` (at ``next_wake_ns``,
-or when one of ``fds()`` is readable), ``stop`` and ``reinit``; then
-``close`` once. Every call but ``stop`` and ``close`` may raise
+or when one of ``fds()`` is readable), ``halt`` and ``reinit``; then
+``close`` once. Every call but ``halt`` and ``close`` may raise
 ``RobotError``: the step process then stops every motor and reports a fault
 that clients see until ``R!!`` recovers it.
 """
@@ -75,7 +75,7 @@ class Robot(Protocol):
         """When ``poll`` next has something to do, or ``None``."""
         ...
 
-    def stop(self) -> list[RunDone]:
+    def halt(self) -> list[RunDone]:
         """Every motor stops at once (emergency and shutdown path). Never raises."""
         ...
 
@@ -94,7 +94,7 @@ class StepDriver(Protocol):
 
     A ``StepTimer`` calls it at each step's due time, from one thread, in
     this order: ``open`` once, then any number of ``step``, ``idle``,
-    ``stop`` and ``reinit``, then ``close`` once. ``step`` is the hot path:
+    ``idle_all`` and ``reinit``, then ``close`` once. ``step`` is the hot path:
     it must do the least it can (one write of a motor's lines) and never
     block.
     """
@@ -118,8 +118,8 @@ class StepDriver(Protocol):
         """``motor`` has no step planned: a driver may release its coils."""
         ...
 
-    def stop(self) -> None:
-        """No more steps are coming for now. Never raises."""
+    def idle_all(self) -> None:
+        """No more steps are coming for now (every motor halted). Never raises."""
         ...
 
     def reinit(self) -> None:

@@ -3,7 +3,7 @@
 Each ``Driver`` says how its settings are read from the configuration (the
 table it owns, if any) and how it is built. The configuration keeps a
 driver's settings opaque (``Config.robot_settings``), the step process gets
-the name and the settings (``RobotSpec``), and ``serve --robot`` offers the
+the name and the settings (``RobotRecipe``), and ``serve --robot`` offers the
 names listed here. A driver's hardware library is imported only when that
 driver is built, and its settings module only when a configuration file is
 read.

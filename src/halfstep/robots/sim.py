@@ -52,7 +52,7 @@ class SimRobot:
             maxlen=None if record else RECENT_STEPS
         )
         self.idles: list[Motor] = []
-        self.stops = 0
+        self.idle_all_calls = 0
         self.reinits = 0
         self.opened = False
         self.closed = False
@@ -77,8 +77,8 @@ class SimRobot:
         if self._record:
             self.idles.append(motor)
 
-    def stop(self) -> None:
-        self.stops += 1
+    def idle_all(self) -> None:
+        self.idle_all_calls += 1
 
     def reinit(self) -> None:
         if self.fail_reinit is not None:

@@ -13,7 +13,7 @@ Invariants (time only going forward):
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
 - every run ends with exactly one ``RunDone``, even a run that ended inside
-  a call that then raised: the ``stop`` that follows reports it.
+  a call that then raised: the ``halt`` that follows reports it.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
@@ -32,7 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError, StepDriver
 
@@ -94,7 +94,7 @@ class StepTimer:
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
         # Runs over but not yet returned: a call that raises (a failed step, the
-        # clock behind) leaves them here, and the ``stop`` that follows reports them.
+        # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
         self.steps_made = 0
 
@@ -124,8 +124,8 @@ class StepTimer:
                 self._start(change.run)
             elif isinstance(change, RunCut):
                 self._cut(change)
-            elif isinstance(change, StopAll):
-                self._stop_all()
+            elif isinstance(change, Halt):
+                self._halt_all()
         self._release_idle()
         return self._take_ended()
 
@@ -166,8 +166,8 @@ class StepTimer:
             heapq.heappop(heap)  # stale (a cut run's next step): no reason to wake
         return heap[0][0] if heap else None
 
-    def stop(self) -> list[RunDone]:
-        self._stop_all()
+    def halt(self) -> list[RunDone]:
+        self._halt_all()
         self._maybe_idle.clear()
         return self._take_ended()
 
@@ -195,9 +195,9 @@ class StepTimer:
                 self._schedule(cut.motor)
                 return
 
-    def _stop_all(self) -> None:
+    def _halt_all(self) -> None:
         try:
-            self.driver.stop()
+            self.driver.idle_all()
         finally:
             self._ended.extend(p.done() for queue in self._pending for p in queue)
             for queue in self._pending:

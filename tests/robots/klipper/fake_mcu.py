@@ -24,7 +24,7 @@ virtual clock); the MCU's tick is ``tick0 + (clock_ns() - boot) * freq / 1e9``.
 Steps are computed when the fake looks (each ``settle``, each command), in
 tick order, so a test in virtual time gets exact, repeatable ticks. In
 virtual time call ``settle()`` after the host writes; ``serving()`` runs a
-thread for calls that wait for answers (``open``, ``stop``, ``reinit``). In
+thread for calls that wait for answers (``open``, ``halt``, ``reinit``). In
 real time, ``start()`` runs the thread for good.
 
 The serial port is a symlink (as /dev/serial/by-id/... is) to the pty's

@@ -3,7 +3,7 @@
 The fake MCU runs at 1 GHz here, so a tick is a nanosecond and the steps it
 makes can be checked against their due times exactly. Every call to the
 robot is followed by the fake reading what the robot wrote; the calls that
-wait for answers (``open``, ``stop``, ``reinit``) run with the fake serving
+wait for answers (``open``, ``halt``, ``reinit``) run with the fake serving
 in a thread.
 """
 
@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import Robot
 from halfstep.robots.klipper.driver import KlipperRobot
@@ -70,9 +70,9 @@ class SettledRobot:
     def next_wake_ns(self) -> int | None:
         return self.robot.next_wake_ns()
 
-    def stop(self) -> list[RunDone]:
+    def halt(self) -> list[RunDone]:
         with self.mcu.serving():
-            return self.robot.stop()
+            return self.robot.halt()
 
     def reinit(self) -> None:
         with self.mcu.serving():
@@ -145,20 +145,22 @@ class TestKlipperContract(RobotContract):
         self.check_made(opened, due(run, 8))
         assert opened.next_wake_ns() is None
 
-    def test_stop_all_ends_every_run_with_the_steps_made(
+    def test_a_planned_halt_ends_every_run_with_the_steps_made(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        done = self.execute(opened, clock, [StopAll()], 4 * MS + 2)
+        done = self.execute(opened, clock, [Halt()], 4 * MS + 2)
         done += self.drive(opened, clock, 100 * MS)
         assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
         assert opened.next_wake_ns() is None
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
-    def test_stop_all_then_a_new_run_in_one_batch(self, opened: Robot, clock: VirtualClock) -> None:
+    def test_a_planned_halt_then_a_new_run_in_one_batch(
+        self, opened: Robot, clock: VirtualClock
+    ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
         new = make_run(9, Motor.BASE, -1, first_ns=6 * MS, count=2)
-        done = self.execute(opened, clock, [StopAll(), RunStarted(new)], 5 * MS)
+        done = self.execute(opened, clock, [Halt(), RunStarted(new)], 5 * MS)
         done += self.drive(opened, clock, 100 * MS)
         # The stop leaves the host at 5 ms: the steps due at that very instant
         # are made by the MCU before it arrives, and counted.

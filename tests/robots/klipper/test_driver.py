@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from halfstep.engine.plan import RunCut, StopAll
+from halfstep.engine.plan import Halt, RunCut
 
 from .rig import MS, Rig, step_pin
 
@@ -181,11 +181,11 @@ def test_late_cut_stops_at_once_and_reports_the_steps_made(rig: Rig) -> None:
     _healthy(rig)
 
 
-def test_stop_all_stops_every_motor_and_counts_come_from_the_mcu(rig: Rig) -> None:
+def test_halt_stops_every_motor_and_counts_come_from_the_mcu(rig: Rig) -> None:
     runs = [rig.run(m, None, interval_ns=(500 + 100 * m) * 1000) for m in range(6)]
     rig.start(*runs)
     rig.advance(77 * MS)
-    rig.execute([StopAll()])
+    rig.execute([Halt()])
     rig.advance(50 * MS)
     done = rig.done_for(runs)
     for m, run in enumerate(runs):
@@ -206,7 +206,7 @@ def test_stop_reports_every_run_with_the_steps_made(rig: Rig) -> None:
     rig.start(*runs)
     rig.advance(40 * MS)
     with rig.mcu.serving():
-        done = rig.robot.stop()
+        done = rig.robot.halt()
     assert {d.run_id: d.steps for d in done} == {
         r.run_id: len(rig.steps(m)) for m, r in enumerate(runs)
     }

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import Motor
 from halfstep.robots import RobotError
 from halfstep.robots.klipper.driver import KlipperRobot
@@ -75,7 +75,7 @@ def test_six_motors_exact_counts_directions_and_timing(mcu: tuple[Path, Path]) -
         robot.close()
 
 
-def test_cuts_and_stop_all_end_with_the_steps_on_the_lines(mcu: tuple[Path, Path]) -> None:
+def test_cuts_and_a_halt_end_with_the_steps_on_the_lines(mcu: tuple[Path, Path]) -> None:
     port, log = mcu
     robot = _robot(port)
     try:
@@ -90,7 +90,7 @@ def test_cuts_and_stop_all_end_with_the_steps_on_the_lines(mcu: tuple[Path, Path
         cuts.append(RunCut(runs[2].run_id, runs[2].motor, runs[2].steps_until(late), late))
         done += robot.execute(cuts, now)
         _drive(robot, 0.1, done)
-        done += robot.execute([StopAll()], time.monotonic_ns())
+        done += robot.execute([Halt()], time.monotonic_ns())
         _drive(robot, 0.2, done)
         ends = {d.run_id: d.steps for d in done}
         for n, run in enumerate(runs):
@@ -117,7 +117,7 @@ def test_reconnect_reuses_the_configuration_and_r_restarts_the_firmware(
         with pytest.raises(RobotError) as caught:
             _drive(robot, 0.2, [])
         assert "Command request" in str(caught.value)
-        robot.stop()
+        robot.halt()
         robot.reinit()  # config_reset: the firmware executes itself again
         assert robot.restarts == 1
         assert robot.reconfigured == 1

@@ -36,7 +36,7 @@ def _fault(rig: Rig, duration_ns: int = 20 * MS) -> RobotError:
 
 def _stop(rig: Rig) -> list[RunDone]:
     with rig.mcu.serving():
-        return rig.robot.stop()
+        return rig.robot.halt()
 
 
 @pytest.mark.parametrize("fault", ["lose_inbound", "corrupt_inbound", "lose_outbound"])
@@ -193,7 +193,7 @@ def test_reinit_with_no_mcu_says_why(rig: Rig) -> None:
     rig.mcu.unplug()
     with pytest.raises(RobotError):
         rig.advance(5 * MS)
-    rig.robot.stop()
+    rig.robot.halt()
     from dataclasses import replace
 
     rig.robot.settings = replace(rig.robot.settings, connect_timeout_ns=200 * MS)
@@ -263,7 +263,7 @@ def test_a_silent_mcu_is_a_fault(rig: Rig) -> None:
     with pytest.raises(RobotError) as caught:
         rig.advance(5000 * MS, step_ns=10 * MS)
     assert "stopped answering" in str(caught.value)
-    rig.robot.stop()
+    rig.robot.halt()
 
 
 def test_a_lost_report_of_a_stop_is_asked_for_again(rig: Rig) -> None:

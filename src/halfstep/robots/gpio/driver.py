@@ -213,7 +213,7 @@ class GpioRobot:
         if self._settings.release_when_idle:
             self._release(motor)
 
-    def stop(self) -> None:
+    def idle_all(self) -> None:
         """No more steps are coming; coils are released when configured so."""
         if self._settings.release_when_idle:
             for motor in MOTORS:

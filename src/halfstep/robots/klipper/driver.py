@@ -23,12 +23,12 @@ From then on:
   (``trsync_trigger``). Either way the motor's position is then read
   (``stepper_get_position``) and every run it was making ends with the steps
   the MCU really made; the steps still planned after it are sent again.
-- ``StopAll`` triggers every motor's trsync at once.
+- ``Halt`` triggers every motor's trsync at once.
 
 Faults (``RobotError``): the MCU shut down (its reason, e.g. "Timer too
 close"), the port closed or vanished, the MCU stopped answering, the dead
 man's switch fired while the host was stalled, or the host fell so far
-behind that a step could not be sent in time. ``stop`` then stops every
+behind that a step could not be sent in time. ``halt`` then stops every
 motor and reports each run with the steps really made; ``reinit`` (``R!!``)
 reconnects, restarts the firmware if it shut down (``config_reset`` on the
 Linux MCU, ``reset`` on the others) and configures it again.
@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from halfstep.engine.motion import Run
-from halfstep.engine.plan import PlanChange, RunCut, RunDone, RunStarted, StopAll
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError
 from halfstep.robots.klipper.clocksync import ClockSync
@@ -160,13 +160,13 @@ class _RunState:
     segments: list[_Segment] = field(default_factory=list)
     starts: list[int] = field(default_factory=list)  # each segment's k0, for bisect
     shifted_ns: int = 0
-    stop_all: bool = False
+    halted: bool = False
     cut: bool = False  # a RunCut named it: a stop of its motor ends it
 
     @property
     def over_when_stopped(self) -> bool:
         """Whether a stop of the motor ends this run (rather than pausing it)."""
-        return self.stop_all or self.cut or (self.limit is not None and self.queued >= self.limit)
+        return self.halted or self.cut or (self.limit is not None and self.queued >= self.limit)
 
     def ideal(self, k: int) -> float:
         assert self.tau1 is not None
@@ -332,12 +332,12 @@ class KlipperRobot:
         with contextlib.suppress(OSError, ValueError):
             self._epoll.close()
 
-    def stop(self) -> list[RunDone]:
+    def halt(self) -> list[RunDone]:
         """Every motor stops now; the runs end with the steps really made."""
         done = self._take_done()
         try:
             if self._fd is not None and self._shutdown is None:
-                self._stop_all(self._clock(), urgent=True)
+                self._halt_all(self._clock(), urgent=True)
                 deadline = time.monotonic() + STOP_WAIT_S
                 while time.monotonic() < deadline and any(
                     a.state != _State.IDLE or a.verify is not None for a in self._axes
@@ -378,8 +378,8 @@ class KlipperRobot:
                     self._start(change.run)
                 elif isinstance(change, RunCut):
                     self._cut(change, now_ns)
-                elif isinstance(change, StopAll):
-                    self._stop_all(now_ns, urgent=False)
+                elif isinstance(change, Halt):
+                    self._halt_all(now_ns, urgent=False)
             self._service(now_ns)
             self._write(now_ns)
         except _PortLost as error:
@@ -504,10 +504,10 @@ class KlipperRobot:
         axis.stop_tick = int(self._sync.tick_at(now_ns + self._transport.rtt_ns // 2))
         self._ask_trigger(axis, reason)
 
-    def _stop_all(self, now_ns: int, *, urgent: bool) -> None:
+    def _halt_all(self, now_ns: int, *, urgent: bool) -> None:
         for axis in self._axes:
             for rs in axis.runs:
-                rs.stop_all = True
+                rs.halted = True
                 if rs.limit is None or rs.limit > rs.queued:
                     rs.limit = rs.queued
             if not axis.wired:
