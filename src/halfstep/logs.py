@@ -26,6 +26,8 @@ import time
 from collections.abc import Callable
 from typing import TextIO
 
+from halfstep.protocol.lines import Overlong
+
 # Records waiting for stderr at most: a few MB; past it they are dropped.
 QUEUE_RECORDS = 10_000
 # One summary line per peer and kind of event per this many seconds.
@@ -151,6 +153,16 @@ def setup_logging(level: str | int, stream: TextIO | None = None) -> Logging:
     root.setLevel(level)
     writer.start()
     return Logging(handler, records, writer)
+
+
+def shown(line: bytes | Overlong, overlong: str = "an over-long line") -> str:
+    """A client's line as a log shows it: cut short, and never an AUTH line's token."""
+    if isinstance(line, Overlong):
+        return overlong
+    if line[:4].upper() == b"AUTH":
+        return "an AUTH line"  # it may hold a token: never logged
+    text = line[:60].decode("latin-1")
+    return repr(text + ("..." if len(line) > 60 else ""))
 
 
 def host_of(peer: str) -> str:

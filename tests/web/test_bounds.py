@@ -12,9 +12,9 @@ import logging
 
 import pytest
 
+from halfstep.server.security import is_loopback_host
 from halfstep.web import ws as ws_module
-from halfstep.web.app import is_loopback_address
-from halfstep.web.ws import Access, _Client, is_loopback_host, origin_refusal
+from halfstep.web.ws import Access, _Client, is_loopback_host_header, origin_refusal
 
 ACCESS = Access(
     origins=frozenset({"http://arm.lab:8080"}),
@@ -42,7 +42,7 @@ ACCESS = Access(
     ],
 )
 def test_which_hosts_are_loopback(host: str, loopback: bool) -> None:
-    assert is_loopback_host(host) is loopback
+    assert is_loopback_host_header(host) is loopback
 
 
 @pytest.mark.parametrize(
@@ -50,7 +50,7 @@ def test_which_hosts_are_loopback(host: str, loopback: bool) -> None:
     [("127.0.0.1", True), ("::1", True), ("localhost", True), ("0.0.0.0", False), ("::", False)],
 )
 def test_which_listening_addresses_are_loopback(host: str, loopback: bool) -> None:
-    assert is_loopback_address(host) is loopback
+    assert is_loopback_host(host) is loopback
 
 
 @pytest.mark.parametrize(

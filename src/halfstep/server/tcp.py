@@ -23,7 +23,7 @@ from ssl import SSLContext
 from typing import Protocol
 
 from halfstep.config import ServerSettings
-from halfstep.logs import Summary, host_of
+from halfstep.logs import Summary, host_of, shown
 from halfstep.protocol.lines import LineReader, Overlong
 from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
@@ -214,7 +214,7 @@ class _Connection(asyncio.Protocol):
                 logging.INFO,
                 "%s: rejected %s: %s",
                 self.peer,
-                _show(line),
+                shown(line),
                 reply.message,
             )
         transport.write(format_reply(reply).encode("ascii") + b"\n")
@@ -236,15 +236,6 @@ def _peer_name(transport: asyncio.BaseTransport) -> str:
 def _peer_host(transport: asyncio.BaseTransport) -> str | None:
     peer = transport.get_extra_info("peername")
     return str(peer[0]) if isinstance(peer, tuple) and peer else None
-
-
-def _show(line: bytes | Overlong) -> str:
-    if isinstance(line, Overlong):
-        return "an over-long line"
-    if line[:4].upper() == b"AUTH":
-        return "an AUTH line"  # it may hold a token: never logged
-    text = line[:60].decode("latin-1")
-    return repr(text + ("..." if len(line) > 60 else ""))
 
 
 class TcpServer:

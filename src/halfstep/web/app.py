@@ -11,7 +11,6 @@ and connect to this server only.
 
 from __future__ import annotations
 
-import ipaddress
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,7 +21,7 @@ from halfstep.config import HttpSettings, ServerSettings
 from halfstep.poses import PoseFile
 from halfstep.protocol.arm import ArmSpec
 from halfstep.server.auth import Authenticator, TokenStore
-from halfstep.server.security import Security
+from halfstep.server.security import Security, is_loopback_host
 from halfstep.web.login import Login
 from halfstep.web.poses import PoseRoutes
 from halfstep.web.quiet import expected_errors, quiet_aiohttp
@@ -51,16 +50,6 @@ STREAM: web.AppKey[StatusStream] = web.AppKey("stream", StatusStream)
 LOGIN: web.AppKey[Login] = web.AppKey("login", Login)
 
 
-def is_loopback_address(host: str) -> bool:
-    """Whether listening on ``host`` reaches this machine only."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def make_app(
     backend: Backend,
     arm: ArmSpec,
@@ -79,7 +68,7 @@ def make_app(
     security = security or Security(Authenticator(TokenStore()), None)
     access = Access(
         origins=frozenset(http.origins),
-        loopback_only=is_loopback_address(server.host),
+        loopback_only=is_loopback_host(server.host),
         max_clients=server.max_clients,
         max_output_bytes=server.max_output_bytes,
         scheme=security.scheme,

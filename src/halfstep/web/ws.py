@@ -30,7 +30,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import functools
-import ipaddress
 import logging
 import time
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 
 from halfstep.engine.plan import Planner
 from halfstep.errors import ProtocolError
-from halfstep.logs import Summary, host_of
+from halfstep.logs import Summary, host_of, shown
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
@@ -55,6 +54,7 @@ from halfstep.protocol.parser import MAX_LINE_BYTES, parse
 from halfstep.protocol.replies import Error, format_reply
 from halfstep.realtime.process import StepClockStopped
 from halfstep.server.auth import Authenticator, Presence, TokenStore
+from halfstep.server.security import is_loopback_host
 from halfstep.web.login import COOKIE, Login, unauthorized
 from halfstep.web.stream import Backend, StatusStream
 
@@ -89,19 +89,14 @@ class Access:
     scheme: str = "http"  # "https" under TLS: the panel's own origin
 
 
-def is_loopback_host(host: str) -> bool:
+def is_loopback_host_header(host: str) -> bool:
     """Whether a Host header (name, optional port) names this machine."""
     name = host.lower()
     if name.startswith("["):
         name = name[1 : name.find("]")] if "]" in name else name[1:]
     elif name.count(":") == 1:
         name = name.split(":", 1)[0]
-    if name == "localhost" or name.endswith(".localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(name).is_loopback
-    except ValueError:
-        return False
+    return name.endswith(".localhost") or is_loopback_host(name)
 
 
 def origin_refusal(origin: str | None, host: str | None, access: Access) -> str | None:
@@ -125,7 +120,7 @@ def origin_refusal(origin: str | None, host: str | None, access: Access) -> str 
     own = f"{access.scheme}://{host.lower()}"
     if seen != own:
         return f"origin {origin!r} is neither the panel's own ({own}) nor in [http] origins"
-    if access.loopback_only and not is_loopback_host(host):
+    if access.loopback_only and not is_loopback_host_header(host):
         return f"Host {host!r} is not a loopback name and the server listens on loopback only"
     return None
 
@@ -356,7 +351,7 @@ class WebSocketEndpoint:
                 logging.INFO,
                 "%s: rejected %s: %s",
                 client.peer,
-                _show(line),
+                shown(line, overlong="an over-long message"),
                 reply.message,
             )
         else:
@@ -446,12 +441,3 @@ def _peer_name(request: web.Request) -> str:
         host = f"[{peer[0]}]" if ":" in str(peer[0]) else str(peer[0])
         return f"ws {host}:{peer[1]}"
     return f"ws {request.remote or '?'}"
-
-
-def _show(line: bytes | Overlong) -> str:
-    if isinstance(line, Overlong):
-        return "an over-long message"
-    if line[:4].upper() == b"AUTH":
-        return "an AUTH line"  # it may hold a token: never logged
-    text = line[:60].decode("latin-1")
-    return repr(text + ("..." if len(line) > 60 else ""))

@@ -988,31 +988,31 @@ class KlipperRobot:
         if fd is None:
             return
         while True:
-            try:
-                data = os.read(fd, 4096)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as error:
-                raise _PortLost(_port_error(self.settings.serial, error)) from None
-            if not data:
+            data = self._read_some(fd)
+            if data == b"":
                 # A tty in raw mode reads nothing when there is nothing; a port
                 # that is gone is readable (hung up) and still reads nothing.
-                if select.select([fd], [], [], 0)[0]:
-                    try:
-                        data = os.read(fd, 4096)
-                    except (BlockingIOError, InterruptedError):
-                        return
-                    except OSError as error:
-                        raise _PortLost(_port_error(self.settings.serial, error)) from None
-                    if not data:
-                        raise _PortLost(f"the serial port {self.settings.serial} closed")
-                else:
+                if not select.select([fd], [], [], 0)[0]:
                     return
+                data = self._read_some(fd)
+                if data == b"":
+                    raise _PortLost(f"the serial port {self.settings.serial} closed")
+            if data is None:
+                return
             payloads, urgent = self._transport.receive(data, now_ns)
             if urgent:
                 self._out += urgent
             for payload in payloads:
                 self._handle_payload(payload, now_ns)
+
+    def _read_some(self, fd: int) -> bytes | None:
+        """What the port has, ``b""`` for nothing, ``None`` when it would block."""
+        try:
+            return os.read(fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as error:
+            raise _PortLost(_port_error(self.settings.serial, error)) from None
 
     def _handle_payload(self, payload: bytes, now_ns: int) -> None:
         dictionary = self._dictionary
