@@ -26,8 +26,7 @@ from halfstep.client import (
     jog,
     move,
 )
-
-from .conftest import CoreServer
+from rigs.core_server import CoreServer
 
 T = TypeVar("T")
 

@@ -26,8 +26,7 @@ from halfstep.client import (
     move,
 )
 from halfstep.errors import HalfstepError
-
-from .conftest import CoreServer
+from rigs.core_server import CoreServer
 
 UNIT_T = Error("column 9: unit must be one of H, D, S, U, got 'T'")
 

@@ -173,7 +173,7 @@ def test_the_readme_remote_setup(tmp_path: Path) -> None:
     import os
     import re
 
-    from .test_serve_cli import Serve
+    from rigs.serve_process import Serve
 
     def halfstep(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
         return subprocess.run(

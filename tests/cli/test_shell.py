@@ -15,8 +15,7 @@ from halfstep.cli import shell as shell_module
 from halfstep.cli.main import main
 from halfstep.cli.shell import HELP, Shell, load_history, piped_reader, prompt_reader, run_shell
 from halfstep.client import STOP_ALL, Client
-
-from .conftest import CoreServer
+from rigs.core_server import CoreServer
 
 ZERO = "OK 0:0 1:0 2:0 3:0 4:0 5:0\n"
 STOPPED = f"halfstep: Ctrl-C: sent stop-all {STOP_ALL}: OK\n"

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from server.test_serve_cli import Serve, connect
+from rigs.serve_process import Serve, connect
 
 from .fake_mcu import FakeMcu
 from .rig import step_pin

@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from .conftest import TIMEOUT_S, Client
+from rigs.line_client import Client
+from rigs.serve_process import TIMEOUT_S
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 

@@ -15,9 +15,8 @@ import pytest
 from halfstep.config import AuthSettings, load_config
 from halfstep.errors import ConfigError
 from halfstep.server.auth import TokenStore, read_tokens_file
-
-from .conftest import TIMEOUT_S, Client
-from .test_serve_cli import Serve
+from rigs.line_client import Client
+from rigs.serve_process import TIMEOUT_S, Serve
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 

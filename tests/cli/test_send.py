@@ -15,8 +15,7 @@ from halfstep.cli.main import main
 from halfstep.cli.send import READING_A_TERMINAL
 from halfstep.client import Client
 from halfstep.protocol import Overlong
-
-from .conftest import CoreServer
+from rigs.core_server import CoreServer
 
 ZERO = "OK 0:0 1:0 2:0 3:0 4:0 5:0\n"
 UNIT_T = "ERR column 9: unit must be one of H, D, S, U, got 'T'\n"

@@ -1,0 +1,6 @@
+"""``send`` and ``shell`` are tested against the real core behind a real socket
+(tests/rigs/core_server.py), as the clients are."""
+
+from rigs.core_server import refused_port, server
+
+__all__ = ["refused_port", "server"]
