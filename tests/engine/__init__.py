@@ -50,7 +50,7 @@ class Rig:
         return [e for e in self.events if isinstance(e, kind)]
 
 
-def arm(
+def arm_spec(
     interval: str = "0.001",
     scale: Fraction = Fraction(4096, 360),
     **per_motor: tuple[str, Fraction],

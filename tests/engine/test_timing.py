@@ -18,7 +18,7 @@ from halfstep.engine import (
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters
 
-from . import MS, Rig, S, arm, counters
+from . import MS, Rig, S, arm_spec, counters
 
 # -- the step interval -------------------------------------------------------
 
@@ -39,7 +39,7 @@ from . import MS, Rig, S, arm, counters
     ],
 )
 def test_interval_ns_is_the_rounded_product(interval: str, period: str, interval_ns: int) -> None:
-    rig = Rig(arm(interval))
+    rig = Rig(arm_spec(interval))
     rig.send(f"0,R,U,0,{period}", 0)
     run = rig.engine.plan()[0]
     assert run is not None
@@ -52,7 +52,7 @@ def test_interval_ns_is_the_rounded_product(interval: str, period: str, interval
 
 
 def test_each_motor_uses_its_own_interval() -> None:
-    rig = Rig(arm("0.001", m2=("0.0025", Fraction(1))))
+    rig = Rig(arm_spec("0.001", m2=("0.0025", Fraction(1))))
     rig.send("0,R,H,4,1|2,R,H,4,1", 0)
     assert rig.at(5 * MS) == counters((0, 4), (2, 2))
     assert rig.at(10 * MS) == counters((0, 4), (2, 4))
@@ -129,7 +129,7 @@ def test_degrees_become_rounded_half_steps(degrees: str, steps: int) -> None:
 
 
 def test_degree_scale_comes_from_the_arm() -> None:
-    rig = Rig(arm("0.001", m0=("0.002", Fraction(5, 2))))
+    rig = Rig(arm_spec("0.001", m0=("0.002", Fraction(5, 2))))
     rig.send("0,R,D,3,1", 0)  # 7.5 half-steps: 8 (half to even), 2 ms each
     [started] = rig.of(InstructionStarted)
     assert started.run is not None
@@ -168,7 +168,7 @@ def test_a_move_of_no_half_step_ends_at_once(line: str) -> None:
 def test_seconds_make_every_step_due_within_the_duration(
     interval: str, line: str, steps: int, v_ns: int
 ) -> None:
-    rig = Rig(arm(interval))
+    rig = Rig(arm_spec(interval))
     t0 = 1 * MS + 7
     rig.send(line, t0)
     [started] = rig.of(InstructionStarted)

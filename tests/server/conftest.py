@@ -41,8 +41,8 @@ class ServerRig:
         self.robot = SimRobot(time.monotonic_ns)
         # The robot in this process: these tests are about the server, not timing.
         self.executor = LocalExecutor(StepTimer(self.robot), time.monotonic_ns)
-        self.steps = StepClock(DEFAULT_ARM, self.executor)
-        self.server = TcpServer(self.steps, settings, auth, ssl)
+        self.step_clock = StepClock(DEFAULT_ARM, self.executor)
+        self.server = TcpServer(self.step_clock, settings, auth, ssl)
         self.clients: list[Client] = []
         self._ready = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -61,14 +61,14 @@ class ServerRig:
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        self.steps.start()
+        self.step_clock.start()
         await self.server.start()
         self._ready.set()
         try:
             await self._stop.wait()
         finally:
             await self.server.close()
-            await self.steps.close("test over")
+            await self.step_clock.close("test over")
 
     def start(self) -> None:
         self.executor.open()

@@ -122,15 +122,15 @@ def test_plain_tcp_to_a_tls_port_gets_no_command_through(
 
 
 def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
-    steps_thread: StepClock, pem: tuple[str, str]
+    step_clock: StepClock, pem: tuple[str, str]
 ) -> None:
     cert, key = pem
     security = Security(auth(), server_context(cert, key))
     server = ServerSettings(host="127.0.0.1", port=0)
-    web = WebServer(steps_thread, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
+    web = WebServer(step_clock, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
 
     async def test() -> None:
-        steps_thread.start()
+        step_clock.start()
         await web.start()
         try:
             url = web.url
@@ -153,13 +153,13 @@ def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
                     await s.get(url, ssl=ssl.create_default_context())
         finally:
             await web.close()
-            await steps_thread.close("test over")
+            await step_clock.close("test over")
 
     asyncio.run(test())
 
 
 @pytest.fixture
-def steps_thread() -> StepClock:
+def step_clock() -> StepClock:
     """A step clock with the robot in this process; the test starts it in its loop."""
     from halfstep.robots import SimRobot, StepTimer
 

@@ -27,28 +27,28 @@ TIMEOUT_S = 10.0  # per receive: generous, the VM is noisy
 
 
 @pytest.fixture
-def steps() -> Iterator[StepClock]:
+def step_clock() -> Iterator[StepClock]:
     """A step clock; ``web_client`` (or ``started``) starts it in the test's loop."""
     executor = LocalExecutor(StepTimer(SimRobot(time.monotonic_ns)), time.monotonic_ns)
     executor.open()
     yield StepClock(DEFAULT_ARM, executor)
 
 
-def started(steps: StepClock) -> StepClock:
-    """``steps``, started in the running loop if it is not yet."""
-    if not steps.started:
-        steps.start()
-    return steps
+def started(step_clock: StepClock) -> StepClock:
+    """``step_clock``, started in the running loop if it is not yet."""
+    if not step_clock.started:
+        step_clock.start()
+    return step_clock
 
 
 @asynccontextmanager
 async def web_client(
-    steps: StepClock,
+    step_clock: StepClock,
     http: HttpSettings | None = None,
     server: ServerSettings | None = None,
 ) -> AsyncIterator[TestClient[Any, Any]]:
-    started(steps)
-    app = make_app(steps, DEFAULT_ARM, http or HttpSettings(), server or ServerSettings())
+    started(step_clock)
+    app = make_app(step_clock, DEFAULT_ARM, http or HttpSettings(), server or ServerSettings())
     async with TestClient(TestServer(app, host="127.0.0.1")) as client:
         yield client
 

@@ -26,52 +26,52 @@ T = TypeVar("T")
 class _CheckFails:
     """The step clock, but the dead man's switch check raises (a bug)."""
 
-    def __init__(self, steps: StepClock) -> None:
-        self._steps = steps
+    def __init__(self, step_clock: StepClock) -> None:
+        self._step_clock = step_clock
         self.failing = False
 
     def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
-        return self._steps.submit(line)
+        return self._step_clock.submit(line)
 
     def flush(self) -> None:
-        self._steps.flush()
+        self._step_clock.flush()
 
     def call(self, function: Callable[[Planner, int], T]) -> T:
         if self.failing:
             raise RuntimeError("a bug in the check")
-        return self._steps.call(function)
+        return self._step_clock.call(function)
 
 
-def _turning(steps: StepClock, motor: int) -> bool:
+def _turning(step_clock: StepClock, motor: int) -> bool:
     def look(dispatcher: Planner, now_ns: int) -> bool:
         return dispatcher.engine.plan()[Motor(motor)] is not None
 
-    return steps.call(look)
+    return step_clock.call(look)
 
 
 def test_a_failing_dead_mans_check_still_stops_the_motor_and_cleans_up(
-    steps: StepClock, caplog: pytest.LogCaptureFixture
+    step_clock: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
     # Before the fix the exception escaped the handler's finally: the motor
     # kept turning, and the client stayed counted with its writer task pending.
     from aiohttp.test_utils import TestClient, TestServer
 
-    backend = _CheckFails(steps)
+    backend = _CheckFails(step_clock)
 
     async def test() -> None:
-        started(steps)
+        started(step_clock)
         app = make_app(backend, DEFAULT_ARM, HttpSettings(), ServerSettings())
         async with TestClient(TestServer(app, host="127.0.0.1")) as client:
             async with client.ws_connect("/ws?status=0&deadman=1") as ws:
                 await ws.send_str("M!D!0,R,U,0,1")
                 assert await replies(ws, 1) == ["OK"]
-                assert _turning(steps, 0)
+                assert _turning(step_clock, 0)
                 backend.failing = True
             for _ in range(500):
-                if not _turning(steps, 0):
+                if not _turning(step_clock, 0):
                     break
                 await asyncio.sleep(0.01)
-            assert not _turning(steps, 0), "the dead man's switch let the motor turn"
+            assert not _turning(step_clock, 0), "the dead man's switch let the motor turn"
             backend.failing = False
             async with client.ws_connect("/ws?status=0") as ws:
                 await ws.send_str("I!!")

@@ -14,9 +14,9 @@ from .conftest import run, web_client
 SRC = Path(__file__).parents[2] / "src" / "halfstep"
 
 
-def test_the_panel_and_its_files_are_served(steps: StepClock) -> None:
+def test_the_panel_and_its_files_are_served(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             page = await client.get("/")
             assert page.status == 200
             assert page.content_type == "text/html"

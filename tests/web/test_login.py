@@ -38,13 +38,13 @@ class Clock:
 
 @asynccontextmanager
 async def guarded(
-    steps: StepClock, clock: Clock, *, trust_loopback: bool = False
+    step_clock: StepClock, clock: Clock, *, trust_loopback: bool = False
 ) -> AsyncIterator[TestClient[Any, Any]]:
-    started(steps)
+    started(step_clock)
     tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
     auth = Authenticator(tokens, trust_loopback=trust_loopback, session_lifetime=3600.0)
     app = make_app(
-        steps,
+        step_clock,
         DEFAULT_ARM,
         HttpSettings(),
         ServerSettings(),
@@ -71,9 +71,9 @@ async def refused(client: TestClient[Any, Any], **kwargs: Any) -> int:
     return caught.value.status
 
 
-def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepClock) -> None:
+def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             assert await refused(client) == 401
             assert await refused(client, headers={"Origin": own(client)}) == 401
             assert await refused(client, headers={"Authorization": f"Bearer {GOOD}x"}) == 401
@@ -88,16 +88,18 @@ def test_ws_without_a_session_or_bearer_is_401_before_any_upgrade(steps: StepClo
             form = await client.get("/login")
             assert form.status == 200 and 'name="token"' in await form.text()
             assert (await client.get("/session")).status == 401
-            reply = steps.submit("I!!")
+            reply = step_clock.submit("I!!")
             assert not isinstance(reply, asyncio.Future)
             assert format_reply(reply) == ZEROS
 
     run(test)
 
 
-def test_a_program_uses_a_bearer_token(steps: StepClock, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_program_uses_a_bearer_token(
+    step_clock: StepClock, caplog: pytest.LogCaptureFixture
+) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             headers = {"Authorization": f"Bearer {GOOD}"}
             async with client.ws_connect("/ws?status=0", headers=headers) as ws:
                 await ws.send_str("I!!")
@@ -115,9 +117,9 @@ def test_a_program_uses_a_bearer_token(steps: StepClock, caplog: pytest.LogCaptu
     assert GOOD not in caplog.text
 
 
-def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepClock) -> None:
+def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             wrong = await login(client, new_token())
             assert wrong.status == 303 and wrong.headers["Location"] == "/login?m=failed"
             assert "Set-Cookie" not in wrong.headers
@@ -152,9 +154,9 @@ def test_login_sets_a_strict_http_only_cookie_and_logout_ends_it(steps: StepCloc
     run(test)
 
 
-def test_an_old_cookie_after_logout_is_refused(steps: StepClock) -> None:
+def test_an_old_cookie_after_logout_is_refused(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             cookie = (await login(client)).cookies["halfstep_session"].value
             await client.post("/logout", headers={"Origin": own(client)}, allow_redirects=False)
             client.session.cookie_jar.clear()
@@ -164,11 +166,11 @@ def test_an_old_cookie_after_logout_is_refused(steps: StepClock) -> None:
     run(test)
 
 
-def test_a_session_expires(steps: StepClock) -> None:
+def test_a_session_expires(step_clock: StepClock) -> None:
     clock = Clock()
 
     async def test() -> None:
-        async with guarded(steps, clock) as client:
+        async with guarded(step_clock, clock) as client:
             await login(client)
             clock.now += 3599
             async with client.ws_connect("/ws?status=0") as ws:
@@ -182,9 +184,9 @@ def test_a_session_expires(steps: StepClock) -> None:
     run(test)
 
 
-def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepClock) -> None:
+def test_a_cookie_from_a_foreign_origin_is_refused(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             await login(client)
             foreign = {"Origin": "http://evil.example"}
             assert await refused(client, headers=foreign) == 403
@@ -207,9 +209,9 @@ def test_a_cookie_from_a_foreign_origin_is_refused(steps: StepClock) -> None:
     run(test)
 
 
-def test_too_many_wrong_logins_lock_the_address_out(steps: StepClock) -> None:
+def test_too_many_wrong_logins_lock_the_address_out(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock()) as client:
+        async with guarded(step_clock, Clock()) as client:
             locations = [(await login(client, new_token())).headers["Location"] for _ in range(8)]
             assert locations == ["/login?m=failed"] * 7 + ["/login?m=locked"]
             assert (await login(client)).headers["Location"] == "/login?m=locked"
@@ -219,9 +221,9 @@ def test_too_many_wrong_logins_lock_the_address_out(steps: StepClock) -> None:
     run(test)
 
 
-def test_loopback_is_trusted_by_default(steps: StepClock) -> None:
+def test_loopback_is_trusted_by_default(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with guarded(steps, Clock(), trust_loopback=True) as client:
+        async with guarded(step_clock, Clock(), trust_loopback=True) as client:
             assert (await client.get("/", allow_redirects=False)).status == 200
             async with client.ws_connect("/ws?status=0") as ws:
                 await ws.send_str("I!!")
@@ -233,15 +235,15 @@ def test_loopback_is_trusted_by_default(steps: StepClock) -> None:
     run(test)
 
 
-def test_every_other_route_needs_a_login_too(steps: StepClock, tmp_path: Path) -> None:
+def test_every_other_route_needs_a_login_too(step_clock: StepClock, tmp_path: Path) -> None:
     tokens = TokenStore([StoredToken.parse("laptop", hash_token(GOOD), "test")])
     auth = Authenticator(tokens, trust_loopback=False)
     poses = PoseFile(tmp_path / "poses.toml")
 
     async def test() -> None:
-        started(steps)
+        started(step_clock)
         app = make_app(
-            steps,
+            step_clock,
             DEFAULT_ARM,
             HttpSettings(),
             ServerSettings(),

@@ -16,16 +16,16 @@ from halfstep.web import make_app
 from .conftest import run, started
 
 
-def _client(steps: StepClock, path: Path) -> TestClient[Any, Any]:
-    app = make_app(steps, DEFAULT_ARM, HttpSettings(), ServerSettings(), PoseFile(path))
+def _client(step_clock: StepClock, path: Path) -> TestClient[Any, Any]:
+    app = make_app(step_clock, DEFAULT_ARM, HttpSettings(), ServerSettings(), PoseFile(path))
     return TestClient(TestServer(app, host="127.0.0.1"))
 
 
-def test_save_list_move_delete(steps: StepClock, tmp_path: Path) -> None:
+def test_save_list_move_delete(step_clock: StepClock, tmp_path: Path) -> None:
     path = tmp_path / "poses.toml"
 
     async def test() -> None:
-        async with _client(started(steps), path) as client:
+        async with _client(started(step_clock), path) as client:
             listed = await client.get("/poses")
             assert await listed.json() == {"file": str(path), "poses": []}
             saved = await client.put("/poses/reach", json={"counters": [-40, 20, 0, 0, 0, 0]})
@@ -53,11 +53,11 @@ def test_save_list_move_delete(steps: StepClock, tmp_path: Path) -> None:
     run(test)
 
 
-def test_bad_requests_change_nothing(steps: StepClock, tmp_path: Path) -> None:
+def test_bad_requests_change_nothing(step_clock: StepClock, tmp_path: Path) -> None:
     path = tmp_path / "poses.toml"
 
     async def test() -> None:
-        async with _client(started(steps), path) as client:
+        async with _client(started(step_clock), path) as client:
             for name, body, message in [
                 ("a.b", {"counters": [0] * 6}, "a pose name is 1 to 40 letters"),
                 ("ok", {"counters": [0] * 5}, "a pose is 6 integer counters"),
@@ -80,11 +80,11 @@ def test_bad_requests_change_nothing(steps: StepClock, tmp_path: Path) -> None:
     run(test)
 
 
-def test_another_sites_page_cannot_change_poses(steps: StepClock, tmp_path: Path) -> None:
+def test_another_sites_page_cannot_change_poses(step_clock: StepClock, tmp_path: Path) -> None:
     path = tmp_path / "poses.toml"
 
     async def test() -> None:
-        async with _client(started(steps), path) as client:
+        async with _client(started(step_clock), path) as client:
             evil = {"Origin": "http://evil.example"}
             reply = await client.put("/poses/x", json={"counters": [0] * 6}, headers=evil)
             assert reply.status == 403
@@ -96,12 +96,12 @@ def test_another_sites_page_cannot_change_poses(steps: StepClock, tmp_path: Path
     run(test)
 
 
-def test_a_broken_file_is_a_500_with_its_reason(steps: StepClock, tmp_path: Path) -> None:
+def test_a_broken_file_is_a_500_with_its_reason(step_clock: StepClock, tmp_path: Path) -> None:
     path = tmp_path / "poses.toml"
     path.write_text("[poses\n")
 
     async def test() -> None:
-        async with _client(started(steps), path) as client:
+        async with _client(started(step_clock), path) as client:
             reply = await client.get("/poses")
             assert reply.status == 500
             assert "not valid TOML" in (await reply.json())["error"]

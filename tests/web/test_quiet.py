@@ -13,10 +13,10 @@ from .conftest import run, web_client
 
 
 def test_a_path_too_long_for_the_file_system_is_a_404(
-    steps: StepClock, caplog: pytest.LogCaptureFixture
+    step_clock: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             for _ in range(20):
                 response = await client.get("/static/" + "a" * 300)
                 assert response.status == 404
@@ -29,10 +29,10 @@ def test_a_path_too_long_for_the_file_system_is_a_404(
 
 
 def test_a_huge_header_is_a_400_with_one_warning(
-    steps: StepClock, caplog: pytest.LogCaptureFixture
+    step_clock: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             assert client.server.port is not None
             for _ in range(5):
                 reader, writer = await asyncio.open_connection("127.0.0.1", client.server.port)

@@ -34,11 +34,11 @@ def own_origin(client: TestClient[Any, Any]) -> str:
     return f"http://127.0.0.1:{client.port}"
 
 
-def running(steps: StepClock, motor: int) -> bool:
+def running(step_clock: StepClock, motor: int) -> bool:
     def look(dispatcher: Planner, now_ns: int) -> bool:
         return dispatcher.engine.plan()[Motor(motor)] is not None
 
-    return steps.call(look)
+    return step_clock.call(look)
 
 
 async def eventually(condition: Any, timeout: float = 5.0) -> None:
@@ -48,13 +48,13 @@ async def eventually(condition: Any, timeout: float = 5.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def test_replies_come_one_per_command_in_order(steps: StepClock) -> None:
+def test_replies_come_one_per_command_in_order(step_clock: StepClock) -> None:
     # Period 1000: one half-step a second, so none falls between C!! and I!!
     # even on a loaded machine (the counters after C!! must read 0).
     commands = ["C!W!0,R,H,20,1000", "I!!", "C!W!0,L,T,40,1", "C!!", "I!!", "R!!", "5,R,D,10,1"]
 
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
             for command in commands:  # pipelined: nothing awaited in between
                 await ws.send_str(command)
             got = [await receive_text(ws) for _ in commands]
@@ -67,9 +67,9 @@ def test_replies_come_one_per_command_in_order(steps: StepClock) -> None:
     run(test)
 
 
-def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepClock) -> None:
+def test_bad_input_gets_err_and_the_socket_stays_open(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
             for message in ["", "c!!", "I!! ", "I!!\nI!!", "\u00e9", "{}"]:
                 await ws.send_str(message)
                 reply = await receive_text(ws)
@@ -86,9 +86,9 @@ def test_bad_input_gets_err_and_the_socket_stays_open(steps: StepClock) -> None:
     run(test)
 
 
-def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepClock) -> None:
+def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("I!!" + "!" * (MAX_LINE_BYTES - 3))  # exactly the limit
             assert (await receive_text(ws)).startswith("ERR ")
             await ws.send_str("I" * (MAX_LINE_BYTES + 1))
@@ -105,9 +105,9 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(steps: StepCloc
     run(test)
 
 
-def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepClock) -> None:
+def test_invalid_utf8_in_a_text_frame_closes_with_1007(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_bytes(b"I!!\xff")  # raw bytes go in binary frames: an ERR
             assert (await receive_text(ws)).startswith("ERR column 4: ")
             await ws.send_frame(b"I!!\xff", WSMsgType.TEXT)
@@ -119,10 +119,10 @@ def test_invalid_utf8_in_a_text_frame_closes_with_1007(steps: StepClock) -> None
 
 
 def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
-    steps: StepClock,
+    step_clock: StepClock,
 ) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws") as ws:
             first = json.loads(await receive_text(ws))
             assert first["type"] == "status"
             assert first["idle"] is True and first["moving"] is False
@@ -185,7 +185,7 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
                 text = await receive_text(ws, timeout=0.5)
                 pytest.fail(f"a status while nothing changed: {text}")
             # A change made elsewhere (here, straight on the step thread) shows.
-            steps.submit("C!!")
+            step_clock.submit("C!!")
             changed = json.loads(await receive_text(ws, timeout=2))
             assert [m["counter"] for m in changed["motors"]] == [0] * 6
             assert changed["seq"] > stopped["seq"]
@@ -193,9 +193,9 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
     run(test)
 
 
-def test_status_shows_the_chain(steps: StepClock) -> None:
+def test_status_shows_the_chain(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws") as ws:
             for command in ["C!N!0,R,H,100000,1|5,N,S,100,1", "A!W!1,L,S,5.2,3", "A!N!2,R,D,40,1"]:
                 await ws.send_str(command)
             assert await replies(ws, 3) == ["OK"] * 3
@@ -226,9 +226,9 @@ def test_status_shows_the_chain(steps: StepClock) -> None:
     run(test)
 
 
-def test_a_client_may_opt_out_of_status(steps: StepClock) -> None:
+def test_a_client_may_opt_out_of_status(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws?status=0") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
             await ws.send_str("C!W!0,R,U,0,1")
             assert await receive_text(ws) == "OK"
             with pytest.raises(asyncio.TimeoutError):
@@ -257,7 +257,7 @@ def test_a_client_may_opt_out_of_status(steps: StepClock) -> None:
     ids=["own", "none", "other", "null", "scheme", "configured", "case", "rebind", "localhost"],
 )
 def test_only_allowed_origins_may_open_the_socket(
-    steps: StepClock,
+    step_clock: StepClock,
     caplog: pytest.LogCaptureFixture,
     origin: str | None,
     host: str | None,
@@ -266,7 +266,7 @@ def test_only_allowed_origins_may_open_the_socket(
     http = HttpSettings(origins=("http://arm.lab:8080",))
 
     async def test() -> None:
-        async with web_client(steps, http) as client:
+        async with web_client(step_clock, http) as client:
             own = own_origin(client)
             wanted = origin
             if wanted is not None:
@@ -291,9 +291,9 @@ def test_only_allowed_origins_may_open_the_socket(
     run(test)
 
 
-def test_past_max_clients_a_socket_is_refused(steps: StepClock) -> None:
+def test_past_max_clients_a_socket_is_refused(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps, server=ServerSettings(max_clients=1)) as client:
+        async with web_client(step_clock, server=ServerSettings(max_clients=1)) as client:
             async with client.ws_connect("/ws?status=0") as ws:
                 with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
                     await client.ws_connect("/ws")
@@ -307,32 +307,34 @@ def test_past_max_clients_a_socket_is_refused(steps: StepClock) -> None:
     run(test)
 
 
-def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(steps: StepClock) -> None:
+def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             async with client.ws_connect("/ws?status=0&deadman=1") as ws:
                 await ws.send_str("M!D!0,R,U,0,1")
                 await ws.send_str("M!D!1,L,U,0,1")
                 await ws.send_str("M!D!1,N,U,0,1")  # released by the client itself
                 await ws.send_str("M!D!2,R,U,0,1")
                 assert await replies(ws, 4) == ["OK"] * 4
-                assert running(steps, 0) and not running(steps, 1) and running(steps, 2)
-                steps.submit("M!D!2,L,U,0,1")  # someone else took motor 2 over
-            await eventually(lambda: not running(steps, 0))
-            assert running(steps, 2), "another client's instruction is not ours to stop"
+                assert (
+                    running(step_clock, 0) and not running(step_clock, 1) and running(step_clock, 2)
+                )
+                step_clock.submit("M!D!2,L,U,0,1")  # someone else took motor 2 over
+            await eventually(lambda: not running(step_clock, 0))
+            assert running(step_clock, 2), "another client's instruction is not ours to stop"
             # Without the switch, a socket's motion outlives it, as on TCP.
             async with client.ws_connect("/ws?status=0") as ws:
                 await ws.send_str("M!D!3,R,U,0,1")
                 assert await replies(ws, 1) == ["OK"]
             await asyncio.sleep(0.2)
-            assert running(steps, 3)
+            assert running(step_clock, 3)
 
     run(test)
 
 
-def test_many_clients_each_get_their_own_replies(steps: StepClock) -> None:
+def test_many_clients_each_get_their_own_replies(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             sockets = [await client.ws_connect(f"/ws?status={k % 2}") for k in range(8)]
             try:
                 for k, ws in enumerate(sockets):
@@ -347,9 +349,9 @@ def test_many_clients_each_get_their_own_replies(steps: StepClock) -> None:
     run(test)
 
 
-def test_the_server_closes_its_sockets_on_shutdown(steps: StepClock) -> None:
+def test_the_server_closes_its_sockets_on_shutdown(step_clock: StepClock) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             ws = await client.ws_connect("/ws")
             await receive_text(ws)  # the first status
             await client.server.close()
@@ -362,7 +364,7 @@ def test_the_server_closes_its_sockets_on_shutdown(steps: StepClock) -> None:
 
 
 def test_a_failing_sample_is_logged_and_the_stream_goes_on(
-    steps: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    step_clock: StepClock, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     from halfstep.web import stream
 
@@ -378,7 +380,7 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
     monkeypatch.setattr(stream, "take_sample", flaky)
 
     async def test() -> None:
-        async with web_client(steps) as client, client.ws_connect("/ws") as ws:
+        async with web_client(step_clock) as client, client.ws_connect("/ws") as ws:
             status = json.loads(await receive_text(ws))
             assert status["type"] == "status"
 
@@ -388,17 +390,17 @@ def test_a_failing_sample_is_logged_and_the_stream_goes_on(
 
 
 def test_a_dead_step_clock_is_said_once_and_every_socket_closes_with_1011(
-    steps: StepClock, caplog: pytest.LogCaptureFixture
+    step_clock: StepClock, caplog: pytest.LogCaptureFixture
 ) -> None:
     async def test() -> None:
-        async with web_client(steps) as client:
+        async with web_client(step_clock) as client:
             async with client.ws_connect("/ws") as ws:
                 await ws.send_str("C!W!0,R,U,0,1")
                 while True:  # until the status shows the motor running
                     text = await receive_text(ws)
                     if text.startswith("{") and json.loads(text)["moving"]:
                         break
-                steps.on_dead("it was killed")
+                step_clock.on_dead("it was killed")
                 while True:
                     status = json.loads(await receive_text(ws))
                     if status.get("step_clock") == "stopped":
