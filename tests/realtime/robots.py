@@ -86,3 +86,25 @@ def last_positions(path: str) -> list[int]:
     lines = [line for line in read_journal(path) if line.startswith(("halt", "close"))]
     assert lines, "the robot never stopped or closed"
     return [int(v) for v in lines[-1].split()[1:]]
+
+
+class _SlowReinit(SimRobot):
+    """Re-initialises in ``seconds``, as a board that reconnects does."""
+
+    def __init__(self, clock_ns: Callable[[], int], seconds: float) -> None:
+        super().__init__(clock_ns)
+        self.seconds = seconds
+
+    def reinit(self) -> None:
+        time.sleep(self.seconds)
+        super().reinit()
+
+
+def _slow_reinit(seconds: float, timeout_s: float, clock_ns: Callable[[], int]) -> Robot:
+    return StepTimer(_SlowReinit(clock_ns, seconds), reinit_timeout_ns=int(timeout_s * 1e9))
+
+
+def slow_reinit_robot(seconds: float, timeout_s: float) -> Callable[[Callable[[], int]], Robot]:
+    """A picklable factory of a robot whose re-init takes ``seconds``, declaring
+    that it may take up to ``timeout_s``."""
+    return functools.partial(_slow_reinit, seconds, timeout_s)

@@ -180,6 +180,10 @@ class RobotContract:
             assert type(value) is int
             assert value > 0
 
+    def test_reinit_timeout_is_a_whole_number_of_ns(self, robot: Robot) -> None:
+        assert type(robot.reinit_timeout_ns) is int
+        assert 0 <= robot.reinit_timeout_ns <= 3600 * 10**9
+
     def test_fds_are_ints(self, opened: Robot) -> None:
         assert all(type(fd) is int and fd >= 0 for fd in opened.fds())
 

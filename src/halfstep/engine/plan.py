@@ -214,6 +214,7 @@ class Outcome(enum.Enum):
     REINIT = "reinit"  # R!!: the reply waits for the robot's re-init
 
 
+REINITIALISING = Error("re-init in progress; wait for the R!! reply")
 _STOP_ALL = parse("C!W!A,N,S,0,1")  # every motor stops now; the set is over at once
 
 
@@ -226,6 +227,7 @@ class Planner:
         self._corrections: list[Correction] = []
         self._max_rate = max_step_rate
         self._fault: str | None = None
+        self._reinits = 0  # R!! given to the robot, not yet over
         self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
         self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self.engine = Engine(arm, now_ns, listener=self._on_event)
@@ -240,6 +242,11 @@ class Planner:
     def fault(self) -> str | None:
         """Why the robot failed, until ``R!!`` recovers it; ``None`` when fine."""
         return self._fault
+
+    @property
+    def reiniting(self) -> bool:
+        """Whether an ``R!!`` is under way: motion waits for its reply."""
+        return self._reinits > 0
 
     @property
     def max_step_rate(self) -> int | None:
@@ -296,8 +303,14 @@ class Planner:
             # and the counters are corrected to the steps it made.
             self._expect_halt()
             engine.apply(command, now_ns)
+            self._reinits += 1
             return OK, Outcome.REINIT
         if isinstance(command, ChainModifier):
+            if self._reinits:
+                # The robot is re-initialising (a board reconnecting can take
+                # seconds): nothing it is sent meanwhile could be on time.
+                engine.advance(now_ns)
+                return REINITIALISING, Outcome.DONE
             if self._fault is not None:
                 engine.advance(now_ns)
                 return Error(
@@ -310,6 +323,7 @@ class Planner:
 
     def reinit_done(self, error: str | None) -> Reply:
         """The robot's re-init after ``R!!`` is over: ``error`` says why it failed."""
+        self._reinits = max(0, self._reinits - 1)
         if error is not None:
             self._fault = f"re-init failed: {error}"
             return Error(f"re-init failed: {error}")

@@ -240,8 +240,12 @@ class StepClock:
         reply: asyncio.Future[Reply] = self._loop.create_future()
 
         def done(outcome: asyncio.Future[str | None]) -> None:
+            # Always told to the planner, even if nobody waits for the reply
+            # any more: motion is refused until every R!! is over.
+            why = "cancelled" if outcome.cancelled() else outcome.result()
+            result = self.planner.reinit_done(why)
             if not reply.done():
-                reply.set_result(self.planner.reinit_done(outcome.result()))
+                reply.set_result(result)
 
         self._executor.reinit().add_done_callback(done)
         return reply

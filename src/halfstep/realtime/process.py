@@ -27,7 +27,8 @@ Failure paths, none of which blocks the event loop:
 - the child gone (EOF): the server's ``on_dead`` is told; every later line
   gets ``CLOCK_STOPPED``;
 - the child silent for ``HANG_S`` (stopped, or stuck in a driver): it is
-  killed with SIGKILL and treated as gone;
+  killed with SIGKILL and treated as gone; while a re-init is under way the
+  robot's ``reinit_timeout_ns`` is added (a board reconnecting is silent);
 - SIGTERM sent to the child itself: it stops every motor and exits.
 """
 
@@ -112,6 +113,7 @@ class Hello:
     lead_ns: int
     max_step_rate: int
     pid: int
+    reinit_timeout_ns: int = 0  # the robot's: longer silence is allowed during a re-init
 
 
 class Listener(Protocol):
@@ -211,6 +213,13 @@ class StepProcess:
     def send(self, changes: Sequence[PlanChange]) -> None:
         """Hand plan changes to the child. Never blocks."""
         self._put(("plan", list(changes)))
+
+    @property
+    def hang_limit_s(self) -> float:
+        """How long the child may be silent now before it is taken for hung."""
+        if self._reinits and self._hello is not None:
+            return HANG_S + self._hello.reinit_timeout_ns / 1e9
+        return HANG_S
 
     def reinit(self) -> asyncio.Future[str | None]:
         """``R!!`` in the robot: the future's result is why it failed, or ``None``."""
@@ -325,13 +334,14 @@ class StepProcess:
         # "beat": nothing but the time it came, noted above
 
     def _watch(self) -> None:
+        limit = self.hang_limit_s
         silent = time.monotonic() - self._last_heard
-        if silent > HANG_S:
+        if silent > limit:
             self._readable()  # what came meanwhile counts, if anything did
             silent = time.monotonic() - self._last_heard
         if self.dead is not None:
             return
-        if silent > HANG_S:
+        if silent > limit:
             self._hung(f"it said nothing for {silent:.1f} s")
             return
         assert self._loop is not None
@@ -611,7 +621,14 @@ class _Child:
 
     def run(self, mode: TimingMode) -> None:
         robot = self._host.robot
-        hello = Hello(mode, robot.name, robot.lead_ns, robot.max_step_rate, os.getpid())
+        hello = Hello(
+            mode,
+            robot.name,
+            robot.lead_ns,
+            robot.max_step_rate,
+            os.getpid(),
+            robot.reinit_timeout_ns,
+        )
         self._out.put(("hello", hello))
         gc.freeze()  # what start-up made is never collected: shorter GC pauses
         try:

@@ -50,6 +50,13 @@ class Robot(Protocol):
         """Half-steps a second, all motors together, the driver keeps up with."""
         ...
 
+    @property
+    def reinit_timeout_ns(self) -> int:
+        """The longest ``reinit`` may take (reconnecting to a board, restarting
+        its firmware); the step process is not taken for hung meanwhile. 0 for
+        a driver whose re-init is instant."""
+        ...
+
     def fds(self) -> Sequence[int]:
         """File descriptors whose input ``poll`` must handle (a serial port)."""
         ...

@@ -82,9 +82,11 @@ class StepTimer:
         lead_ns: int = DEFAULT_LEAD_NS,
         max_step_rate: int = DEFAULT_MAX_STEP_RATE,
         behind_limit_ns: int = DEFAULT_BEHIND_LIMIT_NS,
+        reinit_timeout_ns: int = 0,
         work_clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.driver = driver
+        self._reinit_timeout_ns = reinit_timeout_ns
         self._work_clock_ns = work_clock_ns  # bounds the time one poll takes
         self._lead_ns = lead_ns
         self._max_rate = max_step_rate
@@ -111,6 +113,10 @@ class StepTimer:
     @property
     def max_step_rate(self) -> int:
         return self._max_rate
+
+    @property
+    def reinit_timeout_ns(self) -> int:
+        return self._reinit_timeout_ns
 
     def fds(self) -> Sequence[int]:
         return ()

@@ -48,6 +48,10 @@ class SettledRobot:
     def max_step_rate(self) -> int:
         return self.robot.max_step_rate
 
+    @property
+    def reinit_timeout_ns(self) -> int:
+        return self.robot.reinit_timeout_ns
+
     def fds(self) -> Sequence[int]:
         return self.robot.fds()
 

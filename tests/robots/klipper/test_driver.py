@@ -7,8 +7,10 @@ from pathlib import Path
 import pytest
 
 from halfstep.engine.plan import Halt, RunCut
+from halfstep.robots.klipper.driver import REINIT_MARGIN_NS, KlipperRobot
+from halfstep.robots.klipper.settings import KlipperSettings
 
-from .rig import MS, Rig, step_pin
+from .rig import MS, Rig, motors, step_pin
 
 
 @pytest.fixture
@@ -289,3 +291,9 @@ def test_a_cut_too_close_to_time_ends_the_run_with_the_steps_made(rig: Rig) -> N
     assert made == count - 1
     assert rig.done_for([run]) == {run.run_id: made}
     _healthy(rig)
+
+
+def test_a_reinit_may_take_the_connect_timeout_and_a_margin(tmp_path: Path) -> None:
+    settings = KlipperSettings(str(tmp_path / "tty"), motors=motors(), connect_timeout_ns=3 * 10**9)
+    assert KlipperRobot(settings).reinit_timeout_ns == 3 * 10**9 + REINIT_MARGIN_NS
+    assert REINIT_MARGIN_NS == 2 * 10**9  # docs/klipper.md and docs/server.md say 2 s

@@ -106,6 +106,8 @@ LINK_TIMEOUT_NS = 1500 * MS
 RETRY_NS = 250 * MS
 # Waiting for answers in open, reinit and stop, in real time.
 STOP_WAIT_S = 0.3
+# What a re-init takes besides connecting: the halt before it, the disconnect.
+REINIT_MARGIN_NS = 2000 * MS
 REQUEST_TIMEOUT_S = 2.0
 # Move queue entries left free (the firmware needs none, but a margin costs
 # nothing).
@@ -294,6 +296,11 @@ class KlipperRobot:
     @property
     def max_step_rate(self) -> int:
         return self.settings.max_step_rate
+
+    @property
+    def reinit_timeout_ns(self) -> int:
+        """A re-init halts, disconnects and connects again within ``connect_timeout_s``."""
+        return self.settings.connect_timeout_ns + REINIT_MARGIN_NS
 
     @property
     def move_count(self) -> int:
