@@ -22,6 +22,7 @@ Rows (docs/performance.md, "The klipper driver"):
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import select
@@ -31,8 +32,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from bench import heading
 
@@ -159,13 +161,23 @@ def _errors(firmware: Firmware, runs: list) -> list[int]:  # type: ignore[type-a
     return errors
 
 
-def _bare(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
-    """The fixture's floor: each motor's run as one hand-made queue_step, sent at once."""
+@contextlib.contextmanager
+def _six_runs(elf: Path, shim: Path, directory: Path, name: str) -> Iterator[Any]:
+    """A fresh firmware, a driver on it, the six runs to make from now; yields
+    ``(robot, now, runs, errors)``, ``errors()`` being each step's error once made."""
     firmware = Firmware(elf, shim, directory, name)
     try:
         robot = _robot(firmware.port)
         now = time.monotonic_ns()
         runs = _runs(now)
+        yield robot, now, runs, lambda: _errors(firmware, runs)
+    finally:
+        firmware.close()
+
+
+def _bare(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
+    """The fixture's floor: each motor's run as one hand-made queue_step, sent at once."""
+    with _six_runs(elf, shim, directory, name) as (robot, now, runs, errors):
         sync = robot._sync  # type: ignore[attr-defined]
         send = robot._send  # type: ignore[attr-defined]
         for n, run in enumerate(runs):
@@ -189,26 +201,18 @@ def _bare(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
         robot._write(now)  # type: ignore[attr-defined]
         _loop(robot, 2.6, [], renew)
         robot.close()  # type: ignore[attr-defined]
-        return _errors(firmware, runs)
-    finally:
-        firmware.close()
+        return errors()  # type: ignore[no-any-return]
 
 
 def _driven(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
     from halfstep.engine.plan import RunStarted
 
-    firmware = Firmware(elf, shim, directory, name)
-    try:
-        robot = _robot(firmware.port)
-        now = time.monotonic_ns()
-        runs = _runs(now)
+    with _six_runs(elf, shim, directory, name) as (robot, now, runs, errors):
         done: list = []  # type: ignore[type-arg]
-        done += robot.execute([RunStarted(r) for r in runs], now)  # type: ignore[attr-defined]
+        done += robot.execute([RunStarted(r) for r in runs], now)
         _loop(robot, 2.6, done)
-        robot.close()  # type: ignore[attr-defined]
-        return _errors(firmware, runs)
-    finally:
-        firmware.close()
+        robot.close()
+        return errors()  # type: ignore[no-any-return]
 
 
 def timing(elf: Path, shim: Path, directory: Path) -> None:

@@ -19,7 +19,18 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from bench.realtime.harness import HOST, Figure, Load, Server, Session, Stats, ms, probe
+from bench.realtime.harness import (
+    HOST,
+    Figure,
+    Load,
+    Server,
+    Session,
+    Stats,
+    finished,
+    ms,
+    pooled,
+    probe,
+)
 from bench.realtime.latency import HEAD, SETTLE_S, _row
 
 TITLE = "Throughput and fairness, 6 motors stepping"
@@ -84,14 +95,8 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     }
     for kind, title in names.items():
         print(f"  {title}")
-        for key, found in sessions.items():
-            label = found[0].design.label
-            done = [s for s in found if s.raw is not None]
-            if not done:
-                print(f"    {label:<28} failed: {found[0].error}")
-                continue
-            probes = [s.raw[kind] for s in done]
-            stats = Stats.of([x for p in probes for x in p.rtts])
+        for key, label, done in finished(sessions, 28):
+            probes, stats, lateness = pooled(done, kind)
             rtt[key, kind] = stats
             loads = [s.raw[f"{kind}_load"] for s in done]
             rates = [load["replies"] / load["seconds"] for load in loads]
@@ -101,15 +106,8 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
             print(
                 _row(label, stats, f"load {shown}" + (f"; probe errors {errors}" if errors else ""))
             )
-            recorded = [s for s in done if s.record is not None]
-            if kind == "pipelined" and recorded:
-                late[key] = Stats.of(
-                    [
-                        x
-                        for s in recorded
-                        for x in s.record.lateness(*s.raw[kind].window)  # type: ignore[union-attr]
-                    ]
-                )
+            if kind == "pipelined" and lateness is not None:
+                late[key] = lateness
     print(f"  step lateness under the {PIPELINE_CLIENTS} pipelining clients, ms")
     print(HEAD)
     for key, found in sessions.items():

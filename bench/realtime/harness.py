@@ -507,6 +507,34 @@ class Session:
         return self.counters == self.record.positions
 
 
+def finished(
+    sessions: dict[str, list[Session]], width: int
+) -> Iterator[tuple[str, str, list[Session]]]:
+    """Each design's key, label and sessions that measured something; a design
+    with none is printed as failed (its first error) and skipped."""
+    for key, found in sessions.items():
+        label = found[0].design.label
+        done = [s for s in found if s.raw is not None]
+        if not done:
+            print(f"    {label:<{width}} failed: {found[0].error}")
+            continue
+        yield key, label, done
+
+
+def pooled(done: Sequence[Session], kind: str) -> tuple[list[Probe], Stats, Stats | None]:
+    """The probes of ``kind``, their round trips pooled, and the step lateness
+    the recording robots saw meanwhile (``None`` without a recording)."""
+    probes: list[Probe] = [s.raw[kind] for s in done]
+    rtts = Stats.of([x for p in probes for x in p.rtts])
+    recorded = [s for s in done if s.record is not None]
+    late = (
+        Stats.of([x for s in recorded for x in s.record.lateness(*s.raw[kind].window)])  # type: ignore[union-attr]
+        if recorded
+        else None
+    )
+    return probes, rtts, late
+
+
 def parse_counters(reply: str) -> list[int]:
     """``OK 0:n 1:n ... 5:n`` to the six counters."""
     if not reply.startswith("OK "):

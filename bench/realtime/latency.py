@@ -23,11 +23,12 @@ from bench.realtime.harness import (
     HOST,
     Figure,
     Load,
-    Probe,
     Server,
     Session,
     Stats,
+    finished,
     ms,
+    pooled,
     probe,
 )
 
@@ -93,14 +94,8 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     print(HEAD)
     for load in LOADS:
         print(f"  {LOAD_NAMES[load]}")
-        for key, found in sessions.items():
-            label = found[0].design.label
-            done = [s for s in found if s.raw is not None]
-            if not done:
-                print(f"    {label:<34} failed: {found[0].error}")
-                continue
-            probes: list[Probe] = [s.raw[load] for s in done]
-            stats = Stats.of([x for p in probes for x in p.rtts])
+        for key, label, done in finished(sessions, 34):
+            probes, stats, lateness = pooled(done, load)
             rtt[key, load] = stats
             errors = sum(p.errors for p in probes)
             extra = f"errors {errors}; " if errors else ""
@@ -121,15 +116,8 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
                     if s.raw["bulk_load"]["error"]
                 )
             print(_row(label, stats, extra))
-            recorded = [s for s in done if s.record is not None]
-            if recorded:
-                late[key, load] = Stats.of(
-                    [
-                        x
-                        for s in recorded
-                        for x in s.record.lateness(*s.raw[load].window)  # type: ignore[union-attr]
-                    ]
-                )
+            if lateness is not None:
+                late[key, load] = lateness
     print("  step lateness over the same windows, ms (arrival at the driver minus due)")
     print(HEAD)
     for load in LOADS:
