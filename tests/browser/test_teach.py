@@ -222,3 +222,29 @@ def test_teach_screenshot(panel: Panel, serve: Serve, tmp_path: Path) -> None:
         shutil.copyfile(shot, ROOT / "docs" / "images" / "teach.png")
     page.click("#stop-all")
     expect(page.locator("#play-state")).to_have_text("stopped by STOP ALL")
+
+
+@pytest.mark.parametrize("width", [360, 390, 768])
+def test_the_pose_list_fits_a_phone(browser: BrowserContext, serve: Serve, width: int) -> None:
+    """Saved poses, a long name among them: each row wraps inside the card, no
+    sideways scroll, every button clickable (the checks of test_layout.py)."""
+    from .test_layout import check
+
+    poses = PoseFile(serve.poses)  # type: ignore[attr-defined]
+    saved = [("home", [0] * 6), ("pick-from-the-left-tray", [-1024, 341, -512, 0, 0, 400])]
+    for name, counters in saved:
+        poses.save(name, counters)
+    page = browser.new_page()
+    page.set_viewport_size({"width": width, "height": 740})
+    try:
+        page.goto(serve.url)
+        expect(page.locator("#conn")).to_have_attribute("data-state", "connected")
+        expect(page.locator('#pose-list li[data-pose="pick-from-the-left-tray"]')).to_be_visible()
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / f"teach-poses-{width}.png"), full_page=True)
+        assert check(page, "checkLayout") == []
+        assert check(page, "checkClickable") == []
+    finally:
+        page.close()
+        for name, _ in saved:
+            poses.delete(name)
