@@ -108,3 +108,25 @@ def slow_reinit_robot(seconds: float, timeout_s: float) -> Callable[[Callable[[]
     """A picklable factory of a robot whose re-init takes ``seconds``, declaring
     that it may take up to ``timeout_s``."""
     return functools.partial(_slow_reinit, seconds, timeout_s)
+
+
+class _SlowOpen(SimRobot):
+    """Opens in ``seconds``, as a board that takes its time to enumerate does."""
+
+    def __init__(self, clock_ns: Callable[[], int], seconds: float) -> None:
+        super().__init__(clock_ns)
+        self.seconds = seconds
+
+    def open(self) -> None:
+        time.sleep(self.seconds)
+        super().open()
+
+
+def _slow_open(seconds: float, timeout_s: float, clock_ns: Callable[[], int]) -> Robot:
+    return StepTimer(_SlowOpen(clock_ns, seconds), reinit_timeout_ns=int(timeout_s * 1e9))
+
+
+def slow_open_robot(seconds: float, timeout_s: float) -> Callable[[Callable[[], int]], Robot]:
+    """A picklable factory of a robot that takes ``seconds`` to open, declaring
+    that connecting may take up to ``timeout_s``."""
+    return functools.partial(_slow_open, seconds, timeout_s)

@@ -1,9 +1,10 @@
-"""A re-init that takes seconds (a board reconnecting), through the real step process.
+"""A re-init or an open that takes seconds (a board connecting), through the real step process.
 
 The child says nothing while its driver re-initialises. The robot declares how
 long that may take (``reinit_timeout_ns``), and the server waits that long
 before taking the child for hung; meanwhile motion is refused with a clear
 ``ERR`` (nothing sent then could be on time), ``I!!`` and ``C!!`` are answered.
+Start-up likewise waits the robot's connect time on top of its own allowance.
 """
 
 from __future__ import annotations
@@ -11,13 +12,17 @@ from __future__ import annotations
 import asyncio
 import time
 
+import pytest
+
 from halfstep.engine.plan import REINITIALISING
+from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters, Error
-from halfstep.realtime import CLOCK_STOPPED
+from halfstep.realtime import CLOCK_STOPPED, StepClock, StepClockStopped, StepProcess
+from halfstep.realtime import process as process_module
 from halfstep.realtime.process import HANG_S
 
-from .robots import slow_reinit_robot
-from .test_process import answer, run, started
+from .robots import slow_open_robot, slow_reinit_robot
+from .test_process import TIMING, answer, run, started
 
 SLOW_S = HANG_S + 0.9  # far past the silence that counts as hung otherwise
 
@@ -61,3 +66,33 @@ def test_a_reinit_past_its_timeout_is_a_hung_step_process() -> None:
         await clock.close("test over")
 
     run(test)
+
+
+def test_start_up_waits_for_a_robot_that_takes_its_connect_time_to_open(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(process_module, "_START_TIMEOUT_S", 5.0)
+    process = StepProcess(slow_open_robot(6.0, timeout_s=10), TIMING)
+    began = time.monotonic()
+    process.start()
+    assert time.monotonic() - began >= 6.0
+    assert process.hello.reinit_timeout_ns == 10 * 10**9
+
+    async def test() -> None:
+        clock = StepClock(DEFAULT_ARM, process)
+        clock.start()
+        assert await answer(clock, "I!!") == Counters((0,) * 6)
+        await clock.close("test over")
+
+    run(test)
+
+
+def test_start_up_gives_up_on_a_robot_slower_than_its_connect_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(process_module, "_START_TIMEOUT_S", 2.0)
+    process = StepProcess(slow_open_robot(30.0, timeout_s=0), TIMING)
+    began = time.monotonic()
+    with pytest.raises(StepClockStopped, match=r"did not start in 2\.0 s"):
+        process.start()
+    assert time.monotonic() - began < 15

@@ -404,10 +404,11 @@ class StepProcess:
                 await asyncio.sleep(0.01)
 
     def _wait_hello(self, sock: socket.socket) -> Hello:
-        sock.settimeout(_START_TIMEOUT_S)
+        deadline = time.monotonic() + _START_TIMEOUT_S
         reader = FrameReader()
         try:
             while True:
+                sock.settimeout(max(0.001, deadline - time.monotonic()))
                 data = sock.recv(_RECV_BYTES)
                 if not data:
                     raise StepClockStopped("the step process died while starting")
@@ -415,6 +416,8 @@ class StepProcess:
                     if message[0] == "log":
                         record = logging.makeLogRecord(message[1])
                         logging.getLogger(record.name).handle(record)
+                    elif message[0] == "opening":
+                        deadline += message[1] / 1e9  # the robot's own connect time
                     elif message[0] == "hello":
                         hello: Hello = message[1]
                         return hello
@@ -422,7 +425,8 @@ class StepProcess:
                         raise message[1]
         except TimeoutError:
             raise StepClockStopped(
-                f"the step process did not start in {_START_TIMEOUT_S} s"
+                f"the step process did not start in {_START_TIMEOUT_S} s (plus the robot's "
+                "connect time)"
             ) from None
         except OSError as error:
             raise StepClockStopped(f"the step process died while starting: {error}") from None
@@ -496,6 +500,9 @@ def _child_body(sock: socket.socket, job: _Job) -> None:
             return  # the server died while this process was starting
         try:
             robot = job.robot(clock)
+            # Opening may take as long as a re-init (a board to connect to):
+            # the server waits that long on top of its start-up allowance.
+            out.put(("opening", robot.reinit_timeout_ns))
             robot.open()
         except BaseException as error:
             _send_start_error(out, error)
