@@ -285,8 +285,8 @@ def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: 
 @pytest.mark.parametrize(
     ("value", "says"),
     [
-        ("-1", "must be between 0 and 1000, got -1"),
-        ("1000.5", "must be between 0 and 1000, got 1000.5"),
+        ("-1", "must be between 0 and 1000 milliseconds, got -1"),
+        ("1000.5", "must be between 0 and 1000 milliseconds, got 1000.5"),
         ('"3"', 'must be a number of milliseconds, got "3"'),
         ("true", "must be a number of milliseconds, got true"),
     ],

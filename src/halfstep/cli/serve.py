@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING
 
 from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
-from halfstep.config import STEP_CLOCKS, Config, load_config
+from halfstep.config import Config, RealtimeMode, StepClockKind, load_config
+from halfstep.config_table import values
 from halfstep.errors import HalfstepError
 from halfstep.logs import setup_logging
 from halfstep.poses import PoseFile, poses_path
@@ -93,12 +94,12 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument(
         "--realtime",
-        choices=("auto", "fifo", "off"),
+        choices=values(RealtimeMode),
         help="SCHED_FIFO for the step clock: if permitted (auto, default), required, or not",
     )
     parser.add_argument(
         "--step-clock",
-        choices=STEP_CLOCKS,
+        choices=values(StepClockKind),
         help="where the robot driver runs: a process of its own, out of the server's GIL "
         "(the only choice; kept so older command lines still work)",
     )
@@ -145,9 +146,9 @@ def _settings(args: argparse.Namespace) -> Config:
         server = replace(server, max_clients=args.max_clients)
     timing = config.timing
     if args.realtime is not None:
-        timing = replace(timing, realtime=args.realtime)
+        timing = replace(timing, realtime=RealtimeMode(args.realtime))
     if args.step_clock is not None:
-        timing = replace(timing, clock=args.step_clock)
+        timing = replace(timing, clock=StepClockKind(args.step_clock))
     robot = args.robot or config.robot
     http = config.http
     if args.http_port is not None:

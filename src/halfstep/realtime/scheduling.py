@@ -11,7 +11,7 @@ import enum
 import logging
 import os
 
-from halfstep.config import TimingSettings
+from halfstep.config import RealtimeMode, TimingSettings
 from halfstep.errors import HalfstepError
 
 log = logging.getLogger(__name__)
@@ -38,13 +38,13 @@ def setup_scheduling(settings: TimingSettings) -> TimingMode:
     Raises ``TimingError`` when ``fifo`` is required and refused.
     """
     wanted = settings.realtime
-    if wanted == "off":
+    if wanted == RealtimeMode.OFF:
         return TimingMode.NORMAL
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
     except (OSError, AttributeError) as error:
         reason = getattr(error, "strerror", None) or str(error)
-        if wanted == "fifo":
+        if wanted == RealtimeMode.FIFO:
             raise TimingError(
                 f"SCHED_FIFO was required but is not permitted ({reason}): {_FIFO_HINT}"
             ) from None

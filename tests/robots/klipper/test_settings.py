@@ -61,7 +61,8 @@ def test_numbers_in_decimals() -> None:
     ("data", "says"),
     [
         ({"robot": "klipper"}, "needs a [klipper] table with serial ="),
-        (_config(serial=""), "klipper.serial: missing or not a path"),
+        ({"klipper": {}}, "klipper.serial: missing (the MCU's serial port, e.g. \"/dev/serial/"),
+        (_config(serial=""), "klipper.serial: must be the MCU's serial port, e.g. \"/dev/"),
         (_config(speed=3), "klipper.speed: unknown key; known keys are serial"),
         (_config(baud=True), "klipper.baud: must be a whole number"),
         (_config(lead_ms=0), "klipper.lead_ms: must be between 1 and 1000"),

@@ -27,7 +27,15 @@ from typing import Any
 
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError
-from halfstep.robots.gpio.settings import Driver, GpioSettings, NotWired, Pin, StepDir, Uln2003
+from halfstep.robots.gpio.settings import (
+    CoilMode,
+    Driver,
+    GpioSettings,
+    NotWired,
+    Pin,
+    StepDir,
+    Uln2003,
+)
 
 # IN1..IN4 for a 28BYJ-48 on a ULN2003 board.
 HALF_STEP_PHASES = (
@@ -72,8 +80,10 @@ class _NotWired(_Handler):
 
 
 class _Coils(_Handler):
-    def __init__(self, offsets: tuple[int, ...], mode: str, active: Any, inactive: Any) -> None:
-        phases = HALF_STEP_PHASES if mode == "half" else FULL_STEP_PHASES
+    def __init__(
+        self, offsets: tuple[int, ...], mode: CoilMode, active: Any, inactive: Any
+    ) -> None:
+        phases = HALF_STEP_PHASES if mode == CoilMode.HALF else FULL_STEP_PHASES
         self._writes = [
             {o: active if bit else inactive for o, bit in zip(offsets, phase, strict=True)}
             for phase in phases

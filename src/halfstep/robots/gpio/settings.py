@@ -8,31 +8,52 @@ on the chip (on a Raspberry Pi, the BCM GPIO numbers) or line names
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
+from halfstep.config_table import Table
 from halfstep.errors import ConfigError, toml_value
 from halfstep.protocol.model import Motor
 
 Pin = int | str
 
-DRIVER_KINDS = ("uln2003", "stepdir", "none")
-_ULN_KEYS = ("kind", "pins", "mode")
-_STEPDIR_KEYS = (
-    "kind",
-    "step",
-    "dir",
-    "enable",
-    "pulse_us",
-    "invert_step",
-    "invert_dir",
-    "invert_enable",
-)
+
+class DriverKind(enum.StrEnum):
+    """``[motor.N.driver] kind``: how a motor is wired."""
+
+    ULN2003 = "uln2003"
+    STEPDIR = "stepdir"
+    NONE = "none"
+
+
+class CoilMode(enum.StrEnum):
+    """``[motor.N.driver] mode`` of a ULN2003 motor."""
+
+    HALF = "half"  # 8 phases
+    FULL = "full"  # 4 phases, two coils on
+
+
+_DRIVER_KEYS = {
+    DriverKind.NONE: ("kind",),
+    DriverKind.ULN2003: ("kind", "pins", "mode"),
+    DriverKind.STEPDIR: (
+        "kind",
+        "step",
+        "dir",
+        "enable",
+        "pulse_us",
+        "invert_step",
+        "invert_dir",
+        "invert_enable",
+    ),
+}
 _GPIO_KEYS = ("chip", "release_when_idle", "consumer")
 
 # A STEP pulse longer than this would eat most of a 1 ms step budget.
 MAX_PULSE_US = 100
+# Far more lines than any GPIO chip has: a larger offset is a typo.
+MAX_LINE_OFFSET = 1023
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +61,7 @@ class Uln2003:
     """Four coil pins (IN1..IN4) through a ULN2003 board, e.g. a 28BYJ-48."""
 
     pins: tuple[Pin, Pin, Pin, Pin]
-    mode: str = "half"  # "half": 8 phases; "full": 4 phases, two coils on
+    mode: CoilMode = CoilMode.HALF
 
     @property
     def all_pins(self) -> tuple[Pin, ...]:
@@ -101,31 +122,14 @@ def parse_gpio(
     With ``required`` (robot = "gpio"), every motor needs a driver table;
     otherwise driver tables are still checked, so a typo is found early.
     """
-    where = f"{source}: gpio"
-    if table is None:
-        table = {}
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: must be a table")
-    for key in table:
-        if key not in _GPIO_KEYS:
-            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(_GPIO_KEYS)}")
+    gpio = Table(source, "gpio", {} if table is None else table, _GPIO_KEYS)
     defaults = GpioSettings()
-    chip = table.get("chip", defaults.chip)
-    if not isinstance(chip, str) or not chip:
-        raise ConfigError(
-            f"{where}.chip: must be a chip path, name or label, got {toml_value(chip)}"
-        )
-    release = table.get("release_when_idle", defaults.release_when_idle)
-    if not isinstance(release, bool):
-        raise ConfigError(
-            f"{where}.release_when_idle: must be true or false, got {toml_value(release)}"
-        )
-    consumer = table.get("consumer", defaults.consumer)
-    if not isinstance(consumer, str) or not consumer:
-        raise ConfigError(f"{where}.consumer: must be a non-empty text, got {toml_value(consumer)}")
+    chip = gpio.text("chip", defaults.chip, what="a chip path, name or label")
+    release = gpio.flag("release_when_idle", defaults.release_when_idle)
+    consumer = gpio.text("consumer", defaults.consumer, what="a non-empty text")
     parsed: dict[Motor, Driver] = {}
     for motor, value in drivers.items():
-        parsed[motor] = _driver(value, motor, f"{source}: motor.{motor.value}.driver")
+        parsed[motor] = _driver(Table(source, f"motor.{motor.value}.driver", value, None), motor)
     if not required:
         return None
     missing = [str(m.value) for m in Motor if m not in parsed]
@@ -139,75 +143,46 @@ def parse_gpio(
     return GpioSettings(chip, release, consumer, tuple(parsed[m] for m in Motor))
 
 
-def _driver(value: object, motor: Motor, where: str) -> Driver:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: must be a table")
-    kind = value.get("kind")
-    if kind not in DRIVER_KINDS:
-        raise ConfigError(
-            f"{where}.kind: must be one of {', '.join(DRIVER_KINDS)}, got {toml_value(kind)}"
-        )
-    if kind == "none":
-        _known(value, ("kind",), where)
+def _driver(table: Table, motor: Motor) -> Driver:
+    kind = table.choice("kind", DriverKind)
+    table.known_keys(_DRIVER_KEYS[kind])
+    if kind is DriverKind.NONE:
         return NotWired()
-    if kind == "uln2003":
-        _known(value, _ULN_KEYS, where)
-        pins = value.get("pins")
-        if not isinstance(pins, list) or len(pins) != 4:
-            raise ConfigError(f"{where}.pins: must be a list of 4 pins (IN1, IN2, IN3, IN4)")
-        checked = tuple(_pin(p, f"{where}.pins[{i}]") for i, p in enumerate(pins))
-        default_mode = "full" if motor is Motor.PLIER else "half"
-        mode = value.get("mode", default_mode)
-        if mode not in ("half", "full"):
-            raise ConfigError(f'{where}.mode: must be "half" or "full", got {toml_value(mode)}')
+    if kind is DriverKind.ULN2003:
+        table.require("pins", "a uln2003 driver needs 4 pins: IN1, IN2, IN3, IN4")
+        pins = table.array("pins", (), what="a list of 4 pins (IN1, IN2, IN3, IN4)")
+        if len(pins) != 4:
+            raise table.error(
+                "pins", f"must be a list of 4 pins (IN1, IN2, IN3, IN4), got {toml_value(pins)}"
+            )
+        checked = tuple(_pin(table, f"pins[{i}]", p) for i, p in enumerate(pins))
+        default_mode = CoilMode.FULL if motor is Motor.PLIER else CoilMode.HALF
+        mode = table.choice("mode", CoilMode, default_mode)
         return Uln2003((checked[0], checked[1], checked[2], checked[3]), mode)
-    _known(value, _STEPDIR_KEYS, where)
     for key in ("step", "dir"):
-        if key not in value:
-            raise ConfigError(f"{where}.{key}: missing; a stepdir driver needs step and dir pins")
-    enable = value.get("enable")
-    pulse_us = value.get("pulse_us", 5)
-    if (
-        isinstance(pulse_us, bool)
-        or not isinstance(pulse_us, int)
-        or not 1 <= pulse_us <= MAX_PULSE_US
-    ):
-        raise ConfigError(
-            f"{where}.pulse_us: must be a whole number of microseconds from 1 to {MAX_PULSE_US}, "
-            f"got {toml_value(pulse_us)}"
-        )
-    flags = {}
-    for key, default in (("invert_step", False), ("invert_dir", False), ("invert_enable", True)):
-        flag = value.get(key, default)
-        if not isinstance(flag, bool):
-            raise ConfigError(f"{where}.{key}: must be true or false, got {toml_value(flag)}")
-        flags[key] = flag
+        table.require(key, "a stepdir driver needs step and dir pins")
+    enable = table.raw("enable")
     return StepDir(
-        _pin(value["step"], f"{where}.step"),
-        _pin(value["dir"], f"{where}.dir"),
-        None if enable is None else _pin(enable, f"{where}.enable"),
-        pulse_us,
-        flags["invert_step"],
-        flags["invert_dir"],
-        flags["invert_enable"],
+        _pin(table, "step", table.raw("step")),
+        _pin(table, "dir", table.raw("dir")),
+        None if enable is None else _pin(table, "enable", enable),
+        table.integer("pulse_us", 5, low=1, high=MAX_PULSE_US, unit="microseconds"),
+        table.flag("invert_step", False),
+        table.flag("invert_dir", False),
+        table.flag("invert_enable", True),
     )
 
 
-def _known(table: Mapping[str, Any], keys: tuple[str, ...], where: str) -> None:
-    for key in table:
-        if key not in keys:
-            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(keys)}")
-
-
-def _pin(value: object, where: str) -> Pin:
+def _pin(table: Table, key: str, value: object) -> Pin:
+    # A pin is a number or a name: two types, so no one getter reads it.
     if isinstance(value, bool) or not isinstance(value, int | str):
-        raise ConfigError(
-            f"{where}: must be a line offset (like 17) or a line name, got {toml_value(value)}"
+        raise table.error(
+            key, f"must be a line offset (like 17) or a line name, got {toml_value(value)}"
         )
-    if isinstance(value, int) and not 0 <= value <= 1023:
-        raise ConfigError(f"{where}: line offset must be between 0 and 1023, got {value}")
+    if isinstance(value, int) and not 0 <= value <= MAX_LINE_OFFSET:
+        raise table.error(key, f"line offset must be between 0 and {MAX_LINE_OFFSET}, got {value}")
     if isinstance(value, str) and not value:
-        raise ConfigError(f"{where}: a line name cannot be empty")
+        raise table.error(key, "a line name cannot be empty")
     return value
 
 

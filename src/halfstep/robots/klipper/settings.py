@@ -9,11 +9,11 @@ MCU's data dictionary when the port is opened.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import re
 from dataclasses import dataclass
 from decimal import Decimal
-from typing import Any
 
+from halfstep.config_table import Table
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import Motor
 
@@ -54,6 +54,10 @@ DEFAULT_MAX_STEP_RATE = 40_000
 DEFAULT_LEAD_MS = 5
 DEFAULT_STEP_PULSE_US = Decimal(2)
 
+_PIN = 'the MCU\'s pin name, e.g. "PF0"'
+_PIN_NAME = re.compile(r"\S(?:.*\S)?", re.DOTALL)  # no space at either end
+_SERIAL = 'the MCU\'s serial port, e.g. "/dev/serial/by-id/usb-Klipper_stm32f446xx_..."'
+
 
 @dataclass(frozen=True, slots=True)
 class KlipperMotor:
@@ -93,135 +97,71 @@ class KlipperSettings:
         return None
 
 
-def _bool(table: Mapping[str, Any], key: str, default: bool, where: str) -> bool:
-    value = table.get(key, default)
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where}.{key}: must be true or false, got {value!r}")
-    return value
+def _pin(table: Table, key: str) -> str | None:
+    return table.optional_text(key, what=_PIN, pattern=_PIN_NAME)
 
 
-def _pin(table: Mapping[str, Any], key: str, where: str, *, required: bool) -> str | None:
-    if key not in table:
-        if required:
-            raise ConfigError(f'{where}.{key}: missing (the MCU\'s pin name, e.g. "PF0")')
-        return None
-    value = table[key]
-    if not isinstance(value, str) or not value or value != value.strip():
-        raise ConfigError(f'{where}.{key}: must be the MCU\'s pin name, e.g. "PF0", got {value!r}')
-    return value
-
-
-def _number(
-    table: Mapping[str, Any], key: str, default: Decimal, where: str, *, low: Decimal, high: Decimal
-) -> Decimal:
-    value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | Decimal):
-        raise ConfigError(f"{where}.{key}: must be a number, got {value!r}")
-    number = Decimal(value)
-    if not low <= number <= high:
-        raise ConfigError(f"{where}.{key}: must be between {low} and {high}, got {value}")
-    return number
-
-
-def _motor(value: object, where: str) -> KlipperMotor:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: must be a table")
-    for key in value:
-        if key not in _MOTOR_KEYS:
-            raise ConfigError(
-                f"{where}.{key}: unknown key; known keys are {', '.join(_MOTOR_KEYS)}"
-            )
-    step = _pin(value, "step_pin", where, required=True)
-    direction = _pin(value, "dir_pin", where, required=True)
+def _motor(table: Table) -> KlipperMotor:
+    table.require("step_pin", _PIN)
+    table.require("dir_pin", _PIN)
+    step, direction = _pin(table, "step_pin"), _pin(table, "dir_pin")
     assert step is not None and direction is not None
-    enable = _pin(value, "enable_pin", where, required=False)
-    pulse = _number(
-        value, "step_pulse_us", DEFAULT_STEP_PULSE_US, where, low=Decimal(0), high=Decimal(100)
+    pulse_us = table.number(
+        "step_pulse_us", DEFAULT_STEP_PULSE_US, low=0, high=100, unit="microseconds"
     )
     motor = KlipperMotor(
         step,
         direction,
-        enable,
-        _bool(value, "invert_step", False, where),
-        _bool(value, "invert_dir", False, where),
-        _bool(value, "invert_enable", True, where),
-        int(pulse * 1000),
+        _pin(table, "enable_pin"),
+        table.flag("invert_step", False),
+        table.flag("invert_dir", False),
+        table.flag("invert_enable", True),
+        int(pulse_us * 1000),
     )
     if len(set(motor.pins())) != len(motor.pins()):
-        raise ConfigError(f"{where}: a pin is used twice ({', '.join(motor.pins())})")
+        raise table.error(None, f"a pin is used twice ({', '.join(motor.pins())})")
     return motor
 
 
 def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSettings | None:
     """Check ``[klipper]``; ``None`` when absent and not required."""
-    where = f"{source}: klipper"
     if value is None:
         if required:
             raise ConfigError(
-                f'{where}: robot = "klipper" needs a [klipper] table with serial = "/dev/..." '
-                "and a [klipper.motor.N] table for each motor wired (docs/klipper.md)"
+                f'{source}: klipper: robot = "klipper" needs a [klipper] table with '
+                'serial = "/dev/..." and a [klipper.motor.N] table for each motor wired '
+                "(docs/klipper.md)"
             )
         return None
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: must be a table")
-    for key in value:
-        if key not in _KEYS:
-            raise ConfigError(f"{where}.{key}: unknown key; known keys are {', '.join(_KEYS)}")
-    serial = value.get("serial")
-    if not isinstance(serial, str) or not serial:
-        raise ConfigError(
-            f"{where}.serial: missing or not a path: the MCU's serial port, "
-            'e.g. "/dev/serial/by-id/usb-Klipper_stm32f446xx_..."'
-        )
-    baud = value.get("baud", DEFAULT_BAUD)
-    if isinstance(baud, bool) or not isinstance(baud, int) or not 1200 <= baud <= 10_000_000:
-        raise ConfigError(
-            f"{where}.baud: must be a whole number from 1200 to 10000000, got {baud!r}"
-        )
-    queue_ms = _number(
-        value, "queue_ms", Decimal(DEFAULT_QUEUE_MS), where, low=Decimal(20), high=Decimal(5000)
-    )
-    deadman_ms = _number(
-        value,
-        "deadman_ms",
-        Decimal(DEFAULT_DEADMAN_MS),
-        where,
-        low=Decimal(20),
-        high=Decimal(60000),
+    table = Table(source, "klipper", value, _KEYS)
+    table.require("serial", _SERIAL)
+    serial = table.text("serial", "", what=_SERIAL)
+    baud = table.integer("baud", DEFAULT_BAUD, low=1200, high=10_000_000)
+    queue_ms = table.number("queue_ms", DEFAULT_QUEUE_MS, low=20, high=5000, unit="milliseconds")
+    deadman_ms = table.number(
+        "deadman_ms", DEFAULT_DEADMAN_MS, low=20, high=60000, unit="milliseconds"
     )
     if deadman_ms < queue_ms:
-        raise ConfigError(
-            f"{where}.deadman_ms: must be at least queue_ms ({queue_ms}), got {deadman_ms}: "
-            "the MCU would stop the motors during a stall the queue covers"
+        raise table.error(
+            "deadman_ms",
+            f"must be at least queue_ms ({queue_ms}), got {deadman_ms}: "
+            "the MCU would stop the motors during a stall the queue covers",
         )
-    error_us = _number(
-        value, "max_error_us", DEFAULT_MAX_ERROR_US, where, low=Decimal(0), high=Decimal(1000)
+    error_us = table.number(
+        "max_error_us", DEFAULT_MAX_ERROR_US, low=0, high=1000, unit="microseconds"
     )
-    rate = value.get("max_step_rate", DEFAULT_MAX_STEP_RATE)
-    if isinstance(rate, bool) or not isinstance(rate, int) or not 1 <= rate <= 10_000_000:
-        raise ConfigError(f"{where}.max_step_rate: must be a whole number from 1 to 10000000")
-    lead_ms = _number(
-        value, "lead_ms", Decimal(DEFAULT_LEAD_MS), where, low=Decimal(1), high=Decimal(1000)
-    )
-    timeout = _number(
-        value, "connect_timeout_s", Decimal(10), where, low=Decimal("0.1"), high=Decimal(600)
-    )
-    motors_table = value.get("motor", {})
-    if not isinstance(motors_table, dict):
-        raise ConfigError(f"{where}.motor: must be a table of [klipper.motor.N] tables")
+    rate = table.integer("max_step_rate", DEFAULT_MAX_STEP_RATE, low=1, high=10_000_000)
+    lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
+    timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
     motors: list[tuple[Motor, KlipperMotor]] = []
     used: dict[str, str] = {}
-    for key in sorted(motors_table):
-        if key not in {m.char for m in Motor}:
-            raise ConfigError(f"{where}.motor.{key}: no such motor; motors are 0 to 5")
-        motor = _motor(motors_table[key], f"{where}.motor.{key}")
+    for number, motor_table in table.motors("motor", _MOTOR_KEYS):
+        motor = _motor(motor_table)
         for pin in motor.pins():
             if pin in used:
-                raise ConfigError(
-                    f"{where}.motor.{key}: pin {pin!r} is already used by motor {used[pin]}"
-                )
-            used[pin] = key
-        motors.append((Motor(int(key)), motor))
+                raise motor_table.error(None, f"pin {pin!r} is already used by motor {used[pin]}")
+            used[pin] = number.char
+        motors.append((number, motor))
     return KlipperSettings(
         serial,
         baud,
@@ -230,7 +170,7 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         int(deadman_ms * 1_000_000),
         int(error_us * 1000),
         rate,
-        int(timeout * 1_000_000_000),
+        int(timeout_s * 1_000_000_000),
         int(lead_ms * 1_000_000),
     )
 
