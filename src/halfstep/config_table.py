@@ -110,10 +110,7 @@ class Table:
         self, key: str, default: int, *, low: int, high: int, unit: str | None = None
     ) -> int:
         """A whole number from ``low`` to ``high``; ``unit`` names what it counts."""
-        value = self.data.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            kind = "a whole number" if unit is None else f"a whole number of {unit}"
-            raise self.error(key, f"must be {kind}, got {toml_value(value)}")
+        value = int(self._numeric(key, default, int, "a whole number", unit))
         self._within(key, value, low, high, unit)
         return value
 
@@ -127,15 +124,20 @@ class Table:
         unit: str | None = None,
     ) -> Decimal:
         """An exact, finite number from ``low`` to ``high`` (an integer or a decimal)."""
-        value = self.data.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | Decimal):
-            kind = "a number" if unit is None else f"a number of {unit}"
-            raise self.error(key, f"must be {kind}, got {toml_value(value)}")
-        number = Decimal(value)
+        number = Decimal(self._numeric(key, default, int | Decimal, "a number", unit))
         if not number.is_finite():  # nan would not even compare with the bounds
-            raise self.error(key, f"must be a finite number, got {toml_value(value)}")
+            raise self.error(key, f"must be a finite number, got {toml_value(number)}")
         self._within(key, number, low, high, unit)
         return number
+
+    def _numeric(
+        self, key: str, default: int | Decimal, types: Any, kind: str, unit: str | None
+    ) -> int | Decimal:
+        value = self.data.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, types):  # TOML's true is no 1
+            of = "" if unit is None else f" of {unit}"
+            raise self.error(key, f"must be {kind}{of}, got {toml_value(value)}")
+        return value  # type: ignore[no-any-return]
 
     def _within(
         self,

@@ -152,45 +152,37 @@ def test_motor_must_be_a_table_of_tables(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("body", "where", "reason"),
+    ("body", "key", "reason"),
     [
-        ("interval = true", "motor.1.interval", "must be a number"),
-        ('interval = "0.001"', "motor.1.interval", "must be a number"),
-        ("interval = [0.001]", "motor.1.interval", "must be a number"),
-        ("halfsteps_per_degree = false", "motor.1.halfsteps_per_degree", "must be a number"),
-        ('halfsteps_per_degree = "11"', "motor.1.halfsteps_per_degree", "must be a number"),
-        ("name = 5", "motor.1.name", "must be 1 to 40 printable ASCII characters"),
-        ("name = true", "motor.1.name", "must be 1 to 40 printable ASCII characters"),
-    ],
-)
-def test_a_value_of_the_wrong_type(tmp_path: Path, body: str, where: str, reason: str) -> None:
-    message = _error(tmp_path, f"[motor.1]\n{body}\n")
-    assert f": {where}: {reason}" in message
-
-
-@pytest.mark.parametrize(
-    ("body", "where", "reason"),
-    [
-        ("interval = 0", "motor.3.interval", "must be between"),
-        ("interval = -0.001", "motor.3.interval", "must be between"),
-        ("interval = 0.0000009", "motor.3.interval", "must be between"),
-        ("interval = 3600.001", "motor.3.interval", "must be between"),
-        ("interval = inf", "motor.3.interval", "must be a finite number"),
-        ("interval = nan", "motor.3.interval", "must be a finite number"),
-        ("halfsteps_per_degree = -1", "motor.3.halfsteps_per_degree", "must be between"),
-        ("halfsteps_per_degree = 1000001", "motor.3.halfsteps_per_degree", "must be between"),
-        ("halfsteps_per_degree = -inf", "motor.3.halfsteps_per_degree", "must be a finite"),
-        ('name = ""', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
-        (f'name = "{"x" * 41}"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        # The wrong type:
+        ("interval = true", "interval", "must be a number of seconds per half-step, got true"),
+        ('interval = "0.001"', "interval", "must be a number of seconds per half-step"),
+        ("interval = [0.001]", "interval", "must be a number of seconds per half-step"),
+        ("halfsteps_per_degree = false", "halfsteps_per_degree", "must be a number"),
+        ('halfsteps_per_degree = "11"', "halfsteps_per_degree", "must be a number"),
+        ("name = 5", "name", "must be 1 to 40 printable ASCII characters"),
+        ("name = true", "name", "must be 1 to 40 printable ASCII characters"),
+        # Out of range:
+        ("interval = 0", "interval", "must be between"),
+        ("interval = -0.001", "interval", "must be between"),
+        ("interval = 0.0000009", "interval", "must be between"),
+        ("interval = 3600.001", "interval", "must be between"),
+        ("interval = inf", "interval", "must be a finite number"),
+        ("interval = nan", "interval", "must be a finite number"),
+        ("halfsteps_per_degree = -1", "halfsteps_per_degree", "must be between"),
+        ("halfsteps_per_degree = 1000001", "halfsteps_per_degree", "must be between"),
+        ("halfsteps_per_degree = -inf", "halfsteps_per_degree", "must be a finite"),
+        ('name = ""', "name", "must be 1 to 40 printable ASCII characters"),
+        (f'name = "{"x" * 41}"', "name", "must be 1 to 40 printable ASCII characters"),
         # A name shows inside reply lines: a newline would split a reply in two.
-        ('name = "pl\\nier"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
-        ('name = "plier\\t"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
-        ('name = " plier"', "motor.3.name", "must be 1 to 40 printable ASCII characters"),
+        ('name = "pl\\nier"', "name", "must be 1 to 40 printable ASCII characters"),
+        ('name = "plier\\t"', "name", "must be 1 to 40 printable ASCII characters"),
+        ('name = " plier"', "name", "must be 1 to 40 printable ASCII characters"),
     ],
 )
-def test_a_value_out_of_range(tmp_path: Path, body: str, where: str, reason: str) -> None:
+def test_a_bad_motor_value(tmp_path: Path, body: str, key: str, reason: str) -> None:
     message = _error(tmp_path, f"[motor.3]\n{body}\n")
-    assert f": {where}: {reason}" in message
+    assert f": motor.3.{key}: {reason}" in message
 
 
 def test_an_out_of_range_value_is_shown(tmp_path: Path) -> None:
