@@ -214,3 +214,70 @@ def test_a_chain_of_instant_sets_does_not_freeze_the_event_loop() -> None:
         await clock.close()
 
     asyncio.run(asyncio.wait_for(test(), 60))
+
+
+def test_lines_that_come_during_a_catch_up_wait_in_order_and_nothing_freezes() -> None:
+    """A line applied mid catch-up would first work through every set due (seconds).
+
+    So lines that come meanwhile are held, in arrival order, and answered
+    once the engine has caught up; the event loop stays free all along.
+    """
+    _, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        clock.flush()
+        deadline = time.monotonic() + 30
+        while not clock._catching_up:
+            assert time.monotonic() < deadline, "the catch-up never began"
+            await asyncio.sleep(0)
+        began = time.perf_counter()
+        replies = [clock.submit(line) for line in ("I!!", "C!W!1,R,H,3,1", "I!!", "R!!", "I!!")]
+        assert time.perf_counter() - began < 0.1  # held, not applied
+        assert all(isinstance(r, asyncio.Future) for r in replies)
+        worst = 0.0
+        while not all(r.done() for r in replies):  # type: ignore[union-attr]
+            assert time.monotonic() < deadline, "the held lines were never answered"
+            before = time.monotonic()
+            await asyncio.sleep(0.001)
+            worst = max(worst, time.monotonic() - before)
+        assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+        answers = [r.result() for r in replies]  # type: ignore[union-attr]
+        # One instant for the first three: the move has made no step yet.
+        assert answers[:3] == [Counters((0,) * 6), OK, Counters((0,) * 6)]
+        assert answers[3] == OK  # R!!: its own future, handed on
+        assert answers[4] == Counters((0,) * 6)  # R!! stopped the move at once
+        assert clock.call(lambda p, now: p.engine.idle)
+        await clock.close("test over")
+
+    run(test)
+
+
+def test_held_lines_are_answered_when_the_server_shuts_down() -> None:
+    _, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        clock.flush()
+        deadline = time.monotonic() + 30
+        while not clock._catching_up:
+            assert time.monotonic() < deadline, "the catch-up never began"
+            await asyncio.sleep(0)
+        held = clock.submit("I!!")
+        assert isinstance(held, asyncio.Future)
+        await clock.close("test over")
+        assert await asyncio.wait_for(held, 5) == SHUTTING_DOWN
+
+    run(test)

@@ -9,7 +9,10 @@ is due.
 
 - ``submit(line)`` parses and applies the line at once and returns its reply:
   no inter-process round trip for any line but ``R!!``, whose reply (a
-  future) waits for the robot's re-init.
+  future) waits for the robot's re-init. While the engine catches up with a
+  chain of sets that take no time (``SETS_PER_TURN`` a turn), lines are held
+  in arrival order and answered (futures) once it has: applying one would
+  mean the whole catch-up at once, with every client frozen meanwhile.
 - ``flush()`` sends the plan changes made since the last flush as one
   message; the servers call it after each turn of lines (and a ``call_soon``
   makes sure it happens anyway).
@@ -27,6 +30,8 @@ needs a lock.
 from __future__ import annotations
 
 import asyncio
+import collections
+import functools
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -50,6 +55,8 @@ CLOCK_STOPPED = Error("the step clock stopped; every motor is stopped; restart t
 # of sets that take no time could otherwise hold the event loop for seconds
 # (about 0.1 ms a set); the rest follow at the loop's next turn.
 SETS_PER_TURN = 64
+# Held lines answered in one go once the engine has caught up; the rest follow.
+HELD_PER_TURN = 64
 
 
 class Executor(Protocol):
@@ -95,6 +102,10 @@ class StepClock:
         self._timer_at: int | None = None
         self._flush_soon = False
         self._catching_up = False
+        # Lines that came while the engine was catching up, in arrival order.
+        self._held: collections.deque[tuple[bytes | str | Overlong, asyncio.Future[Reply]]] = (
+            collections.deque()
+        )
         self._stopping = False
         self._dead: str | None = None
         self.corrections = 0  # counter corrections made, for tests and the log
@@ -146,16 +157,25 @@ class StepClock:
             self._stopping = True
             self._halt()
         self._cancel_timer()
+        self._release_held()  # each held line: SHUTTING_DOWN
         await self._executor.close(why)
 
     # -- lines ----------------------------------------------------------------------
 
     def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
-        """Apply one client line now; its reply, or a future of it for ``R!!``."""
+        """Apply one client line now; its reply, or a future of it (``R!!``, or
+        a line that came while the engine catches up)."""
         if self._stopping:
             return SHUTTING_DOWN
         if self._dead is not None:
             return CLOCK_STOPPED
+        if self._loop is not None and not self._held:
+            self._advance(self.now_ns())  # a turn's worth, no more
+        if self._catching_up or self._held:
+            return self._hold(line)
+        return self._apply(line)
+
+    def _apply(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
         now = self.now_ns()
         try:
             reply, outcome = self.planner.line(line, now)
@@ -205,6 +225,37 @@ class StepClock:
         self._catching_up = False
         if self._dead is None and not self._stopping:
             self.flush()
+        if not self._catching_up:
+            self._release_held()
+
+    def _hold(self, line: bytes | str | Overlong) -> asyncio.Future[Reply]:
+        assert self._loop is not None
+        future: asyncio.Future[Reply] = self._loop.create_future()
+        self._held.append((line, future))
+        return future
+
+    def _release_held(self) -> None:
+        """Answer the lines held during a catch-up, in order, a turn's worth."""
+        held = self._held
+        if self._catching_up and self._dead is None and not self._stopping:
+            return  # the catch-up calls again once it is over
+        for _ in range(min(len(held), HELD_PER_TURN)):
+            line, future = held.popleft()
+            if self._stopping:
+                reply: Reply | asyncio.Future[Reply] = SHUTTING_DOWN
+            elif self._dead is not None:
+                reply = CLOCK_STOPPED
+            else:
+                reply = self._apply(line)
+            if isinstance(reply, asyncio.Future):
+                reply.add_done_callback(functools.partial(_pass_on, future))
+            elif not future.done():
+                future.set_result(reply)
+            if self._catching_up:
+                break  # that line made the engine behind again: wait for it
+        self.flush()
+        if held and not self._catching_up and self._loop is not None:
+            self._loop.call_soon(self._release_held)
 
     def _send_changes(self) -> None:
         changes = self.planner.take_changes()
@@ -232,6 +283,7 @@ class StepClock:
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
         self.planner.take_changes()
+        self._release_held()  # each held line: CLOCK_STOPPED
 
     # -- internals ------------------------------------------------------------------------
 
@@ -331,3 +383,13 @@ class StepClock:
                 c.planned,
                 c.made,
             )
+
+
+def _pass_on(target: asyncio.Future[Reply], source: asyncio.Future[Reply]) -> None:
+    """A held line's reply that is itself a future (``R!!``): hand it on."""
+    if target.done():
+        return
+    if source.cancelled():
+        target.cancel()
+    else:
+        target.set_result(source.result())
