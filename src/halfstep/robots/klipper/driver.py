@@ -378,8 +378,7 @@ class KlipperRobot:
     # -- Robot: the plan ----------------------------------------------------------------
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
-        self._check()
-        try:
+        def apply() -> None:
             for change in changes:
                 if isinstance(change, RunStarted):
                     self._start(change.run)
@@ -387,19 +386,23 @@ class KlipperRobot:
                     self._cut(change, now_ns)
                 elif isinstance(change, Halt):
                     self._halt_all(now_ns, urgent=False)
-            self._service(now_ns)
-            self._write(now_ns)
-        except _PortLost as error:
-            self._lost(str(error))
-        self._check()
-        return self._take_done()
+
+        return self._turn(now_ns, apply)
 
     def poll(self, now_ns: int) -> list[RunDone]:
-        self._check()
-        try:
+        def listen() -> None:
             self._read(now_ns)
             self._check()
             self._link(now_ns)
+
+        return self._turn(now_ns, listen)
+
+    def _turn(self, now_ns: int, first: Callable[[], None]) -> list[RunDone]:
+        """``first``, then refill the MCU's queues and write: the shape of every
+        call from the step process. A lost port is a fault (``RobotError``)."""
+        self._check()
+        try:
+            first()
             self._service(now_ns)
             self._write(now_ns)
         except _PortLost as error:
