@@ -79,8 +79,11 @@ class ServerRig:
         self.address = self.server.address
 
     def stop(self) -> None:
+        """Close the clients, then the server; safe to call twice."""
         for client in self.clients:
             client.close()
+        if not self._thread.is_alive():
+            return
         if self._loop is not None and self._stop is not None:
             self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(TIMEOUT_S)

@@ -229,3 +229,19 @@ def test_a_client_that_never_reads_its_errs_is_dropped(serve: ServeFn) -> None:
     except (BrokenPipeError, ConnectionResetError, TimeoutError):
         pass
     rig.wait_clients(0)
+
+
+def test_lines_refused_before_auth_are_summed_up_per_host(
+    serve: ServeFn, caplog: pytest.LogCaptureFixture
+) -> None:
+    rig = serve(auth=authenticator())
+    with caplog.at_level(logging.INFO):
+        for _ in range(2):  # two connections from one host: one sum
+            client = rig.connect()
+            client.send(b"I!!\n" * 25)
+            assert client.lines(25) == [NOT_YET] * 25
+        rig.stop()  # the sum is said at the latest when the server closes
+    messages = [r.getMessage() for r in caplog.records]
+    assert len([m for m in messages if m.endswith("line refused: not authenticated")]) == 1
+    summed = [m for m in messages if m.startswith("49 more lines rejected from 127.0.0.1 ")]
+    assert len(summed) == 1

@@ -22,6 +22,7 @@ import collections
 import logging
 from collections.abc import Callable
 
+from halfstep.logs import Summary
 from halfstep.protocol.lines import Overlong
 from halfstep.server.auth import Authenticator, Presence, parse_auth_line
 
@@ -54,8 +55,11 @@ class AuthGate:
         *,
         max_output_bytes: int,
         deliver: Callable[[list[Line]], None],
+        refused: Summary | None = None,
     ) -> None:
         self._auth = auth
+        # Lines refused before AUTH, summed up per host like rejected lines.
+        self._refused = refused if refused is not None else Summary(log, "lines refused")
         self._transport = transport
         self._peer = peer
         self._host = host or peer
@@ -125,7 +129,9 @@ class AuthGate:
                 if self.name is None:
                     self._pending.popleft()
                     self._write(NOT_YET)
-                    log.info("%s: line refused: not authenticated", self._peer)
+                    self._refused.event(
+                        self._host, logging.INFO, "%s: line refused: not authenticated", self._peer
+                    )
                 continue  # a trusted connection's line goes on to the engine
             now = self._loop.time()
             decision = self._auth.limiter.begin(self._host, now)

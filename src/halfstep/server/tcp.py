@@ -108,7 +108,13 @@ class _Connection(asyncio.Protocol):
             limit = self._server.settings.max_output_bytes
             host = _peer_host(transport)
             self._gate = AuthGate(
-                auth, transport, self.peer, host, max_output_bytes=limit, deliver=self._pass
+                auth,
+                transport,
+                self.peer,
+                host,
+                max_output_bytes=limit,
+                deliver=self._pass,
+                refused=self._server.rejected,
             )
 
     def data_received(self, data: bytes) -> None:
