@@ -16,6 +16,7 @@ client that reconnects for each line is summed up too.
 
 from __future__ import annotations
 
+import enum
 import logging
 import logging.handlers
 import os
@@ -34,6 +35,20 @@ QUEUE_RECORDS = 10_000
 SUMMARY_S = 10.0
 
 _FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+class LogLevel(enum.StrEnum):
+    """``serve --log-level``: how much is logged."""
+
+    DEBUG = "debug"
+    INFO = "info"
+    WARNING = "warning"
+    ERROR = "error"
+
+    @property
+    def number(self) -> int:
+        """The ``logging`` module's level."""
+        return logging.getLevelNamesMapping()[self.name]
 
 
 class DroppingQueueHandler(logging.handlers.QueueHandler):

@@ -5,14 +5,18 @@ from __future__ import annotations
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from halfstep.config import DEFAULT_CONFIG, load_config
+from halfstep.cli.main import build_parser
+from halfstep.config import DEFAULT_CONFIG, RealtimeMode, StepClockKind, load_config, parse_config
+from halfstep.config_table import values
 from halfstep.errors import ConfigError
 from halfstep.protocol import parse
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import Motor
+from halfstep.robots.registry import ROBOT_NAMES
 
 SCALE = Fraction(4096, 360)
 NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
@@ -286,6 +290,27 @@ def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: 
 def test_a_bad_lead_is_refused(tmp_path: Path, value: str, says: str) -> None:
     message = _error(tmp_path, f"[timing]\nlead_ms = {value}\n")
     assert message.endswith(f": timing.lead_ms: {says}")
+
+
+def _serve_choices() -> dict[str, tuple[str, ...]]:
+    (commands,) = (a for a in build_parser("serve")._actions if a.dest == "command")
+    serve = commands.choices["serve"]
+    return {a.dest: tuple(a.choices) for a in serve._actions if a.choices}
+
+
+@pytest.mark.parametrize(
+    ("option", "key", "words"),
+    [("realtime", "realtime", RealtimeMode), ("step_clock", "clock", StepClockKind)],
+)
+def test_serve_offers_the_words_the_file_accepts(option: str, key: str, words: Any) -> None:
+    # One set for both: the file's check and serve's choices= come from the enum.
+    assert _serve_choices()[option] == values(words)
+    for word in values(words):
+        assert getattr(parse_config({"timing": {key: word}}).timing, key) is words(word)
+
+
+def test_serve_offers_the_registered_robots() -> None:
+    assert _serve_choices()["robot"] == ROBOT_NAMES
 
 
 def test_the_step_clock_is_a_process_by_default() -> None:

@@ -8,6 +8,7 @@ to the pose (``poses.move_to``).
 from __future__ import annotations
 
 import argparse
+import enum
 import time
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from halfstep.cli.common import EXIT_INVALID, EXIT_OK, add_config_option, subpar
 from halfstep.cli.send import add_connection_options, connection_options
 from halfstep.client import Client
 from halfstep.config import load_config
+from halfstep.config_table import values
 from halfstep.errors import HalfstepError
 from halfstep.poses import PoseFile, move_ns, move_to, poses_path
 from halfstep.protocol.arm import NS_PER_S
@@ -24,6 +26,14 @@ from halfstep.protocol.replies import Error, format_reply
 # own time it waits at most (a busy machine, a slow robot).
 _POLL_S = 0.05
 _WAIT_MARGIN_S = 5.0
+
+
+class PoseAction(enum.StrEnum):
+    LIST = "list"
+    SAVE = "save"
+    GO = "go"
+    DELETE = "delete"
+
 
 _EPILOG = """\
 examples:
@@ -56,7 +66,7 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "configuration, shared with the web panel.",
         epilog=_EPILOG,
     )
-    parser.add_argument("action", choices=("list", "save", "go", "delete"), help="what to do")
+    parser.add_argument("action", choices=values(PoseAction), help="what to do")
     parser.add_argument("name", nargs="?", metavar="NAME", help="the pose (all but list)")
     add_connection_options(parser)
     add_config_option(parser)
@@ -78,11 +88,12 @@ def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     path = Path(args.poses) if args.poses else poses_path(config.source)
     poses = PoseFile(path)
-    if args.action == "list":
+    action = PoseAction(args.action)
+    if action is PoseAction.LIST:
         return _list(poses)
     if args.name is None:
-        raise HalfstepError(f"pose {args.action}: which pose? give its NAME")
-    if args.action == "delete":
+        raise HalfstepError(f"pose {action}: which pose? give its NAME")
+    if action is PoseAction.DELETE:
         if not poses.delete(args.name):
             raise HalfstepError(f"no pose {args.name!r} in {path}")
         print(f"deleted {args.name}")
@@ -91,7 +102,7 @@ def run_command(args: argparse.Namespace) -> int:
         args.host, args.port, args.timeout, arm=config.arm, **connection_options(args)
     ) as client:
         counters = client.counters()
-        if args.action == "save":
+        if action is PoseAction.SAVE:
             poses.save(args.name, counters)
             print(f"saved {args.name} = {_show(counters)} in {path}")
             return EXIT_OK

@@ -26,7 +26,7 @@ from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import Config, RealtimeMode, StepClockKind, load_config
 from halfstep.config_table import values
 from halfstep.errors import HalfstepError
-from halfstep.logs import setup_logging
+from halfstep.logs import LogLevel, setup_logging
 from halfstep.poses import PoseFile, poses_path
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.process import Hello, RobotRecipe, StepProcess
@@ -39,8 +39,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("halfstep.serve")
 
-
-_LOG_LEVELS = ("debug", "info", "warning", "error")
 
 _EPILOG = """\
 examples:
@@ -119,7 +117,10 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="listen off loopback with no token: anyone on the network can move the arm",
     )
     parser.add_argument(
-        "--log-level", choices=_LOG_LEVELS, default="info", help="log detail (default info)"
+        "--log-level",
+        choices=values(LogLevel),
+        default=LogLevel.INFO.value,
+        help="log detail (default info)",
     )
     parser.set_defaults(handler=run_command)
 
@@ -167,7 +168,7 @@ def _settings(args: argparse.Namespace) -> Config:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    logs = setup_logging(args.log_level.upper())
+    logs = setup_logging(LogLevel(args.log_level).number)
     try:
         return _run(args)
     finally:
