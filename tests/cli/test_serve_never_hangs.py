@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from rigs.line_client import Client
@@ -57,70 +58,62 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_log_nobody_reads_never_stops_the_server() -> None:
+@contextlib.contextmanager
+def _serving(*, unread_log: bool = False) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
+    """``halfstep serve`` on a free port, no panel, killed at the end; and its port.
+
+    ``unread_log``: a debug log on a pipe this test never reads (it fills after a few kB).
+    """
     port = _free_port()
-    # stderr is a pipe this test never reads: it fills after a few kB.
+    command = [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"]
+    log = ["--log-level", "debug"] if unread_log else []
     with subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "halfstep",
-            "serve",
-            "--port",
-            str(port),
-            "--no-http",
-            "--log-level",
-            "debug",
-        ],
+        [*command, *log],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.PIPE if unread_log else subprocess.DEVNULL,
     ) as proc:
         try:
-            client = _connect(port)
-            assert client.ask("C!W!0,R,U,0,1") == ["OK"]
-            for _ in range(10):  # 5,000 rejected lines, each a log record
-                replies = client.ask(*["bad line"] * 500)
-                assert all(r.startswith("ERR ") for r in replies)
-            started = time.monotonic()
-            assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # stop all still works
-            assert time.monotonic() - started < 2
-            first = client.ask("I!!")
-            time.sleep(0.2)
-            assert client.ask("I!!") == first, "a motor still turned after the stop"
-            client.close()
-            proc.send_signal(signal.SIGTERM)
-            started = time.monotonic()
-            assert proc.wait(TIMEOUT_S) == 0
-            assert time.monotonic() - started < 5
+            yield proc, port
         finally:
             proc.kill()
+
+
+def test_a_log_nobody_reads_never_stops_the_server() -> None:
+    with _serving(unread_log=True) as (proc, port):
+        client = _connect(port)
+        assert client.ask("C!W!0,R,U,0,1") == ["OK"]
+        for _ in range(10):  # 5,000 rejected lines, each a log record
+            replies = client.ask(*["bad line"] * 500)
+            assert all(r.startswith("ERR ") for r in replies)
+        started = time.monotonic()
+        assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # stop all still works
+        assert time.monotonic() - started < 2
+        first = client.ask("I!!")
+        time.sleep(0.2)
+        assert client.ask("I!!") == first, "a motor still turned after the stop"
+        client.close()
+        proc.send_signal(signal.SIGTERM)
+        started = time.monotonic()
+        assert proc.wait(TIMEOUT_S) == 0
+        assert time.monotonic() - started < 5
 
 
 def test_the_step_process_stops_and_exits_when_serve_is_killed() -> None:
-    port = _free_port()
-    with subprocess.Popen(
-        [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    ) as proc:
-        try:
-            client = _connect(port)
-            assert client.ask("C!W!A,R,U,0,1") == ["OK"]  # every motor turning
-            children = _children(proc.pid)
-            assert children, "no step process"
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(TIMEOUT_S)
-            killed = time.monotonic()
-            while any(_alive(c) for c in children) and time.monotonic() - killed < 5:
-                time.sleep(0.01)
-            took = time.monotonic() - killed
-            assert not any(_alive(c) for c in children)
-            assert took < 1.0, f"the step process outlived serve by {took:.2f} s"
-            client.close()
-        finally:
-            proc.kill()
+    with _serving() as (proc, port):
+        client = _connect(port)
+        assert client.ask("C!W!A,R,U,0,1") == ["OK"]  # every motor turning
+        children = _children(proc.pid)
+        assert children, "no step process"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(TIMEOUT_S)
+        killed = time.monotonic()
+        while any(_alive(c) for c in children) and time.monotonic() - killed < 5:
+            time.sleep(0.01)
+        took = time.monotonic() - killed
+        assert not any(_alive(c) for c in children)
+        assert took < 1.0, f"the step process outlived serve by {took:.2f} s"
+        client.close()
 
 
 def test_a_motor_faster_than_the_step_clock_is_refused_at_start(tmp_path: Path) -> None:
@@ -153,37 +146,18 @@ def test_a_motor_faster_than_the_step_clock_is_refused_at_start(tmp_path: Path) 
 
 
 def test_serve_exits_on_sigterm_with_a_full_log_pipe() -> None:
-    port = _free_port()
-    with subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "halfstep",
-            "serve",
-            "--port",
-            str(port),
-            "--no-http",
-            "--log-level",
-            "debug",
-        ],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,  # never read
-    ) as proc:
-        try:
-            client = _connect(port)
-            assert client.ask("C!W!0,R,U,0,1") == ["OK"]
-            # Each connection is two debug records: far past a 64 KiB pipe.
-            for _ in range(600):
-                other = _connect(port)
-                assert other.ask("I!!")[0].startswith("OK ")
-                other.close()
-            assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # the server still answers
-            client.close()
-            proc.send_signal(signal.SIGTERM)
-            assert proc.wait(10) == 0, "serve did not exit after SIGTERM"
-        finally:
-            proc.kill()
+    with _serving(unread_log=True) as (proc, port):
+        client = _connect(port)
+        assert client.ask("C!W!0,R,U,0,1") == ["OK"]
+        # Each connection is two debug records: far past a 64 KiB pipe.
+        for _ in range(600):
+            other = _connect(port)
+            assert other.ask("I!!")[0].startswith("OK ")
+            other.close()
+        assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # the server still answers
+        client.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0, "serve did not exit after SIGTERM"
 
 
 _BENCH_DRIVER = """

@@ -291,6 +291,30 @@ static int unknown(unsigned long request)
 	return -1;
 }
 
+/*
+ * A handle on `count` lines of `chip` (the v1 and the v2 line requests alike):
+ * EINVAL for no lines, more than `most`, or an offset past the chip's lines.
+ */
+static int new_handle(int chip, const unsigned *offsets, unsigned count, unsigned most)
+{
+	if (count == 0 || count > most) {
+		errno = EINVAL;
+		return -1;
+	}
+	for (unsigned i = 0; i < count; i++)
+		if (offsets[i] >= (unsigned)lines) {
+			errno = EINVAL;
+			return -1;
+		}
+	int fd = new_fd(HANDLE, chip);
+	if (fd < 0)
+		return -1;
+	fds[fd].nlines = count;
+	for (unsigned i = 0; i < count; i++)
+		fds[fd].offsets[i] = offsets[i];
+	return fd;
+}
+
 static int chip_ioctl(struct fdinfo *info, unsigned long request, void *arg)
 {
 	if (request == GPIO_GET_CHIPINFO_IOCTL) {
@@ -327,44 +351,20 @@ static int chip_ioctl(struct fdinfo *info, unsigned long request, void *arg)
 	}
 	if (request == GPIO_GET_LINEHANDLE_IOCTL) {
 		struct gpiohandle_request *hr = arg;
-		if (hr->lines == 0 || hr->lines > GPIOHANDLES_MAX) {
-			errno = EINVAL;
-			return -1;
-		}
-		for (unsigned i = 0; i < hr->lines; i++)
-			if (hr->lineoffsets[i] >= (unsigned)lines) {
-				errno = EINVAL;
-				return -1;
-			}
-		int fd = new_fd(HANDLE, info->chip);
+		int fd = new_handle(info->chip, hr->lineoffsets, hr->lines, GPIOHANDLES_MAX);
 		if (fd < 0)
 			return -1;
-		fds[fd].nlines = hr->lines;
-		for (unsigned i = 0; i < hr->lines; i++) {
-			fds[fd].offsets[i] = hr->lineoffsets[i];
-			if (hr->flags & GPIOHANDLE_REQUEST_OUTPUT)
+		if (hr->flags & GPIOHANDLE_REQUEST_OUTPUT)
+			for (unsigned i = 0; i < hr->lines; i++)
 				record(info->chip, hr->lineoffsets[i], hr->default_values[i]);
-		}
 		hr->fd = fd;
 		return 0;
 	}
 	if (request == GPIO_V2_GET_LINE_IOCTL) {
 		struct gpio_v2_line_request *lr = arg;
-		if (lr->num_lines == 0 || lr->num_lines > GPIO_V2_LINES_MAX) {
-			errno = EINVAL;
-			return -1;
-		}
-		for (unsigned i = 0; i < lr->num_lines; i++)
-			if (lr->offsets[i] >= (unsigned)lines) {
-				errno = EINVAL;
-				return -1;
-			}
-		int fd = new_fd(HANDLE, info->chip);
+		int fd = new_handle(info->chip, lr->offsets, lr->num_lines, GPIO_V2_LINES_MAX);
 		if (fd < 0)
 			return -1;
-		fds[fd].nlines = lr->num_lines;
-		for (unsigned i = 0; i < lr->num_lines; i++)
-			fds[fd].offsets[i] = lr->offsets[i];
 		for (unsigned a = 0; a < lr->config.num_attrs && a < GPIO_V2_LINE_NUM_ATTRS_MAX; a++) {
 			struct gpio_v2_line_config_attribute *ca = &lr->config.attrs[a];
 			if (ca->attr.id != GPIO_V2_LINE_ATTR_ID_OUTPUT_VALUES)
