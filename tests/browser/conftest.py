@@ -10,17 +10,13 @@ and starts from a stopped arm with counters at 0.
 from __future__ import annotations
 
 import os
-import re
-import signal
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from rigs.serve_process import LoggedServe
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -33,7 +29,6 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-STARTED = re.compile(r"serving on (\S+):(\d+), web panel (\S+) \(")
 ROOT = Path(__file__).parents[2]
 ARTIFACTS = ROOT / "test-artifacts"
 
@@ -53,53 +48,10 @@ from playwright.sync_api import (  # noqa: E402
 )
 
 
-class Serve:
-    """``halfstep serve`` as a process; its log goes to a file."""
-
-    def __init__(self, log_path: Path, *args: str) -> None:
-        self.log_path = log_path
-        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
-        with open(log_path, "wb") as log:
-            self.process = subprocess.Popen(
-                [*command, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-            )
-        deadline = time.monotonic() + 20
-        while (match := STARTED.search(self.log)) is None:
-            assert self.process.poll() is None, f"exited: {self.log}"
-            assert time.monotonic() < deadline, f"no start-up line: {self.log}"
-            time.sleep(0.05)
-        self.tcp = (match.group(1), int(match.group(2)))
-        self.url = match.group(3)
-
-    @property
-    def log(self) -> str:
-        return self.log_path.read_text(encoding="utf-8", errors="replace")
-
-    def ask(self, *lines: str) -> list[str]:
-        """Send ``lines`` over TCP; return their replies."""
-        with socket.create_connection(self.tcp, timeout=10) as tcp:
-            tcp.sendall("".join(f"{line}\n" for line in lines).encode())
-            data = b""
-            while data.count(b"\n") < len(lines):
-                chunk = tcp.recv(65536)
-                assert chunk, "connection closed"
-                data += chunk
-        return data.decode().splitlines()
-
-    def counters(self) -> list[int]:
-        (reply,) = self.ask("I!!")
-        return [int(field.split(":")[1]) for field in reply.split()[1:]]
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-        return self.process.wait(15)
-
-
 @dataclass
 class Panel:
     page: Page
-    serve: Serve
+    serve: LoggedServe
     errors: list[str]
 
     def row(self, motor: int) -> Locator:
@@ -110,8 +62,8 @@ class Panel:
 
 
 @pytest.fixture(scope="module")
-def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
-    server = Serve(tmp_path_factory.mktemp("serve") / "serve.log", "--http-port", "0")
+def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoggedServe]:
+    server = LoggedServe(tmp_path_factory.mktemp("serve") / "serve.log", "--http-port", "0")
     try:
         yield server
     finally:
@@ -136,7 +88,7 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext
             context.close()
 
 
-def open_panel(browser: BrowserContext, serve: Serve) -> Panel:
+def open_panel(browser: BrowserContext, serve: LoggedServe) -> Panel:
     page = browser.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda error: errors.append(str(error)))
@@ -148,7 +100,7 @@ def open_panel(browser: BrowserContext, serve: Serve) -> Panel:
 
 
 @pytest.fixture
-def panel(browser: BrowserContext, serve: Serve) -> Iterator[Panel]:
+def panel(browser: BrowserContext, serve: LoggedServe) -> Iterator[Panel]:
     assert serve.ask("C!W!A,N,S,0,1", "C!!") == ["OK", "OK"]
     opened = open_panel(browser, serve)
     try:

@@ -19,7 +19,9 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import BrowserContext, Page, expect
 
-from .conftest import ARTIFACTS, Serve
+from rigs.serve_process import LoggedServe
+
+from .conftest import ARTIFACTS
 
 WIDTHS = (360, 390, 768, 1000, 1024, 1100, 1249, 1280, 1920, 2560)
 
@@ -41,7 +43,7 @@ PLIER = (-1_000_000, 0, 1_000_000)
 
 
 @pytest.fixture
-def busy(serve: Serve) -> Iterator[Serve]:
+def busy(serve: LoggedServe) -> Iterator[LoggedServe]:
     """The arm at work: six endless jogs and a long set queued behind them."""
     assert serve.ask("C!!", BUSY, QUEUED) == ["OK", "OK", "OK"]
     try:
@@ -50,7 +52,7 @@ def busy(serve: Serve) -> Iterator[Serve]:
         assert serve.ask("C!W!A,N,H,0,1", "C!!") == ["OK", "OK"]
 
 
-def open_at(browser: BrowserContext, serve: Serve, width: int) -> Page:
+def open_at(browser: BrowserContext, serve: LoggedServe, width: int) -> Page:
     page = browser.new_page()
     page.set_viewport_size({"width": width, "height": 740 if width < 500 else 900})
     page.goto(serve.url)
@@ -65,7 +67,7 @@ def open_at(browser: BrowserContext, serve: Serve, width: int) -> Page:
 
 @pytest.mark.parametrize("width", WIDTHS)
 def test_at_every_width_nothing_overlaps_or_overflows_and_every_control_clicks(
-    browser: BrowserContext, busy: Serve, width: int
+    browser: BrowserContext, busy: LoggedServe, width: int
 ) -> None:
     page = open_at(browser, busy, width)
     try:
@@ -80,7 +82,7 @@ def test_at_every_width_nothing_overlaps_or_overflows_and_every_control_clicks(
 
 @pytest.mark.parametrize("width", [360, 1280])
 def test_the_sketch_stays_inside_the_drawing_at_extreme_counters(
-    browser: BrowserContext, serve: Serve, width: int
+    browser: BrowserContext, serve: LoggedServe, width: int
 ) -> None:
     page = browser.new_page()
     page.set_viewport_size({"width": width, "height": 900})
@@ -96,7 +98,9 @@ def test_the_sketch_stays_inside_the_drawing_at_extreme_counters(
         page.close()
 
 
-def test_the_sketch_of_a_real_pose_stays_inside(browser: BrowserContext, serve: Serve) -> None:
+def test_the_sketch_of_a_real_pose_stays_inside(
+    browser: BrowserContext, serve: LoggedServe
+) -> None:
     """Through the server's status: the shoulder, elbow and wrist far round, the plier open."""
     assert serve.ask("C!!", "C!W!1,R,D,120,1|2,R,D,80,1|3,R,D,60,1|5,R,H,900,1") == ["OK", "OK"]
     page = browser.new_page()

@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import BrowserContext, expect
 
-from .conftest import Serve
+from rigs.serve_process import LoggedServe
 
 
-def ask(serve: Serve, token: str, *lines: str) -> list[str]:
+def ask(serve: LoggedServe, token: str, *lines: str) -> list[str]:
     with socket.create_connection(serve.tcp, timeout=10) as tcp:
         tcp.sendall("".join(f"{line}\n" for line in (f"AUTH {token}", *lines)).encode())
         data = b""
@@ -32,13 +32,13 @@ def ask(serve: Serve, token: str, *lines: str) -> list[str]:
     return replies
 
 
-def counters(serve: Serve, token: str) -> list[int]:
+def counters(serve: LoggedServe, token: str) -> list[int]:
     (reply,) = ask(serve, token, "I!!")
     return [int(field.split(":")[1]) for field in reply.split()[1:]]
 
 
 @pytest.fixture(scope="module")
-def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve, str]]:
+def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LoggedServe, str]]:
     folder = tmp_path_factory.mktemp("guarded")
     made = subprocess.run(
         [sys.executable, "-m", "halfstep", "token", "new", "laptop", "--file", str(folder / "t")],
@@ -49,7 +49,7 @@ def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve, s
     token = made.stdout.strip()
     config = folder / "arm.toml"
     config.write_text('[auth]\ntokens_file = "t"\ntrust_loopback = false\n')
-    server = Serve(folder / "serve.log", "--http-port", "0", "--config", str(config))
+    server = LoggedServe(folder / "serve.log", "--http-port", "0", "--config", str(config))
     try:
         yield server, token
     finally:
@@ -67,7 +67,7 @@ def ws_opens(page: object) -> str:
 
 
 def test_log_in_jog_log_out_jog_refused(
-    browser: BrowserContext, guarded: tuple[Serve, str], tmp_path: Path
+    browser: BrowserContext, guarded: tuple[LoggedServe, str], tmp_path: Path
 ) -> None:
     serve, token = guarded
     page = browser.new_page()

@@ -16,7 +16,9 @@ from collections.abc import Callable
 import pytest
 from playwright.sync_api import BrowserContext, expect
 
-from .conftest import ARTIFACTS, ROOT, Panel, Serve, open_panel
+from rigs.serve_process import LoggedServe
+
+from .conftest import ARTIFACTS, ROOT, Panel, open_panel
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> None:
@@ -202,7 +204,7 @@ def test_counter_reset_and_a_confirmed_reinit(panel: Panel) -> None:
 
 
 def test_a_lost_page_stops_the_jog_it_left_running(
-    browser: BrowserContext, serve: Serve, panel: Panel
+    browser: BrowserContext, serve: LoggedServe, panel: Panel
 ) -> None:
     other = open_panel(browser, serve)
     other.row(2).locator('.jog-btn[data-dir="R"]').hover()
@@ -221,7 +223,7 @@ def test_the_panel_reconnects_by_itself(
     browser: BrowserContext, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
     folder = tmp_path_factory.mktemp("reconnect")
-    first = Serve(folder / "first.log", "--http-port", "0")
+    first = LoggedServe(folder / "first.log", "--http-port", "0")
     port = first.url.rsplit(":", 1)[1].strip("/")
     page = browser.new_page()
     try:
@@ -231,7 +233,7 @@ def test_the_panel_reconnects_by_itself(
         expect(page.locator("#conn")).to_have_attribute("data-state", "disconnected")
         expect(page.locator("#conn")).to_contain_text("reconnecting")
         expect(page.locator(".jog-btn").first).to_be_disabled()
-        second = Serve(folder / "second.log", "--http-port", port)
+        second = LoggedServe(folder / "second.log", "--http-port", port)
         try:
             expect(page.locator("#conn")).to_have_attribute(
                 "data-state", "connected", timeout=15_000
@@ -246,7 +248,7 @@ def test_the_panel_reconnects_by_itself(
 def test_while_disconnected_nothing_shows_as_running(
     browser: BrowserContext, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
-    server = Serve(tmp_path_factory.mktemp("gone") / "serve.log", "--http-port", "0")
+    server = LoggedServe(tmp_path_factory.mktemp("gone") / "serve.log", "--http-port", "0")
     page = browser.new_page()
     try:
         page.goto(server.url)

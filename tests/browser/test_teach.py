@@ -18,8 +18,9 @@ from playwright.sync_api import BrowserContext, expect
 
 from halfstep.cli.simulate import read_script
 from halfstep.poses import PoseFile
+from rigs.serve_process import LoggedServe
 
-from .conftest import ARTIFACTS, ROOT, Panel, Serve, open_panel
+from .conftest import ARTIFACTS, ROOT, Panel, open_panel
 from .test_panel import log_entries, wait_until
 
 
@@ -44,11 +45,11 @@ def settled(panel: Panel, motor: int) -> int:
 
 
 @pytest.fixture(scope="module")
-def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
+def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoggedServe]:
     folder = tmp_path_factory.mktemp("teach")
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("HALFSTEP_POSES", str(folder / "poses.toml"))
-        server = Serve(folder / "serve.log", "--http-port", "0")
+        server = LoggedServe(folder / "serve.log", "--http-port", "0")
     server.poses = folder / "poses.toml"  # type: ignore[attr-defined]
     try:
         yield server
@@ -57,7 +58,7 @@ def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
 
 
 @pytest.fixture
-def panel(browser: BrowserContext, serve: Serve) -> Iterator[Panel]:
+def panel(browser: BrowserContext, serve: LoggedServe) -> Iterator[Panel]:
     assert serve.ask("C!W!A,N,H,0,1", "C!!") == ["OK", "OK"]
     opened = open_panel(browser, serve)
     expect(opened.page.locator("#teach")).to_be_visible()
@@ -170,7 +171,7 @@ def test_a_malformed_script_is_refused_with_its_line(panel: Panel, tmp_path: Pat
     expect(panel.page.locator("#play-state")).to_have_text("choose a script file first")
 
 
-def test_save_a_pose_move_away_and_go_back(panel: Panel, serve: Serve) -> None:
+def test_save_a_pose_move_away_and_go_back(panel: Panel, serve: LoggedServe) -> None:
     page = panel.page
     assert serve.ask("C!W!0,L,H,40,1|1,R,H,20,1|5,R,H,30,1") == ["OK"]
     wait_until(lambda: tuple(serve.counters()) == (-40, 20, 0, 0, 0, 30))
@@ -200,7 +201,7 @@ def test_save_a_pose_move_away_and_go_back(panel: Panel, serve: Serve) -> None:
     assert "reach" not in PoseFile(serve.poses).load()  # type: ignore[attr-defined]
 
 
-def test_teach_screenshot(panel: Panel, serve: Serve, tmp_path: Path) -> None:
+def test_teach_screenshot(panel: Panel, serve: LoggedServe, tmp_path: Path) -> None:
     """The Teach card at work, kept in test-artifacts/ (and for docs/teach.md)."""
     page = panel.page
     for name, counters in [("home", [0] * 6), ("pick", [-1024, 341, -512, 0, 0, 400])]:

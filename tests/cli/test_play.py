@@ -18,18 +18,16 @@ import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from halfstep.cli.main import main
+from rigs.serve_process import COUNTERS, LoggedServe
 
 # Half-steps a live counter may differ from simulate's: generous, since the
 # machine is shared; docs/teach.md gives what is measured.
 TOLERANCE = 60
-STARTED = re.compile(r"serving on (\S+):(\d+), web panel")
-COUNTERS = re.compile(r"OK 0:(-?\d+) 1:(-?\d+) 2:(-?\d+) 3:(-?\d+) 4:(-?\d+) 5:(-?\d+)")
 
 SCRIPT = """\
 # base and shoulder at once; then the elbow, queued; then the wrist, merged
@@ -44,68 +42,22 @@ SCRIPT = """\
 """
 
 
-class Serve:
-    def __init__(self, log_path: Path, *args: str) -> None:
-        self.log_path = log_path
-        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http", *args]
-        with open(log_path, "wb") as log:
-            self.process = subprocess.Popen(
-                [*command, "--realtime", "off"],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-            )
-        deadline = time.monotonic() + 20
-        while (match := STARTED.search(log_path.read_text())) is None:
-            assert self.process.poll() is None, log_path.read_text()
-            assert time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
-        self.port = int(match.group(2))
-
-    def ask(self, *lines: str) -> list[str]:
-        with socket.create_connection(("127.0.0.1", self.port), timeout=10) as tcp:
-            tcp.sendall("".join(f"{line}\n" for line in lines).encode())
-            data = b""
-            while data.count(b"\n") < len(lines):
-                chunk = tcp.recv(65536)
-                assert chunk, "connection closed"
-                data += chunk
-        return data.decode().splitlines()
-
-    def counters(self) -> tuple[int, ...]:
-        (reply,) = self.ask("I!!")
-        match = COUNTERS.fullmatch(reply)
-        assert match is not None, reply
-        return tuple(int(n) for n in match.groups())
-
-    def chain_is_empty(self) -> bool:
-        """An appended set starts at once only on an empty chain."""
-        before = self.counters()[4]
-        assert self.ask("A!W!4,R,H,5,1") == ["OK"]
-        time.sleep(0.3)
-        moved = self.counters()[4] - before
-        assert self.ask("C!W!A,N,H,0,1") == ["OK"]
-        return moved == 5
-
-    def stop(self) -> int:
-        self.process.send_signal(signal.SIGTERM)
-        return self.process.wait(15)
+def chain_is_empty(serve: LoggedServe) -> bool:
+    """An appended set starts at once only on an empty chain."""
+    before = serve.counters()[4]
+    assert serve.ask("A!W!4,R,H,5,1") == ["OK"]
+    time.sleep(0.3)
+    moved = serve.counters()[4] - before
+    assert serve.ask("C!W!A,N,H,0,1") == ["OK"]
+    return moved == 5
 
 
-@pytest.fixture(scope="module")
-def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
-    server = Serve(tmp_path_factory.mktemp("play") / "serve.log")
-    try:
-        yield server
-    finally:
-        assert server.stop() == 0
-
-
-@pytest.fixture
-def fresh(serve: Serve) -> Serve:
-    """A stopped arm, empty chain, counters at 0."""
-    assert serve.ask("C!W!A,N,H,0,1", "C!!") == ["OK", "OK"]
-    return serve
+def still(serve: LoggedServe) -> tuple[int, ...]:
+    """The counters, which have not moved 0.2 s later: every motor is stopped."""
+    first = serve.counters()
+    time.sleep(0.2)
+    assert serve.counters() == first, "a motor still turns"
+    return first
 
 
 def _write(tmp_path: Path, text: str, name: str = "run.script") -> Path:
@@ -119,9 +71,14 @@ def _simulated(script: Path, capsys: pytest.CaptureFixture[str]) -> list[str]:
     return capsys.readouterr().out.splitlines()
 
 
-def _play(serve: Serve, *args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+def _play(serve: LoggedServe, *args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
     command = [sys.executable, "-m", "halfstep", "play", "--port", str(serve.port), *args]
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def _start_play(serve: LoggedServe, script: Path) -> subprocess.Popen[str]:
+    command = [sys.executable, "-m", "halfstep", "play", "--port", str(serve.port), str(script)]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _assert_close(live: list[str], simulated: list[str], exact: set[int]) -> None:
@@ -143,7 +100,7 @@ def _assert_close(live: list[str], simulated: list[str], exact: set[int]) -> Non
 
 
 def test_replies_equal_simulate_line_by_line(
-    fresh: Serve, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    fresh: LoggedServe, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     script = _write(tmp_path, SCRIPT)
     simulated = _simulated(script, capsys)
@@ -169,7 +126,7 @@ def test_dry_run_prints_what_simulate_prints(
     assert f"{script}:8: answered ERR; play stopped" in err
 
 
-def test_an_err_line_stops_the_play_and_the_motors(fresh: Serve, tmp_path: Path) -> None:
+def test_an_err_line_stops_the_play_and_the_motors(fresh: LoggedServe, tmp_path: Path) -> None:
     script = _write(tmp_path, "0 C!W!0,R,H,5000,1\n0.1 C!W!0,L,T,1,1\n0.3 I!!\n")
     started = time.monotonic()
     done = _play(fresh, str(script))
@@ -180,17 +137,16 @@ def test_an_err_line_stops_the_play_and_the_motors(fresh: Serve, tmp_path: Path)
         == "0.000000 OK\n0.100000 ERR column 9: unit must be one of H, D, S, U, got 'T'\n"
     )
     assert f"{script}:2: answered ERR; play stopped and every motor with it" in done.stderr
-    first = fresh.counters()
-    time.sleep(0.2)
-    assert fresh.counters() == first  # stopped
+    first = still(fresh)
     assert 50 <= first[0] <= 1000  # stopped at the ERR (0.1 s), far from its 5000
-    assert fresh.chain_is_empty()
+    assert chain_is_empty(fresh)
 
 
-def test_ctrl_c_stops_every_motor_and_leaves_the_chain_empty(fresh: Serve, tmp_path: Path) -> None:
+def test_ctrl_c_stops_every_motor_and_leaves_the_chain_empty(
+    fresh: LoggedServe, tmp_path: Path
+) -> None:
     script = _write(tmp_path, "0 C!W!0,R,U,0,1|1,L,U,0,2\n0 A!W!2,R,H,100,1\n30 I!!\n")
-    command = [sys.executable, "-m", "halfstep", "play", "--port", str(fresh.port), str(script)]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = _start_play(fresh, script)
     assert process.stdout is not None
     assert process.stdout.readline() == "0.000000 OK\n"
     assert process.stdout.readline() == "0.000000 OK\n"
@@ -200,29 +156,26 @@ def test_ctrl_c_stops_every_motor_and_leaves_the_chain_empty(fresh: Serve, tmp_p
     assert process.returncode == 130
     assert out == ""
     assert "interrupted after 2 of 3 lines: every motor stopped, the chain is empty" in err
-    first = fresh.counters()
-    time.sleep(0.2)
-    assert fresh.counters() == first
+    first = still(fresh)
     assert first[0] > 0
     assert first[1] < 0
     assert first[2] == 0  # the queued set never started
-    assert fresh.chain_is_empty()
+    assert chain_is_empty(fresh)
 
 
-def test_sigterm_is_a_ctrl_c(fresh: Serve, tmp_path: Path) -> None:
+def test_sigterm_is_a_ctrl_c(fresh: LoggedServe, tmp_path: Path) -> None:
     script = _write(tmp_path, "0 C!W!0,R,U,0,1\n30 I!!\n")
-    command = [sys.executable, "-m", "halfstep", "play", "--port", str(fresh.port), str(script)]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = _start_play(fresh, script)
     assert process.stdout is not None
     assert process.stdout.readline() == "0.000000 OK\n"
     process.send_signal(signal.SIGTERM)
     _, err = process.communicate(timeout=15)
     assert process.returncode == 130
     assert "every motor stopped" in err
-    assert fresh.chain_is_empty()
+    assert chain_is_empty(fresh)
 
 
-def test_a_progress_bar_on_a_terminal(fresh: Serve, tmp_path: Path) -> None:
+def test_a_progress_bar_on_a_terminal(fresh: LoggedServe, tmp_path: Path) -> None:
     script = _write(tmp_path, "0 I!!\n0.6 I!!\n")
     leader, follower = pty.openpty()
     command = [sys.executable, "-m", "halfstep", "play", "--port", str(fresh.port), str(script)]
@@ -249,7 +202,7 @@ def test_a_progress_bar_on_a_terminal(fresh: Serve, tmp_path: Path) -> None:
     assert text.endswith("\r\x1b[K")  # the bar is gone at the end
 
 
-def test_play_plot_shows_the_live_readings(fresh: Serve, tmp_path: Path) -> None:
+def test_play_plot_shows_the_live_readings(fresh: LoggedServe, tmp_path: Path) -> None:
     script = _write(tmp_path, "0 C!W!0,R,H,200,1\n0.1 I!!\n0.3 I!!\n")
     done = _play(fresh, "--plot", str(tmp_path / "live.svg"), str(script))
     assert done.returncode == 0, done.stderr

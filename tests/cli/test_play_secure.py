@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from .test_play import SCRIPT, Serve
+from rigs.serve_process import LoggedServe
+
+from .test_play import SCRIPT
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
@@ -22,7 +24,7 @@ def _halfstep(*args: str, env: dict[str, str] | None = None) -> subprocess.Compl
 
 
 @pytest.fixture(scope="module")
-def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve, Path, str]]:
+def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LoggedServe, Path, str]]:
     folder = tmp_path_factory.mktemp("secure")
     assert _halfstep("cert", "new", "--name", "127.0.0.1", "--out", str(folder)).returncode == 0
     made = _halfstep("token", "new", "play", "--file", str(folder / "tokens"))
@@ -32,7 +34,7 @@ def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve, Pa
         '[auth]\ntokens_file = "tokens"\ntrust_loopback = false\n'
         '[server]\ntls_cert = "cert.pem"\ntls_key = "key.pem"\n'
     )
-    server = Serve(folder / "serve.log", "--config", str(config), "--realtime", "off")
+    server = LoggedServe(folder / "serve.log", "--no-http", "--config", str(config))
     try:
         yield server, folder, token
     finally:
@@ -40,7 +42,7 @@ def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve, Pa
 
 
 def test_play_and_pose_over_tls_with_a_token(
-    secure: tuple[Serve, Path, str], tmp_path: Path
+    secure: tuple[LoggedServe, Path, str], tmp_path: Path
 ) -> None:
     server, folder, token = secure
     script = tmp_path / "run.script"
@@ -61,7 +63,7 @@ def test_play_and_pose_over_tls_with_a_token(
 
 
 def test_without_the_token_nothing_is_played(
-    secure: tuple[Serve, Path, str], tmp_path: Path
+    secure: tuple[LoggedServe, Path, str], tmp_path: Path
 ) -> None:
     server, folder, _ = secure
     script = tmp_path / "run.script"

@@ -5,37 +5,20 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from halfstep.cli.main import main
-
-from .test_play import Serve
-
-
-@pytest.fixture(scope="module")
-def serve(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Serve]:
-    server = Serve(tmp_path_factory.mktemp("pose") / "serve.log")
-    try:
-        yield server
-    finally:
-        assert server.stop() == 0
+from rigs.serve_process import LoggedServe
 
 
-@pytest.fixture
-def fresh(serve: Serve) -> Serve:
-    assert serve.ask("C!W!A,N,H,0,1", "C!!") == ["OK", "OK"]
-    return serve
-
-
-def _pose(serve: Serve, poses: Path, *args: str) -> list[str]:
+def _pose(serve: LoggedServe, poses: Path, *args: str) -> list[str]:
     return ["pose", *args, "--port", str(serve.port), "--poses", str(poses)]
 
 
 def test_save_move_away_go_back(
-    fresh: Serve, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    fresh: LoggedServe, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     poses = tmp_path / "poses.toml"
     assert fresh.ask("C!W!0,L,H,40,1|1,R,H,20,1") == ["OK"]
@@ -53,7 +36,9 @@ def test_save_move_away_go_back(
     assert capsys.readouterr().out == "already at reach\n"
 
 
-def test_go_at_full_speed(fresh: Serve, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_go_at_full_speed(
+    fresh: LoggedServe, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     poses = tmp_path / "poses.toml"
     poses.write_text("[poses]\nout = [50, 0, -10, 0, 0, 0]\n")
     assert main(_pose(fresh, poses, "go", "out", "--full-speed", "--wait")) == 0

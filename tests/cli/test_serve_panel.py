@@ -3,50 +3,17 @@
 from __future__ import annotations
 
 import re
-import signal
 import socket
-import subprocess
-import sys
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 
-STARTED = re.compile(r"serving on (\S+):(\d+), web panel (\S+) \(")
-
-
-class Serve:
-    """``halfstep serve`` on free ports; its log goes to a file."""
-
-    def __init__(self, tmp_path: Path, *args: str) -> None:
-        self.log_path = tmp_path / "serve.log"
-        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
-        with open(self.log_path, "wb") as log:
-            self.process = subprocess.Popen(
-                [*command, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-            )
-
-    @property
-    def log(self) -> str:
-        return self.log_path.read_text(encoding="utf-8", errors="replace")
-
-    def started(self, timeout: float = 20.0) -> re.Match[str]:
-        deadline = time.monotonic() + timeout
-        while (match := STARTED.search(self.log)) is None:
-            assert self.process.poll() is None, f"exited: {self.log}"
-            assert time.monotonic() < deadline, f"no start-up line: {self.log}"
-            time.sleep(0.05)
-        return match
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-        return self.process.wait(15)
+from rigs.serve_process import LoggedServe
 
 
 def test_serve_opens_the_panel_and_says_where(tmp_path: Path) -> None:
-    serve = Serve(tmp_path, "--http-port", "0")
+    serve = LoggedServe(tmp_path / "serve.log", "--http-port", "0", wait=False)
     try:
         host, tcp_port, url = serve.started().groups()
         assert host == "127.0.0.1"
@@ -62,7 +29,7 @@ def test_serve_opens_the_panel_and_says_where(tmp_path: Path) -> None:
 
 
 def test_no_http_serves_tcp_only(tmp_path: Path) -> None:
-    serve = Serve(tmp_path, "--no-http")
+    serve = LoggedServe(tmp_path / "serve.log", "--no-http", wait=False)
     try:
         assert serve.started().group(3) == "off"
     finally:
@@ -72,7 +39,7 @@ def test_no_http_serves_tcp_only(tmp_path: Path) -> None:
 def test_the_configuration_can_turn_the_panel_off(tmp_path: Path) -> None:
     config = tmp_path / "arm.toml"
     config.write_text("[http]\nenabled = false\n", encoding="utf-8")
-    serve = Serve(tmp_path, "--config", str(config))
+    serve = LoggedServe(tmp_path / "serve.log", "--config", str(config), wait=False)
     try:
         assert serve.started().group(3) == "off"
     finally:
@@ -87,7 +54,7 @@ def test_the_configuration_can_turn_the_panel_off(tmp_path: Path) -> None:
     ],
 )
 def test_a_bad_http_port_is_refused(tmp_path: Path, args: list[str], message: str) -> None:
-    serve = Serve(tmp_path, *args)
+    serve = LoggedServe(tmp_path / "serve.log", *args, wait=False)
     assert serve.process.wait(20) == 2
     assert message in serve.log
 
@@ -97,6 +64,6 @@ def test_a_busy_http_port_stops_start_up(tmp_path: Path) -> None:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        serve = Serve(tmp_path, "--http-port", str(port))
+        serve = LoggedServe(tmp_path / "serve.log", "--http-port", str(port), wait=False)
         assert serve.process.wait(20) == 2
     assert f"cannot listen on 127.0.0.1:{port} (web panel): address already in use" in serve.log

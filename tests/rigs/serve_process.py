@@ -1,24 +1,30 @@
-"""``halfstep serve`` as a real subprocess, its log (stderr) read as it comes.
+"""``halfstep serve`` as a real subprocess.
 
-For the tests of the command itself (tests/cli/) and of what runs only behind
-it (a driver end to end, TLS as the README sets it up).
+``Serve`` reads its log (stderr) as it comes, for tests that wait for a line;
+``LoggedServe`` writes it to a file and knows the start-up line's addresses,
+for tests that keep one server for a module (``play``, ``pose``, the browser)
+or read the log as a whole. For the tests of the command itself (tests/cli/)
+and of what runs only behind it (a driver end to end, the panel in a browser).
 """
 
 from __future__ import annotations
 
 import queue
 import re
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 from rigs.line_client import Client
 
 TIMEOUT_S = 15.0  # per wait: generous, the VM is noisy
+COUNTERS = re.compile(r"OK 0:(-?\d+) 1:(-?\d+) 2:(-?\d+) 3:(-?\d+) 4:(-?\d+) 5:(-?\d+)")
 STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: sim; timing: [^;]*;")
 
 
@@ -81,3 +87,68 @@ class Serve:
 
 def connect(address: tuple[str, int]) -> Client:
     return Client(socket.create_connection(address, timeout=TIMEOUT_S))
+
+
+# The start-up line's addresses: TCP, then the panel's URL (or "off").
+ADDRESSES = re.compile(r"serving on (\S+):(\d+), web panel (\S+) \(")
+
+
+class LoggedServe:
+    """``halfstep serve`` on free ports, real-time off; its output goes to a file.
+
+    For tests that keep a server for a whole module (``play``, ``pose``, the
+    browser) or read its log as a whole (the panel's options).
+    """
+
+    def __init__(self, log_path: Path, *args: str, wait: bool = True) -> None:
+        self.log_path = log_path
+        command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--realtime", "off"]
+        with open(log_path, "wb") as log:
+            self.process = subprocess.Popen(
+                [*command, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            )
+        self.tcp: tuple[str, int] = ("", 0)
+        self.url = ""
+        if wait:
+            self.started()
+
+    @property
+    def port(self) -> int:
+        return self.tcp[1]
+
+    @property
+    def log(self) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def started(self, timeout_s: float = 20.0) -> re.Match[str]:
+        """Wait for the start-up line; it gives ``tcp`` and ``url``."""
+        deadline = time.monotonic() + timeout_s
+        while (match := ADDRESSES.search(self.log)) is None:
+            assert self.process.poll() is None, f"exited: {self.log}"
+            assert time.monotonic() < deadline, f"no start-up line: {self.log}"
+            time.sleep(0.05)
+        self.tcp = (match.group(1), int(match.group(2)))
+        self.url = match.group(3)
+        return match
+
+    def ask(self, *lines: str) -> list[str]:
+        """Send ``lines`` over a new TCP connection; return their replies."""
+        with socket.create_connection(self.tcp, timeout=10) as tcp:
+            tcp.sendall("".join(f"{line}\n" for line in lines).encode())
+            data = b""
+            while data.count(b"\n") < len(lines):
+                chunk = tcp.recv(65536)
+                assert chunk, "connection closed"
+                data += chunk
+        return data.decode().splitlines()
+
+    def counters(self) -> tuple[int, ...]:
+        (reply,) = self.ask("I!!")
+        match = COUNTERS.fullmatch(reply)
+        assert match is not None, reply
+        return tuple(int(n) for n in match.groups())
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+        return self.process.wait(15)
