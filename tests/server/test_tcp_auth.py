@@ -223,8 +223,13 @@ def test_a_client_that_never_reads_its_errs_is_dropped(serve: ServeFn) -> None:
     client = rig.connect(rcvbuf=4096)
     client.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
     rig.wait_clients(1)
+    # Lines until it is dropped, not a fixed number: the kernel holds ERRs up
+    # to the server socket's send buffer before the server's own buffer grows,
+    # 3.9 MB here (50,000 ERRs, from 200 kB of lines); 800 kB of lines, as
+    # this sent before, leaves little margin where TCP's buffers are larger.
+    deadline = time.monotonic() + 25
     try:
-        for _ in range(200):
+        while rig.server.client_count and time.monotonic() < deadline:
             client.send(b"I!!\n" * 1000)
     except (BrokenPipeError, ConnectionResetError, TimeoutError):
         pass
