@@ -28,13 +28,9 @@ from halfstep.client import (
 )
 from rigs.core_server import CoreServer
 
+from . import UNIT_T, counters
+
 T = TypeVar("T")
-
-UNIT_T = Error("column 9: unit must be one of H, D, S, U, got 'T'")
-
-
-def counters(base: int = 0) -> Counters:
-    return Counters((base, 0, 0, 0, 0, 0))
 
 
 def run(test: Callable[[], Awaitable[T]]) -> T:

@@ -28,11 +28,7 @@ from halfstep.client import (
 from halfstep.errors import HalfstepError
 from rigs.core_server import CoreServer
 
-UNIT_T = Error("column 9: unit must be one of H, D, S, U, got 'T'")
-
-
-def counters(base: int = 0) -> Counters:
-    return Counters((base, 0, 0, 0, 0, 0))
+from . import UNIT_T, counters
 
 
 def test_send_a_command_a_raw_line_or_an_instruction(server: CoreServer) -> None:
@@ -325,6 +321,16 @@ def _interrupt_while_reading(client: Client) -> None:
     client._decoder.feed = feed  # type: ignore[method-assign]
 
 
+def _interrupted_after(server: CoreServer, send_bytes: int) -> Client:
+    """A client whose ``C!W!0,R,H,10,1`` got Ctrl-C after ``send_bytes`` bytes of it."""
+    client = Client(port=server.port)
+    client.connect()
+    client._sock = _Interrupting(client._sock, send_bytes=send_bytes)  # type: ignore[assignment]
+    with pytest.raises(KeyboardInterrupt):
+        client.send("C!W!0,R,H,10,1")
+    return client
+
+
 def test_emergency_stop_after_ctrl_c_goes_behind_what_was_sent(server: CoreServer) -> None:
     client = Client(port=server.port)
     client.connect()
@@ -339,11 +345,7 @@ def test_emergency_stop_after_ctrl_c_goes_behind_what_was_sent(server: CoreServe
 
 
 def test_a_half_sent_line_is_never_run_as_another_command(server: CoreServer) -> None:
-    client = Client(port=server.port)
-    client.connect()
-    client._sock = _Interrupting(client._sock, send_bytes=9)  # type: ignore[assignment]
-    with pytest.raises(KeyboardInterrupt):
-        client.send("C!W!0,R,H,10,1")
+    client = _interrupted_after(server, 9)
     assert client.emergency_stop() == Ok()
     # The half line got a space, which no command holds: it was refused.
     assert server.lines == [b"C!W!0,R,H ", STOP_ALL.encode()]
@@ -352,11 +354,7 @@ def test_a_half_sent_line_is_never_run_as_another_command(server: CoreServer) ->
 
 
 def test_the_next_send_after_ctrl_c_retires_the_connection_in_order(server: CoreServer) -> None:
-    client = Client(port=server.port)
-    client.connect()
-    client._sock = _Interrupting(client._sock, send_bytes=4)  # type: ignore[assignment]
-    with pytest.raises(KeyboardInterrupt):
-        client.send("C!W!0,R,H,10,1")
+    client = _interrupted_after(server, 4)
     assert client.send("I!!") == counters()
     assert server.lines == [b"C!W! ", b"I!!"]
     assert server.connections == 2
@@ -364,11 +362,7 @@ def test_the_next_send_after_ctrl_c_retires_the_connection_in_order(server: Core
 
 
 def test_close_after_ctrl_c_ends_a_half_line_so_it_never_runs(server: CoreServer) -> None:
-    client = Client(port=server.port)
-    client.connect()
-    client._sock = _Interrupting(client._sock, send_bytes=13)  # type: ignore[assignment]
-    with pytest.raises(KeyboardInterrupt):
-        client.send("C!W!0,R,H,10,1")
+    client = _interrupted_after(server, 13)
     client.close()
     assert server.wait_for_lines(1) == [b"C!W!0,R,H,10, "]  # one more byte: a valid move
     assert not client.connected
