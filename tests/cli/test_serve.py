@@ -50,8 +50,7 @@ def test_serve_answers_logs_rejections_and_stops_on_signal(
             "OK",
         ]
         process.wait_log(re.escape(f"{client.name}: rejected 'X1': column 1: motor must be"))
-        process.proc.send_signal(sig)
-        assert process.finish() == 0
+        assert process.stop(sig) == 0
         assert client.rest() == b""  # the server closed the connection
     finally:
         client.close()
@@ -64,8 +63,7 @@ def test_serve_answers_logs_rejections_and_stops_on_signal(
 def test_startup_line_names_the_timing_mode(started: list[Serve]) -> None:
     process, _ = serve(started, "--realtime", "off")
     assert "normal scheduling" in process.log[-1]
-    process.proc.send_signal(signal.SIGTERM)
-    assert process.finish() == 0
+    assert process.stop() == 0
 
 
 def test_the_step_clock_option_still_takes_process(started: list[Serve]) -> None:
@@ -80,8 +78,7 @@ def test_the_step_clock_option_still_takes_process(started: list[Serve]) -> None
             time.sleep(0.01)
     finally:
         client.close()
-    process.proc.send_signal(signal.SIGINT)
-    assert process.finish() == 0
+    assert process.stop(signal.SIGINT) == 0
     log = "\n".join(process.log)
     assert "all motors stopped: SIGINT received" in log
     assert "Traceback" not in log
@@ -107,13 +104,7 @@ def test_busy_port_is_a_clear_error_with_status_2() -> None:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        result = subprocess.run(
-            [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"],
-            capture_output=True,
-            text=True,
-            timeout=TIMEOUT_S * 2,
-            check=False,
-        )
+        result = run("--port", str(port), "--no-http")
     assert result.returncode == 2
     # One line: nothing before it (no "all motors stopped"), nothing after.
     assert result.stderr == f"halfstep: cannot listen on 127.0.0.1:{port}: address already in use\n"
@@ -153,25 +144,24 @@ def test_the_same_port_for_tcp_and_the_panel_is_named_as_such(
     )
 
 
-def run_serve_with(*args: str) -> subprocess.CompletedProcess[str]:
-    """``halfstep serve`` with only these options (and real-time off)."""
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    """``halfstep serve`` with exactly these options, to its exit."""
     return subprocess.run(
-        [sys.executable, "-m", "halfstep", "serve", "--realtime", "off", *args],
+        [sys.executable, "-m", "halfstep", "serve", *args],
         capture_output=True,
         text=True,
         timeout=TIMEOUT_S * 2,
         check=False,
     )
+
+
+def run_serve_with(*args: str) -> subprocess.CompletedProcess[str]:
+    """``halfstep serve`` with only these options (and real-time off)."""
+    return run("--realtime", "off", *args)
 
 
 def run_serve(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http", *args],
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S * 2,
-        check=False,
-    )
+    return run("--port", "0", "--no-http", *args)
 
 
 def test_missing_config_names_the_file(tmp_path: Path) -> None:
@@ -208,13 +198,7 @@ def test_bad_config_names_the_file_and_exits_2(tmp_path: Path, text: str, says: 
     ],
 )
 def test_bad_option_value_exits_2(option: tuple[str, str], says: str) -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "halfstep", "serve", "--no-http", *option],
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S * 2,
-        check=False,
-    )
+    result = run("--no-http", *option)
     assert result.returncode == 2
     assert f"halfstep: {says}" in result.stderr
     assert "Traceback" not in result.stderr

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -66,8 +65,7 @@ def test_insecure_starts_with_the_warning_and_names_real_addresses(tmp_path: Pat
         assert re.search(r"web panel http://[0-9.]+:\d+/ \(every interface: [0-9., ]+\)", log), log
         with socket.create_connection(("127.0.0.1", int(line[1])), timeout=TIMEOUT_S) as sock:
             assert Client(sock).ask("I!!") == [ZEROS]
-        process.proc.send_signal(signal.SIGTERM)
-        assert process.finish() == 0
+        assert process.stop() == 0
     finally:
         process.close()
 
@@ -79,8 +77,7 @@ def test_the_insecure_config_key_does_the_same(tmp_path: Path) -> None:
     try:
         process.wait_log(r"serving on 0\.0\.0\.0:")
         assert any("anyone on the network can move the arm" in line for line in process.log)
-        process.proc.send_signal(signal.SIGTERM)
-        assert process.finish() == 0
+        assert process.stop() == 0
     finally:
         process.close()
 
@@ -103,8 +100,7 @@ def test_a_token_lets_serve_listen_off_loopback(tmp_path: Path) -> None:
             assert client.ask("I!!")[0].startswith("ERR not authenticated")
             assert client.ask(f"AUTH {token}", "I!!") == ["OK", ZEROS]
         process.wait_log("authenticated as 'laptop'")
-        process.proc.send_signal(signal.SIGTERM)
-        assert process.finish() == 0
+        assert process.stop() == 0
         assert token not in "\n".join(process.log)
     finally:
         process.close()

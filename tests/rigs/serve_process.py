@@ -76,6 +76,11 @@ class Serve:
             self.log.append(line)
         return status
 
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = TIMEOUT_S) -> int:
+        """Send ``sig`` and wait for the exit status; the whole log is then in ``self.log``."""
+        self.proc.send_signal(sig)
+        return self.finish(timeout_s)
+
     def close(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()

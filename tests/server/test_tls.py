@@ -204,8 +204,7 @@ def test_the_readme_remote_setup(tmp_path: Path) -> None:
         untrusting = halfstep("send", "--port", port, "--tls", "I!!", env={"HALFSTEP_TOKEN": token})
         assert untrusting.returncode == 2
         assert re.search(r"certificate is not trusted .*--ca FILE", untrusting.stderr)
-        process.proc.send_signal(2)
-        assert process.finish() == 0
+        assert process.stop(2) == 0
         assert token not in "\n".join(process.log)
     finally:
         process.close()
