@@ -78,8 +78,7 @@ def test_gpio_robot_drives_libgpiod_and_the_lines_show_every_step(tmp_path: Path
             time.sleep(0.2)
         finally:
             client.close()
-        process.proc.terminate()
-        assert process.finish() == 0
+        assert process.stop() == 0
     finally:
         process.close()
     changes = read_log(log)

@@ -97,8 +97,7 @@ def test_serve_drives_the_mcu_and_counts_what_it_made(tmp_path: Path, mcu: FakeM
             assert mcu.violations == []
         finally:
             client.close()
-        process.proc.terminate()
-        assert process.finish() == 0
+        assert process.stop() == 0
     finally:
         process.close()
     log = "\n".join(process.log)
