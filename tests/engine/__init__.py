@@ -40,6 +40,10 @@ class Rig:
         self.engine.advance(t_ns)
         return self.engine.counters()
 
+    def chain(self) -> tuple[object, ...]:
+        """The chain and the plan: the current set, the queued ones, each motor's plan."""
+        return (self.engine.current_set(), self.engine.queued_sets(), self.engine.plan())
+
     def new_events(self) -> list[Event]:
         """The events emitted since the last call."""
         fresh = self.events[self._mark :]

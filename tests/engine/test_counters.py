@@ -40,10 +40,10 @@ def test_info_changes_nothing() -> None:
     rig.send("0,R,H,10,1", 0)
     rig.send("A!W!1,R,H,1,1", 0)
     rig.engine.advance(3 * MS)
-    before = (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan())
+    before = rig.chain()
     events = len(rig.events)
     rig.send("I!!", 3 * MS)
-    assert (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan()) == before
+    assert rig.chain() == before
     assert len(rig.events) == events
 
 
@@ -52,10 +52,10 @@ def test_counter_reset_sets_every_counter_to_zero_and_motion_goes_on() -> None:
     rig.send("0,R,U,0,1|1,L,H,10,1|2,R,H,2,1", 0)
     rig.send("A!W!3,R,H,1,1", 0)
     rig.engine.advance(3 * MS + MS // 2)
-    before = (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan())
+    before = rig.chain()
     assert rig.send("C!!", 3 * MS + MS // 2) is OK
     assert rig.events[-1] == CountersReset(3 * MS + MS // 2)
-    assert (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan()) == before
+    assert rig.chain() == before
     assert rig.engine.counters() == (0,) * 6
     assert rig.at(5 * MS) == counters((0, 2), (1, -2))
     assert rig.at(10 * MS) == counters((0, 7), (1, -7))
@@ -131,11 +131,11 @@ def test_a_rejected_line_changes_nothing() -> None:
     rig.send("0,R,U,0,1|1,L,H,10,1", 0)
     rig.send("A!W!2,R,H,1,1", 0)
     rig.engine.advance(2 * MS)
-    before = (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan())
+    before = rig.chain()
     events = len(rig.events)
     for line in ("C!0,R,H,1,1", "5,L,D,1,1", "0,L,H,1,1|0,R,H,1,1", "X!!", b"I!!\xff", "C!! "):
         assert isinstance(respond(rig.engine, line, 2 * MS), Error)
-    assert (rig.engine.current_set(), rig.engine.queued_sets(), rig.engine.plan()) == before
+    assert rig.chain() == before
     assert rig.engine.counters() == counters((0, 2), (1, -2))
     assert len(rig.events) == events
 
