@@ -100,9 +100,6 @@ class Rig:
         while self.clock.now < end:
             self.clock.now = min(end, self.clock.now + step_ns)
             self.mcu.settle()
-            wake = self.robot.next_wake_ns()
-            if wake is not None and wake <= self.clock.now:
-                pass
             self.done += self.robot.poll(self.clock.now)
             self.mcu.settle()
 
@@ -118,3 +115,16 @@ class Rig:
     def done_for(self, runs: Iterable[Run]) -> dict[int, int]:
         ids = {run.run_id for run in runs}
         return {d.run_id: d.steps for d in self.done if d.run_id in ids}
+
+    def runs_again(self, motor: int, count: int, within_ns: int, *, direction: int = 1) -> Run:
+        """A new run of ``count`` steps on ``motor``, over within ``within_ns``: it still works."""
+        run = self.run(motor, count, direction=direction)
+        self.start(run)
+        self.advance(within_ns)
+        assert self.done_for([run]) == {run.run_id: count}
+        return run
+
+    def assert_healthy(self) -> None:
+        """The MCU never shut down and saw nothing against its protocol."""
+        assert self.mcu.shutdown_reason is None
+        assert self.mcu.violations == []

@@ -44,11 +44,6 @@ def _exact(rig: Rig, motor: int, run, count: int, offset: int = 0) -> None:  # t
         assert abs(step.tick - ideal) <= bound + 1, (step.tick, ideal)
 
 
-def _healthy(rig: Rig) -> None:
-    assert rig.mcu.shutdown_reason is None
-    assert rig.mcu.violations == []
-
-
 def test_runs_longer_than_65535_steps_are_split(tmp_path: Path) -> None:
     rig = Rig.make(tmp_path, queue_ns=2000 * MS, deadman_ns=3000 * MS)
     try:
@@ -60,7 +55,7 @@ def test_runs_longer_than_65535_steps_are_split(tmp_path: Path) -> None:
         assert sum(counts) == 70_000
         _exact(rig, 1, run, 70_000)
         assert rig.done_for([run]) == {run.run_id: 70_000}
-        _healthy(rig)
+        rig.assert_healthy()
     finally:
         rig.robot.close()
         rig.mcu.close()
@@ -82,7 +77,7 @@ def test_tick_quantisation_stays_within_the_bound(tmp_path: Path, max_error_ns: 
         segments = len(rig.mcu.sent("queue_step"))
         # Fewer segments the looser the bound: 0.528 ticks of drift a step.
         assert segments <= 600 * 0.53 / bound + 40
-        _healthy(rig)
+        rig.assert_healthy()
     finally:
         rig.robot.close()
         rig.mcu.close()
@@ -100,7 +95,7 @@ def test_six_motors_at_once_in_both_directions(rig: Rig) -> None:
         expected_dir = 1 if m % 2 else 0
         assert {s.dir for s in rig.steps(m)} == {expected_dir}
     assert rig.done_for(runs) == {run.run_id: run.count for run in runs}
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_chained_runs_change_direction_between_them(rig: Rig) -> None:
@@ -116,7 +111,7 @@ def test_chained_runs_change_direction_between_them(rig: Rig) -> None:
     assert rig.mcu.stepper_on(step_pin(3)).position == -10
     _exact(rig, 3, second, 30, offset=20)
     assert rig.done_for([first, second]) == {first.run_id: 20, second.run_id: 30}
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_run_of_no_steps_ends_at_once(rig: Rig) -> None:
@@ -141,7 +136,7 @@ def test_cut_before_its_steps_were_sent_is_exact_without_a_trigger(rig: Rig) -> 
         if p["reason"] == 3  # only the connect's
     ]
     assert sum(t.triggers for t in rig.mcu.trsyncs.values()) == 0
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_cut_of_queued_steps_stops_at_the_exact_tick(rig: Rig) -> None:
@@ -163,7 +158,7 @@ def test_cut_of_queued_steps_stops_at_the_exact_tick(rig: Rig) -> None:
     assert [p for p in rig.mcu.sent("trsync_trigger") if p["reason"] != 3] == []
     assert sum(t.triggers for t in rig.mcu.trsyncs.values()) == 1
     _exact(rig, 4, follow, 40, offset=count)
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_late_cut_stops_at_once_and_reports_the_steps_made(rig: Rig) -> None:
@@ -180,7 +175,7 @@ def test_late_cut_stops_at_once_and_reports_the_steps_made(rig: Rig) -> None:
     total = len(rig.steps(5))
     assert total >= made
     assert rig.done_for([run]) == {run.run_id: total}
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_halt_stops_every_motor_and_counts_come_from_the_mcu(rig: Rig) -> None:
@@ -194,13 +189,10 @@ def test_halt_stops_every_motor_and_counts_come_from_the_mcu(rig: Rig) -> None:
         assert done[run.run_id] == len(rig.steps(m)) > 0
     rig.advance(100 * MS)
     assert [len(rig.steps(m)) for m in range(6)] == [done[r.run_id] for r in runs]
-    _healthy(rig)
+    rig.assert_healthy()
     # And the motors run again afterwards.
-    again = rig.run(0, 10)
-    rig.start(again)
-    rig.advance(50 * MS)
-    assert rig.done_for([again]) == {again.run_id: 10}
-    _healthy(rig)
+    rig.runs_again(0, 10, 50 * MS)
+    rig.assert_healthy()
 
 
 def test_stop_reports_every_run_with_the_steps_made(rig: Rig) -> None:
@@ -212,7 +204,7 @@ def test_stop_reports_every_run_with_the_steps_made(rig: Rig) -> None:
     assert {d.run_id: d.steps for d in done} == {
         r.run_id: len(rig.steps(m)) for m, r in enumerate(runs)
     }
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_small_move_queue_is_never_overflowed(tmp_path: Path) -> None:
@@ -223,7 +215,7 @@ def test_small_move_queue_is_never_overflowed(tmp_path: Path) -> None:
         rig.advance(300 * MS)
         for m, run in enumerate(runs):
             _exact(rig, m, run, 300)
-        _healthy(rig)
+        rig.assert_healthy()
     finally:
         rig.robot.close()
         rig.mcu.close()
@@ -240,7 +232,7 @@ def test_clock_wrap(tmp_path: Path, freq: int) -> None:
         _exact(rig, 0, run, 900)
         assert rig.steps(0)[0].tick < 1 << 32 < rig.steps(0)[-1].tick
         assert rig.done_for([run]) == {run.run_id: 900}
-        _healthy(rig)
+        rig.assert_healthy()
     finally:
         rig.robot.close()
         rig.mcu.close()
@@ -273,7 +265,7 @@ def test_an_idle_motor_keeps_its_dead_mans_switch_renewed(rig: Rig) -> None:
     rig.advance(50 * MS)
     assert rig.done_for([first, second]) == {first.run_id: 10, second.run_id: 10}
     assert len(rig.steps(0)) == 20
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_cut_too_close_to_time_ends_the_run_with_the_steps_made(rig: Rig) -> None:
@@ -290,7 +282,7 @@ def test_a_cut_too_close_to_time_ends_the_run_with_the_steps_made(rig: Rig) -> N
     made = len(rig.steps(1))
     assert made == count - 1
     assert rig.done_for([run]) == {run.run_id: made}
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_reinit_may_take_the_connect_timeout_and_a_margin(tmp_path: Path) -> None:

@@ -23,11 +23,6 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
     rig.mcu.close()
 
 
-def _healthy(rig: Rig) -> None:
-    assert rig.mcu.shutdown_reason is None
-    assert rig.mcu.violations == []
-
-
 def _fault(rig: Rig, duration_ns: int = 20 * MS) -> RobotError:
     with pytest.raises(RobotError) as caught:
         rig.advance(duration_ns)
@@ -51,7 +46,7 @@ def test_lost_and_corrupted_blocks_are_sent_again(rig: Rig, fault: str) -> None:
     assert len(rig.steps(0)) == 400
     assert rig.done_for([run]) == {run.run_id: 400}
     assert rig.robot.transport.retransmits > 0
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_nak_makes_the_window_go_again_at_once(rig: Rig) -> None:
@@ -64,7 +59,7 @@ def test_a_nak_makes_the_window_go_again_at_once(rig: Rig) -> None:
     assert rig.robot.transport.retransmits > before
     rig.advance(50 * MS)
     assert rig.done_for([run]) == {run.run_id: 10}
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_second_host_joins_the_running_mcu_without_reconfiguring(rig: Rig) -> None:
@@ -82,12 +77,9 @@ def test_a_second_host_joins_the_running_mcu_without_reconfiguring(rig: Rig) -> 
         assert robot.reconfigured == 0  # same CRC: reused
         assert rig.mcu.boots == 1
         rig.robot = robot
-        again = rig.run(0, 7, direction=-1)
-        rig.start(again)
-        rig.advance(30 * MS)
-        assert rig.done_for([again]) == {again.run_id: 7}
+        rig.runs_again(0, 7, 30 * MS, direction=-1)
         assert rig.mcu.stepper_on(step_pin(0)).position == -2
-        _healthy(rig)
+        rig.assert_healthy()
     finally:
         robot.close()
 
@@ -127,11 +119,8 @@ def test_shutdown_mid_run_is_a_fault_and_r_restarts_the_firmware(rig: Rig) -> No
     assert rig.mcu.boots == 2
     assert rig.mcu.shutdown_reason is None
     assert rig.robot.restarts == 1
-    again = rig.run(2, 12)
-    rig.start(again)
-    rig.advance(40 * MS)
-    assert rig.done_for([again]) == {again.run_id: 12}
-    _healthy(rig)
+    rig.runs_again(2, 12, 40 * MS)
+    rig.assert_healthy()
 
 
 def test_linux_mcu_is_restarted_with_config_reset(tmp_path: Path) -> None:
@@ -183,10 +172,7 @@ def test_the_port_closing_is_a_fault_and_r_reconnects(rig: Rig) -> None:
     rig.mcu._boot()
     with rig.mcu.serving():
         rig.robot.reinit()
-    again = rig.run(0, 3)
-    rig.start(again)
-    rig.advance(30 * MS)
-    assert rig.done_for([again]) == {again.run_id: 3}
+    rig.runs_again(0, 3, 30 * MS)
 
 
 def test_reinit_with_no_mcu_says_why(rig: Rig) -> None:
@@ -215,7 +201,7 @@ def test_a_host_stall_longer_than_the_lead_corrects_the_counts(rig: Rig) -> None
     rig.advance(10 * MS)
     (done,) = [d for d in rig.done if d.run_id == run.run_id]
     assert done.steps == len(rig.steps(3)) > run.steps_until(at)
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_host_stall_longer_than_the_queue_is_a_fault_not_a_shutdown(rig: Rig) -> None:
@@ -230,7 +216,7 @@ def test_a_host_stall_longer_than_the_queue_is_a_fault_not_a_shutdown(rig: Rig) 
     assert "fell" in str(caught.value) and "behind" in str(caught.value)
     done = _stop(rig)
     assert done == [RunDone(run.run_id, run.motor, 1, len(rig.steps(2)))]
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_dead_mans_switch_stops_the_motors_when_the_host_goes_quiet(rig: Rig) -> None:
@@ -252,7 +238,7 @@ def test_dead_mans_switch_stops_the_motors_when_the_host_goes_quiet(rig: Rig) ->
     assert {d.run_id: d.steps for d in done} == {
         r.run_id: len(rig.steps(m)) for m, r in enumerate(runs)
     }
-    _healthy(rig)
+    rig.assert_healthy()
 
 
 def test_a_silent_mcu_is_a_fault(rig: Rig) -> None:
@@ -278,8 +264,5 @@ def test_a_lost_report_of_a_stop_is_asked_for_again(rig: Rig) -> None:
     rig.advance(400 * MS)
     assert rig.done_for([run]) == {run.run_id: len(rig.steps(1))}
     assert rig.mcu.sent("trsync_trigger")[-1]["reason"] == 3  # asked again
-    again = rig.run(1, 5)
-    rig.start(again)
-    rig.advance(30 * MS)
-    assert rig.done_for([again]) == {again.run_id: 5}
-    _healthy(rig)
+    rig.runs_again(1, 5, 30 * MS)
+    rig.assert_healthy()
