@@ -291,6 +291,15 @@ static int unknown(unsigned long request)
 	return -1;
 }
 
+/* EINVAL for an offset past the chip's lines (every request checks its offsets). */
+static int no_such_line(unsigned offset)
+{
+	if (offset < (unsigned)lines)
+		return 0;
+	errno = EINVAL;
+	return -1;
+}
+
 /*
  * A handle on `count` lines of `chip` (the v1 and the v2 line requests alike):
  * EINVAL for no lines, more than `most`, or an offset past the chip's lines.
@@ -302,10 +311,8 @@ static int new_handle(int chip, const unsigned *offsets, unsigned count, unsigne
 		return -1;
 	}
 	for (unsigned i = 0; i < count; i++)
-		if (offsets[i] >= (unsigned)lines) {
-			errno = EINVAL;
+		if (no_such_line(offsets[i]))
 			return -1;
-		}
 	int fd = new_fd(HANDLE, chip);
 	if (fd < 0)
 		return -1;
@@ -327,11 +334,9 @@ static int chip_ioctl(struct fdinfo *info, unsigned long request, void *arg)
 	}
 	if (request == GPIO_V2_GET_LINEINFO_IOCTL) {
 		struct gpio_v2_line_info *li = arg;
-		if (li->offset >= (unsigned)lines) {
-			errno = EINVAL;
-			return -1;
-		}
 		unsigned offset = li->offset;
+		if (no_such_line(offset))
+			return -1;
 		memset(li, 0, sizeof(*li));
 		li->offset = offset;
 		line_name(li->name, offset);
@@ -339,11 +344,9 @@ static int chip_ioctl(struct fdinfo *info, unsigned long request, void *arg)
 	}
 	if (request == GPIO_GET_LINEINFO_IOCTL) {
 		struct gpioline_info *li = arg;
-		if (li->line_offset >= (unsigned)lines) {
-			errno = EINVAL;
-			return -1;
-		}
 		unsigned offset = li->line_offset;
+		if (no_such_line(offset))
+			return -1;
 		memset(li, 0, sizeof(*li));
 		li->line_offset = offset;
 		line_name(li->name, offset);
