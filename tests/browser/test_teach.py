@@ -226,7 +226,9 @@ def test_teach_screenshot(panel: Panel, serve: LoggedServe, tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize("width", [360, 390, 768])
-def test_the_pose_list_fits_a_phone(browser: BrowserContext, serve: Serve, width: int) -> None:
+def test_the_pose_list_fits_a_phone(
+    browser: BrowserContext, serve: LoggedServe, width: int
+) -> None:
     """Saved poses, a long name among them: each row wraps inside the card, no
     sideways scroll, every button clickable (the checks of test_layout.py)."""
     from .test_layout import check
