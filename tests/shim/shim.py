@@ -36,7 +36,10 @@ def build(directory: Path) -> Path:
         check=False,
     )
     if result.returncode != 0:
-        pytest.skip(f"the gpiochip shim does not compile here: {result.stderr.strip()[:300]}")
+        if "linux/gpio.h" in result.stderr:  # no kernel headers here: nothing to test against
+            pytest.skip(f"no <linux/gpio.h> to build the shim: {result.stderr.strip()[:300]}")
+        # Anything else is a fault of the shim's own source: a skip would hide it.
+        pytest.fail(f"the gpiochip shim does not compile: {result.stderr.strip()[:2000]}")
     return target
 
 

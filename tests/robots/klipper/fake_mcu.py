@@ -44,6 +44,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 from halfstep.robots.klipper.codec import (
     IDENTIFY_FORMAT,
@@ -55,6 +56,8 @@ from halfstep.robots.klipper.codec import (
     decode_vlq,
     encode_block,
 )
+
+_T = TypeVar("_T")
 
 # The command formats this fake serves, with the flag "runs in shutdown".
 COMMANDS: dict[str, bool] = {
@@ -470,18 +473,18 @@ class FakeMcu:
         raise McuShutdown(reason)
 
     def _stepper(self, oid: int) -> _Stepper:
-        stepper = self.steppers.get(oid)
-        if stepper is None:
-            self.shutdown("Invalid oid type")
-        assert stepper is not None
-        return stepper
+        return self._object(self.steppers, oid)
 
     def _trsync(self, oid: int) -> _Trsync:
-        trsync = self.trsyncs.get(oid)
-        if trsync is None:
+        return self._object(self.trsyncs, oid)
+
+    def _object(self, kind: dict[int, _T], oid: int) -> _T:
+        """Object ``oid`` of one kind; another oid shuts the MCU down, as Klipper's does."""
+        found = kind.get(oid)
+        if found is None:
             self.shutdown("Invalid oid type")
-        assert trsync is not None
-        return trsync
+        assert found is not None
+        return found
 
     def _assign(self, oid: int) -> None:
         if (
