@@ -143,7 +143,7 @@ def test_an_internal_error_stops_the_motors_first_and_the_clock_serves_on(
         assert await answer(clock, "C!W!0,R,U,0,1") == OK
         real = clock.planner.line
 
-        def broken(*args: object) -> object:
+        def broken(*args: object, **kwargs: object) -> object:
             raise ZeroDivisionError("a bug")
 
         monkeypatch.setattr(clock.planner, "line", broken)

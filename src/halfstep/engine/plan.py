@@ -212,6 +212,7 @@ class Outcome(enum.Enum):
 
     DONE = "done"
     REINIT = "reinit"  # R!!: the reply waits for the robot's re-init
+    BEHIND = "behind"  # not applied: more was due by then than ``max_sets`` allowed
 
 
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
@@ -277,14 +278,20 @@ class Planner:
         """Let time pass (``Engine.advance``); ``False``: more is due, call again."""
         return self.engine.advance(now_ns, max_sets=max_sets)
 
-    def line(self, line: bytes | str | Overlong, now_ns: int) -> tuple[Reply, Outcome]:
+    def line(
+        self, line: bytes | str | Overlong, now_ns: int, *, max_sets: int | None = None
+    ) -> tuple[Reply, Outcome]:
         """Parse and apply one client line at ``now_ns``.
 
         ``Outcome.REINIT`` means the line was ``R!!``: the chain is already
         empty, and the reply is what ``reinit_done`` returns once the robot
-        has re-initialised.
+        has re-initialised. ``Outcome.BEHIND`` means the engine ended
+        ``max_sets`` sets on its way to ``now_ns`` and more are due: the line
+        was not applied (its reply is meaningless); apply it once ``advance``
+        has caught up.
         """
-        self.engine.advance(now_ns)
+        if not self.engine.advance(now_ns, max_sets=max_sets):
+            return OK, Outcome.BEHIND
         if isinstance(line, Overlong):
             return Error(line.message), Outcome.DONE
         text = line.decode("latin-1") if isinstance(line, bytes) else line

@@ -169,19 +169,24 @@ class StepClock:
             return SHUTTING_DOWN
         if self._dead is not None:
             return CLOCK_STOPPED
-        if self._loop is not None and not self._held:
-            self._advance(self.now_ns())  # a turn's worth, no more
         if self._catching_up or self._held:
             return self._hold(line)
-        return self._apply(line)
+        reply = self._apply(line)
+        return self._hold(line) if reply is None else reply
 
-    def _apply(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
+    def _apply(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply] | None:
+        """The line applied now; ``None`` if the engine must catch up first."""
         now = self.now_ns()
         try:
-            reply, outcome = self.planner.line(line, now)
+            reply, outcome = self.planner.line(line, now, max_sets=SETS_PER_TURN)
         except Exception as error:
             self._internal_error(error)
             return Error(f"internal error ({type(error).__name__}); every motor was stopped")
+        if outcome is Outcome.BEHIND:
+            # A chain of sets that take no time is due: the catch-up works
+            # through it a turn at a time, and this line waits for it.
+            self._start_catch_up()
+            return None
         if outcome is Outcome.REINIT:
             self.flush()  # the chain is empty already: the motors stop first
             return self._reinit()
@@ -216,8 +221,11 @@ class StepClock:
 
     def _advance(self, now_ns: int) -> None:
         """Let the engine's time pass, a turn's worth of sets at a time."""
-        reached = self.planner.advance(now_ns, max_sets=SETS_PER_TURN)
-        if not reached and not self._catching_up and self._loop is not None:
+        if not self.planner.advance(now_ns, max_sets=SETS_PER_TURN):
+            self._start_catch_up()
+
+    def _start_catch_up(self) -> None:
+        if not self._catching_up and self._loop is not None:
             self._catching_up = True  # one chain of catch-up turns, however many ask
             self._loop.call_soon(self._catch_up)
 
@@ -242,11 +250,14 @@ class StepClock:
         for _ in range(min(len(held), HELD_PER_TURN)):
             line, future = held.popleft()
             if self._stopping:
-                reply: Reply | asyncio.Future[Reply] = SHUTTING_DOWN
+                reply: Reply | asyncio.Future[Reply] | None = SHUTTING_DOWN
             elif self._dead is not None:
                 reply = CLOCK_STOPPED
             else:
                 reply = self._apply(line)
+            if reply is None:
+                held.appendleft((line, future))  # behind again: first in line still
+                break
             if isinstance(reply, asyncio.Future):
                 reply.add_done_callback(functools.partial(_pass_on, future))
             elif not future.done():

@@ -1,0 +1,37 @@
+"""``Planner.line`` with a budget: a line never works through a whole chain at once."""
+
+from __future__ import annotations
+
+from halfstep.engine.plan import Outcome, Planner
+from halfstep.protocol.arm import DEFAULT_ARM
+from halfstep.protocol.replies import OK, Counters
+
+MS = 1_000_000
+
+
+def test_a_line_behind_a_chain_of_instant_sets_waits_for_the_catch_up() -> None:
+    planner = Planner(DEFAULT_ARM, 0)
+    assert planner.line("C!W!0,R,H,2,1", 0) == (OK, Outcome.DONE)
+    for _ in range(200):  # each takes no time: all due when the move ends, at 2 ms
+        assert planner.line("A!W!0,R,H,0,1", 0) == (OK, Outcome.DONE)
+    assert len(planner.engine.queued_sets()) == 200
+    assert planner.line("C!W!1,R,H,5,1", 3 * MS, max_sets=64) == (OK, Outcome.BEHIND)
+    assert len(planner.engine.queued_sets()) < 200  # it got on, a budget's worth
+    assert planner.engine.plan()[1] is None  # the line itself was not applied
+    rounds = 0
+    while not planner.advance(3 * MS, max_sets=64):
+        rounds += 1
+    assert rounds >= 1
+    assert planner.engine.queued_sets() == ()
+    assert planner.line("I!!", 3 * MS, max_sets=64) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)
+    assert planner.line("C!W!1,R,H,5,1", 3 * MS, max_sets=64) == (OK, Outcome.DONE)
+    assert planner.engine.plan()[1] is not None
+
+
+def test_without_a_budget_a_line_is_applied_at_once() -> None:
+    planner = Planner(DEFAULT_ARM, 0)
+    planner.line("C!W!0,R,H,2,1", 0)
+    for _ in range(200):
+        planner.line("A!W!0,R,H,0,1", 0)
+    assert planner.line("I!!", 3 * MS) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)
+    assert planner.engine.queued_sets() == ()
