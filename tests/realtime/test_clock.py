@@ -51,6 +51,36 @@ async def answer(clock: StepClock, line: str) -> Reply:
     return await reply if isinstance(reply, asyncio.Future) else reply
 
 
+async def queue_instant_sets(clock: StepClock, count: int = 20_000) -> None:
+    """A 2 s move, then ``count`` sets that take no time: all due at once when it ends."""
+    assert clock.submit("C!W!0,N,S,2,1") == OK
+    for i in range(count):
+        assert clock.submit("A!W!A,N,S,0,1") == OK
+        if i % 16 == 0:
+            clock.flush()
+            await asyncio.sleep(0)
+    clock.flush()
+
+
+async def catching_up(clock: StepClock) -> float:
+    """Until the clock works through the sets due at once; a deadline for the rest."""
+    deadline = time.monotonic() + 30
+    while not clock._catching_up:
+        assert time.monotonic() < deadline, "the catch-up never began"
+        await asyncio.sleep(0)
+    return deadline
+
+
+async def unblocked_until(done: Callable[[], bool], deadline: float) -> None:
+    """Until ``done()`` or the deadline, with the event loop never blocked for 0.25 s."""
+    worst = 0.0
+    while not done() and time.monotonic() < deadline:
+        before = time.monotonic()
+        await asyncio.sleep(0.001)
+        worst = max(worst, time.monotonic() - before)
+    assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+
+
 async def settle(clock: StepClock, robot: SimRobot) -> None:
     """Until nothing is planned and the robot has made every step planned."""
     deadline = time.monotonic() + DEADLINE_S
@@ -185,35 +215,16 @@ def test_a_chain_of_instant_sets_does_not_freeze_the_event_loop() -> None:
     motors): 20,000 of them freeze every client for about 2 s here, 250,000
     for about 30 s.
     """
-    import asyncio
-    import time
-
-    from halfstep.protocol.arm import DEFAULT_ARM
-    from halfstep.realtime import LocalExecutor, StepClock
+    _, clock = make()
 
     async def test() -> None:
-        robot = SimRobot(time.monotonic_ns)
-        executor = LocalExecutor(StepTimer(robot), time.monotonic_ns)
-        executor.open()
-        clock = StepClock(DEFAULT_ARM, executor)
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
-        clock.flush()
-        worst = 0.0
+        await queue_instant_sets(clock)
         deadline = time.monotonic() + 30
-        while not clock.call(lambda p, now: p.engine.idle) and time.monotonic() < deadline:
-            before = time.monotonic()
-            await asyncio.sleep(0.001)
-            worst = max(worst, time.monotonic() - before)
-        assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+        await unblocked_until(lambda: clock.call(lambda p, now: p.engine.idle), deadline)
         await clock.close()
 
-    asyncio.run(asyncio.wait_for(test(), 60))
+    run(test)
 
 
 def test_lines_that_come_during_a_catch_up_wait_in_order_and_nothing_freezes() -> None:
@@ -226,28 +237,14 @@ def test_lines_that_come_during_a_catch_up_wait_in_order_and_nothing_freezes() -
 
     async def test() -> None:
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
-        clock.flush()
-        deadline = time.monotonic() + 30
-        while not clock._catching_up:
-            assert time.monotonic() < deadline, "the catch-up never began"
-            await asyncio.sleep(0)
+        await queue_instant_sets(clock)
+        deadline = await catching_up(clock)
         began = time.perf_counter()
         replies = [clock.submit(line) for line in ("I!!", "C!W!1,R,H,3,1", "I!!", "R!!", "I!!")]
         assert time.perf_counter() - began < 0.1  # held, not applied
         assert all(isinstance(r, asyncio.Future) for r in replies)
-        worst = 0.0
-        while not all(r.done() for r in replies):  # type: ignore[union-attr]
-            assert time.monotonic() < deadline, "the held lines were never answered"
-            before = time.monotonic()
-            await asyncio.sleep(0.001)
-            worst = max(worst, time.monotonic() - before)
-        assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+        await unblocked_until(lambda: all(r.done() for r in replies), deadline)  # type: ignore[union-attr]
+        assert all(r.done() for r in replies), "the held lines were never answered"  # type: ignore[union-attr]
         answers = [r.result() for r in replies]  # type: ignore[union-attr]
         # One instant for the first three: the move has made no step yet.
         assert answers[:3] == [Counters((0,) * 6), OK, Counters((0,) * 6)]
@@ -264,17 +261,8 @@ def test_held_lines_are_answered_when_the_server_shuts_down() -> None:
 
     async def test() -> None:
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
-        clock.flush()
-        deadline = time.monotonic() + 30
-        while not clock._catching_up:
-            assert time.monotonic() < deadline, "the catch-up never began"
-            await asyncio.sleep(0)
+        await queue_instant_sets(clock)
+        await catching_up(clock)
         held = clock.submit("I!!")
         assert isinstance(held, asyncio.Future)
         await clock.close("test over")
