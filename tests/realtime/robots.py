@@ -88,45 +88,36 @@ def last_positions(path: str) -> list[int]:
     return [int(v) for v in lines[-1].split()[1:]]
 
 
-class _SlowReinit(SimRobot):
-    """Re-initialises in ``seconds``, as a board that reconnects does."""
+class _Slow(SimRobot):
+    """Opens in ``open_s`` and re-initialises in ``reinit_s``, as a board that
+    takes its time to enumerate, or reconnects, does."""
 
-    def __init__(self, clock_ns: Callable[[], int], seconds: float) -> None:
+    def __init__(self, clock_ns: Callable[[], int], open_s: float, reinit_s: float) -> None:
         super().__init__(clock_ns)
-        self.seconds = seconds
+        self.open_s = open_s
+        self.reinit_s = reinit_s
+
+    def open(self) -> None:
+        time.sleep(self.open_s)
+        super().open()
 
     def reinit(self) -> None:
-        time.sleep(self.seconds)
+        time.sleep(self.reinit_s)
         super().reinit()
 
 
-def _slow_reinit(seconds: float, timeout_s: float, clock_ns: Callable[[], int]) -> Robot:
-    return StepTimer(_SlowReinit(clock_ns, seconds), reinit_timeout_ns=int(timeout_s * 1e9))
+def _slow(open_s: float, reinit_s: float, timeout_s: float, clock_ns: Callable[[], int]) -> Robot:
+    robot = _Slow(clock_ns, open_s, reinit_s)
+    return StepTimer(robot, reinit_timeout_ns=int(timeout_s * 1e9))
 
 
 def slow_reinit_robot(seconds: float, timeout_s: float) -> Callable[[Callable[[], int]], Robot]:
     """A picklable factory of a robot whose re-init takes ``seconds``, declaring
     that it may take up to ``timeout_s``."""
-    return functools.partial(_slow_reinit, seconds, timeout_s)
-
-
-class _SlowOpen(SimRobot):
-    """Opens in ``seconds``, as a board that takes its time to enumerate does."""
-
-    def __init__(self, clock_ns: Callable[[], int], seconds: float) -> None:
-        super().__init__(clock_ns)
-        self.seconds = seconds
-
-    def open(self) -> None:
-        time.sleep(self.seconds)
-        super().open()
-
-
-def _slow_open(seconds: float, timeout_s: float, clock_ns: Callable[[], int]) -> Robot:
-    return StepTimer(_SlowOpen(clock_ns, seconds), reinit_timeout_ns=int(timeout_s * 1e9))
+    return functools.partial(_slow, 0.0, seconds, timeout_s)
 
 
 def slow_open_robot(seconds: float, timeout_s: float) -> Callable[[Callable[[], int]], Robot]:
     """A picklable factory of a robot that takes ``seconds`` to open, declaring
     that connecting may take up to ``timeout_s``."""
-    return functools.partial(_slow_open, seconds, timeout_s)
+    return functools.partial(_slow, seconds, 0.0, timeout_s)
