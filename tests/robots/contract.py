@@ -71,6 +71,10 @@ class RobotContract:
 
     # Steps one ``poll`` makes at most (the step process reads its pipe between polls).
     steps_per_poll = STEPS_PER_POLL
+    # Whether the runs a stop ends come back from the ``execute`` that asked
+    # for it (True), or from a later poll (False: a klipper MCU says where a
+    # trsync stop left a motor a round trip later).
+    stops_reported_at_once = True
 
     def make_robot(self, clock: VirtualClock) -> Robot:
         """A fresh robot on ``clock``, built but not opened."""
@@ -123,6 +127,20 @@ class RobotContract:
         else:
             pytest.fail("next_wake_ns keeps asking for polls: no progress")
         done += self.poll(robot, clock, max(end_ns, clock.now))
+        return done
+
+    def stop_every_run(
+        self, robot: Robot, clock: VirtualClock, changes: Sequence[PlanChange], at_ns: int
+    ) -> list[RunDone]:
+        """What a batch that ends every run reports (by the polls of the next
+        100 ms too, where stops are not reported at once); then nothing is due."""
+        done = self.execute(robot, clock, changes, at_ns)
+        if self.stops_reported_at_once:
+            assert robot.next_wake_ns() is None
+            assert self.drive(robot, clock, 100 * MS) == []
+        else:
+            done += self.drive(robot, clock, 100 * MS)
+        assert robot.next_wake_ns() is None
         return done
 
     def check_made(self, robot: Robot, expected: Sequence[Made], *, on_time: bool = True) -> None:
@@ -314,9 +332,8 @@ class RobotContract:
         run = make_run(1, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
         self.drive(opened, clock, 3 * MS)
-        done = self.execute(opened, clock, [RunCut(1, Motor.BASE, 3, 3 * MS)], 3 * MS)
+        done = self.stop_every_run(opened, clock, [RunCut(1, Motor.BASE, 3, 3 * MS)], 3 * MS)
         assert done == [RunDone(1, Motor.BASE, 1, 3)]
-        assert self.drive(opened, clock, 100 * MS) == []
         self.check_made(opened, due(run, 3))
 
     def test_a_cut_before_the_first_step_makes_none(
@@ -338,11 +355,9 @@ class RobotContract:
         made = self.made_count(opened)
         assert made in (None, 8)
         # The cut says 5, but 8 steps are already made: the run ends now, saying 8.
-        done = self.execute(opened, clock, [RunCut(1, Motor.WRIST, 5, 5 * MS)], 8 * MS + 1)
+        done = self.stop_every_run(opened, clock, [RunCut(1, Motor.WRIST, 5, 5 * MS)], 8 * MS + 1)
         assert done == [RunDone(1, Motor.WRIST, -1, 8)]
-        assert self.drive(opened, clock, 100 * MS) == []
         self.check_made(opened, due(run, 8))
-        assert opened.next_wake_ns() is None
 
     def test_a_cut_of_a_run_already_over_changes_nothing(
         self, opened: Robot, clock: VirtualClock
@@ -393,10 +408,8 @@ class RobotContract:
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        done = self.execute(opened, clock, [Halt()], 4 * MS + 2)
+        done = self.stop_every_run(opened, clock, [Halt()], 4 * MS + 2)
         assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
-        assert opened.next_wake_ns() is None
-        assert self.drive(opened, clock, 100 * MS) == []
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
     def test_a_planned_halt_then_a_new_run_in_one_batch(

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Halt, PlanChange, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import Robot
 from halfstep.robots.klipper.driver import KlipperRobot
@@ -87,6 +87,8 @@ class SettledRobot:
 
 
 class TestKlipperContract(RobotContract):
+    stops_reported_at_once = False
+
     @pytest.fixture(autouse=True)
     def _directory(self, tmp_path: Path) -> Iterator[None]:
         self._tmp = tmp_path
@@ -121,43 +123,9 @@ class TestKlipperContract(RobotContract):
     # and the position it then reports has come back, a round trip later: the
     # runs it ends are reported by a later poll, not by the ``execute`` that
     # asked (the brief: counts after a trsync stop come from
-    # stepper_get_position). These versions of the contract's tests check the
-    # same counts and steps once that answer is in.
-
-    def test_a_cut_at_the_present_ends_the_run_at_once(
-        self, opened: Robot, clock: VirtualClock
-    ) -> None:
-        run = make_run(1, count=None)
-        self.execute(opened, clock, [RunStarted(run)], 0)
-        self.drive(opened, clock, 3 * MS)
-        done = self.execute(opened, clock, [RunCut(1, Motor.BASE, 3, 3 * MS)], 3 * MS)
-        done += self.drive(opened, clock, 100 * MS)
-        assert done == [RunDone(1, Motor.BASE, 1, 3)]
-        self.check_made(opened, due(run, 3))
-        assert opened.next_wake_ns() is None
-
-    def test_a_late_cut_ends_the_run_at_once_with_the_steps_made(
-        self, opened: Robot, clock: VirtualClock
-    ) -> None:
-        run = make_run(1, Motor.WRIST, -1, count=None)
-        self.execute(opened, clock, [RunStarted(run)], 0)
-        self.drive(opened, clock, 8 * MS)
-        assert self.made_count(opened) == 8
-        done = self.execute(opened, clock, [RunCut(1, Motor.WRIST, 5, 5 * MS)], 8 * MS + 1)
-        done += self.drive(opened, clock, 100 * MS)
-        assert done == [RunDone(1, Motor.WRIST, -1, 8)]
-        self.check_made(opened, due(run, 8))
-        assert opened.next_wake_ns() is None
-
-    def test_a_planned_halt_ends_every_run_with_the_steps_made(
-        self, opened: Robot, clock: VirtualClock
-    ) -> None:
-        runs = self._three_runs_and_a_queued_one(opened, clock)
-        done = self.execute(opened, clock, [Halt()], 4 * MS + 2)
-        done += self.drive(opened, clock, 100 * MS)
-        assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
-        assert opened.next_wake_ns() is None
-        self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
+    # stepper_get_position). ``stops_reported_at_once = False`` has the
+    # contract's stop tests wait for that answer; this one differs in its
+    # counts too.
 
     def test_a_planned_halt_then_a_new_run_in_one_batch(
         self, opened: Robot, clock: VirtualClock
