@@ -152,11 +152,23 @@ class Table:
             raise self.error(key, f"must be between {low} and {high}{units}, got {value}")
 
     def text(
-        self, key: str, default: str, *, what: str, pattern: re.Pattern[str] | None = None
+        self,
+        key: str,
+        default: str | None = None,
+        *,
+        what: str,
+        pattern: re.Pattern[str] | None = None,
     ) -> str:
-        """A non-empty text (matching ``pattern``, if given); ``what`` says what it is."""
+        """A non-empty text (matching ``pattern``, if given); ``what`` says what it is.
+
+        With no ``default`` the key is required.
+        """
         value = self.optional_text(key, what=what, pattern=pattern)
-        return default if value is None else value
+        if value is not None:
+            return value
+        if default is None:
+            raise self.error(key, f"missing ({what})")
+        return default
 
     def optional_text(
         self, key: str, *, what: str, pattern: re.Pattern[str] | None = None

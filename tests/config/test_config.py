@@ -285,6 +285,7 @@ def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: 
         ("1000.5", "must be between 0 and 1000 milliseconds, got 1000.5"),
         ('"3"', 'must be a number of milliseconds, got "3"'),
         ("true", "must be a number of milliseconds, got true"),
+        ("nan", "must be a finite number, got NaN"),  # it once crashed the comparison
     ],
 )
 def test_a_bad_lead_is_refused(tmp_path: Path, value: str, says: str) -> None:

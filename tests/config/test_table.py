@@ -180,6 +180,18 @@ def test_text() -> None:
         )
 
 
+def test_a_text_without_default_is_required() -> None:
+    assert table(port="/dev/x").text("port", what="a serial port") == "/dev/x"
+    refused(
+        lambda: table().text("port", what="a serial port"),
+        "arm.toml: box.port: missing (a serial port)",
+    )
+    refused(
+        lambda: table(port="").text("port", what="a serial port"),
+        'arm.toml: box.port: must be a serial port, got ""',
+    )
+
+
 def test_text_with_a_pattern() -> None:
     word = re.compile(r"[a-z]+")
     assert table(w="abc").text("w", "x", what="a word", pattern=word) == "abc"

@@ -66,6 +66,8 @@ def test_numbers_in_decimals() -> None:
         (_config(speed=3), "klipper.speed: unknown key; known keys are serial"),
         (_config(baud=True), "klipper.baud: must be a whole number"),
         (_config(lead_ms=0), "klipper.lead_ms: must be between 1 and 1000"),
+        (_config(queue_ms=Decimal("nan")), "klipper.queue_ms: must be a finite number, got NaN"),
+        (_config(max_step_rate=0), "klipper.max_step_rate: must be between 1 and 10000000, got 0"),
         (_config(queue_ms=300, deadman_ms=200), "deadman_ms: must be at least queue_ms"),
         (_config(motor={"7": {}}), "klipper.motor.7: no such motor; motors are 0 to 5"),
         (_config(motor={"0": {"dir_pin": "PA1"}}), "klipper.motor.0.step_pin: missing"),

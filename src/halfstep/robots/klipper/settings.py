@@ -97,22 +97,16 @@ class KlipperSettings:
         return None
 
 
-def _pin(table: Table, key: str) -> str | None:
-    return table.optional_text(key, what=_PIN, pattern=_PIN_NAME)
-
-
 def _motor(table: Table) -> KlipperMotor:
-    table.require("step_pin", _PIN)
-    table.require("dir_pin", _PIN)
-    step, direction = _pin(table, "step_pin"), _pin(table, "dir_pin")
-    assert step is not None and direction is not None
+    step = table.text("step_pin", what=_PIN, pattern=_PIN_NAME)
+    direction = table.text("dir_pin", what=_PIN, pattern=_PIN_NAME)
     pulse_us = table.number(
         "step_pulse_us", DEFAULT_STEP_PULSE_US, low=0, high=100, unit="microseconds"
     )
     motor = KlipperMotor(
         step,
         direction,
-        _pin(table, "enable_pin"),
+        table.optional_text("enable_pin", what=_PIN, pattern=_PIN_NAME),
         table.flag("invert_step", False),
         table.flag("invert_dir", False),
         table.flag("invert_enable", True),
@@ -134,8 +128,7 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
             )
         return None
     table = Table(source, "klipper", value, _KEYS)
-    table.require("serial", _SERIAL)
-    serial = table.text("serial", "", what=_SERIAL)
+    serial = table.text("serial", what=_SERIAL)
     baud = table.integer("baud", DEFAULT_BAUD, low=1200, high=10_000_000)
     queue_ms = table.number("queue_ms", DEFAULT_QUEUE_MS, low=20, high=5000, unit="milliseconds")
     deadman_ms = table.number(
