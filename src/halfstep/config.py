@@ -3,6 +3,7 @@
 TOML, read with ``tomllib`` and every number taken as an exact decimal. A key
 not given keeps its default; an unknown key or a bad value is a
 ``ConfigError`` naming the file, the key and the reason, before anything runs.
+Each table is read through ``config_table.Table``, which words every fault.
 """
 
 from __future__ import annotations
