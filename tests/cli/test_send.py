@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import os
 import subprocess
 import sys
@@ -17,12 +16,9 @@ from halfstep.client import Client
 from halfstep.protocol import Overlong
 from rigs.core_server import CoreServer
 
-ZERO = "OK 0:0 1:0 2:0 3:0 4:0 5:0\n"
+from . import ZERO, feed_stdin
+
 UNIT_T = "ERR column 9: unit must be one of H, D, S, U, got 'T'\n"
-
-
-def feed_stdin(monkeypatch: pytest.MonkeyPatch, data: bytes) -> None:
-    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data)))
 
 
 def test_prints_each_reply_and_exits_0(

@@ -17,12 +17,9 @@ from halfstep.cli.shell import HELP, Shell, load_history, piped_reader, prompt_r
 from halfstep.client import STOP_ALL, Client
 from rigs.core_server import CoreServer
 
-ZERO = "OK 0:0 1:0 2:0 3:0 4:0 5:0\n"
+from . import ZERO, feed_stdin
+
 STOPPED = f"halfstep: Ctrl-C: sent stop-all {STOP_ALL}: OK\n"
-
-
-def feed_stdin(monkeypatch: pytest.MonkeyPatch, text: str) -> None:
-    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(text.encode())))
 
 
 def scripted(*steps: str | type[BaseException] | Callable[[], None]) -> Callable[[], str | None]:
