@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from halfstep.engine.plan import Outcome, Planner
+from halfstep.engine.events import Event, SetEnd, SetOver
+from halfstep.engine.plan import Halt, Outcome, Planner
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters
 
@@ -35,3 +36,39 @@ def test_without_a_budget_a_line_is_applied_at_once() -> None:
         planner.line("A!W!0,R,H,0,1", 0)
     assert planner.line("I!!", 3 * MS) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)
     assert planner.engine.queued_sets() == ()
+
+
+def test_a_halt_behind_a_chain_of_instant_sets_drops_it_rather_than_working_through_it() -> None:
+    """A halt (a signal, a fault, a shutdown) must not first end every set due:
+    250,000 of them are seconds of work, with the event loop frozen and the
+    ``Halt`` not yet sent."""
+    planner = Planner(DEFAULT_ARM, 0)
+    planner.line("C!W!0,R,H,2,1", 0)
+    for _ in range(200):  # all due when the move ends, at 2 ms
+        planner.line("A!W!0,R,H,0,1", 0)
+    engine = planner.engine
+    ended: list[SetEnd] = []
+    listener = engine._listener
+    assert listener is not None
+
+    def spy(event: Event) -> None:
+        if isinstance(event, SetOver):
+            ended.append(event.why)
+        listener(event)
+
+    engine._listener = spy
+    planner.take_changes()
+    planner.halt(3 * MS, max_sets=64)
+    assert planner.take_changes()[0] == Halt()
+    assert ended.count(SetEnd.ALL_ENDED) <= 64 + 1  # a budget's worth, not the 200
+    assert engine.idle and engine.queued_sets() == () and engine.now_ns == 3 * MS
+    assert planner.line("I!!", 3 * MS) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)
+    # And a fault, which halts too.
+    planner.line("C!W!0,R,H,2,1", 3 * MS)
+    for _ in range(200):
+        planner.line("A!W!0,R,H,0,1", 3 * MS)
+    ended.clear()
+    planner.robot_fault("bus timeout", 6 * MS, max_sets=64)
+    assert ended.count(SetEnd.ALL_ENDED) <= 64 + 1
+    assert engine.idle and engine.queued_sets() == ()
+    assert planner.line("I!!", 6 * MS) == (Counters((4, 0, 0, 0, 0, 0)), Outcome.DONE)

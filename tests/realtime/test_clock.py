@@ -16,7 +16,7 @@ import pytest
 from halfstep.engine.plan import Halt, PlanChange
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters, Error, Reply
-from halfstep.realtime import CLOCK_STOPPED, SHUTTING_DOWN, LocalExecutor, StepClock
+from halfstep.realtime import CLOCK_STOPPED, SHUTTING_DOWN, Fault, LocalExecutor, StepClock
 from halfstep.robots import SimRobot, StepTimer
 
 DEADLINE_S = 10.0
@@ -267,5 +267,46 @@ def test_held_lines_are_answered_when_the_server_shuts_down() -> None:
         assert isinstance(held, asyncio.Future)
         await clock.close("test over")
         assert await asyncio.wait_for(held, 5) == SHUTTING_DOWN
+
+    run(test)
+
+
+@pytest.mark.parametrize("how", ["signal", "fault", "dead", "close"])
+def test_a_halt_during_a_catch_up_does_not_freeze_the_event_loop(how: str) -> None:
+    """A signal, a fault, a dead step process or a shutdown while the engine
+    catches up with a chain of instant sets: the halt drops the chain rather
+    than working through every set first (seconds with the loop frozen, and
+    the motors told only after)."""
+    _, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        clock.flush()
+        deadline = time.monotonic() + 30
+        while not clock._catching_up:
+            assert time.monotonic() < deadline, "the catch-up never began"
+            await asyncio.sleep(0)
+        held = clock.submit("I!!")
+        began = time.perf_counter()
+        if how == "signal":
+            clock.halt("SIGTERM received")
+        elif how == "fault":
+            clock.on_reports([Fault("bus timeout")])
+        elif how == "dead":
+            clock.on_dead("it was killed")
+        else:
+            await clock.close("test over")
+        took = time.perf_counter() - began
+        assert took < 0.25, f"the halt held the event loop for {took:.2f} s"
+        assert clock.planner.engine.queued_sets() == ()
+        assert isinstance(held, asyncio.Future)
+        await asyncio.wait_for(held, 5)
+        await clock.close("test over")
 
     run(test)

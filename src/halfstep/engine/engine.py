@@ -276,6 +276,14 @@ class Engine:
                     self._stop(current, old, now, StopReason.REPLACED)
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
 
+    def drop_chain(self) -> None:
+        """End the current set and drop the queue at the instant reached.
+
+        For a halt while a chain of sets that take no time is due
+        (``advance`` returned ``False``): none of them is worked through.
+        """
+        self._stop_everything(SetEnd.CANCELLED)
+
     def correct(self, motor: Motor, delta: int) -> None:
         """Move ``motor``'s counter by ``delta`` half-steps, with no motion.
 

@@ -343,20 +343,26 @@ class Planner:
             self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
 
-    def robot_fault(self, why: str, now_ns: int) -> None:
+    def robot_fault(self, why: str, now_ns: int, *, max_sets: int | None = None) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
         self._fault = why
-        self.halt(now_ns)
+        self.halt(now_ns, max_sets=max_sets)
 
-    def halt(self, now_ns: int) -> None:
+    def halt(self, now_ns: int, *, max_sets: int | None = None) -> None:
         """Stop every motor at once (shutdown, faults, internal errors).
 
         The driver is told ``Halt`` first; the engine then stops at
         ``now_ns``. Steps the engine counted but the driver never made are
-        corrected when the driver reports its runs over.
+        corrected when the driver reports its runs over. With ``max_sets``,
+        a chain of sets that take no time still due after that many is
+        dropped, not worked through (that could take seconds).
         """
         self._expect_halt()
-        self.engine.apply(_STOP_ALL, max(now_ns, self.engine.now_ns))
+        engine = self.engine
+        at = max(now_ns, engine.now_ns)
+        if not engine.advance(at, max_sets=max_sets):
+            engine.drop_chain()
+        engine.apply(_STOP_ALL, at)
 
     # -- internals ----------------------------------------------------------------
 

@@ -283,14 +283,14 @@ class StepClock:
                 self.planner.driver_done(report.runs)
             elif isinstance(report, Fault):
                 log.error("robot fault: %s", report.message)
-                self.planner.robot_fault(report.message, self.now_ns())
+                self.planner.robot_fault(report.message, self.now_ns(), max_sets=SETS_PER_TURN)
         self.flush()
 
     def on_dead(self, why: str) -> None:
         self._dead = why
         self._cancel_timer()
         try:
-            self.planner.halt(self.now_ns())
+            self.planner.halt(self.now_ns(), max_sets=SETS_PER_TURN)
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
         self.planner.take_changes()
@@ -353,7 +353,7 @@ class StepClock:
 
     def _halt(self) -> None:
         try:
-            self.planner.halt(self.now_ns())
+            self.planner.halt(self.now_ns(), max_sets=SETS_PER_TURN)
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
             self._executor.send([Halt()])
@@ -364,7 +364,7 @@ class StepClock:
         self._executor.send([Halt()])
         log.critical("internal error; stopping every motor", exc_info=error)
         try:
-            self.planner.halt(self.now_ns())
+            self.planner.halt(self.now_ns(), max_sets=SETS_PER_TURN)
         except Exception:
             log.critical("could not halt the engine cleanly", exc_info=True)
         self._send_changes()
