@@ -310,3 +310,36 @@ def test_a_halt_during_a_catch_up_does_not_freeze_the_event_loop(how: str) -> No
         await clock.close("test over")
 
     run(test)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: a set after a chain of instant sets starts at the chain's instant, "
+    "which the catch-up reaches only after its real work (about 0.1 ms a set): its "
+    "steps go out that late, in a burst",
+)
+def test_a_move_after_a_chain_of_instant_sets_is_not_made_late_in_a_burst() -> None:
+    """20,000 instant sets are about a second of work. The move queued behind
+    them is planned from the instant the chain ends in engine time; by the
+    time the engine gets there its first steps are long due, and the driver
+    makes them at once: a real stepper loses steps there while its counter
+    counts them."""
+    robot, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        assert clock.submit("A!W!1,R,H,50,1") == OK
+        clock.flush()
+        await settle(clock, robot)
+        assert robot.positions[1] == 50
+        late_ms = max(s.late_ns for s in robot.steps if s.motor == 1) / 1e6
+        assert late_ms < 100, f"the move's steps were made up to {late_ms:.0f} ms late"
+        await clock.close("test over")
+
+    run(test)
