@@ -20,6 +20,7 @@ from halfstep.server.auth import (
     hash_token,
     new_token,
 )
+from rigs.line_client import Client
 
 from .conftest import TIMEOUT_S, ServeFn, ServerRig
 
@@ -250,3 +251,35 @@ def test_lines_refused_before_auth_are_summed_up_per_host(
     assert len([m for m in messages if m.endswith("line refused: not authenticated")]) == 1
     summed = [m for m in messages if m.startswith("49 more lines rejected from 127.0.0.1 ")]
     assert len(summed) == 1
+
+
+def test_refused_and_rejected_lines_of_an_ipv6_host_make_one_sum(
+    serve: ServeFn, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The gate keyed its refusals by the bare address (``::1``), the server
+    its rejections by the bracketed one (``[::1]``): one host, two sums."""
+    try:
+        probe = socket.create_server(("::1", 0), family=socket.AF_INET6)
+    except OSError:
+        pytest.skip("no IPv6 loopback here")
+    probe.close()
+    rig = serve(auth=authenticator(), host="::1")
+    with caplog.at_level(logging.INFO):
+        clients = []
+        for _ in range(2):
+            sock = socket.create_connection(rig.address[:2], timeout=TIMEOUT_S)
+            client = Client(sock)
+            rig.clients.append(client)
+            clients.append(client)
+        refused, authenticated = clients
+        refused.send(b"I!!\n" * 5)
+        assert refused.lines(5) == [NOT_YET] * 5
+        authenticated.send(f"AUTH {GOOD}\n".encode() + b"C!W!0,L,T,40,1\n" * 5)
+        replies = authenticated.lines(6)
+        assert replies[0] == "OK" and all(r.startswith("ERR ") for r in replies[1:])
+        rig.stop()
+    messages = [r.getMessage() for r in caplog.records]
+    full = [m for m in messages if "line refused" in m or ": rejected " in m]
+    sums = [m for m in messages if " more lines rejected from " in m]
+    assert len(full) == 1, full
+    assert len(sums) == 1 and sums[0].startswith("9 more lines rejected from "), sums

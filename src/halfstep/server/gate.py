@@ -22,7 +22,7 @@ import collections
 import logging
 from collections.abc import Callable
 
-from halfstep.logs import Summary
+from halfstep.logs import Summary, host_of
 from halfstep.protocol.lines import Overlong
 from halfstep.server.auth import Authenticator, Presence, parse_auth_line
 
@@ -129,8 +129,13 @@ class AuthGate:
                 if self.name is None:
                     self._pending.popleft()
                     self._write(NOT_YET)
+                    # Keyed as the server keys its rejected lines (``[::1]``,
+                    # not the bare ``::1`` the limiter uses): one sum a host.
                     self._refused.event(
-                        self._host, logging.INFO, "%s: line refused: not authenticated", self._peer
+                        host_of(self._peer),
+                        logging.INFO,
+                        "%s: line refused: not authenticated",
+                        self._peer,
                     )
                 continue  # a trusted connection's line goes on to the engine
             now = self._loop.time()
