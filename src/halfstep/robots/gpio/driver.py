@@ -354,7 +354,7 @@ class GpioRobot:
         write = self._write
         if write is None or not self._energised[motor]:
             return
-        # stop and close never raise; a broken line shows at the next step.
+        # idle_all and close never raise; a broken line shows at the next step.
         with contextlib.suppress(OSError):
             self._handlers[motor].release(write)
         self._energised[motor] = False
