@@ -343,3 +343,47 @@ def test_a_move_after_a_chain_of_instant_sets_is_not_made_late_in_a_burst() -> N
         await clock.close("test over")
 
     run(test)
+
+
+class DiesOnReinit(LocalExecutor):
+    """The step process found gone while the re-init order is written (its
+    socket fails): ``on_dead`` is called from inside ``reinit``, as
+    ``StepProcess._put`` does."""
+
+    def reinit(self) -> asyncio.Future[str | None]:
+        assert self._listener is not None
+        self.dead = "its socket failed"
+        self._listener.on_dead("its socket failed: [Errno 32] Broken pipe")
+        future: asyncio.Future[str | None] = asyncio.get_running_loop().create_future()
+        future.set_result("the step clock stopped (its socket failed)")
+        return future
+
+
+def test_a_step_process_that_dies_while_a_held_r_is_applied_answers_every_held_line() -> None:
+    _, clock = make(DiesOnReinit)
+    errors: list[dict[str, object]] = []
+
+    async def test() -> None:
+        asyncio.get_running_loop().set_exception_handler(lambda loop, c: errors.append(c))
+        clock.start()
+        assert clock.submit("C!W!0,N,S,2,1") == OK
+        for i in range(20_000):
+            assert clock.submit("A!W!A,N,S,0,1") == OK
+            if i % 16 == 0:
+                clock.flush()
+                await asyncio.sleep(0)
+        clock.flush()
+        deadline = time.monotonic() + 30
+        while not clock._catching_up:
+            assert time.monotonic() < deadline, "the catch-up never began"
+            await asyncio.sleep(0)
+        replies = [clock.submit(line) for line in ("R!!", "I!!")]
+        assert all(isinstance(r, asyncio.Future) for r in replies)
+        answers = [await asyncio.wait_for(r, 30) for r in replies]  # type: ignore[arg-type]
+        assert isinstance(answers[0], Error) and "re-init failed" in answers[0].message
+        assert answers[1] == CLOCK_STOPPED
+        await asyncio.sleep(0.05)
+        assert errors == [], errors
+        await clock.close("test over")
+
+    run(test)

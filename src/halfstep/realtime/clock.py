@@ -247,7 +247,12 @@ class StepClock:
         held = self._held
         if self._catching_up and self._dead is None and not self._stopping:
             return  # the catch-up calls again once it is over
-        for _ in range(min(len(held), HELD_PER_TURN)):
+        # Counted as it goes, not taken from len(held) first: applying a line
+        # can end in on_dead (the step process found gone as R!! is sent),
+        # which answers the rest of them from inside this loop.
+        for _ in range(HELD_PER_TURN):
+            if not held:
+                break
             line, future = held.popleft()
             if self._stopping:
                 reply: Reply | asyncio.Future[Reply] | None = SHUTTING_DOWN
