@@ -4,7 +4,8 @@
 
 runs the real ``halfstep serve`` of whichever tree is first on ``PYTHONPATH``
 (this one, or the baseline's worktree), with one change: the robot factory
-that ``serve`` hands its step process (``halfstep.cli.serve.RobotRecipe``) is
+that ``serve`` hands its step process (``halfstep.cli.serve.RobotRecipe``;
+``RobotSpec`` in the baseline, before the rename) is
 replaced by ``RecordingRecipe``. That builds, in the step process, the GPIO
 driver (``GpioRobot``, the real code, on the fake chip of ``bench.gpio``)
 wrapped in ``Recorder``, which notes each step's due time, the clock when it
@@ -79,6 +80,11 @@ class Recorder:
         self.idle_all_calls += 1
         self._inner.idle_all()
 
+    def stop(self) -> None:
+        """``idle_all`` as the baseline (59c482f, before the rename) calls it."""
+        self.idle_all_calls += 1
+        self._inner.stop()
+
     def reinit(self) -> None:
         self._inner.reinit()
 
@@ -142,6 +148,16 @@ class RecordingRecipe:
         return NotingTimer(recorder)
 
 
+def replace_recipe(serve: Any) -> None:
+    """Make ``serve`` build ``RecordingRecipe``: its ``RobotRecipe``, or the
+    baseline's ``RobotSpec`` (59c482f, before the rename)."""
+    for name in ("RobotRecipe", "RobotSpec"):
+        if hasattr(serve, name):
+            setattr(serve, name, RecordingRecipe)
+            return
+    raise RuntimeError("halfstep.cli.serve has no RobotRecipe (nor RobotSpec) to replace")
+
+
 def _mark_lines(marks: list[int]) -> None:
     """Note when the server hands each ``MARKED`` line to its step clock.
 
@@ -188,7 +204,7 @@ def main() -> int:
     from halfstep.cli import serve
     from halfstep.cli.main import main as halfstep_main
 
-    serve.RobotRecipe = RecordingRecipe  # type: ignore[attr-defined,assignment,unused-ignore]
+    replace_recipe(serve)
     marks: list[int] = []
     _mark_lines(marks)
     started = time.monotonic_ns()
