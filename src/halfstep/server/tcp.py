@@ -54,8 +54,9 @@ class Backend(Protocol):
     """Whatever applies a line and answers it: the step clock.
 
     ``submit`` answers at once, or with a future (``R!!``, whose reply waits
-    for the robot); ``flush`` sends what a turn of lines changed, as one
-    message.
+    for the robot, and any line that comes while the engine catches up with a
+    chain of instant sets); ``flush`` sends what a turn of lines changed, as
+    one message.
     """
 
     def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]: ...

@@ -342,8 +342,9 @@ class WebSocketEndpoint:
         line: bytes | Overlong = Overlong() if len(data) > MAX_LINE_BYTES else data
         answer = _EMPTY if not data else self._backend.submit(line)
         self._backend.flush()
-        # R!! answers once the robot has re-initialised; the messages after
-        # it wait, as on TCP.
+        # R!! answers once the robot has re-initialised, a line held during a
+        # catch-up once the engine has caught up; the messages after it wait,
+        # as on TCP.
         reply = await answer if isinstance(answer, asyncio.Future) else answer
         if isinstance(reply, Error):
             self._rejected.event(
