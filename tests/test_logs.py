@@ -93,6 +93,30 @@ def test_a_summary_says_the_first_in_full_and_counts_the_rest(
     ]
 
 
+def test_a_host_that_goes_quiet_gets_its_sum_when_its_interval_is_over_and_is_forgotten(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Not only at shutdown: and a host seen once is not kept for ever (a
+    client that never authenticates can come from ever new addresses)."""
+    clock = _Clock()
+    summary = Summary(logging.getLogger("halfstep.test"), "lines refused", 10, clock)
+    with caplog.at_level(logging.INFO, logger="halfstep.test"):
+        for i in range(5):
+            summary.event("peer-a", logging.INFO, "peer-a: refused %d", i)
+        clock.now += 11
+        summary.event("peer-b", logging.INFO, "peer-b: refused %d", 0)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == [
+        "peer-a: refused 0",
+        "4 more lines refused from peer-a in the last 11 s",
+        "peer-b: refused 0",
+    ]
+    for i in range(10_000):  # a new address a second, each seen once
+        summary.event(f"peer-{i}", logging.DEBUG, "refused")
+        clock.now += 1
+    assert len(summary._started) <= 11 and len(summary._counts) <= 11
+
+
 _EXIT_WITH_A_FULL_PIPE = """
 import logging
 from halfstep.logs import setup_logging

@@ -205,6 +205,7 @@ class Summary:
     def event(self, peer: str, level: int, message: str, *args: object) -> None:
         """One event from ``peer``: logged now, or counted for the summary."""
         now = self._clock()
+        self._sweep(now)
         started = self._started.get(peer)
         if started is not None and now - started < self._interval:
             self._counts[peer] = self._counts.get(peer, 0) + 1
@@ -212,6 +213,16 @@ class Summary:
         self.flush(peer)
         self._started[peer] = now
         self._log.log(level, message, *args)
+
+    def _sweep(self, now: float) -> None:
+        """Say and forget every interval that is over, oldest first: only the
+        peers of the last interval are kept (``_started`` is in start order)."""
+        started = self._started
+        while started:
+            peer, since = next(iter(started.items()))
+            if now - since < self._interval:
+                return
+            self.flush(peer)
 
     def flush_all(self) -> None:
         """Say every count still open (at shutdown)."""
