@@ -281,17 +281,8 @@ def test_a_halt_during_a_catch_up_does_not_freeze_the_event_loop(how: str) -> No
 
     async def test() -> None:
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
-        clock.flush()
-        deadline = time.monotonic() + 30
-        while not clock._catching_up:
-            assert time.monotonic() < deadline, "the catch-up never began"
-            await asyncio.sleep(0)
+        await queue_instant_sets(clock)
+        await catching_up(clock)
         held = clock.submit("I!!")
         began = time.perf_counter()
         if how == "signal":
@@ -328,12 +319,7 @@ def test_a_move_after_a_chain_of_instant_sets_is_not_made_late_in_a_burst() -> N
 
     async def test() -> None:
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
+        await queue_instant_sets(clock)
         assert clock.submit("A!W!1,R,H,50,1") == OK
         clock.flush()
         await settle(clock, robot)
@@ -366,17 +352,8 @@ def test_a_step_process_that_dies_while_a_held_r_is_applied_answers_every_held_l
     async def test() -> None:
         asyncio.get_running_loop().set_exception_handler(lambda loop, c: errors.append(c))
         clock.start()
-        assert clock.submit("C!W!0,N,S,2,1") == OK
-        for i in range(20_000):
-            assert clock.submit("A!W!A,N,S,0,1") == OK
-            if i % 16 == 0:
-                clock.flush()
-                await asyncio.sleep(0)
-        clock.flush()
-        deadline = time.monotonic() + 30
-        while not clock._catching_up:
-            assert time.monotonic() < deadline, "the catch-up never began"
-            await asyncio.sleep(0)
+        await queue_instant_sets(clock)
+        await catching_up(clock)
         replies = [clock.submit(line) for line in ("R!!", "I!!")]
         assert all(isinstance(r, asyncio.Future) for r in replies)
         answers = [await asyncio.wait_for(r, 30) for r in replies]  # type: ignore[arg-type]
