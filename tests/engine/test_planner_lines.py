@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from halfstep.engine.events import Event, SetEnd, SetOver
 from halfstep.engine.plan import Halt, Outcome, Planner
 from halfstep.protocol.arm import DEFAULT_ARM
@@ -72,3 +74,37 @@ def test_a_halt_behind_a_chain_of_instant_sets_drops_it_rather_than_working_thro
     assert ended.count(SetEnd.ALL_ENDED) <= 64 + 1
     assert engine.idle and engine.queued_sets() == ()
     assert planner.line("I!!", 6 * MS) == (Counters((4, 0, 0, 0, 0, 0)), Outcome.DONE)
+
+
+@pytest.mark.parametrize(
+    ("line", "empties"),
+    [
+        ("C!W!A,N,H,0,1", True),
+        ("C!N!0,R,H,5,1", True),
+        ("R!!", True),
+        ("A!W!0,R,H,5,1", False),
+        ("M!W!0,R,H,5,1", False),
+        ("I!!", False),
+        ("C!!", False),
+        ("C!W!9,N,H,0,1", False),  # malformed: its own error, in its turn
+    ],
+)
+def test_which_lines_empty_the_chain(line: str, empties: bool) -> None:
+    assert Planner(DEFAULT_ARM, 0).empties_chain(line) is empties
+
+
+def test_drop_behind_ends_the_chain_where_the_engine_stands_and_halts() -> None:
+    planner = Planner(DEFAULT_ARM, 0)
+    planner.line("C!W!0,R,H,2,1", 0)
+    for _ in range(200):
+        planner.line("A!W!1,R,H,0,1", 0)
+    planner.line("A!W!2,R,H,7,1", 0)
+    planner.take_changes()
+    assert planner.line("I!!", 3 * MS, max_sets=64) == (OK, Outcome.BEHIND)
+    reached = planner.engine.now_ns
+    assert reached <= 3 * MS
+    planner.drop_behind()
+    assert planner.engine.queued_sets() == () and planner.engine.current_set() is None
+    assert any(isinstance(c, Halt) for c in planner.take_changes())
+    assert planner.line("C!W!A,N,H,0,1", 3 * MS, max_sets=64) == (OK, Outcome.DONE)
+    assert planner.line("I!!", 4 * MS, max_sets=64) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)

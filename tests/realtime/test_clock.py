@@ -233,23 +233,23 @@ def test_lines_that_come_during_a_catch_up_wait_in_order_and_nothing_freezes() -
     So lines that come meanwhile are held, in arrival order, and answered
     once the engine has caught up; the event loop stays free all along.
     """
-    _, clock = make()
+    robot, clock = make()
 
     async def test() -> None:
         clock.start()
         await queue_instant_sets(clock)
         deadline = await catching_up(clock)
         began = time.perf_counter()
-        replies = [clock.submit(line) for line in ("I!!", "C!W!1,R,H,3,1", "I!!", "R!!", "I!!")]
+        replies = [clock.submit(line) for line in ("I!!", "A!W!1,R,H,3,1", "I!!")]
         assert time.perf_counter() - began < 0.1  # held, not applied
         assert all(isinstance(r, asyncio.Future) for r in replies)
         await unblocked_until(lambda: all(r.done() for r in replies), deadline)  # type: ignore[union-attr]
         assert all(r.done() for r in replies), "the held lines were never answered"  # type: ignore[union-attr]
         answers = [r.result() for r in replies]  # type: ignore[union-attr]
-        # One instant for the first three: the move has made no step yet.
-        assert answers[:3] == [Counters((0,) * 6), OK, Counters((0,) * 6)]
-        assert answers[3] == OK  # R!!: its own future, handed on
-        assert answers[4] == Counters((0,) * 6)  # R!! stopped the move at once
+        # One instant for all three: the appended move has made no step yet.
+        assert answers == [Counters((0,) * 6), OK, Counters((0,) * 6)]
+        await settle(clock, robot)
+        assert robot.positions[1] == 3  # the move came after the whole chain
         assert clock.call(lambda p, now: p.engine.idle)
         await clock.close("test over")
 
@@ -345,7 +345,7 @@ class DiesOnReinit(LocalExecutor):
         return future
 
 
-def test_a_step_process_that_dies_while_a_held_r_is_applied_answers_every_held_line() -> None:
+def test_a_step_process_that_dies_as_r_cuts_a_catch_up_short_answers_every_line() -> None:
     _, clock = make(DiesOnReinit)
     errors: list[dict[str, object]] = []
 
@@ -354,13 +354,51 @@ def test_a_step_process_that_dies_while_a_held_r_is_applied_answers_every_held_l
         clock.start()
         await queue_instant_sets(clock)
         await catching_up(clock)
-        replies = [clock.submit(line) for line in ("R!!", "I!!")]
-        assert all(isinstance(r, asyncio.Future) for r in replies)
-        answers = [await asyncio.wait_for(r, 30) for r in replies]  # type: ignore[arg-type]
-        assert isinstance(answers[0], Error) and "re-init failed" in answers[0].message
-        assert answers[1] == CLOCK_STOPPED
+        # The I!! is held; R!! cuts the catch-up short, answers it, and dies.
+        replies = [clock.submit(line) for line in ("I!!", "R!!", "I!!")]
+        assert all(isinstance(r, asyncio.Future) for r in replies[:2])
+        answers = [await asyncio.wait_for(r, 30) for r in replies[:2]]  # type: ignore[arg-type]
+        assert answers[0] == Counters((0,) * 6)
+        assert isinstance(answers[1], Error) and "re-init failed" in answers[1].message
+        assert replies[2] == CLOCK_STOPPED
         await asyncio.sleep(0.05)
         assert errors == [], errors
+        await clock.close("test over")
+
+    run(test)
+
+
+@pytest.mark.parametrize("line", ["C!W!A,N,H,0,1", "C!N!2,L,H,4,1", "R!!"])
+def test_a_cancel_or_r_during_a_catch_up_drops_the_chain_at_once(line: str) -> None:
+    """STOP ALL must not wait for a chain it drops anyway: the sets still due
+    were never sent, so no motor made them. The lines held before it are
+    answered first, in order; then it is applied, at once."""
+    robot, clock = make()
+
+    async def test() -> None:
+        clock.start()
+        await queue_instant_sets(clock)
+        assert clock.submit("A!W!1,R,H,50,1") == OK  # behind the chain
+        clock.flush()
+        await catching_up(clock)
+        held = [clock.submit(text) for text in ("I!!", "A!W!3,R,H,5,1")]
+        assert all(isinstance(r, asyncio.Future) for r in held)
+        began = time.perf_counter()
+        reply = clock.submit(line)
+        assert time.perf_counter() - began < 0.1
+        assert all(r.done() for r in held)  # type: ignore[union-attr]
+        assert [r.result() for r in held] == [Counters((0,) * 6), OK]  # type: ignore[union-attr]
+        if line == "R!!":
+            assert isinstance(reply, asyncio.Future)
+            assert await asyncio.wait_for(reply, 5) == OK
+        else:
+            assert reply == OK
+        assert not clock._catching_up
+        clock.flush()
+        await settle(clock, robot)
+        # Neither the move behind the chain nor the held append ever ran.
+        assert robot.positions[1] == 0 and robot.positions[3] == 0
+        assert robot.positions[2] == (-4 if line == "C!N!2,L,H,4,1" else 0)
         await clock.close("test over")
 
     run(test)

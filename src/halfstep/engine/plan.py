@@ -301,6 +301,31 @@ class Planner:
             return Error(str(error)), Outcome.DONE
         return self.command(command, now_ns)
 
+    def empties_chain(self, line: bytes | str | Overlong) -> bool:
+        """Whether ``line`` is a cancel (STOP ALL among them) or ``R!!``: a
+        line that drops every set, so it need not wait for them to be worked
+        through."""
+        if isinstance(line, Overlong):
+            return False
+        text = line.decode("latin-1") if isinstance(line, bytes) else line
+        try:
+            command = parse(text, self.engine.arm)
+        except ProtocolError:
+            return False
+        if isinstance(command, ChainModifier):
+            return command.action is Action.CANCEL
+        return command.kind is SpecialKind.REINIT
+
+    def drop_behind(self) -> None:
+        """Drop the chain where the engine stands, halting every motor.
+
+        For a line that empties the chain (``empties_chain``) while sets that
+        take no time are still due: they were never sent, so no motor made
+        them, and working through them first would only delay the line.
+        """
+        self._expect_halt()
+        self.engine.drop_chain()
+
     def command(self, command: Command, now_ns: int) -> tuple[Reply, Outcome]:
         """Apply one parsed command at ``now_ns``."""
         engine = self.engine

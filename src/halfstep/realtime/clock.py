@@ -12,7 +12,10 @@ is due.
   future) waits for the robot's re-init. While the engine catches up with a
   chain of sets that take no time (``SETS_PER_TURN`` a turn), lines are held
   in arrival order and answered (futures) once it has: applying one would
-  mean the whole catch-up at once, with every client frozen meanwhile.
+  mean the whole catch-up at once, with every client frozen meanwhile. A
+  cancel or ``R!!`` does not wait: it drops the sets still due where the
+  engine stands (``Planner.drop_behind``), then the held lines and it are
+  applied.
 - ``flush()`` sends the plan changes made since the last flush as one
   message; the servers call it after each turn of lines (and a ``call_soon``
   makes sure it happens anyway).
@@ -170,9 +173,25 @@ class StepClock:
         if self._dead is not None:
             return CLOCK_STOPPED
         if self._catching_up or self._held:
-            return self._hold(line)
+            if not self.planner.empties_chain(line):
+                return self._hold(line)
+            self._cut_catch_up_short()
+            if self._catching_up or self._held:
+                return self._hold(line)  # a held line queued more instant sets
         reply = self._apply(line)
         return self._hold(line) if reply is None else reply
+
+    def _cut_catch_up_short(self) -> None:
+        """A cancel or ``R!!`` during a catch-up: the sets still due are dropped
+        where the engine stands (every motor halts), the lines held before it
+        are answered, in order, and then it is applied, at once."""
+        try:
+            self.planner.drop_behind()
+        except Exception as error:
+            self._internal_error(error)
+            return
+        self._catching_up = False
+        self._release_held(every=True)
 
     def _apply(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply] | None:
         """The line applied now; ``None`` if the engine must catch up first."""
@@ -242,15 +261,16 @@ class StepClock:
         self._held.append((line, future))
         return future
 
-    def _release_held(self) -> None:
-        """Answer the lines held during a catch-up, in order, a turn's worth."""
+    def _release_held(self, *, every: bool = False) -> None:
+        """Answer the lines held during a catch-up, in order, a turn's worth
+        (``every``: all of them; there is one at most per connection)."""
         held = self._held
         if self._catching_up and self._dead is None and not self._stopping:
             return  # the catch-up calls again once it is over
         # Counted as it goes, not taken from len(held) first: applying a line
         # can end in on_dead (the step process found gone as R!! is sent),
         # which answers the rest of them from inside this loop.
-        for _ in range(HELD_PER_TURN):
+        for _ in range(len(held) if every else HELD_PER_TURN):
             if not held:
                 break
             line, future = held.popleft()
