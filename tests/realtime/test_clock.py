@@ -381,7 +381,7 @@ def test_a_cancel_or_r_during_a_catch_up_drops_the_chain_at_once(line: str) -> N
         assert clock.submit("A!W!1,R,H,50,1") == OK  # behind the chain
         clock.flush()
         await catching_up(clock)
-        held = [clock.submit(text) for text in ("I!!", "A!W!3,R,H,5,1")]
+        held = [clock.submit(text) for text in ("I!!", "A!W!3,R,H,500,1")]
         assert all(isinstance(r, asyncio.Future) for r in held)
         began = time.perf_counter()
         reply = clock.submit(line)
@@ -396,9 +396,12 @@ def test_a_cancel_or_r_during_a_catch_up_drops_the_chain_at_once(line: str) -> N
         assert not clock._catching_up
         clock.flush()
         await settle(clock, robot)
-        # Neither the move behind the chain nor the held append ever ran.
-        assert robot.positions[1] == 0 and robot.positions[3] == 0
+        # The move behind the chain never ran; the held append (0.5 s) began
+        # when it was answered, a moment before the cancel, which cut it short.
+        assert robot.positions[1] == 0
+        assert robot.positions[3] < 100
         assert robot.positions[2] == (-4 if line == "C!N!2,L,H,4,1" else 0)
+        assert await answer(clock, "I!!") == Counters(tuple(robot.positions))
         await clock.close("test over")
 
     run(test)
