@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from halfstep.engine.events import Event, SetEnd, SetOver
-from halfstep.engine.plan import Halt, Outcome, Planner
+from halfstep.engine.plan import Halt, Outcome, Planner, RunStarted
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters
 
@@ -108,3 +108,23 @@ def test_drop_behind_ends_the_chain_where_the_engine_stands_and_halts() -> None:
     assert any(isinstance(c, Halt) for c in planner.take_changes())
     assert planner.line("C!W!A,N,H,0,1", 3 * MS, max_sets=64) == (OK, Outcome.DONE)
     assert planner.line("I!!", 4 * MS, max_sets=64) == (Counters((2, 0, 0, 0, 0, 0)), Outcome.DONE)
+
+
+def test_no_run_starts_after_the_halt_that_a_catch_up_brought_up() -> None:
+    """A halt works through a turn's worth of a due chain first: the runs that
+    starts go to the driver before the ``Halt``, never after it."""
+    planner = Planner(DEFAULT_ARM, 0)
+    planner.line("C!W!0,R,H,2,1", 0)
+    for motor in range(1, 6):
+        planner.line(f"A!W!{motor},R,H,0,1", 0)
+        planner.line(f"A!W!{motor},R,H,100,1", 0)  # a run that starts at 2 ms
+    for _ in range(200):
+        planner.line("A!W!A,N,S,0,1", 0)
+    planner.take_changes()
+    planner.halt(3 * MS, max_sets=64)
+    changes = planner.take_changes()
+    halts = [i for i, c in enumerate(changes) if isinstance(c, Halt)]
+    assert halts, changes
+    assert not any(isinstance(c, RunStarted) for c in changes[halts[-1] :])
+    assert any(isinstance(c, RunStarted) for c in changes[: halts[-1]])  # it did start some
+    assert planner.engine.plan() == (None,) * 6

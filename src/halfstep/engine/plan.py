@@ -376,16 +376,19 @@ class Planner:
     def halt(self, now_ns: int, *, max_sets: int | None = None) -> None:
         """Stop every motor at once (shutdown, faults, internal errors).
 
-        The driver is told ``Halt`` first; the engine then stops at
-        ``now_ns``. Steps the engine counted but the driver never made are
-        corrected when the driver reports its runs over. With ``max_sets``,
-        a chain of sets that take no time still due after that many is
-        dropped, not worked through (that could take seconds).
+        The engine is brought up to ``now_ns`` (with ``max_sets``, a chain of
+        sets that take no time still due after that many is dropped, not
+        worked through: that could take seconds), then the driver is told
+        ``Halt``, after every run that brought up started, so none of them
+        outlives it; the engine then stops at ``now_ns``. Steps the engine
+        counted but the driver never made are corrected when the driver
+        reports its runs over.
         """
-        self._expect_halt()
         engine = self.engine
         at = max(now_ns, engine.now_ns)
-        if not engine.advance(at, max_sets=max_sets):
+        reached = engine.advance(at, max_sets=max_sets)
+        self._expect_halt()
+        if not reached:
             engine.drop_chain()
         engine.apply(_STOP_ALL, at)
 
