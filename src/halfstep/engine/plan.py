@@ -292,29 +292,19 @@ class Planner:
         """
         if not self.engine.advance(now_ns, max_sets=max_sets):
             return OK, Outcome.BEHIND
-        if isinstance(line, Overlong):
-            return Error(line.message), Outcome.DONE
-        text = line.decode("latin-1") if isinstance(line, bytes) else line
-        try:
-            command = parse(text, self.engine.arm)
-        except ProtocolError as error:
-            return Error(str(error)), Outcome.DONE
+        command = self._parse(line)
+        if isinstance(command, Error):
+            return command, Outcome.DONE
         return self.command(command, now_ns)
 
     def empties_chain(self, line: bytes | str | Overlong) -> bool:
         """Whether ``line`` is a cancel (STOP ALL among them) or ``R!!``: a
         line that drops every set, so it need not wait for them to be worked
         through."""
-        if isinstance(line, Overlong):
-            return False
-        text = line.decode("latin-1") if isinstance(line, bytes) else line
-        try:
-            command = parse(text, self.engine.arm)
-        except ProtocolError:
-            return False
+        command = self._parse(line)
         if isinstance(command, ChainModifier):
             return command.action is Action.CANCEL
-        return command.kind is SpecialKind.REINIT
+        return isinstance(command, SpecialAction) and command.kind is SpecialKind.REINIT
 
     def drop_behind(self) -> None:
         """Drop the chain where the engine stands, halting every motor.
@@ -413,6 +403,16 @@ class Planner:
             f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
             "period, or move fewer motors at once)"
         )
+
+    def _parse(self, line: bytes | str | Overlong) -> Command | Error:
+        """The line's command, or the ``ERR`` it gets."""
+        if isinstance(line, Overlong):
+            return Error(line.message)
+        text = line.decode("latin-1") if isinstance(line, bytes) else line
+        try:
+            return parse(text, self.engine.arm)
+        except ProtocolError as error:
+            return Error(str(error))
 
     def _expect_halt(self) -> None:
         """``Halt`` to the driver; the runs it cuts short are expected to differ."""

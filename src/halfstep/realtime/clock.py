@@ -267,9 +267,9 @@ class StepClock:
         held = self._held
         if self._catching_up and self._dead is None and not self._stopping:
             return  # the catch-up calls again once it is over
-        # Counted as it goes, not taken from len(held) first: applying a line
-        # can end in on_dead (the step process found gone as R!! is sent),
-        # which answers the rest of them from inside this loop.
+        # Checked on every pass: applying a line can end in on_dead (the step
+        # process found gone as R!! is sent), which answers the rest of them
+        # from inside this loop.
         for _ in range(len(held) if every else HELD_PER_TURN):
             if not held:
                 break
