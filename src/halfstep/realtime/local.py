@@ -32,14 +32,7 @@ class LocalExecutor:
         self._timer: asyncio.TimerHandle | None = None
         self.dead: str | None = None
         self.sent: list[list[PlanChange]] = []  # every batch, for tests
-        self.hello = Hello(
-            TimingMode.NORMAL,
-            robot.name,
-            robot.lead_ns,
-            robot.max_step_rate,
-            pid=0,
-            reinit_timeout_ns=robot.reinit_timeout_ns,
-        )
+        self.hello = Hello.of(robot, TimingMode.NORMAL, pid=0)
 
     def describe(self) -> str:
         return "in-process executor"

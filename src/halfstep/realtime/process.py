@@ -115,6 +115,13 @@ class Hello:
     pid: int
     reinit_timeout_ns: int = 0  # the robot's: longer silence is allowed during a re-init
 
+    @classmethod
+    def of(cls, robot: Robot, mode: TimingMode, pid: int) -> Hello:
+        """What ``robot`` (open) declares, in ``mode``, from process ``pid``."""
+        return cls(
+            mode, robot.name, robot.lead_ns, robot.max_step_rate, pid, robot.reinit_timeout_ns
+        )
+
 
 class Listener(Protocol):
     """Who hears what the step process says (the step clock)."""
@@ -628,14 +635,7 @@ class _Child:
 
     def run(self, mode: TimingMode) -> None:
         robot = self._host.robot
-        hello = Hello(
-            mode,
-            robot.name,
-            robot.lead_ns,
-            robot.max_step_rate,
-            os.getpid(),
-            robot.reinit_timeout_ns,
-        )
+        hello = Hello.of(robot, mode, os.getpid())
         self._out.put(("hello", hello))
         gc.freeze()  # what start-up made is never collected: shorter GC pauses
         try:

@@ -52,9 +52,10 @@ class Robot(Protocol):
 
     @property
     def reinit_timeout_ns(self) -> int:
-        """The longest ``reinit`` may take (reconnecting to a board, restarting
-        its firmware); the step process is not taken for hung meanwhile. 0 for
-        a driver whose re-init is instant."""
+        """The longest ``reinit`` (or ``open``) may take: reconnecting to a
+        board, restarting its firmware. The step process is not taken for hung
+        meanwhile, and start-up waits this long on top of its own allowance.
+        0 for a driver whose re-init is instant."""
         ...
 
     def fds(self) -> Sequence[int]:
