@@ -55,11 +55,10 @@ class AuthGate:
         *,
         max_output_bytes: int,
         deliver: Callable[[list[Line]], None],
-        refused: Summary | None = None,
+        refused: Summary,
     ) -> None:
         self._auth = auth
-        # Lines refused before AUTH, summed up per host like rejected lines.
-        self._refused = refused if refused is not None else Summary(log, "lines refused")
+        self._refused = refused  # lines refused before AUTH: summed with the rejected ones
         self._transport = transport
         self._peer = peer
         self._host = host or peer
