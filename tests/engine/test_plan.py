@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from halfstep.engine import (
@@ -14,6 +16,7 @@ from halfstep.engine import (
     SetOver,
     SetStarted,
     SetView,
+    ramp,
 )
 from halfstep.protocol import parse
 from halfstep.protocol.model import Motor, WaitMode
@@ -216,3 +219,22 @@ def test_a_billion_step_move_costs_what_a_short_one_does(line: str) -> None:
         SetOver,
     ]
     assert rig.of(SetOver)[0].t_ns == 10**6 * S
+
+
+def test_a_ramped_run_is_timed_by_its_motion() -> None:
+    accel = ramp.accel_per_ns2(2000)
+    (motion,) = ramp.move(ramp.at_rest(0), 1, 2000, 1_000_000, accel)
+    first = motion.time_of_step(1)
+    run = Run(7, Motor.BASE, 1, first, 1_000_000, 2000, motion)
+    # From rest at 0 the k-th step is isqrt(floor(2k * 10**18 / A)) until the rate (section 8).
+    assert run.step_ns(1) == math.isqrt(2 * 10**18 // 2000) == first
+    assert run.step_ns(100) == math.isqrt(2 * 100 * 10**18 // 2000)
+    assert run.start_ns == 0
+    assert run.steps_until(first - 1) == 0
+    for k in (1, 2, 250, 1000, 1999, 2000):
+        assert run.steps_until(run.step_ns(k)) == k
+        assert run.steps_until(run.step_ns(k) - 1) == k - 1
+    assert run.last_ns == run.step_ns(2000) == motion.last_step_ns
+    cut = run.truncated(run.step_ns(300))
+    assert (cut.count, cut.motion, cut.last_ns) == (300, motion, run.step_ns(300))
+    assert cut.steps_until(run.step_ns(1999)) == 300

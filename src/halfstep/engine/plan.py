@@ -9,6 +9,13 @@ A ``Run`` is every half-step one motor makes for one instruction: the k-th
 step (k = 1 .. count) is due at ``first_ns + (k - 1) * interval_ns``. A run of
 10**9 steps costs what a run of 10 does.
 
+A ramped run (a motor with ``accel``, decisions.md section 8) carries its
+``motion``, a ``RampRun`` (``engine/ramp.py``): its k-th step is due at
+``motion.time_of_step(k)``, still O(1) from the description; ``first_ns`` is
+then its first step's instant and ``interval_ns`` the fastest interval it
+reaches (the instruction's). A driver never computes a step time itself: it
+asks ``step_ns(k)`` and ``steps_until(t)``, which mean the same for both kinds.
+
 What the engine decides for the motors leaves the ``Session`` as
 ``PlanChange`` values, collected until the shell takes them (one batch per
 turn of lines):
@@ -31,13 +38,15 @@ and corrects the motor's counter by the difference.
 Invariant: every run the engine makes is announced once with ``RunStarted``,
 and cut at most once per stop, in the order the engine decided them.
 
-Pure data: this module reads no clock and imports nothing of the engine.
+Pure data: this module reads no clock and imports nothing of the engine but
+the ramp's description (``engine/ramp.py``, pure arithmetic).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from halfstep.engine.ramp import RampRun
 from halfstep.protocol.model import Motor
 
 
@@ -48,7 +57,8 @@ class Run:
     ``direction`` is +1 (R: the counter goes up) or -1 (L). ``count`` is
     ``None`` for a run with no end of its own (unit U). ``run_id`` numbers the
     runs an engine has made, so a driver can tell a shortened run from a new
-    one.
+    one. ``motion`` is set for a ramped run: it times the steps, and ``count``
+    (never more than the motion's) says how many of them the run makes.
     """
 
     run_id: int
@@ -57,21 +67,30 @@ class Run:
     first_ns: int
     interval_ns: int
     count: int | None
+    motion: RampRun | None = None
 
     @property
     def start_ns(self) -> int:
-        """When the instruction started: one interval before the first step."""
+        """When the motion started: one interval before the first step, or the ramp's start."""
+        if self.motion is not None:
+            t0 = self.motion.t0
+            return -(-t0.numerator // t0.denominator)
         return self.first_ns - self.interval_ns
 
     def steps_until(self, t_ns: int) -> int:
         """How many of this run's steps are due at or before ``t_ns``."""
         if t_ns < self.first_ns:
             return 0
-        due = (t_ns - self.first_ns) // self.interval_ns + 1
+        if self.motion is not None:
+            due = self.motion.steps_by(t_ns)
+        else:
+            due = (t_ns - self.first_ns) // self.interval_ns + 1
         return due if self.count is None or due < self.count else self.count
 
     def step_ns(self, k: int) -> int:
         """When step ``k`` (1-based) is due."""
+        if self.motion is not None:
+            return self.motion.time_of_step(k)
         return self.first_ns + (k - 1) * self.interval_ns
 
     @property
@@ -84,7 +103,15 @@ class Run:
     def truncated(self, t_ns: int) -> Run:
         """This run cut at ``t_ns``: the steps due at or before it, none after."""
         count = self.steps_until(t_ns)
-        return Run(self.run_id, self.motor, self.direction, self.first_ns, self.interval_ns, count)
+        return Run(
+            self.run_id,
+            self.motor,
+            self.direction,
+            self.first_ns,
+            self.interval_ns,
+            count,
+            self.motion,
+        )
 
 
 # -- what travels to the driver, and back ------------------------------------

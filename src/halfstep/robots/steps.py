@@ -65,7 +65,7 @@ class _Pending:
         count = self.count
         if count is not None and self.delivered >= count:
             return None
-        return self.run.first_ns + self.delivered * self.run.interval_ns
+        return self.run.step_ns(self.delivered + 1)
 
     def done(self) -> RunDone:
         return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
