@@ -144,12 +144,25 @@ PlanChange = RunStarted | RunCut | Halt
 
 @dataclass(frozen=True, slots=True)
 class RunDone:
-    """A run is over in the driver: the motor really made ``steps`` of it."""
+    """A run is over in the driver: the motor really made ``steps`` of it.
+
+    ``error_bound`` is 0 when ``steps`` is exact (the normal path, and every
+    stop a driver saw happen). A driver that cannot know (a microcontroller
+    that shut down, a step process that died) gives its best estimate in
+    ``steps`` and in ``error_bound`` how far from it the true count can be
+    at most, either way; ``None`` if it cannot bound it at all. The session
+    then marks the motor's position uncertain (decisions.md section 9).
+    """
 
     run_id: int
     motor: Motor
     direction: int
     steps: int
+    error_bound: int | None = 0
+
+    @property
+    def exact(self) -> bool:
+        return self.error_bound == 0
 
 
 __all__ = [
