@@ -5,8 +5,8 @@ script's time; ``serve`` through its shell, here the rig (the session, the
 robot in this process, a number for the time), one lead ahead of the motors,
 with the robot's step-rate limit and a catch-up budget (its turns cost no
 time here: what a slow catch-up does is tests/engine/test_session.py's).
-For random scripts and configurations (the arm's intervals, the limit, the
-lead, the budget), every reply is the same, in order.
+For random scripts and configurations (the arm's intervals, ramps, soft
+limits, the limit, the lead, the budget), every reply is the same, in order.
 
 One exception, by the rules: a halt (``R!!``) stops the motors at once, not
 one lead later, and the counters then count the steps really made
@@ -65,6 +65,9 @@ def _case(draw: st.DrawFn) -> tuple[ArmSpec, int, int, int | None, list[tuple[in
     limits = st.sampled_from([(None, None), (None, None), (-20, 30), (0, 5), (-3, None)])
     bounds = draw(st.lists(limits, min_size=6, max_size=6))
     always = draw(st.lists(st.booleans(), min_size=6, max_size=6))
+    # Ramps on some motors (decisions.md 8): steep enough to matter in a short script.
+    ramps = st.sampled_from([None, None, Fraction(2000), Fraction(10**6), Fraction(4 * 10**6)])
+    accels = draw(st.lists(ramps, min_size=6, max_size=6))
     arm = ArmSpec(
         tuple(
             MotorSpec(
@@ -74,9 +77,10 @@ def _case(draw: st.DrawFn) -> tuple[ArmSpec, int, int, int | None, list[tuple[in
                 low,
                 high,
                 is_always,
+                accel=accel,
             )
-            for spec, interval, (low, high), is_always in zip(
-                DEFAULT_ARM.motors, intervals, bounds, always, strict=True
+            for spec, interval, (low, high), is_always, accel in zip(
+                DEFAULT_ARM.motors, intervals, bounds, always, accels, strict=True
             )
         )
     )

@@ -58,7 +58,11 @@ _MOTOR_KEYS = (
     "max",
     "limits",
     "home_position",
+    "accel",
 )
+# Half-steps per second squared an accel may be: a million times what a
+# 28BYJ-48 takes; above it is surely a typo (and 0 means no ramps).
+MAX_ACCEL = Decimal(1_000_000_000)
 # Positions (half-steps) a soft limit or home position may be: far beyond any arm.
 MAX_POSITION = 10**12
 _TOP_KEYS = ("robot", "motor", "server", "timing", "http", "auth", "mqtt")  # and the drivers'
@@ -498,4 +502,8 @@ def _motor(table: Table, default: MotorSpec) -> MotorSpec:
         raise table.error(
             "home_position", f"must be within min and max (HOME HERE sets it), got {home}{given}"
         )
-    return MotorSpec(name, interval, scale, lowest, highest, limits == "always", home)
+    accel = table.number(
+        "accel", 0, low=0, high=MAX_ACCEL, unit="half-steps per second squared (0: no ramps)"
+    )
+    ramp = Fraction(accel) if accel > 0 else None
+    return MotorSpec(name, interval, scale, lowest, highest, limits == "always", home, ramp)

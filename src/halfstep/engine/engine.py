@@ -32,6 +32,8 @@ from halfstep.engine.events import (
     InstructionStarted,
     InstructionStopped,
     QueueDropped,
+    RampRunOver,
+    RampRunStarted,
     SetEnd,
     SetOver,
     SetStarted,
@@ -40,6 +42,8 @@ from halfstep.engine.events import (
 from halfstep.engine.limits import LimitStop, bounds, clip
 from halfstep.engine.motion import NO_CARRY, plan_instruction
 from halfstep.engine.plan import Run
+from halfstep.engine.ramp import RampRun, State, accel_per_ns2, at_rest, slow_to_rest
+from halfstep.engine.ramping import clip_ramped, end_position, plan_ramped
 from halfstep.engine.views import InstructionView, QueuedView, SetView
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import (
@@ -81,6 +85,16 @@ class _Active:
     run: Run | None
     carry_after: Fraction | None  # the motor's carry once it completes (H, D moves)
     ended: bool = False
+    ramp_runs: tuple[Run, ...] = ()  # a ramped motor's: the runs this instruction planned
+
+
+@dataclass(slots=True)
+class _Segment:
+    """One run of a ramped motor's motion (``run`` ``None``: it makes no step)."""
+
+    ramp: RampRun
+    run: Run | None
+    end_ns: int | None  # from when the motor is at rest (None: never)
 
 
 @dataclass(slots=True)
@@ -89,6 +103,11 @@ class _Set:
     wait_mode: WaitMode  # W or N only
     source: InstructionSet
     actives: dict[Motor, _Active]
+
+
+def _accel_of(accel: Fraction | None) -> Fraction | None:
+    """``[motor.N] accel`` in half-steps per ns**2 (``None``: no ramps)."""
+    return None if accel is None else accel_per_ns2(accel)
 
 
 class Engine:
@@ -118,6 +137,15 @@ class Engine:
         self._run_count = 0
         # Step interval by (motor, period): frontends use a handful of periods.
         self._intervals: dict[tuple[Motor, Decimal], int] = {}
+        # Ramps (decisions.md 8): a ramped motor's motion is its own, a few
+        # runs in order (the first maybe under way), planned by each
+        # instruction from the state the motion is in, and slowing to rest
+        # (``_pending`` until the instant is through) once one is stopped.
+        self._accel = [_accel_of(arm[m].accel) for m in MOTORS]
+        self._ramped = tuple(m for m in MOTORS if self._accel[m] is not None)
+        self._motions: list[list[_Segment]] = [[] for _ in MOTORS]
+        self._pending: list[State | None] = [None] * len(MOTORS)
+        self._fastest = [0] * len(MOTORS)  # the interval each ramped motor last moved toward
 
     # -- inspection -------------------------------------------------------
 
@@ -155,6 +183,8 @@ class Engine:
     def moving(self, motor: Motor) -> bool:
         """Whether ``motor`` has a run with steps still due."""
         run = self._runs[motor]
+        if run is None:
+            run = self._motion_run(motor)
         return run is not None and (run.count is None or run.steps_until(self._now_ns) < run.count)
 
     def home_here(self, motor: Motor) -> None:
@@ -172,8 +202,30 @@ class Engine:
         return self._carry[motor]
 
     def plan(self) -> tuple[Run | None, ...]:
-        """Each motor's current run, or ``None``: what a robot driver executes."""
-        return tuple(self._runs)
+        """Each motor's current run, or ``None``: what a robot driver executes
+        (for a ramped motor, the run of its motion under way or next)."""
+        if not self._ramped:
+            return tuple(self._runs)
+        return tuple(
+            run if run is not None else self._motion_run(motor)
+            for motor, run in zip(MOTORS, self._runs, strict=True)
+        )
+
+    def live_runs(self) -> list[Run]:
+        """Every run announced whose steps may still be due: a driver's whole plan."""
+        runs = [run for run in self._runs if run is not None]
+        for motor in self._ramped:
+            runs.extend(seg.run for seg in self._motions[motor] if seg.run is not None)
+        return runs
+
+    def halt_motions(self) -> None:
+        """Every ramped motor stops at once, ramps or not (``R!!``, a fault, a
+        halt): its runs are cut at the instant reached, with no slow-down."""
+        now = self._now_ns
+        for motor in self._ramped:
+            self._pending[motor] = None
+            if self._motions[motor]:
+                self._take_state(motor, now)
 
     def current_set(self) -> SetView | None:
         current = self._current
@@ -202,7 +254,14 @@ class Engine:
         if over is not None and over < self._now_ns:
             over = self._now_ns  # a merge can make a set over "at once": not earlier
         if first_end is not None and (over is None or first_end < over):
-            return first_end
+            over = first_end
+        if self._ramped:  # a ramped run that comes to its end is over then
+            for motor in self._ramped:
+                segments = self._motions[motor]
+                if segments:
+                    end = segments[0].end_ns
+                    if end is not None and (over is None or end < over):
+                        over = max(end, self._now_ns)
         return over
 
     def _scan_due(self) -> tuple[int | None, int | None]:
@@ -279,6 +338,7 @@ class Engine:
         if kind is SpecialKind.COUNTER_RESET:
             self._reset_counters()
         else:
+            self.halt_motions()  # R!! stops every motor at once, ramps or not
             self._stop_everything(SetEnd.REINIT)
         return OK
 
@@ -322,7 +382,9 @@ class Engine:
 
         For a halt while a chain of sets that take no time is due
         (``advance`` returned ``False``): none of them is worked through.
+        Every motor stops at once (a halt), ramped or not.
         """
+        self.halt_motions()
         self._stop_everything(SetEnd.CANCELLED)
 
     def correct(self, motor: Motor, delta: int, moved: int | None = None) -> None:
@@ -371,11 +433,20 @@ class Engine:
     def _settle(self, budget: int | None = None) -> int | None:
         """Bring the chain up to ``now_ns``; return what is left of ``budget``.
 
-        Instructions whose end is due stop first; then, if the current set is
-        over, it ends and the next one starts at this same instant, and so on
-        for sets that are over at once, ``budget`` sets at most (``None``: no
-        limit).
+        Ramped runs that are over by now end first; then instructions whose
+        end is due stop; then, if the current set is over, it ends and the
+        next one starts at this same instant, and so on for sets that are
+        over at once, ``budget`` sets at most (``None``: no limit). A ramped
+        motor stopped at this instant and given nothing new slows to rest.
         """
+        if not self._ramped:
+            return self._settle_chain(budget)
+        self._fold()
+        budget = self._settle_chain(budget)
+        self._slow_down_stopped()
+        return budget
+
+    def _settle_chain(self, budget: int | None) -> int | None:
         now = self._now_ns
         while (current := self._current) is not None:
             for active in current.actives.values():
@@ -448,6 +519,8 @@ class Engine:
             self._emit(SetOver(t_ns, current.index, why))
 
     def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
+        if self._accel[motor] is not None:
+            return self._start_ramped(set_index, motor, instruction, t0)
         interval_ns = self._interval_ns(motor, instruction.period)
         planned = plan_instruction(
             instruction,
@@ -493,6 +566,9 @@ class Engine:
 
     def _stop(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
         """End ``active`` at ``t_ns``: the steps due by then are made, none after."""
+        if self._accel[active.motor] is not None:
+            self._stop_ramped(current, active, t_ns, why)
+            return
         motor = active.motor
         run = active.run
         steps = 0
@@ -525,8 +601,195 @@ class Engine:
     def _counter(self, motor: Motor) -> int:
         run = self._runs[motor]
         if run is None:
+            segments = self._motions[motor]
+            if segments:  # a ramped motor's motion: its runs' steps due by now
+                now = self._now_ns
+                return self._base[motor] + sum(
+                    seg.run.direction * seg.run.steps_until(now)
+                    for seg in segments
+                    if seg.run is not None
+                )
             return self._base[motor]
         return self._base[motor] + run.direction * run.steps_until(self._now_ns)
+
+    # -- ramped motors (decisions.md 8, engine/ramping.py) -------------------
+
+    def _motion_run(self, motor: Motor) -> Run | None:
+        for seg in self._motions[motor]:
+            if seg.run is not None:
+                return seg.run
+        return None
+
+    def _start_ramped(
+        self, set_index: int, motor: Motor, instruction: Instruction, t0: int
+    ) -> _Active:
+        accel = self._accel[motor]
+        assert accel is not None
+        interval_ns = self._interval_ns(motor, instruction.period)
+        stop = instruction.rotation is Rotation.STOP
+        state: State | None = None
+        if not stop:  # N plans nothing: a moving motor keeps slowing to rest
+            state = self._pending[motor]
+            self._pending[motor] = None
+            if state is None:
+                state = self._take_state(motor, t0)
+        counter = self._counter(motor)
+        planned = plan_instruction(
+            instruction,
+            self._arm[motor],
+            t0_ns=t0,
+            interval_ns=interval_ns,
+            counter=counter,
+            carry=self._carry[motor],
+        )
+        end_ns = planned.end_ns
+        carry_after = planned.carry_after
+        runs: tuple[Run, ...] = ()
+        if state is not None:
+            motion = plan_ramped(
+                instruction,
+                planned,
+                state,
+                counter=counter,
+                t0_ns=t0,
+                interval_ns=interval_ns,
+                accel=accel,
+            )
+            assert motion is not None
+            ramps, end_ns = motion
+            if self._limited:
+                limits = bounds(self._arm[motor], self._homed[motor])
+                if limits is not None:
+                    position = counter + self._offset[motor]
+                    direction = planned.direction  # an I goes the way its last run goes
+                    if instruction.rotation is Rotation.INITIAL:
+                        direction = ramps[-1].direction
+                    bound = limits[1] if direction > 0 else limits[0]
+                    clipped = clip_ramped(
+                        ramps,
+                        state,
+                        direction=direction,
+                        bound=bound,
+                        position=position,
+                        interval_ns=interval_ns,
+                        accel=accel,
+                    )
+                    if clipped is not None:
+                        assert bound is not None
+                        ramps, end_ns, carry_after = clipped, clipped[-1].end_ns, None
+                        stop_at = end_position(clipped, position)
+                        side = "max" if direction > 0 else "min"
+                        self._limit_stops.append(LimitStop(t0, motor, stop_at, side))
+            runs = self._add_motion(motor, ramps, interval_ns, set_index)
+            self._fastest[motor] = interval_ns
+        if self._listener is not None:
+            first = runs[0] if runs else None
+            self._emit(InstructionStarted(t0, set_index, motor, instruction, first, end_ns))
+        return _Active(instruction, motor, t0, end_ns, None, carry_after, ramp_runs=runs)
+
+    def _add_motion(
+        self, motor: Motor, ramps: tuple[RampRun, ...], interval_ns: int, set_index: int | None
+    ) -> tuple[Run, ...]:
+        """Append ``ramps`` to ``motor``'s motion; announce the runs with steps."""
+        segments = self._motions[motor]
+        runs: list[Run] = []
+        for ramp in ramps:
+            run = None
+            if ramp.count != 0:
+                # Its fastest interval: the instruction's, unless it starts
+                # faster (slowing from the motion before).
+                interval = interval_ns if ramp.v0 * interval_ns <= 1 else self._fastest[motor]
+                self._run_count += 1
+                run = Run(
+                    self._run_count,
+                    motor,
+                    ramp.direction,
+                    ramp.time_of_step(1),
+                    interval,
+                    ramp.count,
+                    ramp,
+                )
+                runs.append(run)
+                if self._listener is not None:
+                    self._emit(RampRunStarted(self._now_ns, run, set_index))
+            segments.append(_Segment(ramp, run, ramp.end_ns))
+        return tuple(runs)
+
+    def _take_state(self, motor: Motor, t_ns: int) -> State:
+        """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
+        none after) and return the exact state it was in then."""
+        segments = self._motions[motor]
+        state = at_rest(t_ns)
+        for seg in segments:
+            ramp, run = seg.ramp, seg.run
+            if ramp.t0 <= t_ns:
+                kept, state = ramp.cut(t_ns)
+            else:
+                kept = 0
+            if run is not None:
+                kept = run.steps_until(t_ns)
+                self._base[motor] += run.direction * kept
+                if self._listener is not None:
+                    self._emit(RampRunOver(t_ns, run.truncated(t_ns), kept, True))
+        segments.clear()
+        self._due = None
+        return state
+
+    def _fold(self) -> None:
+        """End the ramped runs whose motion is over by now (all steps made)."""
+        now = self._now_ns
+        for motor in self._ramped:
+            segments = self._motions[motor]
+            while segments:
+                seg = segments[0]
+                if seg.end_ns is None or seg.end_ns > now:
+                    break
+                segments.pop(0)
+                run = seg.run
+                if run is not None:
+                    steps = run.count or 0
+                    self._base[motor] += run.direction * steps
+                    if self._listener is not None:
+                        self._emit(RampRunOver(seg.end_ns, run, steps, False))
+
+    def _slow_down_stopped(self) -> None:
+        """Motors stopped at this instant and given nothing new slow to rest."""
+        pending = self._pending
+        for motor in self._ramped:
+            state = pending[motor]
+            if state is not None:
+                pending[motor] = None
+                accel = self._accel[motor]
+                assert accel is not None
+                self._add_motion(motor, (slow_to_rest(state, accel),), self._fastest[motor], None)
+
+    def _stop_ramped(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
+        """End a ramped motor's instruction: its motion goes on if it ended by
+        itself (or was an ``N``); else it is cut here and slows to rest."""
+        motor = active.motor
+        completed = active.end_ns is not None and active.end_ns <= t_ns
+        if not completed and active.instruction.rotation is not Rotation.STOP:
+            state = self._take_state(motor, t_ns)
+            self._pending[motor] = None if state.at_rest else state
+        if completed and active.carry_after is not None:
+            self._carry[motor] = active.carry_after
+        steps = sum(run.steps_until(t_ns) for run in active.ramp_runs)
+        active.ended = True
+        active.end_ns = t_ns
+        self._due = None
+        if self._listener is not None:
+            self._emit(
+                InstructionStopped(
+                    t_ns,
+                    current.index,
+                    motor,
+                    active.instruction,
+                    None,
+                    steps,
+                    self._counter(motor),
+                    why,
+                )
+            )
 
     def _emit(self, event: Event) -> None:
         if self._listener is not None:

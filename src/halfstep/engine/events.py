@@ -70,6 +70,30 @@ class InstructionStopped:
 
 
 @dataclass(frozen=True, slots=True)
+class RampRunStarted:
+    """A ramped motor's run begins (decisions.md 8): its motion is its own,
+    so these come for every one of its runs, an instruction's (``set_index``)
+    or the slow-down to rest after one (``set_index`` ``None``). For a ramped
+    motor ``InstructionStarted.run`` is the instruction's first run (or
+    ``None``) and ``InstructionStopped.run`` is ``None``: the runs are these."""
+
+    t_ns: int
+    run: Run
+    set_index: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class RampRunOver:
+    """A ramped run is over: all its steps made (``cut`` False), or cut at
+    ``t_ns`` to its first ``steps`` (``run`` as it finally stands)."""
+
+    t_ns: int
+    run: Run
+    steps: int
+    cut: bool
+
+
+@dataclass(frozen=True, slots=True)
 class QueueDropped:
     t_ns: int
     count: int
@@ -81,5 +105,12 @@ class CountersReset:
 
 
 Event = (
-    SetStarted | SetOver | InstructionStarted | InstructionStopped | QueueDropped | CountersReset
+    SetStarted
+    | SetOver
+    | InstructionStarted
+    | InstructionStopped
+    | RampRunStarted
+    | RampRunOver
+    | QueueDropped
+    | CountersReset
 )

@@ -47,8 +47,12 @@ class Correction:
         ``made`` differ by them), those due after the last counter reset; a
         step due by the reset counts no more, made or not (``C!!``)."""
         low, high = sorted((self.planned, self.made))  # steps low+1 .. high differ
-        if reset_ns is not None and reset_ns >= self.run.first_ns:
-            due_by_reset = (reset_ns - self.run.first_ns) // self.run.interval_ns + 1
+        run = self.run
+        if reset_ns is not None and reset_ns >= run.first_ns:
+            if run.motion is not None:  # a ramped run: its motion times its steps
+                due_by_reset = run.motion.steps_by(reset_ns)
+            else:
+                due_by_reset = (reset_ns - run.first_ns) // run.interval_ns + 1
             low = max(low, due_by_reset)
         counted = max(0, high - low)
         return counted if self.made > self.planned else -counted

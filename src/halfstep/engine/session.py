@@ -64,11 +64,14 @@ from halfstep.engine.events import (
     Event,
     InstructionStarted,
     InstructionStopped,
+    RampRunOver,
+    RampRunStarted,
     StopReason,
 )
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
+from halfstep.engine.ramping import shifted
 from halfstep.engine.rates import arm_rate, rate_over, set_intervals
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
@@ -383,6 +386,7 @@ class Session:
             engine.advance(max(engine.now_ns, self.engine_ns(self._now_ns)))
         self._behind = False
         self._tail = None
+        engine.halt_motions()  # at once, ramps or not (decisions.md 8)
         engine.execute(_STOP_ALL)
 
     # -- internals ------------------------------------------------------------------------
@@ -531,14 +535,16 @@ class Session:
         if not self._robot:
             return
         self._changes.append(Halt())
-        self._halted.update(run.run_id for run in self.engine.plan() if run is not None)
+        self._halted.update(run.run_id for run in self.engine.live_runs())
 
     def _on_event(self, event: Event) -> None:
         if self._listener is not None:
             self._listener(event)
-        if isinstance(event, InstructionStarted):
+        if isinstance(event, RampRunStarted | RampRunOver):
+            self._on_ramp(event)
+        elif isinstance(event, InstructionStarted):
             run = event.run
-            if run is not None:
+            if run is not None and run.motion is None:  # a ramped run: _on_ramp
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 self._changes.append(RunStarted(run))
@@ -551,6 +557,25 @@ class Session:
             self._correct(self._ledger.engine_final(run, planned))
         elif isinstance(event, CountersReset):
             self._reset_ns = event.t_ns
+
+    def _on_ramp(self, event: RampRunStarted | RampRunOver) -> None:
+        """A ramped motor's runs are its motion's, not its instructions'
+        (decisions.md 8): each is announced, and cut or ended, on its own."""
+        run = event.run
+        if isinstance(event, RampRunStarted):
+            shift = self._shift_ns
+            if shift:
+                motion = run.motion
+                assert motion is not None
+                run = dataclasses.replace(
+                    run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
+                )
+            self._changes.append(RunStarted(run))
+            return
+        if event.cut:
+            at_ns = event.t_ns + self._shift_ns
+            self._changes.append(RunCut(run.run_id, run.motor, event.steps, at_ns))
+        self._correct(self._ledger.engine_final(run, event.steps))
 
     def _correct(self, correction: Correction | None) -> None:
         if correction is None:

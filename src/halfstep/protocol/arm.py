@@ -38,7 +38,9 @@ class MotorSpec:
     ``min`` and ``max`` are its soft limits, positions in half-steps (``None``:
     none); they hold once the motor is homed, or always with
     ``limits_always``. ``home_position`` is the position ``HOME HERE`` gives
-    it (decisions.md 9, engine/limits.py).
+    it (decisions.md 9, engine/limits.py). ``accel`` is its acceleration in
+    half-steps per second squared (``None``: no ramps, every move at its
+    constant rate; decisions.md 8, engine/ramping.py).
     """
 
     name: str
@@ -48,6 +50,7 @@ class MotorSpec:
     max: int | None = None
     limits_always: bool = False
     home_position: int = 0
+    accel: Fraction | None = None
     interval_ns_exact: Fraction = field(init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -56,6 +59,10 @@ class MotorSpec:
     @property
     def has_limits(self) -> bool:
         return self.min is not None or self.max is not None
+
+    @property
+    def ramped(self) -> bool:
+        return self.accel is not None
 
     @property
     def has_degrees(self) -> bool:
