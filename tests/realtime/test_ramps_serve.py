@@ -1,0 +1,116 @@
+"""Ramps from a line to a step (decisions.md 8), in virtual time: ``serve``
+makes the steps ``simulate`` shows, one lead after each line's arrival.
+
+The rig is the session, a ``StepTimer`` on the recording robot and a number
+for the time (``rig.py``); the lead is 3 ms. Motor 0 has ``accel = 2000``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from fractions import Fraction
+
+from halfstep.cli.simulate import ScriptLine, run_script
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
+from halfstep.protocol.replies import Counters, format_reply
+
+from .rig import LEAD, MS, Rig
+
+S = 1000 * MS
+ARM = ArmSpec((replace(DEFAULT_ARM[0], accel=Fraction(2000)), *DEFAULT_ARM.motors[1:]))
+
+
+def _ceil_sqrt(y: int) -> int:
+    root = math.isqrt(y)
+    return root if root * root == y else root + 1
+
+
+def _trapezoid_ns(k: int) -> int:
+    """``0,R,H,2000,1`` from rest at 0, A = 2000: step k."""
+    if k <= 250:
+        return math.isqrt(2 * k * 10**18 // 2000)
+    if k <= 1750:
+        return S // 2 + (k - 250) * MS
+    return 5 * S // 2 - _ceil_sqrt((2000 - k) * 10**15)
+
+
+def _due(rig: Rig, motor: int = 0) -> list[int]:
+    return [s.due_ns for s in rig.robot.steps if s.motor == motor]
+
+
+def test_the_robot_makes_each_ramped_step_at_its_instant_one_lead_later() -> None:
+    rig = Rig(arm=ARM)
+    rig.line("C!W!0,R,H,2000,1", 0)
+    rig.run_to(3 * S)
+    assert _due(rig) == [LEAD + _trapezoid_ns(k) for k in range(1, 2001)]
+    assert all(s.at_ns == s.due_ns for s in rig.robot.steps), "none early, none late"
+    assert rig.line("I!!", 3 * S) == Counters((2000, 0, 0, 0, 0, 0))
+    assert rig.session.take_corrections() == []
+    assert rig.session.unpaired == 0
+
+
+def test_stop_all_from_speed_reaches_the_robot_ahead_of_its_steps() -> None:
+    rig = Rig(arm=ARM)
+    rig.line("C!W!0,R,H,2000,1", 0)
+    rig.line("C!W!A,N,H,0,1", S)
+    rig.line("A!W!1,R,H,2,1", S)
+    rig.run_to(3 * S)
+    due = _due(rig)
+    assert len(due) == 1000 and due[749] <= S + LEAD < due[750]
+    assert due[-1] == 3 * S // 2 + LEAD
+    # The slow-down's steps: at A to rest on 1,000 at 1.5 s.
+    assert due[750:] == [
+        3 * S // 2 + LEAD - _ceil_sqrt((1000 - k) * 10**15) for k in range(751, 1001)
+    ]
+    assert _due(rig, 1) == [S + LEAD + MS, S + LEAD + 2 * MS]  # the next set at once
+    assert list(rig.counters) == rig.made() == [1000, 2, 0, 0, 0, 0]
+    assert rig.session.take_corrections() == []
+    assert rig.session.unpaired == 0
+
+
+def test_a_reversal_runs_queue_on_the_motor_and_the_ledger_pairs_each() -> None:
+    rig = Rig(arm=ARM)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("M!W!0,L,H,100,1", S)  # slows to rest on 1,000 at 1.5 s, then 100 back
+    rig.line("M!W!0,R,H,10,1", S + 100 * MS)  # while still slowing: the same way again
+    rig.run_to(10 * S)
+    assert list(rig.counters) == rig.made()
+    assert rig.session.take_corrections() == []
+    assert rig.session.unpaired == 0
+    script = [
+        ScriptLine(1, 0, "C!W!0,R,U,0,1"),
+        ScriptLine(2, S, "M!W!0,L,H,100,1"),
+        ScriptLine(3, S + 100 * MS, "M!W!0,R,H,10,1"),
+        ScriptLine(4, 10 * S, "I!!"),
+    ]
+    replies: list[str] = []
+    run_script(script, ARM, replies.append)
+    assert replies[-1].split(" ", 1)[1].rstrip("\n") == format_reply(rig.line("I!!", 10 * S))
+
+
+def test_reinit_stops_a_ramped_motor_at_once() -> None:
+    rig = Rig(arm=ARM, lead_ns=0)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("R!!", S)
+    rig.run_to(3 * S)
+    assert rig.made()[0] == 750 == rig.counters[0]
+    assert rig.session.unpaired == 0
+
+
+def test_a_ramped_move_after_a_late_set_is_shifted_whole_never_in_a_burst() -> None:
+    """decisions.md 3: a set reached late starts when it is reached; a ramped
+    run then moves in time whole, every step of its motion as late as its start."""
+    rig = Rig(arm=ARM, sets_per_turn=64, turn_ns=5 * MS)
+    rig.line("C!W!1,R,H,2,1", 0)
+    for _ in range(2_000):
+        rig.line("A!W!A,N,S,0,1", 0)
+    rig.line("A!W!0,R,H,2000,1", 0)
+    rig.run_to(5 * S)
+    (shift,) = rig.shifts
+    assert 100 * MS < shift < 200 * MS
+    start = LEAD + 2 * MS + shift
+    assert _due(rig) == [start + _trapezoid_ns(k) for k in range(1, 2001)]
+    assert all(s.late_ns == 0 for s in rig.robot.steps)
+    assert rig.line("I!!", 6 * S) == Counters((2000, 2, 0, 0, 0, 0))
+    assert rig.session.take_corrections() == []
