@@ -42,8 +42,8 @@ from halfstep.engine.events import (
 from halfstep.engine.limits import LimitStop, bounds, clip
 from halfstep.engine.motion import NO_CARRY, plan_instruction
 from halfstep.engine.plan import Run
-from halfstep.engine.ramp import RampRun, State, accel_per_ns2, at_rest, slow_to_rest
-from halfstep.engine.ramping import clip_ramped, end_position, plan_ramped
+from halfstep.engine.ramp import RampRun, State, at_rest, slow_to_rest
+from halfstep.engine.ramping import accel_of, plan_motor
 from halfstep.engine.views import InstructionView, QueuedView, SetView
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import (
@@ -105,11 +105,6 @@ class _Set:
     actives: dict[Motor, _Active]
 
 
-def _accel_of(accel: Fraction | None) -> Fraction | None:
-    """``[motor.N] accel`` in half-steps per ns**2 (``None``: no ramps)."""
-    return None if accel is None else accel_per_ns2(accel)
-
-
 class Engine:
     """The arm's brain in virtual time: commands in, replies and runs out."""
 
@@ -141,7 +136,7 @@ class Engine:
         # runs in order (the first maybe under way), planned by each
         # instruction from the state the motion is in, and slowing to rest
         # (``_pending`` until the instant is through) once one is stopped.
-        self._accel = [_accel_of(arm[m].accel) for m in MOTORS]
+        self._accel = [accel_of(arm[m].accel) for m in MOTORS]
         self._ramped = tuple(m for m in MOTORS if self._accel[m] is not None)
         self._motions: list[list[_Segment]] = [[] for _ in MOTORS]
         self._pending: list[State | None] = [None] * len(MOTORS)
@@ -210,6 +205,11 @@ class Engine:
             run if run is not None else self._motion_run(motor)
             for motor, run in zip(MOTORS, self._runs, strict=True)
         )
+
+    def motion(self, motor: Motor) -> tuple[RampRun, ...]:
+        """A ramped motor's motion from now: its runs under way and to come
+        (their steps due by now are counted); ``()`` at rest or without ramps."""
+        return tuple(seg.ramp for seg in self._motions[motor])
 
     def live_runs(self) -> list[Run]:
         """Every run announced whose steps may still be due: a driver's whole plan."""
@@ -626,66 +626,38 @@ class Engine:
         accel = self._accel[motor]
         assert accel is not None
         interval_ns = self._interval_ns(motor, instruction.period)
-        stop = instruction.rotation is Rotation.STOP
         state: State | None = None
-        if not stop:  # N plans nothing: a moving motor keeps slowing to rest
+        if instruction.rotation is not Rotation.STOP:
+            # N plans nothing: a moving motor keeps slowing to rest.
             state = self._pending[motor]
             self._pending[motor] = None
             if state is None:
                 state = self._take_state(motor, t0)
         counter = self._counter(motor)
-        planned = plan_instruction(
+        limits = bounds(self._arm[motor], self._homed[motor]) if self._limited else None
+        planned = plan_motor(
             instruction,
             self._arm[motor],
+            accel,
+            state,
             t0_ns=t0,
             interval_ns=interval_ns,
             counter=counter,
             carry=self._carry[motor],
+            position=counter + self._offset[motor],
+            limits=limits,
         )
-        end_ns = planned.end_ns
-        carry_after = planned.carry_after
         runs: tuple[Run, ...] = ()
-        if state is not None:
-            motion = plan_ramped(
-                instruction,
-                planned,
-                state,
-                counter=counter,
-                t0_ns=t0,
-                interval_ns=interval_ns,
-                accel=accel,
-            )
-            assert motion is not None
-            ramps, end_ns = motion
-            if self._limited:
-                limits = bounds(self._arm[motor], self._homed[motor])
-                if limits is not None:
-                    position = counter + self._offset[motor]
-                    direction = planned.direction  # an I goes the way its last run goes
-                    if instruction.rotation is Rotation.INITIAL:
-                        direction = ramps[-1].direction
-                    bound = limits[1] if direction > 0 else limits[0]
-                    clipped = clip_ramped(
-                        ramps,
-                        state,
-                        direction=direction,
-                        bound=bound,
-                        position=position,
-                        interval_ns=interval_ns,
-                        accel=accel,
-                    )
-                    if clipped is not None:
-                        assert bound is not None
-                        ramps, end_ns, carry_after = clipped, clipped[-1].end_ns, None
-                        stop_at = end_position(clipped, position)
-                        side = "max" if direction > 0 else "min"
-                        self._limit_stops.append(LimitStop(t0, motor, stop_at, side))
-            runs = self._add_motion(motor, ramps, interval_ns, set_index)
+        if planned.runs is not None:
+            runs = self._add_motion(motor, planned.runs, interval_ns, set_index)
             self._fastest[motor] = interval_ns
+        if planned.limit is not None:
+            self._limit_stops.append(LimitStop(t0, motor, *planned.limit))
+        end_ns = planned.end_ns
         if self._listener is not None:
             first = runs[0] if runs else None
             self._emit(InstructionStarted(t0, set_index, motor, instruction, first, end_ns))
-        return _Active(instruction, motor, t0, end_ns, None, carry_after, ramp_runs=runs)
+        return _Active(instruction, motor, t0, end_ns, None, planned.carry_after, ramp_runs=runs)
 
     def _add_motion(
         self, motor: Motor, ramps: tuple[RampRun, ...], interval_ns: int, set_index: int | None

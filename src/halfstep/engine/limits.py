@@ -38,11 +38,13 @@ Pure: time is passed in, nothing here reads a clock.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Protocol
 
 from halfstep.engine.motion import Planned, plan_instruction
+from halfstep.engine.ramp import RampRun, State, accel_per_ns2, at_rest, slow_to_rest
+from halfstep.engine.ramping import accel_of, plan_motor, reach
 from halfstep.protocol.arm import ArmSpec, MotorSpec
 from halfstep.protocol.model import (
     MOTORS,
@@ -125,13 +127,30 @@ def limit_error(motor: Motor, position: int, limits: Bounds) -> Error | None:
 @dataclass(slots=True)
 class Tail:
     """Each motor's counter, position and carry once the chain as queued is
-    over (``reachable``: ``False`` if a set never ends, so later sets never start)."""
+    over (``reachable``: ``False`` if a set never ends, so later sets never start).
+
+    ``t_ns`` is that instant (on the engine's time line) and ``motions`` each
+    ramped motor's motion still under way then (its steps due by ``t_ns``
+    counted already): a ramped motor may still be slowing to rest when the
+    next set starts (decisions.md 8).
+    """
 
     counters: list[int]
     positions: list[int]
     carries: list[Fraction]
     reachable: bool = True
     known: bool = True  # False: the walk ran out of budget; nothing after is checked
+    t_ns: int = 0
+    motions: list[tuple[RampRun, ...]] = field(default_factory=lambda: [()] * len(MOTORS))
+
+    def copy(self) -> Tail:
+        return Tail(
+            list(self.counters),
+            list(self.positions),
+            list(self.carries),
+            t_ns=self.t_ns,
+            motions=list(self.motions),
+        )
 
 
 @dataclass(slots=True)
@@ -144,6 +163,11 @@ class _Move:
     count: int | None  # its steps in all, clipped; None: no end
     end_ns: int | None
     carry_after: Fraction | None
+    # A ramped motor's move: its new motion (None: the motion goes on as it
+    # is, the walk's), and whether stopping it early cuts that motion (an N does not).
+    ramped: bool = False
+    ramps: tuple[RampRun, ...] | None = None
+    moves_motor: bool = False
 
 
 class Walk:
@@ -157,6 +181,7 @@ class Walk:
         self.checking = True  # False: only the end matters (what was taken already)
         self.budget = WALK_BUDGET
         self._intervals: dict[tuple[Motor, object], int] = {}
+        self.accels = [accel_of(arm[m].accel) for m in MOTORS]
 
     @property
     def checked(self) -> bool:
@@ -170,6 +195,9 @@ class Walk:
         interval_ns = self._intervals.get(key)
         if interval_ns is None:
             interval_ns = self._intervals[key] = spec.interval_ns(instruction.period)
+        accel = self.accels[motor]
+        if accel is not None:
+            return self._plan_ramped(instruction, motor, t0_ns, interval_ns, accel)
         planned = plan_instruction(
             instruction,
             spec,
@@ -195,6 +223,52 @@ class Walk:
             planned.carry_after,
         )
 
+    def _plan_ramped(
+        self, instruction: Instruction, motor: Motor, t0_ns: int, interval_ns: int, accel: Fraction
+    ) -> _Move:
+        """A ramped motor's move, planned as the engine plans it, from the state
+        its motion is in at ``t0_ns`` (the tail's instant): checked on its far
+        points (a move that overshoots its end and comes back goes past it)."""
+        tail = self.tail
+        moves_motor = instruction.rotation is not Rotation.STOP
+        state = _cut(tail.motions[motor], t0_ns) if moves_motor else None
+        limits = self.limits[motor]
+        position = tail.positions[motor]
+        checked = (
+            limits is not None and self.checking and has_end(instruction) and self.error is None
+        )
+        planned = plan_motor(
+            instruction,
+            self.arm[motor],
+            accel,
+            state,
+            t0_ns=t0_ns,
+            interval_ns=interval_ns,
+            counter=tail.counters[motor],
+            carry=tail.carries[motor],
+            position=position,
+            limits=None if checked else limits,  # a checked move is refused, not clipped
+        )
+        if checked and planned.runs is not None:
+            assert limits is not None
+            low, high = reach(planned.runs, position)
+            for far in (high, low):
+                if far is not None and self.error is None:
+                    self.error = limit_error(motor, far, limits)
+        return _Move(
+            motor,
+            1,
+            t0_ns + 1,
+            1,
+            0,
+            0,
+            planned.end_ns,
+            planned.carry_after,
+            ramped=True,
+            ramps=planned.runs,
+            moves_motor=moves_motor,
+        )
+
     def finish(self, mode: WaitMode, moves: Iterable[_Move], ends: Iterable[int | None]) -> None:
         """The set of ``moves`` is over (``mode``): every motor where it stops."""
         moves = list(moves)
@@ -203,6 +277,9 @@ class Walk:
         if over is None:
             tail.reachable = False
             return
+        if any(a is not None for a in self.accels):
+            self._finish_ramped(over, [m for m in moves if m.ramped])
+            moves = [m for m in moves if not m.ramped]
         for move in moves:
             made = 0 if over < move.first_ns else (over - move.first_ns) // move.interval_ns + 1
             if move.count is not None:
@@ -212,6 +289,36 @@ class Walk:
             tail.positions[move.motor] += steps
             if move.end_ns is not None and move.end_ns <= over and move.carry_after is not None:
                 tail.carries[move.motor] = move.carry_after
+        tail.t_ns = over
+
+    def _finish_ramped(self, over: int, moves: list[_Move]) -> None:
+        """Each ramped motor at ``over``: the steps its motion made since the
+        set's start, and the motion still under way (a move stopped before
+        its end slows to rest from there, as in the engine)."""
+        tail = self.tail
+        start = tail.t_ns
+        by_motor = {move.motor: move for move in moves}
+        for motor in MOTORS:
+            accel = self.accels[motor]
+            if accel is None:
+                continue
+            move = by_motor.get(motor)
+            old = tail.motions[motor]
+            steps = sum(r.direction * (r.steps_by(over) - r.steps_by(start)) for r in old)
+            runs = old
+            if move is not None and move.ramps is not None:
+                runs = move.ramps
+                # The old motion was cut at the start: its steps due by then are counted.
+                steps = sum(r.direction * r.steps_by(over) for r in runs)
+            tail.counters[motor] += steps
+            tail.positions[motor] += steps
+            if move is None or move.end_ns is None or move.end_ns > over:
+                if move is not None and move.moves_motor:  # stopped early: slows to rest
+                    state = _cut(runs, over)
+                    runs = () if state.at_rest else (slow_to_rest(state, accel),)
+            elif move.carry_after is not None:
+                tail.carries[motor] = move.carry_after
+            tail.motions[motor] = tuple(r for r in runs if r.end_ns is None or r.end_ns > over)
 
     def queued(self, sets: Iterable[tuple[WaitMode, InstructionSet]]) -> None:
         """Walk queued sets, each from the end of the one before (time from 0)."""
@@ -223,7 +330,7 @@ class Walk:
                 return
             self.budget -= 1
             moves = [
-                self.plan(instruction, motor, 0)
+                self.plan(instruction, motor, self.tail.t_ns)
                 for instruction in instruction_set.instructions
                 for motor in instruction.motors
             ]
@@ -264,13 +371,10 @@ def chain_error(
             return None, None
         if not walk.tail.reachable or not walk.tail.known:
             return None, walk.tail  # the new set never starts, or is past the budget
-        old = walk.tail
-        walk.tail = Tail(list(old.counters), list(old.positions), list(old.carries))
+        walk.tail = walk.tail.copy()
         walk.queued([(_mode(command), command.instruction_set)])
         return walk.error, walk.tail
-    here = Tail(
-        list(engine.counters()), list(engine.positions()), [engine.carry(m) for m in MOTORS]
-    )
+    here = _here(engine, cancel=action is Action.CANCEL)
     walk = Walk(arm, homed, here)
     if not walk.checked:
         return None, None
@@ -279,7 +383,7 @@ def chain_error(
         current = engine.current_set()
         assert current is not None
         mode = current.wait_mode if command.wait_mode is WaitMode.DEFAULT else command.wait_mode
-        kept = [_kept(view, now) for view in current.instructions if view.motor not in merged]
+        kept = [_kept(view, now, arm) for view in current.instructions if view.motor not in merged]
         moves = [m for m in kept if m is not None]
         ends = [
             view.end_ns for view in current.instructions if view.motor not in merged and view.ended
@@ -299,15 +403,11 @@ def chain_error(
 def _tail_of(engine: EngineView, homed: list[bool]) -> Tail:
     """The end of the chain as it stands, walked from now."""
     now = engine.now_ns
-    walk = Walk(
-        engine.arm,
-        homed,
-        Tail(list(engine.counters()), list(engine.positions()), [engine.carry(m) for m in MOTORS]),
-    )
+    walk = Walk(engine.arm, homed, _here(engine, cancel=False))
     current = engine.current_set()
     if current is None:
         return walk.tail
-    moves = [m for m in (_kept(view, now) for view in current.instructions) if m is not None]
+    moves = [m for m in (_kept(view, now, engine.arm) for view in current.instructions) if m]
     ends = [view.end_ns for view in current.instructions if view.ended]
     walk.checking = False  # what is queued was taken already: only its end matters
     walk.finish(current.wait_mode, moves, ends)
@@ -315,10 +415,56 @@ def _tail_of(engine: EngineView, homed: list[bool]) -> Tail:
     return walk.tail
 
 
-def _kept(view: InstructionView, now_ns: int) -> _Move | None:
+def _here(engine: EngineView, *, cancel: bool) -> Tail:
+    """The arm now, as a walk's start; with ``cancel``, as a cancel leaves it
+    (a ramped motor whose instruction it stops slows to rest from here)."""
+    now = engine.now_ns
+    motions = [engine.motion(m) for m in MOTORS]
+    current = engine.current_set()
+    if cancel and current is not None:
+        for view in current.instructions:
+            motor = view.motor
+            accel = engine.arm[motor].accel
+            if accel is None or view.ended or view.instruction.rotation is Rotation.STOP:
+                continue
+            state = _cut(motions[motor], now)
+            motions[motor] = () if state.at_rest else (slow_to_rest(state, accel_per_ns2(accel)),)
+    return Tail(
+        list(engine.counters()),
+        list(engine.positions()),
+        [engine.carry(m) for m in MOTORS],
+        t_ns=now,
+        motions=motions,
+    )
+
+
+def _cut(runs: tuple[RampRun, ...], t_ns: int) -> State:
+    """The exact state of a motion at ``t_ns`` (at rest once it is over)."""
+    state = at_rest(t_ns)
+    for run in runs:
+        if run.t0 <= t_ns:
+            state = run.cut(t_ns)[1]
+    return state
+
+
+def _kept(view: InstructionView, now_ns: int, arm: ArmSpec) -> _Move | None:
     """A move of the current set that goes on (``None``: it has ended)."""
     if view.ended:
         return None
+    if arm[view.motor].accel is not None:  # its motion is the walk's (Tail.motions)
+        moves_motor = view.instruction.rotation is not Rotation.STOP
+        return _Move(
+            view.motor,
+            1,
+            now_ns + 1,
+            1,
+            0,
+            0,
+            view.end_ns,
+            view.carry_after,
+            ramped=True,
+            moves_motor=moves_motor,
+        )
     run = view.run
     if run is None:
         return _Move(view.motor, 1, now_ns + 1, 1, 0, 0, view.end_ns, view.carry_after)
@@ -348,6 +494,7 @@ class EngineView(Protocol):
     def carry(self, motor: Motor) -> Fraction: ...
     def current_set(self) -> SetView | None: ...
     def queued_sets(self, limit: int | None = None) -> tuple[QueuedView, ...]: ...
+    def motion(self, motor: Motor) -> tuple[RampRun, ...]: ...
 
 
 __all__ = ["LimitStop", "Tail", "bounds", "chain_error", "clip", "has_end", "limit_error"]

@@ -23,20 +23,97 @@ Pure: time is passed in, exact arithmetic only.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from fractions import Fraction
 
-from halfstep.engine.motion import Planned
+from halfstep.engine.motion import Planned, plan_instruction
 from halfstep.engine.ramp import (
     Phase,
     RampRun,
     State,
+    accel_per_ns2,
     keep_rate,
     move,
     slow_to_rest,
     timed,
     to_zero,
 )
+from halfstep.protocol.arm import MotorSpec
 from halfstep.protocol.model import Instruction, Rotation, Unit
+
+
+def accel_of(accel: Fraction | None) -> Fraction | None:
+    """``[motor.N] accel`` (half-steps per s**2) in half-steps per ns**2; ``None``: no ramps."""
+    return None if accel is None else accel_per_ns2(accel)
+
+
+@dataclass(frozen=True, slots=True)
+class RampedMove:
+    """One instruction on a ramped motor: the runs of its motion (``None``
+    for ``N``: the motion goes on as it was), when the instruction ends by
+    itself, the carry it leaves, and where it stops at a soft limit
+    (``(position, "min" | "max")``, ``None``: it crosses none)."""
+
+    runs: tuple[RampRun, ...] | None
+    end_ns: int | None
+    carry_after: Fraction | None
+    limit: tuple[int, str] | None = None
+
+
+def plan_motor(
+    instruction: Instruction,
+    spec: MotorSpec,
+    accel: Fraction,
+    state: State | None,
+    *,
+    t0_ns: int,
+    interval_ns: int,
+    counter: int,
+    carry: Fraction,
+    position: int,
+    limits: tuple[int | None, int | None] | None,
+) -> RampedMove:
+    """What ``instruction`` does to a ramped motor in ``state`` at ``t0_ns``,
+    soft limits applied: the one planning the engine and the chain's check share.
+
+    ``counter``, ``carry`` and ``position`` are the motor's at ``state``;
+    ``state`` is ``None`` only for ``N`` (which plans nothing).
+    """
+    planned = plan_instruction(
+        instruction, spec, t0_ns=t0_ns, interval_ns=interval_ns, counter=counter, carry=carry
+    )
+    if state is None or instruction.rotation is Rotation.STOP:
+        return RampedMove(None, planned.end_ns, None)
+    motion = plan_ramped(
+        instruction,
+        planned,
+        state,
+        counter=counter,
+        t0_ns=t0_ns,
+        interval_ns=interval_ns,
+        accel=accel,
+    )
+    assert motion is not None
+    runs, end_ns = motion
+    if limits is not None:
+        direction = planned.direction  # an I goes the way its last run goes
+        if instruction.rotation is Rotation.INITIAL:
+            direction = runs[-1].direction
+        bound = limits[1] if direction > 0 else limits[0]
+        clipped = clip_ramped(
+            runs,
+            state,
+            direction=direction,
+            bound=bound,
+            position=position,
+            interval_ns=interval_ns,
+            accel=accel,
+        )
+        if clipped is not None:
+            side = "max" if direction > 0 else "min"
+            stop = end_position(clipped, position)
+            return RampedMove(clipped, clipped[-1].end_ns, None, (stop, side))
+    return RampedMove(runs, end_ns, planned.carry_after)
 
 
 def plan_ramped(
@@ -153,4 +230,13 @@ def shifted(run: RampRun, dt_ns: int) -> RampRun:
     return RampRun(run.direction, run.t0 + dt_ns, run.u0, run.v0, phases, run.count)
 
 
-__all__ = ["clip_ramped", "end_position", "plan_ramped", "reach", "shifted"]
+__all__ = [
+    "RampedMove",
+    "accel_of",
+    "clip_ramped",
+    "end_position",
+    "plan_motor",
+    "plan_ramped",
+    "reach",
+    "shifted",
+]
