@@ -8,9 +8,17 @@ holds at most one active instruction per motor; each knows when it started
 Nothing iterates over steps: counters are computed from runs, and the only
 events are instruction ends and set ends, found by a scan of six motors.
 
+A motor with ``accel`` (decisions.md 8) has a motion of its own instead: a
+few runs in order (``_motions``), planned by each instruction from the state
+the motion is in (``engine/ramping.py``), cut where an instruction stops
+early and then slowing to rest, a run of no instruction; each of its runs
+ends (all steps made) at a deadline of its own.
+
 Invariants:
-- at most one run per motor, owned by that motor's active instruction;
-- a motor's counter = its base + direction * (steps of its run due by now);
+- at most one run per motor, owned by that motor's active instruction (for
+  a ramped motor: its motion's runs follow each other, none owned);
+- a motor's counter = its base + direction * (steps of its run due by now)
+  (for a ramped motor, summed over its motion's runs);
 - the current set exists exactly when the chain is not empty;
 - a set that is over is gone, and the next one started at the instant the last
   one was over (not when the engine noticed);

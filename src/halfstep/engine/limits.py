@@ -15,7 +15,12 @@ Two guards, one rule for a move's end:
   makes the line ``ERR soft limit: ...``. A move with no end of its own
   (``U``, and ``S``, whose steps depend on time) is not refused: it is
   planned stopped at the limit (``clip``), as the engine will run it. A
-  move is monotonic, so its end is its farthest point.
+  move is monotonic, so its end is its farthest point; a ramped motor's
+  move (decisions.md 8, ``engine/ramping.py``) may not be (it overshoots its
+  end and comes back, or slows to rest the other way first), so it is
+  planned as the engine plans it (``ramping.plan_motor``) and checked on its
+  far points, and its motion still under way when a set is over carries
+  into the next (``Tail.motions``).
 - ``clip``, in the engine as each instruction starts: any move that would
   cross a limit stops on it (a ``LimitStop``, logged at WARNING by the
   shell). For ``U`` and ``S`` this is the rule; for the others it is a

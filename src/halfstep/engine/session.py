@@ -32,7 +32,12 @@ shell calls ``handle_timer`` then).
   everything after it shifts by as much: ``shift_ns`` grows by the lateness,
   reported through ``take_shifts`` (the shell logs it at WARNING). A set
   start is the only place a shift happens, and no run spans one (a set's end
-  ends all its runs), so no run is ever moved in time. ``simulate`` has no
+  ends all its runs), so no run is ever moved in time. The one exception is
+  a ramped motor still slowing to rest when the set starts (decisions.md 8):
+  its slow-down was sent on the old time line and is cut where the new set
+  takes the motor over (late, if the driver was already past it: the ledger
+  then corrects the counter); its new runs start on the new one, whole
+  (``ramping.shifted``). ``simulate`` has no
   robot and no lateness: it shows the ideal timeline.
 - The robot's side. The step-rate limit refuses a set that would ask more
   half-steps a second than the robot keeps up with; ``driver_done`` pairs the
