@@ -114,3 +114,25 @@ def test_a_ramped_move_after_a_late_set_is_shifted_whole_never_in_a_burst() -> N
     assert all(s.late_ns == 0 for s in rig.robot.steps)
     assert rig.line("I!!", 6 * S) == Counters((2000, 2, 0, 0, 0, 0))
     assert rig.session.take_corrections() == []
+
+
+def test_a_late_cut_of_a_ramped_run_is_corrected_to_the_steps_made() -> None:
+    """A stall delivers a STOP ALL 12 ms late: the robot went on at 1,000 a
+    second past the cut, then made the slow-down too. The ledger pairs each
+    run with what the robot reports, and the counter counts what it made,
+    a ``C!!`` before included (the steps due by the reset count no more)."""
+    rig = Rig(arm=ARM)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("C!!", S)
+    rig.run_to(3 * S // 2)
+    rig.delay_ns = 12 * MS
+    rig.line("C!W!A,N,H,0,1", 3 * S // 2)
+    rig.run_to(5 * S)
+    (correction,) = rig.session.take_corrections()
+    late = correction.made - correction.planned
+    assert correction.planned == 1250 and 0 < late <= 12  # 1,250: due by the cut at 1.503 s
+    made = rig.made()[0]
+    assert made == 1250 + late + 250  # then the slow-down, 250 more
+    # The C!! took effect at 1.003 s, when 750 were due: those count no more.
+    assert rig.line("I!!", 6 * S) == Counters((made - 750, 0, 0, 0, 0, 0))
+    assert rig.session.unpaired == 0

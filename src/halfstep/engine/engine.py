@@ -753,11 +753,11 @@ class Engine:
             self._pending[motor] = None if state.at_rest else state
         if completed and active.carry_after is not None:
             self._carry[motor] = active.carry_after
-        steps = sum(run.steps_until(t_ns) for run in active.ramp_runs)
         active.ended = True
         active.end_ns = t_ns
         self._due = None
         if self._listener is not None:
+            steps = sum(run.steps_until(t_ns) for run in active.ramp_runs)
             self._emit(
                 InstructionStopped(
                     t_ns,
