@@ -552,6 +552,10 @@ def test_counters_are_the_steps_the_plan_makes(
     halts = [i for i, c in enumerate(drive.order) if isinstance(c, Halt)]
     for motor in range(6):
         runs = drive.started(motor)
+        for run in runs:  # never faster than its interval says (the step-rate limit's rate)
+            for phase in run.motion.phases if run.motion is not None else ():
+                assert phase.v_start * run.interval_ns <= 1
+                assert phase.v_end is None or phase.v_end * run.interval_ns <= 1
         for before, after in itertools.pairwise(runs):
             kept = drive.kept[before.run_id]
             if kept:

@@ -113,6 +113,10 @@ class _Set:
     actives: dict[Motor, _Active]
 
 
+def _floor(x: Fraction) -> int:
+    return x.numerator // x.denominator
+
+
 class Engine:
     """The arm's brain in virtual time: commands in, replies and runs out."""
 
@@ -677,8 +681,10 @@ class Engine:
             run = None
             if ramp.count != 0:
                 # Its fastest interval: the instruction's, unless it starts
-                # faster (slowing from the motion before).
-                interval = interval_ns if ramp.v0 * interval_ns <= 1 else self._fastest[motor]
+                # faster (slowing from the motion before): then its first speed's.
+                interval = interval_ns
+                if ramp.v0 * interval_ns > 1:
+                    interval = max(1, _floor(1 / ramp.v0))
                 self._run_count += 1
                 run = Run(
                     self._run_count,
