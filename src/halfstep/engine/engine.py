@@ -451,14 +451,9 @@ class Engine:
         over at once, ``budget`` sets at most (``None``: no limit). A ramped
         motor stopped at this instant and given nothing new slows to rest.
         """
-        if not self._ramped:
-            return self._settle_chain(budget)
-        self._fold()
-        budget = self._settle_chain(budget)
-        self._slow_down_stopped()
-        return budget
-
-    def _settle_chain(self, budget: int | None) -> int | None:
+        ramped = self._ramped
+        if ramped:
+            self._fold()
         now = self._now_ns
         while (current := self._current) is not None:
             for active in current.actives.values():
@@ -466,7 +461,7 @@ class Engine:
                     self._stop(current, active, active.end_ns, StopReason.ENDED)
             over = self._over_ns(current)
             if over is None or over > now or budget == 0:
-                return budget
+                break
             if budget is not None:
                 budget -= 1
             why = SetEnd.ALL_ENDED if current.wait_mode is WaitMode.WAIT else SetEnd.FIRST_ENDED
@@ -476,6 +471,8 @@ class Engine:
             if self._queue:
                 nxt = self._queue.popleft()
                 self._start_set(nxt.index, nxt.wait_mode, nxt.instruction_set, now)
+        if ramped:
+            self._slow_down_stopped()
         return budget
 
     def _over_ns(self, current: _Set) -> int | None:

@@ -545,9 +545,7 @@ class Session:
     def _on_event(self, event: Event) -> None:
         if self._listener is not None:
             self._listener(event)
-        if isinstance(event, RampRunStarted | RampRunOver):
-            self._on_ramp(event)
-        elif isinstance(event, InstructionStarted):
+        if isinstance(event, InstructionStarted):
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
                 if self._shift_ns:
@@ -562,6 +560,8 @@ class Session:
             self._correct(self._ledger.engine_final(run, planned))
         elif isinstance(event, CountersReset):
             self._reset_ns = event.t_ns
+        elif isinstance(event, RampRunStarted | RampRunOver):
+            self._on_ramp(event)
 
     def _on_ramp(self, event: RampRunStarted | RampRunOver) -> None:
         """A ramped motor's runs are its motion's, not its instructions'
