@@ -425,6 +425,18 @@ def test_n_with_h_lasts_its_time_while_a_moving_motor_slows_to_rest() -> None:
     assert drive.counter(2 * S) == 1000
 
 
+def test_a_motor_slowing_to_rest_is_moving_and_cannot_be_homed_until_at_rest() -> None:
+    drive = Drive(ramped_arm())
+    drive.line("C!W!0,R,U,0,1", 0)
+    drive.line("C!W!A,N,H,0,1", S)
+    assert "0.moving=true" in drive.line("STATUS", S + S // 4)
+    assert (
+        drive.line("HOME HERE 0", S + S // 4) == "ERR motor 0 is moving; stop it before HOME HERE"
+    )
+    assert "0.moving=false" in drive.line("STATUS", 3 * S // 2)
+    assert drive.line("HOME HERE 0", 3 * S // 2) == "OK"
+
+
 # -- stops at once -----------------------------------------------------------------------
 
 

@@ -136,3 +136,19 @@ def test_a_late_cut_of_a_ramped_run_is_corrected_to_the_steps_made() -> None:
     # The C!! took effect at 1.003 s, when 750 were due: those count no more.
     assert rig.line("I!!", 6 * S) == Counters((made - 750, 0, 0, 0, 0, 0))
     assert rig.session.unpaired == 0
+
+
+def test_reinit_one_lead_ahead_counts_what_the_robot_made() -> None:
+    """``R!!`` stops the robot at once, not one lead later: the engine cut the
+    ramped run at arrival plus the lead, the robot made fewer, and the
+    counter is corrected to those (an expected correction)."""
+    rig = Rig(arm=ARM)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("R!!", S)
+    rig.run_to(3 * S)
+    made = rig.made()[0]
+    assert made == 747  # at 1 s the robot is 3 ms behind the engine (750 at 1.003 s)
+    assert rig.counters[0] == made
+    (correction,) = rig.session.take_corrections()
+    assert correction.expected and correction.made == made
+    assert rig.session.unpaired == 0
