@@ -253,7 +253,8 @@ def test_merge_the_same_way_slower_changes_speed_at_a_without_stopping(t_ns: int
     x, v = _state(t_ns)
     new = drive.started()[-1]
     assert new.motion is not None and new.motion.v0 * S == v and new.direction == 1
-    assert new.interval_ns == 2 * MS or v > 500
+    # Its fastest interval: the new rate's, or the speed it starts from if faster.
+    assert new.interval_ns == (2 * MS if v <= 500 else math.floor(S / v))
     # Then, once at 500 a second, one step every 2 ms for good.
     change = abs(v - 500) / A
     at = x + (v + 500) * change / 2
