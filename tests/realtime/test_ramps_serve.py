@@ -11,6 +11,9 @@ import math
 from dataclasses import replace
 from fractions import Fraction
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from halfstep.cli.simulate import ScriptLine, run_script
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.replies import Counters, format_reply
@@ -152,3 +155,49 @@ def test_reinit_one_lead_ahead_counts_what_the_robot_made() -> None:
     (correction,) = rig.session.take_corrections()
     assert correction.expected and correction.made == made
     assert rig.session.unpaired == 0
+
+
+_VALUES = st.sampled_from(["0", "1", "7", "40", "0.5", "0.02", "0.3", "2"])
+
+
+@st.composite
+def _line(draw: st.DrawFn) -> str:
+    if draw(st.integers(0, 9)) == 0:
+        return draw(st.sampled_from(["I!!", "C!!", "C!W!A,N,H,0,1", "STATUS"]))
+    body = []
+    for motor in draw(st.lists(st.sampled_from("0123"), min_size=1, max_size=3, unique=True)):
+        rotation = draw(st.sampled_from("LRNI"))
+        unit = "U" if rotation == "I" else draw(st.sampled_from("HDSU"))
+        value = "0" if unit == "U" else draw(_VALUES)
+        body.append(f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '2']))}")
+    return f"{draw(st.sampled_from('CAM'))}!{draw(st.sampled_from('WND'))}!{'|'.join(body)}"
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(st.sampled_from([None, 2000, 10**6]), min_size=4, max_size=4),
+    st.lists(st.tuples(st.sampled_from([0, MS, 40 * MS, 300 * MS]), _line()), max_size=12),
+)
+def test_the_robot_makes_exactly_the_steps_the_counters_count(
+    accels: list[int | None], script: list[tuple[int, str]]
+) -> None:
+    """Random scripts with ramps on some motors, through the step timer one
+    lead ahead: once every motor is at rest, each counter is what the robot
+    made (scripts with a C!! aside), with no correction at all."""
+    arm = ArmSpec(
+        tuple(
+            replace(spec, accel=None if accel is None else Fraction(accel))
+            for spec, accel in zip(DEFAULT_ARM.motors, [*accels, None, None], strict=True)
+        )
+    )
+    rig = Rig(arm=arm)
+    now = 0
+    for gap, text in script:
+        now += gap
+        rig.line(text, now)
+    rig.line("C!W!A,N,H,0,1", now)
+    rig.run_to(now + 200 * S)
+    assert rig.session.take_corrections() == []
+    assert rig.session.unpaired == 0
+    if all(text != "C!!" for _, text in script):
+        assert list(rig.counters) == rig.made()
