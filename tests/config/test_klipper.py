@@ -106,3 +106,27 @@ def test_a_klipper_table_is_allowed_with_another_robot() -> None:
     config = parse_config({"robot": "sim", "klipper": {"serial": "/dev/x"}})
     assert config.klipper is not None
     assert config.robot == "sim"
+
+
+def test_max_error_us_has_a_default_per_kind_of_run_and_one_value_sets_both() -> None:
+    config = parse_config(_config())
+    assert config.klipper is not None
+    assert (config.klipper.max_error_ns, config.klipper.ramp_error_ns) == (1000, 25_000)
+    config = parse_config(_config(max_error_us=Decimal("7.5")))
+    assert config.klipper is not None
+    assert (config.klipper.max_error_ns, config.klipper.ramp_error_ns) == (7500, 7500)
+
+
+@pytest.mark.parametrize(
+    ("value", "says"),
+    [
+        (-1, "klipper.max_error_us: must be between 0 and 1000"),
+        (Decimal("inf"), "klipper.max_error_us: must be a finite number"),
+        ("25", "klipper.max_error_us: must be a number of microseconds"),
+        (1001, "klipper.max_error_us: must be between 0 and 1000"),
+    ],
+)
+def test_max_error_us_is_checked(value: object, says: str) -> None:
+    with pytest.raises(ConfigError) as caught:
+        parse_config(_config(max_error_us=value))
+    assert says in str(caught.value)

@@ -47,8 +47,12 @@ DEFAULT_QUEUE_MS = 250
 # The dead man's switch: with the host silent this long, the MCU stops every
 # motor by itself. Above the queue, so a stall the queue covers never trips it.
 DEFAULT_DEADMAN_MS = 500
-# Each step lands within this of its exact time (or one tick, if more).
+# Each step of a constant-rate run lands within this of its exact time (or
+# one tick, if more); without max_error_us in the file.
 DEFAULT_MAX_ERROR_US = Decimal(1)
+# Each step of a ramped run (a motor with accel) is never late and at most
+# this early (decisions.md section 8); without max_error_us in the file.
+DEFAULT_RAMP_ERROR_US = Decimal(25)
 DEFAULT_MAX_STEP_RATE = 40_000
 # The driver's lead (docs/klipper.md, "Lead time"): a cut reaches the MCU
 # before the tick it names; lower it for snappier cancels on an idle machine.
@@ -90,6 +94,7 @@ class KlipperSettings:
     max_step_rate: int = DEFAULT_MAX_STEP_RATE
     connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
+    ramp_error_ns: int = int(DEFAULT_RAMP_ERROR_US * 1000)
 
     def motor(self, motor: Motor) -> KlipperMotor | None:
         for number, settings in self.motors:
@@ -137,9 +142,12 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         deadman_ms=DEFAULT_DEADMAN_MS,
         board="the MCU",
     )
+    # One key, two defaults: a constant-rate step within 1 us either way, a
+    # ramped one at most 25 us early; a value in the file sets both.
     error_us = table.number(
         "max_error_us", DEFAULT_MAX_ERROR_US, low=0, high=1000, unit="microseconds"
     )
+    ramp_us = error_us if "max_error_us" in table else DEFAULT_RAMP_ERROR_US
     rate = table.integer("max_step_rate", DEFAULT_MAX_STEP_RATE, low=1, high=10_000_000)
     lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
     timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
@@ -162,6 +170,7 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         rate,
         int(timeout_s * 1_000_000_000),
         int(lead_ms * 1_000_000),
+        int(ramp_us * 1000),
     )
 
 

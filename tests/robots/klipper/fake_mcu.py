@@ -8,8 +8,11 @@ timeout), and shuts down, as the firmware does, on every limit the host must
 never reach:
 
 - ``queue_step`` with count 0 ("Invalid count parameter"); a count above
-  65535 is read in 16 bits (as the firmware does) and recorded in
-  ``violations``;
+  65535 is read in 16 bits (as the firmware does), an ``add`` outside an
+  int16 likewise, and both are recorded in ``violations``, as is a move
+  whose interval, grown by ``add`` after each step, leaves 1 .. 2**32 - 1
+  (the firmware's 32-bit arithmetic would wrap it, or make two steps on
+  one tick);
 - a first step (or a trsync timeout) already in the past ("Timer too close");
 - a chained move whose first step lies more than 1 ms before the end of the
   one before ("Stepper too far in past");
@@ -18,6 +21,13 @@ never reach:
 - ``reset_step_clock`` while the stepper steps ("Can't reset time when
   stepper active");
 - any schedule more than 2**31 ticks away (it reads as the past).
+
+Steps are made as stepper.c makes them: the first ``interval`` ticks after
+the step before, then each interval ``add`` ticks longer than the last.
+``expect(step_pin, ticks, early)`` gives a stepper the exact tick of every
+step it should make; each step made is then checked as it happens (never
+late, at most ``early`` ticks early, at most half its exact interval early,
+no step beyond those expected) and any miss is a violation.
 
 Time. ``clock_ns`` is the host's time line (``time.monotonic_ns`` or a test's
 virtual clock); the MCU's tick is ``tick0 + (clock_ns() - boot) * freq / 1e9``.
@@ -41,8 +51,9 @@ import threading
 import time
 import tty
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import TypeVar
 
@@ -119,6 +130,12 @@ class McuShutdown(Exception):
     pass
 
 
+def _signed(value: int) -> int:
+    """A VLQ's value as a signed 32-bit number (how the firmware reads ``%hi``'s bits)."""
+    value &= U32 - 1
+    return value - U32 if value >= 1 << 31 else value
+
+
 @dataclass
 class Step:
     tick: int  # 64-bit, on the MCU's extended clock
@@ -130,6 +147,18 @@ class _Move:
     interval: int
     count: int
     dir: int
+    add: int = 0
+
+
+@dataclass
+class _Expected:
+    """The exact ticks of the steps a stepper should make, and how early each may be."""
+
+    ticks: deque[Fraction]
+    early: Fraction
+    slack: Fraction
+    before: Fraction | None = None  # the exact tick of the step before
+    checked: int = 0
 
 
 @dataclass
@@ -141,6 +170,7 @@ class _Stepper:
     queue: deque[_Move] = field(default_factory=deque)
     remaining: int = 0  # steps left in the loaded move (0: idle)
     interval: int = 0
+    add: int = 0
     next_tick: int = 0  # the next step, or the last one made when idle
     last_step: int | None = None
     next_dir: int = 0
@@ -150,6 +180,7 @@ class _Stepper:
     position: int = 0
     signal: int | None = None  # the trsync that stops it
     steps: list[Step] = field(default_factory=list)
+    expected: _Expected | None = None
 
 
 @dataclass
@@ -454,6 +485,8 @@ class FakeMcu:
             handler = getattr(self, "_cmd_" + message.name)
             if raw and raw[2] > 0xFFFF:
                 self.violations.append(f"queue_step count={raw[2]} (read as {raw[2] & 0xFFFF})")
+            if raw and not -(1 << 15) <= _signed(raw[3]) < 1 << 15:
+                self.violations.append(f"queue_step add={_signed(raw[3])} is not an int16")
             handler(now, **values)
             if message.name in ("reset", "config_reset"):
                 return
@@ -597,12 +630,16 @@ class FakeMcu:
             self.shutdown("Move queue overflow")
         if not count:
             self.shutdown("Invalid count parameter")
-        if add:
-            self.violations.append("queue_step with add != 0")
+        last_interval = interval + (count - 1) * add
+        if not (min(interval, last_interval) >= 1 and max(interval, last_interval) < U32):
+            self.violations.append(
+                f"queue_step interval={interval} count={count} add={add}: an interval of "
+                f"{last_interval} ticks (the firmware's uint32 would wrap)"
+            )
         direction = stepper.next_dir
         if stepper.remaining:
             self.moves_used += 1
-            stepper.queue.append(_Move(interval, count, direction))
+            stepper.queue.append(_Move(interval, count, direction, add))
             stepper.queued_dir = direction
         elif stepper.need_reset:
             return  # ignored until reset_step_clock, as after a trsync stop
@@ -610,7 +647,8 @@ class FakeMcu:
             stepper.queued_dir = direction
             stepper.dir = direction
             stepper.remaining = count
-            stepper.interval = interval
+            stepper.interval = interval + add
+            stepper.add = add
             stepper.next_tick += interval
             if stepper.next_tick < now - self.late_ticks:
                 self.shutdown("Timer too close")
@@ -722,11 +760,14 @@ class FakeMcu:
 
     def _step(self, stepper: _Stepper, at: int) -> None:
         stepper.steps.append(Step(at, stepper.dir))
+        if stepper.expected is not None:
+            self._check_step(stepper, stepper.expected, at)
         stepper.position += 1 if stepper.dir else -1
         stepper.last_step = at
         stepper.remaining -= 1
         if stepper.remaining:
             stepper.next_tick = at + stepper.interval
+            stepper.interval += stepper.add
             return
         stepper.next_tick = at
         if not stepper.queue:
@@ -735,13 +776,66 @@ class FakeMcu:
         self.moves_used -= 1
         stepper.dir = move.dir
         stepper.remaining = move.count
-        stepper.interval = move.interval
+        stepper.interval = move.interval + move.add
+        stepper.add = move.add
         stepper.next_tick = at + move.interval
         unstep = at + stepper.pulse_ticks
         if stepper.next_tick < unstep - self.freq // 1000:
             self.shutdown("Stepper too far in past")
 
+    def _check_step(self, stepper: _Stepper, expected: _Expected, at: int) -> None:
+        """A step made at ``at``, against the exact tick it is due at."""
+        number = len(stepper.steps)
+        if not expected.ticks:
+            self.violations.append(f"{stepper.step_pin}: step {number} at {at} was not expected")
+            return
+        exact = expected.ticks.popleft()
+        expected.checked += 1
+        early = exact - at
+        if early < -expected.slack:
+            self.violations.append(f"{stepper.step_pin}: step {number} late by {-early} ticks")
+        elif early > expected.early + expected.slack:
+            self.violations.append(f"{stepper.step_pin}: step {number} early by {early} ticks")
+        before = expected.before
+        if before is not None and 2 * (early - expected.slack) > exact - before:
+            self.violations.append(
+                f"{stepper.step_pin}: step {number} early by {early} ticks, more than half "
+                f"its interval ({exact - before} ticks)"
+            )
+        expected.before = exact
+
     # -- what tests look at ---------------------------------------------------------------
+
+    def expect(
+        self,
+        step_pin: str,
+        ticks: Iterable[Fraction],
+        *,
+        early: Fraction,
+        slack: Fraction = Fraction(0),
+        before: Fraction | None = None,
+    ) -> None:
+        """Check every step the stepper on ``step_pin`` makes from now on against ``ticks``.
+
+        Each step is due at its exact tick: it may be at most ``early`` ticks
+        before it (and at most half the exact interval since the step before,
+        ``before`` for the first), never after; ``slack`` allows for the
+        host's estimate of this clock.
+        """
+        with self._lock:
+            self.stepper_on(step_pin).expected = _Expected(
+                deque(ticks), Fraction(early), Fraction(slack), before
+            )
+
+    def unchecked(self, step_pin: str) -> int:
+        """How many expected steps the stepper on ``step_pin`` has not made (yet)."""
+        with self._lock:
+            expected = self.stepper_on(step_pin).expected
+            return 0 if expected is None else len(expected.ticks)
+
+    def exact_tick(self, ns: int) -> Fraction:
+        """The exact (fractional) tick at host time ``ns``."""
+        return self.tick0 + Fraction((ns - self.boot_ns) * self.freq, 1_000_000_000)
 
     def stepper_on(self, step_pin: str) -> _Stepper:
         with self._lock:

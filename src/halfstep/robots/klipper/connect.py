@@ -182,6 +182,7 @@ class Connector:
         self._freq = freq
         link.sync.reset(freq)
         self.ctx.max_err_ticks = max(1, self.settings.max_error_ns * freq // 1_000_000_000)
+        self.ctx.ramp_error_ns = self.settings.ramp_error_ns
         self._check_pins(dictionary)
         self._crc = self._config_crc(dictionary)
         link.sync_clock(deadline)

@@ -10,7 +10,9 @@ From then on:
   within ``queue_ns`` of now: each step's exact time on the host's clock is
   converted to MCU ticks; the run is split into segments of at most 65535
   steps whose whole-tick interval keeps every step within ``max_error_ns``
-  (at least one tick) of its exact time.
+  (at least one tick) of its exact time. A ramped run (its ``motion``) is
+  fitted with ``add`` (``engine.ramp_fit``): no step late, none more than
+  ``ramp_error_ns`` early.
 - Before a motor's first steps, its trsync is armed (``trsync_start`` and
   ``stepper_stop_on_trigger``) with a timeout ``deadman_ns`` ahead, renewed
   while the motor has steps: if the host goes quiet, the MCU stops the motor
@@ -113,6 +115,7 @@ class KlipperRobot:
         self._link.settings = settings
         self._ctx.deadman_ns = settings.deadman_ns
         self._ctx.queue_ns = settings.queue_ns
+        self._ctx.ramp_error_ns = settings.ramp_error_ns
 
     @property
     def name(self) -> str:

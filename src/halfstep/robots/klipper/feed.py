@@ -1,14 +1,14 @@
 """One motor's stepper and trsync on the MCU: what is queued there (pure).
 
 How this works. ``StepFeed.send_next`` sends the next segment of a run
-(``fitting.RunTicks.fit_next``: ``reset_step_clock``, ``set_next_step_dir``,
-``queue_step``), arming the trsync first (``trsync_start``,
-``stepper_stop_on_trigger`` and a timeout ``deadman_ns`` ahead: the dead
-man's switch), which ``renew`` pushes ahead while it is armed. A run whose
-first step is already too close to send starts that much later, logged, up
-to a limit; past it the host has stalled: a fault (``Stall``). ``entries``
-counts the moves the MCU's queue holds, so that no motor takes more than
-its share of ``move_count``.
+(``fitting.RunTicks.fit_next``, ``RampTicks`` for a ramped run:
+``reset_step_clock``, ``set_next_step_dir``, ``queue_step``), arming the
+trsync first (``trsync_start``, ``stepper_stop_on_trigger`` and a timeout
+``deadman_ns`` ahead: the dead man's switch), which ``renew`` pushes ahead
+while it is armed. A run whose first step is already too close to send
+starts that much later, logged, up to a limit; past it the host has
+stalled: a fault (``Stall``). ``entries`` counts the moves the MCU's queue
+holds, so that no motor takes more than its share of ``move_count``.
 
 The stop state machine (``axis.Axis``) decides when the stepper is stopped;
 ``dropped`` is what the MCU forgets then.
@@ -17,15 +17,18 @@ The stop state machine (``axis.Axis``) decides when the stepper is stopped;
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
 from halfstep.protocol.model import Motor
 from halfstep.robots.klipper.fitting import (
+    RampTicks,
     ResetStepClock,
     RunTicks,
     SetNextStepDir,
     StepperQueue,
+    run_clock,
 )
 from halfstep.robots.klipper.runstate import MS, U32, AxisContext, RunState, Stall
 
@@ -72,7 +75,15 @@ class StepFeed:
         ctx = self.ctx
         sync = ctx.sync
         if rs.ticks is None:
-            rs.ticks = RunTicks(sync.tick_at(rs.run.first_ns), rs.run.interval_ns * sync.rate)
+            run = rs.run
+            if run.motion is not None:
+                clock = run_clock(run.first_ns, sync.tick_at(run.first_ns), sync.rate)
+                # The clock line is up to a tick early, the estimate's samples
+                # another (they are whole ticks): the fit leaves two ticks of room.
+                error_ns = max(0, ctx.ramp_error_ns - 2 * math.ceil(1 / sync.rate))
+                rs.ticks = RampTicks(run, clock, error_ns)
+            else:
+                rs.ticks = RunTicks(sync.tick_at(run.first_ns), run.interval_ns * sync.rate)
         ticks = rs.ticks
         target = ticks.next_due(rs.limit, horizon)
         if target is None:
@@ -98,13 +109,17 @@ class StepFeed:
             )
         if not self.armed:
             self.arm(now_ns)
-        commands = ticks.fit_next(
-            self.stepper,
-            dir_value=rs.dir_value,
-            limit=rs.limit,
-            horizon=max(horizon, earliest),
-            bound=ctx.max_err_ticks,
-        )
+        try:
+            commands = ticks.fit_next(
+                self.stepper,
+                dir_value=rs.dir_value,
+                limit=rs.limit,
+                horizon=max(horizon, earliest),
+                bound=ctx.max_err_ticks,
+            )
+        except ValueError as error:  # a ramp no queue_step can make
+            ctx.reports.fault = f"motor {self.motor.value}: its steps cannot be queued: {error}"
+            raise Stall from None
         for command in commands:
             if isinstance(command, ResetStepClock):
                 ctx.send("reset_step_clock", oid=self.oid, clock=command.clock % U32)
@@ -116,7 +131,7 @@ class StepFeed:
                     oid=self.oid,
                     interval=command.interval,
                     count=command.count,
-                    add=0,
+                    add=command.add,
                 )
                 self.entries.append(ticks.segments[-1].first_tick)
         return bool(commands)

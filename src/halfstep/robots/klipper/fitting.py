@@ -3,14 +3,17 @@
 How this works. Klipper's stepper makes a move ``queue_step interval count
 add`` as ``count`` steps, the first ``interval`` ticks after the step before
 it (the last step of the move before, or the tick ``reset_step_clock`` set),
-each next one ``interval`` ticks later (``add`` is always 0 here). A plan's
+each next interval ``add`` ticks longer than the one before. A constant-rate
 run steps at exact instants ``first_ns + (k - 1) * interval_ns``, which on the
 MCU's clock are fractional ticks ``first + (k - 1) * interval``
-(``RunTicks``). ``RunTicks.fit_next`` queues the next steps as one segment:
-one whole-tick interval, as many steps as keep every one within ``bound``
-ticks of its exact tick (at least one tick: docs/klipper.md, "Timing"),
-never more than ``MAX_COUNT`` (``queue_step``'s count is 16 bits), and only
-those due before the horizon.
+(``RunTicks``). ``RunTicks.fit_next`` queues the next steps as one segment
+with ``add = 0``: one whole-tick interval, as many steps as keep every one
+within ``bound`` ticks of its exact tick (at least one tick:
+docs/klipper.md, "Timing"), never more than ``MAX_COUNT`` (``queue_step``'s
+count is 16 bits), and only those due before the horizon. A ramped run (one
+with a ``motion``, decisions.md section 8) is ``RampTicks``: its segments use
+``add`` and are fitted by ``engine.ramp_fit`` so that no step is late and
+none more than ``max_error_ns`` early; the cruise is ``add = 0``.
 
 Invariants: the segments of a run cover its steps ``1 .. queued`` in order,
 each starting at the step after the one before; ``StepperQueue.tail`` is the
@@ -25,7 +28,11 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from fractions import Fraction
+
+from halfstep.engine.plan import Run
+from halfstep.engine.ramp_fit import TickClock, queue_steps
 
 # queue_step's count is a 16-bit field ("%hu"): a longer run is split.
 MAX_COUNT = 0xFFFF
@@ -51,10 +58,12 @@ class SetNextStepDir:
 
 @dataclass(frozen=True, slots=True)
 class QueueStep:
-    """``queue_step`` with ``add=0``: ``count`` steps ``interval`` ticks apart."""
+    """``queue_step``: ``count`` steps, the first ``interval`` ticks after the one
+    before, each next interval ``add`` ticks longer (0 for a constant rate)."""
 
     interval: int
     count: int
+    add: int = 0
 
 
 StepCommand = ResetStepClock | SetNextStepDir | QueueStep
@@ -62,15 +71,21 @@ StepCommand = ResetStepClock | SetNextStepDir | QueueStep
 
 @dataclass(slots=True)
 class Segment:
-    """One ``queue_step`` of a run: its steps ``k0 .. k0 + count - 1``."""
+    """One ``queue_step`` of a run: its steps ``k0 .. k0 + count - 1``.
+
+    Step ``k0 + i`` is at ``first_tick + i * interval + add * i (i + 1) / 2``:
+    the MCU adds ``add`` to the interval after each step (stepper.c).
+    """
 
     k0: int  # the run's step number (1-based) of its first step
     count: int
     first_tick: int
     interval: int
+    add: int = 0
 
     def tick(self, k: int) -> int:
-        return self.first_tick + (k - self.k0) * self.interval
+        i = k - self.k0
+        return self.first_tick + i * self.interval + self.add * (i * (i + 1) // 2)
 
 
 @dataclass(slots=True)
@@ -88,23 +103,13 @@ class StepperQueue:
         self.dir_sent = 0
 
 
-@dataclass(slots=True)
-class RunTicks:
-    """A run's steps on the MCU's clock, and the part of it queued so far."""
+class QueuedSteps:
+    """The segments of a run sent so far: the tick of each step queued."""
 
-    first: float  # the exact tick of step 1
-    interval: float  # ticks between steps, exact
-    queued: int = 0  # steps sent to the MCU
-    segments: list[Segment] = field(default_factory=list)
-    starts: list[int] = field(default_factory=list)  # each segment's k0, for bisect
-
-    def ideal(self, k: int) -> float:
-        """The exact tick of step ``k``."""
-        return self.first + (k - 1) * self.interval
-
-    def shift(self, ticks: float) -> None:
-        """Make the steps not queued yet that many ticks later (a late start)."""
-        self.first += ticks
+    def __init__(self) -> None:
+        self.queued = 0  # steps sent to the MCU
+        self.segments: list[Segment] = []
+        self.starts: list[int] = []  # each segment's k0, for bisect
 
     def tick_of(self, k: int) -> int:
         """The tick of step ``k`` as queued (1 <= ``k`` <= ``queued``)."""
@@ -131,6 +136,31 @@ class RunTicks:
         if self.segments:
             last = self.segments[-1]
             last.count = made - last.k0 + 1
+
+    def _record(self, k: int, count: int, previous: int, interval: int, add: int) -> int:
+        """A segment sent after the tick ``previous``: returns its last step's tick."""
+        segment = Segment(k, count, previous + interval, interval, add)
+        self.segments.append(segment)
+        self.starts.append(k)
+        self.queued += count
+        return segment.tick(k + count - 1)
+
+
+class RunTicks(QueuedSteps):
+    """A constant-rate run's steps on the MCU's clock, and the part of it queued so far."""
+
+    def __init__(self, first: float, interval: float) -> None:
+        super().__init__()
+        self.first = first  # the exact tick of step 1
+        self.interval = interval  # ticks between steps, exact
+
+    def ideal(self, k: int) -> float:
+        """The exact tick of step ``k``."""
+        return self.first + (k - 1) * self.interval
+
+    def shift(self, ticks: float) -> None:
+        """Make the steps not queued yet that many ticks later (a late start)."""
+        self.first += ticks
 
     def next_due(self, limit: int | None, horizon: float) -> float | None:
         """The exact tick of the next step to queue, if it is before ``horizon``."""
@@ -178,11 +208,127 @@ class RunTicks:
             stepper.dir_sent = dir_value
         interval, count = fit(previous, target, self.interval, room, bound)
         commands.append(QueueStep(interval, count))
-        self.segments.append(Segment(k, count, previous + interval, interval))
-        self.starts.append(k)
-        self.queued += count
-        stepper.tail = previous + count * interval
+        stepper.tail = self._record(k, count, previous, interval, 0)
         return commands
+
+
+class RampTicks(QueuedSteps):
+    """A ramped run's steps on the MCU's clock: ``queue_step`` with ``add``.
+
+    The run's ``motion`` times its steps (decisions.md section 8); each
+    segment is fitted by ``engine.ramp_fit.queue_steps`` so that no step is
+    late on ``clock`` and none is more than ``max_error_ns`` early or more
+    than half its interval early. ``clock`` is fixed when the run's first
+    segment is made (the MCU's clock as the host estimates it then), so every
+    segment of the run agrees on the ticks.
+    """
+
+    def __init__(self, run: Run, clock: TickClock, max_error_ns: int) -> None:
+        super().__init__()
+        if run.motion is None:
+            raise ValueError("RampTicks needs a ramped run (its motion)")
+        self.run = run
+        self.motion = run.motion
+        self.clock = clock
+        self.max_error_ns = max_error_ns
+        self._ns_per_tick = 1e9 / float(Fraction(clock.freq))
+
+    def ideal(self, k: int) -> float:
+        """The exact tick of step ``k`` on the run's clock."""
+        clock = self.clock
+        return clock.scaled(self.run.step_ns(k)) / clock.scale
+
+    def shift(self, ticks: float) -> None:
+        """Make the steps not queued yet at least that many ticks later (a late start)."""
+        clock = self.clock
+        self.clock = TickClock(clock.origin_ns, clock.origin_tick + math.ceil(ticks), clock.freq)
+
+    def next_due(self, limit: int | None, horizon: float) -> float | None:
+        """The exact tick of the next step to queue, if it is before ``horizon``."""
+        if limit is not None and self.queued >= limit:
+            return None
+        target = self.ideal(self.queued + 1)
+        return None if target > horizon else target
+
+    def _before_ns(self, k: int) -> int:
+        """When the step before step ``k`` was due: the run's own, or the motion's start."""
+        if k > 1:
+            return self.run.step_ns(k - 1)
+        motion = self.motion
+        if motion.v0 == 0:
+            return math.ceil(motion.t0)
+        return math.floor(motion.t0 - motion.u0 / motion.v0)  # it passed u = 0 then
+
+    def _last_by(self, horizon: float, limit: int | None) -> int:
+        """The last step to queue now: those due by ``horizon``, within ``limit``."""
+        k = self.queued + 1
+        if horizon == math.inf:
+            last = limit if limit is not None else k + MAX_COUNT - 1
+        else:
+            clock = self.clock
+            ns = clock.origin_ns + math.floor((horizon - clock.origin_tick) * self._ns_per_tick)
+            last = self.run.steps_until(ns)
+            if limit is not None:
+                last = min(last, limit)
+        return max(last, k)
+
+    def fit_next(
+        self,
+        stepper: StepperQueue,
+        *,
+        dir_value: int,
+        limit: int | None,
+        horizon: float,
+        bound: int = 0,
+    ) -> list[StepCommand]:
+        """The commands that queue this run's next segment, or none (as ``RunTicks``).
+
+        ``bound`` is the constant-rate bound, unused: a ramp's is ``max_error_ns``.
+        Raises ``ValueError`` for steps no ``queue_step`` can make (two within
+        one tick, or farther apart than an interval holds).
+        """
+        target = self.next_due(limit, horizon)
+        if target is None:
+            return []
+        k = self.queued + 1
+        before_ns = self._before_ns(k)
+        commands: list[StepCommand] = []
+        previous = stepper.tail
+        if previous is None or stepper.need_reset or target - previous > RESET_GAP_TICKS:
+            clock = self.clock
+            before = math.floor(Fraction(clock.scaled(before_ns), clock.scale))
+            first = math.floor(target)
+            previous = min(max(before, first - RESET_GAP_TICKS), first - 1)
+            commands.append(ResetStepClock(previous))
+            stepper.need_reset = False
+        if dir_value != stepper.dir_sent:
+            commands.append(SetNextStepDir(dir_value))
+            stepper.dir_sent = dir_value
+        segment = next(
+            queue_steps(
+                self.motion,
+                self.clock,
+                previous_tick=previous,
+                previous_ns=before_ns,
+                first=k,
+                last=self._last_by(horizon, limit),
+                max_error_ns=self.max_error_ns,
+            )
+        )
+        commands.append(QueueStep(segment.interval, segment.count, segment.add))
+        stepper.tail = self._record(k, segment.count, previous, segment.interval, segment.add)
+        return commands
+
+
+def run_clock(first_ns: int, first_tick: float, ticks_per_ns: float) -> TickClock:
+    """An exact ns-to-tick line through the host's estimate at ``first_ns``.
+
+    The tick is rounded down (a hundredth of a tick first, against float
+    noise) and the rate to a thousandth of a tick a second: the line is never
+    later than the estimate, and at most a tick earlier.
+    """
+    freq = Fraction(ticks_per_ns * 1e9).limit_denominator(1000)
+    return TickClock(first_ns, math.floor(first_tick - 0.01), freq)
 
 
 def fit(previous: int, target: float, ideal: float, room: int, bound: int) -> tuple[int, int]:
@@ -238,6 +384,8 @@ def fit_run(
 __all__ = [
     "MAX_COUNT",
     "QueueStep",
+    "QueuedSteps",
+    "RampTicks",
     "ResetStepClock",
     "RunTicks",
     "Segment",
@@ -246,4 +394,5 @@ __all__ = [
     "StepperQueue",
     "fit",
     "fit_run",
+    "run_clock",
 ]

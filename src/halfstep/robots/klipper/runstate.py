@@ -15,7 +15,7 @@ from typing import Protocol
 
 from halfstep.engine.plan import Run, RunDone
 from halfstep.robots.klipper.clocksync import ClockSync
-from halfstep.robots.klipper.fitting import RunTicks
+from halfstep.robots.klipper.fitting import RampTicks, RunTicks
 from halfstep.robots.klipper.report import Reports
 
 MS = 1_000_000
@@ -48,6 +48,7 @@ class AxisContext:
     queue_ns: int
     rtt_ns: Callable[[], int]  # the link's round trip, as measured now
     max_err_ticks: int = 1
+    ramp_error_ns: int = 25_000  # a ramped run's steps: never late, at most this early
 
     def margin_ns(self) -> int:
         return SEND_MARGIN_NS + 2 * self.rtt_ns()
@@ -61,7 +62,7 @@ class RunState:
     sign: int  # +1 if a step moves the MCU's position up (DIR pin 1)
     dir_value: int  # the DIR pin for this run
     limit: int | None  # as last told: a cut lowers it
-    ticks: RunTicks | None = None  # on the MCU's clock, from its first segment on
+    ticks: RunTicks | RampTicks | None = None  # on the MCU's clock, from its first segment on
     shifted_ns: int = 0
     halted: bool = False
     cut: bool = False  # a RunCut named it: a stop of its motor ends it
