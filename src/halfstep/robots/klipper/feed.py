@@ -41,6 +41,10 @@ MAX_SHIFT_NS = 2 * MS
 # A run that has not begun may start this much late (plan changes that
 # reached the step process late), logged, before it is a fault.
 MAX_START_SHIFT_NS = 50 * MS
+# A run that must start late starts this much later still (the margin is
+# tight for one resumed just after a cut: Klipper's Linux MCU on a loaded
+# machine took its first step too late 2 times in 3 with the margin alone).
+LATE_START_ROOM_NS = 3 * MS
 # The trsync's expire reason when its timeout passes (ours; the MCU echoes it).
 REASON_DEADMAN = 2
 
@@ -100,6 +104,12 @@ class StepFeed:
                     "(every motor stopped)"
                 )
                 raise Stall
+            if rs.queued == 0:
+                # Late already (a run resumed after a cut, say): start it with
+                # room to spare, so that a busy host or MCU cannot make its
+                # first step come too late for the MCU ("Timer too close").
+                earliest += sync.rate * LATE_START_ROOM_NS
+                late_ns += LATE_START_ROOM_NS
             ticks.shift(earliest - target)
             rs.shifted_ns += late_ns
             log.warning(
