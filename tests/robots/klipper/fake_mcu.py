@@ -22,6 +22,12 @@ never reach:
   stepper active");
 - any schedule more than 2**31 ticks away (it reads as the past).
 
+In shutdown it answers only the commands Klipper runs in shutdown
+(``get_config``, ``get_clock``, ``clear_shutdown``, ``emergency_stop``, ...),
+the others with ``is_shutdown``; its steppers are stopped and keep their
+positions. ``stalled`` makes it fall behind (no step, no timer), and
+``inject_shutdown`` shuts it down, as a loaded Linux MCU does.
+
 Steps are made as stepper.c makes them: the first ``interval`` ticks after
 the step before, then each interval ``add`` ticks longer than the last.
 ``expect(step_pin, ticks, early)`` gives a stepper the exact tick of every
@@ -233,6 +239,7 @@ class FakeMcu:
         self.corrupt_inbound = 0  # next n blocks from the host arrive with a bad CRC
         self.lose_outbound = 0  # next n blocks to the host vanish (acks, responses)
         self.mute = False  # answer nothing (a hung board)
+        self.stalled = False  # make no step and fire no timer (an MCU fallen behind)
         self._build_dictionary()
         self._boot()
 
@@ -505,6 +512,14 @@ class FakeMcu:
         self.send("shutdown", clock=self.tick() % U32, static_string_id=self.static[reason])
         raise McuShutdown(reason)
 
+    def inject_shutdown(self, reason: str = "Timer too close") -> None:
+        """Shut down now, as the firmware does (a stall first leaves steps due unmade)."""
+        with self._lock:
+            self.stalled = False
+            with contextlib.suppress(McuShutdown):
+                self.shutdown(reason)
+            self._flush()
+
     def _stepper(self, oid: int) -> _Stepper:
         return self._object(self.steppers, oid)
 
@@ -720,7 +735,7 @@ class FakeMcu:
 
     def _run(self, until: int) -> None:
         """Make every step and fire every timer due by ``until``, in tick order."""
-        if self.shutdown_reason is not None:
+        if self.shutdown_reason is not None or self.stalled:
             return
         try:
             while True:

@@ -49,6 +49,15 @@ def motors(count: int = 6) -> tuple[tuple[Motor, KlipperMotor], ...]:
 @contextlib.contextmanager
 def running(elf: Path, shim: Path, directory: Path) -> Iterator[tuple[Path, Path]]:
     """klipper.elf serving a pty at ``directory/klipper_mcu``; yields (port, line log)."""
+    with firmware_process(elf, shim, directory) as (port, log, _):
+        yield port, log
+
+
+@contextlib.contextmanager
+def firmware_process(
+    elf: Path, shim: Path, directory: Path
+) -> Iterator[tuple[Path, Path, subprocess.Popen[bytes]]]:
+    """``running``, and the firmware's process (a test may kill it)."""
     port = directory / "klipper_mcu"
     log = directory / "lines.log"
     env = dict(os.environ, LD_PRELOAD=str(shim), HALFSTEP_SHIM_LOG=str(log))
@@ -63,7 +72,7 @@ def running(elf: Path, shim: Path, directory: Path) -> Iterator[tuple[Path, Path
             if process.poll() is not None or time.monotonic() > deadline:
                 pytest.fail(f"klipper.elf did not start: {(directory / 'klipper.out').read_text()}")
             time.sleep(0.02)
-        yield port, log
+        yield port, log, process
     finally:
         process.send_signal(signal.SIGTERM)
         try:

@@ -134,6 +134,8 @@ def test_random_ramps_are_never_late_and_never_too_early(
     clock = TickClock(0, origin, freq * (1 + rate_error))
     stepper = StepperQueue()
     for run_id, motion in enumerate(move(state, direction, count, interval, accel), 1):
+        if motion.count == 0:
+            continue  # a slow-down that rests on the step it is on: no step to queue
         run = ramped(motion, run_id, interval)
         ticks = RampTicks(run, clock, max_error_us * 1000)
         tail = stepper.tail

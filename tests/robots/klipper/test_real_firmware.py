@@ -16,12 +16,13 @@ import pytest
 
 from halfstep.config.klipper import KlipperMotor, KlipperSettings
 from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp import accel_per_ns2, at_rest, keep_rate, move, slow_to_rest
 from halfstep.protocol.model import Motor
 from halfstep.robots import RobotError
 from halfstep.robots.klipper.driver import KlipperRobot
 from shim.shim import Change, build, read_log, steps
 
-from .real_mcu import firmware, motors, pins, running
+from .real_mcu import firmware, firmware_process, motors, pins, running
 
 MS = 1_000_000
 
@@ -200,3 +201,140 @@ def test_another_configuration_restarts_the_firmware_and_configures_it_anew(
         assert [d for _, d in _edges(log, 2)] == [0] * 40
     finally:
         robot.close()
+
+
+def test_a_ramped_run_is_on_the_lines_at_its_exact_times(mcu: tuple[Path, Path]) -> None:
+    """A trapezoid (A = 8,000 half-steps/s^2 up to 2,000 a second), edges against exact times.
+
+    Each edge is compared with its exact instant (``run.step_ns``). The
+    driver's commands are never late and at most ``max_error_us`` early (the
+    fake MCU checks that tick by tick); on the lines the clock sync's offset
+    (tens of us) and the Linux MCU's own timer jitter come on top, so each
+    error is taken from the run's median; the firmware's timers are only ever
+    late, so the early side is bounded by the driver's ``max_error_us``.
+    """
+    port, log = mcu
+    robot = _robot(port)
+    try:
+        now = time.monotonic_ns()
+        (motion,) = move(at_rest(now + 40 * MS), 1, 1500, 500_000, accel_per_ns2(8000))
+        run = Run(1, Motor(1), 1, motion.time_of_step(1), 500_000, 1500, motion)
+        done = robot.execute([RunStarted(run)], now)
+        _drive(robot, 1.4, done)
+        assert [(d.run_id, d.steps, d.error_bound) for d in done] == [(1, 1500, 0)]
+        made = _edges(log, 1)
+        assert len(made) == 1500
+        assert {d for _, d in made} == {1}
+        errors = sorted(t - run.step_ns(k + 1) for k, (t, _) in enumerate(made))
+        median = errors[len(errors) // 2]
+        spread = [e - median for e in errors]
+        p01, p99 = spread[len(spread) // 100], spread[-len(spread) // 100]
+        print(
+            f"ramp edges - exact: median {median / 1000:.1f} us, p1 {p01 / 1000:.1f} us, "
+            f"p99 {p99 / 1000:.1f} us, min {spread[0] / 1000:.1f} us, "
+            f"max {spread[-1] / 1000:.1f} us"
+        )
+        # The Linux MCU's timers are only ever late (0.5 ms p99 and 2 ms at
+        # worst seen on a loaded VM): the early side is the driver's own.
+        assert spread[0] >= -robot.settings.ramp_error_ns - 100_000
+        assert p01 >= -robot.settings.ramp_error_ns - 50_000
+        assert abs(median) < 5 * MS
+    finally:
+        robot.close()
+
+
+def test_a_cut_inside_a_ramp_then_its_slow_down_end_with_the_steps_on_the_lines(
+    mcu: tuple[Path, Path],
+) -> None:
+    port, log = mcu
+    # A lead of 20 ms: on a loaded machine the host here was late by up to
+    # 5 ms, and a cut that comes too late for its tick ends short of it.
+    robot = KlipperRobot(KlipperSettings(str(port), motors=motors(), lead_ns=20 * MS))
+    robot.open()
+    try:
+        accel = accel_per_ns2(6000)
+        now = time.monotonic_ns()
+        (motion,) = keep_rate(at_rest(now + 30 * MS), -1, 400_000, accel)
+        run = Run(1, Motor(3), -1, motion.time_of_step(1), 400_000, None, motion)
+        done = robot.execute([RunStarted(run)], now)
+        _drive(robot, 0.2, done)  # speeding up: 250 ms of it on the MCU
+        now = time.monotonic_ns()
+        at = now + robot.lead_ns
+        kept, state = motion.cut(at)
+        down = slow_to_rest(state, accel)
+        stop = Run(2, Motor(3), -1, down.time_of_step(1), 400_000, down.count, down)
+        done += robot.execute([RunCut(1, Motor(3), kept, at), RunStarted(stop)], now)
+        try:
+            _drive(robot, 0.6, done)
+            fault = None
+        except RobotError as error:
+            # The slow-down resumes within milliseconds of the cut; on this
+            # loaded VM the Linux MCU now and then takes its first step too
+            # late ("Timer too close"). The counts must hold all the same.
+            fault = str(error)
+            done += robot.halt()
+        ends = {d.run_id: (d.steps, d.error_bound) for d in done}
+        made = _edges(log, 3)
+        assert {d for _, d in made} == {0}
+        assert ends[1][0] + ends[2][0] == len(made)
+        assert ends[1][1] == ends[2][1] == 0
+        if fault is None:
+            assert ends == {1: (kept, 0), 2: (down.count, 0)}
+    finally:
+        robot.close()
+
+
+def _ramps_and_runs(now: int) -> list[Run]:
+    """Three constant runs and a ramped one, without end."""
+    runs = [Run(n + 1, Motor(n), 1, now + 20 * MS, (700 + 150 * n) * 1000, None) for n in range(3)]
+    (motion,) = keep_rate(at_rest(now + 20 * MS), -1, 400_000, accel_per_ns2(20_000))
+    runs.append(Run(4, Motor(3), -1, motion.time_of_step(1), 400_000, None, motion))
+    return runs
+
+
+def test_after_a_shutdown_mid_move_every_count_is_the_pulses_on_the_lines(
+    mcu: tuple[Path, Path],
+) -> None:
+    """The firmware shuts down (here asked to): the positions it still keeps are read."""
+    port, log = mcu
+    robot = _robot(port)
+    try:
+        now = time.monotonic_ns()
+        runs = _ramps_and_runs(now)
+        done = robot.execute([RunStarted(r) for r in runs], now)
+        _drive(robot, 0.15, done)
+        robot._send("emergency_stop")
+        with pytest.raises(RobotError, match="Command request"):
+            _drive(robot, 0.2, done)
+        done += robot.halt()
+        ends = {d.run_id: (d.steps, d.error_bound) for d in done}
+        for n, run in enumerate(runs):
+            assert ends[run.run_id] == (len(_edges(log, n)), 0), n
+        robot.reinit()  # restarts the firmware, as after any shutdown
+        assert robot.restarts == 1
+    finally:
+        robot.close()
+
+
+def test_a_killed_firmware_leaves_every_count_within_its_bound(tmp_path: Path) -> None:
+    elf = firmware()
+    shim = build(tmp_path)
+    with firmware_process(elf, shim, tmp_path) as (port, log, process):
+        robot = _robot(port)
+        try:
+            now = time.monotonic_ns()
+            runs = _ramps_and_runs(now)
+            done = robot.execute([RunStarted(r) for r in runs], now)
+            _drive(robot, 0.3, done)
+            process.kill()
+            process.wait(5)
+            with pytest.raises(RobotError):
+                _drive(robot, 2.0, done)
+            done += robot.halt()
+            for n, run in enumerate(runs):
+                (ended,) = [d for d in done if d.run_id == run.run_id]
+                made = len(_edges(log, n))
+                assert ended.error_bound is not None, n
+                assert abs(ended.steps - made) <= ended.error_bound, (n, ended, made)
+        finally:
+            robot.close()

@@ -195,18 +195,65 @@ class Axis:
         elif self.state == StopState.IDLE:
             self._finish_stopped(None)
 
-    def abandon(self, limit_tick: int | None, now_ns: int) -> None:
-        """No more answers: every run ends, counted by the ticks (or by time)."""
+    def abandon(self, limit_tick: int | None, now_ns: int, made_tick: int | None = None) -> None:
+        """No more answers: every run ends, counted by the ticks (or by time), with a bound.
+
+        The estimate is the steps queued at or before ``limit_tick`` (none
+        after it was made: the MCU stopped, or the host gave up, then); the
+        steps queued at or before ``made_tick`` were made for certain (``None``:
+        none is known made). The run's ``error_bound`` is the difference.
+        An unwired motor is counted by time: exact.
+        """
         if self.verify is not None:
+            # Stopped at a cut's tick, which the MCU reported: known from the ticks.
             self.ctx.reports.extend(rs.done(rs.queued) for rs in self.verify[1])
             self.verify = None
         for rs in self.runs:
             if not self.wired:
-                made = rs.due_by(now_ns)
-            else:
-                made = rs.queued if limit_tick is None else rs.made_by(limit_tick)
-            self.ctx.reports.add(rs.done(made))
+                self.ctx.reports.add(rs.done(rs.due_by(now_ns)))
+                continue
+            made = rs.queued if limit_tick is None else rs.made_by(limit_tick)
+            known = 0 if made_tick is None else min(made, rs.made_by(made_tick))
+            if made != known:
+                log.warning(
+                    "klipper: motor %d: the MCU cannot say how many steps it made; "
+                    "counted %d, at most %d too many",
+                    self.motor.value,
+                    made,
+                    made - known,
+                )
+            self.ctx.reports.add(rs.done(made, made - known))
         self.reset()
+
+    @property
+    def queued(self) -> bool:
+        """Whether any of its runs has steps on the MCU."""
+        return any(rs.queued for rs in self.runs)
+
+    def after_shutdown(self, now_ns: int, stop_tick: int | None) -> bool:
+        """The MCU shut down: ask where the motor stopped; whether there is anything to ask.
+
+        The driver clears the shutdown around the question (Klipper answers
+        ``stepper_get_position`` only outside one; its steppers stay stopped,
+        their positions kept). The answer ends every run with the steps
+        really made (``on_position``); without one, ``abandon`` bounds them.
+        """
+        if not self.wired or not self.queued:
+            return False
+        if self.verify is not None:
+            self.ctx.reports.extend(rs.done(rs.queued) for rs in self.verify[1])
+            self.verify = None
+        for rs in self.runs:
+            rs.halted = True
+            if rs.limit is None or rs.limit > rs.queued:
+                rs.limit = rs.queued
+        self.stopped()
+        if stop_tick is not None:
+            self.stop_tick = stop_tick
+        self.state = StopState.POSITION
+        self.positions_asked = 0  # questions asked in the shutdown got no answer
+        self._ask_position_now(now_ns)
+        return True
 
     def reset(self) -> None:
         """Forget every run and any stop under way (the MCU dropped them)."""
@@ -359,8 +406,9 @@ class Axis:
 
     def _finish_stopped(self, position: int | None) -> None:
         """The stopped motor's position is known: end or resume its runs."""
-        if position is not None:
-            self._attribute(position)
+        bound: int | None = 0
+        if position is not None and not self._attribute(position):
+            bound = None  # the position no run explains: the counts are a guess
         self.state = StopState.IDLE
         kept: deque[RunState] = deque()
         while self.runs:
@@ -374,14 +422,14 @@ class Axis:
                         abs(made - rs.limit),
                         "past" if made > rs.limit else "short of",
                     )
-                self.ctx.reports.add(rs.done(made))
+                self.ctx.reports.add(rs.done(made, bound))
                 self.base_pos += rs.sign * made
             else:
                 kept.append(rs)
         self.runs = kept
 
-    def _attribute(self, position: int) -> None:
-        """Share the steps the MCU made among the runs, in their order."""
+    def _attribute(self, position: int) -> bool:
+        """Share the steps the MCU made among the runs, in their order; whether they add up."""
         runs = list(self.runs)
         stop = self.stop_tick
         candidates: list[tuple[int, int, int]] = []  # (distance, index, partial)
@@ -411,11 +459,12 @@ class Axis:
             )
             for rs in runs:
                 rs.truncate(rs.made_by(stop))
-            return
+            return False
         _, index, partial = min(candidates)
         for later, rs in enumerate(runs):
             if later >= index:
                 rs.truncate(partial if later == index else 0)
+        return True
 
     # -- keeping the MCU's queue filled ------------------------------------------------------
 

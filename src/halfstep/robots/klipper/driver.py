@@ -72,6 +72,10 @@ REFILL_AT = 0.75
 STOP_WAIT_NS = 300 * MS
 # What a re-init takes besides connecting: the halt before it, the disconnect.
 REINIT_MARGIN_NS = 2000 * MS
+# A Klipper MCU shuts down rather than run a timer later than this (the Linux
+# MCU's "Rescheduled timer in the past"; a microcontroller's limit is lower):
+# steps due this long before an instant the MCU ran at were made.
+TIMER_LATE_NS = 100 * MS
 # Segments sent per poll at most, so the step process keeps listening.
 SEGMENTS_PER_POLL = 128
 
@@ -187,24 +191,66 @@ class KlipperRobot:
         try:
             if link.is_open and link.shutdown is None:
                 self._halt_all(self._clock(), urgent=True)
-                deadline = self._clock() + STOP_WAIT_NS
-                while self._clock() < deadline and any(a.stopping for a in self._axes):
-                    link.pump()
-                    if link.shutdown is not None:
-                        break
+                self._wait_stopped(stop_on_shutdown=True)
+            if link.is_open and link.shutdown is not None:
+                self._ask_after_shutdown()
         except (PortLost, RobotError, OSError, CodecError) as error:
             log.warning("klipper: stopping: %s", error)
         except Exception:  # never raises: the emergency path
             log.exception("klipper: stopping failed")
-        # Whatever did not answer: count by the ticks.
+        # Whatever did not answer: count by the ticks, with a bound.
         now = self._clock()
+        sync = self._ctx.sync
         limit = link.shutdown_tick
-        if limit is None and self._ctx.sync.started:
-            limit = int(self._ctx.sync.tick_at(now))
+        if limit is None and sync.started:
+            limit = int(sync.tick_at(now))
+        made = None
+        acked = link.transport.acked_sent_ns
+        if acked is not None and sync.started:
+            # The MCU ran after it acknowledged a block sent then, and its timers
+            # are never later than TIMER_LATE_NS without it shutting down.
+            made = int(sync.tick_at(acked - TIMER_LATE_NS))
+            if limit is not None:
+                made = min(made, limit - int(sync.rate * TIMER_LATE_NS))
         for axis in self._axes:
-            axis.abandon(limit, now)
+            axis.abandon(limit, now, made)
         link.stop_listening()
         return [*done, *self._reports.take()]
+
+    def _wait_stopped(self, *, stop_on_shutdown: bool) -> None:
+        """Pump the link until every axis has its answers, or ``STOP_WAIT_NS``."""
+        link = self._link
+        deadline = self._clock() + STOP_WAIT_NS
+        while self._clock() < deadline and any(a.stopping for a in self._axes):
+            link.pump()
+            if stop_on_shutdown and link.shutdown is not None:
+                break
+
+    def _ask_after_shutdown(self) -> None:
+        """Read every motor's position after the MCU shut down (docs/klipper.md, section 5).
+
+        Klipper answers ``stepper_get_position`` only outside a shutdown, and
+        its shutdown stops every stepper and keeps its position: so the
+        shutdown is cleared, the positions asked and the MCU shut down again
+        (``emergency_stop``), in one block; nothing can move in between (every
+        stepper waits for a ``reset_step_clock``, every timer is gone).
+        """
+        link = self._link
+        dictionary = link.dictionary
+        if dictionary is None or not all(
+            dictionary.has(name)
+            for name in ("clear_shutdown", "emergency_stop", "stepper_get_position")
+        ):
+            return
+        if not any(a.wired and a.queued for a in self._axes):
+            return  # no step on the MCU: every count is exact already
+        now = self._clock()
+        link.send("clear_shutdown")
+        for axis in self._axes:
+            axis.after_shutdown(now, link.shutdown_tick)
+        link.send("emergency_stop")
+        link.write(now)
+        self._wait_stopped(stop_on_shutdown=False)
 
     # -- Robot: the plan ----------------------------------------------------------------
 

@@ -258,10 +258,12 @@ class Link:
                 if self.dictionary is not None
                 else "unknown"
             )
+            # The first reason stands (the driver's own emergency_stop, after
+            # it has read the positions, says "Command request").
             if self.shutdown is None:
                 log.error("klipper: the MCU shut down: %s", reason)
-            self.shutdown = reason
-            if name == "shutdown" and self.sync.started:
+                self.shutdown = reason
+            if name == "shutdown" and self.sync.started and self.shutdown_tick is None:
                 self.shutdown_tick = self.sync.extend(message.int("clock"), now_ns)
             if self.reports.fault is None:
                 self.reports.fault = f"the MCU shut down: {reason}"

@@ -96,8 +96,9 @@ class RunState:
         made = self.run.steps_until(now_ns)
         return made if self.limit is None else min(made, self.limit)
 
-    def done(self, steps: int) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps)
+    def done(self, steps: int, error_bound: int | None = 0) -> RunDone:
+        """The run is over with ``steps`` made (``error_bound``: how far off that may be)."""
+        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps, error_bound)
 
 
 __all__ = ["MS", "SEND_MARGIN_NS", "U32", "AxisContext", "RunState", "Send", "Stall"]

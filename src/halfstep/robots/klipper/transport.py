@@ -76,6 +76,9 @@ class Transport:
         self._rto = INITIAL_RTO_NS
         self._last_retransmit_ns = -(1 << 62)
         self.last_heard_ns: int | None = None
+        # When the newest block the MCU acknowledged was (last) sent: the MCU
+        # was running at some instant after it.
+        self.acked_sent_ns: int | None = None
         self.retransmits = 0
         self.blocks_sent = 0
 
@@ -212,6 +215,7 @@ class Transport:
             for _ in range(acked):
                 newest = window.popleft()
             assert newest is not None
+            self.acked_sent_ns = newest.sent_ns
             if not newest.retransmitted:
                 self._sample_rtt(now_ns - newest.sent_ns)
             return b""
