@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 
 from halfstep.engine.plan import Run
+from halfstep.engine.ramp_fit import Segment as RampSegment
 from halfstep.engine.ramp_fit import TickClock, queue_steps
 
 # queue_step's count is a 16-bit field ("%hu"): a longer run is split.
@@ -231,7 +233,17 @@ class RampTicks(QueuedSteps):
         self.motion = run.motion
         self.clock = clock
         self.max_error_ns = max_error_ns
-        self._ns_per_tick = 1e9 / float(Fraction(clock.freq))
+        # The fit goes on where it stopped while nothing changes under it (the
+        # limit, the stepper's last tick): a segment past the horizon is sent
+        # in two parts, its rest kept for the next call.
+        self._fit: Iterator[RampSegment] | None = None
+        self._fit_for: tuple[int | None, int] | None = None
+        self._rest: RampSegment | None = None
+
+    def truncate(self, made: int) -> None:
+        """Forget what was queued past ``made`` steps (the MCU dropped it)."""
+        super().truncate(made)
+        self._fit = None
 
     def ideal(self, k: int) -> float:
         """The exact tick of step ``k`` on the run's clock."""
@@ -242,6 +254,7 @@ class RampTicks(QueuedSteps):
         """Make the steps not queued yet at least that many ticks later (a late start)."""
         clock = self.clock
         self.clock = TickClock(clock.origin_ns, clock.origin_tick + math.ceil(ticks), clock.freq)
+        self._fit = None
 
     def next_due(self, limit: int | None, horizon: float) -> float | None:
         """The exact tick of the next step to queue, if it is before ``horizon``."""
@@ -259,18 +272,18 @@ class RampTicks(QueuedSteps):
             return math.ceil(motion.t0)
         return math.floor(motion.t0 - motion.u0 / motion.v0)  # it passed u = 0 then
 
-    def _last_by(self, horizon: float, limit: int | None) -> int:
-        """The last step to queue now: those due by ``horizon``, within ``limit``."""
-        k = self.queued + 1
-        if horizon == math.inf:
-            last = limit if limit is not None else k + MAX_COUNT - 1
-        else:
-            clock = self.clock
-            ns = clock.origin_ns + math.floor((horizon - clock.origin_tick) * self._ns_per_tick)
-            last = self.run.steps_until(ns)
-            if limit is not None:
-                last = min(last, limit)
-        return max(last, k)
+    def _within(self, k: int, count: int, horizon: float) -> int:
+        """How many of steps ``k .. k + count - 1`` are due by ``horizon`` (at least one)."""
+        if horizon == math.inf or self.ideal(k + count - 1) <= horizon:
+            return count
+        low, high = 1, count - 1  # step k is due by it (next_due); the last is not
+        while low < high:
+            middle = (low + high + 1) // 2
+            if self.ideal(k + middle - 1) <= horizon:
+                low = middle
+            else:
+                high = middle - 1
+        return low
 
     def fit_next(
         self,
@@ -291,12 +304,11 @@ class RampTicks(QueuedSteps):
         if target is None:
             return []
         k = self.queued + 1
-        before_ns = self._before_ns(k)
         commands: list[StepCommand] = []
         previous = stepper.tail
         if previous is None or stepper.need_reset or target - previous > RESET_GAP_TICKS:
             clock = self.clock
-            before = math.floor(Fraction(clock.scaled(before_ns), clock.scale))
+            before = math.floor(Fraction(clock.scaled(self._before_ns(k)), clock.scale))
             first = math.floor(target)
             previous = min(max(before, first - RESET_GAP_TICKS), first - 1)
             commands.append(ResetStepClock(previous))
@@ -304,19 +316,27 @@ class RampTicks(QueuedSteps):
         if dir_value != stepper.dir_sent:
             commands.append(SetNextStepDir(dir_value))
             stepper.dir_sent = dir_value
-        segment = next(
-            queue_steps(
+        if self._fit is None or self._fit_for != (limit, previous):
+            self._fit = queue_steps(
                 self.motion,
                 self.clock,
                 previous_tick=previous,
-                previous_ns=before_ns,
+                previous_ns=self._before_ns(k),
                 first=k,
-                last=self._last_by(horizon, limit),
+                last=limit,
                 max_error_ns=self.max_error_ns,
             )
-        )
-        commands.append(QueueStep(segment.interval, segment.count, segment.add))
-        stepper.tail = self._record(k, segment.count, previous, segment.interval, segment.add)
+            self._rest = None
+        segment = self._rest if self._rest is not None else next(self._fit)
+        self._rest = None
+        count = self._within(k, segment.count, horizon)
+        if count < segment.count:  # past the horizon: the same steps, sent in two parts
+            self._rest = RampSegment(
+                segment.interval + count * segment.add, segment.count - count, segment.add
+            )
+        commands.append(QueueStep(segment.interval, count, segment.add))
+        stepper.tail = self._record(k, count, previous, segment.interval, segment.add)
+        self._fit_for = (limit, stepper.tail)
         return commands
 
 
