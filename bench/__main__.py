@@ -26,6 +26,7 @@ MODULES = (
     "bench.play",
     "bench.mqtt",  # Debian's mosquitto (make mosquitto); skipped without it
     "bench.klipper",  # opt-in rows: HALFSTEP_KLIPPER_MCU names a klipper.elf
+    "bench.klipper_ramp",  # the klipper driver's ramps as queue_step with add (pure)
     "bench.firmware",  # our AVR firmware in simavr (make avr); skipped without it
 )
 QUICK = ("bench.gpio", "bench.realtime")

@@ -218,3 +218,21 @@ def test_the_run_clock_is_never_later_than_the_estimate() -> None:
 def test_a_constant_run_is_refused() -> None:
     with pytest.raises(ValueError, match="ramped run"):
         RampTicks(Run(1, Motor(0), 1, MS, MS, 10), TickClock(0, 0, 16_000_000), 25_000)
+
+
+def test_a_limit_lowered_before_the_steps_are_sent_is_kept_exactly() -> None:
+    (motion,) = keep_rate(at_rest(0), 1, 300_000, accel_per_ns2(8000))
+    run = ramped(motion, interval_ns=300_000)
+    clock = TickClock(0, 0, 16_000_000)
+    ticks = RampTicks(run, clock, 25_000)
+    stepper = StepperQueue()
+    commands: list[StepCommand] = []
+    while more := ticks.fit_next(stepper, dir_value=1, limit=None, horizon=1_600_000):
+        commands += more  # 100 ms of steps: into the speed-up
+    queued = ticks.queued
+    while more := ticks.fit_next(stepper, dir_value=1, limit=queued + 7, horizon=math.inf):
+        commands += more
+    assert ticks.queued == queued + 7
+    made = replay(commands)
+    check(run, clock, made, 25_000)
+    assert len(made) == queued + 7
