@@ -349,3 +349,55 @@ def test_runs_done_carry_motor_and_direction() -> None:
     b.service(T0)
     b.service(run.step_ns(3))
     assert b.reports.take() == [RunDone(run.run_id, Motor.BASE, -1, 3)]
+
+
+def _bounds(b: Bench) -> dict[int, tuple[int, int | None]]:
+    return {d.run_id: (d.steps, d.error_bound) for d in b.reports.take()}
+
+
+def test_after_a_shutdown_the_position_ends_every_run_exactly() -> None:
+    b = bench()
+    first = b.run(20, first_ns=T0 + 10 * MS)
+    second = b.run(None, first_ns=first.step_ns(20) + MS, direction=-1)
+    b.service(T0)
+    b.axis.ask_position()  # asked while shut down: answered with is_shutdown, never
+    b.sent()
+    shutdown = first.step_ns(20) + 7 * MS + MS // 2  # the tick the MCU stopped at
+    assert b.axis.after_shutdown(shutdown, shutdown)
+    assert b.sent() == [("stepper_get_position", {"oid": STEPPER})]
+    # The MCU had fallen behind: it made 3 steps of the second run, not 7.
+    b.axis.on_position(20 - 3)
+    assert _bounds(b) == {first.run_id: (20, 0), second.run_id: (3, 0)}
+    assert not b.axis.busy
+
+
+def test_after_a_shutdown_a_position_no_run_explains_is_no_count_at_all() -> None:
+    b = bench()
+    run = b.run(None, first_ns=T0 + 10 * MS)
+    b.service(T0)
+    b.sent()
+    assert b.axis.after_shutdown(T0 + 30 * MS, T0 + 30 * MS)
+    b.axis.on_position(-5)  # backwards: no split of the run's steps gives it
+    ((steps, bound),) = _bounds(b).values()
+    assert bound is None
+    assert steps == run.steps_until(T0 + 30 * MS)
+
+
+def test_an_idle_motor_has_nothing_to_ask_after_a_shutdown() -> None:
+    b = bench()
+    b.run(None, first_ns=T0 + 400 * MS)  # nothing of it on the MCU yet
+    b.service(T0)
+    b.sent()
+    assert not b.axis.after_shutdown(T0 + MS, None)
+    assert b.sent() == []
+
+
+def test_abandoned_runs_are_an_estimate_bounded_by_the_steps_known_made() -> None:
+    b = bench()
+    first = b.run(30, first_ns=T0 + 10 * MS)
+    second = b.run(None, first_ns=first.step_ns(30) + MS, direction=-1)
+    b.service(T0)
+    limit = second.step_ns(40)  # the MCU stopped here at the latest
+    known = first.step_ns(25)  # and had run past here for certain
+    b.axis.abandon(limit, limit, known)
+    assert _bounds(b) == {first.run_id: (30, 5), second.run_id: (40, 40)}

@@ -216,7 +216,7 @@ class Axis:
             known = 0 if made_tick is None else min(made, rs.made_by(made_tick))
             if made != known:
                 log.warning(
-                    "klipper: motor %d: the MCU cannot say how many steps it made; "
+                    "klipper: motor %d: the MCU did not say how many steps it made; "
                     "counted %d, at most %d too many",
                     self.motor.value,
                     made,
