@@ -20,8 +20,8 @@ cruise (a whole number of ns per step) is fitted in O(1) whatever its count:
 its exact ticks are linear, so the error of a constant interval grows
 linearly and its limit is one division.
 
-Nothing in the Klipper driver uses this module yet; it imports nothing from
-``halfstep.robots``.
+The Klipper driver fits its ramped runs with it (``robots/klipper/fitting.py``,
+``RampTicks``); it imports nothing from ``halfstep.robots``.
 """
 
 from __future__ import annotations
