@@ -290,3 +290,32 @@ def test_the_fake_mcu_flags_a_step_late_or_too_early(tmp_path: Path) -> None:
         ]
     finally:
         mcu.close()
+
+
+def test_with_a_lead_above_the_queue_a_cut_in_a_ramp_is_smooth_and_exact(tmp_path: Path) -> None:
+    """``lead_ms`` above ``queue_ms``: a cut always finds the steps past it unsent.
+
+    No trsync stop, no pause: the slow-down follows the kept steps at its
+    exact instants, checked step by step.
+    """
+    rig = Rig.make(tmp_path, queue_ns=40 * MS, deadman_ns=500 * MS, lead_ns=50 * MS)
+    try:
+        accel = accel_per_ns2(5000)
+        (cruise,) = keep_rate(at_rest(start_at(rig, 20)), 1, 400 * US, accel)
+        run = ramped(rig, 0, cruise, 400 * US)
+        at = start_at(rig, 20) + 300 * MS  # in the speed-up
+        kept, state = cruise.cut(at)
+        stop = ramped(rig, 0, slow_to_rest(state, accel), 400 * US)
+        expect(rig, 0, [run, stop], [kept, stop.count or 0])
+        rig.start(run)
+        rig.advance(at - rig.clock.now - rig.robot.lead_ns)  # the cut arrives a lead ahead
+        rig.execute([RunCut(run.run_id, run.motor, kept, at)])
+        rig.start(stop)
+        rig.advance(800 * MS)
+        assert rig.done_for([run, stop]) == {run.run_id: kept, stop.run_id: stop.count}
+        assert rig.mcu.unchecked(step_pin(0)) == 0
+        assert sum(t.triggers for t in rig.mcu.trsyncs.values()) == 0
+        rig.assert_healthy()
+    finally:
+        rig.robot.close()
+        rig.mcu.close()
