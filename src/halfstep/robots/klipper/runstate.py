@@ -15,7 +15,7 @@ from typing import Protocol
 
 from halfstep.engine.plan import Run, RunDone
 from halfstep.robots.klipper.clocksync import ClockSync
-from halfstep.robots.klipper.fitting import RunTicks
+from halfstep.robots.klipper.fitting import RampTicks, RunTicks
 from halfstep.robots.klipper.report import Reports
 
 MS = 1_000_000
@@ -48,6 +48,7 @@ class AxisContext:
     queue_ns: int
     rtt_ns: Callable[[], int]  # the link's round trip, as measured now
     max_err_ticks: int = 1
+    ramp_error_ns: int = 25_000  # a ramped run's steps: never late, at most this early
 
     def margin_ns(self) -> int:
         return SEND_MARGIN_NS + 2 * self.rtt_ns()
@@ -61,7 +62,7 @@ class RunState:
     sign: int  # +1 if a step moves the MCU's position up (DIR pin 1)
     dir_value: int  # the DIR pin for this run
     limit: int | None  # as last told: a cut lowers it
-    ticks: RunTicks | None = None  # on the MCU's clock, from its first segment on
+    ticks: RunTicks | RampTicks | None = None  # on the MCU's clock, from its first segment on
     shifted_ns: int = 0
     halted: bool = False
     cut: bool = False  # a RunCut named it: a stop of its motor ends it
@@ -95,8 +96,9 @@ class RunState:
         made = self.run.steps_until(now_ns)
         return made if self.limit is None else min(made, self.limit)
 
-    def done(self, steps: int) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps)
+    def done(self, steps: int, error_bound: int | None = 0) -> RunDone:
+        """The run is over with ``steps`` made (``error_bound``: how far off that may be)."""
+        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps, error_bound)
 
 
 __all__ = ["MS", "SEND_MARGIN_NS", "U32", "AxisContext", "RunState", "Send", "Stall"]
