@@ -87,10 +87,8 @@ def check_lines(
 def _word(text: str) -> str | None:
     """A server word's canonical form, or ``ERR ...`` for a malformed one;
     ``None`` for a line of the seed's language."""
-    if text[:1] not in "SsHh":  # as words.WORD_INITIALS: the engine is imported only for one
-        return None
-    from halfstep.engine.words import format_word, word_of
     from halfstep.protocol.replies import Error
+    from halfstep.protocol.words import format_word, word_of
 
     word = word_of(text)
     if word is None:

@@ -76,8 +76,9 @@ from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Action, ChainModifier, Command, SpecialAction, SpecialKind
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
+from halfstep.protocol.words import WORD_INITIALS, WORDS, Word, command_of, word_of
 
-_WORD_INITIALS = (*words.WORD_INITIALS, *(c.encode() for c in words.WORD_INITIALS))
+_WORD_INITIALS = (*WORD_INITIALS, *(c.encode() for c in WORD_INITIALS))
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
 _STOP_ALL = parse("C!W!A,N,S,0,1")  # every motor stops now; the set is over at once
 
@@ -115,7 +116,7 @@ class Held:
     from ``take_answers``."""
 
     ticket: int
-    command: Command | None  # None: a server word (engine/words.py)
+    command: Command | None  # None: a server word (protocol/words.py)
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,7 +185,7 @@ class Session:
         self._tail: Tail | None = None
         self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self._behind = False
-        self._held: collections.deque[tuple[int, Command | words.Word]] = collections.deque()
+        self._held: collections.deque[tuple[int, Command | Word]] = collections.deque()
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
         # Without a robot nothing listens to the plan: the engine then builds
@@ -287,7 +288,7 @@ class Session:
         """Parse one client line and apply it at the instant it takes effect."""
         self._now_ns = max(self._now_ns, now_ns)
         if not isinstance(line, Overlong) and line[:1] in _WORD_INITIALS:
-            word = words.word_of(line.decode("latin-1") if isinstance(line, bytes) else line)
+            word = word_of(line.decode("latin-1") if isinstance(line, bytes) else line)
             if word is not None:
                 return self._word(word)
         command = self._parse(line)
@@ -340,7 +341,7 @@ class Session:
         """Answer every held line ``reply`` (a shutdown, the step clock gone)."""
         while self._held:
             ticket, command = self._held.popleft()
-            self._answers.append((ticket, Rejected(reply, words.command_of(command))))
+            self._answers.append((ticket, Rejected(reply, command_of(command))))
 
     # -- the robot's side --------------------------------------------------------------
 
@@ -387,12 +388,12 @@ class Session:
 
     # -- internals ------------------------------------------------------------------------
 
-    def _try(self, command: Command | words.Word) -> Outcome | None:
+    def _try(self, command: Command | Word) -> Outcome | None:
         """``command`` applied now; ``None`` if the engine must catch up first."""
         if not self._advance():
             self._behind = True
             return None
-        if isinstance(command, words.WORDS):
+        if isinstance(command, WORDS):
             return self._answer_word(command)
         engine = self.engine
         if isinstance(command, SpecialAction):
@@ -428,8 +429,8 @@ class Session:
         self._tail = tail
         return Accepted(reply, command)
 
-    def _word(self, word: words.Word | Error) -> Outcome:
-        """A server word (engine/words.py): in its turn, like any line."""
+    def _word(self, word: Word | Error) -> Outcome:
+        """A server word (protocol/words.py): in its turn, like any line."""
         if isinstance(word, Error):
             if not self._behind:
                 self._behind = not self._advance()
@@ -439,7 +440,7 @@ class Session:
         outcome = self._try(word)
         return self._hold(word) if outcome is None else outcome
 
-    def _answer_word(self, word: words.Word) -> Outcome:
+    def _answer_word(self, word: Word) -> Outcome:
         reply = words.answer(self.engine, word, fault=self._fault, reiniting=self.reiniting)
         if isinstance(reply, Error):
             return Rejected(reply, None)
@@ -469,10 +470,10 @@ class Session:
             self._unreported_shift_ns = 0
         return reached
 
-    def _hold(self, command: Command | words.Word) -> Held:
+    def _hold(self, command: Command | Word) -> Held:
         self._tickets += 1
         self._held.append((self._tickets, command))
-        return Held(self._tickets, words.command_of(command))
+        return Held(self._tickets, command_of(command))
 
     def _release(self, count: int) -> None:
         """Apply up to ``count`` held lines, in order, while the engine keeps up."""
