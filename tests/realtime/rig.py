@@ -93,6 +93,19 @@ class Rig:
                 self._at(self._next_event() or self.now_ns)
         return self._reply(outcome)
 
+    def submit(self, text: bytes | str | Overlong, at_ns: int) -> Outcome:
+        """``text`` arrives at ``at_ns``: its outcome at once, without waiting
+        for a held reply (it comes in ``answers``, by ticket, as time passes)."""
+        self.run_to(at_ns)
+        outcome = self.session.line(text, at_ns)
+        self._send()
+        return outcome
+
+    def deliver(self) -> None:
+        """Hand out what the session has for the robot and the test now (after
+        calling the session directly)."""
+        self._send()
+
     def _reply(self, outcome: Outcome) -> Reply:
         if isinstance(outcome, Accepted | Rejected | Answered):
             return outcome.reply

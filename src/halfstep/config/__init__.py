@@ -32,7 +32,14 @@ from halfstep.config.drivers import (
 )
 from halfstep.config.table import Table
 from halfstep.errors import ConfigError, toml_value
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
+from halfstep.protocol.arm import (
+    DEFAULT_ARM,
+    DEFAULT_HOME_BACKOFF,
+    DEFAULT_HOME_PERIOD,
+    ArmSpec,
+    HomeSpec,
+    MotorSpec,
+)
 from halfstep.protocol.model import Motor
 
 if TYPE_CHECKING:
@@ -58,10 +65,34 @@ _MOTOR_KEYS = (
     "max",
     "limits",
     "home_position",
+    "endstop",
+    "home",
+    "home_period",
+    "home_backoff",
+    "home_travel",
+    "endstop_pull",
+    "endstop_active",
+    "endstop_debounce_us",
 )
+# The keys that need an endstop: without one, a motor has nothing to home on.
+_HOMING_KEYS = ("home", "home_period", "home_backoff", "home_travel")
+_ENDSTOP_GPIO_KEYS = ("endstop_pull", "endstop_active", "endstop_debounce_us")
+_HOMING_TABLE_KEYS = ("home_order", "on_start")
+# The slowest seek a configuration may ask: a period of 1000 is a half-step a
+# second on the default motor.
+MAX_HOME_PERIOD = 1000
 # Positions (half-steps) a soft limit or home position may be: far beyond any arm.
 MAX_POSITION = 10**12
-_TOP_KEYS = ("robot", "motor", "server", "timing", "http", "auth", "mqtt")  # and the drivers'
+_TOP_KEYS = (
+    "robot",
+    "motor",
+    "homing",
+    "server",
+    "timing",
+    "http",
+    "auth",
+    "mqtt",
+)  # and the drivers'
 _MQTT_KEYS = (
     "enabled",
     "host",
@@ -237,6 +268,14 @@ class MqttSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class HomingSettings:
+    """``[homing]`` besides ``home_order`` (which the arm holds): ``on_start``
+    makes ``serve`` home every motor with a switch once it listens."""
+
+    on_start: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """Everything a configuration file decides."""
 
@@ -254,6 +293,10 @@ class Config:
     # The chosen driver's step-rate limit, from its settings: ``simulate``
     # refuses what ``serve`` would, with no robot built.
     max_step_rate: int = SOFTWARE_MAX_STEP_RATE
+    # Each ``[motor.N] endstop`` as the file gives it: for ``sim`` the
+    # switch's position, for ``gpio`` its input line (check_endstops).
+    endstops: Mapping[Motor, object] = field(default_factory=dict)
+    homing: HomingSettings = HomingSettings()
 
     @property
     def settings(self) -> object | None:
@@ -299,14 +342,22 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     robot = top.one_of("robot", ROBOT_NAMES, "sim")
     specs = list(DEFAULT_ARM.motors)
     drivers: dict[Motor, object] = {}
+    endstops: dict[Motor, object] = {}
+    switch_tables: dict[Motor, Table] = {}
     for motor, table in top.motors("motor", _MOTOR_KEYS):
         specs[motor] = _motor(table, specs[motor])
         if "driver" in table:
             drivers[motor] = table.raw("driver")
+        if "endstop" in table:
+            endstops[motor] = table.raw("endstop")
+            switch_tables[motor] = table
+    homing_table = top.table("homing", _HOMING_TABLE_KEYS)
+    order = _home_order(homing_table, specs)
     robot_settings = read_driver_settings(data, drivers, source, robot)
+    robot_settings.update(switch_settings(switch_tables, specs))
     base = Path(source).parent if source != "<config>" else Path()
-    return Config(
-        ArmSpec(tuple(specs)),
+    config = Config(
+        ArmSpec(tuple(specs), order),
         robot,
         source,
         _server(top.table("server", _SERVER_KEYS), base),
@@ -316,7 +367,62 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
         mqtt=_mqtt(top, base),
         robot_settings=robot_settings,
         max_step_rate=max_step_rate(robot, robot_settings.get(robot)),
+        endstops=endstops,
+        homing=HomingSettings(homing_table.flag("on_start", False)),
     )
+    check_endstops(config)
+    return config
+
+
+def check_endstops(config: Config) -> None:
+    """Refuse endstops the chosen robot cannot read (``serve --robot`` may
+    choose another than the file's: it calls this again)."""
+    if not config.endstops:
+        return
+    where = config.source or "<config>"
+    robot = config.robot
+    motor, raw = next(iter(config.endstops.items()))
+    if robot in ("klipper", "avr"):
+        raise ConfigError(
+            f"{where}: motor.{motor.value}.endstop: homing on switches is not supported "
+            f"yet with the {robot} robot (its endstops come later); remove the endstop "
+            "keys, and mark motors homed with HOME HERE"
+        )
+    if robot == "sim" and robot not in config.robot_settings:
+        raise ConfigError(
+            f"{where}: motor.{motor.value}.endstop: {toml_value(raw)} is no endstop "
+            f"the {robot} robot reads ({_ENDSTOP_MEANS.get(robot, 'none')})"
+        )
+
+
+_ENDSTOP_MEANS = {
+    "sim": "for sim, the switch's position: a whole number of half-steps",
+    "gpio": 'for gpio, an input line: a line offset or a name such as "GPIO17"',
+}
+
+
+def switch_settings(tables: Mapping[Motor, Table], specs: list[MotorSpec]) -> dict[str, object]:
+    """The simulated robot's switches, if every endstop given is a position
+    (an integer); otherwise ``sim`` has none, and ``check_endstops`` refuses
+    it if it is chosen. (``gpio`` reads its input lines with its own table:
+    ``config/gpio.py``.)"""
+    if not tables:
+        return {}
+    from halfstep.config.sim import SimSettings, SimSwitch
+
+    settings: dict[str, object] = {}
+    raws = {motor: table.raw("endstop") for motor, table in tables.items()}
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in raws.values()):
+        switches: list[SimSwitch | None] = [None] * len(specs)
+        for motor, table in tables.items():
+            home = specs[motor].home
+            assert home is not None
+            position = table.integer(
+                "endstop", 0, low=-MAX_POSITION, high=MAX_POSITION, unit="half-steps (a position)"
+            )
+            switches[motor] = SimSwitch(position, home.direction)
+        settings["sim"] = SimSettings(tuple(switches))
+    return settings
 
 
 def _server(table: Table, base: Path) -> ServerSettings:
@@ -498,4 +604,72 @@ def _motor(table: Table, default: MotorSpec) -> MotorSpec:
         raise table.error(
             "home_position", f"must be within min and max (HOME HERE sets it), got {home}{given}"
         )
-    return MotorSpec(name, interval, scale, lowest, highest, limits == "always", home)
+    spec = _home_spec(table, lowest, highest)
+    return MotorSpec(name, interval, scale, lowest, highest, limits == "always", home, spec)
+
+
+def _home_spec(table: Table, lowest: int | None, highest: int | None) -> HomeSpec | None:
+    """``endstop``, ``home``, ``home_period``, ``home_backoff``, ``home_travel``."""
+    if "endstop" not in table:
+        for key in (*_HOMING_KEYS, *_ENDSTOP_GPIO_KEYS):
+            if key in table:
+                raise table.error(key, "needs an endstop (the switch to home on) in this table")
+        return None
+    raw = table.raw("endstop")
+    if isinstance(raw, bool) or not isinstance(raw, int | str) or raw == "":
+        raise table.error(
+            "endstop",
+            "must be the switch: for the sim robot its position (a whole number of "
+            'half-steps), for gpio its input line (an offset or a name such as "GPIO17"), '
+            f"got {toml_value(raw)}",
+        )
+    table.require("home", 'the direction to seek the switch: "L" or "R"')
+    direction = -1 if table.one_of("home", ("L", "R"), "L") == "L" else 1
+    period = table.number(
+        "home_period", DEFAULT_HOME_PERIOD, low=1, high=MAX_HOME_PERIOD, unit="periods"
+    )
+    backoff = table.integer(
+        "home_backoff", DEFAULT_HOME_BACKOFF, low=1, high=1_000_000, unit="half-steps"
+    )
+    travel: int | None = None
+    if lowest is not None and highest is not None:
+        travel = highest - lowest + backoff  # the whole range, and a margin
+    if "home_travel" in table:
+        travel = table.integer("home_travel", 0, low=1, high=MAX_POSITION, unit="half-steps")
+    return HomeSpec(direction, period, backoff, travel)
+
+
+def _home_order(table: Table, specs: list[MotorSpec]) -> tuple[tuple[Motor, ...], ...]:
+    """``[homing] home_order``: groups of motor numbers, each motor with a switch once."""
+    if "home_order" not in table:
+        return ()
+    what = "a list of groups of motor numbers, such as [[1, 2], [0], [3, 4, 5]]"
+    groups = table.array("home_order", (), what=what)
+    seen: list[Motor] = []
+    order: list[tuple[Motor, ...]] = []
+    for group in groups:
+        if not isinstance(group, list) or not group:
+            raise table.error("home_order", f"must be {what}, got {toml_value(group)} in it")
+        motors: list[Motor] = []
+        for number in group:
+            if isinstance(number, bool) or not isinstance(number, int) or not 0 <= number <= 5:
+                raise table.error(
+                    "home_order", f"motors are 0 to 5, got {toml_value(number)} in it"
+                )
+            motor = Motor(number)
+            if motor in seen:
+                raise table.error("home_order", f"names motor {number} twice")
+            if specs[motor].home is None:
+                raise table.error(
+                    "home_order", f"names motor {number}, which has no endstop to home on"
+                )
+            seen.append(motor)
+            motors.append(motor)
+        order.append(tuple(motors))
+    missing = [m for m, spec in enumerate(specs) if spec.home is not None and Motor(m) not in seen]
+    if missing:
+        raise table.error(
+            "home_order",
+            f"leaves out motor {missing[0]}, which has an endstop: name every such motor once",
+        )
+    return tuple(order)

@@ -104,6 +104,7 @@ class Engine:
         # position - counter: positions follow every step; C!! moves it, not them.
         self._offset = [0] * len(MOTORS)
         self._homed = [False] * len(MOTORS)
+        self._homing: set[Motor] = set()  # being homed on a switch: no limit holds
         self._limited = any(arm[m].has_limits for m in MOTORS)  # else: no clip at all
         self._limit_stops: list[LimitStop] = []
         self._carry = [NO_CARRY] * len(MOTORS)
@@ -161,6 +162,17 @@ class Engine:
         """Mark ``motor`` homed where it stands, at its ``home_position``."""
         self._offset[motor] = self._arm[motor].home_position - self._counter(motor)
         self._homed[motor] = True
+        self._homing.discard(motor)
+
+    def start_homing(self, motor: Motor) -> None:
+        """``motor`` is being homed on its switch (engine/homing.py): it is no
+        longer homed, and no soft limit holds for it until ``home_here``."""
+        self._homed[motor] = False
+        self._homing.add(motor)
+
+    def stop_homing(self, motor: Motor) -> None:
+        """Homing ``motor`` is over (homed, or failed): its limits hold as before."""
+        self._homing.discard(motor)
 
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call."""
@@ -458,7 +470,8 @@ class Engine:
             carry=self._carry[motor],
         )
         if self._limited:
-            limits = bounds(self._arm[motor], self._homed[motor])
+            homing = motor in self._homing
+            limits = None if homing else bounds(self._arm[motor], self._homed[motor])
             position = self._counter(motor) + self._offset[motor]
             planned, bound = clip(planned, limits, position, t0, interval_ns)
             if bound is not None:

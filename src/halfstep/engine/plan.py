@@ -27,6 +27,10 @@ turn of lines):
 - ``Halt()``: every motor stops at once, whatever was planned (shutdown,
   a fault, an internal error).
 
+A homing run (``RunStarted(run, to_switch=True)``) is the one a driver may
+end on its own: at the motor's switch, with a ``RunDone`` that says
+``at_switch`` and the step count at the edge (decisions.md 9).
+
 Because the engine runs ahead of the motors by the lead, a cut reaches the
 driver before any step past it is due, and the driver never has to undo a
 step. If a stall delivers a cut late anyway, or a driver stops early (a
@@ -119,9 +123,16 @@ class Run:
 
 @dataclass(frozen=True, slots=True)
 class RunStarted:
-    """Make this run's steps: step k at ``run.first_ns + (k - 1) * interval``."""
+    """Make this run's steps: step k at ``run.first_ns + (k - 1) * interval``.
+
+    ``to_switch``: a homing run (engine/homing.py). The driver watches the
+    motor's switch and ends the run itself at the step the switch is found
+    pressed after (none if it is pressed already), as a step process or a
+    microcontroller would, and says so: its ``RunDone`` has ``at_switch``.
+    """
 
     run: Run
+    to_switch: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,6 +170,9 @@ class RunDone:
     direction: int
     steps: int
     error_bound: int | None = 0
+    # A homing run (``RunStarted.to_switch``) the driver ended at its switch:
+    # ``steps`` is the count at the edge, exactly.
+    at_switch: bool = False
 
     @property
     def exact(self) -> bool:

@@ -66,6 +66,7 @@ from halfstep.engine.events import (
     InstructionStopped,
     StopReason,
 )
+from halfstep.engine.homing import HOMING_IN_PROGRESS, Homing, is_stop
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
@@ -76,10 +77,22 @@ from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Action, ChainModifier, Command, SpecialAction, SpecialKind
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
-from halfstep.protocol.words import WORD_INITIALS, WORDS, Word, command_of, word_of
+from halfstep.protocol.words import (
+    WORD_INITIALS,
+    WORDS,
+    HomeHere,
+    HomeSwitch,
+    Word,
+    command_of,
+    word_of,
+)
 
 _WORD_INITIALS = (*WORD_INITIALS, *(c.encode() for c in WORD_INITIALS))
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
+NO_SWITCHES_HERE = Error(
+    "homing on switches needs a robot with switches (serve); here there is none: "
+    "HOME HERE marks motors homed where they stand"
+)
 _STOP_ALL = parse("C!W!A,N,S,0,1")  # every motor stops now; the set is over at once
 
 # Sets the engine ends in one call, for a caller that must stay responsive
@@ -188,6 +201,9 @@ class Session:
         self._held: collections.deque[tuple[int, Command | Word]] = collections.deque()
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
+        # A HOME under way (engine/homing.py): answered by its ticket once over.
+        self._homing: Homing | None = None
+        self._switch_runs: set[int] = set()  # homing runs: the driver cuts them at the switch
         # Without a robot nothing listens to the plan: the engine then builds
         # no event at all unless a trace asks for them.
         engine_listener = self._on_event if robot else listener
@@ -208,6 +224,11 @@ class Session:
     def reiniting(self) -> bool:
         """Whether an ``R!!`` is under way: motion waits for its reply."""
         return self._reinits > 0
+
+    @property
+    def homing(self) -> bool:
+        """Whether a ``HOME`` is under way (chain modifiers are refused)."""
+        return self._homing is not None
 
     @property
     def max_step_rate(self) -> int | None:
@@ -244,6 +265,8 @@ class Session:
         (the last time given) while catching up, while lines are held or plan
         changes wait; one lead before the engine's next deadline otherwise."""
         if self._behind or self._held or self._changes:
+            return self._now_ns
+        if self._homing is not None and self._homing.due:
             return self._now_ns
         deadline = self.engine.next_deadline()
         if deadline is None:
@@ -319,6 +342,7 @@ class Session:
         self._now_ns = max(self._now_ns, now_ns)
         self._behind = not self._advance()
         if not self._behind:
+            self._home_step()
             self._release(HELD_PER_TURN)
 
     def answer(self, line: bytes | str | Overlong, now_ns: int) -> Reply:
@@ -342,6 +366,9 @@ class Session:
         while self._held:
             ticket, command = self._held.popleft()
             self._answers.append((ticket, Rejected(reply, command_of(command))))
+        if self._homing is not None:
+            self._homing.cancel(self.engine, "a shutdown")
+            self._end_homing(reply)
 
     # -- the robot's side --------------------------------------------------------------
 
@@ -359,10 +386,13 @@ class Session:
         for item in done:
             self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
+            if self._homing is not None:
+                self._homing.report(item)  # acted upon at the next turn (handle_timer)
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
         self._fault = why
+        self._cancel_homing(f"a robot fault: {why}")
         self.halt(now_ns)
 
     def halt(self, now_ns: int) -> None:
@@ -376,6 +406,7 @@ class Session:
         the driver reports its runs over.
         """
         self._now_ns = max(self._now_ns, now_ns)
+        self._cancel_homing("a halt (every motor stopped)")
         reached = self._advance()
         self._expect_halt()
         engine = self.engine
@@ -388,16 +419,19 @@ class Session:
 
     # -- internals ------------------------------------------------------------------------
 
-    def _try(self, command: Command | Word) -> Outcome | None:
-        """``command`` applied now; ``None`` if the engine must catch up first."""
+    def _try(self, command: Command | Word, ticket: int | None = None) -> Outcome | None:
+        """``command`` applied now; ``None`` if the engine must catch up first.
+
+        ``ticket``: the line's, if it was held (a ``HOME`` answers by it)."""
         if not self._advance():
             self._behind = True
             return None
         if isinstance(command, WORDS):
-            return self._answer_word(command)
+            return self._answer_word(command, ticket)
         engine = self.engine
         if isinstance(command, SpecialAction):
             if command.kind is SpecialKind.REINIT:
+                self._cancel_homing("R!!")
                 # decisions.md 4: every motor stops, the chain empties, *then*
                 # the re-init order: the driver stops at once (not one lead
                 # later), and the counters are corrected to the steps it made.
@@ -413,8 +447,11 @@ class Session:
             # seconds): nothing it is sent meanwhile could be on time.
             return Rejected(REINITIALISING, command)
         if self._fault is not None:
-            why = f"robot fault: {self._fault}; send R!! to re-initialise it"
-            return Rejected(Error(why), command)
+            return Rejected(self._fault_error(), command)
+        if self._homing is not None:
+            if not is_stop(command):
+                return Rejected(HOMING_IN_PROGRESS, command)
+            self._cancel_homing("a stop")
         refusal = self._too_fast(command)
         if refusal is not None:
             return Rejected(refusal, command)
@@ -440,12 +477,65 @@ class Session:
         outcome = self._try(word)
         return self._hold(word) if outcome is None else outcome
 
-    def _answer_word(self, word: Word) -> Outcome:
+    def _answer_word(self, word: Word, ticket: int | None) -> Outcome:
+        if isinstance(word, HomeSwitch):
+            return self._home(word, ticket)
+        if isinstance(word, HomeHere) and self._homing is not None:
+            return Rejected(HOMING_IN_PROGRESS, None)
         reply = words.answer(self.engine, word, fault=self._fault, reiniting=self.reiniting)
         if isinstance(reply, Error):
             return Rejected(reply, None)
         self._tail = None  # HOME HERE moves positions and limits under the queue
         return Answered(reply)
+
+    # -- homing on switches (engine/homing.py) -----------------------------------------
+
+    def _home(self, word: HomeSwitch, ticket: int | None) -> Outcome:
+        """``HOME``: checked, then begun; its ``Held`` ticket is answered once it is over."""
+        if self._homing is not None:
+            return Rejected(HOMING_IN_PROGRESS, None)
+        refusal = words.home_switch(word, self.arm)
+        if refusal is None and self._reinits:
+            refusal = REINITIALISING
+        if refusal is None and self._fault is not None:
+            refusal = self._fault_error()
+        if refusal is None and not self._robot:
+            refusal = NO_SWITCHES_HERE
+        if refusal is not None:
+            return Rejected(refusal, None)
+        if ticket is None:
+            self._tickets += 1
+            ticket = self._tickets
+        self._tail = None  # homing moves positions and limits under the queue
+        self._homing = Homing(self.arm, self.arm.homing_groups(word.motors), ticket)
+        self._home_step()  # the chain stops; the first group seeks
+        return Held(ticket, None)
+
+    def _home_step(self) -> None:
+        homing = self._homing
+        if homing is None or not homing.due:
+            return
+        reply = homing.step(self.engine)
+        if reply is not None:
+            self._end_homing(reply)
+
+    def _end_homing(self, reply: Reply) -> None:
+        homing = self._homing
+        assert homing is not None
+        self._homing = None
+        self._switch_runs.clear()
+        self._tail = None
+        outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
+        self._answers.append((homing.ticket, outcome))
+
+    def _cancel_homing(self, why: str) -> None:
+        """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered ``ERR``."""
+        homing = self._homing
+        if homing is not None:
+            self._end_homing(homing.cancel(self.engine, why))
+
+    def _fault_error(self) -> Error:
+        return Error(f"robot fault: {self._fault}; send R!! to re-initialise it")
 
     def _advance(self) -> bool:
         """Bring the engine up to the caller's now, a turn's worth of sets at most.
@@ -482,11 +572,12 @@ class Session:
             if not held:
                 return
             ticket, command = held[0]
-            outcome = self._try(command)
+            outcome = self._try(command, ticket)
             if outcome is None:
                 return  # behind again: first in line still
             held.popleft()
-            self._answers.append((ticket, outcome))
+            if not isinstance(outcome, Held):  # a HOME begun: answered once it is over
+                self._answers.append((ticket, outcome))
 
     def _drop_behind(self) -> None:
         """A cancel or ``R!!`` while behind: drop the chain where the engine
@@ -540,9 +631,14 @@ class Session:
         if isinstance(event, InstructionStarted):
             run = event.run
             if run is not None:
+                to_switch = self._homing is not None and self._homing.started(run)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
-                self._changes.append(RunStarted(run))
+                if to_switch:
+                    self._switch_runs.add(run.run_id)
+                    self._changes.append(RunStarted(run, to_switch=True))
+                else:
+                    self._changes.append(RunStarted(run))
         elif isinstance(event, InstructionStopped) and event.run is not None:
             run = event.run
             planned = event.steps
@@ -556,7 +652,8 @@ class Session:
     def _correct(self, correction: Correction | None) -> None:
         if correction is None:
             return
-        if correction.run_id in self._halted:
+        if correction.run_id in self._halted or correction.run_id in self._switch_runs:
+            # Told to stop at once, or cut by the driver at the switch: no news.
             correction = dataclasses.replace(correction, expected=True)
         delta = correction.counted_delta(self._reset_ns)
         sign = correction.run.direction  # the position follows every step, since a C!! too

@@ -7,8 +7,8 @@ WebSocket), ``simulate`` and ``play`` answer them alike:
 - ``STATUS``: one line, ``OK`` and ``key=value`` fields (``status``);
 - ``HOME HERE`` or ``HOME HERE 1,2``: the motors (all, or those) are marked
   homed where they stand, their position set to ``home_position``;
-- ``HOME`` or ``HOME 1,2`` homes on switches; no driver has switches yet, so
-  it is an ``ERR`` naming the motor and the reason (decisions.md 9).
+- ``HOME`` or ``HOME 1,2`` homes on switches: ``home_switch`` refuses a
+  motor with none; the ``Session`` runs the homing itself (engine/homing.py).
 
 Pure: this module reads no clock.
 """
@@ -16,22 +16,29 @@ Pure: this module reads no clock.
 from __future__ import annotations
 
 from halfstep.engine.engine import Engine
+from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import MOTORS
 from halfstep.protocol.replies import OK, Error, Reply, Status
 from halfstep.protocol.words import HomeHere, HomeSwitch, StatusQuery, Word
 
 
-def home_switch(word: HomeSwitch) -> Error:
-    """No driver has switches yet (issue 22): every ``HOME`` is this ``ERR``."""
+def home_switch(word: HomeSwitch, arm: ArmSpec) -> Error | None:
+    """The ``ERR`` a ``HOME`` gets for a motor with no switch (``None``: every
+    motor it names has one; the homing itself is engine/homing.py's)."""
     if word.motors is None:
+        if arm.switches:
+            return None
         return Error(
             "no motor has a switch (endstop) configured; "
             "HOME HERE marks motors homed where they stand"
         )
-    return Error(
-        f"motor {word.motors[0].value} has no switch (endstop) configured; "
-        "HOME HERE marks motors homed where they stand"
-    )
+    for motor in word.motors:
+        if arm[motor].home is None:
+            return Error(
+                f"motor {motor.value} has no switch (endstop) configured; "
+                "HOME HERE marks motors homed where they stand"
+            )
+    return None
 
 
 def home_here(engine: Engine, word: HomeHere) -> Error | None:
@@ -49,8 +56,8 @@ def answer(engine: Engine, word: Word, *, fault: str | None, reiniting: bool) ->
     """A word's reply, at the instant the engine has reached."""
     if isinstance(word, StatusQuery):
         return status(engine, fault=fault, reiniting=reiniting)
-    if isinstance(word, HomeSwitch):
-        return home_switch(word)
+    if isinstance(word, HomeSwitch):  # the Session homes (engine/homing.py)
+        return home_switch(word, engine.arm) or Error("homing on switches needs a robot")
     return home_here(engine, word) or OK
 
 

@@ -29,6 +29,34 @@ DEFAULT_HALFSTEPS_PER_DEGREE = Fraction(4096, 360)  # 28BYJ-48, half-step mode
 _DEFAULT_NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
 
 
+# Homing on a switch, when [motor.N] says nothing else (docs/configuration.md 2.3).
+DEFAULT_HOME_PERIOD = Decimal(2)  # the seek at half the motor's full speed
+DEFAULT_HOME_BACKOFF = 100  # half-steps back off the switch before the second touch
+
+
+@dataclass(frozen=True, slots=True)
+class HomeSpec:
+    """How a motor homes on its switch (decisions.md 9): toward ``direction``
+    (-1: L, +1: R) at ``period``, then ``backoff`` half-steps back and a
+    second touch at twice the period; the seek fails past ``travel``
+    half-steps (``None``: it goes on until the switch or a stop)."""
+
+    direction: int
+    period: Decimal = DEFAULT_HOME_PERIOD
+    backoff: int = DEFAULT_HOME_BACKOFF
+    travel: int | None = None
+
+    @property
+    def touch_period(self) -> Decimal:
+        """The second, slower touch: half the seek's speed."""
+        return self.period * 2
+
+    @property
+    def touch_travel(self) -> int:
+        """The most half-steps the second touch goes: twice the back-off."""
+        return 2 * self.backoff
+
+
 @dataclass(frozen=True, slots=True)
 class MotorSpec:
     """One motor as the language sees it.
@@ -38,7 +66,8 @@ class MotorSpec:
     ``min`` and ``max`` are its soft limits, positions in half-steps (``None``:
     none); they hold once the motor is homed, or always with
     ``limits_always``. ``home_position`` is the position ``HOME HERE`` gives
-    it (decisions.md 9, engine/limits.py).
+    it (decisions.md 9, engine/limits.py), and homing gives it at the
+    switch; ``home`` says how it homes on a switch (``None``: it has none).
     """
 
     name: str
@@ -48,6 +77,7 @@ class MotorSpec:
     max: int | None = None
     limits_always: bool = False
     home_position: int = 0
+    home: HomeSpec | None = None
     interval_ns_exact: Fraction = field(init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -75,13 +105,31 @@ def default_motor(motor: Motor) -> MotorSpec:
 
 @dataclass(frozen=True, slots=True)
 class ArmSpec:
-    """The six motors, indexed by ``Motor``."""
+    """The six motors, indexed by ``Motor``.
+
+    ``home_order`` is the groups homing goes through, in order, each group's
+    motors at once (``[homing] home_order``); empty: each motor with a switch
+    on its own, by number (``homing_groups``).
+    """
 
     motors: tuple[MotorSpec, ...] = tuple(default_motor(m) for m in Motor)
+    home_order: tuple[tuple[Motor, ...], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.motors) != len(Motor):
             raise ValueError(f"an arm has {len(Motor)} motors, got {len(self.motors)}")
+
+    @property
+    def switches(self) -> tuple[Motor, ...]:
+        """The motors that have a switch to home on, by number."""
+        return tuple(Motor(i) for i, spec in enumerate(self.motors) if spec.home is not None)
+
+    def homing_groups(self, motors: tuple[Motor, ...] | None = None) -> list[tuple[Motor, ...]]:
+        """The groups that home ``motors`` (``None``: every one with a switch), in order."""
+        order = self.home_order or tuple((m,) for m in self.switches)
+        wanted = set(self.switches if motors is None else motors)
+        groups = [tuple(m for m in group if m in wanted) for group in order]
+        return [group for group in groups if group]
 
     def __getitem__(self, motor: Motor) -> MotorSpec:
         return self.motors[motor]

@@ -97,6 +97,20 @@ class Robot(Protocol):
 
 
 @runtime_checkable
+class SwitchedDriver(Protocol):
+    """A ``StepDriver`` with homing switches (the simulation, GPIO inputs).
+
+    The ``StepTimer`` asks after each step of a homing run, and as one comes
+    up; it must be as quick as ``step`` (a level already read, or one read of
+    a line) and never block.
+    """
+
+    def switch_pressed(self, motor: Motor) -> bool:
+        """Whether ``motor``'s switch is pressed now (``False``: it has none)."""
+        ...
+
+
+@runtime_checkable
 class StepDriver(Protocol):
     """Motors that make one half-step when told (GPIO lines, the simulation).
 

@@ -21,10 +21,12 @@ Build = Callable[[Any, Clock], Robot]
 
 
 def _build_sim(settings: object, clock_ns: Clock) -> Robot:
+    from halfstep.config.sim import SimSettings
     from halfstep.robots.sim import SimRobot
     from halfstep.robots.steps import StepTimer
 
-    return StepTimer(SimRobot(clock_ns))
+    switches = settings.switches if isinstance(settings, SimSettings) else ()
+    return StepTimer(SimRobot(clock_ns, switches=switches))
 
 
 def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:

@@ -2,16 +2,19 @@
 
 It keeps each motor's position, counts steps and records how late each was
 handed over (the step clock passes the due time; the robot reads the clock
-when the step arrives). ``record=True`` keeps every step for tests; otherwise
+when the step arrives). A motor may have a simulated switch (``switches``,
+from ``[motor.N] endstop``), pressed at its position and past it, so homing
+can be tried without an arm. ``record=True`` keeps every step for tests; otherwise
 only the last ``RECENT_STEPS`` are kept, so a long-running server stays small.
 """
 
 from __future__ import annotations
 
 import collections
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from halfstep.config.sim import SimSwitch
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError
 
@@ -40,8 +43,10 @@ class SimRobot:
         *,
         record: bool = False,
         fail_reinit: str | None = None,
+        switches: Sequence[SimSwitch | None] = (),
     ) -> None:
         self._clock_ns = clock_ns
+        self.switches = list(switches) + [None] * (len(MOTORS) - len(switches))
         self._record = record
         self.fail_reinit = fail_reinit
         self.positions = [0] * len(MOTORS)
@@ -72,6 +77,11 @@ class SimRobot:
         self.late_ns_total += late
         self.late_ns_max = max(self.late_ns_max, late)
         self.steps.append(StepRecord(motor, direction, due_ns, at_ns))
+
+    def switch_pressed(self, motor: Motor) -> bool:
+        """The simulated switch at ``[motor.N] endstop`` (config/sim.py)."""
+        switch = self.switches[motor]
+        return switch is not None and switch.pressed(self.positions[motor])
 
     def idle(self, motor: Motor) -> None:
         if self._record:

@@ -13,7 +13,12 @@ Invariants (time only going forward):
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
 - every run ends with exactly one ``RunDone``, even a run that ended inside
-  a call that then raised: the ``halt`` that follows reports it.
+  a call that then raised: the ``halt`` that follows reports it;
+- a homing run (``RunStarted.to_switch``) of a driver with switches
+  (``SwitchedDriver``) ends at the step after which its switch reads pressed,
+  or with none if it reads pressed as the run comes up; its ``RunDone`` says
+  ``at_switch``. The switch is read after each step, so the count is the
+  one at the edge.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
@@ -33,7 +38,7 @@ from dataclasses import dataclass
 
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.robots.base import RobotError, StepDriver
+from halfstep.robots.base import RobotError, StepDriver, SwitchedDriver
 
 MS = 1_000_000
 
@@ -60,6 +65,13 @@ class _Pending:
     run: Run
     count: int | None  # as last told: a cut lowers it
     delivered: int = 0
+    to_switch: bool = False  # a homing run: it ends at the motor's switch
+    at_switch: bool = False  # it did
+
+    def hit(self) -> None:
+        """The switch is pressed: no step after the ones made."""
+        self.count = self.delivered
+        self.at_switch = True
 
     def next_due(self) -> int | None:
         count = self.count
@@ -68,7 +80,10 @@ class _Pending:
         return self.run.step_ns(self.delivered + 1)
 
     def done(self) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
+        run = self.run
+        return RunDone(
+            run.run_id, run.motor, run.direction, self.delivered, at_switch=self.at_switch
+        )
 
 
 class StepTimer:
@@ -98,6 +113,8 @@ class StepTimer:
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
         self.steps_made = 0
+        # A driver with switches (SwitchedDriver) is asked after each step of a homing run.
+        self._switches = driver if isinstance(driver, SwitchedDriver) else None
 
     # -- Robot ------------------------------------------------------------------
 
@@ -126,7 +143,7 @@ class StepTimer:
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
         for change in changes:
             if isinstance(change, RunStarted):
-                self._start(change.run)
+                self._start(change.run, change.to_switch)
             elif isinstance(change, RunCut):
                 self._cut(change)
             elif isinstance(change, Halt):
@@ -151,6 +168,8 @@ class StepTimer:
             pending.delivered += 1
             self.steps_made += 1
             budget -= 1
+            if pending.to_switch and self._pressed(motor):
+                pending.hit()  # the edge: the run ends at this step, as counted
             self._schedule(motor)
             if not budget & 15 and work_clock() > give_up:
                 budget = 0
@@ -184,11 +203,18 @@ class StepTimer:
 
     # -- internals ----------------------------------------------------------------
 
-    def _start(self, run: Run) -> None:
+    def _start(self, run: Run, to_switch: bool = False) -> None:
         queue = self._pending[run.motor]
-        queue.append(_Pending(run, run.count))
+        pending = _Pending(run, run.count, to_switch=to_switch)
+        queue.append(pending)
         if len(queue) == 1:
+            if to_switch and self._pressed(run.motor):
+                pending.hit()  # pressed already: not one step
             self._schedule(run.motor)
+
+    def _pressed(self, motor: Motor) -> bool:
+        switches = self._switches
+        return switches is not None and switches.switch_pressed(motor)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
