@@ -643,3 +643,69 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]
             else:  # no step past the cut (a stop may end it sooner)
                 assert steps[run_id] <= cut
     assert rig.timer.next_wake_ns() is None
+
+
+# -- homing runs: cut at the switch (RunStarted.to_switch) ---------------------
+
+
+def switched_rig(position: int, side: int = -1, *, stuck: bool = False) -> Rig:
+    from halfstep.config.sim import SimSwitch
+
+    rig = Rig()
+    rig.robot.switches[Motor.SHOULDER] = SimSwitch(position, side, stuck)
+    return rig
+
+
+def test_a_homing_run_ends_at_its_switch_with_the_count_at_the_edge() -> None:
+    rig = switched_rig(-3)
+    run = make_run(1, Motor.SHOULDER, -1, count=None)  # no end of its own
+    rig.execute([RunStarted(run, to_switch=True)], 0)
+    rig.run_to(20 * MS)
+    assert rig.dues(Motor.SHOULDER) == [MS, 2 * MS, 3 * MS]
+    assert rig.done == [RunDone(1, Motor.SHOULDER, -1, 3, at_switch=True)]
+    assert rig.timer.next_wake_ns() is None
+
+
+def test_an_ordinary_run_goes_past_the_switch() -> None:
+    rig = switched_rig(-3)
+    rig.start(make_run(1, Motor.SHOULDER, -1, count=5))
+    rig.run_to(20 * MS)
+    assert rig.done == [RunDone(1, Motor.SHOULDER, -1, 5)]
+
+
+def test_a_homing_run_with_its_switch_pressed_makes_no_step() -> None:
+    rig = switched_rig(0)  # pressed where the motor stands
+    rig.execute([RunStarted(make_run(1, Motor.SHOULDER, -1, count=50), to_switch=True)], 0)
+    rig.run_to(100 * MS)
+    assert rig.made() == []
+    assert rig.done == [RunDone(1, Motor.SHOULDER, -1, 0, at_switch=True)]
+
+
+def test_a_homing_run_that_misses_its_switch_ends_with_its_count() -> None:
+    rig = switched_rig(-30)
+    rig.execute([RunStarted(make_run(1, Motor.SHOULDER, -1, count=5), to_switch=True)], 0)
+    rig.run_to(100 * MS)
+    assert rig.done == [RunDone(1, Motor.SHOULDER, -1, 5)]
+
+
+def test_a_queued_homing_run_checks_its_switch_as_it_comes_up() -> None:
+    # The back-off leaves the switch; the touch queued after it finds it again.
+    rig = switched_rig(0)
+    backoff = make_run(1, Motor.SHOULDER, 1, count=2)
+    touch = make_run(2, Motor.SHOULDER, -1, first_ns=10 * MS, count=10)
+    rig.execute([RunStarted(backoff), RunStarted(touch, to_switch=True)], 0)
+    rig.run_to(100 * MS)
+    assert rig.done == [
+        RunDone(1, Motor.SHOULDER, 1, 2),
+        RunDone(2, Motor.SHOULDER, -1, 2, at_switch=True),
+    ]
+
+
+def test_a_queued_homing_run_pressed_as_it_comes_up_makes_no_step() -> None:
+    rig = switched_rig(0, stuck=True)
+    backoff = make_run(1, Motor.SHOULDER, 1, count=2)
+    touch = make_run(2, Motor.SHOULDER, -1, first_ns=10 * MS, count=10)
+    rig.execute([RunStarted(backoff), RunStarted(touch, to_switch=True)], 0)
+    rig.run_to(100 * MS)
+    assert [d for _, d, _ in rig.made()] == [1, 1]
+    assert rig.done[-1] == RunDone(2, Motor.SHOULDER, -1, 0, at_switch=True)

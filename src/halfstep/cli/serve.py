@@ -25,11 +25,12 @@ from typing import TYPE_CHECKING
 
 from halfstep import __version__
 from halfstep.cli.common import EXIT_OK, add_config_option, subparser
-from halfstep.config import Config, RealtimeMode, host_name, load_config
+from halfstep.config import Config, RealtimeMode, check_endstops, host_name, load_config
 from halfstep.config.table import values
 from halfstep.errors import HalfstepError
 from halfstep.logs import LogLevel, setup_logging
 from halfstep.poses import PoseFile, poses_path
+from halfstep.protocol.replies import Error, Reply
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.executor import Hello
 from halfstep.realtime.process import RobotRecipe, StepProcess
@@ -191,7 +192,9 @@ def _settings(args: argparse.Namespace) -> Config:
             "(--port and --http-port, or [server] port and [http] port): give each its own, "
             "or turn the panel off with --no-http"
         )
-    return replace(config, server=server, timing=timing, robot=robot, http=http, auth=auth)
+    chosen = replace(config, server=server, timing=timing, robot=robot, http=http, auth=auth)
+    check_endstops(chosen)  # --robot may choose a driver that cannot read them
+    return chosen
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -307,6 +310,8 @@ async def _run_servers(
         config.server.max_clients,
         _auth_summary(security),
     )
+    if config.homing.on_start:
+        _home_on_start(clock)
     try:
         await stop.wait()
     finally:
@@ -315,6 +320,24 @@ async def _run_servers(
         if web is not None:
             await web.close()
         await server.close()
+
+
+def _home_on_start(clock: StepClock) -> None:
+    """``[homing] on_start``: ``HOME`` once serving, its reply logged; clients
+    meanwhile get ``ERR homing in progress`` for motion, and a stop cancels it."""
+    log.info("homing every motor with a switch ([homing] on_start)")
+
+    def done(reply: Reply) -> None:
+        if isinstance(reply, Error):
+            log.error("homing at start-up failed: %s", reply.message)
+        else:
+            log.info("homing at start-up: every motor with a switch is homed")
+
+    answer = clock.submit("HOME")
+    if isinstance(answer, asyncio.Future):
+        answer.add_done_callback(lambda f: None if f.cancelled() else done(f.result()))
+    else:
+        done(answer)
 
 
 def _mqtt_bridge(config: Config, *, insecure: bool) -> ServeBridge | None:

@@ -67,6 +67,7 @@ class _Pending:
     delivered: int = 0
     to_switch: bool = False  # a homing run: it ends at the motor's switch
     at_switch: bool = False  # it did
+    checked: bool = False  # its switch read as it came up (pressed already: no step)
 
     def hit(self) -> None:
         """The switch is pressed: no step after the ones made."""
@@ -208,8 +209,6 @@ class StepTimer:
         pending = _Pending(run, run.count, to_switch=to_switch)
         queue.append(pending)
         if len(queue) == 1:
-            if to_switch and self._pressed(run.motor):
-                pending.hit()  # pressed already: not one step
             self._schedule(run.motor)
 
     def _pressed(self, motor: Motor) -> bool:
@@ -247,7 +246,14 @@ class StepTimer:
         here (a run with no steps, a cut, the last step made).
         """
         queue = self._pending[motor]
-        while queue and queue[0].next_due() is None:
+        while queue:
+            head = queue[0]
+            if head.to_switch and not head.checked:
+                head.checked = True
+                if self._pressed(motor):
+                    head.hit()  # pressed as it comes up: not one step
+            if head.next_due() is not None:
+                break
             self._ended.append(queue.popleft().done())
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
