@@ -130,3 +130,37 @@ def test_klipper_and_avr_refuse_an_endstop_at_start_up(tmp_path: Path, robot: st
         f"motor.1.endstop: homing on switches is not supported yet with the {robot} robot"
         in done.stderr
     )
+
+
+def halfstep(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "halfstep", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+def test_the_home_command_and_the_client(served: tuple[Serve, tuple[str, int]]) -> None:
+    from halfstep.client import Client
+    from halfstep.protocol.replies import OK, Error, Status
+
+    _process, (host, port) = served
+    done = halfstep("home", "1", "--host", host, "--port", str(port))
+    assert (done.returncode, done.stdout) == (0, "OK\n")
+    done = halfstep("home", "3", "--host", host, "--port", str(port))
+    assert done.returncode == 1
+    assert done.stdout.startswith("ERR motor 3 has no switch (endstop) configured")
+    done = halfstep("home", "--here", "0,2", "--host", host, "--port", str(port))
+    assert (done.returncode, done.stdout) == (0, "OK\n")
+    with Client(host, port, timeout=60) as client:
+        status = client.status()
+        assert isinstance(status, Status)
+        assert [status.get(f"{m}.homed") for m in range(3)] == ["true", "true", "true"]
+        assert client.home_switches(1) == OK
+        assert client.home_switches([1, 3]) == Error(
+            "motor 3 has no switch (endstop) configured; "
+            "HOME HERE marks motors homed where they stand"
+        )
+        assert client.home_here() == OK

@@ -26,6 +26,7 @@ _COMMANDS = {
     "serve": "run the real-time backend: TCP clients in, half-steps out",
     "send": "send commands to a running backend and print each reply",
     "shell": "type commands to a running backend and see each reply; Ctrl-C stops all",
+    "home": "home motors on their switches on a running backend (HOME)",
     "simulate": "run a script of timed commands in virtual time",
     "play": "play a timed script on a running backend, each line at its time",
     "pose": "list, save and go to named poses (the six counters under a name)",
@@ -48,6 +49,7 @@ examples:
                                         web panel on http://127.0.0.1:7601/
   halfstep send 'C!W!0,L,D,40,1' 'I!!'  send commands, print each reply
   halfstep shell                        type commands; Ctrl-C stops every motor
+  halfstep home                         home every motor on its switch (HOME)
   halfstep simulate script.txt          run a script in virtual time
   halfstep simulate --plot run.svg script.txt   ... and draw it
   halfstep play script.txt              play the script on the arm, each line at its time

@@ -72,7 +72,9 @@ def seconds(text: str) -> float:
     return value
 
 
-def add_connection_options(parser: argparse.ArgumentParser) -> None:
+def add_connection_options(
+    parser: argparse.ArgumentParser, *, timeout: float = DEFAULT_TIMEOUT
+) -> None:
     parser.add_argument(
         "--host", default=DEFAULT_HOST, help=f"backend address (default {DEFAULT_HOST})"
     )
@@ -85,9 +87,9 @@ def add_connection_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout",
         type=seconds,
-        default=DEFAULT_TIMEOUT,
+        default=timeout,
         metavar="S",
-        help=f"seconds to wait to connect and for each reply (default {DEFAULT_TIMEOUT:g})",
+        help=f"seconds to wait to connect and for each reply (default {timeout:g})",
     )
     parser.add_argument(
         "--tls",

@@ -22,6 +22,8 @@ from halfstep.client.builders import (
     as_motor,
     cancel,
     home,
+    home_here,
+    home_switches,
     info,
     instruction,
     jog,
@@ -29,6 +31,7 @@ from halfstep.client.builders import (
     move,
     reinit,
     reset_counters,
+    status,
     stop,
     to_zero,
 )
@@ -76,6 +79,8 @@ __all__ = [
     "as_motor",
     "cancel",
     "home",
+    "home_here",
+    "home_switches",
     "info",
     "instruction",
     "jog",
@@ -83,6 +88,7 @@ __all__ = [
     "move",
     "reinit",
     "reset_counters",
+    "status",
     "stop",
     "to_zero",
 ]

@@ -150,6 +150,9 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
         """Send stop-all, ``C!W!A,N,H,0,1``, behind what was sent and ahead of the rest."""
         return await self.send(STOP_ALL, check=False)
 
+    def _submit_line(self, line: str) -> Awaitable[Reply]:
+        return self.send(line)
+
     def _submit(self, command: Command) -> Awaitable[Reply]:
         return self.send(command)
 

@@ -37,6 +37,7 @@ import math
 import re
 import warnings
 from abc import abstractmethod
+from collections.abc import Iterable
 from decimal import Decimal
 from fractions import Fraction
 from typing import Any, ClassVar, Generic, TypeVar
@@ -47,6 +48,7 @@ from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.formatter import format_command, format_instruction
 from halfstep.protocol.model import (
     ALL_MOTORS,
+    MOTORS,
     Action,
     AllMotors,
     ChainModifier,
@@ -61,6 +63,7 @@ from halfstep.protocol.model import (
     Unit,
     WaitMode,
 )
+from halfstep.protocol.words import HomeHere, HomeSwitch, StatusQuery, format_word
 
 __all__ = [
     "ALL",
@@ -73,6 +76,8 @@ __all__ = [
     "as_motor",
     "cancel",
     "home",
+    "home_here",
+    "home_switches",
     "info",
     "instruction",
     "jog",
@@ -80,6 +85,7 @@ __all__ = [
     "move",
     "reinit",
     "reset_counters",
+    "status",
     "stop",
 ]
 
@@ -406,6 +412,52 @@ def home(motor: MotorLike = ALL, period: Number = 1, *, arm: ArmSpec = DEFAULT_A
     return to_zero(motor, period, arm=arm)
 
 
+# -- the server's words (docs/protocol.md 1.4) ---------------------------------
+
+MotorsLike = MotorLike | Iterable[MotorLike] | None
+
+
+def _motors(motors: MotorsLike, what: str) -> tuple[Motor, ...] | None:
+    """Motors named once each, in order (``None`` or ``ALL``: every one)."""
+    if motors is None or isinstance(motors, AllMotors) or motors == "A":
+        return None
+    if isinstance(motors, Motor | int | str):
+        items: list[MotorLike] = [motors]
+    elif isinstance(motors, Iterable):
+        items = list(motors)
+    else:
+        items = [motors]  # as_motor says what it expected
+    named: list[Motor] = []
+    for item in items:
+        motor = as_motor(item)
+        if not isinstance(motor, Motor):
+            raise ValueError(f"{what}: name motors 0 to 5, or none for all of them")
+        if motor in named:
+            raise ValueError(f"{what}: motor {motor.value} is named twice")
+        named.append(motor)
+    if not named:
+        raise ValueError(f"{what}: name at least one motor, or none (None) for all of them")
+    return tuple(named)
+
+
+def home_switches(motors: MotorsLike = None) -> str:
+    """The line ``HOME`` (every motor with a switch) or ``HOME 1,2``: homing
+    on switches; its reply comes once every motor is homed, or an ``ERR``."""
+    return format_word(HomeSwitch(_motors(motors, "home_switches")))
+
+
+def home_here(motors: MotorsLike = None) -> str:
+    """The line ``HOME HERE`` or ``HOME HERE 1,2``: the motors are homed where
+    they stand (their position set to ``home_position``)."""
+    named = _motors(motors, "home_here")
+    return format_word(HomeHere(MOTORS if named is None else named))
+
+
+def status() -> str:
+    """The line ``STATUS``; its reply is a ``Status`` (fields by name: ``get``)."""
+    return format_word(StatusQuery())
+
+
 def _enum(kind: type[E], value: object, what: str) -> E:
     if isinstance(value, kind):
         return value
@@ -559,3 +611,19 @@ class CommandMethods(Generic[R]):
 
     def reinit(self) -> R:
         return self._submit(reinit())
+
+    @abstractmethod
+    def _submit_line(self, line: str) -> R: ...
+
+    def home_switches(self, motors: MotorsLike = None) -> R:
+        """Send ``HOME`` (or ``HOME 1,2``): homing on switches. The reply comes
+        once the homing is over, so the client's ``timeout`` must cover it."""
+        return self._submit_line(home_switches(motors))
+
+    def home_here(self, motors: MotorsLike = None) -> R:
+        """Send ``HOME HERE`` (or ``HOME HERE 1,2``)."""
+        return self._submit_line(home_here(motors))
+
+    def status(self) -> R:
+        """Send ``STATUS``; the reply is a ``Status``."""
+        return self._submit_line(status())

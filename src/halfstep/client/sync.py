@@ -189,6 +189,9 @@ class Client(ClientBase[Reply]):
                     return reply
             return self.send(STOP_ALL, check=False)
 
+    def _submit_line(self, line: str) -> Reply:
+        return self.send(line)
+
     def _submit(self, command: Command) -> Reply:
         return self.send(command)
 
