@@ -2,9 +2,13 @@
 
 It offers exactly what the driver uses: ``Chip`` (``get_info``,
 ``line_offset_from_id``, ``request_lines``, ``get_line_info``, ``close``),
-``LineSettings`` and ``line.Direction`` / ``line.Value``. Every
-``set_values`` call is recorded with the fake clock's time, in the order made,
-and the chip keeps each line's physical level (``active_low`` honoured).
+``LineSettings``, ``line.Direction`` / ``line.Value`` / ``line.Edge`` /
+``line.Bias`` and ``EdgeEvent``. Every ``set_values`` call is recorded with
+the fake clock's time, in the order made, and the chip keeps each line's
+physical level (``active_low`` honoured). An input line is driven from
+outside with ``FakeGpiod.drive(offset, level)``: a request with edge
+detection then has an edge event waiting (``wait_edge_events``,
+``read_edge_events``), and ``get_value`` reads the new level.
 """
 
 from __future__ import annotations
@@ -28,11 +32,40 @@ class Direction(enum.Enum):
     OUTPUT = 3
 
 
+class Edge(enum.Enum):
+    NONE = 1
+    RISING = 2
+    FALLING = 3
+    BOTH = 4
+
+
+class Bias(enum.Enum):
+    AS_IS = 1
+    UNKNOWN = 2
+    DISABLED = 3
+    PULL_UP = 4
+    PULL_DOWN = 5
+
+
 @dataclass
 class LineSettings:
     direction: Direction = Direction.AS_IS
+    edge_detection: Edge = Edge.NONE
+    bias: Bias = Bias.AS_IS
     active_low: bool = False
+    debounce_period: object = None
     output_value: Value = Value.INACTIVE
+
+
+@dataclass(frozen=True)
+class EdgeEvent:
+    class Type(enum.Enum):
+        RISING_EDGE = 1
+        FALLING_EDGE = 2
+
+    event_type: Type
+    timestamp_ns: int
+    line_offset: int
 
 
 @dataclass(frozen=True)
@@ -78,8 +111,9 @@ class FakeGpiod:
         self.requests: list[FakeRequest] = []
         self.fail_writes: OSError | None = None
         self.fail_requests: OSError | None = None
-        self.line = types.SimpleNamespace(Direction=Direction, Value=Value)
+        self.line = types.SimpleNamespace(Direction=Direction, Value=Value, Edge=Edge, Bias=Bias)
         self.LineSettings = LineSettings
+        self.EdgeEvent = EdgeEvent
         self.add_chip("/dev/gpiochip0", "gpiochip0", "pinctrl-fake")
 
     def add_chip(self, path: str, name: str, label: str, num_lines: int = 54) -> FakeChipState:
@@ -95,6 +129,22 @@ class FakeGpiod:
     @property
     def live_requests(self) -> list[FakeRequest]:
         return [r for r in self.requests if not r.released]
+
+    def drive(self, offset: int, level: int) -> None:
+        """An input line goes to physical ``level`` (a switch, from outside):
+        the requests that watch its edges get an event for the logical change."""
+        state = next(iter(self.chips.values()))
+        old = state.levels.get(offset, 0)
+        state.levels[offset] = level
+        if old == level:
+            return
+        for request in self.live_requests:
+            settings = request.config.get(offset)
+            if settings is None or settings.edge_detection is Edge.NONE:
+                continue
+            logical = level ^ int(settings.active_low)
+            kind = EdgeEvent.Type.RISING_EDGE if logical else EdgeEvent.Type.FALLING_EDGE
+            request.events.append(EdgeEvent(kind, self.clock_ns(), offset))
 
     def levels(self, offsets: tuple[int, ...]) -> tuple[int, ...]:
         """The physical level of each line, from the first chip."""
@@ -147,6 +197,8 @@ class FakeChip:
         for offset, settings in config.items():
             self._state.busy[offset] = consumer
             self._state.active_low[offset] = settings.active_low
+            if settings.direction is Direction.INPUT:
+                continue  # its level is the outside's (FakeGpiod.drive)
             logical = 1 if settings.output_value is Value.ACTIVE else 0
             self._state.levels[offset] = logical ^ int(settings.active_low)
         self._gpiod.requests.append(request)
@@ -163,6 +215,20 @@ class FakeRequest:
         self.consumer = consumer
         self.released = False
         self.index = len(gpiod.requests)
+        self.events: list[EdgeEvent] = []
+
+    def get_value(self, offset: int) -> Value:
+        if self.released:
+            raise RuntimeError("request released")
+        level = self._state.levels.get(offset, 0) ^ int(self.config[offset].active_low)
+        return Value.ACTIVE if level else Value.INACTIVE
+
+    def wait_edge_events(self, timeout: object = None) -> bool:
+        return bool(self.events)
+
+    def read_edge_events(self, max_events: int | None = None) -> list[EdgeEvent]:
+        events, self.events = self.events, []
+        return events
 
     def set_values(self, values: dict[int, Value]) -> None:
         if self.released:

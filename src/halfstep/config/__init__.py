@@ -354,7 +354,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     homing_table = top.table("homing", _HOMING_TABLE_KEYS)
     order = _home_order(homing_table, specs)
     robot_settings = read_driver_settings(data, drivers, source, robot)
-    robot_settings.update(switch_settings(switch_tables, specs))
+    robot_settings.update(switch_settings(switch_tables, specs, robot_settings, source))
     base = Path(source).parent if source != "<config>" else Path()
     config = Config(
         ArmSpec(tuple(specs), order),
@@ -401,16 +401,28 @@ _ENDSTOP_MEANS = {
 }
 
 
-def switch_settings(tables: Mapping[Motor, Table], specs: list[MotorSpec]) -> dict[str, object]:
-    """The simulated robot's switches, if every endstop given is a position
-    (an integer); otherwise ``sim`` has none, and ``check_endstops`` refuses
-    it if it is chosen. (``gpio`` reads its input lines with its own table:
-    ``config/gpio.py``.)"""
+def switch_settings(
+    tables: Mapping[Motor, Table],
+    specs: list[MotorSpec],
+    robot_settings: Mapping[str, object],
+    source: str,
+) -> dict[str, object]:
+    """The switches each driver reads: ``sim``'s if every endstop given is a
+    position (an integer; otherwise ``sim`` has none, and ``check_endstops``
+    refuses it if it is chosen), ``gpio``'s input lines when it is the robot
+    (its settings with their ``switches``, config/gpio.py)."""
     if not tables:
         return {}
+    from halfstep.config.gpio import GpioSettings, switch_options, with_switches
     from halfstep.config.sim import SimSettings, SimSwitch
 
     settings: dict[str, object] = {}
+    gpio = robot_settings.get("gpio")
+    if isinstance(gpio, GpioSettings):
+        settings["gpio"] = with_switches(gpio, tables, source)
+    else:
+        for table in tables.values():
+            switch_options(table)
     raws = {motor: table.raw("endstop") for motor, table in tables.items()}
     if all(isinstance(v, int) and not isinstance(v, bool) for v in raws.values()):
         switches: list[SimSwitch | None] = [None] * len(specs)

@@ -8,6 +8,7 @@ on the chip (on a Raspberry Pi, the BCM GPIO numbers) or line names
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -106,12 +107,77 @@ class NotWired:
 Driver = Uln2003 | StepDir | NotWired
 
 
+class Pull(enum.StrEnum):
+    """``[motor.N] endstop_pull``: the bias of a switch's input line."""
+
+    UP = "up"
+    DOWN = "down"
+    NONE = "none"
+
+
+class Level(enum.StrEnum):
+    """``[motor.N] endstop_active``: the level at which a switch is pressed."""
+
+    LOW = "low"
+    HIGH = "high"
+
+
+# The longest debounce the kernel is asked for: a tenth of a second.
+MAX_DEBOUNCE_US = 100_000
+
+
+@dataclass(frozen=True, slots=True)
+class SwitchInput:
+    """A homing switch on an input line (``[motor.N] endstop`` with robot = "gpio").
+
+    The default suits a switch between the line and ground with the pull-up
+    on: pressed reads low (``active = low``). A normally-closed switch to
+    ground reads low until it opens: ``active = high``.
+    """
+
+    pin: Pin
+    pull: Pull = Pull.UP
+    active: Level = Level.LOW
+    debounce_us: int = 0
+
+
 @dataclass(frozen=True, slots=True)
 class GpioSettings:
     chip: str = "/dev/gpiochip0"  # a path, a name (gpiochip0) or a label (pinctrl-rp1)
     release_when_idle: bool = True
     consumer: str = "halfstep"
     drivers: tuple[Driver, ...] = ()  # one per motor when robot = "gpio"
+    switches: tuple[SwitchInput | None, ...] = ()  # by motor; () or None: none
+
+
+def switch_options(table: Table) -> tuple[Pull, Level, int]:
+    """``endstop_pull``, ``endstop_active``, ``endstop_debounce_us`` of a [motor.N]
+    table, checked whatever the robot (a typo is found early)."""
+    return (
+        table.choice("endstop_pull", Pull, Pull.UP),
+        table.choice("endstop_active", Level, Level.LOW),
+        table.integer("endstop_debounce_us", 0, low=0, high=MAX_DEBOUNCE_US, unit="microseconds"),
+    )
+
+
+def with_switches(
+    settings: GpioSettings, tables: Mapping[Motor, Table], source: str
+) -> GpioSettings:
+    """``settings`` with the switches of the [motor.N] tables that have an
+    ``endstop``: each an input line, none of them a driver's pin."""
+    switches: list[SwitchInput | None] = [None] * len(Motor)
+    owner: dict[Pin, str] = {}
+    for motor, driver in zip(Motor, settings.drivers, strict=False):
+        for pin, role in zip(driver.all_pins, driver.roles(), strict=True):
+            owner[pin] = f"motor {motor.value} {role}"
+    for motor, table in tables.items():
+        pin = _pin(table, "endstop", table.raw("endstop"))
+        if pin in owner:
+            raise table.error("endstop", f"pin {toml_value(pin)} is already used by {owner[pin]}")
+        owner[pin] = f"motor {motor.value} endstop"
+        pull, active, debounce = switch_options(table)
+        switches[motor] = SwitchInput(pin, pull, active, debounce)
+    return dataclasses.replace(settings, switches=tuple(switches))
 
 
 def parse_gpio(

@@ -17,8 +17,8 @@ Invariants (time only going forward):
 - a homing run (``RunStarted.to_switch``) of a driver with switches
   (``SwitchedDriver``) ends at the step after which its switch reads pressed,
   or with none if it reads pressed as the run comes up; its ``RunDone`` says
-  ``at_switch``. The switch is read after each step, so the count is the
-  one at the edge.
+  ``at_switch``. The switch is read after each step and again before the
+  next, so the count is the one at the edge.
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
@@ -165,6 +165,10 @@ class StepTimer:
             scheduled[index] = None
             motor = MOTORS[index]
             pending = self._pending[motor][0]
+            if pending.to_switch and self._pressed(motor):
+                pending.hit()  # pressed since the last step: not one more
+                self._schedule(motor)
+                continue
             self.driver.step(motor, pending.run.direction, due_ns)
             pending.delivered += 1
             self.steps_made += 1

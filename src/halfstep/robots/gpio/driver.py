@@ -11,6 +11,14 @@ handler that knows its driver's waveform:
   than any driver's setup time).
 Direction +1 (rotation R, counter up) means phase forward, or DIR active.
 
+Homing switches (``[motor.N] endstop``) are input lines of a second
+request, with their bias, active level and debounce, and edge detection on
+both edges. ``switch_pressed`` is asked by the step timer after each step of
+a homing run: it reads the edge events waiting (no wait: a poll of the
+request's file), and a switch is pressed if it went active since the last
+ask, or reads active now. So a press shorter than a step interval is not
+missed, and the run is cut at the step after the edge.
+
 The ``gpiod`` module is imported here and only here, and can be passed in:
 the tests pass a recording fake with the same API.
 """
@@ -18,6 +26,7 @@ the tests pass a recording fake with the same API.
 from __future__ import annotations
 
 import contextlib
+import datetime
 import errno
 import glob
 import os
@@ -29,9 +38,12 @@ from halfstep.config.gpio import (
     CoilMode,
     Driver,
     GpioSettings,
+    Level,
     NotWired,
     Pin,
+    Pull,
     StepDir,
+    SwitchInput,
     Uln2003,
 )
 from halfstep.protocol.model import MOTORS, Motor
@@ -182,6 +194,10 @@ class GpioRobot:
         self._write: Callable[[dict[int, Any]], None] | None = None
         self._handlers: list[_Handler] = []
         self._energised = [False] * len(MOTORS)
+        self._inputs: Any = None  # the switches' request
+        self._switch_lines: list[int | None] = [None] * len(MOTORS)
+        self._pressed = [False] * len(MOTORS)  # went active since the last ask
+        self._active_value: Any = None  # gpiod.line.Value.ACTIVE, once open
 
     @property
     def name(self) -> str:
@@ -201,6 +217,11 @@ class GpioRobot:
         try:
             offsets = self._offsets(chip)
             self._request = self._request_lines(gpiod, chip, offsets)
+            try:
+                self._inputs = self._request_switches(gpiod, chip, offsets)
+            except BaseException:
+                self._close_request()
+                raise
         finally:
             chip.close()
         self._write = self._request.set_values
@@ -218,6 +239,30 @@ class GpioRobot:
         except OSError as error:
             raise RobotError(f"gpio: write failed: {_reason(error)}") from None
         self._energised[motor] = True
+
+    def switch_pressed(self, motor: Motor) -> bool:
+        """Whether ``motor``'s switch went active since the last ask, or is now."""
+        offset = self._switch_lines[motor]
+        inputs = self._inputs
+        if offset is None or inputs is None:
+            return False
+        try:
+            if inputs.wait_edge_events(0):
+                self._read_events(inputs)
+            pressed = self._pressed[motor] or inputs.get_value(offset) == self._active_value
+        except OSError as error:
+            raise RobotError(
+                f"gpio: reading motor {motor.value}'s switch failed: {_reason(error)}"
+            ) from None
+        self._pressed[motor] = False
+        return bool(pressed)
+
+    def _read_events(self, inputs: Any) -> None:
+        rising = self._module().EdgeEvent.Type.RISING_EDGE
+        for event in inputs.read_edge_events():
+            if event.event_type == rising:  # logical: went active (active_low honoured)
+                motor = self._switch_lines.index(event.line_offset)
+                self._pressed[motor] = True
 
     def idle(self, motor: Motor) -> None:
         if self._settings.release_when_idle:
@@ -299,6 +344,42 @@ class GpioRobot:
                 f"gpio: {who}: no such line on this chip ({lines} lines): {_reason(error)}"
             ) from None
 
+    def _request_switches(self, gpiod: Any, chip: Any, outputs: list[tuple[int, ...]]) -> Any:
+        """The switches' input lines, in a request of their own (``None``: no switch)."""
+        switches = self._settings.switches
+        if not any(switches):
+            return None
+        line = gpiod.line
+        self._active_value = line.Value.ACTIVE
+        taken = {o for motor_offsets in outputs for o in motor_offsets}
+        config: dict[int, Any] = {}
+        lines: list[int | None] = [None] * len(MOTORS)
+        for motor, switch in zip(MOTORS, switches, strict=False):
+            if switch is None:
+                continue
+            who = f"motor {motor.value} endstop (pin {switch.pin!r})"
+            offset = self._offset(chip, switch.pin, who)
+            if offset in taken:
+                raise RobotError(f"gpio: line {offset} is used twice: by a driver and {who}")
+            taken.add(offset)
+            lines[motor] = offset
+            config[offset] = gpiod.LineSettings(
+                direction=line.Direction.INPUT,
+                edge_detection=line.Edge.BOTH,
+                bias=_bias(line, switch),
+                active_low=switch.active is Level.LOW,
+                debounce_period=datetime.timedelta(microseconds=switch.debounce_us),
+            )
+        try:
+            inputs = chip.request_lines(config=config, consumer=self._settings.consumer)
+        except OSError as error:
+            raise RobotError(
+                f"gpio: cannot request the switches' lines: {_reason(error)}"
+            ) from None
+        self._switch_lines = lines
+        self._pressed = [False] * len(MOTORS)
+        return inputs
+
     def _request_lines(self, gpiod: Any, chip: Any, offsets: list[tuple[int, ...]]) -> Any:
         line = gpiod.line
         config: dict[int, Any] = {}
@@ -361,9 +442,11 @@ class GpioRobot:
 
     def _close_request(self) -> None:
         request, self._request, self._write = self._request, None, None
-        if request is not None:
-            with contextlib.suppress(OSError):
-                request.release()
+        inputs, self._inputs = self._inputs, None
+        for held in (request, inputs):
+            if held is not None:
+                with contextlib.suppress(OSError):
+                    held.release()
 
 
 class _NoLines:
@@ -381,6 +464,14 @@ def _active_low(driver: Driver) -> tuple[bool, ...]:
         flags = (driver.invert_step, driver.invert_dir)
         return flags if driver.enable is None else (*flags, driver.invert_enable)
     return tuple(False for _ in driver.all_pins)
+
+
+def _bias(line: Any, switch: SwitchInput) -> Any:
+    if switch.pull is Pull.UP:
+        return line.Bias.PULL_UP
+    if switch.pull is Pull.DOWN:
+        return line.Bias.PULL_DOWN
+    return line.Bias.DISABLED
 
 
 def _reason(error: BaseException) -> str:
