@@ -92,5 +92,10 @@ class SessionView(Protocol):
         """The robot's fault, while motion is refused until ``R!!``."""
         ...
 
+    @property
+    def homing(self) -> bool:
+        """Whether a ``HOME`` is under way (engine/homing.py)."""
+        ...
+
 
 __all__ = ["EngineView", "InstructionView", "QueuedView", "SessionView", "SetView"]

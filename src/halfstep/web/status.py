@@ -42,6 +42,7 @@ class Sample:
     fault: str | None
     positions: tuple[int, ...] = (0,) * len(MOTORS)  # decisions.md 9
     homed: tuple[bool, ...] = (False,) * len(MOTORS)
+    homing: bool = False  # a HOME is under way
 
     @property
     def moving(self) -> bool:
@@ -61,6 +62,7 @@ def take_sample(session: SessionView, now_ns: int) -> Sample:
         session.fault,
         engine.positions(),
         engine.homed(),
+        session.homing,
     )
 
 
@@ -87,6 +89,9 @@ def status_body(sample: Sample, arm: ArmSpec) -> dict[str, Any]:
                 "uncertain": False,  # marked after faults: a later change (issue 22)
                 "min": spec.min,
                 "max": spec.max,
+                # Whether min and max hold now: once homed, or always.
+                "limits_hold": spec.has_limits and (sample.homed[motor] or spec.limits_always),
+                "switch": spec.home is not None,  # it can home on a switch (HOME N)
             }
         )
     current = None
@@ -107,6 +112,7 @@ def status_body(sample: Sample, arm: ArmSpec) -> dict[str, Any]:
         "idle": sample.current is None,
         "moving": sample.moving,
         "fault": sample.fault,
+        "homing": sample.homing,
         "motors": motors,
         "current": current,
         "queue_length": sample.queue_length,

@@ -248,6 +248,10 @@
       row.dataset.motor = String(motor);
       row.querySelector('.motor-num').textContent = String(motor);
       row.querySelector('.motor-name').textContent = name;
+      const home = row.querySelector('.home-btn');
+      home.setAttribute('aria-label', `home motor ${motor} on its switch`);
+      home.title = `Home motor ${motor} on its switch (HOME ${motor}); STOP ALL cancels it`;
+      home.addEventListener('click', () => homeOnSwitches(`HOME ${motor}`));
       for (const button of row.querySelectorAll('.jog-btn')) {
         setupJog(button, motor);
         button.setAttribute('aria-label', `jog motor ${motor} ${button.dataset.dir === 'L' ? 'left' : 'right'}, press and hold`);
@@ -291,6 +295,7 @@
     // A release anywhere ends every jog, even one whose button lost the event.
     document.addEventListener('pointerup', jogStopAll);
     $('reset-counters').addEventListener('click', () => send('C!!', 'button'));
+    $('home-all').addEventListener('click', () => homeOnSwitches('HOME'));
     // The confirmation is not a modal dialog: showModal() would make the whole
     // page inert, STOP ALL included. It is shown over the page instead, and
     // only the cards (main) are made inert and dimmed; the bar, and so STOP
@@ -308,6 +313,55 @@
     });
   }
 
+  // -- homing on switches ----------------------------------------------------
+
+  // HOME's reply comes once the homing is over, and the server answers a
+  // connection's lines in order: sent on the panel's socket, it would hold
+  // every command after it, STOP ALL included. So it goes on a socket of its
+  // own, closed once answered; STOP ALL, on the panel's, cancels it.
+  function homeOnSwitches(line) {
+    const entry = addEntry(line, 'button');
+    if (!connected()) {
+      finish(entry, 'not sent: not connected', 'lost');
+      return;
+    }
+    for (const listener of listeners.send) listener(line, 'button');
+    const scheme = location.protocol === 'https:' ? 'wss://' : 'ws://';
+    const ws = new WebSocket(scheme + location.host + '/ws');
+    let answered = false;
+    ws.onopen = () => ws.send(line);
+    ws.onmessage = (event) => {
+      if (typeof event.data !== 'string' || event.data.startsWith('{')) return;
+      answered = true;
+      finish(entry, event.data, event.data.startsWith('ERR') ? 'err' : 'ok');
+      ws.close();
+    };
+    ws.onclose = () => {
+      if (!answered) finish(entry, 'no reply: the connection was lost', 'lost');
+    };
+  }
+
+  // A jog or nudge toward a limit the motor stands on would be stopped at
+  // once: its button is greyed out (the server refuses or stops it anyway).
+  function showLimits(row, m) {
+    const low = m.min === null || m.min === undefined ? '' : String(m.min);
+    const high = m.max === null || m.max === undefined ? '' : String(m.max);
+    const limits = row.querySelector('.limits');
+    limits.textContent = low === '' && high === '' ? '–' : `${low || '−∞'} … ${high || '∞'}`;
+    limits.classList.toggle('holding', Boolean(m.limits_hold));
+    limits.title = m.limits_hold ? 'the soft limits hold' : 'the soft limits hold once the motor is homed';
+    const atMin = Boolean(m.limits_hold) && m.min !== null && m.position <= m.min;
+    const atMax = Boolean(m.limits_hold) && m.max !== null && m.position >= m.max;
+    for (const button of row.querySelectorAll('.jog-btn, .nudge-btn')) {
+      const blocked = button.dataset.dir === 'L' ? atMin : atMax;
+      button.classList.toggle('at-limit', blocked);
+      if (connected()) button.disabled = blocked;
+      if (blocked) button.title = `motor ${m.motor} is at its soft ${button.dataset.dir === 'L' ? 'min' : 'max'}`;
+      else if (button.classList.contains('jog-btn')) button.title = 'press and hold';
+      else button.removeAttribute('title');
+    }
+  }
+
   // -- status --------------------------------------------------------------
 
   function showStatus(status) {
@@ -323,6 +377,10 @@
         row.querySelector('.position').textContent = `${m.position}${degrees}`;
         row.querySelector('.homed').hidden = !m.homed;
       }
+      if (m.min !== undefined) showLimits(row, m);
+      const home = row.querySelector('.home-btn');
+      home.hidden = !m.switch;
+      if (connected()) home.disabled = Boolean(status.homing);
       row.classList.toggle('running', m.running);
       const degrees = row.querySelector('.nudge-unit option[value="D"]');
       degrees.disabled = m.halfsteps_per_degree === null;
@@ -330,6 +388,10 @@
         row.querySelector('.nudge-unit').value = 'H';
       }
     }
+    const homeAll = $('home-all');
+    homeAll.hidden = !status.motors.some((m) => m.switch);
+    if (connected()) homeAll.disabled = Boolean(status.homing);
+    document.body.classList.toggle('homing', Boolean(status.homing));
     showFault(status.fault);
     showChain(status);
     drawArm(status.motors);
@@ -488,6 +550,7 @@
   window.halfstepPanel = {
     pending: () => pending.length,
     jogging: () => [...jogging.keys()],
+    home: homeOnSwitches, // home('HOME 1'): on a socket of its own (see homeOnSwitches)
     retryTimer: () => retryTimer,
     drawArm, // drawArm([{ motor, counter, degrees }, ...]): the sketch at any counters
     reach: REACH,
