@@ -164,3 +164,34 @@ def test_the_home_command_and_the_client(served: tuple[Serve, tuple[str, int]]) 
             "HOME HERE marks motors homed where they stand"
         )
         assert client.home_here() == OK
+
+
+def test_ctrl_c_in_halfstep_home_cancels_the_homing(tmp_path: Path) -> None:
+    import signal
+
+    process, (host, port) = serve(tmp_path, CONFIG.replace("-1200", "-10000000"))
+    other = connect((host, port))
+    home = subprocess.Popen(
+        [sys.executable, "-m", "halfstep", "home", "--host", host, "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while fields(other.ask("STATUS")[0])["1.moving"] == "false":
+            assert time.monotonic() < deadline, "the seek never started"
+            time.sleep(0.02)
+        home.send_signal(signal.SIGINT)
+        _out, err = home.communicate(timeout=30)
+        assert home.returncode == 130, err
+        assert "interrupted while homing: every motor stopped" in err
+        now = wait_still(other, 1)
+        assert (now["1.moving"], now["1.homed"], now["chain"]) == ("false", "false", "0")
+        assert other.ask("C!W!0,R,H,5,1") == ["OK"]  # homing is over: moves are taken
+        assert process.stop() == 0
+    finally:
+        if home.poll() is None:
+            home.kill()
+        other.close()
+        process.close()

@@ -8,8 +8,8 @@ reply comes when the homing is over, so the wait is long by default.
 
 Ctrl-C stops every motor, which cancels the homing. The server answers a
 connection's lines in order, and the ``HOME`` is still waiting for its
-reply, so the stop goes on a second connection; the ``HOME``'s ``ERR`` then
-comes on the first.
+reply, so the client sends the stop on a new connection
+(``Client.emergency_stop``).
 """
 
 from __future__ import annotations
@@ -92,10 +92,9 @@ def run_command(args: argparse.Namespace) -> int:
         try:
             reply = client.send(line, check=False)
         except KeyboardInterrupt:
-            # The HOME waits for its reply: a stop behind it on this
-            # connection would wait too. A second connection stops it.
-            with Client(args.host, args.port, min(args.timeout, 5.0), **options) as other:
-                return stop_after_ctrl_c(other, " while homing")
+            # The client sends the stop on a new connection: one behind the
+            # HOME would wait for the homing (Client.emergency_stop).
+            return stop_after_ctrl_c(client, " while homing")
     print(format_reply(reply), flush=True)
     return EXIT_INVALID if isinstance(reply, Error) else EXIT_OK
 

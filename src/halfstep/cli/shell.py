@@ -57,6 +57,9 @@ Type command lines of the halfstep protocol ('halfstep docs protocol'); each rep
   I!!                the six half-step counters
   C!!                reset the counters        R!!   re-initialise the robot
   {STOP_ALL}      stop every motor
+  STATUS             where each motor is, whether homed, moving
+  HOME  or  HOME 1,2 home on switches (the reply comes once homed; Ctrl-C cancels)
+  HOME HERE 1        motor 1 is homed where it stands
 Motors: 0 base, 1 shoulder, 2 elbow, 3 wrist, 4 hand, 5 plier, A all.
 Ctrl-C sends {STOP_ALL} at once. help or ?: this text. quit, q, exit or Ctrl-D: leave.
 The shell's own words (any case) are never sent to the server.

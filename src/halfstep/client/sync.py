@@ -70,6 +70,8 @@ class Client(ClientBase[Reply]):
         # cut short from outside and the connection must be retired.
         self._interrupted = False
         self._fully_sent = True
+        # The exchange under way sent a HOME, whose reply waits for the homing.
+        self._homing = False
 
     # -- connection ---------------------------------------------------------
 
@@ -166,6 +168,7 @@ class Client(ClientBase[Reply]):
             return []
         with self._lock:
             self.connect()
+            self._homing = any(_homes(line) for line in lines)
             replies = self._exchange(lines)
         if self._checks(check):
             raise_for_errors(lines, replies)
@@ -180,10 +183,18 @@ class Client(ClientBase[Reply]):
 
         After an exchange cut short by a Ctrl-C, the stop goes on that same
         connection, behind every line already sent there, so nothing sent
-        before it runs after it; its reply is the last one there.
+        before it runs after it; its reply is the last one there. An
+        exchange that sent ``HOME`` is the exception: the server answers the
+        lines after it only once the homing is over, so the stop goes on a
+        new connection, where it cancels the homing.
         """
         with self._lock:
             if self._interrupted and self._sock is not None:
+                if self._homing:
+                    # A stop behind the HOME would wait for the homing to be
+                    # over: it goes on a new connection, and cancels it.
+                    self._abandon()
+                    return self.send(STOP_ALL, check=False)
                 reply = self._retire(STOP_ALL.encode("ascii") + b"\n")
                 if reply is not None:
                     return reply
@@ -296,6 +307,13 @@ class Client(ClientBase[Reply]):
             return parse_reply(last.decode("ascii"))
         except (UnicodeDecodeError, ProtocolError):
             return None
+
+
+def _homes(line: bytes) -> bool:
+    """Whether ``line`` is ``HOME`` or ``HOME 1,2`` (not ``HOME HERE``): its reply
+    comes once the homing is over (docs/protocol.md 1.4.4)."""
+    words = line.strip().upper().split(b" ")
+    return words[0] == b"HOME" and (len(words) == 1 or words[1] != b"HERE")
 
 
 def _last_line(sock: socket.socket) -> bytes | None:
