@@ -1,0 +1,162 @@
+"""The homing machine through the ``Session``, in virtual time, with the
+driver's reports written by hand (engine/homing.py; docs/protocol.md 1.4.4):
+what the plan asks of the driver, and what the session makes of reports
+that come late, early, or not at all. The whole path with a simulated
+switch is tests/realtime/test_homing.py."""
+
+from __future__ import annotations
+
+import pytest
+
+from halfstep.config import parse_config
+from halfstep.engine.homing import is_stop
+from halfstep.engine.plan import RunCut, RunDone, RunStarted
+from halfstep.engine.session import Answered, Held, Rejected, Session
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.model import ChainModifier, Motor
+from halfstep.protocol.parser import parse
+from halfstep.protocol.replies import OK, Error, Status
+
+MS = 1_000_000
+LEAD = 5 * MS
+
+
+def arm(**motor1: object) -> ArmSpec:
+    keys = {"endstop": -100, "home": "L", "home_backoff": 10, **motor1}
+    return parse_config({"motor": {"1": keys}}).arm
+
+
+def started(session: Session) -> list[RunStarted]:
+    return [c for c in session.take_changes() if isinstance(c, RunStarted)]
+
+
+def status(session: Session, now_ns: int) -> Status:
+    reply = session.answer("STATUS", now_ns)
+    assert isinstance(reply, Status)
+    return reply
+
+
+def test_the_plan_marks_the_seek_and_the_touch_and_nothing_else() -> None:
+    session = Session(arm(home_travel=500), lead_ns=LEAD)
+    outcome = session.line("HOME", 0)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    assert seek.to_switch
+    assert (seek.run.motor, seek.run.direction, seek.run.count) == (Motor(1), -1, 500)
+    assert seek.run.interval_ns == 2 * MS  # home_period 2
+    assert seek.run.first_ns == LEAD + 2 * MS  # one lead ahead, as any line
+    # The driver cuts it at the switch, after 40 steps, at 80 ms.
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 40, at_switch=True)])
+    assert session.next_timer_ns() == 0  # at once: the machine acts
+    session.handle_timer(81 * MS)
+    changes = session.take_changes()
+    cut = [c for c in changes if isinstance(c, RunCut)]
+    (backoff,) = [c for c in changes if isinstance(c, RunStarted)]
+    assert [c.run_id for c in cut] == [seek.run.run_id]  # the engine stops it too
+    assert not backoff.to_switch
+    assert (backoff.run.direction, backoff.run.count) == (1, 10)
+    assert backoff.run.first_ns == 81 * MS + LEAD + 2 * MS  # from now, never in the past
+    # The counter is the driver's count at the edge; the correction is expected.
+    assert session.engine.counters()[1] == -40 + backoff.run.steps_until(81 * MS + LEAD)
+    assert all(c.expected for c in session.take_corrections())
+    session.driver_done([RunDone(backoff.run.run_id, Motor(1), 1, 10)])
+    session.handle_timer(110 * MS)
+    (touch,) = started(session)
+    assert touch.to_switch
+    assert (touch.run.direction, touch.run.interval_ns, touch.run.count) == (-1, 4 * MS, 20)
+    session.driver_done([RunDone(touch.run.run_id, Motor(1), -1, 10, at_switch=True)])
+    session.handle_timer(160 * MS)
+    answers = dict(session.take_answers())
+    assert answers[outcome.ticket] == Answered(OK)
+    now = status(session, 160 * MS)
+    assert (now.get("1.homed"), now.get("1.position"), now.get("1.counter")) == (
+        "true",
+        "0",
+        "-40",
+    )
+
+
+def test_a_report_after_the_engine_ended_the_seek_by_itself() -> None:
+    # The engine runs a lead ahead: its seek of 50 is over before the
+    # driver's report that it found the switch at step 49.
+    session = Session(arm(home_travel=50), lead_ns=LEAD)
+    outcome = session.line("HOME 1", 0)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    session.handle_timer(100 * MS)  # the engine: 50 steps by 105 ms, the run over
+    assert session.engine.counters()[1] == -50
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 49, at_switch=True)])
+    assert session.engine.counters()[1] == -49  # corrected to the driver's count
+    session.handle_timer(101 * MS)
+    (backoff,) = started(session)
+    assert backoff.run.direction == 1  # found: it backs off, no ERR
+
+
+def test_the_seek_ends_without_the_switch() -> None:
+    session = Session(arm(home_travel=50), lead_ns=LEAD)
+    outcome = session.line("HOME 1", 0)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    session.handle_timer(200 * MS)
+    assert session.take_answers() == []  # the engine's end decides nothing
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 50)])
+    session.handle_timer(201 * MS)
+    assert dict(session.take_answers())[outcome.ticket] == Rejected(
+        Error("motor 1: switch not found within home_travel (50 half-steps)"), None
+    )
+    assert not session.homing
+    assert session.line("C!W!1,R,H,1,1", 202 * MS).reply == OK  # type: ignore[union-attr]
+
+
+def test_a_home_held_behind_a_catch_up_is_answered_by_its_ticket() -> None:
+    session = Session(arm(), lead_ns=LEAD, sets_per_turn=2)
+    for _ in range(10):
+        session.line("A!W!0,R,H,0,1", 0)  # sets that take no time
+    session.line("C!W!0,R,H,0,1", 0)
+    for _ in range(10):
+        session.line("A!W!0,R,H,0,1", 0)
+    session.handle_timer(0)
+    home = session.line("HOME", 0)
+    assert isinstance(home, Held)
+    while session.behind or session.held:
+        session.handle_timer(0)
+    assert session.homing
+    assert [a for a in session.take_answers() if a[0] == home.ticket] == []
+
+
+def test_a_second_home_and_home_here_are_refused_while_homing() -> None:
+    session = Session(arm(), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    for line in ("HOME", "HOME 1", "HOME HERE 1"):
+        outcome = session.line(line, MS)
+        assert outcome == Rejected(
+            Error("homing in progress; a stop (C!W!A,N,H,0,1) cancels it"), None
+        )
+
+
+def test_a_session_without_a_robot_cannot_home() -> None:
+    session = Session(arm(), robot=False)
+    assert session.answer("HOME", 0) == Error(
+        "homing on switches needs a robot with switches (serve); here there is none: "
+        "HOME HERE marks motors homed where they stand"
+    )
+
+
+@pytest.mark.parametrize(
+    ("line", "stop"),
+    [
+        ("C!W!A,N,H,0,1", True),
+        ("C!W!A,N,S,0,1", True),
+        ("C!W!1,N,U,0,1", True),
+        ("C!N!0,L,H,0,1|1,N,H,0,1", True),
+        ("C!W!0,L,H,1,1", False),
+        ("C!W!0,L,U,0,1", False),
+        ("C!W!0,I,U,0,1", False),
+        ("M!W!A,N,H,0,1", False),
+        ("A!W!A,N,H,0,1", False),
+    ],
+)
+def test_what_a_stop_is(line: str, stop: bool) -> None:
+    command = parse(line)
+    assert isinstance(command, ChainModifier)
+    assert is_stop(command) is stop
