@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
@@ -21,8 +21,9 @@ from typing import TYPE_CHECKING
 from halfstep.cli.common import EXIT_OK, add_config_option, say_reading_stdin, subparser
 from halfstep.cli.trace import tracer
 from halfstep.config import load_config
-from halfstep.engine.engine import Engine
-from halfstep.engine.session import Session
+from halfstep.config.sim import SimSettings, SimSwitch
+from halfstep.engine.engine import Engine, Listener
+from halfstep.engine.session import Accepted, Answered, Held, Rejected, Session, Waiting
 from halfstep.errors import HalfstepError
 from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds, seconds_to_ns
 from halfstep.protocol.replies import format_reply
@@ -138,17 +139,106 @@ def run_script(
     trace: bool = False,
     until_ns: int | None = None,
     max_step_rate: int | None = None,
+    switches: Sequence[SimSwitch | None] = (),
 ) -> Engine:
     """Apply each line at its instant and write the replies; return the engine.
 
     The lines go through the ``Session`` that ``serve`` runs, with the
     robot's step-rate limit, so each reply is the one ``serve`` gives.
+    With ``switches`` (the configuration's ``endstop`` positions for
+    ``sim``), see ``_run_with_switches``.
     """
     listener = tracer(arm, write) if trace else None
+    if any(switches):
+        return _run_with_switches(
+            script, arm, write, switches, listener=listener, until_ns=until_ns, rate=max_step_rate
+        )
     session = Session(arm, max_step_rate=max_step_rate, robot=False, listener=listener)
     for line in script:
         reply = session.answer(line.command, line.t_ns)
         write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
+    engine = session.engine
+    if until_ns is not None and until_ns > engine.now_ns:
+        engine.advance(until_ns)
+    return engine
+
+
+# How long, in virtual time after the script's last line, a HOME still
+# under way is waited for before simulate gives up on it (an endless seek).
+HOME_WAIT_NS = 120 * 1_000_000_000
+
+
+def _run_with_switches(
+    script: list[ScriptLine],
+    arm: ArmSpec,
+    write: Callable[[str], object],
+    switches: Sequence[SimSwitch | None],
+    *,
+    listener: Listener | None,
+    until_ns: int | None,
+    rate: int | None,
+) -> Engine:
+    """The script with the simulated robot's switches, so ``HOME`` homes.
+
+    A switch is found by the motor's steps, so this runs the simulated
+    robot itself, in virtual time and with no lead: the ``Session`` with a
+    ``StepTimer`` on a ``SimRobot`` that has the switches, every plan change
+    handed over at once and every report back. Each line is applied at its
+    instant, as from a connection of its own (the way a stop from the panel
+    reaches a ``HOME`` under way), and the ``HOME``'s reply is written when
+    it comes, at its own instant; one still under way
+    ``HOME_WAIT_NS`` after the last line is given up on.
+    """
+    from halfstep.robots.sim import SimRobot
+    from halfstep.robots.steps import StepTimer
+
+    clock = [0]
+    session = Session(arm, 0, lead_ns=0, max_step_rate=rate, listener=listener)
+    timer = StepTimer(SimRobot(lambda: clock[0], switches=switches), work_clock_ns=lambda: 0)
+    timer.open()
+    homing: set[int] = set()
+
+    def deliver() -> None:
+        session.driver_done(timer.execute(session.take_changes(), clock[0]))
+        for ticket, outcome in session.take_answers():
+            homing.discard(ticket)
+            assert isinstance(outcome, Accepted | Rejected | Answered), outcome
+            write(f"{format_seconds(clock[0])} {format_reply(outcome.reply)}\n")
+
+    def run_to(end_ns: int, *, until_answered: bool = False) -> None:
+        while True:
+            if until_answered and not homing:
+                return
+            wakes = [w for w in (session.next_timer_ns(), timer.next_wake_ns()) if w is not None]
+            if not wakes or min(wakes) > end_ns:
+                break
+            clock[0] = max(clock[0], min(wakes))
+            session.handle_timer(clock[0])
+            deliver()
+            session.driver_done(timer.poll(clock[0]))
+            deliver()
+        clock[0] = max(clock[0], end_ns)
+
+    for line in script:
+        run_to(line.t_ns)
+        outcome = session.line(line.command, line.t_ns)
+        deliver()  # a stop that cancelled a HOME: its ERR first
+        if isinstance(outcome, Held):
+            homing.add(outcome.ticket)
+            continue
+        if isinstance(outcome, Waiting):  # R!!: the simulated robot re-initialises at once
+            deliver()
+            reply = session.reinit_done(None)
+        else:
+            reply = outcome.reply
+        write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
+    if homing:
+        last = script[-1].t_ns if script else 0
+        run_to(last + HOME_WAIT_NS, until_answered=True)
+        if homing:
+            write(f"{format_seconds(clock[0])} # HOME still under way: given up\n")
+    if until_ns is not None:
+        run_to(until_ns)
     engine = session.engine
     if until_ns is not None and until_ns > engine.now_ns:
         engine.advance(until_ns)
@@ -243,8 +333,16 @@ def run_command(args: argparse.Namespace) -> int:
     script = load_script(args.script)
     out = sys.stdout
     rate = config.max_step_rate
+    settings = config.robot_settings.get("sim")
+    switches = settings.switches if isinstance(settings, SimSettings) else ()
     run_script(
-        script, config.arm, out.write, trace=args.trace, until_ns=until_ns, max_step_rate=rate
+        script,
+        config.arm,
+        out.write,
+        trace=args.trace,
+        until_ns=until_ns,
+        max_step_rate=rate,
+        switches=switches,
     )
     out.flush()
     if args.plot is not None:
