@@ -149,7 +149,10 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
                 "uncertain": False,
                 "min": None,
                 "max": None,
+                "limits_hold": False,
+                "switch": False,
             }
+            assert first["homing"] is False
             assert first["motors"][5]["degrees"] is None
             assert first["motors"][5]["halfsteps_per_degree"] is None
 
