@@ -3,8 +3,10 @@
 The chip's ``set_values`` does nothing, so what a step costs through it is the
 driver's own Python cost (choosing the phase, the call). ``bench.gpio`` times
 that; ``bench.realtime`` uses it as the "gpio-like" driver whose steps it
-records in the step process. Only ``halfstep.robots.gpio`` is imported: it is
-the same in the baseline tree, whose step process imports this module too.
+records in the step process. Only the GPIO driver and its settings are
+imported: the baseline tree's step process imports this module too, and there
+the settings are ``halfstep.robots.gpio.settings`` (``halfstep.config.gpio``
+since the configuration moved below the drivers).
 """
 
 from __future__ import annotations
@@ -12,8 +14,16 @@ from __future__ import annotations
 import types
 from typing import Any
 
-from halfstep.config.gpio import GpioSettings, StepDir, Uln2003
 from halfstep.robots.gpio.driver import GpioRobot
+
+try:
+    from halfstep.config.gpio import GpioSettings, StepDir, Uln2003
+except ImportError:  # the baseline (59c482f)
+    from halfstep.robots.gpio.settings import (  # type: ignore[import-not-found,no-redef]
+        GpioSettings,
+        StepDir,
+        Uln2003,
+    )
 
 
 class _Value:

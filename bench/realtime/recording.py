@@ -3,15 +3,19 @@
     python -m bench.realtime.recording OUT serve --port 0 ...
 
 runs the real ``halfstep serve`` of whichever tree is first on ``PYTHONPATH``
-(this one, or the baseline's worktree), with one change: the robot factory
-that ``serve`` hands its step process (``halfstep.cli.serve.RobotRecipe``;
-``RobotSpec`` in the baseline, before the rename) is
-replaced by ``RecordingRecipe``. That builds, in the step process, the GPIO
-driver (``GpioRobot``, the real code, on the fake chip of ``bench.gpio``)
+(this one, or the baseline's worktree), with one change: the robot its step
+process builds is ``RecordingRecipe``'s. That builds, in the step process, the
+GPIO driver (``GpioRobot``, the real code, on the fake chip of ``bench.gpio``)
 wrapped in ``Recorder``, which notes each step's due time, the clock when it
 arrived and the motor's net position. The new design's step process wraps it
 in its ``StepTimer`` (the same as ``make_robot("sim")`` does for the
 simulated driver); the baseline's calls it per step directly.
+
+This tree's serve takes the recipe through its hook for benchmarks
+(``halfstep.cli.serve.run(argv, Hooks(robot=..., entered=...))``). The
+baseline (59c482f) has no such hook: for it alone, ``baseline_patch``
+replaces its ``halfstep.cli.serve.RobotSpec`` and wraps its
+``StepProcess.submit`` and ``submit_many``, as the benchmark always did.
 
 When the step process closes the robot (shutdown, SIGTERM), the recorder
 writes its arrays to ``OUT``: a small binary file read by
@@ -148,68 +152,60 @@ class RecordingRecipe:
         return NotingTimer(recorder)
 
 
-def replace_recipe(serve: Any) -> None:
-    """Make ``serve`` build ``RecordingRecipe``: its ``RobotRecipe``, or the
-    baseline's ``RobotSpec`` (59c482f, before the rename)."""
-    for name in ("RobotRecipe", "RobotSpec"):
-        if hasattr(serve, name):
-            setattr(serve, name, RecordingRecipe)
-            return
-    raise RuntimeError("halfstep.cli.serve has no RobotRecipe (nor RobotSpec) to replace")
-
-
-def _mark_lines(marks: list[int]) -> None:
-    """Note when the server hands each ``MARKED`` line to its step clock.
-
-    The new design's ``StepClock.submit`` (its ``submit_many`` calls it), or
-    the baseline's ``StepProcess.submit`` and ``submit_many``: in both, the
-    call the TCP server makes in the turn that read the line.
-    """
-    try:
-        from halfstep.realtime.clock import StepClock
-    except ImportError:
-        from halfstep.realtime.process import StepProcess
-
-        _wrap_many(StepProcess, marks)
-        _wrap_one(StepProcess, marks)
-        return
-    _wrap_one(StepClock, marks)
-
-
-def _wrap_one(backend: Any, marks: list[int]) -> None:
-    submit = backend.submit
+def baseline_patch(serve: Any, step_process: Any, marks: list[int]) -> None:
+    """The baseline's serve (59c482f), which has no hooks: its ``RobotSpec``
+    replaced by ``RecordingRecipe``, and the cancel lines it hands its
+    ``StepProcess`` (``submit``, ``submit_many`` of ``step_process``, its class)
+    noted in ``marks``."""
+    if not hasattr(serve, "RobotSpec"):
+        raise RuntimeError(
+            "halfstep.cli.serve has neither Hooks nor the baseline's RobotSpec: which tree is this?"
+        )
+    serve.RobotSpec = RecordingRecipe
+    submit, submit_many = step_process.submit, step_process.submit_many
 
     def marked(self: Any, line: Any) -> Any:
         if line in MARKED:
             marks.append(time.monotonic_ns())
         return submit(self, line)
 
-    backend.submit = marked
-
-
-def _wrap_many(backend: Any, marks: list[int]) -> None:
-    submit_many = backend.submit_many
-
-    def marked(self: Any, lines: Any) -> Any:
+    def marked_many(self: Any, lines: Any) -> Any:
         now = time.monotonic_ns()
         marks.extend(now for line in lines if line in MARKED)
         return submit_many(self, lines)
 
-    backend.submit_many = marked
+    step_process.submit = marked
+    step_process.submit_many = marked_many
+
+
+def _serve(argv: list[str], marks: list[int]) -> int:
+    """This tree's serve through its hooks, or the baseline's patched."""
+    from halfstep.cli import serve
+
+    hooks = getattr(serve, "Hooks", None)
+    if hooks is None:
+        from halfstep.cli.main import main as halfstep_main
+        from halfstep.realtime.process import StepProcess
+
+        baseline_patch(serve, StepProcess, marks)
+        return halfstep_main(argv)
+
+    def entered(line: Any) -> None:
+        if line in MARKED:
+            marks.append(time.monotonic_ns())
+
+    assert argv[0] == "serve", argv
+    status: int = serve.run(argv[1:], hooks(robot=RecordingRecipe("sim"), entered=entered))
+    return status
 
 
 def main() -> int:
     path = os.path.abspath(sys.argv[1])
     os.environ[ENV] = path  # the step process inherits it
-    from halfstep.cli import serve
-    from halfstep.cli.main import main as halfstep_main
-
-    replace_recipe(serve)
     marks: list[int] = []
-    _mark_lines(marks)
     started = time.monotonic_ns()
     try:
-        status = halfstep_main(sys.argv[2:])
+        status = _serve(sys.argv[2:], marks)
     finally:
         with open(path + ".marks", "w") as out:
             json.dump(marks, out)

@@ -18,18 +18,23 @@ import contextlib
 import logging
 import os
 import signal
-from collections.abc import Iterator
-from dataclasses import replace
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, replace
 from decimal import Decimal
 from typing import TYPE_CHECKING
 
 from halfstep import __version__
-from halfstep.cli.common import EXIT_OK, add_config_option, subparser
+from halfstep.cli.common import EXIT_OK, EXIT_USAGE, add_config_option, subparser
 from halfstep.config import Config, RealtimeMode, host_name, load_config
 from halfstep.config.table import values
 from halfstep.errors import HalfstepError
 from halfstep.logs import LogLevel, setup_logging
 from halfstep.poses import PoseFile, poses_path
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import Command
+from halfstep.protocol.replies import Reply
+from halfstep.realtime.child import RobotFactory
 from halfstep.realtime.clock import StepClock
 from halfstep.realtime.executor import Hello
 from halfstep.realtime.process import RobotRecipe, StepProcess
@@ -194,23 +199,56 @@ def _settings(args: argparse.Namespace) -> Config:
     return replace(config, server=server, timing=timing, robot=robot, http=http, auth=auth)
 
 
-def run_command(args: argparse.Namespace) -> int:
+@dataclass(frozen=True, slots=True)
+class Hooks:
+    """What a benchmark or a test may put into ``serve``, and nothing a user sets.
+
+    ``run(argv, hooks)`` is ``halfstep serve ARGV`` with them (bench/realtime
+    uses it, docs/performance.md):
+    - ``robot``: builds the robot in the step process instead of the
+      configured driver; picklable, called with the step process's clock, like
+      ``RobotRecipe`` (the bench's robot that records every step);
+    - ``entered``: told each line the TCP server hands the step clock, just
+      before it goes in (the bench's time of a cancel's arrival).
+    """
+
+    robot: RobotFactory | None = None
+    entered: Callable[[bytes | Overlong], None] | None = None
+
+
+NO_HOOKS = Hooks()
+
+
+def run(argv: Sequence[str], hooks: Hooks) -> int:
+    """``halfstep serve ARGV`` with ``hooks``; an error is one line, as from ``halfstep``."""
+    from halfstep.cli.main import build_parser
+
+    args = build_parser("serve").parse_args(["serve", *argv])
+    try:
+        return run_command(args, hooks)
+    except HalfstepError as error:
+        print(f"halfstep: {error}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def run_command(args: argparse.Namespace, hooks: Hooks = NO_HOOKS) -> int:
     logs = setup_logging(LogLevel(args.log_level).number)
     try:
-        return _run(args)
+        return _run(args, hooks)
     finally:
         logs.close()
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, hooks: Hooks) -> int:
     config = _settings(args)
     security = prepare(config, insecure=args.insecure)  # before the robot: a refusal moves nothing
     mqtt = _mqtt_bridge(config, insecure=args.insecure)
-    executor = StepProcess(RobotRecipe(config.robot, config.settings), config.timing)
+    robot = hooks.robot or RobotRecipe(config.robot, config.settings)
+    executor = StepProcess(robot, config.timing)
     hello = executor.start()  # the robot's RobotError, if it would not open
     try:
         _check_intervals(config, hello)
-        asyncio.run(_serve(config, executor, security, mqtt))
+        asyncio.run(_serve(config, executor, security, mqtt, hooks))
     finally:
         executor.halt("shutting down")  # a no-op once closed
     log.info("stopped")
@@ -234,7 +272,11 @@ _SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 async def _serve(
-    config: Config, executor: StepProcess, security: Security, mqtt: ServeBridge | None = None
+    config: Config,
+    executor: StepProcess,
+    security: Security,
+    mqtt: ServeBridge | None = None,
+    hooks: Hooks = NO_HOOKS,
 ) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -257,7 +299,7 @@ async def _serve(
     try:
         clock.start()
         try:
-            await _run_servers(config, clock, stop, security, mqtt)
+            await _run_servers(config, clock, stop, security, mqtt, hooks=hooks)
         except HalfstepError:
             # Start-up failed (a port taken): no command was taken in, so no
             # motor moved, and the error is the one line to print. The step
@@ -284,8 +326,13 @@ async def _run_servers(
     stop: asyncio.Event,
     security: Security,
     mqtt: ServeBridge | None = None,
+    *,
+    hooks: Hooks = NO_HOOKS,
 ) -> None:
-    server = TcpServer(clock, config.server, security.auth, security.ssl)
+    backend: StepClock | _Noted = clock
+    if hooks.entered is not None:
+        backend = _Noted(clock, hooks.entered)
+    server = TcpServer(backend, config.server, security.auth, security.ssl)
     try:
         await server.start()
     except OSError as error:
@@ -315,6 +362,23 @@ async def _run_servers(
         if web is not None:
             await web.close()
         await server.close()
+
+
+class _Noted:
+    """The step clock as the TCP server sees it, each line told to ``Hooks.entered`` first."""
+
+    def __init__(self, clock: StepClock, entered: Callable[[bytes | Overlong], None]) -> None:
+        self._clock = clock
+        self._entered = entered
+
+    def enter(
+        self, line: bytes | str | Overlong
+    ) -> tuple[Command | None, Reply | asyncio.Future[Reply]]:
+        self._entered(line.encode() if isinstance(line, str) else line)
+        return self._clock.enter(line)
+
+    def flush(self) -> None:
+        self._clock.flush()
 
 
 def _mqtt_bridge(config: Config, *, insecure: bool) -> ServeBridge | None:
