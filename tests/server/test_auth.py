@@ -251,6 +251,28 @@ def test_a_tokens_file_others_may_read_is_warned_about(
     assert "mode is 644" in caplog.text and "chmod 600" in caplog.text
 
 
+def test_a_tokens_file_an_editor_saved_with_a_byte_order_mark_still_reads(tmp_path: Path) -> None:
+    path = tmp_path / "tokens"
+    laptop = new_token()
+    path.write_text(f"laptop {hash_token(laptop)}\n", encoding="utf-8-sig")
+    path.chmod(0o600)
+    assert TokenStore(read_tokens_file(path)).verify(laptop) == "laptop"
+
+
+def test_a_tokens_file_that_cannot_be_read_is_one_clear_error(tmp_path: Path) -> None:
+    missing = tmp_path / "nope"
+    with pytest.raises(ConfigError) as caught:
+        read_tokens_file(missing)
+    assert (
+        str(caught.value)
+        == f"{missing}: the tokens file: cannot read it: No such file or directory"
+    )
+    garbled = tmp_path / "garbled"
+    garbled.write_bytes(b"laptop \xff\n")
+    with pytest.raises(ConfigError, match=r"garbled: the tokens file: not UTF-8 text$"):
+        read_tokens_file(garbled)
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

@@ -59,29 +59,36 @@ def check_lines(
         if not line:
             continue
         text = line.decode("latin-1")
-        word = _word(text)
-        if word is not None:  # STATUS or HOME: a word of the server (protocol.md 1.4)
-            if word.startswith("ERR "):
-                invalid += 1
-                write(f"{number}: {word}\n")
-            elif not errors_only:
-                write(f"{number}: OK {word}\n")
+        valid, said = _verdict(text, arm)
+        if valid:
+            if not errors_only:
+                write(f"{number}: OK {said}\n")
             continue
-        try:
-            command = parse(text, arm)
-        except ProtocolError as error:
-            invalid += 1
-            write(f"{number}: ERR {error}\n")
-            if not hinted and notes is not None:
-                from halfstep.cli.simulate import looks_timed  # only now: check starts light
+        invalid += 1
+        write(f"{number}: {said}\n")
+        if not hinted and notes is not None:
+            from halfstep.cli.simulate import looks_timed  # only now: check starts light
 
-                if looks_timed(text):
-                    hinted = True
-                    print(f"halfstep: {TIMED_HINT.format(number=number)}", file=notes)
-            continue
-        if not errors_only:
-            write(f"{number}: OK {format_command(command)}\n")
+            if looks_timed(text):
+                hinted = True
+                print(f"halfstep: {TIMED_HINT.format(number=number)}", file=notes)
     return invalid
+
+
+def _verdict(text: str, arm: ArmSpec, offset: int = 0) -> tuple[bool, str]:
+    """Whether a line is valid, and what check says of it: its canonical form,
+    or ``ERR ...`` (a column counted ``offset`` characters further, as the
+    line was written)."""
+    word = _word(text)
+    if word is not None:  # STATUS or HOME: a word of the server (protocol.md 1.4)
+        return not word.startswith("ERR "), word
+    try:
+        command = parse(text, arm)
+    except ProtocolError as error:
+        if error.column is not None and offset:
+            error = ProtocolError(error.message, error.column + offset)
+        return False, f"ERR {error}"
+    return True, format_command(command)
 
 
 def _word(text: str) -> str | None:
@@ -119,24 +126,12 @@ def check_script(
         if timed is None:
             continue
         last_ns = timed.t_ns
-        word = _word(timed.command)
-        if word is not None:
-            if word.startswith("ERR "):
-                invalid += 1
-                write(f"{number}: {word}\n")
-            elif not errors_only:
-                write(f"{number}: OK {format_seconds(timed.t_ns)} {word}\n")
-            continue
-        try:
-            command = parse(timed.command, arm)
-        except ProtocolError as error:
+        valid, said = _verdict(timed.command, arm, timed.offset)
+        if not valid:
             invalid += 1
-            if error.column is not None:  # counted in the line as written
-                error = ProtocolError(error.message, error.column + timed.offset)
-            write(f"{number}: ERR {error}\n")
-            continue
-        if not errors_only:
-            write(f"{number}: OK {format_seconds(timed.t_ns)} {format_command(command)}\n")
+            write(f"{number}: {said}\n")
+        elif not errors_only:
+            write(f"{number}: OK {format_seconds(timed.t_ns)} {said}\n")
     return invalid
 
 

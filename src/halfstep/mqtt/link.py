@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import socket
 import ssl
-import stat
 import uuid
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from halfstep.config import MqttSettings
 from halfstep.errors import HalfstepError
+from halfstep.server.auth import read_private
 from halfstep.server.security import is_loopback_host
 
 if TYPE_CHECKING:
@@ -104,26 +103,7 @@ def prepare_link(settings: MqttSettings, *, insecure: bool = False, what: str = 
 
 
 def _read_password(path: str, what: str) -> str:
-    try:
-        # utf-8-sig: a byte-order mark some editors write first is no part of it.
-        with open(path, encoding="utf-8-sig") as file:
-            mode = os.fstat(file.fileno()).st_mode
-            text = file.read()
-    except OSError as error:
-        raise HalfstepError(
-            f"{what} password_file {path}: cannot read it: {error.strerror or error}"
-        ) from None
-    except UnicodeDecodeError:
-        raise HalfstepError(f"{what} password_file {path}: not UTF-8 text") from None
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):  # as the tokens file (server/auth.py)
-        log.warning(
-            "%s password_file %s: its mode is %03o: others may read the broker password; "
-            "make it readable by its owner only (chmod 600 %s)",
-            what,
-            path,
-            stat.S_IMODE(mode),
-            path,
-        )
+    text = read_private(path, f"{what} password_file {path}", "the broker password", logger=log)
     password = text.rstrip("\r\n")
     if not password or "\n" in password:
         raise HalfstepError(f"{what} password_file {path}: must hold the password on one line")

@@ -150,25 +150,41 @@ def read_tokens_file(path: str | Path) -> list[StoredToken]:
     anyone but its owner may read or write it.
     """
     name = str(path)
+    text = read_private(path, f"{name}: the tokens file", "the tokens", ConfigError)
+    return parse_tokens(text, name)
+
+
+def read_private(
+    path: str | Path,
+    where: str,
+    secret: str,
+    error: type[HalfstepError] = HalfstepError,
+    logger: logging.Logger = log,
+) -> str:
+    """The text of a file that holds ``secret`` (the tokens, a password).
+
+    ``error`` saying ``where`` if it cannot be read or is not UTF-8 (a
+    byte-order mark some editors write first is no part of it); a WARNING if
+    anyone but its owner may read or write it.
+    """
     try:
-        with open(path, encoding="utf-8") as file:
+        with open(path, encoding="utf-8-sig") as file:
             mode = os.fstat(file.fileno()).st_mode
             text = file.read()
-    except OSError as error:
-        raise ConfigError(
-            f"{name}: cannot read the tokens file: {error.strerror or error}"
-        ) from None
+    except OSError as failed:
+        raise error(f"{where}: cannot read it: {failed.strerror or failed}") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"{name}: the tokens file is not UTF-8 text") from None
+        raise error(f"{where}: not UTF-8 text") from None
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        log.warning(
-            "%s: the tokens file's mode is %03o: others may read it; make it readable by its "
-            "owner only (chmod 600 %s)",
-            name,
+        logger.warning(
+            "%s: its mode is %03o: others may read %s; make it readable by its owner only "
+            "(chmod 600 %s)",
+            where,
             stat.S_IMODE(mode),
-            name,
+            secret,
+            path,
         )
-    return parse_tokens(text, name)
+    return text
 
 
 def parse_tokens(text: str, where: str) -> list[StoredToken]:
