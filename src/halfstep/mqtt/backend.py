@@ -1,9 +1,10 @@
 """The step clock, as the bridge uses it: the one adapter between the two.
 
-The bridge takes the backend through the same three calls the web panel
-does (``web/stream.py``): ``submit(line)`` for a command's reply (or a future
-of it), ``flush()`` at the end of a turn, and ``call(function)`` for a copy of
-the engine's state. ``sample`` is the only code here that reads the engine,
+The bridge takes the backend through three calls the web panel uses too
+(``web/stream.py``): ``enter(line)`` for the command a line parsed to and its
+reply (or a future of it), as the per-client ``Conversation`` asks
+(``commands.py``), ``flush()`` at the end of a turn, and ``call(function)``
+for a copy of the engine's state. ``sample`` is the only code here that reads the engine,
 so a change of the engine's insides changes this file and no other.
 """
 
@@ -16,13 +17,16 @@ from typing import Protocol, TypeVar
 from halfstep.engine.views import SessionView
 from halfstep.mqtt.topics import ArmState
 from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import Command
 from halfstep.protocol.replies import Reply
 
 T = TypeVar("T")
 
 
 class Backend(Protocol):
-    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]: ...
+    def enter(
+        self, line: bytes | str | Overlong
+    ) -> tuple[Command | None, Reply | asyncio.Future[Reply]]: ...
 
     def flush(self) -> None: ...
 

@@ -11,10 +11,11 @@ connection is tried again with a backoff of 1 s doubling to ``RETRY_MAX_S``,
 said once in the log. (A paho thread beside the loop would also work, but
 every publish would then hand the GIL to and fro: milliseconds a line on a
 busy machine, and stalls of the loop that runs the step clock.)
-- a command (``{prefix}/{instance}/command``) joins a bounded queue; one task
-  takes them in order, like one client's lines, through the backend's
-  ``submit`` and ``flush``, and publishes each reply to the request's response
-  topic (MQTT 5) or ``.../reply``, with its correlation data;
+- a command (``{prefix}/{instance}/command``) is a line of one client's
+  ``Conversation``, the per-client session of TCP and ``/ws``
+  (``commands.py``): in order, bounded, a turn at a time; each reply is
+  published to the request's response topic (MQTT 5) or ``.../reply``, with
+  its correlation data;
 - a state task samples the engine every ``interval_ms`` and publishes, retained,
   each state topic whose payload changed (``topics.state_payloads``); on every
   (re)connect all of them go out again, with ``online``, ``info`` and the
@@ -38,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 from halfstep.errors import StepClockStopped
 from halfstep.mqtt.backend import Backend, sample
+from halfstep.mqtt.commands import Commands, Request, has_wildcard
 from halfstep.mqtt.discovery import config_topic, device_payload
 from halfstep.mqtt.fleet import FLEET_TOPICS, FleetView
 from halfstep.mqtt.link import (
@@ -50,9 +52,7 @@ from halfstep.mqtt.link import (
     no_delay,
 )
 from halfstep.mqtt.topics import OFFLINE, ONLINE, Topics, info_payload, state_payloads
-from halfstep.protocol.lines import Overlong
-from halfstep.protocol.parser import MAX_LINE_BYTES
-from halfstep.protocol.replies import Error, Reply, format_reply
+from halfstep.protocol.replies import Error, format_reply
 
 if TYPE_CHECKING:
     import paho.mqtt.client as paho
@@ -60,11 +60,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("halfstep.mqtt")
 
-# Commands waiting for their turn: far more than any caller keeps in flight;
-# past it a command is answered at once with an ERR, never queued.
-MAX_PENDING = 256
-# Commands taken in one turn before the loop serves the others (TCP, panel).
-COMMANDS_PER_TURN = 32
 # How long closing may wait for the broker to take "offline" and for paho's
 # thread to end; past it the (daemon) thread is left to the interpreter's exit.
 CLOSE_TIMEOUT_S = 2.0
@@ -74,15 +69,11 @@ MISC_PERIOD_S = 1.0
 # the backoff growing: a broker that drops us each time we come (another
 # client with our client id takes over, an ACL) is not hammered every second.
 STABLE_S = 10.0
-_EMPTY = Error("empty message: send one command per message")
-_WILDCARDS = frozenset("+#")
-_RETAINED = Error(
-    "a retained command is never run: publish commands with retain off "
-    "(and clear this one with an empty retained message)"
-)
-_WILD_RESPONSE = Error(
-    "the response topic has a wildcard ('+' or '#'), so no reply can go there: "
-    "the command was not run"
+_RETAINED = format_reply(
+    Error(
+        "a retained command is never run: publish commands with retain off "
+        "(and clear this one with an empty retained message)"
+    )
 )
 
 
@@ -98,13 +89,6 @@ class About:
     scales: tuple[Fraction, ...] = ()  # each motor's halfsteps_per_degree (0: none)
 
 
-@dataclass(frozen=True, slots=True)
-class _Command:
-    payload: bytes
-    response_topic: str | None
-    correlation: bytes | None
-
-
 class Bridge:
     def __init__(self, backend: Backend, link: Link) -> None:
         self._backend = backend
@@ -115,7 +99,7 @@ class Bridge:
         self.fleet = FleetView(self._settings.prefix)
         self._client: paho.Client | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._commands: asyncio.Queue[_Command] = asyncio.Queue()
+        self._commands = Commands(backend, self._answered_command)
         self._tasks: list[asyncio.Task[None]] = []
         self._wake = asyncio.Event()
         self._published: dict[str, str] = {}
@@ -130,7 +114,6 @@ class Bridge:
         self._up_at = 0.0  # when the broker last answered the connect (monotonic)
         self._twin_said = False
         self._short_drops = 0  # connections in a row the broker dropped within STABLE_S
-        self.commands_taken = 0
 
     # -- life ---------------------------------------------------------------------
 
@@ -151,7 +134,7 @@ class Bridge:
         self._client = client
         self._tasks = [
             self._loop.create_task(self._keep_linked(client), name="mqtt link"),
-            self._loop.create_task(self._take_commands(), name="mqtt commands"),
+            self._loop.create_task(self._commands.run(), name="mqtt commands"),
             self._loop.create_task(self._publish_state(), name="mqtt state"),
         ]
 
@@ -162,6 +145,7 @@ class Bridge:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
+        self._commands.stop()
         client, self._client = self._client, None
         if client is None:
             return
@@ -338,14 +322,15 @@ class Bridge:
             props = message.properties
             response = getattr(props, "ResponseTopic", None) if props is not None else None
             correlation = getattr(props, "CorrelationData", None) if props is not None else None
-            command = _Command(bytes(message.payload), response, correlation)
+            command = Request(bytes(message.payload), response, correlation)
             if message.retain:
                 # A retained command is stale by nature (docs/mqtt.md, section 3):
                 # never run; its sender is told, unless it only cleared the topic.
                 if command.payload and not self._closing:
                     self._reply(command, _RETAINED)
                 return
-            self._take(command)
+            if not self._closing:
+                self._commands.take(command)
         else:
             self.fleet.update(message.topic, bytes(message.payload))
 
@@ -459,47 +444,11 @@ class Bridge:
 
     # -- commands -----------------------------------------------------------------------
 
-    def _take(self, command: _Command) -> None:
-        if self._closing:
-            return
-        if self._commands.qsize() >= MAX_PENDING:
-            self._reply(
-                command,
-                Error(f"too many commands waiting over MQTT ({MAX_PENDING}); this one was dropped"),
-            )
-            return
-        self._commands.put_nowait(command)
-
-    async def _take_commands(self) -> None:
-        handled = 0
-        while True:
-            command = await self._commands.get()
-            try:
-                await self._run(command)
-            except Exception:  # never the end of every later command
-                log.critical("MQTT: a command failed", exc_info=True)
-            handled += 1
-            if handled % COMMANDS_PER_TURN == 0:
-                await asyncio.sleep(0)
-
-    async def _run(self, command: _Command) -> None:
-        if command.response_topic is not None and _WILDCARDS & set(command.response_topic):
-            # No reply can be published there (mosquitto passes it on): not
-            # run, so a caller never moves the arm without hearing of it.
-            self._reply(command, _WILD_RESPONSE)  # to the reply topic
-            return
-        data = command.payload
-        if data.endswith(b"\n"):  # one trailing newline, as a TCP line has
-            data = data[:-1].removesuffix(b"\r")
-        line: bytes | Overlong = Overlong() if len(data) > MAX_LINE_BYTES else data
-        answer = _EMPTY if not data else self._backend.submit(line)
-        self._backend.flush()
-        reply = await answer if isinstance(answer, asyncio.Future) else answer
-        self.commands_taken += 1
+    def _answered_command(self, command: Request, reply: str) -> None:
         self._reply(command, reply)
-        self._wake.set()
+        self._wake.set()  # the state may have changed: published within interval_ms
 
-    def _reply(self, command: _Command, reply: Reply) -> None:
+    def _reply(self, command: Request, reply: str) -> None:
         if not self.connected:
             return  # the caller's broker is gone; so is its wait
         from paho.mqtt.packettypes import PacketTypes
@@ -510,9 +459,9 @@ class Bridge:
             properties = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
             properties.CorrelationData = command.correlation
         topic = command.response_topic or self.topics.reply
-        if _WILDCARDS & set(topic):  # no topic to publish to (see _run)
+        if has_wildcard(topic):  # no topic to publish to (commands.py)
             topic = self.topics.reply
-        self._publish(topic, format_reply(reply), retain=False, properties=properties)
+        self._publish(topic, reply, retain=False, properties=properties)
 
     # -- state --------------------------------------------------------------------------
 

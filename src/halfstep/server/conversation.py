@@ -45,6 +45,7 @@ from typing import Generic, Protocol, TypeVar
 from halfstep.logs import Summary, host_of, secret, shown
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Command
+from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Counters, Error, Ok, Reply, Status, format_reply
 
 # Lines one client may have handled, and the time its turn may take, before
@@ -123,6 +124,23 @@ class Pause(enum.Enum):
 
 
 Step = Write | Wait[P] | Drop | Pause
+
+
+EMPTY_MESSAGE = Error("empty message: send one command per message")
+
+
+def message_line(data: bytes) -> tuple[Line, Error | None]:
+    """A message (``/ws``, MQTT: one command each) as a line to ``feed``, with
+    the error that answers it without the backend, if any: an empty one.
+
+    One trailing newline (or CRLF) is allowed, so a client that sends TCP
+    lines works; past ``MAX_LINE_BYTES`` it is an over-long line.
+    """
+    if data.endswith(b"\n"):
+        data = data[:-1].removesuffix(b"\r")
+    if len(data) > MAX_LINE_BYTES:
+        return Overlong(), None
+    return data, None if data else EMPTY_MESSAGE
 
 
 def over_cap(limit: int) -> str:

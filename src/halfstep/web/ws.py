@@ -39,7 +39,6 @@ from halfstep.engine.views import SessionView
 from halfstep.errors import StepClockStopped
 from halfstep.logs import Summary
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
     Action,
     ChainModifier,
@@ -50,7 +49,6 @@ from halfstep.protocol.model import (
     SpecialKind,
     Unit,
 )
-from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
 from halfstep.server.admission import peer_name
 from halfstep.server.auth import Authenticator, Presence, TokenStore
@@ -61,6 +59,7 @@ from halfstep.server.conversation import (
     Seats,
     Wait,
     Write,
+    message_line,
     over_cap,
 )
 from halfstep.server.httpwatch import Watched
@@ -82,8 +81,6 @@ SEND_TIMEOUT_S = 10.0
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
 _CLOSE_TIMEOUT_S = 2.0
-
-_EMPTY = Error("empty message: send one command per message")
 
 
 @dataclass(frozen=True, slots=True)
@@ -343,7 +340,7 @@ class WebSocketEndpoint:
                 if message.type is WSMsgType.ERROR:
                     log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
                 break
-            conversation.feed(*_framed(data))
+            conversation.feed(*message_line(data))
             if not await self._answer(client, conversation):
                 break
 
@@ -444,18 +441,6 @@ def still_turning(
         and not view.ended
         and view.instruction == instruction
     ]
-
-
-def _framed(data: bytes) -> tuple[bytes | Overlong, Error | None]:
-    """A message as a line, or the error that answers it without the engine."""
-    # One trailing newline is allowed, so a client that sends TCP lines works.
-    if data.endswith(b"\n"):
-        data = data[:-1]
-        if data.endswith(b"\r"):
-            data = data[:-1]
-    if len(data) > MAX_LINE_BYTES:
-        return Overlong(), None
-    return data, None if data else _EMPTY
 
 
 def _peer_name(request: web.Request) -> str:

@@ -1,0 +1,176 @@
+"""The bridge's commands as one client's conversation (src/halfstep/mqtt/commands.py).
+
+No broker and no sockets: requests go in as paho would hand them over, the
+replies come out through the callback, in an event loop of their own; the
+backend is a fake step clock whose ``R!!`` answers when the test says.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+from halfstep.mqtt.commands import Commands, Request
+from halfstep.protocol.lines import Overlong
+from halfstep.protocol.model import Command
+from halfstep.protocol.parser import MAX_LINE_BYTES, ProtocolError, parse
+from halfstep.protocol.replies import OK, Counters, Error, Reply
+
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
+
+
+@dataclass
+class FakeClock:
+    """The step clock as the conversation uses it; ``R!!`` answers on ``reinit_done``."""
+
+    log: list[str] = field(default_factory=list)  # each line entered, and "flush"
+    reinit: list[asyncio.Future[Reply]] = field(default_factory=list)
+
+    def enter(
+        self, line: bytes | str | Overlong
+    ) -> tuple[Command | None, Reply | asyncio.Future[Reply]]:
+        if isinstance(line, Overlong):
+            self.log.append("<over-long>")
+            return None, Error("the line is too long")
+        assert isinstance(line, bytes)
+        self.log.append(line.decode())
+        if line == b"R!!":
+            later: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+            self.reinit.append(later)
+            return parse("R!!"), later
+        try:
+            command = parse(line.decode())
+        except ProtocolError as error:
+            return None, Error(str(error))
+        return command, Counters((0,) * 6) if line == b"I!!" else OK
+
+    def flush(self) -> None:
+        self.log.append("flush")
+
+
+@dataclass
+class Bench:
+    clock: FakeClock
+    commands: Commands
+    sent: list[tuple[Request, str]]
+
+    def take(self, payload: bytes, response: str | None = None, tag: bytes | None = None) -> None:
+        self.commands.take(Request(payload, response, tag))
+
+    def replies(self) -> list[str]:
+        return [text for _request, text in self.sent]
+
+
+def within(test: Callable[[Bench], Coroutine[Any, Any, None]], **options: Any) -> Bench:
+    """Run ``test`` with the commands' task running beside it, then stop it."""
+    sent: list[tuple[Request, str]] = []
+
+    async def main() -> Bench:
+        clock = FakeClock()
+        bench = Bench(
+            clock,
+            Commands(clock, lambda r, t: sent.append((r, t)), clock_ns=lambda: 0, **options),
+            sent,
+        )
+        task = asyncio.create_task(bench.commands.run())
+        try:
+            await test(bench)
+        finally:
+            task.cancel()
+            bench.commands.stop()
+        return bench
+
+    return asyncio.run(main())
+
+
+async def settle() -> None:
+    for _ in range(10):
+        await asyncio.sleep(0)
+
+
+def test_replies_go_in_order_each_to_its_request_and_a_turn_is_flushed_once() -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"C!W!0,L,H,10,1", "a/replies", b"1")
+        bench.take(b"I!!\n", "b/replies", b"2")  # one trailing newline, as a TCP line
+        bench.take(b"I!!\r\n", None, b"3")
+        await settle()
+
+    bench = within(test)
+    assert bench.replies() == ["OK", ZEROS, ZEROS]
+    assert [(r.response_topic, r.correlation) for r, _ in bench.sent] == [
+        ("a/replies", b"1"),
+        ("b/replies", b"2"),
+        (None, b"3"),
+    ]
+    # Taken in one turn: one message of plan changes, not one a command.
+    assert bench.clock.log == ["C!W!0,L,H,10,1", "I!!", "I!!", "flush"]
+    assert bench.commands.answered == 3
+
+
+def test_commands_behind_a_reinit_wait_for_its_reply() -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"R!!")
+        bench.take(b"I!!")
+        await settle()
+        assert bench.replies() == []
+        assert bench.clock.log == ["R!!", "flush"]  # sent before waiting; I!! not entered
+        bench.clock.reinit[0].set_result(OK)
+        await settle()
+
+    bench = within(test)
+    assert bench.replies() == ["OK", ZEROS]
+    assert bench.clock.log == ["R!!", "flush", "I!!", "flush"]
+
+
+def test_what_cannot_run_is_answered_in_order_without_the_engine() -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"I!!")
+        bench.take(b"")
+        bench.take(b"C!W!0,L,H,10,1", "replies/+")
+        bench.take(b"I" * (MAX_LINE_BYTES + 1))
+        bench.take(b"I!!")
+        await settle()
+
+    bench = within(test)
+    replies = bench.replies()
+    assert replies[0] == ZEROS
+    assert replies[1] == "ERR empty message: send one command per message"
+    assert replies[2].startswith("ERR the response topic has a wildcard")
+    assert replies[3] == "ERR the line is too long"  # the engine's answer to an over-long line
+    assert replies[4] == ZEROS
+    assert bench.clock.log == ["I!!", "<over-long>", "I!!", "flush"]  # the move never ran
+
+
+def test_past_max_pending_a_command_is_answered_at_once_and_never_run() -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"R!!")  # holds the rest
+        await settle()
+        bench.take(b"I!!", tag=b"kept")
+        bench.take(b"C!W!0,L,H,10,1", tag=b"dropped")
+        assert [r.correlation for r, _ in bench.sent] == [b"dropped"]
+        assert bench.replies()[0].startswith("ERR too many commands waiting over MQTT")
+        bench.clock.reinit[0].set_result(OK)
+        await settle()
+
+    bench = within(test, max_pending=2)
+    assert [r.correlation for r, _ in bench.sent] == [b"dropped", None, b"kept"]
+    assert bench.clock.log == ["R!!", "flush", "I!!", "flush"]
+
+
+def test_a_rejected_command_is_logged_as_a_tcp_clients_line_is(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"C!W!9,L,H,10,1")
+        await settle()
+
+    with caplog.at_level(logging.INFO, logger="halfstep.mqtt"):
+        bench = within(test)
+    assert bench.replies()[0].startswith("ERR ")
+    rejected = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+    assert rejected == [f"mqtt: rejected 'C!W!9,L,H,10,1': {bench.replies()[0][4:]}"]
