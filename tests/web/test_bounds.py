@@ -8,6 +8,7 @@ real one would need megabytes to fill the kernel's buffers first.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 
 import pytest
@@ -128,25 +129,50 @@ def test_origin_rules(origin: str | None, refused: str | None) -> None:
 
 
 class FakeTransport:
-    def __init__(self) -> None:
+    """The socket under a WebSocket: what is written stays in its buffer
+    (a client that reads nothing); each frame is noted in ``sent``."""
+
+    def __init__(self, sent: list[str]) -> None:
         self.aborted = False
+        self.buffered = 0
+        self.writes = 0
+        self._sent = sent
 
     def abort(self) -> None:
         self.aborted = True
 
+    def is_closing(self) -> bool:
+        return self.aborted
+
     def get_extra_info(self, name: str) -> object:
         return ("127.0.0.1", 5555) if name == "peername" else None
+
+    def get_write_buffer_size(self) -> int:
+        return self.buffered
+
+    def write(self, data: bytes) -> None:
+        self.writes += 1
+        self.buffered += len(data)
+        while data:  # unmasked text frames, as the server sends them
+            assert data[0] == 0x81, data
+            size, start = data[1], 2
+            if size == 126:
+                size, start = int.from_bytes(data[2:4], "big"), 4
+            self._sent.append(data[start : start + size].decode())
+            data = data[start + size :]
 
 
 class FakeRequest:
     remote = "127.0.0.1"
 
-    def __init__(self) -> None:
-        self.transport = FakeTransport()
+    def __init__(self, sent: list[str]) -> None:
+        self.transport = FakeTransport(sent)
 
 
 class StuckSocket:
-    """A WebSocket whose writes finish only when told to."""
+    """A WebSocket whose writes (aiohttp's: statuses) finish only when told to."""
+
+    closed = False
 
     def __init__(self) -> None:
         self.sent: list[str] = []
@@ -158,7 +184,8 @@ class StuckSocket:
 
 
 def make_client() -> tuple[_Client, StuckSocket, FakeRequest]:
-    socket, request = StuckSocket(), FakeRequest()
+    socket = StuckSocket()
+    request = FakeRequest(socket.sent)
     return _Client(socket, request, ACCESS, deadman=False), socket, request  # type: ignore[arg-type]
 
 
@@ -172,6 +199,28 @@ def test_a_client_that_leaves_replies_unread_is_dropped(caplog: pytest.LogCaptur
                 await asyncio.sleep(0)
         assert client.dropped and request.transport.aborted
         assert "more than 100 bytes of replies left unread" in caplog.text
+        writer.cancel()
+        await asyncio.gather(writer, return_exceptions=True)
+
+    asyncio.run(test())
+
+
+def test_the_replies_queued_meanwhile_leave_in_one_write() -> None:
+    async def test() -> None:
+        socket = StuckSocket()
+        request = FakeRequest(socket.sent)
+        access = dataclasses.replace(ACCESS, max_output_bytes=1 << 20)
+        client = _Client(socket, request, access, deadman=False)  # type: ignore[arg-type]
+        writer = asyncio.create_task(client.write())
+        long = "ERR " + "x" * 200  # a frame with a 16-bit length
+        for text in ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]:
+            client.send_reply(text)
+        await asyncio.sleep(0)
+        assert socket.sent == ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]
+        assert request.transport.writes == 1
+        client.send_reply("OK")
+        await asyncio.sleep(0)
+        assert socket.sent[-1] == "OK" and request.transport.writes == 2
         writer.cancel()
         await asyncio.gather(writer, return_exceptions=True)
 

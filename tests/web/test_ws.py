@@ -18,8 +18,9 @@ from aiohttp.test_utils import TestClient
 
 from halfstep.config import HttpSettings, ServerSettings
 from halfstep.engine.session import Session
+from halfstep.errors import ProtocolError
 from halfstep.protocol.model import Motor
-from halfstep.protocol.parser import MAX_LINE_BYTES
+from halfstep.protocol.parser import MAX_LINE_BYTES, parse
 from halfstep.realtime import StepClock
 from halfstep.web.ws import MAX_MESSAGE_BYTES
 
@@ -101,6 +102,23 @@ def test_an_over_long_message_gets_one_err_and_a_huge_one_closes(step_clock: Ste
             message = await ws.receive(10)
             assert message.type is WSMsgType.CLOSE
             assert ws.close_code == WSCloseCode.MESSAGE_TOO_BIG
+
+    run(test)
+
+
+def test_a_reply_of_126_bytes_or_more_comes_whole(step_clock: StepClock) -> None:
+    # 126 and up: the frame's length takes two more bytes (RFC 6455, 5.2).
+    line = "C!W!0,L,H,1,1." + "0" * 100 + "|1,L,H," + "9" * 30 + ",1"  # an error at column 122
+    with pytest.raises(ProtocolError) as caught:
+        parse(line)
+    expected = f"ERR {caught.value}"
+    assert len(expected) >= 126
+
+    async def test() -> None:
+        async with web_client(step_clock) as client, client.ws_connect("/ws?status=0") as ws:
+            for message in [line, "I!!", line]:
+                await ws.send_str(message)
+            assert [await receive_text(ws) for _ in range(3)] == [expected, ZEROS, expected]
 
     run(test)
 

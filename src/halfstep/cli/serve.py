@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -345,6 +346,10 @@ async def _run_servers(
     host, port = server.address
     if mqtt is not None:
         await mqtt.start(clock, (host, port), web)  # returns at once; connects meanwhile
+    # What start-up made (modules, the parser's tables, the panel's routes) is
+    # never collected: the collector's full passes, which held every client's
+    # reply for tens of milliseconds under load, look at what came since only.
+    gc.freeze()
     log.info(
         "halfstep %s serving on %s, web panel %s (robot: %s; timing: %s; max %d clients%s)",
         __version__,

@@ -10,10 +10,12 @@ Bounds, so no client can stall the others or grow memory:
 - a message over ``MAX_LINE_BYTES`` gets one ``ERR`` like an over-long TCP
   line; one over ``MAX_MESSAGE_BYTES`` closes the socket (1009), as aiohttp
   then refuses to read it at all;
-- replies waiting to be written are capped in bytes (``[server]
-  max_output_bytes``), and one write may take ``SEND_TIMEOUT_S`` at most; past
-  either the client is dropped, with a log line. Statuses never queue: a
-  client that is behind gets only the newest one.
+- replies left unread (queued, or written and still in the socket's buffer,
+  as on TCP) are capped in bytes (``[server] max_output_bytes``), and one
+  write of a status may take ``SEND_TIMEOUT_S`` at most; past either the
+  client is dropped, with a log line. Statuses never queue: a client that is
+  behind gets only the newest one. The replies queued go out as one write
+  of their frames, not one send each (``_Client.write``).
 
 Who may connect: see ``origin_refusal``.
 
@@ -31,6 +33,7 @@ import asyncio
 import collections
 import functools
 import logging
+import struct
 from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
@@ -141,13 +144,15 @@ class _Client:
 
     @property
     def unread_bytes(self) -> int:
-        """Replies queued and not written yet."""
-        return self._reply_bytes
+        """Replies queued, or written and not sent yet (the transport's buffer)."""
+        transport = self._request.transport
+        buffered = transport.get_write_buffer_size() if transport is not None else 0
+        return self._reply_bytes + buffered
 
     def send_reply(self, text: str) -> None:
         self._replies.append(text)
         self._reply_bytes += len(text)
-        if self._reply_bytes > self._limit:
+        if self.unread_bytes > self._limit:
             self.drop(over_cap(self._limit))
         self._wake.set()
 
@@ -161,6 +166,17 @@ class _Client:
         self._close_reason = reason
         self._wake.set()
 
+    def _write_replies(self) -> bool:
+        """Every reply queued, as text frames in one write; ``False``: the socket is going."""
+        transport = self._request.transport
+        if transport is None or transport.is_closing() or self.ws.closed:
+            return False
+        frames = b"".join(map(_text_frame, self._replies))
+        self._replies.clear()
+        self._reply_bytes = 0
+        transport.write(frames)
+        return True
+
     def drop(self, why: str) -> None:
         if self.dropped:
             return
@@ -173,17 +189,23 @@ class _Client:
             transport.abort()
 
     async def write(self) -> None:
-        """Send what is queued, replies first, until the socket goes."""
+        """Send what is queued, replies first, until the socket goes.
+
+        The replies queued go out as one write of their frames
+        (``_write_replies``), not one send each: a send costs a system call
+        and wakes the reader, most of a reply's time on a busy machine.
+        A status goes out through aiohttp, ``SEND_TIMEOUT_S`` at most.
+        """
         while not self.dropped:
             await self._wake.wait()
             self._wake.clear()
             while not self.dropped and (self._replies or self._status is not None):
                 if self._replies:
-                    text = self._replies.popleft()
-                    self._reply_bytes -= len(text)
-                else:
-                    assert self._status is not None
-                    text, self._status = self._status, None
+                    if not self._write_replies():
+                        return  # closing or closed: the reader sees it too
+                    continue
+                assert self._status is not None
+                text, self._status = self._status, None
                 try:
                     await asyncio.wait_for(self.ws.send_str(text), SEND_TIMEOUT_S)
                 except TimeoutError:
@@ -441,6 +463,18 @@ def still_turning(
         and not view.ended
         and view.instruction == instruction
     ]
+
+
+def _text_frame(text: str) -> bytes:
+    """A reply as a WebSocket text frame from the server (RFC 6455, 5.2: final,
+    not masked, never compressed: ``compress=False``)."""
+    data = text.encode()
+    size = len(data)
+    if size < 126:
+        return bytes((0x81, size)) + data
+    if size < 65536:
+        return struct.pack("!BBH", 0x81, 126, size) + data
+    return struct.pack("!BBQ", 0x81, 127, size) + data
 
 
 def _peer_name(request: web.Request) -> str:
