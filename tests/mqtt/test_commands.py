@@ -174,3 +174,37 @@ def test_a_rejected_command_is_logged_as_a_tcp_clients_line_is(
     assert bench.replies()[0].startswith("ERR ")
     rejected = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
     assert rejected == [f"mqtt: rejected 'C!W!9,L,H,10,1': {bench.replies()[0][4:]}"]
+
+
+class Broken(FakeClock):
+    """A step clock with a bug: ``X!!`` raises."""
+
+    def enter(
+        self, line: bytes | str | Overlong
+    ) -> tuple[Command | None, Reply | asyncio.Future[Reply]]:
+        if line == b"X!!":
+            raise RuntimeError("a bug")
+        return super().enter(line)
+
+
+def test_a_failing_command_is_answered_and_the_ones_after_it_still_run(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    sent: list[tuple[Request, str]] = []
+
+    async def main() -> list[str]:
+        commands = Commands(Broken(), lambda r, t: sent.append((r, t)), clock_ns=lambda: 0)
+        task = asyncio.create_task(commands.run())
+        for payload in (b"I!!", b"X!!", b"I!!"):
+            commands.take(Request(payload, None, None))
+        await settle()
+        commands.take(Request(b"I!!", None, b"later"))
+        await settle()
+        task.cancel()
+        return [text for _request, text in sent]
+
+    with caplog.at_level(logging.CRITICAL, logger="halfstep.mqtt"):
+        replies = asyncio.run(main())
+    failed = "ERR internal error; the command may not have run, and was dropped (see the log)"
+    assert replies == [ZEROS, failed, failed, ZEROS]
+    assert "MQTT: a command failed" in caplog.text

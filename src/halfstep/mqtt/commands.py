@@ -45,6 +45,7 @@ WILD_RESPONSE = Error(
     "the command was not run"
 )
 _WILDCARDS = frozenset("+#")
+_FAILED = Error("internal error; the command may not have run, and was dropped (see the log)")
 _TOO_MANY = Error(f"too many commands waiting over MQTT ({MAX_PENDING}); this one was dropped")
 
 # Whatever applies a line and answers it: the step clock.
@@ -78,14 +79,9 @@ class Commands:
         self._send = send
         self._max_pending = max_pending
         self.rejected = Summary(log, "lines rejected")
-        self._conversation: Conversation[asyncio.Future[Reply]] = Conversation(
-            backend,
-            PEER,
-            self.rejected,
-            max_output_bytes=0,  # never asked about unread bytes: see the module
-            overlong="an over-long message",
-            clock_ns=clock_ns,
-        )
+        self._backend = backend
+        self._clock_ns = clock_ns
+        self._conversation = self._new_conversation()
         self._requests: collections.deque[Request] = collections.deque()  # not answered yet
         self._more = asyncio.Event()
         self.answered = 0  # commands answered so far
@@ -109,7 +105,29 @@ class Commands:
         while True:
             await self._more.wait()
             self._more.clear()
-            await self._answer()
+            try:
+                await self._answer()
+            except Exception:  # a bug: never the end of every later command
+                log.critical("MQTT: a command failed", exc_info=True)
+                self._give_up()
+
+    def _new_conversation(self) -> Conversation[asyncio.Future[Reply]]:
+        return Conversation(
+            self._backend,
+            PEER,
+            self.rejected,
+            max_output_bytes=0,  # never asked about unread bytes: see the module
+            overlong="an over-long message",
+            clock_ns=self._clock_ns,
+        )
+
+    def _give_up(self) -> None:
+        """After a failure: every command not answered yet gets an ``ERR``, and
+        the next ones a conversation of their own."""
+        self._conversation.stop()
+        self._conversation = self._new_conversation()
+        while self._requests:
+            self._send(self._requests.popleft(), format_reply(_FAILED))
 
     def stop(self) -> None:
         """No more commands: forget those not answered, send what the turn changed."""
