@@ -10,10 +10,12 @@ Bounds, so no client can stall the others or grow memory:
 - a message over ``MAX_LINE_BYTES`` gets one ``ERR`` like an over-long TCP
   line; one over ``MAX_MESSAGE_BYTES`` closes the socket (1009), as aiohttp
   then refuses to read it at all;
-- replies waiting to be written are capped in bytes (``[server]
-  max_output_bytes``), and one write may take ``SEND_TIMEOUT_S`` at most; past
-  either the client is dropped, with a log line. Statuses never queue: a
-  client that is behind gets only the newest one.
+- replies left unread (queued, or written and still in the socket's buffer,
+  as on TCP) are capped in bytes (``[server] max_output_bytes``), and one
+  write of a status may take ``SEND_TIMEOUT_S`` at most; past either the
+  client is dropped, with a log line. Statuses never queue: a client that is
+  behind gets only the newest one. The replies queued go out as one write
+  of their frames, not one send each (``_Client.write``).
 
 Who may connect: see ``origin_refusal``.
 
@@ -31,6 +33,7 @@ import asyncio
 import collections
 import functools
 import logging
+import struct
 from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
@@ -39,7 +42,6 @@ from halfstep.engine.views import SessionView
 from halfstep.errors import StepClockStopped
 from halfstep.logs import Summary
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
     Action,
     ChainModifier,
@@ -50,7 +52,6 @@ from halfstep.protocol.model import (
     SpecialKind,
     Unit,
 )
-from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Error, Reply, format_reply
 from halfstep.server.admission import peer_name
 from halfstep.server.auth import Authenticator, Presence, TokenStore
@@ -61,6 +62,7 @@ from halfstep.server.conversation import (
     Seats,
     Wait,
     Write,
+    message_line,
     over_cap,
 )
 from halfstep.server.httpwatch import Watched
@@ -82,8 +84,6 @@ SEND_TIMEOUT_S = 10.0
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
 _CLOSE_TIMEOUT_S = 2.0
-
-_EMPTY = Error("empty message: send one command per message")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,13 +144,15 @@ class _Client:
 
     @property
     def unread_bytes(self) -> int:
-        """Replies queued and not written yet."""
-        return self._reply_bytes
+        """Replies queued, or written and not sent yet (the transport's buffer)."""
+        transport = self._request.transport
+        buffered = transport.get_write_buffer_size() if transport is not None else 0
+        return self._reply_bytes + buffered
 
     def send_reply(self, text: str) -> None:
         self._replies.append(text)
         self._reply_bytes += len(text)
-        if self._reply_bytes > self._limit:
+        if self.unread_bytes > self._limit:
             self.drop(over_cap(self._limit))
         self._wake.set()
 
@@ -164,6 +166,17 @@ class _Client:
         self._close_reason = reason
         self._wake.set()
 
+    def _write_replies(self) -> bool:
+        """Every reply queued, as text frames in one write; ``False``: the socket is going."""
+        transport = self._request.transport
+        if transport is None or transport.is_closing() or self.ws.closed:
+            return False
+        frames = b"".join(map(_text_frame, self._replies))
+        self._replies.clear()
+        self._reply_bytes = 0
+        transport.write(frames)
+        return True
+
     def drop(self, why: str) -> None:
         if self.dropped:
             return
@@ -176,17 +189,23 @@ class _Client:
             transport.abort()
 
     async def write(self) -> None:
-        """Send what is queued, replies first, until the socket goes."""
+        """Send what is queued, replies first, until the socket goes.
+
+        The replies queued go out as one write of their frames
+        (``_write_replies``), not one send each: a send costs a system call
+        and wakes the reader, most of a reply's time on a busy machine.
+        A status goes out through aiohttp, ``SEND_TIMEOUT_S`` at most.
+        """
         while not self.dropped:
             await self._wake.wait()
             self._wake.clear()
             while not self.dropped and (self._replies or self._status is not None):
                 if self._replies:
-                    text = self._replies.popleft()
-                    self._reply_bytes -= len(text)
-                else:
-                    assert self._status is not None
-                    text, self._status = self._status, None
+                    if not self._write_replies():
+                        return  # closing or closed: the reader sees it too
+                    continue
+                assert self._status is not None
+                text, self._status = self._status, None
                 try:
                     await asyncio.wait_for(self.ws.send_str(text), SEND_TIMEOUT_S)
                 except TimeoutError:
@@ -343,7 +362,7 @@ class WebSocketEndpoint:
                 if message.type is WSMsgType.ERROR:
                     log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
                 break
-            conversation.feed(*_framed(data))
+            conversation.feed(*message_line(data))
             if not await self._answer(client, conversation):
                 break
 
@@ -446,16 +465,16 @@ def still_turning(
     ]
 
 
-def _framed(data: bytes) -> tuple[bytes | Overlong, Error | None]:
-    """A message as a line, or the error that answers it without the engine."""
-    # One trailing newline is allowed, so a client that sends TCP lines works.
-    if data.endswith(b"\n"):
-        data = data[:-1]
-        if data.endswith(b"\r"):
-            data = data[:-1]
-    if len(data) > MAX_LINE_BYTES:
-        return Overlong(), None
-    return data, None if data else _EMPTY
+def _text_frame(text: str) -> bytes:
+    """A reply as a WebSocket text frame from the server (RFC 6455, 5.2: final,
+    not masked, never compressed: ``compress=False``)."""
+    data = text.encode()
+    size = len(data)
+    if size < 126:
+        return bytes((0x81, size)) + data
+    if size < 65536:
+        return struct.pack("!BBH", 0x81, 126, size) + data
+    return struct.pack("!BBQ", 0x81, 127, size) + data
 
 
 def _peer_name(request: web.Request) -> str:
