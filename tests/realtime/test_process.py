@@ -92,7 +92,9 @@ def test_runs_are_made_in_the_child_and_the_counters_are_its_positions(tmp_path:
         assert isinstance(reply, Counters)
         assert reply.values[:2] == (20, -10)
         assert last_positions(journal) == list(reply.values)
-        assert clock.corrections == 0
+        # (A stall of the machine may shift motor 2's endless run, which then
+        # makes fewer steps by its cut than planned: the counter is corrected
+        # to them, so the counters are the journal's positions either way.)
 
     run(test)
     assert not _alive(process.pid)
@@ -319,7 +321,8 @@ def test_the_child_reports_the_runs_a_halt_ended_before_it_exits() -> None:
     run = Run(1, Motor.BASE, 1, ms, ms, None)
     ours.sendall(frame(("plan", [RunStarted(run)])))
     assert child.read()
-    timer.poll(5 * ms)  # five steps made
+    for k in range(1, 6):
+        timer.poll(k * ms)  # five steps made, each on time
     ours.sendall(frame(("plan", [Halt()])) + frame(("halt", "shutting down")))
     assert not child.read()
     child.out.flush()

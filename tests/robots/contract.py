@@ -472,8 +472,11 @@ class RobotContract:
             wake = opened.next_wake_ns()
             if wake is None:
                 break
-            assert wake <= now, "steps are due: come back at once"
-            assert polls < 100, "no progress"
+            # Come back at once, or (a driver that never bursts to catch up,
+            # decisions.md 3) at the next step's shifted instant.
+            assert wake <= now + US, "nothing asked for but the next step"
+            now = max(now, wake)
+            assert polls < 1000, "no progress"
         assert polls >= 800 // self.steps_per_poll
         assert self.ends(done) == {r.run_id: 200 for r in runs}
         self.check_made(opened, [s for r in runs for s in due(r)], on_time=False)

@@ -370,8 +370,9 @@ def test_a_replacing_command_keeps_the_coils_energised() -> None:
 def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
     rig = Rig(mixed_settings())
     rig.line("C!W!0,R,U,0,1", 0)
-    rig.clock.now = 6 * MS  # a stall: the cut below reaches the driver after step 6
-    rig.report(rig.timer.poll(6 * MS))
+    while (wake := rig.timer.next_wake_ns()) is not None and wake <= 6 * MS:
+        rig.clock.now = wake  # each step on time, but the cut below reaches it after step 6
+        rig.report(rig.timer.poll(wake))
     rig.session.line("C!W!0,N,S,0,1", 3 * MS + 500_000)
     changes = rig.session.take_changes()
     assert [c for c in changes if isinstance(c, RunCut)] == [RunCut(1, Motor.BASE, 3, 3_500_000)]
@@ -383,6 +384,31 @@ def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
     (correction,) = rig.session.take_corrections()
     assert (correction.planned, correction.made) == (3, 6)
     assert rig.session.engine.counters()[0] == 6
+
+
+def test_a_stall_shifts_the_writes_and_the_counter_follows_the_steps_made() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_until_idle(2 * MS)
+    rig.poll(4 * MS + 300_000)  # a stall: step 3 was due at 3 ms, step 4 at 4 ms
+    rig.session.line("C!W!0,N,S,0,1", 6 * MS)  # a stop at 6 ms, reaching the driver in time
+    rig.clock.now = 4 * MS + 300_001
+    rig.report(rig.timer.execute(rig.session.take_changes(), rig.clock.now))
+    rig.run_until_idle()
+    # No burst: step 4 follows step 3 one interval later; step 5 would come
+    # after the cut's instant, so the run ends with 4 steps where the plan
+    # counted 6, and the coils are released with the last step made.
+    assert rig.writes(COILS[0]) == [
+        (MS, HALF_STEP_PHASES[1]),
+        (2 * MS, HALF_STEP_PHASES[2]),
+        (4 * MS + 300_000, HALF_STEP_PHASES[3]),
+        (5 * MS + 300_000, HALF_STEP_PHASES[4]),
+        (5 * MS + 300_000, (0, 0, 0, 0)),
+    ]
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 4)]
+    (correction,) = rig.session.take_corrections()
+    assert (correction.planned, correction.made) == (6, 4)
+    assert rig.session.engine.counters()[0] == 4
 
 
 def test_coils_held_when_release_when_idle_is_false() -> None:

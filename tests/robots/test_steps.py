@@ -7,6 +7,7 @@ says exactly which steps must have reached the driver, and when.
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from collections.abc import Sequence
 
@@ -14,10 +15,10 @@ import pytest
 from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
+from halfstep.engine import ramp
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
-from halfstep.robots.steps import STEPS_PER_POLL
 
 from .contract import MS, US, VirtualClock, make_run
 
@@ -92,7 +93,9 @@ def test_steps_due_by_each_poll_in_time_order_and_none_after() -> None:
     plier = make_run(3, Motor.PLIER, 1, first_ns=3 * MS, interval_ns=3 * MS, count=2)
     rig.start(base, shoulder, plier)
     everything = by_time(steps_of(base) + steps_of(shoulder) + steps_of(plier))
-    for t in (0, MS - 1, MS, 2 * MS + 700 * US, 3 * MS, 4 * MS + 499 * US, 5 * MS, 6 * MS):
+    # Polls late by less than half an interval: nothing shifts.
+    polls = (0, MS - 1, MS, 1500 * US, 2 * MS + 400 * US, 3 * MS, 4 * MS + 499 * US, 4500 * US)
+    for t in (*polls, 5 * MS + 100 * US, 6 * MS):
         rig.poll(t)
         assert rig.made() == [s for s in everything if s[2] <= t], f"at {t}"
         assert all(s.due_ns <= s.at_ns <= t for s in rig.robot.steps)
@@ -101,12 +104,56 @@ def test_steps_due_by_each_poll_in_time_order_and_none_after() -> None:
     assert rig.timer.next_wake_ns() is None
 
 
-def test_late_steps_carry_their_due_time_and_arrival() -> None:
+def test_a_step_late_within_half_its_spacing_shifts_nothing() -> None:
     rig = Rig()
     rig.start(make_run(1, Motor.SHOULDER, -1, first_ns=2 * MS, interval_ns=2 * MS, count=3))
-    assert rig.poll(5 * MS) == []
-    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [(2 * MS, 5 * MS), (4 * MS, 5 * MS)]
-    assert rig.poll(6 * MS) == [RunDone(1, Motor.SHOULDER, -1, 3)]
+    rig.poll(3 * MS)  # 1 ms late: half the spacing, not more
+    assert rig.timer.next_wake_ns() == 4 * MS
+    rig.run_to(10 * MS)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (2 * MS, 3 * MS),
+        (4 * MS, 4 * MS),
+        (6 * MS, 6 * MS),
+    ]
+
+
+def test_a_stall_shifts_the_rest_of_the_run_no_burst(caplog: pytest.LogCaptureFixture) -> None:
+    rig = Rig()
+    rig.start(make_run(1, Motor.SHOULDER, -1, first_ns=2 * MS, interval_ns=2 * MS, count=3))
+    with caplog.at_level(logging.WARNING, logger="halfstep.robots.steps"):
+        assert rig.poll(5 * MS) == []  # step 1 was due at 2 ms, step 2 at 4 ms
+    # One step now, late as it is (its due time and arrival say by how much);
+    # the next keeps the plan's spacing from it: 3 ms behind the plan.
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [(2 * MS, 5 * MS)]
+    assert rig.timer.next_wake_ns() == 7 * MS
+    assert rig.poll(7 * MS - 1) == []
+    assert rig.run_to(9 * MS) == 2
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps][1:] == [
+        (7 * MS, 7 * MS),
+        (9 * MS, 9 * MS),
+    ]
+    assert rig.ends() == {1: 3}
+    assert [r.getMessage() for r in caplog.records] == [
+        "motor 1's half-step 1 of run 1 came 3.000 ms late: the rest of the run follows "
+        "3.000 ms behind its plan (no burst of steps to catch up)"
+    ]
+
+
+def test_shifts_add_up_and_each_is_measured_from_the_shifted_plan() -> None:
+    rig = Rig()
+    run = make_run(1, Motor.BASE, 1, count=None)
+    rig.start(run)
+    rig.poll(3 * MS)  # step 1, 2 ms late
+    rig.poll(5 * MS + 600 * US)  # step 2, due at 4 ms now: 1.6 ms late
+    rig.poll(6 * MS + 900 * US)  # step 3, due at 6.6 ms: 0.3 ms late, no shift
+    rig.run_to(8 * MS + 600 * US)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (MS, 3 * MS),
+        (4 * MS, 5 * MS + 600 * US),
+        (6 * MS + 600 * US, 6 * MS + 900 * US),
+        (7 * MS + 600 * US, 7 * MS + 600 * US),
+        (8 * MS + 600 * US, 8 * MS + 600 * US),
+    ]
 
 
 def test_wake_to_wake_hands_every_step_over_exactly_on_time() -> None:
@@ -140,7 +187,7 @@ def test_next_wake_is_the_earliest_step_due() -> None:
 def test_a_huge_run_costs_only_the_steps_due() -> None:
     rig = Rig()
     rig.start(make_run(1, Motor.BASE, count=10**12), make_run(2, Motor.ELBOW, count=None))
-    rig.poll(7 * MS)
+    rig.run_to(7 * MS)
     assert rig.timer.steps_made == 14
     assert rig.timer.next_wake_ns() == 8 * MS
 
@@ -188,13 +235,34 @@ def test_a_late_cut_ends_the_run_at_once_with_the_steps_made() -> None:
     rig = Rig()
     run = make_run(1, Motor.WRIST, 1, count=None)
     rig.start(run, make_run(2, Motor.HAND, count=None))
-    rig.poll(9 * MS)  # a stall: the cut to 4 steps arrives after step 9
+    rig.run_to(9 * MS)  # the cut to 4 steps arrives after step 9 (a stall of the server)
     done = rig.execute([RunCut(1, Motor.WRIST, 4, 4 * MS)], 9 * MS + 1)
     assert done == [RunDone(1, Motor.WRIST, 1, 9)]
     rig.run_to(20 * MS)
     assert rig.dues(Motor.WRIST) == [k * MS for k in range(1, 10)]
     assert len(rig.dues(Motor.HAND)) == 20  # the other motor is not disturbed
     assert rig.ends() == {1: 9}
+
+
+def test_a_shifted_run_ends_at_its_cut_instant_without_the_steps_it_could_not_make() -> None:
+    rig = Rig()
+    run = make_run(1, Motor.WRIST, -1, count=None)
+    rig.start(run)
+    rig.run_to(2 * MS)
+    rig.poll(5 * MS)  # a stall: step 3 was due at 3 ms; the rest of the run is 2 ms behind
+    # The cut to 6 steps, at 6 ms, arrives in time; on the shifted time line
+    # steps 4 (at 6 ms) is the last one due by then: 4 are made, not 6.
+    assert rig.execute([RunCut(1, Motor.WRIST, 6, 6 * MS)], 5 * MS + 1) == []
+    assert rig.run_to(6 * MS) == 1
+    assert rig.done == [RunDone(1, Motor.WRIST, -1, 4)]
+    rig.run_to(100 * MS)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (MS, MS),
+        (2 * MS, 2 * MS),
+        (3 * MS, 5 * MS),
+        (6 * MS, 6 * MS),
+    ]
+    assert rig.timer.next_wake_ns() is None
 
 
 def test_a_cut_of_a_finished_run_is_ignored() -> None:
@@ -258,18 +326,45 @@ def test_a_queued_run_waits_for_the_cut_of_an_endless_one() -> None:
     assert rig.made() == steps_of(endless, 5) + steps_of(after)
 
 
-def test_a_late_cut_lets_the_queued_run_catch_up_in_order() -> None:
+def test_a_late_cut_shifts_the_queued_run_instead_of_a_burst() -> None:
     rig = Rig()
     endless = make_run(1, Motor.ELBOW, 1, count=None)
     after = make_run(2, Motor.ELBOW, -1, first_ns=4 * MS, count=3)
     rig.start(endless, after)
-    rig.poll(5 * MS)  # steps 1..5 of the endless run; the cut at 3 comes late
+    rig.run_to(5 * MS)  # steps 1..5 of the endless run; the cut at 3 comes late
     rig.execute([RunCut(1, Motor.ELBOW, 3, 3 * MS)], 5 * MS + 1)
     assert rig.done == [RunDone(1, Motor.ELBOW, 1, 5)]
     rig.poll(6 * MS)
-    # The queued run's overdue steps follow at once, in their order.
-    assert rig.made() == steps_of(endless, 5) + steps_of(after, 3)
+    rig.run_to(20 * MS)
+    # The queued run's first step, 2 ms overdue, is made at once, and the
+    # others follow it at their spacing, 2 ms behind the plan.
+    assert [(s.direction, s.due_ns, s.at_ns) for s in rig.robot.steps][5:] == [
+        (-1, 4 * MS, 6 * MS),
+        (-1, 7 * MS, 7 * MS),
+        (-1, 8 * MS, 8 * MS),
+    ]
     assert rig.ends() == {1: 5, 2: 3}
+
+
+def test_a_run_queued_behind_a_shifted_one_starts_when_that_one_really_ends() -> None:
+    rig = Rig()
+    first = make_run(1, Motor.HAND, 1, count=3)
+    second = make_run(2, Motor.HAND, -1, first_ns=5 * MS, interval_ns=2 * MS, count=2)
+    assert second.start_ns == first.last_ns  # planned to start as the first ends
+    rig.start(first, second)
+    rig.poll(MS)
+    rig.poll(4 * MS + 500 * US)  # step 2, due at 2 ms: the rest of run 1 is 2.5 ms behind
+    rig.run_to(20 * MS)
+    # Run 1 ends at 5.5 ms instead of 3; run 2 was planned to start as it
+    # ended (its first step one interval after it): at 7.5 ms, not 5.
+    assert [(s.direction, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (1, MS, MS),
+        (1, 2 * MS, 4 * MS + 500 * US),
+        (1, 5 * MS + 500 * US, 5 * MS + 500 * US),
+        (-1, 7 * MS + 500 * US, 7 * MS + 500 * US),
+        (-1, 9 * MS + 500 * US, 9 * MS + 500 * US),
+    ]
+    assert rig.ends() == {1: 3, 2: 2}
 
 
 def test_a_queued_run_cut_to_nothing_ends_without_a_step() -> None:
@@ -295,11 +390,11 @@ def test_a_run_with_no_steps_ends_at_once() -> None:
 def test_idle_once_a_motor_has_nothing_left() -> None:
     rig = Rig()
     rig.start(make_run(1, Motor.BASE, count=3), make_run(2, Motor.SHOULDER, count=5))
-    rig.poll(3 * MS)
+    rig.run_to(3 * MS)
     assert rig.robot.idles == [Motor.BASE]
-    rig.poll(4 * MS)
+    rig.run_to(4 * MS)
     assert rig.robot.idles == [Motor.BASE]
-    rig.poll(10 * MS)
+    rig.run_to(10 * MS)
     assert rig.robot.idles == [Motor.BASE, Motor.SHOULDER]
     rig.poll(10**9)
     assert rig.robot.idles == [Motor.BASE, Motor.SHOULDER]  # once, not again
@@ -372,36 +467,59 @@ def test_halt_idles_the_driver_and_idles_no_motor() -> None:
 # -- falling behind and faults ----------------------------------------------------------
 
 
-def test_falling_behind_past_the_limit_is_a_robot_error() -> None:
+def test_a_stall_longer_than_the_limit_is_a_robot_error() -> None:
     rig = Rig(behind_limit_ns=10 * MS)
-    run = make_run(1, Motor.BASE, first_ns=US, interval_ns=US, count=10_000)
+    run = make_run(1, Motor.BASE, count=None)
     rig.start(run)
+    rig.run_to(3 * MS)
     with pytest.raises(RobotError) as caught:
-        rig.poll(20 * MS)
+        rig.poll(14 * MS + 1)  # step 4 was due at 4 ms
     assert str(caught.value) == (
-        "the step clock fell 19 ms behind: this machine does not keep up with the steps "
+        "the step clock fell 10 ms behind: this machine does not keep up with the steps "
         "asked for (the limit is 100,000 half-steps a second in all)"
     )
-    assert rig.made() == steps_of(run, STEPS_PER_POLL)  # what it did before giving up
-    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, STEPS_PER_POLL)]
+    assert rig.made() == steps_of(run, 3)  # the late step is not made
+    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, 3)]
 
 
-def test_behind_but_within_the_limit_catches_up() -> None:
-    rig = Rig(behind_limit_ns=10 * MS)
-    rig.start(make_run(1, Motor.BASE, first_ns=US, interval_ns=US, count=2_000))
-    polls = 0
-    while (wake := rig.timer.next_wake_ns()) is not None:
-        rig.poll(max(wake, 9 * MS))
-        polls += 1
-    assert polls == 8  # 2,000 steps, 256 a poll
-    assert rig.ends() == {1: 2_000}
-
-
-def test_a_long_stall_with_little_due_is_no_fault() -> None:
-    # Behind by a second, but one poll catches up: nothing to report.
+def test_a_long_stall_is_a_fault_even_with_little_due() -> None:
+    # Not a backlog (one step is due), but the motor stood still for a second.
     rig = Rig(behind_limit_ns=10 * MS)
     rig.start(make_run(1, Motor.BASE, count=3))
-    assert rig.poll(10**9) == [RunDone(1, Motor.BASE, 1, 3)]
+    with pytest.raises(RobotError, match="fell 999 ms behind"):
+        rig.poll(10**9)
+    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, 0)]
+
+
+def test_a_stall_at_the_limit_is_no_fault() -> None:
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(make_run(1, Motor.BASE, count=3))
+    rig.poll(11 * MS)  # 10 ms late: at the limit, not past it
+    rig.run_to(20 * MS)
+    assert [s.at_ns for s in rig.robot.steps] == [11 * MS, 12 * MS, 13 * MS]
+    assert rig.ends() == {1: 3}
+
+
+def test_short_stalls_that_add_up_past_the_limit_are_a_fault() -> None:
+    # A machine too slow for the steps asked: each poll comes 3 ms after the
+    # last, 2 ms late, so the run falls 2 ms further behind its plan each step.
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(make_run(1, Motor.BASE, count=None))
+    with pytest.raises(RobotError, match="fell 12 ms behind"):
+        for k in range(1, 10):
+            rig.poll(3 * k * MS)
+    assert [s.at_ns for s in rig.robot.steps] == [3 * k * MS for k in range(1, 6)]
+    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, 5)]
+
+
+def test_a_stall_within_the_limit_delays_every_step_but_makes_them_all() -> None:
+    rig = Rig(behind_limit_ns=10 * MS)
+    rig.start(make_run(1, Motor.BASE, first_ns=US, interval_ns=US, count=2_000))
+    rig.poll(9 * MS)
+    polls = rig.run_to(20 * MS)
+    assert polls == 1_999  # one step a wake-up, at its spacing: no burst
+    assert [s.at_ns for s in rig.robot.steps] == [9 * MS + k * US for k in range(2_000)]
+    assert rig.ends() == {1: 2_000}
 
 
 class FailingSim(SimRobot):
@@ -425,7 +543,7 @@ def test_a_failing_step_is_not_counted_and_stop_reports_every_run() -> None:
     rig.clock = clock
     rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.SHOULDER, count=None))
     with pytest.raises(RobotError, match="coil open"):
-        rig.poll(5 * MS)
+        rig.run_to(5 * MS)
     assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, 1, MS)]
     assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
         RunDone(1, Motor.BASE, 1, 1),
@@ -452,14 +570,15 @@ def test_a_run_that_ended_in_a_failing_poll_still_ends() -> None:
 
 def test_a_run_that_ended_before_falling_behind_still_ends() -> None:
     rig = Rig(behind_limit_ns=10 * MS)
-    rig.start(
-        make_run(1, Motor.BASE, first_ns=US, count=1),
-        make_run(2, Motor.ELBOW, first_ns=2 * US, interval_ns=US, count=10_000),
-    )
-    with pytest.raises(RobotError, match="fell 19 ms behind"):
-        rig.poll(20 * MS)
+    rig.start(make_run(2, Motor.ELBOW, count=None))
+    rig.poll(10 * MS)  # step 1, 9 ms late: the run is 9 ms behind
+    rig.start(make_run(1, Motor.BASE, first_ns=10 * MS + 900 * US, count=1), t_ns=10 * MS)
+    # Run 1 makes its one step (late, but well within the limit) and ends; then
+    # run 2's next step, due at 11 ms, puts it 11.4 ms behind: the poll raises.
+    with pytest.raises(RobotError, match="fell 11 ms behind"):
+        rig.poll(13 * MS + 400 * US)
     done = sorted(rig.timer.halt(), key=lambda d: d.run_id)
-    assert done == [RunDone(1, Motor.BASE, 1, 1), RunDone(2, Motor.ELBOW, 1, STEPS_PER_POLL - 1)]
+    assert done == [RunDone(1, Motor.BASE, 1, 1), RunDone(2, Motor.ELBOW, 1, 1)]
 
 
 def test_open_reinit_close_reach_the_driver() -> None:
@@ -492,18 +611,23 @@ offsets = st.builds(
     lambda ms, part: ms * MS + part, st.integers(-8, 2), st.sampled_from([0, 1, MS // 2])
 )
 delays = st.integers(0, 6 * MS)
+starts = st.tuples(
+    st.just("start"),
+    st.sampled_from([Motor.BASE, Motor.SHOULDER, Motor.PLIER]),  # often the same one
+    st.sampled_from([1, -1]),
+    st.integers(1, 3 * MS),  # delay before the first step
+    st.sampled_from([US, 300 * US, MS, 1700 * US]),  # interval
+    st.none() | st.integers(0, 12),  # count
+    st.none() | st.sampled_from([10**6, 3 * 10**7]),  # accel: a ramped run
+)
+polls = st.tuples(st.just("poll"), st.sampled_from([0, 1, MS // 2, MS, 3 * MS, 6 * MS]) | delays)
 ops = st.lists(
     st.one_of(
-        st.tuples(
-            st.just("start"),
-            st.sampled_from([Motor.BASE, Motor.SHOULDER, Motor.PLIER]),  # often the same one
-            st.sampled_from([1, -1]),
-            st.integers(1, 3 * MS),  # delay before the first step
-            st.sampled_from([US, 300 * US, MS, 1700 * US]),  # interval
-            st.none() | st.integers(0, 12),  # count
-        ),
+        starts,
+        starts,  # twice as likely: most cases then have runs to stall, cut and queue
         st.tuples(st.just("cut"), st.integers(0, 50), offsets),
-        st.tuples(st.just("poll"), st.sampled_from([0, 1, MS // 2, MS, 3 * MS, 6 * MS]) | delays),
+        polls,
+        polls,
         st.tuples(st.just("wake"), st.integers(0, 3)),
         st.tuples(st.just("halt_change")),
         st.tuples(st.just("halt")),
@@ -513,29 +637,68 @@ ops = st.lists(
 )
 
 
+def ramped_run(
+    run_id: int,
+    motor: Motor,
+    direction: int,
+    *,
+    t0: int,
+    interval: int,
+    count: int | None,
+    accel: int,
+) -> Run:
+    """A run from rest at ``t0``, as the engine plans one for a motor with ``accel``."""
+    a = ramp.accel_per_ns2(accel)
+    start = ramp.at_rest(t0)
+    if count is None:
+        (motion,) = ramp.keep_rate(start, direction, interval, a)
+    else:
+        (motion,) = ramp.move(start, direction, count, interval, a)
+    first = motion.time_of_step(1) if count != 0 else t0
+    return Run(run_id, motor, direction, first, interval, count, motion)
+
+
 @settings(max_examples=200, deadline=None)
 @given(ops)
 @example(  # a late cut with a run queued behind
     [
-        ("start", Motor.BASE, -1, 1, MS, 3),
-        ("start", Motor.BASE, 1, 1, MS, None),
+        ("start", Motor.BASE, -1, 1, MS, 3, None),
+        ("start", Motor.BASE, 1, 1, MS, None, None),
         ("poll", 8 * MS),
         ("cut", 0, -3 * MS),
         ("poll", MS),
         ("halt_change",),
-        ("start", Motor.BASE, 1, 1, 300 * US, 4),
+        ("start", Motor.BASE, 1, 1, 300 * US, 4, None),
         ("wake", 2),
         ("halt",),
     ]
 )
+@example(  # a cut that comes after steps past it were made
+    [
+        ("start", Motor.BASE, 1, 1, MS, None, None),
+        ("wake", 3),
+        ("cut", 0, -2 * MS),
+        ("wake", 3),
+    ]
+)
+@example(  # a stall in a ramp, then a cut of the shifted run
+    [
+        ("start", Motor.SHOULDER, 1, 1, 300 * US, None, 3 * 10**7),
+        ("wake", 3),
+        ("poll", 6 * MS),
+        ("cut", 0, 2 * MS),
+        ("wake", 3),
+    ]
+)
 def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]) -> None:
-    rig = Rig(behind_limit_ns=10**15)  # the end catches up all at once: not a fault here
+    rig = Rig(behind_limit_ns=10**15)  # a long stall is no fault here
     runs: dict[int, Run] = {}
     order: dict[Motor, list[int]] = {m: [] for m in MOTORS}  # run ids by motor, as started
     tail: dict[Motor, int] = dict.fromkeys(MOTORS, 0)  # the last step due on each motor so far
     ended: set[int] = set()
-    cuts: dict[int, int] = {}  # run_id -> the count its cut said
+    cuts: dict[int, RunCut] = {}  # run_id -> its cut
     made_at_cut: dict[int, int] = {}  # run_id -> its steps already made when the cut came
+    steps_at_cut: dict[int, int] = {}  # run_id -> the driver's step records when it came
     batch: list[PlanChange] = []
 
     def live(run_id: int) -> bool:
@@ -552,22 +715,44 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]
     def note(done: list[RunDone]) -> None:
         for item in done:
             assert item.run_id not in ended, "a run ended twice"
+            assert item.exact, "a software step timer knows every step it made"
             ended.add(item.run_id)
+
+    def cut(run: Run, at_ns: int) -> RunCut:
+        change = RunCut(run.run_id, run.motor, run.steps_until(at_ns), at_ns)
+        cuts[run.run_id] = change
+        made_at_cut[run.run_id] = made_of(run.run_id)
+        steps_at_cut[run.run_id] = len(rig.robot.steps)
+        return change
 
     for op in ops:
         now = rig.clock.now
         if op[0] == "start":
-            _, motor, direction, delay, interval, count = op
+            _, motor, direction, delay, interval, count, accel = op
             if any(runs[r].count is None and live(r) for r in order[motor]):
                 continue  # the engine cuts an endless run before it queues another
             run_id = len(runs) + 1
             if any(live(r) for r in order[motor]):
                 event("a run queued behind another")
             first = max(now, tail[motor]) + delay
-            run = Run(run_id, motor, direction, first, interval, count)
+            if accel is None:
+                run = Run(run_id, motor, direction, first, interval, count)
+            else:
+                event("a ramped run")
+                run = ramped_run(
+                    run_id,
+                    motor,
+                    direction,
+                    t0=first - interval,
+                    interval=interval,
+                    count=count,
+                    accel=accel,
+                )
             runs[run_id] = run
             order[motor].append(run_id)
-            tail[motor] = first if count is None else first + max(count - 1, 0) * interval
+            tail[motor] = (
+                run.first_ns if not run.count else max(run.first_ns, run.step_ns(run.count))
+            )
             batch.append(RunStarted(run))
         elif op[0] == "cut":
             _, pick, offset = op
@@ -575,10 +760,7 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]
             if not candidates:
                 continue
             run = runs[candidates[pick % len(candidates)]]
-            count = run.steps_until(now + offset)  # offset < 0: maybe a late cut
-            cuts[run.run_id] = count
-            made_at_cut[run.run_id] = made_of(run.run_id)
-            batch.append(RunCut(run.run_id, run.motor, count, now + offset))
+            batch.append(cut(run, now + offset))  # offset < 0: maybe a late cut
             # A run queued behind it on the motor starts after the cut, at the earliest.
             tail[run.motor] = max(tail[run.motor], now + max(offset, 0))
         elif op[0] == "halt_change":
@@ -606,40 +788,61 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]
                         break
                     note(rig.poll(max(wake, rig.clock.now)))
     note(rig.execute(batch, rig.clock.now))
-    # The endless runs are cut now; what is left then runs to its end.
+    # The endless runs are cut now; what is left then runs to its end, each
+    # step at its wake-up.
     now = rig.clock.now
     endless = [r for r in runs if runs[r].count is None and live(r)]
-    for run_id in endless:
-        cuts[run_id] = runs[run_id].steps_until(now)
-        made_at_cut[run_id] = made_of(run_id)
-    note(rig.execute([RunCut(r, runs[r].motor, cuts[r], now) for r in endless], now))
-    end = max(now, *tail.values()) + 100 * MS  # every step left is due by then
-    for _ in range(10_000):
-        if rig.timer.next_wake_ns() is None:
+    note(rig.execute([cut(runs[r], now) for r in endless], now))
+    for _ in range(100_000):
+        wake = rig.timer.next_wake_ns()
+        if wake is None:
             break
-        note(rig.poll(end))
+        note(rig.poll(max(wake, rig.clock.now)))
+    assert rig.timer.next_wake_ns() is None
 
     # Every run ended exactly once.
     assert ended == set(runs)
     steps = {d.run_id: d.steps for d in rig.done}
     assert len(steps) == len(rig.done)
-    # Each motor made exactly the steps its runs report, run after run, each at
-    # or after its due time.
+    record_index = {id(s): i for i, s in enumerate(rig.robot.steps)}
     for motor in MOTORS:
-        expected = [s for r in order[motor] for s in steps_of(runs[r], steps[r])]
-        made = [(s.motor, s.direction, s.due_ns) for s in rig.robot.steps if s.motor is motor]
-        assert made == expected
+        # Each motor made exactly the steps its runs report, run after run.
+        made = [s for s in rig.robot.steps if s.motor is motor]
+        assert len(made) == sum(steps[r] for r in order[motor])
         signed = sum(runs[r].direction * steps[r] for r in order[motor])
         assert rig.robot.positions[motor] == signed
-    assert all(s.at_ns >= s.due_ns for s in rig.robot.steps), "a step made early"
-    for run_id, run in runs.items():
-        if run.count is not None:
-            assert steps[run_id] <= run.count
-        if run_id in cuts:
-            cut, made = cuts[run_id], made_at_cut[run_id]
-            if made > cut:  # a late cut ends the run at once, with what was made
-                event("a late cut")
-                assert steps[run_id] == made
-            else:  # no step past the cut (a stop may end it sooner)
-                assert steps[run_id] <= cut
-    assert rig.timer.next_wake_ns() is None
+        for run_id in order[motor]:
+            run = runs[run_id]
+            mine, made = made[: steps[run_id]], made[steps[run_id] :]
+            assert all(s.direction == run.direction for s in mine)
+            shift = 0  # how far behind its plan the run is, at each step
+            for k, step in enumerate(mine, start=1):
+                planned = run.step_ns(k)
+                assert step.at_ns >= step.due_ns >= planned, "a step made early"
+                assert step.due_ns - planned >= shift, "a shift undone"
+                shift = step.due_ns - planned
+                if k == len(mine):
+                    break
+                # No burst: never closer than half the plan's spacing to the next.
+                spacing = run.step_ns(k + 1) - planned
+                made_spacing = mine[k].at_ns - step.at_ns
+                assert 2 * made_spacing >= spacing, f"run {run_id}: steps {k}, {k + 1} too close"
+                if 2 * (step.at_ns - step.due_ns) > spacing:
+                    event("a run shifted")
+                    assert mine[k].due_ns == step.at_ns + spacing
+                else:  # a little late, or on time: the plan holds
+                    assert mine[k].due_ns == step.due_ns + spacing
+            if run.count is not None:
+                assert steps[run_id] <= run.count
+            if run_id in cuts:
+                change, before = cuts[run_id], made_at_cut[run_id]
+                if before > change.count:  # a late cut ends the run at once, with what was made
+                    event("a late cut")
+                    assert steps[run_id] == before
+                    continue
+                assert steps[run_id] <= change.count  # a stop may end it sooner
+                # Once the cut arrived, nothing due after its instant was made.
+                later = [s for s in mine if record_index[id(s)] >= steps_at_cut[run_id]]
+                assert all(s.due_ns <= change.at_ns for s in later)
+                if steps[run_id] < change.count and all(s.due_ns == s.at_ns for s in later):
+                    event("a shifted run ended at its cut")

@@ -31,7 +31,8 @@ def note_correction(c: Correction, *, stopping: bool) -> None:
     else:
         log.warning(
             "motor %d made %d half-steps of run %d where the plan counted %d (a plan "
-            "change reached it late): its counter now counts the %d made",
+            "change reached it late, or a stall delayed its steps): its counter now "
+            "counts the %d made",
             c.motor.value,
             c.made,
             c.run_id,

@@ -2,13 +2,27 @@
 
 How this works. ``execute`` queues each started run for its motor and
 shortens a queued run when it is cut. A heap holds each busy motor's next due
-step. ``poll(now)`` hands the driver every step due by ``now``, in time order,
+step. ``poll(now)`` hands the driver the steps due by ``now``, in time order,
 at most ``STEPS_PER_POLL`` or ``POLL_BUDGET_NS`` of work at a time (the step
-process looks at its socket between calls, so even a clock that is behind
-keeps listening). A run that has made all its steps ends with a ``RunDone``.
+process looks at its socket between calls). A run that has made all its
+steps ends with a ``RunDone``. Step times come from the run (``step_ns``),
+ramped or not: this module never computes one.
+
+No burst, ever (decisions.md 3). A step made later than half the plan's
+spacing to the run's next step (a stall, a slow poll) shifts the rest of that
+run by its lateness: each later step keeps its planned spacing from the one
+actually made, so the driver never makes two steps of a run closer than half
+their planned spacing to catch up. A run queued behind a shifted one on the
+same motor starts no earlier than the shifted run really ended. A shifted run
+whose cut arrives ends at the cut's instant: the steps it could not make by
+then are not made, and its ``RunDone`` says what was (the session's ledger
+corrects the counter). Lateness within half the spacing shifts nothing.
 
 Invariants (time only going forward):
-- each motor's steps reach the driver in due order, none before it is due;
+- each motor's steps reach the driver in order, none before it is due
+  (``due_ns``, the planned instant plus the run's shift so far);
+- two steps k, k+1 of one run are made at least ``(step_ns(k+1) -
+  step_ns(k)) / 2`` apart, and at least that spacing once shifted;
 - no step due after a cut is handed over once the cut has arrived; a cut that
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
@@ -17,15 +31,17 @@ Invariants (time only going forward):
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
-planner refuses a command that would ask for more. If the clock falls further
-behind than ``behind_limit_ns`` anyway (a much slower machine, a long stall),
-``poll`` raises ``RobotError`` naming the cause: every motor stops and the
-robot is in fault until ``R!!``.
+planner refuses a command that would ask for more. A run that falls further
+behind its plan than ``behind_limit_ns`` (one long stall, or a machine too
+slow for the steps asked, whose shifts add up) makes ``poll`` raise
+``RobotError`` naming the cause: every motor stops and the robot is in fault
+until ``R!!``.
 """
 
 from __future__ import annotations
 
 import heapq
+import logging
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -34,6 +50,8 @@ from dataclasses import dataclass
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError, StepDriver
+
+log = logging.getLogger(__name__)
 
 MS = 1_000_000
 
@@ -50,7 +68,7 @@ DEFAULT_LEAD_NS = 5 * MS
 # deliver 300,000 a second here before it fell behind; a third of that leaves
 # room for a slower machine (a Raspberry Pi) and for the GPIO writes.
 DEFAULT_MAX_STEP_RATE = 100_000
-# Behind by more than this and the clock is not keeping up: a stall that
+# A run behind its plan by more than this is not keeping up: a stall that
 # long already makes the motors stutter; past it the robot faults.
 DEFAULT_BEHIND_LIMIT_NS = 500 * MS
 
@@ -60,12 +78,28 @@ class _Pending:
     run: Run
     count: int | None  # as last told: a cut lowers it
     delivered: int = 0
+    shift_ns: int = 0  # how far behind its plan the rest of the run is
+    cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
 
     def next_due(self) -> int | None:
         count = self.count
-        if count is not None and self.delivered >= count:
+        k = self.delivered + 1
+        if count is not None and k > count:
             return None
-        return self.run.step_ns(self.delivered + 1)
+        due = self.run.step_ns(k) + self.shift_ns
+        if self.shift_ns and self.cut_ns is not None and due > self.cut_ns:
+            return None  # shifted past its cut: not made
+        return due
+
+    def spacing_after(self, k: int) -> int:
+        """The plan's spacing from step ``k`` to the next (to the one before,
+        for the last step): half of it is the lateness a step may have
+        before the rest of the run shifts."""
+        run = self.run
+        count = run.count
+        if count is None or k < count:
+            return run.step_ns(k + 1) - run.step_ns(k)
+        return run.step_ns(k) - (run.step_ns(k - 1) if k > 1 else run.start_ns)
 
     def done(self) -> RunDone:
         return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
@@ -94,6 +128,9 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
+        # Per motor: where its last shifted run really ended (its last step's
+        # shifted instant): the next run on the motor starts no earlier.
+        self._free_ns: list[int | None] = [None] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -144,9 +181,14 @@ class StepTimer:
             due_ns, index = heapq.heappop(heap)
             if scheduled[index] != due_ns:
                 continue  # stale: the motor was rescheduled since
-            scheduled[index] = None
             motor = MOTORS[index]
             pending = self._pending[motor][0]
+            late = now_ns - due_ns
+            if late:
+                k = pending.delivered + 1
+                if 2 * late > pending.spacing_after(k):
+                    self._shift(pending, k, late)
+            scheduled[index] = None
             self.driver.step(motor, pending.run.direction, due_ns)
             pending.delivered += 1
             self.steps_made += 1
@@ -154,14 +196,6 @@ class StepTimer:
             self._schedule(motor)
             if not budget & 15 and work_clock() > give_up:
                 budget = 0
-        if not budget and heap:
-            late = now_ns - heap[0][0]
-            if late > self._behind_ns:
-                raise RobotError(
-                    f"the step clock fell {late // MS} ms behind: this machine does not "
-                    f"keep up with the steps asked for (the limit is {self._max_rate:,} "
-                    "half-steps a second in all)"
-                )
         self._release_idle()
         return self._take_ended()
 
@@ -184,11 +218,44 @@ class StepTimer:
 
     # -- internals ----------------------------------------------------------------
 
+    def _shift(self, pending: _Pending, k: int, late: int) -> None:
+        """Step ``k`` of ``pending`` is made ``late``: the rest of its run follows
+        it at the plan's spacing (no burst), or the robot faults if the run
+        is now too far behind its plan."""
+        run = pending.run
+        behind = pending.shift_ns + late
+        if behind > self._behind_ns:
+            raise RobotError(
+                f"the step clock fell {behind // MS} ms behind: this machine does not "
+                f"keep up with the steps asked for (the limit is {self._max_rate:,} "
+                "half-steps a second in all)"
+            )
+        level = logging.WARNING if not pending.shift_ns else logging.DEBUG
+        pending.shift_ns = behind
+        log.log(
+            level,
+            "motor %d's half-step %d of run %d came %.3f ms late: the rest of the run "
+            "follows %.3f ms behind its plan (no burst of steps to catch up)",
+            run.motor.value,
+            k,
+            run.run_id,
+            late / MS,
+            behind / MS,
+        )
+
     def _start(self, run: Run) -> None:
         queue = self._pending[run.motor]
         queue.append(_Pending(run, run.count))
         if len(queue) == 1:
+            self._begin(queue[0])
             self._schedule(run.motor)
+
+    def _begin(self, pending: _Pending) -> None:
+        """``pending`` is now its motor's first run: after a shifted run, it
+        starts no earlier than that one really ended."""
+        free = self._free_ns[pending.run.motor]
+        if free is not None:
+            pending.shift_ns = max(pending.shift_ns, free - pending.run.start_ns)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -196,7 +263,10 @@ class StepTimer:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
-                pending.count = max(cut.count, pending.delivered)
+                # A shifted run also ends at the cut's instant (``next_due``).
+                count = cut.count if pending.count is None else min(cut.count, pending.count)
+                pending.count = max(count, pending.delivered)
+                pending.cut_ns = cut.at_ns
                 self._schedule(cut.motor)
                 return
 
@@ -209,6 +279,7 @@ class StepTimer:
                 queue.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
+            self._free_ns = [None] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -222,7 +293,12 @@ class StepTimer:
         """
         queue = self._pending[motor]
         while queue and queue[0].next_due() is None:
-            self._ended.append(queue.popleft().done())
+            over = queue.popleft()
+            if over.shift_ns and over.delivered:
+                self._free_ns[motor] = over.run.step_ns(over.delivered) + over.shift_ns
+            self._ended.append(over.done())
+            if queue:
+                self._begin(queue[0])
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due
