@@ -10,16 +10,35 @@ Measured three ways:
 - the same path with the simulated robot, as the baseline.
 The budget: six motors at full speed (1 ms per half-step) make 6,000 steps a
 second, so one step may cost at most 1/6000 s = 167 us of one core.
+
+Then step lateness in real time (issue 21, "with ramps no worse than
+without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
+1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
+in a loop like the step process's (sleep until ``SPIN_NS`` before the next
+wake-up, spin to it, poll), once at a constant rate and once ramped
+(``accel = ACCEL`` on every motor); rounds alternate so both see the same
+machine. Lateness is ``time.monotonic_ns()`` when the driver gets a step minus
+its due time.
 """
 
 from __future__ import annotations
 
+import argparse
+import logging
+import os
+import time
+
 from bench import heading, measure, ratio_row, row
 from bench.fakechip import gpio_robot
+from halfstep.config import TimingSettings
+from halfstep.engine import ramp
+from halfstep.engine.plan import Run, RunStarted
 from halfstep.engine.session import Session
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.protocol.model import Motor
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.realtime.scheduling import TimingMode, setup_scheduling
 from halfstep.robots.base import StepDriver
+from halfstep.robots.gpio.driver import GpioRobot
 from halfstep.robots.sim import SimRobot
 from halfstep.robots.steps import StepTimer
 
@@ -42,7 +61,128 @@ def _through_clock(driver: StepDriver) -> None:
         timer.poll(wake)
 
 
-def main() -> None:
+# Step lateness, ramps vs constant rate: the realtime bench's six jog rates.
+INTERVALS_NS = (1_000_000, 1_030_000, 1_070_000, 1_110_000, 1_130_000, 1_170_000)
+LATE_STEPS = 1_000  # per motor and round: about 1 s constant, 1.25 s ramped
+ACCEL = 4_000  # half-steps/s**2: full rate (about 1,000/s) after 0.25 s and 125 steps
+SPIN_NS = 60_000  # the step process's default spin_us
+ROUNDS = 3
+
+
+class _Late:
+    """The GPIO driver, noting how late each step reaches it."""
+
+    def __init__(self, robot: GpioRobot, lateness: list[int]) -> None:
+        self.robot = robot
+        self.lateness = lateness
+        self.name = robot.name
+
+    def open(self) -> None:
+        self.robot.open()
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        self.lateness.append(time.monotonic_ns() - due_ns)
+        self.robot.step(motor, direction, due_ns)
+
+    def idle(self, motor: Motor) -> None:
+        self.robot.idle(motor)
+
+    def idle_all(self) -> None:
+        self.robot.idle_all()
+
+    def reinit(self) -> None:
+        self.robot.reinit()
+
+    def close(self) -> None:
+        self.robot.close()
+
+
+def _runs(t0: int, ramped: bool, steps: int) -> list[Run]:
+    runs = []
+    a = ramp.accel_per_ns2(ACCEL)
+    for i, (motor, interval) in enumerate(zip(MOTORS, INTERVALS_NS, strict=True)):
+        if ramped:
+            (motion,) = ramp.move(ramp.at_rest(t0), 1, steps, interval, a)
+            runs.append(Run(i + 1, motor, 1, motion.time_of_step(1), interval, steps, motion))
+        else:
+            runs.append(Run(i + 1, motor, 1, t0 + interval, interval, steps))
+    return runs
+
+
+def _lateness_round(ramped: bool, steps: int) -> list[int]:
+    lateness: list[int] = []
+    timer = StepTimer(_Late(gpio_robot(opened=False), lateness))  # type: ignore[arg-type]
+    timer.open()
+    clock = time.monotonic_ns
+    t0 = clock() + 20_000_000
+    timer.execute([RunStarted(r) for r in _runs(t0, ramped, steps)], clock())
+    while (wake := timer.next_wake_ns()) is not None:
+        ahead = wake - clock() - SPIN_NS
+        if ahead > 0:
+            time.sleep(ahead / 1e9)
+        while clock() < wake:
+            pass
+        timer.poll(clock())
+    timer.close()
+    return lateness
+
+
+def _percentile(values: list[int], p: float) -> float:
+    ordered = sorted(values)
+    return float(ordered[min(len(ordered) - 1, int(p * len(ordered)))])
+
+
+def lateness(
+    rounds: int = ROUNDS, steps: int = LATE_STEPS
+) -> tuple[str, list[list[int]], list[list[int]]]:
+    """Step lateness (ns) constant and ramped, per round, ``rounds`` alternating
+    rounds each, with SCHED_FIFO where permitted, as the step process has it;
+    the mode had."""
+    mode = setup_scheduling(TimingSettings())
+    constant: list[list[int]] = []
+    ramped: list[list[int]] = []
+    try:
+        for _ in range(rounds):
+            constant.append(_lateness_round(False, steps))
+            ramped.append(_lateness_round(True, steps))
+    finally:
+        if mode is TimingMode.FIFO:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return mode.value, constant, ramped
+
+
+def _lateness_rows(mode: str, constant: list[list[int]], ramped: list[list[int]]) -> None:
+    heading(f"StepTimer + GPIO driver (fake chip): step lateness, ramps vs constant ({mode})")
+    for label, rounds in (("constant rate", constant), (f"ramped, accel {ACCEL:,}", ramped)):
+        pooled = [x for r in rounds for x in r]
+        p50, p99 = _percentile(pooled, 0.5), _percentile(pooled, 0.99)
+        each = ", ".join(f"{_percentile(r, 0.99) / 1000:.0f}" for r in rounds)
+        print(
+            f"  {label:<22} {len(pooled):>7,} steps   p50 {p50 / 1000:6.1f} us"
+            f"   p99 {p99 / 1000:7.1f} us (rounds: {each})   max {max(pooled) / 1000:8.1f} us"
+        )
+    pooled_c = [x for r in constant for x in r]
+    pooled_r = [x for r in ramped for x in r]
+    ratio = _percentile(pooled_r, 0.99) / max(1.0, _percentile(pooled_c, 0.99))
+    print(ratio_row("p99 lateness, ramped / constant", ratio, "target <= 1x, noise aside"))
+    ratios = sorted(
+        _percentile(r, 0.99) / max(1.0, _percentile(c, 0.99))
+        for c, r in zip(constant, ramped, strict=True)
+    )
+    print(ratio_row("  the same, median of the rounds", ratios[len(ratios) // 2]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.gpio", description=__doc__)
+    parser.add_argument("--rounds", type=int, default=ROUNDS, help="lateness rounds per kind")
+    args = parser.parse_args(argv or [])
+    _cost()
+    # A stall shifts a run and says so at WARNING: not news here (the figures are).
+    logging.getLogger("halfstep.robots.steps").setLevel(logging.ERROR)
+    _lateness_rows(*lateness(args.rounds))
+
+
+def _cost() -> None:
     heading("GPIO driver: cost per step (fake chip)")
     robot = gpio_robot()
     uln = measure(lambda: _steps(robot, Motor.BASE), STEPS)
@@ -60,4 +200,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

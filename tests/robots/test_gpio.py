@@ -16,7 +16,8 @@ from typing import Any
 import pytest
 
 from halfstep.config import parse_config
-from halfstep.engine.plan import RunCut, RunDone
+from halfstep.engine import ramp
+from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
 from halfstep.engine.session import Accepted, Rejected, Session, Waiting
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
@@ -451,6 +452,56 @@ def test_stepdir_pulses_at_their_due_times_both_ways() -> None:
         (5 * MS, {PLIER_ENABLE: 0}),
     ]
     assert rig.session.engine.counters()[5] == 1
+
+
+def test_ramped_runs_are_written_at_their_exact_instants() -> None:
+    """decisions.md 8: a coil motor and a STEP/DIR one on ramps, one cut and
+    slowed down, the other reversing; the lines change at each step's instant."""
+    clock = VirtualClock()
+    fake = FakeGpiod(clock)
+    settings = mixed_settings()
+    timer = StepTimer(robot_on(fake, settings), work_clock_ns=clock)
+    timer.open()
+    a = ramp.accel_per_ns2(20_000)
+    (jog,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, a)
+    (move,) = ramp.move(ramp.at_rest(0), -1, 120, 2 * MS, a)
+    cut_ns = 100 * MS
+    kept, state = jog.cut(cut_ns)
+    back = ramp.move(state, -1, 30, MS, a)  # slows to rest, then 30 back
+    runs = {
+        "jog": Run(1, Motor.ELBOW, 1, jog.time_of_step(1), MS, None, jog),
+        "move": Run(2, Motor.PLIER, -1, move.time_of_step(1), 2 * MS, 120, move),
+    }
+    later = [
+        Run(3 + i, Motor.ELBOW, m.direction, m.time_of_step(1), MS, m.count, m)
+        for i, m in enumerate(back)
+    ]
+    done = timer.execute([RunStarted(r) for r in runs.values()], 0)
+
+    def drive(end_ns: int) -> None:
+        nonlocal done
+        while (wake := timer.next_wake_ns()) is not None and wake <= end_ns:
+            clock.now = wake
+            done += timer.poll(wake)
+
+    drive(cut_ns - 5 * MS)
+    clock.now = cut_ns - 5 * MS
+    done += timer.execute(
+        [RunCut(1, Motor.ELBOW, kept, cut_ns), *(RunStarted(r) for r in later)], clock.now
+    )
+    drive(10**10)
+    expected: list[Made] = [(Motor.ELBOW, 1, jog.time_of_step(k)) for k in range(1, kept + 1)]
+    for run in [runs["move"], *later]:
+        assert run.count is not None
+        expected += [(run.motor, run.direction, run.step_ns(k)) for k in range(1, run.count + 1)]
+    made = steps_on_the_lines(fake, settings)
+    assert sorted(made, key=lambda s: (s[2], s[0])) == sorted(expected, key=lambda s: (s[2], s[0]))
+    assert [t for _, _, t in made] == sorted(t for _, _, t in made)
+    assert sorted((d.run_id, d.steps) for d in done) == [
+        (1, kept),
+        (2, 120),
+        *((r.run_id, r.count) for r in later),
+    ]
 
 
 # -- start-up validation -------------------------------------------------------------

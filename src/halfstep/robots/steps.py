@@ -80,26 +80,49 @@ class _Pending:
     delivered: int = 0
     shift_ns: int = 0  # how far behind its plan the rest of the run is
     cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    # The plan's instants of steps delivered + 1 and + 2, and of the last one
+    # made, once asked: a ramped step time costs a square root, so each is
+    # computed once.
+    planned_ns: int | None = None
+    after_ns: int | None = None
+    made_ns: int | None = None
+
+    def planned(self) -> int:
+        """The plan's instant of the next step to make (``delivered + 1``)."""
+        planned = self.planned_ns
+        if planned is None:
+            planned = self.planned_ns = self.run.step_ns(self.delivered + 1)
+        return planned
 
     def next_due(self) -> int | None:
         count = self.count
-        k = self.delivered + 1
-        if count is not None and k > count:
+        if count is not None and self.delivered >= count:
             return None
-        due = self.run.step_ns(k) + self.shift_ns
+        due = self.planned() + self.shift_ns
         if self.shift_ns and self.cut_ns is not None and due > self.cut_ns:
             return None  # shifted past its cut: not made
         return due
 
-    def spacing_after(self, k: int) -> int:
-        """The plan's spacing from step ``k`` to the next (to the one before,
-        for the last step): half of it is the lateness a step may have
-        before the rest of the run shifts."""
+    def spacing(self) -> int:
+        """The plan's spacing from the next step to make to the one after it
+        (from the one before, for the run's last step): half of it is the
+        lateness the step may have before the rest of the run shifts."""
         run = self.run
-        count = run.count
-        if count is None or k < count:
-            return run.step_ns(k + 1) - run.step_ns(k)
-        return run.step_ns(k) - (run.step_ns(k - 1) if k > 1 else run.start_ns)
+        k = self.delivered + 1
+        planned = self.planned()
+        if run.count is None or k < run.count:
+            after = self.after_ns
+            if after is None:
+                after = self.after_ns = run.step_ns(k + 1)
+            return after - planned
+        before = self.made_ns if self.made_ns is not None else run.step_ns(k - 1) if k > 1 else None
+        return planned - (run.start_ns if before is None else before)
+
+    def made(self) -> None:
+        """The next step was made."""
+        self.made_ns = self.planned_ns
+        self.planned_ns, self.after_ns = self.after_ns, None
+        self.delivered += 1
 
     def done(self) -> RunDone:
         return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
@@ -177,27 +200,45 @@ class StepTimer:
         budget = STEPS_PER_POLL
         work_clock = self._work_clock_ns
         give_up = work_clock() + POLL_BUDGET_NS
-        while heap and heap[0][0] <= now_ns and budget:
-            due_ns, index = heapq.heappop(heap)
-            if scheduled[index] != due_ns:
-                continue  # stale: the motor was rescheduled since
-            motor = MOTORS[index]
-            pending = self._pending[motor][0]
-            late = now_ns - due_ns
-            if late:
-                k = pending.delivered + 1
-                if 2 * late > pending.spacing_after(k):
-                    self._shift(pending, k, late)
-            scheduled[index] = None
-            self.driver.step(motor, pending.run.direction, due_ns)
-            pending.delivered += 1
-            self.steps_made += 1
-            budget -= 1
-            self._schedule(motor)
-            if not budget & 15 and work_clock() > give_up:
-                budget = 0
+        while heap and heap[0][0] <= now_ns and budget > 0:
+            # Every motor's step due now is written first, back to back (steps
+            # due at one instant, as a ramp's speed-up makes them, are then
+            # as close as the writes); the bookkeeping follows.
+            batch: list[tuple[int, int]] = []
+            while heap and heap[0][0] <= now_ns and len(batch) < budget:
+                due_ns, index = heapq.heappop(heap)
+                if scheduled[index] != due_ns:
+                    continue  # stale: the motor was rescheduled since
+                scheduled[index] = None
+                batch.append((due_ns, index))
+            written = 0
+            try:
+                for due_ns, index in batch:
+                    pending = self._pending[index][0]
+                    late = now_ns - due_ns
+                    if late and pending.shift_ns + late > self._behind_ns:
+                        self._fall_behind(pending.shift_ns + late)
+                    self.driver.step(MOTORS[index], pending.run.direction, due_ns)
+                    written += 1
+            finally:  # a step that raised is not counted; those written before it are
+                self._account(batch[:written], now_ns)
+            budget -= written
+            if work_clock() > give_up:
+                break
         self._release_idle()
         return self._take_ended()
+
+    def _account(self, written: list[tuple[int, int]], now_ns: int) -> None:
+        """The steps ``written`` (due instant, motor) were made at ``now_ns``: a
+        step later than half its spacing shifts the rest of its run."""
+        for due_ns, index in written:
+            pending = self._pending[index][0]
+            late = now_ns - due_ns
+            if late and 2 * late > pending.spacing():
+                self._shift(pending, pending.delivered + 1, late)
+            pending.made()
+            self.steps_made += 1
+            self._schedule(MOTORS[index])
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap
@@ -218,18 +259,18 @@ class StepTimer:
 
     # -- internals ----------------------------------------------------------------
 
+    def _fall_behind(self, behind_ns: int) -> None:
+        raise RobotError(
+            f"the step clock fell {behind_ns // MS} ms behind: this machine does not "
+            f"keep up with the steps asked for (the limit is {self._max_rate:,} "
+            "half-steps a second in all)"
+        )
+
     def _shift(self, pending: _Pending, k: int, late: int) -> None:
-        """Step ``k`` of ``pending`` is made ``late``: the rest of its run follows
-        it at the plan's spacing (no burst), or the robot faults if the run
-        is now too far behind its plan."""
+        """Step ``k`` of ``pending`` was made ``late``: the rest of its run
+        follows it at the plan's spacing (no burst)."""
         run = pending.run
         behind = pending.shift_ns + late
-        if behind > self._behind_ns:
-            raise RobotError(
-                f"the step clock fell {behind // MS} ms behind: this machine does not "
-                f"keep up with the steps asked for (the limit is {self._max_rate:,} "
-                "half-steps a second in all)"
-            )
         level = logging.WARNING if not pending.shift_ns else logging.DEBUG
         pending.shift_ns = behind
         log.log(
@@ -294,8 +335,8 @@ class StepTimer:
         queue = self._pending[motor]
         while queue and queue[0].next_due() is None:
             over = queue.popleft()
-            if over.shift_ns and over.delivered:
-                self._free_ns[motor] = over.run.step_ns(over.delivered) + over.shift_ns
+            if over.shift_ns and over.made_ns is not None:
+                self._free_ns[motor] = over.made_ns + over.shift_ns
             self._ended.append(over.done())
             if queue:
                 self._begin(queue[0])

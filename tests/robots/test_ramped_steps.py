@@ -1,0 +1,191 @@
+"""StepTimer follows ramps (decisions.md 8): each step at its exact instant, in virtual time.
+
+The runs are built as the engine builds them for a motor with ``accel``
+(``engine.ramp`` describes the motion, ``plan.Run(..., motion=...)`` carries
+it); the step timer only asks ``run.step_ns(k)``. Where a closed form exists
+(from rest, section 8: ``isqrt(2 * k * 10**18 / A)``), the instants are
+checked against it, computed here independently of ``engine.ramp``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from halfstep.engine import ramp
+from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
+from halfstep.protocol.model import Motor
+
+from .contract import MS
+from .test_steps import Rig
+
+S = 1_000_000_000
+
+
+def run_of(run_id: int, motor: Motor, motion: ramp.RampRun, interval_ns: int) -> Run:
+    """The plan's run for ``motion`` (as the engine makes one)."""
+    first = motion.time_of_step(1) if motion.count != 0 else math.ceil(motion.t0)
+    return Run(run_id, motor, motion.direction, first, interval_ns, motion.count, motion)
+
+
+def from_rest(run_id: int, motor: Motor, count: int | None, interval_ns: int, accel: int) -> Run:
+    a = ramp.accel_per_ns2(accel)
+    if count is None:
+        (motion,) = ramp.keep_rate(ramp.at_rest(0), 1, interval_ns, a)
+    else:
+        (motion,) = ramp.move(ramp.at_rest(0), 1, count, interval_ns, a)
+    return run_of(run_id, motor, motion, interval_ns)
+
+
+def ceil_sqrt(n: int) -> int:
+    root = math.isqrt(n)
+    return root if root * root == n else root + 1
+
+
+def reference_2000() -> list[int]:
+    """Issue 21's move: 2,000 half-steps at 1 ms (1,000 a second) with A = 2,000.
+
+    It speeds up for 0.5 s (250 half-steps), cruises, and slows down for the
+    last 0.5 s, resting on step 2,000 at 2.5 s. With A = 2,000,
+    ``2 * k * 10**18 / A`` is ``k * 10**15``: whole, so exact in integers.
+    """
+    times = []
+    for k in range(1, 2001):
+        if k <= 250:
+            times.append(math.isqrt(k * 10**15))
+        elif k <= 1750:
+            times.append(S // 2 + (k - 250) * MS)
+        else:  # the mirror image of the speed-up, before the rest at 2.5 s
+            times.append(5 * S // 2 - ceil_sqrt((2000 - k) * 10**15))
+    return times
+
+
+def step_times(rig: Rig, motor: Motor) -> list[tuple[int, int]]:
+    return [(s.due_ns, s.at_ns) for s in rig.robot.steps if s.motor is motor]
+
+
+def test_a_ramped_move_is_stepped_at_each_exact_instant() -> None:
+    rig = Rig()
+    ramped = from_rest(1, Motor.BASE, 2000, MS, 2000)
+    steady = Run(2, Motor.SHOULDER, -1, MS, MS, 2500)  # alongside, no ramp
+    rig.start(ramped, steady)
+    rig.run_to(3 * S)
+    reference = reference_2000()
+    assert step_times(rig, Motor.BASE) == [(t, t) for t in reference]
+    assert reference[249] == S // 2 and reference[-1] == 5 * S // 2
+    assert step_times(rig, Motor.SHOULDER) == [(k * MS, k * MS) for k in range(1, 2501)]
+    assert rig.ends() == {1: 2000, 2: 2500}
+    assert rig.robot.positions[Motor.BASE] == 2000
+    assert rig.timer.next_wake_ns() is None
+
+
+def test_a_triangle_move_is_stepped_at_its_instants() -> None:
+    # 10 half-steps with A = 2,000 never reach 1,000 a second: speed up, slow down.
+    rig = Rig()
+    run = from_rest(1, Motor.ELBOW, 10, MS, 2000)
+    rig.start(run)
+    rig.run_to(S)
+    times = [at for _, at in step_times(rig, Motor.ELBOW)]
+    assert times == [run.step_ns(k) for k in range(1, 11)]
+    # From rest the first five follow the closed form; the spacing shrinks, then grows.
+    assert times[:5] == [math.isqrt(k * 10**15) for k in range(1, 6)]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert gaps[:4] == sorted(gaps[:4], reverse=True) and gaps[5:] == sorted(gaps[5:])
+    assert rig.ends() == {1: 10}
+
+
+def test_a_cut_ramped_run_keeps_its_steps_and_the_slow_down_follows() -> None:
+    """A cancel at 0.3 s: the jog keeps the steps due by then, and the slow-down
+    the engine plans from that exact state follows on the same motor."""
+    a = ramp.accel_per_ns2(2000)
+    rig = Rig()
+    (jog,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, a)
+    rig.start(run_of(1, Motor.WRIST, jog, MS))
+    cut_ns = 3 * S // 10
+    kept, state = jog.cut(cut_ns)
+    slow = ramp.slow_to_rest(state, a)
+    rig.run_to(cut_ns - 5 * MS)  # the cut arrives one lead ahead
+    rig.execute(
+        [RunCut(1, Motor.WRIST, kept, cut_ns), RunStarted(run_of(2, Motor.WRIST, slow, MS))],
+        cut_ns - 5 * MS,
+    )
+    rig.run_to(2 * S)
+    assert kept == 90  # 0.5 * 2000 * 0.3**2 = 90 half-steps by 0.3 s
+    assert slow.count is not None and slow.count > 0
+    expected = [jog.time_of_step(k) for k in range(1, kept + 1)]
+    expected += [slow.time_of_step(k) for k in range(1, slow.count + 1)]
+    assert [at for _, at in step_times(rig, Motor.WRIST)] == expected
+    assert all(due == at for due, at in step_times(rig, Motor.WRIST))
+    assert expected[kept - 1] <= cut_ns < expected[kept]
+    assert rig.ends() == {1: kept, 2: slow.count}
+    assert rig.robot.positions[Motor.WRIST] == kept + slow.count
+
+
+def test_a_reversal_is_runs_queued_on_one_motor_each_at_its_instants() -> None:
+    """Moving right at 0.3 s, told to go 50 half-steps left: it slows to rest
+    (right), then goes left: two runs, queued behind the cut jog."""
+    a = ramp.accel_per_ns2(2000)
+    rig = Rig()
+    (jog,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, a)
+    rig.start(run_of(1, Motor.HAND, jog, MS))
+    cut_ns = 3 * S // 10
+    kept, state = jog.cut(cut_ns)
+    motions = ramp.move(state, -1, 50, MS, a)
+    assert [m.direction for m in motions] == [1, -1]
+    runs = [run_of(2 + i, Motor.HAND, m, MS) for i, m in enumerate(motions)]
+    rig.run_to(cut_ns - 5 * MS)
+    rig.execute(
+        [RunCut(1, Motor.HAND, kept, cut_ns), *(RunStarted(r) for r in runs)], cut_ns - 5 * MS
+    )
+    rig.run_to(3 * S)
+    expected = [(1, jog.time_of_step(k)) for k in range(1, kept + 1)]
+    for run in runs:
+        assert run.count is not None
+        expected += [(run.direction, run.step_ns(k)) for k in range(1, run.count + 1)]
+    made = [(s.direction, s.at_ns) for s in rig.robot.steps]
+    assert made == expected
+    assert all(s.at_ns == s.due_ns for s in rig.robot.steps)
+    assert rig.robot.positions[Motor.HAND] == kept + sum(r.direction * (r.count or 0) for r in runs)
+    assert rig.ends() == {1: kept, 2: runs[0].count, 3: runs[1].count}
+
+
+def test_a_stall_in_a_ramp_shifts_the_rest_keeping_the_ramps_spacing() -> None:
+    rig = Rig()
+    run = from_rest(1, Motor.BASE, 2000, MS, 2000)
+    rig.start(run)
+    rig.run_to(run.step_ns(100))  # on time to step 100, speeding up
+    stall = 20 * MS
+    rig.poll(run.step_ns(101) + stall)
+    rig.run_to(3 * S)
+    reference = reference_2000()
+    made = step_times(rig, Motor.BASE)
+    assert made[:100] == [(t, t) for t in reference[:100]]
+    assert made[100] == (reference[100], reference[100] + stall)  # late, as it came
+    # Every later step keeps the ramp's own spacing from the one made: the
+    # rest of the move is the plan, 20 ms later; nothing in a burst.
+    assert made[101:] == [(t + stall, t + stall) for t in reference[101:]]
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 2000)]
+
+
+def test_a_stalled_ramp_cut_ends_at_the_cut_instant() -> None:
+    a = ramp.accel_per_ns2(2000)
+    rig = Rig()
+    (jog,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, a)
+    run = run_of(1, Motor.SHOULDER, jog, MS)
+    rig.start(run)
+    rig.run_to(run.step_ns(40))
+    stall = 30 * MS
+    rig.poll(run.step_ns(41) + stall)
+    cut_ns = 4 * S // 10
+    kept = run.steps_until(cut_ns)
+    rig.execute([RunCut(1, Motor.SHOULDER, kept, cut_ns)], rig.clock.now)
+    rig.run_to(S)
+    # Made on the shifted time line up to the cut's instant: fewer than the
+    # plan counted, every one of them at the ramp's spacing.
+    made = [at for _, at in step_times(rig, Motor.SHOULDER)]
+    shifted = run.steps_until(cut_ns - stall)
+    assert made == [run.step_ns(k) for k in range(1, 41)] + [
+        run.step_ns(k) + stall for k in range(41, shifted + 1)
+    ]
+    assert rig.done == [RunDone(1, Motor.SHOULDER, 1, shifted)]
+    assert shifted < kept
