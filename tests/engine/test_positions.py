@@ -112,8 +112,15 @@ def test_status_fields_in_order() -> None:
     reply = status(session, 4 * MS)
     keys = [key for key, _ in reply.fields]
     assert keys[:3] == ["chain", "fault", "reinit"]
-    assert keys[3:8] == ["0.position", "0.counter", "0.homed", "0.uncertain", "0.moving"]
-    assert len(keys) == 3 + 6 * 5
+    assert keys[3:9] == [
+        "0.position",
+        "0.counter",
+        "0.homed",
+        "0.uncertain",
+        "0.moving",
+        "0.bound",
+    ]
+    assert len(keys) == 3 + 6 * 6
     assert reply.get("chain") == "2"
     assert reply.get("2.position") == "-4"
     assert reply.get("2.moving") == "true"

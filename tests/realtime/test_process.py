@@ -186,23 +186,27 @@ def test_a_hung_child_gets_clients_an_err_within_a_second(tmp_path: Path) -> Non
     assert not _alive(process.pid)
 
 
-def test_a_slow_robot_falls_behind_faults_and_the_server_stays_up(tmp_path: Path) -> None:
+def test_a_slow_robot_runs_slower_never_in_bursts_and_the_counters_follow_it(
+    tmp_path: Path,
+) -> None:
     # 6 motors x 10,000 half-steps a second is within the declared limit, but
-    # this robot takes 0.2 ms a step: it cannot keep up.
+    # this robot takes 0.2 ms a step: it cannot keep up. No step is made in a
+    # burst to catch up (decisions.md 3): its runs fall behind their plan, and
+    # the stop ends them with the steps really made, which the counters count.
     journal = str(tmp_path / "journal")
     _, clock = started(journal_robot(journal, step_cost_s=0.0002), fast_arm("0.0001"))
 
     async def test() -> None:
         clock.start()
         assert await answer(clock, "C!W!A,R,U,0,1") == OK
-        await wait_for(lambda: clock.session.fault is not None, "the fault", 10)
-        assert clock.session.fault is not None
-        assert clock.session.fault.startswith("the step clock fell ")
-        assert "behind" in clock.session.fault
+        await asyncio.sleep(0.5)
+        assert await answer(clock, "C!W!A,N,H,0,1") == OK
         await wait_for(lambda: not moving(clock), "every motor to stop")
-        await asyncio.sleep(0.2)  # the last reports
+        await wait_for(lambda: clock.session.unpaired == 0, "the driver's reports")
         values = (await answer(clock, "I!!")).values  # type: ignore[union-attr]
-        assert await answer(clock, "R!!") == OK
+        assert clock.session.fault is None
+        assert clock.corrections > 0  # the plan counted far more than was made
+        assert 0 < sum(values) < 6 * 10_000 * 0.5 / 2
         await clock.close("test over")
         assert last_positions(journal) == list(values)
 

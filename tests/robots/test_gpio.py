@@ -673,6 +673,9 @@ def test_a_failed_write_stops_everything_and_r_recovers() -> None:
     rig.report(done)
     assert rig.session.engine.idle
     assert rig.session.engine.counters()[:2] == (2, 2)  # the counters follow the motors
+    # The base's third write failed: made or not, nobody knows. Its position is
+    # marked uncertain, by one half-step at most.
+    assert rig.session.uncertainty() == {Motor.BASE: 1}
     reply = rig.line("C!W!2,R,H,5,1", 4 * MS)
     assert isinstance(reply, Error)
     assert "robot fault: gpio: write failed" in reply.message

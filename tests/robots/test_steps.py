@@ -500,16 +500,17 @@ def test_a_stall_at_the_limit_is_no_fault() -> None:
     assert rig.ends() == {1: 3}
 
 
-def test_short_stalls_that_add_up_past_the_limit_are_a_fault() -> None:
+def test_short_stalls_that_add_up_are_no_fault_the_run_just_follows_later() -> None:
     # A machine too slow for the steps asked: each poll comes 3 ms after the
-    # last, 2 ms late, so the run falls 2 ms further behind its plan each step.
+    # last, 2 ms late, so the run falls 2 ms further behind its plan each
+    # step, far past the limit in all; but no stall is longer than it.
     rig = Rig(behind_limit_ns=10 * MS)
-    rig.start(make_run(1, Motor.BASE, count=None))
-    with pytest.raises(RobotError, match="fell 12 ms behind"):
-        for k in range(1, 10):
-            rig.poll(3 * k * MS)
-    assert [s.at_ns for s in rig.robot.steps] == [3 * k * MS for k in range(1, 6)]
-    assert rig.timer.halt() == [RunDone(1, Motor.BASE, 1, 5)]
+    rig.start(make_run(1, Motor.BASE, count=20))
+    for k in range(1, 21):
+        rig.poll(3 * k * MS)
+    assert [s.at_ns for s in rig.robot.steps] == [3 * k * MS for k in range(1, 21)]
+    assert rig.robot.steps[-1].due_ns == 58 * MS  # 38 ms behind the plan
+    assert rig.ends() == {1: 20}
 
 
 def test_a_stall_within_the_limit_delays_every_step_but_makes_them_all() -> None:
@@ -545,8 +546,10 @@ def test_a_failing_step_is_not_counted_and_stop_reports_every_run() -> None:
     with pytest.raises(RobotError, match="coil open"):
         rig.run_to(5 * MS)
     assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, 1, MS)]
+    # The step that raised is not counted, but it may have moved the motor:
+    # its run says it is at most one off.
     assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
-        RunDone(1, Motor.BASE, 1, 1),
+        RunDone(1, Motor.BASE, 1, 1, error_bound=1),
         RunDone(2, Motor.SHOULDER, 1, 1),
     ]
 
@@ -563,22 +566,35 @@ def test_a_run_that_ended_in_a_failing_poll_still_ends() -> None:
     done = rig.timer.halt()
     assert sorted(done, key=lambda d: d.run_id) == [
         RunDone(1, Motor.BASE, 1, 1),
-        RunDone(2, Motor.SHOULDER, 1, 0),
+        RunDone(2, Motor.SHOULDER, 1, 0, error_bound=1),  # its one step raised
     ]
     assert rig.timer.halt() == []
 
 
-def test_a_run_that_ended_before_falling_behind_still_ends() -> None:
+def test_a_stall_past_the_limit_is_measured_on_the_shifted_time_line() -> None:
     rig = Rig(behind_limit_ns=10 * MS)
-    rig.start(make_run(2, Motor.ELBOW, count=None))
-    rig.poll(10 * MS)  # step 1, 9 ms late: the run is 9 ms behind
-    rig.start(make_run(1, Motor.BASE, first_ns=10 * MS + 900 * US, count=1), t_ns=10 * MS)
-    # Run 1 makes its one step (late, but well within the limit) and ends; then
-    # run 2's next step, due at 11 ms, puts it 11.4 ms behind: the poll raises.
-    with pytest.raises(RobotError, match="fell 11 ms behind"):
-        rig.poll(13 * MS + 400 * US)
-    done = sorted(rig.timer.halt(), key=lambda d: d.run_id)
-    assert done == [RunDone(1, Motor.BASE, 1, 1), RunDone(2, Motor.ELBOW, 1, 1)]
+    rig.start(make_run(1, Motor.ELBOW, count=None))
+    rig.poll(10 * MS)  # step 1, 9 ms late: the run is now 9 ms behind
+    rig.poll(19 * MS)  # step 2, due at 11 ms: 8 ms late (17 behind the plan)
+    with pytest.raises(RobotError, match="fell 10 ms behind"):
+        rig.poll(30 * MS + 1)  # step 3, due at 20 ms
+    assert rig.timer.halt() == [RunDone(1, Motor.ELBOW, 1, 2)]
+
+
+def test_progress_is_the_steps_made_of_each_run_not_over() -> None:
+    rig = Rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=3),
+        make_run(2, Motor.BASE, -1, first_ns=4 * MS, count=2),
+        make_run(3, Motor.ELBOW, count=None),
+    )
+    assert rig.timer.progress() == {1: 0, 2: 0, 3: 0}
+    rig.run_to(2 * MS)
+    assert rig.timer.progress() == {1: 2, 2: 0, 3: 2}
+    rig.run_to(4 * MS)
+    assert rig.timer.progress() == {2: 1, 3: 4}  # run 1 is over (its RunDone said so)
+    rig.timer.halt()
+    assert rig.timer.progress() == {}
 
 
 def test_open_reinit_close_reach_the_driver() -> None:

@@ -147,6 +147,7 @@ def test_status_messages_stream_while_moving_and_only_on_change_when_idle(
                 "position_degrees": 0.0,
                 "homed": False,
                 "uncertain": False,
+                "bound": 0,
                 "min": None,
                 "max": None,
             }

@@ -86,6 +86,12 @@ class Ledger:
         run, steps = known
         return _compare(run, steps, done.steps)
 
+    def engine_count(self, run_id: int) -> int | None:
+        """The steps the engine counted for a run it ended, whose driver's end
+        is still to come (``None``: not such a run)."""
+        known = self._engine.get(run_id)
+        return None if known is None else known[1]
+
     def clear(self) -> None:
         self._engine.clear()
         self._driver.clear()

@@ -38,6 +38,12 @@ shell calls ``handle_timer`` then).
   half-steps a second than the robot keeps up with; ``driver_done`` pairs the
   driver's reports with the engine's counts (the ``Ledger``) and corrects a
   counter that differs; a fault refuses motion until ``R!!``.
+- Honest counters (decisions.md 9). A driver that cannot say exactly how many
+  steps a run made (``RunDone.error_bound``) marks its motor's position
+  uncertain, with the bound; so does a driver that is gone (``robot_lost``:
+  a dead or killed step process), whose runs are counted no further than it
+  last reported, plus what it may have made since. ``HOME HERE`` clears the
+  mark; ``STATUS`` shows it, ``take_uncertain`` gives it to the log.
 
 Invariants:
 - every line is parsed once; a line the engine takes is applied once, after
@@ -53,7 +59,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -68,12 +74,19 @@ from halfstep.engine.events import (
 )
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
-from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.rates import arm_rate, rate_over, set_intervals
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
-from halfstep.protocol.model import Action, ChainModifier, Command, SpecialAction, SpecialKind
+from halfstep.protocol.model import (
+    Action,
+    ChainModifier,
+    Command,
+    Motor,
+    SpecialAction,
+    SpecialKind,
+)
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
 
@@ -136,6 +149,18 @@ class Answered:
 Outcome = Accepted | Rejected | Held | Waiting | Answered
 
 
+@dataclass(frozen=True, slots=True)
+class Uncertain:
+    """A run the driver could not count exactly: its motor's position is now
+    uncertain (decisions.md 9). ``bound``: at most that many half-steps off,
+    either way; ``None``: no bound known."""
+
+    motor: Motor
+    run_id: int
+    steps: int  # the best estimate, now in the counter
+    bound: int | None
+
+
 def empties_chain(command: Command) -> bool:
     """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
     so it need not wait for them to be worked through."""
@@ -179,6 +204,12 @@ class Session:
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
         self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
+        # Runs the driver has not reported over yet, as the engine made them,
+        # with the shift they were sent with (a lost driver's estimate needs them).
+        self._in_driver: dict[int, tuple[Run, int]] = {}
+        # Motors whose position is uncertain: the bound of each run that made it so.
+        self._uncertain: dict[Motor, dict[int, int | None]] = {}
+        self._uncertain_notes: list[Uncertain] = []
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
@@ -228,6 +259,16 @@ class Session:
         """How many lines wait for the catch-up."""
         return len(self._held)
 
+    def uncertainty(self) -> dict[Motor, int | None]:
+        """The motors whose position is uncertain, each with how many
+        half-steps it may be off at most (``None``: unknown), until ``HOME
+        HERE`` (decisions.md 9)."""
+        marks: dict[Motor, int | None] = {}
+        for motor, bounds in self._uncertain.items():
+            values = list(bounds.values())
+            marks[motor] = None if None in values else sum(b for b in values if b is not None)
+        return marks
+
     @property
     def unpaired(self) -> int:
         """Runs over on one side only (the engine's or the driver's): the
@@ -269,6 +310,11 @@ class Session:
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call (for the log)."""
         return self.engine.take_limit_stops()
+
+    def take_uncertain(self) -> list[Uncertain]:
+        """The runs that made a position uncertain since the last call (for the log)."""
+        notes, self._uncertain_notes = self._uncertain_notes, []
+        return notes
 
     def take_answers(self) -> list[tuple[int, Outcome]]:
         """Held lines' outcomes (never ``Held``), by ticket, in order."""
@@ -356,8 +402,35 @@ class Session:
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
         for item in done:
+            self._in_driver.pop(item.run_id, None)
             self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
+            if not item.exact:
+                self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
+                self._uncertain_notes.append(
+                    Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
+                )
+
+    def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
+        """The driver is gone for good (its step process died or was killed at
+        ``now_ns``): every motor stops in the plan, and each run it had not
+        reported over counts what it last reported (``progress``: run id ->
+        steps made, as the driver said last; a run it did not name made none
+        by then), marked uncertain by what it may have made since, up to the
+        steps due by ``now_ns``. Without ``progress`` the plan's count stands,
+        with no bound."""
+        self.robot_fault(why, now_ns)
+        estimates = []
+        for run_id, (run, shift) in list(self._in_driver.items()):
+            planned = self._ledger.engine_count(run_id)
+            due = run.steps_until(now_ns - shift)
+            upper = due if planned is None else min(planned, due)
+            if progress is None:
+                estimates.append(RunDone(run_id, run.motor, run.direction, upper, None))
+                continue
+            made = min(progress.get(run_id, 0), upper)
+            estimates.append(RunDone(run_id, run.motor, run.direction, made, upper - made))
+        self.driver_done(estimates)
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -440,9 +513,18 @@ class Session:
         return self._hold(word) if outcome is None else outcome
 
     def _answer_word(self, word: words.Word) -> Outcome:
-        reply = words.answer(self.engine, word, fault=self._fault, reiniting=self.reiniting)
+        reply = words.answer(
+            self.engine,
+            word,
+            fault=self._fault,
+            reiniting=self.reiniting,
+            uncertain=self.uncertainty(),
+        )
         if isinstance(reply, Error):
             return Rejected(reply, None)
+        if isinstance(word, words.HomeHere):
+            for motor in word.motors:  # its position is known again: set by hand
+                self._uncertain.pop(motor, None)
         self._tail = None  # HOME HERE moves positions and limits under the queue
         return Answered(reply)
 
@@ -539,6 +621,7 @@ class Session:
         if isinstance(event, InstructionStarted):
             run = event.run
             if run is not None:
+                self._in_driver[run.run_id] = (run, self._shift_ns)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 self._changes.append(RunStarted(run))
@@ -582,6 +665,7 @@ __all__ = [
     "Outcome",
     "Rejected",
     "Session",
+    "Uncertain",
     "Waiting",
     "empties_chain",
 ]

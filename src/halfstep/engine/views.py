@@ -11,6 +11,7 @@ and the queue are frozen values.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Protocol
@@ -90,6 +91,10 @@ class SessionView(Protocol):
     @property
     def fault(self) -> str | None:
         """The robot's fault, while motion is refused until ``R!!``."""
+        ...
+
+    def uncertainty(self) -> Mapping[Motor, int | None]:
+        """The motors whose position is uncertain, with the bound (``None``: unknown)."""
         ...
 
 

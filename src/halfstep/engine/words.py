@@ -19,6 +19,7 @@ Pure: this module reads no clock.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from halfstep.engine.engine import Engine
@@ -127,10 +128,17 @@ def home_here(engine: Engine, word: HomeHere) -> Error | None:
     return None
 
 
-def answer(engine: Engine, word: Word, *, fault: str | None, reiniting: bool) -> Reply:
+def answer(
+    engine: Engine,
+    word: Word,
+    *,
+    fault: str | None,
+    reiniting: bool,
+    uncertain: Mapping[Motor, int | None] | None = None,
+) -> Reply:
     """A word's reply, at the instant the engine has reached."""
     if isinstance(word, StatusQuery):
-        return status(engine, fault=fault, reiniting=reiniting)
+        return status(engine, fault=fault, reiniting=reiniting, uncertain=uncertain)
     if isinstance(word, HomeSwitch):
         return home_switch(word)
     return home_here(engine, word) or OK
@@ -140,8 +148,24 @@ def _flag(value: bool) -> str:
     return "true" if value else "false"
 
 
-def status(engine: Engine, *, fault: str | None, reiniting: bool) -> Status:
-    """The ``STATUS`` reply (its fields: docs/protocol.md 1.4)."""
+def _bound(motor: Motor, marks: Mapping[Motor, int | None]) -> str:
+    """How far off the position may be: 0 when it is certain, ``unknown``."""
+    if motor not in marks:
+        return "0"
+    bound = marks[motor]
+    return "unknown" if bound is None else str(bound)
+
+
+def status(
+    engine: Engine,
+    *,
+    fault: str | None,
+    reiniting: bool,
+    uncertain: Mapping[Motor, int | None] | None = None,
+) -> Status:
+    """The ``STATUS`` reply (its fields: docs/protocol.md 1.4). ``uncertain``:
+    the motors whose position is uncertain, with the bound (``None``: unknown)."""
+    marks = uncertain or {}
     current = engine.current_set()
     sets = 0 if current is None else 1 + engine.queue_length
     fields: list[tuple[str, str]] = [
@@ -158,8 +182,9 @@ def status(engine: Engine, *, fault: str | None, reiniting: bool) -> Status:
             (f"{key}.position", str(positions[motor])),
             (f"{key}.counter", str(counters[motor])),
             (f"{key}.homed", _flag(homed[motor])),
-            (f"{key}.uncertain", "false"),  # marked after faults: a later change
+            (f"{key}.uncertain", _flag(motor in marks)),
             (f"{key}.moving", _flag(engine.moving(motor))),
+            (f"{key}.bound", _bound(motor, marks)),
         ]
     return Status(tuple(fields))
 

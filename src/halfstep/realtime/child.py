@@ -271,14 +271,14 @@ class Child:
         """Send the reports gathered, or a heartbeat when it is time for one."""
         out = self.out
         if self._reports:
-            out.put(("reports", self._reports))
+            out.put(("reports", self._reports, self._host.progress()))
             self._reports = []
             self._last_said = now
         elif now - self._last_said >= beat_ns:
             if out.dropped_logs:
                 dropped, out.dropped_logs = out.dropped_logs, 0
                 log.warning("step process: %d log records dropped (server not reading)", dropped)
-            out.put(("beat",))
+            out.put(("beat", self._host.progress()))
             self._last_said = now
         else:
             out.flush()

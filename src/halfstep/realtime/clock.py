@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TypeVar
 
 from halfstep.engine.plan import Halt
@@ -135,9 +135,14 @@ class StepClock:
                 self.session.robot_fault(report.message, self._clock_ns())
         self.flush()
 
-    def on_dead(self, why: str) -> None:
+    def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
         self.dead = why
         self._alarm.cancel()
+        try:
+            # Its runs count what it last said it made; the motors are uncertain.
+            self.session.robot_lost(f"the step clock stopped ({why})", progress, self._clock_ns())
+        except Exception:  # a bug: the motors must stop all the same
+            log.critical("could not account for the lost step process", exc_info=True)
         self._halt()  # the changes are not sent: there is no one to send them to
         self._settle(CLOCK_STOPPED)
 

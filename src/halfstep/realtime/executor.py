@@ -11,7 +11,7 @@ so the shell uses them without it.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -51,7 +51,10 @@ class Listener(Protocol):
 
     def on_reports(self, reports: Sequence[Report]) -> None: ...
 
-    def on_dead(self, why: str) -> None: ...
+    def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
+        """The executor is gone for good; ``progress``: what it said last of
+        its runs not over (run id -> steps made), if it said anything."""
+        ...
 
 
 class Executor(Protocol):

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from halfstep.engine.plan import PlanChange, RunDone, RunStarted
-from halfstep.robots.base import Robot, RobotError
+from halfstep.robots.base import Progress, Robot, RobotError
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,18 @@ class RobotHost:
             return _done(self.robot.poll(now_ns))
         except Exception as error:
             return self._failed(error)
+
+    def progress(self) -> dict[int, int] | None:
+        """The robot's runs not over yet, with the steps each has made (``None``:
+        this robot cannot say)."""
+        robot = self.robot
+        if not isinstance(robot, Progress):
+            return None
+        try:
+            return robot.progress()
+        except Exception:  # a bug: nothing to report, the rest goes on
+            log.critical("the robot's progress failed", exc_info=True)
+            return None
 
     def next_wake_ns(self) -> int | None:
         if self._fault is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 
 from halfstep.engine.ledger import Correction
-from halfstep.engine.session import Session
+from halfstep.engine.session import Session, Uncertain
 
 log = logging.getLogger("halfstep.realtime.clock")
 
@@ -41,6 +41,19 @@ def note_correction(c: Correction, *, stopping: bool) -> None:
         )
 
 
+def note_uncertain(mark: Uncertain) -> None:
+    """A driver could not count a run exactly: the position is marked (decisions.md 9)."""
+    how = "by an unknown amount" if mark.bound is None else f"by at most {mark.bound}"
+    log.warning(
+        "motor %d's position is uncertain: its driver could not count run %d exactly "
+        "(%d half-steps counted, off %s); HOME HERE (or homing) clears it",
+        mark.motor.value,
+        mark.run_id,
+        mark.steps,
+        how,
+    )
+
+
 def note_shift(shift_ns: int) -> None:
     """A set reached late starts now; everything after it moves (decisions.md 3)."""
     log.warning(
@@ -59,6 +72,8 @@ def note(session: Session, *, stopping: bool) -> int:
         note_correction(correction, stopping=stopping)
     for shift_ns in session.take_shifts():
         note_shift(shift_ns)
+    for mark in session.take_uncertain():
+        note_uncertain(mark)
     for stop in session.take_limit_stops():
         log.warning(
             "motor %d stops at its soft %s, position %d (a move with no end of its own, "

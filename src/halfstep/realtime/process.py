@@ -24,7 +24,9 @@ dropped and counted.
 Failure paths, none of which blocks the event loop:
 - the server gone (EOF, a parent that is no longer its parent, or the
   parent-death signal): the child stops every motor and exits at once;
-- the child gone (EOF): the server's ``on_dead`` is told; every later line
+- the child gone (EOF): the server's ``on_dead`` is told, with the child's
+  last progress (the steps each run had made, sent with every heartbeat and
+  report), so the counters count no further than that; every later line
   gets ``CLOCK_STOPPED``;
 - the child silent for ``HANG_S`` (stopped, or stuck in a driver): it is
   killed with SIGKILL and treated as gone; while a re-init is under way the
@@ -115,6 +117,8 @@ class StepProcess:
         self._halted: asyncio.Future[None] | None = None  # the child's "halted", or EOF
         self._closing = False
         self.dead: str | None = None  # why, once the child is gone
+        # What the child said last of its runs not over: run id -> steps made.
+        self.progress: dict[int, int] | None = None
 
     # -- facts ------------------------------------------------------------------
 
@@ -286,6 +290,8 @@ class StepProcess:
         kind = message[0]
         listener = self._listener
         if kind == "reports":
+            if len(message) > 2:
+                self.progress = message[2]
             if listener is not None:
                 listener.on_reports(message[1])
         elif kind == "log":
@@ -299,7 +305,8 @@ class StepProcess:
                 listener.on_reports(message[1])
             if self._halted is not None and not self._halted.done():
                 self._halted.set_result(None)
-        # "beat": nothing but the time it came, noted above
+        elif kind == "beat" and len(message) > 1:
+            self.progress = message[1]  # and the time it came, noted above
 
     def _watch(self) -> None:
         limit = self.hang_limit_s
@@ -343,7 +350,7 @@ class StepProcess:
         if self._halted is not None and not self._halted.done():
             self._halted.set_result(None)
         if self._listener is not None:
-            self._listener.on_dead(why)
+            self._listener.on_dead(why, self.progress)
 
     def _detach(self) -> None:
         if self._watchdog is not None:

@@ -97,6 +97,17 @@ class Robot(Protocol):
 
 
 @runtime_checkable
+class Progress(Protocol):
+    """A robot that can say, at any time, how many steps each of its runs not
+    over yet has made (``StepTimer``): its step process reports it with each
+    heartbeat, so a server that loses the process knows where it stood."""
+
+    def progress(self) -> dict[int, int]:
+        """Run id -> steps made so far, for every run not over yet."""
+        ...
+
+
+@runtime_checkable
 class StepDriver(Protocol):
     """Motors that make one half-step when told (GPIO lines, the simulation).
 

@@ -31,11 +31,13 @@ Invariants (time only going forward):
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
-planner refuses a command that would ask for more. A run that falls further
-behind its plan than ``behind_limit_ns`` (one long stall, or a machine too
-slow for the steps asked, whose shifts add up) makes ``poll`` raise
-``RobotError`` naming the cause: every motor stops and the robot is in fault
-until ``R!!``.
+planner refuses a command that would ask for more. A stall longer than
+``behind_limit_ns`` (a step due that long ago, on its run's shifted time
+line: a backlog of steps is never made, so it is never the measure) makes
+``poll`` raise ``RobotError`` naming the cause: every motor stops and the
+robot is in fault until ``R!!``. A machine merely too slow for the steps asked
+shifts its runs again and again: they run slower than planned, and their cuts
+end them with the steps really made.
 """
 
 from __future__ import annotations
@@ -68,8 +70,8 @@ DEFAULT_LEAD_NS = 5 * MS
 # deliver 300,000 a second here before it fell behind; a third of that leaves
 # room for a slower machine (a Raspberry Pi) and for the GPIO writes.
 DEFAULT_MAX_STEP_RATE = 100_000
-# A run behind its plan by more than this is not keeping up: a stall that
-# long already makes the motors stutter; past it the robot faults.
+# A stall longer than this (a step due that long ago) already makes the
+# motors stutter: past it the robot faults.
 DEFAULT_BEHIND_LIMIT_NS = 500 * MS
 
 
@@ -86,6 +88,7 @@ class _Pending:
     planned_ns: int | None = None
     after_ns: int | None = None
     made_ns: int | None = None
+    unsure: int = 0  # a step whose write raised: made or not, nobody knows
 
     def planned(self) -> int:
         """The plan's instant of the next step to make (``delivered + 1``)."""
@@ -125,7 +128,8 @@ class _Pending:
         self.delivered += 1
 
     def done(self) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, self.delivered)
+        run = self.run
+        return RunDone(run.run_id, run.motor, run.direction, self.delivered, self.unsure)
 
 
 class StepTimer:
@@ -212,15 +216,23 @@ class StepTimer:
                 scheduled[index] = None
                 batch.append((due_ns, index))
             written = 0
+            stepping: _Pending | None = None
             try:
                 for due_ns, index in batch:
                     pending = self._pending[index][0]
                     late = now_ns - due_ns
-                    if late and pending.shift_ns + late > self._behind_ns:
-                        self._fall_behind(pending.shift_ns + late)
+                    if late > self._behind_ns:
+                        self._fall_behind(late)
+                    stepping = pending
                     self.driver.step(MOTORS[index], pending.run.direction, due_ns)
+                    stepping = None
                     written += 1
-            finally:  # a step that raised is not counted; those written before it are
+            finally:
+                # A step that raised is not counted, but its lines may have
+                # changed: its run's count is then at most one off. Those
+                # written before it are counted.
+                if stepping is not None:
+                    stepping.unsure = 1
                 self._account(batch[:written], now_ns)
             budget -= written
             if work_clock() > give_up:
@@ -239,6 +251,12 @@ class StepTimer:
             pending.made()
             self.steps_made += 1
             self._schedule(MOTORS[index])
+
+    def progress(self) -> dict[int, int]:
+        """The steps made so far of each run not over yet, by run id (the step
+        process sends it with its heartbeat: a server that loses the process
+        counts no further than this)."""
+        return {p.run.run_id: p.delivered for queue in self._pending for p in queue}
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap

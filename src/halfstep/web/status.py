@@ -18,7 +18,7 @@ from typing import Any
 from halfstep.engine.views import QueuedView, SessionView, SetView
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.formatter import format_instruction, format_set
-from halfstep.protocol.model import MOTORS
+from halfstep.protocol.model import MOTORS, Motor
 
 # Queued sets a status message spells out; the rest are only counted. Enough
 # to show what comes next; a frontend that needs them all can keep its own.
@@ -42,6 +42,8 @@ class Sample:
     fault: str | None
     positions: tuple[int, ...] = (0,) * len(MOTORS)  # decisions.md 9
     homed: tuple[bool, ...] = (False,) * len(MOTORS)
+    # Motors whose position is uncertain, with the bound (None: unknown).
+    uncertain: tuple[tuple[Motor, int | None], ...] = ()
 
     @property
     def moving(self) -> bool:
@@ -61,12 +63,14 @@ def take_sample(session: SessionView, now_ns: int) -> Sample:
         session.fault,
         engine.positions(),
         engine.homed(),
+        tuple(session.uncertainty().items()),
     )
 
 
 def status_body(sample: Sample, arm: ArmSpec) -> dict[str, Any]:
     """The status message without its ``type``, ``seq`` and time fields."""
     motors = []
+    uncertain = dict(sample.uncertain)
     for motor, counter, running in zip(MOTORS, sample.counters, sample.running, strict=True):
         spec = arm[motor]
         scale = spec.halfsteps_per_degree
@@ -84,7 +88,8 @@ def status_body(sample: Sample, arm: ArmSpec) -> dict[str, Any]:
                     round(float(position / scale), _DEGREE_PLACES) if scale else None
                 ),
                 "homed": sample.homed[motor],
-                "uncertain": False,  # marked after faults: a later change (issue 22)
+                "uncertain": motor in uncertain,
+                "bound": uncertain.get(motor, 0),
                 "min": spec.min,
                 "max": spec.max,
             }
