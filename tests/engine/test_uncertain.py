@@ -155,3 +155,39 @@ def test_a_run_it_never_named_made_nothing_by_then_and_a_cut_bounds_the_rest() -
         (jog.run.run_id, 25, 5),
         (back.run.run_id, 0, 20),
     ]
+
+
+def test_a_silent_driver_is_counted_as_it_last_said_until_it_reports() -> None:
+    """Silent too long: the plan stops, the counters go back to what it last
+    said, the motors are uncertain (by how much is not known yet). Then it
+    answers after all: its own counts replace the estimate, and the mark lifts."""
+    session = Session()
+    session.line("C!W!0,R,U,0,1|1,R,U,0,1", 0)
+    base, shoulder = started(session)
+    session.robot_silent("the step process said nothing for 0.3 s", {base.run.run_id: 30}, 80 * MS)
+    assert session.fault == "the step process said nothing for 0.3 s"
+    assert session.engine.counters()[:2] == (30, 0)
+    assert session.uncertainty() == {Motor.BASE: None, Motor.SHOULDER: None}
+    assert counters(session, 200 * MS)[:2] == (30, 0)  # no longer running on
+    session.driver_done(
+        [
+            RunDone(base.run.run_id, Motor.BASE, 1, 84),
+            RunDone(shoulder.run.run_id, Motor.SHOULDER, 1, 83, error_bound=1),
+        ]
+    )
+    assert session.engine.counters()[:2] == (84, 83)
+    assert session.uncertainty() == {Motor.SHOULDER: 1}
+
+
+def test_a_silent_driver_then_found_gone_gets_its_bound() -> None:
+    session = Session()
+    session.line("C!W!5,R,U,0,1", 0)
+    (jog,) = started(session)
+    session.robot_silent("silent", {jog.run.run_id: 30}, 80 * MS)
+    assert session.uncertainty() == {Motor.PLIER: None}
+    # Killed at 400 ms: it may have made every step due by then, 400.
+    session.robot_lost("the step clock stopped (killed)", {jog.run.run_id: 30}, 400 * MS)
+    assert session.engine.counters()[5] == 30
+    assert session.uncertainty() == {Motor.PLIER: 370}
+    assert session.line("HOME HERE 5", 400 * MS) == Answered(OK)
+    assert session.uncertainty() == {}

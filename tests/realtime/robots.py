@@ -26,11 +26,15 @@ class JournalRobot(SimRobot):
         step_cost_s: float = 0.0,
         fail_at_step: int | None = None,
         fail_reinit: str | None = None,
+        log_steps: bool = False,
     ) -> None:
         super().__init__(clock_ns, fail_reinit=fail_reinit)
         self.journal = journal
         self.step_cost_s = step_cost_s
         self.fail_at_step = fail_at_step
+        # Each step written out at once (``step MOTOR DIRECTION``), so the
+        # steps made survive a SIGKILL of the child.
+        self._steps_file = open(journal, "a", encoding="ascii") if log_steps else None  # noqa: SIM115
 
     def note(self, what: str) -> None:
         with open(self.journal, "a", encoding="ascii") as file:
@@ -45,6 +49,9 @@ class JournalRobot(SimRobot):
             while time.perf_counter() < until:
                 pass
         super().step(motor, direction, due_ns)
+        if self._steps_file is not None:
+            self._steps_file.write(f"step {motor.value} {direction}\n")
+            self._steps_file.flush()
 
     def idle_all(self) -> None:
         super().idle_all()
@@ -71,6 +78,16 @@ class _Refusing(SimRobot):
 
 def refusing_robot(clock_ns: Callable[[], int]) -> Robot:
     return StepTimer(_Refusing(clock_ns))
+
+
+def steps_in_journal(path: str) -> list[int]:
+    """Each motor's signed steps, from the ``step`` lines of a journal."""
+    made = [0] * 6
+    for line in read_journal(path):
+        if line.startswith("step "):
+            _, motor, direction = line.split()
+            made[int(motor)] += int(direction)
+    return made
 
 
 def read_journal(path: str) -> list[str]:

@@ -35,7 +35,13 @@ from halfstep.realtime.process import DEFAULT_TIMING
 from halfstep.realtime.wire import FrameReader, frame
 from halfstep.robots import RobotError, SimRobot, StepTimer
 
-from .robots import journal_robot, last_positions, read_journal, refusing_robot
+from .robots import (
+    journal_robot,
+    last_positions,
+    read_journal,
+    refusing_robot,
+    steps_in_journal,
+)
 
 DEADLINE_S = 15.0  # for what takes well under a second on an idle machine
 TIMING = TimingSettings(realtime="off")
@@ -184,6 +190,56 @@ def test_a_hung_child_gets_clients_an_err_within_a_second(tmp_path: Path) -> Non
 
     run(test)
     assert not _alive(process.pid)
+
+
+def test_a_frozen_child_is_counted_no_further_than_it_said_and_marked_uncertain(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Issue 22: while a frozen step process waited to be killed, I!! counted
+    steps it did not make. Now, silent for 0.3 s, the plan stops and the
+    counters go back to what it last reported; once it is killed, each
+    moving motor is uncertain with a bound that holds the true count."""
+    journal = str(tmp_path / "journal")
+    process, clock = started(journal_robot(journal, log_steps=True))
+    replies: list[tuple[int, ...]] = []
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1|1,L,U,0,2") == OK
+        await asyncio.sleep(0.3)
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGSTOP)
+        stopped_at = time.monotonic()
+        while time.monotonic() - stopped_at < 5:
+            reply = await answer(clock, "I!!")
+            if reply == CLOCK_STOPPED:
+                break
+            assert isinstance(reply, Counters)
+            replies.append(reply.values)
+            await asyncio.sleep(0.01)
+        assert clock.dead is not None
+        await clock.close("test over")
+
+    with caplog.at_level(logging.WARNING, logger="halfstep"):
+        run(test)
+    made = steps_in_journal(journal)
+    counters = clock.session.engine.counters()
+    marks = clock.session.uncertainty()
+    assert made[0] > 0 and made[1] < 0
+    # The counters stopped running on before the kill: the last replies are
+    # all the same, and are the counters left after it.
+    assert len(set(replies[-5:])) == 1, replies[-8:]
+    assert replies[-1] == counters
+    for motor, true in enumerate(made[:2]):
+        bound = marks[Motor(motor)]
+        assert bound is not None
+        counted = counters[motor]
+        assert abs(counted) <= abs(true), "counted steps it did not make"
+        assert abs(true - counted) <= bound, (
+            f"motor {motor}: {true} not within {counted} +- {bound}"
+        )
+    assert set(marks) == {Motor.BASE, Motor.SHOULDER}
+    assert any("position is uncertain" in r.getMessage() for r in caplog.records)
 
 
 def test_a_slow_robot_runs_slower_never_in_bursts_and_the_counters_follow_it(

@@ -210,6 +210,8 @@ class Session:
         # Motors whose position is uncertain: the bound of each run that made it so.
         self._uncertain: dict[Motor, dict[int, int | None]] = {}
         self._uncertain_notes: list[Uncertain] = []
+        # Runs of a silent driver counted by what it said last: run id -> steps.
+        self._estimated: dict[int, int] = {}
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
@@ -402,14 +404,37 @@ class Session:
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
         for item in done:
-            self._in_driver.pop(item.run_id, None)
-            self._correct(self._ledger.driver_final(item))
+            known = self._in_driver.pop(item.run_id, None)
+            estimate = self._estimated.pop(item.run_id, None)
+            if estimate is not None and known is not None:
+                # Its own report after the session estimated it (it was silent):
+                # the counter moves from the estimate to what it says.
+                if item.steps != estimate:
+                    self._correct(Correction(known[0], estimate, item.steps, expected=True))
+            else:
+                self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
-            if not item.exact:
-                self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
-                self._uncertain_notes.append(
-                    Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
-                )
+            self._mark(item)
+
+    def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
+        """The driver has said nothing for too long (its step process may be
+        frozen): every motor stops in the plan, so the counters count no
+        further; each run it has not reported over counts what it last said
+        (``progress``: run id -> steps made; a run it did not name, none),
+        its motor uncertain by an unknown amount, until it reports (its
+        counts then replace these) or is found gone (``robot_lost``)."""
+        self.robot_fault(why, now_ns)
+        for run_id, (run, _) in list(self._in_driver.items()):
+            if run_id in self._estimated:
+                continue
+            planned = self._ledger.engine_count(run_id)
+            made = progress.get(run_id, 0) if progress is not None else planned or 0
+            made = made if planned is None else min(made, planned)
+            self._correct(
+                self._ledger.driver_final(RunDone(run_id, run.motor, run.direction, made))
+            )
+            self._estimated[run_id] = made
+            self._mark(RunDone(run_id, run.motor, run.direction, made, None))
 
     def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver is gone for good (its step process died or was killed at
@@ -422,15 +447,37 @@ class Session:
         self.robot_fault(why, now_ns)
         estimates = []
         for run_id, (run, shift) in list(self._in_driver.items()):
+            estimate = self._estimated.get(run_id)
+            # At most the steps due by now; and, unless it was silent (it may
+            # have stepped past the plan's stop before it read it), its count
+            # in the plan.
+            upper = run.steps_until(now_ns - shift)
             planned = self._ledger.engine_count(run_id)
-            due = run.steps_until(now_ns - shift)
-            upper = due if planned is None else min(planned, due)
+            if estimate is None and planned is not None:
+                upper = min(upper, planned)
             if progress is None:
-                estimates.append(RunDone(run_id, run.motor, run.direction, upper, None))
+                made = upper if estimate is None else estimate
+                estimates.append(RunDone(run_id, run.motor, run.direction, made, None))
                 continue
-            made = min(progress.get(run_id, 0), upper)
+            made = max(min(progress.get(run_id, 0), upper), estimate or 0)
+            upper = max(upper, made)
             estimates.append(RunDone(run_id, run.motor, run.direction, made, upper - made))
         self.driver_done(estimates)
+
+    def _mark(self, item: RunDone) -> None:
+        """A run over: its motor is uncertain if the driver could not count it
+        exactly; an exact count of a run once estimated lifts its mark."""
+        if item.exact:
+            bounds = self._uncertain.get(item.motor)
+            if bounds is not None and item.run_id in bounds:
+                del bounds[item.run_id]
+                if not bounds:
+                    del self._uncertain[item.motor]
+            return
+        self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
+        self._uncertain_notes.append(
+            Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
+        )
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""

@@ -135,6 +135,20 @@ class StepClock:
                 self.session.robot_fault(report.message, self._clock_ns())
         self.flush()
 
+    def on_silent(self, why: str, progress: Mapping[int, int] | None) -> None:
+        """The step process may be frozen: every motor stops in the plan (a
+        fault, until ``R!!``), so ``I!!`` counts no further than it last said."""
+        if self.dead is not None or self._stopping:
+            return
+        log.error("the step process is not answering (%s): every motor is stopped", why)
+        try:
+            self.session.robot_silent(
+                f"the step process is not answering ({why})", progress, self._clock_ns()
+            )
+        except Exception as error:
+            self._halt(error)
+        self.flush()
+
     def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
         self.dead = why
         self._alarm.cancel()

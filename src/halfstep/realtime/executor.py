@@ -51,6 +51,11 @@ class Listener(Protocol):
 
     def on_reports(self, reports: Sequence[Report]) -> None: ...
 
+    def on_silent(self, why: str, progress: Mapping[int, int] | None) -> None:
+        """The executor has said nothing for a while (it may be frozen);
+        ``progress`` as for ``on_dead``. It may still answer, or be found dead."""
+        ...
+
     def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
         """The executor is gone for good; ``progress``: what it said last of
         its runs not over (run id -> steps made), if it said anything."""

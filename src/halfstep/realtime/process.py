@@ -28,9 +28,12 @@ Failure paths, none of which blocks the event loop:
   last progress (the steps each run had made, sent with every heartbeat and
   report), so the counters count no further than that; every later line
   gets ``CLOCK_STOPPED``;
-- the child silent for ``HANG_S`` (stopped, or stuck in a driver): it is
-  killed with SIGKILL and treated as gone; while a re-init is under way the
-  robot's ``reinit_timeout_ns`` is added (a board reconnecting is silent);
+- the child silent for ``SILENT_S``: the server's ``on_silent`` is told (the
+  plan stops every motor, so the counters count no further than the child's
+  last progress); silent for ``HANG_S`` (stopped, or stuck in a driver): it
+  is killed with SIGKILL and treated as gone; while a re-init is under way
+  the robot's ``reinit_timeout_ns`` is added to both (a board reconnecting is
+  silent);
 - SIGTERM sent to the child itself: it stops every motor and exits.
 """
 
@@ -72,6 +75,9 @@ DEFAULT_TIMING = TimingSettings()
 # system call): it is killed. Far above a machine stall (up to 120 ms seen
 # here), well below the 1 s a client waits at most for its ERR.
 HANG_S = 0.6
+# Silent for this long (three heartbeats missed) and the child is taken for
+# not stepping: the plan stops, so the counters stop too (decisions.md 9).
+SILENT_S = 0.3
 _START_TIMEOUT_S = 60.0  # spawning re-imports halfstep: slow on a loaded machine
 # Bytes the server may have queued for a child that does not read before it
 # counts as hung: thousands of turns of plan changes.
@@ -116,6 +122,7 @@ class StepProcess:
         self._reinits: deque[asyncio.Future[str | None]] = deque()
         self._halted: asyncio.Future[None] | None = None  # the child's "halted", or EOF
         self._closing = False
+        self._silent_told = False  # on_silent said, since the child was last heard
         self.dead: str | None = None  # why, once the child is gone
         # What the child said last of its runs not over: run id -> steps made.
         self.progress: dict[int, int] | None = None
@@ -276,6 +283,7 @@ class StepProcess:
                 self._gone("it closed its end")
                 return
             self._last_heard = time.monotonic()
+            self._silent_told = False
             try:
                 messages = self._reader.feed(data)
             except (WireError, Exception) as error:
@@ -310,8 +318,9 @@ class StepProcess:
 
     def _watch(self) -> None:
         limit = self.hang_limit_s
+        silent_limit = limit - (HANG_S - SILENT_S)
         silent = time.monotonic() - self._last_heard
-        if silent > limit:
+        if silent > silent_limit:
             self._readable()  # what came meanwhile counts, if anything did
             silent = time.monotonic() - self._last_heard
         if self.dead is not None:
@@ -319,6 +328,12 @@ class StepProcess:
         if silent > limit:
             self._hung(f"it said nothing for {silent:.1f} s")
             return
+        if silent > silent_limit and not self._silent_told and not self._closing:
+            self._silent_told = True
+            if self._listener is not None:
+                self._listener.on_silent(f"it said nothing for {silent:.1f} s", self.progress)
+            if self.dead is not None:
+                return
         assert self._loop is not None
         self._watchdog = self._loop.call_later(BEAT_S, self._watch)
 
