@@ -157,8 +157,13 @@ def test_a_killed_child_is_noticed_at_once(
         clock.start()
         assert await answer(clock, "C!W!0,R,U,0,1") == OK
         assert process.pid is not None
+        await asyncio.sleep(0.2)  # a heartbeat or two: what it made so far
         os.kill(process.pid, signal.SIGKILL)
         await wait_for(lambda: clock.dead is not None, "the death to be noticed", 5)
+        # Its jog counts what it last reported, uncertain by what it may have made since.
+        marks = clock.session.uncertainty()
+        assert set(marks) == {Motor.BASE}
+        assert marks[Motor.BASE] is not None and marks[Motor.BASE] > 0
         assert await answer(clock, "I!!") == CLOCK_STOPPED
         assert await answer(clock, "R!!") == CLOCK_STOPPED
         await clock.close("test over")
