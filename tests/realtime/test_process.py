@@ -35,7 +35,13 @@ from halfstep.realtime.process import DEFAULT_TIMING
 from halfstep.realtime.wire import FrameReader, frame
 from halfstep.robots import RobotError, SimRobot, StepTimer
 
-from .robots import journal_robot, last_positions, read_journal, refusing_robot
+from .robots import (
+    journal_robot,
+    last_positions,
+    read_journal,
+    refusing_robot,
+    steps_in_journal,
+)
 
 DEADLINE_S = 15.0  # for what takes well under a second on an idle machine
 TIMING = TimingSettings(realtime="off")
@@ -92,7 +98,9 @@ def test_runs_are_made_in_the_child_and_the_counters_are_its_positions(tmp_path:
         assert isinstance(reply, Counters)
         assert reply.values[:2] == (20, -10)
         assert last_positions(journal) == list(reply.values)
-        assert clock.corrections == 0
+        # (A stall of the machine may shift motor 2's endless run, which then
+        # makes fewer steps by its cut than planned: the counter is corrected
+        # to them, so the counters are the journal's positions either way.)
 
     run(test)
     assert not _alive(process.pid)
@@ -149,8 +157,13 @@ def test_a_killed_child_is_noticed_at_once(
         clock.start()
         assert await answer(clock, "C!W!0,R,U,0,1") == OK
         assert process.pid is not None
+        await asyncio.sleep(0.2)  # a heartbeat or two: what it made so far
         os.kill(process.pid, signal.SIGKILL)
         await wait_for(lambda: clock.dead is not None, "the death to be noticed", 5)
+        # Its jog counts what it last reported, uncertain by what it may have made since.
+        marks = clock.session.uncertainty()
+        assert set(marks) == {Motor.BASE}
+        assert marks[Motor.BASE] is not None and marks[Motor.BASE] > 0
         assert await answer(clock, "I!!") == CLOCK_STOPPED
         assert await answer(clock, "R!!") == CLOCK_STOPPED
         await clock.close("test over")
@@ -184,23 +197,77 @@ def test_a_hung_child_gets_clients_an_err_within_a_second(tmp_path: Path) -> Non
     assert not _alive(process.pid)
 
 
-def test_a_slow_robot_falls_behind_faults_and_the_server_stays_up(tmp_path: Path) -> None:
+def test_a_frozen_child_is_counted_no_further_than_it_said_and_marked_uncertain(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Issue 22: while a frozen step process waited to be killed, I!! counted
+    steps it did not make. Now, silent for 0.3 s, the plan stops and the
+    counters go back to what it last reported; once it is killed, each
+    moving motor is uncertain with a bound that holds the true count."""
+    journal = str(tmp_path / "journal")
+    process, clock = started(journal_robot(journal, log_steps=True))
+    replies: list[tuple[int, ...]] = []
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1|1,L,U,0,2") == OK
+        await asyncio.sleep(0.3)
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGSTOP)
+        stopped_at = time.monotonic()
+        while time.monotonic() - stopped_at < 5:
+            reply = await answer(clock, "I!!")
+            if reply == CLOCK_STOPPED:
+                break
+            assert isinstance(reply, Counters)
+            replies.append(reply.values)
+            await asyncio.sleep(0.01)
+        assert clock.dead is not None
+        await clock.close("test over")
+
+    with caplog.at_level(logging.WARNING, logger="halfstep"):
+        run(test)
+    made = steps_in_journal(journal)
+    counters = clock.session.engine.counters()
+    marks = clock.session.uncertainty()
+    assert made[0] > 0 and made[1] < 0
+    # The counters stopped running on before the kill: the last replies are
+    # all the same, and are the counters left after it.
+    assert len(set(replies[-5:])) == 1, replies[-8:]
+    assert replies[-1] == counters
+    for motor, true in enumerate(made[:2]):
+        bound = marks[Motor(motor)]
+        assert bound is not None
+        counted = counters[motor]
+        assert abs(counted) <= abs(true), "counted steps it did not make"
+        assert abs(true - counted) <= bound, (
+            f"motor {motor}: {true} not within {counted} +- {bound}"
+        )
+    assert set(marks) == {Motor.BASE, Motor.SHOULDER}
+    assert any("position is uncertain" in r.getMessage() for r in caplog.records)
+
+
+def test_a_slow_robot_runs_slower_never_in_bursts_and_the_counters_follow_it(
+    tmp_path: Path,
+) -> None:
     # 6 motors x 10,000 half-steps a second is within the declared limit, but
-    # this robot takes 0.2 ms a step: it cannot keep up.
+    # this robot takes 0.2 ms a step: it cannot keep up. No step is made in a
+    # burst to catch up (decisions.md 3): its runs fall behind their plan, and
+    # the stop ends them with the steps really made, which the counters count.
     journal = str(tmp_path / "journal")
     _, clock = started(journal_robot(journal, step_cost_s=0.0002), fast_arm("0.0001"))
 
     async def test() -> None:
         clock.start()
         assert await answer(clock, "C!W!A,R,U,0,1") == OK
-        await wait_for(lambda: clock.session.fault is not None, "the fault", 10)
-        assert clock.session.fault is not None
-        assert clock.session.fault.startswith("the step clock fell ")
-        assert "behind" in clock.session.fault
+        await asyncio.sleep(0.5)
+        assert await answer(clock, "C!W!A,N,H,0,1") == OK
         await wait_for(lambda: not moving(clock), "every motor to stop")
-        await asyncio.sleep(0.2)  # the last reports
+        await wait_for(lambda: clock.session.unpaired == 0, "the driver's reports")
         values = (await answer(clock, "I!!")).values  # type: ignore[union-attr]
-        assert await answer(clock, "R!!") == OK
+        assert clock.session.fault is None
+        assert clock.corrections > 0  # the plan counted far more than was made
+        assert 0 < sum(values) < 6 * 10_000 * 0.5 / 2
         await clock.close("test over")
         assert last_positions(journal) == list(values)
 
@@ -319,7 +386,8 @@ def test_the_child_reports_the_runs_a_halt_ended_before_it_exits() -> None:
     run = Run(1, Motor.BASE, 1, ms, ms, None)
     ours.sendall(frame(("plan", [RunStarted(run)])))
     assert child.read()
-    timer.poll(5 * ms)  # five steps made
+    for k in range(1, 6):
+        timer.poll(k * ms)  # five steps made, each on time
     ours.sendall(frame(("plan", [Halt()])) + frame(("halt", "shutting down")))
     assert not child.read()
     child.out.flush()

@@ -16,7 +16,8 @@ from typing import Any
 import pytest
 
 from halfstep.config import parse_config
-from halfstep.engine.plan import RunCut, RunDone
+from halfstep.engine import ramp
+from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
 from halfstep.engine.session import Accepted, Rejected, Session, Waiting
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
@@ -370,8 +371,9 @@ def test_a_replacing_command_keeps_the_coils_energised() -> None:
 def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
     rig = Rig(mixed_settings())
     rig.line("C!W!0,R,U,0,1", 0)
-    rig.clock.now = 6 * MS  # a stall: the cut below reaches the driver after step 6
-    rig.report(rig.timer.poll(6 * MS))
+    while (wake := rig.timer.next_wake_ns()) is not None and wake <= 6 * MS:
+        rig.clock.now = wake  # each step on time, but the cut below reaches it after step 6
+        rig.report(rig.timer.poll(wake))
     rig.session.line("C!W!0,N,S,0,1", 3 * MS + 500_000)
     changes = rig.session.take_changes()
     assert [c for c in changes if isinstance(c, RunCut)] == [RunCut(1, Motor.BASE, 3, 3_500_000)]
@@ -383,6 +385,31 @@ def test_a_late_cut_keeps_the_steps_made_and_the_counter_follows() -> None:
     (correction,) = rig.session.take_corrections()
     assert (correction.planned, correction.made) == (3, 6)
     assert rig.session.engine.counters()[0] == 6
+
+
+def test_a_stall_shifts_the_writes_and_the_counter_follows_the_steps_made() -> None:
+    rig = Rig(mixed_settings())
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.run_until_idle(2 * MS)
+    rig.poll(4 * MS + 300_000)  # a stall: step 3 was due at 3 ms, step 4 at 4 ms
+    rig.session.line("C!W!0,N,S,0,1", 6 * MS)  # a stop at 6 ms, reaching the driver in time
+    rig.clock.now = 4 * MS + 300_001
+    rig.report(rig.timer.execute(rig.session.take_changes(), rig.clock.now))
+    rig.run_until_idle()
+    # No burst: step 4 follows step 3 one interval later; step 5 would come
+    # after the cut's instant, so the run ends with 4 steps where the plan
+    # counted 6, and the coils are released with the last step made.
+    assert rig.writes(COILS[0]) == [
+        (MS, HALF_STEP_PHASES[1]),
+        (2 * MS, HALF_STEP_PHASES[2]),
+        (4 * MS + 300_000, HALF_STEP_PHASES[3]),
+        (5 * MS + 300_000, HALF_STEP_PHASES[4]),
+        (5 * MS + 300_000, (0, 0, 0, 0)),
+    ]
+    assert rig.done == [RunDone(1, Motor.BASE, 1, 4)]
+    (correction,) = rig.session.take_corrections()
+    assert (correction.planned, correction.made) == (6, 4)
+    assert rig.session.engine.counters()[0] == 4
 
 
 def test_coils_held_when_release_when_idle_is_false() -> None:
@@ -425,6 +452,56 @@ def test_stepdir_pulses_at_their_due_times_both_ways() -> None:
         (5 * MS, {PLIER_ENABLE: 0}),
     ]
     assert rig.session.engine.counters()[5] == 1
+
+
+def test_ramped_runs_are_written_at_their_exact_instants() -> None:
+    """decisions.md 8: a coil motor and a STEP/DIR one on ramps, one cut and
+    slowed down, the other reversing; the lines change at each step's instant."""
+    clock = VirtualClock()
+    fake = FakeGpiod(clock)
+    settings = mixed_settings()
+    timer = StepTimer(robot_on(fake, settings), work_clock_ns=clock)
+    timer.open()
+    a = ramp.accel_per_ns2(20_000)
+    (jog,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, a)
+    (move,) = ramp.move(ramp.at_rest(0), -1, 120, 2 * MS, a)
+    cut_ns = 100 * MS
+    kept, state = jog.cut(cut_ns)
+    back = ramp.move(state, -1, 30, MS, a)  # slows to rest, then 30 back
+    runs = {
+        "jog": Run(1, Motor.ELBOW, 1, jog.time_of_step(1), MS, None, jog),
+        "move": Run(2, Motor.PLIER, -1, move.time_of_step(1), 2 * MS, 120, move),
+    }
+    later = [
+        Run(3 + i, Motor.ELBOW, m.direction, m.time_of_step(1), MS, m.count, m)
+        for i, m in enumerate(back)
+    ]
+    done = timer.execute([RunStarted(r) for r in runs.values()], 0)
+
+    def drive(end_ns: int) -> None:
+        nonlocal done
+        while (wake := timer.next_wake_ns()) is not None and wake <= end_ns:
+            clock.now = wake
+            done += timer.poll(wake)
+
+    drive(cut_ns - 5 * MS)
+    clock.now = cut_ns - 5 * MS
+    done += timer.execute(
+        [RunCut(1, Motor.ELBOW, kept, cut_ns), *(RunStarted(r) for r in later)], clock.now
+    )
+    drive(10**10)
+    expected: list[Made] = [(Motor.ELBOW, 1, jog.time_of_step(k)) for k in range(1, kept + 1)]
+    for run in [runs["move"], *later]:
+        assert run.count is not None
+        expected += [(run.motor, run.direction, run.step_ns(k)) for k in range(1, run.count + 1)]
+    made = steps_on_the_lines(fake, settings)
+    assert sorted(made, key=lambda s: (s[2], s[0])) == sorted(expected, key=lambda s: (s[2], s[0]))
+    assert [t for _, _, t in made] == sorted(t for _, _, t in made)
+    assert sorted((d.run_id, d.steps) for d in done) == [
+        (1, kept),
+        (2, 120),
+        *((r.run_id, r.count) for r in later),
+    ]
 
 
 # -- start-up validation -------------------------------------------------------------
@@ -596,6 +673,9 @@ def test_a_failed_write_stops_everything_and_r_recovers() -> None:
     rig.report(done)
     assert rig.session.engine.idle
     assert rig.session.engine.counters()[:2] == (2, 2)  # the counters follow the motors
+    # The base's third write failed: made or not, nobody knows. Its position is
+    # marked uncertain, by one half-step at most.
+    assert rig.session.uncertainty() == {Motor.BASE: 1}
     reply = rig.line("C!W!2,R,H,5,1", 4 * MS)
     assert isinstance(reply, Error)
     assert "robot fault: gpio: write failed" in reply.message

@@ -43,6 +43,12 @@ shell calls ``handle_timer`` then).
   half-steps a second than the robot keeps up with; ``driver_done`` pairs the
   driver's reports with the engine's counts (the ``Ledger``) and corrects a
   counter that differs; a fault refuses motion until ``R!!``.
+- Honest counters (decisions.md 9). A driver that cannot say exactly how many
+  steps a run made (``RunDone.error_bound``) marks its motor's position
+  uncertain, with the bound; so does a driver that is gone (``robot_lost``:
+  a dead or killed step process), whose runs are counted no further than it
+  last reported, plus what it may have made since. ``HOME HERE`` clears the
+  mark; ``STATUS`` shows it, ``take_uncertain`` gives it to the log.
 
 Invariants:
 - every line is parsed once; a line the engine takes is applied once, after
@@ -58,7 +64,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -76,13 +82,20 @@ from halfstep.engine.events import (
 from halfstep.engine.homing import HOMING_IN_PROGRESS, Homing, is_stop
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
-from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
 from halfstep.engine.rates import arm_rate, rate_over, set_intervals
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
-from halfstep.protocol.model import Action, ChainModifier, Command, SpecialAction, SpecialKind
+from halfstep.protocol.model import (
+    Action,
+    ChainModifier,
+    Command,
+    Motor,
+    SpecialAction,
+    SpecialKind,
+)
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
 from halfstep.protocol.words import (
@@ -158,6 +171,18 @@ class Answered:
 Outcome = Accepted | Rejected | Held | Waiting | Answered
 
 
+@dataclass(frozen=True, slots=True)
+class Uncertain:
+    """A run the driver could not count exactly: its motor's position is now
+    uncertain (decisions.md 9). ``bound``: at most that many half-steps off,
+    either way; ``None``: no bound known."""
+
+    motor: Motor
+    run_id: int
+    steps: int  # the best estimate, now in the counter
+    bound: int | None
+
+
 def empties_chain(command: Command) -> bool:
     """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
     so it need not wait for them to be worked through."""
@@ -201,6 +226,14 @@ class Session:
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
         self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
+        # Runs the driver has not reported over yet, as the engine made them,
+        # with the shift they were sent with (a lost driver's estimate needs them).
+        self._in_driver: dict[int, tuple[Run, int]] = {}
+        # Motors whose position is uncertain: the bound of each run that made it so.
+        self._uncertain: dict[Motor, dict[int, int | None]] = {}
+        self._uncertain_notes: list[Uncertain] = []
+        # Runs of a silent driver counted by what it said last: run id -> steps.
+        self._estimated: dict[int, int] = {}
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
@@ -258,6 +291,16 @@ class Session:
         """How many lines wait for the catch-up."""
         return len(self._held)
 
+    def uncertainty(self) -> dict[Motor, int | None]:
+        """The motors whose position is uncertain, each with how many
+        half-steps it may be off at most (``None``: unknown), until ``HOME
+        HERE`` (decisions.md 9)."""
+        marks: dict[Motor, int | None] = {}
+        for motor, bounds in self._uncertain.items():
+            values = list(bounds.values())
+            marks[motor] = None if None in values else sum(b for b in values if b is not None)
+        return marks
+
     @property
     def unpaired(self) -> int:
         """Runs over on one side only (the engine's or the driver's): the
@@ -301,6 +344,11 @@ class Session:
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call (for the log)."""
         return self.engine.take_limit_stops()
+
+    def take_uncertain(self) -> list[Uncertain]:
+        """The runs that made a position uncertain since the last call (for the log)."""
+        notes, self._uncertain_notes = self._uncertain_notes, []
+        return notes
 
     def take_answers(self) -> list[tuple[int, Outcome]]:
         """Held lines' outcomes (never ``Held``), by ticket, in order."""
@@ -392,10 +440,82 @@ class Session:
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
         for item in done:
-            self._correct(self._ledger.driver_final(item))
+            known = self._in_driver.pop(item.run_id, None)
+            estimate = self._estimated.pop(item.run_id, None)
+            if estimate is not None and known is not None:
+                # Its own report after the session estimated it (it was silent):
+                # the counter moves from the estimate to what it says.
+                if item.steps != estimate:
+                    self._correct(Correction(known[0], estimate, item.steps, expected=True))
+            else:
+                self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
+            self._mark(item)
             if self._homing is not None:
                 self._homing.report(item)  # acted upon at the next turn (handle_timer)
+
+    def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
+        """The driver has said nothing for too long (its step process may be
+        frozen): every motor stops in the plan, so the counters count no
+        further; each run it has not reported over counts what it last said
+        (``progress``: run id -> steps made; a run it did not name, none),
+        its motor uncertain by an unknown amount, until it reports (its
+        counts then replace these) or is found gone (``robot_lost``)."""
+        self.robot_fault(why, now_ns)
+        for run_id, (run, _) in list(self._in_driver.items()):
+            if run_id in self._estimated:
+                continue
+            planned = self._ledger.engine_count(run_id)
+            made = progress.get(run_id, 0) if progress is not None else planned or 0
+            made = made if planned is None else min(made, planned)
+            self._correct(
+                self._ledger.driver_final(RunDone(run_id, run.motor, run.direction, made))
+            )
+            self._estimated[run_id] = made
+            self._mark(RunDone(run_id, run.motor, run.direction, made, None))
+
+    def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
+        """The driver is gone for good (its step process died or was killed at
+        ``now_ns``): every motor stops in the plan, and each run it had not
+        reported over counts what it last reported (``progress``: run id ->
+        steps made, as the driver said last; a run it did not name made none
+        by then), marked uncertain by what it may have made since, up to the
+        steps due by ``now_ns``. Without ``progress`` the plan's count stands,
+        with no bound."""
+        self.robot_fault(why, now_ns)
+        estimates = []
+        for run_id, (run, shift) in list(self._in_driver.items()):
+            estimate = self._estimated.get(run_id)
+            # At most the steps due by now; and, unless it was silent (it may
+            # have stepped past the plan's stop before it read it), its count
+            # in the plan.
+            upper = run.steps_until(now_ns - shift)
+            planned = self._ledger.engine_count(run_id)
+            if estimate is None and planned is not None:
+                upper = min(upper, planned)
+            if progress is None:
+                made = upper if estimate is None else estimate
+                estimates.append(RunDone(run_id, run.motor, run.direction, made, None))
+                continue
+            made = max(min(progress.get(run_id, 0), upper), estimate or 0)
+            upper = max(upper, made)
+            estimates.append(RunDone(run_id, run.motor, run.direction, made, upper - made))
+        self.driver_done(estimates)
+
+    def _mark(self, item: RunDone) -> None:
+        """A run over: its motor is uncertain if the driver could not count it
+        exactly; an exact count of a run once estimated lifts its mark."""
+        if item.exact:
+            bounds = self._uncertain.get(item.motor)
+            if bounds is not None and item.run_id in bounds:
+                del bounds[item.run_id]
+                if not bounds:
+                    del self._uncertain[item.motor]
+            return
+        self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
+        self._uncertain_notes.append(
+            Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
+        )
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -491,9 +611,18 @@ class Session:
             return self._home(word, ticket)
         if isinstance(word, HomeHere) and self._homing is not None:
             return Rejected(HOMING_IN_PROGRESS, None)
-        reply = words.answer(self.engine, word, fault=self._fault, reiniting=self.reiniting)
+        reply = words.answer(
+            self.engine,
+            word,
+            fault=self._fault,
+            reiniting=self.reiniting,
+            uncertain=self.uncertainty(),
+        )
         if isinstance(reply, Error):
             return Rejected(reply, None)
+        if isinstance(word, HomeHere):
+            for motor in word.motors:  # its position is known again: set by hand
+                self._uncertain.pop(motor, None)
         self._tail = None  # HOME HERE moves positions and limits under the queue
         return Answered(reply)
 
@@ -525,6 +654,10 @@ class Session:
         if homing is None or not homing.due:
             return
         reply = homing.step(self.engine)
+        homed = self.engine.homed()
+        for motor in homing.motors:
+            if homed[motor]:  # found on its switch: its position is known again
+                self._uncertain.pop(motor, None)
         if reply is not None:
             self._end_homing(reply)
 
@@ -641,6 +774,7 @@ class Session:
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
                 to_switch = self._homing is not None and self._homing.started(run)
+                self._in_driver[run.run_id] = (run, self._shift_ns)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 if to_switch:
@@ -710,6 +844,7 @@ __all__ = [
     "Outcome",
     "Rejected",
     "Session",
+    "Uncertain",
     "Waiting",
     "empties_chain",
 ]

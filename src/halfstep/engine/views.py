@@ -11,6 +11,7 @@ and the queue are frozen values.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Protocol
@@ -95,6 +96,10 @@ class SessionView(Protocol):
     @property
     def homing(self) -> bool:
         """Whether a ``HOME`` is under way (engine/homing.py)."""
+        ...
+
+    def uncertainty(self) -> Mapping[Motor, int | None]:
+        """The motors whose position is uncertain, with the bound (``None``: unknown)."""
         ...
 
 

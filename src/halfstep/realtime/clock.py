@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TypeVar
 
 from halfstep.engine.plan import Halt
@@ -135,9 +135,28 @@ class StepClock:
                 self.session.robot_fault(report.message, self._clock_ns())
         self.flush()
 
-    def on_dead(self, why: str) -> None:
+    def on_silent(self, why: str, progress: Mapping[int, int] | None) -> None:
+        """The step process may be frozen: every motor stops in the plan (a
+        fault, until ``R!!``), so ``I!!`` counts no further than it last said."""
+        if self.dead is not None or self._stopping:
+            return
+        log.error("the step process is not answering (%s): every motor is stopped", why)
+        try:
+            self.session.robot_silent(
+                f"the step process is not answering ({why})", progress, self._clock_ns()
+            )
+        except Exception as error:
+            self._halt(error)
+        self.flush()
+
+    def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
         self.dead = why
         self._alarm.cancel()
+        try:
+            # Its runs count what it last said it made; the motors are uncertain.
+            self.session.robot_lost(f"the step clock stopped ({why})", progress, self._clock_ns())
+        except Exception:  # a bug: the motors must stop all the same
+            log.critical("could not account for the lost step process", exc_info=True)
         self._halt()  # the changes are not sent: there is no one to send them to
         self._settle(CLOCK_STOPPED)
 

@@ -2,13 +2,27 @@
 
 How this works. ``execute`` queues each started run for its motor and
 shortens a queued run when it is cut. A heap holds each busy motor's next due
-step. ``poll(now)`` hands the driver every step due by ``now``, in time order,
+step. ``poll(now)`` hands the driver the steps due by ``now``, in time order,
 at most ``STEPS_PER_POLL`` or ``POLL_BUDGET_NS`` of work at a time (the step
-process looks at its socket between calls, so even a clock that is behind
-keeps listening). A run that has made all its steps ends with a ``RunDone``.
+process looks at its socket between calls). A run that has made all its
+steps ends with a ``RunDone``. Step times come from the run (``step_ns``),
+ramped or not: this module never computes one.
+
+No burst, ever (decisions.md 3). A step made later than half the plan's
+spacing to the run's next step (a stall, a slow poll) shifts the rest of that
+run by its lateness: each later step keeps its planned spacing from the one
+actually made, so the driver never makes two steps of a run closer than half
+their planned spacing to catch up. A run queued behind a shifted one on the
+same motor starts no earlier than the shifted run really ended. A shifted run
+whose cut arrives ends at the cut's instant: the steps it could not make by
+then are not made, and its ``RunDone`` says what was (the session's ledger
+corrects the counter). Lateness within half the spacing shifts nothing.
 
 Invariants (time only going forward):
-- each motor's steps reach the driver in due order, none before it is due;
+- each motor's steps reach the driver in order, none before it is due
+  (``due_ns``, the planned instant plus the run's shift so far);
+- two steps k, k+1 of one run are made at least ``(step_ns(k+1) -
+  step_ns(k)) / 2`` apart, and at least that spacing once shifted;
 - no step due after a cut is handed over once the cut has arrived; a cut that
   arrives late (the driver already made steps past it) ends the run at once
   and its ``RunDone`` says how many steps were really made;
@@ -22,15 +36,19 @@ Invariants (time only going forward):
 
 Limits. ``max_step_rate`` is what one Python loop delivers with room to
 spare on a small machine (docs/server.md, "The step clock's limit"); the
-planner refuses a command that would ask for more. If the clock falls further
-behind than ``behind_limit_ns`` anyway (a much slower machine, a long stall),
-``poll`` raises ``RobotError`` naming the cause: every motor stops and the
-robot is in fault until ``R!!``.
+planner refuses a command that would ask for more. A stall longer than
+``behind_limit_ns`` (a step due that long ago, on its run's shifted time
+line: a backlog of steps is never made, so it is never the measure) makes
+``poll`` raise ``RobotError`` naming the cause: every motor stops and the
+robot is in fault until ``R!!``. A machine merely too slow for the steps asked
+shifts its runs again and again: they run slower than planned, and their cuts
+end them with the steps really made.
 """
 
 from __future__ import annotations
 
 import heapq
+import logging
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -39,6 +57,8 @@ from dataclasses import dataclass
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError, StepDriver, SwitchedDriver
+
+log = logging.getLogger(__name__)
 
 MS = 1_000_000
 
@@ -55,8 +75,8 @@ DEFAULT_LEAD_NS = 5 * MS
 # deliver 300,000 a second here before it fell behind; a third of that leaves
 # room for a slower machine (a Raspberry Pi) and for the GPIO writes.
 DEFAULT_MAX_STEP_RATE = 100_000
-# Behind by more than this and the clock is not keeping up: a stall that
-# long already makes the motors stutter; past it the robot faults.
+# A stall longer than this (a step due that long ago) already makes the
+# motors stutter: past it the robot faults.
 DEFAULT_BEHIND_LIMIT_NS = 500 * MS
 
 
@@ -68,6 +88,22 @@ class _Pending:
     to_switch: bool = False  # a homing run: it ends at the motor's switch
     at_switch: bool = False  # it did
     checked: bool = False  # its switch read as it came up (pressed already: no step)
+    shift_ns: int = 0  # how far behind its plan the rest of the run is
+    cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    # The plan's instants of steps delivered + 1 and + 2, and of the last one
+    # made, once asked: a ramped step time costs a square root, so each is
+    # computed once.
+    planned_ns: int | None = None
+    after_ns: int | None = None
+    made_ns: int | None = None
+    unsure: int = 0  # a step whose write raised: made or not, nobody knows
+
+    def planned(self) -> int:
+        """The plan's instant of the next step to make (``delivered + 1``)."""
+        planned = self.planned_ns
+        if planned is None:
+            planned = self.planned_ns = self.run.step_ns(self.delivered + 1)
+        return planned
 
     def hit(self) -> None:
         """The switch is pressed: no step after the ones made."""
@@ -78,12 +114,36 @@ class _Pending:
         count = self.count
         if count is not None and self.delivered >= count:
             return None
-        return self.run.step_ns(self.delivered + 1)
+        due = self.planned() + self.shift_ns
+        if self.shift_ns and self.cut_ns is not None and due > self.cut_ns:
+            return None  # shifted past its cut: not made
+        return due
+
+    def spacing(self) -> int:
+        """The plan's spacing from the next step to make to the one after it
+        (from the one before, for the run's last step): half of it is the
+        lateness the step may have before the rest of the run shifts."""
+        run = self.run
+        k = self.delivered + 1
+        planned = self.planned()
+        if run.count is None or k < run.count:
+            after = self.after_ns
+            if after is None:
+                after = self.after_ns = run.step_ns(k + 1)
+            return after - planned
+        before = self.made_ns if self.made_ns is not None else run.step_ns(k - 1) if k > 1 else None
+        return planned - (run.start_ns if before is None else before)
+
+    def made(self) -> None:
+        """The next step was made."""
+        self.made_ns = self.planned_ns
+        self.planned_ns, self.after_ns = self.after_ns, None
+        self.delivered += 1
 
     def done(self) -> RunDone:
         run = self.run
         return RunDone(
-            run.run_id, run.motor, run.direction, self.delivered, at_switch=self.at_switch
+            run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
         )
 
 
@@ -110,6 +170,9 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
+        # Per motor: where its last shifted run really ended (its last step's
+        # shifted instant): the next run on the motor starts no earlier.
+        self._free_ns: list[int | None] = [None] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -158,36 +221,65 @@ class StepTimer:
         budget = STEPS_PER_POLL
         work_clock = self._work_clock_ns
         give_up = work_clock() + POLL_BUDGET_NS
-        while heap and heap[0][0] <= now_ns and budget:
-            due_ns, index = heapq.heappop(heap)
-            if scheduled[index] != due_ns:
-                continue  # stale: the motor was rescheduled since
-            scheduled[index] = None
-            motor = MOTORS[index]
-            pending = self._pending[motor][0]
-            if pending.to_switch and self._pressed(motor):
-                pending.hit()  # pressed since the last step: not one more
-                self._schedule(motor)
-                continue
-            self.driver.step(motor, pending.run.direction, due_ns)
-            pending.delivered += 1
-            self.steps_made += 1
-            budget -= 1
-            if pending.to_switch and self._pressed(motor):
-                pending.hit()  # the edge: the run ends at this step, as counted
-            self._schedule(motor)
-            if not budget & 15 and work_clock() > give_up:
-                budget = 0
-        if not budget and heap:
-            late = now_ns - heap[0][0]
-            if late > self._behind_ns:
-                raise RobotError(
-                    f"the step clock fell {late // MS} ms behind: this machine does not "
-                    f"keep up with the steps asked for (the limit is {self._max_rate:,} "
-                    "half-steps a second in all)"
-                )
+        while heap and heap[0][0] <= now_ns and budget > 0:
+            # Every motor's step due now is written first, back to back (steps
+            # due at one instant, as a ramp's speed-up makes them, are then
+            # as close as the writes); the bookkeeping follows.
+            batch: list[tuple[int, int]] = []
+            while heap and heap[0][0] <= now_ns and len(batch) < budget:
+                due_ns, index = heapq.heappop(heap)
+                if scheduled[index] != due_ns:
+                    continue  # stale: the motor was rescheduled since
+                scheduled[index] = None
+                if self._pending[index][0].to_switch and self._pressed(MOTORS[index]):
+                    self._pending[index][0].hit()  # pressed since the last step: not one more
+                    self._schedule(MOTORS[index])
+                    continue
+                batch.append((due_ns, index))
+            written = 0
+            stepping: _Pending | None = None
+            try:
+                for due_ns, index in batch:
+                    pending = self._pending[index][0]
+                    late = now_ns - due_ns
+                    if late > self._behind_ns:
+                        self._fall_behind(late)
+                    stepping = pending
+                    self.driver.step(MOTORS[index], pending.run.direction, due_ns)
+                    stepping = None
+                    written += 1
+            finally:
+                # A step that raised is not counted, but its lines may have
+                # changed: its run's count is then at most one off. Those
+                # written before it are counted.
+                if stepping is not None:
+                    stepping.unsure = 1
+                self._account(batch[:written], now_ns)
+            budget -= written
+            if work_clock() > give_up:
+                break
         self._release_idle()
         return self._take_ended()
+
+    def _account(self, written: list[tuple[int, int]], now_ns: int) -> None:
+        """The steps ``written`` (due instant, motor) were made at ``now_ns``: a
+        step later than half its spacing shifts the rest of its run."""
+        for due_ns, index in written:
+            pending = self._pending[index][0]
+            late = now_ns - due_ns
+            if late and 2 * late > pending.spacing():
+                self._shift(pending, pending.delivered + 1, late)
+            pending.made()
+            self.steps_made += 1
+            if pending.to_switch and self._pressed(MOTORS[index]):
+                pending.hit()  # the edge: the run ends at this step, as counted
+            self._schedule(MOTORS[index])
+
+    def progress(self) -> dict[int, int]:
+        """The steps made so far of each run not over yet, by run id (the step
+        process sends it with its heartbeat: a server that loses the process
+        counts no further than this)."""
+        return {p.run.run_id: p.delivered for queue in self._pending for p in queue}
 
     def next_wake_ns(self) -> int | None:
         heap = self._heap
@@ -208,16 +300,49 @@ class StepTimer:
 
     # -- internals ----------------------------------------------------------------
 
+    def _fall_behind(self, behind_ns: int) -> None:
+        raise RobotError(
+            f"the step clock fell {behind_ns // MS} ms behind: this machine does not "
+            f"keep up with the steps asked for (the limit is {self._max_rate:,} "
+            "half-steps a second in all)"
+        )
+
+    def _shift(self, pending: _Pending, k: int, late: int) -> None:
+        """Step ``k`` of ``pending`` was made ``late``: the rest of its run
+        follows it at the plan's spacing (no burst)."""
+        run = pending.run
+        behind = pending.shift_ns + late
+        level = logging.WARNING if not pending.shift_ns else logging.DEBUG
+        pending.shift_ns = behind
+        log.log(
+            level,
+            "motor %d's half-step %d of run %d came %.3f ms late: the rest of the run "
+            "follows %.3f ms behind its plan (no burst of steps to catch up)",
+            run.motor.value,
+            k,
+            run.run_id,
+            late / MS,
+            behind / MS,
+        )
+
     def _start(self, run: Run, to_switch: bool = False) -> None:
         queue = self._pending[run.motor]
         pending = _Pending(run, run.count, to_switch=to_switch)
         queue.append(pending)
         if len(queue) == 1:
+            self._begin(queue[0])
             self._schedule(run.motor)
 
     def _pressed(self, motor: Motor) -> bool:
         switches = self._switches
         return switches is not None and switches.switch_pressed(motor)
+
+    def _begin(self, pending: _Pending) -> None:
+        """``pending`` is now its motor's first run: after a shifted run, it
+        starts no earlier than that one really ended."""
+        free = self._free_ns[pending.run.motor]
+        if free is not None:
+            pending.shift_ns = max(pending.shift_ns, free - pending.run.start_ns)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -225,7 +350,10 @@ class StepTimer:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
-                pending.count = max(cut.count, pending.delivered)
+                # A shifted run also ends at the cut's instant (``next_due``).
+                count = cut.count if pending.count is None else min(cut.count, pending.count)
+                pending.count = max(count, pending.delivered)
+                pending.cut_ns = cut.at_ns
                 self._schedule(cut.motor)
                 return
 
@@ -238,6 +366,7 @@ class StepTimer:
                 queue.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
+            self._free_ns = [None] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -258,7 +387,12 @@ class StepTimer:
                     head.hit()  # pressed as it comes up: not one step
             if head.next_due() is not None:
                 break
-            self._ended.append(queue.popleft().done())
+            over = queue.popleft()
+            if over.shift_ns and over.made_ns is not None:
+                self._free_ns[motor] = over.made_ns + over.shift_ns
+            self._ended.append(over.done())
+            if queue:
+                self._begin(queue[0])
         due = queue[0].next_due() if queue else None
         if due != self._scheduled[motor]:
             self._scheduled[motor] = due
