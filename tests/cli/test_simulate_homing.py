@@ -36,8 +36,8 @@ def test_the_issue_scenario_in_virtual_time() -> None:
         # seek 1200 at 2 ms (2.4 s), back off 100 at 2 ms, touch 100 at 4 ms
         "3.000000 OK",
         "4.000000 OK chain=0 fault=false reinit=false 0.position=0 0.counter=0 "
-        "0.homed=false 0.uncertain=false 0.moving=false 1.position=0 1.counter=-1200 "
-        "1.homed=true 1.uncertain=false 1.moving=false",
+        "0.homed=false 0.uncertain=false 0.moving=false 0.bound=0 1.position=0 "
+        "1.counter=-1200 1.homed=true 1.uncertain=false 1.moving=false 1.bound=0",
         "4.000000 OK",
         "4.000000 ERR soft limit: motor 1 would reach 600, its max is 500",
         "4.000000 OK",
