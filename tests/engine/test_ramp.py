@@ -273,9 +273,13 @@ def test_a_slow_down_rests_on_the_first_whole_step_past_its_stopping_point(
     target = state.u + state.v * state.v / (2 * accel)
     assert run.count == (0 if state.at_rest else math.ceil(target))
     assert state.at_rest or (run.count is not None and run.count - 1 < target <= run.count)
-    if not state.at_rest:
+    if not state.at_rest and state.v * state.v >= 2 * accel:
         (phase,) = run.phases
         assert -accel <= phase.acc < 0  # uniform, at most A
+    elif not state.at_rest:  # slower than one half-step from rest reaches: a creep
+        assert [p.acc > 0 for p in run.phases] in ([True, False], [False])
+        assert -accel <= run.phases[-1].acc < 0
+        assert all(p.v_start * p.v_start <= 2 * accel for p in run.phases)
     check_run(run, accel, interval)
     if run.count:
         assert run.time_of_step(1) >= math.floor(state.t)
@@ -412,21 +416,57 @@ def test_a_long_chain_of_replacements_during_slow_downs_stays_small() -> None:
     assert made > 60 * 5 - 60
 
 
-def test_a_cut_just_after_a_start_creeps_to_the_first_half_step_as_section_8_says() -> None:
-    """Section 8, literally: rest on the first whole half-step at or beyond the stop.
+def test_a_cut_just_after_a_start_creeps_to_the_next_half_step_in_milliseconds() -> None:
+    """The creep rule (docs/ramps.md): slower than one half-step from rest reaches, it moves at A.
 
     Cut 1 us after a start at A = 2000, the motor is at 1e-9 half-step at
-    0.002 half-steps/s: it rests on half-step 1, slowing uniformly, some
-    1,000 s later. Pinned here so that wiring ramps in decides it knowingly
-    (a rest on the half-step it stands on would end at once).
+    0.002 half-steps/s. Slowing uniformly to half-step 1 would take 2 / v,
+    999.999999 s; it creeps instead: up at A, then down to rest on half-step 1
+    at the end of the fastest such motion, stretched to the next whole ns, as
+    if the move had been one half-step long (2 sqrt(1 / 2000) s = 44.72 ms).
     """
     a = accel_per_ns2(2000)
     (run,) = move(at_rest(0), 1, 100, 1 * MS, a)
     kept, state = run.cut(1_000)
     assert (kept, state.u, state.v) == (0, Fraction(1, 10**9), Fraction(2, 10**12))
+    uniform_ns = 2 * (1 - state.u) / state.v  # what the literal reading gave
+    assert uniform_ns == 999_999_999_000
     stop = slow_to_rest(state, a)
-    assert stop.count == 1
-    assert stop.end_ns is not None and 999 * S < stop.end_ns < 1_001 * S
+    assert stop.count == 1 and len(stop.phases) == 2
+    up, down = stop.phases
+    assert up.acc == a and -a <= down.acc < 0  # up at A, down a hair gentler than A
+    # The exact end is 1000 + (2 w - v) / a with w**2 = a (1 - u) + v**2 / 2: 44_721_359.55.. ns
+    w_sq = a * (1 - state.u) + state.v**2 / 2
+    exact_end_sq = (2 / a) ** 2 * w_sq  # (end - 1000 + v / a)**2
+    end = stop.end_ns
+    assert end == 44_721_360
+    shifted = end - 1000 + state.v / a
+    assert (shifted - 1) ** 2 < exact_end_sq <= shifted**2
+    assert stop.last_step_ns == stop.time_of_step(1) == end  # the step, when it rests on it
+    # Never faster than the instruction's rate when one is given: a 20/s rate caps it.
+    slow = slow_to_rest(state, a, 50 * MS)
+    assert slow.phases[0].t_end is not None
+    assert slow.speed_at(slow.phases[0].t_end) == Fraction(1, 50 * MS)
+    # up (20/s - v) / A = 9_999_000 ns over 0.1 - 1e-9 half-step, then 0.9 uniformly down in
+    # 2 * 0.9 / 20 s = 90 ms: at rest at 0.1 s exactly
+    assert slow.phases[0].t_end == 1000 + 9_999_000
+    assert slow.count == 1 and slow.end_ns == 100 * MS
+
+
+def test_the_creep_joins_the_uniform_slow_down_at_its_boundary() -> None:
+    """At the cap (sqrt(2A), floored) the creep has nothing to speed up: the uniform rule."""
+    a = accel_per_ns2(2000)
+    cap = Fraction(63_245_553_203, 10**18)  # sqrt(4000) / 1e9 = 6.3245553203..e-8, floored
+    for u in (Fraction(0), Fraction(1, 2), Fraction(-1, 3)):
+        at_cap = slow_to_rest(State(Fraction(0), 1, u, cap), a)
+        assert len(at_cap.phases) == 1  # uniform
+        below = slow_to_rest(State(Fraction(0), 1, u, cap - Fraction(1, 10**18)), a)
+        assert below.count == at_cap.count
+        assert below.rest_at is not None and at_cap.rest_at is not None
+        assert abs(below.rest_at - at_cap.rest_at) < 1  # within a ns of each other
+        slower = slow_to_rest(State(Fraction(0), 1, u, cap * 9 / 10), a)
+        assert [p.acc > 0 for p in slower.phases] == [True, False]  # a creep: up, then down
+        assert slower.rest_at is not None and slower.rest_at < 2 * at_cap.rest_at
 
 
 @settings(max_examples=40, deadline=None)

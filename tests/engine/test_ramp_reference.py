@@ -176,33 +176,102 @@ def test_a_change_of_rate_from_a_cruise_is_the_reference_s(
     assert kept == old.steps_by(t_c)
 
 
+def creep_reference(
+    t_c: int, u: Fraction, v: Fraction, a: Fraction, target: int, *, rate: Fraction | None
+) -> tuple[Fraction, list[int]] | None:
+    """The creep of docs/ramps.md from (t_c, u, v) to rest on ``target``: rest instant, step times.
+
+    ``None`` when the rule is the uniform slow-down (v at or above the cap,
+    or nothing to gain by speeding up). The cap is sqrt(2a) floored onto a
+    1e-18 half-step/ns grid, and the rate if that is lower. Up at A to the
+    peak, then uniformly down to rest on the target; the peak is the cap, or
+    (when the cap is above the fastest peak sqrt(a d + v**2 / 2)) that of the
+    fastest motion whose end is moved to the next whole ns.
+    """
+    grid = 10**18
+    cap = Fraction(floor_root(Fraction(0), 1, 2 * a * grid * grid), grid)
+    if rate is not None and rate < cap:
+        cap = rate
+    if v >= cap:
+        return None
+    d = target - u
+    fastest_sq = a * d + v * v / 2
+    if cap * cap <= fastest_sq:
+        peak, up = cap, (cap - v) / a
+        down = (d - (cap * cap - v * v) / (2 * a)) * 2 / cap
+        rest = t_c + up + down
+    else:  # exact end t_c + (2 w - v) / a, moved to the next whole ns
+        c, r = Fraction(t_c) - v / a, 4 * fastest_sq / (a * a)
+        floored = floor_root(c, 1, r)
+        end = floored if (floored - c) ** 2 == r else floored + 1
+        span = end - t_c
+        # d = (v + w) up / 2 + w (span - up) / 2 with w = v + a up: linear in up
+        up = (2 * d - v * span) / (v + a * span)
+        if up <= 0:
+            return None
+        peak, rest = v + a * up, Fraction(end)
+    b = peak / (rest - t_c - up)  # the uniform slow-down
+    u_up = u + v * up + a * up * up / 2
+    times = []
+    for k in range(1, target + 1):
+        if k <= u_up:  # u + v s + a s**2 / 2 = k
+            times.append(floor_root(t_c - v / a, 1, (v * v + 2 * a * (k - u)) / (a * a)))
+        else:  # target - b (rest - t)**2 / 2 = k
+            times.append(floor_root(rest, -1, 2 * (target - k) / b))
+    return rest, times
+
+
 @settings(max_examples=80, deadline=None)
 @given(
     accel=accels_per_s2,
     interval=intervals_ns,
     count=st.integers(1, 5_000),
-    cut=st.fractions(min_value=0, max_value=1),
+    cut=st.one_of(
+        st.fractions(min_value=0, max_value=1),
+        st.integers(0, 10**6).map(lambda n: Fraction(n, 10**9)),  # just after the start
+        st.integers(0, 10**6).map(lambda n: 1 - Fraction(n, 10**9)),  # just before the end
+    ),
+    with_rate=st.booleans(),
 )
 def test_a_slow_down_from_any_instant_is_the_reference_s(
-    accel: Fraction, interval: int, count: int, cut: Fraction
+    accel: Fraction, interval: int, count: int, cut: Fraction, with_rate: bool
 ) -> None:
-    """Rest on the first whole half-step at or beyond x + v**2 / 2A, slowing uniformly."""
+    """Rest on the first whole half-step at or beyond x + v**2 / 2A: uniformly, or a creep."""
     a = accel_per_ns2(accel)
     (run,) = move(at_rest(0), 1, count, interval, a)
     assert run.end_ns is not None
     t_c = math.floor(cut * run.end_ns)
     _, state = run.cut(t_c)
-    stop = slow_to_rest(state, a)
+    stop = slow_to_rest(state, a, interval) if with_rate else slow_to_rest(state, a)
     if state.v == 0:
         assert stop.count == 0
         return
     u, v = state.u, state.v
     target = math.ceil(u + v * v / (2 * a))
+    assert stop.count == target
+    creep = creep_reference(t_c, u, v, a, target, rate=Fraction(1, interval) if with_rate else None)
+    if creep is not None:
+        rest, times = creep
+        assert stop.rest_at == rest
+        assert [stop.time_of_step(k) for k in range(1, target + 1)] == times
+        return
     d = v * v / (2 * (target - u))
-    assert stop.count == target and stop.rest_at == t_c + 2 * (target - u) / v
+    assert stop.rest_at == t_c + 2 * (target - u) / v
     for k in range(1, min(target, 200) + 1):  # u + v s - d s**2 / 2 = k
         expected = floor_root(t_c + v / d, -1, (v * v - 2 * d * (k - u)) / (d * d))
         assert stop.time_of_step(k) == expected, k
+
+
+def test_the_creep_of_a_cut_1_us_after_a_start_is_the_reference_s() -> None:
+    """docs/ramps.md's example: A = 2000, cut 1 us after a start: at rest on 1 at 44.72 ms."""
+    a = accel_per_ns2(Fraction(2000))
+    (run,) = move(at_rest(0), 1, 10, MS, a)
+    _, state = run.cut(1_000)
+    creep = creep_reference(1_000, state.u, state.v, a, 1, rate=None)
+    assert creep is not None
+    assert creep == (Fraction(44_721_360), [44_721_360])
+    stop = slow_to_rest(state, a)
+    assert (stop.rest_at, stop.time_of_step(1)) == (creep[0], creep[1][0])
 
 
 def check_sampled(run: RampRun, reference: Reference) -> None:

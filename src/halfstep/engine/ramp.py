@@ -20,8 +20,14 @@ Invariants, which every builder keeps and the tests pin:
   ``t_v`` its vertex, S linear in k) or ``floor(c1 * k + c0)`` (a cruise); both
   are evaluated with integer coefficients computed once per phase and one
   ``math.isqrt``: O(1) per step, whatever the count.
-- The speed never exceeds ``max(v0, rate)``, no acceleration exceeds A, and a
+- The speed never exceeds ``max(v0, rate)`` (in a creep without a known
+  rate, ``max(v0, creep_cap(A))``), no acceleration exceeds A, and a
   motion that ends rests on the whole half-step ``u = count``.
+- The creep rule: a motor slowing to rest slower than one half-step from
+  rest at A reaches (``v < creep_cap``, about ``v**2 < 2A``) does not slow
+  uniformly over up to two half-steps (that took minutes just after a
+  start): it speeds up at A and slows down to rest on the same whole
+  half-step, as fast as a move there would (``slow_to_rest``; docs/ramps.md).
 - From rest at a whole ``t0`` the k-th step is ``t0 + isqrt(floor(2 * k *
   10**18 / A))`` until the rate is reached (section 8).
 - A run starts from the exact state the motor is in, except that a state
@@ -54,6 +60,8 @@ NS2_PER_S2 = NS_PER_S * NS_PER_S
 # 2**160 (any accel with 3 decimals, any interval): both stay exact.
 SETTLE_ABOVE = 1 << 256
 SETTLE_GRID = 1 << 128
+# The creep's top speed is sqrt(2A) floored onto this grid (half-steps per ns).
+CREEP_GRID = 10**18
 
 ZERO = Fraction(0)
 
@@ -377,19 +385,68 @@ def _from_rest_start(state: State, direction: int) -> State:
 # ------------------------------------------------------------------- builders
 
 
-def slow_to_rest(state: State, accel: Fraction) -> RampRun:
+def creep_cap(accel: Fraction, interval_ns: int | None = None) -> Fraction:
+    """The top speed of a creep (see ``slow_to_rest``): a rational hair under ``sqrt(2A)``.
+
+    ``sqrt(2A)`` is the speed one half-step from rest at A reaches, usually
+    irrational: the cap is it floored onto a ``10**-18`` half-step/ns grid,
+    and never above the instruction's rate when one is known.
+    """
+    cap = Fraction(math.isqrt(_floor(2 * accel * CREEP_GRID * CREEP_GRID)), CREEP_GRID)
+    if interval_ns is not None:
+        cap = min(cap, rate_of(interval_ns))
+    return cap
+
+
+def _creep_pieces(
+    state: State, target: int, accel: Fraction, cap: Fraction
+) -> list[tuple[Fraction, Fraction | None]] | None:
+    """A creep to ``target``: up at A to a peak, then uniformly down to rest on it.
+
+    The peak is that of the fastest such motion (a triangle, its end stretched
+    to the next whole ns like every triangle) or ``cap`` if that is lower.
+    ``None`` when speeding up would not help (the uniform slow-down is then
+    the rule).
+    """
+    u, v, a = state.u, state.v, accel
+    distance = target - u
+    if v >= cap:
+        return None
+    if cap * cap <= a * distance + v * v / 2:  # the cap is reached: up to it, uniformly down
+        up = (cap - v) / a
+        down = 2 * (distance - (cap * cap - v * v) / (2 * a)) / cap
+        return [(a, up), (-cap / down, down)]
+    # A triangle: peak w with w**2 = a D + v**2 / 2, ends (2 w - v) / a later.
+    end = _ceil_plus_sqrt(state.t - v / a, (4 * a * distance + 2 * v * v) / (a * a))
+    span = end - state.t
+    up = (2 * distance - v * span) / (v + a * span)
+    if up <= 0:
+        return None
+    peak = v + a * up
+    return [(a, up), (-peak / (span - up), span - up)]
+
+
+def slow_to_rest(state: State, accel: Fraction, interval_ns: int | None = None) -> RampRun:
     """From ``state``, rest on the first whole half-step at or beyond ``u + v**2 / 2A``.
 
     The slow-down is uniform, at ``v**2 / (2 d)`` <= A over the ``d``
-    half-steps to that step (section 8).
+    half-steps to that step (section 8), unless the motor is slower than
+    one half-step from rest at A reaches (``v < creep_cap``, about
+    ``v**2 < 2A``): it then creeps, speeding up at A and slowing down to
+    rest on that step (``_creep_pieces``; docs/ramps.md), never faster than
+    the rate of ``interval_ns`` when given. A uniform slow-down at such a
+    speed would take up to ``2 / v`` (minutes, cut just after a start).
     """
     state = state.settled()
     if state.at_rest:
         return _run(state, state.direction, [], 0)
     target = _ceil(state.u + state.v * state.v / (2 * accel))
-    distance = target - state.u
-    deceleration = state.v * state.v / (2 * distance)
-    return _run(state, state.direction, [(-deceleration, 2 * distance / state.v)], target)
+    pieces = _creep_pieces(state, target, accel, creep_cap(accel, interval_ns))
+    if pieces is None:
+        distance = target - state.u
+        deceleration = state.v * state.v / (2 * distance)
+        pieces = [(-deceleration, 2 * distance / state.v)]
+    return _run(state, state.direction, pieces, target)
 
 
 def _minimal_end(state: State, n: int, accel: Fraction, rate: Fraction) -> int:
@@ -459,7 +516,7 @@ def move(
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
         state = _from_rest_start(state, direction)
@@ -467,7 +524,7 @@ def move(
             return (*runs, _run(state, direction, [], 0))
     stopping = state.v * state.v / (2 * accel)
     if count - state.u < stopping:  # too fast: overshoot, then come back
-        over = slow_to_rest(state, accel)
+        over = slow_to_rest(state, accel, interval_ns)
         back = (over.count or 0) - count
         return (*runs, over, *move(over.state_at_end(), -direction, back, interval_ns, accel))
     runs.append(_run(state, direction, _pieces_to_rest(state, count, accel, rate), count))
@@ -485,7 +542,7 @@ def to_zero(state: State, counter: int, interval_ns: int, accel: Fraction) -> tu
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and (counter == 0 or (counter > 0) == (state.direction > 0)):
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         counter += state.direction * (runs[-1].count or 0)
         state = runs[-1].state_at_end()
     direction = -1 if counter > 0 else 1
@@ -500,7 +557,7 @@ def keep_rate(
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
         state = _from_rest_start(state, direction)
@@ -550,7 +607,7 @@ def timed(
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
         state = _from_rest_start(state, direction)
@@ -559,5 +616,5 @@ def timed(
     if reach is None or _floor(reach) < stopping:
         if state.at_rest:
             return (*runs, _run(state, direction, [], 0))
-        return (*runs, slow_to_rest(state, accel))
+        return (*runs, slow_to_rest(state, accel, interval_ns))
     return (*runs, *move(state, direction, _floor(reach), interval_ns, accel))
