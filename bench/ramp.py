@@ -1,10 +1,13 @@
 """Ramps, the pure core (halfstep.engine.ramp, ramp_fit): not yet used by the Session.
 
 - Planning: one ramped ``H`` move from rest (``ramp.move``, the description:
-  its phases and their integer coefficients) against the constant-rate plan
-  of the same instruction (``motion.plan_instruction`` and its ``Run``), for
-  10 and 10**9 half-steps; and a ramped re-plan from a motor at speed (a cut
-  state, the same direction). Then the k-th step time for k = 5 and
+  its phases and their integer coefficients, then what the engine asks of
+  it at once: its first step for the ``Run`` and its end) against the
+  constant-rate plan of the same instruction (``motion.plan_instruction``,
+  its ``Run`` and its last step), for 10 and 10**9 half-steps; and a ramped
+  re-plan from a motor at speed (a cut state, the same direction). To
+  compare with an older ``ramp.py``, run this module with that version's
+  ``src`` first on ``PYTHONPATH``. Then the k-th step time for k = 5 and
   k = 5 * 10**8: O(1), an ``isqrt`` or a division.
 - Klipper: the ``queue_step`` segments a ramp of 1,000 and 10,000 steps
   fits into at ``max_error_us = 25`` (a triangle at A = 2,000 and 20,000
@@ -15,6 +18,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from decimal import Decimal
 from fractions import Fraction
 
@@ -33,6 +37,16 @@ INTERVAL_NS = 1_000_000
 ACCEL = ramp.accel_per_ns2(2000)
 
 
+def _cpu(batch: Callable[[], object], ops: int, repeat: int = REPEAT) -> Timing:
+    """Like ``bench.measure``, in CPU time (``process_time_ns``): steadier on a shared machine."""
+    samples = []
+    for _ in range(repeat):
+        start = time.process_time_ns()
+        batch()
+        samples.append((time.process_time_ns() - start) / ops)
+    return Timing(tuple(samples))
+
+
 def _constant(steps: int) -> Timing:
     (instruction,) = parse(f"C!W!0,R,H,{steps},1").instruction_set.instructions  # type: ignore[union-attr]
     spec = DEFAULT_ARM.motors[Motor(0)]
@@ -42,9 +56,10 @@ def _constant(steps: int) -> Timing:
             planned = plan_instruction(
                 instruction, spec, t0_ns=i, interval_ns=INTERVAL_NS, counter=0, carry=Fraction(0)
             )
-            Run(i, Motor(0), planned.direction, i + INTERVAL_NS, INTERVAL_NS, planned.count)
+            run = Run(i, Motor(0), planned.direction, i + INTERVAL_NS, INTERVAL_NS, planned.count)
+            assert run.last_ns is not None  # the instruction's end
 
-    return measure(batch, PLANS, REPEAT)
+    return _cpu(batch, PLANS)
 
 
 def _ramped(steps: int) -> Timing:
@@ -57,9 +72,14 @@ def _ramped(steps: int) -> Timing:
                 instruction, spec, t0_ns=i, interval_ns=INTERVAL_NS, counter=0, carry=Fraction(0)
             )
             assert planned.count is not None
-            ramp.move(ramp.at_rest(i), planned.direction, planned.count, INTERVAL_NS, ACCEL)
+            (motion,) = ramp.move(
+                ramp.at_rest(i), planned.direction, planned.count, INTERVAL_NS, ACCEL
+            )
+            first = motion.time_of_step(1)
+            Run(i, Motor(0), planned.direction, first, INTERVAL_NS, planned.count, motion)
+            assert motion.end_ns is not None  # the instruction's end
 
-    return measure(batch, PLANS, REPEAT)
+    return _cpu(batch, PLANS)
 
 
 def _replanned(steps: int) -> Timing:
@@ -67,21 +87,38 @@ def _replanned(steps: int) -> Timing:
     states = [cruise.cut(10**9 + 7_919 * i)[1] for i in range(PLANS)]
 
     def batch() -> None:
-        for state in states:
-            ramp.move(state, 1, steps, INTERVAL_NS, ACCEL)
+        for i, state in enumerate(states):
+            runs = ramp.move(state, 1, steps, INTERVAL_NS, ACCEL)  # more if it overshoots
+            first = runs[0].time_of_step(1)
+            Run(i, Motor(0), 1, first, INTERVAL_NS, runs[0].count, runs[0])
+            assert runs[-1].end_ns is not None
 
-    return measure(batch, PLANS, REPEAT)
+    return _cpu(batch, PLANS)
+
+
+def _interleaved(
+    first: Callable[[], Timing], second: Callable[[], Timing]
+) -> tuple[Timing, Timing]:
+    """Both measured in turns, ``REPEAT`` times each: a load that comes and goes hits both."""
+    a: list[float] = []
+    b: list[float] = []
+    for _ in range(REPEAT):
+        a.extend(first().samples)
+        b.extend(second().samples)
+    return Timing(tuple(a)), Timing(tuple(b))
 
 
 def bench_planning() -> None:
     print(f"  {PLANS:,} plans of one instruction each; A = 2000 half-steps/s^2, 1 ms a step")
+    print(f"  (CPU time; constant and ramped measured in turns, {REPEAT} x {REPEAT} batches each)")
     figures = {}
     for steps in (10, 10**9):
-        constant, ramped = _constant(steps), _ramped(steps)
+        constant, ramped = _interleaved(lambda s=steps: _constant(s), lambda s=steps: _ramped(s))
         figures[steps] = ramped
         print(row(f"constant rate, H {steps:,}", constant, "plan"))
         print(row(f"ramped from rest, H {steps:,}", ramped, "plan"))
         print(ratio_row("  ramped / constant (best)", ramped.best / constant.best, "target <= 2x"))
+        print(ratio_row("  ramped / constant (medians)", ramped.median / constant.median))
     long, short = figures[10**9], figures[10]
     print(ratio_row("ramped: 10**9 / 10 steps (best)", long.best / short.best, "target ~1x"))
     print(ratio_row("ramped: 10**9 / 10 steps (medians)", long.median / short.median))

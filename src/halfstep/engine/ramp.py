@@ -48,7 +48,8 @@ Klipper encoding of a run is in ``ramp_fit``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from decimal import Decimal
 from fractions import Fraction
 
@@ -108,36 +109,116 @@ def _ceil_plus_sqrt(r: Fraction, s: Fraction) -> int:
 # --------------------------------------------------------------------- phases
 
 
-@dataclass(frozen=True, slots=True)
+# A phase boundary as the planner made it: an exact Fraction, or the integer
+# pair (numerator, denominator > 0) of one, turned into a Fraction when read.
+_Exact = Fraction | tuple[int, int]
+
+
+def _exact(x: _Exact) -> Fraction:
+    return x if isinstance(x, Fraction) else Fraction(x[0], x[1])
+
+
 class Phase:
     """Constant acceleration ``acc`` from ``(t_start, u_start, v_start)``.
 
     ``t_end`` is ``None`` for a cruise without end (unit U). Positions and
     speeds are along the run's direction; the speed stays >= 0 throughout.
+
+    Every value is exact. The integer planner (``_from_rest``) gives them as
+    integer pairs and the step-time integers at once; a value is made a
+    ``Fraction`` only when it is read (the step times never need one).
+    Immutable: equality and hash are those of the six values.
     """
 
-    t_start: Fraction
-    u_start: Fraction
-    v_start: Fraction
-    acc: Fraction
-    t_end: Fraction | None
-    u_end: Fraction | None
-    # Integer coefficients of the step time (see _coefficients), made on the
-    # first step query: planning pays only for what it uses. Not compared.
-    _k: tuple[int, ...] = field(default=(), compare=False, repr=False)
+    __slots__ = ("_k", "_values")
+
+    def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
+        self,
+        t_start: _Exact,
+        u_start: _Exact,
+        v_start: _Exact,
+        acc: _Exact,
+        t_end: _Exact | None,
+        u_end: _Exact | None,
+        *,
+        _k: tuple[int, ...] = (),
+    ) -> None:
+        self._values: list[_Exact | None] = [t_start, u_start, v_start, acc, t_end, u_end]
+        # Integer coefficients of the step time (see _coefficients), made on
+        # the first step query unless the planner gave them.
+        self._k = _k
+
+    def _value(self, i: int) -> Fraction:
+        value = self._values[i]
+        assert value is not None
+        if isinstance(value, Fraction):
+            return value
+        exact = self._values[i] = Fraction(value[0], value[1])  # a cache: the value is the same
+        return exact
+
+    @property
+    def t_start(self) -> Fraction:
+        return self._value(0)
+
+    @property
+    def u_start(self) -> Fraction:
+        return self._value(1)
+
+    @property
+    def v_start(self) -> Fraction:
+        return self._value(2)
+
+    @property
+    def acc(self) -> Fraction:
+        return self._value(3)
+
+    @property
+    def t_end(self) -> Fraction | None:
+        return None if self._values[4] is None else self._value(4)
+
+    @property
+    def u_end(self) -> Fraction | None:
+        return None if self._values[5] is None else self._value(5)
+
+    def _key(self) -> tuple[Fraction | None, ...]:
+        return (self.t_start, self.u_start, self.v_start, self.acc, self.t_end, self.u_end)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Phase):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        t_start, u_start, v_start, acc, t_end, u_end = self._key()
+        return (
+            f"Phase(t_start={t_start!r}, u_start={u_start!r}, v_start={v_start!r}, "
+            f"acc={acc!r}, t_end={t_end!r}, u_end={u_end!r})"
+        )
 
     def _integers(self) -> tuple[int, ...]:
         coefficients = self._k
         if not coefficients:
-            coefficients = _coefficients(self)
-            object.__setattr__(self, "_k", coefficients)  # a cache: the value is the same
+            coefficients = self._k = _coefficients(self)
         return coefficients
+
+    def ends_by(self, k: int) -> bool:
+        """Whether the phase reaches ``u = k`` (it has no end, or ends at or past it)."""
+        end = self._values[5]
+        if end is None:
+            return True
+        if isinstance(end, Fraction):
+            return k <= end
+        return k * end[1] <= end[0]
 
     @property
     def v_end(self) -> Fraction | None:
-        if self.t_end is None:
+        t_end = self.t_end
+        if t_end is None:
             return None
-        return self.speed(self.t_end)
+        return self.speed(t_end)
 
     def position(self, t: Fraction) -> Fraction:
         dt = t - self.t_start
@@ -156,16 +237,20 @@ class Phase:
 
     def step_ns(self, k: int) -> int:
         """``floor`` of the instant this phase reaches ``u = k``, in integers."""
-        coefficients = self._k or self._integers()
-        if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
-            n1, n0, d = coefficients
-            return (n1 * k + n0) // d
-        p, q, a_n, b_n, d, sigma = coefficients
-        y = a_n * k + b_n  # d * S(k) * q**2 >= 0
-        root = math.isqrt(y // d)
-        if sigma < 0 and root * root * d != y:
-            root += 1
-        return (p + sigma * root) // q
+        return _step_time(self._k or self._integers(), k)
+
+
+def _step_time(coefficients: tuple[int, ...], k: int) -> int:
+    """A phase's step ``k`` from its integer coefficients (``_coefficients``)."""
+    if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
+        n1, n0, d = coefficients
+        return (n1 * k + n0) // d
+    p, q, a_n, b_n, d, sigma = coefficients
+    y = a_n * k + b_n  # d * S(k) * q**2 >= 0
+    root = math.isqrt(y // d)
+    if sigma < 0 and root * root * d != y:
+        root += 1
+    return (p + sigma * root) // q
 
 
 def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
@@ -217,12 +302,13 @@ class State:
     def __post_init__(self) -> None:
         if self.direction not in (1, -1):
             raise ValueError(f"direction must be 1 or -1, got {self.direction}")
-        if self.v < 0 or (self.v == 0 and self.u != 0):
+        v = self.v.numerator
+        if v < 0 or (v == 0 and self.u.numerator != 0):
             raise ValueError(f"not a motion state: u={self.u}, v={self.v}")
 
     @property
     def at_rest(self) -> bool:
-        return self.v == 0
+        return self.v.numerator == 0
 
     def settled(self) -> State:
         """This state, its fractions settled onto a ``2**-128`` grid if they grew past ``2**256``.
@@ -249,7 +335,11 @@ def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
 # ------------------------------------------------------------------- the run
 
 
-@dataclass(frozen=True, slots=True)
+# What ``time_of_step`` needs of each phase, in integers: where it ends
+# (``u_end`` as a pair, ``None``: never) and its step-time coefficients.
+_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...]], ...]
+
+
 class RampRun:
     """The half-steps of one motor along one direction, as a motion.
 
@@ -257,23 +347,96 @@ class RampRun:
     exact instant the motion rests on ``u = count`` (``None``: never);
     ``end_ns`` the first whole ns at or after it, from which the motor is at
     rest. A from-rest run starts at a whole ns.
+
+    A run planned from rest in integers (``_from_rest``) keeps that plan:
+    its step times, steps and end are read from it, and its ``phases``
+    (exact ``Fraction`` boundaries) are made the first time they are asked
+    for. Immutable: equality and hash are those of the six values.
     """
 
-    direction: int
-    t0: Fraction
-    u0: Fraction
-    v0: Fraction
-    phases: tuple[Phase, ...]
-    count: int | None
+    __slots__ = ("_end_ns", "_make", "_phases", "_steps", "_t0", "count", "direction", "u0", "v0")
+
+    def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
+        self,
+        direction: int,
+        t0: Fraction,
+        u0: Fraction,
+        v0: Fraction,
+        phases: tuple[Phase, ...],
+        count: int | None,
+    ) -> None:
+        self.direction = direction
+        self._t0: Fraction | int = t0
+        self.u0 = u0
+        self.v0 = v0
+        self.count = count
+        self._phases: tuple[Phase, ...] | None = phases
+        self._make: Callable[[], tuple[Phase, ...]] | None = None
+        self._steps: _StepPlan | None = None
+        self._end_ns: int | None = None
+
+    @classmethod
+    def _planned(  # noqa: PLR0917 (private: the planner's one call)
+        cls,
+        direction: int,
+        t0: int,
+        count: int | None,
+        end_ns: int | None,
+        steps: _StepPlan,
+        make: Callable[[], tuple[Phase, ...]],
+    ) -> RampRun:
+        """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
+        run = cls.__new__(cls)
+        run.direction, run._t0, run.u0, run.v0, run.count = direction, t0, ZERO, ZERO, count
+        run._phases, run._make, run._steps, run._end_ns = None, make, steps, end_ns
+        return run
+
+    @property
+    def t0(self) -> Fraction:
+        """When the motion starts (a whole ns from rest)."""
+        t0 = self._t0
+        if isinstance(t0, int):
+            t0 = self._t0 = Fraction(t0)  # a cache: the value is the same
+        return t0
+
+    @property
+    def phases(self) -> tuple[Phase, ...]:
+        phases = self._phases
+        if phases is None:
+            assert self._make is not None
+            phases = self._phases = self._make()  # a cache: the value is the same
+        return phases
+
+    def _key(self) -> tuple[object, ...]:
+        return (self.direction, self.t0, self.u0, self.v0, self.phases, self.count)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, RampRun):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        direction, t0, u0, v0, phases, count = self._key()
+        return (
+            f"RampRun(direction={direction!r}, t0={t0!r}, u0={u0!r}, v0={v0!r}, "
+            f"phases={phases!r}, count={count!r})"
+        )
 
     @property
     def rest_at(self) -> Fraction | None:
         if self.count is None:
             return None
+        if self._end_ns is not None:
+            return Fraction(self._end_ns)
         return self.phases[-1].t_end if self.phases else self.t0
 
     @property
     def end_ns(self) -> int | None:
+        if self._end_ns is not None:
+            return self._end_ns
         rest = self.rest_at
         return None if rest is None else _ceil(rest)
 
@@ -287,16 +450,22 @@ class RampRun:
     def phase_of_step(self, k: int) -> Phase:
         """The phase in which the motion reaches ``u = k`` (the first, at a boundary)."""
         for phase in self.phases:
-            end = phase.u_end
-            if end is None or k <= end:
+            if phase.ends_by(k):
                 return phase
         raise ValueError(f"step {k} is past the run's {self.count} steps")
 
     def time_of_step(self, k: int) -> int:
         """When step ``k`` (1-based) is due: O(1), exact (section 8)."""
-        if k < 1 or (self.count is not None and k > self.count):
-            raise ValueError(f"step {k} is not in 1..{self.count}")
-        return self.phase_of_step(k).step_ns(k)
+        count = self.count
+        if k < 1 or (count is not None and k > count):
+            raise ValueError(f"step {k} is not in 1..{count}")
+        steps = self._steps
+        if steps is None:
+            return self.phase_of_step(k).step_ns(k)
+        for end, coefficients in steps:
+            if end is None or k * end[1] <= end[0]:
+                return _step_time(coefficients, k)
+        raise ValueError(f"step {k} is past the run's {count} steps")
 
     def _phase_at(self, t: Fraction) -> Phase | None:
         for phase in self.phases:
@@ -380,6 +549,127 @@ def _run(
 def _from_rest_start(state: State, direction: int) -> State:
     """A from-rest run starts at a whole ns (the first one at or after the rest)."""
     return State(Fraction(_ceil(state.t)), direction)
+
+
+def _from_rest(
+    t0: int, direction: int, count: int | None, interval_ns: int, accel: Fraction
+) -> RampRun:
+    """The fastest motion from rest at whole ``t0``, in integers (``count`` None: unit U).
+
+    The same motion the general planner (``_pieces_to_rest``, ``keep_rate``)
+    makes from rest, each boundary written down as an integer pair and each
+    phase's step-time integers given at once, instead of some 60 ``Fraction``
+    operations. With ``a = P / Q`` (half-steps per ns**2) and ``I`` the
+    interval, the speed-up lasts ``Q / (P I)`` ns over ``Q / (2 P I**2)``
+    half-steps, and step k of it is at ``t0 + isqrt(2 k Q // P)``.
+
+    A trapezoid (``Q <= n P I**2``) rests on n at ``t0 + n I + E``, ``E =
+    ceil(Q / (P I))``: its cruise lasts ``n I - E`` ns and its slow-down
+    ``M / (P I)``, ``M = 2 P I E - Q``, at ``P / M``. A triangle rests at
+    ``t0 + T``, ``T = ceil(sqrt(4 n Q / P))``: up for ``2 n Q / (P T)`` to
+    ``2 n / T``, then down at ``2 n P / L``, ``L = P T**2 - 2 n Q``.
+    """
+    pa, qa, iv = accel.numerator, accel.denominator, interval_ns  # P, Q and I of the docstring
+    piv = pa * iv
+    speed_up = (t0, 1, 2 * qa, 0, pa, 1)  # t0 + isqrt(2 k Q // P)
+    if count is None or count * piv * iv >= qa:  # the rate is reached
+        up_end_u = (qa, 2 * piv * iv)
+        cruise_k = (2 * piv * iv, 2 * piv * t0 + qa, 2 * piv)  # t0 + k I + Q / (2 P I)
+        if count is None:
+            return RampRun._planned(
+                direction,
+                t0,
+                None,
+                None,
+                ((up_end_u, speed_up), (None, cruise_k)),
+                lambda: _trapezoid_phases(t0, None, interval_ns, accel, speed_up, cruise_k, ()),
+            )
+        e = -(-qa // piv)
+        cruising = count * iv - e
+        m = 2 * piv * e - qa
+        end = t0 + count * iv + e
+        down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)  # end - ceil(sqrt(2 (n - k) M / P))
+        last = ((count, 1), down_k)
+        steps: _StepPlan
+        if cruising == 0:
+            steps = ((up_end_u, speed_up), last)
+        else:
+            steps = (
+                (up_end_u, speed_up),
+                ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k),
+                last,
+            )
+        return RampRun._planned(
+            direction,
+            t0,
+            count,
+            end,
+            steps,
+            lambda: _trapezoid_phases(t0, count, interval_ns, accel, speed_up, cruise_k, down_k),
+        )
+    four_nq = 4 * count * qa
+    span = math.isqrt(four_nq // pa)
+    if span * span * pa != four_nq:
+        span += 1
+    ell = pa * span * span - 2 * count * qa
+    end = t0 + span
+    down_k = (end, 1, -ell, count * ell, pa * count, -1)  # end - ceil(sqrt((n - k) L / (P n)))
+    peak_u = (2 * count * count * qa, pa * span * span)
+    return RampRun._planned(
+        direction,
+        t0,
+        count,
+        end,
+        ((peak_u, speed_up), ((count, 1), down_k)),
+        lambda: _triangle_phases(t0, count, span, accel, speed_up, down_k),
+    )
+
+
+def _trapezoid_phases(  # noqa: PLR0917
+    t0: int,
+    count: int | None,
+    iv: int,
+    accel: Fraction,
+    speed_up: tuple[int, ...],
+    cruise_k: tuple[int, ...],
+    down_k: tuple[int, ...],
+) -> tuple[Phase, ...]:
+    """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
+    pa, qa = accel.numerator, accel.denominator
+    piv = pa * iv
+    up_end_t, up_end_u = (t0 * piv + qa, piv), (qa, 2 * piv * iv)
+    up = Phase((t0, 1), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
+    if count is None:
+        return (up, Phase(up_end_t, up_end_u, (1, iv), ZERO, None, None, _k=cruise_k))
+    e = -(-qa // piv)
+    cruising = count * iv - e
+    m = 2 * piv * e - qa
+    end = t0 + count * iv + e
+    down_t = (t0 * piv + qa + cruising * piv, piv)
+    down_u = (qa + 2 * piv * cruising, 2 * piv * iv)
+    down = Phase(down_t, down_u, (1, iv), (-pa, m), (end, 1), (count, 1), _k=down_k)
+    if cruising == 0:
+        return (up, down)
+    return (up, Phase(up_end_t, up_end_u, (1, iv), ZERO, down_t, down_u, _k=cruise_k), down)
+
+
+def _triangle_phases(  # noqa: PLR0917
+    t0: int,
+    count: int,
+    span: int,
+    accel: Fraction,
+    speed_up: tuple[int, ...],
+    down_k: tuple[int, ...],
+) -> tuple[Phase, ...]:
+    """The phases of ``_from_rest``'s triangle, exact."""
+    pa, qa = accel.numerator, accel.denominator
+    ell = pa * span * span - 2 * count * qa
+    peak_t = (t0 * pa * span + 2 * count * qa, pa * span)
+    peak_u = (2 * count * count * qa, pa * span * span)
+    up = Phase((t0, 1), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
+    down_v, down_acc = (2 * count, span), (-2 * count * pa, ell)
+    down = Phase(peak_t, peak_u, down_v, down_acc, (t0 + span, 1), (count, 1), _k=down_k)
+    return (up, down)
 
 
 # ------------------------------------------------------------------- builders
@@ -512,16 +802,19 @@ def move(
     """
     if count < 0:
         raise ValueError(f"count must be >= 0, got {count}")
-    rate = rate_of(interval_ns)
+    if interval_ns < 1:
+        rate_of(interval_ns)  # the error
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
         runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
+        if count > 0:
+            return (*runs, _from_rest(_ceil(state.t), direction, count, interval_ns, accel))
         state = _from_rest_start(state, direction)
-        if count == 0:
-            return (*runs, _run(state, direction, [], 0))
+        return (*runs, _run(state, direction, [], 0))
+    rate = rate_of(interval_ns)
     stopping = state.v * state.v / (2 * accel)
     if count - state.u < stopping:  # too fast: overshoot, then come back
         over = slow_to_rest(state, accel, interval_ns)
@@ -560,7 +853,7 @@ def keep_rate(
         runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
-        state = _from_rest_start(state, direction)
+        return (*runs, _from_rest(_ceil(state.t), direction, None, interval_ns, accel))
     change = abs(rate - state.v) / accel
     pieces: list[tuple[Fraction, Fraction | None]] = [
         (accel if rate > state.v else -accel, change),
