@@ -302,6 +302,8 @@ class State:
     def __post_init__(self) -> None:
         if self.direction not in (1, -1):
             raise ValueError(f"direction must be 1 or -1, got {self.direction}")
+        if self.v is ZERO and self.u is ZERO:  # at rest (at_rest's state): nothing to check
+            return
         v = self.v.numerator
         if v < 0 or (v == 0 and self.u.numerator != 0):
             raise ValueError(f"not a motion state: u={self.u}, v={self.v}")
@@ -804,6 +806,9 @@ def move(
         raise ValueError(f"count must be >= 0, got {count}")
     if interval_ns < 1:
         rate_of(interval_ns)  # the error
+    t = state.t
+    if count and not state.v.numerator:  # from rest: the integer plan
+        return (_from_rest(-(-t.numerator // t.denominator), direction, count, interval_ns, accel),)
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
