@@ -21,6 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halfstep.engine.ramp import (
+    Phase,
     RampRun,
     State,
     accel_per_ns2,
@@ -482,3 +483,33 @@ def test_i_from_any_state_ends_at_rest_on_counter_0(
     assert runs[-1].end_ns is not None and runs[-1].state_at_end().at_rest
     for before, after in itertools.pairwise(runs):
         assert before.end_ns is not None and after.t0 >= before.end_ns
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    accel=accels,
+    interval=intervals,
+    count=st.one_of(st.none(), st.integers(1, 5000), st.integers(10**6, 10**15)),
+    t0=st.integers(0, 10**9),
+)
+def test_the_integer_plan_from_rest_is_its_exact_phases(
+    accel: Fraction, interval: int, count: int | None, t0: int
+) -> None:
+    """A plan from rest is made in integers; its phases, rebuilt from their values, agree."""
+    a = accel_per_ns2(accel)
+    (run,) = (
+        keep_rate(at_rest(t0), 1, interval, a)
+        if count is None
+        else move(at_rest(t0), 1, count, interval, a)
+    )
+    rebuilt = tuple(
+        Phase(p.t_start, p.u_start, p.v_start, p.acc, p.t_end, p.u_end) for p in run.phases
+    )
+    same = RampRun(run.direction, run.t0, run.u0, run.v0, rebuilt, run.count)
+    assert same == run and hash(same) == hash(run) and repr(same) == repr(run)
+    check_physics(run, a, Fraction(1, interval))
+    last = count if count is not None else 10**6
+    for k in sorted(k for k in {1, 2, last // 3, last // 2, last - 1, last} if 1 <= k <= last):
+        assert same.time_of_step(k) == run.time_of_step(k), k
+        assert same.phase_of_step(k) == run.phase_of_step(k)
+    assert same.end_ns == run.end_ns and same.rest_at == run.rest_at
