@@ -2,11 +2,17 @@
 
 Each line is ``<seconds> # <what happened>``, so it reads like a comment in a
 script and ``grep -v ' # '`` leaves only the replies.
+
+A ramped run (a motor with ``accel``, decisions.md section 8) is described
+by its motion's phases instead of one interval: speeding up, cruising,
+slowing down, each with its speeds and its number of steps, and where and
+when it comes to rest (docs/ramps.md, "In the dry run").
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from fractions import Fraction
 
 from halfstep.engine.events import (
     CountersReset,
@@ -17,7 +23,9 @@ from halfstep.engine.events import (
     SetOver,
     SetStarted,
 )
-from halfstep.protocol.arm import ArmSpec, format_seconds
+from halfstep.engine.plan import Run
+from halfstep.engine.ramp import RampRun
+from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds
 from halfstep.protocol.formatter import format_instruction, format_set
 from halfstep.protocol.model import Motor, WaitMode
 
@@ -27,6 +35,64 @@ _MODES = {WaitMode.WAIT: "wait", WaitMode.NOWAIT: "nowait"}
 def _steps(motor: Motor, count: int) -> str:
     unit = "step" if motor is Motor.PLIER else "half-step"
     return f"{count} {unit}{'' if count == 1 else 's'}"
+
+
+def speed_text(speed_per_ns: Fraction) -> str:
+    """A speed in half-steps per ns as half-steps per second, to 3 decimals (truncated)."""
+    per_s = speed_per_ns * NS_PER_S
+    thousandths = per_s.numerator * 1000 // per_s.denominator
+    whole, frac = divmod(thousandths, 1000)
+    return f"{whole}.{frac:03d}".rstrip("0").rstrip(".")
+
+
+def describe_motion(motor: Motor, motion: RampRun) -> str:
+    """A ramped run's phases, in words: what the motor does, step by step.
+
+    ``speeding up from 0 to 1000 half-steps/s over 250 half-steps, cruising
+    at 1000 half-steps/s for 1500 half-steps, slowing down from 1000
+    half-steps/s to rest over 250 half-steps, resting on half-step 2000 of
+    the run at 2.500000``. The steps of a phase are those whose instants
+    fall in it (a step on a boundary belongs to the phase that ends there);
+    speeds are truncated to 3 decimals.
+    """
+    unit = "steps/s" if motor is Motor.PLIER else "half-steps/s"
+    parts: list[str] = []
+    before = 0  # steps reached before the phase
+    for phase in motion.phases:
+        end = phase.u_end
+        reached = motion.count if end is None else max(0, end.numerator // end.denominator)
+        if motion.count is not None and reached is not None:
+            reached = min(reached, motion.count)
+        steps = None if reached is None else reached - before
+        over = "until stopped" if steps is None else f"over {_steps(motor, steps)}"
+        start = speed_text(phase.v_start)
+        v_end = phase.v_end
+        if phase.acc == 0:
+            what = f"cruising at {start} {unit}"
+            over = "until stopped" if steps is None else f"for {_steps(motor, steps)}"
+        elif phase.acc > 0:
+            assert v_end is not None
+            what = f"speeding up from {start} to {speed_text(v_end)} {unit}"
+        else:
+            assert v_end is not None
+            to = "rest" if v_end == 0 else f"{speed_text(v_end)} {unit}"
+            what = f"slowing down from {start} {unit} to {to}"
+        parts.append(f"{what} {over}")
+        before = reached if reached is not None else before
+    if motion.count is not None and motion.end_ns is not None:
+        word = "step" if motor is Motor.PLIER else "half-step"
+        rest = format_seconds(motion.end_ns)
+        parts.append(f"resting on {word} {motion.count} of the run at {rest}")
+    return ", ".join(parts) if parts else "at rest"
+
+
+def _run_text(motor: Motor, run: Run) -> str:
+    total = "no end" if run.count is None else _steps(motor, run.count)
+    direction = "+1" if run.direction > 0 else "-1"
+    if run.motion is not None:
+        return f"{total} (counter {direction} each), ramped: {describe_motion(motor, run.motion)}"
+    every = format_seconds(run.interval_ns)
+    return f"{total} (counter {direction} each), one every {every} s"
 
 
 def describe(event: Event, arm: ArmSpec) -> str:
@@ -39,13 +105,7 @@ def describe(event: Event, arm: ArmSpec) -> str:
     if isinstance(event, InstructionStarted):
         who = f"motor {event.motor.value} ({arm[event.motor].name})"
         what = format_instruction(event.instruction)
-        if event.run is None:
-            motion = "no steps"
-        else:
-            total = "no end" if event.run.count is None else _steps(event.motor, event.run.count)
-            direction = "+1" if event.run.direction > 0 else "-1"
-            every = format_seconds(event.run.interval_ns)
-            motion = f"{total} (counter {direction} each), one every {every} s"
+        motion = "no steps" if event.run is None else _run_text(event.motor, event.run)
         until = "until stopped" if event.end_ns is None else f"until {format_seconds(event.end_ns)}"
         return f"  {who} started {what}: {motion}, {until}"
     if isinstance(event, InstructionStopped):
