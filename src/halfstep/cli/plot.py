@@ -10,6 +10,14 @@ instant first (so a sample at a command's instant shows its effect, as an
 not at all, so straight lines between them draw the motion exactly, up to the
 half-step.
 
+A ramped run (a motor with ``accel``, decisions.md section 8) speeds up and
+slows down: its position is a curve there, not a line. Its motion's phase
+boundaries and ``RAMP_SAMPLES`` instants inside each phase of changing speed
+are sampled too, so the lines follow the curve; and its speed (half-steps
+per second, signed like the counter) is read from the motion's phases at
+every sample (``RampSpan``), drawn in a panel under the motor's position.
+A script without ramps makes the same samples and the same plot as before.
+
 ``PlotData`` is the whole picture as numbers: the tests read it back, and
 ``write_plot`` draws it with matplotlib (the optional extra ``halfstep[plot]``,
 imported only here, only when a plot is drawn) or writes it as CSV.
@@ -18,8 +26,9 @@ imported only here, only when a plot is drawn) or writes it as CSV.
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,6 +40,7 @@ from halfstep.engine.events import (
     SetOver,
     SetStarted,
 )
+from halfstep.engine.plan import Run
 from halfstep.engine.session import Session
 from halfstep.errors import HalfstepError
 from halfstep.protocol.arm import NS_PER_S, ArmSpec
@@ -50,6 +60,9 @@ MAX_EVENT_SAMPLES = 50_000
 ENDLESS_TAIL_NS = NS_PER_S
 # Deadlines followed after the last command at most, for the same reason.
 _MAX_DEADLINES = 1_000_000
+
+# Instants sampled inside each phase of changing speed of a ramped run.
+RAMP_SAMPLES = 24
 
 SUFFIXES = (".svg", ".png", ".csv")
 
@@ -91,12 +104,112 @@ class Reading:
 
 
 @dataclass(frozen=True, slots=True)
+class RampSpan:
+    """A ramped run as the plot follows it: its motion from its start until it stops.
+
+    ``stop_ns`` is the instant the run was stopped before its end (``None``:
+    it ran its course). From then on another run, if any, moves the motor.
+    """
+
+    run: Run
+    stop_ns: int | None = None
+
+    @property
+    def motor(self) -> Motor:
+        return self.run.motor
+
+    @property
+    def start_ns(self) -> int:
+        return self.run.start_ns
+
+    @property
+    def until_ns(self) -> int | None:
+        """When the span stops moving the motor (``None``: never)."""
+        motion = self.run.motion
+        assert motion is not None
+        end = motion.end_ns
+        if self.stop_ns is None:
+            return end
+        return self.stop_ns if end is None else min(end, self.stop_ns)
+
+    def speed_at(self, t_ns: int) -> Fraction:
+        """The speed at ``t_ns`` in half-steps per second, signed like the counter."""
+        motion = self.run.motion
+        assert motion is not None
+        until = self.until_ns
+        if t_ns < self.start_ns or (until is not None and t_ns >= until):
+            return Fraction(0)
+        return motion.speed_at(t_ns) * NS_PER_S * self.run.direction
+
+    def instants(self, until_ns: int) -> set[int]:
+        """The phase boundaries and ``RAMP_SAMPLES`` instants inside each ramp, to ``until_ns``."""
+        motion = self.run.motion
+        assert motion is not None
+        last = until_ns if self.until_ns is None else min(until_ns, self.until_ns)
+        found: set[int] = set()
+        for phase in motion.phases:
+            start = phase.t_start
+            end = phase.t_end if phase.t_end is not None else Fraction(last)
+            begin, finish = (
+                -(-start.numerator // start.denominator),
+                end.numerator // end.denominator,
+            )
+            if phase.acc != 0:
+                span = end - start
+                found.update(int(start + span * i / RAMP_SAMPLES) for i in range(1, RAMP_SAMPLES))
+            found.update((begin, finish, -(-end.numerator // end.denominator)))
+        return {t for t in found if self.start_ns <= t <= last}
+
+
+def ramp_spans(events: Iterable[Event]) -> tuple[RampSpan, ...]:
+    """The ramped runs among ``events``, each with the instant it was stopped, if it was."""
+    started: dict[int, Run] = {}
+    stopped: dict[int, int] = {}
+    for event in events:
+        if isinstance(event, InstructionStarted) and event.run and event.run.motion:
+            started[event.run.run_id] = event.run
+        elif isinstance(event, InstructionStopped) and event.run and event.run.motion:
+            first = started.get(event.run.run_id)
+            if first is not None and (first.count is None or event.steps < first.count):
+                stopped[event.run.run_id] = event.t_ns
+    return tuple(RampSpan(run, stopped.get(run_id)) for run_id, run in started.items())
+
+
+def speeds_of(spans: Sequence[RampSpan], times: Sequence[int]) -> tuple[tuple[float, ...], ...]:
+    """Each motor's speed at ``times`` (half-steps/s), ``()`` for a motor that never ramps.
+
+    At each instant a motor's speed is that of its latest-started ramped run
+    (0 once that run has stopped or ended); ``()`` for all if none ramps.
+    """
+    if not spans:
+        return ()
+    by_motor: dict[Motor, list[RampSpan]] = {}
+    for span in sorted(spans, key=lambda s: s.start_ns):
+        by_motor.setdefault(span.motor, []).append(span)
+    result: list[tuple[float, ...]] = []
+    for motor in MOTORS:
+        own = by_motor.get(motor)
+        if not own:
+            result.append(())
+            continue
+        starts = [span.start_ns for span in own]
+        values = []
+        for t_ns in times:
+            index = _bisect_right(starts, t_ns) - 1
+            values.append(float(own[index].speed_at(t_ns)) if index >= 0 else 0.0)
+        result.append(tuple(values))
+    return tuple(result)
+
+
+@dataclass(frozen=True, slots=True)
 class PlotData:
     """Everything a plot shows, as numbers.
 
     ``counters[i]`` are the six counters at ``times_ns[i]`` (times increasing,
     after the commands of that instant). ``set_starts_ns`` are the instants a
     set started (the boundaries drawn), ``readings`` the live ``I!!`` replies.
+    ``speeds[m][i]`` is motor m's speed at ``times_ns[i]`` (half-steps/s) if
+    it ever ramps (else ``()``); ``speeds`` is ``()`` when no motor ramps.
     """
 
     arm: ArmSpec
@@ -107,6 +220,12 @@ class PlotData:
     readings: tuple[Reading, ...] = ()
     title: str = ""
     end_ns: int = field(default=0)
+    speeds: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def ramped(self) -> tuple[Motor, ...]:
+        """The motors drawn with a speed panel: those that ramp."""
+        return tuple(m for m in MOTORS if self.speeds and self.speeds[m])
 
     @property
     def moving(self) -> tuple[Motor, ...]:
@@ -172,8 +291,12 @@ def plot_data(
     """
     instants: set[int] = {0}
     set_starts: list[int] = []
+    seen: list[Event] = []
 
     def listen(event: Event) -> None:
+        run = event.run if isinstance(event, InstructionStarted | InstructionStopped) else None
+        if run is not None and run.motion is not None:
+            seen.append(event)
         if isinstance(event, SetStarted):
             set_starts.append(event.t_ns)
         if isinstance(
@@ -204,6 +327,9 @@ def plot_data(
         end_ns = ENDLESS_TAIL_NS // 10  # a script of one instant: a short, readable axis
     for reading in readings:
         instants.add(reading.t_ns)
+    spans = ramp_spans(seen)
+    for span in spans:
+        instants |= span.instants(end_ns)
     kept = sorted(t for t in instants if t <= end_ns)
     if len(kept) > MAX_EVENT_SAMPLES:
         step = len(kept) / MAX_EVENT_SAMPLES
@@ -225,6 +351,7 @@ def plot_data(
         readings=tuple(readings),
         title=title,
         end_ns=end_ns,
+        speeds=speeds_of(spans, times),
     )
 
 
@@ -275,9 +402,14 @@ def write_plot(data: PlotData, path: str) -> None:
 def _write_csv(data: PlotData, path: str) -> None:
     with open(path, "w", newline="", encoding="ascii") as file:
         writer = csv.writer(file)
-        writer.writerow(["seconds", *(f"motor{m.value}" for m in MOTORS)])
-        for t_ns, counters in zip(data.times_ns, data.counters, strict=True):
-            writer.writerow([f"{t_ns / NS_PER_S:.9f}", *counters])
+        ramped = data.ramped
+        writer.writerow(
+            ["seconds", *(f"motor{m.value}" for m in MOTORS)]
+            + [f"motor{m.value}_speed" for m in ramped]
+        )
+        for i, (t_ns, counters) in enumerate(zip(data.times_ns, data.counters, strict=True)):
+            speeds = [f"{data.speeds[m][i]:.6f}" for m in ramped]
+            writer.writerow([f"{t_ns / NS_PER_S:.9f}", *counters, *speeds])
 
 
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
@@ -287,9 +419,16 @@ def _draw(data: PlotData, path: str, fmt: str) -> None:
     from matplotlib.figure import Figure
 
     motors = data.moving or (MOTORS[0],)
-    figure = Figure(figsize=(9.0, 1.0 + 1.9 * len(motors)), layout="constrained")
-    axes = figure.subplots(len(motors), 1, sharex=True, squeeze=False)[:, 0]
+    ramped = [m for m in data.ramped if m in motors]
+    rows = len(motors) + len(ramped)
+    figure = Figure(figsize=(9.0, 1.0 + 1.9 * rows), layout="constrained")
+    all_axes = list(figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0])
     seconds = [t / NS_PER_S for t in data.times_ns]
+    axes = []
+    for motor in motors:
+        axes.append(all_axes.pop(0))
+        if motor in ramped:
+            _draw_speed(all_axes.pop(0), data, motor, seconds)
     for ax, motor in zip(axes, motors, strict=True):
         spec = data.arm[motor]
         colour = _COLOURS[motor]
@@ -319,7 +458,7 @@ def _draw(data: PlotData, path: str, fmt: str) -> None:
         ax.set_xlim(-0.01 * end_s, 1.01 * end_s)
     if not data.moving:
         axes[0].set_title("no motor moves", fontsize="medium", color="#666666")
-    axes[-1].set_xlabel("seconds")
+    figure.axes[-1].set_xlabel("seconds")
     title = data.title or "halfstep"
     figure.suptitle(
         f"{title}: grey lines: a set starts; ticks on top: a command (red: ERR)",
@@ -327,6 +466,17 @@ def _draw(data: PlotData, path: str, fmt: str) -> None:
     )
     metadata: dict[str, str | None] = {"Date": None} if fmt == "svg" else {"Software": "halfstep"}
     figure.savefig(path, format=fmt, dpi=110, metadata=metadata)
+
+
+def _draw_speed(ax: Axes, data: PlotData, motor: Motor, seconds: Sequence[float]) -> None:
+    """A ramped motor's speed, from its motion's phases, under its position."""
+    ax.plot(seconds, data.speeds[motor], color=_COLOURS[motor], linewidth=1.0, linestyle="-")
+    ax.axhline(0, color="#bbbbbb", linewidth=0.6, zorder=0)
+    ax.set_ylabel(f"{motor.value} speed\nhalf-steps/s")
+    _mark(ax, data)
+    ax.grid(True, axis="y", color="#dddddd", linewidth=0.6)
+    end_s = data.end_ns / NS_PER_S
+    ax.set_xlim(-0.01 * end_s, 1.01 * end_s)
 
 
 def _mark(ax: Axes, data: PlotData) -> None:
