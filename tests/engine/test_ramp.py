@@ -11,8 +11,10 @@ on a whole half-step).
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
+import pickle
 from decimal import Decimal
 from fractions import Fraction
 
@@ -513,3 +515,25 @@ def test_the_integer_plan_from_rest_is_its_exact_phases(
         assert same.time_of_step(k) == run.time_of_step(k), k
         assert same.phase_of_step(k) == run.phase_of_step(k)
     assert same.end_ns == run.end_ns and same.rest_at == run.rest_at
+
+
+def test_a_run_pickles_for_the_step_process_with_its_plan() -> None:
+    """realtime/wire.py pickles a Run (and its motion) to the step process."""
+    a = accel_per_ns2(2000)
+    fresh = move(at_rest(7), 1, 2000, 1 * MS, a)[0]  # its phases not made yet
+    used = move(at_rest(7), -1, 3, 1 * MS, a)[0]
+    _ = used.phases  # made
+    _, state = fresh.cut(1 * S)
+    moving = slow_to_rest(state, a)  # planned with Fractions
+    endless = keep_rate(at_rest(0), 1, 2 * MS, a)[0]
+    for run in (fresh, used, moving, endless):
+        back = pickle.loads(pickle.dumps(run, protocol=pickle.HIGHEST_PROTOCOL))
+        assert back == run and copy.deepcopy(run) == run
+        count = run.count or 500
+        for k in (1, 2, count // 2, count):
+            assert back.time_of_step(k) == run.time_of_step(k)
+        assert (back.end_ns, back.t0, back.steps_by(10**9)) == (
+            run.end_ns,
+            run.t0,
+            run.steps_by(10**9),
+        )

@@ -183,6 +183,9 @@ class Phase:
     def _key(self) -> tuple[Fraction | None, ...]:
         return (self.t_start, self.u_start, self.v_start, self.acc, self.t_end, self.u_end)
 
+    def __reduce__(self) -> tuple[object, ...]:
+        return (_phase_from, (tuple(self._values), self._k))
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Phase):
             return NotImplemented
@@ -340,6 +343,9 @@ def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
 # What ``time_of_step`` needs of each phase, in integers: where it ends
 # (``u_end`` as a pair, ``None``: never) and its step-time coefficients.
 _StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...]], ...]
+# How its phases are made when first asked for: a module function and its
+# arguments (plain values, so a run pickles for the step process).
+_Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
 
 
 class RampRun:
@@ -373,7 +379,7 @@ class RampRun:
         self.v0 = v0
         self.count = count
         self._phases: tuple[Phase, ...] | None = phases
-        self._make: Callable[[], tuple[Phase, ...]] | None = None
+        self._make: _Maker | None = None
         self._steps: _StepPlan | None = None
         self._end_ns: int | None = None
 
@@ -385,7 +391,7 @@ class RampRun:
         count: int | None,
         end_ns: int | None,
         steps: _StepPlan,
-        make: Callable[[], tuple[Phase, ...]],
+        make: _Maker,
     ) -> RampRun:
         """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
         run = cls.__new__(cls)
@@ -406,11 +412,17 @@ class RampRun:
         phases = self._phases
         if phases is None:
             assert self._make is not None
-            phases = self._phases = self._make()  # a cache: the value is the same
+            function, args = self._make
+            phases = self._phases = function(*args)  # a cache: the value is the same
         return phases
 
     def _key(self) -> tuple[object, ...]:
         return (self.direction, self.t0, self.u0, self.v0, self.phases, self.count)
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # Pickled (the step process, realtime/wire.py) with its integer plan.
+        state = (self._t0, self._phases, self._make, self._steps, self._end_ns)
+        return (_ramp_run_from, (self.direction, self.u0, self.v0, self.count, state))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, RampRun):
@@ -526,6 +538,30 @@ class RampRun:
         return State(Fraction(end), self.direction)
 
 
+def _phase_from(values: tuple[_Exact | None, ...], k: tuple[int, ...]) -> Phase:
+    """A pickled ``Phase`` back."""
+    t_start, u_start, v_start, acc, t_end, u_end = values
+    assert t_start is not None and u_start is not None and v_start is not None
+    assert acc is not None
+    return Phase(t_start, u_start, v_start, acc, t_end, u_end, _k=k)
+
+
+def _ramp_run_from(
+    direction: int,
+    u0: Fraction,
+    v0: Fraction,
+    count: int | None,
+    state: tuple[
+        Fraction | int, tuple[Phase, ...] | None, _Maker | None, _StepPlan | None, int | None
+    ],
+) -> RampRun:
+    """A pickled ``RampRun`` back, with its integer plan if it had one."""
+    run = RampRun.__new__(RampRun)
+    run.direction, run.u0, run.v0, run.count = direction, u0, v0, count
+    run._t0, run._phases, run._make, run._steps, run._end_ns = state
+    return run
+
+
 def _run(
     start: State, direction: int, pieces: list[tuple[Fraction, Fraction | None]], count: int | None
 ) -> RampRun:
@@ -584,7 +620,7 @@ def _from_rest(
                 None,
                 None,
                 ((up_end_u, speed_up), (None, cruise_k)),
-                lambda: _trapezoid_phases(t0, None, interval_ns, accel, speed_up, cruise_k, ()),
+                (_trapezoid_phases, (t0, None, interval_ns, accel, speed_up, cruise_k, ())),
             )
         e = -(-qa // piv)
         cruising = count * iv - e
@@ -607,7 +643,7 @@ def _from_rest(
             count,
             end,
             steps,
-            lambda: _trapezoid_phases(t0, count, interval_ns, accel, speed_up, cruise_k, down_k),
+            (_trapezoid_phases, (t0, count, interval_ns, accel, speed_up, cruise_k, down_k)),
         )
     four_nq = 4 * count * qa
     span = math.isqrt(four_nq // pa)
@@ -623,7 +659,7 @@ def _from_rest(
         count,
         end,
         ((peak_u, speed_up), ((count, 1), down_k)),
-        lambda: _triangle_phases(t0, count, span, accel, speed_up, down_k),
+        (_triangle_phases, (t0, count, span, accel, speed_up, down_k)),
     )
 
 
