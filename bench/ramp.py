@@ -22,7 +22,7 @@ from collections.abc import Callable
 from decimal import Decimal
 from fractions import Fraction
 
-from bench import Timing, heading, human_ns, measure, ratio_row, row
+from bench import Timing, heading, human_ns, ratio_row, row
 from halfstep.engine import ramp
 from halfstep.engine.motion import plan_instruction
 from halfstep.engine.plan import Run
@@ -126,7 +126,7 @@ def bench_planning() -> None:
         print(row(f"ramped re-plan at speed, H {steps:,}", _replanned(steps), "plan"))
     (run,) = ramp.move(ramp.at_rest(0), 1, 10**9, INTERVAL_NS, ACCEL)
     for k in (5, 5 * 10**8):
-        timing = measure(lambda k=k: [run.time_of_step(k) for _ in range(10_000)], 10_000)
+        timing = _cpu(lambda k=k: [run.time_of_step(k) for _ in range(10_000)], 10_000)
         print(row(f"time_of_step({k:,}) of a 10**9 run", timing, "call"))
 
 
@@ -157,9 +157,9 @@ def bench_klipper() -> None:
 
 
 def main() -> None:
-    heading("Ramps (core only, not yet wired): planning")
+    heading("Ramps (core only): planning")
     bench_planning()
-    heading("Ramps (core only, not yet wired): Klipper queue_step fitting")
+    heading("Ramps (core only): Klipper queue_step fitting")
     bench_klipper()
 
 

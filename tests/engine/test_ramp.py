@@ -514,6 +514,15 @@ def test_the_integer_plan_from_rest_is_its_exact_phases(
     for k in sorted(k for k in {1, 2, last // 3, last // 2, last - 1, last} if 1 <= k <= last):
         assert same.time_of_step(k) == run.time_of_step(k), k
         assert same.phase_of_step(k) == run.phase_of_step(k)
+        t = run.time_of_step(k)
+        for instant in (t - 1, t, t + 1):
+            assert run.steps_by(instant) == same.steps_by(instant), instant
+    for phase in run.phases:  # around each boundary, and before the start
+        for edge in (phase.t_start, phase.t_end):
+            if edge is not None:
+                for instant in (math.floor(edge) - 1, math.floor(edge), math.ceil(edge)):
+                    assert run.steps_by(instant) == same.steps_by(instant), instant
+    assert run.steps_by(t0 - 5) == same.steps_by(t0 - 5) == 0
     assert same.end_ns == run.end_ns and same.rest_at == run.rest_at
 
 

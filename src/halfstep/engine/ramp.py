@@ -340,9 +340,10 @@ def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
 # ------------------------------------------------------------------- the run
 
 
-# What ``time_of_step`` needs of each phase, in integers: where it ends
-# (``u_end`` as a pair, ``None``: never) and its step-time coefficients.
-_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...]], ...]
+# What ``time_of_step`` and ``steps_by`` need of each phase, in integers:
+# where it ends (``u_end`` as a pair, ``None``: never), its step-time
+# coefficients, and when it ends (``t_end`` as a pair).
+_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None], ...]
 # How its phases are made when first asked for: a module function and its
 # arguments (plain values, so a run pickles for the step process).
 _Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
@@ -476,7 +477,7 @@ class RampRun:
         steps = self._steps
         if steps is None:
             return self.phase_of_step(k).step_ns(k)
-        for end, coefficients in steps:
+        for end, coefficients, _ in steps:
             if end is None or k * end[1] <= end[0]:
                 return _step_time(coefficients, k)
         raise ValueError(f"step {k} is past the run's {count} steps")
@@ -509,12 +510,42 @@ class RampRun:
         """How many steps are due at or before ``t_ns``: those reached before ``t_ns + 1``."""
         if self.count == 0:
             return 0
+        if self._steps is not None:
+            return self._steps_by(t_ns + 1)
         rest = self.rest_at
         if rest is not None and t_ns + 1 > rest:
             return self.count or 0
         reached = self.position_at(t_ns + 1)
         due = max(0, _ceil(reached) - 1)
         return due if self.count is None else min(due, self.count)
+
+    def _steps_by(self, x: int) -> int:
+        """``steps_by(x - 1)`` from the integer plan: ``ceil(u(x)) - 1``, in integers.
+
+        Inside a phase, the position at ``x`` inverts the step time: with
+        ``X = q x - p``, ``u = (d X**2 - beta) / alpha`` (a cruise: ``(d x -
+        n0) / n1``).
+        """
+        count = self.count
+        end_ns = self._end_ns
+        if end_ns is not None and x > end_ns:
+            return count or 0
+        t0 = self._t0
+        if x <= t0:
+            return 0
+        assert self._steps is not None
+        for _, c, t_end in self._steps:
+            if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
+                if len(c) == 3:
+                    n1, n0, d = c
+                    due = -((n0 - d * x) // n1) - 1
+                else:
+                    p, q, alpha, beta, d, _ = c
+                    gap = q * x - p
+                    due = -((beta - d * gap * gap) // alpha) - 1
+                due = max(0, due)
+                return due if count is None else min(due, count)
+        return count or 0
 
     def cut(self, t_ns: int) -> tuple[int, State]:
         """The run stopped at ``t_ns``: the steps it keeps, and the exact state then.
@@ -619,7 +650,7 @@ def _from_rest(
                 t0,
                 None,
                 None,
-                ((up_end_u, speed_up), (None, cruise_k)),
+                ((up_end_u, speed_up, (t0 * piv + qa, piv)), (None, cruise_k, None)),
                 (_trapezoid_phases, (t0, None, interval_ns, accel, speed_up, cruise_k, ())),
             )
         e = -(-qa // piv)
@@ -627,14 +658,16 @@ def _from_rest(
         m = 2 * piv * e - qa
         end = t0 + count * iv + e
         down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)  # end - ceil(sqrt(2 (n - k) M / P))
-        last = ((count, 1), down_k)
+        up_end_t = (t0 * piv + qa, piv)
+        last = ((count, 1), down_k, (end, 1))
         steps: _StepPlan
         if cruising == 0:
-            steps = ((up_end_u, speed_up), last)
+            steps = ((up_end_u, speed_up, up_end_t), last)
         else:
+            cruise_end = ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k)
             steps = (
-                (up_end_u, speed_up),
-                ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k),
+                (up_end_u, speed_up, up_end_t),
+                (*cruise_end, (up_end_t[0] + cruising * piv, piv)),
                 last,
             )
         return RampRun._planned(
@@ -658,7 +691,10 @@ def _from_rest(
         t0,
         count,
         end,
-        ((peak_u, speed_up), ((count, 1), down_k)),
+        (
+            (peak_u, speed_up, (t0 * pa * span + 2 * count * qa, pa * span)),
+            ((count, 1), down_k, (end, 1)),
+        ),
         (_triangle_phases, (t0, count, span, accel, speed_up, down_k)),
     )
 
