@@ -8,7 +8,9 @@
   re-plan from a motor at speed (a cut state, the same direction). To
   compare with an older ``ramp.py``, run this module with that version's
   ``src`` first on ``PYTHONPATH``. Then the k-th step time for k = 5 and
-  k = 5 * 10**8: O(1), an ``isqrt`` or a division.
+  k = 5 * 10**8: O(1), an ``isqrt`` or a division; and the steps due by an
+  instant (``steps_by``, what ``Run.steps_until`` asks) in the speed-up and
+  in the cruise.
 - Klipper: the ``queue_step`` segments a ramp of 1,000 and 10,000 steps
   fits into at ``max_error_us = 25`` (a triangle at A = 2,000 and 20,000
   half-steps/s^2 toward 20,000 half-steps/s, 16 and 72 MHz MCU clocks), and
@@ -128,6 +130,9 @@ def bench_planning() -> None:
     for k in (5, 5 * 10**8):
         timing = _cpu(lambda k=k: [run.time_of_step(k) for _ in range(10_000)], 10_000)
         print(row(f"time_of_step({k:,}) of a 10**9 run", timing, "call"))
+    for t_ns, where in ((100_000_000, "speed-up"), (10**12, "cruise")):
+        timing = _cpu(lambda t=t_ns: [run.steps_by(t) for _ in range(10_000)], 10_000)
+        print(row(f"steps_by(t) of a 10**9 run, in its {where}", timing, "call"))
 
 
 def _fit(steps: int, accel: int, freq: int) -> tuple[list[Segment], float, float]:

@@ -38,6 +38,14 @@ Invariants, which every builder keeps and the tests pin:
   then that of the settled state, exactly; a step time can differ by 1 ns
   from the unsettled one only if that one was within a hair of a whole ns.
 
+Planning cost. A move or a ``U`` from rest (the common case) is planned in
+integers (``_from_rest``): the run keeps integer pairs and the step-time
+coefficients, answers ``time_of_step``, ``steps_by`` and ``end_ns`` from
+them, and makes its ``Fraction`` phases only when they are read (a cut, the
+dry run): about 2x a constant-rate plan. A plan from a moving state still
+works in ``Fraction``s (some 100 to 170 us; docs/performance.md, "Ramps").
+docs/ramps.md explains the arithmetic with examples.
+
 Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in
 half-steps per ns, acceleration in half-steps per ns**2 (A / 10**18).
 
