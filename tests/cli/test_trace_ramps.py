@@ -76,7 +76,7 @@ def test_a_creep_speeds_up_then_slows_down_to_the_next_half_step() -> None:
     _, state = motion.cut(1_000)
     creep = ramp.slow_to_rest(state, A2000)
     assert describe_motion(Motor.BASE, creep) == (
-        "speeding up from 0.002 to 44.721 half-steps/s over 0 half-steps,"
+        "speeding up from 0.002 to 44.721 half-steps/s before its next half-step,"
         " slowing down from 44.721 half-steps/s to rest over 1 half-step,"
         " resting on half-step 1 of the run at 0.044721"
     )

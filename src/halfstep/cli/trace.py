@@ -65,6 +65,8 @@ def describe_motion(motor: Motor, motion: RampRun) -> str:
             reached = min(reached, motion.count)
         steps = None if reached is None else reached - before
         over = "until stopped" if steps is None else f"over {_steps(motor, steps)}"
+        if steps == 0:
+            over = "before its next step" if motor is Motor.PLIER else "before its next half-step"
         start = speed_text(phase.v_start)
         v_end = phase.v_end
         if phase.acc == 0:
