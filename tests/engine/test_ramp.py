@@ -12,6 +12,7 @@ on a whole half-step).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import math
 import pickle
@@ -546,3 +547,22 @@ def test_a_run_pickles_for_the_step_process_with_its_plan() -> None:
             run.t0,
             run.steps_by(10**9),
         )
+
+
+def test_runs_and_phases_stay_dataclasses_with_their_six_fields() -> None:
+    """The integer plan is invisible: fields, replace, equality as before."""
+    (run,) = move(at_rest(0), 1, 2000, 1 * MS, accel_per_ns2(2000))
+    assert [f.name for f in dataclasses.fields(run) if f.compare] == [
+        "direction",
+        "t0",
+        "u0",
+        "v0",
+        "phases",
+        "count",
+    ]
+    fewer = dataclasses.replace(run, count=1000)
+    assert (fewer.count, fewer.phases, fewer.t0) == (1000, run.phases, run.t0)
+    assert fewer != run and dataclasses.replace(fewer, count=2000) == run
+    first = run.phases[0]
+    assert dataclasses.replace(first, acc=first.acc) == first
+    assert dataclasses.astuple(first)[:4] == (0, 0, 0, accel_per_ns2(2000))

@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
 
@@ -117,112 +117,30 @@ def _ceil_plus_sqrt(r: Fraction, s: Fraction) -> int:
 # --------------------------------------------------------------------- phases
 
 
-# A phase boundary as the planner made it: an exact Fraction, or the integer
-# pair (numerator, denominator > 0) of one, turned into a Fraction when read.
-_Exact = Fraction | tuple[int, int]
-
-
-def _exact(x: _Exact) -> Fraction:
-    return x if isinstance(x, Fraction) else Fraction(x[0], x[1])
-
-
+@dataclass(frozen=True, slots=True)
 class Phase:
     """Constant acceleration ``acc`` from ``(t_start, u_start, v_start)``.
 
     ``t_end`` is ``None`` for a cruise without end (unit U). Positions and
     speeds are along the run's direction; the speed stays >= 0 throughout.
-
-    Every value is exact. The integer planner (``_from_rest``) gives them as
-    integer pairs and the step-time integers at once; a value is made a
-    ``Fraction`` only when it is read (the step times never need one).
-    Immutable: equality and hash are those of the six values.
     """
 
-    __slots__ = ("_k", "_values")
-
-    def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
-        self,
-        t_start: _Exact,
-        u_start: _Exact,
-        v_start: _Exact,
-        acc: _Exact,
-        t_end: _Exact | None,
-        u_end: _Exact | None,
-        *,
-        _k: tuple[int, ...] = (),
-    ) -> None:
-        self._values: list[_Exact | None] = [t_start, u_start, v_start, acc, t_end, u_end]
-        # Integer coefficients of the step time (see _coefficients), made on
-        # the first step query unless the planner gave them.
-        self._k = _k
-
-    def _value(self, i: int) -> Fraction:
-        value = self._values[i]
-        assert value is not None
-        if isinstance(value, Fraction):
-            return value
-        exact = self._values[i] = Fraction(value[0], value[1])  # a cache: the value is the same
-        return exact
-
-    @property
-    def t_start(self) -> Fraction:
-        return self._value(0)
-
-    @property
-    def u_start(self) -> Fraction:
-        return self._value(1)
-
-    @property
-    def v_start(self) -> Fraction:
-        return self._value(2)
-
-    @property
-    def acc(self) -> Fraction:
-        return self._value(3)
-
-    @property
-    def t_end(self) -> Fraction | None:
-        return None if self._values[4] is None else self._value(4)
-
-    @property
-    def u_end(self) -> Fraction | None:
-        return None if self._values[5] is None else self._value(5)
-
-    def _key(self) -> tuple[Fraction | None, ...]:
-        return (self.t_start, self.u_start, self.v_start, self.acc, self.t_end, self.u_end)
-
-    def __reduce__(self) -> tuple[object, ...]:
-        return (_phase_from, (tuple(self._values), self._k))
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Phase):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        return hash(self._key())
-
-    def __repr__(self) -> str:
-        t_start, u_start, v_start, acc, t_end, u_end = self._key()
-        return (
-            f"Phase(t_start={t_start!r}, u_start={u_start!r}, v_start={v_start!r}, "
-            f"acc={acc!r}, t_end={t_end!r}, u_end={u_end!r})"
-        )
+    t_start: Fraction
+    u_start: Fraction
+    v_start: Fraction
+    acc: Fraction
+    t_end: Fraction | None
+    u_end: Fraction | None
+    # Integer coefficients of the step time (see _coefficients), made on the
+    # first step query unless the planner gave them. Not compared.
+    _k: tuple[int, ...] = field(default=(), compare=False, repr=False)
 
     def _integers(self) -> tuple[int, ...]:
         coefficients = self._k
         if not coefficients:
-            coefficients = self._k = _coefficients(self)
+            coefficients = _coefficients(self)
+            object.__setattr__(self, "_k", coefficients)  # a cache: the value is the same
         return coefficients
-
-    def ends_by(self, k: int) -> bool:
-        """Whether the phase reaches ``u = k`` (it has no end, or ends at or past it)."""
-        end = self._values[5]
-        if end is None:
-            return True
-        if isinstance(end, Fraction):
-            return k <= end
-        return k * end[1] <= end[0]
 
     @property
     def v_end(self) -> Fraction | None:
@@ -355,8 +273,12 @@ _StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int]
 # How its phases are made when first asked for: a module function and its
 # arguments (plain values, so a run pickles for the step process).
 _Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
+# A run's integer plan: its start (whole ns), its end (whole ns, None: never),
+# its _StepPlan and its _Maker.
+_Plan = tuple[int, int | None, _StepPlan, _Maker]
 
 
+@dataclass(frozen=True, slots=True, init=False)
 class RampRun:
     """The half-steps of one motor along one direction, as a motion.
 
@@ -366,12 +288,20 @@ class RampRun:
     rest. A from-rest run starts at a whole ns.
 
     A run planned from rest in integers (``_from_rest``) keeps that plan:
-    its step times, steps and end are read from it, and its ``phases``
-    (exact ``Fraction`` boundaries) are made the first time they are asked
-    for. Immutable: equality and hash are those of the six values.
+    its step times, steps and end are read from it, and its ``t0``, ``u0``,
+    ``v0`` and ``phases`` (exact ``Fraction`` boundaries) are made the first
+    time they are read (``__getattr__``: until then their slots are empty).
     """
 
-    __slots__ = ("_end_ns", "_make", "_phases", "_steps", "_t0", "count", "direction", "u0", "v0")
+    direction: int
+    t0: Fraction
+    u0: Fraction
+    v0: Fraction
+    phases: tuple[Phase, ...]
+    count: int | None
+    # The integer plan (None for a run planned in Fractions): its start, its
+    # end, what its steps need and how its phases are made. Not compared.
+    _plan: _Plan | None = field(default=None, init=False, compare=False, repr=False)
 
     def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
         self,
@@ -382,15 +312,14 @@ class RampRun:
         phases: tuple[Phase, ...],
         count: int | None,
     ) -> None:
-        self.direction = direction
-        self._t0: Fraction | int = t0
-        self.u0 = u0
-        self.v0 = v0
-        self.count = count
-        self._phases: tuple[Phase, ...] | None = phases
-        self._make: _Maker | None = None
-        self._steps: _StepPlan | None = None
-        self._end_ns: int | None = None
+        put = object.__setattr__
+        put(self, "direction", direction)
+        put(self, "t0", t0)
+        put(self, "u0", u0)
+        put(self, "v0", v0)
+        put(self, "phases", phases)
+        put(self, "count", count)
+        put(self, "_plan", None)
 
     @classmethod
     def _planned(  # noqa: PLR0917 (private: the planner's one call)
@@ -403,63 +332,46 @@ class RampRun:
         make: _Maker,
     ) -> RampRun:
         """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
-        run = cls.__new__(cls)
-        run.direction, run._t0, run.u0, run.v0, run.count = direction, t0, ZERO, ZERO, count
-        run._phases, run._make, run._steps, run._end_ns = None, make, steps, end_ns
+        run = object.__new__(cls)
+        _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
+        _SET_COUNT(run, count)
+        _SET_PLAN(run, (t0, end_ns, steps, make))
         return run
 
-    @property
-    def t0(self) -> Fraction:
-        """When the motion starts (a whole ns from rest)."""
-        t0 = self._t0
-        if isinstance(t0, int):
-            t0 = self._t0 = Fraction(t0)  # a cache: the value is the same
-        return t0
-
-    @property
-    def phases(self) -> tuple[Phase, ...]:
-        phases = self._phases
-        if phases is None:
-            assert self._make is not None
-            function, args = self._make
-            phases = self._phases = function(*args)  # a cache: the value is the same
-        return phases
-
-    def _key(self) -> tuple[object, ...]:
-        return (self.direction, self.t0, self.u0, self.v0, self.phases, self.count)
+    def __getattr__(self, name: str) -> object:
+        """``t0``, ``u0``, ``v0`` and ``phases`` of an integer plan, made when first read."""
+        value: object
+        if name in ("u0", "v0"):  # from rest
+            value = ZERO
+        elif name == "t0":
+            value = Fraction(object.__getattribute__(self, "_plan")[0])
+        elif name == "phases":
+            function, args = object.__getattribute__(self, "_plan")[3]
+            value = function(*args)
+        else:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        object.__setattr__(self, name, value)  # a cache: the value is the same
+        return value
 
     def __reduce__(self) -> tuple[object, ...]:
         # Pickled (the step process, realtime/wire.py) with its integer plan.
-        state = (self._t0, self._phases, self._make, self._steps, self._end_ns)
-        return (_ramp_run_from, (self.direction, self.u0, self.v0, self.count, state))
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, RampRun):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        return hash(self._key())
-
-    def __repr__(self) -> str:
-        direction, t0, u0, v0, phases, count = self._key()
-        return (
-            f"RampRun(direction={direction!r}, t0={t0!r}, u0={u0!r}, v0={v0!r}, "
-            f"phases={phases!r}, count={count!r})"
-        )
+        plan = self._plan
+        made = {} if plan else {"t0": self.t0, "phases": self.phases}
+        return (_ramp_run_from, (self.direction, self.u0, self.v0, self.count, made, plan))
 
     @property
     def rest_at(self) -> Fraction | None:
         if self.count is None:
             return None
-        if self._end_ns is not None:
-            return Fraction(self._end_ns)
+        plan = self._plan
+        if plan is not None and plan[1] is not None:
+            return Fraction(plan[1])
         return self.phases[-1].t_end if self.phases else self.t0
 
     @property
     def end_ns(self) -> int | None:
-        if self._end_ns is not None:
-            return self._end_ns
+        if self._plan is not None:
+            return self._plan[1]
         rest = self.rest_at
         return None if rest is None else _ceil(rest)
 
@@ -473,7 +385,8 @@ class RampRun:
     def phase_of_step(self, k: int) -> Phase:
         """The phase in which the motion reaches ``u = k`` (the first, at a boundary)."""
         for phase in self.phases:
-            if phase.ends_by(k):
+            end = phase.u_end
+            if end is None or k <= end:
                 return phase
         raise ValueError(f"step {k} is past the run's {self.count} steps")
 
@@ -482,10 +395,10 @@ class RampRun:
         count = self.count
         if k < 1 or (count is not None and k > count):
             raise ValueError(f"step {k} is not in 1..{count}")
-        steps = self._steps
-        if steps is None:
+        plan = self._plan
+        if plan is None:
             return self.phase_of_step(k).step_ns(k)
-        for end, coefficients, _ in steps:
+        for end, coefficients, _ in plan[2]:
             if end is None or k * end[1] <= end[0]:
                 return _step_time(coefficients, k)
         raise ValueError(f"step {k} is past the run's {count} steps")
@@ -518,7 +431,7 @@ class RampRun:
         """How many steps are due at or before ``t_ns``: those reached before ``t_ns + 1``."""
         if self.count == 0:
             return 0
-        if self._steps is not None:
+        if self._plan is not None:
             return self._steps_by(t_ns + 1)
         rest = self.rest_at
         if rest is not None and t_ns + 1 > rest:
@@ -535,14 +448,13 @@ class RampRun:
         n0) / n1``).
         """
         count = self.count
-        end_ns = self._end_ns
+        assert self._plan is not None
+        t0, end_ns, steps, _ = self._plan
         if end_ns is not None and x > end_ns:
             return count or 0
-        t0 = self._t0
         if x <= t0:
             return 0
-        assert self._steps is not None
-        for _, c, t_end in self._steps:
+        for _, c, t_end in steps:
             if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
                 if len(c) == 3:
                     n1, n0, d = c
@@ -577,27 +489,27 @@ class RampRun:
         return State(Fraction(end), self.direction)
 
 
-def _phase_from(values: tuple[_Exact | None, ...], k: tuple[int, ...]) -> Phase:
-    """A pickled ``Phase`` back."""
-    t_start, u_start, v_start, acc, t_end, u_end = values
-    assert t_start is not None and u_start is not None and v_start is not None
-    assert acc is not None
-    return Phase(t_start, u_start, v_start, acc, t_end, u_end, _k=k)
+_SET_DIRECTION: Callable[[RampRun, object], None] = vars(RampRun)["direction"].__set__
+_SET_COUNT: Callable[[RampRun, object], None] = vars(RampRun)["count"].__set__
+_SET_PLAN: Callable[[RampRun, object], None] = vars(RampRun)["_plan"].__set__
 
 
-def _ramp_run_from(
+def _ramp_run_from(  # noqa: PLR0917
     direction: int,
     u0: Fraction,
     v0: Fraction,
     count: int | None,
-    state: tuple[
-        Fraction | int, tuple[Phase, ...] | None, _Maker | None, _StepPlan | None, int | None
-    ],
+    made: dict[str, object],
+    plan: _Plan | None,
 ) -> RampRun:
     """A pickled ``RampRun`` back, with its integer plan if it had one."""
-    run = RampRun.__new__(RampRun)
-    run.direction, run.u0, run.v0, run.count = direction, u0, v0, count
-    run._t0, run._phases, run._make, run._steps, run._end_ns = state
+    run = object.__new__(RampRun)
+    put = object.__setattr__
+    values: dict[str, object] = {"direction": direction, "u0": u0, "v0": v0, "count": count}
+    values.update(made)
+    values["_plan"] = plan
+    for name, value in values.items():
+        put(run, name, value)
     return run
 
 
@@ -719,20 +631,21 @@ def _trapezoid_phases(  # noqa: PLR0917
     """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
     pa, qa = accel.numerator, accel.denominator
     piv = pa * iv
-    up_end_t, up_end_u = (t0 * piv + qa, piv), (qa, 2 * piv * iv)
-    up = Phase((t0, 1), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
+    up_end_t, up_end_u = Fraction(t0 * piv + qa, piv), Fraction(qa, 2 * piv * iv)
+    rate = Fraction(1, iv)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
     if count is None:
-        return (up, Phase(up_end_t, up_end_u, (1, iv), ZERO, None, None, _k=cruise_k))
+        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_k))
     e = -(-qa // piv)
     cruising = count * iv - e
     m = 2 * piv * e - qa
-    end = t0 + count * iv + e
-    down_t = (t0 * piv + qa + cruising * piv, piv)
-    down_u = (qa + 2 * piv * cruising, 2 * piv * iv)
-    down = Phase(down_t, down_u, (1, iv), (-pa, m), (end, 1), (count, 1), _k=down_k)
+    end = Fraction(t0 + count * iv + e)
+    down_t = Fraction(t0 * piv + qa + cruising * piv, piv)
+    down_u = Fraction(qa + 2 * piv * cruising, 2 * piv * iv)
+    down = Phase(down_t, down_u, rate, Fraction(-pa, m), end, Fraction(count), _k=down_k)
     if cruising == 0:
         return (up, down)
-    return (up, Phase(up_end_t, up_end_u, (1, iv), ZERO, down_t, down_u, _k=cruise_k), down)
+    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_k), down)
 
 
 def _triangle_phases(  # noqa: PLR0917
@@ -746,11 +659,12 @@ def _triangle_phases(  # noqa: PLR0917
     """The phases of ``_from_rest``'s triangle, exact."""
     pa, qa = accel.numerator, accel.denominator
     ell = pa * span * span - 2 * count * qa
-    peak_t = (t0 * pa * span + 2 * count * qa, pa * span)
-    peak_u = (2 * count * count * qa, pa * span * span)
-    up = Phase((t0, 1), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
-    down_v, down_acc = (2 * count, span), (-2 * count * pa, ell)
-    down = Phase(peak_t, peak_u, down_v, down_acc, (t0 + span, 1), (count, 1), _k=down_k)
+    peak_t = Fraction(t0 * pa * span + 2 * count * qa, pa * span)
+    peak_u = Fraction(2 * count * count * qa, pa * span * span)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
+    down_v, down_acc = Fraction(2 * count, span), Fraction(-2 * count * pa, ell)
+    end = Fraction(t0 + span)
+    down = Phase(peak_t, peak_u, down_v, down_acc, end, Fraction(count), _k=down_k)
     return (up, down)
 
 
