@@ -20,8 +20,14 @@ Invariants, which every builder keeps and the tests pin:
   ``t_v`` its vertex, S linear in k) or ``floor(c1 * k + c0)`` (a cruise); both
   are evaluated with integer coefficients computed once per phase and one
   ``math.isqrt``: O(1) per step, whatever the count.
-- The speed never exceeds ``max(v0, rate)``, no acceleration exceeds A, and a
+- The speed never exceeds ``max(v0, rate)`` (in a creep without a known
+  rate, ``max(v0, creep_cap(A))``), no acceleration exceeds A, and a
   motion that ends rests on the whole half-step ``u = count``.
+- The creep rule: a motor slowing to rest slower than one half-step from
+  rest at A reaches (``v < creep_cap``, about ``v**2 < 2A``) does not slow
+  uniformly over up to two half-steps (that took minutes just after a
+  start): it speeds up at A and slows down to rest on the same whole
+  half-step, as fast as a move there would (``slow_to_rest``; docs/ramps.md).
 - From rest at a whole ``t0`` the k-th step is ``t0 + isqrt(floor(2 * k *
   10**18 / A))`` until the rate is reached (section 8).
 - A run starts from the exact state the motor is in, except that a state
@@ -31,6 +37,14 @@ Invariants, which every builder keeps and the tests pin:
   by under 3e-39): planning stays O(1) however long the chain. The motion is
   then that of the settled state, exactly; a step time can differ by 1 ns
   from the unsettled one only if that one was within a hair of a whole ns.
+
+Planning cost. A move or a ``U`` from rest (the common case) is planned in
+integers (``_from_rest``): the run keeps integer pairs and the step-time
+coefficients, answers ``time_of_step``, ``steps_by`` and ``end_ns`` from
+them, and makes its ``Fraction`` phases only when they are read (a cut, the
+dry run): about 2x a constant-rate plan. A plan from a moving state still
+works in ``Fraction``s (some 100 to 170 us; docs/performance.md, "Ramps").
+docs/ramps.md explains the arithmetic with examples.
 
 Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in
 half-steps per ns, acceleration in half-steps per ns**2 (A / 10**18).
@@ -42,6 +56,7 @@ Klipper encoding of a run is in ``ramp_fit``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
@@ -54,6 +69,8 @@ NS2_PER_S2 = NS_PER_S * NS_PER_S
 # 2**160 (any accel with 3 decimals, any interval): both stay exact.
 SETTLE_ABOVE = 1 << 256
 SETTLE_GRID = 1 << 128
+# The creep's top speed is sqrt(2A) floored onto this grid (half-steps per ns).
+CREEP_GRID = 10**18
 
 ZERO = Fraction(0)
 
@@ -115,7 +132,7 @@ class Phase:
     t_end: Fraction | None
     u_end: Fraction | None
     # Integer coefficients of the step time (see _coefficients), made on the
-    # first step query: planning pays only for what it uses. Not compared.
+    # first step query unless the planner gave them. Not compared.
     _k: tuple[int, ...] = field(default=(), compare=False, repr=False)
 
     def _integers(self) -> tuple[int, ...]:
@@ -127,9 +144,10 @@ class Phase:
 
     @property
     def v_end(self) -> Fraction | None:
-        if self.t_end is None:
+        t_end = self.t_end
+        if t_end is None:
             return None
-        return self.speed(self.t_end)
+        return self.speed(t_end)
 
     def position(self, t: Fraction) -> Fraction:
         dt = t - self.t_start
@@ -148,16 +166,20 @@ class Phase:
 
     def step_ns(self, k: int) -> int:
         """``floor`` of the instant this phase reaches ``u = k``, in integers."""
-        coefficients = self._k or self._integers()
-        if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
-            n1, n0, d = coefficients
-            return (n1 * k + n0) // d
-        p, q, a_n, b_n, d, sigma = coefficients
-        y = a_n * k + b_n  # d * S(k) * q**2 >= 0
-        root = math.isqrt(y // d)
-        if sigma < 0 and root * root * d != y:
-            root += 1
-        return (p + sigma * root) // q
+        return _step_time(self._k or self._integers(), k)
+
+
+def _step_time(coefficients: tuple[int, ...], k: int) -> int:
+    """A phase's step ``k`` from its integer coefficients (``_coefficients``)."""
+    if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
+        n1, n0, d = coefficients
+        return (n1 * k + n0) // d
+    p, q, a_n, b_n, d, sigma = coefficients
+    y = a_n * k + b_n  # d * S(k) * q**2 >= 0
+    root = math.isqrt(y // d)
+    if sigma < 0 and root * root * d != y:
+        root += 1
+    return (p + sigma * root) // q
 
 
 def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
@@ -209,12 +231,15 @@ class State:
     def __post_init__(self) -> None:
         if self.direction not in (1, -1):
             raise ValueError(f"direction must be 1 or -1, got {self.direction}")
-        if self.v < 0 or (self.v == 0 and self.u != 0):
+        if self.v is ZERO and self.u is ZERO:  # at rest (at_rest's state): nothing to check
+            return
+        v = self.v.numerator
+        if v < 0 or (v == 0 and self.u.numerator != 0):
             raise ValueError(f"not a motion state: u={self.u}, v={self.v}")
 
     @property
     def at_rest(self) -> bool:
-        return self.v == 0
+        return self.v.numerator == 0
 
     def settled(self) -> State:
         """This state, its fractions settled onto a ``2**-128`` grid if they grew past ``2**256``.
@@ -241,7 +266,19 @@ def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
 # ------------------------------------------------------------------- the run
 
 
-@dataclass(frozen=True, slots=True)
+# What ``time_of_step`` and ``steps_by`` need of each phase, in integers:
+# where it ends (``u_end`` as a pair, ``None``: never), its step-time
+# coefficients, and when it ends (``t_end`` as a pair).
+_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None], ...]
+# How its phases are made when first asked for: a module function and its
+# arguments (plain values, so a run pickles for the step process).
+_Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
+# A run's integer plan: its start (whole ns), its end (whole ns, None: never),
+# its _StepPlan and its _Maker.
+_Plan = tuple[int, int | None, _StepPlan, _Maker]
+
+
+@dataclass(frozen=True, slots=True, init=False)
 class RampRun:
     """The half-steps of one motor along one direction, as a motion.
 
@@ -249,6 +286,11 @@ class RampRun:
     exact instant the motion rests on ``u = count`` (``None``: never);
     ``end_ns`` the first whole ns at or after it, from which the motor is at
     rest. A from-rest run starts at a whole ns.
+
+    A run planned from rest in integers (``_from_rest``) keeps that plan:
+    its step times, steps and end are read from it, and its ``t0``, ``u0``,
+    ``v0`` and ``phases`` (exact ``Fraction`` boundaries) are made the first
+    time they are read (``__getattr__``: until then their slots are empty).
     """
 
     direction: int
@@ -257,15 +299,79 @@ class RampRun:
     v0: Fraction
     phases: tuple[Phase, ...]
     count: int | None
+    # The integer plan (None for a run planned in Fractions): its start, its
+    # end, what its steps need and how its phases are made. Not compared.
+    _plan: _Plan | None = field(default=None, init=False, compare=False, repr=False)
+
+    def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
+        self,
+        direction: int,
+        t0: Fraction,
+        u0: Fraction,
+        v0: Fraction,
+        phases: tuple[Phase, ...],
+        count: int | None,
+    ) -> None:
+        put = object.__setattr__
+        put(self, "direction", direction)
+        put(self, "t0", t0)
+        put(self, "u0", u0)
+        put(self, "v0", v0)
+        put(self, "phases", phases)
+        put(self, "count", count)
+        put(self, "_plan", None)
+
+    @classmethod
+    def _planned(  # noqa: PLR0917 (private: the planner's one call)
+        cls,
+        direction: int,
+        t0: int,
+        count: int | None,
+        end_ns: int | None,
+        steps: _StepPlan,
+        make: _Maker,
+    ) -> RampRun:
+        """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
+        run = object.__new__(cls)
+        _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
+        _SET_COUNT(run, count)
+        _SET_PLAN(run, (t0, end_ns, steps, make))
+        return run
+
+    def __getattr__(self, name: str) -> object:
+        """``t0``, ``u0``, ``v0`` and ``phases`` of an integer plan, made when first read."""
+        value: object
+        if name in ("u0", "v0"):  # from rest
+            value = ZERO
+        elif name == "t0":
+            value = Fraction(object.__getattribute__(self, "_plan")[0])
+        elif name == "phases":
+            function, args = object.__getattribute__(self, "_plan")[3]
+            value = function(*args)
+        else:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        object.__setattr__(self, name, value)  # a cache: the value is the same
+        return value
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # Pickled (the step process, realtime/wire.py) with its integer plan.
+        plan = self._plan
+        made = {} if plan else {"t0": self.t0, "phases": self.phases}
+        return (_ramp_run_from, (self.direction, self.u0, self.v0, self.count, made, plan))
 
     @property
     def rest_at(self) -> Fraction | None:
         if self.count is None:
             return None
+        plan = self._plan
+        if plan is not None and plan[1] is not None:
+            return Fraction(plan[1])
         return self.phases[-1].t_end if self.phases else self.t0
 
     @property
     def end_ns(self) -> int | None:
+        if self._plan is not None:
+            return self._plan[1]
         rest = self.rest_at
         return None if rest is None else _ceil(rest)
 
@@ -286,9 +392,16 @@ class RampRun:
 
     def time_of_step(self, k: int) -> int:
         """When step ``k`` (1-based) is due: O(1), exact (section 8)."""
-        if k < 1 or (self.count is not None and k > self.count):
-            raise ValueError(f"step {k} is not in 1..{self.count}")
-        return self.phase_of_step(k).step_ns(k)
+        count = self.count
+        if k < 1 or (count is not None and k > count):
+            raise ValueError(f"step {k} is not in 1..{count}")
+        plan = self._plan
+        if plan is None:
+            return self.phase_of_step(k).step_ns(k)
+        for end, coefficients, _ in plan[2]:
+            if end is None or k * end[1] <= end[0]:
+                return _step_time(coefficients, k)
+        raise ValueError(f"step {k} is past the run's {count} steps")
 
     def _phase_at(self, t: Fraction) -> Phase | None:
         for phase in self.phases:
@@ -318,12 +431,41 @@ class RampRun:
         """How many steps are due at or before ``t_ns``: those reached before ``t_ns + 1``."""
         if self.count == 0:
             return 0
+        if self._plan is not None:
+            return self._steps_by(t_ns + 1)
         rest = self.rest_at
         if rest is not None and t_ns + 1 > rest:
             return self.count or 0
         reached = self.position_at(t_ns + 1)
         due = max(0, _ceil(reached) - 1)
         return due if self.count is None else min(due, self.count)
+
+    def _steps_by(self, x: int) -> int:
+        """``steps_by(x - 1)`` from the integer plan: ``ceil(u(x)) - 1``, in integers.
+
+        Inside a phase, the position at ``x`` inverts the step time: with
+        ``X = q x - p``, ``u = (d X**2 - beta) / alpha`` (a cruise: ``(d x -
+        n0) / n1``).
+        """
+        count = self.count
+        assert self._plan is not None
+        t0, end_ns, steps, _ = self._plan
+        if end_ns is not None and x > end_ns:
+            return count or 0
+        if x <= t0:
+            return 0
+        for _, c, t_end in steps:
+            if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
+                if len(c) == 3:
+                    n1, n0, d = c
+                    due = -((n0 - d * x) // n1) - 1
+                else:
+                    p, q, alpha, beta, d, _ = c
+                    gap = q * x - p
+                    due = -((beta - d * gap * gap) // alpha) - 1
+                due = max(0, due)
+                return due if count is None else min(due, count)
+        return count or 0
 
     def cut(self, t_ns: int) -> tuple[int, State]:
         """The run stopped at ``t_ns``: the steps it keeps, and the exact state then.
@@ -345,6 +487,30 @@ class RampRun:
         if end is None:
             raise ValueError("a run without end has no end state")
         return State(Fraction(end), self.direction)
+
+
+_SET_DIRECTION: Callable[[RampRun, object], None] = vars(RampRun)["direction"].__set__
+_SET_COUNT: Callable[[RampRun, object], None] = vars(RampRun)["count"].__set__
+_SET_PLAN: Callable[[RampRun, object], None] = vars(RampRun)["_plan"].__set__
+
+
+def _ramp_run_from(  # noqa: PLR0917
+    direction: int,
+    u0: Fraction,
+    v0: Fraction,
+    count: int | None,
+    made: dict[str, object],
+    plan: _Plan | None,
+) -> RampRun:
+    """A pickled ``RampRun`` back, with its integer plan if it had one."""
+    run = object.__new__(RampRun)
+    put = object.__setattr__
+    values: dict[str, object] = {"direction": direction, "u0": u0, "v0": v0, "count": count}
+    values.update(made)
+    values["_plan"] = plan
+    for name, value in values.items():
+        put(run, name, value)
+    return run
 
 
 def _run(
@@ -374,22 +540,199 @@ def _from_rest_start(state: State, direction: int) -> State:
     return State(Fraction(_ceil(state.t)), direction)
 
 
+def _from_rest(
+    t0: int, direction: int, count: int | None, interval_ns: int, accel: Fraction
+) -> RampRun:
+    """The fastest motion from rest at whole ``t0``, in integers (``count`` None: unit U).
+
+    The same motion the general planner (``_pieces_to_rest``, ``keep_rate``)
+    makes from rest, each boundary written down as an integer pair and each
+    phase's step-time integers given at once, instead of some 60 ``Fraction``
+    operations. With ``a = P / Q`` (half-steps per ns**2) and ``I`` the
+    interval, the speed-up lasts ``Q / (P I)`` ns over ``Q / (2 P I**2)``
+    half-steps, and step k of it is at ``t0 + isqrt(2 k Q // P)``.
+
+    A trapezoid (``Q <= n P I**2``) rests on n at ``t0 + n I + E``, ``E =
+    ceil(Q / (P I))``: its cruise lasts ``n I - E`` ns and its slow-down
+    ``M / (P I)``, ``M = 2 P I E - Q``, at ``P / M``. A triangle rests at
+    ``t0 + T``, ``T = ceil(sqrt(4 n Q / P))``: up for ``2 n Q / (P T)`` to
+    ``2 n / T``, then down at ``2 n P / L``, ``L = P T**2 - 2 n Q``.
+    """
+    pa, qa, iv = accel.numerator, accel.denominator, interval_ns  # P, Q and I of the docstring
+    piv = pa * iv
+    speed_up = (t0, 1, 2 * qa, 0, pa, 1)  # t0 + isqrt(2 k Q // P)
+    if count is None or count * piv * iv >= qa:  # the rate is reached
+        up_end_u = (qa, 2 * piv * iv)
+        cruise_k = (2 * piv * iv, 2 * piv * t0 + qa, 2 * piv)  # t0 + k I + Q / (2 P I)
+        if count is None:
+            return RampRun._planned(
+                direction,
+                t0,
+                None,
+                None,
+                ((up_end_u, speed_up, (t0 * piv + qa, piv)), (None, cruise_k, None)),
+                (_trapezoid_phases, (t0, None, interval_ns, accel, speed_up, cruise_k, ())),
+            )
+        e = -(-qa // piv)
+        cruising = count * iv - e
+        m = 2 * piv * e - qa
+        end = t0 + count * iv + e
+        down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)  # end - ceil(sqrt(2 (n - k) M / P))
+        up_end_t = (t0 * piv + qa, piv)
+        last = ((count, 1), down_k, (end, 1))
+        steps: _StepPlan
+        if cruising == 0:
+            steps = ((up_end_u, speed_up, up_end_t), last)
+        else:
+            cruise_end = ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k)
+            steps = (
+                (up_end_u, speed_up, up_end_t),
+                (*cruise_end, (up_end_t[0] + cruising * piv, piv)),
+                last,
+            )
+        return RampRun._planned(
+            direction,
+            t0,
+            count,
+            end,
+            steps,
+            (_trapezoid_phases, (t0, count, interval_ns, accel, speed_up, cruise_k, down_k)),
+        )
+    four_nq = 4 * count * qa
+    span = math.isqrt(four_nq // pa)
+    if span * span * pa != four_nq:
+        span += 1
+    ell = pa * span * span - 2 * count * qa
+    end = t0 + span
+    down_k = (end, 1, -ell, count * ell, pa * count, -1)  # end - ceil(sqrt((n - k) L / (P n)))
+    peak_u = (2 * count * count * qa, pa * span * span)
+    return RampRun._planned(
+        direction,
+        t0,
+        count,
+        end,
+        (
+            (peak_u, speed_up, (t0 * pa * span + 2 * count * qa, pa * span)),
+            ((count, 1), down_k, (end, 1)),
+        ),
+        (_triangle_phases, (t0, count, span, accel, speed_up, down_k)),
+    )
+
+
+def _trapezoid_phases(  # noqa: PLR0917
+    t0: int,
+    count: int | None,
+    iv: int,
+    accel: Fraction,
+    speed_up: tuple[int, ...],
+    cruise_k: tuple[int, ...],
+    down_k: tuple[int, ...],
+) -> tuple[Phase, ...]:
+    """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
+    pa, qa = accel.numerator, accel.denominator
+    piv = pa * iv
+    up_end_t, up_end_u = Fraction(t0 * piv + qa, piv), Fraction(qa, 2 * piv * iv)
+    rate = Fraction(1, iv)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
+    if count is None:
+        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_k))
+    e = -(-qa // piv)
+    cruising = count * iv - e
+    m = 2 * piv * e - qa
+    end = Fraction(t0 + count * iv + e)
+    down_t = Fraction(t0 * piv + qa + cruising * piv, piv)
+    down_u = Fraction(qa + 2 * piv * cruising, 2 * piv * iv)
+    down = Phase(down_t, down_u, rate, Fraction(-pa, m), end, Fraction(count), _k=down_k)
+    if cruising == 0:
+        return (up, down)
+    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_k), down)
+
+
+def _triangle_phases(  # noqa: PLR0917
+    t0: int,
+    count: int,
+    span: int,
+    accel: Fraction,
+    speed_up: tuple[int, ...],
+    down_k: tuple[int, ...],
+) -> tuple[Phase, ...]:
+    """The phases of ``_from_rest``'s triangle, exact."""
+    pa, qa = accel.numerator, accel.denominator
+    ell = pa * span * span - 2 * count * qa
+    peak_t = Fraction(t0 * pa * span + 2 * count * qa, pa * span)
+    peak_u = Fraction(2 * count * count * qa, pa * span * span)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
+    down_v, down_acc = Fraction(2 * count, span), Fraction(-2 * count * pa, ell)
+    end = Fraction(t0 + span)
+    down = Phase(peak_t, peak_u, down_v, down_acc, end, Fraction(count), _k=down_k)
+    return (up, down)
+
+
 # ------------------------------------------------------------------- builders
 
 
-def slow_to_rest(state: State, accel: Fraction) -> RampRun:
+def creep_cap(accel: Fraction, interval_ns: int | None = None) -> Fraction:
+    """The top speed of a creep (see ``slow_to_rest``): a rational hair under ``sqrt(2A)``.
+
+    ``sqrt(2A)`` is the speed one half-step from rest at A reaches, usually
+    irrational: the cap is it floored onto a ``10**-18`` half-step/ns grid,
+    and never above the instruction's rate when one is known.
+    """
+    cap = Fraction(math.isqrt(_floor(2 * accel * CREEP_GRID * CREEP_GRID)), CREEP_GRID)
+    if interval_ns is not None:
+        cap = min(cap, rate_of(interval_ns))
+    return cap
+
+
+def _creep_pieces(
+    state: State, target: int, accel: Fraction, cap: Fraction
+) -> list[tuple[Fraction, Fraction | None]] | None:
+    """A creep to ``target``: up at A to a peak, then uniformly down to rest on it.
+
+    The peak is that of the fastest such motion (a triangle, its end stretched
+    to the next whole ns like every triangle) or ``cap`` if that is lower.
+    ``None`` when speeding up would not help (the uniform slow-down is then
+    the rule).
+    """
+    u, v, a = state.u, state.v, accel
+    distance = target - u
+    if v >= cap:
+        return None
+    if cap * cap <= a * distance + v * v / 2:  # the cap is reached: up to it, uniformly down
+        up = (cap - v) / a
+        down = 2 * (distance - (cap * cap - v * v) / (2 * a)) / cap
+        return [(a, up), (-cap / down, down)]
+    # A triangle: peak w with w**2 = a D + v**2 / 2, ends (2 w - v) / a later.
+    end = _ceil_plus_sqrt(state.t - v / a, (4 * a * distance + 2 * v * v) / (a * a))
+    span = end - state.t
+    up = (2 * distance - v * span) / (v + a * span)
+    if up <= 0:
+        return None
+    peak = v + a * up
+    return [(a, up), (-peak / (span - up), span - up)]
+
+
+def slow_to_rest(state: State, accel: Fraction, interval_ns: int | None = None) -> RampRun:
     """From ``state``, rest on the first whole half-step at or beyond ``u + v**2 / 2A``.
 
     The slow-down is uniform, at ``v**2 / (2 d)`` <= A over the ``d``
-    half-steps to that step (section 8).
+    half-steps to that step (section 8), unless the motor is slower than
+    one half-step from rest at A reaches (``v < creep_cap``, about
+    ``v**2 < 2A``): it then creeps, speeding up at A and slowing down to
+    rest on that step (``_creep_pieces``; docs/ramps.md), never faster than
+    the rate of ``interval_ns`` when given. A uniform slow-down at such a
+    speed would take up to ``2 / v`` (minutes, cut just after a start).
     """
     state = state.settled()
     if state.at_rest:
         return _run(state, state.direction, [], 0)
     target = _ceil(state.u + state.v * state.v / (2 * accel))
-    distance = target - state.u
-    deceleration = state.v * state.v / (2 * distance)
-    return _run(state, state.direction, [(-deceleration, 2 * distance / state.v)], target)
+    pieces = _creep_pieces(state, target, accel, creep_cap(accel, interval_ns))
+    if pieces is None:
+        distance = target - state.u
+        deceleration = state.v * state.v / (2 * distance)
+        pieces = [(-deceleration, 2 * distance / state.v)]
+    return _run(state, state.direction, pieces, target)
 
 
 def _minimal_end(state: State, n: int, accel: Fraction, rate: Fraction) -> int:
@@ -455,19 +798,25 @@ def move(
     """
     if count < 0:
         raise ValueError(f"count must be >= 0, got {count}")
-    rate = rate_of(interval_ns)
+    if interval_ns < 1:
+        rate_of(interval_ns)  # the error
+    t = state.t
+    if count and not state.v.numerator:  # from rest: the integer plan
+        return (_from_rest(-(-t.numerator // t.denominator), direction, count, interval_ns, accel),)
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
+        if count > 0:
+            return (*runs, _from_rest(_ceil(state.t), direction, count, interval_ns, accel))
         state = _from_rest_start(state, direction)
-        if count == 0:
-            return (*runs, _run(state, direction, [], 0))
+        return (*runs, _run(state, direction, [], 0))
+    rate = rate_of(interval_ns)
     stopping = state.v * state.v / (2 * accel)
     if count - state.u < stopping:  # too fast: overshoot, then come back
-        over = slow_to_rest(state, accel)
+        over = slow_to_rest(state, accel, interval_ns)
         back = (over.count or 0) - count
         return (*runs, over, *move(over.state_at_end(), -direction, back, interval_ns, accel))
     runs.append(_run(state, direction, _pieces_to_rest(state, count, accel, rate), count))
@@ -485,7 +834,7 @@ def to_zero(state: State, counter: int, interval_ns: int, accel: Fraction) -> tu
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and (counter == 0 or (counter > 0) == (state.direction > 0)):
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         counter += state.direction * (runs[-1].count or 0)
         state = runs[-1].state_at_end()
     direction = -1 if counter > 0 else 1
@@ -500,10 +849,10 @@ def keep_rate(
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
-        state = _from_rest_start(state, direction)
+        return (*runs, _from_rest(_ceil(state.t), direction, None, interval_ns, accel))
     change = abs(rate - state.v) / accel
     pieces: list[tuple[Fraction, Fraction | None]] = [
         (accel if rate > state.v else -accel, change),
@@ -550,7 +899,7 @@ def timed(
     state = state.settled()
     runs: list[RampRun] = []
     if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel))
+        runs.append(slow_to_rest(state, accel, interval_ns))
         state = runs[-1].state_at_end()
     if state.at_rest:
         state = _from_rest_start(state, direction)
@@ -559,5 +908,5 @@ def timed(
     if reach is None or _floor(reach) < stopping:
         if state.at_rest:
             return (*runs, _run(state, direction, [], 0))
-        return (*runs, slow_to_rest(state, accel))
+        return (*runs, slow_to_rest(state, accel, interval_ns))
     return (*runs, *move(state, direction, _floor(reach), interval_ns, accel))
