@@ -2,8 +2,8 @@
 
 The runs are built by hand (``ramp.move`` + ``plan.Run``) and given to the
 plot's pure parts (``ramp_spans``, ``RampSpan``, ``speeds_of``) and to its
-writer, as the engine will make them for a motor with ``accel``; nothing
-here needs the engine to plan ramps. A script without ramps plots as before.
+writer, as the engine makes them for a motor with ``accel``; the last test
+runs the engine itself. A script without ramps plots as before.
 """
 
 from __future__ import annotations
@@ -137,3 +137,23 @@ def test_a_script_without_ramps_has_no_speeds_and_the_same_csv(tmp_path: Path) -
     write_plot(data, str(tmp_path / "plain.csv"))
     header = (tmp_path / "plain.csv").read_text(encoding="ascii").splitlines()[0]
     assert header == "seconds,motor0,motor1,motor2,motor3,motor4,motor5"
+
+
+def test_the_engines_ramps_are_plotted_a_stop_all_slowing_the_base_to_rest() -> None:
+    # Through the engine: the base ramps (accel 2000), STOP ALL at 1 s slows it
+    # from 1,000 half-steps/s to rest on 1,000 at 1.5 s (issue 21's Done-when).
+    base = replace(DEFAULT_ARM[Motor.BASE], accel=Fraction(2000))
+    arm = replace(DEFAULT_ARM, motors=(base, *DEFAULT_ARM.motors[1:]))
+    commands = [TimedCommand(1, 0, "C!W!0,R,H,2000,1"), TimedCommand(2, S, "C!W!A,N,H,0,1")]
+    data = plot_data(commands, arm, until_ns=2 * S)
+    assert data.ramped == (Motor.BASE,)
+    speed = dict(zip(data.times_ns, data.speeds[Motor.BASE], strict=True))
+    count = dict(zip(data.times_ns, data.positions(Motor.BASE), strict=True))
+    assert (speed[S // 2], count[S // 2]) == (1000.0, 250)
+    assert (speed[S], count[S]) == (1000.0, 750)
+    assert (speed[3 * S // 2], count[3 * S // 2]) == (0.0, 1000)
+    # Slowing uniformly at A between them, sampled inside the slow-down.
+    inside = [t for t in data.times_ns if S < t < 3 * S // 2]
+    assert len(inside) >= RAMP_SAMPLES - 1
+    for t in inside:
+        assert abs(speed[t] - (1000 - 2000 * (t - S) / S)) < 1e-6

@@ -1,8 +1,8 @@
 """``--trace`` of a ramped run: each phase named (cli/trace.py, docs/ramps.md).
 
 The runs are built by hand (``ramp.move`` + ``plan.Run``), as the engine will
-make them for a motor with ``accel``; nothing here needs the engine to plan
-ramps.
+make them for a motor with ``accel``; the last test runs the engine itself to
+check its ramp events are traced.
 """
 
 from __future__ import annotations
@@ -95,3 +95,25 @@ def test_a_constant_rate_run_reads_as_before() -> None:
         "  motor 0 (base) started 0,R,H,10,1: 10 half-steps (counter +1 each),"
         " one every 0.001000 s, until 0.010000"
     )
+
+
+def test_the_engines_slow_down_after_a_stop_all_is_traced_as_a_run_of_its_own() -> None:
+    from dataclasses import replace
+
+    from halfstep.cli.trace import tracer
+    from halfstep.engine import Engine
+
+    base = replace(DEFAULT_ARM[Motor.BASE], accel=Fraction(2000))
+    arm = replace(DEFAULT_ARM, motors=(base, *DEFAULT_ARM.motors[1:]))
+    lines: list[str] = []
+    engine = Engine(arm, listener=tracer(arm, lines.append))
+    engine.apply(parse("C!W!0,R,H,2000,1"), 0)
+    engine.apply(parse("C!W!A,N,H,0,1"), 1_000_000_000)
+    engine.advance(2_000_000_000)
+    assert "1.000000 #   motor 0 (base) run 1 cut: 750 half-steps made\n" in lines
+    assert (
+        "1.000000 #   motor 0 (base) run 2 (slowing to rest): 250 half-steps (counter +1 "
+        "each), ramped: slowing down from 1000 half-steps/s to rest over 250 half-steps, "
+        "resting on half-step 250 of the run at 1.500000\n"
+    ) in lines
+    assert "1.500000 #   motor 0 (base) run 2 over: 250 half-steps made\n" in lines

@@ -37,6 +37,8 @@ from halfstep.engine.events import (
     Event,
     InstructionStarted,
     InstructionStopped,
+    RampRunOver,
+    RampRunStarted,
     SetOver,
     SetStarted,
 )
@@ -162,12 +164,21 @@ class RampSpan:
 
 
 def ramp_spans(events: Iterable[Event]) -> tuple[RampSpan, ...]:
-    """The ramped runs among ``events``, each with the instant it was stopped, if it was."""
+    """The ramped runs among ``events``, each with the instant it was stopped, if it was.
+
+    The engine announces every run of a ramped motor with ``RampRunStarted``
+    (an instruction's, and the slow-down to rest after one) and its end with
+    ``RampRunOver``; ``InstructionStarted`` names an instruction's first run.
+    """
     started: dict[int, Run] = {}
     stopped: dict[int, int] = {}
     for event in events:
-        if isinstance(event, InstructionStarted) and event.run and event.run.motion:
+        if isinstance(event, RampRunStarted) and event.run.motion:
             started[event.run.run_id] = event.run
+        elif isinstance(event, InstructionStarted) and event.run and event.run.motion:
+            started.setdefault(event.run.run_id, event.run)
+        elif isinstance(event, RampRunOver) and event.cut:
+            stopped[event.run.run_id] = event.t_ns
         elif isinstance(event, InstructionStopped) and event.run and event.run.motion:
             first = started.get(event.run.run_id)
             if first is not None and (first.count is None or event.steps < first.count):
@@ -294,6 +305,9 @@ def plot_data(
     seen: list[Event] = []
 
     def listen(event: Event) -> None:
+        if isinstance(event, RampRunStarted | RampRunOver):
+            seen.append(event)
+            instants.add(event.t_ns)
         run = event.run if isinstance(event, InstructionStarted | InstructionStopped) else None
         if run is not None and run.motion is not None:
             seen.append(event)

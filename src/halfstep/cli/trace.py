@@ -20,6 +20,8 @@ from halfstep.engine.events import (
     InstructionStarted,
     InstructionStopped,
     QueueDropped,
+    RampRunOver,
+    RampRunStarted,
     SetOver,
     SetStarted,
 )
@@ -119,6 +121,14 @@ def describe(event: Event, arm: ArmSpec) -> str:
     if isinstance(event, QueueDropped):
         plural = "" if event.count == 1 else "s"
         return f"dropped {event.count} queued set{plural}"
+    if isinstance(event, RampRunStarted):
+        who = f"motor {event.run.motor.value} ({arm[event.run.motor].name})"
+        whose = "slowing to rest" if event.set_index is None else f"set {event.set_index}"
+        return f"  {who} run {event.run.run_id} ({whose}): {_run_text(event.run.motor, event.run)}"
+    if isinstance(event, RampRunOver):
+        who = f"motor {event.run.motor.value} ({arm[event.run.motor].name})"
+        how = "cut" if event.cut else "over"
+        return f"  {who} run {event.run.run_id} {how}: {_steps(event.run.motor, event.steps)} made"
     assert isinstance(event, CountersReset)
     return "counters reset to 0"
 
