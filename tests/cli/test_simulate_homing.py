@@ -75,3 +75,14 @@ def test_the_command_line(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
     # seek 30 at 2 ms, back off 5 at 2 ms, touch 5 at 4 ms: 0.09 s
     assert done.stdout.splitlines() == ["0.090000 OK", "1.000000 OK 0:0 1:0 2:30 3:0 4:0 5:0"]
+
+
+def test_a_ramped_motor_homes_on_its_simulated_switch() -> None:
+    # With accel the seek, back-off and touch ramp (decisions.md 8); the
+    # switch stops the motor dead, and it is homed exactly there.
+    ramped = {"motor": {"1": {**DONE_WHEN["motor"]["1"], "accel": 2000}}}
+    lines = simulate(ramped, "0 HOME 1\n6 I!!\n6 STATUS\n")
+    done, counters, status = lines
+    assert done.endswith(" OK") and 3 < float(done.split()[0]) < 4  # slower than 3 s without
+    assert counters == "6.000000 OK 0:0 1:-1200 2:0 3:0 4:0 5:0"
+    assert "1.position=0 1.counter=-1200 1.homed=true" in status

@@ -160,3 +160,34 @@ def test_what_a_stop_is(line: str, stop: bool) -> None:
     command = parse(line)
     assert isinstance(command, ChainModifier)
     assert is_stop(command) is stop
+
+
+def test_a_ramped_motor_seeks_with_its_ramp_and_stops_dead_at_the_switch() -> None:
+    # decisions.md 8 and 9: the seek and the back-off use the ramp; the driver
+    # stops the motor at the switch at once, and the engine then plans the
+    # back-off from rest there, with no slow-down past the switch.
+    session = Session(arm(home_travel=500, accel=2000), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    (seek,) = started(session)
+    assert seek.to_switch and seek.run.motion is not None
+    assert (seek.run.direction, seek.run.count) == (-1, 500)
+    # From rest, the k-th step at isqrt(2k * 10**18 / A) after the start (section 8).
+    assert seek.run.step_ns(1) - seek.run.start_ns == 31_622_776
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 40, at_switch=True)])
+    session.handle_timer(400 * MS)
+    changes = session.take_changes()
+    (backoff,) = [c for c in changes if isinstance(c, RunStarted)]
+    assert [c.run_id for c in changes if isinstance(c, RunCut)] == [seek.run.run_id]
+    assert not backoff.to_switch and backoff.run.motion is not None
+    assert (backoff.run.direction, backoff.run.count) == (1, 10)
+    assert backoff.run.motion.v0 == 0  # from rest: nothing more toward the switch
+    assert session.engine.counters()[1] == -40 + backoff.run.steps_until(400 * MS + LEAD)
+    session.driver_done([RunDone(backoff.run.run_id, Motor(1), 1, 10)])
+    session.handle_timer(900 * MS)
+    (touch,) = started(session)
+    assert touch.to_switch and touch.run.direction == -1 and touch.run.motion is not None
+    session.driver_done([RunDone(touch.run.run_id, Motor(1), -1, 10, at_switch=True)])
+    session.handle_timer(1500 * MS)
+    assert session.take_answers()[0][1] == Answered(OK)
+    assert status(session, 1500 * MS).get("1.homed") == "true"
+    assert session.engine.positions()[1] == 0  # home_position at the switch

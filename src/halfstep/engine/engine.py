@@ -251,6 +251,16 @@ class Engine:
             if self._motions[motor]:
                 self._take_state(motor, now)
 
+    def halt_motion(self, motor: Motor) -> None:
+        """``motor`` stops at once if it ramps (a driver stopped it at its
+        switch while homing): its runs are cut at the instant reached, with no
+        slow-down, and it is at rest; a motor without ramps is left as it is
+        (an instruction that replaces its own stops it dead)."""
+        if motor in self._ramped:
+            self._pending[motor] = None
+            if self._motions[motor]:
+                self._take_state(motor, self._now_ns)
+
     def current_set(self) -> SetView | None:
         current = self._current
         if current is None:

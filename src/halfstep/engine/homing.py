@@ -121,6 +121,11 @@ class Homing:
         joint = self._joints.get(run.motor)
         if joint is None or joint.run_id is not None:
             return False
+        toward = joint.spec.direction * (-1 if self.phase is Phase.BACK_OFF else 1)
+        if run.direction != toward:
+            # A ramped motor still moving the other way first slows to rest
+            # (decisions.md 8): that run is not this phase's.
+            return False
         joint.run_id = run.run_id
         return self.phase is not Phase.BACK_OFF
 
@@ -186,10 +191,12 @@ class Homing:
             return f"switch not found again within {spec.touch_travel} half-steps"
         if self.phase is Phase.TOUCH and done.steps == 0:
             return f"switch stuck: still pressed after backing off {spec.backoff} half-steps"
+        # The driver stopped it at the switch, dead (as a microcontroller's
+        # endstop does, ramps or not); the engine, a lead ahead, still has it
+        # moving: stop it there too, at once (its count is corrected to the
+        # driver's, the count at the edge).
+        engine.halt_motion(motor)
         if engine.moving(motor):
-            # The driver stopped it at the switch; the engine, a lead ahead,
-            # still has it moving: stop it there too (its count is corrected
-            # to the driver's, the count at the edge).
             self._execute(engine, f"M!W!{motor.value},N,H,0,1")
         if self.phase is Phase.TOUCH:
             engine.home_here(motor)

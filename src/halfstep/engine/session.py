@@ -800,13 +800,18 @@ class Session:
         run = event.run
         if isinstance(event, RampRunStarted):
             shift = self._shift_ns
+            self._in_driver[run.run_id] = (run, shift)
             if shift:
                 motion = run.motion
                 assert motion is not None
                 run = dataclasses.replace(
                     run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
                 )
-            self._changes.append(RunStarted(run))
+            if self._homing is not None and self._homing.started(run):
+                self._switch_runs.add(run.run_id)
+                self._changes.append(RunStarted(run, to_switch=True))
+            else:
+                self._changes.append(RunStarted(run))
             return
         if event.cut:
             at_ns = event.t_ns + self._shift_ns
