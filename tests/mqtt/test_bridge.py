@@ -138,6 +138,14 @@ def test_a_motors_position_is_in_degrees(arm: LoggedServe, peer: Peer) -> None:
     peer.wait_value("halfstep/arm1/motor/1/position", b"0")
 
 
+def test_homed_follows_home_here(arm: LoggedServe, peer: Peer) -> None:
+    peer.subscribe("halfstep/arm1/motor/2/#")
+    peer.wait_value("halfstep/arm1/motor/2/homed", b"false")
+    peer.wait_value("halfstep/arm1/motor/2/uncertain", b"false")
+    assert arm.ask("HOME HERE 2") == ["OK"]
+    peer.wait_value("halfstep/arm1/motor/2/homed", b"true")
+
+
 def test_a_huge_message_never_reaches_the_bridge(arm: LoggedServe, peer: Peer) -> None:
     # paho reads a packet into one bytes object grown chunk by chunk, in the
     # event loop: 200 MB on a topic the bridge follows (any arm's info) held

@@ -17,7 +17,7 @@ from typing import Protocol, TypeVar
 from halfstep.engine.views import SessionView
 from halfstep.mqtt.topics import ArmState
 from halfstep.protocol.lines import Overlong
-from halfstep.protocol.model import Command
+from halfstep.protocol.model import MOTORS, Command
 from halfstep.protocol.replies import Reply
 
 T = TypeVar("T")
@@ -36,9 +36,12 @@ class Backend(Protocol):
 def sample(session: SessionView, now_ns: int) -> ArmState:
     """For ``Backend.call``: what the state topics say at ``now_ns``."""
     engine = session.engine
+    uncertain = session.uncertainty()
     return ArmState(
         engine.counters(),
         tuple(run is not None for run in engine.plan()),
         engine.queue_length + (0 if engine.idle else 1),
         session.fault,
+        engine.homed(),
+        tuple(motor in uncertain for motor in MOTORS),
     )

@@ -5,7 +5,8 @@ Pure: names and payloads, no client. Every topic of an arm is under
 comes later gets the last value at once. A motor's topics are
 ``motor/{n}/{field}``: ``counter`` and ``moving``, and ``position`` (in
 degrees) for a motor with ``halfsteps_per_degree``; ``homed`` and
-``uncertain`` slot in beside them when the engine has them.
+``uncertain`` (decisions.md 9: homed on its switch or by ``HOME HERE``; its
+position an estimate after a fault).
 ``state_payloads`` gives every state topic's payload; the bridge publishes
 those that differ from what it last published.
 """
@@ -36,6 +37,8 @@ class ArmState:
     moving: tuple[bool, ...]  # the motor has a run: it is stepping
     chain_length: int  # the current set, if any, and the sets queued after it
     fault: str | None
+    homed: tuple[bool, ...] = ()  # per motor; () publishes no homed topics
+    uncertain: tuple[bool, ...] = ()  # per motor: its position is an estimate
 
     @property
     def any_moving(self) -> bool:
@@ -108,6 +111,10 @@ def state_payloads(
         if scale:
             degrees = round(float(counter / scale), DEGREE_PLACES)
             payloads[topics.motor(motor, "position")] = f"{degrees:g}"
+        if motor < len(state.homed):
+            payloads[topics.motor(motor, "homed")] = flag(state.homed[motor])
+        if motor < len(state.uncertain):
+            payloads[topics.motor(motor, "uncertain")] = flag(state.uncertain[motor])
     return payloads
 
 
