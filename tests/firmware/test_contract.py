@@ -9,7 +9,6 @@ step interrupt's latency.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -96,11 +95,12 @@ class TestAvrContract(RobotContract):
         # step; a board's step is a tick (62.5 ns) plus the interrupt's latency
         # from it, and the host sees it through the clock sync: here each step
         # is seen by a poll LATE_NS after it, and not by one EARLY_NS before.
-        run = make_run(1, Motor.ELBOW, -1, first_ns=5 * MS, interval_ns=2 * MS, count=3)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.ELBOW, -1, first_ns=lead + 5 * MS, interval_ns=2 * MS, count=3)
         self.execute(opened, clock, [RunStarted(run)], 0)
         wake = opened.next_wake_ns()
         assert wake is not None
-        assert wake <= 5 * MS
+        assert wake <= lead + 5 * MS
         done = []
         for k in range(1, 4):
             due_ns = run.step_ns(k)
@@ -108,48 +108,5 @@ class TestAvrContract(RobotContract):
             self.check_made(opened, due(run, k - 1))
             done += self.poll(opened, clock, due_ns + LATE_NS)
             self.check_made(opened, due(run, k))
-        done += self.drive(opened, clock, 20 * MS)
+        done += self.drive(opened, clock, lead + 20 * MS)
         assert self.ends(done) == {1: 3}
-
-
-# Skipped by name, with the reason each one cannot hold on this board
-# (HALFSTEP_AVR_OPEN_TESTS=1 runs them). halt() and reinit() no longer let
-# the board run on while they wait (board.py: it runs only as the driver's
-# clock is read, one time domain); what is left is the board's own time. Each
-# of these gives a run its first step 1 ms after the call that sends it,
-# right after a halt, a re-init, or in a batch of five, and a board behind
-# a serial link takes longer than that (measured in simavr at 1 Mbaud): a
-# queue_run block is 170 us on the wire, and blocks sent together are taken
-# one after another, each answered (an ack) before the next: the third run
-# of the contract's batch of five is taken 1.0 ms after it was sent. A
-# stop_all's answer (an ack and the 44-byte stopped block) is 0.6 ms on the
-# wire, and a re-init's reinit_done follows it. The
-# run then comes after its first step was due and the board refuses it
-# ("a run whose first step was already past"). The avr robot's own lead is
-# 10 ms (lead_ms), which serve keeps; test_driver.py and test_serve.py check
-# halts, R!! and batches at that lead, counts against the coils.
-_TOO_SOON = {
-    "test_whole_life_in_documented_order": "a run 1 ms after a halt and a re-init",
-    "test_a_planned_halt_ends_every_run_with_the_steps_made": "a batch of five runs",
-    "test_a_planned_halt_then_a_new_run_in_one_batch": "a batch of five runs",
-    "test_halt_now_ends_every_run_with_the_steps_made": "a batch of five runs",
-    "test_halt_never_raises": "a run 1 ms after two halts' answers",
-    "test_runs_after_a_halt": "a run 1 ms after a halt",
-    "test_runs_after_reinit": "a run 1 ms after a re-init",
-}
-
-
-def _too_soon(name: str, what: str) -> object:
-    def test(self: TestAvrContract) -> None:
-        pytest.skip(
-            f"{what}: the board takes more than the 1 ms the test leaves before the "
-            "first step (serial wire and firmware time; the avr lead is 10 ms)"
-        )
-
-    test.__name__ = name
-    return test
-
-
-if not os.environ.get("HALFSTEP_AVR_OPEN_TESTS"):
-    for _name, _what in _TOO_SOON.items():
-        setattr(TestAvrContract, _name, _too_soon(_name, _what))

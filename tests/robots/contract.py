@@ -10,6 +10,13 @@ documented order: ``open`` once, then ``execute``, ``poll``, ``halt`` and
 ``reinit``, then ``close``; it advances the clock only forward and polls at
 ``next_wake_ns()`` as the step process does.
 
+It plans as the engine does: every run starts, and every cut takes effect,
+at least one lead (``robot.lead_ns``) after the call that hands it over, so
+each driver is given what the engine would give it (a hardware-timed board
+behind a serial link needs that time). A test is late on purpose only where
+it says so: a cut at the present or in the past (a stall), or steps already
+due (the bounded-poll test).
+
 ``StepDriverContract`` is the smaller contract of the per-step interface
 (``StepDriver``) a ``StepTimer`` drives.
 """
@@ -208,14 +215,16 @@ class RobotContract:
 
     def test_whole_life_in_documented_order(self, robot: Robot, clock: VirtualClock) -> None:
         robot.open()
-        first = make_run(1, Motor.SHOULDER, -1, count=None)
+        lead = robot.lead_ns
+        first = make_run(1, Motor.SHOULDER, -1, first_ns=lead + MS, count=None)
         assert self.execute(robot, clock, [RunStarted(first)], 0) == []
-        assert self.drive(robot, clock, 3 * MS) == []
+        assert self.drive(robot, clock, lead + 3 * MS) == []
         assert self.ends(robot.halt()) == {1: 3}
         if self._reinit(robot):  # after a failed one the step process only stops and closes
-            second = make_run(2, Motor.SHOULDER, 1, first_ns=5 * MS, count=2)
-            done = self.execute(robot, clock, [RunStarted(second)], 4 * MS)
-            done += self.drive(robot, clock, 10 * MS)
+            now = lead + 4 * MS
+            second = make_run(2, Motor.SHOULDER, 1, first_ns=now + lead + MS, count=2)
+            done = self.execute(robot, clock, [RunStarted(second)], now)
+            done += self.drive(robot, clock, now + lead + 10 * MS)
             assert self.ends(done) == {2: 2}
             self.check_made(robot, due(first, 3) + due(second))
         robot.halt()
@@ -230,8 +239,9 @@ class RobotContract:
 
     def test_close_twice_is_safe(self, robot: Robot, clock: VirtualClock) -> None:
         robot.open()
-        self.execute(robot, clock, [RunStarted(make_run(1))], 0)
-        self.poll(robot, clock, 2 * MS)
+        lead = robot.lead_ns
+        self.execute(robot, clock, [RunStarted(make_run(1, first_ns=lead + MS))], 0)
+        self.poll(robot, clock, lead + 2 * MS)
         robot.close()
         robot.close()
 
@@ -242,8 +252,11 @@ class RobotContract:
 
     def test_close_after_halt(self, robot: Robot, clock: VirtualClock) -> None:
         robot.open()
-        self.execute(robot, clock, [RunStarted(make_run(1, Motor.WRIST, -1))], 0)
-        self.poll(robot, clock, MS)
+        lead = robot.lead_ns
+        self.execute(
+            robot, clock, [RunStarted(make_run(1, Motor.WRIST, -1, first_ns=lead + MS))], 0
+        )
+        self.poll(robot, clock, lead + MS)
         robot.halt()
         robot.close()
 
@@ -252,16 +265,19 @@ class RobotContract:
     def test_runs_are_made_and_each_ends_once_with_its_count(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
+        lead = opened.lead_ns
         runs = [
-            make_run(1, Motor.BASE, 1, count=4),
-            make_run(2, Motor.SHOULDER, -1, first_ns=1500 * US, interval_ns=1500 * US, count=3),
-            make_run(3, Motor.ELBOW, 1, first_ns=7 * MS + 3, interval_ns=2 * MS, count=2),
-            make_run(4, Motor.WRIST, -1, count=1),
-            make_run(5, Motor.HAND, 1, interval_ns=250 * US, count=9),
-            make_run(6, Motor.PLIER, -1, first_ns=3 * MS, interval_ns=3 * MS, count=3),
+            make_run(1, Motor.BASE, 1, first_ns=lead + MS, count=4),
+            make_run(
+                2, Motor.SHOULDER, -1, first_ns=lead + 1500 * US, interval_ns=1500 * US, count=3
+            ),
+            make_run(3, Motor.ELBOW, 1, first_ns=lead + 7 * MS + 3, interval_ns=2 * MS, count=2),
+            make_run(4, Motor.WRIST, -1, first_ns=lead + MS, count=1),
+            make_run(5, Motor.HAND, 1, first_ns=lead + MS, interval_ns=250 * US, count=9),
+            make_run(6, Motor.PLIER, -1, first_ns=lead + 3 * MS, interval_ns=3 * MS, count=3),
         ]
         done = self.execute(opened, clock, [RunStarted(r) for r in runs], 0)
-        done += self.drive(opened, clock, 100 * MS)
+        done += self.drive(opened, clock, lead + 100 * MS)
         assert self.ends(done) == {r.run_id: r.count for r in runs}
         for item in done:
             run = runs[item.run_id - 1]
@@ -270,36 +286,39 @@ class RobotContract:
         assert opened.next_wake_ns() is None
 
     def test_each_step_is_made_at_its_due_time(self, opened: Robot, clock: VirtualClock) -> None:
-        run = make_run(1, Motor.ELBOW, -1, first_ns=5 * MS, interval_ns=2 * MS, count=3)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.ELBOW, -1, first_ns=lead + 5 * MS, interval_ns=2 * MS, count=3)
         self.execute(opened, clock, [RunStarted(run)], 0)
         wake = opened.next_wake_ns()
         assert wake is not None
-        assert wake <= 5 * MS
-        assert self.poll(opened, clock, 5 * MS - 1) == []
+        assert wake <= lead + 5 * MS
+        assert self.poll(opened, clock, lead + 5 * MS - 1) == []
         self.check_made(opened, [])
-        assert self.poll(opened, clock, 5 * MS) == []  # the run is not over yet
+        assert self.poll(opened, clock, lead + 5 * MS) == []  # the run is not over yet
         self.check_made(opened, due(run, 1))
-        assert self.poll(opened, clock, 7 * MS) == []
+        assert self.poll(opened, clock, lead + 7 * MS) == []
         self.check_made(opened, due(run, 2))
-        assert self.ends(self.drive(opened, clock, 9 * MS)) == {1: 3}
+        assert self.ends(self.drive(opened, clock, lead + 9 * MS)) == {1: 3}
         self.check_made(opened, due(run))
 
     def test_a_run_does_not_end_before_its_last_step(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, count=3)
+        lead = opened.lead_ns
+        run = make_run(1, first_ns=lead + MS, count=3)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        assert self.drive(opened, clock, 3 * MS - 1) == []
-        assert self.ends(self.drive(opened, clock, 3 * MS)) == {1: 3}
+        assert self.drive(opened, clock, lead + 3 * MS - 1) == []
+        assert self.ends(self.drive(opened, clock, lead + 3 * MS)) == {1: 3}
 
     def test_a_run_queued_behind_another_on_the_same_motor(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        first = make_run(1, Motor.HAND, 1, count=3)
-        second = make_run(2, Motor.HAND, -1, first_ns=4 * MS, count=2)
+        lead = opened.lead_ns
+        first = make_run(1, Motor.HAND, 1, first_ns=lead + MS, count=3)
+        second = make_run(2, Motor.HAND, -1, first_ns=lead + 4 * MS, count=2)
         done = self.execute(opened, clock, [RunStarted(first), RunStarted(second)], 0)
-        assert self.drive(opened, clock, 3 * MS) == [RunDone(1, Motor.HAND, 1, 3)]
-        done += self.drive(opened, clock, 10 * MS)
+        assert self.drive(opened, clock, lead + 3 * MS) == [RunDone(1, Motor.HAND, 1, 3)]
+        done += self.drive(opened, clock, lead + 10 * MS)
         assert done == [RunDone(2, Motor.HAND, -1, 2)]
         self.check_made(opened, due(first) + due(second))
 
@@ -308,106 +327,125 @@ class RobotContract:
     def test_a_cut_ahead_of_time_ends_the_run_at_the_cut(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, Motor.SHOULDER, -1, count=None)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.SHOULDER, -1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        assert self.drive(opened, clock, 2 * MS) == []
-        done = self.execute(opened, clock, [RunCut(1, Motor.SHOULDER, 5, 5 * MS)], 2 * MS)
-        done += self.drive(opened, clock, 100 * MS)
-        assert done == [RunDone(1, Motor.SHOULDER, -1, 5)]
-        self.check_made(opened, due(run, 5))
+        now = lead + 2 * MS
+        assert self.drive(opened, clock, now) == []
+        keep = run.steps_until(now + lead)  # two made, the cut a lead ahead
+        done = self.execute(opened, clock, [RunCut(1, Motor.SHOULDER, keep, now + lead)], now)
+        done += self.drive(opened, clock, now + lead + 100 * MS)
+        assert done == [RunDone(1, Motor.SHOULDER, -1, keep)]
+        self.check_made(opened, due(run, keep))
         assert opened.next_wake_ns() is None
 
     def test_a_cut_shortens_a_bounded_run(self, opened: Robot, clock: VirtualClock) -> None:
-        run = make_run(1, count=10)
+        lead = opened.lead_ns
+        run = make_run(1, first_ns=lead + MS, count=10)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        done = self.execute(opened, clock, [RunCut(1, Motor.BASE, 4, 4 * MS)], MS // 2)
-        done += self.drive(opened, clock, 100 * MS)
+        done = self.execute(opened, clock, [RunCut(1, Motor.BASE, 4, lead + 4 * MS)], MS // 2)
+        done += self.drive(opened, clock, lead + 100 * MS)
         assert self.ends(done) == {1: 4}
         self.check_made(opened, due(run, 4))
 
     def test_a_cut_at_the_present_ends_the_run_at_once(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, count=None)
+        # Late on purpose (a stall): the cut is at the present.
+        lead = opened.lead_ns
+        run = make_run(1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        self.drive(opened, clock, 3 * MS)
-        done = self.stop_every_run(opened, clock, [RunCut(1, Motor.BASE, 3, 3 * MS)], 3 * MS)
+        now = lead + 3 * MS
+        self.drive(opened, clock, now)
+        done = self.stop_every_run(opened, clock, [RunCut(1, Motor.BASE, 3, now)], now)
         assert done == [RunDone(1, Motor.BASE, 1, 3)]
         self.check_made(opened, due(run, 3))
 
     def test_a_cut_before_the_first_step_makes_none(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, Motor.PLIER, 1, count=None)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.PLIER, 1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        done = self.execute(opened, clock, [RunCut(1, Motor.PLIER, 0, MS - 1)], MS // 2)
-        done += self.drive(opened, clock, 100 * MS)
+        done = self.execute(opened, clock, [RunCut(1, Motor.PLIER, 0, lead + MS - 1)], MS // 2)
+        done += self.drive(opened, clock, lead + 100 * MS)
         assert done == [RunDone(1, Motor.PLIER, 1, 0)]
         self.check_made(opened, [])
 
     def test_a_late_cut_ends_the_run_at_once_with_the_steps_made(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, Motor.WRIST, -1, count=None)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.WRIST, -1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        self.drive(opened, clock, 8 * MS)
+        self.drive(opened, clock, lead + 8 * MS)
         made = self.made_count(opened)
         assert made in (None, 8)
-        # The cut says 5, but 8 steps are already made: the run ends now, saying 8.
-        done = self.stop_every_run(opened, clock, [RunCut(1, Motor.WRIST, 5, 5 * MS)], 8 * MS + 1)
+        # Late on purpose (a stall): the cut says 5, but 8 steps are already
+        # made: the run ends now, saying 8.
+        cut = RunCut(1, Motor.WRIST, 5, lead + 5 * MS)
+        done = self.stop_every_run(opened, clock, [cut], lead + 8 * MS + 1)
         assert done == [RunDone(1, Motor.WRIST, -1, 8)]
         self.check_made(opened, due(run, 8))
 
     def test_a_cut_of_a_run_already_over_changes_nothing(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
-        run = make_run(1, count=3)
+        lead = opened.lead_ns
+        run = make_run(1, first_ns=lead + MS, count=3)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        assert self.ends(self.drive(opened, clock, 10 * MS)) == {1: 3}
-        assert self.execute(opened, clock, [RunCut(1, Motor.BASE, 2, 2 * MS)], 11 * MS) == []
-        assert self.drive(opened, clock, 100 * MS) == []
+        assert self.ends(self.drive(opened, clock, lead + 10 * MS)) == {1: 3}
+        cut = RunCut(1, Motor.BASE, 2, lead + 2 * MS)
+        assert self.execute(opened, clock, [cut], lead + 11 * MS) == []
+        assert self.drive(opened, clock, lead + 100 * MS) == []
         self.check_made(opened, due(run))
 
     def test_a_queued_run_cut_before_it_starts(self, opened: Robot, clock: VirtualClock) -> None:
-        first = make_run(1, Motor.ELBOW, 1, count=3)
-        second = make_run(2, Motor.ELBOW, -1, first_ns=4 * MS, count=None)
+        lead = opened.lead_ns
+        first = make_run(1, Motor.ELBOW, 1, first_ns=lead + MS, count=3)
+        second = make_run(2, Motor.ELBOW, -1, first_ns=lead + 4 * MS, count=None)
         done = self.execute(opened, clock, [RunStarted(first), RunStarted(second)], 0)
-        done += self.execute(opened, clock, [RunCut(2, Motor.ELBOW, 0, 3 * MS)], MS // 2)
-        done += self.drive(opened, clock, 100 * MS)
+        cut = RunCut(2, Motor.ELBOW, 0, lead + 3 * MS)
+        done += self.execute(opened, clock, [cut], MS // 2)
+        done += self.drive(opened, clock, lead + 100 * MS)
         assert self.ends(done) == {1: 3, 2: 0}
         self.check_made(opened, due(first))
 
     def test_cut_and_new_run_in_one_batch(self, opened: Robot, clock: VirtualClock) -> None:
-        old = make_run(1, Motor.BASE, 1, count=None)
+        lead = opened.lead_ns
+        old = make_run(1, Motor.BASE, 1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(old)], 0)
-        self.drive(opened, clock, 4 * MS)
-        new = make_run(2, Motor.BASE, -1, first_ns=6 * MS, count=2)
-        done = self.execute(
-            opened, clock, [RunCut(1, Motor.BASE, 5, 5 * MS), RunStarted(new)], 4 * MS + 1
-        )
-        done += self.drive(opened, clock, 100 * MS)
-        assert self.ends(done) == {1: 5, 2: 2}
-        self.check_made(opened, due(old, 5) + due(new))
+        now = lead + 4 * MS + 1
+        self.drive(opened, clock, now - 1)
+        keep = old.steps_until(now + lead)  # four made, the cut a lead ahead
+        new = make_run(2, Motor.BASE, -1, first_ns=old.step_ns(keep) + MS, count=2)
+        cut = RunCut(1, Motor.BASE, keep, now + lead)
+        done = self.execute(opened, clock, [cut, RunStarted(new)], now)
+        done += self.drive(opened, clock, now + lead + 100 * MS)
+        assert self.ends(done) == {1: keep, 2: 2}
+        self.check_made(opened, due(old, keep) + due(new))
 
     # -- stopping --------------------------------------------------------------
 
     def _three_runs_and_a_queued_one(self, robot: Robot, clock: VirtualClock) -> list[Run]:
+        """Five runs from a lead on; at lead + 4 ms + 1 the third is over."""
+        lead = robot.lead_ns
         runs = [
-            make_run(1, Motor.BASE, 1, count=None),
-            make_run(2, Motor.SHOULDER, -1, interval_ns=2 * MS, count=50),
-            make_run(3, Motor.PLIER, 1, count=4),
-            make_run(4, Motor.PLIER, -1, first_ns=5 * MS, count=4),
-            make_run(5, Motor.ELBOW, 1, first_ns=90 * MS, count=4),
+            make_run(1, Motor.BASE, 1, first_ns=lead + MS, count=None),
+            make_run(2, Motor.SHOULDER, -1, first_ns=lead + MS, interval_ns=2 * MS, count=50),
+            make_run(3, Motor.PLIER, 1, first_ns=lead + MS, count=4),
+            make_run(4, Motor.PLIER, -1, first_ns=lead + 5 * MS, count=4),
+            make_run(5, Motor.ELBOW, 1, first_ns=lead + 90 * MS, count=4),
         ]
         self.execute(robot, clock, [RunStarted(r) for r in runs], 0)
-        assert self.ends(self.drive(robot, clock, 4 * MS + 1)) == {3: 4}
+        assert self.ends(self.drive(robot, clock, lead + 4 * MS + 1)) == {3: 4}
         return runs
 
     def test_a_planned_halt_ends_every_run_with_the_steps_made(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        done = self.stop_every_run(opened, clock, [Halt()], 4 * MS + 2)
+        done = self.stop_every_run(opened, clock, [Halt()], opened.lead_ns + 4 * MS + 2)
         assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
@@ -415,10 +453,18 @@ class RobotContract:
         self, opened: Robot, clock: VirtualClock
     ) -> None:
         runs = self._three_runs_and_a_queued_one(opened, clock)
-        new = make_run(9, Motor.BASE, -1, first_ns=6 * MS, count=2)
-        done = self.execute(opened, clock, [Halt(), RunStarted(new)], 5 * MS)
-        assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
-        assert self.drive(opened, clock, 100 * MS) == [RunDone(9, Motor.BASE, -1, 2)]
+        lead = opened.lead_ns
+        now = lead + 4 * MS + MS // 2  # between steps: none is due at that very instant
+        new = make_run(9, Motor.BASE, -1, first_ns=now + lead + MS, count=2)
+        done = self.execute(opened, clock, [Halt(), RunStarted(new)], now)
+        if self.stops_reported_at_once:
+            assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0}
+            assert self.drive(opened, clock, now + lead + 100 * MS) == [
+                RunDone(9, Motor.BASE, -1, 2)
+            ]
+        else:
+            done += self.drive(opened, clock, now + lead + 100 * MS)
+            assert self.ends(done) == {1: 4, 2: 2, 4: 0, 5: 0, 9: 2}
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]) + due(new))
 
     def test_halt_now_ends_every_run_with_the_steps_made(
@@ -428,32 +474,38 @@ class RobotContract:
         assert self.ends(opened.halt()) == {1: 4, 2: 2, 4: 0, 5: 0}
         assert opened.next_wake_ns() is None
         assert opened.halt() == []
-        assert self.drive(opened, clock, 100 * MS) == []
+        assert self.drive(opened, clock, opened.lead_ns + 100 * MS) == []
         self.check_made(opened, due(runs[0], 4) + due(runs[1], 2) + due(runs[2]))
 
     def test_halt_never_raises(self, opened: Robot, clock: VirtualClock) -> None:
         assert opened.halt() == []
         assert opened.halt() == []  # twice in a row
-        self.execute(opened, clock, [RunStarted(make_run(1, Motor.SHOULDER))], 0)
-        self.poll(opened, clock, MS)
+        lead = opened.lead_ns
+        run = make_run(1, Motor.SHOULDER, first_ns=lead + MS)
+        self.execute(opened, clock, [RunStarted(run)], 0)
+        self.poll(opened, clock, lead + MS)
         assert self.ends(opened.halt()) == {1: 1}  # mid-move
         self._reinit(opened)
         assert opened.halt() == []  # after a re-init, whatever its outcome
 
     def test_runs_after_a_halt(self, opened: Robot, clock: VirtualClock) -> None:
-        self.execute(opened, clock, [RunStarted(make_run(1, count=None))], 0)
-        self.drive(opened, clock, 2 * MS)
+        lead = opened.lead_ns
+        first = make_run(1, first_ns=lead + MS, count=None)
+        self.execute(opened, clock, [RunStarted(first)], 0)
+        now = lead + 2 * MS
+        self.drive(opened, clock, now)
         opened.halt()
-        run = make_run(2, Motor.BASE, -1, first_ns=3 * MS, count=2)
-        self.execute(opened, clock, [RunStarted(run)], 2 * MS)
-        assert self.ends(self.drive(opened, clock, 100 * MS)) == {2: 2}
-        self.check_made(opened, due(make_run(1), 2) + due(run))
+        run = make_run(2, Motor.BASE, -1, first_ns=now + lead + MS, count=2)
+        self.execute(opened, clock, [RunStarted(run)], now)
+        assert self.ends(self.drive(opened, clock, now + lead + 100 * MS)) == {2: 2}
+        self.check_made(opened, due(first, 2) + due(run))
 
     # -- bounded work --------------------------------------------------------------
 
     def test_poll_is_bounded_and_next_wake_says_when_to_come_back(
         self, opened: Robot, clock: VirtualClock
     ) -> None:
+        # Late on purpose (a stall): every step is due when the runs come.
         runs = [
             make_run(m + 1, motor, 1, first_ns=US, interval_ns=US, count=200)
             for m, motor in enumerate(MOTORS[:4])
@@ -485,14 +537,16 @@ class RobotContract:
             self._reinit(opened)
 
     def test_runs_after_reinit(self, opened: Robot, clock: VirtualClock) -> None:
-        first = make_run(1, Motor.ELBOW, 1, count=2)
+        lead = opened.lead_ns
+        first = make_run(1, Motor.ELBOW, 1, first_ns=lead + MS, count=2)
         self.execute(opened, clock, [RunStarted(first)], 0)
-        assert self.ends(self.drive(opened, clock, 5 * MS)) == {1: 2}
+        now = lead + 5 * MS
+        assert self.ends(self.drive(opened, clock, now)) == {1: 2}
         if not self._reinit(opened):
             return
-        second = make_run(2, Motor.ELBOW, -1, first_ns=6 * MS, count=2)
-        self.execute(opened, clock, [RunStarted(second)], 5 * MS)
-        assert self.ends(self.drive(opened, clock, 100 * MS)) == {2: 2}
+        second = make_run(2, Motor.ELBOW, -1, first_ns=now + lead + MS, count=2)
+        self.execute(opened, clock, [RunStarted(second)], now)
+        assert self.ends(self.drive(opened, clock, now + lead + 100 * MS)) == {2: 2}
         self.check_made(opened, due(first) + due(second))
 
 

@@ -16,12 +16,12 @@ from typing import Any
 import pytest
 
 from halfstep.config.klipper import KlipperSettings
-from halfstep.engine.plan import Halt, PlanChange, RunDone, RunStarted
-from halfstep.protocol.model import MOTORS, Motor
+from halfstep.engine.plan import PlanChange, RunDone
+from halfstep.protocol.model import MOTORS
 from halfstep.robots import Robot
 from halfstep.robots.klipper.driver import KlipperRobot
 
-from ..contract import MS, Made, RobotContract, VirtualClock, due, make_run
+from ..contract import Made, RobotContract, VirtualClock
 from .fake_mcu import FakeMcu
 from .rig import Waiting, motors, step_pin
 
@@ -126,23 +126,7 @@ class TestKlipperContract(RobotContract):
     # runs it ends are reported by a later poll, not by the ``execute`` that
     # asked (the brief: counts after a trsync stop come from
     # stepper_get_position). ``stops_reported_at_once = False`` has the
-    # contract's stop tests wait for that answer; this one differs in its
-    # counts too.
-
-    def test_a_planned_halt_then_a_new_run_in_one_batch(
-        self, opened: Robot, clock: VirtualClock
-    ) -> None:
-        runs = self._three_runs_and_a_queued_one(opened, clock)
-        new = make_run(9, Motor.BASE, -1, first_ns=6 * MS, count=2)
-        done = self.execute(opened, clock, [Halt(), RunStarted(new)], 5 * MS)
-        done += self.drive(opened, clock, 100 * MS)
-        # The stop leaves the host at 5 ms: the steps due at that very instant
-        # are made by the MCU before it arrives, and counted.
-        assert self.ends(done) == {1: 5, 2: 3, 4: 1, 5: 0, 9: 2}
-        self.check_made(
-            opened,
-            due(runs[0], 5) + due(runs[1], 3) + due(runs[2]) + due(runs[3], 1) + due(new),
-        )
+    # contract's stop tests wait for that answer.
 
     def test_poll_is_bounded_and_next_wake_says_when_to_come_back(
         self, opened: Robot, clock: VirtualClock
