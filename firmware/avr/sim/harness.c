@@ -121,12 +121,15 @@ static avr_cycle_count_t byte_cycles(void)
 
 static avr_cycle_count_t wake(avr_t *a, avr_cycle_count_t when, void *param);
 
-/* One byte into the UART each byte time, as a wire delivers them: simavr's
- * input FIFO is never overrun. A timer wakes a sleeping AVR for the next. */
+/* One byte into the UART each byte time, as a wire delivers them, and none
+ * while simavr says XOFF: its input FIFO (64 bytes) drops what comes when
+ * it is full, and it drains a little slower than the harness's byte time
+ * (a long burst, such as a window retransmitted, filled it and lost bytes).
+ * A timer wakes a sleeping AVR for the next. */
 static void feed_uart(void)
 {
     static avr_cycle_count_t next_feed;
-    if (!pending_len || avr->cycle < next_feed)
+    if (!pending_len || uart_xoff || avr->cycle < next_feed)
         return;
     avr_raise_irq(uart_input, pending[0]);
     memmove(pending, pending + 1, --pending_len);
