@@ -63,7 +63,7 @@ def _elf(directory: Path, min_interval: int | None = None) -> Path:
 
 def _origin(sim) -> int:  # type: ignore[no-untyped-def]
     tick = sim.clock() + 5 * CYCLES_MS
-    sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, dir=1)
+    sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
     sim.run_to(sim.cycle + 20 * CYCLES_MS)
     ((cycle, _),) = sim.steps(0)
     return cycle - tick  # type: ignore[no-any-return]
@@ -92,7 +92,7 @@ def step_error(directory: Path) -> None:
     try:
         base = _origin(sim)
         tick = sim.clock() + 10 * CYCLES_MS
-        sim.send("queue_run", motor=0, clock=tick, interval=CYCLES_MS, count=500, dir=1)
+        sim.send("queue_run", motor=0, clock=tick, interval=CYCLES_MS, count=500, add=0, dir=1)
         sim.run_to(sim.cycle + 520 * CYCLES_MS)
         (one,) = _offsets(sim, [(tick, CYCLES_MS, 500)], base, skip_first=True)
     finally:
@@ -119,6 +119,7 @@ def step_error(directory: Path) -> None:
                 clock=start + 97 * motor,
                 interval=interval,
                 count=200,
+                add=0,
                 dir=motor % 2,
             )
         sim.run_to(sim.cycle + 320 * CYCLES_MS)
@@ -149,7 +150,13 @@ def fastest(directory: Path) -> None:
             count = 300
             for motor in range(6):
                 sim.send(
-                    "queue_run", motor=motor, clock=start, interval=interval, count=count, dir=1
+                    "queue_run",
+                    motor=motor,
+                    clock=start,
+                    interval=interval,
+                    count=count,
+                    add=0,
+                    dir=1,
                 )
             sim.run_to(sim.cycle + 10 * CYCLES_MS + count * interval + 20 * CYCLES_MS)
             offsets = _offsets(
@@ -183,7 +190,13 @@ def wire() -> None:
     for label, _, interval, count in kinds:
         body = len(
             encode_message(
-                queue_run, motor=5, clock=3_000_000_000, interval=interval, count=count, dir=1
+                queue_run,
+                motor=5,
+                clock=3_000_000_000,
+                interval=interval,
+                count=count,
+                add=0,
+                dir=1,
             )
         )
         block = body + BLOCK_MIN

@@ -22,7 +22,8 @@
 #if defined(__AVR_ATmega2560__)
 #define MCU_NAME "atmega2560"
 #define MOTORS 6
-#define QUEUE_DEPTH 8
+/* Runs a motor: a ramp starts and ends with a run a step (13 bytes each). */
+#define QUEUE_DEPTH 32
 /* Arduino Mega: motor n's IN1..IN4 are these pins (docs/firmware.md). */
 #define BOARD_PORTS {&PORTA, &PORTA, &PORTC, &PORTC, &PORTL, &PORTL}
 #define BOARD_DDRS {&DDRA, &DDRA, &DDRC, &DDRC, &DDRL, &DDRL}
@@ -45,7 +46,7 @@
 #define MCU_NAME "atmega328p"
 /* Uno/Nano: PD0/PD1 are the serial port; three whole port halves remain. */
 #define MOTORS 3
-#define QUEUE_DEPTH 8
+#define QUEUE_DEPTH 16
 #define BOARD_PORTS {&PORTD, &PORTB, &PORTC}
 #define BOARD_DDRS {&DDRD, &DDRB, &DDRC}
 #define BOARD_SHIFTS {4, 0, 0}
@@ -72,6 +73,13 @@
 #ifndef MIN_INTERVAL
 #define MIN_INTERVAL 3200
 #endif
+
+/* The longest interval (2^31 - 1 ticks, 134 s): ticks are compared as
+ * signed differences. A run's `add` is an int16 (Klipper's queue_step),
+ * and every interval it makes stays within MIN_INTERVAL .. MAX_INTERVAL. */
+#define MAX_INTERVAL 0x7FFFFFFFUL
+#define MIN_ADD (-32768)
+#define MAX_ADD 32767
 
 #if QUEUE_DEPTH & (QUEUE_DEPTH - 1)
 #error "QUEUE_DEPTH must be a power of two"

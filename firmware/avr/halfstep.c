@@ -20,7 +20,9 @@
 #include "board.h"
 #include "motors.h"
 
-#define VERSION "2"
+/* The protocol's version: the host refuses a board that speaks another
+ * (3: queue_run has the add term). */
+#define VERSION "3"
 #define STR_(x) #x
 #define STR(x) STR_(x)
 
@@ -59,7 +61,7 @@ static const char DICTIONARY[] PROGMEM =
     "\"get_uptime\":3,"
     "\"config_coils idle=%u\":4,"
     "\"config_deadman ticks=%u\":5,"
-    "\"queue_run motor=%c clock=%u interval=%u count=%hu dir=%c\":6,"
+    "\"queue_run motor=%c clock=%u interval=%u count=%hu add=%hi dir=%c\":6,"
     "\"stop_all tag=%c\":7,"
     "\"reinit\":8,"
     "\"get_status motor=%c\":9,"
@@ -77,8 +79,14 @@ static const char DICTIONARY[] PROGMEM =
     "\"SERIAL_BAUD\":" STR(BAUD) ",\"MOTORS\":" STR(MOTORS) ","
     "\"QUEUE_DEPTH\":" STR(QUEUE_DEPTH) ",\"MIN_INTERVAL\":" STR(MIN_INTERVAL) ","
     "\"TIMER_RESOLUTION\":1,\"MAX_COUNT\":65535,"
+    /* board.h's MAX_INTERVAL, MIN_ADD and MAX_ADD (checked below) */
+    "\"MAX_INTERVAL\":2147483647,\"MIN_ADD\":-32768,\"MAX_ADD\":32767,"
     "\"RECEIVE_WINDOW\":" STR(RECEIVE_WINDOW) "," BOARD_PINS
     "\"HALF_STEPS\":\"0x1,0x3,0x2,0x6,0x4,0xC,0x8,0x9\"}}";
+
+#if MAX_INTERVAL != 2147483647UL || MIN_ADD != -32768 || MAX_ADD != 32767
+#error "the dictionary's MAX_INTERVAL, MIN_ADD and MAX_ADD must be board.h's"
+#endif
 
 /* -- the serial port: interrupt-driven rings ------------------------------ */
 
@@ -370,6 +378,7 @@ static void dispatch(void)
             uint32_t first = in_vlq();
             uint32_t interval = in_vlq();
             uint16_t count = (uint16_t)in_vlq();
+            int16_t add = (int16_t)in_vlq();
             uint8_t dir = (uint8_t)in_vlq();
             if (in_error)
                 break;
@@ -377,7 +386,7 @@ static void dispatch(void)
                 send_fault(); /* refused until reinit */
                 break;
             }
-            uint8_t code = motors_queue(motor, first, interval, count, dir);
+            uint8_t code = motors_queue(motor, first, interval, count, add, dir);
             if (code)
                 raise_fault(code);
             break;

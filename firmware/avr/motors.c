@@ -2,8 +2,10 @@
  *
  * The clock is Timer1 counting every CPU cycle (16 MHz), extended to 32 bits
  * by its overflow interrupt (and to 48 by a second word, for get_uptime).
- * Each motor has a queue of runs: first step's tick, interval, count and
- * direction. Output compare A fires at the earliest event of all motors (a
+ * Each motor has a queue of runs: first step's tick, interval, count, add
+ * and direction: step 1 at the first tick, each next one `interval` ticks
+ * after the one before, and the interval grows by `add` after each step
+ * (Klipper's queue_step term): a ramp is a few runs, not one per step. Output compare A fires at the earliest event of all motors (a
  * step, or the release of a motor's coils after its idle time); when that
  * is more than 65,536 ticks away it fires once per timer period until the
  * upper bits match too.
@@ -20,8 +22,9 @@ static const uint8_t PHASES[8] = {0x1, 0x3, 0x2, 0x6, 0x4, 0xC, 0x8, 0x9};
 
 struct run {
     uint32_t first;
-    uint32_t interval;
+    uint32_t interval; /* from step 1 to step 2 */
     uint16_t count;
+    int16_t add;       /* the interval changes by this after each step */
     uint8_t dir;
 };
 
@@ -36,6 +39,8 @@ struct motor {
     uint8_t stopped;    /* a stop_at took effect: to be reported */
     uint8_t stop_tag;   /* the host's tag of the last stop_at */
     uint16_t left;      /* steps left of the stepping run */
+    int16_t add;        /* the stepping run's add */
+    uint32_t interval;  /* from its next step to the one after */
     uint32_t next;      /* the tick of its next event (step or release) */
     uint32_t last;      /* its last step */
     uint32_t steps;
@@ -137,6 +142,8 @@ static void start_run(struct motor *mo)
     mo->stepping = 1;
     mo->left = run->count;
     mo->next = run->first;
+    mo->interval = run->interval;
+    mo->add = run->add;
 }
 
 /* The motor stops now: its queue is emptied, its coils released after the
@@ -220,7 +227,8 @@ static void run_events(uint32_t now)
                 continue;
             }
             if (--mo->left) {
-                mo->next += run->interval;
+                mo->next += mo->interval;
+                mo->interval += (int32_t)mo->add;
                 continue;
             }
             mo->done++;
@@ -268,10 +276,23 @@ void motors_init(void)
     }
 }
 
-uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t count,
-                     uint8_t dir)
+/* Every interval of a run (interval + j * add, j = 0 .. count - 2) is within
+ * MIN_INTERVAL .. MAX_INTERVAL: they change linearly, so the first and the
+ * last say it. */
+static uint8_t intervals_ok(uint32_t interval, uint16_t count, int16_t add)
 {
-    if (m >= MOTORS || count == 0 || (count > 1 && interval < MIN_INTERVAL))
+    if (count < 2)
+        return 1;
+    if (interval < MIN_INTERVAL || interval > MAX_INTERVAL)
+        return 0;
+    int64_t last = (int64_t)interval + (int64_t)(int32_t)(count - 2) * add;
+    return last >= MIN_INTERVAL && last <= MAX_INTERVAL;
+}
+
+uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t count,
+                     int16_t add, uint8_t dir)
+{
+    if (m >= MOTORS || count == 0 || !intervals_ok(interval, count, add))
         return FAULT_BAD_RUN;
     uint8_t sreg = SREG;
     cli();
@@ -286,6 +307,7 @@ uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t coun
         run->first = first;
         run->interval = interval;
         run->count = count;
+        run->add = add;
         run->dir = dir ? 1 : 0;
         if (mo->len++ == 0) {
             start_run(mo);

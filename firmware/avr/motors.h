@@ -14,7 +14,7 @@ enum {
     FAULT_NONE = 0,
     FAULT_QUEUE_FULL = 1, /* a run for a motor whose queue is full */
     FAULT_DEADMAN = 2,    /* the host was silent longer than its dead man */
-    FAULT_BAD_RUN = 3,    /* no such motor, no steps, or an interval too short */
+    FAULT_BAD_RUN = 3,    /* no such motor, no steps, or an interval out of bounds */
     FAULT_LATE = 4,       /* a run's first step was already past when it came */
 };
 
@@ -32,7 +32,7 @@ uint32_t clock_high(uint32_t low); /* bits 32..63 of the tick count at low */
 void motors_init(void);
 /* 0, or the FAULT_ the run is refused with (nothing then changes). */
 uint8_t motors_queue(uint8_t motor, uint32_t first, uint32_t interval, uint16_t count,
-                     uint8_t dir);
+                     int16_t add, uint8_t dir);
 void motors_stop_all(void); /* every motor stops now; coils released after idle */
 /* Motor stops (its queue emptied) once it has made `steps` since reset, or
  * at once if it has; motors_stopped() then says so, once, with the tag. */

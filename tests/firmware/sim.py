@@ -88,8 +88,8 @@ class SimMcu:
         self.read_bytes = 0
         self.messages: list[Message] = []
         self.dictionary = Dictionary.from_json(b"{}")
-        self.run_to(MS, send=False)  # reset and start-up: the UART is not listening yet
-        self.run_to(2 * MS)  # the transport's probe: it learns the sequence number
+        self.run_to(5 * MS, send=False)  # reset and start-up (clearing 3 kB of RAM takes 1 ms)
+        self.run_to(6 * MS)  # the transport's probe: it learns the sequence number
         assert self.transport.synced, "the firmware did not answer the probe"
         self.dictionary = self.identify()
         self.messages.clear()

@@ -7,12 +7,14 @@ import pytest
 from halfstep.config.avr import AvrSettings, parse_avr
 from halfstep.config.drivers import DRIVER_TABLES, ROBOT_NAMES
 from halfstep.errors import ConfigError
+from halfstep.robots.avr.link import PROTOCOL, protocol_mismatch
 from halfstep.robots.registry import make_robot
 
 
 def test_defaults() -> None:
     settings = parse_avr({"serial": "/dev/ttyACM0"}, "arm.toml", required=True)
     assert settings == AvrSettings("/dev/ttyACM0")
+    assert settings.max_error_ns == 25_000  # a ramp's steps: never late, at most 25 us early
     assert settings.baud == 250_000
     assert settings.deadman_ns == 500_000_000
     assert settings.idle_ns == 1_000_000_000
@@ -44,6 +46,9 @@ def test_every_key() -> None:
         ({"serial": "/dev/x", "baud": 300}, "baud"),
         ({"serial": "/dev/x", "queue_ms": 400, "deadman_ms": 300}, "at least queue_ms"),
         ({"serial": "/dev/x", "idle_ms": -1}, "idle_ms"),
+        ({"serial": "/dev/x", "max_error_us": -1}, "max_error_us"),
+        ({"serial": "/dev/x", "max_error_us": 5000}, "max_error_us"),
+        ({"serial": "/dev/x", "max_error_us": "25"}, "max_error_us"),
     ],
 )
 def test_mistakes_say_the_key(table: object, words: str) -> None:
@@ -61,3 +66,15 @@ def test_registered() -> None:
     robot = make_robot("avr", None, AvrSettings("/dev/null"))
     assert robot.name == "avr"
     assert robot.lead_ns == 10_000_000
+
+
+@pytest.mark.parametrize("version", ["halfstep-avr 2", "halfstep-avr", None, 3])
+def test_an_older_firmware_is_refused_naming_the_flash(version: object) -> None:
+    why = protocol_mismatch(version, "/dev/ttyACM0")
+    assert why is not None
+    assert "halfstep firmware flash" in why and "/dev/ttyACM0" in why
+    assert f"halfstep-avr {PROTOCOL}" in why
+
+
+def test_this_firmware_is_taken() -> None:
+    assert protocol_mismatch(f"halfstep-avr {PROTOCOL}", "/dev/ttyACM0") is None

@@ -38,7 +38,9 @@ DEFAULT_QUEUE_MS = 250
 DEFAULT_DEADMAN_MS = 500
 # A motor's coils are switched off after this long without a step.
 DEFAULT_IDLE_MS = 1000
-DEFAULT_MAX_ERROR_US = Decimal(1)
+# A ramped run's steps are never late and at most this early (decisions.md
+# section 8, as Klipper's); a constant-rate run's within 1 us (driver.py).
+DEFAULT_MAX_ERROR_US = Decimal(25)
 # A plan change reaches the board before the tick it names by this lead.
 DEFAULT_LEAD_MS = 10
 _SERIAL = 'the board\'s serial port, e.g. "/dev/serial/by-id/usb-Arduino__www.arduino.cc__..."'

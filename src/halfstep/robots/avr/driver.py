@@ -8,8 +8,14 @@ limits), resets the board (``reinit``), reads its 64-bit clock and sets the
 coils' idle time and the dead man. From then on:
 
 - A run becomes ``queue_run`` chunks (first tick, interval in ticks, count,
-  direction), sent as its steps come within ``queue_ns``; a chunk keeps
-  every step within ``max_error_ns`` (at least one tick) of its exact time.
+  add, direction), sent as its steps come within ``queue_ns``, the motor
+  whose next step is soonest first, a chunk at a time. A constant-rate run's
+  chunks have ``add = 0`` and keep every step within ``CONSTANT_ERROR_NS``
+  (or ``max_error_ns`` if smaller; at least one tick) of its exact time. A
+  ramped run (``run.motion``) is fitted by ``engine.ramp_fit.queue_steps``:
+  no step late, none more than ``max_error_ns`` early (nor more than half
+  its interval), the interval changing by ``add`` each step; a ramp is a
+  few dozen chunks (its first and last steps, far apart, one each).
   At most the board's ``QUEUE_DEPTH`` chunks a motor wait on the board.
 - A run ends (``RunDone``) at its last step's time: its steps are on the
   board, whose timer makes them.
@@ -36,12 +42,15 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 from halfstep.config.avr import AvrSettings
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp_fit import TickClock, queue_steps
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.avr.link import BoardLink
 from halfstep.robots.base import RobotError
@@ -55,6 +64,9 @@ SYNC_NS = 100 * MS  # a get_clock this often while the board is connected
 SERVICE_NS = 5 * MS  # polls this often while runs are out: refills, answers
 STOP_WAIT_S = 1.0  # halt() waits this long (wall clock) for the board's counts
 CHUNK_MAX = 65535
+# A constant-rate run's steps are within this of their exact times (or
+# max_error_ns if smaller, at least a tick): its chunks are long anyway.
+CONSTANT_ERROR_NS = 1000
 FAULTS = {
     1: "a run queue was full",
     2: "its dead man fired (the host was silent)",
@@ -69,6 +81,7 @@ class _RunState:
     count: int | None  # the steps planned (a cut lowers it)
     sent: int = 0  # steps sent to the board
     start: int | None = None  # the motor's step counter before this run's first step
+    tick: int = 0  # a ramped run: the board's tick of step ``sent`` (once sent > 0)
 
     def end_ns(self) -> int | None:
         return None if self.count is None else self.run.step_ns(self.count)
@@ -301,11 +314,13 @@ class AvrRobot(BoardLink):
                 self._ended.append(head.done(head.count or 0))
             if axis.wired and axis.stopping is None and axis.runs:
                 sending.append(axis)
-        # The motor whose next step is soonest first: a batch of runs takes
-        # the wire about 0.1 ms a run at 1 Mbaud, 0.5 ms at 250000.
-        sending.sort(key=self._next_unsent_ns)
-        for axis in sending:
-            self._send_runs(axis, now)
+        # The motor whose next step is soonest first, one chunk at a time: a
+        # chunk takes the wire about 0.15 ms at 1 Mbaud, 0.7 ms at 250000,
+        # and a ramp starts with a chunk a step.
+        while sending:
+            axis = min(sending, key=self._next_unsent_ns)
+            if not self._send_chunk(axis, now):
+                sending.remove(axis)
         if now >= self._next_sync_ns and self._fd is not None:  # after the runs: they hurry
             self._next_sync_ns = now + SYNC_NS
             self._clock_sent_ns = now
@@ -325,65 +340,139 @@ class AvrRobot(BoardLink):
         # Half the queue's time still on the board: chunks stay long.
         return rs.run.step_ns(rs.sent) - self.settings.queue_ns // 2
 
-    def _send_runs(self, axis: _Axis, now: int) -> None:
+    def _send_chunk(self, axis: _Axis, now: int) -> bool:
+        """Send the axis's next chunk if it is due; ``False`` when it has none to send now."""
         horizon = now + self.settings.queue_ns
         for rs in axis.runs:
-            while rs.count is None or rs.sent < rs.count:
-                if axis.chunks - axis.done >= self.queue_depth:
-                    return
-                k0 = rs.sent + 1
-                if rs.run.step_ns(k0) > horizon or self._refill_ns(rs) > now:
-                    return
-                n = min(rs.run.steps_until(horizon) - rs.sent, CHUNK_MAX)
-                if rs.count is not None:
-                    n = min(n, rs.count - rs.sent)
+            if rs.count is not None and rs.sent >= rs.count:
+                continue
+            if axis.chunks - axis.done >= self.queue_depth:
+                return False
+            k0 = rs.sent + 1
+            if rs.run.step_ns(k0) > horizon or self._refill_ns(rs) > now:
+                return False
+            n = min(rs.run.steps_until(horizon) - rs.sent, CHUNK_MAX)
+            if rs.count is not None:
+                n = min(n, rs.count - rs.sent)
+            if rs.run.motion is None:
                 first, interval, n = self._chunk(rs.run, k0, n)
-                late_ns = now - rs.run.step_ns(k0)
-                if late_ns > 0 and axis.chunks == axis.done:
-                    # Nothing ahead of it on the board: it would refuse it.
-                    self._fault = (
-                        f"the host fell behind: motor {axis.motor.value}'s step was due "
-                        f"{late_ns / 1e6:.1f} ms ago"
-                    )
-                    raise RobotError(self._fault)
-                if rs.start is None:
-                    rs.start = axis.counter
-                self._send(
-                    "queue_run",
-                    motor=axis.motor.value,
-                    clock=first % U32,
-                    interval=interval,
-                    count=n,
-                    dir=1 if rs.run.direction > 0 else 0,
+                add = 0
+            else:
+                first, interval, n, add = self._ramp_chunk(rs, k0, n, now)
+            late_ns = now - rs.run.step_ns(k0)
+            if late_ns > 0 and axis.chunks == axis.done:
+                # Nothing ahead of it on the board: it would refuse it.
+                self._fault = (
+                    f"the host fell behind: motor {axis.motor.value}'s step was due "
+                    f"{late_ns / 1e6:.1f} ms ago"
                 )
-                rs.sent += n
-                axis.counter = (axis.counter + n) % U32
-                axis.chunks += 1
-                # A block each: the board takes a run while the next one is
-                # on the wire, not after the whole batch has come.
-                self._write(now)
-            if rs.count is None:
-                return
+                raise RobotError(self._fault)
+            if rs.start is None:
+                rs.start = axis.counter
+            self._send(
+                "queue_run",
+                motor=axis.motor.value,
+                clock=first % U32,
+                interval=interval,
+                count=n,
+                add=add,
+                dir=1 if rs.run.direction > 0 else 0,
+            )
+            rs.sent += n
+            axis.counter = (axis.counter + n) % U32
+            axis.chunks += 1
+            # A block each: the board takes a run while the next one is
+            # on the wire, not after the whole batch has come.
+            self._write(now)
+            return True
+        return False
+
+    def _too_fast(self, run: Run) -> RobotError:
+        fastest_us = self.min_interval / self._sync.rate / 1000
+        return RobotError(
+            f"motor {run.motor.value}: a step every {run.interval_ns / 1000:g} us is "
+            f"faster than the board's fastest, every {fastest_us:g} us"
+        )
 
     def _chunk(self, run: Run, k0: int, n: int) -> tuple[int, int, int]:
         """First tick, interval and count (at most ``n``) of the next chunk from step k0."""
         t0 = self._sync.tick_at(run.step_ns(k0))
         first = round(t0)
-        limit = max(1.0, self.settings.max_error_ns * self._sync.rate)
+        error_ns = min(self.settings.max_error_ns, CONSTANT_ERROR_NS)
+        limit = max(1.0, error_ns * self._sync.rate)
         while True:
             if n == 1:
-                return first, self.min_interval, 1
+                return first, 0, 1
             tn = self._sync.tick_at(run.step_ns(k0 + n - 1))
             interval = round((tn - t0) / (n - 1))
             if interval < self.min_interval:
-                fastest_us = self.min_interval / self._sync.rate / 1000
-                raise RobotError(
-                    f"motor {run.motor.value}: a step every {run.interval_ns / 1000:g} us is "
-                    f"faster than the board's fastest, every {fastest_us:g} us"
-                )
+                raise self._too_fast(run)
+            if interval > self.max_interval:
+                n = max(1, n // 2)
+                continue
             if abs(first + (n - 1) * interval - tn) <= limit:
                 return first, interval, n
             n = max(1, n // 2)
+
+    def _tick_clock(self, now: int) -> TickClock:
+        """The clock sync's estimate as an exact line (ramp_fit's ``TickClock``).
+
+        Its origin is the board's tick at ``now`` floored, so a step it puts
+        on a tick is never after the estimate's; its rate is the estimate's,
+        to a thousandth of a hertz.
+        """
+        return TickClock(
+            now,
+            math.floor(self._sync.tick_at(now)),
+            Fraction(round(self._sync.rate * 1e12), 1000),
+        )
+
+    def _ramp_chunk(self, rs: _RunState, k0: int, n: int, now: int) -> tuple[int, int, int, int]:
+        """First tick, interval, count (at most ``n``) and add of a ramped run's next chunk."""
+        run = rs.run
+        motion = run.motion
+        assert motion is not None
+        clock = self._tick_clock(now)
+        if k0 == 1:
+            previous_ns = run.start_ns
+            previous_tick = clock.scaled(previous_ns) // clock.scale
+        else:
+            previous_ns = run.step_ns(k0 - 1)
+            previous_tick = rs.tick
+        segment = next(
+            queue_steps(
+                motion,
+                clock,
+                previous_tick=previous_tick,
+                previous_ns=previous_ns,
+                first=k0,
+                last=k0 + n - 1,
+                max_error_ns=self.settings.max_error_ns,
+            )
+        )
+        first = previous_tick + segment.interval
+        rs.tick = segment.last_tick(previous_tick)
+        count = segment.count
+        if count == 1:
+            return first, 0, 1, 0
+        add = segment.add
+        if not self.min_add <= add <= self.max_add:
+            raise RobotError(
+                f"motor {run.motor.value}: a ramp the board cannot make "
+                f"(add {add} outside {self.min_add}..{self.max_add})"
+            )
+        interval = segment.interval + add  # from the chunk's step 1 to its step 2
+        intervals = [interval, interval + (count - 2) * add]
+        if k0 > 1:
+            intervals.append(segment.interval)  # from the chunk before
+        if min(intervals) < self.min_interval:
+            raise self._too_fast(run)
+        if max(intervals) > self.max_interval:
+            raise RobotError(
+                f"motor {run.motor.value}: steps {max(intervals)} ticks apart are "
+                f"more than the board's longest interval ({self.max_interval})"
+            )
+        return first, interval, count, add
 
     # -- the board's answers ----------------------------------------------------------
 

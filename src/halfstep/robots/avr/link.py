@@ -24,7 +24,21 @@ from halfstep.robots.klipper.serialport import open_failure
 from halfstep.robots.klipper.transport import Transport
 
 OPEN_SAMPLES = 8  # get_clock round trips at open
+# The protocol this host speaks (the dictionary's "version": "halfstep-avr 3");
+# 3: queue_run has the ramp's add term.
+PROTOCOL = 3
 _BOOTSTRAP = Dictionary.from_json(b"{}")
+
+
+def protocol_mismatch(version: object, serial: str) -> str | None:
+    """Why the board's dictionary ``version`` is not the protocol this host speaks, or ``None``."""
+    if version == f"halfstep-avr {PROTOCOL}":
+        return None
+    said = version if isinstance(version, str) and version else "unversioned"
+    return (
+        f"the firmware on {serial} is {said}, this halfstep speaks halfstep-avr {PROTOCOL} "
+        "(runs with the ramp's add term): update it with halfstep firmware flash --port ..."
+    )
 
 
 class BoardLink:
@@ -44,6 +58,8 @@ class BoardLink:
         self._out = bytearray()
         self.queue_depth = 8
         self.min_interval = 3200
+        self.max_interval = (1 << 31) - 1
+        self.min_add, self.max_add = -(1 << 15), (1 << 15) - 1
         self.motors = 6  # the board's, from its dictionary
         self.bytes_written = 0
         self.bytes_read = 0
@@ -247,6 +263,10 @@ class BoardLink:
                 f"{self.settings.serial} is not halfstep's AVR firmware "
                 f"({dictionary.raw.get('app') or 'unknown'}); flash it: halfstep firmware flash"
             )
+        mismatch = protocol_mismatch(dictionary.raw.get("version"), self.settings.serial)
+        if mismatch is not None:
+            self.close()
+            raise RobotError(mismatch)
         self._dictionary = dictionary
         freq = dictionary.constant("CLOCK_FREQ")
         motors = dictionary.constant("MOTORS")
@@ -257,9 +277,17 @@ class BoardLink:
             raise RobotError("the board's dictionary lacks CLOCK_FREQ, MOTORS or QUEUE_DEPTH")
         assert isinstance(freq, int) and isinstance(motors, int)
         assert isinstance(depth, int) and isinstance(fastest, int)
+        bounds = []
+        for name in ("MAX_INTERVAL", "MIN_ADD", "MAX_ADD"):
+            value = dictionary.constant(name)
+            if not isinstance(value, int):
+                self.close()
+                raise RobotError(f"the board's dictionary lacks {name}")
+            bounds.append(value)
         self._sync = ClockSync(freq)
         self.queue_depth = depth
         self.min_interval = fastest
+        self.max_interval, self.min_add, self.max_add = bounds
         self.motors = motors
 
     def _configure(self) -> None:
@@ -273,4 +301,4 @@ class BoardLink:
         raise RobotError(f"the board on {self.settings.serial} did not answer {what}")
 
 
-__all__ = ["BoardLink"]
+__all__ = ["PROTOCOL", "BoardLink", "protocol_mismatch"]
