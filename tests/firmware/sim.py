@@ -171,8 +171,12 @@ class SimMcu:
         raise AssertionError("no answer to get_clock")
 
     def status(self, motor: int) -> Message:
-        answers = [m for m in self.ask("get_status", motor=motor) if m.name == "motor_status"]
-        return answers[-1]
+        self.send("get_status", motor=motor)
+        for _ in range(5):  # the answer may wait behind others on the wire
+            answers = [m for m in self.run_to(self.cycle + 2 * MS) if m.name == "motor_status"]
+            if answers:
+                return answers[-1]
+        raise AssertionError("no answer to get_status")
 
     def close(self) -> None:
         os.close(self.fd)

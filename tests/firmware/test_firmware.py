@@ -8,8 +8,11 @@ moment), so each step's cycle is checked against its planned tick.
 
 from __future__ import annotations
 
+import itertools
 import random
 
+from halfstep.engine.ramp import RampRun, accel_per_ns2, at_rest, move
+from halfstep.engine.ramp_fit import TickClock, queue_steps
 from halfstep.robots.klipper.codec import encode_block, encode_message
 
 from .sim import MS, PHASES, SimMcu
@@ -22,6 +25,7 @@ from .sim import MS, PHASES, SimMcu
 EARLY = 64  # cycles
 LATENCY = 2400  # cycles (150 us)
 JITTER = 64  # cycles (4 us): one motor at a constant rate (the overflow interrupt)
+SERIAL_JITTER = 128  # cycles (8 us): one motor while runs arrive (a byte's interrupt)
 FAULTS = {"queue_full": 1, "deadman": 2, "bad_run": 3, "late": 4}
 
 
@@ -261,3 +265,130 @@ def test_garbled_bytes_are_dropped_and_the_link_goes_on(mcu: SimMcu) -> None:
     )
     mcu.run_to(mcu.cycle + 25 * MS)
     assert len(mcu.steps(1)) == 3
+
+
+# -- ramps: runs whose interval changes by add each step ---------------------
+
+
+def ramp_commands(  # noqa: PLR0917
+    motor: int, start_tick: int, count: int, interval_ns: int, accel: int, max_error_ns: int
+) -> tuple[RampRun, TickClock, list[dict[str, int]]]:
+    """A ramp from rest at ``start_tick`` as the driver sends it: ramp_fit's segments,
+    each a queue_run (first tick, interval from step 1 to 2, count, add)."""
+    (motion,) = move(at_rest(0), 1, count, interval_ns, accel_per_ns2(accel))
+    clock = TickClock(0, start_tick, 16_000_000)  # ns 0 is start_tick, exactly
+    commands = []
+    previous = start_tick
+    for segment in queue_steps(
+        motion, clock, previous_tick=previous, previous_ns=0, max_error_ns=max_error_ns
+    ):
+        n = segment.count
+        commands.append(
+            {
+                "motor": motor,
+                "clock": previous + segment.interval,
+                "interval": segment.interval + segment.add if n > 1 else 0,
+                "count": n,
+                "add": segment.add if n > 1 else 0,
+                "dir": 1,
+            }
+        )
+        previous = segment.last_tick(previous)
+    return motion, clock, commands
+
+
+def command_ticks(command: dict[str, int]) -> list[int]:
+    """Every step's tick as the firmware makes a queue_run: step j (0-based) is
+    ``j`` intervals and ``add * j (j - 1) / 2`` after the first."""
+    first, interval, add = command["clock"], command["interval"], command["add"]
+    return [first + j * interval + add * j * (j - 1) // 2 for j in range(command["count"])]
+
+
+def feed(mcu: SimMcu, motor: int, commands: list[dict[str, int]], until: int) -> None:
+    """Send the commands as the motor's queue has room (its motor_status says
+    how many are done), running the firmware up to cycle ``until``.
+
+    A command a block, the next once the board has acked the last: a window
+    of blocks is longer on the 250000-baud wire than the transport's shortest
+    retransmit timeout, and its retransmits would pile up behind it."""
+    depth = mcu.dictionary.constants["QUEUE_DEPTH"]
+    assert isinstance(depth, int)
+    before = mcu.status(motor).int("done")  # runs the motor finished before these
+    sent = done = 0
+    while mcu.cycle < until:
+        if sent < len(commands) and sent - done < depth and mcu.transport.idle:
+            mcu.send("queue_run", **commands[sent])
+            sent += 1
+        for message in mcu.run_to(min(until, mcu.cycle + MS // 4)):
+            if message.name == "motor_status" and message.int("motor") == motor:
+                done = (message.int("done") - before) % 256
+    assert sent == len(commands), "the ramp was not all sent"
+
+
+def test_a_ramp_steps_at_the_fitted_ticks_none_late_none_more_than_max_error_early(
+    mcu: SimMcu,
+) -> None:
+    base = origin(mcu)
+    max_error_ns = 25_000
+    start = mcu.clock() + 20 * MS
+    motion, clock, commands = ramp_commands(0, start, 500, 250_000, 40_000, max_error_ns)
+    assert len(commands) < 500 // 10  # a few dozen runs, not one a step
+    assert any(c["add"] != 0 for c in commands)
+    feed(mcu, 0, commands, start + 260 * MS)
+    made = mcu.steps(0)[1:]  # after origin's step
+    ticks = [t for c in commands for t in command_ticks(c)]
+    assert len(made) == len(ticks) == 500
+    assert {d for _, d in made} == {1}
+    # Each coil change at its command's tick (the offset of a lone step): to
+    # the cycle but where the step waited for the serial port's interrupt (the
+    # runs arrive while the motor steps) or the clock's overflow.
+    offsets = [cycle - tick - base for (cycle, _), tick in zip(made, ticks, strict=True)]
+    assert sum(abs(o) <= 1 for o in offsets) >= 0.8 * len(offsets)
+    assert max(abs(o) for o in offsets) <= SERIAL_JITTER
+    # And each tick is the exact step time's, never after it, at most max_error before.
+    error = clock.scaled_ns(max_error_ns)
+    for k, tick in enumerate(ticks, start=1):
+        exact = clock.scaled(motion.time_of_step(k))  # scaled ticks
+        early = exact - tick * clock.scale
+        assert 0 <= early <= error, f"step {k}: {early / clock.scale:.1f} ticks early"
+    status = mcu.status(0)
+    assert (status.int("steps"), status.int("position")) == (501, 501)
+    assert faults(mcu) == []
+
+
+def test_a_stop_mid_ramp_counts_the_steps_the_coils_made(mcu: SimMcu) -> None:
+    start = mcu.clock() + 20 * MS
+    _, _, commands = ramp_commands(2, start, 500, 250_000, 40_000, 25_000)
+    feed(mcu, 2, commands[:20], start + 20 * MS)  # 8 steps made, speeding up
+    answers = mcu.ask("stop_at", motor=2, steps=17, tag=5, wait=30 * MS)
+    (stopped,) = [m for m in answers if m.name == "motor_stopped"]
+    assert (stopped.int("tag"), stopped.int("steps")) == (5, 17)
+    assert len(mcu.steps(2)) == 17
+    # The rest of the ramp, then a stop of everything while it slows down.
+    start = mcu.clock() + 20 * MS
+    _, _, commands = ramp_commands(2, start, 400, 250_000, 40_000, 25_000)
+    feed(mcu, 2, commands, start + 150 * MS)
+    answers = mcu.ask("stop_all", tag=6, wait=10 * MS)
+    (stopped,) = [m for m in answers if m.name == "stopped"]
+    counts = stopped.bytes("counts")
+    made = len(mcu.steps(2))
+    assert 17 < made < 17 + 400
+    assert int.from_bytes(counts[10:14], "little") == made == mcu.status(2).int("steps")
+
+
+def test_a_ramp_that_would_go_faster_than_the_board_is_refused(mcu: SimMcu) -> None:
+    tick = mcu.clock() + 10 * MS
+    # 4,000 ticks, then 3,900, 3,800, ...: the 10th interval is 3,100 < MIN_INTERVAL.
+    mcu.ask("queue_run", motor=1, clock=tick, interval=4000, count=11, add=-100, dir=1)
+    mcu.run_to(mcu.cycle + 20 * MS)
+    assert faults(mcu) == [FAULTS["bad_run"]]
+    assert mcu.steps(1) == []
+    mcu.ask("reinit")
+    mcu.messages.clear()
+    mcu.ask(
+        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=4000, count=10, add=-100, dir=1
+    )
+    mcu.run_to(mcu.cycle + 20 * MS)
+    assert faults(mcu) == []
+    made = [cycle for cycle, _ in mcu.steps(1)]
+    assert [b - a for a, b in itertools.pairwise(made)] == [4000 - 100 * j for j in range(9)]

@@ -44,7 +44,7 @@ static avr_t *avr;
 static int master = -1;
 static FILE *log_file;
 static int uart_xoff;
-static unsigned char pending[4096];
+static unsigned char pending[1 << 16]; /* bytes the host wrote, not yet on the wire */
 static size_t pending_len;
 static unsigned long long bytes_in, bytes_out;
 static avr_irq_t *uart_input;
