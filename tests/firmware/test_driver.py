@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp import accel_per_ns2, at_rest, move
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
@@ -163,3 +164,82 @@ def test_a_silent_host_stops_the_motors_and_reinit_recovers(
     after = len(stepped.board.steps()) - made - 3
     assert after > 20
     assert done == [RunDone(3, Motor.ELBOW, -1, after)]
+
+
+# -- ramps -------------------------------------------------------------------------
+
+EARLY_NS = 50_000  # the clock sync's midpoint error (test_contract.py)
+LATE_NS = 200_000  # and the step interrupt's latency with six motors
+
+
+def ramp(  # noqa: PLR0917
+    run_id: int, motor: Motor, t0: int, count: int, interval_ns: int, accel: int
+) -> Run:
+    """A ramped run from rest at ``t0``, as the engine makes it (plan.Run with its motion)."""
+    (motion,) = move(at_rest(t0), 1, count, interval_ns, accel_per_ns2(accel))
+    return Run(run_id, motor, 1, motion.time_of_step(1), interval_ns, count, motion)
+
+
+def check_ramp_steps(stepped: SteppedRobot, run: Run, count: int) -> None:
+    """The motor's coil steps are the run's first ``count``, each at its exact time or
+    up to max_error_us before it (seen through the clock sync: its error allowed)."""
+    made = [t for m, d, t in stepped.board.steps() if m is run.motor]
+    assert len(made) == count
+    max_error = stepped.robot.settings.max_error_ns
+    for k, t in enumerate(made, start=1):
+        exact = run.step_ns(k)
+        assert exact - max_error - EARLY_NS <= t <= exact + LATE_NS, f"step {k}: {t - exact} ns"
+
+
+def test_a_ramped_run_is_made_step_by_step_from_a_few_commands(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.BASE, stepped.lead_ns, 400, 500_000, 20_000)
+    sent = stepped.robot.bytes_written
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, (run.last_ns or 0) + 20 * MS)
+    assert done == [RunDone(1, Motor.BASE, 1, 400)]
+    check_ramp_steps(stepped, run, 400)
+    # A few dozen queue_runs (and the clock's get_clock), not one a step.
+    assert stepped.robot.bytes_written - sent < 400 * 16 // 5
+
+
+def test_six_ramps_at_once_are_each_on_time(robot: tuple[SteppedRobot, VirtualClock]) -> None:
+    stepped, clock = robot
+    runs = [
+        ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 400_000 + 50_000 * n, 20_000 + 4_000 * n)
+        for n, motor in enumerate(MOTORS)
+    ]
+    done = stepped.execute([RunStarted(r) for r in runs], 0)
+    done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+    assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
+    for run in runs:
+        check_ramp_steps(stepped, run, 300)
+
+
+def test_a_cut_mid_ramp_stops_the_motor_there(robot: tuple[SteppedRobot, VirtualClock]) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.HAND, stepped.lead_ns, 400, 500_000, 20_000)
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, run.step_ns(20))  # speeding up
+    keep = run.steps_until(clock.now + stepped.lead_ns)
+    assert 20 < keep < 200
+    done += stepped.execute([RunCut(1, Motor.HAND, keep, clock.now + stepped.lead_ns)], clock.now)
+    done += _drive(stepped, clock, clock.now + 100 * MS)
+    assert done == [RunDone(1, Motor.HAND, 1, keep)]
+    check_ramp_steps(stepped, run, keep)
+
+
+def test_a_halt_mid_ramp_counts_what_the_coils_made(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.WRIST, stepped.lead_ns, 400, 500_000, 20_000)
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, run.step_ns(50) + 123_456)
+    done += stepped.execute([Halt()], clock.now)
+    done += _drive(stepped, clock, clock.now + 50 * MS)
+    made = [s for s in stepped.board.steps() if s[0] is Motor.WRIST]
+    assert done == [RunDone(1, Motor.WRIST, 1, len(made))]
+    assert 50 <= len(made) < 400
