@@ -13,6 +13,13 @@ Rows (docs/performance.md, "The AVR firmware"):
    at which every step of all six still lands within 100 us of its tick.
 3. The wire: bytes a run takes (one block a run, as the driver sends), and
    the runs a second the link carries at 250000 and 1000000 baud.
+4. Step time error with ramps: a ramp from rest fitted as the driver fits
+   it (``engine.ramp_fit``, max_error_us = 25) and run in simavr: each coil
+   write's cycle against its command's tick, and each tick against the exact
+   step time (never later; at most 25 us earlier).
+5. Bytes a ramped run takes: its queue_runs, their bytes (one block each, as
+   the driver sends them) and their time on the wire, and the host's CPU to
+   fit them, for ramps of 1,000 and 10,000 steps.
 """
 
 from __future__ import annotations
@@ -183,7 +190,7 @@ def wire() -> None:
     assert match is not None, "queue_run is not in firmware/avr/halfstep.c"
     queue_run = MessageFormat.parse(int(match.group(2)), match.group(1))
     kinds = [
-        ("a lone step (count 1)", 1, 3200, 1),
+        ("a lone step (count 1)", 1, 0, 1),
         ("a 1 kHz run's chunk of 250 steps", 16_000, 16_000, 250),
         ("a 5 kHz chunk of 65535 steps", 3200, 3200, 65535),
     ]
@@ -207,6 +214,92 @@ def wire() -> None:
         )
 
 
+RAMPS = [  # (label, steps, interval ns, accel half-steps/s^2)
+    ("28BYJ-48: A = 2,000 to 1 kHz, 1,000 steps", 1000, 1_000_000, 2000),
+    ("A = 20,000 to 4 kHz, 1,000 steps", 1000, 250_000, 20_000),
+    ("A = 20,000 to 4 kHz, 10,000 steps", 10_000, 250_000, 20_000),
+    ("A = 2,000 to 1 kHz, 10,000 steps", 10_000, 1_000_000, 2000),
+]
+
+
+def ramp_error(directory: Path) -> None:
+    from firmware.sim import Built, SimMcu
+    from firmware.test_firmware import command_ticks, feed, ramp_commands
+    from halfstep.robots.avr import firmware
+
+    built = Built(_elf(directory), firmware.build_harness(directory))
+    for n, (label, count, interval_ns, accel) in enumerate(RAMPS[:2]):
+        run_dir = directory / f"ramp{n}"
+        run_dir.mkdir()
+        sim = SimMcu(built, run_dir)
+        try:
+            base = _origin(sim)
+            start = sim.clock() + 20 * CYCLES_MS
+            motion, clock, commands = ramp_commands(0, start, count, interval_ns, accel, 25_000)
+            end_ms = (motion.end_ns or 0) // 1_000_000
+            feed(sim, 0, commands, start + (end_ms + 20) * CYCLES_MS)
+            made = sim.steps(0)[1:]
+        finally:
+            sim.close()
+        ticks = [t for c in commands for t in command_ticks(c)]
+        assert len(made) == len(ticks) == count, f"{len(made)} steps of {count}"
+        offsets = [cycle - tick - base for (cycle, _), tick in zip(made, ticks, strict=True)]
+        exact = sum(abs(o) <= 1 for o in offsets)
+        early = [
+            (clock.scaled(motion.time_of_step(k)) - tick * clock.scale) / clock.scale
+            for k, tick in enumerate(ticks, start=1)
+        ]
+        assert min(early) >= 0, "a step late"
+        print(
+            f"  {label}: {len(commands)} queue_runs; coil write vs its command's tick: "
+            f"{exact} of {count} within 1 cycle, worst {max(offsets)} cycles "
+            f"({max(offsets) / 16:.1f} us: a serial interrupt in the way); tick vs exact "
+            f"time: 0 late, at most {max(early) / 16:.1f} us early, "
+            f"mean {sum(early) / count / 16:.1f} us"
+        )
+
+
+def ramp_bytes() -> None:
+    import time
+
+    from halfstep.engine.ramp import accel_per_ns2, at_rest, move
+    from halfstep.engine.ramp_fit import TickClock, queue_steps
+    from halfstep.robots.klipper.codec import BLOCK_MIN, MessageFormat, encode_message
+
+    source = (ROOT / "firmware" / "avr" / "halfstep.c").read_text()
+    match = re.search(r'\\"(queue_run [^\\]*)\\":(\d+)', source)
+    assert match is not None, "queue_run is not in firmware/avr/halfstep.c"
+    queue_run = MessageFormat.parse(int(match.group(2)), match.group(1))
+    for label, count, interval_ns, accel in RAMPS:
+        (motion,) = move(at_rest(0), 1, count, interval_ns, accel_per_ns2(accel))
+        clock = TickClock(0, 0, 16_000_000)
+        began = time.perf_counter()
+        segments = list(queue_steps(motion, clock, previous_tick=0, previous_ns=0))
+        cpu_ms = (time.perf_counter() - began) * 1000
+        size = 0
+        previous = 0
+        for segment in segments:
+            single = segment.count == 1
+            size += BLOCK_MIN + len(
+                encode_message(
+                    queue_run,
+                    motor=5,
+                    clock=(previous + segment.interval) % (1 << 32) + 3_000_000_000,
+                    interval=0 if single else segment.interval + segment.add,
+                    count=segment.count,
+                    add=0 if single else segment.add,
+                    dir=1,
+                )
+            )
+            previous = segment.last_tick(previous)
+        singles = sum(s.count == 1 for s in segments)
+        print(
+            f"  {label}: {len(segments)} queue_runs ({singles} of one step), {size} bytes, "
+            f"{size * 10 / 250:.0f} ms of the wire at 250000 baud ({size * 10 / 1000:.0f} at "
+            f"1000000) over a {(motion.end_ns or 0) / 1e9:.2f} s move; fit {cpu_ms:.1f} ms of CPU"
+        )
+
+
 def main() -> None:
     heading("The AVR firmware in simavr (bench/firmware.py)")
     missing = [t for t in ("avr-gcc", "gcc") if shutil.which(t) is None]
@@ -219,8 +312,12 @@ def main() -> None:
         step_error(directory)
         print("2. the fastest rate, six motors stepping together")
         fastest(directory)
+        print("4. step time error with ramps (max_error_us = 25)")
+        ramp_error(directory)
     print("3. the wire: a queue_run")
     wire()
+    print("5. the wire: a ramped run (one block a queue_run, as the driver sends)")
+    ramp_bytes()
 
 
 if __name__ == "__main__":

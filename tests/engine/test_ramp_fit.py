@@ -14,6 +14,7 @@ import itertools
 import math
 from fractions import Fraction
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -191,6 +192,25 @@ def test_a_ramp_uses_add_and_far_fewer_segments_than_steps() -> None:
     assert replay(run, clock, segments, 0, DEFAULT_MAX_ERROR_NS) == 4000
     assert any(s.add != 0 for s in segments)
     assert len(segments) < 4000 // 10
+
+
+@pytest.mark.parametrize(
+    ("accel", "interval_ns", "freq"),
+    [(500, 2 * MS, 16_000_000), (2000, MS, 16_000_000), (20_000, 250_000, 72_000_000)],
+)
+def test_a_ramp_from_rest_starts_with_two_steps_a_segment(
+    accel: int, interval_ns: int, freq: int
+) -> None:
+    # Near rest the intervals shrink too fast for three steps to share one
+    # add within 25 us, but two always can: the speed-up is not a segment a
+    # step (as it was while an add was tried only once add = 0 fitted three).
+    (run,) = move(at_rest(0), 1, 400, interval_ns, accel_per_ns2(accel))
+    clock = TickClock(0, 0, freq)
+    segments = list(queue_steps(run, clock, previous_tick=0, previous_ns=0))
+    assert replay(run, clock, segments, 0, DEFAULT_MAX_ERROR_NS) == 400
+    singles = sum(s.count == 1 for s in segments)
+    assert singles <= 8, [s.count for s in segments]
+    assert all(s.count >= 2 for s in segments[3:-4])
 
 
 def test_a_run_without_end_is_fitted_lazily() -> None:

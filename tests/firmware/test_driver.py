@@ -185,7 +185,7 @@ def check_ramp_steps(stepped: SteppedRobot, run: Run, count: int) -> None:
     up to max_error_us before it (seen through the clock sync: its error allowed)."""
     made = [t for m, d, t in stepped.board.steps() if m is run.motor]
     assert len(made) == count
-    max_error = stepped.robot.settings.max_error_ns
+    max_error = stepped.robot.settings.ramp_error_ns
     for k, t in enumerate(made, start=1):
         exact = run.step_ns(k)
         assert exact - max_error - EARLY_NS <= t <= exact + LATE_NS, f"step {k}: {t - exact} ns"

@@ -14,7 +14,8 @@ from halfstep.robots.registry import make_robot
 def test_defaults() -> None:
     settings = parse_avr({"serial": "/dev/ttyACM0"}, "arm.toml", required=True)
     assert settings == AvrSettings("/dev/ttyACM0")
-    assert settings.max_error_ns == 25_000  # a ramp's steps: never late, at most 25 us early
+    assert settings.max_error_ns == 1000  # a constant rate's steps, either way
+    assert settings.ramp_error_ns == 25_000  # a ramp's: never late, at most 25 us early
     assert settings.baud == 250_000
     assert settings.deadman_ns == 500_000_000
     assert settings.idle_ns == 1_000_000_000
@@ -33,7 +34,15 @@ def test_every_key() -> None:
     }
     settings = parse_avr(table, "arm.toml", required=True)
     assert settings == AvrSettings(
-        "/dev/ttyUSB0", 1_000_000, 100_000_000, 300_000_000, 0, 2000, 3_000_000_000, 20_000_000
+        "/dev/ttyUSB0",
+        1_000_000,
+        100_000_000,
+        300_000_000,
+        0,
+        2000,
+        3_000_000_000,
+        20_000_000,
+        2000,  # one value in the file sets both bounds
     )
 
 

@@ -38,9 +38,12 @@ DEFAULT_QUEUE_MS = 250
 DEFAULT_DEADMAN_MS = 500
 # A motor's coils are switched off after this long without a step.
 DEFAULT_IDLE_MS = 1000
-# A ramped run's steps are never late and at most this early (decisions.md
-# section 8, as Klipper's); a constant-rate run's within 1 us (driver.py).
-DEFAULT_MAX_ERROR_US = Decimal(25)
+# Each step of a constant-rate run lands within this of its exact time (or
+# one tick, if more); without max_error_us in the file.
+DEFAULT_MAX_ERROR_US = Decimal(1)
+# Each step of a ramped run (a motor with accel) is never late and at most
+# this early (decisions.md section 8, as [klipper]); without max_error_us.
+DEFAULT_RAMP_ERROR_US = Decimal(25)
 # A plan change reaches the board before the tick it names by this lead.
 DEFAULT_LEAD_MS = 10
 _SERIAL = 'the board\'s serial port, e.g. "/dev/serial/by-id/usb-Arduino__www.arduino.cc__..."'
@@ -58,6 +61,7 @@ class AvrSettings:
     max_error_ns: int = int(DEFAULT_MAX_ERROR_US * 1000)
     connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
+    ramp_error_ns: int = int(DEFAULT_RAMP_ERROR_US * 1000)
 
 
 def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | None:
@@ -79,9 +83,12 @@ def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | No
         board="the board",
     )
     idle_ms = table.number("idle_ms", DEFAULT_IDLE_MS, low=0, high=60000, unit="milliseconds")
+    # One key, two defaults (as [klipper]): a constant-rate step within 1 us
+    # either way, a ramped one at most 25 us early; a value in the file sets both.
     error_us = table.number(
         "max_error_us", DEFAULT_MAX_ERROR_US, low=0, high=1000, unit="microseconds"
     )
+    ramp_us = error_us if "max_error_us" in table else DEFAULT_RAMP_ERROR_US
     lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
     timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
     return AvrSettings(
@@ -93,6 +100,7 @@ def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | No
         int(error_us * 1000),
         int(timeout_s * 1_000_000_000),
         int(lead_ms * 1_000_000),
+        int(ramp_us * 1000),
     )
 
 

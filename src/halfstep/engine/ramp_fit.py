@@ -13,8 +13,10 @@ How the fit works. For each segment, the ticks a step may take form a
 window ``lo[i] <= tick <= hi[i]``; a segment with a given ``add`` fits its
 first n steps if one interval puts every one of them inside its window (an
 intersection of n integer ranges, extended step by step). ``add`` is first
-the previous segment's, then guessed from the second difference of the exact
-ticks over a doubling span; the guess that fits the most steps wins. The
+the previous segment's, then (when that fits fewer than three steps, as near
+rest) the second difference of the step before and the next two, then
+guessed from the second difference of the exact ticks over a doubling span;
+the guess that fits the most steps wins. The
 exact ticks of a phase are computed once each, shared by its segments. A
 cruise (a whole number of ns per step) is fitted in O(1) whatever its count:
 its exact ticks are linear, so the error of a constant interval grows
@@ -111,6 +113,11 @@ class _Window:
         self.hi: list[int] = []
         self._before = before
 
+    @property
+    def before(self) -> int:
+        """The exact (scaled) tick of the step before the window's first."""
+        return self._before
+
     def advance(self, count: int) -> None:
         """Drop the first ``count`` steps (fitted): the window starts after them."""
         known = min(count, len(self.exact))
@@ -184,6 +191,19 @@ def _fit_ramp(window: _Window, previous: int, limit: int, guess: int) -> Segment
     best_count, best_interval = _extend(window, previous, guess, limit)
     best_add = guess
     tried = {guess}
+    if best_count < 3 and limit >= 2 and window.fill(2) == 2:
+        # The spans below need three steps to start from: near rest, where
+        # the intervals shrink fastest, the guess fits one or two. The second
+        # difference of the step before and the next two is the add that
+        # puts both on time (two steps always fit one segment).
+        ex = window.exact
+        estimate = Fraction(ex[1] - 2 * ex[0] + window.before, window.scale)
+        for add in (math.floor(estimate), math.ceil(estimate)):
+            if MIN_ADD <= add <= MAX_ADD and add not in tried:
+                tried.add(add)
+                count, interval = _extend(window, previous, add, limit)
+                if count > best_count:
+                    best_count, best_interval, best_add = count, interval, add
     span = max(1, best_count // 4)
     while best_count < limit and best_count >= 2 * span + 1 and 2 * span + 1 <= limit:
         if window.fill(2 * span + 1) < 2 * span + 1:

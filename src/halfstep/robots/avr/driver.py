@@ -10,10 +10,10 @@ coils' idle time and the dead man. From then on:
 - A run becomes ``queue_run`` chunks (first tick, interval in ticks, count,
   add, direction), sent as its steps come within ``queue_ns``, the motor
   whose next step is soonest first, a chunk at a time. A constant-rate run's
-  chunks have ``add = 0`` and keep every step within ``CONSTANT_ERROR_NS``
-  (or ``max_error_ns`` if smaller; at least one tick) of its exact time. A
-  ramped run (``run.motion``) is fitted by ``engine.ramp_fit.queue_steps``:
-  no step late, none more than ``max_error_ns`` early (nor more than half
+  chunks have ``add = 0`` and keep every step within ``max_error_ns`` (at
+  least one tick) of its exact time. A ramped run (``run.motion``) is
+  fitted by ``engine.ramp_fit.queue_steps``: no step late, none more than
+  ``ramp_error_ns`` early (nor more than half
   its interval), the interval changing by ``add`` each step; a ramp is a
   few dozen chunks (its first and last steps, far apart, one each).
   At most the board's ``QUEUE_DEPTH`` chunks a motor wait on the board.
@@ -64,9 +64,6 @@ SYNC_NS = 100 * MS  # a get_clock this often while the board is connected
 SERVICE_NS = 5 * MS  # polls this often while runs are out: refills, answers
 STOP_WAIT_S = 1.0  # halt() waits this long (wall clock) for the board's counts
 CHUNK_MAX = 65535
-# A constant-rate run's steps are within this of their exact times (or
-# max_error_ns if smaller, at least a tick): its chunks are long anyway.
-CONSTANT_ERROR_NS = 1000
 FAULTS = {
     1: "a run queue was full",
     2: "its dead man fired (the host was silent)",
@@ -398,8 +395,7 @@ class AvrRobot(BoardLink):
         """First tick, interval and count (at most ``n``) of the next chunk from step k0."""
         t0 = self._sync.tick_at(run.step_ns(k0))
         first = round(t0)
-        error_ns = min(self.settings.max_error_ns, CONSTANT_ERROR_NS)
-        limit = max(1.0, error_ns * self._sync.rate)
+        limit = max(1.0, self.settings.max_error_ns * self._sync.rate)
         while True:
             if n == 1:
                 return first, 0, 1
@@ -447,7 +443,7 @@ class AvrRobot(BoardLink):
                 previous_ns=previous_ns,
                 first=k0,
                 last=k0 + n - 1,
-                max_error_ns=self.settings.max_error_ns,
+                max_error_ns=self.settings.ramp_error_ns,
             )
         )
         first = previous_tick + segment.interval
