@@ -43,7 +43,9 @@ SLICE = 400  # cycles a free-running step takes (25 us): the clock samples round
 
 
 class Board:
-    def __init__(self, built: Built, directory: Path, clock: object, origin: int) -> None:
+    def __init__(
+        self, built: Built, directory: Path, clock: object, origin: int, baud: int = 1_000_000
+    ) -> None:
         self.directory = directory
         self.clock = clock
         self.origin = origin  # cycle minus tick of a step, for this ELF
@@ -73,7 +75,7 @@ class Board:
         self.waiting = False
         self._lock = threading.Lock()
         self.robot = AvrRobot(
-            AvrSettings(str(self.pty), baud=1_000_000, connect_timeout_ns=20 * 10**9),
+            AvrSettings(str(self.pty), baud=baud, connect_timeout_ns=20 * 10**9),
             self.host_ns,
         )
 

@@ -15,7 +15,8 @@ from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
 
 from .board import Board, SteppedRobot
-from .sim import Built
+from .sim import MS as CYCLES_MS
+from .sim import Built, SimMcu, build
 from .test_contract import fast  # noqa: F401  (fixture)
 
 
@@ -243,3 +244,45 @@ def test_a_halt_mid_ramp_counts_what_the_coils_made(
     made = [s for s in stepped.board.steps() if s[0] is Motor.WRIST]
     assert done == [RunDone(1, Motor.WRIST, 1, len(made))]
     assert 50 <= len(made) < 400
+
+
+@pytest.fixture(scope="session")
+def default_baud(tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:
+    """The ELF as ``halfstep firmware build`` makes it (250000 baud), and its origin."""
+    directory = tmp_path_factory.mktemp("avr-250k")
+    built = build(directory)
+    sim = SimMcu(built, directory)
+    try:
+        tick = sim.clock() + 5 * CYCLES_MS
+        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
+        sim.run_to(sim.cycle + 20 * CYCLES_MS)
+        ((cycle, _),) = sim.steps(0)
+    finally:
+        sim.close()
+    return built, cycle - tick
+
+
+def test_six_ramps_at_once_at_the_default_baud(
+    default_baud: tuple[Built, int], tmp_path: Path
+) -> None:
+    # At 250000 baud six ramps starting together take the wire: ~45 runs a
+    # ramp (queue_runs of 12 to 14 bytes), and the transport's window is
+    # kept to what the wire carries in 1.5 ms, so no block is retransmitted
+    # while it is still arriving (a 192-byte window was, and a run came late).
+    clock = VirtualClock()
+    built, origin = default_baud
+    board = Board(built, tmp_path, clock, origin, baud=250_000)
+    stepped = SteppedRobot(board)
+    stepped.open()
+    try:
+        runs = [
+            ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 500_000 + 50_000 * n, 5000 + 1000 * n)
+            for n, motor in enumerate(MOTORS)
+        ]
+        done = stepped.execute([RunStarted(r) for r in runs], 0)
+        done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+        assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
+        for run in runs:
+            check_ramp_steps(stepped, run, 300)
+    finally:
+        board.close()

@@ -19,11 +19,25 @@ from typing import NoReturn
 from halfstep.config.avr import AvrSettings
 from halfstep.robots.base import RobotError
 from halfstep.robots.klipper.clocksync import ClockSync
-from halfstep.robots.klipper.codec import IDENTIFY, CodecError, Dictionary, Message, encode_message
+from halfstep.robots.klipper.codec import (
+    BLOCK_MAX,
+    IDENTIFY,
+    CodecError,
+    Dictionary,
+    Message,
+    encode_message,
+)
 from halfstep.robots.klipper.serialport import open_failure
 from halfstep.robots.klipper.transport import Transport
 
 OPEN_SAMPLES = 8  # get_clock round trips at open
+# Bytes in flight at most: what the wire carries in this long (and one whole
+# block). The transport's retransmit timeout can be as short as 2 ms: a
+# window that takes longer on the wire (192 bytes are 7.7 ms at 250000 baud)
+# is retransmitted while it is still arriving, and the copies take the wire
+# from the runs (a start of six ramps at once at 250000 baud made 83
+# retransmits and a run came late).
+WINDOW_NS = 1_500_000
 # The protocol this host speaks (the dictionary's "version": "halfstep-avr 3");
 # 3: queue_run has the ramp's add term.
 PROTOCOL = 3
@@ -285,6 +299,9 @@ class BoardLink:
                 raise RobotError(f"the board's dictionary lacks {name}")
             bounds.append(value)
         self._sync = ClockSync(freq)
+        window = dictionary.constant("RECEIVE_WINDOW")
+        wire = max(BLOCK_MAX, self.settings.baud // 10 * WINDOW_NS // 1_000_000_000)
+        self._transport.receive_window = min(window, wire) if isinstance(window, int) else wire
         self.queue_depth = depth
         self.min_interval = fastest
         self.max_interval, self.min_add, self.max_add = bounds
