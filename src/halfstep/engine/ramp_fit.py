@@ -22,7 +22,8 @@ cruise (a whole number of ns per step) is fitted in O(1) whatever its count:
 its exact ticks are linear, so the error of a constant interval grows
 linearly and its limit is one division.
 
-Nothing in the Klipper driver uses this module yet; it imports nothing from
+The avr driver (``robots/avr/driver.py``) sends these segments, its
+firmware's runs having the same ``add``; this module imports nothing from
 ``halfstep.robots``.
 """
 
