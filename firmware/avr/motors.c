@@ -36,6 +36,7 @@ struct motor {
     uint8_t phase;
     uint8_t done;
     uint8_t stop_armed; /* stop once steps == stop_at */
+    uint8_t stop_runs;  /* the runs the armed stop ends (queued before it came) */
     uint8_t stopped;    /* a stop_at took effect: to be reported */
     uint8_t stop_tag;   /* the host's tag of the last stop_at */
     uint16_t left;      /* steps left of the stepping run */
@@ -146,18 +147,30 @@ static void start_run(struct motor *mo)
     mo->add = run->add;
 }
 
-/* The motor stops now: its queue is emptied, its coils released after the
+/* The motor's first n runs end now (the stepping one among them); a run
+ * queued after them starts, or with none the coils are released after the
  * idle time. Interrupts off. */
-static void stop_motor(struct motor *mo, uint32_t now)
+static void drop_runs(struct motor *mo, uint8_t n, uint32_t now)
 {
     news = 1;
-    mo->done += mo->len; /* the runs stopped count as finished */
-    mo->len = 0;
+    mo->done += n; /* the runs stopped count as finished */
+    mo->head = (mo->head + n) & (QUEUE_DEPTH - 1);
+    mo->len -= n;
     mo->stepping = 0;
     mo->left = 0;
     mo->stop_armed = 0;
+    if (mo->len) {
+        start_run(mo); /* queued after the stop: it goes on from here */
+        return;
+    }
     if (mo->held)
         mo->next = ((int32_t)(mo->last + idle_ticks - now) > 0) ? mo->last + idle_ticks : now;
+}
+
+/* The motor stops now: its queue is emptied. Interrupts off. */
+static void stop_motor(struct motor *mo, uint32_t now)
+{
+    drop_runs(mo, mo->len, now);
 }
 
 /* Re-arm compare A for the earliest event. Interrupts off. */
@@ -222,7 +235,7 @@ static void run_events(uint32_t now)
             mo->position += run->dir ? 1 : -1;
             mo->last = mo->next;
             if (mo->stop_armed && mo->steps == mo->stop_at) {
-                stop_motor(mo, now);
+                drop_runs(mo, mo->stop_runs, now);
                 mo->stopped = 1;
                 continue;
             }
@@ -236,15 +249,15 @@ static void run_events(uint32_t now)
             mo->head = (mo->head + 1) & (QUEUE_DEPTH - 1);
             mo->len--;
             mo->stepping = 0;
-            if (mo->len) {
-                start_run(mo);
-            } else {
-                mo->next = mo->last + idle_ticks;
-                if (mo->stop_armed) { /* it ran out before: stopped all the same */
-                    mo->stop_armed = 0;
-                    mo->stopped = 1;
-                }
+            if (mo->stop_armed && --mo->stop_runs == 0) {
+                /* the runs it ends ran out before its count: stopped all the same */
+                mo->stop_armed = 0;
+                mo->stopped = 1;
             }
+            if (mo->len)
+                start_run(mo);
+            else
+                mo->next = mo->last + idle_ticks;
         } else if (mo->held && idle_ticks && mo->len == 0) {
             write_coils(m, 0);
             mo->held = 0;
@@ -342,8 +355,10 @@ void motors_stop_at(uint8_t m, uint32_t steps, uint8_t tag)
         mo->stopped = 1;
         arm();
     } else {
+        /* It ends the runs queued so far; those queued after it go on. */
         mo->stop_at = steps;
         mo->stop_armed = 1;
+        mo->stop_runs = mo->len;
     }
     SREG = sreg;
 }

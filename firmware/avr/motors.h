@@ -34,8 +34,10 @@ void motors_init(void);
 uint8_t motors_queue(uint8_t motor, uint32_t first, uint32_t interval, uint16_t count,
                      int16_t add, uint8_t dir);
 void motors_stop_all(void); /* every motor stops now; coils released after idle */
-/* Motor stops (its queue emptied) once it has made `steps` since reset, or
- * at once if it has; motors_stopped() then says so, once, with the tag. */
+/* Motor stops once it has made `steps` since reset, or at once if it has:
+ * the runs queued before this call end there; those queued after it go on
+ * (the host sends what follows a cut without waiting for it).
+ * motors_stopped() then says so, once, with the tag. */
 void motors_stop_at(uint8_t motor, uint32_t steps, uint8_t tag);
 uint8_t motors_stopped(uint8_t motor, uint8_t *tag);
 /* A run finished or a motor stopped since the last call: there is news. */

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
-from halfstep.engine.ramp import accel_per_ns2, at_rest, move
+from halfstep.engine.ramp import accel_per_ns2, at_rest, keep_rate, move, slow_to_rest
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
@@ -286,3 +286,31 @@ def test_six_ramps_at_once_at_the_default_baud(
             check_ramp_steps(stepped, run, 300)
     finally:
         board.close()
+
+
+def test_a_ramp_without_end_then_a_cancel_that_slows_it_to_rest(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    # U at A, then a cancel as the engine plans it: the run is cut a lead
+    # ahead and a slow-down from the exact state then follows it.
+    stepped, clock = robot
+    accel = accel_per_ns2(20_000)
+    (motion,) = keep_rate(at_rest(stepped.lead_ns), 1, 400_000, accel)
+    first = Run(1, Motor.ELBOW, 1, motion.time_of_step(1), 400_000, None, motion)
+    done = stepped.execute([RunStarted(first)], 0)
+    done += _drive(stepped, clock, 150 * MS)  # cruising at 2,500 half-steps/s
+    at = clock.now + stepped.lead_ns
+    keep, state = motion.cut(at)
+    stop = slow_to_rest(state, accel)
+    second = Run(2, Motor.ELBOW, 1, stop.time_of_step(1), 400_000, stop.count, stop)
+    changes = [RunCut(1, Motor.ELBOW, keep, at), RunStarted(second)]
+    done += stepped.execute(changes, clock.now)
+    done += _drive(stepped, clock, (second.last_ns or 0) + 30 * MS)
+    assert sorted((d.run_id, d.steps) for d in done) == [(1, keep), (2, stop.count)]
+    made = [t for m, _, t in stepped.board.steps() if m is Motor.ELBOW]
+    exact = [first.step_ns(k) for k in range(1, keep + 1)]
+    exact += [second.step_ns(k) for k in range(1, (stop.count or 0) + 1)]
+    assert len(made) == len(exact)
+    max_error = stepped.robot.settings.ramp_error_ns
+    for k, (t, e) in enumerate(zip(made, exact, strict=True), start=1):
+        assert e - max_error - EARLY_NS <= t <= e + LATE_NS, f"step {k}: {t - e} ns"

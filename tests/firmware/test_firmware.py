@@ -392,3 +392,27 @@ def test_a_ramp_that_would_go_faster_than_the_board_is_refused(mcu: SimMcu) -> N
     assert faults(mcu) == []
     made = [cycle for cycle, _ in mcu.steps(1)]
     assert [b - a for a, b in itertools.pairwise(made)] == [4000 - 100 * j for j in range(9)]
+
+
+def test_a_run_queued_after_a_stop_at_goes_on_after_it(mcu: SimMcu) -> None:
+    # A cut and what follows it (a slow-down, the next instruction) come
+    # together: the stop ends the runs queued before it, not the one after.
+    tick = mcu.clock() + 10 * MS
+    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.run_to(mcu.cycle + 14 * MS)  # some 20 steps made
+    after = tick + 39 * 3200 + 6400  # two intervals after the 40th step
+    mcu.send("stop_at", motor=3, steps=40, tag=9)
+    mcu.send("queue_run", motor=3, clock=after, interval=4000, count=5, add=-200, dir=0)
+    mcu.run_to(mcu.cycle + 20 * MS)
+    (stopped,) = [m for m in mcu.messages if m.name == "motor_stopped"]
+    assert (stopped.int("tag"), stopped.int("steps")) == (9, 40)
+    made = mcu.steps(3)
+    assert [d for _, d in made] == [1] * 40 + [-1] * 5
+    # At their ticks: the same offset as the motor's steps before the stop
+    # (motor 3's, a few motors into the interrupt's walk).
+    before = made[39][0] - (tick + 39 * 3200)
+    ticks = [after + j * 4000 - 200 * j * (j - 1) // 2 for j in range(5)]
+    assert all(abs(c - t - before) <= JITTER for (c, _), t in zip(made[40:], ticks, strict=True))
+    status = mcu.status(3)
+    assert (status.int("steps"), status.int("position"), status.int("queued")) == (45, 35, 0)
+    assert faults(mcu) == []

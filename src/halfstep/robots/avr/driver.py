@@ -22,8 +22,12 @@ coils' idle time and the dead man. From then on:
 - A cut whose steps past it are not sent yet only lowers what is sent. If
   they are on the board, ``stop_at`` (the motor's step counter) stops the
   motor exactly after the last step kept, or at once if it is past; the
-  board's ``motor_stopped`` then says how many steps each run made, and the
-  runs planned after it are sent again.
+  board's ``motor_stopped`` then says how many steps each run made. The
+  board ends only the runs queued before the ``stop_at``: the runs planned
+  after the cut (a slow-down, the next instruction) are sent at once,
+  counted from the cut's counter, and shifted if the stop came late; only
+  a run after it already on the board makes them wait for the answer, then
+  all are sent again.
 - ``Halt`` is ``stop_all``; ``halt()`` waits for its answer (one second at
   most, then it trusts the plan, and says so in the log).
 - Every stop carries a tag its answer repeats: only the answer to the stop
@@ -97,6 +101,9 @@ class _Axis:
     done: int = 0  # chunks the board has finished since then
     done_mod: int = 0  # the board's own count of finished runs, mod 256
     stopping: list[_RunState] | None = None  # runs that end with the stop's answer
+    # A stop_at's counter, when the runs after it are sent before its answer
+    # (the board ends only the runs queued before the stop); None: they wait.
+    stop_counter: int | None = None
     stop_tag: int | None = None  # the tag of the stop whose answer ends them
 
 
@@ -220,7 +227,8 @@ class AvrRobot(BoardLink):
             if axis.stopping is not None:
                 wakes.append(self._now + MS // 5)  # the board's answer is coming
                 busy = True
-                continue
+                if axis.stop_counter is None:
+                    continue  # what follows waits for it
             if not axis.runs:
                 continue
             busy = True
@@ -266,8 +274,20 @@ class AvrRobot(BoardLink):
             return
         # Steps past the cut are on the board: it stops the motor there.
         rs.count = keep
-        axis.stopping = [axis.runs.popleft() for _ in range(index + 1)]
+        if axis.stopping is None:
+            axis.stopping = []
+            later_sent = any(later.sent for later in list(axis.runs)[index + 1 :])
+            # The board ends the runs queued before the stop_at and goes on
+            # with those after it: what follows the cut (a slow-down, the next
+            # instruction) is sent at once, counted from the cut's counter;
+            # a run after it already on the board waits for the answer.
+            axis.stop_counter = None if later_sent else (rs.start + keep) % U32
+        else:
+            axis.stop_counter = None  # a stop on a stop: what follows waits for the answer
+        axis.stopping += [axis.runs.popleft() for _ in range(index + 1)]
         axis.stop_tag = self._next_tag()
+        if axis.stop_counter is not None:
+            axis.counter = axis.stop_counter
         self._send(
             "stop_at", motor=axis.motor.value, steps=(rs.start + keep) % U32, tag=axis.stop_tag
         )
@@ -286,6 +306,7 @@ class AvrRobot(BoardLink):
             # A stop_at still out is overtaken: this answer has the counts.
             axis.stopping = (axis.stopping or []) + list(axis.runs)
             axis.stop_tag = tag
+            axis.stop_counter = None
             axis.runs.clear()
         if self._fd is not None:
             self._send("stop_all", tag=tag)
@@ -309,7 +330,8 @@ class AvrRobot(BoardLink):
                     break
                 axis.runs.popleft()
                 self._ended.append(head.done(head.count or 0))
-            if axis.wired and axis.stopping is None and axis.runs:
+            waiting = axis.stopping is not None and axis.stop_counter is None
+            if axis.wired and axis.runs and not waiting:
                 sending.append(axis)
         # The motor whose next step is soonest first, one chunk at a time: a
         # chunk takes the wire about 0.15 ms at 1 Mbaud, 0.7 ms at 250000,
@@ -512,6 +534,16 @@ class AvrRobot(BoardLink):
             self._ended.append(rs.done(made))
         axis.stopping = None
         axis.stop_tag = None
+        expected, axis.stop_counter = axis.stop_counter, None
+        if expected is not None:
+            # The runs after it were sent from the cut's counter; a stop that
+            # came late (the motor past the cut) shifts them by what it made.
+            late = _since(expected, steps)
+            axis.counter = (axis.counter + late) % U32
+            for rs in axis.runs:
+                if rs.start is not None:
+                    rs.start = (rs.start + late) % U32
+            return
         axis.counter = steps
         axis.chunks = axis.done = 0
         for rs in axis.runs:  # planned after the stop: sent again, from the counter
@@ -526,6 +558,7 @@ class AvrRobot(BoardLink):
                 done.append(rs.done(self._due(rs, self._now, axis.wired)))
             axis.stopping = None
             axis.stop_tag = None
+            axis.stop_counter = None
             axis.runs.clear()
             axis.chunks = axis.done = 0
         return done
@@ -554,6 +587,7 @@ class AvrRobot(BoardLink):
             axis.runs.clear()
             axis.stopping = None
             axis.stop_tag = None
+            axis.stop_counter = None
             axis.counter = axis.chunks = axis.done = axis.done_mod = 0
 
     def _sample_clock(self, now: int) -> None:
