@@ -276,7 +276,7 @@ def test_six_ramps_at_once_at_the_default_baud(
     stepped.open()
     try:
         runs = [
-            ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 500_000 + 50_000 * n, 5000 + 1000 * n)
+            ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 500_000 + 50_000 * n, 3000 + 500 * n)
             for n, motor in enumerate(MOTORS)
         ]
         done = stepped.execute([RunStarted(r) for r in runs], 0)

@@ -70,3 +70,33 @@ def test_the_window_is_bounded() -> None:
     assert len(_seqs(transport.output(0))) == MAX_BLOCKS_IN_FLIGHT
     transport.receive(encode_block(4, b""), MS)
     assert _seqs(transport.output(MS)) == [12, 13, 14, 15]  # four more, wrapping at 16
+
+
+def test_on_a_slow_wire_blocks_are_timed_from_when_they_have_left_it() -> None:
+    # 250000 baud: 40 us a byte. Three 55-byte blocks are 6.6 ms on the wire,
+    # longer than the shortest timeout: the last is not resent while it is
+    # still leaving, and a duplicate ack then (for a copy) sends nothing.
+    transport = _synced(0)
+    transport.byte_ns = 40_000
+    for index in range(3):
+        transport.queue(bytes([0x10 + index]) * 50)
+    out = transport.output(0)
+    assert _seqs(out) == [0, 1, 2]
+    on_wire = len(out) * 40_000
+    transport.receive(encode_block(1, b""), on_wire // 3 + MS)  # block 0 acked
+    _, urgent = transport.receive(encode_block(1, b""), on_wire // 3 + MS + 1)
+    assert urgent == b""  # blocks 1 and 2 are still leaving the wire
+    assert transport.output(on_wire - 1) == b""
+    transport.receive(encode_block(3, b""), on_wire + MS // 2)
+    assert transport.idle
+    assert transport.retransmits == 0
+
+
+def test_without_byte_ns_a_block_leaves_at_once() -> None:
+    transport = _synced(0)
+    for index in range(3):
+        transport.queue(bytes([0x10 + index]) * 50)
+    transport.output(0)
+    transport.receive(encode_block(1, b""), MS)
+    _, urgent = transport.receive(encode_block(1, b""), 2 * MS)  # a nak, as before
+    assert _seqs(urgent) == [1, 2]

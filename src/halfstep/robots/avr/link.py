@@ -302,6 +302,7 @@ class BoardLink:
         window = dictionary.constant("RECEIVE_WINDOW")
         wire = max(BLOCK_MAX, self.settings.baud // 10 * WINDOW_NS // 1_000_000_000)
         self._transport.receive_window = min(window, wire) if isinstance(window, int) else wire
+        self._transport.byte_ns = 10 * 1_000_000_000 // self.settings.baud  # 8N1: 10 bits
         self.queue_depth = depth
         self.min_interval = fastest
         self.max_interval, self.min_add, self.max_add = bounds

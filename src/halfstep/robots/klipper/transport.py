@@ -12,6 +12,12 @@ that number, so every block is an ack.
 - A block not acked within the retransmit timeout (from the measured round
   trip, as TCP does) is sent again with everything after it; so is the
   window on a nak or a duplicate ack, at most once per round trip.
+- ``byte_ns`` (0 unless the link sets it: the time a byte takes on a slow
+  wire) times each block from when its last byte has left the wire, and no
+  nak is answered while copies already sent are still leaving it: else at
+  250000 baud a window longer on the wire than the timeout is sent again
+  while it is still arriving, and each copy's duplicate ack sends another
+  (a copy 16 blocks late would be taken as new: 4-bit sequence numbers).
 - Joining an MCU that is already running: its expected sequence number is
   unknown, so the first block is a probe (``identify`` of zero bytes, which
   changes nothing) and the number in its ack or nak (an empty block; a
@@ -76,6 +82,8 @@ class Transport:
         self._rto = INITIAL_RTO_NS
         self._last_retransmit_ns = -(1 << 62)
         self.last_heard_ns: int | None = None
+        self.byte_ns = 0  # a byte's time on the wire; 0: bytes leave at once
+        self._wire_free_ns = -(1 << 62)  # when what was handed over has left the wire
         self.retransmits = 0
         self.blocks_sent = 0
 
@@ -148,7 +156,7 @@ class Transport:
             if window and in_flight + len(block) > self.receive_window:
                 self._pending.appendleft(payload)  # whole messages: re-split later
                 break
-            window.append(_Sent(self._next_seq, payload, block, now_ns))
+            window.append(_Sent(self._next_seq, payload, block, self._on_wire(now_ns, block)))
             self._next_seq += 1
             in_flight += len(block)
             self.blocks_sent += 1
@@ -162,11 +170,18 @@ class Transport:
             payload += pending.popleft()
         return bytes(payload)
 
+    def _on_wire(self, now_ns: int, block: bytes) -> int:
+        """When a block handed over now has left the wire (now, without ``byte_ns``)."""
+        if not self.byte_ns:
+            return now_ns
+        self._wire_free_ns = max(self._wire_free_ns, now_ns) + len(block) * self.byte_ns
+        return self._wire_free_ns
+
     def _retransmit(self, now_ns: int) -> bytes:
         self._last_retransmit_ns = now_ns
         out = bytearray()
         for sent in self._window:
-            sent.sent_ns = now_ns
+            sent.sent_ns = self._on_wire(now_ns, sent.block)
             sent.retransmitted = True
             out += sent.block
             self.retransmits += 1
@@ -213,12 +228,13 @@ class Transport:
                 newest = window.popleft()
             assert newest is not None
             if not newest.retransmitted:
-                self._sample_rtt(now_ns - newest.sent_ns)
+                self._sample_rtt(max(0, now_ns - newest.sent_ns))
             return b""
         if (
             acked == 0
             and window
             and now_ns - self._last_retransmit_ns >= max(self.rtt_ns // 2, MIN_RTO_NS // 4)
+            and now_ns >= self._wire_free_ns  # else its ack is on its way
         ):
             # A nak, or a repeated ack: the MCU still waits for window[0].
             return self._retransmit(now_ns)
