@@ -2,8 +2,10 @@
  *
  * The clock is Timer1 counting every CPU cycle (16 MHz), extended to 32 bits
  * by its overflow interrupt (and to 48 by a second word, for get_uptime).
- * Each motor has a queue of runs: first step's tick, interval, count and
- * direction. Output compare A fires at the earliest event of all motors (a
+ * Each motor has a queue of runs: first step's tick, interval, count, add
+ * and direction: step 1 at the first tick, each next one `interval` ticks
+ * after the one before, and the interval grows by `add` after each step
+ * (Klipper's queue_step term): a ramp is a few runs, not one per step. Output compare A fires at the earliest event of all motors (a
  * step, or the release of a motor's coils after its idle time); when that
  * is more than 65,536 ticks away it fires once per timer period until the
  * upper bits match too.
@@ -20,8 +22,9 @@ static const uint8_t PHASES[8] = {0x1, 0x3, 0x2, 0x6, 0x4, 0xC, 0x8, 0x9};
 
 struct run {
     uint32_t first;
-    uint32_t interval;
+    uint32_t interval; /* from step 1 to step 2 */
     uint16_t count;
+    int16_t add;       /* the interval changes by this after each step */
     uint8_t dir;
 };
 
@@ -33,9 +36,12 @@ struct motor {
     uint8_t phase;
     uint8_t done;
     uint8_t stop_armed; /* stop once steps == stop_at */
+    uint8_t stop_runs;  /* the runs the armed stop ends (queued before it came) */
     uint8_t stopped;    /* a stop_at took effect: to be reported */
     uint8_t stop_tag;   /* the host's tag of the last stop_at */
     uint16_t left;      /* steps left of the stepping run */
+    int16_t add;        /* the stepping run's add */
+    uint32_t interval;  /* from its next step to the one after */
     uint32_t next;      /* the tick of its next event (step or release) */
     uint32_t last;      /* its last step */
     uint32_t steps;
@@ -137,20 +143,34 @@ static void start_run(struct motor *mo)
     mo->stepping = 1;
     mo->left = run->count;
     mo->next = run->first;
+    mo->interval = run->interval;
+    mo->add = run->add;
 }
 
-/* The motor stops now: its queue is emptied, its coils released after the
+/* The motor's first n runs end now (the stepping one among them); a run
+ * queued after them starts, or with none the coils are released after the
  * idle time. Interrupts off. */
-static void stop_motor(struct motor *mo, uint32_t now)
+static void drop_runs(struct motor *mo, uint8_t n, uint32_t now)
 {
     news = 1;
-    mo->done += mo->len; /* the runs stopped count as finished */
-    mo->len = 0;
+    mo->done += n; /* the runs stopped count as finished */
+    mo->head = (mo->head + n) & (QUEUE_DEPTH - 1);
+    mo->len -= n;
     mo->stepping = 0;
     mo->left = 0;
     mo->stop_armed = 0;
+    if (mo->len) {
+        start_run(mo); /* queued after the stop: it goes on from here */
+        return;
+    }
     if (mo->held)
         mo->next = ((int32_t)(mo->last + idle_ticks - now) > 0) ? mo->last + idle_ticks : now;
+}
+
+/* The motor stops now: its queue is emptied. Interrupts off. */
+static void stop_motor(struct motor *mo, uint32_t now)
+{
+    drop_runs(mo, mo->len, now);
 }
 
 /* Re-arm compare A for the earliest event. Interrupts off. */
@@ -215,12 +235,13 @@ static void run_events(uint32_t now)
             mo->position += run->dir ? 1 : -1;
             mo->last = mo->next;
             if (mo->stop_armed && mo->steps == mo->stop_at) {
-                stop_motor(mo, now);
+                drop_runs(mo, mo->stop_runs, now);
                 mo->stopped = 1;
                 continue;
             }
             if (--mo->left) {
-                mo->next += run->interval;
+                mo->next += mo->interval;
+                mo->interval += (int32_t)mo->add;
                 continue;
             }
             mo->done++;
@@ -228,15 +249,15 @@ static void run_events(uint32_t now)
             mo->head = (mo->head + 1) & (QUEUE_DEPTH - 1);
             mo->len--;
             mo->stepping = 0;
-            if (mo->len) {
-                start_run(mo);
-            } else {
-                mo->next = mo->last + idle_ticks;
-                if (mo->stop_armed) { /* it ran out before: stopped all the same */
-                    mo->stop_armed = 0;
-                    mo->stopped = 1;
-                }
+            if (mo->stop_armed && --mo->stop_runs == 0) {
+                /* the runs it ends ran out before its count: stopped all the same */
+                mo->stop_armed = 0;
+                mo->stopped = 1;
             }
+            if (mo->len)
+                start_run(mo);
+            else
+                mo->next = mo->last + idle_ticks;
         } else if (mo->held && idle_ticks && mo->len == 0) {
             write_coils(m, 0);
             mo->held = 0;
@@ -268,10 +289,23 @@ void motors_init(void)
     }
 }
 
-uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t count,
-                     uint8_t dir)
+/* Every interval of a run (interval + j * add, j = 0 .. count - 2) is within
+ * MIN_INTERVAL .. MAX_INTERVAL: they change linearly, so the first and the
+ * last say it. */
+static uint8_t intervals_ok(uint32_t interval, uint16_t count, int16_t add)
 {
-    if (m >= MOTORS || count == 0 || (count > 1 && interval < MIN_INTERVAL))
+    if (count < 2)
+        return 1;
+    if (interval < MIN_INTERVAL || interval > MAX_INTERVAL)
+        return 0;
+    int64_t last = (int64_t)interval + (int64_t)(int32_t)(count - 2) * add;
+    return last >= MIN_INTERVAL && last <= MAX_INTERVAL;
+}
+
+uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t count,
+                     int16_t add, uint8_t dir)
+{
+    if (m >= MOTORS || count == 0 || !intervals_ok(interval, count, add))
         return FAULT_BAD_RUN;
     uint8_t sreg = SREG;
     cli();
@@ -286,6 +320,7 @@ uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t coun
         run->first = first;
         run->interval = interval;
         run->count = count;
+        run->add = add;
         run->dir = dir ? 1 : 0;
         if (mo->len++ == 0) {
             start_run(mo);
@@ -320,8 +355,10 @@ void motors_stop_at(uint8_t m, uint32_t steps, uint8_t tag)
         mo->stopped = 1;
         arm();
     } else {
+        /* It ends the runs queued so far; those queued after it go on. */
         mo->stop_at = steps;
         mo->stop_armed = 1;
+        mo->stop_runs = mo->len;
     }
     SREG = sreg;
 }

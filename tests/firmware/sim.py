@@ -88,8 +88,8 @@ class SimMcu:
         self.read_bytes = 0
         self.messages: list[Message] = []
         self.dictionary = Dictionary.from_json(b"{}")
-        self.run_to(MS, send=False)  # reset and start-up: the UART is not listening yet
-        self.run_to(2 * MS)  # the transport's probe: it learns the sequence number
+        self.run_to(5 * MS, send=False)  # reset and start-up (clearing 3 kB of RAM takes 1 ms)
+        self.run_to(6 * MS)  # the transport's probe: it learns the sequence number
         assert self.transport.synced, "the firmware did not answer the probe"
         self.dictionary = self.identify()
         self.messages.clear()
@@ -171,8 +171,12 @@ class SimMcu:
         raise AssertionError("no answer to get_clock")
 
     def status(self, motor: int) -> Message:
-        answers = [m for m in self.ask("get_status", motor=motor) if m.name == "motor_status"]
-        return answers[-1]
+        self.send("get_status", motor=motor)
+        for _ in range(5):  # the answer may wait behind others on the wire
+            answers = [m for m in self.run_to(self.cycle + 2 * MS) if m.name == "motor_status"]
+            if answers:
+                return answers[-1]
+        raise AssertionError("no answer to get_status")
 
     def close(self) -> None:
         os.close(self.fd)

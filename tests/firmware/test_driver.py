@@ -9,12 +9,14 @@ from pathlib import Path
 import pytest
 
 from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp import accel_per_ns2, at_rest, keep_rate, move, slow_to_rest
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
 
 from .board import Board, SteppedRobot
-from .sim import Built
+from .sim import MS as CYCLES_MS
+from .sim import Built, SimMcu, build
 from .test_contract import fast  # noqa: F401  (fixture)
 
 
@@ -163,3 +165,152 @@ def test_a_silent_host_stops_the_motors_and_reinit_recovers(
     after = len(stepped.board.steps()) - made - 3
     assert after > 20
     assert done == [RunDone(3, Motor.ELBOW, -1, after)]
+
+
+# -- ramps -------------------------------------------------------------------------
+
+EARLY_NS = 50_000  # the clock sync's midpoint error (test_contract.py)
+LATE_NS = 200_000  # and the step interrupt's latency with six motors
+
+
+def ramp(  # noqa: PLR0917
+    run_id: int, motor: Motor, t0: int, count: int, interval_ns: int, accel: int
+) -> Run:
+    """A ramped run from rest at ``t0``, as the engine makes it (plan.Run with its motion)."""
+    (motion,) = move(at_rest(t0), 1, count, interval_ns, accel_per_ns2(accel))
+    return Run(run_id, motor, 1, motion.time_of_step(1), interval_ns, count, motion)
+
+
+def check_ramp_steps(stepped: SteppedRobot, run: Run, count: int) -> None:
+    """The motor's coil steps are the run's first ``count``, each at its exact time or
+    up to max_error_us before it (seen through the clock sync: its error allowed)."""
+    made = [t for m, d, t in stepped.board.steps() if m is run.motor]
+    assert len(made) == count
+    max_error = stepped.robot.settings.ramp_error_ns
+    for k, t in enumerate(made, start=1):
+        exact = run.step_ns(k)
+        assert exact - max_error - EARLY_NS <= t <= exact + LATE_NS, f"step {k}: {t - exact} ns"
+
+
+def test_a_ramped_run_is_made_step_by_step_from_a_few_commands(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.BASE, stepped.lead_ns, 400, 500_000, 20_000)
+    sent = stepped.robot.bytes_written
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, (run.last_ns or 0) + 20 * MS)
+    assert done == [RunDone(1, Motor.BASE, 1, 400)]
+    check_ramp_steps(stepped, run, 400)
+    # A few dozen queue_runs (and the clock's get_clock), not one a step.
+    assert stepped.robot.bytes_written - sent < 400 * 16 // 5
+
+
+def test_six_ramps_at_once_are_each_on_time(robot: tuple[SteppedRobot, VirtualClock]) -> None:
+    stepped, clock = robot
+    runs = [
+        ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 400_000 + 50_000 * n, 20_000 + 4_000 * n)
+        for n, motor in enumerate(MOTORS)
+    ]
+    done = stepped.execute([RunStarted(r) for r in runs], 0)
+    done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+    assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
+    for run in runs:
+        check_ramp_steps(stepped, run, 300)
+
+
+def test_a_cut_mid_ramp_stops_the_motor_there(robot: tuple[SteppedRobot, VirtualClock]) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.HAND, stepped.lead_ns, 400, 500_000, 20_000)
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, run.step_ns(20))  # speeding up
+    keep = run.steps_until(clock.now + stepped.lead_ns)
+    assert 20 < keep < 200
+    done += stepped.execute([RunCut(1, Motor.HAND, keep, clock.now + stepped.lead_ns)], clock.now)
+    done += _drive(stepped, clock, clock.now + 100 * MS)
+    assert done == [RunDone(1, Motor.HAND, 1, keep)]
+    check_ramp_steps(stepped, run, keep)
+
+
+def test_a_halt_mid_ramp_counts_what_the_coils_made(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    stepped, clock = robot
+    run = ramp(1, Motor.WRIST, stepped.lead_ns, 400, 500_000, 20_000)
+    done = stepped.execute([RunStarted(run)], 0)
+    done += _drive(stepped, clock, run.step_ns(50) + 123_456)
+    done += stepped.execute([Halt()], clock.now)
+    done += _drive(stepped, clock, clock.now + 50 * MS)
+    made = [s for s in stepped.board.steps() if s[0] is Motor.WRIST]
+    assert done == [RunDone(1, Motor.WRIST, 1, len(made))]
+    assert 50 <= len(made) < 400
+
+
+@pytest.fixture(scope="session")
+def default_baud(tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:
+    """The ELF as ``halfstep firmware build`` makes it (250000 baud), and its origin."""
+    directory = tmp_path_factory.mktemp("avr-250k")
+    built = build(directory)
+    sim = SimMcu(built, directory)
+    try:
+        tick = sim.clock() + 5 * CYCLES_MS
+        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
+        sim.run_to(sim.cycle + 20 * CYCLES_MS)
+        ((cycle, _),) = sim.steps(0)
+    finally:
+        sim.close()
+    return built, cycle - tick
+
+
+def test_six_ramps_at_once_at_the_default_baud(
+    default_baud: tuple[Built, int], tmp_path: Path
+) -> None:
+    # At 250000 baud six ramps starting together take the wire: ~45 runs a
+    # ramp (queue_runs of 12 to 14 bytes), and the transport's window is
+    # kept to what the wire carries in 1.5 ms, so no block is retransmitted
+    # while it is still arriving (a 192-byte window was, and a run came late).
+    clock = VirtualClock()
+    built, origin = default_baud
+    board = Board(built, tmp_path, clock, origin, baud=250_000)
+    stepped = SteppedRobot(board)
+    stepped.open()
+    try:
+        runs = [
+            ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 500_000 + 50_000 * n, 3000 + 500 * n)
+            for n, motor in enumerate(MOTORS)
+        ]
+        done = stepped.execute([RunStarted(r) for r in runs], 0)
+        done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+        assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
+        for run in runs:
+            check_ramp_steps(stepped, run, 300)
+    finally:
+        board.close()
+
+
+def test_a_ramp_without_end_then_a_cancel_that_slows_it_to_rest(
+    robot: tuple[SteppedRobot, VirtualClock],
+) -> None:
+    # U at A, then a cancel as the engine plans it: the run is cut a lead
+    # ahead and a slow-down from the exact state then follows it.
+    stepped, clock = robot
+    accel = accel_per_ns2(20_000)
+    (motion,) = keep_rate(at_rest(stepped.lead_ns), 1, 400_000, accel)
+    first = Run(1, Motor.ELBOW, 1, motion.time_of_step(1), 400_000, None, motion)
+    done = stepped.execute([RunStarted(first)], 0)
+    done += _drive(stepped, clock, 150 * MS)  # cruising at 2,500 half-steps/s
+    at = clock.now + stepped.lead_ns
+    keep, state = motion.cut(at)
+    stop = slow_to_rest(state, accel)
+    second = Run(2, Motor.ELBOW, 1, stop.time_of_step(1), 400_000, stop.count, stop)
+    changes = [RunCut(1, Motor.ELBOW, keep, at), RunStarted(second)]
+    done += stepped.execute(changes, clock.now)
+    done += _drive(stepped, clock, (second.last_ns or 0) + 30 * MS)
+    assert sorted((d.run_id, d.steps) for d in done) == [(1, keep), (2, stop.count)]
+    made = [t for m, _, t in stepped.board.steps() if m is Motor.ELBOW]
+    exact = [first.step_ns(k) for k in range(1, keep + 1)]
+    exact += [second.step_ns(k) for k in range(1, (stop.count or 0) + 1)]
+    assert len(made) == len(exact)
+    max_error = stepped.robot.settings.ramp_error_ns
+    for k, (t, e) in enumerate(zip(made, exact, strict=True), start=1):
+        assert e - max_error - EARLY_NS <= t <= e + LATE_NS, f"step {k}: {t - e} ns"

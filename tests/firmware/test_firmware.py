@@ -8,8 +8,11 @@ moment), so each step's cycle is checked against its planned tick.
 
 from __future__ import annotations
 
+import itertools
 import random
 
+from halfstep.engine.ramp import RampRun, accel_per_ns2, at_rest, move
+from halfstep.engine.ramp_fit import TickClock, queue_steps
 from halfstep.robots.klipper.codec import encode_block, encode_message
 
 from .sim import MS, PHASES, SimMcu
@@ -22,6 +25,7 @@ from .sim import MS, PHASES, SimMcu
 EARLY = 64  # cycles
 LATENCY = 2400  # cycles (150 us)
 JITTER = 64  # cycles (4 us): one motor at a constant rate (the overflow interrupt)
+SERIAL_JITTER = 128  # cycles (8 us): one motor while runs arrive (a byte's interrupt)
 FAULTS = {"queue_full": 1, "deadman": 2, "bad_run": 3, "late": 4}
 
 
@@ -29,7 +33,7 @@ def origin(mcu: SimMcu) -> int:
     """Cycle minus tick of a lone step on motor 0 (the fixed start-up offset plus the
     interrupt's own constant latency)."""
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=0, clock=tick, interval=3200, count=1, dir=1)
+    mcu.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
     mcu.run_to(mcu.cycle + 20 * MS)
     ((cycle, _),) = mcu.steps(0)
     return cycle - tick
@@ -44,7 +48,10 @@ def test_identify_reports_the_limits(mcu: SimMcu) -> None:
     assert constants["MCU"] == "atmega2560"
     assert constants["CLOCK_FREQ"] == 16_000_000
     assert constants["MOTORS"] == 6
-    assert constants["QUEUE_DEPTH"] == 8
+    assert constants["QUEUE_DEPTH"] == 32
+    assert constants["MAX_INTERVAL"] == 2**31 - 1
+    assert (constants["MIN_ADD"], constants["MAX_ADD"]) == (-32768, 32767)
+    assert mcu.dictionary.raw["version"] == "halfstep-avr 3"
     assert constants["MIN_INTERVAL"] == 3200
     assert constants["TIMER_RESOLUTION"] == 1
     for name in ("queue_run", "stop_all", "reinit", "config_coils", "config_deadman"):
@@ -54,7 +61,7 @@ def test_identify_reports_the_limits(mcu: SimMcu) -> None:
 def test_a_constant_rate_has_no_jitter(mcu: SimMcu) -> None:
     base = origin(mcu)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=0, clock=tick, interval=16_000, count=40, dir=0)
+    mcu.send("queue_run", motor=0, clock=tick, interval=16_000, count=40, add=0, dir=0)
     mcu.run_to(mcu.cycle + 50 * MS)
     made = mcu.steps(0)[1:]  # after origin's step
     assert len(made) == 40
@@ -72,7 +79,13 @@ def test_every_half_step_of_every_motor(mcu: SimMcu) -> None:
         interval, count, direction = 3200 * (motor + 1) + 7 * motor, 9 + motor, motor % 2
         first = start + 333 * motor
         mcu.send(
-            "queue_run", motor=motor, clock=first, interval=interval, count=count, dir=direction
+            "queue_run",
+            motor=motor,
+            clock=first,
+            interval=interval,
+            count=count,
+            add=0,
+            dir=direction,
         )
         plans.append((first, interval, count, 1 if direction else -1))
     mcu.run_to(mcu.cycle + 30 * MS)
@@ -105,6 +118,7 @@ def test_counters_equal_the_coil_steps_after_random_scripts(mcu: SimMcu) -> None
                     clock=first,
                     interval=interval,
                     count=count,
+                    add=0,
                     dir=rng.randrange(2),
                 )
                 first += interval * count + rng.randrange(1600, 4000)
@@ -121,7 +135,7 @@ def test_stop_all_stops_every_motor_at_once(mcu: SimMcu) -> None:
     mcu.ask("config_coils", idle=3 * MS)
     tick = mcu.clock() + 10 * MS
     for motor in range(6):
-        mcu.send("queue_run", motor=motor, clock=tick, interval=3200, count=60000, dir=1)
+        mcu.send("queue_run", motor=motor, clock=tick, interval=3200, count=60000, add=0, dir=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     sent = mcu.cycle
     answers = mcu.ask("stop_all", tag=7, wait=20 * MS)
@@ -141,7 +155,7 @@ def test_stop_all_stops_every_motor_at_once(mcu: SimMcu) -> None:
 def test_coils_are_released_after_the_idle_time(mcu: SimMcu) -> None:
     mcu.ask("config_coils", idle=3 * MS)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=4, clock=tick, interval=3200, count=3, dir=1)
+    mcu.send("queue_run", motor=4, clock=tick, interval=3200, count=3, add=0, dir=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     changes = mcu.coil_changes()[4]
     assert [n for _, n in changes] == [PHASES[1], PHASES[2], PHASES[3], 0]
@@ -151,7 +165,7 @@ def test_coils_are_released_after_the_idle_time(mcu: SimMcu) -> None:
 
 def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=60000, dir=1)
+    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=60000, add=0, dir=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     answers = mcu.ask("reinit", wait=5 * MS)
     assert [m.name for m in answers] == ["reinit_done"]
@@ -159,7 +173,7 @@ def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
     status = mcu.status(2)
     assert (status.int("steps"), status.int("position"), status.int("queued")) == (0, 0, 0)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=4, dir=0)
+    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=4, add=0, dir=0)
     mcu.run_to(mcu.cycle + 25 * MS)
     assert mcu.status(2).int("position") == -4
     # The phase is the rotor's: the coils go on from where they were (a
@@ -171,8 +185,8 @@ def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
 
 def test_a_stop_at_is_answered_with_its_tag_and_a_finished_run_without(mcu: SimMcu) -> None:
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=5, dir=1)
-    mcu.send("queue_run", motor=3, clock=tick + 10 * 3200, interval=3200, count=60000, dir=1)
+    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=5, add=0, dir=1)
+    mcu.send("queue_run", motor=3, clock=tick + 10 * 3200, interval=3200, count=60000, add=0, dir=1)
     mcu.run_to(mcu.cycle + 14 * MS)  # the first run is over, the second under way
     finished = [m for m in mcu.messages if m.name == "motor_status"]
     assert [(m.int("motor"), m.int("done"), m.int("steps")) for m in finished] == [(3, 1, 5)]
@@ -188,33 +202,41 @@ def test_the_dead_man_stops_everything_when_the_host_is_silent(mcu: SimMcu) -> N
     heard = mcu.cycle  # the last block the firmware gets
     tick = mcu.clock() + 10 * MS
     heard = mcu.cycle
-    mcu.send("queue_run", motor=1, clock=tick, interval=3200, count=60000, dir=1)
+    mcu.send("queue_run", motor=1, clock=tick, interval=3200, count=60000, add=0, dir=1)
     mcu.run_to(mcu.cycle + 100 * MS)  # the host says nothing for 100 ms
     assert faults(mcu) == [FAULTS["deadman"]]
     made = mcu.steps(1)
     assert heard + 20 * MS < made[-1][0] < heard + 25 * MS
     mcu.messages.clear()
-    mcu.ask("queue_run", motor=1, clock=mcu.cycle + 5 * MS, interval=3200, count=2, dir=1)
+    mcu.ask("queue_run", motor=1, clock=mcu.cycle + 5 * MS, interval=3200, count=2, add=0, dir=1)
     assert faults(mcu) == [FAULTS["deadman"]]  # refused until reinit
     assert len(mcu.steps(1)) == len(made)
 
 
 def test_a_full_queue_is_a_fault_that_stops_every_motor(mcu: SimMcu) -> None:
-    tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=5, clock=tick, interval=3200, count=60000, dir=1)
-    for k in range(9):  # one more than the queue's 8
-        mcu.send("queue_run", motor=0, clock=tick + k * 100_000, interval=3200, count=10, dir=1)
-    mcu.run_to(mcu.cycle + 30 * MS)
+    # 33 runs are 0.4 kB, 15 ms of the wire at 250000 baud: the first step
+    # is after the last run has come.
+    tick = mcu.clock() + 100 * MS
+    mcu.send("queue_run", motor=5, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    depth = mcu.dictionary.constants["QUEUE_DEPTH"]
+    assert isinstance(depth, int)
+    for k in range(depth + 1):  # one more than the queue holds
+        mcu.send(
+            "queue_run", motor=0, clock=tick + k * 100_000, interval=3200, count=10, add=0, dir=1
+        )
+    mcu.run_to(tick - MS)
+    assert faults(mcu) == [FAULTS["queue_full"]]
+    mcu.run_to(tick + 10 * MS)
     assert faults(mcu) == [FAULTS["queue_full"]]
     assert mcu.steps(0) == [] and mcu.steps(5) == []
 
 
 def test_a_run_already_late_or_too_fast_is_refused(mcu: SimMcu) -> None:
-    mcu.ask("queue_run", motor=3, clock=mcu.clock() - 10 * MS, interval=3200, count=3, dir=1)
+    mcu.ask("queue_run", motor=3, clock=mcu.clock() - 10 * MS, interval=3200, count=3, add=0, dir=1)
     assert faults(mcu) == [FAULTS["late"]]
     mcu.ask("reinit")
     mcu.messages.clear()
-    mcu.ask("queue_run", motor=3, clock=mcu.clock() + 10 * MS, interval=3199, count=3, dir=1)
+    mcu.ask("queue_run", motor=3, clock=mcu.clock() + 10 * MS, interval=3199, count=3, add=0, dir=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     assert faults(mcu) == [FAULTS["bad_run"]]
     assert mcu.steps(3) == []
@@ -227,6 +249,7 @@ def test_garbled_bytes_are_dropped_and_the_link_goes_on(mcu: SimMcu) -> None:
         clock=mcu.clock() + 10 * MS,
         interval=3200,
         count=3,
+        add=0,
         dir=1,
     )
     block = bytearray(encode_block(0, message))
@@ -237,6 +260,159 @@ def test_garbled_bytes_are_dropped_and_the_link_goes_on(mcu: SimMcu) -> None:
     assert mcu.transport.errors == 0  # every block the firmware sent was good
     mcu.run_to(mcu.cycle + 25 * MS)
     assert mcu.steps(1) == []  # the damaged run was not taken
-    mcu.send("queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=3200, count=3, dir=1)
+    mcu.send(
+        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=3200, count=3, add=0, dir=1
+    )
     mcu.run_to(mcu.cycle + 25 * MS)
     assert len(mcu.steps(1)) == 3
+
+
+# -- ramps: runs whose interval changes by add each step ---------------------
+
+
+def ramp_commands(  # noqa: PLR0917
+    motor: int, start_tick: int, count: int, interval_ns: int, accel: int, max_error_ns: int
+) -> tuple[RampRun, TickClock, list[dict[str, int]]]:
+    """A ramp from rest at ``start_tick`` as the driver sends it: ramp_fit's segments,
+    each a queue_run (first tick, interval from step 1 to 2, count, add)."""
+    (motion,) = move(at_rest(0), 1, count, interval_ns, accel_per_ns2(accel))
+    clock = TickClock(0, start_tick, 16_000_000)  # ns 0 is start_tick, exactly
+    commands = []
+    previous = start_tick
+    for segment in queue_steps(
+        motion, clock, previous_tick=previous, previous_ns=0, max_error_ns=max_error_ns
+    ):
+        n = segment.count
+        commands.append(
+            {
+                "motor": motor,
+                "clock": previous + segment.interval,
+                "interval": segment.interval + segment.add if n > 1 else 0,
+                "count": n,
+                "add": segment.add if n > 1 else 0,
+                "dir": 1,
+            }
+        )
+        previous = segment.last_tick(previous)
+    return motion, clock, commands
+
+
+def command_ticks(command: dict[str, int]) -> list[int]:
+    """Every step's tick as the firmware makes a queue_run: step j (0-based) is
+    ``j`` intervals and ``add * j (j - 1) / 2`` after the first."""
+    first, interval, add = command["clock"], command["interval"], command["add"]
+    return [first + j * interval + add * j * (j - 1) // 2 for j in range(command["count"])]
+
+
+def feed(mcu: SimMcu, motor: int, commands: list[dict[str, int]], until: int) -> None:
+    """Send the commands as the motor's queue has room (its motor_status says
+    how many are done), running the firmware up to cycle ``until``.
+
+    A command a block, the next once the board has acked the last: a window
+    of blocks is longer on the 250000-baud wire than the transport's shortest
+    retransmit timeout, and its retransmits would pile up behind it."""
+    depth = mcu.dictionary.constants["QUEUE_DEPTH"]
+    assert isinstance(depth, int)
+    before = mcu.status(motor).int("done")  # runs the motor finished before these
+    sent = done = 0
+    while mcu.cycle < until:
+        if sent < len(commands) and sent - done < depth and mcu.transport.idle:
+            mcu.send("queue_run", **commands[sent])
+            sent += 1
+        for message in mcu.run_to(min(until, mcu.cycle + MS // 4)):
+            if message.name == "motor_status" and message.int("motor") == motor:
+                done = (message.int("done") - before) % 256
+    assert sent == len(commands), "the ramp was not all sent"
+
+
+def test_a_ramp_steps_at_the_fitted_ticks_none_late_none_more_than_max_error_early(
+    mcu: SimMcu,
+) -> None:
+    base = origin(mcu)
+    max_error_ns = 25_000
+    start = mcu.clock() + 20 * MS
+    motion, clock, commands = ramp_commands(0, start, 500, 250_000, 40_000, max_error_ns)
+    assert len(commands) < 500 // 10  # a few dozen runs, not one a step
+    assert any(c["add"] != 0 for c in commands)
+    feed(mcu, 0, commands, start + 260 * MS)
+    made = mcu.steps(0)[1:]  # after origin's step
+    ticks = [t for c in commands for t in command_ticks(c)]
+    assert len(made) == len(ticks) == 500
+    assert {d for _, d in made} == {1}
+    # Each coil change at its command's tick (the offset of a lone step): to
+    # the cycle but where the step waited for the serial port's interrupt (the
+    # runs arrive while the motor steps) or the clock's overflow.
+    offsets = [cycle - tick - base for (cycle, _), tick in zip(made, ticks, strict=True)]
+    assert sum(abs(o) <= 1 for o in offsets) >= 0.8 * len(offsets)
+    assert max(abs(o) for o in offsets) <= SERIAL_JITTER
+    # And each tick is the exact step time's, never after it, at most max_error before.
+    error = clock.scaled_ns(max_error_ns)
+    for k, tick in enumerate(ticks, start=1):
+        exact = clock.scaled(motion.time_of_step(k))  # scaled ticks
+        early = exact - tick * clock.scale
+        assert 0 <= early <= error, f"step {k}: {early / clock.scale:.1f} ticks early"
+    status = mcu.status(0)
+    assert (status.int("steps"), status.int("position")) == (501, 501)
+    assert faults(mcu) == []
+
+
+def test_a_stop_mid_ramp_counts_the_steps_the_coils_made(mcu: SimMcu) -> None:
+    start = mcu.clock() + 20 * MS
+    _, _, commands = ramp_commands(2, start, 500, 250_000, 40_000, 25_000)
+    feed(mcu, 2, commands[:20], start + 20 * MS)  # 8 steps made, speeding up
+    answers = mcu.ask("stop_at", motor=2, steps=17, tag=5, wait=30 * MS)
+    (stopped,) = [m for m in answers if m.name == "motor_stopped"]
+    assert (stopped.int("tag"), stopped.int("steps")) == (5, 17)
+    assert len(mcu.steps(2)) == 17
+    # The rest of the ramp, then a stop of everything while it slows down.
+    start = mcu.clock() + 20 * MS
+    _, _, commands = ramp_commands(2, start, 400, 250_000, 40_000, 25_000)
+    feed(mcu, 2, commands, start + 150 * MS)
+    answers = mcu.ask("stop_all", tag=6, wait=10 * MS)
+    (stopped,) = [m for m in answers if m.name == "stopped"]
+    counts = stopped.bytes("counts")
+    made = len(mcu.steps(2))
+    assert 17 < made < 17 + 400
+    assert int.from_bytes(counts[10:14], "little") == made == mcu.status(2).int("steps")
+
+
+def test_a_ramp_that_would_go_faster_than_the_board_is_refused(mcu: SimMcu) -> None:
+    tick = mcu.clock() + 10 * MS
+    # 4,000 ticks, then 3,900, 3,800, ...: the 10th interval is 3,100 < MIN_INTERVAL.
+    mcu.ask("queue_run", motor=1, clock=tick, interval=4000, count=11, add=-100, dir=1)
+    mcu.run_to(mcu.cycle + 20 * MS)
+    assert faults(mcu) == [FAULTS["bad_run"]]
+    assert mcu.steps(1) == []
+    mcu.ask("reinit")
+    mcu.messages.clear()
+    mcu.ask(
+        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=4000, count=10, add=-100, dir=1
+    )
+    mcu.run_to(mcu.cycle + 20 * MS)
+    assert faults(mcu) == []
+    made = [cycle for cycle, _ in mcu.steps(1)]
+    assert [b - a for a, b in itertools.pairwise(made)] == [4000 - 100 * j for j in range(9)]
+
+
+def test_a_run_queued_after_a_stop_at_goes_on_after_it(mcu: SimMcu) -> None:
+    # A cut and what follows it (a slow-down, the next instruction) come
+    # together: the stop ends the runs queued before it, not the one after.
+    tick = mcu.clock() + 10 * MS
+    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.run_to(mcu.cycle + 14 * MS)  # some 20 steps made
+    after = tick + 39 * 3200 + 6400  # two intervals after the 40th step
+    mcu.send("stop_at", motor=3, steps=40, tag=9)
+    mcu.send("queue_run", motor=3, clock=after, interval=4000, count=5, add=-200, dir=0)
+    mcu.run_to(mcu.cycle + 20 * MS)
+    (stopped,) = [m for m in mcu.messages if m.name == "motor_stopped"]
+    assert (stopped.int("tag"), stopped.int("steps")) == (9, 40)
+    made = mcu.steps(3)
+    assert [d for _, d in made] == [1] * 40 + [-1] * 5
+    # At their ticks: the same offset as the motor's steps before the stop
+    # (motor 3's, a few motors into the interrupt's walk).
+    before = made[39][0] - (tick + 39 * 3200)
+    ticks = [after + j * 4000 - 200 * j * (j - 1) // 2 for j in range(5)]
+    assert all(abs(c - t - before) <= JITTER for (c, _), t in zip(made[40:], ticks, strict=True))
+    status = mcu.status(3)
+    assert (status.int("steps"), status.int("position"), status.int("queued")) == (45, 35, 0)
+    assert faults(mcu) == []

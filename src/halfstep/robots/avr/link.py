@@ -19,12 +19,40 @@ from typing import NoReturn
 from halfstep.config.avr import AvrSettings
 from halfstep.robots.base import RobotError
 from halfstep.robots.klipper.clocksync import ClockSync
-from halfstep.robots.klipper.codec import IDENTIFY, CodecError, Dictionary, Message, encode_message
+from halfstep.robots.klipper.codec import (
+    BLOCK_MAX,
+    IDENTIFY,
+    CodecError,
+    Dictionary,
+    Message,
+    encode_message,
+)
 from halfstep.robots.klipper.serialport import open_failure
 from halfstep.robots.klipper.transport import Transport
 
 OPEN_SAMPLES = 8  # get_clock round trips at open
+# Bytes in flight at most: what the wire carries in this long (and one whole
+# block). The transport's retransmit timeout can be as short as 2 ms: a
+# window that takes longer on the wire (192 bytes are 7.7 ms at 250000 baud)
+# is retransmitted while it is still arriving, and the copies take the wire
+# from the runs (a start of six ramps at once at 250000 baud made 83
+# retransmits and a run came late).
+WINDOW_NS = 1_500_000
+# The protocol this host speaks (the dictionary's "version": "halfstep-avr 3");
+# 3: queue_run has the ramp's add term.
+PROTOCOL = 3
 _BOOTSTRAP = Dictionary.from_json(b"{}")
+
+
+def protocol_mismatch(version: object, serial: str) -> str | None:
+    """Why the board's dictionary ``version`` is not the protocol this host speaks, or ``None``."""
+    if version == f"halfstep-avr {PROTOCOL}":
+        return None
+    said = version if isinstance(version, str) and version else "unversioned"
+    return (
+        f"the firmware on {serial} is {said}, this halfstep speaks halfstep-avr {PROTOCOL} "
+        "(runs with the ramp's add term): update it with halfstep firmware flash --port ..."
+    )
 
 
 class BoardLink:
@@ -44,6 +72,8 @@ class BoardLink:
         self._out = bytearray()
         self.queue_depth = 8
         self.min_interval = 3200
+        self.max_interval = (1 << 31) - 1
+        self.min_add, self.max_add = -(1 << 15), (1 << 15) - 1
         self.motors = 6  # the board's, from its dictionary
         self.bytes_written = 0
         self.bytes_read = 0
@@ -247,6 +277,10 @@ class BoardLink:
                 f"{self.settings.serial} is not halfstep's AVR firmware "
                 f"({dictionary.raw.get('app') or 'unknown'}); flash it: halfstep firmware flash"
             )
+        mismatch = protocol_mismatch(dictionary.raw.get("version"), self.settings.serial)
+        if mismatch is not None:
+            self.close()
+            raise RobotError(mismatch)
         self._dictionary = dictionary
         freq = dictionary.constant("CLOCK_FREQ")
         motors = dictionary.constant("MOTORS")
@@ -257,9 +291,21 @@ class BoardLink:
             raise RobotError("the board's dictionary lacks CLOCK_FREQ, MOTORS or QUEUE_DEPTH")
         assert isinstance(freq, int) and isinstance(motors, int)
         assert isinstance(depth, int) and isinstance(fastest, int)
+        bounds = []
+        for name in ("MAX_INTERVAL", "MIN_ADD", "MAX_ADD"):
+            value = dictionary.constant(name)
+            if not isinstance(value, int):
+                self.close()
+                raise RobotError(f"the board's dictionary lacks {name}")
+            bounds.append(value)
         self._sync = ClockSync(freq)
+        window = dictionary.constant("RECEIVE_WINDOW")
+        wire = max(BLOCK_MAX, self.settings.baud // 10 * WINDOW_NS // 1_000_000_000)
+        self._transport.receive_window = min(window, wire) if isinstance(window, int) else wire
+        self._transport.byte_ns = 10 * 1_000_000_000 // self.settings.baud  # 8N1: 10 bits
         self.queue_depth = depth
         self.min_interval = fastest
+        self.max_interval, self.min_add, self.max_add = bounds
         self.motors = motors
 
     def _configure(self) -> None:
@@ -273,4 +319,4 @@ class BoardLink:
         raise RobotError(f"the board on {self.settings.serial} did not answer {what}")
 
 
-__all__ = ["BoardLink"]
+__all__ = ["PROTOCOL", "BoardLink", "protocol_mismatch"]
