@@ -97,9 +97,9 @@ class _Window:
     """The ticks each step of one phase may take: ``lo[i] <= tick <= hi[i]``, filled as needed.
 
     Never late: ``hi = floor(exact)``. Early by at most ``max_error`` and by at
-    most half the step's exact interval: ``lo = ceil(max(exact - max_error,
-    (exact + previous exact) / 2))``, or ``hi`` when the interval is under two
-    ticks (on time is then the only choice). The bounds depend on the steps
+    most half the step's exact interval, less one tick of margin: ``lo =
+    ceil(max(exact - max_error, (exact + previous exact) / 2 + 1))``, or ``hi``
+    when that is later (on time is then the only choice). The bounds depend on the steps
     alone, so the segments of a phase share one window, moved on past each
     segment's steps (``advance``): each step's exact tick is computed once.
     """
@@ -145,7 +145,10 @@ class _Window:
                 raise ValueError("steps closer together than one MCU tick cannot be queued")
             hi = exact // scale
             lo = exact - error
-            middle = (exact + before + 1) // 2
+            # One tick of margin on the half-interval bound: the MCU checks it
+            # against ticks converted on its own side, which may differ from
+            # these by a fraction of a tick.
+            middle = (exact + before + 1) // 2 + scale
             lo = -(-(lo if lo > middle else middle) // scale)
             exact_list.append(exact)
             hi_list.append(hi)

@@ -187,4 +187,4 @@ class Rig:
     def assert_healthy(self) -> None:
         """The MCU never shut down and saw nothing against its protocol."""
         assert self.mcu.shutdown_reason is None
-        assert self.mcu.violations == []
+        assert self.mcu.violations == [], self.mcu.violations
