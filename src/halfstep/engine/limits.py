@@ -320,7 +320,8 @@ class Walk:
             if move is None or move.end_ns is None or move.end_ns > over:
                 if move is not None and move.moves_motor:  # stopped early: slows to rest
                     state = _cut(runs, over)
-                    runs = () if state.at_rest else (slow_to_rest(state, accel),)
+                    slow = slow_to_rest(state, accel, move.interval_ns)
+                    runs = () if state.at_rest else (slow,)
             elif move.carry_after is not None:
                 tail.carries[motor] = move.carry_after
             tail.motions[motor] = tuple(r for r in runs if r.end_ns is None or r.end_ns > over)
@@ -433,7 +434,9 @@ def _here(engine: EngineView, *, cancel: bool) -> Tail:
             if accel is None or view.ended or view.instruction.rotation is Rotation.STOP:
                 continue
             state = _cut(motions[motor], now)
-            motions[motor] = () if state.at_rest else (slow_to_rest(state, accel_per_ns2(accel)),)
+            interval = view.run.interval_ns if view.run is not None else None
+            slow = () if state.at_rest else (slow_to_rest(state, accel_per_ns2(accel), interval),)
+            motions[motor] = slow
     return Tail(
         list(engine.counters()),
         list(engine.positions()),
