@@ -47,7 +47,13 @@ def chain_is_empty(serve: LoggedServe) -> bool:
 
 
 def still(serve: LoggedServe) -> tuple[int, ...]:
-    """The counters, which have not moved 0.2 s later: every motor is stopped."""
+    """The counters, which have not moved 0.2 s later: every motor is stopped.
+
+    Read first 0.1 s after the stop: a run the step process shifted after a
+    stall (no burst, decisions.md 3) ends at its cut with fewer steps than
+    planned, and its report then corrects the counter, a lead or so later.
+    """
+    time.sleep(0.1)
     first = serve.counters()
     time.sleep(0.2)
     assert serve.counters() == first, "a motor still turns"
