@@ -114,8 +114,17 @@ def test_home_on_start(tmp_path: Path) -> None:
         process.close()
 
 
-@pytest.mark.parametrize("robot", ["klipper", "avr"])
-def test_klipper_and_avr_refuse_an_endstop_at_start_up(tmp_path: Path, robot: str) -> None:
+@pytest.mark.parametrize(
+    ("robot", "message"),
+    [
+        ("avr", "motor.1.endstop: homing on switches is not supported yet with the avr robot"),
+        # sim's switch positions are no pins of an MCU's.
+        ("klipper", "motor.1.endstop: -1200 is no endstop the klipper robot reads"),
+    ],
+)
+def test_avr_and_klipper_refuse_an_endstop_they_cannot_read_at_start_up(
+    tmp_path: Path, robot: str, message: str
+) -> None:
     config = tmp_path / "arm.toml"
     config.write_text(CONFIG, encoding="utf-8")
     done = subprocess.run(
@@ -126,10 +135,7 @@ def test_klipper_and_avr_refuse_an_endstop_at_start_up(tmp_path: Path, robot: st
         check=False,
     )
     assert done.returncode != 0
-    assert (
-        f"motor.1.endstop: homing on switches is not supported yet with the {robot} robot"
-        in done.stderr
-    )
+    assert message in done.stderr
 
 
 def halfstep(*args: str) -> subprocess.CompletedProcess[str]:

@@ -130,7 +130,11 @@ ONE = '[motor.1]\nendstop = -10\nhome = "L"\n'
         ),
         (
             'robot = "klipper"\n[klipper]\nserial = "/dev/null"\n' + ONE,
-            "motor.1.endstop: homing on switches is not supported yet with the klipper robot",
+            "motor.1.endstop: must be the MCU's pin of the switch, in Klipper's notation",
+        ),
+        (
+            'robot = "avr"\n[avr]\nserial = "/dev/null"\n' + ONE,
+            "motor.1.endstop: homing on switches is not supported yet with the avr robot",
         ),
     ],
 )

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from halfstep.config import load_config, parse_config
+from halfstep.config.klipper import KlipperEndstop
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import Motor
 
@@ -130,3 +131,80 @@ def test_max_error_us_is_checked(value: object, says: str) -> None:
     with pytest.raises(ConfigError) as caught:
         parse_config(_config(max_error_us=value))
     assert says in str(caught.value)
+
+
+# -- homing switches on the MCU's pins ([motor.N] endstop) ---------------------------
+
+
+def _homing(endstop: object, **motor1: Any) -> dict[str, Any]:
+    data = _config(motor={"1": {"step_pin": "PA0", "dir_pin": "PA1"}})
+    data["motor"] = {"1": {"endstop": endstop, "home": "L", **motor1}}
+    return data
+
+
+@pytest.mark.parametrize(
+    ("endstop", "expected"),
+    [
+        ("PE4", KlipperEndstop("PE4", 0, False)),
+        ("^PE4", KlipperEndstop("PE4", 1, False)),
+        ("~PE4", KlipperEndstop("PE4", -1, False)),
+        ("!PE4", KlipperEndstop("PE4", 0, True)),
+        ("^!PE4", KlipperEndstop("PE4", 1, True)),
+        ("^!gpiochip0/gpio17", KlipperEndstop("gpiochip0/gpio17", 1, True)),
+    ],
+)
+def test_an_endstop_is_an_mcu_pin_in_klippers_notation(
+    endstop: str, expected: KlipperEndstop
+) -> None:
+    config = parse_config(_homing(endstop))
+    assert config.klipper is not None
+    wired = config.klipper.motor(Motor(1))
+    assert wired is not None
+    assert wired.endstop == expected
+    assert expected.pin in wired.pins()
+    assert expected.pressed_value == (0 if expected.invert else 1)
+    assert config.arm.switches == (Motor(1),)
+
+
+@pytest.mark.parametrize(
+    ("endstop", "motor1", "message"),
+    [
+        ("!^PE4", {}, 'motor.1.endstop: "!^PE4": write the pull first, as Klipper does: "^!PE4"'),
+        (" PE4", {}, 'motor.1.endstop: " PE4": no space around the pin name'),
+        ("^", {}, 'motor.1.endstop: "^": must be the MCU\'s pin of the switch'),
+        (17, {}, "motor.1.endstop: must be the MCU's pin of the switch, in Klipper's notation"),
+        ("PA1", {}, "motor.1.endstop: pin 'PA1' is already used by motor 1"),
+        ("^PE4", {"endstop_pull": "up"}, "motor.1.endstop_pull: is for the gpio robot"),
+        ("PE4", {"endstop_debounce_us": 10}, "motor.1.endstop_debounce_us: is for the gpio"),
+    ],
+)
+def test_endstop_errors(endstop: object, motor1: dict[str, Any], message: str) -> None:
+    with pytest.raises(ConfigError) as caught:
+        parse_config(_homing(endstop, **motor1))
+    assert str(caught.value).startswith(f"<config>: {message}"), caught.value
+
+
+def test_an_endstop_on_a_motor_the_mcu_does_not_drive_is_refused() -> None:
+    data = _homing("PE4")
+    data["motor"]["2"] = {"endstop": "PE5", "home": "R"}
+    with pytest.raises(
+        ConfigError, match=r"motor\.2\.endstop: motor 2 has no \[klipper\.motor\.2\]"
+    ):
+        parse_config(data)
+
+
+def test_two_switches_on_one_pin_are_refused() -> None:
+    data = _homing("PE4")
+    data["klipper"]["motor"]["2"] = {"step_pin": "PB0", "dir_pin": "PB1"}
+    data["motor"]["2"] = {"endstop": "^PE4", "home": "R"}
+    with pytest.raises(ConfigError, match="pin 'PE4' is already used by motor 1's endstop"):
+        parse_config(data)
+
+
+def test_sim_positions_with_a_klipper_table_stay_sims() -> None:
+    # robot = "sim" with a [klipper] table: the positions are sim's, not pins.
+    data = _homing(-1200)
+    data["robot"] = "sim"
+    config = parse_config(data)
+    assert config.klipper is not None and config.klipper.motor(Motor(1)) is not None
+    assert config.klipper.motor(Motor(1)).endstop is None  # type: ignore[union-attr]

@@ -298,7 +298,8 @@ class Config:
     # refuses what ``serve`` would, with no robot built.
     max_step_rate: int = SOFTWARE_MAX_STEP_RATE
     # Each ``[motor.N] endstop`` as the file gives it: for ``sim`` the
-    # switch's position, for ``gpio`` its input line (check_endstops).
+    # switch's position, for ``gpio`` its input line, for ``klipper`` its MCU
+    # pin (check_endstops).
     endstops: Mapping[Motor, object] = field(default_factory=dict)
     homing: HomingSettings = HomingSettings()
 
@@ -358,7 +359,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> Config:
     homing_table = top.table("homing", _HOMING_TABLE_KEYS)
     order = _home_order(homing_table, specs)
     robot_settings = read_driver_settings(data, drivers, source, robot)
-    robot_settings.update(switch_settings(switch_tables, specs, robot_settings, source))
+    robot_settings.update(switch_settings(switch_tables, specs, robot_settings, source, robot))
     base = Path(source).parent if source != "<config>" else Path()
     config = Config(
         ArmSpec(tuple(specs), order),
@@ -386,12 +387,23 @@ def check_endstops(config: Config) -> None:
     where = config.source or "<config>"
     robot = config.robot
     motor, raw = next(iter(config.endstops.items()))
-    if robot in ("klipper", "avr"):
+    if robot == "avr":
         raise ConfigError(
             f"{where}: motor.{motor.value}.endstop: homing on switches is not supported "
-            f"yet with the {robot} robot (its endstops come later); remove the endstop "
-            "keys, and mark motors homed with HOME HERE"
+            f"yet with the {robot} robot (its firmware has no switch input yet); remove the "
+            "endstop keys, and mark motors homed with HOME HERE"
         )
+    if robot == "klipper":
+        settings = config.klipper
+        for number in config.endstops:
+            wired = None if settings is None else settings.motor(number)
+            if wired is None or wired.endstop is None:
+                raise ConfigError(
+                    f"{where}: motor.{number.value}.endstop: "
+                    f"{toml_value(config.endstops[number])} is no endstop the klipper robot "
+                    f"reads ({_ENDSTOP_MEANS['klipper']})"
+                )
+        return
     if robot == "sim" and robot not in config.robot_settings:
         raise ConfigError(
             f"{where}: motor.{motor.value}.endstop: {toml_value(raw)} is no endstop "
@@ -402,6 +414,8 @@ def check_endstops(config: Config) -> None:
 _ENDSTOP_MEANS = {
     "sim": "for sim, the switch's position: a whole number of half-steps",
     "gpio": 'for gpio, an input line: a line offset or a name such as "GPIO17"',
+    "klipper": "for klipper, the MCU's pin in Klipper's notation, such as \"^!PE4\", on a "
+    "motor with a [klipper.motor.N] table",
 }
 
 
@@ -410,6 +424,7 @@ def switch_settings(
     specs: list[MotorSpec],
     robot_settings: Mapping[str, object],
     source: str,
+    robot: str = "sim",
 ) -> dict[str, object]:
     """The switches each driver reads: ``sim``'s if every endstop given is a
     position (an integer; otherwise ``sim`` has none, and ``check_endstops``
@@ -422,12 +437,26 @@ def switch_settings(
 
     settings: dict[str, object] = {}
     gpio = robot_settings.get("gpio")
+    raws = {motor: table.raw("endstop") for motor, table in tables.items()}
     if isinstance(gpio, GpioSettings):
         settings["gpio"] = with_switches(gpio, tables, source)
-    else:
+    elif robot != "klipper":
         for table in tables.values():
             switch_options(table)
-    raws = {motor: table.raw("endstop") for motor, table in tables.items()}
+    klipper = robot_settings.get("klipper")
+    if klipper is not None and (
+        robot == "klipper" or all(isinstance(v, str) for v in raws.values())
+    ):
+        # The MCU's pins ("^!PE4"): checked whenever klipper is the robot, and
+        # read for it whenever every endstop is a pin (``serve --robot``).
+        from halfstep.config.klipper import KlipperSettings, with_endstops
+
+        assert isinstance(klipper, KlipperSettings)
+        try:
+            settings["klipper"] = with_endstops(klipper, tables, _ENDSTOP_GPIO_KEYS)
+        except ConfigError:
+            if robot == "klipper":
+                raise
     if all(isinstance(v, int) and not isinstance(v, bool) for v in raws.values()):
         switches: list[SimSwitch | None] = [None] * len(specs)
         for motor, table in tables.items():
@@ -641,7 +670,7 @@ def _home_spec(table: Table, lowest: int | None, highest: int | None) -> HomeSpe
             "endstop",
             "must be the switch: for the sim robot its position (a whole number of "
             'half-steps), for gpio its input line (an offset or a name such as "GPIO17"), '
-            f"got {toml_value(raw)}",
+            f'for klipper its MCU pin (such as "^!PE4"), got {toml_value(raw)}',
         )
     table.require("home", 'the direction to seek the switch: "L" or "R"')
     direction = -1 if table.one_of("home", ("L", "R"), "L") == "L" else 1

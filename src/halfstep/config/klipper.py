@@ -9,13 +9,15 @@ MCU's data dictionary when the port is opened.
 
 from __future__ import annotations
 
+import dataclasses
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
 from halfstep.config.serial_link import read_link
 from halfstep.config.table import Table
-from halfstep.errors import ConfigError
+from halfstep.errors import ConfigError, toml_value
 from halfstep.protocol.model import Motor
 
 _KEYS = (
@@ -61,12 +63,38 @@ DEFAULT_STEP_PULSE_US = Decimal(2)
 
 _PIN = 'the MCU\'s pin name, e.g. "PF0"'
 _PIN_NAME = re.compile(r"\S(?:.*\S)?", re.DOTALL)  # no space at either end
+# A switch's pin in Klipper's own notation: "^" (pull-up) or "~" (pull-down)
+# first, then "!" (inverted), then the MCU's pin name: "^!PE4".
+_ENDSTOP = re.compile(r"(?P<pull>[\^~]?)(?P<invert>!?)(?P<pin>[^\s^~!](?:.*\S)?)", re.DOTALL)
+_ENDSTOP_WHAT = (
+    'the MCU\'s pin of the switch, in Klipper\'s notation: e.g. "PE4", "^PE4" (pull-up), '
+    '"^!PE4" (pull-up, inverted: pressed reads low)'
+)
 _SERIAL = 'the MCU\'s serial port, e.g. "/dev/serial/by-id/usb-Klipper_stm32f446xx_..."'
 
 
 @dataclass(frozen=True, slots=True)
+class KlipperEndstop:
+    """A homing switch on an MCU pin (``[motor.N] endstop = "^!PE4"``).
+
+    ``pull`` is the MCU's ``pull_up`` (1 for ``^``, -1 for ``~``, 0 for
+    none); ``invert`` (``!``) means the pin reads 0 when the switch is
+    pressed (a normally open switch to ground with a pull-up).
+    """
+
+    pin: str
+    pull: int = 0
+    invert: bool = False
+
+    @property
+    def pressed_value(self) -> int:
+        """What the pin reads with the switch pressed (``endstop_home``'s pin_value)."""
+        return 0 if self.invert else 1
+
+
+@dataclass(frozen=True, slots=True)
 class KlipperMotor:
-    """One STEP/DIR driver on the MCU."""
+    """One STEP/DIR driver on the MCU, and its homing switch if it has one."""
 
     step_pin: str
     dir_pin: str
@@ -75,10 +103,13 @@ class KlipperMotor:
     invert_dir: bool = False
     invert_enable: bool = True  # A4988/DRV8825/TMC ENABLE is active low
     step_pulse_ns: int = 2000
+    endstop: KlipperEndstop | None = None
 
     def pins(self) -> tuple[str, ...]:
-        pins = (self.step_pin, self.dir_pin)
-        return pins if self.enable_pin is None else (*pins, self.enable_pin)
+        pins: tuple[str, ...] = (self.step_pin, self.dir_pin)
+        if self.enable_pin is not None:
+            pins = (*pins, self.enable_pin)
+        return pins if self.endstop is None else (*pins, self.endstop.pin)
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,4 +205,63 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
     )
 
 
-__all__ = ["KlipperMotor", "KlipperSettings", "parse_klipper"]
+def parse_endstop(table: Table) -> KlipperEndstop:
+    """``[motor.N] endstop`` as the klipper robot reads it: ``^``/``~``, ``!``, the pin."""
+    raw = table.raw("endstop")
+    if not isinstance(raw, str):
+        raise table.error("endstop", f"must be {_ENDSTOP_WHAT}, got {toml_value(raw)}")
+    match = _ENDSTOP.fullmatch(raw)
+    if match is None:
+        if raw.startswith("!") and raw[1:2] in ("^", "~"):
+            hint = f'write the pull first, as Klipper does: "{raw[1]}!{raw[2:]}"'
+        elif raw != raw.strip():
+            hint = "no space around the pin name"
+        else:
+            hint = f"must be {_ENDSTOP_WHAT}"
+        raise table.error("endstop", f"{toml_value(raw)}: {hint}")
+    pull = {"": 0, "^": 1, "~": -1}[match["pull"]]
+    return KlipperEndstop(match["pin"], pull, bool(match["invert"]))
+
+
+def with_endstops(
+    settings: KlipperSettings, tables: Mapping[Motor, Table], gpio_keys: tuple[str, ...]
+) -> KlipperSettings:
+    """``settings`` with the switches of the [motor.N] tables that have an
+    ``endstop``: each on a pin of its own, on a motor wired to the MCU."""
+    motors = dict(settings.motors)
+    used = {pin: f"motor {m.value}" for m, motor in motors.items() for pin in motor.pins()}
+    for number, table in tables.items():
+        for key in gpio_keys:
+            if key in table:
+                raise table.error(
+                    key,
+                    "is for the gpio robot; with klipper write the switch's pull-up and "
+                    'inversion into endstop, as Klipper does ("^!PE4"); the MCU samples it '
+                    "4 times 15 us apart before it counts as pressed",
+                )
+        endstop = parse_endstop(table)
+        motor = motors.get(number)
+        if motor is None:
+            raise table.error(
+                "endstop",
+                f"motor {number.value} has no [klipper.motor.{number.value}] table: the MCU "
+                "cannot move it to its switch",
+            )
+        if endstop.pin in used:
+            raise table.error(
+                "endstop", f"pin {endstop.pin!r} is already used by {used[endstop.pin]}"
+            )
+        used[endstop.pin] = f"motor {number.value}'s endstop"
+        motors[number] = dataclasses.replace(motor, endstop=endstop)
+    ordered = tuple((m, motors[m]) for m, _ in settings.motors)
+    return dataclasses.replace(settings, motors=ordered)
+
+
+__all__ = [
+    "KlipperEndstop",
+    "KlipperMotor",
+    "KlipperSettings",
+    "parse_endstop",
+    "parse_klipper",
+    "with_endstops",
+]
