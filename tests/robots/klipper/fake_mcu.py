@@ -20,7 +20,18 @@ never reach:
   overflow");
 - ``reset_step_clock`` while the stepper steps ("Can't reset time when
   stepper active");
-- any schedule more than 2**31 ticks away (it reads as the past).
+- any schedule more than 2**31 ticks away (it reads as the past);
+- an endstop on a pin a stepper or an output has ("Not an input pin"), an
+  ``endstop_home`` for a trsync that is none, or sampling from the past.
+
+Endstops run as endstop.c does: ``endstop_home`` samples the pin from its
+clock every ``rest_ticks``; a sample that matches ``pin_value`` is followed
+by ``sample_count - 1`` more, ``sample_ticks`` apart, and if every one
+matches it triggers the trsync with its reason (which stops the steppers
+tied to it, and reports ``trsync_state``); ``sample_count`` 0 disarms it.
+A switch (``switch``) is wired to a pin: pressed once a stepper's position
+reaches a given one (a sample at a step's tick reads it after that step),
+or held pressed or released by hand (``press``).
 
 In shutdown it answers only the commands Klipper runs in shutdown
 (``get_config``, ``get_clock``, ``clear_shutdown``, ``emergency_stop``, ...),
@@ -98,6 +109,10 @@ COMMANDS: dict[str, bool] = {
     "trsync_trigger oid=%c reason=%c": False,
     "config_digital_out oid=%c pin=%u value=%c default_value=%c max_duration=%u": False,
     "update_digital_out oid=%c value=%c": False,
+    "config_endstop oid=%c pin=%c pull_up=%c": False,
+    "endstop_home oid=%c clock=%u sample_ticks=%u sample_count=%c rest_ticks=%u pin_value=%c "
+    "trsync_oid=%c trigger_reason=%c": False,
+    "endstop_query_state oid=%c": False,
 }
 RESPONSES = (
     IDENTIFY_RESPONSE_FORMAT,
@@ -109,6 +124,7 @@ RESPONSES = (
     "stepper_position oid=%c pos=%i",
     "trsync_state oid=%c can_trigger=%c trigger_reason=%c clock=%u",
     "stats count=%u sum=%u sumsq=%u",
+    "endstop_state oid=%c homing=%c next_clock=%u pin_value=%c",
     "starting",
 )
 SHUTDOWN_REASONS = (
@@ -127,6 +143,7 @@ SHUTDOWN_REASONS = (
     "Can't add signal that is already active",
     "config_reset only available when shutdown",
     "Not an output pin",
+    "Not an input pin",
 )
 U32 = 1 << 32
 STATS_TICKS_S = 5  # the MCU reports stats every 5 s of its own, unasked
@@ -190,6 +207,39 @@ class _Stepper:
 
 
 @dataclass
+class _Switch:
+    """A simulated switch on an input pin: pressed once a stepper's position
+    reaches ``at`` (from above if ``below``, else from below), or by hand."""
+
+    step_pin: str | None
+    at: int
+    below: bool
+    pressed_value: int  # what the pin reads pressed (0: to ground, with a pull-up)
+    forced: bool | None = None  # pressed or released by hand, whatever the position
+
+
+@dataclass
+class _Endstop:
+    """endstop.c's state: sampling at ``waketime`` while homing."""
+
+    oid: int
+    pin: str
+    pull_up: int
+    waketime: int | None = None  # the next sample, while it samples
+    homing: bool = False
+    sample_ticks: int = 0
+    sample_count: int = 0
+    rest_ticks: int = 0
+    pin_value: int = 0
+    trsync: int = 0
+    trigger_reason: int = 0
+    trigger_count: int = 0
+    oversampling: bool = False
+    nextwake: int = 0
+    samples: int = 0  # reads of the pin while homing (tests)
+
+
+@dataclass
 class _Trsync:
     oid: int
     can_trigger: bool = False
@@ -240,6 +290,7 @@ class FakeMcu:
         self.lose_outbound = 0  # next n blocks to the host vanish (acks, responses)
         self.mute = False  # answer nothing (a hung board)
         self.stalled = False  # make no step and fire no timer (an MCU fallen behind)
+        self.switches: dict[str, _Switch] = {}  # the board's wiring: kept across reboots
         self._build_dictionary()
         self._boot()
 
@@ -320,6 +371,7 @@ class FakeMcu:
         self.steppers: dict[int, _Stepper] = {}
         self.trsyncs: dict[int, _Trsync] = {}
         self.outputs: dict[int, tuple[str, int, int]] = {}  # oid -> pin, value, default
+        self.endstops: dict[int, _Endstop] = {}
         self.moves_used = 0
         self._next_stats = self.freq * STATS_TICKS_S
         self._out = bytearray()
@@ -509,6 +561,8 @@ class FakeMcu:
                 trsync.signals.clear()
             for oid, (pin, _value, default) in self.outputs.items():
                 self.outputs[oid] = (pin, default, default)
+            for endstop in self.endstops.values():
+                endstop.waketime = None  # every timer is gone in a shutdown
         self.send("shutdown", clock=self.tick() % U32, static_string_id=self.static[reason])
         raise McuShutdown(reason)
 
@@ -542,6 +596,7 @@ class FakeMcu:
             or oid in self.steppers
             or oid in self.trsyncs
             or oid in self.outputs
+            or oid in self.endstops
         ):
             self.shutdown("Can't assign oid")
 
@@ -710,6 +765,62 @@ class FakeMcu:
             "trsync_state", oid=oid, can_trigger=0, trigger_reason=trsync.trigger_reason, clock=0
         )
 
+    def _cmd_config_endstop(self, now: int, oid: int, pin: int, pull_up: int) -> None:
+        self._assign(oid)
+        if not 0 <= pin < len(self.pin_names):
+            self.shutdown("Not an input pin")
+        name = self.pin_names[pin]
+        for stepper in self.steppers.values():
+            if name in (stepper.step_pin, stepper.dir_pin):
+                self.shutdown("Not an input pin")
+        for out_pin, _value, _default in self.outputs.values():
+            if name == out_pin:
+                self.shutdown("Not an input pin")
+        # %c is read in 8 bits: the firmware's int8_t makes 255 a -1 (pull-down).
+        self.endstops[oid] = _Endstop(oid, name, pull_up - 256 if pull_up > 127 else pull_up)
+
+    def _cmd_endstop_home(  # noqa: PLR0917 - the command's parameters
+        self,
+        now: int,
+        oid: int,
+        clock: int,
+        sample_ticks: int,
+        sample_count: int,
+        rest_ticks: int,
+        pin_value: int,
+        trsync_oid: int,
+        trigger_reason: int,
+    ) -> None:
+        endstop = self._object(self.endstops, oid)
+        endstop.waketime = None
+        endstop.sample_ticks = sample_ticks
+        endstop.sample_count = sample_count
+        if not sample_count:
+            endstop.homing = False  # checking disabled
+            return
+        trsync = self._trsync(trsync_oid)
+        endstop.rest_ticks = rest_ticks
+        endstop.trigger_count = sample_count
+        endstop.oversampling = False
+        endstop.homing = True
+        endstop.pin_value = 1 if pin_value else 0
+        endstop.trsync = trsync.oid
+        endstop.trigger_reason = trigger_reason
+        wake = self._extend(clock, now)
+        if wake < now - self.late_ticks:
+            self.shutdown("Timer too close")
+        endstop.waketime = wake
+
+    def _cmd_endstop_query_state(self, now: int, oid: int) -> None:
+        endstop = self._object(self.endstops, oid)
+        self.send(
+            "endstop_state",
+            oid=oid,
+            homing=int(endstop.homing),
+            next_clock=endstop.nextwake % U32,
+            pin_value=self.read_pin(endstop.pin),
+        )
+
     # -- the timers -------------------------------------------------------------------
 
     def _trigger(self, trsync: _Trsync, reason: int) -> bool:
@@ -750,6 +861,12 @@ class FakeMcu:
                         candidate = (trsync.expire, 0, trsync)
                         if best is None or candidate[:2] < best[:2]:
                             best = candidate
+                for endstop in self.endstops.values():
+                    # A sample at a step's tick reads the pin after that step.
+                    if endstop.waketime is not None and endstop.waketime <= until:
+                        candidate = (endstop.waketime, 2, endstop)
+                        if best is None or candidate[:2] < best[:2]:
+                            best = candidate
                 if self._next_stats <= until and (best is None or self._next_stats < best[0]):
                     self._next_stats += self.freq * STATS_TICKS_S
                     self.send("stats", count=0, sum=0, sumsq=0)
@@ -757,7 +874,9 @@ class FakeMcu:
                 if best is None:
                     return
                 at, _, item = best
-                if isinstance(item, _Trsync):
+                if isinstance(item, _Endstop):
+                    self._sample(item, at)
+                elif isinstance(item, _Trsync):
                     item.expire = None
                     if self._trigger(item, item.expire_reason):
                         self.send(
@@ -772,6 +891,83 @@ class FakeMcu:
                     self._step(item, at)
         except McuShutdown:
             return
+
+    def _sample(self, endstop: _Endstop, at: int) -> None:
+        """endstop.c's timer: sample; on a match, oversample; then trigger the trsync."""
+        assert endstop.waketime == at
+        endstop.samples += 1
+        matches = self.read_pin(endstop.pin) == endstop.pin_value
+        if not endstop.oversampling:
+            nextwake = at + endstop.rest_ticks
+            if not matches:
+                endstop.waketime = nextwake
+                return
+            endstop.nextwake = nextwake
+            endstop.oversampling = True
+        elif not matches:
+            endstop.oversampling = False
+            endstop.waketime = endstop.nextwake
+            endstop.trigger_count = endstop.sample_count
+            return
+        count = endstop.trigger_count - 1
+        if not count:
+            endstop.waketime = None  # SF_DONE: it samples no more (homing stays set)
+            trsync = self.trsyncs[endstop.trsync]
+            if self._trigger(trsync, endstop.trigger_reason):
+                self.send(
+                    "trsync_state",
+                    oid=trsync.oid,
+                    can_trigger=0,
+                    trigger_reason=trsync.trigger_reason,
+                    clock=at % U32,
+                )
+            return
+        endstop.trigger_count = count
+        endstop.waketime = at + endstop.sample_ticks
+
+    # -- the switches ------------------------------------------------------------------
+
+    def switch(
+        self,
+        pin: str,
+        *,
+        step_pin: str | None = None,
+        at: int = 0,
+        below: bool = True,
+        pressed_value: int = 0,
+    ) -> None:
+        """Wire a switch to ``pin``: pressed once the stepper on ``step_pin`` is
+        at position ``at`` or past it (below it if ``below``)."""
+        with self._lock:
+            self.switches[pin] = _Switch(step_pin, at, below, pressed_value)
+
+    def press(self, pin: str, pressed: bool | None) -> None:
+        """Hold the switch on ``pin`` pressed (True), released (False), or let
+        the stepper's position decide again (None)."""
+        with self._lock:
+            self.switches[pin].forced = pressed
+
+    def pressed(self, pin: str) -> bool:
+        switch = self.switches.get(pin)
+        if switch is None:
+            return False
+        if switch.forced is not None:
+            return switch.forced
+        if switch.step_pin is None:
+            return False
+        try:
+            position = self.stepper_on(switch.step_pin).position
+        except KeyError:
+            return False
+        return position <= switch.at if switch.below else position >= switch.at
+
+    def read_pin(self, pin: str) -> int:
+        """The pin's level: a switch's, or the pull's with nothing wired (0 without)."""
+        switch = self.switches.get(pin)
+        if switch is None:
+            pulls = [e.pull_up for e in self.endstops.values() if e.pin == pin]
+            return 1 if pulls and pulls[0] > 0 else 0
+        return switch.pressed_value if self.pressed(pin) else 1 - switch.pressed_value
 
     def _step(self, stepper: _Stepper, at: int) -> None:
         stepper.steps.append(Step(at, stepper.dir))

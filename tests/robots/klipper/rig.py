@@ -117,13 +117,19 @@ class Rig:
         tick0: int = 0,
         linux: bool = False,
         count: int = 6,
+        wiring: tuple[tuple[Motor, KlipperMotor], ...] | None = None,
+        before_open: Callable[[FakeMcu], None] | None = None,
         **settings: int,
     ) -> Rig:
         clock = VirtualClock()
         mcu = FakeMcu(directory, clock, freq=freq, move_count=move_count, tick0=tick0, linux=linux)
         clock.settle = mcu.settle
+        if before_open is not None:
+            before_open(mcu)
         robot = KlipperRobot(
-            KlipperSettings(str(mcu.path), motors=motors(count), **settings),  # type: ignore[arg-type]
+            KlipperSettings(  # type: ignore[arg-type]
+                str(mcu.path), motors=motors(count) if wiring is None else wiring, **settings
+            ),
             clock,
         )
         rig = cls(mcu, robot, clock)

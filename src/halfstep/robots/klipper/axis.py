@@ -45,7 +45,7 @@ from enum import Enum
 from halfstep.config.klipper import KlipperMotor
 from halfstep.engine.plan import Run, RunCut
 from halfstep.protocol.model import Motor
-from halfstep.robots.klipper.feed import StepFeed
+from halfstep.robots.klipper.feed import REASON_ENDSTOP, StepFeed
 from halfstep.robots.klipper.runstate import MS, AxisContext, RunState
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,10 @@ SERVICE_NS = 5 * MS
 RETRY_NS = 250 * MS
 # trsync reasons (ours; the MCU only echoes them).
 REASON_CUT = 1
-REASON_STOP = 3  # (2, the dead man's, is feed.REASON_DEADMAN)
+REASON_STOP = 3  # (2, the dead man's, is feed.REASON_DEADMAN; 4, the endstop's, feed's)
+# A homing run's steps are over: the trigger asks the trsync whether the
+# endstop triggered it first (its answer then gives the endstop's reason).
+REASON_HOMING_OVER = 5
 
 
 class StopState(Enum):
@@ -93,9 +96,30 @@ class Axis:
     verify: tuple[int, list[RunState]] | None = None  # expected position, runs it ends
     triggers_asked: int = 0
     positions_asked: int = 0
+    # The switch's pin as the MCU last read it (endstop_query_state), if asked.
+    switch_pin: int | None = None
 
     def __post_init__(self) -> None:
         self.feed = StepFeed(self.motor, self.ctx)
+        endstop = self.settings.endstop if self.settings is not None else None
+        if endstop is not None:
+            self.feed.pressed_value = endstop.pressed_value
+
+    @property
+    def endstop(self) -> int | None:
+        """The switch's endstop oid on the MCU, if the motor has a switch."""
+        return self.feed.endstop
+
+    @endstop.setter
+    def endstop(self, oid: int | None) -> None:
+        self.feed.endstop = oid
+
+    @property
+    def pressed(self) -> bool | None:
+        """Whether the switch read pressed when last asked (``None``: not asked, or none)."""
+        if self.switch_pin is None:
+            return None
+        return self.switch_pin == self.feed.pressed_value
 
     @property
     def oid(self) -> int:
@@ -131,11 +155,15 @@ class Axis:
 
     # -- the plan --------------------------------------------------------------------
 
-    def start(self, run: Run) -> None:
+    def start(self, run: Run, to_switch: bool = False) -> None:
+        """A run to make; ``to_switch``: a homing run, which the MCU's endstop
+        stops at the switch (a motor without one makes it as any other)."""
         value = 1 if run.direction > 0 else 0
         if self.settings is not None and self.settings.invert_dir:
             value ^= 1
-        self.runs.append(RunState(run, 1 if value else -1, value, run.count))
+        rs = RunState(run, 1 if value else -1, value, run.count)
+        rs.to_switch = to_switch and self.endstop is not None
+        self.runs.append(rs)
 
     def cut(self, cut: RunCut, now_ns: int) -> None:
         index = next((i for i, rs in enumerate(self.runs) if rs.run.run_id == cut.run_id), None)
@@ -147,6 +175,10 @@ class Axis:
             rs.limit = cut.count
         if not self.wired:
             return
+        if rs.sensed:
+            # A stop during a homing run: the switch no longer stops it (its
+            # end still asks the trsync whether it did before the stop).
+            self.feed.disarm_endstop()
         later = [r for r in list(self.runs)[index + 1 :] if r.queued]
         if rs.queued <= rs.limit and not later:
             return  # the normal path: nothing past the cut was sent
@@ -189,6 +221,8 @@ class Axis:
             rs.halted = True
             if rs.limit is None or rs.limit > rs.queued:
                 rs.limit = rs.queued
+        if any(rs.sensed for rs in self.runs):
+            self.feed.disarm_endstop()
         if self.feed.armed and any(rs.queued for rs in self.runs):
             if self.state not in (StopState.TRIGGERED, StopState.POSITION):
                 self._trigger(now_ns, REASON_STOP)
@@ -268,8 +302,12 @@ class Axis:
         self.position = None
         self.triggers_asked = self.positions_asked = 0
         if self.wired:
+            # An endstop left sampling by an earlier session would trigger
+            # this motor's trsync in the middle of a later run: disarmed first.
+            self.feed.disarm_endstop()
             self.ask_trigger(REASON_STOP)
             self.ask_position()
+            self.ask_switch()
 
     def stopped(self) -> None:
         """The MCU dropped this motor's queue (a trigger, a shutdown)."""
@@ -285,6 +323,16 @@ class Axis:
     def ask_position(self) -> None:
         self.positions_asked += 1
         self.ctx.send("stepper_get_position", oid=self.oid)
+
+    def ask_switch(self) -> None:
+        """Ask the MCU how the switch's pin reads (``endstop_query_state``)."""
+        if self.endstop is not None:
+            self.switch_pin = None
+            self.ctx.send("endstop_query_state", oid=self.endstop)
+
+    def on_endstop_state(self, pin_value: int) -> None:
+        """``endstop_state``: the switch's pin as the MCU reads it now."""
+        self.switch_pin = pin_value
 
     def _trigger(self, now_ns: int, reason: int) -> None:
         self.state = StopState.TRIGGERED
@@ -310,9 +358,18 @@ class Axis:
         elif self.state == StopState.POSITION:
             self._finish_stopped(position)
 
-    def on_trsync_state(self, clock32: int, now_ns: int) -> None:
-        """``trsync_state`` that says the trsync triggered (at ``clock32``, or 0)."""
+    def on_trsync_state(self, clock32: int, now_ns: int, reason: int = 0) -> None:
+        """``trsync_state`` that says the trsync triggered (at ``clock32``, or 0),
+        first for ``reason``."""
         was = self.state
+        at_switch = reason == REASON_ENDSTOP
+        if at_switch:
+            # The endstop stopped the motor at its switch (or before the stop
+            # asked for came): the homing run sensed ends there.
+            for rs in self.runs:
+                if rs.sensed:
+                    rs.at_switch = True
+                    break
         if not clock32 and self.triggers_asked:
             # The answer to a trsync_trigger of ours: it counts only while we
             # wait for one; one that comes after (asked twice) is stale.
@@ -321,6 +378,15 @@ class Axis:
                 return
         if not self.feed.armed and was == StopState.IDLE:
             return  # a report for a trsync that was not ours to watch
+        if at_switch and was in (StopState.IDLE, StopState.CUTTING):
+            # Stopped at the switch, not at a cut's tick: where is read.
+            self.feed.armed = False
+            if clock32 and self.ctx.sync.started:
+                self.stop_tick = self.ctx.sync.extend(clock32, now_ns)
+            self.stopped()
+            self.state = StopState.POSITION
+            self._ask_position_now(now_ns)
+            return
         self.feed.armed = False
         sync = self.ctx.sync
         if clock32 and sync.started:
@@ -496,6 +562,16 @@ class Axis:
                 break
             if rs.limit and rs.tick_of(rs.limit) > now_tick - sync.rate * DONE_MARGIN_NS:
                 break
+            if rs.sensed:
+                # A homing run's steps are over: once the endstop has surely
+                # sampled the last, it is disarmed and the trsync asked whether
+                # it triggered (Klipper's own end of a homing move).
+                if rs.limit and rs.tick_of(rs.limit) + rs.sense_ticks > now_tick:
+                    break
+                rs.halted = True
+                self.feed.disarm_endstop()
+                self._trigger(now_ns, REASON_HOMING_OVER)
+                return budget
             self.runs.popleft()
             self.base_pos += rs.sign * rs.queued
             self.ctx.reports.add(rs.done(rs.queued))

@@ -11,11 +11,13 @@ syncs the clocks and reads ``get_config``. Then, by what the MCU says:
   an ``emergency_stop``;
 - configured with this very configuration (a second host, a re-init): it is
   reused as it is;
-- not configured: one stepper, one trsync and (if wired) one enable pin
-  per motor, then ``finalize_config`` with the CRC.
+- not configured: one stepper, one trsync, (if wired) one enable pin and
+  (if it has a switch, ``[motor.N] endstop``) one endstop per motor, then
+  ``finalize_config`` with the CRC.
 
-Last, every motor is stopped (``trsync_trigger``) and its position read:
-nothing is left moving from an earlier session. Three attempts at most,
+Last, every endstop is disarmed, every motor stopped (``trsync_trigger``)
+and its position read, and every switch's pin read (``endstop_query_state``):
+nothing is left moving or sampling from an earlier session. Three attempts at most,
 each within ``connect_timeout_s`` on the host clock.
 """
 
@@ -60,6 +62,8 @@ REQUIRED = (
     "trsync_set_timeout",
     "trsync_trigger",
 )
+# What homing on switches needs besides (a motor with an endstop).
+REQUIRED_FOR_SWITCHES = ("config_endstop", "endstop_home", "endstop_query_state")
 
 
 class Connector:
@@ -172,6 +176,14 @@ class Connector:
                 "the MCU's firmware lacks " + ", ".join(missing) + " (a Klipper build with "
                 "stepper and trsync support is needed)"
             )
+        if any(a.settings is not None and a.settings.endstop is not None for a in self.axes):
+            missing = [name for name in REQUIRED_FOR_SWITCHES if not dictionary.has(name)]
+            if missing:
+                raise RobotError(
+                    "the MCU's firmware lacks " + ", ".join(missing) + ", which homing on "
+                    "its switches needs ([motor.N] endstop): a Klipper build with endstop "
+                    "support is needed"
+                )
         freq = dictionary.constant("CLOCK_FREQ")
         if not isinstance(freq, int) or freq <= 0:
             raise RobotError("the MCU does not say its CLOCK_FREQ")
@@ -216,6 +228,10 @@ class Connector:
             if settings.enable_pin is not None:
                 axis.enable = oid
                 oid += 1
+            axis.endstop = None
+            if settings.endstop is not None:
+                axis.endstop = oid
+                oid += 1
         commands.append(("allocate_oids", {"count": oid}))
         for axis in self.axes:
             settings = axis.settings
@@ -235,6 +251,17 @@ class Connector:
                 )
             )
             commands.append(("config_trsync", {"oid": axis.trsync}))
+            if settings.endstop is not None and axis.endstop is not None:
+                commands.append(
+                    (
+                        "config_endstop",
+                        {
+                            "oid": axis.endstop,
+                            "pin": pins[settings.endstop.pin],
+                            "pull_up": settings.endstop.pull,
+                        },
+                    )
+                )
             if settings.enable_pin is not None and axis.enable is not None:
                 on = 0 if settings.invert_enable else 1
                 commands.append(
@@ -281,11 +308,23 @@ class Connector:
         for axis in self.axes:
             axis.new_link()
         self.link.request_until(
-            lambda: all(a.position is not None for a in self.axes if a.wired), deadline
+            lambda: all(
+                a.position is not None and (a.endstop is None or a.switch_pin is not None)
+                for a in self.axes
+                if a.wired
+            ),
+            deadline,
         )
         for axis in self.axes:
             if axis.position is not None:
                 axis.base_pos = axis.position
+            if axis.settings is not None and axis.settings.endstop is not None:
+                log.info(
+                    "klipper: motor %d's switch on %s reads %s",
+                    axis.motor.value,
+                    axis.settings.endstop.pin,
+                    "pressed" if axis.pressed else "released",
+                )
 
     def _restart_firmware(self) -> None:
         link = self.link

@@ -258,7 +258,7 @@ class KlipperRobot:
         def apply() -> None:
             for change in changes:
                 if isinstance(change, RunStarted):
-                    self._axes[change.run.motor].start(change.run)
+                    self._axes[change.run.motor].start(change.run, change.to_switch)
                 elif isinstance(change, RunCut):
                     self._axes[change.motor].cut(change, now_ns)
                 elif isinstance(change, Halt):
@@ -352,7 +352,13 @@ class KlipperRobot:
                     and axis.trsync == message.int("oid")
                     and not message.int("can_trigger")
                 ):
-                    axis.on_trsync_state(message.int("clock"), now_ns)
+                    axis.on_trsync_state(
+                        message.int("clock"), now_ns, message.int("trigger_reason")
+                    )
+        elif name == "endstop_state":
+            for axis in self._axes:
+                if axis.endstop is not None and axis.endstop == message.int("oid"):
+                    axis.on_endstop_state(message.int("pin_value"))
 
     def _send(self, name: str, /, **values: int) -> None:
         """Queue one command by name (the real-firmware test's ``emergency_stop``)."""

@@ -47,6 +47,20 @@ MAX_START_SHIFT_NS = 50 * MS
 LATE_START_ROOM_NS = 3 * MS
 # The trsync's expire reason when its timeout passes (ours; the MCU echoes it).
 REASON_DEADMAN = 2
+# The trigger reason the endstop gives the trsync when its switch is found pressed.
+REASON_ENDSTOP = 4
+# How the MCU samples a switch (Klipper's own homing: 4 samples 15 us apart):
+# a press counts once it reads pressed SAMPLE_COUNT times in a row.
+SAMPLE_NS = 15_000
+SAMPLE_COUNT = 4
+# The switch is sampled at least this often while a homing run moves, and at
+# least twice per step at its fastest: with the oversampling, the MCU stops
+# the motor before the step after the one that pressed the switch as long as
+# a step takes more than REST + (SAMPLE_COUNT - 1) * SAMPLE_NS.
+MIN_REST_NS = 25_000
+# The endstop starts sampling this long before a homing run's first step: a
+# switch pressed already stops the motor before it makes one.
+HOME_PRE_NS = 250_000
 
 
 @dataclass(slots=True)
@@ -61,6 +75,8 @@ class StepFeed:
     stepper: StepperQueue = field(default_factory=StepperQueue)
     entries: deque[int] = field(default_factory=deque)  # first tick of each queued move
     deadline: int = 0  # the trsync timeout last set
+    endstop: int | None = None  # the switch's endstop oid, if the motor has one
+    pressed_value: int = 1  # what its pin reads pressed (endstop_home's pin_value)
 
     def dropped(self) -> None:
         """The MCU dropped the stepper's queue (a trigger, a shutdown)."""
@@ -93,6 +109,10 @@ class StepFeed:
         if target is None:
             return False
         earliest = sync.tick_at(now_ns + ctx.margin_ns())
+        sensing = rs.to_switch and rs.queued == 0 and self.endstop is not None
+        if sensing:
+            # The switch is sampled from HOME_PRE_NS before the first step on.
+            earliest += sync.rate * HOME_PRE_NS
         if target < earliest:
             late_ns = int((earliest - target) / sync.rate)
             # A run not begun yet may start late (its counts stay exact); a
@@ -119,6 +139,9 @@ class StepFeed:
             )
         if not self.armed:
             self.arm(now_ns)
+        if sensing:
+            first = max(target, earliest)  # the first step, shifted if it had to be
+            self.home(rs, int(first - sync.rate * HOME_PRE_NS))
         try:
             commands = ticks.fit_next(
                 self.stepper,
@@ -160,6 +183,43 @@ class StepFeed:
         ctx.send("stepper_stop_on_trigger", oid=self.oid, trsync_oid=self.trsync)
         self.set_timeout(deadline)
         self.armed = True
+
+    def home(self, rs: RunState, start_tick: int) -> None:
+        """Arm the endstop on this motor's trsync for the homing run ``rs``: from
+        ``start_tick`` on, the MCU samples the switch and, once it reads pressed,
+        triggers the trsync, which stops the stepper there (Klipper's homing)."""
+        assert self.endstop is not None
+        rate = self.ctx.sync.rate
+        rest_ns = max(MIN_REST_NS, rs.run.interval_ns // 2)
+        self.ctx.send(
+            "endstop_home",
+            oid=self.endstop,
+            clock=start_tick % U32,
+            sample_ticks=max(1, round(SAMPLE_NS * rate)),
+            sample_count=SAMPLE_COUNT,
+            rest_ticks=max(1, round(rest_ns * rate)),
+            pin_value=self.pressed_value,
+            trsync_oid=self.trsync,
+            trigger_reason=REASON_ENDSTOP,
+        )
+        rs.sensed = True
+        rs.sense_ticks = math.ceil((rest_ns + SAMPLE_COUNT * SAMPLE_NS) * rate)
+
+    def disarm_endstop(self) -> None:
+        """The endstop stops sampling (``endstop_home`` with no samples)."""
+        if self.endstop is None:
+            return
+        self.ctx.send(
+            "endstop_home",
+            oid=self.endstop,
+            clock=0,
+            sample_ticks=0,
+            sample_count=0,
+            rest_ticks=0,
+            pin_value=0,
+            trsync_oid=0,
+            trigger_reason=0,
+        )
 
     def set_timeout(self, tick: int) -> None:
         """The trsync stops the stepper at ``tick`` (a cut's, or the dead man's)."""

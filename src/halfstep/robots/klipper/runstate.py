@@ -66,6 +66,11 @@ class RunState:
     shifted_ns: int = 0
     halted: bool = False
     cut: bool = False  # a RunCut named it: a stop of its motor ends it
+    # A homing run (RunStarted.to_switch): the MCU's endstop stops it at the switch.
+    to_switch: bool = False
+    sensed: bool = False  # the endstop was armed for it: its end is asked of the trsync
+    sense_ticks: int = 0  # how long after a step the endstop has surely sampled it
+    at_switch: bool = False  # the endstop stopped it
 
     @property
     def queued(self) -> int:
@@ -75,7 +80,12 @@ class RunState:
     @property
     def over_when_stopped(self) -> bool:
         """Whether a stop of the motor ends this run (rather than pausing it)."""
-        return self.halted or self.cut or (self.limit is not None and self.queued >= self.limit)
+        return (
+            self.halted
+            or self.cut
+            or self.at_switch
+            or (self.limit is not None and self.queued >= self.limit)
+        )
 
     def tick_of(self, k: int) -> int:
         """The tick of step ``k`` as queued (``k`` <= ``queued``)."""
@@ -98,7 +108,8 @@ class RunState:
 
     def done(self, steps: int, error_bound: int | None = 0) -> RunDone:
         """The run is over with ``steps`` made (``error_bound``: how far off that may be)."""
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps, error_bound)
+        run = self.run
+        return RunDone(run.run_id, run.motor, run.direction, steps, error_bound, self.at_switch)
 
 
 __all__ = ["MS", "SEND_MARGIN_NS", "U32", "AxisContext", "RunState", "Send", "Stall"]
