@@ -24,6 +24,13 @@
  *
  * Descriptors it hands out are real ones (of /dev/null), so close, fcntl
  * and poll behave; it forgets them on close.
+ *
+ * A homing switch, for tests of endstops: HALFSTEP_SHIM_SWITCH set to
+ * "<input>,<step>,<dir>,<at>,<pressed>" (line offsets on chip 0) wires a
+ * switch to line <input> that is pressed while the position counted on the
+ * <step> line (each rising edge: +1 with <dir> high, -1 with it low, from 0)
+ * is <at> or below; it then reads <pressed> (0 or 1), and the other value
+ * when released. Its changes are logged like any line's.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -58,6 +65,10 @@ struct fdinfo {
 static struct fdinfo fds[MAX_FDS];
 static unsigned char values[MAX_CHIPS][MAX_LINES];
 static int chips = 1, lines = 64, log_fd = -1, ready;
+/* The switch (HALFSTEP_SHIM_SWITCH): its lines, where it is, the position. */
+static int sw_input = -1, sw_step = -1, sw_dir = -1, sw_pressed = 0;
+static long sw_at = 0, sw_position = 0;
+static void switch_update(void);
 static pthread_mutex_t lock = PTHREAD_MUTEX_INITIALIZER;
 
 static int (*real_open)(const char *, int, ...);
@@ -95,6 +106,30 @@ static void setup(void)
 	if (env && *env)
 		log_fd = real_open(env, O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
 	ready = 1;
+	env = getenv("HALFSTEP_SHIM_SWITCH");
+	int input, step, dir, pressed;
+	long at;
+	if (env && sscanf(env, "%d,%d,%d,%ld,%d", &input, &step, &dir, &at, &pressed) == 5 &&
+	    input >= 0 && input < lines && step >= 0 && step < lines && dir >= 0 && dir < lines) {
+		sw_input = input;
+		sw_step = step;
+		sw_dir = dir;
+		sw_at = at;
+		sw_pressed = !!pressed;
+		switch_update();
+	}
+}
+
+static void record(int chip, unsigned offset, int value);
+static void write_log(int chip, unsigned offset, int value);
+
+/* The switch's line, as the position sets it. */
+static void switch_update(void)
+{
+	if (sw_input < 0)
+		return;
+	int pressed = sw_position <= sw_at;
+	record(0, sw_input, pressed ? sw_pressed : !sw_pressed);
 }
 
 /* The chip number of "/dev/gpiochipN", or -1. */
@@ -114,7 +149,18 @@ static void record(int chip, unsigned offset, int value)
 	value = !!value;
 	if (offset >= MAX_LINES || values[chip][offset] == value + 1)
 		return;
+	int rising = value && values[chip][offset] != 2;
 	values[chip][offset] = value + 1; /* 0: never set */
+	write_log(chip, offset, value);
+	if (chip == 0 && (int)offset == sw_step && rising) {
+		/* The switch moves after the edge that moved the motor (logged first). */
+		sw_position += values[0][sw_dir] == 2 ? 1 : -1;
+		switch_update();
+	}
+}
+
+static void write_log(int chip, unsigned offset, int value)
+{
 	if (log_fd < 0)
 		return;
 	struct timespec ts;

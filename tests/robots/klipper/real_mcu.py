@@ -55,12 +55,13 @@ def running(elf: Path, shim: Path, directory: Path) -> Iterator[tuple[Path, Path
 
 @contextlib.contextmanager
 def firmware_process(
-    elf: Path, shim: Path, directory: Path
+    elf: Path, shim: Path, directory: Path, **shim_env: str
 ) -> Iterator[tuple[Path, Path, subprocess.Popen[bytes]]]:
-    """``running``, and the firmware's process (a test may kill it)."""
+    """``running``, and the firmware's process (a test may kill it); ``shim_env``:
+    more of the shim's settings (``HALFSTEP_SHIM_SWITCH``, a homing switch)."""
     port = directory / "klipper_mcu"
     log = directory / "lines.log"
-    env = dict(os.environ, LD_PRELOAD=str(shim), HALFSTEP_SHIM_LOG=str(log))
+    env = dict(os.environ, LD_PRELOAD=str(shim), HALFSTEP_SHIM_LOG=str(log), **shim_env)
     command = [str(elf), "-I", str(port)]
     if os.geteuid() == 0:
         command.insert(1, "-r")  # SCHED_FIFO, as the firmware is meant to run
