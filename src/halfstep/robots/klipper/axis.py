@@ -29,6 +29,16 @@ The stop state machine (``StopState``):
 - Any answer awaited for ``RETRY_NS`` is asked again (MCU responses are
   never sent again by the link).
 
+Homing runs (``start(run, to_switch=True)`` on a motor with a switch): the
+feed arms the endstop with the first segment (the run is ``sensed``). A
+``trsync_state`` with the endstop's reason, in ``IDLE`` or ``CUTTING``,
+means the MCU stopped the motor at the switch: ``POSITION``, and the run
+ends ``at_switch``. A sensed run whose steps are over is not reported at
+its last tick: once the endstop has sampled that step, it is disarmed and
+the trsync triggered (``REASON_HOMING_OVER``): ``TRIGGERED``, whose answer
+names the first reason (the endstop's: at the switch). A cut or a halt of
+a sensed run disarms the endstop first.
+
 Invariants: ``base_pos`` plus the signed ``queued`` steps of ``runs`` is
 where the MCU's position will be once it has made every step sent; only
 the answer to the latest question counts (``triggers_asked``,

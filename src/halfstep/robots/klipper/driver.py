@@ -2,8 +2,9 @@
 
 How this works. The driver runs in the step process. ``open`` connects to
 the MCU over its serial port, downloads its data dictionary, syncs the
-clocks and configures one stepper, one trsync and (if wired) one enable pin
-per motor, unless the MCU already holds this very configuration (its CRC).
+clocks and configures one stepper, one trsync, (if wired) one enable pin
+and (if it has a switch) one endstop per motor, unless the MCU already holds
+this very configuration (its CRC).
 From then on:
 
 - A ``RunStarted`` becomes ``queue_step`` commands, sent as its steps come
@@ -26,6 +27,12 @@ From then on:
   (``stepper_get_position``) and every run it was making ends with the steps
   the MCU really made; the steps still planned after it are sent again.
 - ``Halt`` triggers every motor's trsync at once.
+- A homing run (``RunStarted.to_switch``) arms the motor's endstop on its
+  trsync (``endstop_home``) with its first steps: the MCU samples the switch
+  and stops the stepper at it by itself; the run then ends ``at_switch``
+  with the position the MCU reports. One that ends without it asks the
+  trsync (``trsync_trigger``) whether the endstop triggered it first
+  (docs/klipper.md, section 3.1).
 
 Faults (``RobotError``): the MCU shut down (its reason, e.g. "Timer too
 close"), the port closed or vanished, the MCU stopped answering, the dead
