@@ -17,7 +17,8 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.config.klipper import KlipperEndstop, KlipperMotor
-from halfstep.engine.plan import Halt, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp import accel_per_ns2, at_rest, move
 from halfstep.engine.session import Held, Outcome, Session
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Error, Status
@@ -25,7 +26,7 @@ from halfstep.robots import RobotError
 from halfstep.robots.klipper.feed import REASON_ENDSTOP, SAMPLE_COUNT
 
 from .fake_mcu import FakeMcu
-from .rig import MS, Rig, motors, step_pin
+from .rig import MS, US, Rig, motors, step_pin
 
 SWITCH = "PB8"  # motor 1's switch
 MOTOR = 1
@@ -355,3 +356,22 @@ def test_a_stop_during_the_seek_cancels_the_home_with_exact_counts(rig: Rig) -> 
     assert homing.status().get("1.homed") == "false"
     assert last_home(rig)["sample_count"] == 0
     rig.assert_healthy()
+
+
+def test_a_ramped_seek_stops_at_the_switch_too(tmp_path: Path) -> None:
+    # A motor with accel seeks on a ramp (engine/ramp.py): the endstop stops
+    # it mid-ramp, on the step that pressed the switch.
+    rig = make(tmp_path, at=-150)
+    try:
+        start = rig.clock.now + 20 * MS
+        (motion,) = move(at_rest(start), -1, 400, 500 * US, accel_per_ns2(8000))
+        run = Run(rig.next_id, Motor(MOTOR), -1, motion.time_of_step(1), 500 * US, 400, motion)
+        rig.execute([RunStarted(run, to_switch=True)])
+        rig.advance(800 * MS)
+        assert rig.done == [RunDone(run.run_id, Motor(MOTOR), -1, 150, at_switch=True)]
+        assert len(rig.steps(MOTOR)) == 150
+        assert any(p["add"] for p in rig.mcu.sent("queue_step"))
+        rig.assert_healthy()
+    finally:
+        rig.robot.close()
+        rig.mcu.close()

@@ -64,12 +64,15 @@ def _switch_changes(log: Path) -> list[tuple[int, int]]:
     return [(c.ns, c.value) for c in read_log(log) if c.line == SWITCH_LINE]
 
 
-def test_a_seek_stops_at_the_switch_and_counts_the_pulses(mcu: tuple[Path, Path]) -> None:
+@pytest.mark.parametrize("interval_us", [2000, 300])
+def test_a_seek_stops_at_the_switch_and_counts_the_pulses(
+    mcu: tuple[Path, Path], interval_us: int
+) -> None:
     port, log = mcu
     robot = _robot(port)
     try:
         now = time.monotonic_ns()
-        run = Run(1, Motor(MOTOR), -1, now + 20 * MS, 2 * MS, None)  # no end of its own
+        run = Run(1, Motor(MOTOR), -1, now + 20 * MS, interval_us * 1000, None)  # no end
         done: list[RunDone] = robot.execute([RunStarted(run, to_switch=True)], now)
         end = time.monotonic() + 2
         while not done and time.monotonic() < end:
@@ -80,7 +83,8 @@ def test_a_seek_stops_at_the_switch_and_counts_the_pulses(mcu: tuple[Path, Path]
         assert result.at_switch and result.exact
         assert result.steps == len(pulses)
         # The MCU stopped the pulses at the switch: at the step that pressed
-        # it (2 ms a step leaves the firmware's sampling ample time).
+        # it (a step of 300 us or more leaves the firmware's sampling, at
+        # most 150 + 45 us after it, ample time; measured: never one more).
         assert len(pulses) == -AT
         pressed = [ns for ns, value in _switch_changes(log) if value == 0]
         assert pressed and all(ns <= pressed[0] for ns, _ in pulses)
