@@ -22,7 +22,7 @@ from .rig import step_pin
 STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: klipper;")
 
 
-def _config(path: Path, serial: Path) -> Path:
+def _config(path: Path, serial: Path, extra: str = "") -> Path:
     lines = ['robot = "klipper"', "[klipper]", f'serial = "{serial}"']
     for motor in range(6):
         pins = [f"P{chr(65 + i // 16)}{i % 16}" for i in range(3 * motor, 3 * motor + 3)]
@@ -32,7 +32,7 @@ def _config(path: Path, serial: Path) -> Path:
             f'dir_pin = "{pins[1]}"',
             f'enable_pin = "{pins[2]}"',
         ]
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n" + extra)
     return path
 
 
@@ -102,3 +102,30 @@ def test_serve_drives_the_mcu_and_counts_what_it_made(tmp_path: Path, mcu: FakeM
         process.close()
     log = "\n".join(process.log)
     assert "Traceback" not in log
+
+
+def test_serve_homes_on_the_mcus_switch(tmp_path: Path, mcu: FakeMcu) -> None:
+    # Motor 1's switch on PB8, normally open with the pull-up: pressed at -25.
+    mcu.switch("PB8", step_pin=step_pin(1), at=-25, below=True, pressed_value=0)
+    homing = '[motor.1]\nendstop = "^!PB8"\nhome = "L"\nhome_backoff = 5\n'
+    config = _config(tmp_path / "arm.toml", mcu.path, homing)
+    process = Serve("--port", "0", "--no-http", "--config", str(config))
+    try:
+        match = process.wait_log(STARTUP, timeout_s=60)
+        client = connect((match["host"], int(match["port"])))
+        try:
+            assert client.ask("HOME 1") == ["OK"]
+            (status,) = client.ask("STATUS")
+            fields = dict(f.split("=", 1) for f in status.split()[1:])
+            assert (fields["1.homed"], fields["1.position"]) == ("true", "0")
+            assert fields["1.counter"] == "-25"
+            assert mcu.stepper_on(step_pin(1)).position == -25
+            assert len(mcu.stepper_on(step_pin(1)).steps) == 25 + 5 + 5
+            assert mcu.shutdown_reason is None
+            assert mcu.violations == []
+        finally:
+            client.close()
+        assert process.stop() == 0
+    finally:
+        process.close()
+    assert "Traceback" not in "\n".join(process.log)
