@@ -61,6 +61,10 @@ MIN_REST_NS = 25_000
 # The endstop starts sampling this long before a homing run's first step: a
 # switch pressed already stops the motor before it makes one.
 HOME_PRE_NS = 250_000
+# A homing run's end waits this long past the endstop's last sample of its
+# last step before it asks the trsync (a loaded Linux MCU runs timers up to
+# about 1 ms late).
+SENSE_MARGIN_NS = 2 * MS
 
 
 @dataclass(slots=True)
@@ -203,7 +207,7 @@ class StepFeed:
             trigger_reason=REASON_ENDSTOP,
         )
         rs.sensed = True
-        rs.sense_ticks = math.ceil((rest_ns + SAMPLE_COUNT * SAMPLE_NS) * rate)
+        rs.sense_ticks = math.ceil((rest_ns + SAMPLE_COUNT * SAMPLE_NS + SENSE_MARGIN_NS) * rate)
 
     def disarm_endstop(self) -> None:
         """The endstop stops sampling (``endstop_home`` with no samples)."""
