@@ -2,8 +2,9 @@
 
 How this works. The driver runs in the step process. ``open`` connects to
 the MCU over its serial port, downloads its data dictionary, syncs the
-clocks and configures one stepper, one trsync and (if wired) one enable pin
-per motor, unless the MCU already holds this very configuration (its CRC).
+clocks and configures one stepper, one trsync, (if wired) one enable pin
+and (if it has a switch) one endstop per motor, unless the MCU already holds
+this very configuration (its CRC).
 From then on:
 
 - A ``RunStarted`` becomes ``queue_step`` commands, sent as its steps come
@@ -26,6 +27,12 @@ From then on:
   (``stepper_get_position``) and every run it was making ends with the steps
   the MCU really made; the steps still planned after it are sent again.
 - ``Halt`` triggers every motor's trsync at once.
+- A homing run (``RunStarted.to_switch``) arms the motor's endstop on its
+  trsync (``endstop_home``) with its first steps: the MCU samples the switch
+  and stops the stepper at it by itself; the run then ends ``at_switch``
+  with the position the MCU reports. One that ends without it asks the
+  trsync (``trsync_trigger``) whether the endstop triggered it first
+  (docs/klipper.md, section 3.1).
 
 Faults (``RobotError``): the MCU shut down (its reason, e.g. "Timer too
 close"), the port closed or vanished, the MCU stopped answering, the dead
@@ -258,7 +265,7 @@ class KlipperRobot:
         def apply() -> None:
             for change in changes:
                 if isinstance(change, RunStarted):
-                    self._axes[change.run.motor].start(change.run)
+                    self._axes[change.run.motor].start(change.run, change.to_switch)
                 elif isinstance(change, RunCut):
                     self._axes[change.motor].cut(change, now_ns)
                 elif isinstance(change, Halt):
@@ -352,7 +359,13 @@ class KlipperRobot:
                     and axis.trsync == message.int("oid")
                     and not message.int("can_trigger")
                 ):
-                    axis.on_trsync_state(message.int("clock"), now_ns)
+                    axis.on_trsync_state(
+                        message.int("clock"), now_ns, message.int("trigger_reason")
+                    )
+        elif name == "endstop_state":
+            for axis in self._axes:
+                if axis.endstop is not None and axis.endstop == message.int("oid"):
+                    axis.on_endstop_state(message.int("pin_value"))
 
     def _send(self, name: str, /, **values: int) -> None:
         """Queue one command by name (the real-firmware test's ``emergency_stop``)."""
