@@ -735,6 +735,20 @@ def slow_to_rest(state: State, accel: Fraction, interval_ns: int | None = None) 
     return _run(state, state.direction, pieces, target)
 
 
+def _turned(
+    state: State, direction: int, accel: Fraction, interval_ns: int
+) -> tuple[list[RampRun], State]:
+    """The slow-down to rest a motor moving against ``direction`` makes first, and the state after.
+
+    No run (and ``state`` settled) when it is at rest or already moving along ``direction``.
+    """
+    state = state.settled()
+    if state.at_rest or state.direction == direction:
+        return [], state
+    run = slow_to_rest(state, accel, interval_ns)
+    return [run], run.state_at_end()
+
+
 def _minimal_end(state: State, n: int, accel: Fraction, rate: Fraction) -> int:
     """The first whole ns at or after the end of the fastest motion to rest on ``n``."""
     t0, u0, v0, a, vc = state.t, state.u, state.v, accel, rate
@@ -803,11 +817,7 @@ def move(
     t = state.t
     if count and not state.v.numerator:  # from rest: the integer plan
         return (_from_rest(-(-t.numerator // t.denominator), direction, count, interval_ns, accel),)
-    state = state.settled()
-    runs: list[RampRun] = []
-    if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel, interval_ns))
-        state = runs[-1].state_at_end()
+    runs, state = _turned(state, direction, accel, interval_ns)
     if state.at_rest:
         if count > 0:
             return (*runs, _from_rest(_ceil(state.t), direction, count, interval_ns, accel))
@@ -846,11 +856,7 @@ def keep_rate(
 ) -> tuple[RampRun, ...]:
     """``U``: change to the rate at A (after a stop if the direction changes) and keep it."""
     rate = rate_of(interval_ns)
-    state = state.settled()
-    runs: list[RampRun] = []
-    if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel, interval_ns))
-        state = runs[-1].state_at_end()
+    runs, state = _turned(state, direction, accel, interval_ns)
     if state.at_rest:
         return (*runs, _from_rest(_ceil(state.t), direction, None, interval_ns, accel))
     change = abs(rate - state.v) / accel
@@ -896,11 +902,7 @@ def timed(
     The instruction itself ends at ``t0 + duration_ns`` (the engine's part).
     """
     deadline = state.t + duration_ns
-    state = state.settled()
-    runs: list[RampRun] = []
-    if not state.at_rest and state.direction != direction:
-        runs.append(slow_to_rest(state, accel, interval_ns))
-        state = runs[-1].state_at_end()
+    runs, state = _turned(state, direction, accel, interval_ns)
     if state.at_rest:
         state = _from_rest_start(state, direction)
     reach = fastest_reach(state, max(ZERO, deadline - state.t), interval_ns, accel)
