@@ -610,25 +610,33 @@ class Engine:
             self._base[motor] += run.direction * steps
             self._runs[motor] = None
             active.run = run
-        completed = active.end_ns is not None and active.end_ns <= t_ns
+        self._close(active, t_ns, active.end_ns is not None and active.end_ns <= t_ns)
+        if self._listener is not None:
+            self._emit_stopped(current, active, t_ns, run, steps, self._base[motor], why)
+
+    def _close(self, active: _Active, t_ns: int, completed: bool) -> None:
+        """Mark ``active`` ended at ``t_ns``; one that ran its course leaves its carry."""
         if completed and active.carry_after is not None:
-            self._carry[motor] = active.carry_after
+            self._carry[active.motor] = active.carry_after
         active.ended = True
         active.end_ns = t_ns
         self._due = None
-        if self._listener is not None:
-            self._emit(
-                InstructionStopped(
-                    t_ns,
-                    current.index,
-                    motor,
-                    active.instruction,
-                    run,
-                    steps,
-                    self._base[motor],
-                    why,
-                )
+
+    def _emit_stopped(  # noqa: PLR0917 (the event's fields, in its order)
+        self,
+        current: _Set,
+        active: _Active,
+        t_ns: int,
+        run: Run | None,
+        steps: int,
+        counter: int,
+        why: StopReason,
+    ) -> None:
+        self._emit(
+            InstructionStopped(
+                t_ns, current.index, active.motor, active.instruction, run, steps, counter, why
             )
+        )
 
     def _counter(self, motor: Motor) -> int:
         run = self._runs[motor]
@@ -777,25 +785,10 @@ class Engine:
         if not completed and active.instruction.rotation is not Rotation.STOP:
             state = self._take_state(motor, t_ns)
             self._pending[motor] = None if state.at_rest else state
-        if completed and active.carry_after is not None:
-            self._carry[motor] = active.carry_after
-        active.ended = True
-        active.end_ns = t_ns
-        self._due = None
+        self._close(active, t_ns, completed)
         if self._listener is not None:
             steps = sum(run.steps_until(t_ns) for run in active.ramp_runs)
-            self._emit(
-                InstructionStopped(
-                    t_ns,
-                    current.index,
-                    motor,
-                    active.instruction,
-                    None,
-                    steps,
-                    self._counter(motor),
-                    why,
-                )
-            )
+            self._emit_stopped(current, active, t_ns, None, steps, self._counter(motor), why)
 
     def _emit(self, event: Event) -> None:
         if self._listener is not None:
