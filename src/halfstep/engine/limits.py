@@ -192,6 +192,12 @@ class Walk:
     def checked(self) -> bool:
         return any(b is not None for b in self.limits)
 
+    def _checks(self, instruction: Instruction, limits: Bounds | None) -> bool:
+        """Whether a move of ``instruction`` is checked at the line (refused past a
+        limit) rather than only clipped: one with an end of its own, while checking,
+        before the first error."""
+        return limits is not None and self.checking and has_end(instruction) and self.error is None
+
     def plan(self, instruction: Instruction, motor: Motor, t0_ns: int) -> _Move:
         """One new move of the walk, checked if it has an end of its own."""
         tail = self.tail
@@ -213,7 +219,8 @@ class Walk:
         )
         limits = self.limits[motor]
         position = tail.positions[motor]
-        if limits is not None and self.checking and has_end(instruction) and self.error is None:
+        if self._checks(instruction, limits):
+            assert limits is not None
             assert planned.count is not None
             self.error = limit_error(motor, position + planned.direction * planned.count, limits)
         planned, _ = clip(planned, limits, position, t0_ns, interval_ns)
@@ -239,9 +246,7 @@ class Walk:
         state = _cut(tail.motions[motor], t0_ns) if moves_motor else None
         limits = self.limits[motor]
         position = tail.positions[motor]
-        checked = (
-            limits is not None and self.checking and has_end(instruction) and self.error is None
-        )
+        checked = self._checks(instruction, limits)
         planned = plan_motor(
             instruction,
             self.arm[motor],
