@@ -68,6 +68,20 @@ class PlayResult:
     stop_ns: int | None = None  # when the stop was sent, if it was
     interrupted: bool = False
 
+    def record(
+        self, line: ScriptLine, sent_ns: int, reply: Reply, out: TextIO, *, keep_going: bool
+    ) -> bool:
+        """Keep and print one reply (live or dry alike); True when it stops the play."""
+        self.played.append((line, sent_ns, reply))
+        out.write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
+        if not isinstance(reply, Error):
+            return False
+        self.rejected = True
+        if keep_going:
+            return False
+        self.stopped_at = line
+        return True
+
     def timed(self) -> list[TimedCommand]:
         commands = [TimedCommand(line.number, t_ns, line.command) for line, t_ns, _ in self.played]
         if self.stop_ns is not None:
@@ -154,12 +168,7 @@ def play_live(
         replies = client.send_many([line.command.encode("latin-1") for line in batch])
         progress.clear()
         for line, reply in zip(batch, replies, strict=True):
-            result.played.append((line, sent_ns, reply))
-            out.write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
-            if isinstance(reply, Error):
-                result.rejected = True
-                if not keep_going:
-                    result.stopped_at = line
+            result.record(line, sent_ns, reply, out, keep_going=keep_going)
         out.flush()
         index = end
         if result.stopped_at is not None:
@@ -186,15 +195,10 @@ def play_dry(
     result = PlayResult()
     for line in script:
         reply = session.answer(line.command, line.t_ns)
-        result.played.append((line, line.t_ns, reply))
-        out.write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
-        if isinstance(reply, Error):
-            result.rejected = True
-            if not keep_going:
-                result.stopped_at = line
-                result.stop_ns = line.t_ns
-                session.answer(EMPTY_STOP, line.t_ns)
-                break
+        if result.record(line, line.t_ns, reply, out, keep_going=keep_going):
+            result.stop_ns = line.t_ns
+            session.answer(EMPTY_STOP, line.t_ns)
+            break
     out.flush()
     return result
 
