@@ -112,3 +112,14 @@ def test_a_reply_without_correlation_data_is_said_and_costs_no_cpu(
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     assert cpu < 2.0, f"{cpu:.2f} s of CPU while waiting 4 s"
     assert "correlation data" in result.stderr
+
+
+@pytest.mark.parametrize("port", ["0", "70000"])
+def test_a_bad_broker_port_is_refused(port: str) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "halfstep", "fleet", "--broker-port", port, "list"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr == f"halfstep: --broker-port must be between 1 and 65535, got {port}\n"
+    assert result.stdout == ""

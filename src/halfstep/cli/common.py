@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import TextIO
 
+from halfstep.errors import HalfstepError
+
 EXIT_OK = 0
 EXIT_INVALID = 1  # check found an invalid line; send got an ERR
 EXIT_USAGE = 2  # bad options, unreadable or malformed files
@@ -30,6 +32,13 @@ def say_reading_stdin(what: str, stdin: TextIO | None = None) -> None:
         at_terminal = False
     if at_terminal:
         note(f"reading {what} from standard input (the terminal); Ctrl-D ends, Ctrl-C leaves")
+
+
+def checked_port(option: str, port: int, *, low: int = 0) -> int:
+    """``port`` given as ``option``, if it is one (``low`` to 65535; 0: any free one)."""
+    if not low <= port <= 65535:
+        raise HalfstepError(f"{option} must be between {low} and 65535, got {port}")
+    return port
 
 
 def add_config_option(parser: argparse.ArgumentParser) -> None:

@@ -28,6 +28,7 @@ from halfstep.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_INVALID,
     EXIT_OK,
+    checked_port,
     note,
     subparser,
 )
@@ -141,11 +142,7 @@ def _settings(args: argparse.Namespace) -> MqttSettings:
     if args.broker is not None:
         settings = replace(settings, host=args.broker)
     if args.broker_port is not None:
-        if not 1 <= args.broker_port <= 65535:
-            raise HalfstepError(
-                f"--broker-port must be between 1 and 65535, got {args.broker_port}"
-            )
-        settings = replace(settings, port=args.broker_port)
+        settings = replace(settings, port=checked_port("--broker-port", args.broker_port, low=1))
     if args.prefix is not None:
         if not is_topic_prefix(args.prefix):
             raise HalfstepError(

@@ -26,7 +26,13 @@ from decimal import Decimal
 from typing import TYPE_CHECKING
 
 from halfstep import __version__
-from halfstep.cli.common import EXIT_OK, EXIT_USAGE, add_config_option, subparser
+from halfstep.cli.common import (
+    EXIT_OK,
+    EXIT_USAGE,
+    add_config_option,
+    checked_port,
+    subparser,
+)
 from halfstep.config import Config, RealtimeMode, check_endstops, host_name, load_config
 from halfstep.config.table import values
 from halfstep.errors import HalfstepError
@@ -150,9 +156,7 @@ def _settings(args: argparse.Namespace) -> Config:
     if args.host is not None:
         server = replace(server, host=args.host)
     if args.port is not None:
-        if not 0 <= args.port <= 65535:
-            raise HalfstepError(f"--port must be between 0 and 65535, got {args.port}")
-        server = replace(server, port=args.port)
+        server = replace(server, port=checked_port("--port", args.port))
     if (args.tls_cert is None) != (args.tls_key is None):
         raise HalfstepError("--tls-cert and --tls-key go together: give both")
     if args.tls_cert is not None:
@@ -175,9 +179,7 @@ def _settings(args: argparse.Namespace) -> Config:
     robot = args.robot or config.robot
     http = config.http
     if args.http_port is not None:
-        if not 0 <= args.http_port <= 65535:
-            raise HalfstepError(f"--http-port must be between 0 and 65535, got {args.http_port}")
-        http = replace(http, port=args.http_port)
+        http = replace(http, port=checked_port("--http-port", args.http_port))
     if args.no_http:
         http = replace(http, enabled=False)
     if args.allow_host:
