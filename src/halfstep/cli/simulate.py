@@ -150,13 +150,14 @@ def run_script(
     """
     listener = tracer(arm, write) if trace else None
     if any(switches):
-        return _run_with_switches(
+        session = _run_with_switches(
             script, arm, write, switches, listener=listener, until_ns=until_ns, rate=max_step_rate
         )
-    session = Session(arm, max_step_rate=max_step_rate, robot=False, listener=listener)
-    for line in script:
-        reply = session.answer(line.command, line.t_ns)
-        write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
+    else:
+        session = Session(arm, max_step_rate=max_step_rate, robot=False, listener=listener)
+        for line in script:
+            reply = session.answer(line.command, line.t_ns)
+            write(f"{format_seconds(line.t_ns)} {format_reply(reply)}\n")
     engine = session.engine
     if until_ns is not None and until_ns > engine.now_ns:
         engine.advance(until_ns)
@@ -177,7 +178,7 @@ def _run_with_switches(
     listener: Listener | None,
     until_ns: int | None,
     rate: int | None,
-) -> Engine:
+) -> Session:
     """The script with the simulated robot's switches, so ``HOME`` homes.
 
     A switch is found by the motor's steps, so this runs the simulated
@@ -239,10 +240,7 @@ def _run_with_switches(
             write(f"{format_seconds(clock[0])} # HOME still under way: given up\n")
     if until_ns is not None:
         run_to(until_ns)
-    engine = session.engine
-    if until_ns is not None and until_ns > engine.now_ns:
-        engine.advance(until_ns)
-    return engine
+    return session
 
 
 _EPILOG = """\
