@@ -12,6 +12,12 @@ import pytest
 from .conftest import TIMEOUT_S, ServeFn
 
 
+def _web_port(serve: ServeFn) -> int:
+    """A server with its web panel up (after the test's patches): the panel's port."""
+    port: int = serve().start_web().address[1]
+    return port
+
+
 def _closed_within(sock: socket.socket, seconds: float) -> bool:
     sock.settimeout(seconds)
     try:
@@ -57,9 +63,7 @@ def test_a_request_naming_websocket_does_not_switch_off_the_header_deadline(
     from halfstep.server import httpwatch
 
     monkeypatch.setattr(httpwatch, "HEADER_TIMEOUT_S", 0.3)
-    rig = serve()
-    web = rig.start_web()
-    port = web.address[1]
+    port = _web_port(serve)
     with socket.create_connection(("127.0.0.1", port), TIMEOUT_S) as sock:
         sock.sendall(first % port)
         head = _read_response(sock)
@@ -79,9 +83,7 @@ def test_a_chunked_body_has_a_deadline_too(monkeypatch: pytest.MonkeyPatch, serv
     # The cut body is logged as "Connection lost (answered 404)" through quiet's
     # summary: one of its own, so later tests' first lines are not summed away.
     monkeypatch.setattr(quiet, "_bad", Summary(quiet.log, "bad HTTP requests"))
-    rig = serve()
-    web = rig.start_web()
-    port = web.address[1]
+    port = _web_port(serve)
     with socket.create_connection(("127.0.0.1", port), TIMEOUT_S) as sock:
         sock.sendall(
             b"POST /login HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n"
@@ -105,9 +107,7 @@ def test_an_upgraded_websocket_outlives_the_header_deadline(
     from halfstep.server import httpwatch
 
     monkeypatch.setattr(httpwatch, "HEADER_TIMEOUT_S", 0.3)
-    rig = serve()
-    web = rig.start_web()
-    port = web.address[1]
+    port = _web_port(serve)
     with socket.create_connection(("127.0.0.1", port), TIMEOUT_S) as sock:
         sock.sendall(
             b"GET /ws?status=0 HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
@@ -129,9 +129,7 @@ def test_a_whole_chunked_body_leaves_the_connection_alive(
 
     monkeypatch.setattr(httpwatch, "BODY_TIMEOUT_S", 0.3)
     monkeypatch.setattr(httpwatch, "HEADER_TIMEOUT_S", 0.3)
-    rig = serve()
-    web = rig.start_web()
-    port = web.address[1]
+    port = _web_port(serve)
     with socket.create_connection(("127.0.0.1", port), TIMEOUT_S) as sock:
         sock.sendall(
             b"POST /login HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n"
@@ -153,9 +151,7 @@ def test_an_idle_keep_alive_connection_is_closed_soon(
     from halfstep.web import app
 
     monkeypatch.setattr(app, "KEEPALIVE_TIMEOUT_S", 0.3, raising=False)
-    rig = serve()
-    web = rig.start_web()
-    port = web.address[1]
+    port = _web_port(serve)
     with socket.create_connection(("127.0.0.1", port), TIMEOUT_S) as sock:
         sock.sendall(b"GET /login HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % port)
         _read_response(sock)
