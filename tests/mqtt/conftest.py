@@ -21,6 +21,18 @@ def broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Broker]:
         running.kill()
 
 
+def wait_online(broker: Broker, *instances: str) -> None:
+    """Until each of these arms' bridges has said ``online`` on ``broker``."""
+    peer = Peer(broker.port)
+    try:
+        for instance in instances:
+            peer.subscribe(f"halfstep/{instance}/availability")
+        for instance in instances:
+            peer.wait_value(f"halfstep/{instance}/availability", b"online")
+    finally:
+        peer.close()
+
+
 def bridged(folder: Path, broker: Broker, instance: str, *args: str, **mqtt: object) -> LoggedServe:
     """``halfstep serve`` with an ``[mqtt]`` table for ``broker``."""
     config = folder / f"{instance}.toml"

@@ -14,7 +14,7 @@ import pytest
 from rigs.serve_process import LoggedServe
 
 from .broker import Broker, Peer
-from .conftest import bridged
+from .conftest import bridged, wait_online
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 
@@ -23,10 +23,7 @@ def test_broker_killed_and_restarted_mid_run(tmp_path: Path) -> None:
     broker = Broker(tmp_path)
     serve = bridged(tmp_path, broker, "phoenix", "--no-http", interval_ms=50)
     try:
-        peer = Peer(broker.port)
-        peer.subscribe("halfstep/phoenix/#")
-        peer.wait_value("halfstep/phoenix/availability", b"online")
-        peer.close()
+        wait_online(broker, "phoenix")
         assert serve.ask("C!W!1,R,H,42,1") == ["OK"]  # 42 ms
         deadline = time.monotonic() + 10
         while not serve.ask("I!!")[0].startswith("OK 0:0 1:42 "):
@@ -125,10 +122,7 @@ def test_a_broker_that_stops_answering_mid_run(tmp_path: Path) -> None:
     broker = Broker(tmp_path)
     serve = bridged(tmp_path, broker, "stuck", "--no-http", interval_ms=20)
     try:
-        peer = Peer(broker.port)
-        peer.subscribe("halfstep/stuck/availability")
-        peer.wait_value("halfstep/stuck/availability", b"online")
-        peer.close()
+        wait_online(broker, "stuck")
         assert serve.ask("C!W!0,L,H,100000,1|1,L,H,100000,1") == ["OK"]  # state changes a lot
         assert broker.process is not None
         broker.process.send_signal(signal.SIGSTOP)  # its socket open, nobody reading
@@ -176,10 +170,7 @@ def test_state_dropped_while_the_broker_stalls_is_sent_once_it_answers(tmp_path:
     broker = Broker(tmp_path)
     serve = bridged(tmp_path, broker, "stall", "--no-http", interval_ms=10)
     try:
-        peer = Peer(broker.port)
-        peer.subscribe("halfstep/stall/availability")
-        peer.wait_value("halfstep/stall/availability", b"online")
-        peer.close()
+        wait_online(broker, "stall")
         moves = "|".join(f"{m},L,H,100000,1" for m in range(6))
         assert serve.ask(f"C!W!{moves}") == ["OK"]
         assert broker.process is not None

@@ -17,7 +17,7 @@ import pytest
 from rigs.serve_process import LoggedServe
 
 from .broker import Broker, Peer
-from .conftest import bridged
+from .conftest import bridged, wait_online
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 NAMES = ("arm-a", "arm-b", "arm-c")
@@ -29,11 +29,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory, broker: Broker) -> Iterator[
     arms = [bridged(folder, broker, NAMES[0], "--http-port", "0")]
     arms += [bridged(folder, broker, name, "--no-http") for name in NAMES[1:]]
     try:
-        peer = Peer(broker.port)
-        peer.subscribe("halfstep/+/availability")
-        for name in NAMES:
-            peer.wait_value(f"halfstep/{name}/availability", b"online")
-        peer.close()
+        wait_online(broker, *NAMES)
         yield arms
     finally:
         for arm in arms:
