@@ -11,13 +11,23 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from rigs.core_server import refused_port, server
-from rigs.serve_process import LoggedServe
+from rigs.serve_process import STARTUP, LoggedServe, Serve
 
-__all__ = ["chain_is_empty", "fresh", "refused_port", "serve", "server", "still"]
+__all__ = [
+    "chain_is_empty",
+    "fields",
+    "fresh",
+    "refused_port",
+    "serve",
+    "serve_with",
+    "server",
+    "still",
+]
 
 
 @pytest.fixture(scope="module")
@@ -52,3 +62,23 @@ def still(serve: LoggedServe) -> tuple[int, ...]:
     time.sleep(0.2)
     assert serve.counters() == first, "a motor still turns"
     return first
+
+
+def serve_with(tmp_path: Path, config_text: str) -> tuple[Serve, tuple[str, int]]:
+    """``halfstep serve`` (no panel, any free port) with this configuration, and
+    its TCP address once it listens."""
+    config = tmp_path / "arm.toml"
+    config.write_text(config_text, encoding="utf-8")
+    process = Serve("--port", "0", "--no-http", "--config", str(config))
+    try:
+        match = process.wait_log(STARTUP)
+    except BaseException:
+        process.close()
+        raise
+    return process, (match["host"], int(match["port"]))
+
+
+def fields(line: str) -> dict[str, str]:
+    """A ``STATUS`` reply's ``name=value`` fields."""
+    assert line.startswith("OK "), line
+    return dict(field.split("=", 1) for field in line[3:].split(" "))

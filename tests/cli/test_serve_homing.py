@@ -13,33 +13,22 @@ from pathlib import Path
 
 import pytest
 
-from rigs.serve_process import STARTUP, Serve, connect
+from rigs.serve_process import Serve, connect
+
+from .conftest import fields, serve_with
 
 # 0.2 ms a half-step: the seek (1200 at period 2) takes about half a second.
 CONFIG = '[motor.1]\ninterval = 0.0002\nendstop = -1200\nhome = "L"\nmax = 500\n'
 
 
-def serve(tmp_path: Path, text: str) -> tuple[Serve, tuple[str, int]]:
-    config = tmp_path / "arm.toml"
-    config.write_text(text, encoding="utf-8")
-    process = Serve("--port", "0", "--no-http", "--config", str(config))
-    match = process.wait_log(STARTUP)
-    return process, (match["host"], int(match["port"]))
-
-
 @pytest.fixture
 def served(tmp_path: Path) -> Iterator[tuple[Serve, tuple[str, int]]]:
-    process, address = serve(tmp_path, CONFIG)
+    process, address = serve_with(tmp_path, CONFIG)
     try:
         yield process, address
         assert process.stop() == 0
     finally:
         process.close()
-
-
-def fields(line: str) -> dict[str, str]:
-    assert line.startswith("OK "), line
-    return dict(field.split("=", 1) for field in line[3:].split(" "))
 
 
 def wait_still(client: object, motor: int, timeout_s: float = 10.0) -> dict[str, str]:
@@ -76,7 +65,7 @@ def test_a_stop_from_another_connection_cancels_a_home(
     tmp_path: Path,
 ) -> None:
     # No switch within reach: the seek goes on until the stop.
-    process, address = serve(tmp_path, CONFIG.replace("-1200", "-10000000"))
+    process, address = serve_with(tmp_path, CONFIG.replace("-1200", "-10000000"))
     homing, other = connect(address), connect(address)
     try:
         homing.send("HOME\n")
@@ -100,7 +89,7 @@ def test_a_stop_from_another_connection_cancels_a_home(
 
 
 def test_home_on_start(tmp_path: Path) -> None:
-    process, address = serve(tmp_path, CONFIG + "[homing]\non_start = true\n")
+    process, address = serve_with(tmp_path, CONFIG + "[homing]\non_start = true\n")
     try:
         process.wait_log("homing at start-up: every motor with a switch is homed")
         client = connect(address)
@@ -169,7 +158,7 @@ def test_the_home_command_and_the_client(served: tuple[Serve, tuple[str, int]]) 
 def test_ctrl_c_in_halfstep_home_cancels_the_homing(tmp_path: Path) -> None:
     import signal
 
-    process, (host, port) = serve(tmp_path, CONFIG.replace("-1200", "-10000000"))
+    process, (host, port) = serve_with(tmp_path, CONFIG.replace("-1200", "-10000000"))
     other = connect((host, port))
     home = subprocess.Popen(
         [sys.executable, "-m", "halfstep", "home", "--host", host, "--port", str(port)],

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from rigs.serve_process import STARTUP, Serve, connect
+from rigs.serve_process import Serve, connect
+
+from .conftest import fields, serve_with
 
 # 0.2 ms a half-step: the U move reaches its limit in 0.1 s.
 CONFIG = "[motor.1]\ninterval = 0.0002\nmax = 500\n"
@@ -17,20 +19,12 @@ CONFIG = "[motor.1]\ninterval = 0.0002\nmax = 500\n"
 
 @pytest.fixture
 def served(tmp_path: Path) -> Iterator[tuple[Serve, tuple[str, int]]]:
-    config = tmp_path / "arm.toml"
-    config.write_text(CONFIG, encoding="utf-8")
-    process = Serve("--port", "0", "--no-http", "--config", str(config))
+    process, address = serve_with(tmp_path, CONFIG)
     try:
-        match = process.wait_log(STARTUP)
-        yield process, (match["host"], int(match["port"]))
+        yield process, address
         assert process.stop() == 0
     finally:
         process.close()
-
-
-def fields(line: str) -> dict[str, str]:
-    assert line.startswith("OK "), line
-    return dict(field.split("=", 1) for field in line[3:].split(" "))
 
 
 def test_home_here_then_a_soft_limit_over_tcp(served: tuple[Serve, tuple[str, int]]) -> None:
