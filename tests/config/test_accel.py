@@ -12,11 +12,11 @@ from halfstep.errors import ConfigError
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import MOTORS, Motor
 
+from .files import write_config
+
 
 def _load(tmp_path: Path, text: str) -> Config:
-    path = tmp_path / "arm.toml"
-    path.write_text(text, encoding="utf-8")
-    return load_config(path)
+    return load_config(write_config(tmp_path, text))
 
 
 def test_no_accel_means_no_ramps(tmp_path: Path) -> None:

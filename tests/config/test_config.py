@@ -18,18 +18,14 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import Motor
 from halfstep.robots.registry import ROBOT_NAMES
 
+from .files import write_config
+
 SCALE = Fraction(4096, 360)
 NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
 
 
-def _write(tmp_path: Path, text: str) -> Path:
-    path = tmp_path / "arm.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def _error(tmp_path: Path, text: str) -> str:
-    path = _write(tmp_path, text)
+    path = write_config(tmp_path, text)
     with pytest.raises(ConfigError) as caught:
         load_config(path)
     message = str(caught.value)
@@ -58,14 +54,14 @@ def test_the_defaults() -> None:
 
 
 def test_an_empty_file_keeps_every_default(tmp_path: Path) -> None:
-    config = load_config(_write(tmp_path, "# nothing here\n"))
+    config = load_config(write_config(tmp_path, "# nothing here\n"))
     assert config.arm == DEFAULT_ARM
     assert config.robot == "sim"
     assert config.source == str(tmp_path / "arm.toml")
 
 
 def test_an_empty_motor_table_keeps_its_defaults(tmp_path: Path) -> None:
-    assert load_config(_write(tmp_path, "[motor.3]\n")).arm == DEFAULT_ARM
+    assert load_config(write_config(tmp_path, "[motor.3]\n")).arm == DEFAULT_ARM
 
 
 # -- each key ------------------------------------------------------------------
@@ -73,7 +69,7 @@ def test_an_empty_motor_table_keeps_its_defaults(tmp_path: Path) -> None:
 
 def test_each_motor_key_and_only_that_key_changes(tmp_path: Path) -> None:
     config = load_config(
-        _write(
+        write_config(
             tmp_path,
             'robot = "sim"\n'
             "[motor.0]\n"
@@ -98,7 +94,7 @@ def test_each_motor_key_and_only_that_key_changes(tmp_path: Path) -> None:
 
 
 def test_a_zero_degree_scale_makes_unit_d_an_error(tmp_path: Path) -> None:
-    arm = load_config(_write(tmp_path, "[motor.1]\nhalfsteps_per_degree = 0\n")).arm
+    arm = load_config(write_config(tmp_path, "[motor.1]\nhalfsteps_per_degree = 0\n")).arm
     assert not arm[Motor.SHOULDER].has_degrees
     parse("0,L,D,10,1", arm)
     with pytest.raises(Exception, match="degree scale"):
@@ -120,13 +116,13 @@ def test_a_zero_degree_scale_makes_unit_d_an_error(tmp_path: Path) -> None:
 def test_numbers_are_read_exactly(
     tmp_path: Path, text: str, interval: Fraction, period: str, interval_ns: int
 ) -> None:
-    spec = load_config(_write(tmp_path, f"[motor.4]\ninterval = {text}\n")).arm[Motor.HAND]
+    spec = load_config(write_config(tmp_path, f"[motor.4]\ninterval = {text}\n")).arm[Motor.HAND]
     assert spec.interval == interval  # a float would not be: Fraction(0.0003) != 3/10000
     assert spec.interval_ns(Decimal(period)) == interval_ns
 
 
 def test_a_degree_scale_is_read_exactly(tmp_path: Path) -> None:
-    spec = load_config(_write(tmp_path, "[motor.0]\nhalfsteps_per_degree = 11.3778\n")).arm[0]
+    spec = load_config(write_config(tmp_path, "[motor.0]\nhalfsteps_per_degree = 11.3778\n")).arm[0]
     assert spec.halfsteps_per_degree == Fraction(113_778, 10_000)
 
 
@@ -196,7 +192,7 @@ def test_an_out_of_range_value_is_shown(tmp_path: Path) -> None:
 
 def test_the_limits_themselves_are_allowed(tmp_path: Path) -> None:
     arm = load_config(
-        _write(
+        write_config(
             tmp_path,
             f'[motor.0]\ninterval = 0.000001\nhalfsteps_per_degree = 1000000\nname = "{"n" * 40}"\n'
             "[motor.1]\ninterval = 3600\nhalfsteps_per_degree = 0\n",
@@ -272,7 +268,7 @@ def test_timing_keys_are_named_when_unknown(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("value", "lead_ns"), [("0", 0), ("2.5", 2_500_000), ("1000", 10**9)])
 def test_the_lead_is_given_in_milliseconds(tmp_path: Path, value: str, lead_ns: int) -> None:
-    config = load_config(_write(tmp_path, f"[timing]\nlead_ms = {value}\n"))
+    config = load_config(write_config(tmp_path, f"[timing]\nlead_ms = {value}\n"))
     assert config.timing.lead_ns == lead_ns
 
 

@@ -10,22 +10,10 @@ import pytest
 
 from halfstep.config import load_config
 from halfstep.config.sim import SimSettings, SimSwitch
-from halfstep.errors import ConfigError
 from halfstep.protocol.arm import HomeSpec
 from halfstep.protocol.model import Motor
 
-
-def _load(tmp_path: Path, text: str) -> Path:
-    path = tmp_path / "arm.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
-def _error(tmp_path: Path, text: str) -> str:
-    path = _load(tmp_path, text)
-    with pytest.raises(ConfigError) as caught:
-        load_config(path)
-    return str(caught.value).removeprefix(f"{path}: ")
+from .files import config_error, write_config
 
 
 def test_no_switch_by_default() -> None:
@@ -37,7 +25,7 @@ def test_no_switch_by_default() -> None:
 
 
 def test_defaults(tmp_path: Path) -> None:
-    config = load_config(_load(tmp_path, '[motor.1]\nendstop = -1200\nhome = "L"\n'))
+    config = load_config(write_config(tmp_path, '[motor.1]\nendstop = -1200\nhome = "L"\n'))
     assert config.arm[Motor(1)].home == HomeSpec(-1, Decimal(2), 100, None)
     assert config.arm.switches == (Motor(1),)
     sim = config.robot_settings["sim"]
@@ -51,7 +39,7 @@ def test_every_key(tmp_path: Path) -> None:
         '[motor.2]\nendstop = 300\nhome = "R"\nhome_period = 1.5\nhome_backoff = 40\n'
         "home_travel = 5000\nhome_position = 12\n"
     )
-    spec = load_config(_load(tmp_path, text)).arm[Motor(2)]
+    spec = load_config(write_config(tmp_path, text)).arm[Motor(2)]
     assert spec.home == HomeSpec(1, Decimal("1.5"), 40, 5000)
     assert spec.home.touch_period == Decimal(3)
     assert spec.home.touch_travel == 80
@@ -60,7 +48,7 @@ def test_every_key(tmp_path: Path) -> None:
 
 def test_travel_defaults_to_the_range_and_a_back_off(tmp_path: Path) -> None:
     text = '[motor.1]\nendstop = -1200\nhome = "L"\nmin = -1000\nmax = 500\nhome_backoff = 50\n'
-    home = load_config(_load(tmp_path, text)).arm[Motor(1)].home
+    home = load_config(write_config(tmp_path, text)).arm[Motor(1)].home
     assert home is not None
     assert home.travel == 1550
 
@@ -71,7 +59,7 @@ def test_home_order_and_on_start(tmp_path: Path) -> None:
         '[motor.2]\nendstop = 3\nhome = "R"\n'
         "[homing]\nhome_order = [[1, 2], [0]]\non_start = true\n"
     )
-    config = load_config(_load(tmp_path, text))
+    config = load_config(write_config(tmp_path, text))
     assert config.arm.home_order == ((Motor(1), Motor(2)), (Motor(0),))
     assert config.arm.homing_groups() == [(Motor(1), Motor(2)), (Motor(0),)]
     assert config.arm.homing_groups((Motor(0), Motor(2))) == [(Motor(2),), (Motor(0),)]
@@ -80,7 +68,7 @@ def test_home_order_and_on_start(tmp_path: Path) -> None:
 
 def test_the_default_order_is_by_motor_number(tmp_path: Path) -> None:
     text = '[motor.4]\nendstop = 1\nhome = "R"\n[motor.1]\nendstop = 2\nhome = "R"\n'
-    arm = load_config(_load(tmp_path, text)).arm
+    arm = load_config(write_config(tmp_path, text)).arm
     assert arm.homing_groups() == [(Motor(1),), (Motor(4),)]
 
 
@@ -135,4 +123,4 @@ ONE = '[motor.1]\nendstop = -10\nhome = "L"\n'
     ],
 )
 def test_errors(tmp_path: Path, text: str, message: str) -> None:
-    assert _error(tmp_path, text).startswith(message)
+    assert config_error(tmp_path, text).startswith(message)

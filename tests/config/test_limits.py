@@ -7,21 +7,9 @@ from pathlib import Path
 import pytest
 
 from halfstep.config import load_config
-from halfstep.errors import ConfigError
 from halfstep.protocol.model import Motor
 
-
-def _load(tmp_path: Path, text: str) -> Path:
-    path = tmp_path / "arm.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
-def _error(tmp_path: Path, text: str) -> str:
-    path = _load(tmp_path, text)
-    with pytest.raises(ConfigError) as caught:
-        load_config(path)
-    return str(caught.value).removeprefix(f"{path}: ")
+from .files import config_error, write_config
 
 
 def test_no_limits_by_default() -> None:
@@ -37,14 +25,16 @@ def test_no_limits_by_default() -> None:
 
 def test_the_keys_are_read(tmp_path: Path) -> None:
     text = '[motor.1]\nmin = -1200\nmax = 500\nlimits = "always"\nhome_position = -3\n'
-    arm = load_config(_load(tmp_path, text)).arm
+    arm = load_config(write_config(tmp_path, text)).arm
     spec = arm[Motor.SHOULDER]
     assert (spec.min, spec.max, spec.limits_always, spec.home_position) == (-1200, 500, True, -3)
     assert arm[Motor.BASE].min is None
 
 
 def test_one_bound_is_enough_and_min_may_equal_max(tmp_path: Path) -> None:
-    arm = load_config(_load(tmp_path, "[motor.2]\nmax = 0\n[motor.3]\nmin = 0\nmax = 0\n")).arm
+    arm = load_config(
+        write_config(tmp_path, "[motor.2]\nmax = 0\n[motor.3]\nmin = 0\nmax = 0\n")
+    ).arm
     assert (arm[Motor.ELBOW].min, arm[Motor.ELBOW].max) == (None, 0)
     assert (arm[Motor.WRIST].min, arm[Motor.WRIST].max) == (0, 0)
     assert not arm[Motor.ELBOW].limits_always
@@ -80,4 +70,4 @@ def test_one_bound_is_enough_and_min_may_equal_max(tmp_path: Path) -> None:
     ],
 )
 def test_a_bad_value_names_the_file_and_the_key(tmp_path: Path, body: str, message: str) -> None:
-    assert _error(tmp_path, f"[motor.1]\n{body}\n") == message
+    assert config_error(tmp_path, f"[motor.1]\n{body}\n") == message
