@@ -196,31 +196,30 @@ def _fit_ramp(window: _Window, previous: int, limit: int, guess: int) -> Segment
     best_count, best_interval = _extend(window, previous, guess, limit)
     best_add = guess
     tried = {guess}
+
+    def try_estimate(estimate: Fraction) -> None:
+        """Try the two whole adds nearest ``estimate``; keep the one that fits most."""
+        nonlocal best_count, best_interval, best_add
+        for add in (math.floor(estimate), math.ceil(estimate)):
+            if MIN_ADD <= add <= MAX_ADD and add not in tried:
+                tried.add(add)
+                count, interval = _extend(window, previous, add, limit)
+                if count > best_count:
+                    best_count, best_interval, best_add = count, interval, add
+
     if best_count < 3 and limit >= 2 and window.fill(2) == 2:
         # The spans below need three steps to start from: near rest, where
         # the intervals shrink fastest, the guess fits one or two. The second
         # difference of the step before and the next two is the add that
         # puts both on time (two steps always fit one segment).
         ex = window.exact
-        estimate = Fraction(ex[1] - 2 * ex[0] + window.before, window.scale)
-        for add in (math.floor(estimate), math.ceil(estimate)):
-            if MIN_ADD <= add <= MAX_ADD and add not in tried:
-                tried.add(add)
-                count, interval = _extend(window, previous, add, limit)
-                if count > best_count:
-                    best_count, best_interval, best_add = count, interval, add
+        try_estimate(Fraction(ex[1] - 2 * ex[0] + window.before, window.scale))
     span = max(1, best_count // 4)
     while best_count < limit and best_count >= 2 * span + 1 and 2 * span + 1 <= limit:
         if window.fill(2 * span + 1) < 2 * span + 1:
             break
         ex = window.exact
-        estimate = Fraction(ex[2 * span] - 2 * ex[span] + ex[0], span * span * window.scale)
-        for add in (math.floor(estimate), math.ceil(estimate)):
-            if MIN_ADD <= add <= MAX_ADD and add not in tried:
-                tried.add(add)
-                count, interval = _extend(window, previous, add, limit)
-                if count > best_count:
-                    best_count, best_interval, best_add = count, interval, add
+        try_estimate(Fraction(ex[2 * span] - 2 * ex[span] + ex[0], span * span * window.scale))
         span *= 2
     if best_count == 0:  # no interval fits (bounds clipped): take the step on time
         return Segment(window.hi[0] - previous, 1, 0)
