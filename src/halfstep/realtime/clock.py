@@ -9,12 +9,10 @@ a ``flush()``; all in the event loop's thread: nothing blocks, nothing locks.
 from __future__ import annotations
 
 import asyncio
-import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import TypeVar
 
-from halfstep.engine.plan import Halt
 from halfstep.engine.session import SETS_PER_TURN, Held, Outcome, Session, Waiting
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
@@ -22,10 +20,9 @@ from halfstep.protocol.model import Command
 from halfstep.protocol.replies import Error, Reply
 from halfstep.realtime.alarm import Alarm
 from halfstep.realtime.executor import CLOCK_STOPPED, SHUTTING_DOWN, Executor, StepClockStopped
+from halfstep.realtime.faults import halt_session, tell_fault, tell_lost, tell_silent
 from halfstep.realtime.host import Done, Fault, Report
 from halfstep.realtime.notes import note
-
-log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 Answer = Reply | asyncio.Future[Reply]
@@ -131,8 +128,7 @@ class StepClock:
             if isinstance(report, Done):
                 self.session.driver_done(report.runs)
             elif isinstance(report, Fault):
-                log.error("robot fault: %s", report.message)
-                self.session.robot_fault(report.message, self._clock_ns())
+                tell_fault(self.session, report.message, self._clock_ns())
         self.flush()
 
     def on_silent(self, why: str, progress: Mapping[int, int] | None) -> None:
@@ -140,11 +136,8 @@ class StepClock:
         fault, until ``R!!``), so ``I!!`` counts no further than it last said."""
         if self.dead is not None or self._stopping:
             return
-        log.error("the step process is not answering (%s): every motor is stopped", why)
         try:
-            self.session.robot_silent(
-                f"the step process is not answering ({why})", progress, self._clock_ns()
-            )
+            tell_silent(self.session, why, progress, self._clock_ns())
         except Exception as error:
             self._halt(error)
         self.flush()
@@ -152,11 +145,7 @@ class StepClock:
     def on_dead(self, why: str, progress: Mapping[int, int] | None = None) -> None:
         self.dead = why
         self._alarm.cancel()
-        try:
-            # Its runs count what it last said it made; the motors are uncertain.
-            self.session.robot_lost(f"the step clock stopped ({why})", progress, self._clock_ns())
-        except Exception:  # a bug: the motors must stop all the same
-            log.critical("could not account for the lost step process", exc_info=True)
+        tell_lost(self.session, why, progress, self._clock_ns())
         self._halt()  # the changes are not sent: there is no one to send them to
         self._settle(CLOCK_STOPPED)
 
@@ -205,14 +194,6 @@ class StepClock:
 
     def _halt(self, bug: Exception | None = None) -> None:
         """Every motor stops; for a ``bug``, ``Halt`` goes out before anything else."""
-        if bug is not None:
-            self._executor.send([Halt()])
-            log.critical("internal error; stopping every motor", exc_info=bug)
-        try:
-            self.session.halt(self._clock_ns())
-        except Exception:  # a bug too: the motors must stop all the same
-            log.critical("could not halt the engine cleanly", exc_info=True)
-            self.session.take_changes()
-            if self.dead is None:
-                self._executor.send([Halt()])
+        dead = self.dead is not None
+        halt_session(self.session, self._executor, self._clock_ns, bug=bug, dead=dead)
         self._send_changes()
