@@ -29,15 +29,8 @@ The stop state machine (``StopState``):
 - Any answer awaited for ``RETRY_NS`` is asked again (MCU responses are
   never sent again by the link).
 
-Homing runs (``start(run, to_switch=True)`` on a motor with a switch): the
-feed arms the endstop with the first segment (the run is ``sensed``). A
-``trsync_state`` with the endstop's reason, in ``IDLE`` or ``CUTTING``,
-means the MCU stopped the motor at the switch: ``POSITION``, and the run
-ends ``at_switch``. A sensed run whose steps are over is not reported at
-its last tick: once the endstop has sampled that step, it is disarmed and
-the trsync triggered (``REASON_HOMING_OVER``): ``TRIGGERED``, whose answer
-names the first reason (the endstop's: at the switch). A cut or a halt of
-a sensed run disarms the endstop first.
+Homing runs, which the MCU's endstop stops at the switch, and reading the
+switch are ``endstop.py``'s (``Switch``, the switch half of an ``Axis``).
 
 Invariants: ``base_pos`` plus the signed ``queued`` steps of ``runs`` is
 where the MCU's position will be once it has made every step sent; only
@@ -55,6 +48,7 @@ from enum import Enum
 from halfstep.config.klipper import KlipperMotor
 from halfstep.engine.plan import Run, RunCut
 from halfstep.protocol.model import Motor
+from halfstep.robots.klipper.endstop import Switch
 from halfstep.robots.klipper.feed import REASON_ENDSTOP, StepFeed
 from halfstep.robots.klipper.runstate import MS, AxisContext, RunState
 
@@ -72,10 +66,7 @@ SERVICE_NS = 5 * MS
 RETRY_NS = 250 * MS
 # trsync reasons (ours; the MCU only echoes them).
 REASON_CUT = 1
-REASON_STOP = 3  # (2, the dead man's, is feed.REASON_DEADMAN; 4, the endstop's, feed's)
-# A homing run's steps are over: the trigger asks the trsync whether the
-# endstop triggered it first (its answer then gives the endstop's reason).
-REASON_HOMING_OVER = 5
+REASON_STOP = 3  # (2: feed.REASON_DEADMAN; 4: feed.REASON_ENDSTOP; 5: endstop.REASON_HOMING_OVER)
 
 
 class StopState(Enum):
@@ -88,7 +79,7 @@ class StopState(Enum):
 
 
 @dataclass(slots=True)
-class Axis:
+class Axis(Switch):
     """One motor: a stepper and a trsync on the MCU, or unwired (counted by time)."""
 
     motor: Motor
@@ -114,22 +105,6 @@ class Axis:
         endstop = self.settings.endstop if self.settings is not None else None
         if endstop is not None:
             self.feed.pressed_value = endstop.pressed_value
-
-    @property
-    def endstop(self) -> int | None:
-        """The switch's endstop oid on the MCU, if the motor has a switch."""
-        return self.feed.endstop
-
-    @endstop.setter
-    def endstop(self, oid: int | None) -> None:
-        self.feed.endstop = oid
-
-    @property
-    def pressed(self) -> bool | None:
-        """Whether the switch read pressed when last asked (``None``: not asked, or none)."""
-        if self.switch_pin is None:
-            return None
-        return self.switch_pin == self.feed.pressed_value
 
     @property
     def oid(self) -> int:
@@ -231,8 +206,7 @@ class Axis:
             rs.halted = True
             if rs.limit is None or rs.limit > rs.queued:
                 rs.limit = rs.queued
-        if any(rs.sensed for rs in self.runs):
-            self.feed.disarm_endstop()
+        self._disarm_if_sensed()
         if self.feed.armed and any(rs.queued for rs in self.runs):
             if self.state not in (StopState.TRIGGERED, StopState.POSITION):
                 self._trigger(now_ns, REASON_STOP)
@@ -334,16 +308,6 @@ class Axis:
         self.positions_asked += 1
         self.ctx.send("stepper_get_position", oid=self.oid)
 
-    def ask_switch(self) -> None:
-        """Ask the MCU how the switch's pin reads (``endstop_query_state``)."""
-        if self.endstop is not None:
-            self.switch_pin = None
-            self.ctx.send("endstop_query_state", oid=self.endstop)
-
-    def on_endstop_state(self, pin_value: int) -> None:
-        """``endstop_state``: the switch's pin as the MCU reads it now."""
-        self.switch_pin = pin_value
-
     def _trigger(self, now_ns: int, reason: int) -> None:
         self.state = StopState.TRIGGERED
         self.asked_ns = now_ns
@@ -374,12 +338,7 @@ class Axis:
         was = self.state
         at_switch = reason == REASON_ENDSTOP
         if at_switch:
-            # The endstop stopped the motor at its switch (or before the stop
-            # asked for came): the homing run sensed ends there.
-            for rs in self.runs:
-                if rs.sensed:
-                    rs.at_switch = True
-                    break
+            self._mark_at_switch()
         if not clock32 and self.triggers_asked:
             # The answer to a trsync_trigger of ours: it counts only while we
             # wait for one; one that comes after (asked twice) is stale.
@@ -389,11 +348,7 @@ class Axis:
         if not self.feed.armed and was == StopState.IDLE:
             return  # a report for a trsync that was not ours to watch
         if at_switch and was in (StopState.IDLE, StopState.CUTTING):
-            # Stopped at the switch, not at a cut's tick: where is read.
-            self.feed.armed = False
-            if clock32 and self.ctx.sync.started:
-                self.stop_tick = self.ctx.sync.extend(clock32, now_ns)
-            self.stopped()
+            self._stopped_at_switch(clock32, now_ns)
             self.state = StopState.POSITION
             self._ask_position_now(now_ns)
             return
@@ -572,15 +527,9 @@ class Axis:
                 break
             if rs.limit and rs.tick_of(rs.limit) > now_tick - sync.rate * DONE_MARGIN_NS:
                 break
-            if rs.sensed:
-                # A homing run's steps are over: once the endstop has surely
-                # sampled the last, it is disarmed and the trsync asked whether
-                # it triggered (Klipper's own end of a homing move).
-                if rs.limit and rs.tick_of(rs.limit) + rs.sense_ticks > now_tick:
+            if rs.sensed:  # a homing run's: the trsync says whether the switch stopped it
+                if not self._homing_over(rs, now_tick, now_ns):
                     break
-                rs.halted = True
-                self.feed.disarm_endstop()
-                self._trigger(now_ns, REASON_HOMING_OVER)
                 return budget
             self.runs.popleft()
             self.base_pos += rs.sign * rs.queued
