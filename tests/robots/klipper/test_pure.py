@@ -1,6 +1,6 @@
 """The klipper driver's pure modules stay pure (docs/klipper.md, section 9).
 
-``axis``, ``feed``, ``fitting``, ``runstate``, ``report`` and the wire's ``codec``,
+``axis``, ``endstop``, ``feed``, ``fitting``, ``runstate``, ``report`` and the wire's ``codec``,
 ``transport`` and ``clocksync`` read no clock and touch no port: every
 instant is an argument. Checked on their source: no import of the clock,
 I/O or concurrency, and none of the driver's shell modules.
@@ -17,6 +17,7 @@ from halfstep.robots import klipper
 
 PURE = (
     "axis",
+    "endstop",
     "feed",
     "fitting",
     "runstate",

@@ -7,7 +7,8 @@ One module per job (docs/klipper.md, section 9, "Inside the driver"):
   ``clocksync`` (host time and MCU ticks) and ``fitting`` (a run's steps to
   ``queue_step`` commands), which import nothing beyond the standard
   library; ``settings``, ``runstate``, ``axis`` (each motor's runs and its
-  stop state machine), ``feed`` (its stepper and trsync on the MCU) and
+  stop state machine), ``endstop`` (its switch, and homing runs), ``feed``
+  (its stepper and trsync on the MCU) and
   ``report`` (the runs over, the fault), which use the project's own types;
 - the shell: ``hostclock`` (the one clock, and waiting on it), ``link`` (the
   serial port, which imports pyserial, the ``halfstep[klipper]`` extra, only
