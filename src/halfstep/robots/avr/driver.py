@@ -9,12 +9,10 @@ coils' idle time and the dead man. From then on:
 
 - A run becomes ``queue_run`` chunks (first tick, interval in ticks, count,
   add, direction), sent as its steps come within ``queue_ns``, the motor
-  whose next step is soonest first, a chunk at a time. A constant-rate run's
-  chunks have ``add = 0`` and keep every step within ``max_error_ns`` (at
-  least one tick) of its exact time. A ramped run (``run.motion``) is
-  fitted by ``engine.ramp_fit.queue_steps``: no step late, none more than
-  ``ramp_error_ns`` early (nor more than half
-  its interval), the interval changing by ``add`` each step; a ramp is a
+  whose next step is soonest first, a chunk at a time; ``chunks.py``
+  (``ChunkFitter``) fits each chunk, a ramped run's too (``run.motion``,
+  by ``engine.ramp_fit.queue_steps``; no step late, none more than
+  ``ramp_error_ns`` early nor more than half its interval): a ramp is a
   few dozen chunks (its first and last steps, far apart, one each).
   At most the board's ``QUEUE_DEPTH`` chunks a motor wait on the board.
 - A run ends (``RunDone``) at its last step's time: its steps are on the
@@ -46,17 +44,14 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from fractions import Fraction
 
 from halfstep.config.avr import AvrSettings
-from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
-from halfstep.engine.ramp_fit import TickClock, queue_steps
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.robots.avr.link import BoardLink
+from halfstep.robots.avr.chunks import ChunkFitter, RunState
 from halfstep.robots.base import RobotError
 from halfstep.robots.klipper.codec import Message
 
@@ -77,37 +72,22 @@ FAULTS = {
 
 
 @dataclass(slots=True)
-class _RunState:
-    run: Run
-    count: int | None  # the steps planned (a cut lowers it)
-    sent: int = 0  # steps sent to the board
-    start: int | None = None  # the motor's step counter before this run's first step
-    tick: int = 0  # a ramped run: the board's tick of step ``sent`` (once sent > 0)
-
-    def end_ns(self) -> int | None:
-        return None if self.count is None else self.run.step_ns(self.count)
-
-    def done(self, steps: int) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps)
-
-
-@dataclass(slots=True)
 class _Axis:
     motor: Motor
     wired: bool = True
-    runs: deque[_RunState] = field(default_factory=deque)
+    runs: deque[RunState] = field(default_factory=deque)
     counter: int = 0  # the board's step counter once every chunk sent is made
     chunks: int = 0  # chunks sent since the last stop
     done: int = 0  # chunks the board has finished since then
     done_mod: int = 0  # the board's own count of finished runs, mod 256
-    stopping: list[_RunState] | None = None  # runs that end with the stop's answer
+    stopping: list[RunState] | None = None  # runs that end with the stop's answer
     # A stop_at's counter, when the runs after it are sent before its answer
     # (the board ends only the runs queued before the stop); None: they wait.
     stop_counter: int | None = None
     stop_tag: int | None = None  # the tag of the stop whose answer ends them
 
 
-class AvrRobot(BoardLink):
+class AvrRobot(ChunkFitter):
     """The plan interface over the halfstep AVR firmware."""
 
     def __init__(self, settings: AvrSettings, clock_ns: Callable[[], int] | None = None) -> None:
@@ -206,7 +186,7 @@ class AvrRobot(BoardLink):
         self._check()
         for change in changes:
             if isinstance(change, RunStarted):
-                self._axes[change.run.motor].runs.append(_RunState(change.run, change.run.count))
+                self._axes[change.run.motor].runs.append(RunState(change.run, change.run.count))
             elif isinstance(change, RunCut):
                 self._cut(change, now)
             elif isinstance(change, Halt):
@@ -352,7 +332,7 @@ class AvrRobot(BoardLink):
                 return rs.run.step_ns(rs.sent + 1)
         return 1 << 62
 
-    def _refill_ns(self, rs: _RunState) -> int:
+    def _refill_ns(self, rs: RunState) -> int:
         """When the run's next chunk is due to be sent."""
         if rs.sent == 0:
             return rs.run.step_ns(1) - self.settings.queue_ns
@@ -405,92 +385,6 @@ class AvrRobot(BoardLink):
             self._write(now)
             return True
         return False
-
-    def _too_fast(self, run: Run) -> RobotError:
-        fastest_us = self.min_interval / self._sync.rate / 1000
-        return RobotError(
-            f"motor {run.motor.value}: a step every {run.interval_ns / 1000:g} us is "
-            f"faster than the board's fastest, every {fastest_us:g} us"
-        )
-
-    def _chunk(self, run: Run, k0: int, n: int) -> tuple[int, int, int]:
-        """First tick, interval and count (at most ``n``) of the next chunk from step k0."""
-        t0 = self._sync.tick_at(run.step_ns(k0))
-        first = round(t0)
-        limit = max(1.0, self.settings.max_error_ns * self._sync.rate)
-        while True:
-            if n == 1:
-                return first, 0, 1
-            tn = self._sync.tick_at(run.step_ns(k0 + n - 1))
-            interval = round((tn - t0) / (n - 1))
-            if interval < self.min_interval:
-                raise self._too_fast(run)
-            if interval > self.max_interval:
-                n = max(1, n // 2)
-                continue
-            if abs(first + (n - 1) * interval - tn) <= limit:
-                return first, interval, n
-            n = max(1, n // 2)
-
-    def _tick_clock(self, now: int) -> TickClock:
-        """The clock sync's estimate as an exact line (ramp_fit's ``TickClock``).
-
-        Its origin is the board's tick at ``now`` floored, so a step it puts
-        on a tick is never after the estimate's; its rate is the estimate's,
-        to a thousandth of a hertz.
-        """
-        return TickClock(
-            now,
-            math.floor(self._sync.tick_at(now)),
-            Fraction(round(self._sync.rate * 1e12), 1000),
-        )
-
-    def _ramp_chunk(self, rs: _RunState, k0: int, n: int, now: int) -> tuple[int, int, int, int]:
-        """First tick, interval, count (at most ``n``) and add of a ramped run's next chunk."""
-        run = rs.run
-        motion = run.motion
-        assert motion is not None
-        clock = self._tick_clock(now)
-        if k0 == 1:
-            previous_ns = run.start_ns
-            previous_tick = clock.scaled(previous_ns) // clock.scale
-        else:
-            previous_ns = run.step_ns(k0 - 1)
-            previous_tick = rs.tick
-        segment = next(
-            queue_steps(
-                motion,
-                clock,
-                previous_tick=previous_tick,
-                previous_ns=previous_ns,
-                first=k0,
-                last=k0 + n - 1,
-                max_error_ns=self.settings.ramp_error_ns,
-            )
-        )
-        first = previous_tick + segment.interval
-        rs.tick = segment.last_tick(previous_tick)
-        count = segment.count
-        if count == 1:
-            return first, 0, 1, 0
-        add = segment.add
-        if not self.min_add <= add <= self.max_add:
-            raise RobotError(
-                f"motor {run.motor.value}: a ramp the board cannot make "
-                f"(add {add} outside {self.min_add}..{self.max_add})"
-            )
-        interval = segment.interval + add  # from the chunk's step 1 to its step 2
-        intervals = [interval, interval + (count - 2) * add]
-        if k0 > 1:
-            intervals.append(segment.interval)  # from the chunk before
-        if min(intervals) < self.min_interval:
-            raise self._too_fast(run)
-        if max(intervals) > self.max_interval:
-            raise RobotError(
-                f"motor {run.motor.value}: steps {max(intervals)} ticks apart are "
-                f"more than the board's longest interval ({self.max_interval})"
-            )
-        return first, interval, count, add
 
     # -- the board's answers ----------------------------------------------------------
 
@@ -564,7 +458,7 @@ class AvrRobot(BoardLink):
         return done
 
     @staticmethod
-    def _due(rs: _RunState, now: int, wired: bool) -> int:
+    def _due(rs: RunState, now: int, wired: bool) -> int:
         """The steps of ``rs`` its plan has made by ``now`` (on the board: of those sent)."""
         made = rs.run.steps_until(now) if rs.run.first_ns <= now else 0
         if rs.count is not None:
