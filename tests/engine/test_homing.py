@@ -191,3 +191,19 @@ def test_a_ramped_motor_seeks_with_its_ramp_and_stops_dead_at_the_switch() -> No
     assert session.take_answers()[0][1] == Answered(OK)
     assert status(session, 1500 * MS).get("1.homed") == "true"
     assert session.engine.positions()[1] == 0  # home_position at the switch
+
+
+@pytest.mark.parametrize("accel", [None, 2000])
+def test_limits_always_do_not_hold_while_a_motor_homes_ramps_or_not(accel: int | None) -> None:
+    # docs/protocol.md 1.4.4: while a motor homes its limits do not hold, so
+    # a seek toward a switch past min (limits = "always") is not cut at min;
+    # a ramped motor's seek was planned to rest on the limit instead.
+    keys: dict[str, object] = {"home_travel": 500, "min": -50, "limits": "always"}
+    if accel is not None:
+        keys["accel"] = accel
+    session = Session(arm(**keys), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    (seek,) = started(session)
+    assert seek.to_switch
+    assert (seek.run.direction, seek.run.count) == (-1, 500)
+    assert session.take_limit_stops() == []

@@ -666,7 +666,9 @@ class Engine:
             if state is None:
                 state = self._take_state(motor, t0)
         counter = self._counter(motor)
-        limits = bounds(self._arm[motor], self._homed[motor]) if self._limited else None
+        limits = None
+        if self._limited and motor not in self._homing:  # homing: no limit holds
+            limits = bounds(self._arm[motor], self._homed[motor])
         planned = plan_motor(
             instruction,
             self._arm[motor],
