@@ -207,3 +207,35 @@ def test_limits_always_do_not_hold_while_a_motor_homes_ramps_or_not(accel: int |
     assert seek.to_switch
     assert (seek.run.direction, seek.run.count) == (-1, 500)
     assert session.take_limit_stops() == []
+
+
+def test_a_home_that_homes_a_motor_clears_its_uncertain_mark() -> None:
+    # decisions.md 9: an uncertain position stays so "until it is homed
+    # again"; the mark was looked for among the motors of the group still
+    # being homed, which is none once the last touch is over.
+    session = Session(arm(home_travel=500), lead_ns=LEAD)
+    session.line("C!W!1,R,H,10,1", 0)
+    (move,) = started(session)
+    session.handle_timer(20 * MS)
+    session.driver_done([RunDone(move.run.run_id, Motor(1), 1, 9, error_bound=1)])
+    assert session.uncertainty() == {Motor(1): 1}
+    outcome = session.line("HOME 1", 20 * MS)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 40, at_switch=True)])
+    session.handle_timer(110 * MS)
+    (backoff,) = started(session)
+    session.driver_done([RunDone(backoff.run.run_id, Motor(1), 1, 10)])
+    session.handle_timer(140 * MS)
+    (touch,) = started(session)
+    assert session.uncertainty() == {Motor(1): 1}  # not yet: its touch is to come
+    session.driver_done([RunDone(touch.run.run_id, Motor(1), -1, 10, at_switch=True)])
+    session.handle_timer(190 * MS)
+    assert dict(session.take_answers())[outcome.ticket] == Answered(OK)
+    assert session.uncertainty() == {}
+    fields = status(session, 190 * MS)
+    assert (fields.get("1.homed"), fields.get("1.uncertain"), fields.get("1.bound")) == (
+        "true",
+        "false",
+        "0",
+    )

@@ -653,9 +653,12 @@ class Session:
         homing = self._homing
         if homing is None or not homing.due:
             return
+        # The group's motors as it stood: once its last touch is over, the
+        # homing holds the next group's (or none).
+        motors = homing.motors
         reply = homing.step(self.engine)
         homed = self.engine.homed()
-        for motor in homing.motors:
+        for motor in (*motors, *homing.motors):
             if homed[motor]:  # found on its switch: its position is known again
                 self._uncertain.pop(motor, None)
         if reply is not None:
