@@ -22,7 +22,7 @@ from halfstep.engine import Session
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunStarted
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import Motor
-from halfstep.protocol.replies import format_reply
+from halfstep.protocol.replies import OK, Error, format_reply
 
 from . import MS, S
 
@@ -597,3 +597,37 @@ def test_ramps_on_a_motor_that_never_moves_change_nothing(script: list[tuple[int
     ramped, ramped_replies, _ = _play(ramped_arm(A, 5), script)
     assert ramped_replies == plain_replies
     assert ramped.order == plain.order
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "M!W!0,N,U,0,1|2,R,U,0,1",  # the base given N: it slows to rest from 1,000 a second
+        "M!W!0,L,U,0,4|2,R,U,0,1",  # the other way: it slows to rest first, from 1,000
+        "M!W!0,R,U,0,4|2,R,U,0,1",  # its way, slower: it changes speed at A, from 1,000
+    ],
+)
+def test_the_rate_limit_counts_a_merged_ramped_motor_at_the_speed_it_has(line: str) -> None:
+    # docs/protocol.md 10.5: a ramp never steps faster than the rate it is
+    # counted at. A ramped motor a merge takes over goes on from the speed it
+    # has (decisions.md 8), so at first the base still makes 1,000 a second,
+    # and with the shoulder and the elbow that is 3,000, over the 2,500.
+    session = Session(ramped_arm(), max_step_rate=2_500)
+    assert session.answer("C!W!0,R,U,0,1|1,R,U,0,1", 0) == OK
+    refused = session.answer(line, S)
+    assert isinstance(refused, Error) and refused.message.startswith(
+        "too fast: this would make 3,000 half-steps"
+    )
+    # Alone with the shoulder, the base slowing from 1,000 fits.
+    assert session.answer(line.split("|", maxsplit=1)[0], S) == OK
+
+
+def test_the_rate_limit_counts_a_ramped_motor_slowing_after_its_instruction() -> None:
+    # docs/protocol.md 10.5: for a merge, a motor still slowing to rest after
+    # its instruction counts at the rate it slows from.
+    session = Session(ramped_arm(), max_step_rate=2_500)
+    assert session.answer("C!W!0,R,U,0,1|1,R,U,0,1", 0) == OK
+    assert session.answer("M!W!0,N,U,0,1", S) == OK  # slows to rest until 1.5 s
+    refused = session.answer("M!W!2,R,U,0,1", S + 1)
+    assert isinstance(refused, Error) and refused.message.startswith("too fast: ")
+    assert session.answer("M!W!2,R,U,0,1", 3 * S // 2) == OK  # at rest now

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from fractions import Fraction
 
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.model import MOTORS, InstructionSet, Rotation, Unit
+from halfstep.protocol.model import MOTORS, Instruction, InstructionSet, Motor, Rotation, Unit
 
 
 def _moves(instruction_rotation: Rotation, unit: Unit, value: object) -> bool:
@@ -29,6 +29,14 @@ def set_intervals(instruction_set: InstructionSet, arm: ArmSpec) -> list[int]:
         if _moves(instruction.rotation, instruction.unit, instruction.value)
         for motor in instruction.motors
     ]
+
+
+def instruction_interval(instruction: Instruction, motor: Motor, arm: ArmSpec) -> int | None:
+    """The step interval ``instruction`` counts at for ``motor`` in ``set_intervals``
+    (``None``: it counts none, it makes no step of its own)."""
+    if not _moves(instruction.rotation, instruction.unit, instruction.value):
+        return None
+    return arm[motor].interval_ns(instruction.period)
 
 
 def arm_rate(arm: ArmSpec) -> Fraction:
@@ -54,4 +62,4 @@ def rate_over(intervals: Sequence[int], limit: int) -> Fraction | None:
     return rate if rate > limit else None
 
 
-__all__ = ["arm_rate", "rate_over", "set_intervals"]
+__all__ = ["arm_rate", "instruction_interval", "rate_over", "set_intervals"]

@@ -84,7 +84,7 @@ from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import arm_rate, rate_over, set_intervals
+from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
@@ -744,8 +744,15 @@ class Session:
         if command.action is Action.MERGE and not engine.idle:
             taken = {m for i in command.instruction_set.instructions for m in i.motors}
             for run in engine.plan():
-                if run is not None and run.motor not in taken:
+                if run is None:
+                    continue
+                if run.motor not in taken:
                     intervals.append(run.interval_ns)
+                elif engine.motion(run.motor):
+                    # A ramped motor taken over goes on from the speed it has
+                    # (decisions.md 8: it slows to rest from it, or changes
+                    # speed at A): counted at the faster of that and its new rate.
+                    intervals = _faster(intervals, command, engine.arm, run)
         rate = rate_over(intervals, limit)
         return None if rate is None else _too_fast_error(rate, limit)
 
@@ -832,6 +839,21 @@ class Session:
         self.engine.correct(correction.motor, sign * delta, sign * correction.delta)
         self._tail = None
         self._corrections.append(correction)
+
+
+def _faster(intervals: list[int], command: ChainModifier, arm: ArmSpec, run: Run) -> list[int]:
+    """``intervals`` (the set's, ``set_intervals``) with ``run``'s motor counted
+    at the faster of its new instruction's interval (if it moves) and ``run``'s."""
+    motor = run.motor
+    fastest = run.interval_ns
+    for instruction in command.instruction_set.instructions:
+        if motor in instruction.motors:
+            new = instruction_interval(instruction, motor, arm)
+            if new is not None:
+                intervals.remove(new)  # one of equal intervals is as good as another
+                fastest = min(fastest, new)
+    intervals.append(fastest)
+    return intervals
 
 
 def _too_fast_error(rate: Fraction, limit: int) -> Error:
