@@ -631,3 +631,33 @@ def test_the_rate_limit_counts_a_ramped_motor_slowing_after_its_instruction() ->
     refused = session.answer("M!W!2,R,U,0,1", S + 1)
     assert isinstance(refused, Error) and refused.message.startswith("too fast: ")
     assert session.answer("M!W!2,R,U,0,1", 3 * S // 2) == OK  # at rest now
+
+
+@pytest.mark.parametrize("stop", ["C!W!0,N,H,0,1", "M!W!0,N,H,0,1", "C!W!1,R,H,1,1"])
+def test_a_slow_down_after_a_stop_never_steps_faster_than_its_rate(stop: str) -> None:
+    # decisions.md 8: the motion is made of phases at most A and of the
+    # instruction's rate, never faster. Stopped 20 ms into a speed-up at
+    # A = 10**6 toward 1.5 ms a half-step, the base is slower than one
+    # half-step from rest at A reaches: it creeps to rest, and that creep
+    # sped up to sqrt(2A), 1,414 half-steps a second, past its 667.
+    session = Session(ramped_arm(10**6), lead_ns=0)
+    session.line("C!W!0,L,U,0,1.5", 0)
+    session.line(stop, 20 * MS)
+    runs = [
+        c.run
+        for c in session.take_changes()
+        if isinstance(c, RunStarted) and c.run.motor == Motor.BASE
+    ]
+    assert len(runs) == 2  # the speed-up, then the slow-down to rest
+    for run in runs:
+        assert run.interval_ns == 1_500_000
+        assert run.motion is not None
+        for phase in run.motion.phases:
+            assert phase.v_start * run.interval_ns <= 1
+            assert phase.v_end is None or phase.v_end * run.interval_ns <= 1
+    slow = runs[1]
+    assert slow.count is not None
+    steps = [slow.step_ns(k) for k in range(1, slow.count + 1)]
+    first = runs[0].step_ns(runs[0].steps_until(20 * MS))
+    spacings = [b - a for a, b in itertools.pairwise([first, *steps])]
+    assert min(spacings) >= 1_500_000

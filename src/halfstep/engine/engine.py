@@ -769,7 +769,10 @@ class Engine:
                 pending[motor] = None
                 accel = self._accel[motor]
                 assert accel is not None
-                self._add_motion(motor, (slow_to_rest(state, accel),), self._fastest[motor], None)
+                # Never faster than the rate it moved at (a creep speeds up: ramp.py).
+                interval = self._fastest[motor] or None
+                slow = slow_to_rest(state, accel, interval)
+                self._add_motion(motor, (slow,), self._fastest[motor], None)
 
     def _stop_ramped(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
         """End a ramped motor's instruction: its motion goes on if it ended by

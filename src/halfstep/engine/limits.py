@@ -264,7 +264,7 @@ class Walk:
             motor,
             1,
             t0_ns + 1,
-            1,
+            interval_ns,  # a slow-down after it is never faster (engine._slow_down_stopped)
             0,
             0,
             planned.end_ns,
@@ -320,7 +320,8 @@ class Walk:
             if move is None or move.end_ns is None or move.end_ns > over:
                 if move is not None and move.moves_motor:  # stopped early: slows to rest
                     state = _cut(runs, over)
-                    runs = () if state.at_rest else (slow_to_rest(state, accel),)
+                    slow = slow_to_rest(state, accel, move.interval_ns)
+                    runs = () if state.at_rest else (slow,)
             elif move.carry_after is not None:
                 tail.carries[motor] = move.carry_after
             tail.motions[motor] = tuple(r for r in runs if r.end_ns is None or r.end_ns > over)
@@ -433,7 +434,9 @@ def _here(engine: EngineView, *, cancel: bool) -> Tail:
             if accel is None or view.ended or view.instruction.rotation is Rotation.STOP:
                 continue
             state = _cut(motions[motor], now)
-            motions[motor] = () if state.at_rest else (slow_to_rest(state, accel_per_ns2(accel)),)
+            interval = engine.arm[motor].interval_ns(view.instruction.period)
+            slow = slow_to_rest(state, accel_per_ns2(accel), interval)
+            motions[motor] = () if state.at_rest else (slow,)
     return Tail(
         list(engine.counters()),
         list(engine.positions()),
@@ -462,7 +465,7 @@ def _kept(view: InstructionView, now_ns: int, arm: ArmSpec) -> _Move | None:
             view.motor,
             1,
             now_ns + 1,
-            1,
+            arm[view.motor].interval_ns(view.instruction.period),
             0,
             0,
             view.end_ns,

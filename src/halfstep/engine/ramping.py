@@ -202,13 +202,13 @@ def clip_ramped(
         return None
     before: tuple[RampRun, ...] = ()
     if not state.at_rest and state.direction != direction:
-        slow = slow_to_rest(state, accel)
+        slow = slow_to_rest(state, accel, interval_ns)
         before = (slow,)
         position += state.direction * (slow.count or 0)
         state = slow.state_at_end()
     room = max(0, (bound - position) * direction)
     if not state.at_rest and room - state.u < state.v * state.v / (2 * accel):
-        return (*before, slow_to_rest(state, accel))
+        return (*before, slow_to_rest(state, accel, interval_ns))
     return (*before, *move(state, direction, room, interval_ns, accel))
 
 
