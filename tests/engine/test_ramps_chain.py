@@ -661,3 +661,27 @@ def test_a_slow_down_after_a_stop_never_steps_faster_than_its_rate(stop: str) ->
     first = runs[0].step_ns(runs[0].steps_until(20 * MS))
     spacings = [b - a for a, b in itertools.pairwise([first, *steps])]
     assert min(spacings) >= 1_500_000
+
+
+def test_stop_all_while_catching_up_still_brings_a_ramped_motor_to_rest() -> None:
+    # decisions.md 8: STOP ALL brings every ramped motor to rest; only R!!,
+    # a fault, a signal or a shutdown stop it dead. A STOP ALL that comes
+    # while the engine works through a chain of sets that take no time drops
+    # them where the engine stands; it halted every motor there, so the
+    # base, slowing to rest on 1,000 from 1,000 a second, stopped dead at 750.
+    session = Session(ramped_arm(), lead_ns=5 * MS, sets_per_turn=2)
+    session.line("C!W!0,R,U,0,1", 0)
+    session.line("C!W!1,R,H,1,1", S)  # the base slows to rest from 1,005 ms to 1,505 ms
+    for _ in range(20):
+        session.line("A!W!1,R,H,0,1", S)  # sets that take no time, after 1 ms
+    session.handle_timer(S + 2 * MS)
+    assert session.behind
+    session.take_changes()
+    assert session.line("C!W!A,N,H,0,1", S + 2 * MS).reply == OK  # type: ignore[union-attr]
+    assert not session.behind
+    changes = session.take_changes()
+    assert not any(isinstance(c, Halt) for c in changes)
+    assert not any(isinstance(c, RunCut) and c.motor == Motor.BASE for c in changes)
+    session.handle_timer(2 * S)
+    assert session.engine.counters() == (1000, 1, 0, 0, 0, 0)
+    assert session.engine.motion(Motor.BASE) == ()  # at rest

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from halfstep.cli.simulate import ScriptLine, run_script
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
-from halfstep.protocol.replies import Counters, format_reply
+from halfstep.protocol.replies import OK, Counters, format_reply
 
 from .rig import LEAD, MS, Rig
 
@@ -154,6 +154,26 @@ def test_reinit_one_lead_ahead_counts_what_the_robot_made() -> None:
     assert rig.counters[0] == made
     (correction,) = rig.session.take_corrections()
     assert correction.expected and correction.made == made
+    assert rig.session.unpaired == 0
+
+
+def test_stop_all_during_a_catch_up_lets_a_ramped_motor_slow_to_rest() -> None:
+    """decisions.md 8: a STOP ALL that comes while the engine works through a
+    chain of sets that take no time drops them, and a ramped motor slowing
+    to rest goes on to rest: the robot makes its 250 half-steps of the
+    slow-down (it was halted dead at 749, and its counter corrected)."""
+    rig = Rig(arm=ARM, sets_per_turn=2, turn_ns=2 * MS)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("C!W!1,R,H,1,1", S)  # the base slows to rest on 1,000
+    for _ in range(200):
+        rig.submit("A!W!1,R,H,0,1", S)  # sets that take no time
+    rig.run_to(S + 2 * MS)
+    assert rig.session.behind
+    assert rig.line("C!W!A,N,H,0,1", S + 2 * MS) == OK
+    rig.run_to(3 * S)
+    assert rig.made() == [1000, 1, 0, 0, 0, 0]
+    assert rig.counters == (1000, 1, 0, 0, 0, 0)
+    assert rig.session.take_corrections() == []
     assert rig.session.unpaired == 0
 
 

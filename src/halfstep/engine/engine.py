@@ -411,15 +411,20 @@ class Engine:
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
         self._due = None
 
-    def drop_chain(self) -> None:
+    def drop_chain(self, *, halt: bool = True) -> None:
         """End the current set and drop the queue at the instant reached.
 
         For a halt while a chain of sets that take no time is due
         (``advance`` returned ``False``): none of them is worked through.
-        Every motor stops at once (a halt), ramped or not.
+        Every motor stops at once (a halt), ramped or not; with ``halt``
+        false (a cancel, decisions.md 8) a moving ramped motor slows to rest
+        from there instead, as after any cancel.
         """
-        self.halt_motions()
+        if halt:
+            self.halt_motions()
         self._stop_everything(SetEnd.CANCELLED)
+        if not halt and self._ramped:
+            self._slow_down_stopped()
 
     def correct(self, motor: Motor, delta: int, moved: int | None = None) -> None:
         """Move ``motor``'s counter by ``delta`` half-steps, with no motion.

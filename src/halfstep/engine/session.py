@@ -89,6 +89,7 @@ from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
+    MOTORS,
     Action,
     ChainModifier,
     Command,
@@ -386,7 +387,7 @@ class Session:
         if self._behind or self._held:
             if not empties_chain(command):
                 return self._hold(command)
-            self._drop_behind()
+            self._drop_behind(command)
             if self._behind or self._held:
                 return self._hold(command)  # a held line queued more instant sets
         outcome = self._try(command)
@@ -724,13 +725,22 @@ class Session:
             if not isinstance(outcome, Held):  # a HOME begun: answered once it is over
                 self._answers.append((ticket, outcome))
 
-    def _drop_behind(self) -> None:
+    def _drop_behind(self, command: Command) -> None:
         """A cancel or ``R!!`` while behind: drop the chain where the engine
         stands, halting every motor (the sets still due were never sent, so no
-        motor made them), then answer every held line, in order."""
+        motor made them), then answer every held line, in order.
+
+        A cancel never stops a moving ramped motor dead (decisions.md 8): with
+        one, nothing is halted; the motors are stopped there as by the
+        cancel, the ramped ones slowing to rest."""
         if self._behind:
-            self._expect_halt()
-            self.engine.drop_chain()
+            engine = self.engine
+            slow = isinstance(command, ChainModifier) and any(
+                engine.motion(motor) for motor in MOTORS
+            )
+            if not slow:
+                self._expect_halt()
+            engine.drop_chain(halt=not slow)
             self._tail = None
             self._behind = False
         self._release(len(self._held))
