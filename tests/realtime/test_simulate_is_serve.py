@@ -22,10 +22,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halfstep.cli.simulate import ScriptLine, run_script
+from halfstep.config import parse_config
+from halfstep.config.sim import SimSettings
+from halfstep.engine.session import Held
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
-from halfstep.protocol.replies import format_reply
+from halfstep.protocol.replies import OK, format_reply
 
 from .rig import MS, Rig
+
+S = 1000 * MS
 
 _VALUES = st.sampled_from(["0", "0.0", "1", "2.5", "4", "12", "0.003", "0.02"])
 _PERIODS = st.sampled_from(["1", "1", "1.5", "3"])
@@ -137,3 +142,38 @@ def test_a_catch_up_and_the_rate_limit_answer_alike() -> None:
         "OK 0:3 1:0 2:2 3:5 4:0 5:0",
     ]
     assert [text.split(" ", 1)[1].rstrip("\n") for text in simulated] == served
+
+
+def test_homing_with_ramps_ends_alike_once_at_rest() -> None:
+    """``simulate`` homes on ``sim``'s switches with no lead, ``serve`` one
+    lead behind the engine: each homing move starts a lead later there, so
+    the ``HOME``'s reply and an ``I!!`` during it differ in time; once every
+    motor is at rest, the counters and the positions are the same. Here both
+    ramped motors move when ``HOME`` comes (one away from its switch, one
+    toward it), and a ``C!!`` comes during the homing."""
+    cfg = parse_config(
+        {
+            "motor": {
+                "0": {"endstop": 200, "home": "R", "home_backoff": 10, "accel": 3000},
+                "1": {"endstop": -800, "home": "L", "home_backoff": 20, "accel": 2000},
+            }
+        }
+    )
+    settings = cfg.robot_settings["sim"]
+    assert isinstance(settings, SimSettings)
+    lines = [(0, "C!W!0,L,U,0,1|1,L,U,0,2"), (S, "HOME"), (S + 200 * MS, "C!!")]
+    script = [ScriptLine(n, t, text) for n, (t, text) in enumerate(lines, 1)]
+    script += [ScriptLine(4, 40 * S, "I!!"), ScriptLine(5, 40 * S, "STATUS")]
+    simulated: list[str] = []
+    run_script(script, cfg.arm, simulated.append, switches=settings.switches)
+    rig = Rig(arm=cfg.arm)
+    rig.robot.switches[:] = settings.switches
+    served = []
+    for line in script:
+        outcome = rig.submit(line.command, line.t_ns)
+        if not isinstance(outcome, Held):
+            served.append(format_reply(outcome.reply))  # type: ignore[union-attr]
+    replies = [text.split(" ", 1)[1].rstrip("\n") for text in simulated]
+    assert [r for r in replies if r != "OK"][-2:] == served[-2:]
+    assert "0.homed=true" in served[-1] and "1.homed=true" in served[-1]
+    assert [a.reply for a in rig.answers.values()] == [OK]  # the HOME's
