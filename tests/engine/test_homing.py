@@ -239,3 +239,26 @@ def test_a_home_that_homes_a_motor_clears_its_uncertain_mark() -> None:
         "false",
         "0",
     )
+
+
+@pytest.mark.parametrize("accel", [None, 2000])
+def test_a_switch_found_before_a_stop_reached_the_driver_is_no_news(accel: int | None) -> None:
+    # A stop cancels the HOME while the driver, a lead behind, has just found
+    # the switch and ended the seek there on its own: the count it reports is
+    # below the plan's cut, and the correction is expected (no WARNING that a
+    # plan change came late), as when the switch is found during the homing.
+    keys: dict[str, object] = {"home_travel": 500}
+    if accel is not None:
+        keys["accel"] = accel
+    session = Session(arm(**keys), lead_ns=LEAD)
+    outcome = session.line("HOME", 0)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    assert session.line("C!W!A,N,H,0,1", 300 * MS).reply == OK  # type: ignore[union-attr]
+    cut = [c for c in session.take_changes() if isinstance(c, RunCut)]
+    assert [c.run_id for c in cut] == [seek.run.run_id]
+    made = cut[0].count - 2
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, made, at_switch=True)])
+    (correction,) = session.take_corrections()
+    assert (correction.planned, correction.made, correction.expected) == (made + 2, made, True)
+    assert session.engine.counters()[1] == -made

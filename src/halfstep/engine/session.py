@@ -451,6 +451,8 @@ class Session:
             else:
                 self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
+            if self._homing is None:  # its homing over, the engine ended it: paired now
+                self._switch_runs.discard(item.run_id)
             self._mark(item)
             if self._homing is not None:
                 self._homing.report(item)  # acted upon at the next turn (handle_timer)
@@ -669,7 +671,9 @@ class Session:
         homing = self._homing
         assert homing is not None
         self._homing = None
-        self._switch_runs.clear()
+        # A homing run the driver has not reported yet may still end at its
+        # switch before the stop reaches it: its correction is no news then.
+        self._switch_runs.intersection_update(self._in_driver)
         self._tail = None
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
         self._answers.append((homing.ticket, outcome))
