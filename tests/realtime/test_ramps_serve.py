@@ -7,10 +7,12 @@ for the time (``rig.py``); the lead is 3 ms. Motor 0 has ``accel = 2000``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from fractions import Fraction
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -221,3 +223,25 @@ def test_the_robot_makes_exactly_the_steps_the_counters_count(
     assert rig.session.unpaired == 0
     if all(text != "C!!" for _, text in script):
         assert list(rig.counters) == rig.made()
+
+
+@pytest.mark.parametrize("ramped", [False, True])
+def test_a_run_after_a_late_cut_follows_the_steps_made_with_no_burst(ramped: bool) -> None:
+    """decisions.md 3, no burst: a replace reaches the robot 30 ms late, so
+    the old run made its steps past the cut until then and the new run's
+    first steps are overdue. The new run starts from the old one's last
+    step, at its own spacing: never two steps at one instant."""
+    rig = Rig(arm=ARM if ramped else DEFAULT_ARM)
+    rig.line("C!W!0,L,U,0,1", 0)
+    rig.run_to(S)
+    rig.delay_ns = 30 * MS
+    rig.line("C!W!0,L,U,0,2", S)
+    rig.delay_ns = 0
+    rig.run_to(2 * S)
+    times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert min(gaps) >= MS // 2  # the fastest spacing either run plans is 1 ms
+    rig.line("C!W!A,N,H,0,1", 2 * S)
+    rig.run_to(5 * S)
+    assert list(rig.counters) == rig.made()
+    assert rig.session.unpaired == 0

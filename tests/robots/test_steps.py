@@ -336,13 +336,30 @@ def test_a_late_cut_shifts_the_queued_run_instead_of_a_burst() -> None:
     assert rig.done == [RunDone(1, Motor.ELBOW, 1, 5)]
     rig.poll(6 * MS)
     rig.run_to(20 * MS)
-    # The queued run's first step, 2 ms overdue, is made at once, and the
-    # others follow it at their spacing, 2 ms behind the plan.
+    # The queued run starts from the last step the endless one really made
+    # (5 ms), not from its plan (3 ms): its steps follow at their spacing, 2 ms
+    # behind the plan, the first one interval after that last step.
     assert [(s.direction, s.due_ns, s.at_ns) for s in rig.robot.steps][5:] == [
-        (-1, 4 * MS, 6 * MS),
+        (-1, 6 * MS, 6 * MS),
         (-1, 7 * MS, 7 * MS),
         (-1, 8 * MS, 8 * MS),
     ]
+    assert rig.ends() == {1: 5, 2: 3}
+
+
+def test_a_late_cut_seen_at_once_makes_no_two_steps_at_one_instant() -> None:
+    # The late cut comes just after the endless run's step at 5 ms and the
+    # timer is polled at once: the queued run's first step, overdue, is not
+    # made then, beside that step (a burst), but one interval after it.
+    rig = Rig()
+    endless = make_run(1, Motor.ELBOW, 1, count=None)
+    after = make_run(2, Motor.ELBOW, -1, first_ns=4 * MS, count=3)
+    rig.start(endless, after)
+    rig.run_to(5 * MS)
+    rig.execute([RunCut(1, Motor.ELBOW, 3, 3 * MS)], 5 * MS)
+    rig.poll(5 * MS)
+    rig.run_to(20 * MS)
+    assert [s.at_ns for s in rig.robot.steps][4:] == [5 * MS, 6 * MS, 7 * MS, 8 * MS]
     assert rig.ends() == {1: 5, 2: 3}
 
 

@@ -13,7 +13,9 @@ spacing to the run's next step (a stall, a slow poll) shifts the rest of that
 run by its lateness: each later step keeps its planned spacing from the one
 actually made, so the driver never makes two steps of a run closer than half
 their planned spacing to catch up. A run queued behind a shifted one on the
-same motor starts no earlier than the shifted run really ended. A shifted run
+same motor starts no earlier than the shifted run really ended, and so does
+a run queued behind one whose cut came late (its steps went on past the
+next run's start until the cut arrived). A shifted run
 whose cut arrives ends at the cut's instant: the steps it could not make by
 then are not made, and its ``RunDone`` says what was (the session's ledger
 corrects the counter). Lateness within half the spacing shifts nothing.
@@ -90,6 +92,7 @@ class _Pending:
     checked: bool = False  # its switch read as it came up (pressed already: no step)
     shift_ns: int = 0  # how far behind its plan the rest of the run is
     cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    overran: bool = False  # its cut came late: it made steps past it
     # The plan's instants of steps delivered + 1 and + 2, and of the last one
     # made, once asked: a ramped step time costs a square root, so each is
     # computed once.
@@ -352,6 +355,7 @@ class StepTimer:
                 # with the steps really made: the planner corrects the counter.
                 # A shifted run also ends at the cut's instant (``next_due``).
                 count = cut.count if pending.count is None else min(cut.count, pending.count)
+                pending.overran = pending.delivered > count
                 pending.count = max(count, pending.delivered)
                 pending.cut_ns = cut.at_ns
                 self._schedule(cut.motor)
@@ -388,7 +392,9 @@ class StepTimer:
             if head.next_due() is not None:
                 break
             over = queue.popleft()
-            if over.shift_ns and over.made_ns is not None:
+            if (over.shift_ns or over.overran) and over.made_ns is not None:
+                # Where its last step really was: a shifted run ends late, and
+                # a run cut late made steps past the start of the next one.
                 self._free_ns[motor] = over.made_ns + over.shift_ns
             self._ended.append(over.done())
             if queue:
