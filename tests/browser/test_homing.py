@@ -48,7 +48,8 @@ def panel(browser: BrowserContext, serve: LoggedServe) -> Iterator[Panel]:
 
 def last_reply(panel: Panel, command: str) -> str:
     entry = panel.page.locator("#log .entry", has_text=command).last
-    expect(entry.locator(".reply")).not_to_be_empty()
+    # The panel shows "…" until the reply comes (panel.js): wait for the reply itself.
+    expect(entry.locator(".reply")).not_to_have_text("…")
     return entry.locator(".reply").inner_text()
 
 
