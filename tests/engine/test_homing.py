@@ -191,3 +191,74 @@ def test_a_ramped_motor_seeks_with_its_ramp_and_stops_dead_at_the_switch() -> No
     assert session.take_answers()[0][1] == Answered(OK)
     assert status(session, 1500 * MS).get("1.homed") == "true"
     assert session.engine.positions()[1] == 0  # home_position at the switch
+
+
+@pytest.mark.parametrize("accel", [None, 2000])
+def test_limits_always_do_not_hold_while_a_motor_homes_ramps_or_not(accel: int | None) -> None:
+    # docs/protocol.md 1.4.4: while a motor homes its limits do not hold, so
+    # a seek toward a switch past min (limits = "always") is not cut at min;
+    # a ramped motor's seek was planned to rest on the limit instead.
+    keys: dict[str, object] = {"home_travel": 500, "min": -50, "limits": "always"}
+    if accel is not None:
+        keys["accel"] = accel
+    session = Session(arm(**keys), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    (seek,) = started(session)
+    assert seek.to_switch
+    assert (seek.run.direction, seek.run.count) == (-1, 500)
+    assert session.take_limit_stops() == []
+
+
+def test_a_home_that_homes_a_motor_clears_its_uncertain_mark() -> None:
+    # decisions.md 9: an uncertain position stays so "until it is homed
+    # again"; the mark was looked for among the motors of the group still
+    # being homed, which is none once the last touch is over.
+    session = Session(arm(home_travel=500), lead_ns=LEAD)
+    session.line("C!W!1,R,H,10,1", 0)
+    (move,) = started(session)
+    session.handle_timer(20 * MS)
+    session.driver_done([RunDone(move.run.run_id, Motor(1), 1, 9, error_bound=1)])
+    assert session.uncertainty() == {Motor(1): 1}
+    outcome = session.line("HOME 1", 20 * MS)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 40, at_switch=True)])
+    session.handle_timer(110 * MS)
+    (backoff,) = started(session)
+    session.driver_done([RunDone(backoff.run.run_id, Motor(1), 1, 10)])
+    session.handle_timer(140 * MS)
+    (touch,) = started(session)
+    assert session.uncertainty() == {Motor(1): 1}  # not yet: its touch is to come
+    session.driver_done([RunDone(touch.run.run_id, Motor(1), -1, 10, at_switch=True)])
+    session.handle_timer(190 * MS)
+    assert dict(session.take_answers())[outcome.ticket] == Answered(OK)
+    assert session.uncertainty() == {}
+    fields = status(session, 190 * MS)
+    assert (fields.get("1.homed"), fields.get("1.uncertain"), fields.get("1.bound")) == (
+        "true",
+        "false",
+        "0",
+    )
+
+
+@pytest.mark.parametrize("accel", [None, 2000])
+def test_a_switch_found_before_a_stop_reached_the_driver_is_no_news(accel: int | None) -> None:
+    # A stop cancels the HOME while the driver, a lead behind, has just found
+    # the switch and ended the seek there on its own: the count it reports is
+    # below the plan's cut, and the correction is expected (no WARNING that a
+    # plan change came late), as when the switch is found during the homing.
+    keys: dict[str, object] = {"home_travel": 500}
+    if accel is not None:
+        keys["accel"] = accel
+    session = Session(arm(**keys), lead_ns=LEAD)
+    outcome = session.line("HOME", 0)
+    assert isinstance(outcome, Held)
+    (seek,) = started(session)
+    assert session.line("C!W!A,N,H,0,1", 300 * MS).reply == OK  # type: ignore[union-attr]
+    cut = [c for c in session.take_changes() if isinstance(c, RunCut)]
+    assert [c.run_id for c in cut] == [seek.run.run_id]
+    made = cut[0].count - 2
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, made, at_switch=True)])
+    (correction,) = session.take_corrections()
+    assert (correction.planned, correction.made, correction.expected) == (made + 2, made, True)
+    assert session.engine.counters()[1] == -made

@@ -22,7 +22,7 @@ from halfstep.engine import Session
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunStarted
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import Motor
-from halfstep.protocol.replies import format_reply
+from halfstep.protocol.replies import OK, Error, format_reply
 
 from . import MS, S
 
@@ -597,3 +597,91 @@ def test_ramps_on_a_motor_that_never_moves_change_nothing(script: list[tuple[int
     ramped, ramped_replies, _ = _play(ramped_arm(A, 5), script)
     assert ramped_replies == plain_replies
     assert ramped.order == plain.order
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "M!W!0,N,U,0,1|2,R,U,0,1",  # the base given N: it slows to rest from 1,000 a second
+        "M!W!0,L,U,0,4|2,R,U,0,1",  # the other way: it slows to rest first, from 1,000
+        "M!W!0,R,U,0,4|2,R,U,0,1",  # its way, slower: it changes speed at A, from 1,000
+    ],
+)
+def test_the_rate_limit_counts_a_merged_ramped_motor_at_the_speed_it_has(line: str) -> None:
+    # docs/protocol.md 10.5: a ramp never steps faster than the rate it is
+    # counted at. A ramped motor a merge takes over goes on from the speed it
+    # has (decisions.md 8), so at first the base still makes 1,000 a second,
+    # and with the shoulder and the elbow that is 3,000, over the 2,500.
+    session = Session(ramped_arm(), max_step_rate=2_500)
+    assert session.answer("C!W!0,R,U,0,1|1,R,U,0,1", 0) == OK
+    refused = session.answer(line, S)
+    assert isinstance(refused, Error) and refused.message.startswith(
+        "too fast: this would make 3,000 half-steps"
+    )
+    # Alone with the shoulder, the base slowing from 1,000 fits.
+    assert session.answer(line.split("|", maxsplit=1)[0], S) == OK
+
+
+def test_the_rate_limit_counts_a_ramped_motor_slowing_after_its_instruction() -> None:
+    # docs/protocol.md 10.5: for a merge, a motor still slowing to rest after
+    # its instruction counts at the rate it slows from.
+    session = Session(ramped_arm(), max_step_rate=2_500)
+    assert session.answer("C!W!0,R,U,0,1|1,R,U,0,1", 0) == OK
+    assert session.answer("M!W!0,N,U,0,1", S) == OK  # slows to rest until 1.5 s
+    refused = session.answer("M!W!2,R,U,0,1", S + 1)
+    assert isinstance(refused, Error) and refused.message.startswith("too fast: ")
+    assert session.answer("M!W!2,R,U,0,1", 3 * S // 2) == OK  # at rest now
+
+
+@pytest.mark.parametrize("stop", ["C!W!0,N,H,0,1", "M!W!0,N,H,0,1", "C!W!1,R,H,1,1"])
+def test_a_slow_down_after_a_stop_never_steps_faster_than_its_rate(stop: str) -> None:
+    # decisions.md 8: the motion is made of phases at most A and of the
+    # instruction's rate, never faster. Stopped 20 ms into a speed-up at
+    # A = 10**6 toward 1.5 ms a half-step, the base is slower than one
+    # half-step from rest at A reaches: it creeps to rest, and that creep
+    # sped up to sqrt(2A), 1,414 half-steps a second, past its 667.
+    session = Session(ramped_arm(10**6), lead_ns=0)
+    session.line("C!W!0,L,U,0,1.5", 0)
+    session.line(stop, 20 * MS)
+    runs = [
+        c.run
+        for c in session.take_changes()
+        if isinstance(c, RunStarted) and c.run.motor == Motor.BASE
+    ]
+    assert len(runs) == 2  # the speed-up, then the slow-down to rest
+    for run in runs:
+        assert run.interval_ns == 1_500_000
+        assert run.motion is not None
+        for phase in run.motion.phases:
+            assert phase.v_start * run.interval_ns <= 1
+            assert phase.v_end is None or phase.v_end * run.interval_ns <= 1
+    slow = runs[1]
+    assert slow.count is not None
+    steps = [slow.step_ns(k) for k in range(1, slow.count + 1)]
+    first = runs[0].step_ns(runs[0].steps_until(20 * MS))
+    spacings = [b - a for a, b in itertools.pairwise([first, *steps])]
+    assert min(spacings) >= 1_500_000
+
+
+def test_stop_all_while_catching_up_still_brings_a_ramped_motor_to_rest() -> None:
+    # decisions.md 8: STOP ALL brings every ramped motor to rest; only R!!,
+    # a fault, a signal or a shutdown stop it dead. A STOP ALL that comes
+    # while the engine works through a chain of sets that take no time drops
+    # them where the engine stands; it halted every motor there, so the
+    # base, slowing to rest on 1,000 from 1,000 a second, stopped dead at 750.
+    session = Session(ramped_arm(), lead_ns=5 * MS, sets_per_turn=2)
+    session.line("C!W!0,R,U,0,1", 0)
+    session.line("C!W!1,R,H,1,1", S)  # the base slows to rest from 1,005 ms to 1,505 ms
+    for _ in range(20):
+        session.line("A!W!1,R,H,0,1", S)  # sets that take no time, after 1 ms
+    session.handle_timer(S + 2 * MS)
+    assert session.behind
+    session.take_changes()
+    assert session.line("C!W!A,N,H,0,1", S + 2 * MS).reply == OK  # type: ignore[union-attr]
+    assert not session.behind
+    changes = session.take_changes()
+    assert not any(isinstance(c, Halt) for c in changes)
+    assert not any(isinstance(c, RunCut) and c.motor == Motor.BASE for c in changes)
+    session.handle_timer(2 * S)
+    assert session.engine.counters() == (1000, 1, 0, 0, 0, 0)
+    assert session.engine.motion(Motor.BASE) == ()  # at rest

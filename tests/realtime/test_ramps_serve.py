@@ -7,16 +7,18 @@ for the time (``rig.py``); the lead is 3 ms. Motor 0 has ``accel = 2000``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from fractions import Fraction
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halfstep.cli.simulate import ScriptLine, run_script
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
-from halfstep.protocol.replies import Counters, format_reply
+from halfstep.protocol.replies import OK, Counters, format_reply
 
 from .rig import LEAD, MS, Rig
 
@@ -157,6 +159,26 @@ def test_reinit_one_lead_ahead_counts_what_the_robot_made() -> None:
     assert rig.session.unpaired == 0
 
 
+def test_stop_all_during_a_catch_up_lets_a_ramped_motor_slow_to_rest() -> None:
+    """decisions.md 8: a STOP ALL that comes while the engine works through a
+    chain of sets that take no time drops them, and a ramped motor slowing
+    to rest goes on to rest: the robot makes its 250 half-steps of the
+    slow-down (it was halted dead at 749, and its counter corrected)."""
+    rig = Rig(arm=ARM, sets_per_turn=2, turn_ns=2 * MS)
+    rig.line("C!W!0,R,U,0,1", 0)
+    rig.line("C!W!1,R,H,1,1", S)  # the base slows to rest on 1,000
+    for _ in range(200):
+        rig.submit("A!W!1,R,H,0,1", S)  # sets that take no time
+    rig.run_to(S + 2 * MS)
+    assert rig.session.behind
+    assert rig.line("C!W!A,N,H,0,1", S + 2 * MS) == OK
+    rig.run_to(3 * S)
+    assert rig.made() == [1000, 1, 0, 0, 0, 0]
+    assert rig.counters == (1000, 1, 0, 0, 0, 0)
+    assert rig.session.take_corrections() == []
+    assert rig.session.unpaired == 0
+
+
 _VALUES = st.sampled_from(["0", "1", "7", "40", "0.5", "0.02", "0.3", "2"])
 
 
@@ -201,3 +223,25 @@ def test_the_robot_makes_exactly_the_steps_the_counters_count(
     assert rig.session.unpaired == 0
     if all(text != "C!!" for _, text in script):
         assert list(rig.counters) == rig.made()
+
+
+@pytest.mark.parametrize("ramped", [False, True])
+def test_a_run_after_a_late_cut_follows_the_steps_made_with_no_burst(ramped: bool) -> None:
+    """decisions.md 3, no burst: a replace reaches the robot 30 ms late, so
+    the old run made its steps past the cut until then and the new run's
+    first steps are overdue. The new run starts from the old one's last
+    step, at its own spacing: never two steps at one instant."""
+    rig = Rig(arm=ARM if ramped else DEFAULT_ARM)
+    rig.line("C!W!0,L,U,0,1", 0)
+    rig.run_to(S)
+    rig.delay_ns = 30 * MS
+    rig.line("C!W!0,L,U,0,2", S)
+    rig.delay_ns = 0
+    rig.run_to(2 * S)
+    times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert min(gaps) >= MS // 2  # the fastest spacing either run plans is 1 ms
+    rig.line("C!W!A,N,H,0,1", 2 * S)
+    rig.run_to(5 * S)
+    assert list(rig.counters) == rig.made()
+    assert rig.session.unpaired == 0

@@ -411,15 +411,20 @@ class Engine:
                 current.actives[motor] = self._start(current.index, motor, instruction, now)
         self._due = None
 
-    def drop_chain(self) -> None:
+    def drop_chain(self, *, halt: bool = True) -> None:
         """End the current set and drop the queue at the instant reached.
 
         For a halt while a chain of sets that take no time is due
         (``advance`` returned ``False``): none of them is worked through.
-        Every motor stops at once (a halt), ramped or not.
+        Every motor stops at once (a halt), ramped or not; with ``halt``
+        false (a cancel, decisions.md 8) a moving ramped motor slows to rest
+        from there instead, as after any cancel.
         """
-        self.halt_motions()
+        if halt:
+            self.halt_motions()
         self._stop_everything(SetEnd.CANCELLED)
+        if not halt and self._ramped:
+            self._slow_down_stopped()
 
     def correct(self, motor: Motor, delta: int, moved: int | None = None) -> None:
         """Move ``motor``'s counter by ``delta`` half-steps, with no motion.
@@ -674,7 +679,9 @@ class Engine:
             if state is None:
                 state = self._take_state(motor, t0)
         counter = self._counter(motor)
-        limits = bounds(self._arm[motor], self._homed[motor]) if self._limited else None
+        limits = None
+        if self._limited and motor not in self._homing:  # homing: no limit holds
+            limits = bounds(self._arm[motor], self._homed[motor])
         planned = plan_motor(
             instruction,
             self._arm[motor],
@@ -775,9 +782,9 @@ class Engine:
                 pending[motor] = None
                 accel = self._accel[motor]
                 assert accel is not None
-                # Never faster than the rate it last moved at (a creep, docs/ramps.md).
-                fastest = self._fastest[motor] or None
-                slow = slow_to_rest(state, accel, fastest)
+                # Never faster than the rate it moved at (a creep speeds up: ramp.py).
+                interval = self._fastest[motor] or None
+                slow = slow_to_rest(state, accel, interval)
                 self._add_motion(motor, (slow,), self._fastest[motor], None)
 
     def _stop_ramped(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:

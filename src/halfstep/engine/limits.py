@@ -269,7 +269,7 @@ class Walk:
             motor,
             1,
             t0_ns + 1,
-            1,
+            interval_ns,  # a slow-down after it is never faster (engine._slow_down_stopped)
             0,
             0,
             planned.end_ns,
@@ -439,9 +439,9 @@ def _here(engine: EngineView, *, cancel: bool) -> Tail:
             if accel is None or view.ended or view.instruction.rotation is Rotation.STOP:
                 continue
             state = _cut(motions[motor], now)
-            interval = view.run.interval_ns if view.run is not None else None
-            slow = () if state.at_rest else (slow_to_rest(state, accel_per_ns2(accel), interval),)
-            motions[motor] = slow
+            interval = engine.arm[motor].interval_ns(view.instruction.period)
+            slow = slow_to_rest(state, accel_per_ns2(accel), interval)
+            motions[motor] = () if state.at_rest else (slow,)
     return Tail(
         list(engine.counters()),
         list(engine.positions()),
@@ -470,7 +470,7 @@ def _kept(view: InstructionView, now_ns: int, arm: ArmSpec) -> _Move | None:
             view.motor,
             1,
             now_ns + 1,
-            1,
+            arm[view.motor].interval_ns(view.instruction.period),
             0,
             0,
             view.end_ns,

@@ -84,11 +84,12 @@ from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import arm_rate, rate_over, set_intervals
+from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
+    MOTORS,
     Action,
     ChainModifier,
     Command,
@@ -386,7 +387,7 @@ class Session:
         if self._behind or self._held:
             if not empties_chain(command):
                 return self._hold(command)
-            self._drop_behind()
+            self._drop_behind(command)
             if self._behind or self._held:
                 return self._hold(command)  # a held line queued more instant sets
         outcome = self._try(command)
@@ -450,6 +451,8 @@ class Session:
             else:
                 self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
+            if self._homing is None:  # its homing over, the engine ended it: paired now
+                self._switch_runs.discard(item.run_id)
             self._mark(item)
             if self._homing is not None:
                 self._homing.report(item)  # acted upon at the next turn (handle_timer)
@@ -653,9 +656,12 @@ class Session:
         homing = self._homing
         if homing is None or not homing.due:
             return
+        # The group's motors as it stood: once its last touch is over, the
+        # homing holds the next group's (or none).
+        motors = homing.motors
         reply = homing.step(self.engine)
         homed = self.engine.homed()
-        for motor in homing.motors:
+        for motor in (*motors, *homing.motors):
             if homed[motor]:  # found on its switch: its position is known again
                 self._uncertain.pop(motor, None)
         if reply is not None:
@@ -665,7 +671,9 @@ class Session:
         homing = self._homing
         assert homing is not None
         self._homing = None
-        self._switch_runs.clear()
+        # A homing run the driver has not reported yet may still end at its
+        # switch before the stop reaches it: its correction is no news then.
+        self._switch_runs.intersection_update(self._in_driver)
         self._tail = None
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
         self._answers.append((homing.ticket, outcome))
@@ -721,13 +729,22 @@ class Session:
             if not isinstance(outcome, Held):  # a HOME begun: answered once it is over
                 self._answers.append((ticket, outcome))
 
-    def _drop_behind(self) -> None:
+    def _drop_behind(self, command: Command) -> None:
         """A cancel or ``R!!`` while behind: drop the chain where the engine
         stands, halting every motor (the sets still due were never sent, so no
-        motor made them), then answer every held line, in order."""
+        motor made them), then answer every held line, in order.
+
+        A cancel never stops a moving ramped motor dead (decisions.md 8): with
+        one, nothing is halted; the motors are stopped there as by the
+        cancel, the ramped ones slowing to rest."""
         if self._behind:
-            self._expect_halt()
-            self.engine.drop_chain()
+            engine = self.engine
+            slow = isinstance(command, ChainModifier) and any(
+                engine.motion(motor) for motor in MOTORS
+            )
+            if not slow:
+                self._expect_halt()
+            engine.drop_chain(halt=not slow)
             self._tail = None
             self._behind = False
         self._release(len(self._held))
@@ -741,8 +758,15 @@ class Session:
         if command.action is Action.MERGE and not engine.idle:
             taken = {m for i in command.instruction_set.instructions for m in i.motors}
             for run in engine.plan():
-                if run is not None and run.motor not in taken:
+                if run is None:
+                    continue
+                if run.motor not in taken:
                     intervals.append(run.interval_ns)
+                elif engine.motion(run.motor):
+                    # A ramped motor taken over goes on from the speed it has
+                    # (decisions.md 8: it slows to rest from it, or changes
+                    # speed at A): counted at the faster of that and its new rate.
+                    intervals = _faster(intervals, command, engine.arm, run)
         rate = rate_over(intervals, limit)
         return None if rate is None else _too_fast_error(rate, limit)
 
@@ -829,6 +853,21 @@ class Session:
         self.engine.correct(correction.motor, sign * delta, sign * correction.delta)
         self._tail = None
         self._corrections.append(correction)
+
+
+def _faster(intervals: list[int], command: ChainModifier, arm: ArmSpec, run: Run) -> list[int]:
+    """``intervals`` (the set's, ``set_intervals``) with ``run``'s motor counted
+    at the faster of its new instruction's interval (if it moves) and ``run``'s."""
+    motor = run.motor
+    fastest = run.interval_ns
+    for instruction in command.instruction_set.instructions:
+        if motor in instruction.motors:
+            new = instruction_interval(instruction, motor, arm)
+            if new is not None:
+                intervals.remove(new)  # one of equal intervals is as good as another
+                fastest = min(fastest, new)
+    intervals.append(fastest)
+    return intervals
 
 
 def _too_fast_error(rate: Fraction, limit: int) -> Error:
