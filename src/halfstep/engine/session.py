@@ -85,6 +85,7 @@ from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
 from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
+from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
@@ -172,18 +173,6 @@ class Answered:
 Outcome = Accepted | Rejected | Held | Waiting | Answered
 
 
-@dataclass(frozen=True, slots=True)
-class Uncertain:
-    """A run the driver could not count exactly: its motor's position is now
-    uncertain (decisions.md 9). ``bound``: at most that many half-steps off,
-    either way; ``None``: no bound known."""
-
-    motor: Motor
-    run_id: int
-    steps: int  # the best estimate, now in the counter
-    bound: int | None
-
-
 def empties_chain(command: Command) -> bool:
     """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
     so it need not wait for them to be worked through."""
@@ -227,14 +216,8 @@ class Session:
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
         self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
-        # Runs the driver has not reported over yet, as the engine made them,
-        # with the shift they were sent with (a lost driver's estimate needs them).
-        self._in_driver: dict[int, tuple[Run, int]] = {}
-        # Motors whose position is uncertain: the bound of each run that made it so.
-        self._uncertain: dict[Motor, dict[int, int | None]] = {}
-        self._uncertain_notes: list[Uncertain] = []
-        # Runs of a silent driver counted by what it said last: run id -> steps.
-        self._estimated: dict[int, int] = {}
+        # Runs with the driver, and the uncertain positions (engine/uncertainty.py).
+        self._counters = Counters()
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
@@ -296,11 +279,7 @@ class Session:
         """The motors whose position is uncertain, each with how many
         half-steps it may be off at most (``None``: unknown), until ``HOME
         HERE`` (decisions.md 9)."""
-        marks: dict[Motor, int | None] = {}
-        for motor, bounds in self._uncertain.items():
-            values = list(bounds.values())
-            marks[motor] = None if None in values else sum(b for b in values if b is not None)
-        return marks
+        return self._counters.marks()
 
     @property
     def unpaired(self) -> int:
@@ -348,8 +327,7 @@ class Session:
 
     def take_uncertain(self) -> list[Uncertain]:
         """The runs that made a position uncertain since the last call (for the log)."""
-        notes, self._uncertain_notes = self._uncertain_notes, []
-        return notes
+        return self._counters.take_notes()
 
     def take_answers(self) -> list[tuple[int, Outcome]]:
         """Held lines' outcomes (never ``Held``), by ticket, in order."""
@@ -441,8 +419,7 @@ class Session:
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
         for item in done:
-            known = self._in_driver.pop(item.run_id, None)
-            estimate = self._estimated.pop(item.run_id, None)
+            known, estimate = self._counters.done(item.run_id)
             if estimate is not None and known is not None:
                 # Its own report after the session estimated it (it was silent):
                 # the counter moves from the estimate to what it says.
@@ -453,7 +430,7 @@ class Session:
             self._halted.discard(item.run_id)
             if self._homing is None:  # its homing over, the engine ended it: paired now
                 self._switch_runs.discard(item.run_id)
-            self._mark(item)
+            self._counters.mark(item)
             if self._homing is not None:
                 self._homing.report(item)  # acted upon at the next turn (handle_timer)
 
@@ -465,17 +442,7 @@ class Session:
         its motor uncertain by an unknown amount, until it reports (its
         counts then replace these) or is found gone (``robot_lost``)."""
         self.robot_fault(why, now_ns)
-        for run_id, (run, _) in list(self._in_driver.items()):
-            if run_id in self._estimated:
-                continue
-            planned = self._ledger.engine_count(run_id)
-            made = progress.get(run_id, 0) if progress is not None else planned or 0
-            made = made if planned is None else min(made, planned)
-            self._correct(
-                self._ledger.driver_final(RunDone(run_id, run.motor, run.direction, made))
-            )
-            self._estimated[run_id] = made
-            self._mark(RunDone(run_id, run.motor, run.direction, made, None))
+        self._counters.silent(progress, self._ledger, self._correct)
 
     def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver is gone for good (its step process died or was killed at
@@ -486,39 +453,7 @@ class Session:
         steps due by ``now_ns``. Without ``progress`` the plan's count stands,
         with no bound."""
         self.robot_fault(why, now_ns)
-        estimates = []
-        for run_id, (run, shift) in list(self._in_driver.items()):
-            estimate = self._estimated.get(run_id)
-            # At most the steps due by now; and, unless it was silent (it may
-            # have stepped past the plan's stop before it read it), its count
-            # in the plan.
-            upper = run.steps_until(now_ns - shift)
-            planned = self._ledger.engine_count(run_id)
-            if estimate is None and planned is not None:
-                upper = min(upper, planned)
-            if progress is None:
-                made = upper if estimate is None else estimate
-                estimates.append(RunDone(run_id, run.motor, run.direction, made, None))
-                continue
-            made = max(min(progress.get(run_id, 0), upper), estimate or 0)
-            upper = max(upper, made)
-            estimates.append(RunDone(run_id, run.motor, run.direction, made, upper - made))
-        self.driver_done(estimates)
-
-    def _mark(self, item: RunDone) -> None:
-        """A run over: its motor is uncertain if the driver could not count it
-        exactly; an exact count of a run once estimated lifts its mark."""
-        if item.exact:
-            bounds = self._uncertain.get(item.motor)
-            if bounds is not None and item.run_id in bounds:
-                del bounds[item.run_id]
-                if not bounds:
-                    del self._uncertain[item.motor]
-            return
-        self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
-        self._uncertain_notes.append(
-            Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
-        )
+        self.driver_done(self._counters.lost(progress, now_ns, self._ledger))
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -625,7 +560,7 @@ class Session:
             return Rejected(reply, None)
         if isinstance(word, HomeHere):
             for motor in word.motors:  # its position is known again: set by hand
-                self._uncertain.pop(motor, None)
+                self._counters.clear(motor)
         self._tail = None  # HOME HERE moves positions and limits under the queue
         return Answered(reply)
 
@@ -663,7 +598,7 @@ class Session:
         homed = self.engine.homed()
         for motor in (*motors, *homing.motors):
             if homed[motor]:  # found on its switch: its position is known again
-                self._uncertain.pop(motor, None)
+                self._counters.clear(motor)
         if reply is not None:
             self._end_homing(reply)
 
@@ -673,7 +608,7 @@ class Session:
         self._homing = None
         # A homing run the driver has not reported yet may still end at its
         # switch before the stop reaches it: its correction is no news then.
-        self._switch_runs.intersection_update(self._in_driver)
+        self._switch_runs.intersection_update(self._counters.in_driver)
         self._tail = None
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
         self._answers.append((homing.ticket, outcome))
@@ -798,7 +733,7 @@ class Session:
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
                 to_switch = self._homing is not None and self._homing.started(run)
-                self._in_driver[run.run_id] = (run, self._shift_ns)
+                self._counters.sent(run, self._shift_ns)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 if to_switch:
@@ -824,7 +759,7 @@ class Session:
         run = event.run
         if isinstance(event, RampRunStarted):
             shift = self._shift_ns
-            self._in_driver[run.run_id] = (run, shift)
+            self._counters.sent(run, shift)
             if shift:
                 motion = run.motion
                 assert motion is not None
