@@ -79,7 +79,8 @@ from halfstep.engine.events import (
     RampRunStarted,
     StopReason,
 )
-from halfstep.engine.homing import HOMING_IN_PROGRESS, Homing, is_stop
+from halfstep.engine.home_runs import HomeRuns
+from halfstep.engine.homing import HOMING_IN_PROGRESS, is_stop
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
@@ -227,8 +228,7 @@ class Session:
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
         # A HOME under way (engine/homing.py): answered by its ticket once over.
-        self._homing: Homing | None = None
-        self._switch_runs: set[int] = set()  # homing runs: the driver cuts them at the switch
+        self._home_runs = HomeRuns()
         # Without a robot nothing listens to the plan: the engine then builds
         # no event at all unless a trace asks for them.
         engine_listener = self._on_event if robot else listener
@@ -253,7 +253,7 @@ class Session:
     @property
     def homing(self) -> bool:
         """Whether a ``HOME`` is under way (chain modifiers are refused)."""
-        return self._homing is not None
+        return self._home_runs.active
 
     @property
     def max_step_rate(self) -> int | None:
@@ -297,7 +297,7 @@ class Session:
         changes wait; one lead before the engine's next deadline otherwise."""
         if self._behind or self._held or self._changes:
             return self._now_ns
-        if self._homing is not None and self._homing.due:
+        if self._home_runs.due:
             return self._now_ns
         deadline = self.engine.next_deadline()
         if deadline is None:
@@ -401,8 +401,7 @@ class Session:
         while self._held:
             ticket, command = self._held.popleft()
             self._answers.append((ticket, Rejected(reply, command_of(command))))
-        if self._homing is not None:
-            self._homing.cancel(self.engine, "a shutdown")
+        if self._home_runs.cancel(self.engine, "a shutdown") is not None:
             self._end_homing(reply)
 
     # -- the robot's side --------------------------------------------------------------
@@ -428,11 +427,8 @@ class Session:
             else:
                 self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
-            if self._homing is None:  # its homing over, the engine ended it: paired now
-                self._switch_runs.discard(item.run_id)
             self._counters.mark(item)
-            if self._homing is not None:
-                self._homing.report(item)  # acted upon at the next turn (handle_timer)
+            self._home_runs.done(item)
 
     def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver has said nothing for too long (its step process may be
@@ -515,7 +511,7 @@ class Session:
             return Rejected(REINITIALISING, command)
         if self._fault is not None:
             return Rejected(self._fault_error(), command)
-        if self._homing is not None:
+        if self._home_runs.active:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
             self._cancel_homing("a stop")
@@ -547,7 +543,7 @@ class Session:
     def _answer_word(self, word: Word, ticket: int | None) -> Outcome:
         if isinstance(word, HomeSwitch):
             return self._home(word, ticket)
-        if isinstance(word, HomeHere) and self._homing is not None:
+        if isinstance(word, HomeHere) and self._home_runs.active:
             return Rejected(HOMING_IN_PROGRESS, None)
         reply = words.answer(
             self.engine,
@@ -568,7 +564,7 @@ class Session:
 
     def _home(self, word: HomeSwitch, ticket: int | None) -> Outcome:
         """``HOME``: checked, then begun; its ``Held`` ticket is answered once it is over."""
-        if self._homing is not None:
+        if self._home_runs.active:
             return Rejected(HOMING_IN_PROGRESS, None)
         refusal = words.home_switch(word, self.arm)
         if refusal is None and self._reinits:
@@ -583,41 +579,26 @@ class Session:
             self._tickets += 1
             ticket = self._tickets
         self._tail = None  # homing moves positions and limits under the queue
-        self._homing = Homing(self.arm, self.arm.homing_groups(word.motors), ticket)
+        self._home_runs.begin(self.arm, word.motors, ticket)
         self._home_step()  # the chain stops; the first group seeks
         return Held(ticket, None)
 
     def _home_step(self) -> None:
-        homing = self._homing
-        if homing is None or not homing.due:
-            return
-        # The group's motors as it stood: once its last touch is over, the
-        # homing holds the next group's (or none).
-        motors = homing.motors
-        reply = homing.step(self.engine)
-        homed = self.engine.homed()
-        for motor in (*motors, *homing.motors):
-            if homed[motor]:  # found on its switch: its position is known again
-                self._counters.clear(motor)
+        reply = self._home_runs.step(self.engine, self._counters)
         if reply is not None:
             self._end_homing(reply)
 
     def _end_homing(self, reply: Reply) -> None:
-        homing = self._homing
-        assert homing is not None
-        self._homing = None
-        # A homing run the driver has not reported yet may still end at its
-        # switch before the stop reaches it: its correction is no news then.
-        self._switch_runs.intersection_update(self._counters.in_driver)
+        ticket = self._home_runs.end(self._counters.in_driver)
         self._tail = None
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
-        self._answers.append((homing.ticket, outcome))
+        self._answers.append((ticket, outcome))
 
     def _cancel_homing(self, why: str) -> None:
         """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered ``ERR``."""
-        homing = self._homing
-        if homing is not None:
-            self._end_homing(homing.cancel(self.engine, why))
+        reply = self._home_runs.cancel(self.engine, why)
+        if reply is not None:
+            self._end_homing(reply)
 
     def _fault_error(self) -> Error:
         return Error(f"robot fault: {self._fault}; send R!! to re-initialise it")
@@ -732,12 +713,11 @@ class Session:
         if isinstance(event, InstructionStarted):
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
-                to_switch = self._homing is not None and self._homing.started(run)
+                to_switch = self._home_runs.started(run)
                 self._counters.sent(run, self._shift_ns)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 if to_switch:
-                    self._switch_runs.add(run.run_id)
                     self._changes.append(RunStarted(run, to_switch=True))
                 else:
                     self._changes.append(RunStarted(run))
@@ -766,8 +746,7 @@ class Session:
                 run = dataclasses.replace(
                     run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
                 )
-            if self._homing is not None and self._homing.started(run):
-                self._switch_runs.add(run.run_id)
+            if self._home_runs.started(run):
                 self._changes.append(RunStarted(run, to_switch=True))
             else:
                 self._changes.append(RunStarted(run))
@@ -780,7 +759,7 @@ class Session:
     def _correct(self, correction: Correction | None) -> None:
         if correction is None:
             return
-        if correction.run_id in self._halted or correction.run_id in self._switch_runs:
+        if correction.run_id in self._halted or self._home_runs.to_switch(correction.run_id):
             # Told to stop at once, or cut by the driver at the switch: no news.
             correction = dataclasses.replace(correction, expected=True)
         delta = correction.counted_delta(self._reset_ns)
