@@ -79,12 +79,14 @@ from halfstep.engine.events import (
     RampRunStarted,
     StopReason,
 )
-from halfstep.engine.homing import HOMING_IN_PROGRESS, Homing, is_stop
+from halfstep.engine.home_runs import HomeRuns
+from halfstep.engine.homing import HOMING_IN_PROGRESS, is_stop
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
 from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
+from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
@@ -172,18 +174,6 @@ class Answered:
 Outcome = Accepted | Rejected | Held | Waiting | Answered
 
 
-@dataclass(frozen=True, slots=True)
-class Uncertain:
-    """A run the driver could not count exactly: its motor's position is now
-    uncertain (decisions.md 9). ``bound``: at most that many half-steps off,
-    either way; ``None``: no bound known."""
-
-    motor: Motor
-    run_id: int
-    steps: int  # the best estimate, now in the counter
-    bound: int | None
-
-
 def empties_chain(command: Command) -> bool:
     """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
     so it need not wait for them to be worked through."""
@@ -227,14 +217,8 @@ class Session:
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
         self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
-        # Runs the driver has not reported over yet, as the engine made them,
-        # with the shift they were sent with (a lost driver's estimate needs them).
-        self._in_driver: dict[int, tuple[Run, int]] = {}
-        # Motors whose position is uncertain: the bound of each run that made it so.
-        self._uncertain: dict[Motor, dict[int, int | None]] = {}
-        self._uncertain_notes: list[Uncertain] = []
-        # Runs of a silent driver counted by what it said last: run id -> steps.
-        self._estimated: dict[int, int] = {}
+        # Runs with the driver, and the uncertain positions (engine/uncertainty.py).
+        self._counters = Counters()
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
@@ -244,8 +228,7 @@ class Session:
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
         # A HOME under way (engine/homing.py): answered by its ticket once over.
-        self._homing: Homing | None = None
-        self._switch_runs: set[int] = set()  # homing runs: the driver cuts them at the switch
+        self._home_runs = HomeRuns()
         # Without a robot nothing listens to the plan: the engine then builds
         # no event at all unless a trace asks for them.
         engine_listener = self._on_event if robot else listener
@@ -270,7 +253,7 @@ class Session:
     @property
     def homing(self) -> bool:
         """Whether a ``HOME`` is under way (chain modifiers are refused)."""
-        return self._homing is not None
+        return self._home_runs.active
 
     @property
     def max_step_rate(self) -> int | None:
@@ -296,11 +279,7 @@ class Session:
         """The motors whose position is uncertain, each with how many
         half-steps it may be off at most (``None``: unknown), until ``HOME
         HERE`` (decisions.md 9)."""
-        marks: dict[Motor, int | None] = {}
-        for motor, bounds in self._uncertain.items():
-            values = list(bounds.values())
-            marks[motor] = None if None in values else sum(b for b in values if b is not None)
-        return marks
+        return self._counters.marks()
 
     @property
     def unpaired(self) -> int:
@@ -318,7 +297,7 @@ class Session:
         changes wait; one lead before the engine's next deadline otherwise."""
         if self._behind or self._held or self._changes:
             return self._now_ns
-        if self._homing is not None and self._homing.due:
+        if self._home_runs.due:
             return self._now_ns
         deadline = self.engine.next_deadline()
         if deadline is None:
@@ -348,8 +327,7 @@ class Session:
 
     def take_uncertain(self) -> list[Uncertain]:
         """The runs that made a position uncertain since the last call (for the log)."""
-        notes, self._uncertain_notes = self._uncertain_notes, []
-        return notes
+        return self._counters.take_notes()
 
     def take_answers(self) -> list[tuple[int, Outcome]]:
         """Held lines' outcomes (never ``Held``), by ticket, in order."""
@@ -423,8 +401,7 @@ class Session:
         while self._held:
             ticket, command = self._held.popleft()
             self._answers.append((ticket, Rejected(reply, command_of(command))))
-        if self._homing is not None:
-            self._homing.cancel(self.engine, "a shutdown")
+        if self._home_runs.cancel(self.engine, "a shutdown") is not None:
             self._end_homing(reply)
 
     # -- the robot's side --------------------------------------------------------------
@@ -441,8 +418,7 @@ class Session:
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
         for item in done:
-            known = self._in_driver.pop(item.run_id, None)
-            estimate = self._estimated.pop(item.run_id, None)
+            known, estimate = self._counters.done(item.run_id)
             if estimate is not None and known is not None:
                 # Its own report after the session estimated it (it was silent):
                 # the counter moves from the estimate to what it says.
@@ -451,11 +427,8 @@ class Session:
             else:
                 self._correct(self._ledger.driver_final(item))
             self._halted.discard(item.run_id)
-            if self._homing is None:  # its homing over, the engine ended it: paired now
-                self._switch_runs.discard(item.run_id)
-            self._mark(item)
-            if self._homing is not None:
-                self._homing.report(item)  # acted upon at the next turn (handle_timer)
+            self._counters.mark(item)
+            self._home_runs.done(item)
 
     def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver has said nothing for too long (its step process may be
@@ -465,17 +438,7 @@ class Session:
         its motor uncertain by an unknown amount, until it reports (its
         counts then replace these) or is found gone (``robot_lost``)."""
         self.robot_fault(why, now_ns)
-        for run_id, (run, _) in list(self._in_driver.items()):
-            if run_id in self._estimated:
-                continue
-            planned = self._ledger.engine_count(run_id)
-            made = progress.get(run_id, 0) if progress is not None else planned or 0
-            made = made if planned is None else min(made, planned)
-            self._correct(
-                self._ledger.driver_final(RunDone(run_id, run.motor, run.direction, made))
-            )
-            self._estimated[run_id] = made
-            self._mark(RunDone(run_id, run.motor, run.direction, made, None))
+        self._counters.silent(progress, self._ledger, self._correct)
 
     def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver is gone for good (its step process died or was killed at
@@ -486,39 +449,7 @@ class Session:
         steps due by ``now_ns``. Without ``progress`` the plan's count stands,
         with no bound."""
         self.robot_fault(why, now_ns)
-        estimates = []
-        for run_id, (run, shift) in list(self._in_driver.items()):
-            estimate = self._estimated.get(run_id)
-            # At most the steps due by now; and, unless it was silent (it may
-            # have stepped past the plan's stop before it read it), its count
-            # in the plan.
-            upper = run.steps_until(now_ns - shift)
-            planned = self._ledger.engine_count(run_id)
-            if estimate is None and planned is not None:
-                upper = min(upper, planned)
-            if progress is None:
-                made = upper if estimate is None else estimate
-                estimates.append(RunDone(run_id, run.motor, run.direction, made, None))
-                continue
-            made = max(min(progress.get(run_id, 0), upper), estimate or 0)
-            upper = max(upper, made)
-            estimates.append(RunDone(run_id, run.motor, run.direction, made, upper - made))
-        self.driver_done(estimates)
-
-    def _mark(self, item: RunDone) -> None:
-        """A run over: its motor is uncertain if the driver could not count it
-        exactly; an exact count of a run once estimated lifts its mark."""
-        if item.exact:
-            bounds = self._uncertain.get(item.motor)
-            if bounds is not None and item.run_id in bounds:
-                del bounds[item.run_id]
-                if not bounds:
-                    del self._uncertain[item.motor]
-            return
-        self._uncertain.setdefault(item.motor, {})[item.run_id] = item.error_bound
-        self._uncertain_notes.append(
-            Uncertain(item.motor, item.run_id, item.steps, item.error_bound)
-        )
+        self.driver_done(self._counters.lost(progress, now_ns, self._ledger))
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -580,7 +511,7 @@ class Session:
             return Rejected(REINITIALISING, command)
         if self._fault is not None:
             return Rejected(self._fault_error(), command)
-        if self._homing is not None:
+        if self._home_runs.active:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
             self._cancel_homing("a stop")
@@ -612,7 +543,7 @@ class Session:
     def _answer_word(self, word: Word, ticket: int | None) -> Outcome:
         if isinstance(word, HomeSwitch):
             return self._home(word, ticket)
-        if isinstance(word, HomeHere) and self._homing is not None:
+        if isinstance(word, HomeHere) and self._home_runs.active:
             return Rejected(HOMING_IN_PROGRESS, None)
         reply = words.answer(
             self.engine,
@@ -625,7 +556,7 @@ class Session:
             return Rejected(reply, None)
         if isinstance(word, HomeHere):
             for motor in word.motors:  # its position is known again: set by hand
-                self._uncertain.pop(motor, None)
+                self._counters.clear(motor)
         self._tail = None  # HOME HERE moves positions and limits under the queue
         return Answered(reply)
 
@@ -633,7 +564,7 @@ class Session:
 
     def _home(self, word: HomeSwitch, ticket: int | None) -> Outcome:
         """``HOME``: checked, then begun; its ``Held`` ticket is answered once it is over."""
-        if self._homing is not None:
+        if self._home_runs.active:
             return Rejected(HOMING_IN_PROGRESS, None)
         refusal = words.home_switch(word, self.arm)
         if refusal is None and self._reinits:
@@ -648,41 +579,26 @@ class Session:
             self._tickets += 1
             ticket = self._tickets
         self._tail = None  # homing moves positions and limits under the queue
-        self._homing = Homing(self.arm, self.arm.homing_groups(word.motors), ticket)
+        self._home_runs.begin(self.arm, word.motors, ticket)
         self._home_step()  # the chain stops; the first group seeks
         return Held(ticket, None)
 
     def _home_step(self) -> None:
-        homing = self._homing
-        if homing is None or not homing.due:
-            return
-        # The group's motors as it stood: once its last touch is over, the
-        # homing holds the next group's (or none).
-        motors = homing.motors
-        reply = homing.step(self.engine)
-        homed = self.engine.homed()
-        for motor in (*motors, *homing.motors):
-            if homed[motor]:  # found on its switch: its position is known again
-                self._uncertain.pop(motor, None)
+        reply = self._home_runs.step(self.engine, self._counters)
         if reply is not None:
             self._end_homing(reply)
 
     def _end_homing(self, reply: Reply) -> None:
-        homing = self._homing
-        assert homing is not None
-        self._homing = None
-        # A homing run the driver has not reported yet may still end at its
-        # switch before the stop reaches it: its correction is no news then.
-        self._switch_runs.intersection_update(self._in_driver)
+        ticket = self._home_runs.end(self._counters.in_driver)
         self._tail = None
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
-        self._answers.append((homing.ticket, outcome))
+        self._answers.append((ticket, outcome))
 
     def _cancel_homing(self, why: str) -> None:
         """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered ``ERR``."""
-        homing = self._homing
-        if homing is not None:
-            self._end_homing(homing.cancel(self.engine, why))
+        reply = self._home_runs.cancel(self.engine, why)
+        if reply is not None:
+            self._end_homing(reply)
 
     def _fault_error(self) -> Error:
         return Error(f"robot fault: {self._fault}; send R!! to re-initialise it")
@@ -797,12 +713,11 @@ class Session:
         if isinstance(event, InstructionStarted):
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
-                to_switch = self._homing is not None and self._homing.started(run)
-                self._in_driver[run.run_id] = (run, self._shift_ns)
+                to_switch = self._home_runs.started(run)
+                self._counters.sent(run, self._shift_ns)
                 if self._shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
                 if to_switch:
-                    self._switch_runs.add(run.run_id)
                     self._changes.append(RunStarted(run, to_switch=True))
                 else:
                     self._changes.append(RunStarted(run))
@@ -824,15 +739,14 @@ class Session:
         run = event.run
         if isinstance(event, RampRunStarted):
             shift = self._shift_ns
-            self._in_driver[run.run_id] = (run, shift)
+            self._counters.sent(run, shift)
             if shift:
                 motion = run.motion
                 assert motion is not None
                 run = dataclasses.replace(
                     run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
                 )
-            if self._homing is not None and self._homing.started(run):
-                self._switch_runs.add(run.run_id)
+            if self._home_runs.started(run):
                 self._changes.append(RunStarted(run, to_switch=True))
             else:
                 self._changes.append(RunStarted(run))
@@ -845,7 +759,7 @@ class Session:
     def _correct(self, correction: Correction | None) -> None:
         if correction is None:
             return
-        if correction.run_id in self._halted or correction.run_id in self._switch_runs:
+        if correction.run_id in self._halted or self._home_runs.to_switch(correction.run_id):
             # Told to stop at once, or cut by the driver at the switch: no news.
             correction = dataclasses.replace(correction, expected=True)
         delta = correction.counted_delta(self._reset_ns)
