@@ -50,489 +50,57 @@ Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in
 half-steps per ns, acceleration in half-steps per ns**2 (A / 10**18).
 
 Nothing in the engine or the Session uses this module yet (docs/architecture.md); the
-Klipper encoding of a run is in ``ramp_fit``.
+Klipper encoding of a run is in ``ramp_fit``. The ``Phase``, its integers and the
+``State`` live in ``ramp_phase``, the ``RampRun`` in ``ramp_run`` (this module
+re-exports them); the planners are here.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from decimal import Decimal
 from fractions import Fraction
 
-NS_PER_S = 1_000_000_000
-NS2_PER_S2 = NS_PER_S * NS_PER_S
-
-# A state's fractions past this denominator are settled onto a 2**-128 grid.
-# One plan from rest makes under 2**90, a replacement of a replacement under
-# 2**160 (any accel with 3 decimals, any interval): both stay exact.
-SETTLE_ABOVE = 1 << 256
-SETTLE_GRID = 1 << 128
-# The creep's top speed is sqrt(2A) floored onto this grid (half-steps per ns).
-CREEP_GRID = 10**18
-
-ZERO = Fraction(0)
-
-
-def accel_per_ns2(accel: Decimal | Fraction | int) -> Fraction:
-    """``[motor.N] accel`` (half-steps per s**2, exact) in half-steps per ns**2."""
-    numerator, denominator = accel.as_integer_ratio()
-    value = Fraction(numerator, denominator * NS2_PER_S2)
-    if value <= 0:
-        raise ValueError(f"accel must be positive, got {accel}")
-    return value
-
-
-def rate_of(interval_ns: int) -> Fraction:
-    """The instruction's rate, half-steps per ns, for a step interval."""
-    if interval_ns < 1:
-        raise ValueError(f"interval_ns must be at least 1, got {interval_ns}")
-    return Fraction(1, interval_ns)
-
-
-# ---------------------------------------------------------------- exact roots
-
-
-def _floor(x: Fraction) -> int:
-    return x.numerator // x.denominator
-
-
-def _ceil(x: Fraction) -> int:
-    return -(-x.numerator // x.denominator)
-
-
-def _ceil_sqrt(y: Fraction) -> int:
-    """``ceil(sqrt(y))`` for a rational ``y >= 0``, exactly."""
-    root = math.isqrt(_floor(y))
-    return root if root * root == y else root + 1
-
-
-def _ceil_plus_sqrt(r: Fraction, s: Fraction) -> int:
-    """``ceil(r + sqrt(s))`` exactly: ``-floor(-r - sqrt(s))``."""
-    p, q = (-r).numerator, (-r).denominator
-    return -((p - _ceil_sqrt(s * q * q)) // q)
-
-
-# --------------------------------------------------------------------- phases
-
-
-@dataclass(frozen=True, slots=True)
-class Phase:
-    """Constant acceleration ``acc`` from ``(t_start, u_start, v_start)``.
-
-    ``t_end`` is ``None`` for a cruise without end (unit U). Positions and
-    speeds are along the run's direction; the speed stays >= 0 throughout.
-    """
-
-    t_start: Fraction
-    u_start: Fraction
-    v_start: Fraction
-    acc: Fraction
-    t_end: Fraction | None
-    u_end: Fraction | None
-    # Integer coefficients of the step time (see _coefficients), made on the
-    # first step query unless the planner gave them. Not compared.
-    _k: tuple[int, ...] = field(default=(), compare=False, repr=False)
-
-    def _integers(self) -> tuple[int, ...]:
-        coefficients = self._k
-        if not coefficients:
-            coefficients = _coefficients(self)
-            object.__setattr__(self, "_k", coefficients)  # a cache: the value is the same
-        return coefficients
-
-    @property
-    def v_end(self) -> Fraction | None:
-        t_end = self.t_end
-        if t_end is None:
-            return None
-        return self.speed(t_end)
-
-    def position(self, t: Fraction) -> Fraction:
-        dt = t - self.t_start
-        return self.u_start + self.v_start * dt + self.acc * dt * dt / 2
-
-    def speed(self, t: Fraction) -> Fraction:
-        return self.v_start + self.acc * (t - self.t_start)
-
-    @property
-    def cruise_interval_ns(self) -> int | None:
-        """A cruise at a whole number of ns per step: that number (else ``None``)."""
-        coefficients = self._integers()
-        if len(coefficients) == 3 and coefficients[0] % coefficients[2] == 0:
-            return coefficients[0] // coefficients[2]
-        return None
-
-    def step_ns(self, k: int) -> int:
-        """``floor`` of the instant this phase reaches ``u = k``, in integers."""
-        return _step_time(self._k or self._integers(), k)
-
-
-def _step_time(coefficients: tuple[int, ...], k: int) -> int:
-    """A phase's step ``k`` from its integer coefficients (``_coefficients``)."""
-    if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
-        n1, n0, d = coefficients
-        return (n1 * k + n0) // d
-    p, q, a_n, b_n, d, sigma = coefficients
-    y = a_n * k + b_n  # d * S(k) * q**2 >= 0
-    root = math.isqrt(y // d)
-    if sigma < 0 and root * root * d != y:
-        root += 1
-    return (p + sigma * root) // q
-
-
-def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
-    """A phase; its step-time coefficients are computed on its first step query."""
-    if t_end is None:
-        return Phase(t, u, v, acc, None, None)
-    dt = t_end - t
-    return Phase(t, u, v, acc, t_end, u + v * dt + acc * dt * dt / 2)
-
-
-def _coefficients(phase: Phase) -> tuple[int, ...]:
-    """The integers of ``Phase.step_ns``, from the phase's exact fractions."""
-    t, u, v, acc = phase.t_start, phase.u_start, phase.v_start, phase.acc
-    if acc == 0:
-        # t(k) = t + (k - u) / v
-        c1 = 1 / v
-        c0 = t - u * c1
-        d = math.lcm(c1.denominator, c0.denominator)
-        return (int(c1 * d), int(c0 * d), d)
-    # Vertex form: u(t) = u_v + acc/2 * (t - t_v)**2, so
-    # t(k) = t_v + sigma * sqrt(2 (k - u_v) / acc), sigma the sign of acc.
-    t_v = t - v / acc
-    u_v = u - v * v / (2 * acc)
-    p, q = t_v.numerator, t_v.denominator
-    alpha = 2 * q * q / acc
-    beta = -alpha * u_v
-    d = math.lcm(alpha.denominator, beta.denominator)
-    sigma = 1 if acc > 0 else -1
-    return (p, q, int(alpha * d), int(beta * d), d, sigma)
-
-
-# ----------------------------------------------------------------- the state
-
-
-@dataclass(frozen=True, slots=True)
-class State:
-    """A motor's exact motion at instant ``t`` (ns, maybe a fraction).
-
-    ``u`` is the position along ``direction`` past the last half-step made
-    (between -1 and 1; 0 at rest, since a motor at rest is on a whole
-    half-step), ``v`` the speed (>= 0, half-steps per ns) along ``direction``.
-    """
-
-    t: Fraction
-    direction: int
-    u: Fraction = ZERO
-    v: Fraction = ZERO
-
-    def __post_init__(self) -> None:
-        if self.direction not in (1, -1):
-            raise ValueError(f"direction must be 1 or -1, got {self.direction}")
-        if self.v is ZERO and self.u is ZERO:  # at rest (at_rest's state): nothing to check
-            return
-        v = self.v.numerator
-        if v < 0 or (v == 0 and self.u.numerator != 0):
-            raise ValueError(f"not a motion state: u={self.u}, v={self.v}")
-
-    @property
-    def at_rest(self) -> bool:
-        return self.v.numerator == 0
-
-    def settled(self) -> State:
-        """This state, its fractions settled onto a ``2**-128`` grid if they grew past ``2**256``.
-
-        Position rounded down, speed up (so a motion stays a motion); a state
-        with smaller denominators (every one a plan or two from rest makes)
-        is itself.
-        """
-        u, v = self.u, self.v
-        if u.denominator > SETTLE_ABOVE:
-            u = Fraction(_floor(u * SETTLE_GRID), SETTLE_GRID)
-        if v.denominator > SETTLE_ABOVE:
-            v = Fraction(_ceil(v * SETTLE_GRID), SETTLE_GRID)
-        if u is self.u and v is self.v:
-            return self
-        return State(self.t, self.direction, u, v)
-
-
-def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
-    """A motor at rest at ``t_ns``."""
-    return State(Fraction(t_ns), direction)
-
-
-# ------------------------------------------------------------------- the run
-
-
-# What ``time_of_step`` and ``steps_by`` need of each phase, in integers:
-# where it ends (``u_end`` as a pair, ``None``: never), its step-time
-# coefficients, and when it ends (``t_end`` as a pair).
-_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None], ...]
-# How its phases are made when first asked for: a module function and its
-# arguments (plain values, so a run pickles for the step process).
-_Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
-# A run's integer plan: its start (whole ns), its end (whole ns, None: never),
-# its _StepPlan and its _Maker.
-_Plan = tuple[int, int | None, _StepPlan, _Maker]
-
-
-@dataclass(frozen=True, slots=True, init=False)
-class RampRun:
-    """The half-steps of one motor along one direction, as a motion.
-
-    ``count`` is ``None`` for a run without end (unit U). ``rest_at`` is the
-    exact instant the motion rests on ``u = count`` (``None``: never);
-    ``end_ns`` the first whole ns at or after it, from which the motor is at
-    rest. A from-rest run starts at a whole ns.
-
-    A run planned from rest in integers (``_from_rest``) keeps that plan:
-    its step times, steps and end are read from it, and its ``t0``, ``u0``,
-    ``v0`` and ``phases`` (exact ``Fraction`` boundaries) are made the first
-    time they are read (``__getattr__``: until then their slots are empty).
-    """
-
-    direction: int
-    t0: Fraction
-    u0: Fraction
-    v0: Fraction
-    phases: tuple[Phase, ...]
-    count: int | None
-    # The integer plan (None for a run planned in Fractions): its start, its
-    # end, what its steps need and how its phases are made. Not compared.
-    _plan: _Plan | None = field(default=None, init=False, compare=False, repr=False)
-
-    def __init__(  # noqa: PLR0917 (the six values, in the order they always had)
-        self,
-        direction: int,
-        t0: Fraction,
-        u0: Fraction,
-        v0: Fraction,
-        phases: tuple[Phase, ...],
-        count: int | None,
-    ) -> None:
-        put = object.__setattr__
-        put(self, "direction", direction)
-        put(self, "t0", t0)
-        put(self, "u0", u0)
-        put(self, "v0", v0)
-        put(self, "phases", phases)
-        put(self, "count", count)
-        put(self, "_plan", None)
-
-    @classmethod
-    def _planned(  # noqa: PLR0917 (private: the planner's one call)
-        cls,
-        direction: int,
-        t0: int,
-        count: int | None,
-        end_ns: int | None,
-        steps: _StepPlan,
-        make: _Maker,
-    ) -> RampRun:
-        """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
-        run = object.__new__(cls)
-        _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
-        _SET_COUNT(run, count)
-        _SET_PLAN(run, (t0, end_ns, steps, make))
-        return run
-
-    def __getattr__(self, name: str) -> object:
-        """``t0``, ``u0``, ``v0`` and ``phases`` of an integer plan, made when first read."""
-        value: object
-        if name in ("u0", "v0"):  # from rest
-            value = ZERO
-        elif name == "t0":
-            value = Fraction(object.__getattribute__(self, "_plan")[0])
-        elif name == "phases":
-            function, args = object.__getattribute__(self, "_plan")[3]
-            value = function(*args)
-        else:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        object.__setattr__(self, name, value)  # a cache: the value is the same
-        return value
-
-    def __reduce__(self) -> tuple[object, ...]:
-        # Pickled (the step process, realtime/wire.py) with its integer plan.
-        plan = self._plan
-        made = {} if plan else {"t0": self.t0, "phases": self.phases}
-        return (_ramp_run_from, (self.direction, self.u0, self.v0, self.count, made, plan))
-
-    @property
-    def rest_at(self) -> Fraction | None:
-        if self.count is None:
-            return None
-        plan = self._plan
-        if plan is not None and plan[1] is not None:
-            return Fraction(plan[1])
-        return self.phases[-1].t_end if self.phases else self.t0
-
-    @property
-    def end_ns(self) -> int | None:
-        if self._plan is not None:
-            return self._plan[1]
-        rest = self.rest_at
-        return None if rest is None else _ceil(rest)
-
-    @property
-    def last_step_ns(self) -> int | None:
-        """When the last step is due (``None``: no end, or no step)."""
-        if self.count is None or self.count == 0:
-            return None
-        return self.time_of_step(self.count)
-
-    def phase_of_step(self, k: int) -> Phase:
-        """The phase in which the motion reaches ``u = k`` (the first, at a boundary)."""
-        for phase in self.phases:
-            end = phase.u_end
-            if end is None or k <= end:
-                return phase
-        raise ValueError(f"step {k} is past the run's {self.count} steps")
-
-    def time_of_step(self, k: int) -> int:
-        """When step ``k`` (1-based) is due: O(1), exact (section 8)."""
-        count = self.count
-        if k < 1 or (count is not None and k > count):
-            raise ValueError(f"step {k} is not in 1..{count}")
-        plan = self._plan
-        if plan is None:
-            return self.phase_of_step(k).step_ns(k)
-        for end, coefficients, _ in plan[2]:
-            if end is None or k * end[1] <= end[0]:
-                return _step_time(coefficients, k)
-        raise ValueError(f"step {k} is past the run's {count} steps")
-
-    def _phase_at(self, t: Fraction) -> Phase | None:
-        for phase in self.phases:
-            if phase.t_end is None or t < phase.t_end:
-                return phase
-        return None
-
-    def position_at(self, t: int | Fraction) -> Fraction:
-        """The exact position ``u`` at ``t`` (``u0`` before the start)."""
-        t = Fraction(t)
-        if t <= self.t0:
-            return self.u0
-        phase = self._phase_at(t)
-        if phase is None:  # at rest on the last step
-            return Fraction(self.count or 0)
-        return phase.position(t)
-
-    def speed_at(self, t: int | Fraction) -> Fraction:
-        """The exact speed (half-steps per ns) at ``t``."""
-        t = Fraction(t)
-        if t <= self.t0:
-            return self.v0
-        phase = self._phase_at(t)
-        return ZERO if phase is None else phase.speed(t)
-
-    def steps_by(self, t_ns: int) -> int:
-        """How many steps are due at or before ``t_ns``: those reached before ``t_ns + 1``."""
-        if self.count == 0:
-            return 0
-        if self._plan is not None:
-            return self._steps_by(t_ns + 1)
-        rest = self.rest_at
-        if rest is not None and t_ns + 1 > rest:
-            return self.count or 0
-        reached = self.position_at(t_ns + 1)
-        due = max(0, _ceil(reached) - 1)
-        return due if self.count is None else min(due, self.count)
-
-    def _steps_by(self, x: int) -> int:
-        """``steps_by(x - 1)`` from the integer plan: ``ceil(u(x)) - 1``, in integers.
-
-        Inside a phase, the position at ``x`` inverts the step time: with
-        ``X = q x - p``, ``u = (d X**2 - beta) / alpha`` (a cruise: ``(d x -
-        n0) / n1``).
-        """
-        count = self.count
-        assert self._plan is not None
-        t0, end_ns, steps, _ = self._plan
-        if end_ns is not None and x > end_ns:
-            return count or 0
-        if x <= t0:
-            return 0
-        for _, c, t_end in steps:
-            if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
-                if len(c) == 3:
-                    n1, n0, d = c
-                    due = -((n0 - d * x) // n1) - 1
-                else:
-                    p, q, alpha, beta, d, _ = c
-                    gap = q * x - p
-                    due = -((beta - d * gap * gap) // alpha) - 1
-                due = max(0, due)
-                return due if count is None else min(due, count)
-        return count or 0
-
-    def cut(self, t_ns: int) -> tuple[int, State]:
-        """The run stopped at ``t_ns``: the steps it keeps, and the exact state then.
-
-        The kept steps are those due at or before ``t_ns`` (section 3); the
-        state's ``u`` is counted from the last of them (it is below 0 when that
-        step was due at ``t_ns`` but reached a fraction of a ns later).
-        """
-        kept = self.steps_by(t_ns)
-        u = self.position_at(t_ns) - kept
-        v = self.speed_at(t_ns)
-        if v == 0:
-            u = ZERO
-        return kept, State(Fraction(t_ns), self.direction, u, v)
-
-    def state_at_end(self) -> State:
-        """The state once the run is over (at rest at ``end_ns``)."""
-        end = self.end_ns
-        if end is None:
-            raise ValueError("a run without end has no end state")
-        return State(Fraction(end), self.direction)
-
-
-_SET_DIRECTION: Callable[[RampRun, object], None] = vars(RampRun)["direction"].__set__
-_SET_COUNT: Callable[[RampRun, object], None] = vars(RampRun)["count"].__set__
-_SET_PLAN: Callable[[RampRun, object], None] = vars(RampRun)["_plan"].__set__
-
-
-def _ramp_run_from(  # noqa: PLR0917
-    direction: int,
-    u0: Fraction,
-    v0: Fraction,
-    count: int | None,
-    made: dict[str, object],
-    plan: _Plan | None,
-) -> RampRun:
-    """A pickled ``RampRun`` back, with its integer plan if it had one."""
-    run = object.__new__(RampRun)
-    put = object.__setattr__
-    values: dict[str, object] = {"direction": direction, "u0": u0, "v0": v0, "count": count}
-    values.update(made)
-    values["_plan"] = plan
-    for name, value in values.items():
-        put(run, name, value)
-    return run
-
-
-def _run(
-    start: State, direction: int, pieces: list[tuple[Fraction, Fraction | None]], count: int | None
-) -> RampRun:
-    """Integrate ``(acc, duration)`` pieces from ``start`` into a run."""
-    t, u, v = start.t, start.u, start.v
-    phases = []
-    for acc, duration in pieces:
-        if duration is None:  # a cruise without end: the last phase
-            phases.append(_phase(t, u, v, acc, None))
-            break
-        if duration <= 0:
-            continue
-        phase = _phase(t, u, v, acc, t + duration)
-        phases.append(phase)
-        assert phase.t_end is not None and phase.u_end is not None
-        t, u, v = phase.t_end, phase.u_end, v + acc * duration
-    run = RampRun(direction, start.t, start.u, start.v, tuple(phases), count)
-    if count is not None:  # the invariants every ended motion keeps
-        assert u == count and v == 0, (u, v, count)
-    return run
+from halfstep.engine.ramp_phase import (
+    CREEP_GRID,
+    NS2_PER_S2,
+    NS_PER_S,
+    SETTLE_ABOVE,
+    SETTLE_GRID,
+    ZERO,
+    Phase,
+    State,
+    _ceil,
+    _ceil_plus_sqrt,
+    _floor,
+    accel_per_ns2,
+    at_rest,
+    rate_of,
+)
+from halfstep.engine.ramp_run import RampRun, _run, _StepPlan
+
+# The public names, some of them defined in ramp_phase and ramp_run (the
+# module was split for size; these stay importable from here).
+__all__ = [
+    "CREEP_GRID",
+    "NS2_PER_S2",
+    "NS_PER_S",
+    "SETTLE_ABOVE",
+    "SETTLE_GRID",
+    "ZERO",
+    "Phase",
+    "RampRun",
+    "State",
+    "accel_per_ns2",
+    "at_rest",
+    "creep_cap",
+    "fastest_reach",
+    "keep_rate",
+    "move",
+    "rate_of",
+    "slow_to_rest",
+    "timed",
+    "to_zero",
+]
 
 
 def _from_rest_start(state: State, direction: int) -> State:

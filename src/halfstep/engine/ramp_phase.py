@@ -1,0 +1,215 @@
+"""Phases and states of a ramped motion: the exact fractions and step-time integers.
+
+Part of ``halfstep.engine.ramp`` (which re-exports these names): a ``Phase``
+of constant acceleration, its integer step-time coefficients (one
+``math.isqrt`` per step), the exact-root helpers, and a motor's ``State``.
+docs/ramps.md explains the arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from decimal import Decimal
+from fractions import Fraction
+
+NS_PER_S = 1_000_000_000
+NS2_PER_S2 = NS_PER_S * NS_PER_S
+
+# A state's fractions past this denominator are settled onto a 2**-128 grid.
+# One plan from rest makes under 2**90, a replacement of a replacement under
+# 2**160 (any accel with 3 decimals, any interval): both stay exact.
+SETTLE_ABOVE = 1 << 256
+SETTLE_GRID = 1 << 128
+# The creep's top speed is sqrt(2A) floored onto this grid (half-steps per ns).
+CREEP_GRID = 10**18
+
+ZERO = Fraction(0)
+
+
+def accel_per_ns2(accel: Decimal | Fraction | int) -> Fraction:
+    """``[motor.N] accel`` (half-steps per s**2, exact) in half-steps per ns**2."""
+    numerator, denominator = accel.as_integer_ratio()
+    value = Fraction(numerator, denominator * NS2_PER_S2)
+    if value <= 0:
+        raise ValueError(f"accel must be positive, got {accel}")
+    return value
+
+
+def rate_of(interval_ns: int) -> Fraction:
+    """The instruction's rate, half-steps per ns, for a step interval."""
+    if interval_ns < 1:
+        raise ValueError(f"interval_ns must be at least 1, got {interval_ns}")
+    return Fraction(1, interval_ns)
+
+
+# ---------------------------------------------------------------- exact roots
+
+
+def _floor(x: Fraction) -> int:
+    return x.numerator // x.denominator
+
+
+def _ceil(x: Fraction) -> int:
+    return -(-x.numerator // x.denominator)
+
+
+def _ceil_sqrt(y: Fraction) -> int:
+    """``ceil(sqrt(y))`` for a rational ``y >= 0``, exactly."""
+    root = math.isqrt(_floor(y))
+    return root if root * root == y else root + 1
+
+
+def _ceil_plus_sqrt(r: Fraction, s: Fraction) -> int:
+    """``ceil(r + sqrt(s))`` exactly: ``-floor(-r - sqrt(s))``."""
+    p, q = (-r).numerator, (-r).denominator
+    return -((p - _ceil_sqrt(s * q * q)) // q)
+
+
+# --------------------------------------------------------------------- phases
+
+
+@dataclass(frozen=True, slots=True)
+class Phase:
+    """Constant acceleration ``acc`` from ``(t_start, u_start, v_start)``.
+
+    ``t_end`` is ``None`` for a cruise without end (unit U). Positions and
+    speeds are along the run's direction; the speed stays >= 0 throughout.
+    """
+
+    t_start: Fraction
+    u_start: Fraction
+    v_start: Fraction
+    acc: Fraction
+    t_end: Fraction | None
+    u_end: Fraction | None
+    # Integer coefficients of the step time (see _coefficients), made on the
+    # first step query unless the planner gave them. Not compared.
+    _k: tuple[int, ...] = field(default=(), compare=False, repr=False)
+
+    def _integers(self) -> tuple[int, ...]:
+        coefficients = self._k
+        if not coefficients:
+            coefficients = _coefficients(self)
+            object.__setattr__(self, "_k", coefficients)  # a cache: the value is the same
+        return coefficients
+
+    @property
+    def v_end(self) -> Fraction | None:
+        t_end = self.t_end
+        if t_end is None:
+            return None
+        return self.speed(t_end)
+
+    def position(self, t: Fraction) -> Fraction:
+        dt = t - self.t_start
+        return self.u_start + self.v_start * dt + self.acc * dt * dt / 2
+
+    def speed(self, t: Fraction) -> Fraction:
+        return self.v_start + self.acc * (t - self.t_start)
+
+    @property
+    def cruise_interval_ns(self) -> int | None:
+        """A cruise at a whole number of ns per step: that number (else ``None``)."""
+        coefficients = self._integers()
+        if len(coefficients) == 3 and coefficients[0] % coefficients[2] == 0:
+            return coefficients[0] // coefficients[2]
+        return None
+
+    def step_ns(self, k: int) -> int:
+        """``floor`` of the instant this phase reaches ``u = k``, in integers."""
+        return _step_time(self._k or self._integers(), k)
+
+
+def _step_time(coefficients: tuple[int, ...], k: int) -> int:
+    """A phase's step ``k`` from its integer coefficients (``_coefficients``)."""
+    if len(coefficients) == 3:  # cruise: floor((n1 * k + n0) / d)
+        n1, n0, d = coefficients
+        return (n1 * k + n0) // d
+    p, q, a_n, b_n, d, sigma = coefficients
+    y = a_n * k + b_n  # d * S(k) * q**2 >= 0
+    root = math.isqrt(y // d)
+    if sigma < 0 and root * root * d != y:
+        root += 1
+    return (p + sigma * root) // q
+
+
+def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
+    """A phase; its step-time coefficients are computed on its first step query."""
+    if t_end is None:
+        return Phase(t, u, v, acc, None, None)
+    dt = t_end - t
+    return Phase(t, u, v, acc, t_end, u + v * dt + acc * dt * dt / 2)
+
+
+def _coefficients(phase: Phase) -> tuple[int, ...]:
+    """The integers of ``Phase.step_ns``, from the phase's exact fractions."""
+    t, u, v, acc = phase.t_start, phase.u_start, phase.v_start, phase.acc
+    if acc == 0:
+        # t(k) = t + (k - u) / v
+        c1 = 1 / v
+        c0 = t - u * c1
+        d = math.lcm(c1.denominator, c0.denominator)
+        return (int(c1 * d), int(c0 * d), d)
+    # Vertex form: u(t) = u_v + acc/2 * (t - t_v)**2, so
+    # t(k) = t_v + sigma * sqrt(2 (k - u_v) / acc), sigma the sign of acc.
+    t_v = t - v / acc
+    u_v = u - v * v / (2 * acc)
+    p, q = t_v.numerator, t_v.denominator
+    alpha = 2 * q * q / acc
+    beta = -alpha * u_v
+    d = math.lcm(alpha.denominator, beta.denominator)
+    sigma = 1 if acc > 0 else -1
+    return (p, q, int(alpha * d), int(beta * d), d, sigma)
+
+
+# ----------------------------------------------------------------- the state
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """A motor's exact motion at instant ``t`` (ns, maybe a fraction).
+
+    ``u`` is the position along ``direction`` past the last half-step made
+    (between -1 and 1; 0 at rest, since a motor at rest is on a whole
+    half-step), ``v`` the speed (>= 0, half-steps per ns) along ``direction``.
+    """
+
+    t: Fraction
+    direction: int
+    u: Fraction = ZERO
+    v: Fraction = ZERO
+
+    def __post_init__(self) -> None:
+        if self.direction not in (1, -1):
+            raise ValueError(f"direction must be 1 or -1, got {self.direction}")
+        if self.v is ZERO and self.u is ZERO:  # at rest (at_rest's state): nothing to check
+            return
+        v = self.v.numerator
+        if v < 0 or (v == 0 and self.u.numerator != 0):
+            raise ValueError(f"not a motion state: u={self.u}, v={self.v}")
+
+    @property
+    def at_rest(self) -> bool:
+        return self.v.numerator == 0
+
+    def settled(self) -> State:
+        """This state, its fractions settled onto a ``2**-128`` grid if they grew past ``2**256``.
+
+        Position rounded down, speed up (so a motion stays a motion); a state
+        with smaller denominators (every one a plan or two from rest makes)
+        is itself.
+        """
+        u, v = self.u, self.v
+        if u.denominator > SETTLE_ABOVE:
+            u = Fraction(_floor(u * SETTLE_GRID), SETTLE_GRID)
+        if v.denominator > SETTLE_ABOVE:
+            v = Fraction(_ceil(v * SETTLE_GRID), SETTLE_GRID)
+        if u is self.u and v is self.v:
+            return self
+        return State(self.t, self.direction, u, v)
+
+
+def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
+    """A motor at rest at ``t_ns``."""
+    return State(Fraction(t_ns), direction)
