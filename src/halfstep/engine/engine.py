@@ -9,7 +9,7 @@ Nothing iterates over steps: counters are computed from runs, and the only
 events are instruction ends and set ends, found by a scan of six motors.
 
 A motor with ``accel`` (decisions.md 8) has a motion of its own instead: a
-few runs in order (``_motions``), planned by each instruction from the state
+few runs in order (``engine/motions.py``), planned by each instruction from the state
 the motion is in (``engine/ramping.py``), cut where an instruction stops
 early and then slowing to rest, a run of no instruction; each of its runs
 ends (all steps made) at a deadline of its own.
@@ -40,8 +40,6 @@ from halfstep.engine.events import (
     InstructionStarted,
     InstructionStopped,
     QueueDropped,
-    RampRunOver,
-    RampRunStarted,
     SetEnd,
     SetOver,
     SetStarted,
@@ -49,8 +47,9 @@ from halfstep.engine.events import (
 )
 from halfstep.engine.limits import LimitStop, bounds, clip
 from halfstep.engine.motion import NO_CARRY, plan_instruction
+from halfstep.engine.motions import Motions
 from halfstep.engine.plan import Run
-from halfstep.engine.ramp import RampRun, State, at_rest, slow_to_rest
+from halfstep.engine.ramp import RampRun, State
 from halfstep.engine.ramping import accel_of, plan_motor
 from halfstep.engine.views import InstructionView, QueuedView, SetView
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
@@ -94,15 +93,6 @@ class _Active:
     carry_after: Fraction | None  # the motor's carry once it completes (H, D moves)
     ended: bool = False
     ramp_runs: tuple[Run, ...] = ()  # a ramped motor's: the runs this instruction planned
-
-
-@dataclass(slots=True)
-class _Segment:
-    """One run of a ramped motor's motion (``run`` ``None``: it makes no step)."""
-
-    ramp: RampRun
-    run: Run | None
-    end_ns: int | None  # from when the motor is at rest (None: never)
 
 
 @dataclass(slots=True)
@@ -150,10 +140,10 @@ class Engine:
         # instruction from the state the motion is in, and slowing to rest
         # (``_pending`` until the instant is through) once one is stopped.
         self._accel = [accel_of(arm[m].accel) for m in MOTORS]
-        self._ramped = tuple(m for m in MOTORS if self._accel[m] is not None)
-        self._motions: list[list[_Segment]] = [[] for _ in MOTORS]
-        self._pending: list[State | None] = [None] * len(MOTORS)
-        self._fastest = [0] * len(MOTORS)  # the interval each ramped motor last moved toward
+        self._motions = Motions(self._accel, self._base, self._next_run_id, listener)
+        self._ramped = self._motions.ramped
+        self._pending = self._motions.pending
+        self._fastest = self._motions.fastest
 
     # -- inspection -------------------------------------------------------
 
@@ -233,23 +223,20 @@ class Engine:
     def motion(self, motor: Motor) -> tuple[RampRun, ...]:
         """A ramped motor's motion from now: its runs under way and to come
         (their steps due by now are counted); ``()`` at rest or without ramps."""
-        return tuple(seg.ramp for seg in self._motions[motor])
+        return tuple(seg.ramp for seg in self._motions.segments[motor])
 
     def live_runs(self) -> list[Run]:
         """Every run announced whose steps may still be due: a driver's whole plan."""
         runs = [run for run in self._runs if run is not None]
         for motor in self._ramped:
-            runs.extend(seg.run for seg in self._motions[motor] if seg.run is not None)
+            runs.extend(seg.run for seg in self._motions.segments[motor] if seg.run is not None)
         return runs
 
     def halt_motions(self) -> None:
         """Every ramped motor stops at once, ramps or not (``R!!``, a fault, a
         halt): its runs are cut at the instant reached, with no slow-down."""
-        now = self._now_ns
-        for motor in self._ramped:
-            self._pending[motor] = None
-            if self._motions[motor]:
-                self._take_state(motor, now)
+        self._motions.halt_all(self._now_ns)
+        self._due = None
 
     def halt_motion(self, motor: Motor) -> None:
         """``motor`` stops at once if it ramps (a driver stopped it at its
@@ -257,9 +244,8 @@ class Engine:
         slow-down, and it is at rest; a motor without ramps is left as it is
         (an instruction that replaces its own stops it dead)."""
         if motor in self._ramped:
-            self._pending[motor] = None
-            if self._motions[motor]:
-                self._take_state(motor, self._now_ns)
+            self._motions.halt(motor, self._now_ns)
+            self._due = None
 
     def current_set(self) -> SetView | None:
         current = self._current
@@ -291,7 +277,7 @@ class Engine:
             over = first_end
         if self._ramped:  # a ramped run that comes to its end is over then
             for motor in self._ramped:
-                segments = self._motions[motor]
+                segments = self._motions.segments[motor]
                 if segments:
                     end = segments[0].end_ns
                     if end is not None and (over is None or end < over):
@@ -424,7 +410,7 @@ class Engine:
             self.halt_motions()
         self._stop_everything(SetEnd.CANCELLED)
         if not halt and self._ramped:
-            self._slow_down_stopped()
+            self._motions.slow_down_stopped(self._now_ns)
 
     def correct(self, motor: Motor, delta: int, moved: int | None = None) -> None:
         """Move ``motor``'s counter by ``delta`` half-steps, with no motion.
@@ -480,7 +466,7 @@ class Engine:
         """
         ramped = self._ramped
         if ramped:
-            self._fold()
+            self._motions.fold(self._now_ns)
         now = self._now_ns
         while (current := self._current) is not None:
             for active in current.actives.values():
@@ -499,7 +485,7 @@ class Engine:
                 nxt = self._queue.popleft()
                 self._start_set(nxt.index, nxt.wait_mode, nxt.instruction_set, now)
         if ramped:
-            self._slow_down_stopped()
+            self._motions.slow_down_stopped(self._now_ns)
         return budget
 
     def _over_ns(self, current: _Set) -> int | None:
@@ -646,7 +632,7 @@ class Engine:
     def _counter(self, motor: Motor) -> int:
         run = self._runs[motor]
         if run is None:
-            segments = self._motions[motor]
+            segments = self._motions.segments[motor]
             if segments:  # a ramped motor's motion: its runs' steps due by now
                 now = self._now_ns
                 return self._base[motor] + sum(
@@ -660,7 +646,7 @@ class Engine:
     # -- ramped motors (decisions.md 8, engine/ramping.py) -------------------
 
     def _motion_run(self, motor: Motor) -> Run | None:
-        for seg in self._motions[motor]:
+        for seg in self._motions.segments[motor]:
             if seg.run is not None:
                 return seg.run
         return None
@@ -696,7 +682,7 @@ class Engine:
         )
         runs: tuple[Run, ...] = ()
         if planned.runs is not None:
-            runs = self._add_motion(motor, planned.runs, interval_ns, set_index)
+            runs = self._motions.add(motor, planned.runs, interval_ns, set_index, self._now_ns)
             self._fastest[motor] = interval_ns
         if planned.limit is not None:
             self._limit_stops.append(LimitStop(t0, motor, *planned.limit))
@@ -706,86 +692,15 @@ class Engine:
             self._emit(InstructionStarted(t0, set_index, motor, instruction, first, end_ns))
         return _Active(instruction, motor, t0, end_ns, None, planned.carry_after, ramp_runs=runs)
 
-    def _add_motion(
-        self, motor: Motor, ramps: tuple[RampRun, ...], interval_ns: int, set_index: int | None
-    ) -> tuple[Run, ...]:
-        """Append ``ramps`` to ``motor``'s motion; announce the runs with steps."""
-        segments = self._motions[motor]
-        runs: list[Run] = []
-        for ramp in ramps:
-            run = None
-            if ramp.count != 0:
-                # Its fastest interval: the instruction's, unless it starts
-                # faster (slowing from the motion before): then its first speed's.
-                interval = interval_ns
-                if ramp.v0 * interval_ns > 1:
-                    interval = max(1, _floor(1 / ramp.v0))
-                self._run_count += 1
-                run = Run(
-                    self._run_count,
-                    motor,
-                    ramp.direction,
-                    ramp.time_of_step(1),
-                    interval,
-                    ramp.count,
-                    ramp,
-                )
-                runs.append(run)
-                if self._listener is not None:
-                    self._emit(RampRunStarted(self._now_ns, run, set_index))
-            segments.append(_Segment(ramp, run, ramp.end_ns))
-        return tuple(runs)
-
     def _take_state(self, motor: Motor, t_ns: int) -> State:
-        """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
-        none after) and return the exact state it was in then."""
-        segments = self._motions[motor]
-        state = at_rest(t_ns)
-        for seg in segments:
-            ramp, run = seg.ramp, seg.run
-            if ramp.t0 <= t_ns:
-                kept, state = ramp.cut(t_ns)
-            else:
-                kept = 0
-            if run is not None:
-                kept = run.steps_until(t_ns)
-                self._base[motor] += run.direction * kept
-                if self._listener is not None:
-                    self._emit(RampRunOver(t_ns, run.truncated(t_ns), kept, True))
-        segments.clear()
+        """Cut ``motor``'s motion at ``t_ns`` and return the exact state it was in then."""
+        state = self._motions.take_state(motor, t_ns)
         self._due = None
         return state
 
-    def _fold(self) -> None:
-        """End the ramped runs whose motion is over by now (all steps made)."""
-        now = self._now_ns
-        for motor in self._ramped:
-            segments = self._motions[motor]
-            while segments:
-                seg = segments[0]
-                if seg.end_ns is None or seg.end_ns > now:
-                    break
-                segments.pop(0)
-                run = seg.run
-                if run is not None:
-                    steps = run.count or 0
-                    self._base[motor] += run.direction * steps
-                    if self._listener is not None:
-                        self._emit(RampRunOver(seg.end_ns, run, steps, False))
-
-    def _slow_down_stopped(self) -> None:
-        """Motors stopped at this instant and given nothing new slow to rest."""
-        pending = self._pending
-        for motor in self._ramped:
-            state = pending[motor]
-            if state is not None:
-                pending[motor] = None
-                accel = self._accel[motor]
-                assert accel is not None
-                # Never faster than the rate it moved at (a creep speeds up: ramp.py).
-                interval = self._fastest[motor] or None
-                slow = slow_to_rest(state, accel, interval)
-                self._add_motion(motor, (slow,), self._fastest[motor], None)
+    def _next_run_id(self) -> int:
+        self._run_count += 1
+        return self._run_count
 
     def _stop_ramped(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
         """End a ramped motor's instruction: its motion goes on if it ended by
