@@ -269,7 +269,7 @@ class Walk:
             motor,
             1,
             t0_ns + 1,
-            interval_ns,  # a slow-down after it is never faster (engine._slow_down_stopped)
+            interval_ns,  # a slow-down after it is never faster (engine/motions.py)
             0,
             0,
             planned.end_ns,
