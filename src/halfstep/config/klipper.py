@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
-from halfstep.config.serial_link import read_link
+from halfstep.config.serial_link import read_link, read_step_errors
 from halfstep.config.table import Table
 from halfstep.errors import ConfigError, toml_value
 from halfstep.protocol.model import Motor
@@ -173,12 +173,9 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         deadman_ms=DEFAULT_DEADMAN_MS,
         board="the MCU",
     )
-    # One key, two defaults: a constant-rate step within 1 us either way, a
-    # ramped one at most 25 us early; a value in the file sets both.
-    error_us = table.number(
-        "max_error_us", DEFAULT_MAX_ERROR_US, low=0, high=1000, unit="microseconds"
+    error_ns, ramp_ns = read_step_errors(
+        table, Decimal(DEFAULT_MAX_ERROR_US), Decimal(DEFAULT_RAMP_ERROR_US)
     )
-    ramp_us = error_us if "max_error_us" in table else DEFAULT_RAMP_ERROR_US
     rate = table.integer("max_step_rate", DEFAULT_MAX_STEP_RATE, low=1, high=10_000_000)
     lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
     timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
@@ -197,11 +194,11 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         tuple(motors),
         int(link.queue_ms * 1_000_000),
         int(link.deadman_ms * 1_000_000),
-        int(error_us * 1000),
+        error_ns,
         rate,
         int(timeout_s * 1_000_000_000),
         int(lead_ms * 1_000_000),
-        int(ramp_us * 1000),
+        ramp_ns,
     )
 
 

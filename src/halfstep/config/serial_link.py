@@ -41,3 +41,14 @@ def read_link(
             f"{board} would stop the motors during a stall the queue covers",
         )
     return Link(serial, rate, queue, deadman)
+
+
+def read_step_errors(table: Table, constant_us: Decimal, ramp_us: Decimal) -> tuple[int, int]:
+    """``max_error_us``: one key, two defaults (ns, constant-rate then ramped).
+
+    A constant-rate step lands within ``constant_us`` of its instant either
+    way, a ramped one at most ``ramp_us`` early; a value in the file sets both.
+    """
+    error_us = table.number("max_error_us", constant_us, low=0, high=1000, unit="microseconds")
+    ramped = error_us if "max_error_us" in table else ramp_us
+    return int(error_us * 1000), int(ramped * 1000)
