@@ -106,10 +106,19 @@ def test_serve_publishes_it_retained_and_its_button_stops_every_motor(
 ) -> None:
     serve = bridged(tmp_path, broker, "ha1", "--no-http", discovery=True)
     try:
-        peer.subscribe("homeassistant/device/ha1/config")
-        message = peer.next("homeassistant/device/ha1/config")
+        topic = "homeassistant/device/ha1/config"
+        peer.subscribe(topic)
+        # Live or retained, depending on who came first; a subscriber that
+        # comes after it was published must get it from the broker, retained.
+        config = json.loads(peer.next(topic).payload)
+        late = Peer(broker.port)
+        try:
+            late.subscribe(topic)
+            message = late.next(topic)
+        finally:
+            late.close()
         assert message.retain
-        config = json.loads(message.payload)
+        assert json.loads(message.payload) == config
         check_schema(config, "ha1")
         # Every state topic it names is one the arm publishes.
         peer.subscribe("halfstep/ha1/#")
