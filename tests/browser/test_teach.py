@@ -80,6 +80,20 @@ def _play_file(panel: Panel, path: Path, lines: int) -> None:
     panel.page.click("#play")
 
 
+# Notes each text ``#script-line`` shows, in window.shownLines.
+SHOWN_LINES = """() => {
+  window.shownLines = [];
+  const note = () => {
+    const tag = document.getElementById('script-line');
+    const text = tag ? tag.textContent : null;
+    const seen = window.shownLines;
+    if (text && seen[seen.length - 1] !== text) seen.push(text);
+  };
+  const all = {subtree: true, childList: true, characterData: true};
+  new MutationObserver(note).observe(document.body, all);
+}"""
+
+
 def test_record_a_jog_and_a_nudge_then_play_it_back(panel: Panel, tmp_path: Path) -> None:
     page = panel.page
     page.click("#record")
@@ -112,9 +126,13 @@ def test_record_a_jog_and_a_nudge_then_play_it_back(panel: Panel, tmp_path: Path
     assert ended == (jogged, -150, 0, 0, 0, 0)
 
     _reset(panel)
+    # The line being played shows only while its set runs (a few tenths of a
+    # second): note every text it shows rather than race to see it.
+    page.evaluate(SHOWN_LINES)
     _play_file(panel, path, 2)
-    expect(page.locator("#script-line")).to_contain_text("recorded.script line 3: M!D!0,R,H,")
     expect(page.locator("#play-state")).to_have_text("recorded.script: played", timeout=20_000)
+    shown = page.evaluate("window.shownLines")
+    assert any("recorded.script line 3: M!D!0,R,H," in text for text in shown), shown
     wait_until(lambda: tuple(panel.serve.counters()) == ended)
     assert settled(panel, 0) == jogged
     sent = [command for command, _ in log_entries(panel)]
