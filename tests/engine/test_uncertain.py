@@ -127,13 +127,26 @@ def test_a_lost_driver_counts_what_it_last_reported_plus_a_bound() -> None:
     assert marks(fields, 0) == ("true", "60") and marks(fields, 2) == ("false", "0")
 
 
-def test_a_lost_driver_that_never_reported_keeps_the_plans_count_unbounded() -> None:
+def test_a_lost_driver_that_never_reported_counts_the_steps_due_bounded_by_as_many() -> None:
     session = Session()
     session.line("C!W!3,R,U,0,1", 0)
     started(session)
     session.robot_lost("the step clock stopped (it closed its end)", None, 10 * MS)
     assert session.engine.counters()[3] == 10
-    assert session.uncertainty() == {Motor.WRIST: None}
+    # It made between none and the ten due: the estimate is ten, off by ten at most.
+    assert session.uncertainty() == {Motor.WRIST: 10}
+
+
+def test_a_run_not_yet_due_when_the_driver_dies_unreported_made_none_exactly() -> None:
+    """Runs go to the driver one lead ahead: one whose first step was not
+    due when the driver died made none, and its motor is not uncertain."""
+    session = Session(lead_ns=5 * MS)
+    session.line("C!W!3,R,U,0,1|4,L,H,20,1", 0)
+    assert len(started(session)) == 2
+    session.robot_lost("the step clock stopped (it closed its end)", None, 3 * MS)
+    assert session.engine.counters()[3:5] == (0, 0)
+    assert session.uncertainty() == {}
+    assert session.take_uncertain() == []
 
 
 def test_a_run_it_never_named_made_nothing_by_then_and_a_cut_bounds_the_rest() -> None:

@@ -446,8 +446,9 @@ class Session:
         reported over counts what it last reported (``progress``: run id ->
         steps made, as the driver said last; a run it did not name made none
         by then), marked uncertain by what it may have made since, up to the
-        steps due by ``now_ns``. Without ``progress`` the plan's count stands,
-        with no bound."""
+        steps due by ``now_ns``. Without ``progress`` (it never reported) each
+        run counts the steps due by then, bounded by as many (a run not yet
+        due made none: exact)."""
         self.robot_fault(why, now_ns)
         self.driver_done(self._counters.lost(progress, now_ns, self._ledger))
 

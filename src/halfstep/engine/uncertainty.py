@@ -116,7 +116,9 @@ class Counters:
         """The driver is gone at ``now_ns``: a report for each run it had not
         reported over, as it last said (``progress``), bounded by what it may
         have made since (the steps due by ``now_ns``); without ``progress``,
-        the plan's count, with no bound."""
+        the steps due (at most the plan's count), which is also the bound: it
+        made between none and those (a run not yet due made none, exactly).
+        A run already estimated while silent keeps its estimate, unbounded."""
         estimates = []
         for run_id, (run, shift) in list(self.in_driver.items()):
             estimate = self._estimated.get(run_id)
@@ -128,8 +130,12 @@ class Counters:
             if estimate is None and planned is not None:
                 upper = min(upper, planned)
             if progress is None:
-                made = upper if estimate is None else estimate
-                estimates.append(RunDone(run_id, run.motor, run.direction, made, None))
+                if estimate is None:
+                    # It made between none and the steps due: the plan's
+                    # count, off by at most that many (none due: exact).
+                    estimates.append(RunDone(run_id, run.motor, run.direction, upper, upper))
+                else:  # a silent driver's guess: no bound known
+                    estimates.append(RunDone(run_id, run.motor, run.direction, estimate, None))
                 continue
             made = max(min(progress.get(run_id, 0), upper), estimate or 0)
             upper = max(upper, made)
