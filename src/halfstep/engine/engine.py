@@ -8,11 +8,13 @@ holds at most one active instruction per motor; each knows when it started
 Nothing iterates over steps: counters are computed from runs, and the only
 events are instruction ends and set ends, found by a scan of six motors.
 
-A motor with ``accel`` (decisions.md 8) has a motion of its own instead: a
-few runs in order (``engine/motions.py``), planned by each instruction from the state
-the motion is in (``engine/ramping.py``), cut where an instruction stops
-early and then slowing to rest, a run of no instruction; each of its runs
-ends (all steps made) at a deadline of its own.
+The sets and the queue are data (``engine/chain.py``). A motor with
+``accel`` (decisions.md 8) has a motion of its own instead: a few runs in
+order, planned by each instruction from the state the motion is in, cut
+where an instruction stops early and then slowing to rest, a run of no
+instruction; each of its runs ends (all steps made) at a deadline of its
+own. What an instruction does to it is ``engine/motions.py``'s; the engine
+hands it the instruction at the same points of the chain.
 
 Invariants:
 - at most one run per motor, owned by that motor's active instruction (for
@@ -27,13 +29,10 @@ Invariants:
 
 from __future__ import annotations
 
-import itertools
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from decimal import Decimal
 from fractions import Fraction
 
+from halfstep.engine.chain import Active, CurrentSet, Queue
 from halfstep.engine.events import (
     CountersReset,
     Event,
@@ -45,13 +44,13 @@ from halfstep.engine.events import (
     SetStarted,
     StopReason,
 )
-from halfstep.engine.limits import LimitStop, bounds, clip
-from halfstep.engine.motion import NO_CARRY, plan_instruction
+from halfstep.engine.limits import Bounds, LimitStop, bounds, clip
+from halfstep.engine.motion import NO_CARRY, Intervals, plan_instruction
 from halfstep.engine.motions import Motions
 from halfstep.engine.plan import Run
-from halfstep.engine.ramp import RampRun, State
-from halfstep.engine.ramping import accel_of, plan_motor
-from halfstep.engine.views import InstructionView, QueuedView, SetView
+from halfstep.engine.ramp import RampRun
+from halfstep.engine.ramping import accel_of
+from halfstep.engine.views import QueuedView, SetView
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import (
     MOTORS,
@@ -72,39 +71,7 @@ from halfstep.protocol.replies import OK, Counters, Error, Reply
 # while leaving room for any scripted sequence a frontend sends in one go.
 MAX_QUEUED_SETS = 250_000
 
-# Dropped queues are freed a slice at a time, so a cancel costs the same with
-# 100,000 sets queued as with one.
-_RELEASE_PER_CALL = 512
-
 Listener = Callable[[Event], None]
-
-_MAX_INTERVALS = 1024
-
-
-@dataclass(slots=True)
-class _Active:
-    """One motor's instruction in the current set."""
-
-    instruction: Instruction
-    motor: Motor
-    t0_ns: int
-    end_ns: int | None  # when it ends by itself; None: never
-    run: Run | None
-    carry_after: Fraction | None  # the motor's carry once it completes (H, D moves)
-    ended: bool = False
-    ramp_runs: tuple[Run, ...] = ()  # a ramped motor's: the runs this instruction planned
-
-
-@dataclass(slots=True)
-class _Set:
-    index: int
-    wait_mode: WaitMode  # W or N only
-    source: InstructionSet
-    actives: dict[Motor, _Active]
-
-
-def _floor(x: Fraction) -> int:
-    return x.numerator // x.denominator
 
 
 class Engine:
@@ -125,25 +92,31 @@ class Engine:
         self._limit_stops: list[LimitStop] = []
         self._carry = [NO_CARRY] * len(MOTORS)
         self._runs: list[Run | None] = [None] * len(MOTORS)
-        self._current: _Set | None = None
+        self._current: CurrentSet | None = None
         # The current set's raw over instant and its earliest instruction end,
-        # remembered until the chain changes (``_changed``): every line asks.
+        # remembered until the chain changes (each change resets it): every line asks.
         self._due: tuple[int | None, int | None] | None = None
-        self._queue: deque[QueuedView] = deque()
-        self._dropped: list[deque[QueuedView]] = []
+        self._queue = Queue()
         self._set_count = 0
         self._run_count = 0
-        # Step interval by (motor, period): frontends use a handful of periods.
-        self._intervals: dict[tuple[Motor, Decimal], int] = {}
+        self._intervals = Intervals(arm)  # frontends use a handful of periods
         # Ramps (decisions.md 8): a ramped motor's motion is its own, a few
         # runs in order (the first maybe under way), planned by each
         # instruction from the state the motion is in, and slowing to rest
-        # (``_pending`` until the instant is through) once one is stopped.
+        # once one is stopped (engine/motions.py).
         self._accel = [accel_of(arm[m].accel) for m in MOTORS]
-        self._motions = Motions(self._accel, self._base, self._next_run_id, listener)
+        self._motions = Motions(
+            arm,
+            self._accel,
+            base=self._base,
+            offset=self._offset,
+            carry=self._carry,
+            limit_stops=self._limit_stops,
+            next_run_id=self._next_run_id,
+            cut=self._forget_due,
+            emit=listener,
+        )
         self._ramped = self._motions.ramped
-        self._pending = self._motions.pending
-        self._fastest = self._motions.fastest
 
     # -- inspection -------------------------------------------------------
 
@@ -182,7 +155,7 @@ class Engine:
         """Whether ``motor`` has a run with steps still due."""
         run = self._runs[motor]
         if run is None:
-            run = self._motion_run(motor)
+            run = self._motions.first_run(motor)
         return run is not None and (run.count is None or run.steps_until(self._now_ns) < run.count)
 
     def home_here(self, motor: Motor) -> None:
@@ -203,7 +176,8 @@ class Engine:
 
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call."""
-        stops, self._limit_stops = self._limit_stops, []
+        stops = self._limit_stops.copy()  # the list is shared with the motions
+        self._limit_stops.clear()
         return stops
 
     def carry(self, motor: Motor) -> Fraction:
@@ -216,7 +190,7 @@ class Engine:
         if not self._ramped:
             return tuple(self._runs)
         return tuple(
-            run if run is not None else self._motion_run(motor)
+            run if run is not None else self._motions.first_run(motor)
             for motor, run in zip(MOTORS, self._runs, strict=True)
         )
 
@@ -249,15 +223,7 @@ class Engine:
 
     def current_set(self) -> SetView | None:
         current = self._current
-        if current is None:
-            return None
-        views = tuple(
-            InstructionView(
-                a.motor, a.instruction, a.t0_ns, a.end_ns, a.ended, a.run, a.carry_after
-            )
-            for a in current.actives.values()
-        )
-        return SetView(current.index, current.wait_mode, views)
+        return None if current is None else current.view()
 
     @property
     def queue_length(self) -> int:
@@ -265,8 +231,7 @@ class Engine:
 
     def queued_sets(self, limit: int | None = None) -> tuple[QueuedView, ...]:
         """The queued sets in order (the first ``limit`` of them)."""
-        count = len(self._queue) if limit is None else min(limit, len(self._queue))
-        return tuple(itertools.islice(self._queue, count))
+        return self._queue.first(limit)
 
     def next_deadline(self) -> int | None:
         """The next instant at which something happens by itself, if any."""
@@ -276,29 +241,12 @@ class Engine:
         if first_end is not None and (over is None or first_end < over):
             over = first_end
         if self._ramped:  # a ramped run that comes to its end is over then
-            for motor in self._ramped:
-                segments = self._motions.segments[motor]
-                if segments:
-                    end = segments[0].end_ns
-                    if end is not None and (over is None or end < over):
-                        over = max(end, self._now_ns)
+            over = self._motions.next_end(over, self._now_ns)
         return over
 
     def _scan_due(self) -> tuple[int | None, int | None]:
         current = self._current
-        first_end: int | None = None
-        over: int | None = None
-        if current is not None:
-            over = self._over_raw(current)
-            for active in current.actives.values():
-                end_ns = active.end_ns
-                if (
-                    not active.ended
-                    and end_ns is not None
-                    and (first_end is None or end_ns < first_end)
-                ):
-                    first_end = end_ns
-        self._due = (over, first_end)
+        self._due = (None, None) if current is None else (current.over_raw(), current.first_end())
         return self._due
 
     def set_over_ns(self) -> int | None:
@@ -330,7 +278,7 @@ class Engine:
                 if next_due is not None and next_due <= now_ns:
                     return False
         self._now_ns = now_ns
-        self._release_dropped()
+        self._queue.release()
         return True
 
     def apply(self, command: Command, now_ns: int) -> Reply:
@@ -384,7 +332,7 @@ class Engine:
         self._settle()
         return OK
 
-    def _merge(self, current: _Set, command: ChainModifier) -> None:
+    def _merge(self, current: CurrentSet, command: ChainModifier) -> None:
         self._due = None
         now = self._now_ns
         if command.wait_mode is not WaitMode.DEFAULT:
@@ -448,8 +396,7 @@ class Engine:
         if self._queue:
             if self._listener is not None:
                 self._emit(QueueDropped(self._now_ns, len(self._queue)))
-            self._dropped.append(self._queue)
-            self._queue = deque()
+            self._queue.drop()
         self._current = None
         self._due = None
 
@@ -472,7 +419,7 @@ class Engine:
             for active in current.actives.values():
                 if not active.ended and active.end_ns is not None and active.end_ns <= now:
                     self._stop(current, active, active.end_ns, StopReason.ENDED)
-            over = self._over_ns(current)
+            over = current.over_ns(now)
             if over is None or over > now or budget == 0:
                 break
             if budget is not None:
@@ -488,36 +435,10 @@ class Engine:
             self._motions.slow_down_stopped(self._now_ns)
         return budget
 
-    def _over_ns(self, current: _Set) -> int | None:
-        """When the current set is over, judged on its instructions as they stand."""
-        over = self._over_raw(current)
-        if over is None:
-            return None
-        # A merge can make a set over "at once": not earlier than now.
-        now = self._now_ns
-        return over if over > now else now
-
-    def _over_raw(self, current: _Set) -> int | None:
-        over: int | None = None
-        if current.wait_mode is WaitMode.WAIT:  # the latest end, if every one has an end
-            for active in current.actives.values():
-                end = active.end_ns
-                if end is None:
-                    return None
-                if over is None or end > over:
-                    over = end
-            assert over is not None, "a set has at least one instruction"
-        else:  # the earliest end, if any
-            for active in current.actives.values():
-                end = active.end_ns
-                if end is not None and (over is None or end < over):
-                    over = end
-        return over
-
     # -- sets and instructions --------------------------------------------
 
     def _start_set(self, index: int, mode: WaitMode, source: InstructionSet, t0_ns: int) -> None:
-        current = _Set(index, mode, source, {})
+        current = CurrentSet(index, mode, source, {})
         self._current = current
         self._due = None
         if self._listener is not None:
@@ -527,7 +448,7 @@ class Engine:
                 current.actives[motor] = self._start(index, motor, instruction, t0_ns)
         self._due = None  # a listener may have asked while it started
 
-    def _finish_set(self, current: _Set, t_ns: int, why: SetEnd) -> None:
+    def _finish_set(self, current: CurrentSet, t_ns: int, why: SetEnd) -> None:
         reason = StopReason.SET_OVER
         if why in (SetEnd.CANCELLED, SetEnd.REINIT):
             reason = StopReason.CANCELLED
@@ -540,10 +461,19 @@ class Engine:
         if self._listener is not None:
             self._emit(SetOver(t_ns, current.index, why))
 
-    def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> _Active:
+    def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> Active:
+        interval_ns = self._intervals.of(motor, instruction.period)
         if self._accel[motor] is not None:
-            return self._start_ramped(set_index, motor, instruction, t0)
-        interval_ns = self._interval_ns(motor, instruction.period)
+            limits = self._limits(motor) if self._limited else None
+            return self._motions.start(
+                set_index,
+                motor,
+                instruction,
+                t0=t0,
+                interval_ns=interval_ns,
+                limits=limits,
+                now_ns=self._now_ns,
+            )
         planned = plan_instruction(
             instruction,
             self._arm[motor],
@@ -553,10 +483,8 @@ class Engine:
             carry=self._carry[motor],
         )
         if self._limited:
-            homing = motor in self._homing
-            limits = None if homing else bounds(self._arm[motor], self._homed[motor])
             position = self._counter(motor) + self._offset[motor]
-            planned, bound = clip(planned, limits, position, t0, interval_ns)
+            planned, bound = clip(planned, self._limits(motor), position, t0, interval_ns)
             if bound is not None:
                 side = "max" if planned.direction > 0 else "min"
                 stop = position + planned.direction * (planned.count or 0)
@@ -575,156 +503,61 @@ class Engine:
             self._runs[motor] = run
         if self._listener is not None:
             self._emit(InstructionStarted(t0, set_index, motor, instruction, run, planned.end_ns))
-        return _Active(instruction, motor, t0, planned.end_ns, run, planned.carry_after)
+        return Active(instruction, motor, t0, planned.end_ns, run, planned.carry_after)
 
-    def _interval_ns(self, motor: Motor, period: Decimal) -> int:
-        """The motor's step interval at ``period``, remembered (a bounded dict)."""
-        key = (motor, period)
-        interval_ns = self._intervals.get(key)
-        if interval_ns is None:
-            if len(self._intervals) >= _MAX_INTERVALS:
-                self._intervals.clear()
-            interval_ns = self._intervals[key] = self._arm[motor].interval_ns(period)
-        return interval_ns
+    def _limits(self, motor: Motor) -> Bounds | None:
+        """The soft limits that hold for ``motor`` now (homing: none)."""
+        if motor in self._homing:
+            return None
+        return bounds(self._arm[motor], self._homed[motor])
 
-    def _stop(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
-        """End ``active`` at ``t_ns``: the steps due by then are made, none after."""
-        if self._accel[active.motor] is not None:
-            self._stop_ramped(current, active, t_ns, why)
-            return
+    def _stop(self, current: CurrentSet, active: Active, t_ns: int, why: StopReason) -> None:
+        """End ``active`` at ``t_ns``: the steps due by then are made, none after
+        (a ramped motor's motion may go on: engine/motions.py); one that ran
+        its course leaves its carry."""
         motor = active.motor
+        completed = active.end_ns is not None and active.end_ns <= t_ns
+        ramped = self._accel[motor] is not None
         run = active.run
         steps = 0
-        if run is not None:
+        if ramped:
+            self._motions.stop(active, t_ns, completed)
+        elif run is not None:
             run = run.truncated(t_ns)
             steps = run.count or 0
             self._base[motor] += run.direction * steps
             self._runs[motor] = None
             active.run = run
-        self._close(active, t_ns, active.end_ns is not None and active.end_ns <= t_ns)
-        if self._listener is not None:
-            self._emit_stopped(current, active, t_ns, run, steps, self._base[motor], why)
-
-    def _close(self, active: _Active, t_ns: int, completed: bool) -> None:
-        """Mark ``active`` ended at ``t_ns``; one that ran its course leaves its carry."""
         if completed and active.carry_after is not None:
-            self._carry[active.motor] = active.carry_after
+            self._carry[motor] = active.carry_after
         active.ended = True
         active.end_ns = t_ns
         self._due = None
-
-    def _emit_stopped(  # noqa: PLR0917 (the event's fields, in its order)
-        self,
-        current: _Set,
-        active: _Active,
-        t_ns: int,
-        run: Run | None,
-        steps: int,
-        counter: int,
-        why: StopReason,
-    ) -> None:
-        self._emit(
-            InstructionStopped(
-                t_ns, current.index, active.motor, active.instruction, run, steps, counter, why
+        if self._listener is not None:
+            if ramped:
+                steps = sum(ramp_run.steps_until(t_ns) for ramp_run in active.ramp_runs)
+            counter = self._counter(motor)
+            self._emit(
+                InstructionStopped(
+                    t_ns, current.index, motor, active.instruction, run, steps, counter, why
+                )
             )
-        )
 
     def _counter(self, motor: Motor) -> int:
         run = self._runs[motor]
         if run is None:
-            segments = self._motions.segments[motor]
-            if segments:  # a ramped motor's motion: its runs' steps due by now
-                now = self._now_ns
-                return self._base[motor] + sum(
-                    seg.run.direction * seg.run.steps_until(now)
-                    for seg in segments
-                    if seg.run is not None
-                )
+            if self._motions.segments[motor]:  # a ramped motor's motion
+                return self._motions.counter(motor, self._now_ns)
             return self._base[motor]
         return self._base[motor] + run.direction * run.steps_until(self._now_ns)
-
-    # -- ramped motors (decisions.md 8, engine/ramping.py) -------------------
-
-    def _motion_run(self, motor: Motor) -> Run | None:
-        for seg in self._motions.segments[motor]:
-            if seg.run is not None:
-                return seg.run
-        return None
-
-    def _start_ramped(
-        self, set_index: int, motor: Motor, instruction: Instruction, t0: int
-    ) -> _Active:
-        accel = self._accel[motor]
-        assert accel is not None
-        interval_ns = self._interval_ns(motor, instruction.period)
-        state: State | None = None
-        if instruction.rotation is not Rotation.STOP:
-            # N plans nothing: a moving motor keeps slowing to rest.
-            state = self._pending[motor]
-            self._pending[motor] = None
-            if state is None:
-                state = self._take_state(motor, t0)
-        counter = self._counter(motor)
-        limits = None
-        if self._limited and motor not in self._homing:  # homing: no limit holds
-            limits = bounds(self._arm[motor], self._homed[motor])
-        planned = plan_motor(
-            instruction,
-            self._arm[motor],
-            accel,
-            state,
-            t0_ns=t0,
-            interval_ns=interval_ns,
-            counter=counter,
-            carry=self._carry[motor],
-            position=counter + self._offset[motor],
-            limits=limits,
-        )
-        runs: tuple[Run, ...] = ()
-        if planned.runs is not None:
-            runs = self._motions.add(motor, planned.runs, interval_ns, set_index, self._now_ns)
-            self._fastest[motor] = interval_ns
-        if planned.limit is not None:
-            self._limit_stops.append(LimitStop(t0, motor, *planned.limit))
-        end_ns = planned.end_ns
-        if self._listener is not None:
-            first = runs[0] if runs else None
-            self._emit(InstructionStarted(t0, set_index, motor, instruction, first, end_ns))
-        return _Active(instruction, motor, t0, end_ns, None, planned.carry_after, ramp_runs=runs)
-
-    def _take_state(self, motor: Motor, t_ns: int) -> State:
-        """Cut ``motor``'s motion at ``t_ns`` and return the exact state it was in then."""
-        state = self._motions.take_state(motor, t_ns)
-        self._due = None
-        return state
 
     def _next_run_id(self) -> int:
         self._run_count += 1
         return self._run_count
 
-    def _stop_ramped(self, current: _Set, active: _Active, t_ns: int, why: StopReason) -> None:
-        """End a ramped motor's instruction: its motion goes on if it ended by
-        itself (or was an ``N``); else it is cut here and slows to rest."""
-        motor = active.motor
-        completed = active.end_ns is not None and active.end_ns <= t_ns
-        if not completed and active.instruction.rotation is not Rotation.STOP:
-            state = self._take_state(motor, t_ns)
-            self._pending[motor] = None if state.at_rest else state
-        self._close(active, t_ns, completed)
-        if self._listener is not None:
-            steps = sum(run.steps_until(t_ns) for run in active.ramp_runs)
-            self._emit_stopped(current, active, t_ns, None, steps, self._counter(motor), why)
+    def _forget_due(self) -> None:
+        self._due = None
 
     def _emit(self, event: Event) -> None:
         if self._listener is not None:
             self._listener(event)
-
-    def _release_dropped(self) -> None:
-        budget = _RELEASE_PER_CALL
-        while self._dropped and budget:
-            dropped = self._dropped[-1]
-            while dropped and budget:
-                dropped.pop()
-                budget -= 1
-            if not dropped:
-                self._dropped.pop()

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Protocol
 
-from halfstep.engine.motion import Planned, plan_instruction
+from halfstep.engine.motion import Intervals, Planned, plan_instruction
 from halfstep.engine.ramp import RampRun, State, accel_per_ns2, at_rest, slow_to_rest
 from halfstep.engine.ramping import accel_of, plan_motor, reach
 from halfstep.protocol.arm import ArmSpec, MotorSpec
@@ -185,7 +185,7 @@ class Walk:
         self.error: Error | None = None
         self.checking = True  # False: only the end matters (what was taken already)
         self.budget = WALK_BUDGET
-        self._intervals: dict[tuple[Motor, object], int] = {}
+        self._intervals = Intervals(arm)
         self.accels = [accel_of(arm[m].accel) for m in MOTORS]
 
     @property
@@ -202,10 +202,7 @@ class Walk:
         """One new move of the walk, checked if it has an end of its own."""
         tail = self.tail
         spec = self.arm[motor]
-        key = (motor, instruction.period)
-        interval_ns = self._intervals.get(key)
-        if interval_ns is None:
-            interval_ns = self._intervals[key] = spec.interval_ns(instruction.period)
+        interval_ns = self._intervals.of(motor, instruction.period)
         accel = self.accels[motor]
         if accel is not None:
             return self._plan_ramped(instruction, motor, t0_ns, interval_ns, accel)

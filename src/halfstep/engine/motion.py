@@ -5,17 +5,44 @@
 it ends by itself and the carry it leaves. It is pure: the motor's counter and
 carry are passed in, and the engine keeps the result. The ``Run`` the engine
 makes of it is in ``engine/plan.py``, with the messages drivers receive.
+``Intervals`` remembers the step interval an instruction's period gives a
+motor, for the engine and the soft limits' walk alike.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from decimal import Decimal
 from fractions import Fraction
 
-from halfstep.protocol.arm import MotorSpec, round_ratio, seconds_to_ns
-from halfstep.protocol.model import Instruction, Rotation, Unit
+from halfstep.protocol.arm import ArmSpec, MotorSpec, round_ratio, seconds_to_ns
+from halfstep.protocol.model import Instruction, Motor, Rotation, Unit
 
 NO_CARRY = Fraction(0)
+
+# Intervals remembered at most: frontends use a handful of periods; a client
+# that sends every one costs a new computation, never memory.
+_MAX_INTERVALS = 1024
+
+
+class Intervals:
+    """Each motor's step interval at a period, remembered (a bounded dict)."""
+
+    __slots__ = ("_arm", "_known")
+
+    def __init__(self, arm: ArmSpec) -> None:
+        self._arm = arm
+        self._known: dict[tuple[Motor, Decimal], int] = {}
+
+    def of(self, motor: Motor, period: Decimal) -> int:
+        """``motor``'s step interval in nanoseconds at ``period``."""
+        key = (motor, period)
+        interval_ns = self._known.get(key)
+        if interval_ns is None:
+            if len(self._known) >= _MAX_INTERVALS:
+                self._known.clear()
+            interval_ns = self._known[key] = self._arm[motor].interval_ns(period)
+        return interval_ns
 
 
 @dataclass(slots=True)  # not frozen: made for every instruction, and frozen costs 1 us more

@@ -1,10 +1,17 @@
-"""The ramped motors' motions: their runs in order, cut, folded and slowed to rest.
+"""The ramped motors: their instructions' start and stop, and their motions.
 
-A helper the ``Engine`` owns (``engine/engine.py``): a motor with ``accel``
-(decisions.md 8) has a motion of its own, a few ``RampRun`` s in order (the
-first maybe under way), each a ``_Segment`` with the ``Run`` announced for
-its steps. Time is an argument, as in the engine; the engine's counters
-(``base``) are shared, so a cut or a fold adds the steps made to them.
+A helper the ``Engine`` owns (``engine/engine.py``), apart from it because a
+motor with ``accel`` (decisions.md 8) moves by rules of its own: its motion
+is its own, not its instruction's, a few ``RampRun`` s in order (the first
+maybe under way), each a ``_Segment`` with the ``Run`` announced for its
+steps. An instruction starts from the exact state the motion is in
+(``engine/ramping.py`` plans it); one stopped before its end cuts the
+motion there, and the motor slows to rest unless something new takes it at
+that instant. The chain (which instruction, which set, when) stays the
+engine's; what an instruction does to a ramped motor is here. Time is an
+argument, as in the engine; the engine's per-motor books (counters not
+counting the motions, offsets, carries, limit stops) are shared, so a cut
+or a fold adds the steps made to them.
 """
 
 from __future__ import annotations
@@ -13,10 +20,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 
-from halfstep.engine.events import Event, RampRunOver, RampRunStarted
+from halfstep.engine.chain import Active
+from halfstep.engine.events import Event, InstructionStarted, RampRunOver, RampRunStarted
+from halfstep.engine.limits import Bounds, LimitStop
 from halfstep.engine.plan import Run
 from halfstep.engine.ramp import RampRun, State, at_rest, slow_to_rest
-from halfstep.protocol.model import MOTORS, Motor
+from halfstep.engine.ramping import plan_motor
+from halfstep.protocol.arm import ArmSpec
+from halfstep.protocol.model import MOTORS, Instruction, Motor, Rotation
 
 
 @dataclass(slots=True)
@@ -37,21 +48,117 @@ class Motions:
 
     def __init__(
         self,
+        arm: ArmSpec,
         accel: list[Fraction | None],
+        *,
         base: list[int],
+        offset: list[int],
+        carry: list[Fraction],
+        limit_stops: list[LimitStop],
         next_run_id: Callable[[], int],
+        cut: Callable[[], None],
         emit: Callable[[Event], None] | None,
     ) -> None:
         self.accel = accel
         self.ramped = tuple(m for m in MOTORS if accel[m] is not None)
+        self._arm = arm
         self._base = base  # the engine's: counters not counting the motion's runs
+        self._offset = offset  # the engine's: position - counter
+        self._carry = carry  # the engine's: read here, set when an instruction completes
+        self._limit_stops = limit_stops  # the engine's, taken by the Session
         self._next_run_id = next_run_id
+        self._cut = cut  # told once a motion is cut: the engine forgets its deadlines
         self._emit = emit
         self.segments: list[list[_Segment]] = [[] for _ in MOTORS]
         # A motor stopped at this instant: the state it slows to rest from,
         # once the instant is through and nothing new started it.
         self.pending: list[State | None] = [None] * len(MOTORS)
         self.fastest = [0] * len(MOTORS)  # the interval each ramped motor last moved toward
+
+    # -- instructions ---------------------------------------------------------
+
+    def start(
+        self,
+        set_index: int,
+        motor: Motor,
+        instruction: Instruction,
+        *,
+        t0: int,
+        interval_ns: int,
+        limits: Bounds | None,
+        now_ns: int,
+    ) -> Active:
+        """Start ``instruction`` on the ramped ``motor`` at ``t0``, planned from
+        the state its motion is in then (``limits``: the soft limits that hold)."""
+        accel = self.accel[motor]
+        assert accel is not None
+        state: State | None = None
+        if instruction.rotation is not Rotation.STOP:
+            # N plans nothing: a moving motor keeps slowing to rest.
+            state = self.pending[motor]
+            self.pending[motor] = None
+            if state is None:
+                state = self.take_state(motor, t0)
+        counter = self.counter(motor, now_ns)
+        planned = plan_motor(
+            instruction,
+            self._arm[motor],
+            accel,
+            state,
+            t0_ns=t0,
+            interval_ns=interval_ns,
+            counter=counter,
+            carry=self._carry[motor],
+            position=counter + self._offset[motor],
+            limits=limits,
+        )
+        runs: tuple[Run, ...] = ()
+        if planned.runs is not None:
+            runs = self.add(motor, planned.runs, interval_ns, set_index, now_ns)
+            self.fastest[motor] = interval_ns
+        if planned.limit is not None:
+            self._limit_stops.append(LimitStop(t0, motor, *planned.limit))
+        end_ns = planned.end_ns
+        if self._emit is not None:
+            first = runs[0] if runs else None
+            self._emit(InstructionStarted(t0, set_index, motor, instruction, first, end_ns))
+        return Active(instruction, motor, t0, end_ns, None, planned.carry_after, ramp_runs=runs)
+
+    def stop(self, active: Active, t_ns: int, completed: bool) -> None:
+        """End a ramped motor's instruction at ``t_ns``: its motion goes on if
+        it ``completed`` (or was an ``N``); else it is cut here and slows to
+        rest (once the instant is through, if nothing new takes the motor)."""
+        if not completed and active.instruction.rotation is not Rotation.STOP:
+            state = self.take_state(active.motor, t_ns)
+            self.pending[active.motor] = None if state.at_rest else state
+
+    # -- motions --------------------------------------------------------------
+
+    def counter(self, motor: Motor, now_ns: int) -> int:
+        """``motor``'s counter at ``now_ns``: its base plus its runs' steps due by then."""
+        return self._base[motor] + sum(
+            seg.run.direction * seg.run.steps_until(now_ns)
+            for seg in self.segments[motor]
+            if seg.run is not None
+        )
+
+    def first_run(self, motor: Motor) -> Run | None:
+        """The run of ``motor``'s motion under way or next, if it makes a step."""
+        for seg in self.segments[motor]:
+            if seg.run is not None:
+                return seg.run
+        return None
+
+    def next_end(self, over: int | None, now_ns: int) -> int | None:
+        """``over``, or the end of a ramped run under way if that comes first
+        (not earlier than ``now_ns``): a run that comes to its end is over then."""
+        for motor in self.ramped:
+            segments = self.segments[motor]
+            if segments:
+                end = segments[0].end_ns
+                if end is not None and (over is None or end < over):
+                    over = max(end, now_ns)
+        return over
 
     def halt_all(self, now_ns: int) -> None:
         """Every ramped motor stops at once, with no slow-down."""
@@ -115,6 +222,7 @@ class Motions:
                 if self._emit is not None:
                     self._emit(RampRunOver(t_ns, run.truncated(t_ns), kept, True))
         segments.clear()
+        self._cut()
         return state
 
     def fold(self, now_ns: int) -> None:
