@@ -44,7 +44,8 @@ def _floor(x: Fraction) -> int:
 
 
 class Motions:
-    """Every ramped motor's motion, and the state a stopped one slows from."""
+    """Every ramped motor's motion, the instructions started and stopped on
+    it, and the state a stopped one slows from."""
 
     def __init__(
         self,
@@ -72,8 +73,8 @@ class Motions:
         self.segments: list[list[_Segment]] = [[] for _ in MOTORS]
         # A motor stopped at this instant: the state it slows to rest from,
         # once the instant is through and nothing new started it.
-        self.pending: list[State | None] = [None] * len(MOTORS)
-        self.fastest = [0] * len(MOTORS)  # the interval each ramped motor last moved toward
+        self._pending: list[State | None] = [None] * len(MOTORS)
+        self._fastest = [0] * len(MOTORS)  # the interval each ramped motor last moved toward
 
     # -- instructions ---------------------------------------------------------
 
@@ -95,8 +96,8 @@ class Motions:
         state: State | None = None
         if instruction.rotation is not Rotation.STOP:
             # N plans nothing: a moving motor keeps slowing to rest.
-            state = self.pending[motor]
-            self.pending[motor] = None
+            state = self._pending[motor]
+            self._pending[motor] = None
             if state is None:
                 state = self.take_state(motor, t0)
         counter = self.counter(motor, now_ns)
@@ -115,7 +116,7 @@ class Motions:
         runs: tuple[Run, ...] = ()
         if planned.runs is not None:
             runs = self.add(motor, planned.runs, interval_ns, set_index, now_ns)
-            self.fastest[motor] = interval_ns
+            self._fastest[motor] = interval_ns
         if planned.limit is not None:
             self._limit_stops.append(LimitStop(t0, motor, *planned.limit))
         end_ns = planned.end_ns
@@ -130,7 +131,7 @@ class Motions:
         rest (once the instant is through, if nothing new takes the motor)."""
         if not completed and active.instruction.rotation is not Rotation.STOP:
             state = self.take_state(active.motor, t_ns)
-            self.pending[active.motor] = None if state.at_rest else state
+            self._pending[active.motor] = None if state.at_rest else state
 
     # -- motions --------------------------------------------------------------
 
@@ -167,7 +168,7 @@ class Motions:
 
     def halt(self, motor: Motor, now_ns: int) -> None:
         """A ramped ``motor`` stops at once, with no slow-down."""
-        self.pending[motor] = None
+        self._pending[motor] = None
         if self.segments[motor]:
             self.take_state(motor, now_ns)
 
@@ -243,7 +244,7 @@ class Motions:
 
     def slow_down_stopped(self, now_ns: int) -> None:
         """Motors stopped at this instant and given nothing new slow to rest."""
-        pending = self.pending
+        pending = self._pending
         for motor in self.ramped:
             state = pending[motor]
             if state is not None:
@@ -251,6 +252,6 @@ class Motions:
                 accel = self.accel[motor]
                 assert accel is not None
                 # Never faster than the rate it moved at (a creep speeds up: ramp.py).
-                interval = self.fastest[motor] or None
+                interval = self._fastest[motor] or None
                 slow = slow_to_rest(state, accel, interval)
-                self.add(motor, (slow,), self.fastest[motor], None, now_ns)
+                self.add(motor, (slow,), self._fastest[motor], None, now_ns)
