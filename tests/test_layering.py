@@ -156,13 +156,25 @@ def test_importing_the_pure_packages_loads_no_io_modules() -> None:
         # A driver gets the plan, not the engine that makes it.
         (
             ("halfstep.robots.klipper.driver", "halfstep.robots.gpio.driver", "halfstep.robots"),
-            ("halfstep.engine.engine", "halfstep.engine.session", "halfstep.realtime"),
+            (
+                "halfstep.engine.engine",
+                "halfstep.engine.chain",
+                "halfstep.engine.motions",
+                "halfstep.engine.session",
+                "halfstep.realtime",
+            ),
         ),
         # The web looks through the read API, and needs nothing of the
         # real-time shell: it catches StepClockStopped from halfstep.errors.
         (
             ("halfstep.web", "halfstep.web.ws", "halfstep.web.stream", "halfstep.web.status"),
-            ("halfstep.engine.engine", "halfstep.engine.session", "halfstep.realtime"),
+            (
+                "halfstep.engine.engine",
+                "halfstep.engine.chain",
+                "halfstep.engine.motions",
+                "halfstep.engine.session",
+                "halfstep.realtime",
+            ),
         ),
         # So does the MQTT bridge.
         (
