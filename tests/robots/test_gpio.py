@@ -60,29 +60,35 @@ def robot_on(fake: FakeGpiod, settings: GpioSettings) -> GpioRobot:
 
 
 def coil_writes(fake: FakeGpiod, motor: int) -> list[tuple[int, ...]]:
+    """The motor's four coil levels of each write that sets them (alone or
+    with other motors' lines: a batch)."""
     offsets = COILS[motor]
     return [
-        tuple(w.values[o] for o in offsets) for w in fake.writes if set(w.values) == set(offsets)
+        tuple(w.values[o] for o in offsets) for w in fake.writes if set(offsets) <= set(w.values)
     ]
 
 
 def steps_on_the_lines(fake: FakeGpiod, settings: GpioSettings) -> list[Made]:
     """The steps the motors made, read back from the lines: a phase moved, a STEP edge.
 
-    A coil write must move the phase by exactly one (either way) from the last
-    one written by the same request; a new request (``reinit``) starts from
-    phase 0 again.
+    One write may set several motors' lines (a batch). A coil write must move
+    the phase by exactly one (either way) from the last one written by the
+    same request; a new request (``reinit``) starts from phase 0 again. A
+    STEP edge never shares its write with its own DIR or ENABLE (they are set
+    up before it), and each pulse has gone back low before the next edge.
     """
     made: list[Made] = []
     request = -1
     phase: dict[Motor, int] = {}
     dir_level: dict[Motor, int] = {}
+    step_level: dict[Motor, int] = {}
     for write in fake.writes:
         if write.request != request:
             request, phase, dir_level = write.request, dict.fromkeys(MOTORS, 0), {}
+            step_level = {}
         for motor, driver in zip(MOTORS, settings.drivers, strict=True):
             if isinstance(driver, Uln2003):
-                if set(write.values) != set(driver.pins):
+                if not set(driver.pins) <= set(write.values):
                     continue
                 levels = tuple(write.values[p] for p in driver.pins)
                 if not any(levels):
@@ -94,10 +100,16 @@ def steps_on_the_lines(fake: FakeGpiod, settings: GpioSettings) -> list[Made]:
                 phase[motor] = new
                 made.append((motor, 1 if step == 1 else -1, write.t_ns))
             elif isinstance(driver, StepDir):
+                edge = write.values.get(driver.step) == 1
+                setup = {driver.dir, driver.enable} & set(write.values)
+                assert not (edge and setup), f"motor {motor.value}: DIR/ENABLE with its STEP edge"
                 if driver.dir in write.values:
                     dir_level[motor] = write.values[driver.dir]
-                if write.values.get(driver.step) == 1:
+                if edge:
+                    assert step_level.get(motor) != 1, f"motor {motor.value}: an edge while high"
                     made.append((motor, 1 if dir_level[motor] else -1, write.t_ns))
+                if driver.step in write.values:
+                    step_level[motor] = write.values[driver.step]
     return made
 
 
@@ -291,7 +303,7 @@ class Rig:
         return [
             (w.t_ns, tuple(w.values[o] for o in offsets))
             for w in self.fake.writes
-            if set(w.values) == set(offsets)
+            if set(offsets) <= set(w.values)
         ]
 
 
@@ -673,9 +685,11 @@ def test_a_failed_write_stops_everything_and_r_recovers() -> None:
     rig.report(done)
     assert rig.session.engine.idle
     assert rig.session.engine.counters()[:2] == (2, 2)  # the counters follow the motors
-    # The base's third write failed: made or not, nobody knows. Its position is
+    # Both motors' third steps were one write (due at one instant), and it
+    # failed: made or not, nobody knows, for either. Their positions are
     # marked uncertain, by one half-step at most.
-    assert rig.session.uncertainty() == {Motor.BASE: 1}
+    assert rig.fake.writes[-1].t_ns == 2 * MS  # the last write that went through
+    assert rig.session.uncertainty() == {Motor.BASE: 1, Motor.SHOULDER: 1}
     reply = rig.line("C!W!2,R,H,5,1", 4 * MS)
     assert isinstance(reply, Error)
     assert "robot fault: gpio: write failed" in reply.message

@@ -111,6 +111,28 @@ class SwitchedDriver(Protocol):
 
 
 @runtime_checkable
+class BatchDriver(Protocol):
+    """A ``StepDriver`` that makes several motors' half-steps in one write
+    (GPIO lines: one request's ``set_values`` for all their lines).
+
+    The ``StepTimer`` calls it instead of ``step`` when two motors or more
+    have a step due at one wake-up (a ramp's speed-up from rest makes the
+    motors started together step at the very same instants), so the last of
+    them is not later than the first by the other writes.
+    """
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """Make each ``(motor, direction, due_ns)`` half-step now, together.
+
+        Each motor appears once at most. Every step is made as ``step`` would
+        make it (a STEP/DIR driver's DIR set before its STEP edge, its pulse
+        width kept). If it raises ``RobotError``, which of the steps were
+        made is not known.
+        """
+        ...
+
+
+@runtime_checkable
 class Progress(Protocol):
     """A robot that can say, at any time, how many steps each of its runs not
     over yet has made (``StepTimer``): its step process reports it with each

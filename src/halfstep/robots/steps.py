@@ -58,7 +58,7 @@ from dataclasses import dataclass
 
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.robots.base import RobotError, StepDriver, SwitchedDriver
+from halfstep.robots.base import BatchDriver, RobotError, StepDriver, SwitchedDriver
 
 log = logging.getLogger(__name__)
 
@@ -182,6 +182,9 @@ class StepTimer:
         self.steps_made = 0
         # A driver with switches (SwitchedDriver) is asked after each step of a homing run.
         self._switches = driver if isinstance(driver, SwitchedDriver) else None
+        # A driver that writes several motors' steps at once (BatchDriver) is
+        # given every step due at a wake-up in one call.
+        self._batcher = driver if isinstance(driver, BatchDriver) else None
 
     # -- Robot ------------------------------------------------------------------
 
@@ -224,10 +227,12 @@ class StepTimer:
         budget = STEPS_PER_POLL
         work_clock = self._work_clock_ns
         give_up = work_clock() + POLL_BUDGET_NS
+        batcher = self._batcher
         while heap and heap[0][0] <= now_ns and budget > 0:
-            # Every motor's step due now is written first, back to back (steps
-            # due at one instant, as a ramp's speed-up makes them, are then
-            # as close as the writes); the bookkeeping follows.
+            # Every motor's step due now is written first, in one write if the
+            # driver can (BatchDriver: steps due at one instant, as a ramp's
+            # speed-up makes them, are then made together), else back to
+            # back; the bookkeeping follows.
             batch: list[tuple[int, int]] = []
             while heap and heap[0][0] <= now_ns and len(batch) < budget:
                 due_ns, index = heapq.heappop(heap)
@@ -241,22 +246,40 @@ class StepTimer:
                 batch.append((due_ns, index))
             written = 0
             stepping: _Pending | None = None
+            together = False  # the batch's one write is under way
             try:
-                for due_ns, index in batch:
-                    pending = self._pending[index][0]
-                    late = now_ns - due_ns
-                    if late > self._behind_ns:
-                        self._fall_behind(late)
-                    stepping = pending
-                    self.driver.step(MOTORS[index], pending.run.direction, due_ns)
-                    stepping = None
-                    written += 1
+                if batcher is not None and len(batch) > 1:
+                    # Several motors due: one write for all (BatchDriver).
+                    steps = []
+                    for due_ns, index in batch:
+                        late = now_ns - due_ns
+                        if late > self._behind_ns:
+                            self._fall_behind(late)
+                        steps.append((MOTORS[index], self._pending[index][0].run.direction, due_ns))
+                    together = True
+                    batcher.step_batch(steps)
+                    together = False
+                    written = len(batch)
+                else:
+                    for due_ns, index in batch:
+                        pending = self._pending[index][0]
+                        late = now_ns - due_ns
+                        if late > self._behind_ns:
+                            self._fall_behind(late)
+                        stepping = pending
+                        self.driver.step(MOTORS[index], pending.run.direction, due_ns)
+                        stepping = None
+                        written += 1
             finally:
                 # A step that raised is not counted, but its lines may have
-                # changed: its run's count is then at most one off. Those
-                # written before it are counted.
+                # changed: its run's count is then at most one off (each run
+                # of a batch whose write raised). Those written before it
+                # are counted.
                 if stepping is not None:
                     stepping.unsure = 1
+                if together:
+                    for _, index in batch:
+                        self._pending[index][0].unsure = 1
                 self._account(batch[:written], now_ns)
             budget -= written
             if work_clock() > give_up:

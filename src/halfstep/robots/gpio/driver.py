@@ -11,6 +11,18 @@ handler that knows its driver's waveform:
   than any driver's setup time).
 Direction +1 (rotation R, counter up) means phase forward, or DIR active.
 
+Steps of several motors due at one wake-up (``step_batch``: a ramp's
+speed-up from rest makes motors started together step at the very same
+instants) share their writes, one request's ``set_values`` each: the first
+has every coil motor's new phase, every STEP/DIR motor's DIR or ENABLE that
+must change, and the STEP rising edge of each STEP/DIR motor whose DIR and
+ENABLE stay as they are; a second write, only if needed, has the rising
+edges of the motors whose DIR or ENABLE the first one set (never in the same
+write as their edge); then the longest ``pulse_us`` among them, and one
+write of all their STEP lines back low. So six motors' steps are one write
+(two or three with STEP/DIR motors), each motor's lines as ``step`` would
+have them, every pulse at least its width.
+
 Homing switches (``[motor.N] endstop``) are input lines of a second
 request, with their bias, active level and debounce, and edge detection on
 both edges. ``switch_pressed`` is asked by the step timer after each step of
@@ -31,7 +43,7 @@ import errno
 import glob
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from halfstep.config.gpio import (
@@ -74,10 +86,24 @@ def import_gpiod() -> Any:
 
 
 class _Handler:
-    """One motor's lines; ``write`` is the request's ``set_values``."""
+    """One motor's lines; ``write`` is the request's ``set_values``.
+
+    ``stage`` puts one step's values in a batch's writes (module docstring):
+    ``first``, ``second`` (edges whose DIR/ENABLE is in ``first``) and
+    ``low`` (after the pulse); it returns the pulse to wait (ns, 0: none).
+    ``commit`` follows once the writes are made.
+    """
 
     def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
         raise NotImplementedError
+
+    def stage(
+        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
+    ) -> int:
+        return 0
+
+    def commit(self, direction: int) -> None:
+        pass
 
     def release(self, write: Callable[[dict[int, Any]], None]) -> None:
         pass
@@ -108,6 +134,15 @@ class _Coils(_Handler):
         write(self._writes[index])
         self._index = index
 
+    def stage(
+        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
+    ) -> int:
+        first.update(self._writes[(self._index + direction) % len(self._writes)])
+        return 0
+
+    def commit(self, direction: int) -> None:
+        self._index = (self._index + direction) % len(self._writes)
+
     def release(self, write: Callable[[dict[int, Any]], None]) -> None:
         write(self._off)
 
@@ -127,6 +162,7 @@ class _StepDir(_Handler):
         wait_ns: Callable[[int], None],
     ) -> None:
         active, inactive = values
+        self._step_line = step
         self._high = {step: active}
         self._low = {step: inactive}
         self._dir_line = dir_
@@ -138,19 +174,38 @@ class _StepDir(_Handler):
         self._direction = 0  # unknown until the first step
         self._enabled = False
 
-    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+    def _setup(self, direction: int) -> dict[int, Any]:
+        """The DIR and ENABLE values to write before the edge (none: empty)."""
         setup: dict[int, Any] = {}
         if direction != self._direction:
             setup[self._dir_line] = self._active if direction > 0 else self._inactive
         if self._enable is not None and not self._enabled:
             setup[self._enable] = self._active
+        return setup
+
+    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
+        setup = self._setup(direction)
         if setup:
             write(setup)
-            self._direction = direction
-            self._enabled = True
+            self.commit(direction)
         write(self._high)
         self._wait_ns(self._pulse_ns)
         write(self._low)
+
+    def stage(
+        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
+    ) -> int:
+        edges = first
+        if direction != self._direction or (self._enable is not None and not self._enabled):
+            first.update(self._setup(direction))
+            edges = second  # after its DIR/ENABLE, never in the same write
+        edges[self._step_line] = self._active
+        low[self._step_line] = self._inactive
+        return self._pulse_ns
+
+    def commit(self, direction: int) -> None:
+        self._direction = direction
+        self._enabled = True
 
     def release(self, write: Callable[[dict[int, Any]], None]) -> None:
         if self._enable is not None and self._enabled:
@@ -198,6 +253,10 @@ class GpioRobot:
         self._switch_lines: list[int | None] = [None] * len(MOTORS)
         self._pressed = [False] * len(MOTORS)  # went active since the last ask
         self._active_value: Any = None  # gpiod.line.Value.ACTIVE, once open
+        # A batch's writes (step_batch), cleared and filled again each time.
+        self._first: dict[int, Any] = {}
+        self._second: dict[int, Any] = {}
+        self._low: dict[int, Any] = {}
 
     @property
     def name(self) -> str:
@@ -239,6 +298,35 @@ class GpioRobot:
         except OSError as error:
             raise RobotError(f"gpio: write failed: {_reason(error)}") from None
         self._energised[motor] = True
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """Several motors' steps in one write (two or three with STEP/DIR
+        motors: the module docstring says which line goes in which)."""
+        write = self._write
+        if write is None:
+            raise RobotError("gpio: the robot is not open")
+        handlers = self._handlers
+        first, second, low = self._first, self._second, self._low
+        first.clear()
+        second.clear()
+        low.clear()
+        pulse_ns = 0
+        for motor, direction, _ in steps:
+            pulse_ns = max(pulse_ns, handlers[motor].stage(first, second, low, direction))
+        try:
+            if first:
+                write(first)
+            if second:
+                write(second)
+            if low:
+                self._wait_ns(pulse_ns)
+                write(low)
+        except OSError as error:
+            raise RobotError(f"gpio: write failed: {_reason(error)}") from None
+        energised = self._energised
+        for motor, direction, _ in steps:
+            handlers[motor].commit(direction)
+            energised[motor] = True
 
     def switch_pressed(self, motor: Motor) -> bool:
         """Whether ``motor``'s switch went active since the last ask, or is now."""
