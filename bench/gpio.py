@@ -17,8 +17,9 @@ without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 in a loop like the step process's (sleep until ``SPIN_NS`` before the next
 wake-up, spin to it, poll), once at a constant rate and once ramped
 (``accel = ACCEL`` on every motor); rounds alternate so both see the same
-machine. Lateness is ``time.monotonic_ns()`` when the driver gets a step minus
-its due time.
+machine. Lateness is ``time.monotonic_ns()`` at the fake chip's first write
+of the driver call that makes a step (one write for all the motors due at
+one wake-up where the driver batches them) minus the step's due time.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import argparse
 import logging
 import os
 import time
+from collections.abc import Sequence
+from typing import Any
 
 from bench import heading, measure, ratio_row, row
 from bench.fakechip import gpio_robot
@@ -38,7 +41,6 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.realtime.scheduling import TimingMode, setup_scheduling
 from halfstep.robots.base import StepDriver
-from halfstep.robots.gpio.driver import GpioRobot
 from halfstep.robots.sim import SimRobot
 from halfstep.robots.steps import StepTimer
 
@@ -50,6 +52,15 @@ def _steps(robot: StepDriver, motor: Motor) -> None:
     step = robot.step
     for k in range(STEPS):
         step(motor, 1, k)
+
+
+def _batches(robot: Any) -> None:
+    """``STEPS`` steps as batches of the six motors (one write for the five
+    ULN2003 ones and the STEP edge, then the STEP line low)."""
+    batch = robot.step_batch
+    six = [(motor, 1, 0) for motor in MOTORS]
+    for _ in range(STEPS // 6):
+        batch(six)
 
 
 def _through_clock(driver: StepDriver) -> None:
@@ -70,19 +81,41 @@ ROUNDS = 3
 
 
 class _Late:
-    """The GPIO driver, noting how late each step reaches it."""
+    """The GPIO driver, noting how late each step reaches the chip: the time
+    of the first write of the call that makes it, minus its due time (the
+    steps told are only noted before the write: the lateness is computed
+    after it)."""
 
-    def __init__(self, robot: GpioRobot, lateness: list[int]) -> None:
-        self.robot = robot
+    def __init__(self, lateness: list[int]) -> None:
+        self.robot = gpio_robot(opened=False, on_write=self._written)
         self.lateness = lateness
-        self.name = robot.name
+        self.name = self.robot.name
+        self._told: int | Sequence[tuple[Motor, int, int]] | None = None  # not yet written
+        if hasattr(self.robot, "step_batch"):  # not in the tree before batches
+            self.step_batch = self._step_batch
+            self.prepare_batch = self.robot.prepare_batch
+
+    def _written(self, values: dict[int, object]) -> None:
+        told = self._told
+        if told is None:
+            return
+        now = time.monotonic_ns()
+        self._told = None
+        if isinstance(told, int):
+            self.lateness.append(now - told)
+        else:
+            self.lateness.extend(now - due for _, _, due in told)
 
     def open(self) -> None:
         self.robot.open()
 
     def step(self, motor: Motor, direction: int, due_ns: int) -> None:
-        self.lateness.append(time.monotonic_ns() - due_ns)
+        self._told = due_ns
         self.robot.step(motor, direction, due_ns)
+
+    def _step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        self._told = steps
+        self.robot.step_batch(steps)
 
     def idle(self, motor: Motor) -> None:
         self.robot.idle(motor)
@@ -111,7 +144,7 @@ def _runs(t0: int, ramped: bool, steps: int) -> list[Run]:
 
 def _lateness_round(ramped: bool, steps: int) -> list[int]:
     lateness: list[int] = []
-    timer = StepTimer(_Late(gpio_robot(opened=False), lateness))  # type: ignore[arg-type]
+    timer = StepTimer(_Late(lateness))
     timer.open()
     clock = time.monotonic_ns
     t0 = clock() + 20_000_000
@@ -189,6 +222,9 @@ def _cost() -> None:
     stepdir = measure(lambda: _steps(robot, Motor.PLIER), STEPS)
     print(row("GpioRobot.step, ULN2003 (one write)", uln, "step"))
     print(row("GpioRobot.step, STEP/DIR (two writes)", stepdir, "step"))
+    if hasattr(robot, "step_batch"):
+        six = measure(lambda: _batches(robot), STEPS)
+        print(row("GpioRobot.step_batch, 6 motors (two writes)", six, "step"))
     gpio_path = measure(lambda: _through_clock(gpio_robot()), STEPS, repeat=5)
     sim_path = measure(lambda: _through_clock(SimRobot()), STEPS, repeat=5)
     print(row("step clock + GPIO driver, 6 motors", gpio_path, "step"))

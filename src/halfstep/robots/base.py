@@ -115,11 +115,19 @@ class BatchDriver(Protocol):
     """A ``StepDriver`` that makes several motors' half-steps in one write
     (GPIO lines: one request's ``set_values`` for all their lines).
 
-    The ``StepTimer`` calls it instead of ``step`` when two motors or more
-    have a step due at one wake-up (a ramp's speed-up from rest makes the
-    motors started together step at the very same instants), so the last of
-    them is not later than the first by the other writes.
+    The ``StepTimer`` calls ``step_batch`` instead of ``step``: with every
+    step due at a wake-up (a ramp's speed-up from rest makes the motors
+    started together step at the very same instants), so the last of them is
+    not later than the first by the other writes. Between wake-ups it tells
+    the driver what the next one will be (``prepare_batch``), so the work of
+    choosing the lines is done before the steps are due, not after.
     """
+
+    def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """The next ``step_batch`` is likely to be given this very list:
+        choose its lines now. A hint only: any other call of the driver
+        (``step``, ``idle``, ``reinit``...) forgets it. Never writes."""
+        ...
 
     def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
         """Make each ``(motor, direction, due_ns)`` half-step now, together.

@@ -54,7 +54,7 @@ import logging
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
@@ -80,6 +80,13 @@ DEFAULT_MAX_STEP_RATE = 100_000
 # A stall longer than this (a step due that long ago) already makes the
 # motors stutter: past it the robot faults.
 DEFAULT_BEHIND_LIMIT_NS = 500 * MS
+# A ramped step's instant costs 1 to 2 us (a square root of big integers,
+# docs/performance.md 4.1), a constant-rate one a multiplication: the instants
+# of a ramped run's next AHEAD_STEPS steps are computed at the end of a call,
+# one at a time and only while the next step due is more than AHEAD_SLACK_NS
+# away, so a step is never later for another motor's square root.
+AHEAD_STEPS = 8
+AHEAD_SLACK_NS = 50_000
 
 
 @dataclass(slots=True)
@@ -93,20 +100,37 @@ class _Pending:
     shift_ns: int = 0  # how far behind its plan the rest of the run is
     cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
     overran: bool = False  # its cut came late: it made steps past it
-    # The plan's instants of steps delivered + 1 and + 2, and of the last one
-    # made, once asked: a ramped step time costs a square root, so each is
-    # computed once.
-    planned_ns: int | None = None
-    after_ns: int | None = None
+    # The plan's instants of the next steps to make (delivered + 1, + 2, ...),
+    # once asked or computed ahead (a ramped step time costs a square root:
+    # ``StepTimer._fill_ahead`` computes them while no step is due), and of
+    # the last one made.
+    ahead: deque[int] = field(default_factory=deque)
     made_ns: int | None = None
     unsure: int = 0  # a step whose write raised: made or not, nobody knows
+    filling: bool = False  # in the step timer's queue of runs to compute ahead
+
+    def _instant(self, i: int) -> int:
+        """The plan's instant of step ``delivered + 1 + i``."""
+        ahead = self.ahead
+        while len(ahead) <= i:
+            ahead.append(self.run.step_ns(self.delivered + 1 + len(ahead)))
+        return ahead[i]
 
     def planned(self) -> int:
         """The plan's instant of the next step to make (``delivered + 1``)."""
-        planned = self.planned_ns
-        if planned is None:
-            planned = self.planned_ns = self.run.step_ns(self.delivered + 1)
-        return planned
+        ahead = self.ahead
+        return ahead[0] if ahead else self._instant(0)
+
+    def fill(self, depth: int) -> bool:
+        """Compute the instant of one more of the next ``depth`` steps (none
+        past the run's count); ``False``: they all are."""
+        ahead = self.ahead
+        k = self.delivered + 1 + len(ahead)
+        count = self.count
+        if len(ahead) >= depth or (count is not None and k > count):
+            return False
+        ahead.append(self.run.step_ns(k))
+        return True
 
     def hit(self) -> None:
         """The switch is pressed: no step after the ones made."""
@@ -130,17 +154,14 @@ class _Pending:
         k = self.delivered + 1
         planned = self.planned()
         if run.count is None or k < run.count:
-            after = self.after_ns
-            if after is None:
-                after = self.after_ns = run.step_ns(k + 1)
-            return after - planned
+            return self._instant(1) - planned
         before = self.made_ns if self.made_ns is not None else run.step_ns(k - 1) if k > 1 else None
         return planned - (run.start_ns if before is None else before)
 
     def made(self) -> None:
         """The next step was made."""
-        self.made_ns = self.planned_ns
-        self.planned_ns, self.after_ns = self.after_ns, None
+        ahead = self.ahead
+        self.made_ns = ahead.popleft() if ahead else self.run.step_ns(self.delivered + 1)
         self.delivered += 1
 
     def done(self) -> RunDone:
@@ -179,12 +200,18 @@ class StepTimer:
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
+        # Ramped runs whose next steps' instants are to compute ahead (_fill_ahead).
+        self._to_fill: deque[_Pending] = deque()
         self.steps_made = 0
         # A driver with switches (SwitchedDriver) is asked after each step of a homing run.
         self._switches = driver if isinstance(driver, SwitchedDriver) else None
         # A driver that writes several motors' steps at once (BatchDriver) is
         # given every step due at a wake-up in one call.
         self._batcher = driver if isinstance(driver, BatchDriver) else None
+        # The next wake-up's steps, told to the batcher ahead (_prepare): their
+        # due instant, motors (indices) and the list given to prepare_batch.
+        # Anything that changes the plan or makes a step forgets them.
+        self._ready: tuple[int, list[int], list[tuple[Motor, int, int]]] | None = None
 
     # -- Robot ------------------------------------------------------------------
 
@@ -211,6 +238,8 @@ class StepTimer:
         self.driver.open()
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
+        started = self._work_clock_ns()
+        self._ready = None
         for change in changes:
             if isinstance(change, RunStarted):
                 self._start(change.run, change.to_switch)
@@ -219,6 +248,8 @@ class StepTimer:
             elif isinstance(change, Halt):
                 self._halt_all()
         self._release_idle()
+        self._prepare()
+        self._fill_ahead(now_ns, started)
         return self._take_ended()
 
     def poll(self, now_ns: int) -> list[RunDone]:
@@ -226,8 +257,14 @@ class StepTimer:
         scheduled = self._scheduled
         budget = STEPS_PER_POLL
         work_clock = self._work_clock_ns
-        give_up = work_clock() + POLL_BUDGET_NS
+        started = work_clock()
+        give_up = started + POLL_BUDGET_NS
         batcher = self._batcher
+        ready = self._ready
+        if ready is not None and ready[0] <= now_ns:
+            # The wake-up told to the driver ahead: written first thing.
+            self._ready = None
+            budget -= self._step_ready(ready, now_ns)
         while heap and heap[0][0] <= now_ns and budget > 0:
             # Every motor's step due now is written first, in one write if the
             # driver can (BatchDriver: steps due at one instant, as a ramp's
@@ -244,6 +281,7 @@ class StepTimer:
                     self._schedule(MOTORS[index])
                     continue
                 batch.append((due_ns, index))
+            self._ready = None
             written = 0
             stepping: _Pending | None = None
             together = False  # the batch's one write is under way
@@ -285,7 +323,72 @@ class StepTimer:
             if work_clock() > give_up:
                 break
         self._release_idle()
+        if self._ready is None:
+            self._prepare()
+        self._fill_ahead(now_ns, started)
         return self._take_ended()
+
+    def _step_ready(
+        self, ready: tuple[int, list[int], list[tuple[Motor, int, int]]], now_ns: int
+    ) -> int:
+        """Make the steps ``_prepare`` told the driver of; how many."""
+        due_ns, indices, steps = ready
+        late = now_ns - due_ns
+        if late > self._behind_ns:
+            self._fall_behind(late)
+        assert self._batcher is not None
+        written = False
+        try:
+            self._batcher.step_batch(steps)
+            written = True
+        finally:
+            # Their heap entries are the top ones, at ``due_ns``: nothing
+            # changed since they were read (any change forgets ``_ready``).
+            heap = self._heap
+            while heap and heap[0][0] == due_ns:
+                heapq.heappop(heap)
+            for index in indices:
+                self._scheduled[index] = None
+                if not written:
+                    self._pending[index][0].unsure = 1  # made or not, nobody knows
+            self._account([(due_ns, index) for index in indices] if written else [], now_ns)
+        return len(indices)
+
+    def _prepare(self) -> None:
+        """Tell a batcher the steps of the next wake-up (not of a homing run:
+        its switch is read as each step comes due)."""
+        batcher = self._batcher
+        wake = self.next_wake_ns() if batcher is not None else None
+        if batcher is None or wake is None:
+            return
+        scheduled = self._scheduled
+        pending = self._pending
+        indices = [index for index, due in enumerate(scheduled) if due == wake]
+        if any(pending[index][0].to_switch for index in indices):
+            return
+        steps = [(MOTORS[index], pending[index][0].run.direction, wake) for index in indices]
+        batcher.prepare_batch(steps)
+        self._ready = (wake, indices, steps)
+
+    def _fill_ahead(self, now_ns: int, started: int) -> None:
+        """Compute ramped runs' next instants ahead while no step is due soon
+        (``AHEAD_SLACK_NS`` from the present: ``now_ns`` plus the work done
+        since ``started`` on the work clock)."""
+        to_fill = self._to_fill
+        work_clock = self._work_clock_ns
+        while to_fill:
+            wake = self.next_wake_ns()
+            if wake is not None and wake - now_ns - (work_clock() - started) < AHEAD_SLACK_NS:
+                return  # a step is due soon: the rest waits for the next call
+            pending = to_fill[0]
+            if not pending.fill(AHEAD_STEPS):
+                to_fill.popleft()
+                pending.filling = False
+
+    def _to_compute_ahead(self, pending: _Pending) -> None:
+        if pending.run.motion is not None and not pending.filling:
+            pending.filling = True
+            self._to_fill.append(pending)
 
     def _account(self, written: list[tuple[int, int]], now_ns: int) -> None:
         """The steps ``written`` (due instant, motor) were made at ``now_ns``: a
@@ -296,6 +399,7 @@ class StepTimer:
             if late and 2 * late > pending.spacing():
                 self._shift(pending, pending.delivered + 1, late)
             pending.made()
+            self._to_compute_ahead(pending)
             self.steps_made += 1
             if pending.to_switch and self._pressed(MOTORS[index]):
                 pending.hit()  # the edge: the run ends at this step, as counted
@@ -314,11 +418,13 @@ class StepTimer:
         return heap[0][0] if heap else None
 
     def halt(self) -> list[RunDone]:
+        self._ready = None
         self._halt_all()
         self._maybe_idle.clear()
         return self._take_ended()
 
     def reinit(self) -> None:
+        self._ready = None
         self.driver.reinit()
 
     def close(self) -> None:
@@ -355,6 +461,7 @@ class StepTimer:
         queue = self._pending[run.motor]
         pending = _Pending(run, run.count, to_switch=to_switch)
         queue.append(pending)
+        self._to_compute_ahead(pending)
         if len(queue) == 1:
             self._begin(queue[0])
             self._schedule(run.motor)
@@ -391,6 +498,7 @@ class StepTimer:
             self._ended.extend(p.done() for queue in self._pending for p in queue)
             for queue in self._pending:
                 queue.clear()
+            self._to_fill.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
             self._free_ns = [None] * len(MOTORS)

@@ -257,6 +257,10 @@ class GpioRobot:
         self._first: dict[int, Any] = {}
         self._second: dict[int, Any] = {}
         self._low: dict[int, Any] = {}
+        self._pulse_ns = 0
+        # The steps the batch's writes were chosen for ahead (prepare_batch);
+        # any other call forgets them.
+        self._staged: Sequence[tuple[Motor, int, int]] | None = None
 
     @property
     def name(self) -> str:
@@ -290,6 +294,7 @@ class GpioRobot:
         ]
 
     def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        self._staged = None
         write = self._write
         if write is None:
             raise RobotError("gpio: the robot is not open")
@@ -299,12 +304,16 @@ class GpioRobot:
             raise RobotError(f"gpio: write failed: {_reason(error)}") from None
         self._energised[motor] = True
 
-    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
-        """Several motors' steps in one write (two or three with STEP/DIR
-        motors: the module docstring says which line goes in which)."""
-        write = self._write
-        if write is None:
-            raise RobotError("gpio: the robot is not open")
+    def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """Choose the lines of ``steps`` now: ``step_batch`` given this very
+        list then only writes them (unless another call came in between)."""
+        self._staged = None
+        if self._write is None:
+            return
+        self._stage(steps)
+        self._staged = steps
+
+    def _stage(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
         handlers = self._handlers
         first, second, low = self._first, self._second, self._low
         first.clear()
@@ -313,16 +322,29 @@ class GpioRobot:
         pulse_ns = 0
         for motor, direction, _ in steps:
             pulse_ns = max(pulse_ns, handlers[motor].stage(first, second, low, direction))
+        self._pulse_ns = pulse_ns
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """Several motors' steps in one write (two or three with STEP/DIR
+        motors: the module docstring says which line goes in which)."""
+        write = self._write
+        if write is None:
+            raise RobotError("gpio: the robot is not open")
+        if steps is not self._staged:
+            self._stage(steps)
+        self._staged = None
+        first, second, low = self._first, self._second, self._low
         try:
             if first:
                 write(first)
             if second:
                 write(second)
             if low:
-                self._wait_ns(pulse_ns)
+                self._wait_ns(self._pulse_ns)
                 write(low)
         except OSError as error:
             raise RobotError(f"gpio: write failed: {_reason(error)}") from None
+        handlers = self._handlers
         energised = self._energised
         for motor, direction, _ in steps:
             handlers[motor].commit(direction)
@@ -520,6 +542,7 @@ class GpioRobot:
         return _NotWired()
 
     def _release(self, motor: Motor) -> None:
+        self._staged = None
         write = self._write
         if write is None or not self._energised[motor]:
             return
@@ -529,6 +552,7 @@ class GpioRobot:
         self._energised[motor] = False
 
     def _close_request(self) -> None:
+        self._staged = None
         request, self._request, self._write = self._request, None, None
         inputs, self._inputs = self._inputs, None
         for held in (request, inputs):
