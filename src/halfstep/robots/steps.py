@@ -355,13 +355,15 @@ class StepTimer:
         return len(indices)
 
     def _prepare(self) -> None:
-        """Tell a batcher the steps of the next wake-up (not of a homing run:
-        its switch is read as each step comes due)."""
+        """Tell a batcher the steps of the next wake-up if it has several
+        (not of a homing run: its switch is read as each step comes due)."""
         batcher = self._batcher
         wake = self.next_wake_ns() if batcher is not None else None
         if batcher is None or wake is None:
             return
         scheduled = self._scheduled
+        if scheduled.count(wake) < 2:
+            return  # one motor: ``step`` is as quick
         pending = self._pending
         indices = [index for index, due in enumerate(scheduled) if due == wake]
         if any(pending[index][0].to_switch for index in indices):

@@ -1,0 +1,280 @@
+"""StepTimer with a driver that makes several motors' steps in one call (BatchDriver).
+
+A recording ``SimRobot`` that also takes batches notes every call it gets:
+``step`` for one motor, ``step_batch`` for the steps due at one wake-up,
+and whether that batch is the very list it was told of ahead
+(``prepare_batch``). In virtual time, so every call is exact; a batching
+driver must make the same steps at the same instants as a plain one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from halfstep.engine import ramp
+from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
+from halfstep.protocol.model import MOTORS, Motor
+from halfstep.robots import RobotError, SimRobot
+from halfstep.robots.base import BatchDriver
+
+from .contract import MS, US, VirtualClock, make_run
+from .test_steps import Rig
+
+Step = tuple[Motor, int, int]  # motor, direction, due_ns
+
+
+class BatchSim(SimRobot):
+    """A recording sim that takes batches too; ``calls`` notes each call:
+    ``("step", steps, False)`` or ``("batch", steps, told ahead)``."""
+
+    def __init__(self, clock: VirtualClock, fail_batch: int | None = None) -> None:
+        super().__init__(clock, record=True)
+        self.calls: list[tuple[str, tuple[Step, ...], bool]] = []
+        self.told: Sequence[Step] | None = None
+        self.fail_batch = fail_batch  # the n-th batch (1-based) raises
+
+    def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        self.told = steps
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        self.told = None  # any other call forgets the hint (BatchDriver)
+        self.calls.append(("step", ((motor, direction, due_ns),), False))
+        super().step(motor, direction, due_ns)
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        told, self.told = steps is self.told, None
+        self.calls.append(("batch", tuple(steps), told))
+        if self.fail_batch == sum(1 for kind, _, _ in self.calls if kind == "batch"):
+            raise RobotError("coils open")
+        for motor, direction, due_ns in steps:
+            SimRobot.step(self, motor, direction, due_ns)
+
+    def idle(self, motor: Motor) -> None:
+        self.told = None
+        super().idle(motor)
+
+
+def batch_rig(fail_batch: int | None = None) -> tuple[Rig, BatchSim]:
+    clock = VirtualClock()
+    robot = BatchSim(clock, fail_batch)
+    rig = Rig(robot)
+    rig.clock = clock
+    return rig, robot
+
+
+def test_a_batch_sim_is_a_batch_driver() -> None:
+    assert isinstance(BatchSim(VirtualClock()), BatchDriver)
+    assert not isinstance(SimRobot(), BatchDriver)
+
+
+def test_steps_due_at_one_instant_are_one_call_told_ahead() -> None:
+    rig, robot = batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=4),
+        make_run(2, Motor.SHOULDER, -1, first_ns=2 * MS, interval_ns=2 * MS, count=2),
+        make_run(3, Motor.ELBOW, count=2),
+    )
+    rig.run_to(10 * MS)
+    assert robot.calls == [
+        ("batch", ((Motor.BASE, 1, MS), (Motor.ELBOW, 1, MS)), True),
+        (
+            "batch",
+            ((Motor.BASE, 1, 2 * MS), (Motor.SHOULDER, -1, 2 * MS), (Motor.ELBOW, 1, 2 * MS)),
+            True,
+        ),
+        ("step", ((Motor.BASE, 1, 3 * MS),), False),
+        ("batch", ((Motor.BASE, 1, 4 * MS), (Motor.SHOULDER, -1, 4 * MS)), True),
+    ]
+    assert all(s.at_ns == s.due_ns for s in robot.steps)  # each at its exact instant
+    assert rig.ends() == {1: 4, 2: 2, 3: 2}
+
+
+def test_six_motors_ramping_from_rest_step_together_in_one_call() -> None:
+    """Issue 21's case: six motors started together on the same ramp step at
+    the very same instants until the slowest reaches its rate; each of those
+    wake-ups is one call with all six, told ahead, at its exact instant."""
+    rig, robot = batch_rig()
+    a = ramp.accel_per_ns2(4_000)
+    intervals = (1_000_000, 1_030_000, 1_070_000, 1_110_000, 1_130_000, 1_170_000)
+    runs = []
+    for motor, interval in zip(MOTORS, intervals, strict=True):
+        (motion,) = ramp.move(ramp.at_rest(0), 1, 200, interval, a)
+        runs.append(Run(motor + 1, motor, 1, motion.time_of_step(1), interval, 200, motion))
+    rig.start(*runs)
+    rig.run_to(10**10)
+    shared = [k for k in range(1, 201) if len({r.step_ns(k) for r in runs}) == 1]
+    assert len(shared) > 80  # the speed-up the six have in common
+    batches_of_six = [(steps, told) for kind, steps, told in robot.calls if len(steps) == 6]
+    assert batches_of_six == [
+        (tuple((r.motor, 1, r.step_ns(k)) for r in runs), True) for k in shared
+    ]
+    for run in runs:
+        made = [(s.due_ns, s.at_ns) for s in robot.steps if s.motor is run.motor]
+        assert made == [(run.step_ns(k), run.step_ns(k)) for k in range(1, 201)]
+    assert rig.ends() == {r.run_id: 200 for r in runs}
+
+
+def test_a_late_wake_up_is_one_batch_and_each_run_keeps_the_no_burst_rule() -> None:
+    rig, robot = batch_rig()
+    rig.start(make_run(1, Motor.BASE, count=4), make_run(2, Motor.WRIST, -1, count=4))
+    rig.poll(MS)
+    rig.poll(2 * MS + 700 * US)  # step 2 of both, 0.7 ms late: more than half their spacing
+    rig.run_to(10 * MS)
+    assert [(kind, [s[2] for s in steps]) for kind, steps, _ in robot.calls] == [
+        ("batch", [MS, MS]),
+        ("batch", [2 * MS, 2 * MS]),
+        # The rest of both runs follows 0.7 ms behind: no burst to catch up.
+        ("batch", [3 * MS + 700 * US] * 2),
+        ("batch", [4 * MS + 700 * US] * 2),
+    ]
+    assert [s.at_ns for s in robot.steps if s.motor is Motor.BASE] == [
+        MS,
+        2 * MS + 700 * US,
+        3 * MS + 700 * US,
+        4 * MS + 700 * US,
+    ]
+    assert rig.ends() == {1: 4, 2: 4}
+
+
+def test_steps_of_several_instants_due_by_a_late_poll_are_one_call() -> None:
+    rig, robot = batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=2),
+        make_run(2, Motor.ELBOW, -1, first_ns=MS + 200 * US, count=2),
+    )
+    rig.poll(MS + 300 * US)  # both due, at two instants: one call, in time order
+    rig.run_to(10 * MS)
+    assert robot.calls == [
+        ("batch", ((Motor.BASE, 1, MS), (Motor.ELBOW, -1, MS + 200 * US)), False),
+        ("step", ((Motor.BASE, 1, 2 * MS),), False),
+        ("step", ((Motor.ELBOW, -1, 2 * MS + 200 * US),), False),
+    ]
+    assert rig.ends() == {1: 2, 2: 2}
+
+
+def test_a_homing_run_is_not_told_ahead_and_its_switch_is_read_when_due() -> None:
+    from halfstep.config.sim import SimSwitch
+
+    rig, robot = batch_rig()
+    robot.switches[Motor.SHOULDER] = SimSwitch(-2, -1)  # pressed from -2 down
+    rig.execute(
+        [
+            RunStarted(make_run(1, Motor.BASE, count=4)),
+            RunStarted(make_run(2, Motor.SHOULDER, -1, count=10), to_switch=True),
+        ],
+        0,
+    )
+    rig.run_to(10 * MS)
+    assert robot.calls == [
+        ("batch", ((Motor.BASE, 1, MS), (Motor.SHOULDER, -1, MS)), False),
+        ("batch", ((Motor.BASE, 1, 2 * MS), (Motor.SHOULDER, -1, 2 * MS)), False),
+        ("step", ((Motor.BASE, 1, 3 * MS),), False),
+        ("step", ((Motor.BASE, 1, 4 * MS),), False),
+    ]
+    assert rig.ends() == {1: 4, 2: 2}
+    assert [d.at_switch for d in sorted(rig.done, key=lambda d: d.run_id)] == [False, True]
+
+
+def test_a_plan_change_forgets_the_batch_told_ahead() -> None:
+    rig, robot = batch_rig()
+    base, elbow = make_run(1, Motor.BASE, count=3), make_run(2, Motor.ELBOW, count=3)
+    rig.start(base, elbow)
+    rig.run_to(MS)
+    # Both are due at 2 ms; the elbow's run is cut after its first step, and
+    # a third motor joins at 3 ms.
+    rig.execute([RunCut(2, Motor.ELBOW, 1, MS + 500 * US)], MS + 100 * US)
+    rig.run_to(2 * MS)
+    rig.execute([RunStarted(make_run(3, Motor.HAND, first_ns=3 * MS, count=1))], 2 * MS)
+    rig.run_to(10 * MS)
+    assert robot.calls == [
+        ("batch", ((Motor.BASE, 1, MS), (Motor.ELBOW, 1, MS)), True),
+        ("step", ((Motor.BASE, 1, 2 * MS),), False),
+        ("batch", ((Motor.BASE, 1, 3 * MS), (Motor.HAND, 1, 3 * MS)), True),
+    ]
+    assert rig.ends() == {1: 3, 2: 1, 3: 1}
+
+
+def test_a_failing_batch_leaves_each_of_its_runs_one_step_unsure() -> None:
+    rig, _ = batch_rig(fail_batch=2)
+    rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.SHOULDER, -1, count=None))
+    with pytest.raises(RobotError, match="coils open"):
+        rig.run_to(5 * MS)
+    assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, -1, MS)]
+    # The batch's write raised: which of its steps were made, nobody knows.
+    assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 1, error_bound=1),
+        RunDone(2, Motor.SHOULDER, -1, 1, error_bound=1),
+    ]
+
+
+def test_a_batch_too_far_behind_faults_before_its_write() -> None:
+    rig, robot = batch_rig()
+    rig.timer = type(rig.timer)(robot, work_clock_ns=rig.clock, behind_limit_ns=10 * MS)
+    rig.timer.open()
+    rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.ELBOW, count=None))
+    with pytest.raises(RobotError, match="fell 10 ms behind"):
+        rig.poll(11 * MS + 1)
+    assert robot.calls == []
+    assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 0),
+        RunDone(2, Motor.ELBOW, 1, 0),
+    ]
+
+
+# Runs for the property: up to six motors, each one run (constant, or ramped
+# from rest), rates that meet often, and polls that come late by chance.
+_RUN = st.tuples(
+    st.integers(1, 3),  # interval in ms
+    st.integers(0, 3),  # first step, ms after the interval
+    st.integers(1, 12),  # count
+    st.sampled_from((1, -1)),
+    st.sampled_from((None, 20_000, 80_000)),  # accel: None is a constant rate
+)
+
+
+def _runs(specs: list[tuple[int, int, int, int, int | None]]) -> list[Run]:
+    runs = []
+    for i, (interval, first, count, direction, accel) in enumerate(specs):
+        motor = MOTORS[i]
+        if accel is None:
+            runs.append(Run(i + 1, motor, direction, (interval + first) * MS, interval * MS, count))
+        else:
+            state = ramp.at_rest(first * MS)
+            (motion,) = ramp.move(state, direction, count, interval * MS, ramp.accel_per_ns2(accel))
+            runs.append(
+                Run(i + 1, motor, direction, motion.time_of_step(1), interval * MS, count, motion)
+            )
+    return runs
+
+
+def _drive(rig: Rig, runs: list[Run], delays: list[int]) -> list[tuple[Motor, int, int, int]]:
+    rig.start(*runs)
+    n = 0
+    while (wake := rig.timer.next_wake_ns()) is not None:
+        rig.poll(wake + delays[n % len(delays)])
+        n += 1
+    return [(s.motor, s.direction, s.due_ns, s.at_ns) for s in rig.robot.steps]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(_RUN, min_size=1, max_size=6),
+    st.lists(st.sampled_from((0, 0, 0, 1, 300 * US, 2 * MS)), min_size=1, max_size=8),
+)
+def test_a_batching_driver_makes_the_steps_a_plain_one_makes(
+    specs: list[tuple[int, int, int, int, int | None]], delays: list[int]
+) -> None:
+    plain = Rig()
+    batching, robot = batch_rig()
+    expected = _drive(plain, _runs(specs), delays)
+    # The same steps, due and made at the same instants, in the same order.
+    assert _drive(batching, _runs(specs), delays) == expected
+    assert batching.ends() == plain.ends()
+    # Each call had each motor once at most, every step of it due by then.
+    for _, steps, _ in robot.calls:
+        assert len({m for m, _, _ in steps}) == len(steps)
+    assert len(robot.steps) == sum(count for _, _, count, _, _ in specs)
