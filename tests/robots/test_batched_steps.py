@@ -10,6 +10,7 @@ driver must make the same steps at the same instants as a plain one.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -20,6 +21,7 @@ from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot
 from halfstep.robots.base import BatchDriver
+from halfstep.robots.steps import AHEAD_SLACK_NS, AHEAD_STEPS
 
 from .contract import MS, US, VirtualClock, make_run
 from .test_steps import Rig
@@ -278,3 +280,76 @@ def test_a_batching_driver_makes_the_steps_a_plain_one_makes(
     for _, steps, _ in robot.calls:
         assert len({m for m, _, _ in steps}) == len(steps)
     assert len(robot.steps) == sum(count for _, _, count, _, _ in specs)
+
+
+class _Timed:
+    """A ramped motion that notes when each step's instant is asked for."""
+
+    def __init__(self, motion: ramp.RampRun, clock: VirtualClock, log: list[tuple[str, int, int]]):
+        self._motion = motion
+        self._clock = clock
+        self._log = log
+
+    def time_of_step(self, k: int) -> int:
+        self._log.append(("instant", k, self._clock.now))
+        return self._motion.time_of_step(k)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._motion, name)
+
+
+class _LoggingSim(SimRobot):
+    def __init__(self, clock: VirtualClock, log: list[tuple[str, int, int]]) -> None:
+        super().__init__(clock, record=True)
+        self._log = log
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        self._log.append(("step", motor.value, due_ns))
+        super().step(motor, direction, due_ns)
+
+
+def test_a_ramped_runs_instants_are_computed_ahead_each_once_never_before_a_due_write() -> None:
+    """A ramped step's instant costs a square root: the timer computes the
+    next ones after its writes while no step is due soon, so at a wake-up the
+    step is written before any instant is computed, and each once."""
+    clock = VirtualClock()
+    log: list[tuple[str, int, int]] = []
+    rig = Rig(_LoggingSim(clock, log))
+    rig.clock = clock
+    (motion,) = ramp.move(ramp.at_rest(0), 1, 60, MS, ramp.accel_per_ns2(20_000))
+    timed: Any = _Timed(motion, clock, log)
+    rig.start(Run(1, Motor.BASE, 1, motion.time_of_step(1), MS, 60, timed))
+    rig.run_to(10**10)
+    assert [s.at_ns for s in rig.robot.steps] == [motion.time_of_step(k) for k in range(1, 61)]
+    assert sorted(k for kind, k, _ in log if kind == "instant") == list(range(1, 61))
+    # At each wake-up (a step's instant), its write comes first.
+    for t in [s.due_ns for s in rig.robot.steps]:
+        at_t = [kind for kind, _, when in log if when == t]
+        assert at_t[0] == "step", at_t
+    # And ahead: once step k is made, the instants of the next AHEAD_STEPS are known.
+    asked = {k: when for kind, k, when in log if kind == "instant"}
+    for k, made in enumerate(rig.robot.steps, start=1):
+        for j in range(k + 1, min(k + AHEAD_STEPS, 60) + 1):
+            assert asked[j] <= made.at_ns, (k, j)
+
+
+def test_no_instant_is_computed_when_another_step_is_due_soon() -> None:
+    """Beside a constant-rate motor stepping every 0.2 ms, the ramped run's
+    instants are computed only where the next step due is AHEAD_SLACK_NS
+    away or more: a square root never delays the other motor's step."""
+    clock = VirtualClock()
+    log: list[tuple[str, int, int]] = []
+    rig = Rig(_LoggingSim(clock, log))
+    rig.clock = clock
+    (motion,) = ramp.move(ramp.at_rest(0), 1, 80, MS, ramp.accel_per_ns2(20_000))
+    timed: Any = _Timed(motion, clock, log)
+    ramped = Run(1, Motor.BASE, 1, motion.time_of_step(1), MS, 80, timed)
+    rig.start(ramped, make_run(2, Motor.PLIER, first_ns=200 * US, interval_ns=200 * US, count=600))
+    rig.run_to(10**10)
+    made = sorted(s.at_ns for s in rig.robot.steps)
+    assert [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE] == [
+        motion.time_of_step(k) for k in range(1, 81)
+    ]
+    for _, k, when in (entry for entry in log if entry[0] == "instant"):
+        following = next(t for t in made if t > when)
+        assert following - when >= AHEAD_SLACK_NS, (k, when, following)
