@@ -8,6 +8,17 @@ process looks at its socket between calls). A run that has made all its
 steps ends with a ``RunDone``. Step times come from the run (``step_ns``),
 ramped or not: this module never computes one.
 
+Steps due together. A driver that can make several motors' steps in one
+write (``BatchDriver``: GPIO lines) gets every step due at a wake-up in one
+``step_batch``, so the last is not later than the first by the other writes.
+At the end of each call the timer tells it the next wake-up's steps if there
+are several (``prepare_batch``: it chooses their lines then), and at that
+wake-up it writes them before any bookkeeping; any plan change or step in
+between forgets them. A ramped run's step instants cost a square root each,
+so the next ``AHEAD_STEPS`` of them are computed ahead, at the end of a
+call, one at a time and only while the next step due is more than
+``AHEAD_SLACK_NS`` away: no step waits for another motor's square root.
+
 No burst, ever (decisions.md 3). A step made later than half the plan's
 spacing to the run's next step (a stall, a slow poll) shifts the rest of that
 run by its lateness: each later step keeps its planned spacing from the one
