@@ -253,7 +253,8 @@ class GpioRobot:
         self._switch_lines: list[int | None] = [None] * len(MOTORS)
         self._pressed = [False] * len(MOTORS)  # went active since the last ask
         self._active_value: Any = None  # gpiod.line.Value.ACTIVE, once open
-        # A batch's writes (step_batch), cleared and filled again each time.
+        # A batch's writes (step_batch), cleared and filled again each time
+        # (set_values reads its dict during the call: libgpiod copies it).
         self._first: dict[int, Any] = {}
         self._second: dict[int, Any] = {}
         self._low: dict[int, Any] = {}
