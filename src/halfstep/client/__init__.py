@@ -13,28 +13,11 @@
 commands from ``halfstep.protocol``. See docs/client.md.
 """
 
+from halfstep.client import builders
 from halfstep.client.aio import AsyncClient
-from halfstep.client.builders import (
-    ALL,
-    append,
-    as_command,
-    as_decimal,
-    as_motor,
-    cancel,
-    home,
-    home_here,
-    home_switches,
-    info,
-    instruction,
-    jog,
-    merge,
-    move,
-    reinit,
-    reset_counters,
-    status,
-    stop,
-    to_zero,
-)
+
+# The builders are the client's: ``builders.__all__`` is their one list.
+from halfstep.client.builders import *  # noqa: F403
 from halfstep.client.sync import Client
 from halfstep.client.wire import (
     DEFAULT_HOST,
@@ -52,7 +35,6 @@ from halfstep.protocol.model import Motor, Rotation, Unit, WaitMode
 from halfstep.protocol.replies import Counters, Error, Ok, Reply
 
 __all__ = [
-    "ALL",
     "DEFAULT_HOST",
     "DEFAULT_PORT",
     "DEFAULT_TIMEOUT",
@@ -73,22 +55,5 @@ __all__ = [
     "Sendable",
     "Unit",
     "WaitMode",
-    "append",
-    "as_command",
-    "as_decimal",
-    "as_motor",
-    "cancel",
-    "home",
-    "home_here",
-    "home_switches",
-    "info",
-    "instruction",
-    "jog",
-    "merge",
-    "move",
-    "reinit",
-    "reset_counters",
-    "status",
-    "stop",
-    "to_zero",
 ]
+__all__ += builders.__all__

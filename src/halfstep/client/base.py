@@ -11,7 +11,7 @@ import ssl
 from abc import abstractmethod
 from typing import TypeVar
 
-from halfstep.client import builders
+from halfstep.client.methods import CommandMethods
 from halfstep.client.wire import (
     DEFAULT_HOST,
     DEFAULT_PORT,
@@ -29,7 +29,7 @@ __all__ = ["ClientBase"]
 R = TypeVar("R")
 
 
-class ClientBase(builders.CommandMethods[R]):
+class ClientBase(CommandMethods[R]):
     """Where the server is, how long to wait for it, and what to check.
 
     ``timeout`` bounds connecting and each wait for a reply; ``None`` waits for

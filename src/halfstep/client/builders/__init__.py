@@ -31,9 +31,10 @@ line.
 
 Where they live: ``values.py`` (what builders take: motors, numbers, wait
 modes), ``shown.py`` (what they return, and the parser's check),
-``chain.py`` (instructions and the chain's commands), ``words.py`` (the
-server's words: ``HOME``, ``HOME HERE``, ``STATUS``) and ``methods.py``
-(``CommandMethods``: the builders as the clients' methods).
+``chain.py`` (instructions and the chain's commands) and ``words.py`` (the
+server's words: ``HOME``, ``HOME HERE``, ``STATUS``). ``__all__`` here is
+the one list of them: ``halfstep.client`` re-exports it, and the clients'
+methods (``halfstep/client/methods.py``) call them as ``builders.move``.
 """
 
 from __future__ import annotations
@@ -53,9 +54,8 @@ from halfstep.client.builders.chain import (
     reinit,
     reset_counters,
     stop,
+    to_zero,
 )
-from halfstep.client.builders.chain import to_zero as to_zero
-from halfstep.client.builders.methods import CommandMethods
 from halfstep.client.builders.values import (
     ALL,
     MotorLike,
@@ -70,7 +70,6 @@ from halfstep.client.builders.words import home_here, home_switches, status
 
 __all__ = [
     "ALL",
-    "CommandMethods",
     "MotorLike",
     "Number",
     "append",
@@ -90,4 +89,5 @@ __all__ = [
     "reset_counters",
     "status",
     "stop",
+    "to_zero",
 ]
