@@ -9,11 +9,16 @@ there is nothing to say per motor.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from decimal import Decimal
 
-from halfstep.config.serial_link import read_link, read_step_errors
-from halfstep.config.table import Table
-from halfstep.errors import ConfigError
+from halfstep.config.serial_link import (
+    DEFAULT_DEADMAN_MS,
+    DEFAULT_MAX_ERROR_US,
+    DEFAULT_QUEUE_MS,
+    DEFAULT_RAMP_ERROR_US,
+    Board,
+    open_table,
+    read_link,
+)
 
 # Half-steps a second in all, before the board says its own (identify): the
 # Mega build's six motors at its fastest interval, 3,200 ticks of 16 MHz.
@@ -31,22 +36,20 @@ _KEYS = (
 )
 
 DEFAULT_BAUD = 250_000  # the firmware's default (halfstep firmware build --baud)
-# Runs are sent to the board this far ahead of their steps: what a host
-# stall may last before the motors run out of steps.
-DEFAULT_QUEUE_MS = 250
-# The board stops every motor when it hears nothing for this long.
-DEFAULT_DEADMAN_MS = 500
 # A motor's coils are switched off after this long without a step.
 DEFAULT_IDLE_MS = 1000
-# Each step of a constant-rate run lands within this of its exact time (or
-# one tick, if more); without max_error_us in the file.
-DEFAULT_MAX_ERROR_US = Decimal(1)
-# Each step of a ramped run (a motor with accel) is never late and at most
-# this early (decisions.md section 8, as [klipper]); without max_error_us.
-DEFAULT_RAMP_ERROR_US = Decimal(25)
 # A plan change reaches the board before the tick it names by this lead.
 DEFAULT_LEAD_MS = 10
-_SERIAL = 'the board\'s serial port, e.g. "/dev/serial/by-id/usb-Arduino__www.arduino.cc__..."'
+# The queue, the dead man's switch and the steps' error default as [klipper]'s
+# (config/serial_link.py).
+_BOARD = Board(
+    "avr",
+    "an [avr] table with serial = \"/dev/...\" ('halfstep docs firmware')",
+    'the board\'s serial port, e.g. "/dev/serial/by-id/usb-Arduino__www.arduino.cc__..."',
+    (DEFAULT_BAUD, 9600, 2_000_000),
+    DEFAULT_LEAD_MS,
+    "the board",
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,38 +69,21 @@ class AvrSettings:
 
 def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | None:
     """Check ``[avr]``; ``None`` when absent and not required."""
-    if value is None:
-        if required:
-            raise ConfigError(
-                f'{source}: avr: robot = "avr" needs an [avr] table with '
-                "serial = \"/dev/...\" ('halfstep docs firmware')"
-            )
+    table = open_table(value, source, _BOARD, _KEYS, required=required)
+    if table is None:
         return None
-    table = Table(source, "avr", value, _KEYS)
-    link = read_link(
-        table,
-        serial_what=_SERIAL,
-        baud=(DEFAULT_BAUD, 9600, 2_000_000),
-        queue_ms=DEFAULT_QUEUE_MS,
-        deadman_ms=DEFAULT_DEADMAN_MS,
-        board="the board",
-    )
+    link = read_link(table, _BOARD)
     idle_ms = table.number("idle_ms", DEFAULT_IDLE_MS, low=0, high=60000, unit="milliseconds")
-    error_ns, ramp_ns = read_step_errors(
-        table, Decimal(DEFAULT_MAX_ERROR_US), Decimal(DEFAULT_RAMP_ERROR_US)
-    )
-    lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
-    timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
     return AvrSettings(
         link.serial,
         link.baud,
-        int(link.queue_ms * 1_000_000),
-        int(link.deadman_ms * 1_000_000),
+        link.queue_ns,
+        link.deadman_ns,
         int(idle_ms * 1_000_000),
-        error_ns,
-        int(timeout_s * 1_000_000_000),
-        int(lead_ms * 1_000_000),
-        ramp_ns,
+        link.max_error_ns,
+        link.connect_timeout_ns,
+        link.lead_ns,
+        link.ramp_error_ns,
     )
 
 

@@ -15,9 +15,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
-from halfstep.config.serial_link import read_link, read_step_errors
+from halfstep.config.serial_link import (
+    DEFAULT_DEADMAN_MS,
+    DEFAULT_MAX_ERROR_US,
+    DEFAULT_QUEUE_MS,
+    DEFAULT_RAMP_ERROR_US,
+    Board,
+    open_table,
+    read_link,
+)
 from halfstep.config.table import Table
-from halfstep.errors import ConfigError, toml_value
+from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
 
 _KEYS = (
@@ -42,19 +50,6 @@ _MOTOR_KEYS = (
 )
 
 DEFAULT_BAUD = 250_000
-# Steps are queued on the MCU this far ahead: what a host stall may last
-# before the motors run out of steps (stalls of 5-120 ms were seen on a
-# loaded VM). The move queue bounds it too (see docs/klipper.md).
-DEFAULT_QUEUE_MS = 250
-# The dead man's switch: with the host silent this long, the MCU stops every
-# motor by itself. Above the queue, so a stall the queue covers never trips it.
-DEFAULT_DEADMAN_MS = 500
-# Each step of a constant-rate run lands within this of its exact time (or
-# one tick, if more); without max_error_us in the file.
-DEFAULT_MAX_ERROR_US = Decimal(1)
-# Each step of a ramped run (a motor with accel) is never late and at most
-# this early (decisions.md section 8); without max_error_us in the file.
-DEFAULT_RAMP_ERROR_US = Decimal(25)
 DEFAULT_MAX_STEP_RATE = 40_000
 # The driver's lead (docs/klipper.md, "Lead time"): a cut reaches the MCU
 # before the tick it names; lower it for snappier cancels on an idle machine.
@@ -70,7 +65,15 @@ _ENDSTOP_WHAT = (
     'the MCU\'s pin of the switch, in Klipper\'s notation: e.g. "PE4", "^PE4" (pull-up), '
     '"^!PE4" (pull-up, inverted: pressed reads low)'
 )
-_SERIAL = 'the MCU\'s serial port, e.g. "/dev/serial/by-id/usb-Klipper_stm32f446xx_..."'
+_BOARD = Board(
+    "klipper",
+    'a [klipper] table with serial = "/dev/..." and a [klipper.motor.N] table for each motor '
+    "wired ('halfstep docs klipper')",
+    'the MCU\'s serial port, e.g. "/dev/serial/by-id/usb-Klipper_stm32f446xx_..."',
+    (DEFAULT_BAUD, 1200, 10_000_000),
+    DEFAULT_LEAD_MS,
+    "the MCU",
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,29 +159,11 @@ def _motor(table: Table) -> KlipperMotor:
 
 def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSettings | None:
     """Check ``[klipper]``; ``None`` when absent and not required."""
-    if value is None:
-        if required:
-            raise ConfigError(
-                f'{source}: klipper: robot = "klipper" needs a [klipper] table with '
-                'serial = "/dev/..." and a [klipper.motor.N] table for each motor wired '
-                "('halfstep docs klipper')"
-            )
+    table = open_table(value, source, _BOARD, _KEYS, required=required)
+    if table is None:
         return None
-    table = Table(source, "klipper", value, _KEYS)
-    link = read_link(
-        table,
-        serial_what=_SERIAL,
-        baud=(DEFAULT_BAUD, 1200, 10_000_000),
-        queue_ms=DEFAULT_QUEUE_MS,
-        deadman_ms=DEFAULT_DEADMAN_MS,
-        board="the MCU",
-    )
-    error_ns, ramp_ns = read_step_errors(
-        table, Decimal(DEFAULT_MAX_ERROR_US), Decimal(DEFAULT_RAMP_ERROR_US)
-    )
+    link = read_link(table, _BOARD)
     rate = table.integer("max_step_rate", DEFAULT_MAX_STEP_RATE, low=1, high=10_000_000)
-    lead_ms = table.number("lead_ms", DEFAULT_LEAD_MS, low=1, high=1000, unit="milliseconds")
-    timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
     motors: list[tuple[Motor, KlipperMotor]] = []
     used: dict[str, str] = {}
     for number, motor_table in table.motors("motor", _MOTOR_KEYS):
@@ -192,13 +177,13 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
         link.serial,
         link.baud,
         tuple(motors),
-        int(link.queue_ms * 1_000_000),
-        int(link.deadman_ms * 1_000_000),
-        error_ns,
+        link.queue_ns,
+        link.deadman_ns,
+        link.max_error_ns,
         rate,
-        int(timeout_s * 1_000_000_000),
-        int(lead_ms * 1_000_000),
-        ramp_ns,
+        link.connect_timeout_ns,
+        link.lead_ns,
+        link.ramp_error_ns,
     )
 
 

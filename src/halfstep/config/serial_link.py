@@ -1,6 +1,8 @@
 """What the two microcontroller drivers read alike: the serial port, its baud
-rate, how far ahead steps are queued and the board's dead man's timeout
-(``[klipper]`` and ``[avr]``; docs/klipper.md, docs/firmware.md)."""
+rate, how far ahead steps are queued, the board's dead man's timeout, the
+steps' error, the lead and the connect timeout (``[klipper]`` and ``[avr]``;
+docs/klipper.md, docs/firmware.md). Each table names its own defaults and
+limits in a ``Board``."""
 
 from __future__ import annotations
 
@@ -8,47 +10,116 @@ from dataclasses import dataclass
 from decimal import Decimal
 
 from halfstep.config.table import Table
+from halfstep.errors import ConfigError
+
+# Both boards' defaults, for the same reasons. Steps are queued on the board
+# this far ahead: what a host stall may last before the motors run out of
+# steps (stalls of 5-120 ms were seen on a loaded VM). Klipper's move queue
+# bounds it too (see docs/klipper.md).
+DEFAULT_QUEUE_MS = 250
+# The dead man's switch: with the host silent this long, the board stops every
+# motor by itself. Above the queue, so a stall the queue covers never trips it.
+DEFAULT_DEADMAN_MS = 500
+# Each step of a constant-rate run lands within this of its exact time (or
+# one tick, if more); without max_error_us in the file.
+DEFAULT_MAX_ERROR_US = Decimal(1)
+# Each step of a ramped run (a motor with accel) is never late and at most
+# this early (decisions.md section 8); without max_error_us in the file.
+DEFAULT_RAMP_ERROR_US = Decimal(25)
+
+
+@dataclass(frozen=True, slots=True)
+class Board:
+    """What one board's table says of itself, for the keys the two read alike."""
+
+    table: str  # the table's name, and the robot's: "avr"
+    needs: str  # what the error for a missing table asks for
+    serial_what: str
+    baud: tuple[int, int, int]  # default, low, high
+    lead_ms: int
+    who: str  # who stops the motors ("the MCU")
 
 
 @dataclass(frozen=True, slots=True)
 class Link:
+    """The keys both tables have, checked, in nanoseconds."""
+
     serial: str
     baud: int
-    queue_ms: Decimal
-    deadman_ms: Decimal
+    queue_ns: int
+    deadman_ns: int
+    max_error_ns: int
+    ramp_error_ns: int
+    lead_ns: int
+    connect_timeout_ns: int
 
 
-def read_link(
-    table: Table,
-    *,
-    serial_what: str,
-    baud: tuple[int, int, int],
-    queue_ms: int,
-    deadman_ms: int,
-    board: str,
-) -> Link:
-    """``serial``, ``baud`` (default, low, high), ``queue_ms`` and
-    ``deadman_ms``, checked; ``board`` names who stops the motors ("the MCU")."""
-    serial = table.text("serial", what=serial_what)
-    default, low, high = baud
+def open_table(
+    value: object, source: str, board: Board, keys: tuple[str, ...], *, required: bool
+) -> Table | None:
+    """The board's table; ``None`` when absent and not required."""
+    if value is None:
+        if required:
+            raise ConfigError(
+                f'{source}: {board.table}: robot = "{board.table}" needs {board.needs}'
+            )
+        return None
+    return Table(source, board.table, value, keys)
+
+
+def read_link(table: Table, board: Board) -> Link:
+    """``serial``, ``baud``, ``queue_ms``, ``deadman_ms``, ``max_error_us``,
+    ``lead_ms`` and ``connect_timeout_s``, checked against ``board``'s
+    defaults and limits."""
+    serial = table.text("serial", what=board.serial_what)
+    default, low, high = board.baud
     rate = table.integer("baud", default, low=low, high=high)
-    queue = table.number("queue_ms", queue_ms, low=20, high=5000, unit="milliseconds")
-    deadman = table.number("deadman_ms", deadman_ms, low=20, high=60000, unit="milliseconds")
+    queue = table.number("queue_ms", DEFAULT_QUEUE_MS, low=20, high=5000, unit="milliseconds")
+    deadman = table.number(
+        "deadman_ms", DEFAULT_DEADMAN_MS, low=20, high=60000, unit="milliseconds"
+    )
     if deadman < queue:
         raise table.error(
             "deadman_ms",
             f"must be at least queue_ms ({queue}), got {deadman}: "
-            f"{board} would stop the motors during a stall the queue covers",
+            f"{board.who} would stop the motors during a stall the queue covers",
         )
-    return Link(serial, rate, queue, deadman)
+    error_ns, ramp_ns = _step_errors(table)
+    lead_ms = table.number("lead_ms", board.lead_ms, low=1, high=1000, unit="milliseconds")
+    timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
+    return Link(
+        serial,
+        rate,
+        int(queue * 1_000_000),
+        int(deadman * 1_000_000),
+        error_ns,
+        ramp_ns,
+        int(lead_ms * 1_000_000),
+        int(timeout_s * 1_000_000_000),
+    )
 
 
-def read_step_errors(table: Table, constant_us: Decimal, ramp_us: Decimal) -> tuple[int, int]:
+def _step_errors(table: Table) -> tuple[int, int]:
     """``max_error_us``: one key, two defaults (ns, constant-rate then ramped).
 
-    A constant-rate step lands within ``constant_us`` of its instant either
-    way, a ramped one at most ``ramp_us`` early; a value in the file sets both.
+    A constant-rate step lands within ``DEFAULT_MAX_ERROR_US`` of its instant
+    either way, a ramped one at most ``DEFAULT_RAMP_ERROR_US`` early; a value
+    in the file sets both.
     """
-    error_us = table.number("max_error_us", constant_us, low=0, high=1000, unit="microseconds")
-    ramped = error_us if "max_error_us" in table else ramp_us
+    error_us = table.number(
+        "max_error_us", DEFAULT_MAX_ERROR_US, low=0, high=1000, unit="microseconds"
+    )
+    ramped = error_us if "max_error_us" in table else DEFAULT_RAMP_ERROR_US
     return int(error_us * 1000), int(ramped * 1000)
+
+
+__all__ = [
+    "DEFAULT_DEADMAN_MS",
+    "DEFAULT_MAX_ERROR_US",
+    "DEFAULT_QUEUE_MS",
+    "DEFAULT_RAMP_ERROR_US",
+    "Board",
+    "Link",
+    "open_table",
+    "read_link",
+]
