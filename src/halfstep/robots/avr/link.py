@@ -136,25 +136,28 @@ class BoardLink:
         self.bytes_written += written
         del self._out[:written]
 
+    def _read_some(self, fd: int) -> bytes | None:
+        """What the port has (``b""``: nothing), ``None`` when it would block."""
+        try:
+            return os.read(fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as error:
+            self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
+
     def _read(self, now: int) -> None:
         while self._fd is not None:
-            try:
-                data = os.read(self._fd, 4096)
-            except (BlockingIOError, InterruptedError):
+            data = self._read_some(self._fd)
+            if data is None:
                 return
-            except OSError as error:
-                self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
             if not data:
                 # A raw tty reads nothing when there is nothing; a port that is
                 # gone is readable (hung up) and still reads nothing.
                 if not select.select([self._fd], [], [], 0)[0]:
                     return
-                try:
-                    data = os.read(self._fd, 4096)
-                except (BlockingIOError, InterruptedError):
+                data = self._read_some(self._fd)
+                if data is None:
                     return
-                except OSError as error:
-                    self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
                 if not data:
                     self._lost(f"the serial port {self.settings.serial} closed")
             self.bytes_read += len(data)
