@@ -42,19 +42,13 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     boards = ", ".join(
         f"{name} ({b.mcu}, {b.motors} motors)" for name, b in firmware.BOARDS.items()
     )
-    build = actions.add_parser(
-        "build",
-        help="compile the firmware with avr-gcc",
-        description=_DESCRIPTION,
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    flash = actions.add_parser(
-        "flash",
-        help="build (or take --hex) and write it with avrdude",
-        description=_DESCRIPTION,
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    # Both actions show the command's own page for --help.
+    build, flash = (
+        subparser(actions, name, help=summary, description=_DESCRIPTION, epilog=_EPILOG)
+        for name, summary in (
+            ("build", "compile the firmware with avr-gcc"),
+            ("flash", "build (or take --hex) and write it with avrdude"),
+        )
     )
     for action in (build, flash):
         action.add_argument(
