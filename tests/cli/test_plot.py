@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from halfstep.cli.main import main
-from halfstep.cli.plot import INSTALL_HINT, TimedCommand, plot_data, readings_of
-from halfstep.cli.simulate import load_script, timed
+from halfstep.cli.plot import INSTALL_HINT, plot_data, readings_of
+from halfstep.cli.simulate import ScriptLine, load_script
 from halfstep.engine.session import Session
 from halfstep.protocol.arm import DEFAULT_ARM, NS_PER_S
 from halfstep.protocol.model import Motor
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PICK = ROOT / "examples" / "pick-and-place.script"
 
 
-def _engine_counters(commands: list[TimedCommand], t_ns: int) -> tuple[int, ...]:
+def _engine_counters(commands: list[ScriptLine], t_ns: int) -> tuple[int, ...]:
     """The counters an engine reports at ``t_ns``, after the commands due by then."""
     session = Session(DEFAULT_ARM, robot=False)
     engine = session.engine
@@ -41,8 +41,8 @@ def _engine_counters(commands: list[TimedCommand], t_ns: int) -> tuple[int, ...]
 
 def test_positions_follow_the_rules_at_the_sample_instants() -> None:
     commands = [
-        TimedCommand(1, 0, "C!W!0,L,H,200,1"),  # 1 ms per half-step, to -200 at 0.2 s
-        TimedCommand(2, 100_000_000, "M!D!1,R,H,50,2"),  # 2 ms each, from 0.1 s to 0.2 s
+        ScriptLine(1, 0, "C!W!0,L,H,200,1"),  # 1 ms per half-step, to -200 at 0.2 s
+        ScriptLine(2, 100_000_000, "M!D!1,R,H,50,2"),  # 2 ms each, from 0.1 s to 0.2 s
     ]
     data = plot_data(commands, DEFAULT_ARM)
     assert data.end_ns == 200_000_000  # the chain is empty then
@@ -58,7 +58,7 @@ def test_positions_follow_the_rules_at_the_sample_instants() -> None:
 
 
 def test_pick_and_place_samples_equal_the_engine() -> None:
-    commands = timed(load_script(str(PICK)))
+    commands = load_script(str(PICK))
     data = plot_data(commands, DEFAULT_ARM)
     assert len(data.times_ns) > 2000
     assert list(data.times_ns) == sorted(set(data.times_ns))
@@ -67,7 +67,7 @@ def test_pick_and_place_samples_equal_the_engine() -> None:
         assert data.counters[index] == _engine_counters(commands, t_ns), t_ns
     assert data.moving == (Motor.BASE, Motor.SHOULDER, Motor.ELBOW, Motor.PLIER)
     assert len(data.set_starts_ns) == 9  # one C and eight A sets
-    assert [m.line for m in data.commands] == [c.line for c in commands]
+    assert [m.line for m in data.commands] == [c.number for c in commands]
     # the script's own I!! replies are what the plot's samples say there
     for mark in data.commands:
         if mark.command == "I!!":
@@ -77,9 +77,9 @@ def test_pick_and_place_samples_equal_the_engine() -> None:
 
 def test_a_counter_reset_and_an_error_are_shown() -> None:
     commands = [
-        TimedCommand(1, 0, "C!W!0,R,H,100,1"),
-        TimedCommand(2, 50_000_000, "C!!"),
-        TimedCommand(3, 60_000_000, "C!W!0,L,T,1,1"),
+        ScriptLine(1, 0, "C!W!0,R,H,100,1"),
+        ScriptLine(2, 50_000_000, "C!!"),
+        ScriptLine(3, 60_000_000, "C!W!0,L,T,1,1"),
     ]
     data = plot_data(commands, DEFAULT_ARM, until_ns=200_000_000)
     assert data.counters_at(49_999_999) == (49, 0, 0, 0, 0, 0)
@@ -90,13 +90,13 @@ def test_a_counter_reset_and_an_error_are_shown() -> None:
 
 
 def test_an_endless_move_ends_the_plot_a_second_on() -> None:
-    data = plot_data([TimedCommand(1, 0, "C!W!2,R,U,0,1")], DEFAULT_ARM)
+    data = plot_data([ScriptLine(1, 0, "C!W!2,R,U,0,1")], DEFAULT_ARM)
     assert data.end_ns == NS_PER_S
     assert data.counters[-1][Motor.ELBOW] == 1000
 
 
 def test_readings_come_from_the_info_replies() -> None:
-    commands = [TimedCommand(1, 0, "C!W!0,R,H,5,1"), TimedCommand(2, 10, "I!!")]
+    commands = [ScriptLine(1, 0, "C!W!0,R,H,5,1"), ScriptLine(2, 10, "I!!")]
     replies = [OK, Counters((1, 2, 3, 4, 5, 6))]
     (reading,) = readings_of(commands, replies)
     assert (reading.t_ns, reading.counters) == (10, (1, 2, 3, 4, 5, 6))
@@ -138,7 +138,7 @@ def test_simulate_writes_valid_svg_png_and_csv(
     assert height > 500
     rows = (tmp_path / "run.csv").read_text().splitlines()
     assert rows[0] == "seconds,motor0,motor1,motor2,motor3,motor4,motor5"
-    data = plot_data(timed(load_script(str(PICK))), DEFAULT_ARM)
+    data = plot_data(load_script(str(PICK)), DEFAULT_ARM)
     assert len(rows) == len(data.times_ns) + 1
     seconds, *counters = rows[1001].split(",")
     assert round(float(seconds) * NS_PER_S) == data.times_ns[1000]

@@ -17,12 +17,12 @@ from halfstep.cli.plot import (
     RAMP_SAMPLES,
     PlotData,
     RampSpan,
-    TimedCommand,
     plot_data,
     ramp_spans,
     speeds_of,
     write_plot,
 )
+from halfstep.cli.simulate import ScriptLine
 from halfstep.engine import ramp
 from halfstep.engine.events import InstructionStarted, InstructionStopped, StopReason
 from halfstep.engine.plan import Run
@@ -132,7 +132,7 @@ def test_a_ramped_plot_writes_its_speeds_in_the_csv_and_a_speed_panel(tmp_path: 
 
 
 def test_a_script_without_ramps_has_no_speeds_and_the_same_csv(tmp_path: Path) -> None:
-    data = plot_data([TimedCommand(1, 0, "C!W!0,R,H,10,1")], DEFAULT_ARM)
+    data = plot_data([ScriptLine(1, 0, "C!W!0,R,H,10,1")], DEFAULT_ARM)
     assert data.speeds == () and data.ramped == ()
     write_plot(data, str(tmp_path / "plain.csv"))
     header = (tmp_path / "plain.csv").read_text(encoding="ascii").splitlines()[0]
@@ -144,7 +144,7 @@ def test_the_engines_ramps_are_plotted_a_stop_all_slowing_the_base_to_rest() -> 
     # from 1,000 half-steps/s to rest on 1,000 at 1.5 s (issue 21's Done-when).
     base = replace(DEFAULT_ARM[Motor.BASE], accel=Fraction(2000))
     arm = replace(DEFAULT_ARM, motors=(base, *DEFAULT_ARM.motors[1:]))
-    commands = [TimedCommand(1, 0, "C!W!0,R,H,2000,1"), TimedCommand(2, S, "C!W!A,N,H,0,1")]
+    commands = [ScriptLine(1, 0, "C!W!0,R,H,2000,1"), ScriptLine(2, S, "C!W!A,N,H,0,1")]
     data = plot_data(commands, arm, until_ns=2 * S)
     assert data.ramped == (Motor.BASE,)
     speed = dict(zip(data.times_ns, data.speeds[Motor.BASE], strict=True))

@@ -21,7 +21,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
 from typing import TextIO
@@ -34,7 +34,6 @@ from halfstep.cli.common import (
     subparser,
 )
 from halfstep.cli.plot import (
-    TimedCommand,
     check_plot_path,
     plot_data,
     readings_of,
@@ -82,10 +81,11 @@ class PlayResult:
         self.stopped_at = line
         return True
 
-    def timed(self) -> list[TimedCommand]:
-        commands = [TimedCommand(line.number, t_ns, line.command) for line, t_ns, _ in self.played]
+    def timed(self) -> list[ScriptLine]:
+        """The lines played, each at the instant it was sent."""
+        commands = [replace(line, t_ns=t_ns) for line, t_ns, _ in self.played]
         if self.stop_ns is not None:
-            commands.append(TimedCommand(0, self.stop_ns, EMPTY_STOP))
+            commands.append(ScriptLine(0, self.stop_ns, EMPTY_STOP))
         return commands
 
     def replies(self) -> list[Reply]:

@@ -52,6 +52,8 @@ from halfstep.protocol.replies import Counters, Reply, format_reply
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
+    from halfstep.cli.simulate import ScriptLine
+
 # Samples on the even grid: enough for a smooth line on a page-wide figure.
 GRID_SAMPLES = 2000
 # Instants of events kept at most (a script of a million sets would otherwise
@@ -72,15 +74,6 @@ INSTALL_HINT = (
     "drawing a plot needs matplotlib: pip install 'halfstep[plot]' "
     "(or pip install matplotlib); a .csv file needs nothing more"
 )
-
-
-@dataclass(frozen=True, slots=True)
-class TimedCommand:
-    """One command as it was applied: at ``t_ns``, from script line ``line``."""
-
-    line: int
-    t_ns: int
-    command: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -284,7 +277,7 @@ def check_plot_path(path: str) -> None:
 
 
 def plot_data(
-    commands: Sequence[TimedCommand],
+    commands: Sequence[ScriptLine],
     arm: ArmSpec,
     *,
     until_ns: int | None = None,
@@ -353,7 +346,7 @@ def plot_data(
     counters = _sample(commands, arm, times, max_step_rate)
     shown = own if replies is None else list(replies)
     marks = tuple(
-        CommandMark(c.line, c.t_ns, c.command, format_reply(r))
+        CommandMark(c.number, c.t_ns, c.command, format_reply(r))
         for c, r in zip(commands, shown, strict=False)
     )
     return PlotData(
@@ -370,7 +363,7 @@ def plot_data(
 
 
 def _sample(
-    commands: Sequence[TimedCommand],
+    commands: Sequence[ScriptLine],
     arm: ArmSpec,
     times: Sequence[int],
     max_step_rate: int | None,
@@ -388,7 +381,7 @@ def _sample(
     return counters
 
 
-def readings_of(commands: Sequence[TimedCommand], replies: Sequence[Reply]) -> list[Reading]:
+def readings_of(commands: Sequence[ScriptLine], replies: Sequence[Reply]) -> list[Reading]:
     """The ``I!!`` replies among ``replies``, at their commands' instants."""
     return [
         Reading(c.t_ns, r.values)

@@ -16,7 +16,6 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from halfstep.cli.common import EXIT_OK, add_config_option, say_reading_stdin, subparser
 from halfstep.cli.trace import tracer
@@ -35,10 +34,6 @@ _BLANKS = " \t\r\n\f\v"
 _SEPARATOR = re.compile(r"[ \t\f\v]+")
 
 
-if TYPE_CHECKING:
-    from halfstep.cli.plot import TimedCommand
-
-
 class ScriptError(HalfstepError):
     """A script line that is not ``<seconds> <command>``; names its line number."""
 
@@ -49,6 +44,11 @@ SCRIPT_ON_STDIN = "a script, one '<seconds> <command>' per line,"
 
 @dataclass(frozen=True, slots=True)
 class ScriptLine:
+    """A script's ``command``, applied at ``t_ns``, from line ``number`` (0: none).
+
+    ``play`` keeps the line it read but re-times it to the instant it was sent.
+    """
+
     number: int
     t_ns: int
     command: str
@@ -311,12 +311,6 @@ def load_script(path: str | None) -> list[ScriptLine]:
         raise HalfstepError(f"{path}: cannot read it: {error.strerror or error}") from None
 
 
-def timed(script: list[ScriptLine]) -> list[TimedCommand]:
-    from halfstep.cli.plot import TimedCommand
-
-    return [TimedCommand(line.number, line.t_ns, line.command) for line in script]
-
-
 def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.plot is not None:
@@ -347,8 +341,6 @@ def run_command(args: argparse.Namespace) -> int:
         title = f"simulate {Path(args.script).name if args.script else '<stdin>'}"
         from halfstep.cli.plot import plot_data, write_plot
 
-        data = plot_data(
-            timed(script), config.arm, until_ns=until_ns, title=title, max_step_rate=rate
-        )
+        data = plot_data(script, config.arm, until_ns=until_ns, title=title, max_step_rate=rate)
         write_plot(data, args.plot)
     return EXIT_OK
