@@ -147,6 +147,69 @@ class QueuedSteps:
         self.queued += count
         return segment.tick(k + count - 1)
 
+    def ideal(self, k: int) -> float:
+        """The exact tick of step ``k``."""
+        raise NotImplementedError
+
+    def next_due(self, limit: int | None, horizon: float) -> float | None:
+        """The exact tick of the next step to queue, if it is before ``horizon``."""
+        if limit is not None and self.queued >= limit:
+            return None
+        target = self.ideal(self.queued + 1)
+        return None if target > horizon else target
+
+    def fit_next(
+        self,
+        stepper: StepperQueue,
+        *,
+        dir_value: int,
+        limit: int | None,
+        horizon: float,
+        bound: int = 0,
+    ) -> list[StepCommand]:
+        """The commands that queue this run's next segment, or none.
+
+        None when ``limit`` steps are queued already or the next step's exact
+        tick lies past ``horizon``. Otherwise a ``reset_step_clock`` first if
+        the stepper's clock needs one, a ``set_next_step_dir`` if the DIR pin
+        changes, then one ``queue_step``; ``stepper`` and this run record it.
+        ``bound`` is a constant-rate run's error bound in ticks (``fit``); a
+        ramp's is its ``max_error_ns``, and it raises ``ValueError`` for steps
+        no ``queue_step`` can make (two within one tick, or farther apart than
+        an interval holds).
+        """
+        target = self.next_due(limit, horizon)
+        if target is None:
+            return []
+        k = self.queued + 1
+        commands: list[StepCommand] = []
+        previous = stepper.tail
+        if previous is None or stepper.need_reset or target - previous > RESET_GAP_TICKS:
+            previous = self._reset_tick(k, target)
+            commands.append(ResetStepClock(previous))
+            stepper.need_reset = False
+        if dir_value != stepper.dir_sent:
+            commands.append(SetNextStepDir(dir_value))
+            stepper.dir_sent = dir_value
+        step = self._next_step(k, target, previous, limit=limit, horizon=horizon, bound=bound)
+        commands.append(step)
+        stepper.tail = self._record(k, step.count, previous, step.interval, step.add)
+        self._queued(limit, stepper.tail)
+        return commands
+
+    def _queued(self, limit: int | None, tail: int) -> None:
+        """A segment was queued, its last step at ``tail``, under ``limit``."""
+
+    def _reset_tick(self, k: int, target: float) -> int:
+        """The tick the step clock is reset to before step ``k``, due at ``target``."""
+        raise NotImplementedError
+
+    def _next_step(
+        self, k: int, target: float, previous: int, *, limit: int | None, horizon: float, bound: int
+    ) -> QueueStep:
+        """The ``queue_step`` from step ``k``, the step before at tick ``previous``."""
+        raise NotImplementedError
+
 
 class RunTicks(QueuedSteps):
     """A constant-rate run's steps on the MCU's clock, and the part of it queued so far."""
@@ -164,33 +227,12 @@ class RunTicks(QueuedSteps):
         """Make the steps not queued yet that many ticks later (a late start)."""
         self.first += ticks
 
-    def next_due(self, limit: int | None, horizon: float) -> float | None:
-        """The exact tick of the next step to queue, if it is before ``horizon``."""
-        if limit is not None and self.queued >= limit:
-            return None
-        target = self.ideal(self.queued + 1)
-        return None if target > horizon else target
+    def _reset_tick(self, k: int, target: float) -> int:
+        return round(target) - max(1, round(self.interval))
 
-    def fit_next(
-        self,
-        stepper: StepperQueue,
-        *,
-        dir_value: int,
-        limit: int | None,
-        horizon: float,
-        bound: int,
-    ) -> list[StepCommand]:
-        """The commands that queue this run's next segment, or none.
-
-        None when ``limit`` steps are queued already or the next step's exact
-        tick lies past ``horizon``. Otherwise a ``reset_step_clock`` first if
-        the stepper's clock needs one, a ``set_next_step_dir`` if the DIR pin
-        changes, then one ``queue_step``; ``stepper`` and this run record it.
-        """
-        target = self.next_due(limit, horizon)
-        if target is None:
-            return []
-        k = self.queued + 1
+    def _next_step(
+        self, k: int, target: float, previous: int, *, limit: int | None, horizon: float, bound: int
+    ) -> QueueStep:
         remaining = limit - self.queued if limit is not None else MAX_COUNT
         if not self.interval:
             in_horizon = 1
@@ -199,19 +241,8 @@ class RunTicks(QueuedSteps):
         else:
             in_horizon = int((horizon - target) // self.interval) + 1
         room = min(remaining, in_horizon, MAX_COUNT)
-        commands: list[StepCommand] = []
-        previous = stepper.tail
-        if previous is None or stepper.need_reset or target - previous > RESET_GAP_TICKS:
-            previous = round(target) - max(1, round(self.interval))
-            commands.append(ResetStepClock(previous))
-            stepper.need_reset = False
-        if dir_value != stepper.dir_sent:
-            commands.append(SetNextStepDir(dir_value))
-            stepper.dir_sent = dir_value
         interval, count = fit(previous, target, self.interval, room, bound)
-        commands.append(QueueStep(interval, count))
-        stepper.tail = self._record(k, count, previous, interval, 0)
-        return commands
+        return QueueStep(interval, count)
 
 
 class RampTicks(QueuedSteps):
@@ -256,13 +287,6 @@ class RampTicks(QueuedSteps):
         self.clock = TickClock(clock.origin_ns, clock.origin_tick + math.ceil(ticks), clock.freq)
         self._fit = None
 
-    def next_due(self, limit: int | None, horizon: float) -> float | None:
-        """The exact tick of the next step to queue, if it is before ``horizon``."""
-        if limit is not None and self.queued >= limit:
-            return None
-        target = self.ideal(self.queued + 1)
-        return None if target > horizon else target
-
     def _before_ns(self, k: int) -> int:
         """When the step before step ``k`` was due: the run's own, or the motion's start."""
         if k > 1:
@@ -285,37 +309,18 @@ class RampTicks(QueuedSteps):
                 high = middle - 1
         return low
 
-    def fit_next(
-        self,
-        stepper: StepperQueue,
-        *,
-        dir_value: int,
-        limit: int | None,
-        horizon: float,
-        bound: int = 0,
-    ) -> list[StepCommand]:
-        """The commands that queue this run's next segment, or none (as ``RunTicks``).
+    def _queued(self, limit: int | None, tail: int) -> None:
+        self._fit_for = (limit, tail)  # the fit goes on from here while nothing changes
 
-        ``bound`` is the constant-rate bound, unused: a ramp's is ``max_error_ns``.
-        Raises ``ValueError`` for steps no ``queue_step`` can make (two within
-        one tick, or farther apart than an interval holds).
-        """
-        target = self.next_due(limit, horizon)
-        if target is None:
-            return []
-        k = self.queued + 1
-        commands: list[StepCommand] = []
-        previous = stepper.tail
-        if previous is None or stepper.need_reset or target - previous > RESET_GAP_TICKS:
-            clock = self.clock
-            before = math.floor(Fraction(clock.scaled(self._before_ns(k)), clock.scale))
-            first = math.floor(target)
-            previous = min(max(before, first - RESET_GAP_TICKS), first - 1)
-            commands.append(ResetStepClock(previous))
-            stepper.need_reset = False
-        if dir_value != stepper.dir_sent:
-            commands.append(SetNextStepDir(dir_value))
-            stepper.dir_sent = dir_value
+    def _reset_tick(self, k: int, target: float) -> int:
+        clock = self.clock
+        before = math.floor(Fraction(clock.scaled(self._before_ns(k)), clock.scale))
+        first = math.floor(target)
+        return min(max(before, first - RESET_GAP_TICKS), first - 1)
+
+    def _next_step(
+        self, k: int, target: float, previous: int, *, limit: int | None, horizon: float, bound: int
+    ) -> QueueStep:
         if self._fit is None or self._fit_for != (limit, previous):
             self._fit = queue_steps(
                 self.motion,
@@ -334,10 +339,7 @@ class RampTicks(QueuedSteps):
             self._rest = RampSegment(
                 segment.interval + count * segment.add, segment.count - count, segment.add
             )
-        commands.append(QueueStep(segment.interval, count, segment.add))
-        stepper.tail = self._record(k, count, previous, segment.interval, segment.add)
-        self._fit_for = (limit, stepper.tail)
-        return commands
+        return QueueStep(segment.interval, count, segment.add)
 
 
 def run_clock(first_ns: int, first_tick: float, ticks_per_ns: float) -> TickClock:
