@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 from halfstep.errors import StepClockStopped
 from halfstep.mqtt.backend import Backend, sample
 from halfstep.mqtt.commands import Commands, Request, has_wildcard
-from halfstep.mqtt.discovery import config_topic, device_payload
+from halfstep.mqtt.discovery import config_topic, device_config, device_payload
 from halfstep.mqtt.fleet import FLEET_TOPICS, FleetView
 from halfstep.mqtt.link import (
     CONNECT_TIMEOUT_S,
@@ -253,10 +253,16 @@ class Bridge:
     def _socket_open(self, client: paho.Client, userdata: Any, sock: Any) -> None:
         self._to_loop(self._watch, client, sock)
 
+    def _loop_for(self, sock: Any) -> asyncio.AbstractEventLoop | None:
+        """The loop to (un)watch ``sock`` in; ``None`` once either is gone."""
+        if self._loop is None or sock.fileno() < 0:
+            return None
+        return self._loop
+
     def _watch(self, client: paho.Client, sock: Any) -> None:
-        if self._loop is None or sock.fileno() < 0 or self._closing:
-            return
-        self._loop.add_reader(sock, self._readable, client, sock)
+        loop = self._loop_for(sock)
+        if loop is not None and not self._closing:
+            loop.add_reader(sock, self._readable, client, sock)
 
     def _readable(self, client: paho.Client, sock: Any) -> None:
         client.loop_read()
@@ -268,26 +274,26 @@ class Bridge:
         self._to_loop(self._unwatch, sock)
 
     def _unwatch(self, sock: Any) -> None:
-        if self._loop is None or sock.fileno() < 0:
-            return
-        self._loop.remove_reader(sock)
-        self._loop.remove_writer(sock)
+        loop = self._loop_for(sock)
+        if loop is not None:
+            loop.remove_reader(sock)
+            loop.remove_writer(sock)
 
     def _register_write(self, client: paho.Client, userdata: Any, sock: Any) -> None:
         self._to_loop(self._want_write, client, sock)
 
     def _want_write(self, client: paho.Client, sock: Any) -> None:
-        if self._loop is None or sock.fileno() < 0:
-            return
-        self._loop.add_writer(sock, client.loop_write)
+        loop = self._loop_for(sock)
+        if loop is not None:
+            loop.add_writer(sock, client.loop_write)
 
     def _unregister_write(self, client: paho.Client, userdata: Any, sock: Any) -> None:
         self._to_loop(self._no_write, sock)
 
     def _no_write(self, sock: Any) -> None:
-        if self._loop is None or sock.fileno() < 0:
-            return
-        self._loop.remove_writer(sock)
+        loop = self._loop_for(sock)
+        if loop is not None:
+            loop.remove_writer(sock)
 
     def _paho_connect(
         self, client: paho.Client, userdata: Any, flags: Any, reason: Any, properties: Any
@@ -369,12 +375,14 @@ class Bridge:
             self._publish(
                 config_topic(self._settings.discovery_prefix, self.topics.instance),
                 device_payload(
-                    self.topics,
-                    about.motors,
-                    about.version,
-                    about.panel,
-                    self._settings.qos,
-                    scales=about.scales,
+                    device_config(
+                        self.topics,
+                        about.motors,
+                        about.version,
+                        about.panel,
+                        self._settings.qos,
+                        scales=about.scales,
+                    )
                 ),
             )
         self._wake.set()

@@ -105,14 +105,6 @@ def device_config(
     }
 
 
-def device_payload(
-    topics: Topics,
-    motors: tuple[str, ...],
-    version: str,
-    panel: str | None,
-    qos: int,
-    *,
-    scales: tuple[Fraction, ...] = (),
-) -> str:
-    config = device_config(topics, motors, version, panel, qos, scales=scales)
+def device_payload(config: dict[str, Any]) -> str:
+    """``device_config``'s payload as the retained message: compact JSON."""
     return json.dumps(config, separators=(",", ":"), ensure_ascii=False)
