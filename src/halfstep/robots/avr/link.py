@@ -27,7 +27,7 @@ from halfstep.robots.klipper.codec import (
     Message,
     encode_message,
 )
-from halfstep.robots.klipper.serialport import open_failure
+from halfstep.robots.klipper.serialport import open_failure, read_port
 from halfstep.robots.klipper.transport import Transport
 
 OPEN_SAMPLES = 8  # get_clock round trips at open
@@ -136,30 +136,16 @@ class BoardLink:
         self.bytes_written += written
         del self._out[:written]
 
-    def _read_some(self, fd: int) -> bytes | None:
-        """What the port has (``b""``: nothing), ``None`` when it would block."""
-        try:
-            return os.read(fd, 4096)
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError as error:
-            self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
-
     def _read(self, now: int) -> None:
         while self._fd is not None:
-            data = self._read_some(self._fd)
+            try:
+                data = read_port(self._fd)
+            except OSError as error:
+                self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
             if data is None:
                 return
             if not data:
-                # A raw tty reads nothing when there is nothing; a port that is
-                # gone is readable (hung up) and still reads nothing.
-                if not select.select([self._fd], [], [], 0)[0]:
-                    return
-                data = self._read_some(self._fd)
-                if data is None:
-                    return
-                if not data:
-                    self._lost(f"the serial port {self.settings.serial} closed")
+                self._lost(f"the serial port {self.settings.serial} closed")
             self.bytes_read += len(data)
             # Stamped after the read: the bytes were here by then (a stamp from
             # before it makes a round trip look shorter than it was).

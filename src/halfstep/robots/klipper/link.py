@@ -44,7 +44,7 @@ from halfstep.robots.klipper.codec import (
 from halfstep.robots.klipper.hostclock import HostClock
 from halfstep.robots.klipper.report import Reports
 from halfstep.robots.klipper.runstate import MS
-from halfstep.robots.klipper.serialport import open_failure
+from halfstep.robots.klipper.serialport import open_failure, read_port
 from halfstep.robots.klipper.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -200,31 +200,19 @@ class Link:
         if fd is None:
             return
         while True:
-            data = self._read_some(fd)
-            if data == b"":
-                # A tty in raw mode reads nothing when there is nothing; a port
-                # that is gone is readable (hung up) and still reads nothing.
-                if not select.select([fd], [], [], 0)[0]:
-                    return
-                data = self._read_some(fd)
-                if data == b"":
-                    raise PortLost(f"the serial port {self.settings.serial} closed")
+            try:
+                data = read_port(fd)
+            except OSError as error:
+                raise PortLost(_port_error(self.settings.serial, error)) from None
             if data is None:
                 return
+            if not data:
+                raise PortLost(f"the serial port {self.settings.serial} closed")
             payloads, urgent = self.transport.receive(data, now_ns)
             if urgent:
                 self._out += urgent
             for payload in payloads:
                 self._handle_payload(payload, now_ns)
-
-    def _read_some(self, fd: int) -> bytes | None:
-        """What the port has, ``b""`` for nothing, ``None`` when it would block."""
-        try:
-            return os.read(fd, 4096)
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError as error:
-            raise PortLost(_port_error(self.settings.serial, error)) from None
 
     def _handle_payload(self, payload: bytes, now_ns: int) -> None:
         dictionary = self.dictionary

@@ -6,13 +6,16 @@ looked like the board's fault. Here each cause is named with the path once
 (docs/klipper.md, section 3): a path that does not exist lists the boards
 that do, a permission error names the ``dialout`` group. Only a busy port
 is worth waiting for (the firmware restarting, another program closing it);
-the others fail at once.
+the others fail at once. ``read_port`` is how both serial drivers (klipper,
+avr) read the open port without blocking.
 """
 
 from __future__ import annotations
 
 import errno
 import glob
+import os
+import select
 
 # udev's stable names for USB serial devices; the kernel's own ones otherwise.
 BY_ID = "/dev/serial/by-id"
@@ -59,6 +62,23 @@ def open_failure(path: str, error: Exception) -> tuple[str, bool]:
         return f"{start}: it is not a serial port; {_found()}", False
     reason = getattr(error, "strerror", None) or str(error)
     return f"{start}: {reason}", True
+
+
+def read_port(fd: int) -> bytes | None:
+    """What the raw tty ``fd`` has: ``None`` for nothing now, ``b""`` once it hung up.
+
+    A tty in raw mode reads nothing when there is nothing; a port that is gone
+    is readable (hung up) and still reads nothing, so an empty read is asked
+    again only when ``select`` says there is something. Any other ``OSError``
+    is the caller's to name.
+    """
+    try:
+        data = os.read(fd, 4096)
+        if data or not select.select([fd], [], [], 0)[0]:
+            return data or None
+        return os.read(fd, 4096)
+    except (BlockingIOError, InterruptedError):
+        return None
 
 
 def _found() -> str:
