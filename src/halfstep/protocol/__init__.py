@@ -4,26 +4,13 @@ Nothing here does I/O or reads a clock. See docs/protocol.md.
 """
 
 from halfstep.errors import ProtocolError
+from halfstep.protocol import model
 from halfstep.protocol.arm import DEFAULT_ARM, MAX_NS, ArmSpec, MotorSpec
 from halfstep.protocol.formatter import format_command, format_instruction
 from halfstep.protocol.lines import LineReader, Overlong
-from halfstep.protocol.model import (
-    ALL_MOTORS,
-    MOTORS,
-    Action,
-    AllMotors,
-    ChainModifier,
-    Command,
-    Instruction,
-    InstructionSet,
-    Motor,
-    MotorSelector,
-    Rotation,
-    SpecialAction,
-    SpecialKind,
-    Unit,
-    WaitMode,
-)
+
+# The typed commands, as model.__all__ lists them.
+from halfstep.protocol.model import *  # noqa: F403
 from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE, Parser, parse
 from halfstep.protocol.replies import (
     OK,
@@ -36,42 +23,27 @@ from halfstep.protocol.replies import (
 )
 
 
-def check(command: Command, arm: ArmSpec = DEFAULT_ARM) -> Command:
+def check(command: model.Command, arm: ArmSpec = DEFAULT_ARM) -> model.Command:
     """Validate a command built by code as the parser would; return it."""
     return parse(format_command(command), arm)
 
 
 __all__ = [
-    "ALL_MOTORS",
     "DEFAULT_ARM",
     "MAX_LINE_BYTES",
     "MAX_NS",
-    "MOTORS",
     "OK",
     "OVERLONG_MESSAGE",
-    "Action",
-    "AllMotors",
     "ArmSpec",
-    "ChainModifier",
-    "Command",
     "Counters",
     "Error",
-    "Instruction",
-    "InstructionSet",
     "LineReader",
-    "Motor",
-    "MotorSelector",
     "MotorSpec",
     "Ok",
     "Overlong",
     "Parser",
     "ProtocolError",
     "Reply",
-    "Rotation",
-    "SpecialAction",
-    "SpecialKind",
-    "Unit",
-    "WaitMode",
     "check",
     "format_command",
     "format_instruction",
@@ -79,3 +51,4 @@ __all__ = [
     "parse",
     "parse_reply",
 ]
+__all__ += model.__all__

@@ -118,3 +118,21 @@ class SpecialAction:
 Command = ChainModifier | SpecialAction
 
 MOTORS: tuple[Motor, ...] = tuple(Motor)
+
+__all__ = [
+    "ALL_MOTORS",
+    "MOTORS",
+    "Action",
+    "AllMotors",
+    "ChainModifier",
+    "Command",
+    "Instruction",
+    "InstructionSet",
+    "Motor",
+    "MotorSelector",
+    "Rotation",
+    "SpecialAction",
+    "SpecialKind",
+    "Unit",
+    "WaitMode",
+]
