@@ -23,7 +23,7 @@ from collections import deque
 from collections.abc import Awaitable, Iterable
 from types import TracebackType
 
-from halfstep.client import builders
+from halfstep.client import builders, wire
 from halfstep.client.base import ClientBase
 from halfstep.client.wire import (
     CHUNK_BYTES,
@@ -32,12 +32,7 @@ from halfstep.client.wire import (
     ClientTimeout,
     ConnectError,
     ConnectionLost,
-    ReplyDecoder,
     Sendable,
-    connect_error,
-    counters_of,
-    encode_line,
-    raise_for_errors,
 )
 from halfstep.protocol.model import Command
 from halfstep.protocol.replies import Reply
@@ -52,7 +47,7 @@ class _Connection:
     def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self.reader = reader
         self.writer = writer
-        self.decoder = ReplyDecoder()
+        self.decoder = wire.ReplyDecoder()
         self.owed: deque[asyncio.Future[Reply]] = deque()
         self.failure: ClientError | None = None
         self.watchdog: asyncio.TimerHandle | None = None
@@ -113,7 +108,7 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
 
         Every command is encoded (and a bad one refused) before any is sent.
         """
-        lines = [encode_line(command, self.arm) for command in commands]
+        lines = [wire.encode_line(command, self.arm) for command in commands]
         if not lines:
             return []
         connection = await self._connected()
@@ -139,12 +134,12 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
                 done.append(future.result())
             raise type(error)(str(error), done) from None
         if self._checks(check):
-            raise_for_errors(lines, replies)
+            wire.raise_for_errors(lines, replies)
         return replies
 
     async def counters(self) -> tuple[int, ...]:
         """The six half-step counters (``I!!``); ``CommandError`` if refused."""
-        return counters_of(await self.send(builders.info(), check=False))
+        return wire.counters_of(await self.send(builders.info(), check=False))
 
     async def emergency_stop(self) -> Reply:
         """Send stop-all, ``C!W!A,N,H,0,1``, behind what was sent and ahead of the rest."""
@@ -181,7 +176,7 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
                     names = await peer_names_async(self.host, self.port)  # to say why
                 raise self._untrusted(error, names) from None
             except OSError as error:
-                raise connect_error(self.address, error) from None
+                raise wire.connect_error(self.address, error) from None
             if self._auth is not None:
                 await self._authenticate(reader, writer)
             connection = _Connection(reader, writer)
@@ -202,7 +197,7 @@ class AsyncClient(ClientBase[Awaitable[Reply]]):
                 raise ConnectionLost(
                     f"connection to {self.address} lost: the server closed it before answering AUTH"
                 )
-            (reply,) = ReplyDecoder().feed(line)
+            (reply,) = wire.ReplyDecoder().feed(line)
             refused = self._auth_refused(reply)
             if refused is not None:
                 error = ConnectError(str(refused))

@@ -27,7 +27,7 @@ import threading
 from collections.abc import Iterable
 from types import TracebackType
 
-from halfstep.client import builders
+from halfstep.client import builders, wire
 from halfstep.client.base import ClientBase
 from halfstep.client.wire import (
     CHUNK_BYTES,
@@ -37,12 +37,7 @@ from halfstep.client.wire import (
     ClientError,
     ClientTimeout,
     ConnectionLost,
-    ReplyDecoder,
     Sendable,
-    connect_error,
-    counters_of,
-    encode_line,
-    raise_for_errors,
 )
 from halfstep.errors import ProtocolError
 from halfstep.protocol.model import Command
@@ -64,7 +59,7 @@ class Client(ClientBase[Reply]):
 
     def _init_connection(self) -> None:
         self._sock: socket.socket | None = None
-        self._decoder = ReplyDecoder()
+        self._decoder = wire.ReplyDecoder()
         self._lock = threading.RLock()
         # Set while an exchange is under way; still set after it means it was
         # cut short from outside and the connection must be retired.
@@ -89,13 +84,13 @@ class Client(ClientBase[Reply]):
             try:
                 sock = socket.create_connection((self.host, self.port), timeout=self.timeout)
             except OSError as error:
-                raise connect_error(self.address, error) from None
+                raise wire.connect_error(self.address, error) from None
             # One small line per command: send it now, not after Nagle's delay.
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             if self.ssl is not None or self._auth is not None:
                 sock = self._secure(sock)
             self._sock = sock
-            self._decoder = ReplyDecoder()
+            self._decoder = wire.ReplyDecoder()
 
     def _secure(self, sock: socket.socket) -> socket.socket:
         """TLS and the ``AUTH`` line, if asked for, on a new connection."""
@@ -105,7 +100,7 @@ class Client(ClientBase[Reply]):
             if self._auth is None:
                 return sock
             sock.sendall(self._auth)
-            decoder = ReplyDecoder()
+            decoder = wire.ReplyDecoder()
             replies: list[Reply] = []
             while not replies:
                 chunk = sock.recv(CHUNK_BYTES)
@@ -125,7 +120,7 @@ class Client(ClientBase[Reply]):
             sock.close()
             if isinstance(error, TimeoutError):
                 raise ClientTimeout(f"no answer to AUTH from {self.address}") from None
-            raise connect_error(self.address, error) from None
+            raise wire.connect_error(self.address, error) from None
         except ClientError:
             sock.close()
             raise
@@ -163,7 +158,7 @@ class Client(ClientBase[Reply]):
 
         Every command is encoded (and a bad one refused) before any is sent.
         """
-        lines = [encode_line(command, self.arm) for command in commands]
+        lines = [wire.encode_line(command, self.arm) for command in commands]
         if not lines:
             return []
         with self._lock:
@@ -171,12 +166,12 @@ class Client(ClientBase[Reply]):
             self._homing = any(_homes(line) for line in lines)
             replies = self._exchange(lines)
         if self._checks(check):
-            raise_for_errors(lines, replies)
+            wire.raise_for_errors(lines, replies)
         return replies
 
     def counters(self) -> tuple[int, ...]:
         """The six half-step counters (``I!!``); ``CommandError`` if refused."""
-        return counters_of(self.send(builders.info(), check=False))
+        return wire.counters_of(self.send(builders.info(), check=False))
 
     def emergency_stop(self) -> Reply:
         """Send stop-all, ``C!W!A,N,H,0,1``, ahead of anything not yet sent.
