@@ -93,7 +93,6 @@ class AvrRobot(ChunkFitter):
     def __init__(self, settings: AvrSettings, clock_ns: Callable[[], int] | None = None) -> None:
         super().__init__(settings, clock_ns)
         self._axes = {motor: _Axis(motor) for motor in MOTORS}
-        self._ended: list[RunDone] = []
         self._next_sync_ns = 0
         self._clock_sent_ns: int | None = None
         # Each stop_all and stop_at carries a tag (1..255) the board's answer
@@ -138,7 +137,7 @@ class AvrRobot(ChunkFitter):
         self._connect()
 
     def reinit(self) -> None:
-        if self._fd is None or self._fault == "port":
+        if self._fd is None or self.reports.fault == "port":
             self._connect()
             return
         # A stop still out (a planned Halt just before R!!) is waited for, as
@@ -146,7 +145,7 @@ class AvrRobot(ChunkFitter):
         # step short of what the board made before the stop came. With
         # nothing to count, the reinit itself stops every motor.
         if any(axis.runs or axis.stopping is not None for axis in self._axes.values()):
-            self._ended += self.halt()
+            self.reports.extend(self.halt())
         self._answers.clear()
         self._send("reinit")
         if not self._wait(lambda: self._answered("reinit_done"), 2.0):
@@ -156,10 +155,10 @@ class AvrRobot(ChunkFitter):
         # host's (a run's first step would be counted from the old ones).
         self._reset_motion()
         self._configure()
-        self._fault = None
+        self.reports.clear()
 
     def halt(self) -> list[RunDone]:
-        done = self._take_ended()
+        done = self.reports.take()
         if not any(axis.runs or axis.stopping is not None for axis in self._axes.values()):
             with contextlib.suppress(RobotError, OSError):
                 # Nothing to count: no answer to wait for (no axis takes it).
@@ -176,14 +175,14 @@ class AvrRobot(ChunkFitter):
             pass  # the plan says what was made
         if not answered:
             log.warning("avr: the board did not answer stop_all: the plan's counts are reported")
-        self._ended += self._end_everything_by_plan()
-        return done + self._take_ended()
+        self.reports.extend(self._end_everything_by_plan())
+        return done + self.reports.take()
 
     # -- the plan ---------------------------------------------------------------
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
         now = self._advance(now_ns)
-        self._check()
+        self.reports.check()
         for change in changes:
             if isinstance(change, RunStarted):
                 self._axes[change.run.motor].runs.append(RunState(change.run, change.run.count))
@@ -192,13 +191,13 @@ class AvrRobot(ChunkFitter):
             elif isinstance(change, Halt):
                 self._stop_all()
         self._turn(now)
-        return self._take_ended()
+        return self.reports.take()
 
     def poll(self, now_ns: int) -> list[RunDone]:
         now = self._advance(now_ns)
-        self._check()
+        self.reports.check()
         self._turn(now)
-        return self._take_ended()
+        return self.reports.take()
 
     def next_wake_ns(self) -> int | None:
         wakes = []
@@ -232,7 +231,7 @@ class AvrRobot(ChunkFitter):
 
     def _turn(self, now: int) -> None:
         self._read(now)
-        self._check()  # a fault just read is said now (halt() reports the runs)
+        self.reports.check()  # a fault just read is said now (halt() reports the runs)
         self._service(now)
         self._write(now)
 
@@ -250,7 +249,7 @@ class AvrRobot(ChunkFitter):
             rs.count = keep
             if rs.sent >= keep and index == 0 and keep == 0:
                 axis.runs.popleft()
-                self._ended.append(rs.done(0))
+                self.reports.add(rs.done(0))
             return
         # Steps past the cut are on the board: it stops the motor there.
         rs.count = keep
@@ -293,9 +292,9 @@ class AvrRobot(ChunkFitter):
             self._write(self._now)
         for axis in self._axes.values():
             if not axis.wired and axis.stopping is not None:
-                self._ended += [
+                self.reports.extend(
                     rs.done(self._due(rs, self._now, wired=False)) for rs in axis.stopping
-                ]
+                )
                 axis.stopping = None
 
     # -- sending runs -------------------------------------------------------------
@@ -309,7 +308,7 @@ class AvrRobot(ChunkFitter):
                 if end is None or now < end or (axis.wired and head.sent < (head.count or 0)):
                     break
                 axis.runs.popleft()
-                self._ended.append(head.done(head.count or 0))
+                self.reports.add(head.done(head.count or 0))
             waiting = axis.stopping is not None and axis.stop_counter is None
             if axis.wired and axis.runs and not waiting:
                 sending.append(axis)
@@ -361,11 +360,11 @@ class AvrRobot(ChunkFitter):
             late_ns = now - rs.run.step_ns(k0)
             if late_ns > 0 and axis.chunks == axis.done:
                 # Nothing ahead of it on the board: it would refuse it.
-                self._fault = (
+                self.reports.fault = fault = (
                     f"the host fell behind: motor {axis.motor.value}'s step was due "
                     f"{late_ns / 1e6:.1f} ms ago"
                 )
-                raise RobotError(self._fault)
+                raise RobotError(fault)
             if rs.start is None:
                 rs.start = axis.counter
             self._send(
@@ -396,7 +395,9 @@ class AvrRobot(ChunkFitter):
             self._clock_sent_ns = None
         elif name == "fault":
             code = message.int("code")
-            self._fault = f"the board stopped every motor: {FAULTS.get(code, f'fault {code}')}"
+            self.reports.fault = (
+                f"the board stopped every motor: {FAULTS.get(code, f'fault {code}')}"
+            )
         elif name in ("motor_status", "motor_stopped"):
             motor = message.int("motor")
             if motor < len(MOTORS):
@@ -425,7 +426,7 @@ class AvrRobot(ChunkFitter):
         # Stopped: the counter is the truth; every run the stop ended ends by it.
         for rs in axis.stopping:
             made = 0 if rs.start is None else min(max(_since(rs.start, steps), 0), rs.sent)
-            self._ended.append(rs.done(made))
+            self.reports.add(rs.done(made))
         axis.stopping = None
         axis.stop_tag = None
         expected, axis.stop_counter = axis.stop_counter, None
@@ -464,14 +465,6 @@ class AvrRobot(ChunkFitter):
         if rs.count is not None:
             made = min(made, rs.count)
         return min(made, rs.sent) if wired else made
-
-    def _take_ended(self) -> list[RunDone]:
-        ended, self._ended = self._ended, []
-        return ended
-
-    def _check(self) -> None:
-        if self._fault is not None:
-            raise RobotError(self._fault)
 
     # -- the link's hooks ---------------------------------------------------------
 

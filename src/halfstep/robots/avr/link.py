@@ -27,6 +27,7 @@ from halfstep.robots.klipper.codec import (
     Message,
     encode_message,
 )
+from halfstep.robots.klipper.report import Reports
 from halfstep.robots.klipper.serialport import open_failure, read_port
 from halfstep.robots.klipper.transport import Transport
 
@@ -66,7 +67,7 @@ class BoardLink:
         self._transport = Transport()
         self._dictionary: Dictionary | None = None
         self._sync = ClockSync(16_000_000)
-        self._fault: str | None = None
+        self.reports = Reports()  # the runs over and the fault, for the driver to hand over
         self._now = -(1 << 62)  # the clock may start anywhere, even below 0
         self._answers: list[Message] = []
         self._out = bytearray()
@@ -161,7 +162,7 @@ class BoardLink:
                     self._on_message(message, now)
 
     def _lost(self, why: str) -> NoReturn:
-        self._fault = "port"
+        self.reports.fault = "port"
         self.close()
         raise RobotError(why)
 
@@ -199,7 +200,7 @@ class BoardLink:
         self._dictionary = None
         self._out.clear()
         self._answers.clear()
-        self._fault = None
+        self.reports.clear()
         timeout_s = self.settings.connect_timeout_ns / 1e9
         # The Mega resets when its port opens: the transport's probe is resent
         # until the firmware is up and answers it.

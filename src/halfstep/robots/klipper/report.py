@@ -1,6 +1,7 @@
-"""What the klipper driver owes the step process: runs over, and a fault.
+"""What a microcontroller driver owes the step process: runs over, and a fault.
 
-Every part of the driver (the link, each axis) files here; the driver hands
+The klipper driver and the avr one both keep one. Every part of the driver
+(the link, each axis) files here; the driver hands
 the runs over on its next call and raises the fault as a ``RobotError``
 (the robot contract, robots/base.py: ``execute`` or ``poll`` raises it, then
 ``halt`` reports every run with the steps really made). Pure: no clock, no
