@@ -10,15 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from halfstep.config.serial_link import (
-    DEFAULT_DEADMAN_MS,
-    DEFAULT_MAX_ERROR_US,
-    DEFAULT_QUEUE_MS,
-    DEFAULT_RAMP_ERROR_US,
-    Board,
-    open_table,
-    read_link,
-)
+from halfstep.config import serial_link
+from halfstep.config.serial_link import Board, open_table, read_link
 
 # Half-steps a second in all, before the board says its own (identify): the
 # Mega build's six motors at its fastest interval, 3,200 ticks of 16 MHz.
@@ -58,13 +51,13 @@ class AvrSettings:
 
     serial: str
     baud: int = DEFAULT_BAUD
-    queue_ns: int = DEFAULT_QUEUE_MS * 1_000_000
-    deadman_ns: int = DEFAULT_DEADMAN_MS * 1_000_000
+    queue_ns: int = serial_link.DEFAULT_QUEUE_MS * 1_000_000
+    deadman_ns: int = serial_link.DEFAULT_DEADMAN_MS * 1_000_000
     idle_ns: int = DEFAULT_IDLE_MS * 1_000_000
-    max_error_ns: int = int(DEFAULT_MAX_ERROR_US * 1000)
+    max_error_ns: int = int(serial_link.DEFAULT_MAX_ERROR_US * 1000)
     connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
-    ramp_error_ns: int = int(DEFAULT_RAMP_ERROR_US * 1000)
+    ramp_error_ns: int = int(serial_link.DEFAULT_RAMP_ERROR_US * 1000)
 
 
 def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | None:

@@ -15,15 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
-from halfstep.config.serial_link import (
-    DEFAULT_DEADMAN_MS,
-    DEFAULT_MAX_ERROR_US,
-    DEFAULT_QUEUE_MS,
-    DEFAULT_RAMP_ERROR_US,
-    Board,
-    open_table,
-    read_link,
-)
+from halfstep.config import serial_link
+from halfstep.config.serial_link import Board, open_table, read_link
 from halfstep.config.table import Table
 from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
@@ -122,13 +115,13 @@ class KlipperSettings:
     serial: str
     baud: int = DEFAULT_BAUD
     motors: tuple[tuple[Motor, KlipperMotor], ...] = ()
-    queue_ns: int = DEFAULT_QUEUE_MS * 1_000_000
-    deadman_ns: int = DEFAULT_DEADMAN_MS * 1_000_000
-    max_error_ns: int = int(DEFAULT_MAX_ERROR_US * 1000)
+    queue_ns: int = serial_link.DEFAULT_QUEUE_MS * 1_000_000
+    deadman_ns: int = serial_link.DEFAULT_DEADMAN_MS * 1_000_000
+    max_error_ns: int = int(serial_link.DEFAULT_MAX_ERROR_US * 1000)
     max_step_rate: int = DEFAULT_MAX_STEP_RATE
     connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
-    ramp_error_ns: int = int(DEFAULT_RAMP_ERROR_US * 1000)
+    ramp_error_ns: int = int(serial_link.DEFAULT_RAMP_ERROR_US * 1000)
 
     def motor(self, motor: Motor) -> KlipperMotor | None:
         for number, settings in self.motors:
