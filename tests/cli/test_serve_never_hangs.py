@@ -58,6 +58,12 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _base_counter(client: Client) -> int:
+    (reply,) = client.ask("I!!")
+    assert reply.startswith("OK 0:"), reply
+    return int(reply.split()[1].removeprefix("0:"))
+
+
 @contextlib.contextmanager
 def _serving(*, unread_log: bool = False) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
     """``halfstep serve`` on a free port, no panel, killed at the end; and its port.
@@ -89,9 +95,13 @@ def test_a_log_nobody_reads_never_stops_the_server() -> None:
         started = time.monotonic()
         assert client.ask("C!W!A,N,H,0,1") == ["OK"]  # stop all still works
         assert time.monotonic() - started < 2
-        first = client.ask("I!!")
+        # A run the step process shifted after a stall (no burst) ends at its
+        # cut with fewer steps than planned, and its report corrects the
+        # counter down a lead or so later; a motor still turning would count up.
+        time.sleep(0.1)
+        first = _base_counter(client)
         time.sleep(0.2)
-        assert client.ask("I!!") == first, "a motor still turned after the stop"
+        assert _base_counter(client) <= first, "a motor still turned after the stop"
         client.close()
         proc.send_signal(signal.SIGTERM)
         started = time.monotonic()
