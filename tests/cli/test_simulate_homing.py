@@ -86,3 +86,16 @@ def test_a_ramped_motor_homes_on_its_simulated_switch() -> None:
     assert done.endswith(" OK") and 3 < float(done.split()[0]) < 4  # slower than 3 s without
     assert counters == "6.000000 OK 0:0 1:-1200 2:0 3:0 4:0 5:0"
     assert "1.position=0 1.counter=-1200 1.homed=true" in status
+
+
+def test_a_stop_during_a_ramped_seek_still_stops_at_the_switch() -> None:
+    # At 2.48 s the seek (500 half-steps a second) is 23 from the switch and
+    # needs 63 to rest: the slow-down is watched, the switch stops it there.
+    ramped = {"motor": {"1": {"endstop": -1200, "home": "L", "accel": 2000}}}
+    lines = simulate(ramped, "0 HOME 1\n2.48 C!W!A,N,U,0,1\n2.48 I!!\n4 I!!\n")
+    assert lines == [
+        "2.480000 ERR motor 1: homing cancelled by a stop",
+        "2.480000 OK",
+        "2.480000 OK 0:0 1:-1177 2:0 3:0 4:0 5:0",
+        "4.000000 OK 0:0 1:-1200 2:0 3:0 4:0 5:0",  # not -1240
+    ]

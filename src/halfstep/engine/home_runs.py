@@ -7,9 +7,22 @@ at the switch (``started``), whose corrections are no news (``to_switch``).
 found on its switch; ``end`` and ``cancel`` close it and say whose ticket
 it answers.
 
+A stop that cancels a ``HOME`` (``cancel`` with ``slowing``) does not stop
+a ramped motor dead: it slows down at ``A`` (decisions.md 8), and from a
+seek or a touch it slows down *toward its switch*. Those motors stay
+watched until they have come to rest: each run they start toward their
+switch meanwhile is a switch run too, which the driver cuts at the switch;
+one reported so is then stopped dead in the engine as well, at the next
+``step`` (as the homing does at its switch). So no motor travels past its
+switch unseen, and its count is the driver's, at the edge.
+
 Invariants:
 - at most one ``HOME`` is under way;
-- once it is over, only the homing runs the driver has not reported are kept.
+- once it is over, only the homing runs the driver has not reported, and
+  the watched runs, are kept;
+- a motor is watched only from a stop that cancelled its seek or touch, until
+  the engine has it at rest, it starts a run the other way, or the driver
+  reports one of its runs at the switch.
 
 Pure: time is the engine's, nothing here reads a clock.
 """
@@ -33,6 +46,12 @@ class HomeRuns:
     def __init__(self) -> None:
         self._homing: Homing | None = None
         self._switch_runs: set[int] = set()  # homing runs: the driver cuts them at the switch
+        # After a stop cancelled a HOME: the ramped motors slowing down toward
+        # their switch, each with that direction, and their runs meanwhile.
+        self._watched: dict[Motor, int] = {}
+        self._watch_runs: dict[int, Motor] = {}
+        self._at_switch: list[RunDone] = []  # watched runs the driver cut at the switch
+        self._lingering: set[int] = set()  # of those, the ones the engine has not ended yet
 
     @property
     def active(self) -> bool:
@@ -40,14 +59,16 @@ class HomeRuns:
 
     @property
     def due(self) -> bool:
-        """Whether a report came that the ``HOME`` must act upon."""
-        return self._homing is not None and self._homing.due
+        """Whether a report came that the ``HOME`` (or a watched motor) must act upon."""
+        return bool(self._at_switch) or (self._homing is not None and self._homing.due)
 
     def begin(self, arm: ArmSpec, motors: tuple[Motor, ...] | None, ticket: int) -> None:
         self._homing = Homing(arm, arm.homing_groups(motors), ticket)
+        self._watched = {}  # the new HOME's own runs watch the switches now
 
     def step(self, engine: Engine, counters: Counters) -> Reply | None:
         """Act upon the reports (``due``): the ``HOME``'s reply once it is over."""
+        self._stop_watched(engine)
         homing = self._homing
         if homing is None or not homing.due:
             return None
@@ -71,17 +92,40 @@ class HomeRuns:
         self._switch_runs = {r for r in self._switch_runs if r in in_driver}
         return homing.ticket
 
-    def cancel(self, engine: Engine, why: str) -> Reply | None:
-        """Stop the ``HOME`` under way: its ``ERR`` (``None``: none was)."""
+    def cancel(self, engine: Engine, why: str, *, slowing: bool = False) -> Reply | None:
+        """Stop the ``HOME`` under way: its ``ERR`` (``None``: none was).
+
+        ``slowing``: by a stop, which slows the ramped motors down rather
+        than halting them; those seeking or touching their switch are
+        watched until they rest."""
         homing = self._homing
-        return None if homing is None else homing.cancel(engine, why)
+        if homing is None:
+            return None
+        if slowing:
+            self._watched = {
+                motor: direction
+                for motor, direction in homing.toward_switch().items()
+                if engine.motion(motor)
+            }
+        return homing.cancel(engine, why)
 
     def started(self, run: Run) -> bool:
-        """``run`` starts: whether it is a homing run, to be cut at the switch."""
-        if self._homing is not None and self._homing.started(run):
-            self._switch_runs.add(run.run_id)
-            return True
-        return False
+        """``run`` starts: whether it is a homing run, to be cut at the switch
+        (or a watched motor's, toward its switch)."""
+        if self._homing is not None:
+            if self._homing.started(run):
+                self._switch_runs.add(run.run_id)
+                return True
+            return False
+        direction = self._watched.get(run.motor)
+        if direction is None:
+            return False
+        if run.direction != direction:  # it came to rest, and goes back: no longer watched
+            del self._watched[run.motor]
+            return False
+        self._switch_runs.add(run.run_id)
+        self._watch_runs[run.run_id] = run.motor
+        return True
 
     def to_switch(self, run_id: int) -> bool:
         return run_id in self._switch_runs
@@ -89,9 +133,34 @@ class HomeRuns:
     def done(self, item: RunDone) -> None:
         """The driver reported ``item`` over."""
         if self._homing is None:  # its homing over, the engine ended it: paired now
+            if self._watch_runs.pop(item.run_id, None) is not None and item.at_switch:
+                self._watched.pop(item.motor, None)
+                self._at_switch.append(item)  # stopped in the engine at the next step
+                return
             self._switch_runs.discard(item.run_id)
         else:
             self._homing.report(item)  # acted upon at the next turn (handle_timer)
+
+    def _stop_watched(self, engine: Engine) -> None:
+        """Each watched run the driver cut at the switch: the engine, a lead
+        ahead, stops its motor there too, dead (unless the motor has moved on
+        to a run planned after it: the driver goes on with that one, from
+        rest at the switch). A watched motor at rest is watched no more."""
+        live = {run.run_id for run in engine.live_runs()}
+        for run_id in [r for r in self._lingering if r not in live]:  # paired by now
+            self._lingering.discard(run_id)
+            self._switch_runs.discard(run_id)
+        for done in self._at_switch:
+            runs = [run.run_id for run in engine.live_runs() if run.motor == done.motor]
+            if runs and runs[-1] == done.run_id:
+                engine.halt_motion(done.motor)  # its correction: no news (to_switch)
+            if done.run_id in runs[:-1]:  # the engine ends it later: no news then either
+                self._lingering.add(done.run_id)
+            else:
+                self._switch_runs.discard(done.run_id)
+        self._at_switch = []
+        for motor in [m for m in self._watched if not engine.motion(m)]:
+            del self._watched[motor]
 
 
 __all__ = ["HomeRuns"]

@@ -163,6 +163,13 @@ class Homing:
         self._joints = {}
         return self._next_group(engine)
 
+    def toward_switch(self) -> dict[Motor, int]:
+        """The motors of this phase moving toward their switch (seek or touch),
+        each with that direction: a stop now slows them down toward it."""
+        if self.phase is Phase.BACK_OFF:
+            return {}
+        return {motor: joint.spec.direction for motor, joint in self._joints.items()}
+
     def cancel(self, engine: Engine, why: str) -> Error:
         """A stop, ``R!!``, a fault or a halt ends it: the ``ERR`` it answers.
         The caller stops the motors (the stop itself, or the halt)."""

@@ -514,7 +514,7 @@ class Session:
         if self._home_runs.active:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
-            self._cancel_homing("a stop")
+            self._cancel_homing("a stop", slowing=True)
         refusal = self._too_fast(command)
         if refusal is not None:
             return Rejected(refusal, command)
@@ -594,9 +594,11 @@ class Session:
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
         self._answers.append((ticket, outcome))
 
-    def _cancel_homing(self, why: str) -> None:
-        """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered ``ERR``."""
-        reply = self._home_runs.cancel(self.engine, why)
+    def _cancel_homing(self, why: str, *, slowing: bool = False) -> None:
+        """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered
+        ``ERR``. ``slowing``: a stop, after which a ramped motor slows down
+        toward its switch, still watched (engine/home_runs.py)."""
+        reply = self._home_runs.cancel(self.engine, why, slowing=slowing)
         if reply is not None:
             self._end_homing(reply)
 
