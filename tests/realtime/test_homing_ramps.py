@@ -7,6 +7,7 @@ watched all the way, so no motor ever travels past its switch unseen."""
 
 from __future__ import annotations
 
+from itertools import pairwise
 from typing import Any
 
 from halfstep.config import parse_config
@@ -133,3 +134,79 @@ def test_a_move_on_toward_the_switch_during_the_watched_slow_down_stops_there() 
     assert rig.made()[1] == -1200
     now = status(rig)
     assert (now["1.counter"], now["1.moving"]) == ("-1200", "false")
+
+
+def gaps_ns(rig: Rig, motor: int) -> list[int]:
+    due = [s.due_ns for s in rig.robot.steps if s.motor == motor]
+    return [b - a for a, b in pairwise(due)]
+
+
+def test_home_while_moving_fast_toward_the_switch_slows_into_the_seek() -> None:
+    # 1,000 half-steps a second toward a switch far away when HOME comes: the
+    # chain stops and the seek starts at that instant, the same direction,
+    # so the motor slows at A to the seek's 500 a second with no rest in
+    # between (decisions.md 8): 187.5 half-steps in 0.25 s, then 2 ms each.
+    rig = rig_for({"endstop": -3000, "home": "L", "accel": 2000})
+    assert rig.line("C!W!1,L,U,0,1", 0) == OK
+    home = rig.submit("HOME 1", 1 * S)
+    assert isinstance(home, Held)
+    rig.run_to(1 * S)
+    at_home = len(positions(rig, 1))
+    assert at_home == 747  # the U began one lead (3 ms) after 0; HOME takes effect at 1.003 s
+    rig.run_to(2 * S)
+    seek = gaps_ns(rig, 1)[at_home - 1 : at_home + 400]
+    assert max(seek) == 2 * MS  # never slower than the seek: no stop
+    assert seek[-1] == 2 * MS and min(seek) >= MS
+    rig.run_to(10 * S)
+    assert home_reply(rig, home.ticket) == OK
+    assert rig.made()[1] == -3000
+    assert status(rig)["1.position"] == "0"
+
+
+def test_home_while_moving_fast_close_to_the_switch_stops_dead_at_it() -> None:
+    # 50 half-steps from the switch at 1,000 a second: slowing to the seek's
+    # 500 takes 187.5, so the switch comes first, at about 894 a second. The
+    # seek is watched from its first step: the switch stops the motor dead
+    # there (an endstop does no better), and the back-off and the slow
+    # touch find the edge: the motor is homed exactly on it.
+    rig = rig_for({"endstop": -753 - 50, "home": "L", "accel": 2000, "home_backoff": 40})
+    assert rig.line("C!W!1,L,U,0,1", 0) == OK
+    home = rig.submit("HOME 1", 1 * S)
+    assert isinstance(home, Held)
+    rig.run_to(5 * S)
+    assert home_reply(rig, home.ticket) == OK
+    assert min(positions(rig, 1)) == -803  # never past the switch
+    at_switch = positions(rig, 1).index(-803)
+    assert MS < gaps_ns(rig, 1)[at_switch - 1] < 2 * MS  # faster than the seek
+    assert rig.made()[1] == -803
+    now = status(rig)
+    assert (now["1.position"], now["1.counter"], now["1.homed"]) == ("0", "-803", "true")
+
+
+def test_home_stops_a_motor_of_a_later_group_at_its_switch() -> None:
+    # HOME stops the chain first: motor 2, going 1,000 half-steps a second
+    # toward its switch 53 away, slows down at A (250 half-steps to rest)
+    # while motor 1 homes. That slow-down is watched: the switch stops it
+    # there, and its own turn then finds it on the switch, backs off and
+    # touches: homed exactly on it, never past it.
+    cfg = parse_config(
+        {
+            "motor": {
+                "1": {"endstop": -20, "home": "L"},
+                "2": {"endstop": -800, "home": "L", "accel": 2000, "home_backoff": 40},
+            }
+        }
+    )
+    rig = Rig(arm=cfg.arm)
+    settings = cfg.robot_settings["sim"]
+    assert isinstance(settings, SimSettings)
+    rig.robot.switches[:] = settings.switches
+    assert rig.line("C!W!2,L,U,0,1", 0) == OK
+    home = rig.submit("HOME", 1 * S)
+    assert isinstance(home, Held)
+    rig.run_to(5 * S)
+    assert home_reply(rig, home.ticket) == OK
+    assert min(positions(rig, 2)) == -800
+    now = status(rig)
+    assert (now["2.position"], now["2.counter"], now["2.homed"]) == ("0", "-800", "true")
+    assert (now["1.position"], now["1.homed"]) == ("0", "true")

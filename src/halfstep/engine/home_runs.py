@@ -7,22 +7,26 @@ at the switch (``started``), whose corrections are no news (``to_switch``).
 found on its switch; ``end`` and ``cancel`` close it and say whose ticket
 it answers.
 
-A stop that cancels a ``HOME`` (``cancel`` with ``slowing``) does not stop
-a ramped motor dead: it slows down at ``A`` (decisions.md 8), and from a
-seek or a touch it slows down *toward its switch*. Those motors stay
-watched until they have come to rest: each run they start toward their
-switch meanwhile is a switch run too, which the driver cuts at the switch;
-one reported so is then stopped dead in the engine as well, at the next
-``step`` (as the homing does at its switch). So no motor travels past its
-switch unseen, and its count is the driver's, at the edge.
+Two stops slow ramped motors down at ``A`` rather than halting them
+(decisions.md 8), maybe *toward their switch*: the ``HOME``'s own, which
+stops the chain first (``begin``: a motor with a switch may be moving
+toward it, its turn to home still to come), and a stop that cancels a
+``HOME`` (``cancel`` with ``slowing``: a seek or a touch goes on toward
+the switch). Those motors are watched until they have come to rest: each
+run they start toward their switch meanwhile is a switch run too, which the
+driver cuts at the switch; one reported so is then stopped dead in the
+engine as well, at the next ``step`` (as the homing does at its switch).
+So no motor travels past its switch unseen, and its count is the
+driver's, at the edge.
 
 Invariants:
 - at most one ``HOME`` is under way;
 - once it is over, only the homing runs the driver has not reported, and
   the watched runs, are kept;
-- a motor is watched only from a stop that cancelled its seek or touch, until
-  the engine has it at rest, it starts a run the other way, or the driver
-  reports one of its runs at the switch.
+- a motor is watched only from a ``HOME``'s start or a stop that cancelled
+  its seek or touch, while it ramps and moves, and is not being homed,
+  until the engine has it at rest, it starts a run the other way, or the
+  driver reports one of its runs at the switch.
 
 Pure: time is the engine's, nothing here reads a clock.
 """
@@ -36,7 +40,7 @@ from halfstep.engine.homing import Homing
 from halfstep.engine.plan import Run, RunDone
 from halfstep.engine.uncertainty import Counters
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.model import Motor
+from halfstep.protocol.model import MOTORS, Motor
 from halfstep.protocol.replies import Reply
 
 
@@ -46,8 +50,8 @@ class HomeRuns:
     def __init__(self) -> None:
         self._homing: Homing | None = None
         self._switch_runs: set[int] = set()  # homing runs: the driver cuts them at the switch
-        # After a stop cancelled a HOME: the ramped motors slowing down toward
-        # their switch, each with that direction, and their runs meanwhile.
+        # The ramped motors a stop slows down, maybe toward their switch (each
+        # with that direction), and their runs toward it meanwhile.
         self._watched: dict[Motor, int] = {}
         self._watch_runs: dict[int, Motor] = {}
         self._at_switch: list[RunDone] = []  # watched runs the driver cut at the switch
@@ -64,7 +68,14 @@ class HomeRuns:
 
     def begin(self, arm: ArmSpec, motors: tuple[Motor, ...] | None, ticket: int) -> None:
         self._homing = Homing(arm, arm.homing_groups(motors), ticket)
-        self._watched = {}  # the new HOME's own runs watch the switches now
+        # Its first step stops the chain: the ramped motors with a switch slow
+        # down, and those moving toward it are watched (the ones at rest are
+        # dropped at that step, before the stop).
+        self._watched = {
+            motor: spec.home.direction
+            for motor, spec in zip(MOTORS, arm.motors, strict=True)
+            if spec.home is not None and spec.accel is not None
+        }
 
     def step(self, engine: Engine, counters: Counters) -> Reply | None:
         """Act upon the reports (``due``): the ``HOME``'s reply once it is over."""
@@ -102,18 +113,19 @@ class HomeRuns:
         if homing is None:
             return None
         if slowing:
-            self._watched = {
-                motor: direction
-                for motor, direction in homing.toward_switch().items()
-                if engine.motion(motor)
-            }
+            moving = homing.toward_switch().items()
+            self._watched.update((m, d) for m, d in moving if engine.motion(m))
+        else:
+            self._watched = {}  # every motor halted: nothing slows down
         return homing.cancel(engine, why)
 
     def started(self, run: Run) -> bool:
         """``run`` starts: whether it is a homing run, to be cut at the switch
         (or a watched motor's, toward its switch)."""
-        if self._homing is not None:
-            if self._homing.started(run):
+        homing = self._homing
+        if homing is not None and run.motor in homing.motors:
+            self._watched.pop(run.motor, None)  # its homing watches its switch now
+            if homing.started(run):
                 self._switch_runs.add(run.run_id)
                 return True
             return False
@@ -132,11 +144,13 @@ class HomeRuns:
 
     def done(self, item: RunDone) -> None:
         """The driver reported ``item`` over."""
-        if self._homing is None:  # its homing over, the engine ended it: paired now
-            if self._watch_runs.pop(item.run_id, None) is not None and item.at_switch:
+        if self._watch_runs.pop(item.run_id, None) is not None:
+            if item.at_switch:
                 self._watched.pop(item.motor, None)
                 self._at_switch.append(item)  # stopped in the engine at the next step
-                return
+            else:
+                self._switch_runs.discard(item.run_id)
+        elif self._homing is None:  # its homing over, the engine ended it: paired now
             self._switch_runs.discard(item.run_id)
         else:
             self._homing.report(item)  # acted upon at the next turn (handle_timer)
