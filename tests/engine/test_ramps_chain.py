@@ -633,6 +633,30 @@ def test_the_rate_limit_counts_a_ramped_motor_slowing_after_its_instruction() ->
     assert session.answer("M!W!2,R,U,0,1", 3 * S // 2) == OK  # at rest now
 
 
+@pytest.mark.parametrize(
+    "line",
+    [
+        "C!W!1,R,U,0,1|2,R,U,0,1",  # a cancel: its set starts now, the base still slowing
+        "A!W!1,R,U,0,1|2,R,U,0,1",  # queued onto an empty chain: it starts now too
+        "M!W!1,R,U,0,1|2,R,U,0,1",  # merged into an empty chain: the same
+        "C!W!0,L,U,0,4|1,R,U,0,1|2,R,U,0,1",  # the base the other way: it slows first
+    ],
+)
+def test_the_rate_limit_counts_a_ramped_motor_still_slowing_when_a_set_starts(line: str) -> None:
+    # docs/protocol.md 10.5: a set that starts at once, while a ramped motor
+    # still slows to rest after a stop, runs with that motor's slow-down: at
+    # first the base still makes 1,000 half-steps a second, and with the
+    # shoulder and the elbow that is 3,000, over the 2,500.
+    session = Session(ramped_arm(), max_step_rate=2_500)
+    assert session.answer("C!W!0,R,U,0,1", 0) == OK
+    assert session.answer("C!W!A,N,H,0,1", S) == OK  # the base slows to rest until 1.5 s
+    refused = session.answer(line, S + 1)
+    assert isinstance(refused, Error) and refused.message.startswith(
+        "too fast: this would make 3,000 half-steps"
+    )
+    assert session.answer(line, 3 * S // 2) == OK  # at rest now: 2,000 fit
+
+
 @pytest.mark.parametrize("stop", ["C!W!0,N,H,0,1", "M!W!0,N,H,0,1", "C!W!1,R,H,1,1"])
 def test_a_slow_down_after_a_stop_never_steps_faster_than_its_rate(stop: str) -> None:
     # decisions.md 8: the motion is made of phases at most A and of the

@@ -3,6 +3,12 @@
 The ``Session`` refuses a set that would ask more half-steps a second than
 the robot keeps up with (``ERR too fast``); these are its exact sums.
 Engine-internal and pure.
+
+A set does not always run alone: with ramps (decisions.md 8) a motor is
+never stopped dead by the chain, so a set that starts at once (a cancel's,
+or one queued or merged onto an empty chain) runs with the ramped motors
+still slowing to rest from a stop, at first at the rate they slow from
+(``with_slowing``; docs/protocol.md 10.5).
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from fractions import Fraction
 
+from halfstep.engine.plan import Run
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import MOTORS, Instruction, InstructionSet, Motor, Rotation, Unit
 
@@ -39,6 +46,27 @@ def instruction_interval(instruction: Instruction, motor: Motor, arm: ArmSpec) -
     return arm[motor].interval_ns(instruction.period)
 
 
+def with_slowing(
+    intervals: list[int], instruction_set: InstructionSet, arm: ArmSpec, slowing: Sequence[Run]
+) -> list[int]:
+    """``intervals`` (the set's, ``set_intervals``) with each ramped motor
+    still moving when the set starts (``slowing``: its run under way, whose
+    interval is the rate it slows from): one the set gives nothing that
+    moves slows to rest from that rate; one it gives a move goes on from the
+    speed it has (slowing first the other way, changing speed at A its way),
+    counted at the faster of that rate and its new one."""
+    for run in slowing:
+        fastest = run.interval_ns
+        for instruction in instruction_set.instructions:
+            if run.motor in instruction.motors:
+                new = instruction_interval(instruction, run.motor, arm)
+                if new is not None:
+                    intervals.remove(new)  # one of equal intervals is as good as another
+                    fastest = min(fastest, new)
+        intervals.append(fastest)
+    return intervals
+
+
 def arm_rate(arm: ArmSpec) -> Fraction:
     """Half-steps a second of every motor at once at its fastest (period 1): no
     set, merged or not, can ask for more (a period is 1 or more)."""
@@ -62,4 +90,4 @@ def rate_over(intervals: Sequence[int], limit: int) -> Fraction | None:
     return rate if rate > limit else None
 
 
-__all__ = ["arm_rate", "instruction_interval", "rate_over", "set_intervals"]
+__all__ = ["arm_rate", "instruction_interval", "rate_over", "set_intervals", "with_slowing"]

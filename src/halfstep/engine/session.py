@@ -85,7 +85,13 @@ from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
+from halfstep.engine.rates import (
+    arm_rate,
+    instruction_interval,
+    rate_over,
+    set_intervals,
+    with_slowing,
+)
 from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
@@ -685,6 +691,10 @@ class Session:
                     # (decisions.md 8: it slows to rest from it, or changes
                     # speed at A): counted at the faster of that and its new rate.
                     intervals = _faster(intervals, command, engine.arm, run)
+        elif command.action is Action.CANCEL or engine.idle:
+            # It starts now, beside the ramped motors still slowing to rest.
+            slowing = [r for r in engine.plan() if r is not None and engine.motion(r.motor)]
+            intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
         rate = rate_over(intervals, limit)
         return None if rate is None else _too_fast_error(rate, limit)
 
