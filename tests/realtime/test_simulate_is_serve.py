@@ -12,21 +12,29 @@ One exception, by the rules: a halt (``R!!``) stops the motors at once, not
 one lead later, and the counters then count the steps really made
 (decisions.md 3); with a lead those differ from the ideal timeline, so
 ``R!!`` is drawn only when the lead is 0.
+
+Homing too: with switches on some motors (``sim``'s, ``[motor.N] endstop``)
+the scripts draw ``HOME``, ``HOME n``, ``HOME HERE`` and stops among the
+moves, and ``simulate`` (which homes with no lead) is compared with
+``serve`` run with no lead either (a lead delays each homing move by the
+rules); the switches are near, so each ``HOME`` is over in a few steps.
 """
 
 from __future__ import annotations
 
+from decimal import Decimal
 from fractions import Fraction
 
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from halfstep.cli.simulate import ScriptLine, run_script
-from halfstep.config import parse_config
+from halfstep.cli.simulate import HOME_WAIT_NS, ScriptLine, run_script
+from halfstep.config import Config, parse_config
 from halfstep.config.sim import SimSettings
 from halfstep.engine.session import Held
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.replies import OK, format_reply
+from halfstep.protocol.words import HomeSwitch, word_of
 
 from .rig import MS, Rig
 
@@ -177,3 +185,127 @@ def test_homing_with_ramps_ends_alike_once_at_rest() -> None:
     assert [r for r in replies if r != "OK"][-2:] == served[-2:]
     assert "0.homed=true" in served[-1] and "1.homed=true" in served[-1]
     assert [a.reply for a in rig.answers.values()] == [OK]  # the HOME's
+
+
+# -- homing on switches ----------------------------------------------------------------
+
+_HOME_WORDS = ["HOME", "HOME", "HOME 1", "HOME 0,2", "HOME 3", "HOME HERE", "HOME HERE 2"]
+_STOPS = ["C!W!A,N,H,0,1", "C!W!A,N,U,0,1", "C!W!1,N,H,0,1", "M!W!2,N,H,0,1"]
+
+
+@st.composite
+def _homing_line(draw: st.DrawFn) -> str:
+    kind = draw(st.integers(0, 5))
+    if kind == 0:
+        return draw(st.sampled_from(_HOME_WORDS))
+    if kind == 1:
+        return draw(st.sampled_from(_STOPS))
+    return draw(_line(reinit=True))
+
+
+@st.composite
+def _switched_motor(draw: st.DrawFn) -> dict[str, object]:
+    motor: dict[str, object] = {
+        "interval": Decimal(draw(st.sampled_from(["0.001", "0.0005", "0.0001"])))
+    }
+    accel = draw(st.sampled_from([None, None, 2000, 10**6, 4 * 10**6]))
+    if accel is not None:
+        motor["accel"] = accel
+    bounds = draw(st.sampled_from([(None, None), (None, None), (-20, 30), (0, 5), (-3, None)]))
+    for key, bound in zip(("min", "max"), bounds, strict=True):
+        if bound is not None:
+            motor[key] = bound
+    if draw(st.booleans()):
+        motor["limits"] = "always"
+    if draw(st.integers(0, 2)):  # a switch, near: a seek of a few half-steps
+        endstop = draw(st.integers(-12, 12))
+        toward = "L" if endstop <= 0 else "R"
+        wrong = draw(st.integers(0, 5)) == 0  # now and then the wrong way: not found
+        motor["endstop"] = endstop
+        motor["home"] = {"L": "R", "R": "L"}[toward] if wrong else toward
+        motor["home_backoff"] = draw(st.sampled_from([2, 5]))
+        motor["home_travel"] = draw(st.sampled_from([20, 40]))
+        motor["home_period"] = Decimal(draw(st.sampled_from(["1", "2"])))
+    return motor
+
+
+@st.composite
+def _homing_case(draw: st.DrawFn) -> tuple[Config, int, int | None, list[tuple[int, str]]]:
+    motors = {str(m): draw(_switched_motor()) for m in range(6)}
+    if not any("endstop" in motor for motor in motors.values()):
+        motors["1"].update(endstop=-5, home="L", home_backoff=2, home_travel=20)
+    cfg = parse_config({"motor": motors})
+    rate = draw(st.sampled_from([1_500, 4_000, 20_000, 100_000]))
+    budget = draw(st.sampled_from([None, 1, 3, 64]))
+    gaps = st.sampled_from([0, 0, 250_000, MS, 2 * MS, 7 * MS, 30 * MS])
+    script = draw(st.lists(st.tuples(gaps, _homing_line()), max_size=20))
+    # One HOME at least, anywhere (before, among or after the moves).
+    home = draw(st.sampled_from(_HOME_WORDS[:5]))
+    script.insert(draw(st.integers(0, len(script))), (draw(gaps), home))
+    return cfg, rate, budget, script
+
+
+def _served(rig: Rig, script: list[ScriptLine]) -> list[str]:
+    """The replies ``serve`` gives ``script``'s lines, in the order ``simulate``
+    writes them: each line's at its instant, as from a connection of its own,
+    and a ``HOME``'s when it comes (a stop's cancel: just before the stop's)."""
+    out: list[str] = []
+    homes: set[int] = set()
+
+    def homes_answered() -> None:
+        for ticket in [t for t in rig.answers if t in homes]:
+            homes.discard(ticket)
+            out.append(format_reply(rig.answers.pop(ticket).reply))  # type: ignore[union-attr]
+
+    for line in script:
+        if isinstance(word_of(line.command), HomeSwitch):
+            outcome = rig.submit(line.command, line.t_ns)
+            homes_answered()
+            if isinstance(outcome, Held):
+                homes.add(outcome.ticket)
+            else:
+                out.append(format_reply(outcome.reply))
+            continue
+        rig.run_to(line.t_ns)
+        homes_answered()
+        reply = rig.line(line.command, line.t_ns)
+        homes_answered()
+        out.append(format_reply(reply))
+    end = rig.now_ns + HOME_WAIT_NS
+    while homes and rig.now_ns < end:
+        rig.run_to(rig.now_ns + 100 * MS)
+        homes_answered()
+    return out
+
+
+@settings(max_examples=120, deadline=None)
+@given(_homing_case())
+def test_simulate_answers_what_serve_answers_when_homing(
+    case: tuple[Config, int, int | None, list[tuple[int, str]]],
+) -> None:
+    """``HOME`` on ``sim``'s switches, in the lines drawn: ``simulate`` homes
+    with no lead, so ``serve`` is run with none too (with a lead each homing
+    move starts a lead later there, and an ``I!!`` during it differs by the
+    rules: ``test_homing_with_ramps_ends_alike_once_at_rest``); the budget,
+    the limit, ramps, soft limits and stops are drawn as above."""
+    cfg, rate, budget, gaps = case
+    script: list[ScriptLine] = []
+    now = 0
+    for number, (gap, text) in enumerate(gaps, 1):
+        now += gap
+        script.append(ScriptLine(number, now, text))
+    script.append(ScriptLine(len(script) + 1, now + 50 * MS, "I!!"))
+    script.append(ScriptLine(len(script) + 1, now + 50 * MS, "STATUS"))
+    settings_ = cfg.robot_settings["sim"]
+    assert isinstance(settings_, SimSettings)
+
+    simulated: list[str] = []
+    run_script(script, cfg.arm, simulated.append, max_step_rate=rate, switches=settings_.switches)
+
+    rig = Rig(arm=cfg.arm, lead_ns=0, max_step_rate=rate, sets_per_turn=budget)
+    rig.robot.switches[:] = settings_.switches
+    served = _served(rig, script)
+    homed = [line for line in script if isinstance(word_of(line.command), HomeSwitch)]
+    event(f"HOME lines: {min(len(homed), 3)}")
+    event(f"homed: {'.homed=true' in served[-1]}")
+    assert [text.split(" ", 1)[1].rstrip("\n") for text in simulated] == served
