@@ -11,7 +11,7 @@ import pytest
 from halfstep.config import parse_config
 from halfstep.engine.homing import is_stop
 from halfstep.engine.plan import RunCut, RunDone, RunStarted
-from halfstep.engine.session import Answered, Held, Rejected, Session
+from halfstep.engine.session import Accepted, Answered, Held, Rejected, Session
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import ChainModifier, Motor
 from halfstep.protocol.parser import parse
@@ -262,3 +262,46 @@ def test_a_switch_found_before_a_stop_reached_the_driver_is_no_news(accel: int |
     (correction,) = session.take_corrections()
     assert (correction.planned, correction.made, correction.expected) == (made + 2, made, True)
     assert session.engine.counters()[1] == -made
+
+
+def test_a_stop_in_a_ramped_seek_marks_its_slow_down_to_the_switch() -> None:
+    # decisions.md 8: the stop slows the seek down at A, toward the switch;
+    # that run is a switch run too (the driver cuts it there), and once the
+    # driver says so the engine stops the motor there as well, the
+    # correction no news. A move after it, from rest, is not marked.
+    session = Session(arm(accel=2000), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    (seek,) = started(session)
+    assert session.line("C!W!A,N,H,0,1", 500 * MS) == Accepted(OK, parse("C!W!A,N,H,0,1"))
+    (slow,) = started(session)
+    assert slow.to_switch and slow.run.direction == -1 and slow.run.motion is not None
+    assert slow.run.motion.v0 > 0  # from the seek's speed
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 200)])
+    session.driver_done([RunDone(slow.run.run_id, Motor(1), -1, 3, at_switch=True)])
+    assert session.next_timer_ns() == 500 * MS  # at once: the last time given
+    session.handle_timer(510 * MS)
+    assert [c.run_id for c in session.take_changes() if isinstance(c, RunCut)] == [slow.run.run_id]
+    assert session.engine.counters()[1] == -203
+    assert not session.engine.moving(Motor(1))
+    assert all(c.expected for c in session.take_corrections())
+    session.line("C!W!1,L,H,5,1", 600 * MS)
+    (move,) = started(session)
+    assert not move.to_switch
+
+
+@pytest.mark.parametrize("line", ["R!!", "C!W!A,N,H,0,1"])
+def test_only_a_stop_toward_the_switch_is_watched(line: str) -> None:
+    # R!! halts the motor (no slow-down at all); a stop in the back-off slows
+    # it down away from the switch: neither run is marked.
+    session = Session(arm(accel=2000), lead_ns=LEAD)
+    assert isinstance(session.line("HOME", 0), Held)
+    (seek,) = started(session)
+    session.driver_done([RunDone(seek.run.run_id, Motor(1), -1, 40, at_switch=True)])
+    session.handle_timer(400 * MS)
+    (backoff,) = started(session)
+    assert backoff.run.direction == 1  # away from the switch
+    session.line(line, 420 * MS)
+    if line == "R!!":
+        session.reinit_done(None)
+    assert not any(c.to_switch for c in started(session))
+    assert not session.homing
