@@ -99,8 +99,10 @@ class HomeRuns:
         assert homing is not None
         self._homing = None
         # A homing run the driver has not reported yet may still end at its
-        # switch before the stop reaches it: its correction is no news then.
-        self._switch_runs = {r for r in self._switch_runs if r in in_driver}
+        # switch before the stop reaches it: its correction is no news then
+        # (nor that of a watched run the engine has yet to end).
+        keep = self._lingering
+        self._switch_runs = {r for r in self._switch_runs if r in in_driver or r in keep}
         return homing.ticket
 
     def cancel(self, engine: Engine, why: str, *, slowing: bool = False) -> Reply | None:
