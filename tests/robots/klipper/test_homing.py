@@ -375,3 +375,31 @@ def test_a_ramped_seek_stops_at_the_switch_too(tmp_path: Path) -> None:
     finally:
         rig.robot.close()
         rig.mcu.close()
+
+
+def test_a_stop_during_a_ramped_seek_is_still_stopped_by_the_mcu_at_the_switch(
+    tmp_path: Path,
+) -> None:
+    # docs/protocol.md 1.4.4: the stop slows the seek (1,000 half-steps a
+    # second) down at A = 2000, 250 half-steps, toward the switch 40 away:
+    # the slow-down is a homing run too, the MCU's endstop stops it there.
+    rig = make(tmp_path, at=-300)
+    try:
+        homing = Homing(rig, accel=2000)
+        held = homing.line("HOME 1")
+        assert isinstance(held, Held)
+        while position(rig) > -260:
+            homing.turn()
+        assert homing.line("C!W!A,N,H,0,1").reply == OK  # type: ignore[union-attr]
+        reply = homing.until(held.ticket).reply
+        assert reply == Error("motor 1: homing cancelled by a stop")
+        for _ in range(1000):
+            homing.turn()
+        assert position(rig) == -300
+        status = homing.status()
+        assert (status.get("1.counter"), status.get("1.moving")) == ("-300", "false")
+        assert rig.done[-1].at_switch
+        rig.assert_healthy()
+    finally:
+        rig.robot.close()
+        rig.mcu.close()
