@@ -10,6 +10,8 @@ from __future__ import annotations
 from itertools import pairwise
 from typing import Any
 
+import pytest
+
 from halfstep.config import parse_config
 from halfstep.config.sim import SimSettings
 from halfstep.engine.session import Held
@@ -183,12 +185,14 @@ def test_home_while_moving_fast_close_to_the_switch_stops_dead_at_it() -> None:
     assert (now["1.position"], now["1.counter"], now["1.homed"]) == ("0", "-803", "true")
 
 
-def test_home_stops_a_motor_of_a_later_group_at_its_switch() -> None:
+@pytest.mark.parametrize("line", ["HOME", "HOME 1"])
+def test_home_stops_a_motor_of_a_later_group_at_its_switch(line: str) -> None:
     # HOME stops the chain first: motor 2, going 1,000 half-steps a second
     # toward its switch 53 away, slows down at A (250 half-steps to rest)
     # while motor 1 homes. That slow-down is watched: the switch stops it
     # there, and its own turn then finds it on the switch, backs off and
-    # touches: homed exactly on it, never past it.
+    # touches: homed exactly on it, never past it. With HOME 1 it is not
+    # homed, but stopped on its switch all the same.
     cfg = parse_config(
         {
             "motor": {
@@ -202,11 +206,15 @@ def test_home_stops_a_motor_of_a_later_group_at_its_switch() -> None:
     assert isinstance(settings, SimSettings)
     rig.robot.switches[:] = settings.switches
     assert rig.line("C!W!2,L,U,0,1", 0) == OK
-    home = rig.submit("HOME", 1 * S)
+    home = rig.submit(line, 1 * S)
     assert isinstance(home, Held)
     rig.run_to(5 * S)
     assert home_reply(rig, home.ticket) == OK
     assert min(positions(rig, 2)) == -800
     now = status(rig)
-    assert (now["2.position"], now["2.counter"], now["2.homed"]) == ("0", "-800", "true")
+    if line == "HOME":
+        assert (now["2.position"], now["2.counter"], now["2.homed"]) == ("0", "-800", "true")
+    else:
+        assert (now["2.position"], now["2.counter"], now["2.homed"]) == ("-800", "-800", "false")
+        assert rig.made()[2] == -800
     assert (now["1.position"], now["1.homed"]) == ("0", "true")
