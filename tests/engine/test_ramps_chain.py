@@ -657,6 +657,19 @@ def test_the_rate_limit_counts_a_ramped_motor_still_slowing_when_a_set_starts(li
     assert session.answer(line, 3 * S // 2) == OK  # at rest now: 2,000 fit
 
 
+@pytest.mark.parametrize("stop", ["C!W!A,N,H,0,1", "M!W!A,N,H,0,1", "C!W!2,N,U,0,1"])
+def test_a_stop_is_never_too_fast(stop: str) -> None:
+    # A set that moves nothing only slows motors down: it is never refused,
+    # even when the motors it slows make more than the limit together (a set
+    # queued behind a nowait one is counted alone: here it starts at 1 s
+    # beside the base still slowing from 1,000 a second).
+    session = Session(ramped_arm(A, 0, 2, 3), max_step_rate=2_500)
+    assert session.answer("C!N!0,R,U,0,1|1,R,H,1000,1", 0) == OK
+    assert session.answer("A!W!2,R,U,0,1|3,R,U,0,1", 0) == OK
+    assert session.answer(stop, 14 * S // 10) == OK
+    assert session.answer("I!!", 3 * S) == session.answer("I!!", 4 * S)  # all at rest
+
+
 @pytest.mark.parametrize("stop", ["C!W!0,N,H,0,1", "M!W!0,N,H,0,1", "C!W!1,R,H,1,1"])
 def test_a_slow_down_after_a_stop_never_steps_faster_than_its_rate(stop: str) -> None:
     # decisions.md 8: the motion is made of phases at most A and of the

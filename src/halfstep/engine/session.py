@@ -679,6 +679,8 @@ class Session:
             return None
         engine = self.engine
         intervals = set_intervals(command.instruction_set, engine.arm)
+        if not intervals:
+            return None  # a set that moves nothing (a stop) only slows motors down
         if command.action is Action.MERGE and not engine.idle:
             taken = {m for i in command.instruction_set.instructions for m in i.motors}
             for run in engine.plan():
