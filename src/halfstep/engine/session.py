@@ -85,7 +85,13 @@ from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
+from halfstep.engine.rates import (
+    arm_rate,
+    instruction_interval,
+    rate_over,
+    set_intervals,
+    with_slowing,
+)
 from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
@@ -515,7 +521,7 @@ class Session:
         if self._home_runs.active:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
-            self._cancel_homing("a stop")
+            self._cancel_homing("a stop", slowing=True)
         refusal = self._too_fast(command)
         if refusal is not None:
             return Rejected(refusal, command)
@@ -595,9 +601,11 @@ class Session:
         outcome: Outcome = Rejected(reply, None) if isinstance(reply, Error) else Answered(reply)
         self._answers.append((ticket, outcome))
 
-    def _cancel_homing(self, why: str) -> None:
-        """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered ``ERR``."""
-        reply = self._home_runs.cancel(self.engine, why)
+    def _cancel_homing(self, why: str, *, slowing: bool = False) -> None:
+        """A stop, ``R!!``, a fault or a halt: the ``HOME`` under way is answered
+        ``ERR``. ``slowing``: a stop, after which a ramped motor slows down
+        toward its switch, still watched (engine/home_runs.py)."""
+        reply = self._home_runs.cancel(self.engine, why, slowing=slowing)
         if reply is not None:
             self._end_homing(reply)
 
@@ -672,6 +680,8 @@ class Session:
             return None
         engine = self.engine
         intervals = set_intervals(command.instruction_set, engine.arm)
+        if not intervals:
+            return None  # a set that moves nothing (a stop) only slows motors down
         if command.action is Action.MERGE and not engine.idle:
             taken = {m for i in command.instruction_set.instructions for m in i.motors}
             for run in engine.plan():
@@ -684,6 +694,10 @@ class Session:
                     # (decisions.md 8: it slows to rest from it, or changes
                     # speed at A): counted at the faster of that and its new rate.
                     intervals = _faster(intervals, command, engine.arm, run)
+        elif command.action is Action.CANCEL or engine.idle:
+            # It starts now, beside the ramped motors still slowing to rest.
+            slowing = [r for r in engine.plan() if r is not None and engine.motion(r.motor)]
+            intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
         rate = rate_over(intervals, limit)
         return None if rate is None else _too_fast_error(rate, limit)
 
