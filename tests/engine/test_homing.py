@@ -10,8 +10,9 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.engine.homing import is_stop
+from halfstep.engine.outcomes import Answered, Held, Rejected
 from halfstep.engine.plan import RunCut, RunDone, RunStarted
-from halfstep.engine.session import Answered, Held, Rejected, Session
+from halfstep.engine.session import Session
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import ChainModifier, Motor
 from halfstep.protocol.parser import parse

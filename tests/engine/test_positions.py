@@ -8,8 +8,9 @@ from __future__ import annotations
 import pytest
 
 from halfstep.engine.limits import WALK_BUDGET
+from halfstep.engine.outcomes import Answered, Rejected
 from halfstep.engine.plan import RunCut, RunDone, RunStarted
-from halfstep.engine.session import Answered, Rejected, Session
+from halfstep.engine.session import Session
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Status, format_reply, parse_reply

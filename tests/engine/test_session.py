@@ -11,18 +11,10 @@ from fractions import Fraction
 import pytest
 
 from halfstep.engine.events import Event, SetEnd, SetOver
+from halfstep.engine.outcomes import Accepted, Held, Rejected, Waiting, empties_chain
 from halfstep.engine.plan import Halt, PlanChange, RunCut, RunStarted
 from halfstep.engine.rates import rate_over
-from halfstep.engine.session import (
-    HELD_PER_TURN,
-    REINITIALISING,
-    Accepted,
-    Held,
-    Rejected,
-    Session,
-    Waiting,
-    empties_chain,
-)
+from halfstep.engine.session import HELD_PER_TURN, REINITIALISING, Session
 from halfstep.protocol import parse
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.replies import OK, Counters, Error

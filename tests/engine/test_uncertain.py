@@ -8,8 +8,9 @@ A driver's ``RunDone`` that is not exact, or a driver that is gone
 
 from __future__ import annotations
 
+from halfstep.engine.outcomes import Accepted, Answered
 from halfstep.engine.plan import RunCut, RunDone, RunStarted
-from halfstep.engine.session import Accepted, Answered, Session, Uncertain
+from halfstep.engine.session import Session, Uncertain
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Status
 

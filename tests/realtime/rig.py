@@ -13,8 +13,9 @@ once. ``turn_ns`` is what one turn of a catch-up costs (0: nothing).
 
 from __future__ import annotations
 
+from halfstep.engine.outcomes import Accepted, Answered, Held, Outcome, Rejected, Waiting
 from halfstep.engine.plan import PlanChange
-from halfstep.engine.session import Accepted, Answered, Held, Outcome, Rejected, Session, Waiting
+from halfstep.engine.session import Session
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.replies import Reply

@@ -12,8 +12,8 @@ import pytest
 
 from halfstep.config import Config, parse_config
 from halfstep.config.sim import SimSettings, SimSwitch
+from halfstep.engine.outcomes import Held, Outcome
 from halfstep.engine.plan import RunStarted
-from halfstep.engine.session import Held, Outcome
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply, Status
 from realtime.rig import LEAD, MS, Rig

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from halfstep.cli.simulate import ScriptLine, run_script
 from halfstep.config import parse_config
 from halfstep.config.sim import SimSettings
-from halfstep.engine.session import Held
+from halfstep.engine.outcomes import Held
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.replies import OK, format_reply
 

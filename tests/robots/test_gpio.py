@@ -17,8 +17,9 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.engine import ramp
+from halfstep.engine.outcomes import Accepted, Rejected, Waiting
 from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
-from halfstep.engine.session import Accepted, Rejected, Session, Waiting
+from halfstep.engine.session import Session
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.protocol.replies import OK, Error

@@ -14,8 +14,9 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.config.gpio import GpioSettings, Level, Pull, SwitchInput
+from halfstep.engine.outcomes import Held
 from halfstep.engine.plan import Run, RunDone, RunStarted
-from halfstep.engine.session import Held, Session
+from halfstep.engine.session import Session
 from halfstep.errors import ConfigError
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Status

@@ -4,7 +4,8 @@ and per motor ``switch`` and ``limits_hold``, from the session itself."""
 from __future__ import annotations
 
 from halfstep.config import parse_config
-from halfstep.engine.session import Held, Session
+from halfstep.engine.outcomes import Held
+from halfstep.engine.session import Session
 from halfstep.web.status import status_body, take_sample
 
 

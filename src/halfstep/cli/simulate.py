@@ -23,7 +23,8 @@ from halfstep.cli.trace import tracer
 from halfstep.config import load_config
 from halfstep.config.sim import SimSettings, SimSwitch
 from halfstep.engine.engine import Engine, Listener
-from halfstep.engine.session import Accepted, Answered, Held, Rejected, Session, Waiting
+from halfstep.engine.outcomes import Accepted, Answered, Held, Rejected, Waiting
+from halfstep.engine.session import Session
 from halfstep.errors import HalfstepError
 from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds, seconds_to_ns
 from halfstep.protocol.replies import format_reply

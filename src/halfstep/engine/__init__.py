@@ -26,8 +26,9 @@ if TYPE_CHECKING:
         SetStarted,
         StopReason,
     )
+    from halfstep.engine.outcomes import Accepted, Held, Outcome, Rejected, Waiting
     from halfstep.engine.plan import Run
-    from halfstep.engine.session import Accepted, Held, Outcome, Rejected, Session, Waiting
+    from halfstep.engine.session import Session
     from halfstep.engine.views import EngineView, InstructionView, QueuedView, SessionView, SetView
 
 # Where each name lives: a module is imported when one of its names is first
@@ -48,7 +49,8 @@ _HOMES: dict[str, tuple[str, ...]] = {
         "StopReason",
     ),
     "halfstep.engine.plan": ("Run",),
-    "halfstep.engine.session": ("Accepted", "Held", "Outcome", "Rejected", "Session", "Waiting"),
+    "halfstep.engine.outcomes": ("Accepted", "Held", "Outcome", "Rejected", "Waiting"),
+    "halfstep.engine.session": ("Session",),
     "halfstep.engine.views": (
         "EngineView",
         "InstructionView",

@@ -65,7 +65,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 from fractions import Fraction
 
 from halfstep.engine import words
@@ -83,6 +82,15 @@ from halfstep.engine.home_runs import HomeRuns
 from halfstep.engine.homing import HOMING_IN_PROGRESS, is_stop
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.limits import LimitStop, Tail, chain_error
+from halfstep.engine.outcomes import (
+    Accepted,
+    Answered,
+    Held,
+    Outcome,
+    Rejected,
+    Waiting,
+    empties_chain,
+)
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
 from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
@@ -126,60 +134,6 @@ SETS_PER_TURN = 64
 # Held lines applied in one ``handle_timer`` once the engine has caught up;
 # the rest follow at the next (a call must stay short, like a catch-up turn).
 HELD_PER_TURN = 64
-
-
-# -- outcomes -------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Accepted:
-    """The engine took the line: ``reply`` is ``OK`` or the counters."""
-
-    reply: Reply
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class Rejected:
-    """An ``ERR``: nothing changed. ``command`` is ``None`` if it did not parse."""
-
-    reply: Error
-    command: Command | None
-
-
-@dataclass(frozen=True, slots=True)
-class Held:
-    """The engine is catching up: the line's outcome comes with ``ticket``
-    from ``take_answers``."""
-
-    ticket: int
-    command: Command | None  # None: a server word (protocol/words.py)
-
-
-@dataclass(frozen=True, slots=True)
-class Waiting:
-    """``R!!`` was applied; its reply waits for the robot (``reinit_done``)."""
-
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class Answered:
-    """A server word answered (``STATUS``, ``HOME HERE``: engine/words.py)."""
-
-    reply: Reply
-    command: None = None
-
-
-Outcome = Accepted | Rejected | Held | Waiting | Answered
-
-
-def empties_chain(command: Command) -> bool:
-    """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
-    so it need not wait for them to be worked through."""
-    if isinstance(command, ChainModifier):
-        return command.action is Action.CANCEL
-    return command.kind is SpecialKind.REINIT
 
 
 # -- the session -------------------------------------------------------------------
@@ -792,17 +746,4 @@ def _too_fast_error(rate: Fraction, limit: int) -> Error:
     )
 
 
-__all__ = [
-    "HELD_PER_TURN",
-    "REINITIALISING",
-    "SETS_PER_TURN",
-    "Accepted",
-    "Answered",
-    "Held",
-    "Outcome",
-    "Rejected",
-    "Session",
-    "Uncertain",
-    "Waiting",
-    "empties_chain",
-]
+__all__ = ["HELD_PER_TURN", "REINITIALISING", "SETS_PER_TURN", "Session", "Uncertain"]

@@ -13,7 +13,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import TypeVar
 
-from halfstep.engine.session import SETS_PER_TURN, Held, Outcome, Session, Waiting
+from halfstep.engine.outcomes import Held, Outcome, Waiting
+from halfstep.engine.session import SETS_PER_TURN, Session
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Command

@@ -17,9 +17,10 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.config.klipper import KlipperEndstop, KlipperMotor
+from halfstep.engine.outcomes import Held, Outcome
 from halfstep.engine.plan import Halt, Run, RunCut, RunDone, RunStarted
 from halfstep.engine.ramp import accel_per_ns2, at_rest, move
-from halfstep.engine.session import Held, Outcome, Session
+from halfstep.engine.session import Session
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Error, Status
 from halfstep.robots import RobotError

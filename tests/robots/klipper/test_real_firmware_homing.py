@@ -19,8 +19,9 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.config.klipper import KlipperEndstop, KlipperSettings
+from halfstep.engine.outcomes import Held, Outcome
 from halfstep.engine.plan import Run, RunDone, RunStarted
-from halfstep.engine.session import Held, Outcome, Session
+from halfstep.engine.session import Session
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Status
 from halfstep.robots.klipper.driver import KlipperRobot
