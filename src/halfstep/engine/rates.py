@@ -1,8 +1,11 @@
-"""The step rate a command asks for, beside the limit a robot declares.
+"""The step-rate limit: the step rate a command asks for, beside the one a robot declares.
 
 The ``Session`` refuses a set that would ask more half-steps a second than
-the robot keeps up with (``ERR too fast``); these are its exact sums.
-Engine-internal and pure.
+the robot keeps up with (``ERR too fast``). Its ``StepRateLimit`` owns that
+check (which motors count, at what interval, its wording), and the
+functions below are its exact sums. It is apart from the session because
+it is one question with its own arithmetic, asked of the engine as it
+stands before a chain modifier is taken. Engine-internal and pure.
 """
 
 from __future__ import annotations
@@ -10,8 +13,52 @@ from __future__ import annotations
 from collections.abc import Sequence
 from fractions import Fraction
 
+from halfstep.engine.engine import Engine
+from halfstep.engine.plan import Run
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.model import MOTORS, Instruction, InstructionSet, Motor, Rotation, Unit
+from halfstep.protocol.model import (
+    MOTORS,
+    Action,
+    ChainModifier,
+    Instruction,
+    InstructionSet,
+    Motor,
+    Rotation,
+    Unit,
+)
+from halfstep.protocol.replies import Error
+
+
+class StepRateLimit:
+    """The limit a robot declares (``None``: none), checked on each chain
+    modifier before the engine takes it."""
+
+    def __init__(self, arm: ArmSpec, limit: int | None) -> None:
+        self.limit = limit
+        # When every motor at its fastest fits the limit (the usual case: 6,000
+        # of 100,000 half-steps a second), no line can break it: no check.
+        self._checked = limit is not None and arm_rate(arm) > limit
+
+    def refusal(self, engine: Engine, command: ChainModifier) -> Error | None:
+        """The ``ERR too fast`` of ``command`` taken now, ``None`` if it fits."""
+        limit = self.limit
+        if limit is None or not self._checked:
+            return None
+        intervals = set_intervals(command.instruction_set, engine.arm)
+        if command.action is Action.MERGE and not engine.idle:
+            taken = {m for i in command.instruction_set.instructions for m in i.motors}
+            for run in engine.plan():
+                if run is None:
+                    continue
+                if run.motor not in taken:
+                    intervals.append(run.interval_ns)
+                elif engine.motion(run.motor):
+                    # A ramped motor taken over goes on from the speed it has
+                    # (decisions.md 8: it slows to rest from it, or changes
+                    # speed at A): counted at the faster of that and its new rate.
+                    intervals = _faster(intervals, command, engine.arm, run)
+        rate = rate_over(intervals, limit)
+        return None if rate is None else _too_fast_error(rate, limit)
 
 
 def _moves(instruction_rotation: Rotation, unit: Unit, value: object) -> bool:
@@ -62,4 +109,27 @@ def rate_over(intervals: Sequence[int], limit: int) -> Fraction | None:
     return rate if rate > limit else None
 
 
-__all__ = ["arm_rate", "instruction_interval", "rate_over", "set_intervals"]
+def _faster(intervals: list[int], command: ChainModifier, arm: ArmSpec, run: Run) -> list[int]:
+    """``intervals`` (the set's, ``set_intervals``) with ``run``'s motor counted
+    at the faster of its new instruction's interval (if it moves) and ``run``'s."""
+    motor = run.motor
+    fastest = run.interval_ns
+    for instruction in command.instruction_set.instructions:
+        if motor in instruction.motors:
+            new = instruction_interval(instruction, motor, arm)
+            if new is not None:
+                intervals.remove(new)  # one of equal intervals is as good as another
+                fastest = min(fastest, new)
+    intervals.append(fastest)
+    return intervals
+
+
+def _too_fast_error(rate: Fraction, limit: int) -> Error:
+    return Error(
+        f"too fast: this would make {float(rate):,.0f} half-steps a second in all; "
+        f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
+        "period, or move fewer motors at once)"
+    )
+
+
+__all__ = ["StepRateLimit", "arm_rate", "instruction_interval", "rate_over", "set_intervals"]

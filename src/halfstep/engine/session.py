@@ -65,7 +65,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 from collections.abc import Iterable, Mapping
-from fractions import Fraction
 
 from halfstep.engine import words
 from halfstep.engine.engine import Engine, Listener
@@ -91,16 +90,15 @@ from halfstep.engine.outcomes import (
     Waiting,
     empties_chain,
 )
-from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
+from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
 from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import arm_rate, instruction_interval, rate_over, set_intervals
+from halfstep.engine.rates import StepRateLimit
 from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
     MOTORS,
-    Action,
     ChainModifier,
     Command,
     Motor,
@@ -154,10 +152,7 @@ class Session:
         listener: Listener | None = None,
     ) -> None:
         self.lead_ns = lead_ns
-        self._max_rate = max_step_rate
-        # When every motor at its fastest fits the limit (the usual case: 6,000
-        # of 100,000 half-steps a second), no line can break it: no check.
-        self._rate_checked = max_step_rate is not None and arm_rate(arm) > max_step_rate
+        self._rate_limit = StepRateLimit(arm, max_step_rate)
         self._sets_per_turn = sets_per_turn
         self._robot = robot
         self._listener = listener
@@ -211,7 +206,7 @@ class Session:
 
     @property
     def max_step_rate(self) -> int | None:
-        return self._max_rate
+        return self._rate_limit.limit
 
     @property
     def shift_ns(self) -> int:
@@ -469,7 +464,7 @@ class Session:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
             self._cancel_homing("a stop")
-        refusal = self._too_fast(command)
+        refusal = self._rate_limit.refusal(engine, command)
         if refusal is not None:
             return Rejected(refusal, command)
         tail = None
@@ -619,27 +614,6 @@ class Session:
             self._behind = False
         self._release(len(self._held))
 
-    def _too_fast(self, command: ChainModifier) -> Error | None:
-        limit = self._max_rate
-        if limit is None or not self._rate_checked:
-            return None
-        engine = self.engine
-        intervals = set_intervals(command.instruction_set, engine.arm)
-        if command.action is Action.MERGE and not engine.idle:
-            taken = {m for i in command.instruction_set.instructions for m in i.motors}
-            for run in engine.plan():
-                if run is None:
-                    continue
-                if run.motor not in taken:
-                    intervals.append(run.interval_ns)
-                elif engine.motion(run.motor):
-                    # A ramped motor taken over goes on from the speed it has
-                    # (decisions.md 8: it slows to rest from it, or changes
-                    # speed at A): counted at the faster of that and its new rate.
-                    intervals = _faster(intervals, command, engine.arm, run)
-        rate = rate_over(intervals, limit)
-        return None if rate is None else _too_fast_error(rate, limit)
-
     def _parse(self, line: bytes | str | Overlong) -> Command | Error:
         """The line's command, or the ``ERR`` it gets.
 
@@ -721,29 +695,6 @@ class Session:
         self.engine.correct(correction.motor, sign * delta, sign * correction.delta)
         self._tail = None
         self._corrections.append(correction)
-
-
-def _faster(intervals: list[int], command: ChainModifier, arm: ArmSpec, run: Run) -> list[int]:
-    """``intervals`` (the set's, ``set_intervals``) with ``run``'s motor counted
-    at the faster of its new instruction's interval (if it moves) and ``run``'s."""
-    motor = run.motor
-    fastest = run.interval_ns
-    for instruction in command.instruction_set.instructions:
-        if motor in instruction.motors:
-            new = instruction_interval(instruction, motor, arm)
-            if new is not None:
-                intervals.remove(new)  # one of equal intervals is as good as another
-                fastest = min(fastest, new)
-    intervals.append(fastest)
-    return intervals
-
-
-def _too_fast_error(rate: Fraction, limit: int) -> Error:
-    return Error(
-        f"too fast: this would make {float(rate):,.0f} half-steps a second in all; "
-        f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
-        "period, or move fewer motors at once)"
-    )
 
 
 __all__ = ["HELD_PER_TURN", "REINITIALISING", "SETS_PER_TURN", "Session", "Uncertain"]
