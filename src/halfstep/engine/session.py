@@ -63,23 +63,13 @@ Time is passed in: this module reads no clock and can be tested exactly.
 from __future__ import annotations
 
 import collections
-import dataclasses
 from collections.abc import Iterable, Mapping
 
 from halfstep.engine import words
 from halfstep.engine.engine import Engine, Listener
-from halfstep.engine.events import (
-    CountersReset,
-    Event,
-    InstructionStarted,
-    InstructionStopped,
-    RampRunOver,
-    RampRunStarted,
-    StopReason,
-)
 from halfstep.engine.home_runs import HomeRuns
 from halfstep.engine.homing import HOMING_IN_PROGRESS, is_stop
-from halfstep.engine.ledger import Correction, Ledger
+from halfstep.engine.ledger import Correction
 from halfstep.engine.limits import LimitStop, Tail, chain_error
 from halfstep.engine.outcomes import (
     Accepted,
@@ -90,9 +80,9 @@ from halfstep.engine.outcomes import (
     Waiting,
     empties_chain,
 )
-from halfstep.engine.plan import Halt, PlanChange, RunCut, RunDone, RunStarted
-from halfstep.engine.ramping import shifted
+from halfstep.engine.plan import PlanChange, RunDone
 from halfstep.engine.rates import StepRateLimit
+from halfstep.engine.relay import Relay
 from halfstep.engine.uncertainty import Counters, Uncertain
 from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
@@ -155,32 +145,27 @@ class Session:
         self._rate_limit = StepRateLimit(arm, max_step_rate)
         self._sets_per_turn = sets_per_turn
         self._robot = robot
-        self._listener = listener
-        self._shift_ns = 0
         self._unreported_shift_ns = 0
         self._shifts: list[int] = []
         self._now_ns = now_ns  # the caller's clock, as last given
-        self._changes: list[PlanChange] = []
-        self._ledger = Ledger()
-        self._corrections: list[Correction] = []
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
-        self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
         # Runs with the driver, and the uncertain positions (engine/uncertainty.py).
         self._counters = Counters()
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
-        self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self._behind = False
         self._held: collections.deque[tuple[int, Command | Word]] = collections.deque()
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
         # A HOME under way (engine/homing.py): answered by its ticket once over.
         self._home_runs = HomeRuns()
+        # The plan changes out and the driver's reports in (engine/relay.py).
+        self._relay = Relay(listener, self._home_runs, self._counters, self._move_counter)
         # Without a robot nothing listens to the plan: the engine then builds
         # no event at all unless a trace asks for them.
-        engine_listener = self._on_event if robot else listener
+        engine_listener = self._relay.on_event if robot else listener
         self.engine = Engine(arm, now_ns + lead_ns, listener=engine_listener)
 
     # -- facts -------------------------------------------------------------------
@@ -212,7 +197,7 @@ class Session:
     def shift_ns(self) -> int:
         """How far the engine's time line lags the caller's plus the lead: the
         sum of every late set's delay."""
-        return self._shift_ns
+        return self._relay.shift_ns
 
     @property
     def behind(self) -> bool:
@@ -234,41 +219,39 @@ class Session:
     def unpaired(self) -> int:
         """Runs over on one side only (the engine's or the driver's): the
         ledger's size, a few per motor at most."""
-        return len(self._ledger)
+        return self._relay.unpaired
 
     def engine_ns(self, now_ns: int) -> int:
         """The instant on the engine's time line of the caller's ``now_ns``."""
-        return now_ns + self.lead_ns - self._shift_ns
+        return now_ns + self.lead_ns - self._relay.shift_ns
 
     def next_timer_ns(self) -> int | None:
         """When to call ``handle_timer`` next, on the caller's clock: at once
         (the last time given) while catching up, while lines are held or plan
         changes wait; one lead before the engine's next deadline otherwise."""
-        if self._behind or self._held or self._changes:
+        if self._behind or self._held or self._relay.pending:
             return self._now_ns
         if self._home_runs.due:
             return self._now_ns
         deadline = self.engine.next_deadline()
         if deadline is None:
             return None
-        return deadline - self.lead_ns + self._shift_ns
+        return deadline - self.lead_ns + self._relay.shift_ns
 
     # -- what the caller takes ------------------------------------------------------
 
     @property
     def pending(self) -> bool:
         """Whether plan changes wait to be taken."""
-        return bool(self._changes)
+        return self._relay.pending
 
     def take_changes(self) -> list[PlanChange]:
         """The plan changes made since the last call, in order, in driver time."""
-        changes, self._changes = self._changes, []
-        return changes
+        return self._relay.take_changes()
 
     def take_corrections(self) -> list[Correction]:
         """The counter corrections made since the last call (for the log)."""
-        corrections, self._corrections = self._corrections, []
-        return corrections
+        return self._relay.take_corrections()
 
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call (for the log)."""
@@ -366,18 +349,7 @@ class Session:
 
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
-        for item in done:
-            known, estimate = self._counters.done(item.run_id)
-            if estimate is not None and known is not None:
-                # Its own report after the session estimated it (it was silent):
-                # the counter moves from the estimate to what it says.
-                if item.steps != estimate:
-                    self._correct(Correction(known[0], estimate, item.steps, expected=True))
-            else:
-                self._correct(self._ledger.driver_final(item))
-            self._halted.discard(item.run_id)
-            self._counters.mark(item)
-            self._home_runs.done(item)
+        self._relay.driver_done(done)
 
     def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver has said nothing for too long (its step process may be
@@ -387,7 +359,7 @@ class Session:
         its motor uncertain by an unknown amount, until it reports (its
         counts then replace these) or is found gone (``robot_lost``)."""
         self.robot_fault(why, now_ns)
-        self._counters.silent(progress, self._ledger, self._correct)
+        self._relay.silent(progress)
 
     def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver is gone for good (its step process died or was killed at
@@ -398,7 +370,7 @@ class Session:
         steps due by ``now_ns``. Without ``progress`` the plan's count stands,
         with no bound."""
         self.robot_fault(why, now_ns)
-        self.driver_done(self._counters.lost(progress, now_ns, self._ledger))
+        self._relay.lost(progress, now_ns)
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -560,13 +532,13 @@ class Session:
         line shifts by the lateness (decisions.md 3, "No burst, ever").
         """
         engine = self.engine
-        target = self._now_ns + self.lead_ns - self._shift_ns  # engine_ns(now)
+        target = self._now_ns + self.lead_ns - self._relay.shift_ns  # engine_ns(now)
         target = max(target, engine.now_ns)
         if self._robot:
             over = engine.set_over_ns()
             if over is not None and over < target - self.lead_ns:
                 late = target - over
-                self._shift_ns += late
+                self._relay.shift_ns += late
                 self._unreported_shift_ns += late
                 target = over
         reached = engine.advance(target, max_sets=self._sets_per_turn)
@@ -630,71 +602,13 @@ class Session:
 
     def _expect_halt(self) -> None:
         """``Halt`` to the driver; the runs it cuts short are expected to differ."""
-        if not self._robot:
-            return
-        self._changes.append(Halt())
-        self._halted.update(run.run_id for run in self.engine.live_runs())
+        if self._robot:
+            self._relay.halt(self.engine.live_runs())
 
-    def _on_event(self, event: Event) -> None:
-        if self._listener is not None:
-            self._listener(event)
-        if isinstance(event, InstructionStarted):
-            run = event.run
-            if run is not None and run.motion is None:  # a ramped run: _on_ramp
-                to_switch = self._home_runs.started(run)
-                self._counters.sent(run, self._shift_ns)
-                if self._shift_ns:
-                    run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
-                if to_switch:
-                    self._changes.append(RunStarted(run, to_switch=True))
-                else:
-                    self._changes.append(RunStarted(run))
-        elif isinstance(event, InstructionStopped) and event.run is not None:
-            run = event.run
-            planned = event.steps
-            if event.why is not StopReason.ENDED:  # a run that ends by itself needs no cut
-                at_ns = event.t_ns + self._shift_ns
-                self._changes.append(RunCut(run.run_id, run.motor, planned, at_ns))
-            self._correct(self._ledger.engine_final(run, planned))
-        elif isinstance(event, CountersReset):
-            self._reset_ns = event.t_ns
-        elif isinstance(event, RampRunStarted | RampRunOver):
-            self._on_ramp(event)
-
-    def _on_ramp(self, event: RampRunStarted | RampRunOver) -> None:
-        """A ramped motor's runs are its motion's, not its instructions'
-        (decisions.md 8): each is announced, and cut or ended, on its own."""
-        run = event.run
-        if isinstance(event, RampRunStarted):
-            shift = self._shift_ns
-            self._counters.sent(run, shift)
-            if shift:
-                motion = run.motion
-                assert motion is not None
-                run = dataclasses.replace(
-                    run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
-                )
-            if self._home_runs.started(run):
-                self._changes.append(RunStarted(run, to_switch=True))
-            else:
-                self._changes.append(RunStarted(run))
-            return
-        if event.cut:
-            at_ns = event.t_ns + self._shift_ns
-            self._changes.append(RunCut(run.run_id, run.motor, event.steps, at_ns))
-        self._correct(self._ledger.engine_final(run, event.steps))
-
-    def _correct(self, correction: Correction | None) -> None:
-        if correction is None:
-            return
-        if correction.run_id in self._halted or self._home_runs.to_switch(correction.run_id):
-            # Told to stop at once, or cut by the driver at the switch: no news.
-            correction = dataclasses.replace(correction, expected=True)
-        delta = correction.counted_delta(self._reset_ns)
-        sign = correction.run.direction  # the position follows every step, since a C!! too
-        self.engine.correct(correction.motor, sign * delta, sign * correction.delta)
+    def _move_counter(self, motor: Motor, counted: int, moved: int) -> None:
+        """A correction (engine/relay.py): the counter moves, and the queued tail with it."""
+        self.engine.correct(motor, counted, moved)
         self._tail = None
-        self._corrections.append(correction)
 
 
 __all__ = ["HELD_PER_TURN", "REINITIALISING", "SETS_PER_TURN", "Session", "Uncertain"]
