@@ -82,9 +82,9 @@ from halfstep.engine.outcomes import (
 )
 from halfstep.engine.plan import PlanChange, RunDone
 from halfstep.engine.rates import StepRateLimit
+from halfstep.engine.reading import read_line
 from halfstep.engine.relay import Relay
 from halfstep.engine.uncertainty import Counters, Uncertain
-from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
@@ -98,16 +98,13 @@ from halfstep.protocol.model import (
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
 from halfstep.protocol.words import (
-    WORD_INITIALS,
     WORDS,
     HomeHere,
     HomeSwitch,
     Word,
     command_of,
-    word_of,
 )
 
-_WORD_INITIALS = (*WORD_INITIALS, *(c.encode() for c in WORD_INITIALS))
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
 NO_SWITCHES_HERE = Error(
     "homing on switches needs a robot with switches (serve); here there is none: "
@@ -277,19 +274,15 @@ class Session:
     def line(self, line: bytes | str | Overlong, now_ns: int) -> Outcome:
         """Parse one client line and apply it at the instant it takes effect."""
         self._now_ns = max(self._now_ns, now_ns)
-        if not isinstance(line, Overlong) and line[:1] in _WORD_INITIALS:
-            word = word_of(line.decode("latin-1") if isinstance(line, bytes) else line)
-            if word is not None:
-                return self._word(word)
-        command = self._parse(line)
-        if isinstance(command, Error):
+        read = read_line(line, self.engine.arm)  # engine/reading.py
+        if isinstance(read, Error):
             if not self._behind:
                 self._behind = not self._advance()
-            return Rejected(command, None)
-        if self._behind or self._held:
-            return self.command(command, now_ns)
-        outcome = self._try(command)  # the usual path: nothing waits
-        return self._hold(command) if outcome is None else outcome
+            return Rejected(read, None)
+        if self._behind or self._held:  # a server word waits its turn like any line
+            return self._hold(read) if isinstance(read, WORDS) else self.command(read, now_ns)
+        outcome = self._try(read)  # the usual path: nothing waits
+        return self._hold(read) if outcome is None else outcome
 
     def command(self, command: Command, now_ns: int) -> Outcome:
         """Apply one parsed command (from ``protocol.parse`` for this arm)."""
@@ -450,17 +443,6 @@ class Session:
         self._tail = tail
         return Accepted(reply, command)
 
-    def _word(self, word: Word | Error) -> Outcome:
-        """A server word (protocol/words.py): in its turn, like any line."""
-        if isinstance(word, Error):
-            if not self._behind:
-                self._behind = not self._advance()
-            return Rejected(word, None)
-        if self._behind or self._held:
-            return self._hold(word)
-        outcome = self._try(word)
-        return self._hold(word) if outcome is None else outcome
-
     def _answer_word(self, word: Word, ticket: int | None) -> Outcome:
         if isinstance(word, HomeSwitch):
             return self._home(word, ticket)
@@ -585,20 +567,6 @@ class Session:
             self._tail = None
             self._behind = False
         self._release(len(self._held))
-
-    def _parse(self, line: bytes | str | Overlong) -> Command | Error:
-        """The line's command, or the ``ERR`` it gets.
-
-        Bytes are read as Latin-1, one character per byte, so every byte
-        outside printable ASCII is reported at its own column.
-        """
-        if isinstance(line, Overlong):
-            return Error(line.message)
-        text = line.decode("latin-1") if isinstance(line, bytes) else line
-        try:
-            return parse(text, self.engine.arm)
-        except ProtocolError as error:
-            return Error(str(error))
 
     def _expect_halt(self) -> None:
         """``Halt`` to the driver; the runs it cuts short are expected to differ."""
