@@ -1,24 +1,19 @@
-"""A session: every line's life, in one pure object (docs/architecture.md).
+"""A session: every line's life, in one pure object (docs/architecture.md, "The session").
 
 How this works. ``Session`` owns the engine and is the one place a line
-becomes an outcome, whoever runs it: ``serve`` and the web panel (through the
-thin asyncio shell, ``realtime/clock.py``), ``simulate``, ``play --dry-run``
-and ``plot``. It has aioquic's shape: the time is passed in, nothing is
-awaited, and it says when it next needs to be woken (``next_timer_ns``; the
-shell calls ``handle_timer`` then).
+becomes an outcome (engine/outcomes.py), whoever runs it: ``serve`` and the
+web panel (through ``realtime/clock.py``), ``simulate``, ``play --dry-run``
+and ``plot``. The time is passed in, nothing is awaited, and it says when it
+next needs to be woken (``next_timer_ns``; the shell calls ``handle_timer``
+then). Beside it: each line read once (engine/reading.py), the step-rate
+limit (engine/rates.py), the driver's side, plan changes out and reports in
+(engine/relay.py), the honest counters (engine/uncertainty.py, decisions.md
+9) and homing (engine/home_runs.py).
 
-- ``line(line, now_ns)`` parses the line once and returns its ``Outcome``:
-  ``Accepted`` (its command and reply), ``Rejected`` (an ``ERR``: nothing
-  changed, docs/protocol.md 1), ``Held`` (a ticket, answered later through
-  ``take_answers``) or ``Waiting`` (``R!!``: the chain is empty and the
-  motors told to halt; the reply is ``reinit_done``'s, once the robot has
-  re-initialised).
-- Two time lines. ``now_ns`` is the caller's clock (the OS clock in
-  ``serve``, the script's time in ``simulate``). A line that comes at
-  ``now_ns`` takes effect at ``now_ns + lead_ns - shift_ns`` on the engine's
-  time line; what the engine plans leaves for the driver ``shift_ns`` later
-  (``RunStarted``, ``RunCut``), so a plan change reaches the driver one lead
-  before any step it describes is due (docs/server.md, "Timing").
+- Two time lines. A line that comes at the caller's ``now_ns`` takes effect
+  at ``now_ns + lead_ns - shift_ns`` on the engine's; what the engine plans
+  leaves for the driver ``shift_ns`` later, one lead before any step it
+  describes is due (docs/server.md, "Timing").
 - The catch-up. With ``sets_per_turn``, one call ends at most that many sets
   (a chain of sets that take no time could hold the caller for seconds). When
   more are due the engine is *behind*: ``next_timer_ns`` asks to be woken at
@@ -37,18 +32,10 @@ shell calls ``handle_timer`` then).
   its slow-down was sent on the old time line and is cut where the new set
   takes the motor over (late, if the driver was already past it: the ledger
   then corrects the counter); its new runs start on the new one, whole
-  (``ramping.shifted``). ``simulate`` has no
-  robot and no lateness: it shows the ideal timeline.
-- The robot's side. The step-rate limit refuses a set that would ask more
-  half-steps a second than the robot keeps up with; ``driver_done`` pairs the
-  driver's reports with the engine's counts (the ``Ledger``) and corrects a
-  counter that differs; a fault refuses motion until ``R!!``.
-- Honest counters (decisions.md 9). A driver that cannot say exactly how many
-  steps a run made (``RunDone.error_bound``) marks its motor's position
-  uncertain, with the bound; so does a driver that is gone (``robot_lost``:
-  a dead or killed step process), whose runs are counted no further than it
-  last reported, plus what it may have made since. ``HOME HERE`` clears the
-  mark; ``STATUS`` shows it, ``take_uncertain`` gives it to the log.
+  (``ramping.shifted``). ``simulate`` has no robot and no lateness: it shows
+  the ideal timeline.
+- A fault refuses motion until ``R!!``; so does an ``R!!`` under way, until
+  the robot has re-initialised (``reinit_done``).
 
 Invariants:
 - every line is parsed once; a line the engine takes is applied once, after
@@ -97,13 +84,7 @@ from halfstep.protocol.model import (
 )
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
-from halfstep.protocol.words import (
-    WORDS,
-    HomeHere,
-    HomeSwitch,
-    Word,
-    command_of,
-)
+from halfstep.protocol.words import WORDS, HomeHere, HomeSwitch, Word, command_of
 
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
 NO_SWITCHES_HERE = Error(
@@ -119,9 +100,6 @@ SETS_PER_TURN = 64
 # Held lines applied in one ``handle_timer`` once the engine has caught up;
 # the rest follow at the next (a call must stay short, like a catch-up turn).
 HELD_PER_TURN = 64
-
-
-# -- the session -------------------------------------------------------------------
 
 
 class Session:
