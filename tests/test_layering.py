@@ -143,10 +143,16 @@ def pure_modules() -> list[str]:
     return [name for name in source_modules() if name.startswith(PURE_PACKAGES)]
 
 
+# The modules beside the Session (docs/architecture.md, "The session"): pure
+# like it, and none of them loaded by a driver, which gets the plan only.
+SESSION_PARTS = ("outcomes", "reading", "rates", "relay")
+
+
 def test_importing_the_pure_packages_loads_no_io_modules() -> None:
     modules = pure_modules()
     before, after = loaded_by(*modules)
-    assert {"halfstep.engine.session", "halfstep.protocol.parser"} <= set(modules) <= after
+    session = {"halfstep.engine.session", *(f"halfstep.engine.{m}" for m in SESSION_PARTS)}
+    assert {*session, "halfstep.protocol.parser"} <= set(modules) <= after
     assert sorted((after - before) & set(NOT_LOADED)) == []
 
 
@@ -156,7 +162,12 @@ def test_importing_the_pure_packages_loads_no_io_modules() -> None:
         # A driver gets the plan, not the engine that makes it.
         (
             ("halfstep.robots.klipper.driver", "halfstep.robots.gpio.driver", "halfstep.robots"),
-            ("halfstep.engine.engine", "halfstep.engine.session", "halfstep.realtime"),
+            (
+                "halfstep.engine.engine",
+                "halfstep.engine.session",
+                *(f"halfstep.engine.{m}" for m in SESSION_PARTS),
+                "halfstep.realtime",
+            ),
         ),
         # The web looks through the read API, and needs nothing of the
         # real-time shell: it catches StepClockStopped from halfstep.errors.
