@@ -12,21 +12,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
-from halfstep.engine.engine import Engine
-from halfstep.engine.plan import Run
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.model import (
-    MOTORS,
-    Action,
-    ChainModifier,
-    Instruction,
-    InstructionSet,
-    Motor,
-    Rotation,
-    Unit,
-)
+from halfstep.protocol.model import MOTORS, Action, Rotation, Unit
 from halfstep.protocol.replies import Error
+
+if TYPE_CHECKING:  # names for the annotations only
+    from halfstep.engine.engine import Engine
+    from halfstep.engine.plan import Run
+    from halfstep.protocol.model import ChainModifier, Instruction, InstructionSet, Motor
 
 
 class StepRateLimit:
