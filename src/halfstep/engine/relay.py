@@ -3,22 +3,22 @@
 How this works. ``Session`` (engine/session.py) owns one ``Relay`` and, with
 a robot, makes it the engine's listener. It turns the engine's events into
 the ``PlanChange``s the driver is sent (``take_changes``), on the driver's
-time line: ``shift_ns`` (the session's, the sum of every late set's delay)
-after the engine's. A ramped motor's runs are its motion's, not its
-instructions' (decisions.md 8): each is announced, and cut or ended, on its
-own. Each run's end in the engine is paired in the ``Ledger`` with the
-driver's ``RunDone`` (``driver_done``), and a count that differs moves the
-counter through ``move`` (``correct``): expected after a ``Halt`` (``halt``)
-or a cut at a homing switch, news otherwise (``take_corrections``, for the
-log). It is apart from the session because it is the one translation
-between the engine's plan and the driver's, both ways, and decides nothing
-about a line.
+time line: ``shift_ns`` after the engine's (the sum of every late set's
+delay, which the session adds to as it advances). A ramped motor's runs are
+its motion's, not its instructions' (decisions.md 8): each is announced,
+and cut or ended, on its own. Each run's end in the engine is paired in the
+``Ledger`` with the driver's ``RunDone`` (``driver_done``), and a count that
+differs moves the counter through ``move`` (``correct``): expected after a
+``Halt`` (``halt``) or a cut at a homing switch, news otherwise
+(``take_corrections``, for the log). It is apart from the session because
+it is the one translation between the engine's plan and the driver's, both
+ways, and decides nothing about a line.
 
 Invariants:
 - every plan change is on the driver's time line: the engine's instants
   plus the shift in force when the change is made;
-- a counter moves only by a correction: of a run both sides have ended (the
-  ledger's), or of a silent driver's estimate (engine/uncertainty.py).
+- it moves a counter only by a correction: of a run both sides have ended
+  (the ledger's), or of a silent driver's estimate (engine/uncertainty.py).
 
 Pure: no I/O, no clock; the instants come with the events.
 """
