@@ -164,6 +164,8 @@ def test_importing_the_pure_packages_loads_no_io_modules() -> None:
             ("halfstep.robots.klipper.driver", "halfstep.robots.gpio.driver", "halfstep.robots"),
             (
                 "halfstep.engine.engine",
+                "halfstep.engine.chain",
+                "halfstep.engine.motions",
                 "halfstep.engine.session",
                 *(f"halfstep.engine.{m}" for m in SESSION_PARTS),
                 "halfstep.realtime",
@@ -173,7 +175,13 @@ def test_importing_the_pure_packages_loads_no_io_modules() -> None:
         # real-time shell: it catches StepClockStopped from halfstep.errors.
         (
             ("halfstep.web", "halfstep.web.ws", "halfstep.web.stream", "halfstep.web.status"),
-            ("halfstep.engine.engine", "halfstep.engine.session", "halfstep.realtime"),
+            (
+                "halfstep.engine.engine",
+                "halfstep.engine.chain",
+                "halfstep.engine.motions",
+                "halfstep.engine.session",
+                "halfstep.realtime",
+            ),
         ),
         # So does the MQTT bridge.
         (

@@ -111,6 +111,36 @@ class SwitchedDriver(Protocol):
 
 
 @runtime_checkable
+class BatchDriver(Protocol):
+    """A ``StepDriver`` that makes several motors' half-steps in one write
+    (GPIO lines: one request's ``set_values`` for all their lines).
+
+    The ``StepTimer`` calls ``step_batch`` instead of ``step``: with every
+    step due at a wake-up (a ramp's speed-up from rest makes the motors
+    started together step at the very same instants), so the last of them is
+    not later than the first by the other writes. Between wake-ups it tells
+    the driver what the next one will be (``prepare_batch``), so the work of
+    choosing the lines is done before the steps are due, not after.
+    """
+
+    def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """The next ``step_batch`` is likely to be given this very list:
+        choose its lines now. A hint only: any other call of the driver
+        (``step``, ``idle``, ``reinit``...) forgets it. Never writes."""
+        ...
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        """Make each ``(motor, direction, due_ns)`` half-step now, together.
+
+        Each motor appears once at most. Every step is made as ``step`` would
+        make it (a STEP/DIR driver's DIR set before its STEP edge, its pulse
+        width kept). If it raises ``RobotError``, which of the steps were
+        made is not known.
+        """
+        ...
+
+
+@runtime_checkable
 class Progress(Protocol):
     """A robot that can say, at any time, how many steps each of its runs not
     over yet has made (``StepTimer``): its step process reports it with each
