@@ -27,7 +27,8 @@ from halfstep.robots.klipper.codec import (
     Message,
     encode_message,
 )
-from halfstep.robots.klipper.serialport import open_failure
+from halfstep.robots.klipper.report import Reports
+from halfstep.robots.klipper.serialport import open_failure, read_port
 from halfstep.robots.klipper.transport import Transport
 
 OPEN_SAMPLES = 8  # get_clock round trips at open
@@ -66,7 +67,7 @@ class BoardLink:
         self._transport = Transport()
         self._dictionary: Dictionary | None = None
         self._sync = ClockSync(16_000_000)
-        self._fault: str | None = None
+        self.reports = Reports()  # the runs over and the fault, for the driver to hand over
         self._now = -(1 << 62)  # the clock may start anywhere, even below 0
         self._answers: list[Message] = []
         self._out = bytearray()
@@ -139,24 +140,13 @@ class BoardLink:
     def _read(self, now: int) -> None:
         while self._fd is not None:
             try:
-                data = os.read(self._fd, 4096)
-            except (BlockingIOError, InterruptedError):
-                return
+                data = read_port(self._fd)
             except OSError as error:
                 self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
+            if data is None:
+                return
             if not data:
-                # A raw tty reads nothing when there is nothing; a port that is
-                # gone is readable (hung up) and still reads nothing.
-                if not select.select([self._fd], [], [], 0)[0]:
-                    return
-                try:
-                    data = os.read(self._fd, 4096)
-                except (BlockingIOError, InterruptedError):
-                    return
-                except OSError as error:
-                    self._lost(f"cannot read {self.settings.serial}: {error.strerror or error}")
-                if not data:
-                    self._lost(f"the serial port {self.settings.serial} closed")
+                self._lost(f"the serial port {self.settings.serial} closed")
             self.bytes_read += len(data)
             # Stamped after the read: the bytes were here by then (a stamp from
             # before it makes a round trip look shorter than it was).
@@ -172,7 +162,7 @@ class BoardLink:
                     self._on_message(message, now)
 
     def _lost(self, why: str) -> NoReturn:
-        self._fault = "port"
+        self.reports.fault = "port"
         self.close()
         raise RobotError(why)
 
@@ -210,7 +200,7 @@ class BoardLink:
         self._dictionary = None
         self._out.clear()
         self._answers.clear()
-        self._fault = None
+        self.reports.clear()
         timeout_s = self.settings.connect_timeout_ns / 1e9
         # The Mega resets when its port opens: the transport's probe is resent
         # until the firmware is up and answers it.
