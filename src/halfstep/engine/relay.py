@@ -28,16 +28,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Iterable, Mapping
 
+from halfstep.engine import events
 from halfstep.engine.engine import Listener
-from halfstep.engine.events import (
-    CountersReset,
-    Event,
-    InstructionStarted,
-    InstructionStopped,
-    RampRunOver,
-    RampRunStarted,
-    StopReason,
-)
 from halfstep.engine.home_runs import HomeRuns
 from halfstep.engine.ledger import Correction, Ledger
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
@@ -91,10 +83,10 @@ class Relay:
         self._changes.append(Halt())
         self._halted.update(run.run_id for run in live)
 
-    def on_event(self, event: Event) -> None:
+    def on_event(self, event: events.Event) -> None:
         if self._listener is not None:
             self._listener(event)
-        if isinstance(event, InstructionStarted):
+        if isinstance(event, events.InstructionStarted):
             run = event.run
             if run is not None and run.motion is None:  # a ramped run: _on_ramp
                 to_switch = self._home_runs.started(run)
@@ -102,21 +94,21 @@ class Relay:
                 if self.shift_ns:
                     run = dataclasses.replace(run, first_ns=run.first_ns + self.shift_ns)
                 self._changes.append(RunStarted(run, to_switch=to_switch))
-        elif isinstance(event, InstructionStopped) and event.run is not None:
+        elif isinstance(event, events.InstructionStopped) and event.run is not None:
             run = event.run
             planned = event.steps
-            if event.why is not StopReason.ENDED:  # a run that ends by itself needs no cut
+            if event.why is not events.StopReason.ENDED:  # a run that ends by itself needs no cut
                 at_ns = event.t_ns + self.shift_ns
                 self._changes.append(RunCut(run.run_id, run.motor, planned, at_ns))
             self.correct(self._ledger.engine_final(run, planned))
-        elif isinstance(event, CountersReset):
+        elif isinstance(event, events.CountersReset):
             self._reset_ns = event.t_ns
-        elif isinstance(event, RampRunStarted | RampRunOver):
+        elif isinstance(event, events.RampRunStarted | events.RampRunOver):
             self._on_ramp(event)
 
-    def _on_ramp(self, event: RampRunStarted | RampRunOver) -> None:
+    def _on_ramp(self, event: events.RampRunStarted | events.RampRunOver) -> None:
         run = event.run
-        if isinstance(event, RampRunStarted):
+        if isinstance(event, events.RampRunStarted):
             shift = self.shift_ns
             self._counters.sent(run, shift)
             if shift:
