@@ -143,10 +143,16 @@ def pure_modules() -> list[str]:
     return [name for name in source_modules() if name.startswith(PURE_PACKAGES)]
 
 
+# The modules beside the Session (docs/architecture.md, "The session"): pure
+# like it, and none of them loaded by a driver, which gets the plan only.
+SESSION_PARTS = ("outcomes", "reading", "rates", "relay")
+
+
 def test_importing_the_pure_packages_loads_no_io_modules() -> None:
     modules = pure_modules()
     before, after = loaded_by(*modules)
-    assert {"halfstep.engine.session", "halfstep.protocol.parser"} <= set(modules) <= after
+    session = {"halfstep.engine.session", *(f"halfstep.engine.{m}" for m in SESSION_PARTS)}
+    assert {*session, "halfstep.protocol.parser"} <= set(modules) <= after
     assert sorted((after - before) & set(NOT_LOADED)) == []
 
 
@@ -161,6 +167,7 @@ def test_importing_the_pure_packages_loads_no_io_modules() -> None:
                 "halfstep.engine.chain",
                 "halfstep.engine.motions",
                 "halfstep.engine.session",
+                *(f"halfstep.engine.{m}" for m in SESSION_PARTS),
                 "halfstep.realtime",
             ),
         ),

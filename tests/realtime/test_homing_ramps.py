@@ -14,7 +14,7 @@ import pytest
 
 from halfstep.config import parse_config
 from halfstep.config.sim import SimSettings
-from halfstep.engine.session import Held
+from halfstep.engine.outcomes import Held
 from halfstep.protocol.replies import OK, Error, Reply, Status
 from realtime.rig import MS, Rig
 

@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from halfstep.cli.simulate import HOME_WAIT_NS, ScriptLine, run_script
 from halfstep.config import Config, parse_config
 from halfstep.config.sim import SimSettings
-from halfstep.engine.session import Held
+from halfstep.engine.outcomes import Held
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec, MotorSpec
 from halfstep.protocol.replies import OK, format_reply
 from halfstep.protocol.words import HomeSwitch, word_of

@@ -1,8 +1,11 @@
-"""The step rate a command asks for, beside the limit a robot declares.
+"""The step-rate limit: the step rate a command asks for, beside the one a robot declares.
 
 The ``Session`` refuses a set that would ask more half-steps a second than
-the robot keeps up with (``ERR too fast``); these are its exact sums.
-Engine-internal and pure.
+the robot keeps up with (``ERR too fast``). Its ``StepRateLimit`` owns that
+check (which motors count, at what interval, its wording), and the
+functions below are its exact sums. It is apart from the session because
+it is one question with its own arithmetic, asked of the engine as it
+stands before a chain modifier is taken. Engine-internal and pure.
 
 A set does not always run alone: with ramps (decisions.md 8) a motor is
 never stopped dead by the chain, so a set that starts at once (a cancel's,
@@ -15,10 +18,54 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
-from halfstep.engine.plan import Run
 from halfstep.protocol.arm import ArmSpec
-from halfstep.protocol.model import MOTORS, Instruction, InstructionSet, Motor, Rotation, Unit
+from halfstep.protocol.model import MOTORS, Action, Rotation, Unit
+from halfstep.protocol.replies import Error
+
+if TYPE_CHECKING:  # names for the annotations only
+    from halfstep.engine.engine import Engine
+    from halfstep.engine.plan import Run
+    from halfstep.protocol.model import ChainModifier, Instruction, InstructionSet, Motor
+
+
+class StepRateLimit:
+    """The limit a robot declares (``None``: none), checked on each chain
+    modifier before the engine takes it."""
+
+    def __init__(self, arm: ArmSpec, limit: int | None) -> None:
+        self.limit = limit
+        # When every motor at its fastest fits the limit (the usual case: 6,000
+        # of 100,000 half-steps a second), no line can break it: no check.
+        self._checked = limit is not None and arm_rate(arm) > limit
+
+    def refusal(self, engine: Engine, command: ChainModifier) -> Error | None:
+        """The ``ERR too fast`` of ``command`` taken now, ``None`` if it fits."""
+        limit = self.limit
+        if limit is None or not self._checked:
+            return None
+        intervals = set_intervals(command.instruction_set, engine.arm)
+        if not intervals:
+            return None  # a set that moves nothing (a stop) only slows motors down
+        if command.action is Action.MERGE and not engine.idle:
+            taken = {m for i in command.instruction_set.instructions for m in i.motors}
+            for run in engine.plan():
+                if run is None:
+                    continue
+                if run.motor not in taken:
+                    intervals.append(run.interval_ns)
+                elif engine.motion(run.motor):
+                    # A ramped motor taken over goes on from the speed it has
+                    # (decisions.md 8: it slows to rest from it, or changes
+                    # speed at A): counted at the faster of that and its new rate.
+                    intervals = with_slowing(intervals, command.instruction_set, engine.arm, [run])
+        elif command.action is Action.CANCEL or engine.idle:
+            # It starts now, beside the ramped motors still slowing to rest.
+            slowing = [r for r in engine.plan() if r is not None and engine.motion(r.motor)]
+            intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
+        rate = rate_over(intervals, limit)
+        return None if rate is None else _too_fast_error(rate, limit)
 
 
 def _moves(instruction_rotation: Rotation, unit: Unit, value: object) -> bool:
@@ -90,4 +137,19 @@ def rate_over(intervals: Sequence[int], limit: int) -> Fraction | None:
     return rate if rate > limit else None
 
 
-__all__ = ["arm_rate", "instruction_interval", "rate_over", "set_intervals", "with_slowing"]
+def _too_fast_error(rate: Fraction, limit: int) -> Error:
+    return Error(
+        f"too fast: this would make {float(rate):,.0f} half-steps a second in all; "
+        f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
+        "period, or move fewer motors at once)"
+    )
+
+
+__all__ = [
+    "StepRateLimit",
+    "arm_rate",
+    "instruction_interval",
+    "rate_over",
+    "set_intervals",
+    "with_slowing",
+]

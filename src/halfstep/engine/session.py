@@ -1,24 +1,19 @@
-"""A session: every line's life, in one pure object (docs/architecture.md).
+"""A session: every line's life, in one pure object (docs/architecture.md, "The session").
 
 How this works. ``Session`` owns the engine and is the one place a line
-becomes an outcome, whoever runs it: ``serve`` and the web panel (through the
-thin asyncio shell, ``realtime/clock.py``), ``simulate``, ``play --dry-run``
-and ``plot``. It has aioquic's shape: the time is passed in, nothing is
-awaited, and it says when it next needs to be woken (``next_timer_ns``; the
-shell calls ``handle_timer`` then).
+becomes an outcome (engine/outcomes.py), whoever runs it: ``serve`` and the
+web panel (through ``realtime/clock.py``), ``simulate``, ``play --dry-run``
+and ``plot``. The time is passed in, nothing is awaited, and it says when it
+next needs to be woken (``next_timer_ns``; the shell calls ``handle_timer``
+then). Beside it: each line read once (engine/reading.py), the step-rate
+limit (engine/rates.py), the driver's side, plan changes out and reports in
+(engine/relay.py), the honest counters (engine/uncertainty.py, decisions.md
+9) and homing (engine/home_runs.py).
 
-- ``line(line, now_ns)`` parses the line once and returns its ``Outcome``:
-  ``Accepted`` (its command and reply), ``Rejected`` (an ``ERR``: nothing
-  changed, docs/protocol.md 1), ``Held`` (a ticket, answered later through
-  ``take_answers``) or ``Waiting`` (``R!!``: the chain is empty and the
-  motors told to halt; the reply is ``reinit_done``'s, once the robot has
-  re-initialised).
-- Two time lines. ``now_ns`` is the caller's clock (the OS clock in
-  ``serve``, the script's time in ``simulate``). A line that comes at
-  ``now_ns`` takes effect at ``now_ns + lead_ns - shift_ns`` on the engine's
-  time line; what the engine plans leaves for the driver ``shift_ns`` later
-  (``RunStarted``, ``RunCut``), so a plan change reaches the driver one lead
-  before any step it describes is due (docs/server.md, "Timing").
+- Two time lines. A line that comes at the caller's ``now_ns`` takes effect
+  at ``now_ns + lead_ns - shift_ns`` on the engine's; what the engine plans
+  leaves for the driver ``shift_ns`` later, one lead before any step it
+  describes is due (docs/server.md, "Timing").
 - The catch-up. With ``sets_per_turn``, one call ends at most that many sets
   (a chain of sets that take no time could hold the caller for seconds). When
   more are due the engine is *behind*: ``next_timer_ns`` asks to be woken at
@@ -37,18 +32,10 @@ shell calls ``handle_timer`` then).
   its slow-down was sent on the old time line and is cut where the new set
   takes the motor over (late, if the driver was already past it: the ledger
   then corrects the counter); its new runs start on the new one, whole
-  (``ramping.shifted``). ``simulate`` has no
-  robot and no lateness: it shows the ideal timeline.
-- The robot's side. The step-rate limit refuses a set that would ask more
-  half-steps a second than the robot keeps up with; ``driver_done`` pairs the
-  driver's reports with the engine's counts (the ``Ledger``) and corrects a
-  counter that differs; a fault refuses motion until ``R!!``.
-- Honest counters (decisions.md 9). A driver that cannot say exactly how many
-  steps a run made (``RunDone.error_bound``) marks its motor's position
-  uncertain, with the bound; so does a driver that is gone (``robot_lost``:
-  a dead or killed step process), whose runs are counted no further than it
-  last reported, plus what it may have made since. ``HOME HERE`` clears the
-  mark; ``STATUS`` shows it, ``take_uncertain`` gives it to the log.
+  (``ramping.shifted``). ``simulate`` has no robot and no lateness: it shows
+  the ideal timeline.
+- A fault refuses motion until ``R!!``; so does an ``R!!`` under way, until
+  the robot has re-initialised (``reinit_done``).
 
 Invariants:
 - every line is parsed once; a line the engine takes is applied once, after
@@ -63,42 +50,32 @@ Time is passed in: this module reads no clock and can be tested exactly.
 from __future__ import annotations
 
 import collections
-import dataclasses
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from fractions import Fraction
 
 from halfstep.engine import words
 from halfstep.engine.engine import Engine, Listener
-from halfstep.engine.events import (
-    CountersReset,
-    Event,
-    InstructionStarted,
-    InstructionStopped,
-    RampRunOver,
-    RampRunStarted,
-    StopReason,
-)
 from halfstep.engine.home_runs import HomeRuns
 from halfstep.engine.homing import HOMING_IN_PROGRESS, is_stop
-from halfstep.engine.ledger import Correction, Ledger
+from halfstep.engine.ledger import Correction
 from halfstep.engine.limits import LimitStop, Tail, chain_error
-from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
-from halfstep.engine.ramping import shifted
-from halfstep.engine.rates import (
-    arm_rate,
-    instruction_interval,
-    rate_over,
-    set_intervals,
-    with_slowing,
+from halfstep.engine.outcomes import (
+    Accepted,
+    Answered,
+    Held,
+    Outcome,
+    Rejected,
+    Waiting,
+    empties_chain,
 )
+from halfstep.engine.plan import PlanChange, RunDone
+from halfstep.engine.rates import StepRateLimit
+from halfstep.engine.reading import read_line
+from halfstep.engine.relay import Relay
 from halfstep.engine.uncertainty import Counters, Uncertain
-from halfstep.errors import ProtocolError
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import (
     MOTORS,
-    Action,
     ChainModifier,
     Command,
     Motor,
@@ -107,17 +84,8 @@ from halfstep.protocol.model import (
 )
 from halfstep.protocol.parser import parse
 from halfstep.protocol.replies import OK, Error, Reply
-from halfstep.protocol.words import (
-    WORD_INITIALS,
-    WORDS,
-    HomeHere,
-    HomeSwitch,
-    Word,
-    command_of,
-    word_of,
-)
+from halfstep.protocol.words import WORDS, HomeHere, HomeSwitch, Word, command_of
 
-_WORD_INITIALS = (*WORD_INITIALS, *(c.encode() for c in WORD_INITIALS))
 REINITIALISING = Error("re-init in progress; wait for the R!! reply")
 NO_SWITCHES_HERE = Error(
     "homing on switches needs a robot with switches (serve); here there is none: "
@@ -132,63 +100,6 @@ SETS_PER_TURN = 64
 # Held lines applied in one ``handle_timer`` once the engine has caught up;
 # the rest follow at the next (a call must stay short, like a catch-up turn).
 HELD_PER_TURN = 64
-
-
-# -- outcomes -------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Accepted:
-    """The engine took the line: ``reply`` is ``OK`` or the counters."""
-
-    reply: Reply
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class Rejected:
-    """An ``ERR``: nothing changed. ``command`` is ``None`` if it did not parse."""
-
-    reply: Error
-    command: Command | None
-
-
-@dataclass(frozen=True, slots=True)
-class Held:
-    """The engine is catching up: the line's outcome comes with ``ticket``
-    from ``take_answers``."""
-
-    ticket: int
-    command: Command | None  # None: a server word (protocol/words.py)
-
-
-@dataclass(frozen=True, slots=True)
-class Waiting:
-    """``R!!`` was applied; its reply waits for the robot (``reinit_done``)."""
-
-    command: Command
-
-
-@dataclass(frozen=True, slots=True)
-class Answered:
-    """A server word answered (``STATUS``, ``HOME HERE``: engine/words.py)."""
-
-    reply: Reply
-    command: None = None
-
-
-Outcome = Accepted | Rejected | Held | Waiting | Answered
-
-
-def empties_chain(command: Command) -> bool:
-    """A cancel (STOP ALL among them) or ``R!!``: a line that drops every set,
-    so it need not wait for them to be worked through."""
-    if isinstance(command, ChainModifier):
-        return command.action is Action.CANCEL
-    return command.kind is SpecialKind.REINIT
-
-
-# -- the session -------------------------------------------------------------------
 
 
 class Session:
@@ -206,38 +117,30 @@ class Session:
         listener: Listener | None = None,
     ) -> None:
         self.lead_ns = lead_ns
-        self._max_rate = max_step_rate
-        # When every motor at its fastest fits the limit (the usual case: 6,000
-        # of 100,000 half-steps a second), no line can break it: no check.
-        self._rate_checked = max_step_rate is not None and arm_rate(arm) > max_step_rate
+        self._rate_limit = StepRateLimit(arm, max_step_rate)
         self._sets_per_turn = sets_per_turn
         self._robot = robot
-        self._listener = listener
-        self._shift_ns = 0
         self._unreported_shift_ns = 0
         self._shifts: list[int] = []
         self._now_ns = now_ns  # the caller's clock, as last given
-        self._changes: list[PlanChange] = []
-        self._ledger = Ledger()
-        self._corrections: list[Correction] = []
         self._fault: str | None = None
         self._reinits = 0  # R!! given to the robot, not yet over
-        self._halted: set[int] = set()  # runs a Halt ended: a correction is expected
         # Runs with the driver, and the uncertain positions (engine/uncertainty.py).
         self._counters = Counters()
         # The end of the chain as queued, for the soft limits (engine/limits.py):
         # known after a checked line, forgotten at anything else that moves it.
         self._tail: Tail | None = None
-        self._reset_ns: int | None = None  # the last C!!: steps due by then count no more
         self._behind = False
         self._held: collections.deque[tuple[int, Command | Word]] = collections.deque()
         self._answers: list[tuple[int, Outcome]] = []
         self._tickets = 0
         # A HOME under way (engine/homing.py): answered by its ticket once over.
         self._home_runs = HomeRuns()
+        # The plan changes out and the driver's reports in (engine/relay.py).
+        self._relay = Relay(listener, self._home_runs, self._counters, self._move_counter)
         # Without a robot nothing listens to the plan: the engine then builds
         # no event at all unless a trace asks for them.
-        engine_listener = self._on_event if robot else listener
+        engine_listener = self._relay.on_event if robot else listener
         self.engine = Engine(arm, now_ns + lead_ns, listener=engine_listener)
 
     # -- facts -------------------------------------------------------------------
@@ -263,13 +166,13 @@ class Session:
 
     @property
     def max_step_rate(self) -> int | None:
-        return self._max_rate
+        return self._rate_limit.limit
 
     @property
     def shift_ns(self) -> int:
         """How far the engine's time line lags the caller's plus the lead: the
         sum of every late set's delay."""
-        return self._shift_ns
+        return self._relay.shift_ns
 
     @property
     def behind(self) -> bool:
@@ -291,41 +194,39 @@ class Session:
     def unpaired(self) -> int:
         """Runs over on one side only (the engine's or the driver's): the
         ledger's size, a few per motor at most."""
-        return len(self._ledger)
+        return self._relay.unpaired
 
     def engine_ns(self, now_ns: int) -> int:
         """The instant on the engine's time line of the caller's ``now_ns``."""
-        return now_ns + self.lead_ns - self._shift_ns
+        return now_ns + self.lead_ns - self._relay.shift_ns
 
     def next_timer_ns(self) -> int | None:
         """When to call ``handle_timer`` next, on the caller's clock: at once
         (the last time given) while catching up, while lines are held or plan
         changes wait; one lead before the engine's next deadline otherwise."""
-        if self._behind or self._held or self._changes:
+        if self._behind or self._held or self._relay.pending:
             return self._now_ns
         if self._home_runs.due:
             return self._now_ns
         deadline = self.engine.next_deadline()
         if deadline is None:
             return None
-        return deadline - self.lead_ns + self._shift_ns
+        return deadline - self.lead_ns + self._relay.shift_ns
 
     # -- what the caller takes ------------------------------------------------------
 
     @property
     def pending(self) -> bool:
         """Whether plan changes wait to be taken."""
-        return bool(self._changes)
+        return self._relay.pending
 
     def take_changes(self) -> list[PlanChange]:
         """The plan changes made since the last call, in order, in driver time."""
-        changes, self._changes = self._changes, []
-        return changes
+        return self._relay.take_changes()
 
     def take_corrections(self) -> list[Correction]:
         """The counter corrections made since the last call (for the log)."""
-        corrections, self._corrections = self._corrections, []
-        return corrections
+        return self._relay.take_corrections()
 
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call (for the log)."""
@@ -351,19 +252,15 @@ class Session:
     def line(self, line: bytes | str | Overlong, now_ns: int) -> Outcome:
         """Parse one client line and apply it at the instant it takes effect."""
         self._now_ns = max(self._now_ns, now_ns)
-        if not isinstance(line, Overlong) and line[:1] in _WORD_INITIALS:
-            word = word_of(line.decode("latin-1") if isinstance(line, bytes) else line)
-            if word is not None:
-                return self._word(word)
-        command = self._parse(line)
-        if isinstance(command, Error):
+        read = read_line(line, self.engine.arm)  # engine/reading.py
+        if isinstance(read, Error):
             if not self._behind:
                 self._behind = not self._advance()
-            return Rejected(command, None)
-        if self._behind or self._held:
-            return self.command(command, now_ns)
-        outcome = self._try(command)  # the usual path: nothing waits
-        return self._hold(command) if outcome is None else outcome
+            return Rejected(read, None)
+        if self._behind or self._held:  # a server word waits its turn like any line
+            return self._hold(read) if isinstance(read, WORDS) else self.command(read, now_ns)
+        outcome = self._try(read)  # the usual path: nothing waits
+        return self._hold(read) if outcome is None else outcome
 
     def command(self, command: Command, now_ns: int) -> Outcome:
         """Apply one parsed command (from ``protocol.parse`` for this arm)."""
@@ -423,18 +320,7 @@ class Session:
 
     def driver_done(self, done: Iterable[RunDone]) -> None:
         """The driver reports runs over, with the steps really made."""
-        for item in done:
-            known, estimate = self._counters.done(item.run_id)
-            if estimate is not None and known is not None:
-                # Its own report after the session estimated it (it was silent):
-                # the counter moves from the estimate to what it says.
-                if item.steps != estimate:
-                    self._correct(Correction(known[0], estimate, item.steps, expected=True))
-            else:
-                self._correct(self._ledger.driver_final(item))
-            self._halted.discard(item.run_id)
-            self._counters.mark(item)
-            self._home_runs.done(item)
+        self._relay.driver_done(done)
 
     def robot_silent(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver has said nothing for too long (its step process may be
@@ -444,7 +330,7 @@ class Session:
         its motor uncertain by an unknown amount, until it reports (its
         counts then replace these) or is found gone (``robot_lost``)."""
         self.robot_fault(why, now_ns)
-        self._counters.silent(progress, self._ledger, self._correct)
+        self._relay.silent(progress)
 
     def robot_lost(self, why: str, progress: Mapping[int, int] | None, now_ns: int) -> None:
         """The driver is gone for good (its step process died or was killed at
@@ -456,7 +342,7 @@ class Session:
         run counts the steps due by then, bounded by as many (a run not yet
         due made none: exact)."""
         self.robot_fault(why, now_ns)
-        self.driver_done(self._counters.lost(progress, now_ns, self._ledger))
+        self._relay.lost(progress, now_ns)
 
     def robot_fault(self, why: str, now_ns: int) -> None:
         """The robot failed: it has stopped every motor; so does the plan."""
@@ -522,7 +408,7 @@ class Session:
             if not is_stop(command):
                 return Rejected(HOMING_IN_PROGRESS, command)
             self._cancel_homing("a stop", slowing=True)
-        refusal = self._too_fast(command)
+        refusal = self._rate_limit.refusal(engine, command)
         if refusal is not None:
             return Rejected(refusal, command)
         tail = None
@@ -535,17 +421,6 @@ class Session:
             return Rejected(reply, command)  # the chain is full
         self._tail = tail
         return Accepted(reply, command)
-
-    def _word(self, word: Word | Error) -> Outcome:
-        """A server word (protocol/words.py): in its turn, like any line."""
-        if isinstance(word, Error):
-            if not self._behind:
-                self._behind = not self._advance()
-            return Rejected(word, None)
-        if self._behind or self._held:
-            return self._hold(word)
-        outcome = self._try(word)
-        return self._hold(word) if outcome is None else outcome
 
     def _answer_word(self, word: Word, ticket: int | None) -> Outcome:
         if isinstance(word, HomeSwitch):
@@ -620,13 +495,13 @@ class Session:
         line shifts by the lateness (decisions.md 3, "No burst, ever").
         """
         engine = self.engine
-        target = self._now_ns + self.lead_ns - self._shift_ns  # engine_ns(now)
+        target = self._now_ns + self.lead_ns - self._relay.shift_ns  # engine_ns(now)
         target = max(target, engine.now_ns)
         if self._robot:
             over = engine.set_over_ns()
             if over is not None and over < target - self.lead_ns:
                 late = target - over
-                self._shift_ns += late
+                self._relay.shift_ns += late
                 self._unreported_shift_ns += late
                 target = over
         reached = engine.advance(target, max_sets=self._sets_per_turn)
@@ -674,150 +549,15 @@ class Session:
             self._behind = False
         self._release(len(self._held))
 
-    def _too_fast(self, command: ChainModifier) -> Error | None:
-        limit = self._max_rate
-        if limit is None or not self._rate_checked:
-            return None
-        engine = self.engine
-        intervals = set_intervals(command.instruction_set, engine.arm)
-        if not intervals:
-            return None  # a set that moves nothing (a stop) only slows motors down
-        if command.action is Action.MERGE and not engine.idle:
-            taken = {m for i in command.instruction_set.instructions for m in i.motors}
-            for run in engine.plan():
-                if run is None:
-                    continue
-                if run.motor not in taken:
-                    intervals.append(run.interval_ns)
-                elif engine.motion(run.motor):
-                    # A ramped motor taken over goes on from the speed it has
-                    # (decisions.md 8: it slows to rest from it, or changes
-                    # speed at A): counted at the faster of that and its new rate.
-                    intervals = _faster(intervals, command, engine.arm, run)
-        elif command.action is Action.CANCEL or engine.idle:
-            # It starts now, beside the ramped motors still slowing to rest.
-            slowing = [r for r in engine.plan() if r is not None and engine.motion(r.motor)]
-            intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
-        rate = rate_over(intervals, limit)
-        return None if rate is None else _too_fast_error(rate, limit)
-
-    def _parse(self, line: bytes | str | Overlong) -> Command | Error:
-        """The line's command, or the ``ERR`` it gets.
-
-        Bytes are read as Latin-1, one character per byte, so every byte
-        outside printable ASCII is reported at its own column.
-        """
-        if isinstance(line, Overlong):
-            return Error(line.message)
-        text = line.decode("latin-1") if isinstance(line, bytes) else line
-        try:
-            return parse(text, self.engine.arm)
-        except ProtocolError as error:
-            return Error(str(error))
-
     def _expect_halt(self) -> None:
         """``Halt`` to the driver; the runs it cuts short are expected to differ."""
-        if not self._robot:
-            return
-        self._changes.append(Halt())
-        self._halted.update(run.run_id for run in self.engine.live_runs())
+        if self._robot:
+            self._relay.halt(self.engine.live_runs())
 
-    def _on_event(self, event: Event) -> None:
-        if self._listener is not None:
-            self._listener(event)
-        if isinstance(event, InstructionStarted):
-            run = event.run
-            if run is not None and run.motion is None:  # a ramped run: _on_ramp
-                to_switch = self._home_runs.started(run)
-                self._counters.sent(run, self._shift_ns)
-                if self._shift_ns:
-                    run = dataclasses.replace(run, first_ns=run.first_ns + self._shift_ns)
-                if to_switch:
-                    self._changes.append(RunStarted(run, to_switch=True))
-                else:
-                    self._changes.append(RunStarted(run))
-        elif isinstance(event, InstructionStopped) and event.run is not None:
-            run = event.run
-            planned = event.steps
-            if event.why is not StopReason.ENDED:  # a run that ends by itself needs no cut
-                at_ns = event.t_ns + self._shift_ns
-                self._changes.append(RunCut(run.run_id, run.motor, planned, at_ns))
-            self._correct(self._ledger.engine_final(run, planned))
-        elif isinstance(event, CountersReset):
-            self._reset_ns = event.t_ns
-        elif isinstance(event, RampRunStarted | RampRunOver):
-            self._on_ramp(event)
-
-    def _on_ramp(self, event: RampRunStarted | RampRunOver) -> None:
-        """A ramped motor's runs are its motion's, not its instructions'
-        (decisions.md 8): each is announced, and cut or ended, on its own."""
-        run = event.run
-        if isinstance(event, RampRunStarted):
-            shift = self._shift_ns
-            self._counters.sent(run, shift)
-            if shift:
-                motion = run.motion
-                assert motion is not None
-                run = dataclasses.replace(
-                    run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
-                )
-            if self._home_runs.started(run):
-                self._changes.append(RunStarted(run, to_switch=True))
-            else:
-                self._changes.append(RunStarted(run))
-            return
-        if event.cut:
-            at_ns = event.t_ns + self._shift_ns
-            self._changes.append(RunCut(run.run_id, run.motor, event.steps, at_ns))
-        self._correct(self._ledger.engine_final(run, event.steps))
-
-    def _correct(self, correction: Correction | None) -> None:
-        if correction is None:
-            return
-        if correction.run_id in self._halted or self._home_runs.to_switch(correction.run_id):
-            # Told to stop at once, or cut by the driver at the switch: no news.
-            correction = dataclasses.replace(correction, expected=True)
-        delta = correction.counted_delta(self._reset_ns)
-        sign = correction.run.direction  # the position follows every step, since a C!! too
-        self.engine.correct(correction.motor, sign * delta, sign * correction.delta)
+    def _move_counter(self, motor: Motor, counted: int, moved: int) -> None:
+        """A correction (engine/relay.py): the counter moves, and the queued tail with it."""
+        self.engine.correct(motor, counted, moved)
         self._tail = None
-        self._corrections.append(correction)
 
 
-def _faster(intervals: list[int], command: ChainModifier, arm: ArmSpec, run: Run) -> list[int]:
-    """``intervals`` (the set's, ``set_intervals``) with ``run``'s motor counted
-    at the faster of its new instruction's interval (if it moves) and ``run``'s."""
-    motor = run.motor
-    fastest = run.interval_ns
-    for instruction in command.instruction_set.instructions:
-        if motor in instruction.motors:
-            new = instruction_interval(instruction, motor, arm)
-            if new is not None:
-                intervals.remove(new)  # one of equal intervals is as good as another
-                fastest = min(fastest, new)
-    intervals.append(fastest)
-    return intervals
-
-
-def _too_fast_error(rate: Fraction, limit: int) -> Error:
-    return Error(
-        f"too fast: this would make {float(rate):,.0f} half-steps a second in all; "
-        f"this robot's step clock keeps up with {limit:,} (slow it with a larger "
-        "period, or move fewer motors at once)"
-    )
-
-
-__all__ = [
-    "HELD_PER_TURN",
-    "REINITIALISING",
-    "SETS_PER_TURN",
-    "Accepted",
-    "Answered",
-    "Held",
-    "Outcome",
-    "Rejected",
-    "Session",
-    "Uncertain",
-    "Waiting",
-    "empties_chain",
-]
+__all__ = ["HELD_PER_TURN", "REINITIALISING", "SETS_PER_TURN", "Session", "Uncertain"]
