@@ -76,7 +76,7 @@ from halfstep.engine.ramp_phase import (
     at_rest,
     rate_of,
 )
-from halfstep.engine.ramp_run import RampRun, _run, _StepPlan
+from halfstep.engine.ramp_run import RampRun, _planned, _run, _StepEntry, _StepPlan
 
 # The public names, some of them defined in ramp_phase and ramp_run (the
 # module was split for size; these stay importable from here).
@@ -108,6 +108,33 @@ def _from_rest_start(state: State, direction: int) -> State:
     return State(Fraction(_ceil(state.t)), direction)
 
 
+# ``_from_rest``'s integers that depend on neither ``t0`` nor the count, per
+# ``(P, Q, I)``: ``P I``, ``E``, ``M``, the speed-up's step-time integers, its
+# entry of the step plan, and the cruise's. A bounded memo of plain integers
+# (a motor keeps its A and an arm has few intervals).
+_Constants = tuple[int, int, int, tuple[int, ...], _StepEntry, tuple[int, ...]]
+_CONSTANTS: dict[tuple[int, int, int], _Constants] = {}
+_CONSTANTS_MAX = 512
+
+
+def _constants(pa: int, qa: int, iv: int) -> _Constants:
+    """The count-free integers of ``_from_rest`` for ``a = pa / qa`` and interval ``iv``."""
+    key = (pa, qa, iv)
+    found = _CONSTANTS.get(key)
+    if found is not None:
+        return found
+    piv = pa * iv
+    e = -(-qa // piv)
+    speed_up = (0, 1, 2 * qa, 0, pa, 1)  # isqrt(2 k Q // P)
+    up: _StepEntry = ((qa, 2 * piv * iv), speed_up, (qa, piv))  # ends at Q / (P I)
+    cruise_k = (2 * piv * iv, qa, 2 * piv)  # k I + Q / (2 P I)
+    made = (piv, e, 2 * piv * e - qa, speed_up, up, cruise_k)
+    if len(_CONSTANTS) >= _CONSTANTS_MAX:
+        _CONSTANTS.clear()
+    _CONSTANTS[key] = made
+    return made
+
+
 def _from_rest(
     t0: int, direction: int, count: int | None, interval_ns: int, accel: Fraction
 ) -> RampRun:
@@ -116,9 +143,12 @@ def _from_rest(
     The same motion the general planner (``_pieces_to_rest``, ``keep_rate``)
     makes from rest, each boundary written down as an integer pair and each
     phase's step-time integers given at once, instead of some 60 ``Fraction``
-    operations. With ``a = P / Q`` (half-steps per ns**2) and ``I`` the
-    interval, the speed-up lasts ``Q / (P I)`` ns over ``Q / (2 P I**2)``
-    half-steps, and step k of it is at ``t0 + isqrt(2 k Q // P)``.
+    operations; the step plan counts time from ``t0`` (``ramp_run._planned``),
+    so its integers for a speed-up and a cruise are the same for every move
+    with this A and interval (``_constants``). With ``a = P / Q``
+    (half-steps per ns**2) and ``I`` the interval, the speed-up lasts ``Q /
+    (P I)`` ns over ``Q / (2 P I**2)`` half-steps, and step k of it is at
+    ``t0 + isqrt(2 k Q // P)``.
 
     A trapezoid (``Q <= n P I**2``) rests on n at ``t0 + n I + E``, ``E =
     ceil(Q / (P I))``: its cruise lasts ``n I - E`` ns and its slow-down
@@ -127,112 +157,79 @@ def _from_rest(
     ``2 n / T``, then down at ``2 n P / L``, ``L = P T**2 - 2 n Q``.
     """
     pa, qa, iv = accel.numerator, accel.denominator, interval_ns  # P, Q and I of the docstring
-    piv = pa * iv
-    speed_up = (t0, 1, 2 * qa, 0, pa, 1)  # t0 + isqrt(2 k Q // P)
-    if count is None or count * piv * iv >= qa:  # the rate is reached
-        up_end_u = (qa, 2 * piv * iv)
-        cruise_k = (2 * piv * iv, 2 * piv * t0 + qa, 2 * piv)  # t0 + k I + Q / (2 P I)
-        if count is None:
-            return RampRun._planned(
-                direction,
-                t0,
-                None,
-                None,
-                ((up_end_u, speed_up, (t0 * piv + qa, piv)), (None, cruise_k, None)),
-                (_trapezoid_phases, (t0, None, interval_ns, accel, speed_up, cruise_k, ())),
-            )
-        e = -(-qa // piv)
+    piv, e, m, speed_up, up, cruise_k = _CONSTANTS.get((pa, qa, iv)) or _constants(pa, qa, iv)
+    if count is None:
+        plan = (t0, None, (up, (None, cruise_k, None)), _trapezoid_phases, iv, accel)
+        return _planned(direction, None, plan)
+    if count * piv * iv >= qa:  # the rate is reached: a trapezoid
         cruising = count * iv - e
-        m = 2 * piv * e - qa
-        end = t0 + count * iv + e
-        down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)  # end - ceil(sqrt(2 (n - k) M / P))
-        up_end_t = (t0 * piv + qa, piv)
-        last = ((count, 1), down_k, (end, 1))
-        steps: _StepPlan
-        if cruising == 0:
-            steps = ((up_end_u, speed_up, up_end_t), last)
+        end = count * iv + e
+        last: _StepEntry = ((count, 1), (end, 1, -2 * m, 2 * count * m, pa, -1), (end, 1))
+        if cruising == 0:  # end - ceil(sqrt(2 (n - k) M / P)) from the speed-up's end
+            steps: _StepPlan = (up, last)
         else:
-            cruise_end = ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k)
-            steps = (
-                (up_end_u, speed_up, up_end_t),
-                (*cruise_end, (up_end_t[0] + cruising * piv, piv)),
-                last,
+            cruise: _StepEntry = (
+                (qa + 2 * piv * cruising, 2 * piv * iv),
+                cruise_k,
+                (qa + cruising * piv, piv),
             )
-        return RampRun._planned(
-            direction,
-            t0,
-            count,
-            end,
-            steps,
-            (_trapezoid_phases, (t0, count, interval_ns, accel, speed_up, cruise_k, down_k)),
-        )
+            steps = (up, cruise, last)
+        return _planned(direction, count, (t0, t0 + end, steps, _trapezoid_phases, iv, accel))
     four_nq = 4 * count * qa
     span = math.isqrt(four_nq // pa)
     if span * span * pa != four_nq:
         span += 1
     ell = pa * span * span - 2 * count * qa
-    end = t0 + span
-    down_k = (end, 1, -ell, count * ell, pa * count, -1)  # end - ceil(sqrt((n - k) L / (P n)))
-    peak_u = (2 * count * count * qa, pa * span * span)
-    return RampRun._planned(
-        direction,
-        t0,
-        count,
-        end,
-        (
-            (peak_u, speed_up, (t0 * pa * span + 2 * count * qa, pa * span)),
-            ((count, 1), down_k, (end, 1)),
-        ),
-        (_triangle_phases, (t0, count, span, accel, speed_up, down_k)),
+    # Up to 2 n / T, then down: end - ceil(sqrt((n - k) L / (P n))).
+    steps = (
+        ((2 * count * count * qa, pa * span * span), speed_up, (2 * count * qa, pa * span)),
+        ((count, 1), (span, 1, -ell, count * ell, pa * count, -1), (span, 1)),
     )
+    return _planned(direction, count, (t0, t0 + span, steps, _triangle_phases, span, accel))
 
 
-def _trapezoid_phases(  # noqa: PLR0917
-    t0: int,
-    count: int | None,
-    iv: int,
-    accel: Fraction,
-    speed_up: tuple[int, ...],
-    cruise_k: tuple[int, ...],
-    down_k: tuple[int, ...],
-) -> tuple[Phase, ...]:
+def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
+    """A phase's step-time integers counted from ``t0`` made absolute (``Phase._k``)."""
+    if len(coefficients) == 3:  # (n1 k + n0) // d
+        n1, n0, d = coefficients
+        return (n1, n0 + t0 * d, d)
+    p, q, *rest = coefficients  # (p + sigma root) // q
+    return (p + t0 * q, q, *rest)
+
+
+def _trapezoid_phases(t0: int, count: int | None, iv: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
     pa, qa = accel.numerator, accel.denominator
-    piv = pa * iv
+    piv, e, m, speed_up, _, cruise_k = _constants(pa, qa, iv)
     up_end_t, up_end_u = Fraction(t0 * piv + qa, piv), Fraction(qa, 2 * piv * iv)
     rate = Fraction(1, iv)
-    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=_absolute(speed_up, t0))
+    cruise_abs = _absolute(cruise_k, t0)
     if count is None:
-        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_k))
-    e = -(-qa // piv)
+        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_abs))
     cruising = count * iv - e
-    m = 2 * piv * e - qa
-    end = Fraction(t0 + count * iv + e)
+    end = t0 + count * iv + e
+    down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)
     down_t = Fraction(t0 * piv + qa + cruising * piv, piv)
     down_u = Fraction(qa + 2 * piv * cruising, 2 * piv * iv)
-    down = Phase(down_t, down_u, rate, Fraction(-pa, m), end, Fraction(count), _k=down_k)
+    down = Phase(down_t, down_u, rate, Fraction(-pa, m), Fraction(end), Fraction(count), _k=down_k)
     if cruising == 0:
         return (up, down)
-    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_k), down)
+    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_abs), down)
 
 
-def _triangle_phases(  # noqa: PLR0917
-    t0: int,
-    count: int,
-    span: int,
-    accel: Fraction,
-    speed_up: tuple[int, ...],
-    down_k: tuple[int, ...],
-) -> tuple[Phase, ...]:
+def _triangle_phases(t0: int, count: int | None, span: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s triangle, exact."""
+    assert count is not None
     pa, qa = accel.numerator, accel.denominator
     ell = pa * span * span - 2 * count * qa
     peak_t = Fraction(t0 * pa * span + 2 * count * qa, pa * span)
     peak_u = Fraction(2 * count * count * qa, pa * span * span)
-    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=(t0, 1, 2 * qa, 0, pa, 1))
     down_v, down_acc = Fraction(2 * count, span), Fraction(-2 * count * pa, ell)
-    end = Fraction(t0 + span)
-    down = Phase(peak_t, peak_u, down_v, down_acc, end, Fraction(count), _k=down_k)
+    end = t0 + span
+    down_k = (end, 1, -ell, count * ell, pa * count, -1)
+    down = Phase(peak_t, peak_u, down_v, down_acc, Fraction(end), Fraction(count), _k=down_k)
     return (up, down)
 
 

@@ -9,6 +9,7 @@ docs/ramps.md explains the arithmetic.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
@@ -46,11 +47,11 @@ def rate_of(interval_ns: int) -> Fraction:
 # ---------------------------------------------------------------- exact roots
 
 
-def _floor(x: Fraction) -> int:
+def _floor(x: Fraction | int) -> int:
     return x.numerator // x.denominator
 
 
-def _ceil(x: Fraction) -> int:
+def _ceil(x: Fraction | int) -> int:
     return -(-x.numerator // x.denominator)
 
 
@@ -168,14 +169,14 @@ def _coefficients(phase: Phase) -> tuple[int, ...]:
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """A motor's exact motion at instant ``t`` (ns, maybe a fraction).
+    """A motor's exact motion at instant ``t`` (ns: an ``int`` or a ``Fraction``).
 
     ``u`` is the position along ``direction`` past the last half-step made
     (between -1 and 1; 0 at rest, since a motor at rest is on a whole
     half-step), ``v`` the speed (>= 0, half-steps per ns) along ``direction``.
     """
 
-    t: Fraction
+    t: Fraction | int
     direction: int
     u: Fraction = ZERO
     v: Fraction = ZERO
@@ -211,5 +212,24 @@ class State:
 
 
 def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
-    """A motor at rest at ``t_ns``."""
-    return State(Fraction(t_ns), direction)
+    """A motor at rest at ``t_ns`` (a whole ``t_ns`` stays an ``int``: it is exact).
+
+    Made past the dataclass's checks (only the direction can be wrong):
+    every plan from rest starts here, and this is a tenth of its cost.
+    """
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be 1 or -1, got {direction}")
+    state: State = _NEW(State)
+    _SET_T(state, t_ns)
+    _SET_DIRECTION(state, direction)
+    _SET_U(state, ZERO)
+    _SET_V(state, ZERO)
+    return state
+
+
+_NEW = object.__new__
+# The slots' own setters: the fastest way past frozen (State is frozen).
+_SET_T: Callable[[State, object], None] = vars(State)["t"].__set__
+_SET_DIRECTION: Callable[[State, object], None] = vars(State)["direction"].__set__
+_SET_U: Callable[[State, object], None] = vars(State)["u"].__set__
+_SET_V: Callable[[State, object], None] = vars(State)["v"].__set__

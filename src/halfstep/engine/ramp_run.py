@@ -24,14 +24,18 @@ from halfstep.engine.ramp_phase import (
 
 # What ``time_of_step`` and ``steps_by`` need of each phase, in integers:
 # where it ends (``u_end`` as a pair, ``None``: never), its step-time
-# coefficients, and when it ends (``t_end`` as a pair).
-_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None], ...]
-# How its phases are made when first asked for: a module function and its
-# arguments (plain values, so a run pickles for the step process).
-_Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
+# coefficients, and when it ends (``t_end`` as a pair), times counted from
+# the run's start (so the integers of a speed-up or a cruise are the same
+# for every run with the same A and interval).
+_StepEntry = tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None]
+_StepPlan = tuple[_StepEntry, ...]
 # A run's integer plan: its start (whole ns), its end (whole ns, None: never),
-# its _StepPlan and its _Maker.
-_Plan = tuple[int, int | None, _StepPlan, _Maker]
+# its _StepPlan (from its start), and how its phases are made when first
+# asked for: a module function of (start, count, the plan's integer, A), that
+# integer (the interval, or a triangle's span) and A. Plain values, so a run
+# pickles for the step process.
+_Maker = Callable[[int, int | None, int, Fraction], tuple["Phase", ...]]
+_Plan = tuple[int, int | None, _StepPlan, _Maker, int, Fraction]
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -44,9 +48,9 @@ class RampRun:
     rest. A from-rest run starts at a whole ns.
 
     A run planned from rest in integers (``_from_rest``) keeps that plan:
-    its step times, steps and end are read from it, and its ``t0``, ``u0``,
-    ``v0`` and ``phases`` (exact ``Fraction`` boundaries) are made the first
-    time they are read (``__getattr__``: until then their slots are empty).
+    its step times, steps and end are read from it, and its ``t0`` and
+    ``phases`` (exact ``Fraction`` boundaries) are made the first time they
+    are read (``__getattr__``: until then their slots are empty).
     """
 
     direction: int
@@ -77,33 +81,14 @@ class RampRun:
         put(self, "count", count)
         put(self, "_plan", None)
 
-    @classmethod
-    def _planned(  # noqa: PLR0917 (private: the planner's one call)
-        cls,
-        direction: int,
-        t0: int,
-        count: int | None,
-        end_ns: int | None,
-        steps: _StepPlan,
-        make: _Maker,
-    ) -> RampRun:
-        """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
-        run = object.__new__(cls)
-        _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
-        _SET_COUNT(run, count)
-        _SET_PLAN(run, (t0, end_ns, steps, make))
-        return run
-
     def __getattr__(self, name: str) -> object:
-        """``t0``, ``u0``, ``v0`` and ``phases`` of an integer plan, made when first read."""
+        """``t0`` and ``phases`` of an integer plan, made when first read."""
         value: object
-        if name in ("u0", "v0"):  # from rest
-            value = ZERO
-        elif name == "t0":
+        if name == "t0":
             value = Fraction(object.__getattribute__(self, "_plan")[0])
         elif name == "phases":
-            function, args = object.__getattribute__(self, "_plan")[3]
-            value = function(*args)
+            t0, _, _, make, integer, accel = object.__getattribute__(self, "_plan")
+            value = make(t0, self.count, integer, accel)
         else:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         object.__setattr__(self, name, value)  # a cache: the value is the same
@@ -156,7 +141,7 @@ class RampRun:
             return self.phase_of_step(k).step_ns(k)
         for end, coefficients, _ in plan[2]:
             if end is None or k * end[1] <= end[0]:
-                return _step_time(coefficients, k)
+                return plan[0] + _step_time(coefficients, k)
         raise ValueError(f"step {k} is past the run's {count} steps")
 
     def _phase_at(self, t: Fraction) -> Phase | None:
@@ -205,11 +190,12 @@ class RampRun:
         """
         count = self.count
         assert self._plan is not None
-        t0, end_ns, steps, _ = self._plan
+        t0, end_ns, steps = self._plan[:3]
         if end_ns is not None and x > end_ns:
             return count or 0
         if x <= t0:
             return 0
+        x -= t0  # the step plan counts from the start
         for _, c, t_end in steps:
             if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
                 if len(c) == 3:
@@ -248,6 +234,24 @@ class RampRun:
 _SET_DIRECTION: Callable[[RampRun, object], None] = vars(RampRun)["direction"].__set__
 _SET_COUNT: Callable[[RampRun, object], None] = vars(RampRun)["count"].__set__
 _SET_PLAN: Callable[[RampRun, object], None] = vars(RampRun)["_plan"].__set__
+_SET_U0: Callable[[RampRun, object], None] = vars(RampRun)["u0"].__set__
+_SET_V0: Callable[[RampRun, object], None] = vars(RampRun)["v0"].__set__
+_NEW = object.__new__
+
+
+def _planned(
+    direction: int,
+    count: int | None,
+    plan: _Plan,
+) -> RampRun:
+    """A run from rest at whole ``plan[0]`` resting on ``count`` at whole ``plan[1]``."""
+    run: RampRun = _NEW(RampRun)
+    _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
+    _SET_U0(run, ZERO)
+    _SET_V0(run, ZERO)
+    _SET_COUNT(run, count)
+    _SET_PLAN(run, plan)
+    return run
 
 
 def _ramp_run_from(  # noqa: PLR0917
@@ -273,7 +277,8 @@ def _run(
     start: State, direction: int, pieces: list[tuple[Fraction, Fraction | None]], count: int | None
 ) -> RampRun:
     """Integrate ``(acc, duration)`` pieces from ``start`` into a run."""
-    t, u, v = start.t, start.u, start.v
+    t0 = start.t if isinstance(start.t, Fraction) else Fraction(start.t)
+    t, u, v = t0, start.u, start.v
     phases = []
     for acc, duration in pieces:
         if duration is None:  # a cruise without end: the last phase
@@ -285,7 +290,7 @@ def _run(
         phases.append(phase)
         assert phase.t_end is not None and phase.u_end is not None
         t, u, v = phase.t_end, phase.u_end, v + acc * duration
-    run = RampRun(direction, start.t, start.u, start.v, tuple(phases), count)
+    run = RampRun(direction, t0, start.u, start.v, tuple(phases), count)
     if count is not None:  # the invariants every ended motion keeps
         assert u == count and v == 0, (u, v, count)
     return run
