@@ -76,7 +76,7 @@ from halfstep.engine.ramp_phase import (
     at_rest,
     rate_of,
 )
-from halfstep.engine.ramp_run import RampRun, _planned, _run, _StepEntry, _StepPlan
+from halfstep.engine.ramp_run import RampRun, _Plan, _planned, _run, _StepEntry, _StepPlan
 
 # The public names, some of them defined in ramp_phase and ramp_run (the
 # module was split for size; these stay importable from here).
@@ -110,9 +110,10 @@ def _from_rest_start(state: State, direction: int) -> State:
 
 # ``_from_rest``'s integers that depend on neither ``t0`` nor the count, per
 # ``(P, Q, I)``: ``P I``, ``E``, ``M``, the speed-up's step-time integers, its
-# entry of the step plan, and the cruise's. A bounded memo of plain integers
-# (a motor keeps its A and an arm has few intervals).
-_Constants = tuple[int, int, int, tuple[int, ...], _StepEntry, tuple[int, ...]]
+# entry of the step plan, the cruise's, and step 1's time from ``t0`` if a
+# speed-up to the rate reaches it (``None``: it is in the cruise). A bounded
+# memo of plain integers (a motor keeps its A and an arm has few intervals).
+_Constants = tuple[int, int, int, tuple[int, ...], _StepEntry, tuple[int, ...], int | None]
 _CONSTANTS: dict[tuple[int, int, int], _Constants] = {}
 _CONSTANTS_MAX = 512
 
@@ -128,7 +129,8 @@ def _constants(pa: int, qa: int, iv: int) -> _Constants:
     speed_up = (0, 1, 2 * qa, 0, pa, 1)  # isqrt(2 k Q // P)
     up: _StepEntry = ((qa, 2 * piv * iv), speed_up, (qa, piv))  # ends at Q / (P I)
     cruise_k = (2 * piv * iv, qa, 2 * piv)  # k I + Q / (2 P I)
-    made = (piv, e, 2 * piv * e - qa, speed_up, up, cruise_k)
+    first = math.isqrt(2 * qa // pa) if qa >= 2 * piv * iv else None
+    made = (piv, e, 2 * piv * e - qa, speed_up, up, cruise_k, first)
     if len(_CONSTANTS) >= _CONSTANTS_MAX:
         _CONSTANTS.clear()
     _CONSTANTS[key] = made
@@ -157,9 +159,12 @@ def _from_rest(
     ``2 n / T``, then down at ``2 n P / L``, ``L = P T**2 - 2 n Q``.
     """
     pa, qa, iv = accel.numerator, accel.denominator, interval_ns  # P, Q and I of the docstring
-    piv, e, m, speed_up, up, cruise_k = _CONSTANTS.get((pa, qa, iv)) or _constants(pa, qa, iv)
+    constants = _CONSTANTS.get((pa, qa, iv)) or _constants(pa, qa, iv)
+    piv, e, m, speed_up, up, cruise_k, first = constants
+    if first is not None:
+        first += t0
     if count is None:
-        plan = (t0, None, (up, (None, cruise_k, None)), _trapezoid_phases, iv, accel)
+        plan: _Plan = (t0, None, (up, (None, cruise_k, None)), _trapezoid_phases, iv, accel, first)
         return _planned(direction, None, plan)
     if count * piv * iv >= qa:  # the rate is reached: a trapezoid
         cruising = count * iv - e
@@ -174,18 +179,26 @@ def _from_rest(
                 (qa + cruising * piv, piv),
             )
             steps = (up, cruise, last)
-        return _planned(direction, count, (t0, t0 + end, steps, _trapezoid_phases, iv, accel))
+        plan = (t0, t0 + end, steps, _trapezoid_phases, iv, accel, first)
+        return _planned(direction, count, plan)
     four_nq = 4 * count * qa
     span = math.isqrt(four_nq // pa)
     if span * span * pa != four_nq:
         span += 1
-    ell = pa * span * span - 2 * count * qa
+    pt2 = pa * span * span
+    ell = pt2 - 2 * count * qa
+    peak_u = (2 * count * count * qa, pt2)
     # Up to 2 n / T, then down: end - ceil(sqrt((n - k) L / (P n))).
     steps = (
-        ((2 * count * count * qa, pa * span * span), speed_up, (2 * count * qa, pa * span)),
+        (peak_u, speed_up, (2 * count * qa, pa * span)),
         ((count, 1), (span, 1, -ell, count * ell, pa * count, -1), (span, 1)),
     )
-    return _planned(direction, count, (t0, t0 + span, steps, _triangle_phases, span, accel))
+    if peak_u[0] < pt2:  # step 1 is in the slow-down
+        first = None
+    elif first is None:  # in this speed-up, though one to the rate would not reach it
+        first = t0 + math.isqrt(2 * qa // pa)
+    plan = (t0, t0 + span, steps, _triangle_phases, span, accel, first)
+    return _planned(direction, count, plan)
 
 
 def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
@@ -200,7 +213,7 @@ def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
 def _trapezoid_phases(t0: int, count: int | None, iv: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
     pa, qa = accel.numerator, accel.denominator
-    piv, e, m, speed_up, _, cruise_k = _constants(pa, qa, iv)
+    piv, e, m, speed_up, _, cruise_k, _ = _constants(pa, qa, iv)
     up_end_t, up_end_u = Fraction(t0 * piv + qa, piv), Fraction(qa, 2 * piv * iv)
     rate = Fraction(1, iv)
     up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=_absolute(speed_up, t0))

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
+from math import isqrt
 
 from halfstep.engine.ramp_phase import (
     ZERO,
@@ -16,7 +17,6 @@ from halfstep.engine.ramp_phase import (
     State,
     _ceil,
     _phase,
-    _step_time,
 )
 
 # ------------------------------------------------------------------- the run
@@ -33,9 +33,10 @@ _StepPlan = tuple[_StepEntry, ...]
 # its _StepPlan (from its start), and how its phases are made when first
 # asked for: a module function of (start, count, the plan's integer, A), that
 # integer (the interval, or a triangle's span) and A. Plain values, so a run
-# pickles for the step process.
+# pickles for the step process. Last, its first step's time when the planner
+# knew it at once (``None``: from the step plan), which every run is asked.
 _Maker = Callable[[int, int | None, int, Fraction], tuple["Phase", ...]]
-_Plan = tuple[int, int | None, _StepPlan, _Maker, int, Fraction]
+_Plan = tuple[int, int | None, _StepPlan, _Maker, int, Fraction, int | None]
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -87,7 +88,7 @@ class RampRun:
         if name == "t0":
             value = Fraction(object.__getattribute__(self, "_plan")[0])
         elif name == "phases":
-            t0, _, _, make, integer, accel = object.__getattribute__(self, "_plan")
+            t0, _, _, make, integer, accel, _ = object.__getattribute__(self, "_plan")
             value = make(t0, self.count, integer, accel)
         else:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
@@ -139,9 +140,18 @@ class RampRun:
         plan = self._plan
         if plan is None:
             return self.phase_of_step(k).step_ns(k)
-        for end, coefficients, _ in plan[2]:
+        if k == 1 and plan[6] is not None:
+            return plan[6]
+        for end, c, _ in plan[2]:
             if end is None or k * end[1] <= end[0]:
-                return plan[0] + _step_time(coefficients, k)
+                if len(c) == 3:  # _step_time, inlined: a cruise
+                    return plan[0] + (c[0] * k + c[1]) // c[2]
+                p, q, a_n, b_n, d, sigma = c
+                y = a_n * k + b_n
+                root = isqrt(y // d)
+                if sigma < 0 and root * root * d != y:
+                    root += 1
+                return plan[0] + (p + sigma * root) // q
         raise ValueError(f"step {k} is past the run's {count} steps")
 
     def _phase_at(self, t: Fraction) -> Phase | None:
