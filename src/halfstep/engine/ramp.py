@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 
+from halfstep.engine import ramp_moving
 from halfstep.engine.ramp_phase import (
     CREEP_GRID,
     NS2_PER_S2,
@@ -69,6 +70,7 @@ from halfstep.engine.ramp_phase import (
     ZERO,
     Phase,
     State,
+    _absolute,
     _ceil,
     _ceil_plus_sqrt,
     _floor,
@@ -201,15 +203,6 @@ def _from_rest(
     return _planned(direction, count, plan)
 
 
-def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
-    """A phase's step-time integers counted from ``t0`` made absolute (``Phase._k``)."""
-    if len(coefficients) == 3:  # (n1 k + n0) // d
-        n1, n0, d = coefficients
-        return (n1, n0 + t0 * d, d)
-    p, q, *rest = coefficients  # (p + sigma root) // q
-    return (p + t0 * q, q, *rest)
-
-
 def _trapezoid_phases(t0: int, count: int | None, iv: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
     pa, qa = accel.numerator, accel.denominator
@@ -304,6 +297,9 @@ def slow_to_rest(state: State, accel: Fraction, interval_ns: int | None = None) 
     state = state.settled()
     if state.at_rest:
         return _run(state, state.direction, [], 0)
+    integer = ramp_moving._slow(state, accel, interval_ns)
+    if integer is not None:
+        return integer
     target = _ceil(state.u + state.v * state.v / (2 * accel))
     pieces = _creep_pieces(state, target, accel, creep_cap(accel, interval_ns))
     if pieces is None:
@@ -401,13 +397,15 @@ def move(
             return (*runs, _from_rest(_ceil(state.t), direction, count, interval_ns, accel))
         state = _from_rest_start(state, direction)
         return (*runs, _run(state, direction, [], 0))
-    rate = rate_of(interval_ns)
-    stopping = state.v * state.v / (2 * accel)
-    if count - state.u < stopping:  # too fast: overshoot, then come back
+    if not ramp_moving.stops_within(state, count, accel):  # too fast: overshoot, come back
         over = slow_to_rest(state, accel, interval_ns)
         back = (over.count or 0) - count
         return (*runs, over, *move(over.state_at_end(), -direction, back, interval_ns, accel))
-    runs.append(_run(state, direction, _pieces_to_rest(state, count, accel, rate), count))
+    run = ramp_moving._move(state, direction, count, interval_ns, accel)
+    if run is None:
+        pieces = _pieces_to_rest(state, count, accel, rate_of(interval_ns))
+        run = _run(state, direction, pieces, count)
+    runs.append(run)
     return tuple(runs)
 
 
@@ -437,6 +435,9 @@ def keep_rate(
     runs, state = _turned(state, direction, accel, interval_ns)
     if state.at_rest:
         return (*runs, _from_rest(_ceil(state.t), direction, None, interval_ns, accel))
+    integer = ramp_moving._keep(state, direction, interval_ns, accel)
+    if integer is not None:
+        return (*runs, integer)
     change = abs(rate - state.v) / accel
     pieces: list[tuple[Fraction, Fraction | None]] = [
         (accel if rate > state.v else -accel, change),

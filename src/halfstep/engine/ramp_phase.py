@@ -135,6 +135,15 @@ def _step_time(coefficients: tuple[int, ...], k: int) -> int:
     return (p + sigma * root) // q
 
 
+def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
+    """A phase's step-time integers counted from ``t0`` made absolute (``Phase._k``)."""
+    if len(coefficients) == 3:  # (n1 k + n0) // d
+        n1, n0, d = coefficients
+        return (n1, n0 + t0 * d, d)
+    p, q, *rest = coefficients  # (p + sigma root) // q
+    return (p + t0 * q, q, *rest)
+
+
 def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
     """A phase; its step-time coefficients are computed on its first step query."""
     if t_end is None:

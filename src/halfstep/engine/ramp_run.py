@@ -31,12 +31,13 @@ _StepEntry = tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | No
 _StepPlan = tuple[_StepEntry, ...]
 # A run's integer plan: its start (whole ns), its end (whole ns, None: never),
 # its _StepPlan (from its start), and how its phases are made when first
-# asked for: a module function of (start, count, the plan's integer, A), that
-# integer (the interval, or a triangle's span) and A. Plain values, so a run
+# asked for: a module function of (start, count, its data, A), that data
+# (from rest: the interval, or a triangle's span; from a moving state, the
+# phases' integer bounds, ramp_moving) and A (or None). Plain values, so a run
 # pickles for the step process. Last, its first step's time when the planner
 # knew it at once (``None``: from the step plan), which every run is asked.
-_Maker = Callable[[int, int | None, int, Fraction], tuple["Phase", ...]]
-_Plan = tuple[int, int | None, _StepPlan, _Maker, int, Fraction, int | None]
+_Maker = Callable[..., tuple["Phase", ...]]
+_Plan = tuple[int, int | None, _StepPlan, _Maker, object, Fraction | None, int | None]
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -48,7 +49,8 @@ class RampRun:
     ``end_ns`` the first whole ns at or after it, from which the motor is at
     rest. A from-rest run starts at a whole ns.
 
-    A run planned from rest in integers (``_from_rest``) keeps that plan:
+    A run planned in integers (from rest, ``ramp._from_rest``, or from a
+    moving state, ``ramp_moving``) keeps that plan:
     its step times, steps and end are read from it, and its ``t0`` and
     ``phases`` (exact ``Fraction`` boundaries) are made the first time they
     are read (``__getattr__``: until then their slots are empty).
@@ -106,8 +108,10 @@ class RampRun:
         if self.count is None:
             return None
         plan = self._plan
-        if plan is not None and plan[1] is not None:
-            return Fraction(plan[1])
+        if plan is not None:  # the last phase's end, from the start
+            t_end = plan[2][-1][2]
+            assert t_end is not None
+            return Fraction(plan[0] * t_end[1] + t_end[0], t_end[1])
         return self.phases[-1].t_end if self.phases else self.t0
 
     @property
@@ -253,12 +257,14 @@ def _planned(
     direction: int,
     count: int | None,
     plan: _Plan,
+    u0: Fraction = ZERO,
+    v0: Fraction = ZERO,
 ) -> RampRun:
-    """A run from rest at whole ``plan[0]`` resting on ``count`` at whole ``plan[1]``."""
+    """A run from ``(u0, v0)`` at whole ``plan[0]``, at rest from whole ``plan[1]``."""
     run: RampRun = _NEW(RampRun)
     _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
-    _SET_U0(run, ZERO)
-    _SET_V0(run, ZERO)
+    _SET_U0(run, u0)
+    _SET_V0(run, v0)
     _SET_COUNT(run, count)
     _SET_PLAN(run, plan)
     return run
