@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 
-from halfstep.engine.ramp_phase import CREEP_GRID, Phase, State, _absolute
+from halfstep.engine.ramp_phase import CREEP_GRID, Phase, State, _absolute, _int_coefficients
 from halfstep.engine.ramp_run import RampRun, _planned, _StepEntry
 
 # A phase as integers, times from t0: start (t, u, v) and acceleration as
@@ -39,32 +39,6 @@ from halfstep.engine.ramp_run import RampRun, _planned, _StepEntry
 _Bound = tuple[
     int, int, int, int, int, int, int, int, int | None, int | None, int | None, int | None
 ]
-
-
-def _coefficients(  # noqa: PLR0917 (the eight integers of a phase's start)
-    tn: int, td: int, un: int, ud: int, vn: int, vd: int, an: int, ad: int
-) -> tuple[int, ...]:
-    """``ramp_phase._coefficients`` in integers: the same step times, from pairs.
-
-    Every denominator is positive. A cruise: ``t(k) = t + (k - u) / v``. Else
-    the vertex ``t_v = t - v / acc``, ``u_v = u - v**2 / (2 acc) = Nv / Dv``,
-    and ``y(k) / d = 2 q**2 (k - u_v) / acc``.
-    """
-    if an == 0:
-        n1, n0, d = ud * vd * td, tn * ud * vn - un * vd * td, ud * vn * td
-        g = math.gcd(n1, n0, d)
-        return (n1 // g, n0 // g, d // g)
-    p, q = tn * vd * an - vn * ad * td, td * vd * an
-    if q < 0:
-        p, q = -p, -q
-    g = math.gcd(p, q)
-    p, q = p // g, q // g
-    dv = 2 * ud * vd * vd * an
-    nv = 2 * un * vd * vd * an - vn * vn * ad * ud
-    qq = 2 * ad * q * q
-    alpha, beta, d = qq * dv, -qq * nv, an * dv  # d = 2 ud vd**2 an**2 > 0
-    g = math.gcd(alpha, beta, d)
-    return (p, q, alpha // g, beta // g, d // g, 1 if an > 0 else -1)
 
 
 def _run(  # noqa: PLR0917 (the plan's parts)
@@ -81,7 +55,7 @@ def _run(  # noqa: PLR0917 (the plan's parts)
         te_n, te_d, ue_n, ue_d = bound[8:12]
         u_end = None if ue_n is None or ue_d is None else (ue_n, ue_d)
         t_end = None if te_n is None or te_d is None else (te_n, te_d)
-        steps.append((u_end, _coefficients(*bound[:8]), t_end))
+        steps.append((u_end, (), t_end))  # its step-time integers: when first needed
     plan = (t0, None if end is None else t0 + end, tuple(steps), _phases, bounds, None, None)
     return _planned(direction, count, plan, state.u, state.v)
 
@@ -96,7 +70,7 @@ def _phases(t0: int, count: int | None, bounds: tuple[_Bound, ...], _: None) -> 
         if te_n is not None and te_d is not None and ue_n is not None and ue_d is not None:
             t_end, u_end = Fraction(t0 * te_d + te_n, te_d), Fraction(ue_n, ue_d)
         start = Fraction(t0 * td + tn, td)
-        k = _absolute(_coefficients(*bound[:8]), t0)
+        k = _absolute(_int_coefficients(*bound[:8]), t0)
         phase = Phase(start, Fraction(un, ud), Fraction(vn, vd), Fraction(an, ad), t_end, u_end, k)
         phases.append(phase)
     return tuple(phases)

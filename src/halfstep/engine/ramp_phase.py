@@ -173,6 +173,32 @@ def _coefficients(phase: Phase) -> tuple[int, ...]:
     return (p, q, int(alpha * d), int(beta * d), d, sigma)
 
 
+def _int_coefficients(  # noqa: PLR0917 (the eight integers of a phase's start)
+    tn: int, td: int, un: int, ud: int, vn: int, vd: int, an: int, ad: int
+) -> tuple[int, ...]:
+    """``ramp_phase._coefficients`` in integers: the same step times, from pairs.
+
+    Every denominator is positive. A cruise: ``t(k) = t + (k - u) / v``. Else
+    the vertex ``t_v = t - v / acc``, ``u_v = u - v**2 / (2 acc) = Nv / Dv``,
+    and ``y(k) / d = 2 q**2 (k - u_v) / acc``.
+    """
+    if an == 0:
+        n1, n0, d = ud * vd * td, tn * ud * vn - un * vd * td, ud * vn * td
+        g = math.gcd(n1, n0, d)
+        return (n1 // g, n0 // g, d // g)
+    p, q = tn * vd * an - vn * ad * td, td * vd * an
+    if q < 0:
+        p, q = -p, -q
+    g = math.gcd(p, q)
+    p, q = p // g, q // g
+    dv = 2 * ud * vd * vd * an
+    nv = 2 * un * vd * vd * an - vn * vn * ad * ud
+    qq = 2 * ad * q * q
+    alpha, beta, d = qq * dv, -qq * nv, an * dv  # d = 2 ud vd**2 an**2 > 0
+    g = math.gcd(alpha, beta, d)
+    return (p, q, alpha // g, beta // g, d // g, 1 if an > 0 else -1)
+
+
 # ----------------------------------------------------------------- the state
 
 

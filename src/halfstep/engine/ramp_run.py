@@ -16,6 +16,7 @@ from halfstep.engine.ramp_phase import (
     Phase,
     State,
     _ceil,
+    _int_coefficients,
     _phase,
 )
 
@@ -146,8 +147,11 @@ class RampRun:
             return self.phase_of_step(k).step_ns(k)
         if k == 1 and plan[6] is not None:
             return plan[6]
-        for end, c, _ in plan[2]:
+        for entry in plan[2]:
+            end, c, _ = entry
             if end is None or k * end[1] <= end[0]:
+                if not c:
+                    c = self._made(entry)
                 if len(c) == 3:  # _step_time, inlined: a cruise
                     return plan[0] + (c[0] * k + c[1]) // c[2]
                 p, q, a_n, b_n, d, sigma = c
@@ -195,6 +199,25 @@ class RampRun:
         due = max(0, _ceil(reached) - 1)
         return due if self.count is None else min(due, self.count)
 
+    def _made(self, entry: _StepEntry) -> tuple[int, ...]:
+        """The step-time integers of a plan's phase made only when first needed.
+
+        A plan from a moving state (``ramp_moving``) leaves them empty: each
+        costs a few ``gcd`` of big integers, and a run is often cut before
+        its later phases. Made from the phase's integer bounds (``plan[4]``)
+        and kept (a cache: the plan's values are the same).
+        """
+        plan = self._plan
+        assert plan is not None
+        steps = plan[2]
+        i = next(i for i, e in enumerate(steps) if e is entry)
+        bounds = plan[4]
+        assert isinstance(bounds, tuple)
+        c = _int_coefficients(*bounds[i][:8])
+        made = (*steps[:i], (entry[0], c, entry[2]), *steps[i + 1 :])
+        _SET_PLAN(self, (plan[0], plan[1], made, *plan[3:]))
+        return c
+
     def _steps_by(self, x: int) -> int:
         """``steps_by(x - 1)`` from the integer plan: ``ceil(u(x)) - 1``, in integers.
 
@@ -210,8 +233,11 @@ class RampRun:
         if x <= t0:
             return 0
         x -= t0  # the step plan counts from the start
-        for _, c, t_end in steps:
+        for entry in steps:
+            _, c, t_end = entry
             if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
+                if not c:
+                    c = self._made(entry)
                 if len(c) == 3:
                     n1, n0, d = c
                     due = -((n0 - d * x) // n1) - 1
