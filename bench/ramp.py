@@ -1,11 +1,12 @@
-"""Ramps, the pure core (halfstep.engine.ramp, ramp_fit): not yet used by the Session.
+"""Ramps, the pure core (halfstep.engine.ramp, ramp_moving, ramp_fit), as the engine plans them.
 
 - Planning: one ramped ``H`` move from rest (``ramp.move``, the description:
   its phases and their integer coefficients, then what the engine asks of
   it at once: its first step for the ``Run`` and its end) against the
   constant-rate plan of the same instruction (``motion.plan_instruction``,
   its ``Run`` and its last step), for 10 and 10**9 half-steps; and a ramped
-  re-plan from a motor at speed (a cut state, the same direction). To
+  re-plan from a motor at speed (a cut state, the same direction): ``H``,
+  the slow-down to rest after a stop, and a ``U`` at a new rate. To
   compare with an older ``ramp.py``, run this module with that version's
   ``src`` first on ``PYTHONPATH``. Then the k-th step time for k = 5 and
   k = 5 * 10**8: O(1), an ``isqrt`` or a division; and the steps due by an
@@ -84,16 +85,25 @@ def _ramped(steps: int) -> Timing:
     return _cpu(batch, PLANS)
 
 
-def _replanned(steps: int) -> Timing:
+def _replanned(steps: int | str) -> Timing:
+    """From a cut during a cruise at half the rate: ``H steps``, a stop, or ``U`` at the rate."""
     (cruise,) = ramp.keep_rate(ramp.at_rest(0), 1, 2 * INTERVAL_NS, ACCEL)
     states = [cruise.cut(10**9 + 7_919 * i)[1] for i in range(PLANS)]
 
+    def plan(state: ramp.State) -> tuple[ramp.RampRun, ...]:
+        if steps == "stop":
+            return (ramp.slow_to_rest(state, ACCEL, 2 * INTERVAL_NS),)
+        if steps == "U":
+            return ramp.keep_rate(state, 1, INTERVAL_NS, ACCEL)
+        assert isinstance(steps, int)
+        return ramp.move(state, 1, steps, INTERVAL_NS, ACCEL)  # more if it overshoots
+
     def batch() -> None:
         for i, state in enumerate(states):
-            runs = ramp.move(state, 1, steps, INTERVAL_NS, ACCEL)  # more if it overshoots
+            runs = plan(state)
             first = runs[0].time_of_step(1)
             Run(i, Motor(0), 1, first, INTERVAL_NS, runs[0].count, runs[0])
-            assert runs[-1].end_ns is not None
+            assert runs[-1].end_ns is not None or runs[-1].count is None
 
     return _cpu(batch, PLANS)
 
@@ -126,6 +136,8 @@ def bench_planning() -> None:
     print(ratio_row("ramped: 10**9 / 10 steps (medians)", long.median / short.median))
     for steps in (10, 10**9):
         print(row(f"ramped re-plan at speed, H {steps:,}", _replanned(steps), "plan"))
+    print(row("ramped re-plan at speed, a stop", _replanned("stop"), "plan"))
+    print(row("ramped re-plan at speed, U at the rate", _replanned("U"), "plan"))
     (run,) = ramp.move(ramp.at_rest(0), 1, 10**9, INTERVAL_NS, ACCEL)
     for k in (5, 5 * 10**8):
         timing = _cpu(lambda k=k: [run.time_of_step(k) for _ in range(10_000)], 10_000)

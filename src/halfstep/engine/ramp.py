@@ -40,19 +40,24 @@ Invariants, which every builder keeps and the tests pin:
 
 Planning cost. A move or a ``U`` from rest (the common case) is planned in
 integers (``_from_rest``): the run keeps integer pairs and the step-time
-coefficients, answers ``time_of_step``, ``steps_by`` and ``end_ns`` from
-them, and makes its ``Fraction`` phases only when they are read (a cut, the
-dry run): about 2x a constant-rate plan. A plan from a moving state still
-works in ``Fraction``s (some 100 to 170 us; docs/performance.md, "Ramps").
+coefficients, counted from its start, answers ``time_of_step``, ``steps_by``
+and ``end_ns`` from them, and makes its ``Fraction`` phases only when they
+are read (a cut, the dry run): under 2x a constant-rate plan. From a moving
+state, a move that changes to its rate, cruises and slows down, the uniform
+slow-down to rest and a ``U`` are planned the same way (``ramp_moving``:
+integers over the state's own denominators, some 10 to 20 us); a triangle
+from a moving state, a creep, or a state at a fractional instant still
+works in ``Fraction`` s (some 100 to 170 us; docs/performance.md, "Ramps").
 docs/ramps.md explains the arithmetic with examples.
 
 Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in
 half-steps per ns, acceleration in half-steps per ns**2 (A / 10**18).
 
-Nothing in the engine or the Session uses this module yet (docs/architecture.md); the
-Klipper encoding of a run is in ``ramp_fit``. The ``Phase``, its integers and the
-``State`` live in ``ramp_phase``, the ``RampRun`` in ``ramp_run`` (this module
-re-exports them); the planners are here.
+The engine plans with it through ``engine/ramping.py``; the Klipper encoding
+of a run is in ``ramp_fit``. The ``Phase``, its integers and the ``State``
+live in ``ramp_phase``, the ``RampRun`` in ``ramp_run`` (this module
+re-exports them), the integer plans from a moving state in ``ramp_moving``;
+the planners are here.
 """
 
 from __future__ import annotations
