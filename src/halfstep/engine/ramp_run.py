@@ -147,11 +147,9 @@ class RampRun:
             return self.phase_of_step(k).step_ns(k)
         if k == 1 and plan[6] is not None:
             return plan[6]
-        for entry in plan[2]:
-            end, c, _ = entry
+        for end, made, t_end in plan[2]:
             if end is None or k * end[1] <= end[0]:
-                if not c:
-                    c = self._made(entry)
+                c = made or self._made(end, t_end)
                 if len(c) == 3:  # _step_time, inlined: a cruise
                     return plan[0] + (c[0] * k + c[1]) // c[2]
                 p, q, a_n, b_n, d, sigma = c
@@ -199,10 +197,13 @@ class RampRun:
         due = max(0, _ceil(reached) - 1)
         return due if self.count is None else min(due, self.count)
 
-    def _made(self, entry: _StepEntry) -> tuple[int, ...]:
+    def _made(
+        self, u_end: tuple[int, int] | None, t_end: tuple[int, int] | None
+    ) -> tuple[int, ...]:
         """The step-time integers of a plan's phase made only when first needed.
 
-        A plan from a moving state (``ramp_moving``) leaves them empty: each
+        The phase is the plan's entry with these very ends. A plan from a
+        moving state (``ramp_moving``) leaves them empty: each
         costs a few ``gcd`` of big integers, and a run is often cut before
         its later phases. Made from the phase's integer bounds (``plan[4]``)
         and kept (a cache: the plan's values are the same).
@@ -210,11 +211,11 @@ class RampRun:
         plan = self._plan
         assert plan is not None
         steps = plan[2]
-        i = next(i for i, e in enumerate(steps) if e is entry)
+        i = next(i for i, e in enumerate(steps) if e[0] is u_end and e[2] is t_end)
         bounds = plan[4]
         assert isinstance(bounds, tuple)
         c = _int_coefficients(*bounds[i][:8])
-        made = (*steps[:i], (entry[0], c, entry[2]), *steps[i + 1 :])
+        made = (*steps[:i], (u_end, c, t_end), *steps[i + 1 :])
         _SET_PLAN(self, (plan[0], plan[1], made, *plan[3:]))
         return c
 
@@ -227,17 +228,15 @@ class RampRun:
         """
         count = self.count
         assert self._plan is not None
-        t0, end_ns, steps = self._plan[:3]
+        t0, end_ns, steps, _, _, _, _ = self._plan
         if end_ns is not None and x > end_ns:
             return count or 0
         if x <= t0:
             return 0
         x -= t0  # the step plan counts from the start
-        for entry in steps:
-            _, c, t_end = entry
+        for u_end, made, t_end in steps:
             if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
-                if not c:
-                    c = self._made(entry)
+                c = made or self._made(u_end, t_end)
                 if len(c) == 3:
                     n1, n0, d = c
                     due = -((n0 - d * x) // n1) - 1
