@@ -125,7 +125,13 @@ def check_rebuilt(run: RampRun) -> None:
 def test_a_move_from_a_moving_motor_is_the_reference(
     start: tuple[State, Fraction, int], count: int
 ) -> None:
-    """Same direction, room to stop: change to the rate at A, cruise, slow to rest on n."""
+    """Same direction, room to stop: the fastest motion to rest on n, ended on a whole ns.
+
+    Change to the rate at A, cruise, and the slow-down that fits; when that
+    leaves no cruise (a triangle, or a stretch longer than the cruise), up at
+    A to the peak that fits, then uniformly down. (A motion that must first
+    slow down at A, then more gently, is the ``Fraction`` planner's.)
+    """
     state, a, interval = start
     vc = Fraction(1, interval)
     t0, u0, v0 = state.t, state.u, state.v
@@ -134,13 +140,23 @@ def test_a_move_from_a_moving_motor_is_the_reference(
     change = abs(vc - v0) / a
     d_change = abs(vc * vc - v0 * v0) / (2 * a)
     cruise_exact = (distance - d_change - vc * vc / (2 * a)) / vc
-    assume(cruise_exact >= 0)  # not a triangle (those are the Fraction planner's)
-    rest = math.ceil(t0 + change + cruise_exact + vc / a)
-    left_t, left_d = rest - t0 - change, distance - d_change
+    if cruise_exact >= 0:
+        rest = math.ceil(t0 + change + cruise_exact + vc / a)
+    else:  # a triangle: peak w, w**2 = a D + v0**2 / 2, at rest (2 w - v0) / a later
+        rest = -floor_root(v0 / a - t0, -1, (4 * a * distance + 2 * v0 * v0) / (a * a))
+    span = rest - t0
+    left_t, left_d = span - change, distance - d_change
     down = 2 * (vc * left_t - left_d) / vc
     cruise = left_t - down
-    assume(cruise >= 0)  # the stretch to the whole ns leaves a cruise
-    pieces = [(a if vc > v0 else -a, change), (Fraction(0), cruise), (-vc / down, down)]
+    pieces: list[tuple[Fraction, Fraction | None]]
+    if left_t >= 0 and left_d >= 0 and cruise >= 0 and down > 0:
+        pieces = [(a if vc > v0 else -a, change), (Fraction(0), cruise), (-vc / down, down)]
+    else:
+        assume(2 * distance >= v0 * span)
+        up = (2 * distance - v0 * span) / (v0 + a * span)
+        peak = v0 + a * up
+        assert peak <= max(v0, vc)
+        pieces = [(a, up), (-peak / (span - up), span - up)]
     (run,) = move(state, state.direction, count, interval, a)
     assert (run.count, run.end_ns, run.rest_at, run.direction) == (
         count,

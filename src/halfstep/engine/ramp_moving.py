@@ -94,14 +94,18 @@ def _parts(state: State, accel: Fraction) -> tuple[int, int, int, int, int, int,
 
 
 def _move(state: State, direction: int, n: int, iv: int, accel: Fraction) -> RampRun | None:
-    """``_pieces_to_rest``'s first shape, in integers: change to the rate, cruise, slow down.
+    """``_pieces_to_rest`` in integers: change to the rate, cruise, slow down (or ``_peak``).
 
     The state moves along ``direction`` and can stop within ``n``. The fastest
     end ``E`` (from t0) is ``ceil(I D + Q((W - IV)**2 + W**2) / (2 P I W**2))``
     when speeding up (or keeping the rate) fits, ``ceil(I D + Q V (2W - IV) /
-    (2 P W**2))`` when slowing to it, ``D = (n Z - U) / Z`` the distance; the
-    change lasts ``|W - IV| Q / (I W P)``, and the slow-down ``2 E - 2 I D +
-    s Q (W - IV)**2 / (I P W**2)`` (``s`` the sign of ``IV - W``).
+    (2 P W**2))`` when slowing to it, ``D = (n Z - U) / Z`` the distance, and
+    a triangle's ``ceil(-V Q / (W P) + sqrt(4 D Q / P + 2 V**2 Q**2 / (W**2
+    P**2)))`` (its peak ``w``, ``w**2 = a D + v**2 / 2``); the change lasts
+    ``|W - IV| Q / (I W P)``, and the slow-down ``2 E - 2 I D + s Q (W -
+    IV)**2 / (I P W**2)`` (``s`` the sign of ``IV - W``). When that shape
+    does not fit the end (no room for the change, no cruise left), the next
+    one (``_peak``), as ``_pieces_to_rest`` tries them.
     """
     parts = _parts(state, accel)
     if parts is None:
@@ -113,24 +117,28 @@ def _move(state: State, direction: int, n: int, iv: int, accel: Fraction) -> Ram
     if ivv > w:  # faster than the rate: slow to it at A
         e_num = 2 * pw2 * iv * nzu + qa * vn * (2 * w - ivv) * z
         e_den = 2 * pw2 * z
-    else:
-        if qa * (2 * w2 - ivv * ivv) * z > 2 * pw2 * iv * iv * nzu:
-            return None  # a triangle: the Fraction planner
+    elif qa * (2 * w2 - ivv * ivv) * z <= 2 * pw2 * iv * iv * nzu:  # a trapezoid
         gap = w - ivv
         e_num = 2 * pw2 * iv * iv * nzu + qa * (gap * gap + w2) * z
         e_den = 2 * pw2 * iv * z
+    else:  # a triangle: E = ceil(-V Q / (W P) + sqrt(S)), S W**2 P**2 = big / Z
+        big = 4 * nzu * qa * pw2 + 2 * vn * vn * qa * qa * z
+        root = math.isqrt(big // z)
+        if root * root * z != big:
+            root += 1
+        e_num, e_den = root - vn * qa, w * pa
     end = -(-e_num // e_den)
     gap = w - ivv
     size = abs(gap)
     den = z * iv * pw2  # the times' denominator
     change = size * qa * z * w  # over den
     if end * den < change or 2 * nzu * iv * iv * pw2 < (ivv + w) * size * qa * z:
-        return None  # the change does not fit in the time or the distance
+        return _peak(state, t0, direction, n, end, parts)  # the change does not fit
     sign = -1 if gap > 0 else 1
     down = 2 * end * den - 2 * iv * iv * pw2 * nzu + sign * qa * gap * gap * z  # over den
     cruise = end * den - change - down
     if cruise < 0 or down <= 0:
-        return None
+        return _peak(state, t0, direction, n, end, parts)
     bounds: list[_Bound] = []
     u1 = (2 * un * iv * iv * pw2 + (ivv + w) * size * qa * z, 2 * iv * iv * pw2 * z)
     if change:
@@ -142,6 +150,43 @@ def _move(state: State, direction: int, n: int, iv: int, accel: Fraction) -> Ram
         start = (change + cruise, den)
         bounds.append((change, den, *u1, 1, iv, 0, 1, *start, *u2))
     bounds.append((*start, *u2, 1, iv, -den, iv * down, end, 1, n, 1))
+    return _run(state, t0, direction, n, end, tuple(bounds))
+
+
+def _peak(  # noqa: PLR0917 (the move's parts)
+    state: State,
+    t0: int,
+    direction: int,
+    n: int,
+    end: int,
+    parts: tuple[int, int, int, int, int, int, int],
+) -> RampRun | None:
+    """``_pieces_to_rest``'s second shape: up at A to a peak, uniformly down to rest at ``E``.
+
+    When ``2 D >= v E`` (else ``None``: the third shape, the ``Fraction``
+    planner's): up for ``Q (2 D W Z - V E Z) / (Z (V Q + P E W))``, written
+    with ``D Z = nzu``.
+    """
+    _, un, z, vn, w, pa, qa = parts
+    nzu = n * z - un
+    lead = 2 * nzu * w - vn * end * z
+    if lead < 0:
+        return None
+    up_n, up_d = qa * lead, z * (vn * qa + pa * end * w)  # the speed-up's duration
+    peak_n = vn * qa * up_d + pa * up_n * w  # over w qa up_d
+    rest = end * up_d - up_n  # the slow-down's duration, over up_d
+    bounds: list[_Bound] = []
+    start = (un, z, vn, w)
+    if up_n:
+        u1 = (
+            2 * un * w * qa * up_d * up_d
+            + 2 * vn * z * qa * up_n * up_d
+            + pa * up_n * up_n * z * w,
+            2 * z * w * qa * up_d * up_d,
+        )
+        bounds.append((0, 1, un, z, vn, w, pa, qa, up_n, up_d, *u1))
+        start = (*u1, peak_n, w * qa * up_d)
+    bounds.append((up_n, up_d, *start, -peak_n, w * qa * rest, end, 1, n, 1))
     return _run(state, t0, direction, n, end, tuple(bounds))
 
 
