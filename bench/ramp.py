@@ -5,8 +5,9 @@
   it at once: its first step for the ``Run`` and its end) against the
   constant-rate plan of the same instruction (``motion.plan_instruction``,
   its ``Run`` and its last step), for 10 and 10**9 half-steps; and a ramped
-  re-plan from a motor at speed (a cut state, the same direction): ``H``,
-  the slow-down to rest after a stop, and a ``U`` at a new rate. To
+  re-plan from a motor at speed (a cut state, the same direction): ``H``
+  (one with no cruise, a triangle, too), the slow-down to rest after a stop,
+  and a ``U`` at a new rate. To
   compare with an older ``ramp.py``, run this module with that version's
   ``src`` first on ``PYTHONPATH``. Then the k-th step time for k = 5 and
   k = 5 * 10**8: O(1), an ``isqrt`` or a division; and the steps due by an
@@ -86,9 +87,18 @@ def _ramped(steps: int) -> Timing:
 
 
 def _replanned(steps: int | str) -> Timing:
-    """From a cut during a cruise at half the rate: ``H steps``, a stop, or ``U`` at the rate."""
-    (cruise,) = ramp.keep_rate(ramp.at_rest(0), 1, 2 * INTERVAL_NS, ACCEL)
-    states = [cruise.cut(10**9 + 7_919 * i)[1] for i in range(PLANS)]
+    """From a cut during a cruise at half the rate: ``H steps``, a stop, or ``U`` at the rate.
+
+    ``"triangle"``: ``H 10`` from a cut 50 ms into a move from rest (at some
+    50 half-steps/s: no cruise).
+    """
+    if steps == "triangle":
+        (start,) = ramp.move(ramp.at_rest(0), 1, 2_000, INTERVAL_NS, ACCEL)
+        states = [start.cut(50_000_000 + 7_919 * i)[1] for i in range(PLANS)]
+        steps = 10
+    else:
+        (cruise,) = ramp.keep_rate(ramp.at_rest(0), 1, 2 * INTERVAL_NS, ACCEL)
+        states = [cruise.cut(10**9 + 7_919 * i)[1] for i in range(PLANS)]
 
     def plan(state: ramp.State) -> tuple[ramp.RampRun, ...]:
         if steps == "stop":
@@ -136,6 +146,7 @@ def bench_planning() -> None:
     print(ratio_row("ramped: 10**9 / 10 steps (medians)", long.median / short.median))
     for steps in (10, 10**9):
         print(row(f"ramped re-plan at speed, H {steps:,}", _replanned(steps), "plan"))
+    print(row("ramped re-plan at speed, H 10, a triangle", _replanned("triangle"), "plan"))
     print(row("ramped re-plan at speed, a stop", _replanned("stop"), "plan"))
     print(row("ramped re-plan at speed, U at the rate", _replanned("U"), "plan"))
     (run,) = ramp.move(ramp.at_rest(0), 1, 10**9, INTERVAL_NS, ACCEL)

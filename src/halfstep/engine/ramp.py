@@ -43,11 +43,12 @@ integers (``_from_rest``): the run keeps integer pairs and the step-time
 coefficients, counted from its start, answers ``time_of_step``, ``steps_by``
 and ``end_ns`` from them, and makes its ``Fraction`` phases only when they
 are read (a cut, the dry run): under 2x a constant-rate plan. From a moving
-state, a move that changes to its rate, cruises and slows down, the uniform
-slow-down to rest and a ``U`` are planned the same way (``ramp_moving``:
-integers over the state's own denominators, some 10 to 20 us); a triangle
-from a moving state, a creep, or a state at a fractional instant still
-works in ``Fraction`` s (some 100 to 170 us; docs/performance.md, "Ramps").
+state, a move (a change to its rate, a cruise and a slow-down, or a
+triangle), the uniform slow-down to rest and a ``U`` are planned the same
+way (``ramp_moving``: integers over the state's own denominators, some 10 to
+25 us); a move that must first slow down at A and then more gently, a
+creep, or a state at a fractional instant still works in ``Fraction`` s
+(some 100 to 170 us; docs/performance.md, "Ramps").
 docs/ramps.md explains the arithmetic with examples.
 
 Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in

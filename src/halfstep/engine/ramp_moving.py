@@ -8,18 +8,19 @@ from rest (``ramp._from_rest``; docs/ramps.md, section 6): with the state at
 a whole ``t0``, ``u = U / Z``, ``v = V / W``, ``a = P / Q`` and the
 interval ``I`` (so the rate is ``1 / I``),
 
-- ``_move``: an ``H``/``D`` move that can stop on its last half-step ``n``
-  and is not a triangle: a change to the rate at A, a cruise, and the
-  slow-down that fits to rest on ``n`` at the first whole ns at or after the
-  fastest end, ``t0 + E``.
+- ``_move``: an ``H``/``D`` move that can stop on its last half-step ``n``:
+  a change to the rate at A, a cruise, and the slow-down that fits to rest
+  on ``n`` at the first whole ns at or after the fastest end, ``t0 + E``;
+  or, with no cruise left (a triangle), up at A to the peak that fits and
+  uniformly down (``_peak``).
 - ``_slow``: the uniform slow-down to rest (section 8), when the motor is not
   creeping (``v`` at or above the creep cap).
 - ``_keep``: a ``U``: a change to the rate at A, then the rate for ever.
 
 Each returns the very run the ``Fraction`` planner makes (the tests compare
 them phase for phase and step for step), or ``None`` for a case it leaves to
-that planner (a triangle, a creep, an end that does not fit, a state at a
-fractional instant). The run keeps the integer step plan, counted from
+that planner (a move that must first slow down at A and then more gently,
+a creep, a state at a fractional instant). The run keeps the integer step plan, counted from
 ``t0`` like one from rest, and makes its ``Fraction`` phases when first read.
 
 Pure arithmetic, integers only.
