@@ -20,8 +20,9 @@ interval ``I`` (so the rate is ``1 / I``),
 Each returns the very run the ``Fraction`` planner makes (the tests compare
 them phase for phase and step for step), or ``None`` for a case it leaves to
 that planner (a move that must first slow down at A and then more gently,
-a creep, a state at a fractional instant). The run keeps the integer step plan, counted from
-``t0`` like one from rest, and makes its ``Fraction`` phases when first read.
+a creep, a state at a fractional instant). The run keeps the integer step
+plan, counted from ``t0`` like one from rest, and makes its ``Fraction``
+phases when first read.
 
 Pure arithmetic, integers only.
 """
@@ -35,8 +36,9 @@ from halfstep.engine.ramp_phase import CREEP_GRID, Phase, State, _absolute, _int
 from halfstep.engine.ramp_run import RampRun, _planned, _StepEntry
 
 # A phase as integers, times from t0: start (t, u, v) and acceleration as
-# numerator/denominator pairs, then its end (t, u; None: a cruise without
-# end) and its step-time integers (from t0).
+# numerator/denominator pairs (denominators positive), then its end (t, u;
+# None: a cruise without end). Its step-time integers are made from the
+# first eight when first needed (ramp_run.RampRun._made).
 _Bound = tuple[
     int, int, int, int, int, int, int, int, int | None, int | None, int | None, int | None
 ]
