@@ -40,19 +40,25 @@ Invariants, which every builder keeps and the tests pin:
 
 Planning cost. A move or a ``U`` from rest (the common case) is planned in
 integers (``_from_rest``): the run keeps integer pairs and the step-time
-coefficients, answers ``time_of_step``, ``steps_by`` and ``end_ns`` from
-them, and makes its ``Fraction`` phases only when they are read (a cut, the
-dry run): about 2x a constant-rate plan. A plan from a moving state still
-works in ``Fraction``s (some 100 to 170 us; docs/performance.md, "Ramps").
+coefficients, counted from its start, answers ``time_of_step``, ``steps_by``
+and ``end_ns`` from them, and makes its ``Fraction`` phases only when they
+are read (a cut, the dry run): under 2x a constant-rate plan. From a moving
+state, a move (a change to its rate, a cruise and a slow-down, or a
+triangle), the uniform slow-down to rest and a ``U`` are planned the same
+way (``ramp_moving``: integers over the state's own denominators, some 10 to
+25 us); a move that must first slow down at A and then more gently, a
+creep, or a state at a fractional instant still works in ``Fraction`` s
+(some 100 to 170 us; docs/performance.md, "Ramps").
 docs/ramps.md explains the arithmetic with examples.
 
 Units: time in ns (``int``, or ``Fraction`` for phase boundaries), speed in
 half-steps per ns, acceleration in half-steps per ns**2 (A / 10**18).
 
-Nothing in the engine or the Session uses this module yet (docs/architecture.md); the
-Klipper encoding of a run is in ``ramp_fit``. The ``Phase``, its integers and the
-``State`` live in ``ramp_phase``, the ``RampRun`` in ``ramp_run`` (this module
-re-exports them); the planners are here.
+The engine plans with it through ``engine/ramping.py``; the Klipper encoding
+of a run is in ``ramp_fit``. The ``Phase``, its integers and the ``State``
+live in ``ramp_phase``, the ``RampRun`` in ``ramp_run`` (this module
+re-exports them), the integer plans from a moving state in ``ramp_moving``;
+the planners are here.
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 
+from halfstep.engine import ramp_moving
 from halfstep.engine.ramp_phase import (
     CREEP_GRID,
     NS2_PER_S2,
@@ -69,6 +76,7 @@ from halfstep.engine.ramp_phase import (
     ZERO,
     Phase,
     State,
+    _absolute,
     _ceil,
     _ceil_plus_sqrt,
     _floor,
@@ -76,7 +84,7 @@ from halfstep.engine.ramp_phase import (
     at_rest,
     rate_of,
 )
-from halfstep.engine.ramp_run import RampRun, _run, _StepPlan
+from halfstep.engine.ramp_run import RampRun, _Plan, _planned, _run, _StepEntry, _StepPlan
 
 # The public names, some of them defined in ramp_phase and ramp_run (the
 # module was split for size; these stay importable from here).
@@ -108,6 +116,35 @@ def _from_rest_start(state: State, direction: int) -> State:
     return State(Fraction(_ceil(state.t)), direction)
 
 
+# ``_from_rest``'s integers that depend on neither ``t0`` nor the count, per
+# ``(P, Q, I)``: ``P I``, ``E``, ``M``, the speed-up's step-time integers, its
+# entry of the step plan, the cruise's, and step 1's time from ``t0`` if a
+# speed-up to the rate reaches it (``None``: it is in the cruise). A bounded
+# memo of plain integers (a motor keeps its A and an arm has few intervals).
+_Constants = tuple[int, int, int, tuple[int, ...], _StepEntry, tuple[int, ...], int | None]
+_CONSTANTS: dict[tuple[int, int, int], _Constants] = {}
+_CONSTANTS_MAX = 512
+
+
+def _constants(pa: int, qa: int, iv: int) -> _Constants:
+    """The count-free integers of ``_from_rest`` for ``a = pa / qa`` and interval ``iv``."""
+    key = (pa, qa, iv)
+    found = _CONSTANTS.get(key)
+    if found is not None:
+        return found
+    piv = pa * iv
+    e = -(-qa // piv)
+    speed_up = (0, 1, 2 * qa, 0, pa, 1)  # isqrt(2 k Q // P)
+    up: _StepEntry = ((qa, 2 * piv * iv), speed_up, (qa, piv))  # ends at Q / (P I)
+    cruise_k = (2 * piv * iv, qa, 2 * piv)  # k I + Q / (2 P I)
+    first = math.isqrt(2 * qa // pa) if qa >= 2 * piv * iv else None
+    made = (piv, e, 2 * piv * e - qa, speed_up, up, cruise_k, first)
+    if len(_CONSTANTS) >= _CONSTANTS_MAX:
+        _CONSTANTS.clear()
+    _CONSTANTS[key] = made
+    return made
+
+
 def _from_rest(
     t0: int, direction: int, count: int | None, interval_ns: int, accel: Fraction
 ) -> RampRun:
@@ -116,9 +153,12 @@ def _from_rest(
     The same motion the general planner (``_pieces_to_rest``, ``keep_rate``)
     makes from rest, each boundary written down as an integer pair and each
     phase's step-time integers given at once, instead of some 60 ``Fraction``
-    operations. With ``a = P / Q`` (half-steps per ns**2) and ``I`` the
-    interval, the speed-up lasts ``Q / (P I)`` ns over ``Q / (2 P I**2)``
-    half-steps, and step k of it is at ``t0 + isqrt(2 k Q // P)``.
+    operations; the step plan counts time from ``t0`` (``ramp_run._planned``),
+    so its integers for a speed-up and a cruise are the same for every move
+    with this A and interval (``_constants``). With ``a = P / Q``
+    (half-steps per ns**2) and ``I`` the interval, the speed-up lasts ``Q /
+    (P I)`` ns over ``Q / (2 P I**2)`` half-steps, and step k of it is at
+    ``t0 + isqrt(2 k Q // P)``.
 
     A trapezoid (``Q <= n P I**2``) rests on n at ``t0 + n I + E``, ``E =
     ceil(Q / (P I))``: its cruise lasts ``n I - E`` ns and its slow-down
@@ -127,112 +167,81 @@ def _from_rest(
     ``2 n / T``, then down at ``2 n P / L``, ``L = P T**2 - 2 n Q``.
     """
     pa, qa, iv = accel.numerator, accel.denominator, interval_ns  # P, Q and I of the docstring
-    piv = pa * iv
-    speed_up = (t0, 1, 2 * qa, 0, pa, 1)  # t0 + isqrt(2 k Q // P)
-    if count is None or count * piv * iv >= qa:  # the rate is reached
-        up_end_u = (qa, 2 * piv * iv)
-        cruise_k = (2 * piv * iv, 2 * piv * t0 + qa, 2 * piv)  # t0 + k I + Q / (2 P I)
-        if count is None:
-            return RampRun._planned(
-                direction,
-                t0,
-                None,
-                None,
-                ((up_end_u, speed_up, (t0 * piv + qa, piv)), (None, cruise_k, None)),
-                (_trapezoid_phases, (t0, None, interval_ns, accel, speed_up, cruise_k, ())),
-            )
-        e = -(-qa // piv)
+    constants = _CONSTANTS.get((pa, qa, iv)) or _constants(pa, qa, iv)
+    piv, e, m, speed_up, up, cruise_k, first = constants
+    if first is not None:
+        first += t0
+    if count is None:
+        plan: _Plan = (t0, None, (up, (None, cruise_k, None)), _trapezoid_phases, iv, accel, first)
+        return _planned(direction, None, plan)
+    if count * piv * iv >= qa:  # the rate is reached: a trapezoid
         cruising = count * iv - e
-        m = 2 * piv * e - qa
-        end = t0 + count * iv + e
-        down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)  # end - ceil(sqrt(2 (n - k) M / P))
-        up_end_t = (t0 * piv + qa, piv)
-        last = ((count, 1), down_k, (end, 1))
-        steps: _StepPlan
-        if cruising == 0:
-            steps = ((up_end_u, speed_up, up_end_t), last)
+        end = count * iv + e
+        last: _StepEntry = ((count, 1), (end, 1, -2 * m, 2 * count * m, pa, -1), (end, 1))
+        if cruising == 0:  # end - ceil(sqrt(2 (n - k) M / P)) from the speed-up's end
+            steps: _StepPlan = (up, last)
         else:
-            cruise_end = ((qa + 2 * piv * cruising, 2 * piv * iv), cruise_k)
-            steps = (
-                (up_end_u, speed_up, up_end_t),
-                (*cruise_end, (up_end_t[0] + cruising * piv, piv)),
-                last,
+            cruise: _StepEntry = (
+                (qa + 2 * piv * cruising, 2 * piv * iv),
+                cruise_k,
+                (qa + cruising * piv, piv),
             )
-        return RampRun._planned(
-            direction,
-            t0,
-            count,
-            end,
-            steps,
-            (_trapezoid_phases, (t0, count, interval_ns, accel, speed_up, cruise_k, down_k)),
-        )
+            steps = (up, cruise, last)
+        plan = (t0, t0 + end, steps, _trapezoid_phases, iv, accel, first)
+        return _planned(direction, count, plan)
     four_nq = 4 * count * qa
     span = math.isqrt(four_nq // pa)
     if span * span * pa != four_nq:
         span += 1
-    ell = pa * span * span - 2 * count * qa
-    end = t0 + span
-    down_k = (end, 1, -ell, count * ell, pa * count, -1)  # end - ceil(sqrt((n - k) L / (P n)))
-    peak_u = (2 * count * count * qa, pa * span * span)
-    return RampRun._planned(
-        direction,
-        t0,
-        count,
-        end,
-        (
-            (peak_u, speed_up, (t0 * pa * span + 2 * count * qa, pa * span)),
-            ((count, 1), down_k, (end, 1)),
-        ),
-        (_triangle_phases, (t0, count, span, accel, speed_up, down_k)),
+    pt2 = pa * span * span
+    ell = pt2 - 2 * count * qa
+    peak_u = (2 * count * count * qa, pt2)
+    # Up to 2 n / T, then down: end - ceil(sqrt((n - k) L / (P n))).
+    steps = (
+        (peak_u, speed_up, (2 * count * qa, pa * span)),
+        ((count, 1), (span, 1, -ell, count * ell, pa * count, -1), (span, 1)),
     )
+    if peak_u[0] < pt2:  # step 1 is in the slow-down
+        first = None
+    elif first is None:  # in this speed-up, though one to the rate would not reach it
+        first = t0 + math.isqrt(2 * qa // pa)
+    plan = (t0, t0 + span, steps, _triangle_phases, span, accel, first)
+    return _planned(direction, count, plan)
 
 
-def _trapezoid_phases(  # noqa: PLR0917
-    t0: int,
-    count: int | None,
-    iv: int,
-    accel: Fraction,
-    speed_up: tuple[int, ...],
-    cruise_k: tuple[int, ...],
-    down_k: tuple[int, ...],
-) -> tuple[Phase, ...]:
+def _trapezoid_phases(t0: int, count: int | None, iv: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s trapezoid (or endless cruise), exact."""
     pa, qa = accel.numerator, accel.denominator
-    piv = pa * iv
+    piv, e, m, speed_up, _, cruise_k, _ = _constants(pa, qa, iv)
     up_end_t, up_end_u = Fraction(t0 * piv + qa, piv), Fraction(qa, 2 * piv * iv)
     rate = Fraction(1, iv)
-    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=speed_up)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, up_end_t, up_end_u, _k=_absolute(speed_up, t0))
+    cruise_abs = _absolute(cruise_k, t0)
     if count is None:
-        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_k))
-    e = -(-qa // piv)
+        return (up, Phase(up_end_t, up_end_u, rate, ZERO, None, None, _k=cruise_abs))
     cruising = count * iv - e
-    m = 2 * piv * e - qa
-    end = Fraction(t0 + count * iv + e)
+    end = t0 + count * iv + e
+    down_k = (end, 1, -2 * m, 2 * count * m, pa, -1)
     down_t = Fraction(t0 * piv + qa + cruising * piv, piv)
     down_u = Fraction(qa + 2 * piv * cruising, 2 * piv * iv)
-    down = Phase(down_t, down_u, rate, Fraction(-pa, m), end, Fraction(count), _k=down_k)
+    down = Phase(down_t, down_u, rate, Fraction(-pa, m), Fraction(end), Fraction(count), _k=down_k)
     if cruising == 0:
         return (up, down)
-    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_k), down)
+    return (up, Phase(up_end_t, up_end_u, rate, ZERO, down_t, down_u, _k=cruise_abs), down)
 
 
-def _triangle_phases(  # noqa: PLR0917
-    t0: int,
-    count: int,
-    span: int,
-    accel: Fraction,
-    speed_up: tuple[int, ...],
-    down_k: tuple[int, ...],
-) -> tuple[Phase, ...]:
+def _triangle_phases(t0: int, count: int | None, span: int, accel: Fraction) -> tuple[Phase, ...]:
     """The phases of ``_from_rest``'s triangle, exact."""
+    assert count is not None
     pa, qa = accel.numerator, accel.denominator
     ell = pa * span * span - 2 * count * qa
     peak_t = Fraction(t0 * pa * span + 2 * count * qa, pa * span)
     peak_u = Fraction(2 * count * count * qa, pa * span * span)
-    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=speed_up)
+    up = Phase(Fraction(t0), ZERO, ZERO, accel, peak_t, peak_u, _k=(t0, 1, 2 * qa, 0, pa, 1))
     down_v, down_acc = Fraction(2 * count, span), Fraction(-2 * count * pa, ell)
-    end = Fraction(t0 + span)
-    down = Phase(peak_t, peak_u, down_v, down_acc, end, Fraction(count), _k=down_k)
+    end = t0 + span
+    down_k = (end, 1, -ell, count * ell, pa * count, -1)
+    down = Phase(peak_t, peak_u, down_v, down_acc, Fraction(end), Fraction(count), _k=down_k)
     return (up, down)
 
 
@@ -294,6 +303,9 @@ def slow_to_rest(state: State, accel: Fraction, interval_ns: int | None = None) 
     state = state.settled()
     if state.at_rest:
         return _run(state, state.direction, [], 0)
+    integer = ramp_moving._slow(state, accel, interval_ns)
+    if integer is not None:
+        return integer
     target = _ceil(state.u + state.v * state.v / (2 * accel))
     pieces = _creep_pieces(state, target, accel, creep_cap(accel, interval_ns))
     if pieces is None:
@@ -391,13 +403,15 @@ def move(
             return (*runs, _from_rest(_ceil(state.t), direction, count, interval_ns, accel))
         state = _from_rest_start(state, direction)
         return (*runs, _run(state, direction, [], 0))
-    rate = rate_of(interval_ns)
-    stopping = state.v * state.v / (2 * accel)
-    if count - state.u < stopping:  # too fast: overshoot, then come back
+    if not ramp_moving.stops_within(state, count, accel):  # too fast: overshoot, come back
         over = slow_to_rest(state, accel, interval_ns)
         back = (over.count or 0) - count
         return (*runs, over, *move(over.state_at_end(), -direction, back, interval_ns, accel))
-    runs.append(_run(state, direction, _pieces_to_rest(state, count, accel, rate), count))
+    run = ramp_moving._move(state, direction, count, interval_ns, accel)
+    if run is None:
+        pieces = _pieces_to_rest(state, count, accel, rate_of(interval_ns))
+        run = _run(state, direction, pieces, count)
+    runs.append(run)
     return tuple(runs)
 
 
@@ -427,6 +441,9 @@ def keep_rate(
     runs, state = _turned(state, direction, accel, interval_ns)
     if state.at_rest:
         return (*runs, _from_rest(_ceil(state.t), direction, None, interval_ns, accel))
+    integer = ramp_moving._keep(state, direction, interval_ns, accel)
+    if integer is not None:
+        return (*runs, integer)
     change = abs(rate - state.v) / accel
     pieces: list[tuple[Fraction, Fraction | None]] = [
         (accel if rate > state.v else -accel, change),

@@ -9,6 +9,7 @@ docs/ramps.md explains the arithmetic.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
@@ -46,11 +47,11 @@ def rate_of(interval_ns: int) -> Fraction:
 # ---------------------------------------------------------------- exact roots
 
 
-def _floor(x: Fraction) -> int:
+def _floor(x: Fraction | int) -> int:
     return x.numerator // x.denominator
 
 
-def _ceil(x: Fraction) -> int:
+def _ceil(x: Fraction | int) -> int:
     return -(-x.numerator // x.denominator)
 
 
@@ -134,6 +135,15 @@ def _step_time(coefficients: tuple[int, ...], k: int) -> int:
     return (p + sigma * root) // q
 
 
+def _absolute(coefficients: tuple[int, ...], t0: int) -> tuple[int, ...]:
+    """A phase's step-time integers counted from ``t0`` made absolute (``Phase._k``)."""
+    if len(coefficients) == 3:  # (n1 k + n0) // d
+        n1, n0, d = coefficients
+        return (n1, n0 + t0 * d, d)
+    p, q, *rest = coefficients  # (p + sigma root) // q
+    return (p + t0 * q, q, *rest)
+
+
 def _phase(t: Fraction, u: Fraction, v: Fraction, acc: Fraction, t_end: Fraction | None) -> Phase:
     """A phase; its step-time coefficients are computed on its first step query."""
     if t_end is None:
@@ -163,19 +173,45 @@ def _coefficients(phase: Phase) -> tuple[int, ...]:
     return (p, q, int(alpha * d), int(beta * d), d, sigma)
 
 
+def _int_coefficients(  # noqa: PLR0917 (the eight integers of a phase's start)
+    tn: int, td: int, un: int, ud: int, vn: int, vd: int, an: int, ad: int
+) -> tuple[int, ...]:
+    """``ramp_phase._coefficients`` in integers: the same step times, from pairs.
+
+    Every denominator is positive. A cruise: ``t(k) = t + (k - u) / v``. Else
+    the vertex ``t_v = t - v / acc``, ``u_v = u - v**2 / (2 acc) = Nv / Dv``,
+    and ``y(k) / d = 2 q**2 (k - u_v) / acc``.
+    """
+    if an == 0:
+        n1, n0, d = ud * vd * td, tn * ud * vn - un * vd * td, ud * vn * td
+        g = math.gcd(n1, n0, d)
+        return (n1 // g, n0 // g, d // g)
+    p, q = tn * vd * an - vn * ad * td, td * vd * an
+    if q < 0:
+        p, q = -p, -q
+    g = math.gcd(p, q)
+    p, q = p // g, q // g
+    dv = 2 * ud * vd * vd * an
+    nv = 2 * un * vd * vd * an - vn * vn * ad * ud
+    qq = 2 * ad * q * q
+    alpha, beta, d = qq * dv, -qq * nv, an * dv  # d = 2 ud vd**2 an**2 > 0
+    g = math.gcd(alpha, beta, d)
+    return (p, q, alpha // g, beta // g, d // g, 1 if an > 0 else -1)
+
+
 # ----------------------------------------------------------------- the state
 
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """A motor's exact motion at instant ``t`` (ns, maybe a fraction).
+    """A motor's exact motion at instant ``t`` (ns: an ``int`` or a ``Fraction``).
 
     ``u`` is the position along ``direction`` past the last half-step made
     (between -1 and 1; 0 at rest, since a motor at rest is on a whole
     half-step), ``v`` the speed (>= 0, half-steps per ns) along ``direction``.
     """
 
-    t: Fraction
+    t: Fraction | int
     direction: int
     u: Fraction = ZERO
     v: Fraction = ZERO
@@ -211,5 +247,24 @@ class State:
 
 
 def at_rest(t_ns: int | Fraction, direction: int = 1) -> State:
-    """A motor at rest at ``t_ns``."""
-    return State(Fraction(t_ns), direction)
+    """A motor at rest at ``t_ns`` (a whole ``t_ns`` stays an ``int``: it is exact).
+
+    Made past the dataclass's checks (only the direction can be wrong):
+    every plan from rest starts here, and this is a tenth of its cost.
+    """
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be 1 or -1, got {direction}")
+    state: State = _NEW(State)
+    _SET_T(state, t_ns)
+    _SET_DIRECTION(state, direction)
+    _SET_U(state, ZERO)
+    _SET_V(state, ZERO)
+    return state
+
+
+_NEW = object.__new__
+# The slots' own setters: the fastest way past frozen (State is frozen).
+_SET_T: Callable[[State, object], None] = vars(State)["t"].__set__
+_SET_DIRECTION: Callable[[State, object], None] = vars(State)["direction"].__set__
+_SET_U: Callable[[State, object], None] = vars(State)["u"].__set__
+_SET_V: Callable[[State, object], None] = vars(State)["v"].__set__

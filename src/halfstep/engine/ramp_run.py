@@ -9,14 +9,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
+from math import isqrt
 
 from halfstep.engine.ramp_phase import (
     ZERO,
     Phase,
     State,
     _ceil,
+    _int_coefficients,
     _phase,
-    _step_time,
 )
 
 # ------------------------------------------------------------------- the run
@@ -24,14 +25,20 @@ from halfstep.engine.ramp_phase import (
 
 # What ``time_of_step`` and ``steps_by`` need of each phase, in integers:
 # where it ends (``u_end`` as a pair, ``None``: never), its step-time
-# coefficients, and when it ends (``t_end`` as a pair).
-_StepPlan = tuple[tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None], ...]
-# How its phases are made when first asked for: a module function and its
-# arguments (plain values, so a run pickles for the step process).
-_Maker = tuple[Callable[..., tuple["Phase", ...]], tuple[object, ...]]
+# coefficients, and when it ends (``t_end`` as a pair), times counted from
+# the run's start (so the integers of a speed-up or a cruise are the same
+# for every run with the same A and interval).
+_StepEntry = tuple[tuple[int, int] | None, tuple[int, ...], tuple[int, int] | None]
+_StepPlan = tuple[_StepEntry, ...]
 # A run's integer plan: its start (whole ns), its end (whole ns, None: never),
-# its _StepPlan and its _Maker.
-_Plan = tuple[int, int | None, _StepPlan, _Maker]
+# its _StepPlan (from its start), and how its phases are made when first
+# asked for: a module function of (start, count, its data, A), that data
+# (from rest: the interval, or a triangle's span; from a moving state, the
+# phases' integer bounds, ramp_moving) and A (or None). Plain values, so a run
+# pickles for the step process. Last, its first step's time when the planner
+# knew it at once (``None``: from the step plan), which every run is asked.
+_Maker = Callable[..., tuple["Phase", ...]]
+_Plan = tuple[int, int | None, _StepPlan, _Maker, object, Fraction | None, int | None]
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -43,10 +50,11 @@ class RampRun:
     ``end_ns`` the first whole ns at or after it, from which the motor is at
     rest. A from-rest run starts at a whole ns.
 
-    A run planned from rest in integers (``_from_rest``) keeps that plan:
-    its step times, steps and end are read from it, and its ``t0``, ``u0``,
-    ``v0`` and ``phases`` (exact ``Fraction`` boundaries) are made the first
-    time they are read (``__getattr__``: until then their slots are empty).
+    A run planned in integers (from rest, ``ramp._from_rest``, or from a
+    moving state, ``ramp_moving``) keeps that plan:
+    its step times, steps and end are read from it, and its ``t0`` and
+    ``phases`` (exact ``Fraction`` boundaries) are made the first time they
+    are read (``__getattr__``: until then their slots are empty).
     """
 
     direction: int
@@ -77,33 +85,14 @@ class RampRun:
         put(self, "count", count)
         put(self, "_plan", None)
 
-    @classmethod
-    def _planned(  # noqa: PLR0917 (private: the planner's one call)
-        cls,
-        direction: int,
-        t0: int,
-        count: int | None,
-        end_ns: int | None,
-        steps: _StepPlan,
-        make: _Maker,
-    ) -> RampRun:
-        """A run from rest at whole ``t0`` resting on ``count`` at whole ``end_ns``."""
-        run = object.__new__(cls)
-        _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
-        _SET_COUNT(run, count)
-        _SET_PLAN(run, (t0, end_ns, steps, make))
-        return run
-
     def __getattr__(self, name: str) -> object:
-        """``t0``, ``u0``, ``v0`` and ``phases`` of an integer plan, made when first read."""
+        """``t0`` and ``phases`` of an integer plan, made when first read."""
         value: object
-        if name in ("u0", "v0"):  # from rest
-            value = ZERO
-        elif name == "t0":
+        if name == "t0":
             value = Fraction(object.__getattribute__(self, "_plan")[0])
         elif name == "phases":
-            function, args = object.__getattribute__(self, "_plan")[3]
-            value = function(*args)
+            t0, _, _, make, integer, accel, _ = object.__getattribute__(self, "_plan")
+            value = make(t0, self.count, integer, accel)
         else:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         object.__setattr__(self, name, value)  # a cache: the value is the same
@@ -120,8 +109,10 @@ class RampRun:
         if self.count is None:
             return None
         plan = self._plan
-        if plan is not None and plan[1] is not None:
-            return Fraction(plan[1])
+        if plan is not None:  # the last phase's end, from the start
+            t_end = plan[2][-1][2]
+            assert t_end is not None
+            return Fraction(plan[0] * t_end[1] + t_end[0], t_end[1])
         return self.phases[-1].t_end if self.phases else self.t0
 
     @property
@@ -154,9 +145,19 @@ class RampRun:
         plan = self._plan
         if plan is None:
             return self.phase_of_step(k).step_ns(k)
-        for end, coefficients, _ in plan[2]:
+        if k == 1 and plan[6] is not None:
+            return plan[6]
+        for end, made, t_end in plan[2]:
             if end is None or k * end[1] <= end[0]:
-                return _step_time(coefficients, k)
+                c = made or self._made(end, t_end)
+                if len(c) == 3:  # _step_time, inlined: a cruise
+                    return plan[0] + (c[0] * k + c[1]) // c[2]
+                p, q, a_n, b_n, d, sigma = c
+                y = a_n * k + b_n
+                root = isqrt(y // d)
+                if sigma < 0 and root * root * d != y:
+                    root += 1
+                return plan[0] + (p + sigma * root) // q
         raise ValueError(f"step {k} is past the run's {count} steps")
 
     def _phase_at(self, t: Fraction) -> Phase | None:
@@ -196,6 +197,28 @@ class RampRun:
         due = max(0, _ceil(reached) - 1)
         return due if self.count is None else min(due, self.count)
 
+    def _made(
+        self, u_end: tuple[int, int] | None, t_end: tuple[int, int] | None
+    ) -> tuple[int, ...]:
+        """The step-time integers of a plan's phase made only when first needed.
+
+        The phase is the plan's entry with these very ends. A plan from a
+        moving state (``ramp_moving``) leaves them empty: each
+        costs a few ``gcd`` of big integers, and a run is often cut before
+        its later phases. Made from the phase's integer bounds (``plan[4]``)
+        and kept (a cache: the plan's values are the same).
+        """
+        plan = self._plan
+        assert plan is not None
+        steps = plan[2]
+        i = next(i for i, e in enumerate(steps) if e[0] is u_end and e[2] is t_end)
+        bounds = plan[4]
+        assert isinstance(bounds, tuple)
+        c = _int_coefficients(*bounds[i][:8])
+        made = (*steps[:i], (u_end, c, t_end), *steps[i + 1 :])
+        _SET_PLAN(self, (plan[0], plan[1], made, *plan[3:]))
+        return c
+
     def _steps_by(self, x: int) -> int:
         """``steps_by(x - 1)`` from the integer plan: ``ceil(u(x)) - 1``, in integers.
 
@@ -205,13 +228,15 @@ class RampRun:
         """
         count = self.count
         assert self._plan is not None
-        t0, end_ns, steps, _ = self._plan
+        t0, end_ns, steps, _, _, _, _ = self._plan
         if end_ns is not None and x > end_ns:
             return count or 0
         if x <= t0:
             return 0
-        for _, c, t_end in steps:
+        x -= t0  # the step plan counts from the start
+        for u_end, made, t_end in steps:
             if t_end is None or x * t_end[1] <= t_end[0]:  # the phase's u(t) holds at its ends
+                c = made or self._made(u_end, t_end)
                 if len(c) == 3:
                     n1, n0, d = c
                     due = -((n0 - d * x) // n1) - 1
@@ -248,6 +273,26 @@ class RampRun:
 _SET_DIRECTION: Callable[[RampRun, object], None] = vars(RampRun)["direction"].__set__
 _SET_COUNT: Callable[[RampRun, object], None] = vars(RampRun)["count"].__set__
 _SET_PLAN: Callable[[RampRun, object], None] = vars(RampRun)["_plan"].__set__
+_SET_U0: Callable[[RampRun, object], None] = vars(RampRun)["u0"].__set__
+_SET_V0: Callable[[RampRun, object], None] = vars(RampRun)["v0"].__set__
+_NEW = object.__new__
+
+
+def _planned(
+    direction: int,
+    count: int | None,
+    plan: _Plan,
+    u0: Fraction = ZERO,
+    v0: Fraction = ZERO,
+) -> RampRun:
+    """A run from ``(u0, v0)`` at whole ``plan[0]``, at rest from whole ``plan[1]``."""
+    run: RampRun = _NEW(RampRun)
+    _SET_DIRECTION(run, direction)  # the slots' own setters: the fastest way past frozen
+    _SET_U0(run, u0)
+    _SET_V0(run, v0)
+    _SET_COUNT(run, count)
+    _SET_PLAN(run, plan)
+    return run
 
 
 def _ramp_run_from(  # noqa: PLR0917
@@ -273,7 +318,8 @@ def _run(
     start: State, direction: int, pieces: list[tuple[Fraction, Fraction | None]], count: int | None
 ) -> RampRun:
     """Integrate ``(acc, duration)`` pieces from ``start`` into a run."""
-    t, u, v = start.t, start.u, start.v
+    t0 = start.t if isinstance(start.t, Fraction) else Fraction(start.t)
+    t, u, v = t0, start.u, start.v
     phases = []
     for acc, duration in pieces:
         if duration is None:  # a cruise without end: the last phase
@@ -285,7 +331,7 @@ def _run(
         phases.append(phase)
         assert phase.t_end is not None and phase.u_end is not None
         t, u, v = phase.t_end, phase.u_end, v + acc * duration
-    run = RampRun(direction, start.t, start.u, start.v, tuple(phases), count)
+    run = RampRun(direction, t0, start.u, start.v, tuple(phases), count)
     if count is not None:  # the invariants every ended motion keeps
         assert u == count and v == 0, (u, v, count)
     return run
