@@ -39,10 +39,6 @@ class _Segment:
     end_ns: int | None  # from when the motor is at rest (None: never)
 
 
-def _floor(x: Fraction) -> int:
-    return x.numerator // x.denominator
-
-
 class Motions:
     """Every ramped motor's motion, the instructions started and stopped on
     it, and the state a stopped one slows from."""
@@ -189,8 +185,9 @@ class Motions:
                 # Its fastest interval: the instruction's, unless it starts
                 # faster (slowing from the motion before): then its first speed's.
                 interval = interval_ns
-                if ramp.v0 * interval_ns > 1:
-                    interval = max(1, _floor(1 / ramp.v0))
+                v0 = ramp.v0  # v0 * interval_ns > 1, in integers (a Fraction product is slow)
+                if v0.numerator * interval_ns > v0.denominator:
+                    interval = max(1, v0.denominator // v0.numerator)
                 run = Run(
                     self._next_run_id(),
                     motor,
