@@ -206,25 +206,23 @@ def test_a_client_that_leaves_replies_unread_is_dropped(caplog: pytest.LogCaptur
 
 
 def test_the_replies_queued_meanwhile_leave_in_one_write() -> None:
-    async def test() -> None:
-        socket = StuckSocket()
-        request = FakeRequest(socket.sent)
-        access = dataclasses.replace(ACCESS, max_output_bytes=1 << 20)
-        client = _Client(socket, request, access, deadman=False)  # type: ignore[arg-type]
-        writer = asyncio.create_task(client.write())
-        long = "ERR " + "x" * 200  # a frame with a 16-bit length
-        for text in ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]:
-            client.send_reply(text)
-        await asyncio.sleep(0)
-        assert socket.sent == ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]
-        assert request.transport.writes == 1
-        client.send_reply("OK")
-        await asyncio.sleep(0)
-        assert socket.sent[-1] == "OK" and request.transport.writes == 2
-        writer.cancel()
-        await asyncio.gather(writer, return_exceptions=True)
-
-    asyncio.run(test())
+    # The scheduler's round ends with write_replies: every reply its turns
+    # queued, as frames in one write.
+    socket = StuckSocket()
+    request = FakeRequest(socket.sent)
+    access = dataclasses.replace(ACCESS, max_output_bytes=1 << 20)
+    client = _Client(socket, request, access, deadman=False)  # type: ignore[arg-type]
+    long = "ERR " + "x" * 200  # a frame with a 16-bit length
+    for text in ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]:
+        client.send_reply(text)
+    assert socket.sent == [], "queued until the round ends"
+    assert client.write_replies()
+    assert socket.sent == ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]
+    assert request.transport.writes == 1
+    client.send_reply("OK")
+    assert client.write_replies()
+    assert socket.sent[-1] == "OK" and request.transport.writes == 2
+    assert client.write_replies() and request.transport.writes == 2, "nothing queued: no write"
 
 
 def test_a_write_that_never_finishes_drops_the_client(

@@ -47,6 +47,7 @@ from halfstep.realtime.executor import Hello
 from halfstep.realtime.process import RobotRecipe, StepProcess
 from halfstep.robots.registry import ROBOT_NAMES
 from halfstep.server.interfaces import bracketed
+from halfstep.server.scheduler import Scheduler
 from halfstep.server.security import Security, is_wildcard_host, machine_addresses, prepare
 from halfstep.server.tcp import TcpServer
 
@@ -337,13 +338,16 @@ async def _run_servers(
     backend: StepClock | _Noted = clock
     if hooks.entered is not None:
         backend = _Noted(clock, hooks.entered)
-    server = TcpServer(backend, config.server, security.auth, security.ssl)
+    # One queue of turns for the TCP port and /ws: a lone line on either goes
+    # before the busy clients of both (docs/server.md, section 4).
+    scheduler = Scheduler()
+    server = TcpServer(backend, config.server, security.auth, security.ssl, scheduler)
     try:
         await server.start()
     except OSError as error:
         raise _listen_error(config.server.host, config.server.port, error) from None
     try:
-        web = await _start_web(config, clock, security, mqtt)
+        web = await _start_web(config, clock, security, mqtt, scheduler)
     except BaseException:
         await server.close()
         raise
@@ -463,7 +467,11 @@ def _auth_summary(security: Security) -> str:
 
 
 async def _start_web(
-    config: Config, clock: StepClock, security: Security, mqtt: ServeBridge | None = None
+    config: Config,
+    clock: StepClock,
+    security: Security,
+    mqtt: ServeBridge | None = None,
+    scheduler: Scheduler | None = None,
 ) -> WebServer | None:
     """The web panel on the TCP host (docs/web.md), unless it is off."""
     if not config.http.enabled:
@@ -473,7 +481,14 @@ async def _start_web(
     poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
     fleet = mqtt.fleet_json if mqtt is not None else None  # the fleet page (docs/mqtt.md)
     web = WebServer(
-        clock, config.arm, config.http, config.server, poses, security=security, fleet=fleet
+        clock,
+        config.arm,
+        config.http,
+        config.server,
+        poses,
+        security=security,
+        fleet=fleet,
+        scheduler=scheduler,
     )
     try:
         await web.start()

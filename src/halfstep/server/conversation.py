@@ -21,10 +21,11 @@ stop, and does it:
 
 Invariants:
 - a turn handles at most ``lines_per_turn`` lines and ends once it has
-  taken ``turn_ns`` (the injected clock), so a lone client's line waits about
-  one short turn of each other client; a turn begins after a ``YIELD``,
+  taken ``turn_ns`` (the injected clock): a busy client's share of the
+  ``Scheduler``'s round robin (scheduler.py), which serves a client with a
+  line new to it before the busy ones; a turn begins after a ``YIELD``,
   after a ``Wait``'s answer, and whenever the transport says
-  (``begin_turn``: TCP, whose every call is its own loop callback);
+  (``begin_turn``: each of the scheduler's turns);
 - the backend is flushed (a turn's plan changes as one message) whenever
   the session stops handling lines, before a ``Wait``, ``Pause`` or
   ``Drop``, if a line reached it since the last flush;
@@ -49,10 +50,8 @@ from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Counters, Error, Ok, Reply, Status, format_reply
 
 # Lines one client may have handled, and the time its turn may take, before
-# the others get a turn: with 50 clients pipelining, a lone client's line
-# waits about one turn of each (reading and handling: two a loop iteration),
-# so 50 x 2 x 0.1 ms; with 200 busy WebSockets, 200 short turns
-# (docs/server.md, section 4).
+# the next busy client gets a turn (the scheduler's round robin; a lone
+# client's line does not wait for these turns: docs/server.md, section 4).
 LINES_PER_TURN = 16
 TURN_NS = 100_000
 
@@ -189,6 +188,11 @@ class Conversation(Generic[P]):
     @property
     def waiting(self) -> bool:
         return self._waiting is not None
+
+    @property
+    def queued(self) -> int:
+        """Lines fed and not handled yet (what a transport bounds its reading by)."""
+        return len(self._lines)
 
     def feed(self, line: Line, reply: Reply | None = None) -> None:
         """One more line, in order; ``reply`` answers it without the backend."""

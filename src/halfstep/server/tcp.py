@@ -5,12 +5,14 @@ docs/protocol.md, section 1) and its own ``Conversation`` (conversation.py:
 lines applied in order, one reply each, so pipelining needs nothing more;
 the turn budget, replies that wait, the reply cap and reject logging). This
 module keeps the framing and the I/O:
-- a turn's replies leave in one write, at the end of the turn (one send a
-  turn, not one a line);
-- while a connection has lines left after its turn, or waits for a reply,
-  it stops reading, so a flood cannot grow memory;
+- its lines are answered in the turns the server's one ``Scheduler`` gives
+  it (scheduler.py: a connection with a line new to it first, busy ones
+  round robin), and a round's replies leave in one write, at the end of the
+  round (one send a round, not one a line);
+- while a connection has a turn's worth of lines waiting, or waits for a
+  reply, it stops reading, so a flood cannot grow memory;
 - a client's unread replies are capped (``max_output_bytes``: the
-  transport's write buffer and the turn's replies not written yet); past
+  transport's write buffer and the round's replies not written yet); past
   that it is dropped with a logged reason, so a client that never reads
   cannot stall the engine or anyone else;
 - ``max_clients`` bounds the opened connections (authenticated, trusted,
@@ -43,6 +45,7 @@ from halfstep.server.admission import (
 from halfstep.server.auth import Authenticator, is_loopback_peer
 from halfstep.server.conversation import Conversation, Drop, Pause, Seats, Wait, Write
 from halfstep.server.gate import AuthGate
+from halfstep.server.scheduler import Scheduler
 
 log = logging.getLogger(__name__)
 log_auth = logging.getLogger("halfstep.server.auth")
@@ -50,6 +53,10 @@ log_auth = logging.getLogger("halfstep.server.auth")
 # The time a turn may take (conversation.TURN_NS), read as each connection
 # opens: a test lengthens it to pin how a turn's lines are grouped.
 _TURN_NS = conversation.TURN_NS
+
+# A connection with this many lines waiting stops reading until they are
+# answered, so a flood costs at most one read (asyncio's 256 KiB) more.
+_READ_AHEAD_LINES = conversation.LINES_PER_TURN
 
 # How long a refused client has to read its ERR line. It is half-closed and
 # what it sends is read and dropped meanwhile: closing with its first line
@@ -88,6 +95,8 @@ class _Connection(asyncio.Protocol):
         self._closed = False
         self._eof = False
         self._gate: AuthGate | None = None  # before AUTH (docs/protocol.md, 1.3)
+        self._replies: list[str] = []  # this round's, written at its end
+        self._unwritten = 0  # their bytes, newlines included
         self.peer = "?"
 
     # asyncio.Protocol
@@ -193,6 +202,7 @@ class _Connection(asyncio.Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._closed = True
+        self._replies.clear()
         if self._conversation is not None:
             self._conversation.clear()
         if self._gate is not None:
@@ -207,52 +217,76 @@ class _Connection(asyncio.Protocol):
         return self._conversation is None or self._conversation.idle
 
     def _feed(self, lines: list[bytes | Overlong]) -> None:
-        assert self._conversation is not None
-        self._conversation.feed_all(lines)
-        self._handle_some()
+        conversation, transport = self._conversation, self._transport
+        assert conversation is not None and transport is not None
+        conversation.feed_all(lines)
+        if conversation.queued >= _READ_AHEAD_LINES and transport.is_reading():
+            transport.pause_reading()  # a flood waits in the kernel, not here
+        if not conversation.waiting:
+            self._server.scheduler.ready(self)
 
-    def _handle_some(self) -> None:
-        """A turn of lines, its replies written together; then read on, or not."""
+    # scheduler.Client: the scheduler runs the turns, new clients first
+
+    def turn(self) -> bool:
+        """One turn of lines, their replies kept for ``end_round``; ``True``: lines are left."""
         transport, conversation = self._transport, self._conversation
         if transport is None or conversation is None or self._closed or conversation.waiting:
-            return
-        conversation.begin_turn()  # each call is a loop callback of its own
-        # One write a turn: the replies not written yet count as unread.
-        replies: list[str] = []
-        unread = transport.get_write_buffer_size()
+            return False
+        conversation.begin_turn()
+        # One write a round: the replies not written yet count as unread.
+        replies = self._replies
+        buffered = transport.get_write_buffer_size()
         while True:
-            step = conversation.next_step(unread)
+            step = conversation.next_step(buffered + self._unwritten)
             if not isinstance(step, Write):
                 break
-            if self._closed:  # gone meanwhile: writing on would only log warnings
-                conversation.stop()
-                return
             replies.append(step.text)
-            unread += len(step.text) + 1
-        if replies and not isinstance(step, Drop) and not transport.is_closing():
-            replies.append("")  # every reply ends with its newline
-            transport.write("\n".join(replies).encode("ascii"))
+            self._unwritten += len(step.text) + 1
+            if step.last:
+                step = Pause.IDLE
+                break
         if isinstance(step, Drop):
             log.warning("%s: dropped: %s", self.peer, step.why)
             self._closed = True
+            replies.clear()
             transport.abort()
         elif isinstance(step, Wait):
             transport.pause_reading()
             step.pending.add_done_callback(self._answered)
-        elif step is Pause.YIELD:
-            transport.pause_reading()
-            asyncio.get_running_loop().call_soon(self._handle_some)
-        elif self._eof:
-            transport.close()
-        elif not transport.is_reading():
-            transport.resume_reading()
+        return step is Pause.YIELD
+
+    def end_round(self) -> None:
+        """Write the round's replies; then read on, or close after a half-close."""
+        transport, replies = self._transport, self._replies
+        if transport is None or self._closed:
+            replies.clear()
+            return
+        if replies:
+            if not transport.is_closing():
+                replies.append("")  # every reply ends with its newline
+                transport.write("\n".join(replies).encode("ascii"))
+            replies.clear()
+            self._unwritten = 0
+        if self._idle():
+            if self._eof:
+                transport.close()
+            elif not transport.is_reading():
+                transport.resume_reading()
+
+    def abort(self) -> None:
+        self._closed = True
+        self._replies.clear()
+        if self._conversation is not None:
+            self._conversation.stop()
+        if self._transport is not None:
+            self._transport.abort()
 
     def _answered(self, reply: asyncio.Future[Reply]) -> None:
         conversation = self._conversation
         if conversation is None or self._transport is None or self._closed:
             return
         conversation.answered(reply.result())
-        self._handle_some()
+        self._server.scheduler.ready(self)
 
     def close(self) -> None:
         self._closed = True
@@ -274,8 +308,11 @@ class TcpServer:
         settings: ServerSettings,
         auth: Authenticator | None = None,
         ssl: SSLContext | None = None,
+        scheduler: Scheduler | None = None,
     ) -> None:
         self.backend = backend
+        # Whose turn it is; serve shares one with /ws (docs/server.md, section 4).
+        self.scheduler = scheduler or Scheduler()
         self.settings = settings
         self.auth = auth  # None: no AUTH line at all, everyone in (as before tokens)
         self.ssl = ssl

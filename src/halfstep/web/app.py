@@ -26,6 +26,7 @@ from halfstep.server import httpwatch
 from halfstep.server.admission import Admission, Limits, Listener, bind_sockets
 from halfstep.server.auth import Authenticator, TokenStore, is_loopback_peer
 from halfstep.server.httpwatch import Watched
+from halfstep.server.scheduler import Scheduler
 from halfstep.server.security import HostNames, Security, host_names
 from halfstep.web import quiet
 from halfstep.web.hosts import HostGuard, Refusals, local_address
@@ -104,11 +105,13 @@ def make_app(
     security: Security | None = None,
     clock: Callable[[], float] = time.monotonic,
     fleet: Callable[[], str] | None = None,
+    scheduler: Scheduler | None = None,
 ) -> web.Application:
     """The application for ``backend``; ``server`` gives the host and bounds.
 
     With ``poses``, ``/poses`` serves the panel's named poses (``poses.py``).
     ``security`` holds the tokens and TLS; without it no token is asked.
+    ``scheduler`` gives ``/ws`` its turns (serve: the TCP port's; else its own).
     """
     security = security or Security(Authenticator(TokenStore()), None)
     names = host_names(server.host, extra=http.hosts, cert_names=security.cert_names)
@@ -128,7 +131,7 @@ def make_app(
         refusals=refusals,
     )
     stream = StatusStream(backend, arm)
-    endpoint = WebSocketEndpoint(backend, stream, access, arm, login)
+    endpoint = WebSocketEndpoint(backend, stream, access, arm, login, scheduler=scheduler)
     login.close_session = endpoint.close_session
     quiet_aiohttp()
     # The Host check comes before everything but the 404 of a bad path: a
@@ -208,8 +211,18 @@ class WebServer:
         *,
         security: Security | None = None,
         fleet: Callable[[], str] | None = None,
+        scheduler: Scheduler | None = None,
     ) -> None:
-        self.app = make_app(backend, arm, http, server, poses, security=security, fleet=fleet)
+        self.app = make_app(
+            backend,
+            arm,
+            http,
+            server,
+            poses,
+            security=security,
+            fleet=fleet,
+            scheduler=scheduler,
+        )
         self._ssl = security.ssl if security is not None else None
         self._scheme = security.scheme if security is not None else "http"
         self._host = server.host

@@ -56,6 +56,7 @@ from halfstep.protocol.replies import Error, Reply, format_reply
 from halfstep.server.admission import peer_name
 from halfstep.server.auth import Authenticator, Presence, TokenStore
 from halfstep.server.conversation import (
+    LINES_PER_TURN,
     Conversation,
     Drop,
     Pause,
@@ -66,6 +67,7 @@ from halfstep.server.conversation import (
     over_cap,
 )
 from halfstep.server.httpwatch import Watched
+from halfstep.server.scheduler import Scheduler
 from halfstep.server.security import HostNames
 from halfstep.web.hosts import Refusals, local_address
 from halfstep.web.login import COOKIE, Login, unauthorized
@@ -78,8 +80,9 @@ log = logging.getLogger(__name__)
 MAX_MESSAGE_BYTES = 64 * 1024
 # One write that takes longer than this means the client stopped reading.
 SEND_TIMEOUT_S = 10.0
-# The turn budget (messages and time before the others get a turn) is TCP's:
-# conversation.LINES_PER_TURN, conversation.TURN_NS (docs/server.md, section 4).
+# The turns (a socket's messages and time before the next busy client's
+# turn, a socket with a message new to it first) are the scheduler's, as on
+# TCP: scheduler.Scheduler, conversation.LINES_PER_TURN (docs/server.md, 4).
 # A ping this often finds clients that vanished without closing.
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
@@ -150,11 +153,11 @@ class _Client:
         return self._reply_bytes + buffered
 
     def send_reply(self, text: str) -> None:
+        """Queue a reply; it leaves with the round's others (``write_replies``)."""
         self._replies.append(text)
         self._reply_bytes += len(text)
         if self.unread_bytes > self._limit:
             self.drop(over_cap(self._limit))
-        self._wake.set()
 
     def send_status(self, text: str) -> None:
         self._status = text
@@ -166,11 +169,15 @@ class _Client:
         self._close_reason = reason
         self._wake.set()
 
-    def _write_replies(self) -> bool:
+    def write_replies(self) -> bool:
         """Every reply queued, as text frames in one write; ``False``: the socket is going."""
         transport = self._request.transport
         if transport is None or transport.is_closing() or self.ws.closed:
+            self._replies.clear()
+            self._reply_bytes = 0
             return False
+        if not self._replies:
+            return True
         frames = b"".join(map(_text_frame, self._replies))
         self._replies.clear()
         self._reply_bytes = 0
@@ -189,19 +196,20 @@ class _Client:
             transport.abort()
 
     async def write(self) -> None:
-        """Send what is queued, replies first, until the socket goes.
+        """Send the statuses, until the socket goes.
 
-        The replies queued go out as one write of their frames
-        (``_write_replies``), not one send each: a send costs a system call
-        and wakes the reader, most of a reply's time on a busy machine.
-        A status goes out through aiohttp, ``SEND_TIMEOUT_S`` at most.
+        The replies go out at the end of each of the scheduler's rounds, as
+        one write of their frames (``write_replies``), not one send each: a
+        send costs a system call and wakes the reader, most of a reply's
+        time on a busy machine. Any still queued when a status is due go
+        first. A status goes out through aiohttp, ``SEND_TIMEOUT_S`` at most.
         """
         while not self.dropped:
             await self._wake.wait()
             self._wake.clear()
             while not self.dropped and (self._replies or self._status is not None):
                 if self._replies:
-                    if not self._write_replies():
+                    if not self.write_replies():
                         return  # closing or closed: the reader sees it too
                     continue
                 assert self._status is not None
@@ -219,6 +227,113 @@ class _Client:
                 return
 
 
+# A socket with this many messages waiting reads no more until they fall to
+# half (aiohttp then stops reading the socket once its own buffer is full).
+_READ_AHEAD_MESSAGES = 2 * LINES_PER_TURN
+
+
+class _Talk:
+    """One socket's conversation as the scheduler's client (scheduler.Client).
+
+    The reader feeds the messages in; the scheduler's turns answer them,
+    each reply queued on the ``_Client`` and written at the end of the round.
+    """
+
+    def __init__(
+        self,
+        client: _Client,
+        conversation: Conversation[asyncio.Future[Reply]],
+        scheduler: Scheduler,
+        stream: StatusStream,
+    ) -> None:
+        self._client = client
+        self._conversation = conversation
+        self._scheduler = scheduler
+        self._stream = stream
+        self._room = asyncio.Event()  # set: the reader may read on
+        self._room.set()
+        self._idle = asyncio.Event()  # set: every message read is answered
+        self._idle.set()
+
+    async def feed(self, data: bytes) -> bool:
+        """One more message; ``False``: the client is dropped (read no more)."""
+        client, conversation = self._client, self._conversation
+        if client.dropped:
+            return False
+        conversation.feed(*message_line(data))
+        self._idle.clear()
+        if not conversation.waiting:
+            self._scheduler.ready(self)
+        if conversation.queued >= _READ_AHEAD_MESSAGES:
+            self._room.clear()
+            await self._room.wait()
+        return not client.dropped
+
+    async def finish(self) -> None:
+        """Until every message read is answered (or the client is dropped)."""
+        await self._idle.wait()
+
+    # scheduler.Client
+
+    def turn(self) -> bool:
+        client, conversation = self._client, self._conversation
+        if client.dropped:
+            self._gone()
+            return False
+        conversation.begin_turn()
+        accepted = False
+        while True:
+            step = conversation.next_step(client.unread_bytes)
+            if not isinstance(step, Write):
+                break
+            if not isinstance(step.reply, Error):
+                accepted = True
+                if client.deadman and step.command is not None:
+                    _track(client, step.command)
+            client.send_reply(step.text)
+            if client.dropped:  # over its cap
+                self._gone()
+                return False
+            if step.last:
+                step = Pause.IDLE
+                break
+        if accepted:
+            self._stream.poke()  # its effect shows at once
+        if conversation.queued <= _READ_AHEAD_MESSAGES // 2:
+            self._room.set()
+        if isinstance(step, Wait):
+            # R!! answers once the robot has re-initialised, a line held
+            # during a catch-up once the engine has caught up; the messages
+            # after it wait, as on TCP.
+            step.pending.add_done_callback(self._answered)
+        elif isinstance(step, Drop):
+            client.drop(step.why)
+            self._gone()
+        elif step is Pause.IDLE:
+            self._idle.set()
+        return step is Pause.YIELD
+
+    def end_round(self) -> None:
+        self._client.write_replies()
+
+    def abort(self) -> None:
+        self._client.drop("a turn failed")
+        self._gone()
+
+    def _answered(self, reply: asyncio.Future[Reply]) -> None:
+        if self._client.dropped:
+            self._gone()
+            return
+        self._conversation.answered(reply.result())
+        self._scheduler.ready(self)
+
+    def _gone(self) -> None:
+        """Dropped: forget the lines, free the reader and ``finish``."""
+        self._conversation.stop()
+        self._room.set()
+        self._idle.set()
+
+
 class WebSocketEndpoint:
     """The ``/ws`` handler and the set of clients it serves."""
 
@@ -229,6 +344,8 @@ class WebSocketEndpoint:
         access: Access,
         arm: ArmSpec,
         login: Login | None = None,
+        *,
+        scheduler: Scheduler | None = None,
     ) -> None:
         # Who may connect; without a login, anyone (a server with no token).
         self._login = login or Login(
@@ -237,6 +354,8 @@ class WebSocketEndpoint:
         self._roster = self._login.auth.roster
         self._closing_tasks: set[asyncio.Task[bool]] = set()
         self._backend = backend
+        # Whose turn it is; serve shares one with the TCP port (docs/server.md, 4).
+        self._scheduler = scheduler or Scheduler()
         self._arm = arm
         self._closing = False
         self._stream = stream
@@ -346,12 +465,18 @@ class WebSocketEndpoint:
                 closing.add_done_callback(self._closing_tasks.discard)
 
     async def _read(self, client: _Client) -> None:
-        conversation: Conversation[asyncio.Future[Reply]] = Conversation(
-            self._backend,
-            client.peer,
-            self._rejected,
-            max_output_bytes=self._access.max_output_bytes,
-            overlong="an over-long message",
+        """Read the messages into the socket's conversation; the scheduler answers them."""
+        talk = _Talk(
+            client,
+            Conversation(
+                self._backend,
+                client.peer,
+                self._rejected,
+                max_output_bytes=self._access.max_output_bytes,
+                overlong="an over-long message",
+            ),
+            self._scheduler,
+            self._stream,
         )
         async for message in client.ws:
             if message.type is WSMsgType.TEXT:
@@ -362,59 +487,11 @@ class WebSocketEndpoint:
                 if message.type is WSMsgType.ERROR:
                     log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
                 break
-            conversation.feed(*message_line(data))
-            if not await self._answer(client, conversation):
-                break
-
-    async def _answer(
-        self, client: _Client, conversation: Conversation[asyncio.Future[Reply]]
-    ) -> bool:
-        """Every message fed so far answered, in order; ``False``: the client is dropped."""
-        while True:
-            step = conversation.next_step(client.unread_bytes)
-            if isinstance(step, Write):
-                if not isinstance(step.reply, Error):
-                    self._stream.poke()
-                    if client.deadman and step.command is not None:
-                        self._track(client, step.command)
-                client.send_reply(step.text)
-                if client.dropped:
-                    return False
-                if step.last:
-                    return True  # its cap is send_reply's; the next message is read
-            elif isinstance(step, Wait):
-                # R!! answers once the robot has re-initialised, a line held
-                # during a catch-up once the engine has caught up; the messages
-                # after it wait, as on TCP.
-                conversation.answered(await step.pending)
-            elif isinstance(step, Drop):
-                client.drop(step.why)
-                return False
-            elif step is Pause.YIELD:
-                await asyncio.sleep(0)  # the other clients' turn
-            else:
-                return True
-
-    def _track(self, client: _Client, command: Command) -> None:
-        """Keep ``client.unlimited`` up to date with an accepted line's command."""
-        if not isinstance(command, ChainModifier):
-            if command.kind is SpecialKind.REINIT:
-                client.unlimited.clear()
-            return
-        if command.action is Action.APPEND:
-            return  # queued, not running: nothing of it turns yet
-        if command.action is Action.CANCEL:
-            client.unlimited.clear()
-        for instruction in command.instruction_set.instructions:
-            endless = instruction.unit is Unit.UNLIMITED and instruction.rotation in (
-                Rotation.LEFT,
-                Rotation.RIGHT,
-            )
-            for motor in instruction.motors:
-                if endless:
-                    client.unlimited[motor] = instruction
-                else:
-                    client.unlimited.pop(motor, None)
+            if not await talk.feed(data):
+                return
+        # Closed: the messages read before the close are still answered, in
+        # order (before the dead man's switch looks at what they left turning).
+        await talk.finish()
 
     async def _release(self, client: _Client) -> None:
         """The dead man's switch: stop what this socket left turning."""
@@ -446,6 +523,28 @@ class WebSocketEndpoint:
                 motor.value,
                 format_reply(reply),
             )
+
+
+def _track(client: _Client, command: Command) -> None:
+    """Keep ``client.unlimited`` up to date with an accepted line's command."""
+    if not isinstance(command, ChainModifier):
+        if command.kind is SpecialKind.REINIT:
+            client.unlimited.clear()
+        return
+    if command.action is Action.APPEND:
+        return  # queued, not running: nothing of it turns yet
+    if command.action is Action.CANCEL:
+        client.unlimited.clear()
+    for instruction in command.instruction_set.instructions:
+        endless = instruction.unit is Unit.UNLIMITED and instruction.rotation in (
+            Rotation.LEFT,
+            Rotation.RIGHT,
+        )
+        for motor in instruction.motors:
+            if endless:
+                client.unlimited[motor] = instruction
+            else:
+                client.unlimited.pop(motor, None)
 
 
 def still_turning(
