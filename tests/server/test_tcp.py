@@ -393,6 +393,21 @@ def test_a_big_pipeline_does_not_starve_other_clients(server: ServerRig) -> None
     assert slowest < 5.0
 
 
+def test_a_lone_line_does_not_wait_behind_a_busy_clients_queue(server: ServerRig) -> None:
+    # The busy client's 20,000 lines take a second or more; the lone client's
+    # move is taken long before they are done, so most of the busy client's
+    # later replies already count its steps (one half-step a millisecond).
+    count = 20_000
+    busy, lone = server.connect(), server.connect()
+    busy.send(b"I!!\n" * count)
+    assert busy.lines(1) == [ZEROS]
+    assert lone.ask("C!W!0,R,H,100000,1") == ["OK"]
+    rest = busy.lines(count - 1)
+    moved = sum(1 for reply in rest if not reply.startswith("OK 0:0 "))
+    assert moved > count // 2, f"only {moved} of {count - 1} replies after the move saw it"
+    assert all(reply.startswith("OK 0:") for reply in rest)
+
+
 @pytest.mark.parametrize("line", [b"I!!\xff", b"\x00", b"I!! ", b"\tI!!", b"\xc3\xa9"])
 def test_bytes_outside_printable_ascii_make_an_err(server: ServerRig, line: bytes) -> None:
     client = server.connect()

@@ -372,6 +372,49 @@ def test_the_dead_mans_switch_stops_what_a_lost_socket_left_turning(step_clock: 
     run(test)
 
 
+def test_messages_sent_right_before_a_close_are_still_carried_out(step_clock: StepClock) -> None:
+    # The scheduler answers what a socket read in rounds of its own; a close
+    # read meanwhile must not lose the messages read before it.
+    async def test() -> None:
+        async with web_client(step_clock) as client:
+            async with client.ws_connect("/ws?status=0") as ws:
+                for _ in range(100):
+                    await ws.send_str("I!!")
+                await ws.send_str("M!D!4,R,U,0,1")
+            await eventually(lambda: running(step_clock, 4))
+
+    run(test)
+
+
+def test_busy_sockets_and_a_lone_one_each_get_every_reply_in_order(
+    step_clock: StepClock,
+) -> None:
+    async def test() -> None:
+        async with web_client(step_clock) as client:
+            busy = [await client.ws_connect("/ws?status=0") for _ in range(5)]
+            try:
+                for ws in busy:
+                    for k in range(300):
+                        await ws.send_str("I!!" if k % 2 else f"X{k}")
+                async with client.ws_connect("/ws?status=0") as lone:
+                    for k in range(5):
+                        await lone.send_str(f"X{k}")
+                        assert await replies(lone, 1) == [
+                            f"ERR column 1: motor must be one of 0, 1, 2, 3, 4, 5, A, got 'X{k}'"
+                        ]
+                for ws in busy:
+                    got = await replies(ws, 300)
+                    assert got[1::2] == [ZEROS] * 150
+                    assert [r.rsplit(" ", 1)[-1] for r in got[::2]] == [
+                        f"'X{k}'" for k in range(0, 300, 2)
+                    ]
+            finally:
+                for ws in busy:
+                    await ws.close()
+
+    run(test)
+
+
 def test_many_clients_each_get_their_own_replies(step_clock: StepClock) -> None:
     async def test() -> None:
         async with web_client(step_clock) as client:

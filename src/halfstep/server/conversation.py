@@ -176,6 +176,8 @@ class Conversation(Generic[P]):
         self._answer: tuple[Line, Command | None, Reply] | None = None
         self._fresh = True  # the next step begins a turn
         self._handled = 0
+        self._turn_lines = lines_per_turn  # this turn's budget
+        self._next_lines = lines_per_turn  # the next one's (begin_turn)
         self._turn_ends_ns = 0
         self._wrote = False  # the last step was a Write: check the cap first
         self._entered = False  # lines entered since the last flush
@@ -210,9 +212,12 @@ class Conversation(Generic[P]):
         self._lines.clear()
         self._flush()
 
-    def begin_turn(self) -> None:
-        """The transport's next call begins a turn (the others have run since)."""
+    def begin_turn(self, lines: int = 0) -> None:
+        """The transport's next call begins a turn (the others have run since);
+        of at most ``lines`` lines (a client new to the scheduler: one), else
+        of the budget's."""
         self._fresh = True
+        self._next_lines = lines or self._lines_per_turn
 
     def answered(self, reply: Reply) -> None:
         """The reply ``Wait`` waited for: the next step writes it, in a new turn."""
@@ -234,6 +239,7 @@ class Conversation(Generic[P]):
                 return Wait(self._waiting[2])  # asked again meanwhile: still waiting
             self._fresh = False
             self._handled = 0
+            self._turn_lines, self._next_lines = self._next_lines, self._lines_per_turn
             self._turn_ends_ns = self._clock_ns() + self._turn_ns
             if self._answer is not None:
                 line, command, reply = self._answer
@@ -243,7 +249,7 @@ class Conversation(Generic[P]):
         if not lines:
             self._flush()
             return Pause.IDLE
-        if self._handled >= self._lines_per_turn or self._clock_ns() > self._turn_ends_ns:
+        if self._handled >= self._turn_lines or self._clock_ns() > self._turn_ends_ns:
             self._fresh = True
             self._flush()
             return Pause.YIELD

@@ -1,36 +1,36 @@
 """The server's one queue of clients with lines to answer (docs/server.md, section 4).
 
 How this works. The TCP connections and the ``/ws`` sockets do not answer
-their lines in callbacks of their own: a client with lines waiting tells
-the one ``Scheduler`` it is ``ready``, and the scheduler runs its turns (a
-turn: ``conversation.Conversation``'s budget, 16 lines or 0.1 ms) in
-*rounds*, one event-loop callback each:
+their lines in loop callbacks of their own: a client with lines waiting
+tells the one ``Scheduler`` it is ``ready``, and the scheduler runs its
+turns (``conversation.Conversation``'s: 16 lines or 0.1 ms) in *rounds*,
+one event-loop callback each:
 
-- a round runs turns until it has taken ``round_ns``, at least one; then
-  each client that had a turn in it ``end_round``s (writes its replies, one
-  write a client a round), and the loop does its I/O. Lines are left: the
-  next round is called soon, after that I/O;
-- a client that becomes ready (a line came while it had none; a reply it
-  waited for came) joins the *new* list; one that had its turn and still has
-  lines goes to the tail of the *old* list; one with none left leaves. A
-  round serves the new list first, and the old list round robin (fq_codel's
-  new and old flows, RFC 8290 section 4.2, with a quantum of one turn).
+- a client that becomes ready (a line came while it had none queued, or the
+  reply it waited for came) joins the *new* list; a round serves that list
+  first, one line a client, then the *old* list round robin, a turn a
+  client. A client with lines left after its turn goes to the old list's
+  tail; one with none leaves (fq_codel's new and old flows, RFC 8290
+  section 4.2, by lines instead of bytes);
+- a round runs turns until it has taken ``round_ns``, at least one; a
+  client writes its replies (``end_round``) once a round: at once when its
+  turn left it nothing, else at the round's end, as it may have another
+  turn in it. Lines are left: the next round is called soon, after the
+  loop's I/O.
 
 So a lone client's line waits for the round under way and the loop's I/O,
-not for a turn of every busy client: it is served before any busy client's
-next queued line. A busy client cannot stay new (one turn, then the old
-list), and while old clients wait, new ones take at most half a round:
-clients that each send one line at a time cannot starve the busy ones
-either.
+then goes before every busy client's next queued line; it never waits for a
+turn of each busy client. A client cannot stay new (one line, then the old
+list), and while old clients wait, new ones take at most half a round, so
+clients that each send one line at a time cannot starve the busy ones.
 
 Invariants:
 - a client is in at most one list, once; the order of its own lines and
-  replies is its own (the conversation's), never changed here;
-- a round runs at least one turn, and ends once ``round_ns`` has passed
-  (the injected clock), so nothing holds the loop longer than a round and
-  the last turn;
-- a turn or an ``end_round`` that raises is logged and that client alone
-  is aborted: the others, and the rounds, go on.
+  replies is its conversation's, never changed here;
+- a round runs at least one turn and ends once ``round_ns`` has passed (the
+  injected clock): nothing holds the loop longer than a round and a turn;
+- a turn or an ``end_round`` that raises is logged and that client alone is
+  aborted: the others, and the rounds, go on.
 """
 
 from __future__ import annotations
@@ -45,17 +45,18 @@ from typing import Protocol
 log = logging.getLogger(__name__)
 
 # How long a round of turns may take before the loop does its I/O: a lone
-# client's line waits about this plus that I/O (docs/performance.md, the
-# issue-20 run). Longer rounds answer more lines a send; shorter ones answer
-# a lone line sooner.
+# client's line waits about this and that I/O. Longer rounds answer more
+# lines a send (the clients send more between two); at 0.5 ms the lines
+# answered a second to 50 pipelining clients fell by half, at 1 or 2 ms a
+# lone line's p99 was about the same (docs/performance.md, issue 20's run).
 ROUND_NS = 2_000_000
 
 
 class Client(Protocol):
     """What the scheduler asks of a TCP connection or a ``/ws`` socket."""
 
-    def turn(self) -> bool:
-        """Answer one turn of lines; ``True``: lines are left for another turn."""
+    def turn(self, new: bool) -> bool:
+        """Answer one turn of lines (``new``: one line); ``True``: lines are left."""
         ...
 
     def end_round(self) -> None:
@@ -106,29 +107,30 @@ class Scheduler:
         ends_ns = now_ns + self._round_ns
         half_ns = now_ns + self._round_ns // 2
         new, old, queued = self._new, self._old, self._queued
-        touched: dict[Client, None] = {}  # in the order of their first turn
+        # Clients with lines left, in the order of their first turn: they may
+        # have another turn this round, so they write at its end.
+        busy: dict[Client, None] = {}
         while new or old:
-            client = new.popleft() if new and (not old or now_ns < half_ns) else old.popleft()
-            touched[client] = None
+            first = bool(new) and (not old or now_ns < half_ns)
+            client = new.popleft() if first else old.popleft()
             try:
-                more = client.turn()
+                more = client.turn(first)
             except Exception:
                 log.critical("a client's turn failed; dropping it", exc_info=True)
                 more = False
                 _abort(client)
             if more:
                 old.append(client)
+                busy[client] = None
             else:
                 queued.discard(client)
+                busy.pop(client, None)
+                _end_round(client)  # no more turns for it this round: its replies go now
             now_ns = clock_ns()
             if now_ns >= ends_ns:
                 break
-        for client in touched:
-            try:
-                client.end_round()
-            except Exception:
-                log.critical("writing a client's replies failed; dropping it", exc_info=True)
-                _abort(client)
+        for client in busy:
+            _end_round(client)
         if queued:
             self._call()
 
@@ -140,6 +142,14 @@ class Scheduler:
             asyncio.get_running_loop().call_soon(self.run)
         else:
             self._call_soon(self.run)
+
+
+def _end_round(client: Client) -> None:
+    try:
+        client.end_round()
+    except Exception:
+        log.critical("writing a client's replies failed; dropping it", exc_info=True)
+        _abort(client)
 
 
 def _abort(client: Client) -> None:

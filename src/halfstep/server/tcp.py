@@ -227,12 +227,13 @@ class _Connection(asyncio.Protocol):
 
     # scheduler.Client: the scheduler runs the turns, new clients first
 
-    def turn(self) -> bool:
-        """One turn of lines, their replies kept for ``end_round``; ``True``: lines are left."""
+    def turn(self, new: bool) -> bool:
+        """One turn of lines (``new``: one), their replies kept for ``end_round``;
+        ``True``: lines are left."""
         transport, conversation = self._transport, self._conversation
         if transport is None or conversation is None or self._closed or conversation.waiting:
             return False
-        conversation.begin_turn()
+        conversation.begin_turn(1 if new else 0)
         # One write a round: the replies not written yet count as unread.
         replies = self._replies
         buffered = transport.get_write_buffer_size()

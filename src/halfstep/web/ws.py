@@ -255,19 +255,21 @@ class _Talk:
         self._idle = asyncio.Event()  # set: every message read is answered
         self._idle.set()
 
-    async def feed(self, data: bytes) -> bool:
-        """One more message; ``False``: the client is dropped (read no more)."""
-        client, conversation = self._client, self._conversation
-        if client.dropped:
-            return False
+    def feed(self, data: bytes) -> bool:
+        """One more message; ``True``: read no more before ``room`` (a full queue)."""
+        conversation = self._conversation
         conversation.feed(*message_line(data))
         self._idle.clear()
         if not conversation.waiting:
             self._scheduler.ready(self)
-        if conversation.queued >= _READ_AHEAD_MESSAGES:
-            self._room.clear()
-            await self._room.wait()
-        return not client.dropped
+        if conversation.queued < _READ_AHEAD_MESSAGES:
+            return False
+        self._room.clear()
+        return True
+
+    async def room(self) -> None:
+        """Until the queue is down to half (or the client is dropped)."""
+        await self._room.wait()
 
     async def finish(self) -> None:
         """Until every message read is answered (or the client is dropped)."""
@@ -275,12 +277,12 @@ class _Talk:
 
     # scheduler.Client
 
-    def turn(self) -> bool:
+    def turn(self, new: bool) -> bool:
         client, conversation = self._client, self._conversation
         if client.dropped:
             self._gone()
             return False
-        conversation.begin_turn()
+        conversation.begin_turn(1 if new else 0)
         accepted = False
         while True:
             step = conversation.next_step(client.unread_bytes)
@@ -487,7 +489,9 @@ class WebSocketEndpoint:
                 if message.type is WSMsgType.ERROR:
                     log.info("%s: WebSocket error: %s", client.peer, client.ws.exception())
                 break
-            if not await talk.feed(data):
+            if talk.feed(data):
+                await talk.room()
+            if client.dropped:
                 return
         # Closed: the messages read before the close are still answered, in
         # order (before the dead man's switch looks at what they left turning).
