@@ -323,6 +323,8 @@ class _Talk:
         self._gone()
 
     def _answered(self, reply: asyncio.Future[Reply]) -> None:
+        if reply.cancelled():  # never by the step clock, which answers: a shutdown
+            self._client.drop("a reply it waited for was cancelled")
         if self._client.dropped:
             self._gone()
             return
