@@ -54,6 +54,12 @@ from halfstep.protocol.replies import Counters, Error, Ok, Reply, Status, format
 # client's line does not wait for these turns: docs/server.md, section 4).
 LINES_PER_TURN = 16
 TURN_NS = 100_000
+# A busy client's replies (lines still queued after its turn) leave once
+# this many are ready; the rest go when its lines run out or it waits for
+# a reply. A send to a loaded machine's client costs far more than its
+# bytes (the client it wakes takes the CPU: docs/performance.md, issue 20,
+# run 5), so a busy client gets few, full writes.
+HELD_REPLIES = LINES_PER_TURN
 
 Line = bytes | Overlong
 _REPLIES = (Ok, Counters, Error, Status)
@@ -195,6 +201,11 @@ class Conversation(Generic[P]):
     def queued(self) -> int:
         """Lines fed and not handled yet (what a transport bounds its reading by)."""
         return len(self._lines)
+
+    def holds(self, replies: int) -> bool:
+        """Whether a transport keeps ``replies`` unwritten a while: lines are
+        left to handle, none waits, and fewer than ``HELD_REPLIES`` are ready."""
+        return replies < HELD_REPLIES and bool(self._lines) and self._waiting is None
 
     def feed(self, line: Line, reply: Reply | None = None) -> None:
         """One more line, in order; ``reply`` answers it without the backend."""

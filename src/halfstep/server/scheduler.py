@@ -13,10 +13,11 @@ one event-loop callback each:
   tail; one with none leaves (fq_codel's new and old flows, RFC 8290
   section 4.2, by lines instead of bytes);
 - a round runs turns until it has taken ``round_ns``, at least one; a
-  client writes its replies (``end_round``) once a round: at once when its
+  client is told to write (``end_round``) once a round: at once when its
   turn left it nothing, else at the round's end, as it may have another
-  turn in it. Lines are left: the next round is called soon, after the
-  loop's I/O.
+  turn in it (a busy client then writes only once it has a few replies:
+  ``conversation.HELD_REPLIES``). Lines are left: the next round is called
+  soon, after the loop's I/O.
 
 So a lone client's line waits for the round under way and the loop's I/O,
 then goes before every busy client's next queued line; it never waits for a

@@ -8,7 +8,8 @@ module keeps the framing and the I/O:
 - its lines are answered in the turns the server's one ``Scheduler`` gives
   it (scheduler.py: a connection with a line new to it first, busy ones
   round robin), and a round's replies leave in one write, at the end of the
-  round (one send a round, not one a line);
+  round (one send a round at most, not one a line; a busy connection's once
+  16 are ready, ``conversation.HELD_REPLIES``);
 - while a connection has a turn's worth of lines waiting, or waits for a
   reply, it stops reading, so a flood cannot grow memory;
 - a client's unread replies are capped (``max_output_bytes``: the
@@ -257,12 +258,13 @@ class _Connection(asyncio.Protocol):
         return step is Pause.YIELD
 
     def end_round(self) -> None:
-        """Write the round's replies; then read on, or close after a half-close."""
-        transport, replies = self._transport, self._replies
-        if transport is None or self._closed:
+        """Write the replies ready (a busy client's once there are a few);
+        then read on, or close after a half-close."""
+        transport, replies, conversation = self._transport, self._replies, self._conversation
+        if transport is None or conversation is None or self._closed:
             replies.clear()
             return
-        if replies:
+        if replies and not conversation.holds(len(replies)):
             if not transport.is_closing():
                 replies.append("")  # every reply ends with its newline
                 transport.write("\n".join(replies).encode("ascii"))

@@ -146,6 +146,10 @@ class _Client:
         self.presence: Presence | None = None
 
     @property
+    def queued_replies(self) -> int:
+        return len(self._replies)
+
+    @property
     def unread_bytes(self) -> int:
         """Replies queued, or written and not sent yet (the transport's buffer)."""
         transport = self._request.transport
@@ -316,7 +320,10 @@ class _Talk:
         return step is Pause.YIELD
 
     def end_round(self) -> None:
-        self._client.write_replies()
+        """Write the replies ready (a busy socket's once there are a few)."""
+        client = self._client
+        if not self._conversation.holds(client.queued_replies):
+            client.write_replies()
 
     def abort(self) -> None:
         self._client.drop("a turn failed")
