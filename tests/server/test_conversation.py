@@ -395,3 +395,17 @@ def test_a_status_reply_is_written_at_once_like_any_other() -> None:
     steps = run(conversation)
     assert texts(steps[:-1]) == ["OK chain=0 fault=false", ZEROS]
     assert steps[-1] is Pause.IDLE
+
+
+def test_a_busy_clients_replies_are_held_until_a_turns_worth_is_ready() -> None:
+    from halfstep.server.conversation import HELD_REPLIES
+
+    conversation, _, _ = make()
+    assert HELD_REPLIES == LINES_PER_TURN
+    assert not conversation.holds(1), "nothing left to answer: write at once"
+    conversation.feed_all([b"I!!", b"I!!", b"R!!", b"I!!"])
+    assert conversation.holds(0) and conversation.holds(HELD_REPLIES - 1)
+    assert not conversation.holds(HELD_REPLIES), "a turn's worth: write"
+    steps = run(conversation)
+    assert isinstance(steps[-1], Wait)
+    assert not conversation.holds(2), "waiting for a reply: the ones before it go now"
