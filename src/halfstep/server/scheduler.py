@@ -46,11 +46,12 @@ from typing import Protocol
 log = logging.getLogger(__name__)
 
 # How long a round of turns may take before the loop does its I/O: a lone
-# client's line waits about this and that I/O. Longer rounds answer more
-# lines a send (the clients send more between two); at 0.5 ms the lines
-# answered a second to 50 pipelining clients fell by half, at 1 or 2 ms a
-# lone line's p99 was about the same (docs/performance.md, issue 20's run).
-ROUND_NS = 2_000_000
+# client's line waits about this and that I/O. With a write each round,
+# shorter rounds meant fewer lines a send (at 0.5 ms the lines answered a
+# second to 50 pipelining clients fell by half); with a busy client's
+# replies held to 16 a write, 1 ms answered as many lines as 2 ms and a lone
+# one sooner (docs/performance.md, issue 20's runs 4 and 5).
+ROUND_NS = 1_000_000
 
 
 class Client(Protocol):
