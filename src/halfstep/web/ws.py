@@ -240,7 +240,8 @@ class _Talk:
     """One socket's conversation as the scheduler's client (scheduler.Client).
 
     The reader feeds the messages in; the scheduler's turns answer them,
-    each reply queued on the ``_Client`` and written at the end of the round.
+    each reply queued on the ``_Client`` and written when the round says
+    (``end_round``: a busy socket's once 16 are ready).
     """
 
     def __init__(
