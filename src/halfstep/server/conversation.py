@@ -21,10 +21,11 @@ stop, and does it:
 
 Invariants:
 - a turn handles at most ``lines_per_turn`` lines and ends once it has
-  taken ``turn_ns`` (the injected clock), so a lone client's line waits about
-  one short turn of each other client; a turn begins after a ``YIELD``,
+  taken ``turn_ns`` (the injected clock): a busy client's share of the
+  ``Scheduler``'s round robin (scheduler.py), which serves a client with a
+  line new to it before the busy ones; a turn begins after a ``YIELD``,
   after a ``Wait``'s answer, and whenever the transport says
-  (``begin_turn``: TCP, whose every call is its own loop callback);
+  (``begin_turn``: each of the scheduler's turns);
 - the backend is flushed (a turn's plan changes as one message) whenever
   the session stops handling lines, before a ``Wait``, ``Pause`` or
   ``Drop``, if a line reached it since the last flush;
@@ -49,12 +50,16 @@ from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Counters, Error, Ok, Reply, Status, format_reply
 
 # Lines one client may have handled, and the time its turn may take, before
-# the others get a turn: with 50 clients pipelining, a lone client's line
-# waits about one turn of each (reading and handling: two a loop iteration),
-# so 50 x 2 x 0.1 ms; with 200 busy WebSockets, 200 short turns
-# (docs/server.md, section 4).
+# the next busy client gets a turn (the scheduler's round robin; a lone
+# client's line does not wait for these turns: docs/server.md, section 4).
 LINES_PER_TURN = 16
 TURN_NS = 100_000
+# A busy client's replies (lines still queued after its turn) leave once
+# this many are ready; the rest go when its lines run out or it waits for
+# a reply. A send to a loaded machine's client costs far more than its
+# bytes (the client it wakes takes the CPU: docs/performance.md, issue 20,
+# run 5), so a busy client gets few, full writes.
+HELD_REPLIES = LINES_PER_TURN
 
 Line = bytes | Overlong
 _REPLIES = (Ok, Counters, Error, Status)
@@ -177,6 +182,8 @@ class Conversation(Generic[P]):
         self._answer: tuple[Line, Command | None, Reply] | None = None
         self._fresh = True  # the next step begins a turn
         self._handled = 0
+        self._turn_lines = lines_per_turn  # this turn's budget
+        self._next_lines = lines_per_turn  # the next one's (begin_turn)
         self._turn_ends_ns = 0
         self._wrote = False  # the last step was a Write: check the cap first
         self._entered = False  # lines entered since the last flush
@@ -189,6 +196,16 @@ class Conversation(Generic[P]):
     @property
     def waiting(self) -> bool:
         return self._waiting is not None
+
+    @property
+    def queued(self) -> int:
+        """Lines fed and not handled yet (what a transport bounds its reading by)."""
+        return len(self._lines)
+
+    def holds(self, replies: int) -> bool:
+        """Whether a transport keeps ``replies`` unwritten a while: lines are
+        left to handle, none waits, and fewer than ``HELD_REPLIES`` are ready."""
+        return replies < HELD_REPLIES and bool(self._lines) and self._waiting is None
 
     def feed(self, line: Line, reply: Reply | None = None) -> None:
         """One more line, in order; ``reply`` answers it without the backend."""
@@ -206,9 +223,12 @@ class Conversation(Generic[P]):
         self._lines.clear()
         self._flush()
 
-    def begin_turn(self) -> None:
-        """The transport's next call begins a turn (the others have run since)."""
+    def begin_turn(self, lines: int = 0) -> None:
+        """The transport's next call begins a turn (the others have run since);
+        of at most ``lines`` lines (a client new to the scheduler: one), else
+        of the budget's."""
         self._fresh = True
+        self._next_lines = lines or self._lines_per_turn
 
     def answered(self, reply: Reply) -> None:
         """The reply ``Wait`` waited for: the next step writes it, in a new turn."""
@@ -230,6 +250,7 @@ class Conversation(Generic[P]):
                 return Wait(self._waiting[2])  # asked again meanwhile: still waiting
             self._fresh = False
             self._handled = 0
+            self._turn_lines, self._next_lines = self._next_lines, self._lines_per_turn
             self._turn_ends_ns = self._clock_ns() + self._turn_ns
             if self._answer is not None:
                 line, command, reply = self._answer
@@ -239,7 +260,7 @@ class Conversation(Generic[P]):
         if not lines:
             self._flush()
             return Pause.IDLE
-        if self._handled >= self._lines_per_turn or self._clock_ns() > self._turn_ends_ns:
+        if self._handled >= self._turn_lines or self._clock_ns() > self._turn_ends_ns:
             self._fresh = True
             self._flush()
             return Pause.YIELD
