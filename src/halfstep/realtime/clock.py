@@ -1,9 +1,9 @@
 """The step clock: the thin asyncio shell around the ``Session`` (docs/server.md, "Timing").
 
-Every decision is the ``Session``'s (``engine/session.py``, pure, tested in
-virtual time): this gives it the OS clock, turns its tickets into futures,
-keeps its one timer, passes reports in and sends plan changes out, one message
-a ``flush()``; all in the event loop's thread: nothing blocks, nothing locks.
+Every decision is the ``Session``'s (``engine/session.py``, pure, tested in virtual
+time): this gives it the OS clock, turns its tickets into futures, keeps its one
+timer, passes reports in and sends plan changes out, one message a ``flush()``;
+all in the event loop's thread: nothing blocks, nothing locks.
 """
 
 from __future__ import annotations
@@ -133,8 +133,7 @@ class StepClock:
         self.flush()
 
     def on_silent(self, why: str, progress: Mapping[int, int] | None) -> None:
-        """The step process may be frozen: every motor stops in the plan (a
-        fault, until ``R!!``), so ``I!!`` counts no further than it last said."""
+        """The step process may be frozen: a fault (every motor stops) until ``R!!``."""
         if self.dead is not None or self._stopping:
             return
         try:
