@@ -70,7 +70,7 @@ def _elf(directory: Path, min_interval: int | None = None) -> Path:
 
 def _origin(sim) -> int:  # type: ignore[no-untyped-def]
     tick = sim.clock() + 5 * CYCLES_MS
-    sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
+    sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
     sim.run_to(sim.cycle + 20 * CYCLES_MS)
     ((cycle, _),) = sim.steps(0)
     return cycle - tick  # type: ignore[no-any-return]
@@ -99,7 +99,7 @@ def step_error(directory: Path) -> None:
     try:
         base = _origin(sim)
         tick = sim.clock() + 10 * CYCLES_MS
-        sim.send("queue_run", motor=0, clock=tick, interval=CYCLES_MS, count=500, add=0, dir=1)
+        sim.send("queue_run", motor=0, clock=tick, interval=CYCLES_MS, count=500, add=0, flags=1)
         sim.run_to(sim.cycle + 520 * CYCLES_MS)
         (one,) = _offsets(sim, [(tick, CYCLES_MS, 500)], base, skip_first=True)
     finally:
@@ -127,7 +127,7 @@ def step_error(directory: Path) -> None:
                 interval=interval,
                 count=200,
                 add=0,
-                dir=motor % 2,
+                flags=motor % 2,
             )
         sim.run_to(sim.cycle + 320 * CYCLES_MS)
         six = _offsets(sim, plans, base, skip_first=True)
@@ -163,7 +163,7 @@ def fastest(directory: Path) -> None:
                     interval=interval,
                     count=count,
                     add=0,
-                    dir=1,
+                    flags=1,
                 )
             sim.run_to(sim.cycle + 10 * CYCLES_MS + count * interval + 20 * CYCLES_MS)
             offsets = _offsets(
@@ -203,7 +203,7 @@ def wire() -> None:
                 interval=interval,
                 count=count,
                 add=0,
-                dir=1,
+                flags=1,
             )
         )
         block = body + BLOCK_MIN
@@ -288,7 +288,7 @@ def ramp_bytes() -> None:
                     interval=0 if single else segment.interval + segment.add,
                     count=segment.count,
                     add=0 if single else segment.add,
-                    dir=1,
+                    flags=1,
                 )
             )
             previous = segment.last_tick(previous)

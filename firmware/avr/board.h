@@ -35,6 +35,13 @@
     "\"PIN_MOTOR3\":\"PC4,PC5,PC6,PC7 (D33,D32,D31,D30)\","                     \
     "\"PIN_MOTOR4\":\"PL0,PL1,PL2,PL3 (D49,D48,D47,D46)\","                     \
     "\"PIN_MOTOR5\":\"PL4,PL5,PL6,PL7 (D45,D44,D43,D42)\","
+/* Homing switches may be on any pin of these ports (config_switch names the
+ * port by its letter), but a coil's or the serial port's (PE0, PE1). */
+#define SWITCH_PORTS "ABCDEFGHJKL"
+#define SWITCH_PIN_REGS                                                         \
+    {&PINA, &PINB, &PINC, &PIND, &PINE, &PINF, &PING, &PINH, &PINJ, &PINK, &PINL}
+#define SERIAL_PIN_REG (&PINE)
+#define SERIAL_PIN_MASK 0x03
 #define UART_UDR UDR0
 #define UART_UCSRA UCSR0A
 #define UART_UCSRB UCSR0B
@@ -54,6 +61,10 @@
     "\"PIN_MOTOR0\":\"PD4,PD5,PD6,PD7 (D4,D5,D6,D7)\","                         \
     "\"PIN_MOTOR1\":\"PB0,PB1,PB2,PB3 (D8,D9,D10,D11)\","                       \
     "\"PIN_MOTOR2\":\"PC0,PC1,PC2,PC3 (A0,A1,A2,A3)\","
+#define SWITCH_PORTS "BCD"
+#define SWITCH_PIN_REGS {&PINB, &PINC, &PIND}
+#define SERIAL_PIN_REG (&PIND)
+#define SERIAL_PIN_MASK 0x03
 #define UART_UDR UDR0
 #define UART_UCSRA UCSR0A
 #define UART_UCSRB UCSR0B

@@ -21,8 +21,9 @@
 #include "motors.h"
 
 /* The protocol's version: the host refuses a board that speaks another
- * (3: queue_run has the add term). */
-#define VERSION "3"
+ * (3: queue_run has the add term; 4: its flags say a homing run, and the
+ * switches: config_switch, get_switch, switch_state, motor_at_switch). */
+#define VERSION "4"
 #define STR_(x) #x
 #define STR(x) STR_(x)
 
@@ -51,6 +52,10 @@ enum {
     MSG_REINIT_DONE = 15,
     MSG_STOP_AT = 16,
     MSG_MOTOR_STOPPED = 17,
+    MSG_CONFIG_SWITCH = 18,
+    MSG_GET_SWITCH = 19,
+    MSG_SWITCH_STATE = 20,
+    MSG_MOTOR_AT_SWITCH = 21,
 };
 
 static const char DICTIONARY[] PROGMEM =
@@ -61,11 +66,13 @@ static const char DICTIONARY[] PROGMEM =
     "\"get_uptime\":3,"
     "\"config_coils idle=%u\":4,"
     "\"config_deadman ticks=%u\":5,"
-    "\"queue_run motor=%c clock=%u interval=%u count=%hu add=%hi dir=%c\":6,"
+    "\"queue_run motor=%c clock=%u interval=%u count=%hu add=%hi flags=%c\":6,"
     "\"stop_all tag=%c\":7,"
     "\"reinit\":8,"
     "\"get_status motor=%c\":9,"
-    "\"stop_at motor=%c steps=%u tag=%c\":16},"
+    "\"stop_at motor=%c steps=%u tag=%c\":16,"
+    "\"config_switch motor=%c port=%c bit=%c flags=%c\":18,"
+    "\"get_switch motor=%c\":19},"
     "\"responses\":{"
     "\"identify_response offset=%u data=%.*s\":0,"
     "\"clock clock=%u\":10,"
@@ -74,6 +81,8 @@ static const char DICTIONARY[] PROGMEM =
     "\"fault code=%c clock=%u\":13,"
     "\"stopped tag=%c clock=%u counts=%.*s\":14,"
     "\"motor_stopped motor=%c tag=%c steps=%u done=%c clock=%u\":17,"
+    "\"switch_state motor=%c state=%c\":20,"
+    "\"motor_at_switch motor=%c steps=%u done=%c clock=%u\":21,"
     "\"reinit_done clock=%u\":15},"
     "\"config\":{\"MCU\":\"" MCU_NAME "\",\"CLOCK_FREQ\":" STR(CLOCK_HZ) ","
     "\"SERIAL_BAUD\":" STR(BAUD) ",\"MOTORS\":" STR(MOTORS) ","
@@ -235,6 +244,30 @@ static void send_motor_stopped(uint8_t motor, uint8_t tag)
     out_end();
 }
 
+/* A homing run stopped at the motor's switch: the step counter then (the
+ * motor's counters may have gone on since, with a run queued after it). */
+static void send_at_switch(uint8_t motor, uint32_t steps)
+{
+    struct motor_report report;
+    motors_report(motor, &report);
+    out_begin();
+    out_vlq(MSG_MOTOR_AT_SWITCH);
+    out_vlq(motor);
+    out_vlq(steps);
+    out_vlq(report.done);
+    out_vlq(clock_now());
+    out_end();
+}
+
+static void send_switch_state(uint8_t motor)
+{
+    out_begin();
+    out_vlq(MSG_SWITCH_STATE);
+    out_vlq(motor);
+    out_vlq(motors_switch_state(motor));
+    out_end();
+}
+
 /* -- state ------------------------------------------------------------------ */
 
 static uint8_t fault;
@@ -379,14 +412,14 @@ static void dispatch(void)
             uint32_t interval = in_vlq();
             uint16_t count = (uint16_t)in_vlq();
             int16_t add = (int16_t)in_vlq();
-            uint8_t dir = (uint8_t)in_vlq();
+            uint8_t flags = (uint8_t)in_vlq();
             if (in_error)
                 break;
             if (fault) {
                 send_fault(); /* refused until reinit */
                 break;
             }
-            uint8_t code = motors_queue(motor, first, interval, count, add, dir);
+            uint8_t code = motors_queue(motor, first, interval, count, add, flags);
             if (code)
                 raise_fault(code);
             break;
@@ -410,6 +443,23 @@ static void dispatch(void)
             uint8_t tag = (uint8_t)in_vlq();
             if (!in_error)
                 motors_stop_at(motor, steps, tag);
+            break;
+        }
+        case MSG_CONFIG_SWITCH: {
+            uint8_t motor = (uint8_t)in_vlq();
+            uint8_t port = (uint8_t)in_vlq();
+            uint8_t bit = (uint8_t)in_vlq();
+            uint8_t flags = (uint8_t)in_vlq();
+            if (in_error)
+                break;
+            motors_set_switch(motor, port, bit, flags);
+            send_switch_state(motor); /* SWITCH_NONE: refused */
+            break;
+        }
+        case MSG_GET_SWITCH: {
+            uint8_t motor = (uint8_t)in_vlq();
+            if (!in_error)
+                send_switch_state(motor);
             break;
         }
         case MSG_GET_STATUS: {
@@ -496,8 +546,14 @@ static void report_finished_runs(void)
 {
     for (uint8_t m = 0; m < MOTORS; m++) {
         uint8_t tag;
+        uint32_t steps;
         struct motor_report report;
         motors_report(m, &report);
+        if (motors_at_switch(m, &steps)) {
+            /* before a stop's answer: the stop may have come after it */
+            reported_done[m] = report.done;
+            send_at_switch(m, steps);
+        }
         if (motors_stopped(m, &tag)) {
             reported_done[m] = report.done;
             send_motor_stopped(m, tag);

@@ -10,6 +10,17 @@
  * is more than 65,536 ticks away it fires once per timer period until the
  * upper bits match too.
  *
+ * Homing (RUN_HOME): before each step of a homing run its motor's switch is
+ * read; pressed, the step is not made and the homing run ends there (its
+ * chunks are dropped, up to the one marked RUN_HOME_END; a run queued after
+ * it goes on). After the last step of the RUN_HOME_END chunk the switch is
+ * read once more, one interval later (the `tail`), where the next step would
+ * have been: a switch the last step pressed counts. The step counter then
+ * is reported (motors_at_switch), so the host's count is exact. A chunk of
+ * that homing run sent before the host heard of it (RUN_HOME without
+ * RUN_HOME_START) is dropped as it comes, counted as finished: the switch
+ * ended its run.
+ *
  * Copyright (c) the halfstep developers. MIT licence (see LICENSE).
  */
 #include "motors.h"
@@ -25,7 +36,7 @@ struct run {
     uint32_t interval; /* from step 1 to step 2 */
     uint16_t count;
     int16_t add;       /* the interval changes by this after each step */
-    uint8_t dir;
+    uint8_t flags;     /* RUN_DIR, RUN_HOME, RUN_HOME_END */
 };
 
 struct motor {
@@ -39,6 +50,12 @@ struct motor {
     uint8_t stop_runs;  /* the runs the armed stop ends (queued before it came) */
     uint8_t stopped;    /* a stop_at took effect: to be reported */
     uint8_t stop_tag;   /* the host's tag of the last stop_at */
+    uint8_t tail;       /* a homing run's steps are made: its last switch read is due */
+    uint8_t at_switch;  /* a homing run stopped at the switch: to be reported */
+    uint8_t home_over;  /* and its chunks still to come are dropped */
+    uint8_t switch_mask;   /* the switch's bit in its PIN register (0: none) */
+    uint8_t switch_active; /* the bit's value when pressed */
+    volatile uint8_t *switch_pin;
     uint16_t left;      /* steps left of the stepping run */
     int16_t add;        /* the stepping run's add */
     uint32_t interval;  /* from its next step to the one after */
@@ -46,6 +63,7 @@ struct motor {
     uint32_t last;      /* its last step */
     uint32_t steps;
     uint32_t stop_at;
+    uint32_t switch_steps; /* the step counter when the switch stopped it */
     int32_t position;
 };
 
@@ -55,6 +73,8 @@ static struct motor motors[MOTORS];
 static volatile uint8_t *const ports[MOTORS] = BOARD_PORTS;
 static volatile uint8_t *const ddrs[MOTORS] = BOARD_DDRS;
 static const uint8_t shifts[MOTORS] = BOARD_SHIFTS;
+static volatile uint8_t *const switch_regs[] = SWITCH_PIN_REGS;
+static const char switch_ports[] = SWITCH_PORTS;
 static uint32_t idle_ticks = CLOCK_HZ; /* 1 s: a held 28BYJ-48 heats up */
 static uint32_t timer_next;
 static volatile uint8_t news, wrapped;
@@ -141,6 +161,7 @@ static void start_run(struct motor *mo)
 {
     struct run *run = &mo->queue[mo->head];
     mo->stepping = 1;
+    mo->tail = 0;
     mo->left = run->count;
     mo->next = run->first;
     mo->interval = run->interval;
@@ -157,6 +178,7 @@ static void drop_runs(struct motor *mo, uint8_t n, uint32_t now)
     mo->head = (mo->head + n) & (QUEUE_DEPTH - 1);
     mo->len -= n;
     mo->stepping = 0;
+    mo->tail = 0;
     mo->left = 0;
     mo->stop_armed = 0;
     if (mo->len) {
@@ -171,6 +193,60 @@ static void drop_runs(struct motor *mo, uint8_t n, uint32_t now)
 static void stop_motor(struct motor *mo, uint32_t now)
 {
     drop_runs(mo, mo->len, now);
+}
+
+static uint8_t pressed(const struct motor *mo)
+{
+    return mo->switch_mask && (*mo->switch_pin & mo->switch_mask) == mo->switch_active;
+}
+
+/* A homing run found its switch pressed: its chunks end now (up to the one
+ * marked RUN_HOME_END), the step counter is kept for the report. An armed
+ * stop_at still ends the runs it ends, fewer by those. Interrupts off. */
+static void stop_at_switch(struct motor *mo, uint32_t now)
+{
+    uint8_t n = 0;
+    while (n < mo->len) {
+        uint8_t flags = mo->queue[(mo->head + n) & (QUEUE_DEPTH - 1)].flags;
+        if (!(flags & RUN_HOME))
+            break;
+        n++;
+        if (flags & RUN_HOME_END)
+            break;
+    }
+    uint8_t armed = mo->stop_armed, runs = mo->stop_runs;
+    drop_runs(mo, n, now);
+    if (armed && runs > n) {
+        mo->stop_armed = 1;
+        mo->stop_runs = runs - n;
+    } else if (armed) {
+        mo->stopped = 1; /* the runs it was to end are over */
+    }
+    mo->at_switch = 1;
+    mo->home_over = 1;
+    mo->switch_steps = mo->steps;
+}
+
+/* The stepping run's last step is made (and its tail read): the next one
+ * starts, or with none the coils are released after the idle time.
+ * Interrupts off. */
+static void finish_run(struct motor *mo)
+{
+    mo->done++;
+    news = 1;
+    mo->head = (mo->head + 1) & (QUEUE_DEPTH - 1);
+    mo->len--;
+    mo->stepping = 0;
+    mo->tail = 0;
+    if (mo->stop_armed && --mo->stop_runs == 0) {
+        /* the runs it ends ran out before its count: stopped all the same */
+        mo->stop_armed = 0;
+        mo->stopped = 1;
+    }
+    if (mo->len)
+        start_run(mo);
+    else
+        mo->next = mo->last + idle_ticks;
 }
 
 /* Re-arm compare A for the earliest event. Interrupts off. */
@@ -228,11 +304,20 @@ static void run_events(uint32_t now)
             continue;
         if (mo->stepping) {
             struct run *run = &mo->queue[mo->head];
-            mo->phase = (mo->phase + (run->dir ? 1 : 7)) & 7;
+            if ((run->flags & RUN_HOME) && pressed(mo)) {
+                stop_at_switch(mo, now); /* no step more */
+                continue;
+            }
+            if (mo->tail) {
+                finish_run(mo); /* read once more after its last step: released */
+                continue;
+            }
+            uint8_t forward = run->flags & RUN_DIR;
+            mo->phase = (mo->phase + (forward ? 1 : 7)) & 7;
             write_coils(m, PHASES[mo->phase]);
             mo->held = 1;
             mo->steps++;
-            mo->position += run->dir ? 1 : -1;
+            mo->position += forward ? 1 : -1;
             mo->last = mo->next;
             if (mo->stop_armed && mo->steps == mo->stop_at) {
                 drop_runs(mo, mo->stop_runs, now);
@@ -244,20 +329,13 @@ static void run_events(uint32_t now)
                 mo->interval += (int32_t)mo->add;
                 continue;
             }
-            mo->done++;
-            news = 1;
-            mo->head = (mo->head + 1) & (QUEUE_DEPTH - 1);
-            mo->len--;
-            mo->stepping = 0;
-            if (mo->stop_armed && --mo->stop_runs == 0) {
-                /* the runs it ends ran out before its count: stopped all the same */
-                mo->stop_armed = 0;
-                mo->stopped = 1;
+            if (run->flags & RUN_HOME_END) {
+                /* where the next step would be: the switch is read there */
+                mo->tail = 1;
+                mo->next += mo->interval >= MIN_INTERVAL ? mo->interval : MIN_INTERVAL;
+                continue;
             }
-            if (mo->len)
-                start_run(mo);
-            else
-                mo->next = mo->last + idle_ticks;
+            finish_run(mo);
         } else if (mo->held && idle_ticks && mo->len == 0) {
             write_coils(m, 0);
             mo->held = 0;
@@ -303,7 +381,7 @@ static uint8_t intervals_ok(uint32_t interval, uint16_t count, int16_t add)
 }
 
 uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t count,
-                     int16_t add, uint8_t dir)
+                     int16_t add, uint8_t flags)
 {
     if (m >= MOTORS || count == 0 || !intervals_ok(interval, count, add))
         return FAULT_BAD_RUN;
@@ -311,7 +389,12 @@ uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t coun
     cli();
     struct motor *mo = &motors[m];
     uint8_t fault = FAULT_NONE;
-    if (mo->len >= QUEUE_DEPTH) {
+    if (flags & RUN_HOME_START)
+        mo->home_over = 0;
+    if ((flags & RUN_HOME) && mo->home_over) {
+        mo->done++; /* its homing run ended at the switch: finished */
+        news = 1;
+    } else if (mo->len >= QUEUE_DEPTH) {
         fault = FAULT_QUEUE_FULL;
     } else if (mo->len == 0 && (int32_t)(first - now_locked()) < 0) {
         fault = FAULT_LATE;
@@ -321,7 +404,7 @@ uint8_t motors_queue(uint8_t m, uint32_t first, uint32_t interval, uint16_t coun
         run->interval = interval;
         run->count = count;
         run->add = add;
-        run->dir = dir ? 1 : 0;
+        run->flags = flags & (RUN_DIR | RUN_HOME | RUN_HOME_END | RUN_HOME_START);
         if (mo->len++ == 0) {
             start_run(mo);
             arm_for(first);
@@ -430,4 +513,59 @@ void motors_report(uint8_t m, struct motor_report *out)
     out->done = motors[m].done;
     out->queued = motors[m].len;
     SREG = sreg;
+}
+
+uint8_t motors_set_switch(uint8_t m, uint8_t port, uint8_t bit, uint8_t flags)
+{
+    if (m >= MOTORS)
+        return 0;
+    struct motor *mo = &motors[m];
+    uint8_t sreg = SREG;
+    cli();
+    mo->switch_mask = 0;
+    SREG = sreg;
+    volatile uint8_t *pin = 0;
+    for (uint8_t i = 0; i < sizeof(switch_ports) - 1; i++)
+        if ((uint8_t)switch_ports[i] == port)
+            pin = switch_regs[i];
+    if (!pin || bit > 7)
+        return 0;
+    uint8_t mask = (uint8_t)(1 << bit);
+    if (pin == SERIAL_PIN_REG && (mask & SERIAL_PIN_MASK))
+        return 0;
+    /* PINx, DDRx, PORTx are consecutive on every port of both MCUs */
+    volatile uint8_t *ddr = pin + 1, *out = pin + 2;
+    for (uint8_t c = 0; c < MOTORS; c++)
+        if (out == ports[c] && ((0x0F << shifts[c]) & mask))
+            return 0;
+    sreg = SREG;
+    cli();
+    *ddr &= (uint8_t)~mask; /* an input */
+    if (flags & SWITCH_PULL_UP)
+        *out |= mask;
+    else
+        *out &= (uint8_t)~mask;
+    mo->switch_pin = pin;
+    mo->switch_active = (flags & SWITCH_ACTIVE_HIGH) ? mask : 0;
+    mo->switch_mask = mask;
+    SREG = sreg;
+    return 1;
+}
+
+uint8_t motors_switch_state(uint8_t m)
+{
+    if (m >= MOTORS || !motors[m].switch_mask)
+        return SWITCH_NONE;
+    return pressed(&motors[m]) ? SWITCH_PRESSED : SWITCH_RELEASED;
+}
+
+uint8_t motors_at_switch(uint8_t m, uint32_t *steps)
+{
+    uint8_t sreg = SREG;
+    cli();
+    uint8_t hit = motors[m].at_switch;
+    *steps = motors[m].switch_steps;
+    motors[m].at_switch = 0;
+    SREG = sreg;
+    return hit;
 }

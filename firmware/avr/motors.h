@@ -18,6 +18,28 @@ enum {
     FAULT_LATE = 4,       /* a run's first step was already past when it came */
 };
 
+/* A run's flags (queue_run's): its direction, and whether it is a homing
+ * run, which the motor's switch ends (docs/firmware.md, "Homing"). */
+enum {
+    RUN_DIR = 1,      /* R: the phase goes forward */
+    RUN_HOME = 2,     /* each step is made only if the switch reads released */
+    RUN_HOME_END = 4, /* the homing run's last chunk: the switch is read once more after it */
+    RUN_HOME_START = 8, /* its first chunk: the others of a run the switch ended are dropped */
+};
+
+/* What motors_switch_state() says of a motor's switch. */
+enum {
+    SWITCH_RELEASED = 0,
+    SWITCH_PRESSED = 1,
+    SWITCH_NONE = 2, /* none configured (or config_switch named a pin it cannot be on) */
+};
+
+/* config_switch's flags. */
+enum {
+    SWITCH_PULL_UP = 1,
+    SWITCH_ACTIVE_HIGH = 2, /* pressed reads high (default: low, a switch to GND) */
+};
+
 struct motor_report {
     uint32_t steps; /* half-steps made since reset (wraps at 2^32) */
     int32_t position;
@@ -32,7 +54,16 @@ uint32_t clock_high(uint32_t low); /* bits 32..63 of the tick count at low */
 void motors_init(void);
 /* 0, or the FAULT_ the run is refused with (nothing then changes). */
 uint8_t motors_queue(uint8_t motor, uint32_t first, uint32_t interval, uint16_t count,
-                     int16_t add, uint8_t dir);
+                     int16_t add, uint8_t flags);
+/* The motor's switch is bit `bit` of port `port` (a letter of SWITCH_PORTS);
+ * 0 if it is no pin a switch may be on (no such pin, a coil, the serial
+ * port): the motor then has no switch. A reset forgets it. */
+uint8_t motors_set_switch(uint8_t motor, uint8_t port, uint8_t bit, uint8_t flags);
+uint8_t motors_switch_state(uint8_t motor);
+/* A homing run stopped at the switch since the last call: then the motor's
+ * step counter when it did (the step its switch read pressed before is not
+ * made). */
+uint8_t motors_at_switch(uint8_t motor, uint32_t *steps);
 void motors_stop_all(void); /* every motor stops now; coils released after idle */
 /* Motor stops once it has made `steps` since reset, or at once if it has:
  * the runs queued before this call end there; those queued after it go on

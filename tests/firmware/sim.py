@@ -54,7 +54,7 @@ def build(directory: Path) -> Built:
 class SimMcu:
     """One run of the firmware in the harness, driven cycle by cycle."""
 
-    def __init__(self, built: Built, directory: Path) -> None:
+    def __init__(self, built: Built, directory: Path, harness_args: tuple[str, ...] = ()) -> None:
         self.pty = directory / "avr.pty"
         self.log = directory / "coils.log"
         self.errors_path = directory / "harness.err"
@@ -67,6 +67,7 @@ class SimMcu:
                 str(self.pty),
                 "--log",
                 str(self.log),
+                *harness_args,
                 str(built.elf),
             ],
             stdin=subprocess.PIPE,
@@ -144,6 +145,15 @@ class SimMcu:
         messages = [m for p in payloads for m in self.dictionary.decode(p)]
         self.messages += messages
         return messages
+
+    def set_pin(self, pin: str, level: int, cycle: int = 0) -> None:
+        """Input ``pin`` (``"E4"``: port E, bit 4) reads ``level`` from ``cycle``
+        on (at once if it is past): a switch the test presses or releases."""
+        assert self.process.stdin is not None and self.process.stdout is not None
+        self.process.stdin.write(f"pin {cycle} {pin} {level}\n")
+        self.process.stdin.flush()
+        answer = self.process.stdout.readline()
+        assert answer.strip() == "ok", f"the harness: {answer} {self._stderr()}"
 
     def ask(self, name: str, wait: int = 2 * MS, **values: int) -> list[Message]:
         self.send(name, **values)

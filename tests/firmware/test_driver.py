@@ -254,7 +254,7 @@ def default_baud(tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:
     sim = SimMcu(built, directory)
     try:
         tick = sim.clock() + 5 * CYCLES_MS
-        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
+        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
         sim.run_to(sim.cycle + 20 * CYCLES_MS)
         ((cycle, _),) = sim.steps(0)
     finally:

@@ -21,8 +21,10 @@ from .sim import MS, PHASES, SimMcu
 # ``origin``: the interrupt's entry waits for the instruction under way (or
 # for a byte's interrupt), waking from sleep takes a few cycles less than
 # being busy, and the step interrupt walks the motors in order (motor 5 is
-# written last when all are due at once).
-EARLY = 64  # cycles
+# written last when all are due at once). A step the interrupt's loop makes
+# without leaving it (due a few cycles after another) skips the interrupt's
+# entry, and the homing check sits before the coil write: up to ~72 early.
+EARLY = 80  # cycles
 LATENCY = 2400  # cycles (150 us)
 JITTER = 64  # cycles (4 us): one motor at a constant rate (the overflow interrupt)
 SERIAL_JITTER = 128  # cycles (8 us): one motor while runs arrive (a byte's interrupt)
@@ -33,7 +35,7 @@ def origin(mcu: SimMcu) -> int:
     """Cycle minus tick of a lone step on motor 0 (the fixed start-up offset plus the
     interrupt's own constant latency)."""
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, dir=1)
+    mcu.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
     mcu.run_to(mcu.cycle + 20 * MS)
     ((cycle, _),) = mcu.steps(0)
     return cycle - tick
@@ -51,7 +53,7 @@ def test_identify_reports_the_limits(mcu: SimMcu) -> None:
     assert constants["QUEUE_DEPTH"] == 32
     assert constants["MAX_INTERVAL"] == 2**31 - 1
     assert (constants["MIN_ADD"], constants["MAX_ADD"]) == (-32768, 32767)
-    assert mcu.dictionary.raw["version"] == "halfstep-avr 3"
+    assert mcu.dictionary.raw["version"] == "halfstep-avr 4"
     assert constants["MIN_INTERVAL"] == 3200
     assert constants["TIMER_RESOLUTION"] == 1
     for name in ("queue_run", "stop_all", "reinit", "config_coils", "config_deadman"):
@@ -61,7 +63,7 @@ def test_identify_reports_the_limits(mcu: SimMcu) -> None:
 def test_a_constant_rate_has_no_jitter(mcu: SimMcu) -> None:
     base = origin(mcu)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=0, clock=tick, interval=16_000, count=40, add=0, dir=0)
+    mcu.send("queue_run", motor=0, clock=tick, interval=16_000, count=40, add=0, flags=0)
     mcu.run_to(mcu.cycle + 50 * MS)
     made = mcu.steps(0)[1:]  # after origin's step
     assert len(made) == 40
@@ -85,7 +87,7 @@ def test_every_half_step_of_every_motor(mcu: SimMcu) -> None:
             interval=interval,
             count=count,
             add=0,
-            dir=direction,
+            flags=direction,
         )
         plans.append((first, interval, count, 1 if direction else -1))
     mcu.run_to(mcu.cycle + 30 * MS)
@@ -119,7 +121,7 @@ def test_counters_equal_the_coil_steps_after_random_scripts(mcu: SimMcu) -> None
                     interval=interval,
                     count=count,
                     add=0,
-                    dir=rng.randrange(2),
+                    flags=rng.randrange(2),
                 )
                 first += interval * count + rng.randrange(1600, 4000)
         mcu.run_to(mcu.cycle + 70 * MS)
@@ -135,7 +137,7 @@ def test_stop_all_stops_every_motor_at_once(mcu: SimMcu) -> None:
     mcu.ask("config_coils", idle=3 * MS)
     tick = mcu.clock() + 10 * MS
     for motor in range(6):
-        mcu.send("queue_run", motor=motor, clock=tick, interval=3200, count=60000, add=0, dir=1)
+        mcu.send("queue_run", motor=motor, clock=tick, interval=3200, count=60000, add=0, flags=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     sent = mcu.cycle
     answers = mcu.ask("stop_all", tag=7, wait=20 * MS)
@@ -155,7 +157,7 @@ def test_stop_all_stops_every_motor_at_once(mcu: SimMcu) -> None:
 def test_coils_are_released_after_the_idle_time(mcu: SimMcu) -> None:
     mcu.ask("config_coils", idle=3 * MS)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=4, clock=tick, interval=3200, count=3, add=0, dir=1)
+    mcu.send("queue_run", motor=4, clock=tick, interval=3200, count=3, add=0, flags=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     changes = mcu.coil_changes()[4]
     assert [n for _, n in changes] == [PHASES[1], PHASES[2], PHASES[3], 0]
@@ -165,7 +167,7 @@ def test_coils_are_released_after_the_idle_time(mcu: SimMcu) -> None:
 
 def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=60000, add=0, flags=1)
     mcu.run_to(mcu.cycle + 25 * MS)
     answers = mcu.ask("reinit", wait=5 * MS)
     assert [m.name for m in answers] == ["reinit_done"]
@@ -173,7 +175,7 @@ def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
     status = mcu.status(2)
     assert (status.int("steps"), status.int("position"), status.int("queued")) == (0, 0, 0)
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=4, add=0, dir=0)
+    mcu.send("queue_run", motor=2, clock=tick, interval=3200, count=4, add=0, flags=0)
     mcu.run_to(mcu.cycle + 25 * MS)
     assert mcu.status(2).int("position") == -4
     # The phase is the rotor's: the coils go on from where they were (a
@@ -185,8 +187,10 @@ def test_reinit_forgets_the_runs_and_the_counts(mcu: SimMcu) -> None:
 
 def test_a_stop_at_is_answered_with_its_tag_and_a_finished_run_without(mcu: SimMcu) -> None:
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=5, add=0, dir=1)
-    mcu.send("queue_run", motor=3, clock=tick + 10 * 3200, interval=3200, count=60000, add=0, dir=1)
+    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=5, add=0, flags=1)
+    mcu.send(
+        "queue_run", motor=3, clock=tick + 10 * 3200, interval=3200, count=60000, add=0, flags=1
+    )
     mcu.run_to(mcu.cycle + 14 * MS)  # the first run is over, the second under way
     finished = [m for m in mcu.messages if m.name == "motor_status"]
     assert [(m.int("motor"), m.int("done"), m.int("steps")) for m in finished] == [(3, 1, 5)]
@@ -202,13 +206,13 @@ def test_the_dead_man_stops_everything_when_the_host_is_silent(mcu: SimMcu) -> N
     heard = mcu.cycle  # the last block the firmware gets
     tick = mcu.clock() + 10 * MS
     heard = mcu.cycle
-    mcu.send("queue_run", motor=1, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.send("queue_run", motor=1, clock=tick, interval=3200, count=60000, add=0, flags=1)
     mcu.run_to(mcu.cycle + 100 * MS)  # the host says nothing for 100 ms
     assert faults(mcu) == [FAULTS["deadman"]]
     made = mcu.steps(1)
     assert heard + 20 * MS < made[-1][0] < heard + 25 * MS
     mcu.messages.clear()
-    mcu.ask("queue_run", motor=1, clock=mcu.cycle + 5 * MS, interval=3200, count=2, add=0, dir=1)
+    mcu.ask("queue_run", motor=1, clock=mcu.cycle + 5 * MS, interval=3200, count=2, add=0, flags=1)
     assert faults(mcu) == [FAULTS["deadman"]]  # refused until reinit
     assert len(mcu.steps(1)) == len(made)
 
@@ -217,12 +221,12 @@ def test_a_full_queue_is_a_fault_that_stops_every_motor(mcu: SimMcu) -> None:
     # 33 runs are 0.4 kB, 15 ms of the wire at 250000 baud: the first step
     # is after the last run has come.
     tick = mcu.clock() + 100 * MS
-    mcu.send("queue_run", motor=5, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.send("queue_run", motor=5, clock=tick, interval=3200, count=60000, add=0, flags=1)
     depth = mcu.dictionary.constants["QUEUE_DEPTH"]
     assert isinstance(depth, int)
     for k in range(depth + 1):  # one more than the queue holds
         mcu.send(
-            "queue_run", motor=0, clock=tick + k * 100_000, interval=3200, count=10, add=0, dir=1
+            "queue_run", motor=0, clock=tick + k * 100_000, interval=3200, count=10, add=0, flags=1
         )
     mcu.run_to(tick - MS)
     assert faults(mcu) == [FAULTS["queue_full"]]
@@ -232,11 +236,15 @@ def test_a_full_queue_is_a_fault_that_stops_every_motor(mcu: SimMcu) -> None:
 
 
 def test_a_run_already_late_or_too_fast_is_refused(mcu: SimMcu) -> None:
-    mcu.ask("queue_run", motor=3, clock=mcu.clock() - 10 * MS, interval=3200, count=3, add=0, dir=1)
+    mcu.ask(
+        "queue_run", motor=3, clock=mcu.clock() - 10 * MS, interval=3200, count=3, add=0, flags=1
+    )
     assert faults(mcu) == [FAULTS["late"]]
     mcu.ask("reinit")
     mcu.messages.clear()
-    mcu.ask("queue_run", motor=3, clock=mcu.clock() + 10 * MS, interval=3199, count=3, add=0, dir=1)
+    mcu.ask(
+        "queue_run", motor=3, clock=mcu.clock() + 10 * MS, interval=3199, count=3, add=0, flags=1
+    )
     mcu.run_to(mcu.cycle + 25 * MS)
     assert faults(mcu) == [FAULTS["bad_run"]]
     assert mcu.steps(3) == []
@@ -250,7 +258,7 @@ def test_garbled_bytes_are_dropped_and_the_link_goes_on(mcu: SimMcu) -> None:
         interval=3200,
         count=3,
         add=0,
-        dir=1,
+        flags=1,
     )
     block = bytearray(encode_block(0, message))
     block[4] ^= 0x40  # a bit flipped on the wire: the CRC no longer matches
@@ -261,7 +269,7 @@ def test_garbled_bytes_are_dropped_and_the_link_goes_on(mcu: SimMcu) -> None:
     mcu.run_to(mcu.cycle + 25 * MS)
     assert mcu.steps(1) == []  # the damaged run was not taken
     mcu.send(
-        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=3200, count=3, add=0, dir=1
+        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=3200, count=3, add=0, flags=1
     )
     mcu.run_to(mcu.cycle + 25 * MS)
     assert len(mcu.steps(1)) == 3
@@ -290,7 +298,7 @@ def ramp_commands(  # noqa: PLR0917
                 "interval": segment.interval + segment.add if n > 1 else 0,
                 "count": n,
                 "add": segment.add if n > 1 else 0,
-                "dir": 1,
+                "flags": 1,
             }
         )
         previous = segment.last_tick(previous)
@@ -379,14 +387,20 @@ def test_a_stop_mid_ramp_counts_the_steps_the_coils_made(mcu: SimMcu) -> None:
 def test_a_ramp_that_would_go_faster_than_the_board_is_refused(mcu: SimMcu) -> None:
     tick = mcu.clock() + 10 * MS
     # 4,000 ticks, then 3,900, 3,800, ...: the 10th interval is 3,100 < MIN_INTERVAL.
-    mcu.ask("queue_run", motor=1, clock=tick, interval=4000, count=11, add=-100, dir=1)
+    mcu.ask("queue_run", motor=1, clock=tick, interval=4000, count=11, add=-100, flags=1)
     mcu.run_to(mcu.cycle + 20 * MS)
     assert faults(mcu) == [FAULTS["bad_run"]]
     assert mcu.steps(1) == []
     mcu.ask("reinit")
     mcu.messages.clear()
     mcu.ask(
-        "queue_run", motor=1, clock=mcu.clock() + 10 * MS, interval=4000, count=10, add=-100, dir=1
+        "queue_run",
+        motor=1,
+        clock=mcu.clock() + 10 * MS,
+        interval=4000,
+        count=10,
+        add=-100,
+        flags=1,
     )
     mcu.run_to(mcu.cycle + 20 * MS)
     assert faults(mcu) == []
@@ -398,11 +412,11 @@ def test_a_run_queued_after_a_stop_at_goes_on_after_it(mcu: SimMcu) -> None:
     # A cut and what follows it (a slow-down, the next instruction) come
     # together: the stop ends the runs queued before it, not the one after.
     tick = mcu.clock() + 10 * MS
-    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=60000, add=0, dir=1)
+    mcu.send("queue_run", motor=3, clock=tick, interval=3200, count=60000, add=0, flags=1)
     mcu.run_to(mcu.cycle + 14 * MS)  # some 20 steps made
     after = tick + 39 * 3200 + 6400  # two intervals after the 40th step
     mcu.send("stop_at", motor=3, steps=40, tag=9)
-    mcu.send("queue_run", motor=3, clock=after, interval=4000, count=5, add=-200, dir=0)
+    mcu.send("queue_run", motor=3, clock=after, interval=4000, count=5, add=-200, flags=0)
     mcu.run_to(mcu.cycle + 20 * MS)
     (stopped,) = [m for m in mcu.messages if m.name == "motor_stopped"]
     assert (stopped.int("tag"), stopped.int("steps")) == (9, 40)

@@ -7,11 +7,21 @@
  *     --ports LETTERS  the ports logged (default: ACL, the Mega's motor ports)
  *     --speed X        1: simulated time follows the wall clock (default);
  *                      0: as fast as the host can
+ *     --switch M,PIN,AT,SIDE
+ *                      a switch on motor M's axis: input PIN (such as E4, port
+ *                      E bit 4) reads low (pressed, a switch to GND) while the
+ *                      motor's position, counted from its coil patterns, is
+ *                      AT or beyond on SIDE (L: at or below, R: at or above),
+ *                      high otherwise (Mega motors only; up to six)
  *     --control        lockstep: commands on stdin, one a line:
  *                        run CYCLE BYTES   take BYTES bytes in all from the pty
  *                                          (waiting for them), then run until
  *                                          CYCLE; answers "at CYCLE OUT", OUT
  *                                          the bytes sent to the pty so far
+ *                        pin CYCLE PIN LEVEL
+ *                                          input PIN (E4) reads LEVEL (0 or 1)
+ *                                          from CYCLE on (at once if past);
+ *                                          answers "ok"
  *                        quit
  *
  * Bytes the host writes to the pty enter the UART at its baud rate (simavr
@@ -49,6 +59,28 @@ static size_t pending_len;
 static unsigned long long bytes_in, bytes_out;
 static avr_irq_t *uart_input;
 
+/* Mega: motor n's coils, (port index, shift) (firmware/avr/board.h). */
+static const int COIL_PORT[6] = {0, 0, 2, 2, 11, 11};
+static const int COIL_SHIFT[6] = {0, 4, 0, 4, 0, 4};
+static const unsigned char PHASES[8] = {0x1, 0x3, 0x2, 0x6, 0x4, 0xC, 0x8, 0x9};
+
+struct axis_switch {
+    int motor, port, bit, side, level;
+    long long at;
+    avr_irq_t *irq;
+};
+static struct axis_switch axis_switches[6];
+static int axis_switch_count;
+static long long positions[6];
+static int phases[6];
+
+struct pin_change {
+    avr_irq_t *irq;
+    int level;
+};
+static struct pin_change pin_changes[64];
+static int pin_change_count;
+
 static void die(const char *what)
 {
     fprintf(stderr, "halfstep-sim: %s: %s\n", what, strerror(errno));
@@ -80,6 +112,32 @@ static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param)
     uart_xoff = 1;
 }
 
+/* The motors on this port moved: their positions, and the switches they press. */
+static void track_axes(int port, uint32_t value)
+{
+    for (int m = 0; m < 6; m++) {
+        if (COIL_PORT[m] != port)
+            continue;
+        int nibble = (int)(value >> COIL_SHIFT[m]) & 0xF;
+        for (int i = 0; i < 8; i++) {
+            if (PHASES[i] != nibble || i == phases[m])
+                continue;
+            int delta = (i - phases[m] + 8) % 8;
+            positions[m] += delta == 1 ? 1 : delta == 7 ? -1 : 0;
+            phases[m] = i;
+        }
+    }
+    for (int k = 0; k < axis_switch_count; k++) {
+        struct axis_switch *sw = &axis_switches[k];
+        long long pos = positions[sw->motor];
+        int pressed = sw->side < 0 ? pos <= sw->at : pos >= sw->at;
+        if (sw->level != !pressed) {
+            sw->level = !pressed;
+            avr_raise_irq(sw->irq, (uint32_t)sw->level);
+        }
+    }
+}
+
 static void on_port(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
@@ -88,6 +146,8 @@ static void on_port(struct avr_irq_t *irq, uint32_t value, void *param)
     if (last[port] == (int)(value & 0xFF) + 1)
         return;
     last[port] = (int)(value & 0xFF) + 1;
+    if (axis_switch_count)
+        track_axes(port, value);
     fprintf(log_file, "%llu %c %02x\n", (unsigned long long)avr->cycle, 'A' + port,
             value & 0xFF);
 }
@@ -182,13 +242,53 @@ static void open_pty(const char *link)
     /* the slave stays open here, so the pty lives while hosts come and go */
 }
 
+/* "E4": port E's bit 4, as an input's irq (NULL: no such pin). */
+static avr_irq_t *pin_irq(const char *name)
+{
+    if (!name[0] || name[1] < '0' || name[1] > '7' || name[2])
+        return NULL;
+    return avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(name[0]), IOPORT_IRQ_PIN0 + name[1] - '0');
+}
+
+static avr_cycle_count_t apply_pin(avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)a, (void)when;
+    struct pin_change *change = param;
+    avr_raise_irq(change->irq, (uint32_t)change->level);
+    return 0;
+}
+
+static void schedule_pin(unsigned long long cycle, const char *name, int level)
+{
+    avr_irq_t *irq = pin_irq(name);
+    if (!irq || pin_change_count == 64) {
+        fprintf(stdout, "error: no pin %s (or too many changes)\n", name);
+        return;
+    }
+    struct pin_change *change = &pin_changes[pin_change_count++];
+    change->irq = irq;
+    change->level = level;
+    if (cycle <= avr->cycle)
+        apply_pin(avr, avr->cycle, change);
+    else
+        avr_cycle_timer_register(avr, cycle - avr->cycle, apply_pin, change);
+    fprintf(stdout, "ok\n");
+}
+
 static int control_loop(void)
 {
     char line[128];
     while (fgets(line, sizeof(line), stdin)) {
         unsigned long long cycle, want;
+        char name[8];
+        int level;
         if (strncmp(line, "quit", 4) == 0)
             return 0;
+        if (sscanf(line, "pin %llu %7s %d", &cycle, name, &level) == 3) {
+            schedule_pin(cycle, name, level);
+            fflush(stdout);
+            continue;
+        }
         if (sscanf(line, "run %llu %llu", &cycle, &want) != 2) {
             fprintf(stdout, "error: %s", line);
             fflush(stdout);
@@ -250,7 +350,20 @@ int main(int argc, char **argv)
             ports = argv[++i];
         else if (!strcmp(argv[i], "--speed") && i + 1 < argc)
             speed = atof(argv[++i]);
-        else if (!strcmp(argv[i], "--control"))
+        else if (!strcmp(argv[i], "--switch") && i + 1 < argc && axis_switch_count < 6) {
+            struct axis_switch *sw = &axis_switches[axis_switch_count++];
+            char pin[8], side;
+            if (sscanf(argv[++i], "%d,%7[^,],%lld,%c", &sw->motor, pin, &sw->at, &side) != 4
+                || sw->motor < 0 || sw->motor > 5 || (side != 'L' && side != 'R')
+                || strlen(pin) != 2) {
+                fprintf(stderr, "halfstep-sim: --switch M,PIN,AT,SIDE: got %s\n", argv[i]);
+                return 2;
+            }
+            sw->port = pin[0];
+            sw->bit = pin[1] - '0';
+            sw->side = side == 'L' ? -1 : 1;
+            sw->level = -1;
+        } else if (!strcmp(argv[i], "--control"))
             control = 1;
         else if (argv[i][0] != '-' && !elf)
             elf = argv[i];
@@ -306,6 +419,22 @@ int main(int argc, char **argv)
             return 2;
         }
         avr_irq_register_notify(irq, on_port, (void *)(intptr_t)(*p - 'A'));
+    }
+    for (int k = 0; k < axis_switch_count; k++) {
+        struct axis_switch *sw = &axis_switches[k];
+        char name[3] = {(char)sw->port, (char)('0' + sw->bit), 0};
+        sw->irq = pin_irq(name);
+        if (!sw->irq) {
+            fprintf(stderr, "halfstep-sim: %s has no pin %s\n", mcu, name);
+            return 2;
+        }
+        /* the motor's ports are watched for its position */
+        int port = COIL_PORT[sw->motor];
+        if (!strchr(ports, 'A' + port)) {
+            fprintf(stderr, "halfstep-sim: --switch needs port %c logged\n", 'A' + port);
+            return 2;
+        }
+        track_axes(-1, 0); /* its level at the start */
     }
     setvbuf(log_file, NULL, _IOFBF, 1 << 16);
     fprintf(stdout, "ready %s\n", pty_link);
