@@ -106,8 +106,8 @@ def test_home_on_start(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("robot", "message"),
     [
-        ("avr", "motor.1.endstop: homing on switches is not supported yet with the avr robot"),
         # sim's switch positions are no pins of an MCU's.
+        ("avr", "motor.1.endstop: -1200 is no endstop the avr robot reads"),
         ("klipper", "motor.1.endstop: -1200 is no endstop the klipper robot reads"),
     ],
 )

@@ -122,7 +122,8 @@ ONE = '[motor.1]\nendstop = -10\nhome = "L"\n'
         ),
         (
             'robot = "avr"\n[avr]\nserial = "/dev/null"\n' + ONE,
-            "motor.1.endstop: homing on switches is not supported yet with the avr robot",
+            'motor.1.endstop: must be an Arduino pin: its number (2 or "D2"), "A0".."A15", '
+            'or the MCU\'s port and bit ("PE4"), got -10',
         ),
     ],
 )

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from struct import unpack
 
-from halfstep.config.avr import AvrSettings
+from halfstep.config.avr import AvrSettings, AvrSwitch
 from halfstep.engine.plan import PlanChange, RunDone
 from halfstep.protocol.model import Motor
 from halfstep.robots.avr.driver import AvrRobot
@@ -44,7 +44,15 @@ SLICE = 400  # cycles a free-running step takes (25 us): the clock samples round
 
 class Board:
     def __init__(
-        self, built: Built, directory: Path, clock: object, origin: int, baud: int = 1_000_000
+        self,
+        built: Built,
+        directory: Path,
+        clock: object,
+        origin: int,
+        baud: int = 1_000_000,
+        *,
+        switches: tuple[AvrSwitch | None, ...] = (),
+        harness_args: tuple[str, ...] = (),
     ) -> None:
         self.directory = directory
         self.clock = clock
@@ -60,6 +68,7 @@ class Board:
                 str(self.pty),
                 "--log",
                 str(self.log),
+                *harness_args,
                 str(built.elf),
             ],
             stdin=subprocess.PIPE,
@@ -75,7 +84,7 @@ class Board:
         self.waiting = False
         self._lock = threading.Lock()
         self.robot = AvrRobot(
-            AvrSettings(str(self.pty), baud=baud, connect_timeout_ns=20 * 10**9),
+            AvrSettings(str(self.pty), baud=baud, connect_timeout_ns=20 * 10**9, switches=switches),
             self.host_ns,
         )
 

@@ -1,6 +1,6 @@
 """The switches ``[motor.N] endstop`` names, as each robot driver reads them:
 a position for ``sim``, an input line for ``gpio``, an MCU pin for
-``klipper`` (docs/configuration.md); and the check that the chosen robot
+``klipper``, a board pin for ``avr`` (docs/configuration.md); and the check that the chosen robot
 reads them at all.
 """
 
@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
+from halfstep.config import avr as avr_config
+from halfstep.config.avr import AvrSettings
 from halfstep.config.motors import ENDSTOP_GPIO_KEYS, MAX_POSITION
 from halfstep.config.table import Table
 from halfstep.errors import ConfigError, toml_value
@@ -28,11 +30,15 @@ def check_endstops(config: Config) -> None:
     robot = config.robot
     motor, raw = next(iter(config.endstops.items()))
     if robot == "avr":
-        raise ConfigError(
-            f"{where}: motor.{motor.value}.endstop: homing on switches is not supported "
-            f"yet with the {robot} robot (its firmware has no switch input yet); remove the "
-            "endstop keys, and mark motors homed with HOME HERE"
-        )
+        avr = config.robot_settings.get("avr")
+        for number in config.endstops:
+            if not isinstance(avr, AvrSettings) or avr.switch(number) is None:
+                raise ConfigError(
+                    f"{where}: motor.{number.value}.endstop: "
+                    f"{toml_value(config.endstops[number])} is no endstop the avr robot "
+                    f"reads ({_ENDSTOP_MEANS['avr']})"
+                )
+        return
     if robot == "klipper":
         settings = config.klipper
         for number in config.endstops:
@@ -56,6 +62,8 @@ _ENDSTOP_MEANS = {
     "gpio": 'for gpio, an input line: a line offset or a name such as "GPIO17"',
     "klipper": "for klipper, the MCU's pin in Klipper's notation, such as \"^!PE4\", on a "
     "motor with a [klipper.motor.N] table",
+    "avr": 'for avr, the board\'s pin: its Arduino number (2, "D2", "A0") or port and bit '
+    '("PE4"), with an [avr] table',
 }
 
 
@@ -96,6 +104,16 @@ def switch_settings(
             settings["klipper"] = with_endstops(klipper, tables, ENDSTOP_GPIO_KEYS)
         except ConfigError:
             if robot == "klipper":
+                raise
+    avr = robot_settings.get("avr")
+    if isinstance(avr, AvrSettings) and (
+        robot == "avr" or all(isinstance(v, str) for v in raws.values())
+    ):
+        # The board's pins ("D2", "PE4"): checked whenever avr is the robot.
+        try:
+            settings["avr"] = avr_config.with_switches(avr, tables)
+        except ConfigError:
+            if robot == "avr":
                 raise
     if all(isinstance(v, int) and not isinstance(v, bool) for v in raws.values()):
         switches: list[SimSwitch | None] = [None] * len(specs)

@@ -136,7 +136,8 @@ def _home_spec(table: Table, lowest: int | None, highest: int | None) -> HomeSpe
             "endstop",
             "must be the switch: for the sim robot its position (a whole number of "
             'half-steps), for gpio its input line (an offset or a name such as "GPIO17"), '
-            f'for klipper its MCU pin (such as "^!PE4"), got {toml_value(raw)}',
+            f'for klipper its MCU pin (such as "^!PE4"), for avr the board\'s pin (such as "D2"), '
+            f"got {toml_value(raw)}",
         )
     table.require("home", 'the direction to seek the switch: "L" or "R"')
     direction = -1 if table.one_of("home", ("L", "R"), "L") == "L" else 1

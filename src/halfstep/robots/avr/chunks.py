@@ -33,12 +33,17 @@ class RunState:
     sent: int = 0  # steps sent to the board
     start: int | None = None  # the motor's step counter before this run's first step
     tick: int = 0  # a ramped run: the board's tick of step ``sent`` (once sent > 0)
+    to_switch: bool = False  # a homing run: the board ends it at the switch
+    at_switch: bool = False  # it did
+    last_chunk: int | None = None  # a homing run: the axis's chunk count after its last one
 
     def end_ns(self) -> int | None:
         return None if self.count is None else self.run.step_ns(self.count)
 
     def done(self, steps: int) -> RunDone:
-        return RunDone(self.run.run_id, self.run.motor, self.run.direction, steps)
+        return RunDone(
+            self.run.run_id, self.run.motor, self.run.direction, steps, at_switch=self.at_switch
+        )
 
 
 class ChunkFitter(BoardLink):

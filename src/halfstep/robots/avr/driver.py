@@ -34,6 +34,14 @@ coils' idle time and the dead man. From then on:
   stop's answer, is steps short of what the motor made before it stopped.
 - ``get_clock`` every ``SYNC_NS`` keeps the clocks in step and feeds the
   board's dead man: if the host goes quiet, the board stops every motor.
+- A homing run (``RunStarted.to_switch``, a motor with a switch) goes out
+  as chunks flagged ``RUN_HOME`` (its first also ``RUN_HOME_START``, its
+  last ``RUN_HOME_END``): the board makes each step only while the switch
+  reads released. Such a run ends on the board's word only: its
+  ``motor_at_switch`` (the step counter at the switch: ``at_switch``, the
+  runs sent after it shifted by the steps it did not make), or its last
+  chunk finished (the switch read once more after the last step: not
+  found). A cut or a stop ends it as any run.
 
 Faults (``RobotError``): the board refused a run (queue full, too fast, too
 late) or its dead man fired, the port closed, or the board stopped
@@ -63,6 +71,11 @@ SYNC_NS = 100 * MS  # a get_clock this often while the board is connected
 SERVICE_NS = 5 * MS  # polls this often while runs are out: refills, answers
 STOP_WAIT_S = 1.0  # halt() waits this long (wall clock) for the board's counts
 CHUNK_MAX = 65535
+# queue_run's flags (firmware/avr/motors.h).
+RUN_DIR = 1
+RUN_HOME = 2
+RUN_HOME_END = 4
+RUN_HOME_START = 8
 FAULTS = {
     1: "a run queue was full",
     2: "its dead man fired (the host was silent)",
@@ -186,7 +199,9 @@ class AvrRobot(ChunkFitter):
         self._check()
         for change in changes:
             if isinstance(change, RunStarted):
-                self._axes[change.run.motor].runs.append(RunState(change.run, change.run.count))
+                run = change.run
+                homing = change.to_switch and self.settings.switch(run.motor) is not None
+                self._axes[run.motor].runs.append(RunState(run, run.count, to_switch=homing))
             elif isinstance(change, RunCut):
                 self._cut(change, now)
             elif isinstance(change, Halt):
@@ -216,7 +231,11 @@ class AvrRobot(ChunkFitter):
             if head.count is not None and head.sent >= head.count:
                 end = head.end_ns()
                 assert end is not None
-                wakes.append(end)
+                if head.to_switch:
+                    # the board's word ends it: a run's interval after its last
+                    # step (its switch read), and answers while it is out
+                    end += head.run.interval_ns
+                wakes.append(max(end, self._now + MS // 5) if head.to_switch else end)
             for rs in axis.runs:
                 if rs.count is None or rs.sent < rs.count:
                     if axis.chunks - axis.done < self.queue_depth:
@@ -308,6 +327,8 @@ class AvrRobot(ChunkFitter):
                 end = head.end_ns()
                 if end is None or now < end or (axis.wired and head.sent < (head.count or 0)):
                     break
+                if head.to_switch and axis.wired and not self._home_run_over(axis, head):
+                    break  # the board says when: at the switch, or its last chunk done
                 axis.runs.popleft()
                 self._ended.append(head.done(head.count or 0))
             waiting = axis.stopping is not None and axis.stop_counter is None
@@ -324,6 +345,22 @@ class AvrRobot(ChunkFitter):
             self._next_sync_ns = now + SYNC_NS
             self._clock_sent_ns = now
             self._send("get_clock")
+
+    @staticmethod
+    def _home_run_over(axis: _Axis, rs: RunState) -> bool:
+        """A homing run with all its steps sent: whether the board finished them
+        without the switch (its last chunk done, the switch read after it)."""
+        return rs.last_chunk is None or axis.done >= rs.last_chunk
+
+    @staticmethod
+    def _run_flags(rs: RunState, n: int) -> int:
+        """queue_run's flags for the chunk of ``n`` steps from ``rs.sent``."""
+        flags = RUN_DIR if rs.run.direction > 0 else 0
+        if rs.to_switch:
+            flags |= RUN_HOME | (RUN_HOME_START if rs.sent == 0 else 0)
+            if rs.count is not None and rs.sent + n >= rs.count:
+                flags |= RUN_HOME_END
+        return flags
 
     @staticmethod
     def _next_unsent_ns(axis: _Axis) -> int:
@@ -375,11 +412,13 @@ class AvrRobot(ChunkFitter):
                 interval=interval,
                 count=n,
                 add=add,
-                dir=1 if rs.run.direction > 0 else 0,
+                flags=self._run_flags(rs, n),
             )
             rs.sent += n
             axis.counter = (axis.counter + n) % U32
             axis.chunks += 1
+            if rs.to_switch:
+                rs.last_chunk = axis.chunks
             # A block each: the board takes a run while the next one is
             # on the wire, not after the whole batch has come.
             self._write(now)
@@ -403,6 +442,12 @@ class AvrRobot(ChunkFitter):
                 axis = self._axes[Motor(motor)]
                 tag = message.int("tag") if name == "motor_stopped" else None
                 self._on_status(axis, message.int("steps"), message.int("done"), tag)
+        elif name == "motor_at_switch":
+            motor = message.int("motor")
+            if motor < len(MOTORS):
+                axis = self._axes[Motor(motor)]
+                self._on_status(axis, message.int("steps"), message.int("done"), None)
+                self._on_at_switch(axis, message.int("steps"))
         elif name == "stopped":
             tag = message.int("tag")  # 0: a fault stopped them, not a stop of ours
             counts = message.bytes("counts")
@@ -411,6 +456,32 @@ class AvrRobot(ChunkFitter):
                 if axis.wired and at + 5 <= len(counts):
                     steps = int.from_bytes(counts[at : at + 4], "little")
                     self._on_status(axis, steps, counts[at + 4], tag)
+
+    def _on_at_switch(self, axis: _Axis, steps: int) -> None:
+        """A homing run stopped at its switch, the motor's step counter then."""
+        for rs in axis.stopping or []:
+            if rs.to_switch and rs.start is not None:
+                rs.at_switch = True  # the stop's answer ends it, with its counts
+                return
+        index = next(
+            (i for i, rs in enumerate(axis.runs) if rs.to_switch and rs.start is not None), None
+        )
+        if index is None:
+            return  # over already (a chunk sent after the switch, dropped by the board)
+        rs = axis.runs[index]
+        del axis.runs[index]
+        made = min(max(_since(rs.start or 0, steps), 0), rs.sent)
+        rs.at_switch = True
+        self._ended.append(rs.done(made))
+        # The runs sent after it were counted from its end: it made fewer.
+        short = made - rs.sent
+        if short:
+            axis.counter = (axis.counter + short) % U32
+            if axis.stop_counter is not None:
+                axis.stop_counter = (axis.stop_counter + short) % U32
+            for later in list(axis.runs)[index:]:
+                if later.start is not None:
+                    later.start = (later.start + short) % U32
 
     def _on_status(self, axis: _Axis, steps: int, done: int, tag: int | None) -> None:
         """A motor's counters: its steps since reset, its runs finished (mod 256),
@@ -443,6 +514,7 @@ class AvrRobot(ChunkFitter):
         for rs in axis.runs:  # planned after the stop: sent again, from the counter
             rs.sent = 0
             rs.start = None
+            rs.last_chunk = None
 
     def _end_everything_by_plan(self) -> list[RunDone]:
         """Every run still held ends with the steps its plan says are made by now."""

@@ -3,8 +3,8 @@
 The Klipper driver's codec, transport and clock sync, imported (the board
 speaks that framing); this class owns the serial port, reads and writes it,
 waits for answers with a wall-clock bound, and connects: dictionary, reinit,
-the 64-bit clock and the first clock samples, the coils' idle time and the
-dead man. ``AvrRobot`` (driver.py) adds the plan.
+the 64-bit clock and the first clock samples, the coils' idle time, the
+dead man and the homing switches. ``AvrRobot`` (driver.py) adds the plan.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from typing import NoReturn
 
+from halfstep.config import avr_pins
 from halfstep.config.avr import AvrSettings
 from halfstep.robots.base import RobotError
 from halfstep.robots.klipper.clocksync import ClockSync
@@ -38,9 +39,14 @@ OPEN_SAMPLES = 8  # get_clock round trips at open
 # from the runs (a start of six ramps at once at 250000 baud made 83
 # retransmits and a run came late).
 WINDOW_NS = 1_500_000
-# The protocol this host speaks (the dictionary's "version": "halfstep-avr 3");
-# 3: queue_run has the ramp's add term.
-PROTOCOL = 3
+# The protocol this host speaks (the dictionary's "version": "halfstep-avr 4");
+# 3: queue_run has the ramp's add term; 4: its flags say a homing run, and
+# the board reads a switch per motor (config_switch, motor_at_switch).
+PROTOCOL = 4
+# config_switch's flags (firmware/avr/motors.h).
+SWITCH_PULL_UP = 1
+SWITCH_ACTIVE_HIGH = 2
+SWITCH_NONE = 2  # switch_state: the board has no switch there
 _BOOTSTRAP = Dictionary.from_json(b"{}")
 
 
@@ -51,7 +57,8 @@ def protocol_mismatch(version: object, serial: str) -> str | None:
     said = version if isinstance(version, str) and version else "unversioned"
     return (
         f"the firmware on {serial} is {said}, this halfstep speaks halfstep-avr {PROTOCOL} "
-        "(runs with the ramp's add term): update it with halfstep firmware flash --port ..."
+        "(homing switches, and runs with the ramp's add term): update it with "
+        "halfstep firmware flash --port ..."
     )
 
 
@@ -75,6 +82,7 @@ class BoardLink:
         self.max_interval = (1 << 31) - 1
         self.min_add, self.max_add = -(1 << 15), (1 << 15) - 1
         self.motors = 6  # the board's, from its dictionary
+        self.mcu = avr_pins.MEGA  # the board's, from its dictionary
         self.bytes_written = 0
         self.bytes_read = 0
 
@@ -307,12 +315,56 @@ class BoardLink:
         self.min_interval = fastest
         self.max_interval, self.min_add, self.max_add = bounds
         self.motors = motors
+        mcu = dictionary.constant("MCU")
+        self.mcu = mcu if isinstance(mcu, str) else "unknown"
 
     def _configure(self) -> None:
         rate = self._sync.freq / 1e9
         self._send("config_coils", idle=round(self.settings.idle_ns * rate))
         self._send("config_deadman", ticks=round(self.settings.deadman_ns * rate))
         self._write(self._now)
+        self._configure_switches()
+
+    def _configure_switches(self) -> None:
+        """Each ``[motor.N] endstop``: the pin on this board, set and read back
+        (a board that cannot read it is refused, naming the pin and why)."""
+        wanted = {}
+        for motor, switch in enumerate(self.settings.switches):
+            if switch is None:
+                continue
+            where = f"motor.{motor}.endstop = {switch.pin!r}"
+            if motor >= self.motors:
+                self._refuse(f"{where}: the board on {self.settings.serial} has no motor {motor}")
+            why = avr_pins.refusal(switch.pin, self.mcu)
+            port = avr_pins.resolve(switch.pin, self.mcu)
+            if why is not None or port is None:
+                self._refuse(f"{where}: {why or 'no such pin'}")
+            flags = (SWITCH_PULL_UP if switch.pull_up else 0) | (
+                SWITCH_ACTIVE_HIGH if switch.active_high else 0
+            )
+            wanted[motor] = where
+            self._send(
+                "config_switch", motor=motor, port=ord(port[1]), bit=int(port[2]), flags=flags
+            )
+        if not wanted:
+            return
+        self._answers.clear()
+
+        def states() -> dict[int, int]:
+            return {
+                m.int("motor"): m.int("state") for m in self._answers if m.name == "switch_state"
+            }
+
+        timeout_s = self.settings.connect_timeout_ns / 1e9
+        if not self._wait(lambda: set(wanted) <= set(states()), timeout_s):
+            self._give_up("config_switch")
+        for motor, state in states().items():
+            if motor in wanted and state == SWITCH_NONE:
+                self._refuse(f"{wanted[motor]}: the board refused the pin")
+
+    def _refuse(self, why: str) -> NoReturn:
+        self.close()
+        raise RobotError(why)
 
     def _give_up(self, what: str) -> NoReturn:
         self.close()
