@@ -4,7 +4,9 @@ The harness runs the ELF at the wall clock's pace (``--speed 1``) on a pty;
 the server and its step process are real subprocesses. Counts are exact:
 what ``I!!`` reports is what the coils made, read from the harness's log
 (after a set, and after each ``R!!`` that ends endless runs on random motors:
-``HALFSTEP_AVR_SEED`` picks the scripts).
+``HALFSTEP_AVR_SEED`` picks the scripts). ``HOME`` on the board's switches:
+the harness presses each as its motor's position, counted from the coils,
+reaches it (``--switch``).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import re
 import subprocess
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -30,11 +33,27 @@ STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: av
 
 @pytest.fixture
 def board(built: Built, tmp_path: Path) -> Iterator[Path]:
+    with _harness(built, tmp_path) as directory:
+        yield directory
+
+
+@contextmanager
+def _harness(built: Built, tmp_path: Path, *args: str) -> Iterator[Path]:
     pty = tmp_path / "avr.pty"
     log = tmp_path / "coils.log"
     errors = (tmp_path / "harness.err").open("w")
     process = subprocess.Popen(
-        [str(built.harness), "--speed", "1", "--pty", str(pty), "--log", str(log), str(built.elf)],
+        [
+            str(built.harness),
+            "--speed",
+            "1",
+            "--pty",
+            str(pty),
+            "--log",
+            str(log),
+            *args,
+            str(built.elf),
+        ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=errors,
@@ -109,4 +128,77 @@ def test_serve_drives_the_board_and_counts_what_the_coils_made(board: Path) -> N
     log = "\n".join(process.log)
     assert "Traceback" not in log
     # Every stop was answered: the counts are the board's, not the plan's guess.
+    assert "did not answer" not in log
+
+
+# Motor 1's switch is pressed at -300 and below (D2, PE4); motor 2's is out
+# of reach (D3, PE5); motor 3's is pressed from -1000 up, so always: stuck.
+HOMING = """
+[motor.1]
+interval = 0.0005
+endstop = "D2"
+home = "L"
+
+[motor.2]
+interval = 0.0005
+endstop = 3
+home = "R"
+home_travel = 50
+
+[motor.3]
+interval = 0.0005
+endstop = "A0"
+home = "L"
+"""
+SWITCHES = ("--switch", "1,E4,-300,L", "--switch", "2,E5,100000,R", "--switch", "3,F0,-1000,R")
+
+
+def _fields(reply: str) -> dict[str, str]:
+    assert reply.startswith("OK "), reply
+    return dict(field.split("=", 1) for field in reply[3:].split())
+
+
+def test_home_on_the_boards_switches(built: Built, tmp_path: Path) -> None:
+    with _harness(built, tmp_path, *SWITCHES) as directory:
+        config = directory / "arm.toml"
+        config.write_text(
+            f'robot = "avr"\n[avr]\nserial = "{directory / "avr.pty"}"\n{HOMING}'
+            "[homing]\nhome_order = [[1], [2], [3]]\n"
+        )
+        process = Serve("--port", "0", "--no-http", "--config", str(config))
+        try:
+            match = process.wait_log(STARTUP, timeout_s=60)
+            client = connect((match["host"], int(match["port"])))
+            # generous: simavr keeps the wall clock's pace only on an idle machine
+            client.sock.settimeout(60)
+            try:
+                # seek 300, back off 100, touch 100: homed at the switch, exactly
+                assert client.ask("HOME 1") == ["OK"]
+                now = _fields(client.ask("STATUS")[0])
+                assert (now["1.position"], now["1.homed"], now["1.counter"]) == (
+                    "0",
+                    "true",
+                    "-300",
+                )
+                assert client.ask("HOME 2") == [
+                    "ERR motor 2: switch not found within home_travel (50 half-steps)"
+                ]
+                assert client.ask("HOME 3") == [
+                    "ERR motor 3: switch stuck: still pressed after backing off 100 half-steps"
+                ]
+                counts = _wait_idle(client)
+                assert counts[1:4] == [-300, 50, 100]
+                time.sleep(0.2)  # the harness writes its log every 0.1 ms of its time
+                assert _coil_steps(directory) == counts
+                # homed, a move goes on from the switch's position
+                assert client.ask("C!W!1,R,H,40,1") == ["OK"]
+                assert _wait_idle(client)[1] == -260
+                assert _fields(client.ask("STATUS")[0])["1.position"] == "40"
+            finally:
+                client.close()
+            assert process.stop() == 0
+        finally:
+            process.close()
+    log = "\n".join(process.log)
+    assert "Traceback" not in log
     assert "did not answer" not in log

@@ -76,8 +76,49 @@ static int phases[6];
 
 struct pin_change {
     avr_irq_t *irq;
-    int level;
+    int port, bit, level;
 };
+/* The level the outside drives on each input pin (-1: none). simavr lets
+ * a write of the port's pull-up bit set the pin's level; a switch to GND
+ * wins over a pull-up, so the level is put back after each instruction that
+ * changed it (hold_levels). */
+struct held {
+    int port, bit, level;
+    avr_irq_t *irq;
+};
+static struct held held[16];
+static int driven; /* pins with a level */
+
+static void drive(int port, int bit, avr_irq_t *irq, int level)
+{
+    int k = 0;
+    while (k < driven && (held[k].port != port || held[k].bit != bit))
+        k++;
+    if (k == driven && driven < 16)
+        driven++;
+    if (k < driven)
+        held[k] = (struct held){port, bit, level, irq};
+    avr_raise_irq(irq, (uint32_t)level);
+}
+
+/* The PIN register's address of port A..L (the same on the Uno's B, C, D). */
+static unsigned pin_address(int port)
+{
+    return port < 7 ? 0x20u + 3u * (unsigned)port : 0x100u + 3u * (unsigned)(port - 7 - (port > 8));
+}
+
+static void hold_levels(void)
+{
+    for (int k = 0; k < driven; k++) {
+        struct held *h = &held[k];
+        if (((avr->data[pin_address(h->port)] >> h->bit) & 1) == h->level)
+            continue;
+        /* the irq keeps its value and ignores the same one again: the
+         * other first (no cycle passes between the two) */
+        avr_raise_irq(h->irq, (uint32_t)!h->level);
+        avr_raise_irq(h->irq, (uint32_t)h->level);
+    }
+}
 static struct pin_change pin_changes[64];
 static int pin_change_count;
 
@@ -133,7 +174,7 @@ static void track_axes(int port, uint32_t value)
         int pressed = sw->side < 0 ? pos <= sw->at : pos >= sw->at;
         if (sw->level != !pressed) {
             sw->level = !pressed;
-            avr_raise_irq(sw->irq, (uint32_t)sw->level);
+            drive(sw->port - 'A', sw->bit, sw->irq, sw->level);
         }
     }
 }
@@ -200,6 +241,8 @@ static void feed_uart(void)
 
 static int step(void)
 {
+    if (driven)
+        hold_levels();
     int state = avr_run(avr);
     if (state == cpu_Done || state == cpu_Crashed) {
         fprintf(stderr, "halfstep-sim: the firmware stopped (state %d) at cycle %llu\n",
@@ -245,6 +288,8 @@ static void open_pty(const char *link)
 /* "E4": port E's bit 4, as an input's irq (NULL: no such pin). */
 static avr_irq_t *pin_irq(const char *name)
 {
+    if (name[0] < 'A' || name[0] > 'Z' || name[1] < '0' || name[1] > '7' || name[2])
+        return NULL;
     if (!name[0] || name[1] < '0' || name[1] > '7' || name[2])
         return NULL;
     return avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(name[0]), IOPORT_IRQ_PIN0 + name[1] - '0');
@@ -254,7 +299,7 @@ static avr_cycle_count_t apply_pin(avr_t *a, avr_cycle_count_t when, void *param
 {
     (void)a, (void)when;
     struct pin_change *change = param;
-    avr_raise_irq(change->irq, (uint32_t)change->level);
+    drive(change->port, change->bit, change->irq, change->level);
     return 0;
 }
 
@@ -267,6 +312,8 @@ static void schedule_pin(unsigned long long cycle, const char *name, int level)
     }
     struct pin_change *change = &pin_changes[pin_change_count++];
     change->irq = irq;
+    change->port = name[0] - 'A';
+    change->bit = name[1] - '0';
     change->level = level;
     if (cycle <= avr->cycle)
         apply_pin(avr, avr->cycle, change);
@@ -434,8 +481,9 @@ int main(int argc, char **argv)
             fprintf(stderr, "halfstep-sim: --switch needs port %c logged\n", 'A' + port);
             return 2;
         }
-        track_axes(-1, 0); /* its level at the start */
     }
+    if (axis_switch_count)
+        track_axes(-1, 0); /* the switches' levels at the start */
     setvbuf(log_file, NULL, _IOFBF, 1 << 16);
     fprintf(stdout, "ready %s\n", pty_link);
     fflush(stdout);
