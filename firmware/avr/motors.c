@@ -50,12 +50,6 @@ struct motor {
     uint8_t stop_runs;  /* the runs the armed stop ends (queued before it came) */
     uint8_t stopped;    /* a stop_at took effect: to be reported */
     uint8_t stop_tag;   /* the host's tag of the last stop_at */
-    uint8_t tail;       /* a homing run's steps are made: its last switch read is due */
-    uint8_t at_switch;  /* a homing run stopped at the switch: to be reported */
-    uint8_t home_over;  /* and its chunks still to come are dropped */
-    uint8_t switch_mask;   /* the switch's bit in its PIN register (0: none) */
-    uint8_t switch_active; /* the bit's value when pressed */
-    volatile uint8_t *switch_pin;
     uint16_t left;      /* steps left of the stepping run */
     int16_t add;        /* the stepping run's add */
     uint32_t interval;  /* from its next step to the one after */
@@ -63,8 +57,15 @@ struct motor {
     uint32_t last;      /* its last step */
     uint32_t steps;
     uint32_t stop_at;
-    uint32_t switch_steps; /* the step counter when the switch stopped it */
     int32_t position;
+    /* the homing switch (last: the fields above are the step's hot path) */
+    uint32_t switch_steps; /* the step counter when the switch stopped it */
+    volatile uint8_t *switch_pin;
+    uint8_t switch_mask;   /* the switch's bit in its PIN register (0: none) */
+    uint8_t switch_active; /* the bit's value when pressed */
+    uint8_t tail;          /* a homing run's steps are made: its last switch read is due */
+    uint8_t at_switch;     /* a homing run stopped at the switch: to be reported */
+    uint8_t home_over;     /* and its chunks still to come are dropped */
 };
 
 static volatile uint16_t clock_hi;  /* bits 16..31 */
@@ -160,8 +161,7 @@ static void write_coils(uint8_t m, uint8_t pattern)
 static void start_run(struct motor *mo)
 {
     struct run *run = &mo->queue[mo->head];
-    mo->stepping = 1;
-    mo->tail = 0;
+    mo->stepping = 1; /* tail is 0: the run before it was finished or dropped */
     mo->left = run->count;
     mo->next = run->first;
     mo->interval = run->interval;
@@ -230,7 +230,7 @@ static void stop_at_switch(struct motor *mo, uint32_t now)
 /* The stepping run's last step is made (and its tail read): the next one
  * starts, or with none the coils are released after the idle time.
  * Interrupts off. */
-static void finish_run(struct motor *mo)
+static inline __attribute__((always_inline)) void finish_run(struct motor *mo)
 {
     mo->done++;
     news = 1;
@@ -304,15 +304,19 @@ static void run_events(uint32_t now)
             continue;
         if (mo->stepping) {
             struct run *run = &mo->queue[mo->head];
-            if ((run->flags & RUN_HOME) && pressed(mo)) {
-                stop_at_switch(mo, now); /* no step more */
-                continue;
+            /* once: the coil write below may alias anything (a char pointer) */
+            uint8_t flags = run->flags;
+            if (flags & RUN_HOME) {
+                if (pressed(mo)) {
+                    stop_at_switch(mo, now); /* no step more */
+                    continue;
+                }
+                if (mo->tail) {
+                    finish_run(mo); /* read once more after its last step: released */
+                    continue;
+                }
             }
-            if (mo->tail) {
-                finish_run(mo); /* read once more after its last step: released */
-                continue;
-            }
-            uint8_t forward = run->flags & RUN_DIR;
+            uint8_t forward = flags & RUN_DIR;
             mo->phase = (mo->phase + (forward ? 1 : 7)) & 7;
             write_coils(m, PHASES[mo->phase]);
             mo->held = 1;
@@ -329,7 +333,7 @@ static void run_events(uint32_t now)
                 mo->interval += (int32_t)mo->add;
                 continue;
             }
-            if (run->flags & RUN_HOME_END) {
+            if (flags & RUN_HOME_END) {
                 /* where the next step would be: the switch is read there */
                 mo->tail = 1;
                 mo->next += mo->interval >= MIN_INTERVAL ? mo->interval : MIN_INTERVAL;
@@ -561,6 +565,8 @@ uint8_t motors_switch_state(uint8_t m)
 
 uint8_t motors_at_switch(uint8_t m, uint32_t *steps)
 {
+    if (!motors[m].at_switch)
+        return 0; /* the common case, without a critical section */
     uint8_t sreg = SREG;
     cli();
     uint8_t hit = motors[m].at_switch;
