@@ -39,8 +39,15 @@ struct run {
     uint8_t flags;     /* RUN_DIR, RUN_HOME, RUN_HOME_END */
 };
 
+/* The scalars first and the queue last: every field run_events() reads is
+ * then within 63 bytes of the struct's address, the reach of the AVR's
+ * displacement loads (ldd Y+q), so one pointer walks the motors. With the
+ * queue (416 bytes on the Mega) first, avr-gcc 5.4 kept a pointer per field
+ * once the homing fields came, spilled most of them to the stack and
+ * stepped each one for every motor of every interrupt: 73 instructions
+ * between motors instead of 13, some 500 cycles an interrupt at six motors
+ * (a byte at 1 Mbaud is 160), and six ramps at once came late. */
 struct motor {
-    struct run queue[QUEUE_DEPTH];
     uint8_t head, len;  /* len counts the stepping run too (queue[head]) */
     uint8_t stepping;   /* queue[head] is under way */
     uint8_t held;       /* coils on */
@@ -58,7 +65,7 @@ struct motor {
     uint32_t steps;
     uint32_t stop_at;
     int32_t position;
-    /* the homing switch (last: the fields above are the step's hot path) */
+    /* the homing switch (after the step's hot path) */
     uint32_t switch_steps; /* the step counter when the switch stopped it */
     volatile uint8_t *switch_pin;
     uint8_t switch_mask;   /* the switch's bit in its PIN register (0: none) */
@@ -66,6 +73,7 @@ struct motor {
     uint8_t tail;          /* a homing run's steps are made: its last switch read is due */
     uint8_t at_switch;     /* a homing run stopped at the switch: to be reported */
     uint8_t home_over;     /* and its chunks still to come are dropped */
+    struct run queue[QUEUE_DEPTH];
 };
 
 static volatile uint16_t clock_hi;  /* bits 16..31 */
