@@ -3,7 +3,8 @@
 The runs are built by hand (``ramp.move`` + ``plan.Run``) and given to the
 plot's pure parts (``ramp_spans``, ``RampSpan``, ``speeds_of``) and to its
 writer, as the engine makes them for a motor with ``accel``; the last test
-runs the engine itself. A script without ramps plots as before.
+runs the engine itself, and one ``play --dry-run --plot``. A script without
+ramps plots as before.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import replace
 from fractions import Fraction
 from pathlib import Path
 
+from halfstep.cli.main import main
 from halfstep.cli.plot import (
     RAMP_SAMPLES,
     PlotData,
@@ -157,3 +159,21 @@ def test_the_engines_ramps_are_plotted_a_stop_all_slowing_the_base_to_rest() -> 
     assert len(inside) >= RAMP_SAMPLES - 1
     for t in inside:
         assert abs(speed[t] - (1000 - 2000 * (t - S) / S)) < 1e-6
+
+
+def test_play_dry_run_plots_the_ramps_of_its_configuration(tmp_path: Path) -> None:
+    """``play --plot`` draws the ramps too: the dry run, through ``main``."""
+    config = tmp_path / "arm.toml"
+    config.write_text("[motor.0]\naccel = 2000\n", encoding="ascii")
+    script = tmp_path / "move.script"
+    script.write_text("0 C!W!0,R,H,2000,1\n", encoding="ascii")
+    out = tmp_path / "play.csv"
+    argv = ["play", "--dry-run", "--config", str(config), "--plot", str(out), str(script)]
+    assert main(argv) == 0
+    lines = out.read_text(encoding="ascii").splitlines()
+    assert lines[0] == "seconds,motor0,motor1,motor2,motor3,motor4,motor5,motor0_speed"
+    rows = [line.split(",") for line in lines[1:]]
+    at = {row[0]: (int(row[1]), float(row[7])) for row in rows}
+    # decisions.md 8's example: 250 half-steps and full rate at 0.5 s, at rest on 2,000 at 2.5 s
+    assert at["0.500000000"] == (250, 1000.0)
+    assert at["2.500000000"] == (2000, 0.0)
