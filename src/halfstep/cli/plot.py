@@ -26,6 +26,7 @@ imported only here, only when a plot is drawn) or writes it as CSV.
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -145,14 +146,11 @@ class RampSpan:
         for phase in motion.phases:
             start = phase.t_start
             end = phase.t_end if phase.t_end is not None else Fraction(last)
-            begin, finish = (
-                -(-start.numerator // start.denominator),
-                end.numerator // end.denominator,
-            )
+            begin, finish = math.ceil(start), math.floor(end)
             if phase.acc != 0:
                 span = end - start
                 found.update(int(start + span * i / RAMP_SAMPLES) for i in range(1, RAMP_SAMPLES))
-            found.update((begin, finish, -(-end.numerator // end.denominator)))
+            found.update((begin, finish, math.ceil(end)))
         return {t for t in found if self.start_ns <= t <= last}
 
 
