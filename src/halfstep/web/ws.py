@@ -156,12 +156,15 @@ class _Client:
         buffered = transport.get_write_buffer_size() if transport is not None else 0
         return self._reply_bytes + buffered
 
-    def send_reply(self, text: str) -> None:
-        """Queue a reply; it leaves with the round's others (``write_replies``)."""
+    def send_reply(self, text: str) -> int:
+        """Queue a reply; it leaves with the round's others (``write_replies``).
+        Returns ``unread_bytes`` with it (past the cap the client is dropped)."""
         self._replies.append(text)
         self._reply_bytes += len(text)
-        if self.unread_bytes > self._limit:
+        unread = self.unread_bytes
+        if unread > self._limit:
             self.drop(over_cap(self._limit))
+        return unread
 
     def send_status(self, text: str) -> None:
         self._status = text
@@ -289,15 +292,18 @@ class _Talk:
             return False
         conversation.begin_turn(1 if new else 0)
         accepted = False
+        # Measured once a reply (send_reply's), not twice: nothing else
+        # writes to the socket during a turn.
+        unread = client.unread_bytes
         while True:
-            step = conversation.next_step(client.unread_bytes)
+            step = conversation.next_step(unread)
             if not isinstance(step, Write):
                 break
             if not isinstance(step.reply, Error):
                 accepted = True
                 if client.deadman and step.command is not None:
                     _track(client, step.command)
-            client.send_reply(step.text)
+            unread = client.send_reply(step.text)
             if client.dropped:  # over its cap
                 self._gone()
                 return False
