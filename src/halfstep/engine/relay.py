@@ -88,41 +88,38 @@ class Relay:
             self._listener(event)
         if isinstance(event, events.InstructionStarted):
             run = event.run
-            if run is not None and run.motion is None:  # a ramped run: _on_ramp
-                to_switch = self._home_runs.started(run)
-                self._counters.sent(run, self.shift_ns)
-                if self.shift_ns:
-                    run = dataclasses.replace(run, first_ns=run.first_ns + self.shift_ns)
-                self._changes.append(RunStarted(run, to_switch=to_switch))
+            if run is not None and run.motion is None:  # a ramped run: RampRunStarted
+                self._started(run)
         elif isinstance(event, events.InstructionStopped) and event.run is not None:
-            run = event.run
-            planned = event.steps
-            if event.why is not events.StopReason.ENDED:  # a run that ends by itself needs no cut
-                at_ns = event.t_ns + self.shift_ns
-                self._changes.append(RunCut(run.run_id, run.motor, planned, at_ns))
-            self.correct(self._ledger.engine_final(run, planned))
+            # A run that ends by itself needs no cut.
+            cut = event.why is not events.StopReason.ENDED
+            self._ended(event.run, event.steps, event.t_ns, cut=cut)
         elif isinstance(event, events.CountersReset):
             self._reset_ns = event.t_ns
-        elif isinstance(event, events.RampRunStarted | events.RampRunOver):
-            self._on_ramp(event)
+        elif isinstance(event, events.RampRunStarted):
+            self._started(event.run)
+        elif isinstance(event, events.RampRunOver):
+            self._ended(event.run, event.steps, event.t_ns, cut=event.cut)
 
-    def _on_ramp(self, event: events.RampRunStarted | events.RampRunOver) -> None:
-        run = event.run
-        if isinstance(event, events.RampRunStarted):
-            shift = self.shift_ns
-            self._counters.sent(run, shift)
-            if shift:
-                motion = run.motion
-                assert motion is not None
-                run = dataclasses.replace(
-                    run, first_ns=run.first_ns + shift, motion=shifted(motion, shift)
-                )
-            self._changes.append(RunStarted(run, to_switch=self._home_runs.started(run)))
-            return
-        if event.cut:
-            at_ns = event.t_ns + self.shift_ns
-            self._changes.append(RunCut(run.run_id, run.motor, event.steps, at_ns))
-        self.correct(self._ledger.engine_final(run, event.steps))
+    def _started(self, run: Run) -> None:
+        """``run`` (an instruction's or a ramped motion's) to the driver, on its time line."""
+        shift = self.shift_ns
+        self._counters.sent(run, shift)
+        to_switch = self._home_runs.started(run)
+        if shift:
+            motion = run.motion
+            run = dataclasses.replace(
+                run,
+                first_ns=run.first_ns + shift,
+                motion=None if motion is None else shifted(motion, shift),
+            )
+        self._changes.append(RunStarted(run, to_switch=to_switch))
+
+    def _ended(self, run: Run, steps: int, t_ns: int, *, cut: bool) -> None:
+        """``run`` ended in the engine after ``steps`` (``cut``: at ``t_ns``, early)."""
+        if cut:
+            self._changes.append(RunCut(run.run_id, run.motor, steps, t_ns + self.shift_ns))
+        self.correct(self._ledger.engine_final(run, steps))
 
     def driver_done(self, done: Iterable[RunDone]) -> None:
         for item in done:
