@@ -321,9 +321,7 @@ class Walk:
             tail.positions[motor] += steps
             if move is None or move.end_ns is None or move.end_ns > over:
                 if move is not None and move.moves_motor:  # stopped early: slows to rest
-                    state = _cut(runs, over)
-                    slow = slow_to_rest(state, accel, move.interval_ns)
-                    runs = () if state.at_rest else (slow,)
+                    runs = _stopped(runs, over, accel, move.interval_ns)
             elif move.carry_after is not None:
                 tail.carries[motor] = move.carry_after
             tail.motions[motor] = tuple(r for r in runs if r.end_ns is None or r.end_ns > over)
@@ -435,10 +433,8 @@ def _here(engine: EngineView, *, cancel: bool) -> Tail:
             accel = engine.arm[motor].accel
             if accel is None or view.ended or view.instruction.rotation is Rotation.STOP:
                 continue
-            state = _cut(motions[motor], now)
             interval = engine.arm[motor].interval_ns(view.instruction.period)
-            slow = slow_to_rest(state, accel_per_ns2(accel), interval)
-            motions[motor] = () if state.at_rest else (slow,)
+            motions[motor] = _stopped(motions[motor], now, accel_per_ns2(accel), interval)
     return Tail(
         list(engine.counters()),
         list(engine.positions()),
@@ -455,6 +451,15 @@ def _cut(runs: tuple[RampRun, ...], t_ns: int) -> State:
         if run.t0 <= t_ns:
             state = run.cut(t_ns)[1]
     return state
+
+
+def _stopped(
+    runs: tuple[RampRun, ...], t_ns: int, accel: Fraction, interval_ns: int
+) -> tuple[RampRun, ...]:
+    """The motion ``runs`` stopped at ``t_ns``: its slow-down to rest from
+    there, as the engine plans it (none if it is at rest then)."""
+    state = _cut(runs, t_ns)
+    return () if state.at_rest else (slow_to_rest(state, accel, interval_ns),)
 
 
 def _kept(view: InstructionView, now_ns: int, arm: ArmSpec) -> _Move | None:
