@@ -162,10 +162,11 @@ class HomeRuns:
         ahead, stops its motor there too, dead (unless the motor has moved on
         to a run planned after it: the driver goes on with that one, from
         rest at the switch). A watched motor at rest is watched no more."""
-        live = {run.run_id for run in engine.live_runs()}
-        for run_id in [r for r in self._lingering if r not in live]:  # paired by now
-            self._lingering.discard(run_id)
-            self._switch_runs.discard(run_id)
+        if self._lingering:  # (this runs every timer turn: the live runs only when needed)
+            live = {run.run_id for run in engine.live_runs()}
+            for run_id in [r for r in self._lingering if r not in live]:  # paired by now
+                self._lingering.discard(run_id)
+                self._switch_runs.discard(run_id)
         for done in self._at_switch:
             runs = [run.run_id for run in engine.live_runs() if run.motor == done.motor]
             if runs and runs[-1] == done.run_id:
