@@ -293,18 +293,19 @@ class StepTimer:
                     continue
                 batch.append((due_ns, index))
             self._ready = None
+            # Checked once for the batch, on its earliest step, before any write.
+            if batch and now_ns - min(batch)[0] > self._behind_ns:
+                self._fall_behind(now_ns - min(batch)[0])
             written = 0
             stepping: _Pending | None = None
             together = False  # the batch's one write is under way
             try:
                 if batcher is not None and len(batch) > 1:
                     # Several motors due: one write for all (BatchDriver).
-                    steps = []
-                    for due_ns, index in batch:
-                        late = now_ns - due_ns
-                        if late > self._behind_ns:
-                            self._fall_behind(late)
-                        steps.append((MOTORS[index], self._pending[index][0].run.direction, due_ns))
+                    steps = [
+                        (MOTORS[index], self._pending[index][0].run.direction, due_ns)
+                        for due_ns, index in batch
+                    ]
                     together = True
                     batcher.step_batch(steps)
                     together = False
@@ -312,9 +313,6 @@ class StepTimer:
                 else:
                     for due_ns, index in batch:
                         pending = self._pending[index][0]
-                        late = now_ns - due_ns
-                        if late > self._behind_ns:
-                            self._fall_behind(late)
                         stepping = pending
                         self.driver.step(MOTORS[index], pending.run.direction, due_ns)
                         stepping = None
