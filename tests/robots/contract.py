@@ -378,13 +378,16 @@ class RobotContract:
         lead = opened.lead_ns
         run = make_run(1, Motor.WRIST, -1, first_ns=lead + MS, count=None)
         self.execute(opened, clock, [RunStarted(run)], 0)
-        self.drive(opened, clock, lead + 8 * MS)
+        # A little past the 8th step's instant: a board's step interrupt makes
+        # it some microseconds after its tick (the 9th is 1 ms away).
+        now = lead + 8 * MS + 50_000
+        self.drive(opened, clock, now)
         made = self.made_count(opened)
         assert made in (None, 8)
         # Late on purpose (a stall): the cut says 5, but 8 steps are already
         # made: the run ends now, saying 8.
         cut = RunCut(1, Motor.WRIST, 5, lead + 5 * MS)
-        done = self.stop_every_run(opened, clock, [cut], lead + 8 * MS + 1)
+        done = self.stop_every_run(opened, clock, [cut], now + 1)
         assert done == [RunDone(1, Motor.WRIST, -1, 8)]
         self.check_made(opened, due(run, 8))
 
