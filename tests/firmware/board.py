@@ -22,7 +22,8 @@ import subprocess
 import termios
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from struct import unpack
 
@@ -30,8 +31,9 @@ from halfstep.config.avr import AvrSettings, AvrSwitch
 from halfstep.engine.plan import PlanChange, RunDone
 from halfstep.protocol.model import Motor
 from halfstep.robots.avr.driver import AvrRobot
+from robots.contract import VirtualClock
 
-from .sim import COILS, Built, SimMcu
+from .sim import COILS, MS, Built, SimMcu
 
 CYCLES_PER_MS = 16_000
 C0 = 400 * CYCLES_PER_MS  # virtual time 0: well after open's handshake
@@ -231,3 +233,50 @@ class SteppedRobot:
 
     def close(self) -> None:
         self.robot.close()
+
+
+def lone_step_origin(built: Built, directory: Path) -> int:
+    """The ELF's cycle-minus-tick of a lone step: ``Board``'s ``origin``."""
+    sim = SimMcu(built, directory)
+    try:
+        tick = sim.clock() + 5 * MS
+        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
+        sim.run_to(sim.cycle + 20 * MS)
+        ((cycle, _),) = sim.steps(0)
+    finally:
+        sim.close()
+    return cycle - tick
+
+
+@contextmanager
+def stepped_robot(
+    built: Built,
+    directory: Path,
+    clock: VirtualClock,
+    origin: int,
+    baud: int = 1_000_000,
+    *,
+    switches: tuple[AvrSwitch | None, ...] = (),
+    harness_args: tuple[str, ...] = (),
+) -> Iterator[SteppedRobot]:
+    """A ``Board`` and its ``SteppedRobot``, open; the board closed after."""
+    rig = Board(built, directory, clock, origin, baud, switches=switches, harness_args=harness_args)
+    try:
+        stepped = SteppedRobot(rig)
+        stepped.open()
+        yield stepped
+    finally:
+        rig.close()
+
+
+def drive(robot: SteppedRobot, clock: VirtualClock, end_ns: int) -> list[RunDone]:
+    """Poll ``robot`` at each of its wakes up to ``end_ns``, the clock following."""
+    done: list[RunDone] = []
+    while True:
+        wake = robot.next_wake_ns()
+        if wake is None or wake > end_ns:
+            break
+        clock.now = max(wake, clock.now)
+        done += robot.poll(clock.now)
+    clock.now = max(end_ns, clock.now)
+    return done + robot.poll(clock.now)

@@ -1,1 +1,24 @@
-from .sim import built, mcu  # noqa: F401  (fixtures)
+"""The firmware tests' fixtures: the ELFs (sim.py) and their origins (board.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from halfstep.robots.avr import firmware
+
+from .board import lone_step_origin
+from .sim import Built, built, mcu  # noqa: F401  (fixtures)
+
+
+@pytest.fixture(scope="session")
+def fast(built: Built, tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:  # noqa: F811
+    """The ELF at 1,000,000 baud, and its cycle-minus-tick of a lone step."""
+    directory = tmp_path_factory.mktemp("avr-fast")
+    fast = Built(firmware.build(directory / "fast", baud=1_000_000), built.harness)
+    return fast, lone_step_origin(fast, directory)
+
+
+@pytest.fixture(scope="session")
+def default_baud(built: Built, tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:  # noqa: F811
+    """The ELF as ``halfstep firmware build`` makes it (250000 baud), and its origin."""
+    return built, lone_step_origin(built, tmp_path_factory.mktemp("avr-250k"))

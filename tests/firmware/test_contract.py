@@ -17,35 +17,14 @@ import pytest
 from halfstep.engine.plan import RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import Robot
-from halfstep.robots.avr import firmware
 from robots.contract import MS, Made, RobotContract, VirtualClock, due, in_time_order, make_run
 
 from .board import AHEAD, Board, SteppedRobot
-from .sim import MS as CYCLES_MS
-from .sim import Built, SimMcu, build
+from .sim import Built
 
 EARLY_NS = 50_000  # the clock sync's midpoint error (free-running steps of 25 us)
 LATE_NS = 200_000  # and the step interrupt's latency with six motors
 AHEAD_NS = AHEAD * 1000 // 16  # the board runs this far past each call's time
-
-
-@pytest.fixture(scope="session")
-def fast(tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:
-    """The ELF at 1,000,000 baud, and its cycle-minus-tick of a lone step."""
-    directory = tmp_path_factory.mktemp("avr-fast")
-    built = build(directory)
-    built = Built(firmware.build(directory / "fast", baud=1_000_000), built.harness)
-    sim_dir = directory / "origin"
-    sim_dir.mkdir()
-    sim = SimMcu(built, sim_dir)
-    try:
-        tick = sim.clock() + 5 * CYCLES_MS
-        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
-        sim.run_to(sim.cycle + 20 * CYCLES_MS)
-        ((cycle, _),) = sim.steps(0)
-    finally:
-        sim.close()
-    return built, cycle - tick
 
 
 class TestAvrContract(RobotContract):

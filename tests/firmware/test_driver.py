@@ -14,35 +14,16 @@ from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
 
-from .board import Board, SteppedRobot
-from .sim import MS as CYCLES_MS
-from .sim import Built, SimMcu, build
-from .test_contract import fast  # noqa: F401  (fixture)
+from .board import SteppedRobot, drive, stepped_robot
+from .sim import Built
 
 
 @pytest.fixture
-def robot(fast: tuple[Built, int], tmp_path: Path) -> Iterator[tuple[SteppedRobot, VirtualClock]]:  # noqa: F811
+def robot(fast: tuple[Built, int], tmp_path: Path) -> Iterator[tuple[SteppedRobot, VirtualClock]]:
     clock = VirtualClock()
     built, origin = fast
-    board = Board(built, tmp_path, clock, origin)
-    stepped = SteppedRobot(board)
-    stepped.open()
-    try:
+    with stepped_robot(built, tmp_path, clock, origin) as stepped:
         yield stepped, clock
-    finally:
-        board.close()
-
-
-def _drive(robot: SteppedRobot, clock: VirtualClock, end_ns: int) -> list[RunDone]:
-    done: list[RunDone] = []
-    while True:
-        wake = robot.next_wake_ns()
-        if wake is None or wake > end_ns:
-            break
-        clock.now = max(wake, clock.now)
-        done += robot.poll(clock.now)
-    clock.now = max(end_ns, clock.now)
-    return done + robot.poll(clock.now)
 
 
 def test_counts_equal_the_coil_steps_after_random_scripts(
@@ -68,7 +49,7 @@ def test_counts_equal_the_coil_steps_after_random_scripts(
                 expected[run_id] = count
                 first += interval * count + rng.randrange(200_000, MS)
         done += stepped.execute(changes, clock.now)
-        done += _drive(stepped, clock, clock.now + 200 * MS)
+        done += drive(stepped, clock, clock.now + 200 * MS)
     assert {d.run_id: d.steps for d in done} == expected
     made = stepped.board.steps()
     for motor in MOTORS:
@@ -90,9 +71,9 @@ def test_a_cut_on_the_board_stops_the_motor_there(
     stepped, clock = robot
     run = Run(1, Motor.HAND, 1, 10 * MS, MS, None)
     done = stepped.execute([RunStarted(run)], 0)
-    done += _drive(stepped, clock, 15 * MS)
+    done += drive(stepped, clock, 15 * MS)
     done += stepped.execute([RunCut(1, Motor.HAND, 9, run.step_ns(9))], clock.now)
-    done += _drive(stepped, clock, 60 * MS)
+    done += drive(stepped, clock, 60 * MS)
     assert done == [RunDone(1, Motor.HAND, 1, 9)]
     assert len([s for s in stepped.board.steps() if s[0] is Motor.HAND]) == 9
 
@@ -104,9 +85,9 @@ def test_stop_all_counts_what_the_coils_made(robot: tuple[SteppedRobot, VirtualC
         for n, motor in enumerate(MOTORS)
     ]
     done = stepped.execute([RunStarted(r) for r in runs], 0)
-    done += _drive(stepped, clock, 30 * MS)
+    done += drive(stepped, clock, 30 * MS)
     done += stepped.execute([Halt()], clock.now)
-    done += _drive(stepped, clock, 80 * MS)
+    done += drive(stepped, clock, 80 * MS)
     made = stepped.board.steps()
     assert sorted(d.run_id for d in done) == [1, 2, 3, 4, 5, 6]
     for d in done:
@@ -124,10 +105,10 @@ def test_a_halt_just_after_a_run_ends_counts_the_steps_made_after_it(
     first = Run(1, Motor.WRIST, 1, 5 * MS, 200_000, 10)
     second = Run(2, Motor.WRIST, -1, 7 * MS, 200_000, None)
     done = stepped.execute([RunStarted(first), RunStarted(second)], 0)
-    done += _drive(stepped, clock, 6 * MS)
+    done += drive(stepped, clock, 6 * MS)
     clock.now = 6 * MS + 950_000
     done += stepped.execute([Halt()], clock.now)
-    done += _drive(stepped, clock, 20 * MS)
+    done += drive(stepped, clock, 20 * MS)
     made = [d for m, d, _ in stepped.board.steps() if m is Motor.WRIST]
     assert made.count(1) == 10
     assert made.count(-1) >= 1  # run 2 did step before the stop came
@@ -153,15 +134,15 @@ def test_a_silent_host_stops_the_motors_and_reinit_recovers(
     clock.now = stepped.board.board_ns()  # the board ran on while R!! waited
     run = Run(2, Motor.ELBOW, 1, clock.now + 20 * MS, MS, 3)
     done = stepped.execute([RunStarted(run)], clock.now)
-    done += _drive(stepped, clock, clock.now + 50 * MS)
+    done += drive(stepped, clock, clock.now + 50 * MS)
     assert done == [RunDone(2, Motor.ELBOW, 1, 3)]
     # The board's counters started over at R!!: a run a halt ends is counted
     # from them (not from the host's count before the re-init).
     run = Run(3, Motor.ELBOW, -1, clock.now + 10 * MS, MS, None)
     done = stepped.execute([RunStarted(run)], clock.now)
-    done += _drive(stepped, clock, clock.now + 40 * MS)
+    done += drive(stepped, clock, clock.now + 40 * MS)
     done += stepped.execute([Halt()], clock.now)
-    done += _drive(stepped, clock, clock.now + 20 * MS)
+    done += drive(stepped, clock, clock.now + 20 * MS)
     after = len(stepped.board.steps()) - made - 3
     assert after > 20
     assert done == [RunDone(3, Motor.ELBOW, -1, after)]
@@ -199,7 +180,7 @@ def test_a_ramped_run_is_made_step_by_step_from_a_few_commands(
     run = ramp(1, Motor.BASE, stepped.lead_ns, 400, 500_000, 20_000)
     sent = stepped.robot.bytes_written
     done = stepped.execute([RunStarted(run)], 0)
-    done += _drive(stepped, clock, (run.last_ns or 0) + 20 * MS)
+    done += drive(stepped, clock, (run.last_ns or 0) + 20 * MS)
     assert done == [RunDone(1, Motor.BASE, 1, 400)]
     check_ramp_steps(stepped, run, 400)
     # A few dozen queue_runs (and the clock's get_clock), not one a step.
@@ -213,7 +194,7 @@ def test_six_ramps_at_once_are_each_on_time(robot: tuple[SteppedRobot, VirtualCl
         for n, motor in enumerate(MOTORS)
     ]
     done = stepped.execute([RunStarted(r) for r in runs], 0)
-    done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+    done += drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
     assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
     for run in runs:
         check_ramp_steps(stepped, run, 300)
@@ -223,11 +204,11 @@ def test_a_cut_mid_ramp_stops_the_motor_there(robot: tuple[SteppedRobot, Virtual
     stepped, clock = robot
     run = ramp(1, Motor.HAND, stepped.lead_ns, 400, 500_000, 20_000)
     done = stepped.execute([RunStarted(run)], 0)
-    done += _drive(stepped, clock, run.step_ns(20))  # speeding up
+    done += drive(stepped, clock, run.step_ns(20))  # speeding up
     keep = run.steps_until(clock.now + stepped.lead_ns)
     assert 20 < keep < 200
     done += stepped.execute([RunCut(1, Motor.HAND, keep, clock.now + stepped.lead_ns)], clock.now)
-    done += _drive(stepped, clock, clock.now + 100 * MS)
+    done += drive(stepped, clock, clock.now + 100 * MS)
     assert done == [RunDone(1, Motor.HAND, 1, keep)]
     check_ramp_steps(stepped, run, keep)
 
@@ -238,28 +219,12 @@ def test_a_halt_mid_ramp_counts_what_the_coils_made(
     stepped, clock = robot
     run = ramp(1, Motor.WRIST, stepped.lead_ns, 400, 500_000, 20_000)
     done = stepped.execute([RunStarted(run)], 0)
-    done += _drive(stepped, clock, run.step_ns(50) + 123_456)
+    done += drive(stepped, clock, run.step_ns(50) + 123_456)
     done += stepped.execute([Halt()], clock.now)
-    done += _drive(stepped, clock, clock.now + 50 * MS)
+    done += drive(stepped, clock, clock.now + 50 * MS)
     made = [s for s in stepped.board.steps() if s[0] is Motor.WRIST]
     assert done == [RunDone(1, Motor.WRIST, 1, len(made))]
     assert 50 <= len(made) < 400
-
-
-@pytest.fixture(scope="session")
-def default_baud(tmp_path_factory: pytest.TempPathFactory) -> tuple[Built, int]:
-    """The ELF as ``halfstep firmware build`` makes it (250000 baud), and its origin."""
-    directory = tmp_path_factory.mktemp("avr-250k")
-    built = build(directory)
-    sim = SimMcu(built, directory)
-    try:
-        tick = sim.clock() + 5 * CYCLES_MS
-        sim.send("queue_run", motor=0, clock=tick, interval=3200, count=1, add=0, flags=1)
-        sim.run_to(sim.cycle + 20 * CYCLES_MS)
-        ((cycle, _),) = sim.steps(0)
-    finally:
-        sim.close()
-    return built, cycle - tick
 
 
 def test_six_ramps_at_once_at_the_default_baud(
@@ -271,21 +236,16 @@ def test_six_ramps_at_once_at_the_default_baud(
     # while it is still arriving (a 192-byte window was, and a run came late).
     clock = VirtualClock()
     built, origin = default_baud
-    board = Board(built, tmp_path, clock, origin, baud=250_000)
-    stepped = SteppedRobot(board)
-    stepped.open()
-    try:
+    with stepped_robot(built, tmp_path, clock, origin, baud=250_000) as stepped:
         runs = [
             ramp(n + 1, motor, stepped.lead_ns + n * MS, 300, 500_000 + 50_000 * n, 3000 + 500 * n)
             for n, motor in enumerate(MOTORS)
         ]
         done = stepped.execute([RunStarted(r) for r in runs], 0)
-        done += _drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
+        done += drive(stepped, clock, max(r.last_ns or 0 for r in runs) + 20 * MS)
         assert sorted((d.run_id, d.steps) for d in done) == [(r.run_id, 300) for r in runs]
         for run in runs:
             check_ramp_steps(stepped, run, 300)
-    finally:
-        board.close()
 
 
 def test_a_ramp_without_end_then_a_cancel_that_slows_it_to_rest(
@@ -298,14 +258,14 @@ def test_a_ramp_without_end_then_a_cancel_that_slows_it_to_rest(
     (motion,) = keep_rate(at_rest(stepped.lead_ns), 1, 400_000, accel)
     first = Run(1, Motor.ELBOW, 1, motion.time_of_step(1), 400_000, None, motion)
     done = stepped.execute([RunStarted(first)], 0)
-    done += _drive(stepped, clock, 150 * MS)  # cruising at 2,500 half-steps/s
+    done += drive(stepped, clock, 150 * MS)  # cruising at 2,500 half-steps/s
     at = clock.now + stepped.lead_ns
     keep, state = motion.cut(at)
     stop = slow_to_rest(state, accel)
     second = Run(2, Motor.ELBOW, 1, stop.time_of_step(1), 400_000, stop.count, stop)
     changes = [RunCut(1, Motor.ELBOW, keep, at), RunStarted(second)]
     done += stepped.execute(changes, clock.now)
-    done += _drive(stepped, clock, (second.last_ns or 0) + 30 * MS)
+    done += drive(stepped, clock, (second.last_ns or 0) + 30 * MS)
     assert sorted((d.run_id, d.steps) for d in done) == [(1, keep), (2, stop.count)]
     made = [t for m, _, t in stepped.board.steps() if m is Motor.ELBOW]
     exact = [first.step_ns(k) for k in range(1, keep + 1)]

@@ -19,10 +19,8 @@ from halfstep.protocol.model import Motor
 from halfstep.robots import RobotError
 from robots.contract import MS, VirtualClock
 
-from .board import Board, SteppedRobot
+from .board import Board, SteppedRobot, drive, stepped_robot
 from .sim import Built
-from .test_contract import fast  # noqa: F401  (fixture)
-from .test_driver import _drive
 
 SWITCH_AT = -37
 ARM = Motor.SHOULDER
@@ -30,23 +28,14 @@ SWITCHES = (None, AvrSwitch("D2"))
 
 
 @pytest.fixture
-def robot(fast: tuple[Built, int], tmp_path: Path) -> Iterator[tuple[SteppedRobot, VirtualClock]]:  # noqa: F811
+def robot(fast: tuple[Built, int], tmp_path: Path) -> Iterator[tuple[SteppedRobot, VirtualClock]]:
     clock = VirtualClock()
     built, origin = fast
-    board = Board(
-        built,
-        tmp_path,
-        clock,
-        origin,
-        switches=SWITCHES,
-        harness_args=("--switch", f"1,E4,{SWITCH_AT},L"),
-    )
-    stepped = SteppedRobot(board)
-    stepped.open()
-    try:
+    harness_args = ("--switch", f"1,E4,{SWITCH_AT},L")
+    with stepped_robot(
+        built, tmp_path, clock, origin, switches=SWITCHES, harness_args=harness_args
+    ) as stepped:
         yield stepped, clock
-    finally:
-        board.close()
 
 
 def coil_steps(stepped: SteppedRobot, motor: Motor = ARM) -> list[int]:
@@ -63,7 +52,7 @@ def test_seek_back_off_touch_and_a_stuck_switch(
     stepped, clock = robot
     # seek: no end of its own, toward L; the switch ends it after step 37
     done = stepped.execute([home(Run(1, ARM, -1, 10 * MS, MS, None))], 0)
-    done += _drive(stepped, clock, 100 * MS)
+    done += drive(stepped, clock, 100 * MS)
     assert done == [RunDone(1, ARM, -1, 37, at_switch=True)]
     assert coil_steps(stepped) == [-1] * 37
     # the engine cuts it where the driver said: no effect, it is over
@@ -71,14 +60,14 @@ def test_seek_back_off_touch_and_a_stuck_switch(
     # pressed at the start: not one step
     start = clock.now + 20 * MS
     done += stepped.execute([home(Run(2, ARM, -1, start, MS, 50))], clock.now)
-    done += _drive(stepped, clock, start + 20 * MS)
+    done += drive(stepped, clock, start + 20 * MS)
     assert done == [RunDone(2, ARM, -1, 0, at_switch=True)]
     # back off 10 (no homing run: the switch is no concern), touch with travel 20
     start = clock.now + 20 * MS
     back = Run(3, ARM, 1, start, MS, 10)
     touch = Run(4, ARM, -1, start + 12 * MS, 2 * MS, 20)
     done = stepped.execute([RunStarted(back), home(touch)], clock.now)
-    done += _drive(stepped, clock, start + 80 * MS)
+    done += drive(stepped, clock, start + 80 * MS)
     assert done == [RunDone(3, ARM, 1, 10), RunDone(4, ARM, -1, 10, at_switch=True)]
     assert coil_steps(stepped) == [-1] * 37 + [1] * 10 + [-1] * 10
 
@@ -88,12 +77,12 @@ def test_a_homing_run_that_ends_without_the_switch(
 ) -> None:
     stepped, clock = robot
     done = stepped.execute([home(Run(1, ARM, -1, 10 * MS, MS, 30))], 0)
-    done += _drive(stepped, clock, 100 * MS)
+    done += drive(stepped, clock, 100 * MS)
     assert done == [RunDone(1, ARM, -1, 30)]
     # and the one that reaches it on its last step counts it
     start = clock.now + 20 * MS
     done = stepped.execute([home(Run(2, ARM, -1, start, MS, 7))], clock.now)
-    done += _drive(stepped, clock, start + 30 * MS)
+    done += drive(stepped, clock, start + 30 * MS)
     assert done == [RunDone(2, ARM, -1, 7, at_switch=True)]
     assert coil_steps(stepped) == [-1] * 37
 
@@ -105,16 +94,16 @@ def test_a_run_after_the_homing_run_is_counted_from_the_switch(
     seek = Run(1, ARM, -1, 10 * MS, MS, 60)
     after = Run(2, ARM, 1, 10 * MS + 62 * MS, MS, 5)
     done = stepped.execute([home(seek), RunStarted(after)], 0)
-    done += _drive(stepped, clock, 150 * MS)
+    done += drive(stepped, clock, 150 * MS)
     assert done == [RunDone(1, ARM, -1, 37, at_switch=True), RunDone(2, ARM, 1, 5)]
     assert coil_steps(stepped) == [-1] * 37 + [1] * 5
     # the counters go on exactly: a cut of a later run lands where asked
     start = clock.now + 20 * MS
     run = Run(3, ARM, 1, start, MS, None)
     done = stepped.execute([RunStarted(run)], clock.now)
-    done += _drive(stepped, clock, start + 5 * MS)
+    done += drive(stepped, clock, start + 5 * MS)
     done += stepped.execute([RunCut(3, ARM, 12, run.step_ns(12))], clock.now)
-    done += _drive(stepped, clock, start + 40 * MS)
+    done += drive(stepped, clock, start + 40 * MS)
     assert done == [RunDone(3, ARM, 1, 12)]
     assert len(coil_steps(stepped)) == 37 + 5 + 12
 
@@ -124,15 +113,15 @@ def test_a_halt_during_a_seek_counts_the_coils(
 ) -> None:
     stepped, clock = robot
     done = stepped.execute([home(Run(1, ARM, -1, 10 * MS, MS, None))], 0)
-    done += _drive(stepped, clock, 30 * MS)
+    done += drive(stepped, clock, 30 * MS)
     done += stepped.execute([Halt()], clock.now)
-    done += _drive(stepped, clock, 60 * MS)
+    done += drive(stepped, clock, 60 * MS)
     (only,) = done
     assert not only.at_switch and only.steps == len(coil_steps(stepped)) > 0
 
 
 def test_a_switch_on_a_coil_pin_of_the_board_is_refused_at_open(
-    fast: tuple[Built, int],  # noqa: F811
+    fast: tuple[Built, int],
     tmp_path: Path,
 ) -> None:
     built, origin = fast
