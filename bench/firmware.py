@@ -30,8 +30,12 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench import heading
+
+if TYPE_CHECKING:
+    from halfstep.robots.klipper.codec import MessageFormat
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
@@ -181,14 +185,20 @@ def fastest(directory: Path) -> None:
         )
 
 
-def wire() -> None:
-    from halfstep.robots.klipper.codec import BLOCK_MIN, MessageFormat, encode_message
+def _queue_run() -> MessageFormat:
+    """queue_run's format and id, as the firmware's dictionary gives them."""
+    from halfstep.robots.klipper.codec import MessageFormat
 
     source = (ROOT / "firmware" / "avr" / "halfstep.c").read_text()
-    # The format and id as the firmware's dictionary gives them.
     match = re.search(r'\\"(queue_run [^\\]*)\\":(\d+)', source)
     assert match is not None, "queue_run is not in firmware/avr/halfstep.c"
-    queue_run = MessageFormat.parse(int(match.group(2)), match.group(1))
+    return MessageFormat.parse(int(match.group(2)), match.group(1))
+
+
+def wire() -> None:
+    from halfstep.robots.klipper.codec import BLOCK_MIN, encode_message
+
+    queue_run = _queue_run()
     kinds = [
         ("a lone step (count 1)", 1, 0, 1),
         ("a 1 kHz run's chunk of 250 steps", 16_000, 16_000, 250),
@@ -264,12 +274,9 @@ def ramp_bytes() -> None:
 
     from halfstep.engine.ramp import accel_per_ns2, at_rest, move
     from halfstep.engine.ramp_fit import TickClock, queue_steps
-    from halfstep.robots.klipper.codec import BLOCK_MIN, MessageFormat, encode_message
+    from halfstep.robots.klipper.codec import BLOCK_MIN, encode_message
 
-    source = (ROOT / "firmware" / "avr" / "halfstep.c").read_text()
-    match = re.search(r'\\"(queue_run [^\\]*)\\":(\d+)', source)
-    assert match is not None, "queue_run is not in firmware/avr/halfstep.c"
-    queue_run = MessageFormat.parse(int(match.group(2)), match.group(1))
+    queue_run = _queue_run()
     for label, count, interval_ns, accel in RAMPS:
         (motion,) = move(at_rest(0), 1, count, interval_ns, accel_per_ns2(accel))
         clock = TickClock(0, 0, 16_000_000)
