@@ -105,12 +105,9 @@ def _case(draw: st.DrawFn) -> tuple[ArmSpec, int, int, int | None, list[tuple[in
     return arm, rate, lead, budget, script
 
 
-@settings(max_examples=200, deadline=None)
-@given(_case())
-def test_simulate_answers_what_serve_answers(
-    case: tuple[ArmSpec, int, int, int | None, list[tuple[int, str]]],
-) -> None:
-    arm, rate, lead, budget, gaps = case
+def _script(gaps: list[tuple[int, str]]) -> list[ScriptLine]:
+    """The drawn lines, each ``gap`` after the one before, then an ``I!!``
+    and a ``STATUS`` 50 ms after the last."""
     script: list[ScriptLine] = []
     now = 0
     for number, (gap, text) in enumerate(gaps, 1):
@@ -118,6 +115,16 @@ def test_simulate_answers_what_serve_answers(
         script.append(ScriptLine(number, now, text))
     script.append(ScriptLine(len(script) + 1, now + 50 * MS, "I!!"))
     script.append(ScriptLine(len(script) + 1, now + 50 * MS, "STATUS"))
+    return script
+
+
+@settings(max_examples=200, deadline=None)
+@given(_case())
+def test_simulate_answers_what_serve_answers(
+    case: tuple[ArmSpec, int, int, int | None, list[tuple[int, str]]],
+) -> None:
+    arm, rate, lead, budget, gaps = case
+    script = _script(gaps)
 
     simulated: list[str] = []
     run_script(script, arm, simulated.append, max_step_rate=rate)
@@ -289,13 +296,7 @@ def test_simulate_answers_what_serve_answers_when_homing(
     rules: ``test_homing_with_ramps_ends_alike_once_at_rest``); the budget,
     the limit, ramps, soft limits and stops are drawn as above."""
     cfg, rate, budget, gaps = case
-    script: list[ScriptLine] = []
-    now = 0
-    for number, (gap, text) in enumerate(gaps, 1):
-        now += gap
-        script.append(ScriptLine(number, now, text))
-    script.append(ScriptLine(len(script) + 1, now + 50 * MS, "I!!"))
-    script.append(ScriptLine(len(script) + 1, now + 50 * MS, "STATUS"))
+    script = _script(gaps)
     settings_ = cfg.robot_settings["sim"]
     assert isinstance(settings_, SimSettings)
 
