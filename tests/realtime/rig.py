@@ -13,6 +13,8 @@ once. ``turn_ns`` is what one turn of a catch-up costs (0: nothing).
 
 from __future__ import annotations
 
+from halfstep.config import Config
+from halfstep.config.sim import SimSettings
 from halfstep.engine.outcomes import Accepted, Answered, Held, Outcome, Rejected, Waiting
 from halfstep.engine.plan import PlanChange
 from halfstep.engine.session import Session
@@ -172,3 +174,12 @@ class Rig:
     def made(self) -> list[int]:
         """Each motor's net steps the robot really made."""
         return list(self.robot.positions)
+
+
+def switched_rig(cfg: Config) -> Rig:
+    """A ``Rig`` on ``cfg``'s arm, its simulated robot with ``cfg``'s ``sim`` switches."""
+    rig = Rig(arm=cfg.arm)
+    settings = cfg.robot_settings["sim"]
+    assert isinstance(settings, SimSettings)
+    rig.robot.switches[:] = settings.switches
+    return rig

@@ -11,26 +11,18 @@ from typing import Any
 import pytest
 
 from halfstep.config import Config, parse_config
-from halfstep.config.sim import SimSettings, SimSwitch
+from halfstep.config.sim import SimSwitch
 from halfstep.engine.outcomes import Held, Outcome
 from halfstep.engine.plan import RunStarted
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply, Status
-from realtime.rig import LEAD, MS, Rig
+from realtime.rig import LEAD, MS, Rig, switched_rig
 
 S = 1000 * MS
 
 
 def config(motors: dict[str, dict[str, Any]], **top: Any) -> Config:
     return parse_config({"motor": motors, **top})
-
-
-def rig_for(cfg: Config) -> Rig:
-    rig = Rig(arm=cfg.arm)
-    settings = cfg.robot_settings["sim"]
-    assert isinstance(settings, SimSettings)
-    rig.robot.switches[:] = settings.switches
-    return rig
 
 
 def submit(rig: Rig, line: str, at_ns: int | None = None) -> Outcome:
@@ -65,7 +57,7 @@ DONE_WHEN = {"1": {"endstop": -1200, "home": "L", "max": 500}}
 
 
 def test_the_issue_scenario_home_then_soft_limits() -> None:
-    rig = rig_for(config(DONE_WHEN))
+    rig = switched_rig(config(DONE_WHEN))
     assert rig.line("HOME 1", 0) == OK
     # Seek 1200 at period 2 (2 ms), back off 100 at 2 ms, touch 100 at 4 ms.
     now = status(rig)
@@ -87,7 +79,7 @@ def test_the_issue_scenario_home_then_soft_limits() -> None:
 
 
 def test_each_phase_at_its_speed_and_the_plan_marks_homing_runs() -> None:
-    rig = rig_for(config({"1": {"endstop": -30, "home": "L", "home_backoff": 10}}))
+    rig = switched_rig(config({"1": {"endstop": -30, "home": "L", "home_backoff": 10}}))
     assert rig.line("HOME", 0) == OK
     starts = [c for batch in rig.sent for c in batch if isinstance(c, RunStarted)]
     # seek (to the switch), back-off, touch (to the switch)
@@ -103,7 +95,7 @@ def test_each_phase_at_its_speed_and_the_plan_marks_homing_runs() -> None:
 
 
 def test_home_position_is_set_at_the_switch_and_counters_stay_exact() -> None:
-    rig = rig_for(
+    rig = switched_rig(
         config({"2": {"endstop": 250, "home": "R", "home_position": 90, "home_period": 1}})
     )
     rig.line("C!W!2,L,H,50,1", 0)  # it stands at -50 when HOME comes
@@ -119,7 +111,7 @@ def test_home_position_is_set_at_the_switch_and_counters_stay_exact() -> None:
 
 
 def test_home_stops_the_chain_first() -> None:
-    rig = rig_for(config({"1": {"endstop": -20, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -20, "home": "L"}}))
     rig.line("C!W!0,R,U,0,1|3,L,U,0,1", 0)
     outcome = submit(rig, "HOME", 10 * MS)
     assert isinstance(outcome, Held)
@@ -140,7 +132,7 @@ def test_groups_in_home_order() -> None:
         },
         homing={"home_order": [[1, 2], [0]]},
     )
-    rig = rig_for(cfg)
+    rig = switched_rig(cfg)
     assert rig.line("HOME", 0) == OK
     # 1 and 2 together (their first steps at once), then 0 once both are homed.
     assert first_step_ns(rig, 1) == first_step_ns(rig, 2)
@@ -151,7 +143,9 @@ def test_groups_in_home_order() -> None:
 
 
 def test_default_order_is_one_motor_at_a_time_by_number() -> None:
-    rig = rig_for(config({"3": {"endstop": 5, "home": "R"}, "1": {"endstop": -5, "home": "L"}}))
+    rig = switched_rig(
+        config({"3": {"endstop": 5, "home": "R"}, "1": {"endstop": -5, "home": "L"}})
+    )
     assert rig.line("HOME 3,1", 0) == OK
     assert last_step_ns(rig, 1) < first_step_ns(rig, 3)
 
@@ -161,7 +155,7 @@ def test_a_group_member_at_its_switch_waits_for_the_others() -> None:
         {"1": {"endstop": -10, "home": "L"}, "2": {"endstop": -60, "home": "L"}},
         homing={"home_order": [[1, 2]]},
     )
-    rig = rig_for(cfg)
+    rig = switched_rig(cfg)
     assert rig.line("HOME", 0) == OK
     steps_1 = [s for s in rig.robot.steps if s.motor == 1]
     # Motor 1 stopped at -10 while 2 went on; both backed off only once 2 was there.
@@ -178,7 +172,7 @@ def test_a_group_member_at_its_switch_waits_for_the_others() -> None:
 
 
 def test_no_switch() -> None:
-    rig = rig_for(config({"1": {"endstop": -10, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -10, "home": "L"}}))
     assert rig.line("HOME 1,3", 0) == Error(
         "motor 3 has no switch (endstop) configured; HOME HERE marks motors homed where they stand"
     )
@@ -189,7 +183,7 @@ def test_no_switch() -> None:
 
 
 def test_switch_not_found_within_home_travel() -> None:
-    rig = rig_for(config({"1": {"endstop": -1200, "home": "L", "home_travel": 300}}))
+    rig = switched_rig(config({"1": {"endstop": -1200, "home": "L", "home_travel": 300}}))
     reply = rig.line("HOME 1", 0)
     assert reply == Error("motor 1: switch not found within home_travel (300 half-steps)")
     assert rig.made()[1] == -300
@@ -204,14 +198,14 @@ def test_default_travel_is_the_range_and_a_back_off() -> None:
     cfg = config({"1": {"endstop": -5000, "home": "L", "min": -400, "max": 500}})
     assert cfg.arm[Motor(1)].home is not None
     assert cfg.arm[Motor(1)].home.travel == 900 + 100
-    rig = rig_for(cfg)
+    rig = switched_rig(cfg)
     assert rig.line("HOME", 0) == Error(
         "motor 1: switch not found within home_travel (1000 half-steps)"
     )
 
 
 def test_switch_stuck() -> None:
-    rig = rig_for(config({"1": {"endstop": -10, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -10, "home": "L"}}))
     rig.robot.switches[1] = SimSwitch(-10, -1, stuck=True)
     assert rig.line("HOME 1", 0) == Error(
         "motor 1: switch stuck: still pressed after backing off 100 half-steps"
@@ -221,7 +215,7 @@ def test_switch_stuck() -> None:
 
 
 def test_switch_not_found_again_on_the_touch() -> None:
-    rig = rig_for(config({"1": {"endstop": -10, "home": "L", "home_backoff": 5}}))
+    rig = switched_rig(config({"1": {"endstop": -10, "home": "L", "home_backoff": 5}}))
     outcome = submit(rig, "HOME 1", 0)
     rig.run_to(30 * MS)  # the seek is over (10 steps of 2 ms), the back-off under way
     assert rig.made()[1] > -10
@@ -236,7 +230,7 @@ def test_switch_not_found_again_on_the_touch() -> None:
 
 
 def test_lines_while_homing() -> None:
-    rig = rig_for(config({"1": {"endstop": -1000, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -1000, "home": "L"}}))
     outcome = submit(rig, "HOME", 0)
     rig.run_to(100 * MS)
     assert submit(rig, "C!W!0,R,H,5,1").reply == Error(  # type: ignore[union-attr]
@@ -260,7 +254,7 @@ def test_lines_while_homing() -> None:
     [(50, "seek"), (2 * 20 + 100, "back-off"), (2 * 20 + 2 * 100 + 100, "touch")],
 )
 def test_a_stop_in_each_phase_cancels_the_homing(stop_ms: int, phase: str) -> None:
-    rig = rig_for(config({"1": {"endstop": -20, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -20, "home": "L"}}))
     outcome = submit(rig, "HOME 1", 0)
     stop = submit(rig, "C!W!A,N,H,0,1", stop_ms * MS)
     assert stop.reply == OK  # type: ignore[union-attr]
@@ -277,7 +271,7 @@ def test_a_stop_between_groups_keeps_the_motors_homed_so_far() -> None:
     cfg = config(
         {"0": {"endstop": -10, "home": "L"}, "4": {"endstop": -2000, "home": "L"}},
     )
-    rig = rig_for(cfg)
+    rig = switched_rig(cfg)
     outcome = submit(rig, "HOME", 0)
     rig.run_to(1 * S)
     assert submit(rig, "C!W!4,N,H,0,1").reply == OK  # type: ignore[union-attr]
@@ -287,7 +281,7 @@ def test_a_stop_between_groups_keeps_the_motors_homed_so_far() -> None:
 
 
 def test_reinit_and_a_fault_cancel_the_homing() -> None:
-    rig = rig_for(config({"1": {"endstop": -500, "home": "L"}}))
+    rig = switched_rig(config({"1": {"endstop": -500, "home": "L"}}))
     outcome = submit(rig, "HOME", 0)
     assert rig.line("R!!", 100 * MS) == OK
     assert answer(rig, outcome, rig.now_ns) == Error("motor 1: homing cancelled by R!!")
@@ -306,7 +300,7 @@ def test_homing_is_not_held_back_by_soft_limits() -> None:
     # Limits that always hold, and the switch well outside them: the seek,
     # back-off and touch cross them; afterwards they hold again.
     cfg = config({"1": {"endstop": -300, "home": "L", "min": -100, "max": 100, "limits": "always"}})
-    rig = rig_for(cfg)
+    rig = switched_rig(cfg)
     assert rig.line("HOME", 0) == OK
     assert rig.made()[1] == -300
     assert rig.line("C!W!1,R,H,101,1", rig.now_ns) == Error(
@@ -315,7 +309,7 @@ def test_homing_is_not_held_back_by_soft_limits() -> None:
 
 
 def test_homed_again_after_a_first_homing() -> None:
-    rig = rig_for(config({"1": {"endstop": -50, "home": "L", "min": -10, "max": 1000}}))
+    rig = switched_rig(config({"1": {"endstop": -50, "home": "L", "min": -10, "max": 1000}}))
     assert rig.line("HOME", 0) == OK
     assert rig.line("C!W!1,R,H,200,1", rig.now_ns) == OK
     rig.run_to(rig.now_ns + 1 * S)

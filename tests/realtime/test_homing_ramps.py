@@ -13,10 +13,9 @@ from typing import Any
 import pytest
 
 from halfstep.config import parse_config
-from halfstep.config.sim import SimSettings
 from halfstep.engine.outcomes import Held
 from halfstep.protocol.replies import OK, Error, Reply, Status
-from realtime.rig import MS, Rig
+from realtime.rig import MS, Rig, switched_rig
 
 S = 1000 * MS
 # The switch 1200 half-steps below the start; the seek at home_period 2
@@ -26,12 +25,7 @@ SWITCH = {"endstop": -1200, "home": "L", "accel": 2000}
 
 
 def rig_for(motor1: dict[str, Any]) -> Rig:
-    cfg = parse_config({"motor": {"1": motor1}})
-    rig = Rig(arm=cfg.arm)
-    settings = cfg.robot_settings["sim"]
-    assert isinstance(settings, SimSettings)
-    rig.robot.switches[:] = settings.switches
-    return rig
+    return switched_rig(parse_config({"motor": {"1": motor1}}))
 
 
 def status(rig: Rig) -> dict[str, str]:
@@ -201,10 +195,7 @@ def test_home_stops_a_motor_of_a_later_group_at_its_switch(line: str) -> None:
             }
         }
     )
-    rig = Rig(arm=cfg.arm)
-    settings = cfg.robot_settings["sim"]
-    assert isinstance(settings, SimSettings)
-    rig.robot.switches[:] = settings.switches
+    rig = switched_rig(cfg)
     assert rig.line("C!W!2,L,U,0,1", 0) == OK
     home = rig.submit(line, 1 * S)
     assert isinstance(home, Held)
