@@ -18,19 +18,15 @@ from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import Motor
 from halfstep.robots.registry import ROBOT_NAMES
 
-from .files import write_config
+from .files import config_error, write_config
 
 SCALE = Fraction(4096, 360)
 NAMES = ("base", "shoulder", "elbow", "wrist", "hand", "plier")
 
 
 def _error(tmp_path: Path, text: str) -> str:
-    path = write_config(tmp_path, text)
-    with pytest.raises(ConfigError) as caught:
-        load_config(path)
-    message = str(caught.value)
-    assert message.startswith(f"{path}: "), message  # names the file first
-    return message
+    """``config_error``'s message with the file's name it starts with."""
+    return f"{tmp_path / 'arm.toml'}: {config_error(tmp_path, text)}"
 
 
 # -- defaults ----------------------------------------------------------------
