@@ -836,6 +836,17 @@ class FakeMcu:
         trsync.signals.clear()
         return True
 
+    def _trigger_and_report(self, trsync: _Trsync, reason: int, at: int) -> None:
+        """A timer's trigger (an endstop's, an expiry): reported at ``at`` if it fired."""
+        if self._trigger(trsync, reason):
+            self.send(
+                "trsync_state",
+                oid=trsync.oid,
+                can_trigger=0,
+                trigger_reason=trsync.trigger_reason,
+                clock=at % U32,
+            )
+
     def _stop_stepper(self, stepper: _Stepper) -> None:
         self.moves_used -= len(stepper.queue)
         stepper.queue.clear()
@@ -878,14 +889,7 @@ class FakeMcu:
                     self._sample(item, at)
                 elif isinstance(item, _Trsync):
                     item.expire = None
-                    if self._trigger(item, item.expire_reason):
-                        self.send(
-                            "trsync_state",
-                            oid=item.oid,
-                            can_trigger=0,
-                            trigger_reason=item.trigger_reason,
-                            clock=at % U32,
-                        )
+                    self._trigger_and_report(item, item.expire_reason, at)
                 else:
                     assert isinstance(item, _Stepper)
                     self._step(item, at)
@@ -913,14 +917,7 @@ class FakeMcu:
         if not count:
             endstop.waketime = None  # SF_DONE: it samples no more (homing stays set)
             trsync = self.trsyncs[endstop.trsync]
-            if self._trigger(trsync, endstop.trigger_reason):
-                self.send(
-                    "trsync_state",
-                    oid=trsync.oid,
-                    can_trigger=0,
-                    trigger_reason=trsync.trigger_reason,
-                    clock=at % U32,
-                )
+            self._trigger_and_report(trsync, endstop.trigger_reason, at)
             return
         endstop.trigger_count = count
         endstop.waketime = at + endstop.sample_ticks
