@@ -4,7 +4,8 @@
   behind a real socket (tests/rigs/core_server.py), as the clients do;
 - ``serve``, ``fresh``: ``play`` and ``pose`` talk to a real ``halfstep serve``
   (no panel), one a module; ``still`` and ``chain_is_empty`` say what it does
-  after a stop.
+  after a stop;
+- ``instruction``: the one instruction of a line, for the ramp tests.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from halfstep.protocol.model import Instruction
+from halfstep.protocol.parser import parse
 from rigs.core_server import refused_port, server
 from rigs.serve_process import STARTUP, LoggedServe, Serve
 
@@ -22,12 +25,21 @@ __all__ = [
     "chain_is_empty",
     "fields",
     "fresh",
+    "instruction",
     "refused_port",
     "serve",
     "serve_with",
     "server",
     "still",
 ]
+
+
+def instruction(line: str) -> Instruction:
+    """The one instruction of ``line``."""
+    parsed = parse(line).instruction_set
+    assert parsed is not None
+    (only,) = parsed.instructions
+    return only
 
 
 @pytest.fixture(scope="module")

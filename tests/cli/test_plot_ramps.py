@@ -27,19 +27,13 @@ from halfstep.engine import ramp
 from halfstep.engine.events import InstructionStarted, InstructionStopped, StopReason
 from halfstep.engine.plan import Run
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.protocol.model import Instruction, Motor
-from halfstep.protocol.parser import parse
+from halfstep.protocol.model import Motor
+
+from .conftest import instruction
 
 MS = 1_000_000
 S = 1_000_000_000
 A2000 = ramp.accel_per_ns2(2000)
-
-
-def instruction(line: str) -> Instruction:
-    parsed = parse(line).instruction_set
-    assert parsed is not None
-    (only,) = parsed.instructions
-    return only
 
 
 def ramped_run(run_id: int, direction: int, count: int, start: int = 0) -> Run:

@@ -14,18 +14,13 @@ from halfstep.engine import ramp
 from halfstep.engine.events import InstructionStarted
 from halfstep.engine.plan import Run
 from halfstep.protocol.arm import DEFAULT_ARM
-from halfstep.protocol.model import Instruction, Motor
+from halfstep.protocol.model import Motor
 from halfstep.protocol.parser import parse
+
+from .conftest import instruction
 
 MS = 1_000_000
 A2000 = ramp.accel_per_ns2(2000)
-
-
-def instruction(line: str) -> Instruction:
-    parsed = parse(line).instruction_set
-    assert parsed is not None
-    (only,) = parsed.instructions
-    return only
 
 
 def started(line: str, run: Run | None, end_ns: int | None) -> str:
