@@ -68,8 +68,13 @@ AVR_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev
 avr:
 	command -v avr-gcc >/dev/null && command -v avr-objcopy >/dev/null && test -f /usr/include/simavr/sim_avr.h || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y $(AVR_PACKAGES))
 
+# The tests in TEST_JOBS processes side by side (pytest-xdist; default one more
+# than the machine's CPUs, since most tests wait on processes and sockets):
+# `make test TEST_JOBS=0` runs them in this one process, in file order.
+TEST_JOBS := $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
+
 pytest: dev browser mosquitto avr
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(TEST_JOBS)
 
 test: lint types pytest
 
@@ -94,6 +99,7 @@ help:
 	@echo 'make run       .venv with halfstep and aiohttp only, then halfstep serve on the'
 	@echo '               simulated robot; more options: make run ARGS="--port 7700 --config arm.toml"'
 	@echo 'make test      adds the dev tools to .venv, then lint, types and all the tests'
+	@echo '               (in nproc+1 processes; make test TEST_JOBS=0 runs them in one)'
 	@echo 'make venv      the runtime install alone (what make run installs)'
 	@echo 'make dev       the runtime and the dev tools (what make test installs)'
 	@echo 'make test-pythons  the tests on every Python 3.11 or newer, in .venv-3.X'
