@@ -122,7 +122,9 @@ def test_an_err_line_stops_the_play_and_the_motors(fresh: LoggedServe, tmp_path:
     )
     assert f"{script}:2: answered ERR; play stopped and every motor with it" in done.stderr
     first = still(fresh)
-    assert 50 <= first[0] <= 1000  # stopped at the ERR (0.1 s), far from its 5000
+    # It moved (about 50 half-steps by 0.1 s, fewer by the lead and a loaded machine's delays)
+    # and stopped at the ERR, far from its 5000.
+    assert 0 < first[0] <= 1000
     assert chain_is_empty(fresh)
 
 

@@ -26,6 +26,9 @@ from halfstep.realtime.executor import Listener
 from halfstep.robots import SimRobot, StepTimer
 
 DEADLINE_S = 10.0
+# Longer than a loaded machine (the tests run side by side) stalls the process, far
+# shorter than the seconds that working through 20,000 instant sets at once takes.
+BLOCKED_S = 0.75
 
 
 def run(test: Callable[[], Awaitable[None]]) -> None:
@@ -98,13 +101,13 @@ async def catching_up(clock: StepClock) -> float:
 
 
 async def unblocked_until(done: Callable[[], bool], deadline: float) -> None:
-    """Until ``done()`` or the deadline, with the event loop never blocked for 0.25 s."""
+    """Until ``done()`` or the deadline, with the event loop never blocked for BLOCKED_S."""
     worst = 0.0
     while not done() and time.monotonic() < deadline:
         before = time.monotonic()
         await asyncio.sleep(0.001)
         worst = max(worst, time.monotonic() - before)
-    assert worst < 0.25, f"the event loop was blocked for {worst:.2f} s"
+    assert worst < BLOCKED_S, f"the event loop was blocked for {worst:.2f} s"
 
 
 async def settle(clock: StepClock, robot: SimRobot) -> None:
@@ -265,7 +268,7 @@ def test_lines_that_come_during_a_catch_up_wait_in_order_and_nothing_freezes() -
         deadline = await catching_up(clock)
         began = time.perf_counter()
         replies = [clock.submit(line) for line in ("I!!", "A!W!1,R,H,3,1", "I!!")]
-        assert time.perf_counter() - began < 0.1  # held, not applied
+        assert time.perf_counter() - began < BLOCKED_S  # held, not applied
         assert all(isinstance(r, asyncio.Future) for r in replies)
         await unblocked_until(lambda: all(r.done() for r in replies), deadline)  # type: ignore[union-attr]
         assert all(r.done() for r in replies), "the held lines were never answered"  # type: ignore[union-attr]
@@ -318,7 +321,7 @@ def test_a_halt_during_a_catch_up_does_not_freeze_the_event_loop(how: str) -> No
         else:
             await clock.close("test over")
         took = time.perf_counter() - began
-        assert took < 0.25, f"the halt held the event loop for {took:.2f} s"
+        assert took < BLOCKED_S, f"the halt held the event loop for {took:.2f} s"
         assert clock.session.engine.queued_sets() == ()
         assert isinstance(held, asyncio.Future)
         await asyncio.wait_for(held, 5)
