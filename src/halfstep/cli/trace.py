@@ -14,17 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from fractions import Fraction
 
-from halfstep.engine.events import (
-    CountersReset,
-    Event,
-    InstructionStarted,
-    InstructionStopped,
-    QueueDropped,
-    RampRunOver,
-    RampRunStarted,
-    SetOver,
-    SetStarted,
-)
+from halfstep.engine import events
 from halfstep.engine.plan import Run
 from halfstep.engine.ramp import RampRun
 from halfstep.protocol.arm import NS_PER_S, ArmSpec, format_seconds
@@ -99,44 +89,48 @@ def _run_text(motor: Motor, run: Run) -> str:
     return f"{total} (counter {direction} each), one every {every} s"
 
 
-def describe(event: Event, arm: ArmSpec) -> str:
+def _who(motor: Motor, arm: ArmSpec) -> str:
+    return f"motor {motor.value} ({arm[motor].name})"
+
+
+def describe(event: events.Event, arm: ArmSpec) -> str:
     """One event as one line of text, without the time."""
-    if isinstance(event, SetStarted):
+    if isinstance(event, events.SetStarted):
         mode = _MODES.get(event.wait_mode, event.wait_mode.value)
         return f"set {event.set_index} started ({mode}): {format_set(event.instruction_set)}"
-    if isinstance(event, SetOver):
+    if isinstance(event, events.SetOver):
         return f"set {event.set_index} over: {event.why.value}"
-    if isinstance(event, InstructionStarted):
-        who = f"motor {event.motor.value} ({arm[event.motor].name})"
+    if isinstance(event, events.InstructionStarted):
+        who = _who(event.motor, arm)
         what = format_instruction(event.instruction)
         motion = "no steps" if event.run is None else _run_text(event.motor, event.run)
         until = "until stopped" if event.end_ns is None else f"until {format_seconds(event.end_ns)}"
         return f"  {who} started {what}: {motion}, {until}"
-    if isinstance(event, InstructionStopped):
-        who = f"motor {event.motor.value} ({arm[event.motor].name})"
+    if isinstance(event, events.InstructionStopped):
+        who = _who(event.motor, arm)
         return (
             f"  {who} {event.why.value}: {_steps(event.motor, event.steps)} made, "
             f"counter {event.counter}"
         )
-    if isinstance(event, QueueDropped):
+    if isinstance(event, events.QueueDropped):
         plural = "" if event.count == 1 else "s"
         return f"dropped {event.count} queued set{plural}"
-    if isinstance(event, RampRunStarted):
-        who = f"motor {event.run.motor.value} ({arm[event.run.motor].name})"
+    if isinstance(event, events.RampRunStarted):
+        who = _who(event.run.motor, arm)
         whose = "slowing to rest" if event.set_index is None else f"set {event.set_index}"
         return f"  {who} run {event.run.run_id} ({whose}): {_run_text(event.run.motor, event.run)}"
-    if isinstance(event, RampRunOver):
-        who = f"motor {event.run.motor.value} ({arm[event.run.motor].name})"
+    if isinstance(event, events.RampRunOver):
+        who = _who(event.run.motor, arm)
         how = "cut" if event.cut else "over"
         return f"  {who} run {event.run.run_id} {how}: {_steps(event.run.motor, event.steps)} made"
-    assert isinstance(event, CountersReset)
+    assert isinstance(event, events.CountersReset)
     return "counters reset to 0"
 
 
-def tracer(arm: ArmSpec, write: Callable[[str], object]) -> Callable[[Event], None]:
+def tracer(arm: ArmSpec, write: Callable[[str], object]) -> Callable[[events.Event], None]:
     """A listener for ``Engine`` that writes one trace line per event."""
 
-    def listen(event: Event) -> None:
+    def listen(event: events.Event) -> None:
         write(f"{format_seconds(event.t_ns)} # {describe(event, arm)}\n")
 
     return listen
