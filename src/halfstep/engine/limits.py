@@ -206,13 +206,9 @@ class Walk:
         accel = self.accels[motor]
         if accel is not None:
             return self._plan_ramped(instruction, motor, t0_ns, interval_ns, accel)
+        counter, carry = tail.counters[motor], tail.carries[motor]
         planned = plan_instruction(
-            instruction,
-            spec,
-            t0_ns=t0_ns,
-            interval_ns=interval_ns,
-            counter=tail.counters[motor],
-            carry=tail.carries[motor],
+            instruction, spec, t0_ns=t0_ns, interval_ns=interval_ns, counter=counter, carry=carry
         )
         limits = self.limits[motor]
         position = tail.positions[motor]
