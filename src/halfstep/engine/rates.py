@@ -48,22 +48,20 @@ class StepRateLimit:
         intervals = set_intervals(command.instruction_set, engine.arm)
         if not intervals:
             return None  # a set that moves nothing (a stop) only slows motors down
+        under_way = [run for run in engine.plan() if run is not None]
         if command.action is Action.MERGE and not engine.idle:
+            # Motors the set leaves alone go on beside it; a ramped motor it
+            # takes over goes on from the speed it has (decisions.md 8: it
+            # slows to rest from it, or changes speed at A).
             taken = {m for i in command.instruction_set.instructions for m in i.motors}
-            for run in engine.plan():
-                if run is None:
-                    continue
-                if run.motor not in taken:
-                    intervals.append(run.interval_ns)
-                elif engine.motion(run.motor):
-                    # A ramped motor taken over goes on from the speed it has
-                    # (decisions.md 8: it slows to rest from it, or changes
-                    # speed at A): counted at the faster of that and its new rate.
-                    intervals = with_slowing(intervals, command.instruction_set, engine.arm, [run])
+            intervals += [run.interval_ns for run in under_way if run.motor not in taken]
+            slowing = [r for r in under_way if r.motor in taken and engine.motion(r.motor)]
         elif command.action is Action.CANCEL or engine.idle:
             # It starts now, beside the ramped motors still slowing to rest.
-            slowing = [r for r in engine.plan() if r is not None and engine.motion(r.motor)]
-            intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
+            slowing = [r for r in under_way if engine.motion(r.motor)]
+        else:
+            slowing = []  # queued: it starts when what is under way has ended
+        intervals = with_slowing(intervals, command.instruction_set, engine.arm, slowing)
         rate = rate_over(intervals, limit)
         return None if rate is None else _too_fast_error(rate, limit)
 
