@@ -233,8 +233,8 @@ RAMPS = [  # (label, steps, interval ns, accel half-steps/s^2)
 
 
 def ramp_error(directory: Path) -> None:
+    from firmware.ramps import command_ticks, feed, ramp_commands
     from firmware.sim import Built, SimMcu
-    from firmware.test_firmware import command_ticks, feed, ramp_commands
     from halfstep.robots.avr import firmware
 
     built = Built(_elf(directory), firmware.build_harness(directory))
