@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from rigs.serve_process import Serve, connect
+from rigs.serve_process import counts, served, wait_idle
 
 from .sim import Built, SimMcu
 
@@ -77,58 +77,32 @@ def _coil_steps(directory: Path) -> list[int]:
     return [sum(d for _, d in sim.steps(motor)) for motor in range(6)]
 
 
-def _counts(reply: str) -> list[int]:
-    assert reply.startswith("OK "), reply
-    return [int(field.split(":")[1]) for field in reply[3:].split()]
-
-
-def _wait_idle(client) -> list[int]:  # type: ignore[no-untyped-def]
-    last = None
-    for _ in range(200):
-        counts = _counts(client.ask("I!!")[0])
-        if counts == last:
-            return counts
-        last = counts
-        time.sleep(0.1)
-    pytest.fail("the motors never stopped")
-
-
 def test_serve_drives_the_board_and_counts_what_the_coils_made(board: Path) -> None:
     config = board / "arm.toml"
     config.write_text(f'robot = "avr"\n[avr]\nserial = "{board / "avr.pty"}"\n')
-    process = Serve("--port", "0", "--no-http", "--config", str(config))
-    try:
-        match = process.wait_log(STARTUP, timeout_s=60)
-        client = connect((match["host"], int(match["port"])))
-        try:
-            assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|5,R,H,50,2") == ["OK"]
-            counts = _wait_idle(client)
-            assert counts == [120, -80, 0, 0, 0, 50]
-            time.sleep(0.2)  # the harness writes its log every 0.1 ms of its time
-            assert _coil_steps(board) == counts
-            # Endless runs on random motors, ended by R!! at a random time:
-            # the counters are the coils' steps, exactly, at once.
-            rng = random.Random(SEED)
-            for _ in range(ROUNDS):
-                motors = rng.sample(range(6), rng.randrange(1, 7))
-                script = "|".join(
-                    f"{m},{rng.choice('LR')},U,0,{rng.choice((1, 1.5, 2, 3))}" for m in motors
-                )
-                assert client.ask(f"C!W!{script}") == ["OK"]
-                time.sleep(rng.uniform(0.05, 0.4))
-                assert client.ask("R!!") == ["OK"]
-                counts = _counts(client.ask("I!!")[0])
-                time.sleep(0.2)
-                assert _coil_steps(board) == counts, script
-        finally:
-            client.close()
-        assert process.stop() == 0
-    finally:
-        process.close()
-    log = "\n".join(process.log)
-    assert "Traceback" not in log
+    serve = served("--port", "0", "--no-http", "--config", str(config), startup=STARTUP)
+    with serve as (process, client):
+        assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|5,R,H,50,2") == ["OK"]
+        made = wait_idle(client, pause_s=0.1)
+        assert made == [120, -80, 0, 0, 0, 50]
+        time.sleep(0.2)  # the harness writes its log every 0.1 ms of its time
+        assert _coil_steps(board) == made
+        # Endless runs on random motors, ended by R!! at a random time:
+        # the counters are the coils' steps, exactly, at once.
+        rng = random.Random(SEED)
+        for _ in range(ROUNDS):
+            motors = rng.sample(range(6), rng.randrange(1, 7))
+            script = "|".join(
+                f"{m},{rng.choice('LR')},U,0,{rng.choice((1, 1.5, 2, 3))}" for m in motors
+            )
+            assert client.ask(f"C!W!{script}") == ["OK"]
+            time.sleep(rng.uniform(0.05, 0.4))
+            assert client.ask("R!!") == ["OK"]
+            made = counts(client.ask("I!!")[0])
+            time.sleep(0.2)
+            assert _coil_steps(board) == made, script
     # Every stop was answered: the counts are the board's, not the plan's guess.
-    assert "did not answer" not in log
+    assert "did not answer" not in "\n".join(process.log)
 
 
 # Motor 1's switch is pressed at -300 and below (D2, PE4); motor 2's is out
@@ -165,40 +139,33 @@ def test_home_on_the_boards_switches(built: Built, tmp_path: Path) -> None:
             f'robot = "avr"\n[avr]\nserial = "{directory / "avr.pty"}"\n{HOMING}'
             "[homing]\nhome_order = [[1], [2], [3]]\n"
         )
-        process = Serve("--port", "0", "--no-http", "--config", str(config))
-        try:
-            match = process.wait_log(STARTUP, timeout_s=60)
-            client = connect((match["host"], int(match["port"])))
-            # generous: simavr keeps the wall clock's pace only on an idle machine
-            client.sock.settimeout(60)
-            try:
-                # seek 300, back off 100, touch 100: homed at the switch, exactly
-                assert client.ask("HOME 1") == ["OK"]
-                now = _fields(client.ask("STATUS")[0])
-                assert (now["1.position"], now["1.homed"], now["1.counter"]) == (
-                    "0",
-                    "true",
-                    "-300",
-                )
-                assert client.ask("HOME 2") == [
-                    "ERR motor 2: switch not found within home_travel (50 half-steps)"
-                ]
-                assert client.ask("HOME 3") == [
-                    "ERR motor 3: switch stuck: still pressed after backing off 100 half-steps"
-                ]
-                counts = _wait_idle(client)
-                assert counts[1:4] == [-300, 50, 100]
-                time.sleep(0.2)  # the harness writes its log every 0.1 ms of its time
-                assert _coil_steps(directory) == counts
-                # homed, a move goes on from the switch's position
-                assert client.ask("C!W!1,R,H,40,1") == ["OK"]
-                assert _wait_idle(client)[1] == -260
-                assert _fields(client.ask("STATUS")[0])["1.position"] == "40"
-            finally:
-                client.close()
-            assert process.stop() == 0
-        finally:
-            process.close()
-    log = "\n".join(process.log)
-    assert "Traceback" not in log
-    assert "did not answer" not in log
+        # generous: simavr keeps the wall clock's pace only on an idle machine
+        serve = served(
+            "--port",
+            "0",
+            "--no-http",
+            "--config",
+            str(config),
+            startup=STARTUP,
+            client_timeout_s=60,
+        )
+        with serve as (process, client):
+            # seek 300, back off 100, touch 100: homed at the switch, exactly
+            assert client.ask("HOME 1") == ["OK"]
+            now = _fields(client.ask("STATUS")[0])
+            assert (now["1.position"], now["1.homed"], now["1.counter"]) == ("0", "true", "-300")
+            assert client.ask("HOME 2") == [
+                "ERR motor 2: switch not found within home_travel (50 half-steps)"
+            ]
+            assert client.ask("HOME 3") == [
+                "ERR motor 3: switch stuck: still pressed after backing off 100 half-steps"
+            ]
+            made = wait_idle(client, pause_s=0.1)
+            assert made[1:4] == [-300, 50, 100]
+            time.sleep(0.2)  # the harness writes its log every 0.1 ms of its time
+            assert _coil_steps(directory) == made
+            # homed, a move goes on from the switch's position
+            assert client.ask("C!W!1,R,H,40,1") == ["OK"]
+            assert wait_idle(client, pause_s=0.1)[1] == -260
+            assert _fields(client.ask("STATUS")[0])["1.position"] == "40"
+    assert "did not answer" not in "\n".join(process.log)

@@ -17,6 +17,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -92,6 +94,46 @@ class Serve:
 
 def connect(address: tuple[str, int]) -> Client:
     return Client(socket.create_connection(address, timeout=TIMEOUT_S))
+
+
+def counts(reply: str) -> list[int]:
+    """The six counters of an ``I!!`` reply."""
+    assert reply.startswith("OK "), reply
+    return [int(field.split(":")[1]) for field in reply[3:].split()]
+
+
+def wait_idle(client: Client, pause_s: float = 0.05) -> list[int]:
+    """``I!!`` every ``pause_s`` until the counters stop changing."""
+    last = None
+    for _ in range(200):
+        now = counts(client.ask("I!!")[0])
+        if now == last:
+            return now
+        last = now
+        time.sleep(pause_s)
+    pytest.fail("the motors never stopped")
+
+
+@contextmanager
+def served(
+    *args: str, startup: re.Pattern[str], client_timeout_s: float = TIMEOUT_S
+) -> Iterator[tuple[Serve, Client]]:
+    """``halfstep serve args`` once it logs ``startup`` (with the groups host and
+    port), and a client connected to it. After the block: the client closed, the
+    server stopped with exit status 0, no traceback in its log (``process.log``)."""
+    process = Serve(*args)
+    try:
+        match = process.wait_log(startup, timeout_s=60)
+        client = connect((match["host"], int(match["port"])))
+        client.sock.settimeout(client_timeout_s)
+        try:
+            yield process, client
+        finally:
+            client.close()
+        assert process.stop() == 0
+    finally:
+        process.close()
+    assert "Traceback" not in "\n".join(process.log)
 
 
 # The start-up line's addresses: TCP, then the panel's URL (or "off").

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from rigs.serve_process import Serve, connect
+from rigs.serve_process import Serve, connect, counts
 
 from .shim import build, read_log, steps
 
@@ -41,11 +41,6 @@ def _config(path: Path) -> Path:
     return path
 
 
-def _counts(reply: str) -> list[int]:
-    assert reply.startswith("OK "), reply
-    return [int(field.split(":")[1]) for field in reply[3:].split()]
-
-
 def test_gpio_robot_drives_libgpiod_and_the_lines_show_every_step(tmp_path: Path) -> None:
     shim = build(tmp_path)
     log = tmp_path / "lines.log"
@@ -68,11 +63,11 @@ def test_gpio_robot_drives_libgpiod_and_the_lines_show_every_step(tmp_path: Path
             assert client.ask("C!W!0,R,H,40,1|1,L,H,30,1|2,R,H,25,2|3,L,H,5,1|4,R,H,16,1") == ["OK"]
             deadline = time.monotonic() + 30
             while True:
-                counts = _counts(client.ask("I!!")[0])
-                if counts == [40, -30, 25, -5, 16, 0] or time.monotonic() > deadline:
+                made = counts(client.ask("I!!")[0])
+                if made == [40, -30, 25, -5, 16, 0] or time.monotonic() > deadline:
                     break
                 time.sleep(0.05)
-            assert counts == [40, -30, 25, -5, 16, 0]
+            assert made == [40, -30, 25, -5, 16, 0]
             # I!! counts at its arrival plus the lead: the last steps are a
             # lead away on the lines. Let them be made before stopping.
             time.sleep(0.2)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from rigs.serve_process import Serve, connect
+from rigs.serve_process import counts, served, wait_idle
 
 from .fake_mcu import FakeMcu
 from .rig import step_pin
@@ -46,62 +46,37 @@ def mcu(tmp_path: Path) -> Iterator[FakeMcu]:
     fake.close()
 
 
-def _counts(reply: str) -> list[int]:
-    assert reply.startswith("OK "), reply
-    return [int(field.split(":")[1]) for field in reply[3:].split()]
-
-
-def _wait_idle(client, motors: int = 6) -> list[int]:  # type: ignore[no-untyped-def]
-    """I!! until the counters stop changing."""
-    last = None
-    for _ in range(200):
-        counts = _counts(client.ask("I!!")[0])
-        if counts == last:
-            return counts
-        last = counts
-        time.sleep(0.05)
-    pytest.fail("the motors never stopped")
-
-
 def test_serve_drives_the_mcu_and_counts_what_it_made(tmp_path: Path, mcu: FakeMcu) -> None:
     config = _config(tmp_path / "arm.toml", mcu.path)
-    process = Serve("--port", "0", "--no-http", "--config", str(config), "--robot", "klipper")
-    try:
-        match = process.wait_log(STARTUP, timeout_s=60)
-        client = connect((match["host"], int(match["port"])))
-        try:
-            # A set on three motors, both ways.
-            assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|2,R,H,50,2") == ["OK"]
-            counts = _wait_idle(client)
-            assert counts == [120, -80, 50, 0, 0, 0]
-            assert len(mcu.stepper_on(step_pin(0)).steps) == 120
-            assert len(mcu.stepper_on(step_pin(1)).steps) == 80
-            # A cancel of endless runs: the counters are what the MCU made.
-            assert client.ask("C!W!3,R,U,0,1|4,L,U,0,1") == ["OK"]
-            time.sleep(0.3)
-            assert client.ask("C!W!3,N,U,0,1|4,N,U,0,1") == ["OK"]
-            _wait_idle(client)
-            # A cut that reached the MCU late (a loaded machine) is corrected to
-            # what the MCU made when its position comes back: wait for it.
-            deadline = time.monotonic() + 10
-            while True:
-                counts = _counts(client.ask("I!!")[0])
-                made3 = len(mcu.stepper_on(step_pin(3)).steps)
-                made4 = len(mcu.stepper_on(step_pin(4)).steps)
-                if (counts[3], counts[4]) == (made3, -made4) or time.monotonic() > deadline:
-                    break
-                time.sleep(0.05)
-            assert counts[3] == made3 > 100
-            assert counts[4] == -made4 < -100
-            assert mcu.shutdown_reason is None
-            assert mcu.violations == []
-        finally:
-            client.close()
-        assert process.stop() == 0
-    finally:
-        process.close()
-    log = "\n".join(process.log)
-    assert "Traceback" not in log
+    serve = served(
+        "--port", "0", "--no-http", "--config", str(config), "--robot", "klipper", startup=STARTUP
+    )
+    with serve as (_, client):
+        # A set on three motors, both ways.
+        assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|2,R,H,50,2") == ["OK"]
+        made = wait_idle(client)
+        assert made == [120, -80, 50, 0, 0, 0]
+        assert len(mcu.stepper_on(step_pin(0)).steps) == 120
+        assert len(mcu.stepper_on(step_pin(1)).steps) == 80
+        # A cancel of endless runs: the counters are what the MCU made.
+        assert client.ask("C!W!3,R,U,0,1|4,L,U,0,1") == ["OK"]
+        time.sleep(0.3)
+        assert client.ask("C!W!3,N,U,0,1|4,N,U,0,1") == ["OK"]
+        wait_idle(client)
+        # A cut that reached the MCU late (a loaded machine) is corrected to
+        # what the MCU made when its position comes back: wait for it.
+        deadline = time.monotonic() + 10
+        while True:
+            made = counts(client.ask("I!!")[0])
+            made3 = len(mcu.stepper_on(step_pin(3)).steps)
+            made4 = len(mcu.stepper_on(step_pin(4)).steps)
+            if (made[3], made[4]) == (made3, -made4) or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert made[3] == made3 > 100
+        assert made[4] == -made4 < -100
+        assert mcu.shutdown_reason is None
+        assert mcu.violations == []
 
 
 def test_serve_homes_on_the_mcus_switch(tmp_path: Path, mcu: FakeMcu) -> None:
@@ -109,23 +84,14 @@ def test_serve_homes_on_the_mcus_switch(tmp_path: Path, mcu: FakeMcu) -> None:
     mcu.switch("PB8", step_pin=step_pin(1), at=-25, below=True, pressed_value=0)
     homing = '[motor.1]\nendstop = "^!PB8"\nhome = "L"\nhome_backoff = 5\n'
     config = _config(tmp_path / "arm.toml", mcu.path, homing)
-    process = Serve("--port", "0", "--no-http", "--config", str(config))
-    try:
-        match = process.wait_log(STARTUP, timeout_s=60)
-        client = connect((match["host"], int(match["port"])))
-        try:
-            assert client.ask("HOME 1") == ["OK"]
-            (status,) = client.ask("STATUS")
-            fields = dict(f.split("=", 1) for f in status.split()[1:])
-            assert (fields["1.homed"], fields["1.position"]) == ("true", "0")
-            assert fields["1.counter"] == "-25"
-            assert mcu.stepper_on(step_pin(1)).position == -25
-            assert len(mcu.stepper_on(step_pin(1)).steps) == 25 + 5 + 5
-            assert mcu.shutdown_reason is None
-            assert mcu.violations == []
-        finally:
-            client.close()
-        assert process.stop() == 0
-    finally:
-        process.close()
-    assert "Traceback" not in "\n".join(process.log)
+    serve = served("--port", "0", "--no-http", "--config", str(config), startup=STARTUP)
+    with serve as (_, client):
+        assert client.ask("HOME 1") == ["OK"]
+        (status,) = client.ask("STATUS")
+        fields = dict(f.split("=", 1) for f in status.split()[1:])
+        assert (fields["1.homed"], fields["1.position"]) == ("true", "0")
+        assert fields["1.counter"] == "-25"
+        assert mcu.stepper_on(step_pin(1)).position == -25
+        assert len(mcu.stepper_on(step_pin(1)).steps) == 25 + 5 + 5
+        assert mcu.shutdown_reason is None
+        assert mcu.violations == []
