@@ -257,6 +257,10 @@ static inline __attribute__((always_inline)) void finish_run(struct motor *mo)
         mo->next = mo->last + idle_ticks;
 }
 
+/* Ticks ahead a compare must be set to fire: nearer, it could pass before
+ * OCR1A is written, and then fire only a whole timer period (4 ms) late. */
+#define COMPARE_MARGIN 48
+
 /* Re-arm compare A for the earliest event. Interrupts off. */
 static void arm(void)
 {
@@ -284,8 +288,8 @@ static void arm(void)
     TIMSK1 |= _BV(OCIE1A);
     /* Too close for the compare to be set in time: have it fire a little
      * later, when the event is due (the interrupt runs what is due). */
-    if ((int32_t)(timer_next - now_locked()) < 48)
-        OCR1A = (uint16_t)(now_locked() + 48);
+    if ((int32_t)(timer_next - now_locked()) < COMPARE_MARGIN)
+        OCR1A = (uint16_t)(now_locked() + COMPARE_MARGIN);
 }
 
 /* An event at t is new: the timer fires for it if it is the earliest (the
@@ -299,8 +303,8 @@ static void arm_for(uint32_t t)
     timer_next = t;
     OCR1A = (uint16_t)t;
     TIMSK1 |= _BV(OCIE1A);
-    if ((int32_t)(t - now) < 48)
-        OCR1A = (uint16_t)(now_locked() + 48);
+    if ((int32_t)(t - now) < COMPARE_MARGIN)
+        OCR1A = (uint16_t)(now_locked() + COMPARE_MARGIN);
 }
 
 /* Everything due by now. Interrupts off. */
