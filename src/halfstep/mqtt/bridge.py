@@ -280,20 +280,16 @@ class Bridge:
             loop.remove_writer(sock)
 
     def _register_write(self, client: paho.Client, userdata: Any, sock: Any) -> None:
-        self._to_loop(self._want_write, client, sock)
-
-    def _want_write(self, client: paho.Client, sock: Any) -> None:
-        loop = self._loop_for(sock)
-        if loop is not None:
-            loop.add_writer(sock, client.loop_write)
+        self._to_loop(self._with_loop, sock, lambda loop: loop.add_writer(sock, client.loop_write))
 
     def _unregister_write(self, client: paho.Client, userdata: Any, sock: Any) -> None:
-        self._to_loop(self._no_write, sock)
+        self._to_loop(self._with_loop, sock, lambda loop: loop.remove_writer(sock))
 
-    def _no_write(self, sock: Any) -> None:
+    def _with_loop(self, sock: Any, act: Callable[[asyncio.AbstractEventLoop], object]) -> None:
+        """``act(loop)`` in the loop that watches ``sock``, unless either is gone."""
         loop = self._loop_for(sock)
         if loop is not None:
-            loop.remove_writer(sock)
+            act(loop)
 
     def _paho_connect(
         self, client: paho.Client, userdata: Any, flags: Any, reason: Any, properties: Any

@@ -45,6 +45,16 @@ class ArmState:
         return any(self.moving)
 
 
+class _Under:
+    """A topic of the arm: ``{prefix}/{instance}/{path}``."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __get__(self, topics: Topics, owner: type[Topics]) -> str:
+        return f"{topics.base}/{self.path}"
+
+
 @dataclass(frozen=True, slots=True)
 class Topics:
     """The topic names of one arm."""
@@ -52,37 +62,17 @@ class Topics:
     prefix: str
     instance: str
 
+    command = _Under("command")
+    reply = _Under("reply")
+    availability = _Under("availability")
+    info = _Under("info")
+    moving = _Under("moving")
+    fault = _Under("fault")
+    chain_length = _Under("chain/length")
+
     @property
     def base(self) -> str:
         return f"{self.prefix}/{self.instance}"
-
-    @property
-    def command(self) -> str:
-        return f"{self.base}/command"
-
-    @property
-    def reply(self) -> str:
-        return f"{self.base}/reply"
-
-    @property
-    def availability(self) -> str:
-        return f"{self.base}/availability"
-
-    @property
-    def info(self) -> str:
-        return f"{self.base}/info"
-
-    @property
-    def moving(self) -> str:
-        return f"{self.base}/moving"
-
-    @property
-    def fault(self) -> str:
-        return f"{self.base}/fault"
-
-    @property
-    def chain_length(self) -> str:
-        return f"{self.base}/chain/length"
 
     def motor(self, motor: int, field: str) -> str:
         return f"{self.base}/motor/{motor}/{field}"
