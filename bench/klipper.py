@@ -185,9 +185,9 @@ def _bare(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
             axis.feed.arm(now)
             ticks = round(run.interval_ns * sync.rate)
             first = round(sync.tick_at(run.first_ns))
-            send("reset_step_clock", oid=axis.oid, clock=(first - ticks) % (1 << 32))
-            send("set_next_step_dir", oid=axis.oid, dir=1 if run.direction > 0 else 0)
-            send("queue_step", oid=axis.oid, interval=ticks, count=STEPS, add=0)
+            send("reset_step_clock", oid=axis.feed.oid, clock=(first - ticks) % (1 << 32))
+            send("set_next_step_dir", oid=axis.feed.oid, dir=1 if run.direction > 0 else 0)
+            send("queue_step", oid=axis.feed.oid, interval=ticks, count=STEPS, add=0)
         deadline = now + 100 * MS
 
         def renew(t: int) -> None:
@@ -195,7 +195,7 @@ def _bare(elf: Path, shim: Path, directory: Path, name: str) -> list[int]:
             if t > deadline:
                 clock = int(sync.tick_at(t + 500 * MS)) % (1 << 32)
                 for axis in robot._axes:  # type: ignore[attr-defined]
-                    send("trsync_set_timeout", oid=axis.trsync, clock=clock)
+                    send("trsync_set_timeout", oid=axis.feed.trsync, clock=clock)
                 deadline = t + 100 * MS
 
         robot._link.write(now)  # type: ignore[attr-defined]

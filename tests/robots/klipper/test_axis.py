@@ -103,7 +103,7 @@ def bench(*, wired: bool = True) -> Bench:
     ctx = AxisContext(sync, link, reports, DEADMAN_NS, QUEUE_NS, rtt_ns=lambda: 0)
     settings = KlipperMotor("PA0", "PA1", "PA2") if wired else None
     axis = Axis(Motor.BASE, settings, ctx)
-    axis.oid, axis.trsync = STEPPER, TRSYNC  # as connecting sets them
+    axis.feed.oid, axis.feed.trsync = STEPPER, TRSYNC  # as connecting sets them
     return Bench(axis, link, reports)
 
 

@@ -107,24 +107,6 @@ class Axis(Switch):
             self.feed.pressed_value = endstop.pressed_value
 
     @property
-    def oid(self) -> int:
-        """The stepper's object id on the MCU."""
-        return self.feed.oid
-
-    @oid.setter
-    def oid(self, oid: int) -> None:
-        self.feed.oid = oid
-
-    @property
-    def trsync(self) -> int:
-        """The trsync's object id on the MCU."""
-        return self.feed.trsync
-
-    @trsync.setter
-    def trsync(self, oid: int) -> None:
-        self.feed.trsync = oid
-
-    @property
     def wired(self) -> bool:
         return self.settings is not None
 
@@ -302,11 +284,11 @@ class Axis(Switch):
 
     def ask_trigger(self, reason: int) -> None:
         self.triggers_asked += 1  # each is answered by a trsync_state with clock 0
-        self.ctx.send("trsync_trigger", oid=self.trsync, reason=reason)
+        self.ctx.send("trsync_trigger", oid=self.feed.trsync, reason=reason)
 
     def ask_position(self) -> None:
         self.positions_asked += 1
-        self.ctx.send("stepper_get_position", oid=self.oid)
+        self.ctx.send("stepper_get_position", oid=self.feed.oid)
 
     def _trigger(self, now_ns: int, reason: int) -> None:
         self.state = StopState.TRIGGERED

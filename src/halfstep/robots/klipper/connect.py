@@ -223,7 +223,7 @@ class Connector:
             settings = axis.settings
             if settings is None:
                 continue
-            axis.oid, axis.trsync = oid, oid + 1
+            axis.feed.oid, axis.feed.trsync = oid, oid + 1
             oid += 2
             if settings.enable_pin is not None:
                 axis.enable = oid
@@ -242,7 +242,7 @@ class Connector:
                 (
                     "config_stepper",
                     {
-                        "oid": axis.oid,
+                        "oid": axis.feed.oid,
                         "step_pin": pins[settings.step_pin],
                         "dir_pin": pins[settings.dir_pin],
                         "invert_step": int(settings.invert_step),
@@ -250,7 +250,7 @@ class Connector:
                     },
                 )
             )
-            commands.append(("config_trsync", {"oid": axis.trsync}))
+            commands.append(("config_trsync", {"oid": axis.feed.trsync}))
             if settings.endstop is not None and axis.endstop is not None:
                 commands.append(
                     (

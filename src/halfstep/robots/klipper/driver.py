@@ -350,13 +350,13 @@ class KlipperRobot:
         name = message.name
         if name == "stepper_position":
             for axis in self._axes:
-                if axis.wired and axis.oid == message.int("oid"):
+                if axis.wired and axis.feed.oid == message.int("oid"):
                     axis.on_position(message.int("pos"))
         elif name == "trsync_state":
             for axis in self._axes:
                 if (
                     axis.wired
-                    and axis.trsync == message.int("oid")
+                    and axis.feed.trsync == message.int("oid")
                     and not message.int("can_trigger")
                 ):
                     axis.on_trsync_state(
