@@ -127,16 +127,17 @@ class ServerRig:
         """The web panel in this server's loop, on its host, port 0; closed with it."""
         from halfstep.config import HttpSettings
         from halfstep.server.security import Security
-        from halfstep.web import WebServer
+        from halfstep.web import WebServer, make_app
 
         auth = self.server.auth or Authenticator(TokenStore())
-        web = WebServer(
+        app = make_app(
             self.step_clock,
             DEFAULT_ARM,
             HttpSettings(port=0),
             self.server.settings,
             security=Security(auth, ssl),
         )
+        web = WebServer(app, self.server.settings.host, 0)
         assert self._loop is not None
         asyncio.run_coroutine_threadsafe(web.start(), self._loop).result(TIMEOUT_S)
         self.webs.append(web)

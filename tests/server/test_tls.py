@@ -26,7 +26,7 @@ from halfstep.server.auth import Authenticator, StoredToken, TokenStore, hash_to
 from halfstep.server.interfaces import interface_addresses
 from halfstep.server.security import Security
 from halfstep.tls import client_context, server_context
-from halfstep.web import WebServer
+from halfstep.web import WebServer, make_app
 
 from .conftest import TIMEOUT_S, ServeFn
 
@@ -131,7 +131,8 @@ def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
     cert, key = pem
     security = Security(auth(), server_context(cert, key))
     server = ServerSettings(host="127.0.0.1", port=0)
-    web = WebServer(step_clock, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
+    app = make_app(step_clock, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
+    web = WebServer(app, server.host, 0)
 
     async def test() -> None:
         step_clock.start()

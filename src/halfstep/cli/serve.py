@@ -476,11 +476,11 @@ async def _start_web(
     """The web panel on the TCP host (docs/web.md), unless it is off."""
     if not config.http.enabled:
         return None
-    from halfstep.web import WebServer  # aiohttp is loaded only when the panel is on
+    from halfstep.web import WebServer, make_app  # aiohttp is loaded only when the panel is on
 
     poses = PoseFile(poses_path(config.source))  # beside the configuration (docs/teach.md)
     fleet = mqtt.fleet_json if mqtt is not None else None  # the fleet page (docs/mqtt.md)
-    web = WebServer(
+    app = make_app(
         clock,
         config.arm,
         config.http,
@@ -490,6 +490,7 @@ async def _start_web(
         fleet=fleet,
         scheduler=scheduler,
     )
+    web = WebServer(app, config.server.host, config.http.port)
     try:
         await web.start()
     except OSError as error:

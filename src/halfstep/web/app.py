@@ -27,7 +27,7 @@ from halfstep.server.admission import Admission, Limits, Listener, bind_sockets
 from halfstep.server.auth import Authenticator, TokenStore, is_loopback_peer
 from halfstep.server.httpwatch import Watched
 from halfstep.server.scheduler import Scheduler
-from halfstep.server.security import HostNames, Security, host_names
+from halfstep.server.security import HostNames, Security, host_names, url
 from halfstep.web import quiet
 from halfstep.web.hosts import HostGuard, Refusals, local_address
 from halfstep.web.login import Login
@@ -90,6 +90,8 @@ ENDPOINT: web.AppKey[WebSocketEndpoint] = web.AppKey("endpoint", WebSocketEndpoi
 STREAM: web.AppKey[StatusStream] = web.AppKey("stream", StatusStream)
 LOGIN: web.AppKey[Login] = web.AppKey("login", Login)
 REFUSALS: web.AppKey[Refusals] = web.AppKey("refusals", Refusals)
+# Who may connect and over what: the WebServer listens with its TLS and trust.
+SECURITY: web.AppKey[Security] = web.AppKey("security", Security)
 # The MQTT bridge's fleet view as JSON (docs/mqtt.md, section 6), when it is on.
 FLEET: web.AppKey[Callable[[], str]] = web.AppKey("fleet")
 _NO_FLEET = '{"enabled":false,"instance":null,"connected":false,"arms":[]}'
@@ -142,6 +144,7 @@ def make_app(
     app[ENDPOINT] = endpoint
     app[LOGIN] = login
     app[REFUSALS] = refusals
+    app[SECURITY] = security
     login.install(app)
     app.router.add_get("/", _index)
     app.router.add_get("/ws", endpoint.handle)
@@ -199,35 +202,16 @@ async def _close_sockets(app: web.Application) -> None:
 
 
 class WebServer:
-    """Serves the panel and ``/ws`` on ``server.host``, port ``http.port``."""
+    """Serves ``app`` (``make_app``'s: the panel and ``/ws``) on ``host``, port ``port``."""
 
-    def __init__(
-        self,
-        backend: Backend,
-        arm: ArmSpec,
-        http: HttpSettings,
-        server: ServerSettings,
-        poses: PoseFile | None = None,
-        *,
-        security: Security | None = None,
-        fleet: Callable[[], str] | None = None,
-        scheduler: Scheduler | None = None,
-    ) -> None:
-        self.app = make_app(
-            backend,
-            arm,
-            http,
-            server,
-            poses,
-            security=security,
-            fleet=fleet,
-            scheduler=scheduler,
-        )
-        self._ssl = security.ssl if security is not None else None
-        self._scheme = security.scheme if security is not None else "http"
-        self._host = server.host
-        self._port = http.port
-        self._trust_loopback = security.auth.trust_loopback if security is not None else True
+    def __init__(self, app: web.Application, host: str, port: int) -> None:
+        self.app = app
+        security = app[SECURITY]
+        self._ssl = security.ssl
+        self._scheme = security.scheme
+        self._host = host
+        self._port = port
+        self._trust_loopback = security.auth.trust_loopback
         self._runner: web.AppRunner | None = None
         self._listener: Listener | None = None
 
@@ -245,9 +229,7 @@ class WebServer:
 
     def url_for(self, host: str) -> str:
         """The panel's address through ``host``."""
-        port = self.address[1]
-        scheme = self._scheme
-        return f"{scheme}://[{host}]:{port}/" if ":" in host else f"{scheme}://{host}:{port}/"
+        return url(self._scheme, host, self.address[1])
 
     async def start(self) -> None:
         """Listen; connections come in through the server's admission (server/admission.py)."""
