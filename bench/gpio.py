@@ -16,17 +16,22 @@ without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
 in a loop like the step process's (sleep until ``SPIN_NS`` before the next
 wake-up, spin to it, poll), once at a constant rate and once ramped
-(``accel = ACCEL`` on every motor); rounds alternate so both see the same
-machine. Lateness is ``time.monotonic_ns()`` at the fake chip's first write
-of the driver call that makes a step (one write for all the motors due at
-one wake-up where the driver batches them) minus the step's due time.
+(``accel = ACCEL`` on every motor); rounds come in pairs, one of each kind,
+the order swapped from one pair to the next, so both see the same machine,
+and each pair's ratio is one sample: the median and spread of those, not one
+noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
+fake chip's first write of the driver call that makes a step (one write for
+all the motors due at one wake-up where the driver batches them) minus the
+step's due time.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
+import statistics
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -77,7 +82,7 @@ INTERVALS_NS = (1_000_000, 1_030_000, 1_070_000, 1_110_000, 1_130_000, 1_170_000
 LATE_STEPS = 1_000  # per motor and round: about 1 s constant, 1.25 s ramped
 ACCEL = 4_000  # half-steps/s**2: full rate (about 1,000/s) after 0.25 s and 125 steps
 SPIN_NS = 60_000  # the step process's default spin_us
-ROUNDS = 3
+ROUNDS = 9  # pairs of rounds: an odd number, for the median
 
 
 class _Late:
@@ -160,7 +165,7 @@ def _lateness_round(ramped: bool, steps: int) -> list[int]:
     return lateness
 
 
-def _percentile(values: list[int], p: float) -> float:
+def _percentile(values: Sequence[float], p: float) -> float:
     ordered = sorted(values)
     return float(ordered[min(len(ordered) - 1, int(p * len(ordered)))])
 
@@ -168,48 +173,79 @@ def _percentile(values: list[int], p: float) -> float:
 def lateness(
     rounds: int = ROUNDS, steps: int = LATE_STEPS
 ) -> tuple[str, list[list[int]], list[list[int]]]:
-    """Step lateness (ns) constant and ramped, per round, ``rounds`` alternating
-    rounds each, with SCHED_FIFO where permitted, as the step process has it;
-    the mode had."""
+    """Step lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
+    round of each kind, the pair's order swapped each time (constant first,
+    then ramped first: neither kind always follows the other), with
+    SCHED_FIFO where permitted and what start-up made frozen out of the
+    garbage collector, as the step process has them; the mode had."""
     mode = setup_scheduling(TimingSettings())
+    gc.collect()
+    gc.freeze()  # as the step process does once started (realtime/child.py)
     constant: list[list[int]] = []
     ramped: list[list[int]] = []
     try:
-        for _ in range(rounds):
-            constant.append(_lateness_round(False, steps))
-            ramped.append(_lateness_round(True, steps))
+        for pair in range(rounds):
+            for kind in (False, True) if pair % 2 == 0 else (True, False):
+                (ramped if kind else constant).append(_lateness_round(kind, steps))
     finally:
+        gc.unfreeze()
         if mode is TimingMode.FIFO:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return mode.value, constant, ramped
 
 
+def pair_ratios(constant: list[list[int]], ramped: list[list[int]], p: float) -> list[float]:
+    """Each pair's ramped percentile ``p`` over its constant one, sorted."""
+    return sorted(
+        _percentile(r, p) / max(1.0, _percentile(c, p))
+        for c, r in zip(constant, ramped, strict=True)
+    )
+
+
+def _spread(ratios: list[float]) -> str:
+    """Median, quartiles and range of sorted ``ratios``."""
+    q1, q3 = _percentile(ratios, 0.25), _percentile(ratios, 0.75)
+    return (
+        f"median {statistics.median(ratios):.2f}x, quartiles {q1:.2f}x to {q3:.2f}x,"
+        f" range {ratios[0]:.2f}x to {ratios[-1]:.2f}x"
+    )
+
+
 def _lateness_rows(mode: str, constant: list[list[int]], ramped: list[list[int]]) -> None:
     heading(f"StepTimer + GPIO driver (fake chip): step lateness, ramps vs constant ({mode})")
+    print(
+        f"  {len(constant)} pairs of rounds, each pair's order swapped; load average"
+        f" {' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
+    )
     for label, rounds in (("constant rate", constant), (f"ramped, accel {ACCEL:,}", ramped)):
         pooled = [x for r in rounds for x in r]
         p50, p99 = _percentile(pooled, 0.5), _percentile(pooled, 0.99)
         each = ", ".join(f"{_percentile(r, 0.99) / 1000:.0f}" for r in rounds)
         print(
             f"  {label:<22} {len(pooled):>7,} steps   p50 {p50 / 1000:6.1f} us"
-            f"   p99 {p99 / 1000:7.1f} us (rounds: {each})   max {max(pooled) / 1000:8.1f} us"
+            f"   p99 {p99 / 1000:7.1f} us   max {max(pooled) / 1000:8.1f} us"
         )
+        print(f"  {'':<22} p99 of each round (us): {each}")
+    for p in (0.99, 0.9):
+        ratios = pair_ratios(constant, ramped, p)
+        label = f"p{p * 100:.0f} lateness, ramped / constant, by pair"
+        print(f"  {label:<44} {_spread(ratios)}")
+        print(f"  {'':<44} ramped no later in {sum(x <= 1 for x in ratios)} of {len(ratios)}")
     pooled_c = [x for r in constant for x in r]
     pooled_r = [x for r in ramped for x in r]
     ratio = _percentile(pooled_r, 0.99) / max(1.0, _percentile(pooled_c, 0.99))
-    print(ratio_row("p99 lateness, ramped / constant", ratio, "target <= 1x, noise aside"))
-    ratios = sorted(
-        _percentile(r, 0.99) / max(1.0, _percentile(c, 0.99))
-        for c, r in zip(constant, ramped, strict=True)
-    )
-    print(ratio_row("  the same, median of the rounds", ratios[len(ratios) // 2]))
+    print(ratio_row("p99 lateness, all rounds pooled", ratio, "target <= 1x"))
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.gpio", description=__doc__)
-    parser.add_argument("--rounds", type=int, default=ROUNDS, help="lateness rounds per kind")
+    parser.add_argument(
+        "--rounds", type=int, default=ROUNDS, help="lateness rounds of each kind (pairs)"
+    )
+    parser.add_argument("--lateness-only", action="store_true", help="skip the cost per step")
     args = parser.parse_args(argv or [])
-    _cost()
+    if not args.lateness_only:
+        _cost()
     # A stall shifts a run and says so at WARNING: not news here (the figures are).
     logging.getLogger("halfstep.robots.steps").setLevel(logging.ERROR)
     _lateness_rows(*lateness(args.rounds))
