@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import inspect
 import logging
 import os
 import statistics
@@ -147,9 +148,19 @@ def _runs(t0: int, ramped: bool, steps: int) -> list[Run]:
     return runs
 
 
+def _step_timer(driver: Any) -> StepTimer:
+    """A ``StepTimer`` told the clock of its polls' times, as the step
+    process's is (the registry builds it on the process's clock), so a poll
+    also makes the steps that come due while it writes; an older tree's has
+    no such parameter."""
+    if "clock_ns" in inspect.signature(StepTimer).parameters:
+        return StepTimer(driver, clock_ns=time.monotonic_ns)
+    return StepTimer(driver)
+
+
 def _lateness_round(ramped: bool, steps: int) -> list[int]:
     lateness: list[int] = []
-    timer = StepTimer(_Late(lateness))
+    timer = _step_timer(_Late(lateness))
     timer.open()
     clock = time.monotonic_ns
     t0 = clock() + 20_000_000

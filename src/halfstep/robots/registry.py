@@ -26,7 +26,7 @@ def _build_sim(settings: object, clock_ns: Clock) -> Robot:
     from halfstep.robots.steps import StepTimer
 
     switches = settings.switches if isinstance(settings, SimSettings) else ()
-    return StepTimer(SimRobot(clock_ns, switches=switches))
+    return StepTimer(SimRobot(clock_ns, switches=switches), clock_ns=clock_ns)
 
 
 def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
@@ -37,7 +37,7 @@ def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
     from halfstep.robots.gpio.driver import GpioRobot
     from halfstep.robots.steps import StepTimer
 
-    return StepTimer(GpioRobot(settings))
+    return StepTimer(GpioRobot(settings), clock_ns=clock_ns)
 
 
 def _build_klipper(settings: Any, clock_ns: Clock) -> Robot:

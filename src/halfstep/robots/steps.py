@@ -194,10 +194,14 @@ class StepTimer:
         behind_limit_ns: int = DEFAULT_BEHIND_LIMIT_NS,
         reinit_timeout_ns: int = 0,
         work_clock_ns: Callable[[], int] = time.monotonic_ns,
+        clock_ns: Callable[[], int] | None = None,
     ) -> None:
         self.driver = driver
         self._reinit_timeout_ns = reinit_timeout_ns
         self._work_clock_ns = work_clock_ns  # bounds the time one poll takes
+        # The clock the polls' times are read on, if known: a poll reads it
+        # again after each write, and makes the steps due by then too.
+        self._clock_ns = clock_ns
         self._lead_ns = lead_ns
         self._max_rate = max_step_rate
         self._behind_ns = behind_limit_ns
@@ -271,18 +275,25 @@ class StepTimer:
         started = work_clock()
         give_up = started + POLL_BUDGET_NS
         batcher = self._batcher
+        clock = self._clock_ns
         ready = self._ready
+        # The present: the poll's time, read again on ``clock`` (if known)
+        # after each write, so the steps that came due while the ones before
+        # were written and counted are made in this call, not at the next.
+        present = now_ns
         if ready is not None and ready[0] <= now_ns:
             # The wake-up told to the driver ahead: written first thing.
             self._ready = None
             budget -= self._step_ready(ready, now_ns)
-        while heap and heap[0][0] <= now_ns and budget > 0:
+            if clock is not None:
+                present = max(present, clock())
+        while heap and heap[0][0] <= present and budget > 0:
             # Every motor's step due now is written first, in one write if the
             # driver can (BatchDriver: steps due at one instant, as a ramp's
             # speed-up makes them, are then made together), else back to
             # back; the bookkeeping follows.
             batch: list[tuple[int, int]] = []
-            while heap and heap[0][0] <= now_ns and len(batch) < budget:
+            while heap and heap[0][0] <= present and len(batch) < budget:
                 due_ns, index = heapq.heappop(heap)
                 if scheduled[index] != due_ns:
                     continue  # stale: the motor was rescheduled since
@@ -294,8 +305,8 @@ class StepTimer:
                 batch.append((due_ns, index))
             self._ready = None
             # Checked once for the batch, on its earliest step, before any write.
-            if batch and now_ns - min(batch)[0] > self._behind_ns:
-                self._fall_behind(now_ns - min(batch)[0])
+            if batch and present - min(batch)[0] > self._behind_ns:
+                self._fall_behind(present - min(batch)[0])
             written = 0
             stepping: _Pending | None = None
             together = False  # the batch's one write is under way
@@ -327,10 +338,12 @@ class StepTimer:
                 if together:
                     for _, index in batch:
                         self._pending[index][0].unsure = 1
-                self._account(batch[:written], now_ns)
+                self._account(batch[:written], present)
             budget -= written
             if work_clock() > give_up:
                 break
+            if clock is not None:
+                present = max(present, clock())
         self._release_idle()
         if self._ready is None:
             self._prepare()
