@@ -200,6 +200,36 @@ def test_a_plan_change_forgets_the_batch_told_ahead() -> None:
     assert rig.ends() == {1: 3, 2: 1, 3: 1}
 
 
+class SlowBatchSim(BatchSim):
+    """A batch sim whose every call takes 20 us on the virtual clock."""
+
+    def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
+        super().step_batch(steps)
+        assert isinstance(self._clock_ns, VirtualClock)
+        self._clock_ns.now += 20 * US
+
+
+def test_a_step_due_while_a_batch_told_ahead_is_written_follows_in_the_same_poll() -> None:
+    clock = VirtualClock()
+    robot = SlowBatchSim(clock)
+    rig = Rig(robot)
+    rig.clock = clock
+    rig.timer = type(rig.timer)(robot, work_clock_ns=clock, clock_ns=clock)
+    rig.timer.open()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, -1, count=1),
+        make_run(3, Motor.PLIER, first_ns=MS + 10 * US, count=1),
+    )
+    rig.poll(MS)
+    assert robot.calls == [
+        ("batch", ((Motor.BASE, 1, MS), (Motor.SHOULDER, -1, MS)), True),
+        ("step", ((Motor.PLIER, 1, MS + 10 * US),), False),
+    ]
+    assert [s.at_ns for s in robot.steps] == [MS, MS, MS + 20 * US]
+    assert rig.ends() == {1: 1, 2: 1, 3: 1}
+
+
 def test_a_failing_batch_leaves_each_of_its_runs_one_step_unsure() -> None:
     rig, _ = batch_rig(fail_batch=2)
     rig.start(make_run(1, Motor.BASE, count=None), make_run(2, Motor.SHOULDER, -1, count=None))

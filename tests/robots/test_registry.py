@@ -13,6 +13,8 @@ from halfstep.robots import ROBOT_NAMES, Robot, RobotError, SimRobot, StepTimer,
 from halfstep.robots.registry import BUILDERS
 from halfstep.robots.steps import DEFAULT_LEAD_NS, DEFAULT_MAX_STEP_RATE
 
+MS_ = 1_000_000
+
 
 def test_sim_by_name() -> None:
     robot = make_robot("sim")
@@ -35,6 +37,29 @@ def test_clock_is_handed_to_the_driver() -> None:
     assert robot.poll(1_000) != []
     assert robot.driver.steps[-1].due_ns == 400
     assert robot.driver.steps[-1].late_ns == 600
+
+
+def test_the_step_timer_reads_the_clock_again_after_a_write() -> None:
+    """The clock moves 1 us at every read: once the base's step is written,
+    the shoulder's, due 1 ns after it, is due too, and made in the same poll."""
+    now = [MS_]
+
+    def clock() -> int:
+        now[0] += 1_000
+        return now[0]
+
+    robot = make_robot("sim", clock)
+    robot.open()
+    robot.execute(
+        [
+            RunStarted(Run(1, Motor.BASE, 1, MS_, MS_, 1)),
+            RunStarted(Run(2, Motor.SHOULDER, 1, MS_ + 1, MS_, 1)),
+        ],
+        0,
+    )
+    assert len(robot.poll(MS_)) == 2  # both runs over
+    assert robot.progress() == {}
+    assert isinstance(robot, StepTimer) and robot.steps_made == 2
 
 
 def test_each_call_builds_a_new_driver() -> None:

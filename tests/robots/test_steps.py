@@ -156,6 +156,91 @@ def test_shifts_add_up_and_each_is_measured_from_the_shifted_plan() -> None:
     ]
 
 
+# -- a poll told its clock: the steps that come due while it writes ---------------------
+
+
+class SlowSim(SimRobot):
+    """A recording sim whose every step takes ``write_ns`` on the virtual clock."""
+
+    def __init__(self, clock: VirtualClock, write_ns: int) -> None:
+        super().__init__(clock, record=True)
+        self.clock = clock
+        self.write_ns = write_ns
+
+    def step(self, motor: Motor, direction: int, due_ns: int) -> None:
+        super().step(motor, direction, due_ns)
+        self.clock.now += self.write_ns
+
+
+def slow_rig(write_ns: int, *, told_clock: bool, behind_limit_ns: int = 10**9) -> Rig:
+    rig = Rig()
+    rig.robot = SlowSim(rig.clock, write_ns)
+    rig.timer = StepTimer(
+        rig.robot,
+        work_clock_ns=rig.clock,
+        clock_ns=rig.clock if told_clock else None,
+        behind_limit_ns=behind_limit_ns,
+    )
+    rig.timer.open()
+    return rig
+
+
+def test_a_poll_told_its_clock_makes_the_steps_due_while_it_wrote() -> None:
+    """The shoulder's step is due 20 us after the base's, whose write takes
+    30 us: it is made in the same poll, right after, on its run's time line."""
+    rig = slow_rig(30 * US, told_clock=True)
+    base = make_run(1, Motor.BASE, count=2)
+    shoulder = make_run(2, Motor.SHOULDER, -1, first_ns=MS + 20 * US, count=2)
+    rig.start(base, shoulder)
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.SHOULDER, MS + 20 * US, MS + 30 * US),
+    ]
+    assert rig.timer.steps_made == 2
+    assert rig.timer.progress() == {1: 1, 2: 1}
+    assert rig.timer.next_wake_ns() == 2 * MS  # 10 us late shifts nothing: 2.02 ms after
+    rig.run_to(3 * MS)
+    assert [s.due_ns for s in rig.robot.steps][2:] == [2 * MS, 2 * MS + 20 * US]
+    assert rig.ends() == {1: 2, 2: 2}
+
+
+def test_a_poll_not_told_its_clock_makes_only_the_steps_due_by_its_time() -> None:
+    rig = slow_rig(30 * US, told_clock=False)
+    rig.start(
+        make_run(1, Motor.BASE, count=2),
+        make_run(2, Motor.SHOULDER, -1, first_ns=MS + 20 * US, count=2),
+    )
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns) for s in rig.robot.steps] == [(Motor.BASE, MS)]
+    assert rig.timer.next_wake_ns() == MS + 20 * US  # already past: come back at once
+
+
+def test_a_step_made_later_in_the_poll_is_as_late_as_the_clock_says() -> None:
+    """The base's write takes 0.7 ms: the shoulder's step, due 0.1 ms after
+    the base's, is made 0.6 ms late, more than half its 1 ms spacing, and the
+    rest of its run follows 0.6 ms behind (no burst); the counts stay exact."""
+    rig = slow_rig(700 * US, told_clock=True)
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, -1, first_ns=MS + 100 * US, count=3),
+    )
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.SHOULDER, MS + 100 * US, MS + 700 * US),
+    ]
+    assert rig.timer.next_wake_ns() == 2 * MS + 700 * US  # 2.1 ms, 0.6 ms behind
+    rig.run_to(6 * MS)
+    assert [s.due_ns for s in rig.robot.steps if s.motor is Motor.SHOULDER] == [
+        MS + 100 * US,
+        2 * MS + 700 * US,
+        3 * MS + 700 * US,
+    ]
+    assert rig.ends() == {1: 1, 2: 3}
+    assert rig.robot.positions[Motor.SHOULDER] == -3
+
+
 def test_wake_to_wake_hands_every_step_over_exactly_on_time() -> None:
     rig = Rig()
     runs = [
@@ -691,6 +776,7 @@ def ramped_run(
     return Run(run_id, motor, direction, first, interval, count, motion)
 
 
+@pytest.mark.parametrize("write_ns", [0, 40 * US])
 @settings(max_examples=200, deadline=None)
 @given(ops)
 @example(  # a late cut with a run queued behind
@@ -723,8 +809,15 @@ def ramped_run(
         ("wake", 3),
     ]
 )
-def test_random_plan_changes_keep_every_motor_and_run_accounted(ops: list[tuple]) -> None:
-    rig = Rig(behind_limit_ns=10**15)  # a long stall is no fault here
+def test_random_plan_changes_keep_every_motor_and_run_accounted(
+    write_ns: int, ops: list[tuple]
+) -> None:
+    """``write_ns``: each step takes that long on the clock the timer is told
+    of, so the steps that come due during a poll's writes are made in it."""
+    if write_ns:
+        rig = slow_rig(write_ns, told_clock=True, behind_limit_ns=10**15)
+    else:
+        rig = Rig(behind_limit_ns=10**15)  # a long stall is no fault here
     runs: dict[int, Run] = {}
     order: dict[Motor, list[int]] = {m: [] for m in MOTORS}  # run ids by motor, as started
     tail: dict[Motor, int] = dict.fromkeys(MOTORS, 0)  # the last step due on each motor so far
