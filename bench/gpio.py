@@ -88,15 +88,17 @@ ROUNDS = 9  # pairs of rounds: an odd number, for the median
 
 class _Late:
     """The GPIO driver, noting how late each step reaches the chip: the time
-    of the first write of the call that makes it, minus its due time (the
-    steps told are only noted before the write: the lateness is computed
-    after it)."""
+    of the first write of the call that makes it, minus its due time. At the
+    write it only notes the time (two list appends, no object made): the
+    lateness is computed once the round is over (``lateness``), so the
+    steps a poll makes after that write are not held up by the bench."""
 
-    def __init__(self, lateness: list[int]) -> None:
+    def __init__(self) -> None:
         self.robot = gpio_robot(opened=False, on_write=self._written)
-        self.lateness = lateness
         self.name = self.robot.name
         self._told: int | Sequence[tuple[Motor, int, int]] | None = None  # not yet written
+        self._times: list[int] = []  # of each call's first write
+        self._steps: list[int | Sequence[tuple[Motor, int, int]]] = []  # what it made
         if hasattr(self.robot, "step_batch"):  # not in the tree before batches
             self.step_batch = self._step_batch
             self.prepare_batch = self.robot.prepare_batch
@@ -105,12 +107,19 @@ class _Late:
         told = self._told
         if told is None:
             return
-        now = time.monotonic_ns()
+        self._times.append(time.monotonic_ns())
         self._told = None
-        if isinstance(told, int):
-            self.lateness.append(now - told)
-        else:
-            self.lateness.extend(now - due for _, _, due in told)
+        self._steps.append(told)
+
+    def lateness(self) -> list[int]:
+        """Each step's lateness (ns), in the order made."""
+        late: list[int] = []
+        for at, told in zip(self._times, self._steps, strict=True):
+            if isinstance(told, int):
+                late.append(at - told)
+            else:
+                late.extend(at - due for _, _, due in told)
+        return late
 
     def open(self) -> None:
         self.robot.open()
@@ -159,8 +168,8 @@ def _step_timer(driver: Any) -> StepTimer:
 
 
 def _lateness_round(ramped: bool, steps: int) -> list[int]:
-    lateness: list[int] = []
-    timer = _step_timer(_Late(lateness))
+    driver = _Late()
+    timer = _step_timer(driver)
     timer.open()
     clock = time.monotonic_ns
     t0 = clock() + 20_000_000
@@ -173,7 +182,7 @@ def _lateness_round(ramped: bool, steps: int) -> list[int]:
             pass
         timer.poll(clock())
     timer.close()
-    return lateness
+    return driver.lateness()
 
 
 def _percentile(values: Sequence[float], p: float) -> float:

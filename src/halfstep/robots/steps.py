@@ -4,8 +4,13 @@ How this works. ``execute`` queues each started run for its motor and
 shortens a queued run when it is cut. A heap holds each busy motor's next due
 step. ``poll(now)`` hands the driver the steps due by ``now``, in time order,
 at most ``STEPS_PER_POLL`` or ``POLL_BUDGET_NS`` of work at a time (the step
-process looks at its socket between calls). A run that has made all its
-steps ends with a ``RunDone``. Step times come from the run (``step_ns``),
+process looks at its socket between calls). A timer told the clock its
+polls' times come from (``clock_ns``: the registry passes the step
+process's) reads it again after each write and makes the steps that came
+due meanwhile in the same call, so a step due a few microseconds after
+another motor's does not wait for that one's bookkeeping and another
+wake-up (ramps leaving their common speed-up make many such steps). A run
+that has made all its steps ends with a ``RunDone``. Step times come from the run (``step_ns``),
 ramped or not: this module never computes one.
 
 Steps due together. A driver that can make several motors' steps in one
