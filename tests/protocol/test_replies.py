@@ -56,8 +56,10 @@ def test_parse_reply(reply: Reply, line: str) -> None:
 
 
 def test_counters_need_six_values() -> None:
-    with pytest.raises(ValueError, match="zip"):
+    with pytest.raises(ValueError, match="6 counters needed, got 5"):
         format_reply(Counters((0, 0, 0, 0, 0)))
+    with pytest.raises(ValueError, match="6 counters needed, got 7"):
+        format_reply(Counters((0, 0, 0, 0, 0, 0, 0)))
 
 
 NOT_REPLIES: list[tuple[str, str]] = [

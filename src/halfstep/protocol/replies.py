@@ -50,12 +50,20 @@ _STATUS = re.compile(r"OK( [a-z0-9_.]{1,40}=[!-~]{1,80}){1,200}")
 _COUNTERS = re.compile(rf"OK 0:{_N} 1:{_N} 2:{_N} 3:{_N} 4:{_N} 5:{_N}")
 
 
+# ``I!!``'s reply, one ``%s`` a motor: an answer to every pipelined ``I!!``,
+# so it is formatted in one step, not a pair at a time (docs/performance.md).
+_COUNTERS_FORMAT = "OK " + " ".join(f"{m.value}:%s" for m in MOTORS)
+
+
 def format_reply(reply: Reply) -> str:
     """The reply line, without its newline."""
+    if isinstance(reply, Counters):
+        values = reply.values
+        if len(values) != len(MOTORS):
+            raise ValueError(f"{len(MOTORS)} counters needed, got {len(values)}")
+        return _COUNTERS_FORMAT % tuple(values)
     if isinstance(reply, Ok):
         return "OK"
-    if isinstance(reply, Counters):
-        return "OK " + " ".join(f"{m.value}:{n}" for m, n in zip(MOTORS, reply.values, strict=True))
     if isinstance(reply, Status):
         return "OK " + " ".join(f"{key}={value}" for key, value in reply.fields)
     return f"ERR {reply.message}"
