@@ -10,6 +10,8 @@ import logging
 from dataclasses import dataclass, field
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from halfstep.logs import Summary
 from halfstep.protocol.lines import Overlong
@@ -26,6 +28,7 @@ from halfstep.server.conversation import (
     Step,
     Wait,
     Write,
+    over_cap,
 )
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
@@ -409,3 +412,125 @@ def test_a_busy_clients_replies_are_held_until_a_turns_worth_is_ready() -> None:
     steps = run(conversation)
     assert isinstance(steps[-1], Wait)
     assert not conversation.holds(2), "waiting for a reply: the ones before it go now"
+
+
+# -- answer_turn: a transport's turn in one call ------------------------------------
+
+
+def reference_turn(
+    conversation: Conversation[Later],
+    new: bool,
+    *,
+    replies: list[str],
+    unread: int,
+    framing: int,
+    eager: bool,
+    limit: int,
+) -> tuple[Step[Later], int]:
+    """A turn as the TCP and ``/ws`` transports ran it before ``answer_turn``."""
+    conversation.begin_turn(1 if new else 0)
+    while True:
+        step = conversation.next_step(unread)
+        if not isinstance(step, Write):
+            return step, unread
+        replies.append(step.text)
+        unread += len(step.text) + framing
+        if eager and unread > limit:
+            return Drop(f"more than {limit} bytes of replies left unread"), unread
+        if step.last:
+            return Pause.IDLE, unread
+
+
+LINES = [b"I!!", b"C!!", b"X1", b"R!!", b"STATUS", b"C!W!0,N,S,0,1"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    lines=st.lists(st.sampled_from(LINES), max_size=40),
+    line_ns=st.sampled_from([0, 7_000, 30_000]),
+    limit=st.integers(20, 400),
+    unread=st.integers(0, 100),
+    framing=st.sampled_from([0, 1]),
+    eager=st.booleans(),
+    news=st.lists(st.booleans(), min_size=6, max_size=6),
+)
+def test_answer_turn_is_the_transports_loop_of_next_step(
+    *,
+    lines: list[bytes],
+    line_ns: int,
+    limit: int,
+    unread: int,
+    framing: int,
+    eager: bool,
+    news: list[bool],
+) -> None:
+    ours, our_backend, our_clock = make(line_ns=line_ns, max_output_bytes=limit)
+    theirs, their_backend, their_clock = make(line_ns=line_ns, max_output_bytes=limit)
+    ours.feed_all(lines)
+    theirs.feed_all(lines)
+    our_unread = their_unread = unread
+    for new in news:  # turns, each after the others ran (and the clock moved on)
+        our_replies: list[str] = []
+        their_replies: list[str] = []
+        step, our_unread = ours.answer_turn(
+            new, our_replies, our_unread, framing=framing, eager=eager
+        )
+        expected, their_unread = reference_turn(
+            theirs,
+            new,
+            replies=their_replies,
+            unread=their_unread,
+            framing=framing,
+            eager=eager,
+            limit=limit,
+        )
+        assert (step, our_replies, our_unread) == (expected, their_replies, their_unread)
+        assert our_backend.log == their_backend.log
+        if isinstance(step, Drop):
+            return
+        if isinstance(step, Wait):
+            ours.answered(OK)
+            theirs.answered(OK)
+        our_clock.now_ns += 200_000
+        their_clock.now_ns += 200_000
+
+
+def test_answer_turn_appends_each_reply_and_says_how_the_turn_ended() -> None:
+    conversation, backend, _ = make()
+    conversation.feed_all([b"I!!", b"X1", b"C!!", b"R!!", b"I!!"])
+    replies = ["before"]
+    accepted: list[Command | None] = []
+    step, unread = conversation.answer_turn(False, replies, 10, framing=1, accepted=accepted)
+    assert isinstance(step, Wait) and step.pending == Later(b"R!!")
+    assert replies[:2] == ["before", ZEROS] and replies[3:] == ["OK"]
+    assert replies[2].startswith("ERR column 1: motor must be one of")
+    assert unread == 10 + len(ZEROS) + 1 + len(replies[2]) + 1 + len("OK") + 1
+    assert accepted == [parse("I!!"), parse("C!!")], "the ERR's command is not accepted"
+    assert backend.log == ["I!!", "X1", "C!!", "R!!", "flush"]
+    conversation.answered(OK)
+    step, unread = conversation.answer_turn(True, replies, 0, accepted=accepted)
+    assert step is Pause.IDLE and replies[-2:] == ["OK", ZEROS]
+    assert unread == len("OK") + len(ZEROS)
+    assert accepted[2:] == [parse("R!!"), parse("I!!")]
+
+
+def test_answer_turn_past_the_cap_drops_at_once_if_eager_else_before_the_next_line() -> None:
+    eager, eager_backend, _ = make(max_output_bytes=30)
+    eager.feed_all([b"I!!", b"I!!", b"I!!"])
+    step, unread = eager.answer_turn(False, [], 0, eager=True)
+    assert step == Drop("more than 30 bytes of replies left unread")
+    assert unread == 2 * len(ZEROS)
+    assert eager_backend.log == ["I!!", "I!!"], "not flushed yet: the transport stops it"
+    lazy, lazy_backend, _ = make(max_output_bytes=30)
+    lazy.feed_all([b"I!!", b"I!!", b"I!!"])
+    step, unread = lazy.answer_turn(False, [], 0)
+    assert step == Drop("more than 30 bytes of replies left unread")
+    assert lazy_backend.log == ["I!!", "I!!", "flush"], "the third line is never entered"
+    # The last reply of what was fed is checked at the next turn, with the
+    # transport's figure then (the client may have read meanwhile).
+    for read, ended in ((True, Pause.IDLE), (False, Drop(over_cap(30)))):
+        last, _, _ = make(max_output_bytes=30)
+        last.feed_all([b"I!!", b"I!!"])
+        assert last.answer_turn(False, [], 0) == (Pause.IDLE, 2 * len(ZEROS))
+        last.feed(b"I!!")
+        assert last.answer_turn(False, [], 0 if read else 2 * len(ZEROS))[0] == ended

@@ -13,6 +13,9 @@ import logging
 
 import pytest
 
+from halfstep.logs import Summary
+from halfstep.protocol.replies import OK, Counters, Error, Reply
+from halfstep.server.conversation import Conversation, Drop, Pause
 from halfstep.server.security import HostNames, is_loopback_host
 from halfstep.web import ws as ws_module
 from halfstep.web.ws import Access, _Client, origin_refusal
@@ -189,13 +192,37 @@ def make_client() -> tuple[_Client, StuckSocket, FakeRequest]:
     return _Client(socket, request, ACCESS, deadman=False), socket, request  # type: ignore[arg-type]
 
 
+class NoBackend:
+    """Nothing reaches it: every line comes with its reply (``Conversation.feed``)."""
+
+    def enter(self, line: object) -> tuple[None, Reply]:
+        raise AssertionError(f"{line!r} reached the backend")
+
+    def flush(self) -> None:
+        pass
+
+
+def answer(client: _Client, *replies: Reply, limit: int = ACCESS.max_output_bytes) -> object:
+    """One turn of a conversation whose lines come with ``replies``; how it ended."""
+    conversation: Conversation[asyncio.Future[Reply]] = Conversation(
+        NoBackend(), "test", Summary(logging.getLogger("test"), "rejected"), max_output_bytes=limit
+    )
+    for reply in replies:
+        conversation.feed(b"-", reply)
+    step, _accepted = client.answer(conversation, False)
+    return step
+
+
+COUNTERS = Counters((0, 0, 0, 0, 0, 0))  # "OK 0:0 1:0 2:0 3:0 4:0 5:0": 26 bytes
+
+
 def test_a_client_that_leaves_replies_unread_is_dropped(caplog: pytest.LogCaptureFixture) -> None:
     async def test() -> None:
         client, _socket, request = make_client()
         writer = asyncio.create_task(client.write())
         with caplog.at_level(logging.WARNING, "halfstep.web.ws"):
             for _ in range(20):
-                client.send_reply("OK 0:0 1:0 2:0 3:0 4:0 5:0")
+                answer(client, COUNTERS)
                 await asyncio.sleep(0)
         assert client.dropped and request.transport.aborted
         assert "more than 100 bytes of replies left unread" in caplog.text
@@ -205,6 +232,16 @@ def test_a_client_that_leaves_replies_unread_is_dropped(caplog: pytest.LogCaptur
     asyncio.run(test())
 
 
+def test_the_cap_counts_the_replies_queued_and_the_sockets_buffer() -> None:
+    client, _socket, request = make_client()  # max_output_bytes=100
+    request.transport.buffered = 50
+    assert answer(client, COUNTERS) is Pause.IDLE, "76 bytes unread"
+    assert client.unread_bytes == 76 and not client.dropped
+    # The next reply takes it to 102: dropped at once, before any later line.
+    assert answer(client, COUNTERS, OK) == Drop("more than 100 bytes of replies left unread")
+    assert client.dropped and request.transport.aborted
+
+
 def test_the_replies_queued_meanwhile_leave_in_one_write() -> None:
     # The scheduler's round ends with write_replies: every reply its turns
     # queued, as frames in one write.
@@ -212,14 +249,14 @@ def test_the_replies_queued_meanwhile_leave_in_one_write() -> None:
     request = FakeRequest(socket.sent)
     access = dataclasses.replace(ACCESS, max_output_bytes=1 << 20)
     client = _Client(socket, request, access, deadman=False)  # type: ignore[arg-type]
-    long = "ERR " + "x" * 200  # a frame with a 16-bit length
-    for text in ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]:
-        client.send_reply(text)
+    long = "x" * 200  # a frame with a 16-bit length
+    limit = access.max_output_bytes
+    assert answer(client, OK, Error(long), COUNTERS, limit=limit) is Pause.IDLE
     assert socket.sent == [], "queued until the round ends"
     assert client.write_replies()
-    assert socket.sent == ["OK", long, "OK 0:0 1:0 2:0 3:0 4:0 5:0"]
+    assert socket.sent == ["OK", f"ERR {long}", "OK 0:0 1:0 2:0 3:0 4:0 5:0"]
     assert request.transport.writes == 1
-    client.send_reply("OK")
+    answer(client, OK, limit=limit)
     assert client.write_replies()
     assert socket.sent[-1] == "OK" and request.transport.writes == 2
     assert client.write_replies() and request.transport.writes == 2, "nothing queued: no write"
@@ -247,7 +284,7 @@ def test_statuses_never_queue_a_slow_client_gets_the_newest() -> None:
         writer = asyncio.create_task(client.write())
         client.send_status("status 0")
         await asyncio.sleep(0.01)  # the writer is stuck sending status 0
-        client.send_reply("OK")
+        answer(client, OK)
         for k in range(1, 1000):
             client.send_status(f"status {k}")
         socket.release.set()

@@ -19,6 +19,10 @@ stop, and does it:
 - ``Drop``: the client left more than ``max_output_bytes`` of replies
   unread: drop it, saying why.
 
+The TCP connections and the ``/ws`` sockets ask through ``answer_turn``: one
+of the scheduler's turns, every reply's text added to the transport's list
+of replies not written yet, and the step that ended it (never a ``Write``).
+
 Invariants:
 - a turn handles at most ``lines_per_turn`` lines and ends once it has
   taken ``turn_ns`` (the injected clock): a busy client's share of the
@@ -41,7 +45,7 @@ import logging
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Generic, Protocol, TypeVar
+from typing import Generic, Protocol, TypeAlias, TypeVar
 
 from halfstep.logs import Summary, host_of, secret, shown
 from halfstep.protocol.lines import Overlong
@@ -129,6 +133,14 @@ class Pause(enum.Enum):
 
 
 Step = Write | Wait[P] | Drop | Pause
+# How a turn ended (``answer_turn``): any step but a ``Write``.
+Ended: TypeAlias = Wait[P] | Drop | Pause
+
+
+class Replies(Protocol):
+    """Where a transport keeps the replies it has not written yet (a list, a deque)."""
+
+    def append(self, text: str, /) -> None: ...
 
 
 EMPTY_MESSAGE = Error("empty message: send one command per message")
@@ -237,6 +249,43 @@ class Conversation(Generic[P]):
         self._waiting = None
         self._answer = (line, command, reply)
         self._fresh = True
+
+    def answer_turn(
+        self,
+        new: bool,
+        replies: Replies,
+        unread_bytes: int,
+        *,
+        framing: int = 0,
+        eager: bool = False,
+        accepted: list[Command | None] | None = None,
+    ) -> tuple[Ended[P], int]:
+        """One of the scheduler's turns (``new``: of one line, ``begin_turn``):
+        each reply's text appended to ``replies``, until a step that is not a
+        ``Write``, which is returned with the client's unread bytes then.
+
+        ``unread_bytes``: the client's replies unread as the turn begins (the
+        transport's buffer and the replies it has not written yet); each
+        reply adds its text's length and ``framing`` (TCP: its newline).
+        ``eager``: a reply that takes them past ``max_output_bytes`` ends the
+        turn with ``Drop`` at once, the backend not flushed yet (``/ws``),
+        where ``next_step`` says so before the client's next line. The
+        command of each reply that is not an ``ERR`` goes to ``accepted``.
+        """
+        self.begin_turn(1 if new else 0)
+        next_step, append, limit = self.next_step, replies.append, self._limit
+        while True:
+            step = next_step(unread_bytes)
+            if not isinstance(step, Write):
+                return step, unread_bytes
+            if accepted is not None and not isinstance(step.reply, Error):
+                accepted.append(step.command)
+            append(step.text)
+            unread_bytes += len(step.text) + framing
+            if eager and unread_bytes > limit:
+                return Drop(over_cap(limit)), unread_bytes
+            if step.last:
+                return Pause.IDLE, unread_bytes
 
     def next_step(self, unread_bytes: int = 0) -> Step[P]:
         """What to do now; ``unread_bytes``: replies written but not read yet."""

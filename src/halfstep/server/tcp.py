@@ -44,7 +44,7 @@ from halfstep.server.admission import (
     peer_name,
 )
 from halfstep.server.auth import Authenticator, is_loopback_peer
-from halfstep.server.conversation import Conversation, Drop, Pause, Seats, Wait, Write
+from halfstep.server.conversation import Conversation, Drop, Pause, Seats, Wait
 from halfstep.server.gate import AuthGate
 from halfstep.server.scheduler import Scheduler
 
@@ -234,23 +234,14 @@ class _Connection(asyncio.Protocol):
         transport, conversation = self._transport, self._conversation
         if transport is None or conversation is None or self._closed or conversation.waiting:
             return False
-        conversation.begin_turn(1 if new else 0)
         # One write a round: the replies not written yet count as unread.
-        replies = self._replies
-        buffered = transport.get_write_buffer_size()
-        while True:
-            step = conversation.next_step(buffered + self._unwritten)
-            if not isinstance(step, Write):
-                break
-            replies.append(step.text)
-            self._unwritten += len(step.text) + 1
-            if step.last:
-                step = Pause.IDLE
-                break
+        unread = transport.get_write_buffer_size() + self._unwritten
+        step, after = conversation.answer_turn(new, self._replies, unread, framing=1)
+        self._unwritten += after - unread
         if isinstance(step, Drop):
             log.warning("%s: dropped: %s", self.peer, step.why)
             self._closed = True
-            replies.clear()
+            self._replies.clear()
             transport.abort()
         elif isinstance(step, Wait):
             transport.pause_reading()

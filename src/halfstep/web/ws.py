@@ -52,19 +52,18 @@ from halfstep.protocol.model import (
     SpecialKind,
     Unit,
 )
-from halfstep.protocol.replies import Error, Reply, format_reply
+from halfstep.protocol.replies import Reply, format_reply
 from halfstep.server.admission import peer_name
 from halfstep.server.auth import Authenticator, Presence, TokenStore
 from halfstep.server.conversation import (
     LINES_PER_TURN,
     Conversation,
     Drop,
+    Ended,
     Pause,
     Seats,
     Wait,
-    Write,
     message_line,
-    over_cap,
 )
 from halfstep.server.httpwatch import Watched
 from halfstep.server.scheduler import Scheduler
@@ -135,7 +134,6 @@ class _Client:
         self.unlimited: dict[Motor, Instruction] = {}
         self.peer = _peer_name(request)
         self._request = request
-        self._limit = access.max_output_bytes
         self._replies: collections.deque[str] = collections.deque()
         self._reply_bytes = 0
         self._status: str | None = None
@@ -156,15 +154,22 @@ class _Client:
         buffered = transport.get_write_buffer_size() if transport is not None else 0
         return self._reply_bytes + buffered
 
-    def send_reply(self, text: str) -> int:
-        """Queue a reply; it leaves with the round's others (``write_replies``).
-        Returns ``unread_bytes`` with it (past the cap the client is dropped)."""
-        self._replies.append(text)
-        self._reply_bytes += len(text)
+    def answer(
+        self, conversation: Conversation[asyncio.Future[Reply]], new: bool
+    ) -> tuple[Ended[asyncio.Future[Reply]], list[Command | None]]:
+        """A turn of ``conversation``, its replies queued to leave with the
+        round's others (``write_replies``); and the commands it accepted.
+        Past the cap (``unread_bytes``) the client is dropped."""
+        accepted: list[Command | None] = []
+        # Measured once a turn: nothing else writes to the socket meanwhile.
         unread = self.unread_bytes
-        if unread > self._limit:
-            self.drop(over_cap(self._limit))
-        return unread
+        step, after = conversation.answer_turn(
+            new, self._replies, unread, eager=True, accepted=accepted
+        )
+        self._reply_bytes += after - unread
+        if isinstance(step, Drop):
+            self.drop(step.why)
+        return step, accepted
 
     def send_status(self, text: str) -> None:
         self._status = text
@@ -290,26 +295,14 @@ class _Talk:
         if client.dropped:
             self._gone()
             return False
-        conversation.begin_turn(1 if new else 0)
-        accepted = False
-        # Measured once a reply (send_reply's), not twice: nothing else
-        # writes to the socket during a turn.
-        unread = client.unread_bytes
-        while True:
-            step = conversation.next_step(unread)
-            if not isinstance(step, Write):
-                break
-            if not isinstance(step.reply, Error):
-                accepted = True
-                if client.deadman and step.command is not None:
-                    _track(client, step.command)
-            unread = client.send_reply(step.text)
-            if client.dropped:  # over its cap
-                self._gone()
-                return False
-            if step.last:
-                step = Pause.IDLE
-                break
+        step, accepted = client.answer(conversation, new)
+        if client.deadman:
+            for command in accepted:
+                if command is not None:
+                    _track(client, command)
+        if client.dropped:  # over its cap
+            self._gone()
+            return False
         if accepted:
             self._stream.poke()  # its effect shows at once
         if conversation.queued <= _READ_AHEAD_MESSAGES // 2:
@@ -319,9 +312,6 @@ class _Talk:
             # during a catch-up once the engine has caught up; the messages
             # after it wait, as on TCP.
             step.pending.add_done_callback(self._answered)
-        elif isinstance(step, Drop):
-            client.drop(step.why)
-            self._gone()
         elif step is Pause.IDLE:
             self._idle.set()
         return step is Pause.YIELD
