@@ -8,6 +8,11 @@
   the 100 replies, and again (``bench._load websockets``); the lone TCP
   probe's round trip.
 
+Under each load, the CPU time serve's own process (its event loop: the
+step process apart) took a line answered: the share of a CPU it used over
+the probe's window, over the load's lines a second. On a shared machine
+the lines a second follow the CPU serve gets; this follows the code.
+
 Six motors step all along. The probe is ``harness.probe`` (one ``I!!`` at a
 time, 1 ms apart).
 
@@ -21,6 +26,7 @@ from typing import Any
 
 from bench.realtime.harness import (
     HOST,
+    CpuWatch,
     Figure,
     Load,
     Server,
@@ -60,7 +66,9 @@ def body(quick: bool) -> Any:
         )
         flood.wait_ready()
         time.sleep(SETTLE_S)
+        cpu = CpuWatch(server.process.pid)
         out["pipelined"] = probe(server.port, seconds)
+        out["pipelined_cpu"] = cpu.share()
         out["pipelined_load"] = flood.stop()
         sockets = Load(
             design,
@@ -76,7 +84,9 @@ def body(quick: bool) -> Any:
         sockets.wait_ready(timeout_s=120)
         out["websockets_ready"] = time.monotonic()
         time.sleep(SETTLE_S)
+        cpu = CpuWatch(server.process.pid)
         out["websockets"] = probe(server.port, seconds)
+        out["websockets_cpu"] = cpu.share()
         out["websockets_load"] = sockets.stop()
         return out
 
@@ -87,6 +97,7 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     rtt: dict[tuple[str, str], Stats] = {}
     late: dict[str, Stats] = {}
     rate: dict[tuple[str, str], float] = {}
+    cpu: dict[tuple[str, str], float] = {}  # us of CPU a line answered, rounds averaged
     print("  lone client's round trip, ms, every round pooled; load: lines/s answered, each round")
     print(HEAD)
     names = {
@@ -103,6 +114,11 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
             rate[key, kind] = sum(rates) / len(rates)
             errors = sum(p.errors for p in probes)
             shown = ", ".join(f"{r:,.0f}" for r in rates)
+            shares = [s.raw.get(f"{kind}_cpu") for s in done]
+            costs = [(x, x / r * 1e6) for x, r in zip(shares, rates, strict=True) if x and r]
+            if costs:
+                cpu[key, kind] = sum(cost for _, cost in costs) / len(costs)
+                shown += "; CPU " + ", ".join(f"{x:.0%} {cost:.1f} us/line" for x, cost in costs)
             print(
                 _row(label, stats, f"load {shown}" + (f"; probe errors {errors}" if errors else ""))
             )
@@ -125,6 +141,18 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
             else f"{new_rate:,.0f}" + ("" if ratio is None else f" ({ratio:.1f}x)"),
             f">= {TARGET_THROUGHPUT_RATIO:g}x the baseline",
             None if ratio is None else ratio >= TARGET_THROUGHPUT_RATIO,
+        )
+    )
+    base_cpu, new_cpu = cpu.get(("base", "pipelined")), cpu.get(("new", "pipelined"))
+    figures.append(
+        Figure(
+            f"serve CPU us/line, {PIPELINE_CLIENTS} pipelining",
+            "-" if base_cpu is None else f"{base_cpu:.1f}",
+            "-"
+            if new_cpu is None
+            else f"{new_cpu:.1f}" + ("" if base_cpu is None else f" ({base_cpu / new_cpu:.1f}x)"),
+            "(no target: lines a second follow it)",
+            None,
         )
     )
     for kind, name in (

@@ -445,6 +445,32 @@ def verdict(ok: bool | None) -> str:
     return "met" if ok else "NOT MET"
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """The CPU time (user and system) process ``pid`` has used so far, its
+    threads included, its children not; ``None`` without Linux's ``/proc``."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class CpuWatch:
+    """The share of a CPU a process used from now to ``share()`` (``None``: unknown)."""
+
+    def __init__(self, pid: int) -> None:
+        self._pid = pid
+        self._start = cpu_seconds(pid)
+        self._at = time.monotonic()
+
+    def share(self) -> float | None:
+        now = cpu_seconds(self._pid)
+        seconds = time.monotonic() - self._at
+        if now is None or self._start is None or seconds <= 0:
+            return None
+        return (now - self._start) / seconds
+
+
 def load_average() -> str:
     return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 

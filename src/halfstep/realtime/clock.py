@@ -100,7 +100,8 @@ class StepClock:
         except Exception as error:
             self._halt(error)
             return None, Error(f"internal error ({type(error).__name__}); every motor was stopped")
-        answer = self._answer(outcome)
+        # The usual answer, at once, without a call (every pipelined I!! comes here).
+        answer = self._answer(outcome) if isinstance(outcome, Held | Waiting) else outcome.reply
         self._settle()
         return outcome.command, answer
 

@@ -344,13 +344,12 @@ class Conversation(Generic[P]):
                 shown(line, overlong=self._overlong),
                 "(the reason is not logged either)" if secret(line) else reply.message,
             )
+            command = None  # a rejected line's command is not the client's
         self._wrote = True
         if self._lines:
-            return Write(format_reply(reply), reply, None if isinstance(reply, Error) else command)
+            return Write(format_reply(reply), reply, command)
         self._flush()
-        return Write(
-            format_reply(reply), reply, None if isinstance(reply, Error) else command, True
-        )
+        return Write(format_reply(reply), reply, command, True)
 
 
 class Seats(Generic[C]):
