@@ -20,11 +20,13 @@ load is on 127.0.0.1 and bounded in clients and time.
     .venv/bin/python -m bench.realtime              # about 6.5 minutes
     .venv/bin/python -m bench.realtime --quick      # about 80 s
     .venv/bin/python -m bench.realtime --only fairness --design new
+    .venv/bin/python -m bench.realtime --only fairness --beside 34ac3e1   # a change's before, too
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import re
 import tempfile
@@ -45,6 +47,7 @@ from bench.realtime.harness import (
     load_average,
     new_design,
     run_session,
+    tree_at,
 )
 
 MODULES = ("latency", "fairness", "cancel", "counters")
@@ -71,6 +74,12 @@ def main(argv: Sequence[str] | None = None, modules: Sequence[str] = MODULES) ->
         metavar="TOML",
         help="a configuration file for both designs' serve (e.g. [timing] spin_us)",
     )
+    parser.add_argument(
+        "--beside",
+        metavar="COMMIT",
+        help="also a commit of this tree (after the rework), in each round between the "
+        "two: its rows in the tables, not in the summary (a change's before and after)",
+    )
     args = parser.parse_args(argv)
     serve_args = ["--config", str(Path(args.config).resolve())] if args.config else []
     chosen = [importlib.import_module(f"bench.realtime.{name}") for name in args.only or modules]
@@ -82,11 +91,16 @@ def main(argv: Sequence[str] | None = None, modules: Sequence[str] = MODULES) ->
         f"  {rounds} round(s); each: one fresh server per design running "
         + ", ".join(m.__name__.rsplit(".", 1)[1] for m in chosen)
     )
-    sessions: dict[str, list[Session]] = {"base": [], "new": []}
-    with tempfile.TemporaryDirectory(prefix="halfstep-bench-") as temp, baseline_tree() as base:
-        designs = [d for d in (base, new_design()) if d is not None]
+    sessions: dict[str, list[Session]] = {"base": [], "beside": [], "new": []}
+    with contextlib.ExitStack() as stack:
+        temp = stack.enter_context(tempfile.TemporaryDirectory(prefix="halfstep-bench-"))
+        base = stack.enter_context(baseline_tree())
+        beside = None
+        if args.beside:
+            beside = stack.enter_context(tree_at(args.beside, "beside", f"at {args.beside}"))
+        designs = [d for d in (base, beside, new_design()) if d is not None]
         if args.design != "both":
-            designs = [d for d in designs if d.key == args.design]
+            designs = [d for d in designs if d.key in (args.design, "beside")]
         for round_ in range(rounds):
             for design in designs:
                 bodies = {m.__name__: m.body(args.quick) for m in chosen}

@@ -72,7 +72,7 @@ def dies_with_us(command: list[str]) -> list[str]:
 
 @dataclass(frozen=True, slots=True)
 class Design:
-    key: str  # "base" or "new"
+    key: str  # "base", "new", or "beside" (a commit of this tree: --beside)
     label: str
     src: Path
 
@@ -84,36 +84,44 @@ def new_design() -> Design:
 @contextlib.contextmanager
 def baseline_tree() -> Iterator[Design | None]:
     """The baseline's worktree for the length of the block, or ``None`` (said why)."""
+    with tree_at(BASELINE_COMMIT, "base", f"baseline ({BASELINE_COMMIT})") as design:
+        yield design
+
+
+@contextlib.contextmanager
+def tree_at(commit: str, key: str, label: str) -> Iterator[Design | None]:
+    """``commit`` checked out in a temporary worktree for the length of the
+    block, as the design ``key``; or ``None`` (said why)."""
     git = shutil.which("git")
     if git is None:
-        print(f"  baseline skipped: git is not installed (needs commit {BASELINE_COMMIT})")
+        print(f"  {label} skipped: git is not installed (needs commit {commit})")
         yield None
         return
     found = subprocess.run(
-        [git, "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{BASELINE_COMMIT}^{{commit}}"],
+        [git, "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{commit}^{{commit}}"],
         check=False,
         capture_output=True,
         text=True,
     )
     if found.returncode != 0:
-        print(f"  baseline skipped: commit {BASELINE_COMMIT} is not in this repository")
+        print(f"  {label} skipped: commit {commit} is not in this repository")
         yield None
         return
-    where = Path(tempfile.mkdtemp(prefix="halfstep-baseline-"))
+    where = Path(tempfile.mkdtemp(prefix=f"halfstep-{key}-"))
     tree = where / "tree"
     added = subprocess.run(
-        [git, "-C", str(ROOT), "worktree", "add", "--detach", str(tree), BASELINE_COMMIT],
+        [git, "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit],
         check=False,
         capture_output=True,
         text=True,
     )
     if added.returncode != 0:
-        print(f"  baseline skipped: git worktree add failed: {added.stderr.strip()}")
+        print(f"  {label} skipped: git worktree add failed: {added.stderr.strip()}")
         shutil.rmtree(where, ignore_errors=True)
         yield None
         return
     try:
-        yield Design("base", f"baseline ({BASELINE_COMMIT})", tree / "src")
+        yield Design(key, label, tree / "src")
     finally:
         subprocess.run(
             [git, "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
