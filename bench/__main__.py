@@ -23,6 +23,7 @@ MODULES = (
     "bench.limits",  # soft limits: the check per line
     "bench.gpio",
     "bench.realtime",
+    "bench.serve_path",  # the TCP serve path in process: CPU a pipelined I!!
     "bench.play",
     "bench.mqtt",  # Debian's mosquitto (make mosquitto); skipped without it
     "bench.klipper",  # opt-in rows: HALFSTEP_KLIPPER_MCU names a klipper.elf
