@@ -267,10 +267,11 @@ class Conversation(Generic[P]):
         ``unread_bytes``: the client's replies unread as the turn begins (the
         transport's buffer and the replies it has not written yet); each
         reply adds its text's length and ``framing`` (TCP: its newline).
-        ``eager``: a reply that takes them past ``max_output_bytes`` ends the
-        turn with ``Drop`` at once, the backend not flushed yet (``/ws``),
-        where ``next_step`` says so before the client's next line. The
-        command of each reply that is not an ``ERR`` goes to ``accepted``.
+        ``eager`` (``/ws``): a reply that takes them past ``max_output_bytes``
+        ends the turn with ``Drop`` at once, the backend not flushed yet (the
+        transport stops the conversation); without it (TCP) ``next_step``
+        says so before the client's next line. The command of each reply
+        that is not an ``ERR`` goes to ``accepted``.
         """
         self.begin_turn(1 if new else 0)
         next_step, append, limit = self.next_step, replies.append, self._limit
