@@ -72,7 +72,7 @@ def dies_with_us(command: list[str]) -> list[str]:
 
 @dataclass(frozen=True, slots=True)
 class Design:
-    key: str  # "base" or "new"
+    key: str  # "base", "new", or "beside" (a commit of this tree: --beside)
     label: str
     src: Path
 
@@ -84,36 +84,44 @@ def new_design() -> Design:
 @contextlib.contextmanager
 def baseline_tree() -> Iterator[Design | None]:
     """The baseline's worktree for the length of the block, or ``None`` (said why)."""
+    with tree_at(BASELINE_COMMIT, "base", f"baseline ({BASELINE_COMMIT})") as design:
+        yield design
+
+
+@contextlib.contextmanager
+def tree_at(commit: str, key: str, label: str) -> Iterator[Design | None]:
+    """``commit`` checked out in a temporary worktree for the length of the
+    block, as the design ``key``; or ``None`` (said why)."""
     git = shutil.which("git")
     if git is None:
-        print(f"  baseline skipped: git is not installed (needs commit {BASELINE_COMMIT})")
+        print(f"  {label} skipped: git is not installed (needs commit {commit})")
         yield None
         return
     found = subprocess.run(
-        [git, "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{BASELINE_COMMIT}^{{commit}}"],
+        [git, "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{commit}^{{commit}}"],
         check=False,
         capture_output=True,
         text=True,
     )
     if found.returncode != 0:
-        print(f"  baseline skipped: commit {BASELINE_COMMIT} is not in this repository")
+        print(f"  {label} skipped: commit {commit} is not in this repository")
         yield None
         return
-    where = Path(tempfile.mkdtemp(prefix="halfstep-baseline-"))
+    where = Path(tempfile.mkdtemp(prefix=f"halfstep-{key}-"))
     tree = where / "tree"
     added = subprocess.run(
-        [git, "-C", str(ROOT), "worktree", "add", "--detach", str(tree), BASELINE_COMMIT],
+        [git, "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit],
         check=False,
         capture_output=True,
         text=True,
     )
     if added.returncode != 0:
-        print(f"  baseline skipped: git worktree add failed: {added.stderr.strip()}")
+        print(f"  {label} skipped: git worktree add failed: {added.stderr.strip()}")
         shutil.rmtree(where, ignore_errors=True)
         yield None
         return
     try:
-        yield Design("base", f"baseline ({BASELINE_COMMIT})", tree / "src")
+        yield Design(key, label, tree / "src")
     finally:
         subprocess.run(
             [git, "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
@@ -443,6 +451,32 @@ def verdict(ok: bool | None) -> str:
     if ok is None:
         return "n/a"
     return "met" if ok else "NOT MET"
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """The CPU time (user and system) process ``pid`` has used so far, its
+    threads included, its children not; ``None`` without Linux's ``/proc``."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class CpuWatch:
+    """The share of a CPU a process used from now to ``share()`` (``None``: unknown)."""
+
+    def __init__(self, pid: int) -> None:
+        self._pid = pid
+        self._start = cpu_seconds(pid)
+        self._at = time.monotonic()
+
+    def share(self) -> float | None:
+        now = cpu_seconds(self._pid)
+        seconds = time.monotonic() - self._at
+        if now is None or self._start is None or seconds <= 0:
+            return None
+        return (now - self._start) / seconds
 
 
 def load_average() -> str:
