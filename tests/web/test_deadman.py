@@ -88,3 +88,66 @@ def test_a_failing_dead_mans_check_still_stops_the_motor_and_cleans_up(
         r.levelno == logging.CRITICAL and "dead man's switch" in r.getMessage()
         for r in caplog.records
     )
+
+
+class _FailsMidTurn:
+    """The step clock, but the first line's reply waits for ``answer()`` and
+    ``I!!`` raises (a bug): the turn that writes the one fails on the other."""
+
+    def __init__(self, step_clock: StepClock) -> None:
+        self._step_clock = step_clock
+        self._held: tuple[asyncio.Future[Reply], Reply] | None = None
+
+    def submit(self, line: bytes | str | Overlong) -> Reply | asyncio.Future[Reply]:
+        return self._step_clock.submit(line)
+
+    def enter(
+        self, line: bytes | str | Overlong
+    ) -> tuple[Command | None, Reply | asyncio.Future[Reply]]:
+        if line == b"I!!":
+            raise RuntimeError("a bug in a turn")
+        command, reply = self._step_clock.enter(line)
+        if self._held is None and not isinstance(reply, asyncio.Future):
+            held: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+            self._held = (held, reply)
+            return command, held
+        return command, reply
+
+    def answer(self) -> None:
+        assert self._held is not None, "no line held"
+        held, reply = self._held
+        held.set_result(reply)
+
+    def flush(self) -> None:
+        self._step_clock.flush()
+
+    def call(self, function: Callable[[Session, int], T]) -> T:
+        return self._step_clock.call(function)
+
+
+def test_a_turn_that_fails_after_an_endless_move_still_stops_it(step_clock: StepClock) -> None:
+    # The move's reply and the failing I!! come in one turn: the move was
+    # accepted before the turn raised, so the drop stops the motor.
+    from aiohttp.test_utils import TestClient, TestServer
+
+    backend = _FailsMidTurn(step_clock)
+
+    async def test() -> None:
+        started(step_clock)
+        app = make_app(backend, DEFAULT_ARM, HttpSettings(), ServerSettings())
+        async with (
+            TestClient(TestServer(app, host="127.0.0.1")) as client,
+            client.ws_connect("/ws?status=0&deadman=1") as ws,
+        ):
+            await ws.send_str("M!D!0,R,U,0,1")
+            await ws.send_str("I!!")  # read while the move's reply waits
+            await asyncio.sleep(0.5)
+            assert _turning(step_clock, 0)
+            backend.answer()
+            for _ in range(500):
+                if not _turning(step_clock, 0):
+                    break
+                await asyncio.sleep(0.01)
+            assert not _turning(step_clock, 0), "the dead man's switch let the motor turn"
+
+    run(test)

@@ -158,14 +158,22 @@ class _Client:
         self, conversation: Conversation[asyncio.Future[Reply]], new: bool
     ) -> tuple[Ended[asyncio.Future[Reply]], list[Command | None]]:
         """A turn of ``conversation``, its replies queued to leave with the
-        round's others (``write_replies``); and the commands it accepted.
+        round's others (``write_replies``); and the commands it accepted,
+        each tracked for the dead man's switch (``_track``), even by a turn
+        that raises midway: its drop then stops what they left turning.
         Past the cap (``unread_bytes``) the client is dropped."""
         accepted: list[Command | None] = []
         # Measured once a turn: nothing else writes to the socket meanwhile.
         unread = self.unread_bytes
-        step, after = conversation.answer_turn(
-            new, self._replies, unread, eager=True, accepted=accepted
-        )
+        try:
+            step, after = conversation.answer_turn(
+                new, self._replies, unread, eager=True, accepted=accepted
+            )
+        finally:
+            if self.deadman:
+                for command in accepted:
+                    if command is not None:
+                        _track(self, command)
         self._reply_bytes += after - unread
         if isinstance(step, Drop):
             self.drop(step.why)
@@ -296,10 +304,6 @@ class _Talk:
             self._gone()
             return False
         step, accepted = client.answer(conversation, new)
-        if client.deadman:
-            for command in accepted:
-                if command is not None:
-                    _track(client, command)
         if client.dropped:  # over its cap
             self._gone()
             return False
