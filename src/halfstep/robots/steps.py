@@ -281,6 +281,9 @@ class StepTimer:
         give_up = started + POLL_BUDGET_NS
         batcher = self._batcher
         clock = self._clock_ns
+        # The step process's clock is the work clock (time.monotonic_ns): one
+        # read after each batch then serves both.
+        shared = clock is work_clock
         ready = self._ready
         # The present: the poll's time, read again on ``clock`` (if known)
         # after each write, so the steps that came due while the ones before
@@ -345,10 +348,11 @@ class StepTimer:
                         self._pending[index][0].unsure = 1
                 self._account(batch[:written], present)
             budget -= written
-            if work_clock() > give_up:
+            worked = work_clock()
+            if worked > give_up:
                 break
             if clock is not None:
-                present = max(present, clock())
+                present = max(present, worked if shared else clock())
         self._release_idle()
         if self._ready is None:
             self._prepare()
