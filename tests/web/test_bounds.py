@@ -203,9 +203,16 @@ class NoBackend:
 
 
 def answer(client: _Client, *replies: Reply, limit: int = ACCESS.max_output_bytes) -> object:
-    """One turn of a conversation whose lines come with ``replies``; how it ended."""
+    """One turn of a conversation whose lines come with ``replies``; how it ended.
+
+    Its clock stands still: the turn ends by its lines, never by the time a
+    loaded machine takes over them."""
     conversation: Conversation[asyncio.Future[Reply]] = Conversation(
-        NoBackend(), "test", Summary(logging.getLogger("test"), "rejected"), max_output_bytes=limit
+        NoBackend(),
+        "test",
+        Summary(logging.getLogger("test"), "rejected"),
+        max_output_bytes=limit,
+        clock_ns=lambda: 0,
     )
     for reply in replies:
         conversation.feed(b"-", reply)
