@@ -11,20 +11,15 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 from rigs.line_client import Client
-from rigs.serve_process import TIMEOUT_S
+from rigs.serve_process import STARTUP, TIMEOUT_S
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def _connect(port: int) -> Client:
@@ -66,20 +61,30 @@ def _base_counter(client: Client) -> int:
 
 @contextlib.contextmanager
 def _serving(*, unread_log: bool = False) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
-    """``halfstep serve`` on a free port, no panel, killed at the end; and its port.
+    """``halfstep serve`` on a port the kernel gives (read from its start-up
+    line: tests run side by side), no panel, killed at the end; and its port.
 
-    ``unread_log``: a debug log on a pipe this test never reads (it fills after a few kB).
+    ``unread_log``: a debug log on a pipe this test never reads after the
+    start-up line (it fills after a few kB); else the log is read to its end.
     """
-    port = _free_port()
-    command = [sys.executable, "-m", "halfstep", "serve", "--port", str(port), "--no-http"]
-    log = ["--log-level", "debug"] if unread_log else []
+    command = [sys.executable, "-m", "halfstep", "serve", "--port", "0", "--no-http"]
+    level = "debug" if unread_log else "info"
     with subprocess.Popen(
-        [*command, *log],
+        [*command, "--log-level", level],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE if unread_log else subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
     ) as proc:
         try:
+            assert proc.stderr is not None
+            port = None
+            while port is None:
+                line = proc.stderr.readline()
+                assert line, "serve exited before it listened"
+                found = STARTUP.search(line.decode(errors="replace"))
+                port = None if found is None else int(found["port"])
+            if not unread_log:
+                threading.Thread(target=proc.stderr.read, daemon=True).start()
             yield proc, port
         finally:
             proc.kill()
