@@ -189,7 +189,7 @@ class StuckSocket:
 def make_client() -> tuple[_Client, StuckSocket, FakeRequest]:
     socket = StuckSocket()
     request = FakeRequest(socket.sent)
-    return _Client(socket, request, ACCESS, deadman=False), socket, request  # type: ignore[arg-type]
+    return _Client(socket, request, deadman=False), socket, request  # type: ignore[arg-type]
 
 
 class NoBackend:
@@ -255,7 +255,7 @@ def test_the_replies_queued_meanwhile_leave_in_one_write() -> None:
     socket = StuckSocket()
     request = FakeRequest(socket.sent)
     access = dataclasses.replace(ACCESS, max_output_bytes=1 << 20)
-    client = _Client(socket, request, access, deadman=False)  # type: ignore[arg-type]
+    client = _Client(socket, request, deadman=False)  # type: ignore[arg-type]
     long = "x" * 200  # a frame with a 16-bit length
     limit = access.max_output_bytes
     assert answer(client, OK, Error(long), COUNTERS, limit=limit) is Pause.IDLE

@@ -124,9 +124,7 @@ def origin_refusal(origin: str | None, local: tuple[str, int] | None, access: Ac
 class _Client:
     """One WebSocket: its reply queue, its newest status, its writer task."""
 
-    def __init__(
-        self, ws: web.WebSocketResponse, request: web.Request, access: Access, *, deadman: bool
-    ) -> None:
+    def __init__(self, ws: web.WebSocketResponse, request: web.Request, *, deadman: bool) -> None:
         self.ws = ws
         self.deadman = deadman
         # With the dead man's switch: each motor this socket left turning with
@@ -414,7 +412,7 @@ class WebSocketEndpoint:
         watched = request.transport.get_protocol() if request.transport is not None else None
         if isinstance(watched, Watched):
             watched.upgraded()
-        client = _Client(ws, request, self._access, deadman=deadman == "1")
+        client = _Client(ws, request, deadman=deadman == "1")
         if not self._clients.take(client):  # the last seat went while the upgrade awaited
             self._refused(request, f"already {len(self._clients)} clients (max_clients)")
             await ws.close(code=WSCloseCode.TRY_AGAIN_LATER, message=b"too many clients")
