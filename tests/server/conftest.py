@@ -137,7 +137,7 @@ class ServerRig:
             self.server.settings,
             security=Security(auth, ssl),
         )
-        web = WebServer(app, self.server.settings.host, 0)
+        web = WebServer(app)
         assert self._loop is not None
         asyncio.run_coroutine_threadsafe(web.start(), self._loop).result(TIMEOUT_S)
         self.webs.append(web)

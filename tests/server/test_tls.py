@@ -132,7 +132,7 @@ def test_the_panel_over_tls_has_a_secure_cookie_and_wss(
     security = Security(auth(), server_context(cert, key))
     server = ServerSettings(host="127.0.0.1", port=0)
     app = make_app(step_clock, DEFAULT_ARM, HttpSettings(port=0), server, security=security)
-    web = WebServer(app, server.host, 0)
+    web = WebServer(app)
 
     async def test() -> None:
         step_clock.start()

@@ -490,7 +490,7 @@ async def _start_web(
         fleet=fleet,
         scheduler=scheduler,
     )
-    web = WebServer(app, config.server.host, config.http.port)
+    web = WebServer(app)
     try:
         await web.start()
     except OSError as error:

@@ -92,6 +92,9 @@ LOGIN: web.AppKey[Login] = web.AppKey("login", Login)
 REFUSALS: web.AppKey[Refusals] = web.AppKey("refusals", Refusals)
 # Who may connect and over what: the WebServer listens with its TLS and trust.
 SECURITY: web.AppKey[Security] = web.AppKey("security", Security)
+# Where the WebServer listens: [server] host (the Host check's names come from
+# it too) and [http] port, so the two can never disagree.
+LISTEN: web.AppKey[tuple[str, int]] = web.AppKey("listen")
 # The MQTT bridge's fleet view as JSON (docs/mqtt.md, section 6), when it is on.
 FLEET: web.AppKey[Callable[[], str]] = web.AppKey("fleet")
 _NO_FLEET = '{"enabled":false,"instance":null,"connected":false,"arms":[]}'
@@ -145,6 +148,7 @@ def make_app(
     app[LOGIN] = login
     app[REFUSALS] = refusals
     app[SECURITY] = security
+    app[LISTEN] = (server.host, http.port)
     login.install(app)
     app.router.add_get("/", _index)
     app.router.add_get("/ws", endpoint.handle)
@@ -202,10 +206,11 @@ async def _close_sockets(app: web.Application) -> None:
 
 
 class WebServer:
-    """Serves ``app`` (``make_app``'s: the panel and ``/ws``) on ``host``, port ``port``."""
+    """Serves ``app`` (``make_app``'s: the panel and ``/ws``) where it says (``LISTEN``)."""
 
-    def __init__(self, app: web.Application, host: str, port: int) -> None:
+    def __init__(self, app: web.Application) -> None:
         self.app = app
+        host, port = app[LISTEN]
         security = app[SECURITY]
         self._ssl = security.ssl
         self._scheme = security.scheme
