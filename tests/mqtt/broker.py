@@ -66,9 +66,11 @@ class Broker:
     ) -> None:
         self.folder = folder
         self.port = port or free_port()
+        # A port picked here may be taken by a test beside this one before
+        # mosquitto binds it: then the first start picks another.
+        self._repick = port is None
         self.log_path = folder / "mosquitto.log"
         lines = [
-            f"listener {self.port} 127.0.0.1",
             "persistence false",
             f"log_dest file {self.log_path}",
             "log_type error",
@@ -94,11 +96,21 @@ class Broker:
         if client_ca is not None:  # a client certificate signed by it, or no connection
             lines += ["require_certificate true", f"cafile {client_ca}"]
         self.config = folder / "mosquitto.conf"
-        self.config.write_text("\n".join(lines) + "\n")
+        self._settings = lines
         self.process: subprocess.Popen[bytes] | None = None
-        self.start()
+        for _ in range(4):
+            if self._start():
+                break
+            self.port = free_port()
+        else:
+            pytest.fail(f"mosquitto never listened: {self.log()}")
+        self._repick = False
 
-    def start(self) -> None:
+    def _start(self) -> bool:
+        """Start on ``self.port``; ``False``: it exited at once, and may pick another."""
+        self.config.write_text(
+            "\n".join([f"listener {self.port} 127.0.0.1", *self._settings]) + "\n"
+        )
         self.process = subprocess.Popen(
             [mosquitto_binary(), "-c", str(self.config)],
             stdin=subprocess.DEVNULL,
@@ -107,18 +119,31 @@ class Broker:
         )
         deadline = time.monotonic() + TIMEOUT_S
         while True:
+            if self.process.poll() is not None and self._repick:
+                return False
             assert self.process.poll() is None, self.log()
             try:
                 socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
-                return
             except OSError:
                 assert time.monotonic() < deadline, f"mosquitto did not listen: {self.log()}"
                 time.sleep(0.02)
+                continue
+            if self._repick:
+                # The answer may be another listener's on a port taken meanwhile:
+                # a mosquitto that cannot bind exits within milliseconds.
+                time.sleep(0.1)
+                if self.process.poll() is not None:
+                    return False
+            return True
 
     def kill(self) -> None:
         if self.process is not None and self.process.poll() is None:
             self.process.kill()
             self.process.wait(TIMEOUT_S)
+
+    def start(self) -> None:
+        """Start again, on the same port (clients reconnect to it)."""
+        assert self._start()
 
     def restart(self) -> None:
         self.kill()
