@@ -205,6 +205,32 @@ def test_a_poll_told_its_clock_makes_the_steps_due_while_it_wrote() -> None:
     assert rig.ends() == {1: 2, 2: 2}
 
 
+def test_steps_written_back_to_back_are_each_as_late_as_their_own_write() -> None:
+    """The base's and the shoulder's steps are due together, on a driver that
+    writes one at a time (0.7 ms each): the shoulder's is made 0.7 ms late,
+    more than half its 1 ms spacing, so the rest of its run follows 0.7 ms
+    behind, measured from its own write, not from the base's."""
+    rig = slow_rig(700 * US, told_clock=True)
+    rig.start(
+        make_run(1, Motor.BASE, count=2),
+        make_run(2, Motor.SHOULDER, -1, count=2),
+    )
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.SHOULDER, MS, MS + 700 * US),
+        (Motor.BASE, 2 * MS, 2 * MS + 400 * US),  # due during those writes: 0.4 ms late
+    ]
+    assert rig.timer.next_wake_ns() == 2 * MS + 700 * US
+    while (wake := rig.timer.next_wake_ns()) is not None:
+        rig.poll(max(wake, rig.clock.now))
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps if s.motor is Motor.SHOULDER] == [
+        (MS, MS + 700 * US),
+        (2 * MS + 700 * US, 3 * MS + 100 * US),
+    ]
+    assert rig.ends() == {1: 2, 2: 2}
+
+
 def test_a_poll_not_told_its_clock_makes_only_the_steps_due_by_its_time() -> None:
     rig = slow_rig(30 * US, told_clock=False)
     rig.start(

@@ -313,6 +313,9 @@ class StepTimer:
             if batch and present - min(batch)[0] > self._behind_ns:
                 self._fall_behind(present - min(batch)[0])
             written = 0
+            # When each step was made: the batch's one write at ``present``,
+            # or each of the writes back to back on the clock (if known).
+            made_at: list[int] = []
             stepping: _Pending | None = None
             together = False  # the batch's one write is under way
             try:
@@ -326,13 +329,18 @@ class StepTimer:
                     batcher.step_batch(steps)
                     together = False
                     written = len(batch)
+                    made_at = [present] * written
                 else:
+                    at = present
                     for due_ns, index in batch:
                         pending = self._pending[index][0]
                         stepping = pending
                         self.driver.step(MOTORS[index], pending.run.direction, due_ns)
                         stepping = None
+                        made_at.append(at)
                         written += 1
+                        if clock is not None:
+                            at = max(at, clock())
             finally:
                 # A step that raised is not counted, but its lines may have
                 # changed: its run's count is then at most one off (each run
@@ -343,7 +351,7 @@ class StepTimer:
                 if together:
                     for _, index in batch:
                         self._pending[index][0].unsure = 1
-                self._account(batch[:written], present)
+                self._account(batch[:written], made_at)
             budget -= written
             if work_clock() > give_up:
                 break
@@ -378,7 +386,8 @@ class StepTimer:
                 self._scheduled[index] = None
                 if not written:
                     self._pending[index][0].unsure = 1  # made or not, nobody knows
-            self._account([(due_ns, index) for index in indices] if written else [], now_ns)
+            if written:
+                self._account([(due_ns, index) for index in indices], [now_ns] * len(indices))
         return len(indices)
 
     def _prepare(self) -> None:
@@ -419,12 +428,13 @@ class StepTimer:
             pending.filling = True
             self._to_fill.append(pending)
 
-    def _account(self, written: list[tuple[int, int]], now_ns: int) -> None:
-        """The steps ``written`` (due instant, motor) were made at ``now_ns``: a
-        step later than half its spacing shifts the rest of its run."""
-        for due_ns, index in written:
+    def _account(self, written: list[tuple[int, int]], made_at: list[int]) -> None:
+        """The steps ``written`` (due instant, motor) were made at ``made_at``
+        (one time each): a step later than half its spacing shifts the rest
+        of its run."""
+        for (due_ns, index), at_ns in zip(written, made_at, strict=True):
             pending = self._pending[index][0]
-            late = now_ns - due_ns
+            late = at_ns - due_ns
             if late and 2 * late > pending.spacing():
                 self._shift(pending, pending.delivered + 1, late)
             pending.made()
