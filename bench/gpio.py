@@ -14,8 +14,9 @@ second, so one step may cost at most 1/6000 s = 167 us of one core.
 Then step lateness in real time (issue 21, "with ramps no worse than
 without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
-in a loop like the step process's (sleep until ``SPIN_NS`` before the next
-wake-up, spin to it, poll), once at a constant rate and once ramped
+in the step process's loop (sleep until ``SPIN_NS`` before the next
+wake-up, a sleep longer than 1 ms ending 0.3 ms early for one more round of
+the loop, spin to it, poll), once at a constant rate and once ramped
 (``accel = ACCEL`` on every motor); rounds come in pairs, one of each kind,
 the order swapped from one pair to the next, so both see the same machine,
 and each pair's ratio is one sample: the median and spread of those, not one
@@ -45,10 +46,16 @@ from halfstep.engine.plan import Run, RunStarted
 from halfstep.engine.session import Session
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import MOTORS, Motor
+from halfstep.realtime.child import BEAT_S
 from halfstep.realtime.scheduling import TimingMode, setup_scheduling
 from halfstep.robots.base import StepDriver
 from halfstep.robots.sim import SimRobot
 from halfstep.robots.steps import StepTimer
+
+try:
+    from halfstep.realtime.child import sleep_ns as child_sleep_ns
+except ImportError:  # an older tree: its loop slept until the spin
+    child_sleep_ns = None  # type: ignore[assignment]
 
 STEPS = 60_000
 BUDGET_NS = 1e9 / 6_000  # six motors at 1 ms per half-step
@@ -167,20 +174,35 @@ def _step_timer(driver: Any) -> StepTimer:
     return StepTimer(driver)
 
 
+def _sleep_ns(now_ns: int, wake_ns: int, spin_ns: int) -> int:
+    """How long the step process sleeps before ``wake_ns`` (an older tree's
+    loop: until ``spin_ns`` before it)."""
+    if child_sleep_ns is None:
+        return max(0, wake_ns - now_ns - spin_ns)
+    return child_sleep_ns(now_ns, wake_ns, spin_ns, int(BEAT_S * 1e9))
+
+
 def _lateness_round(ramped: bool, steps: int) -> list[int]:
+    """One round, in the step process's loop (``realtime/child.py``): poll,
+    sleep as long as it would (a long sleep ends early, and the loop goes
+    round once more), spin the rest to the wake-up."""
     driver = _Late()
     timer = _step_timer(driver)
     timer.open()
     clock = time.monotonic_ns
     t0 = clock() + 20_000_000
     timer.execute([RunStarted(r) for r in _runs(t0, ramped, steps)], clock())
-    while (wake := timer.next_wake_ns()) is not None:
-        ahead = wake - clock() - SPIN_NS
-        if ahead > 0:
-            time.sleep(ahead / 1e9)
-        while clock() < wake:
-            pass
+    while True:
         timer.poll(clock())
+        wake = timer.next_wake_ns()
+        if wake is None:
+            break
+        pause = _sleep_ns(clock(), wake, SPIN_NS)
+        if pause > 0:
+            time.sleep(pause / 1e9)
+        if wake - clock() <= SPIN_NS:
+            while clock() < wake:
+                pass
     timer.close()
     return driver.lateness()
 

@@ -41,10 +41,32 @@ BEAT_S = 0.1
 # does not read can never stall the step loop.
 CHILD_LOG_BACKLOG = 256 * 1024
 RECV_BYTES = 256 * 1024
+# After a sleep longer than WARM_AFTER_NS the path from the wake-up to the
+# robot's write runs slower (what it needs has gone cold: about 11 to 17 us
+# after 2 ms, 4.5 us with no sleep; docs/performance.md 4.1), and only ramps
+# sleep that long, before wake-ups of several motors' steps: the loop then
+# wakes WARM_NS before the wake-up and goes round once more (a poll with
+# nothing due yet, which warms that path), then sleeps the short rest and
+# spins as usual. Never early: the poll makes only the steps due.
+WARM_AFTER_NS = 1_000_000
+WARM_NS = 300_000
 STOP_TIMEOUT_S = 2.0  # the longest a stop waits on the other side
 _PR_SET_PDEATHSIG = 1
 
 RobotFactory = Callable[[Callable[[], int]], Robot]
+
+
+def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> int:
+    """How long the loop sleeps at ``now_ns`` before the robot's wake-up
+    ``wake_ns`` (``None``: none), spinning the last ``spin_ns``; the heartbeat
+    is due every ``beat_ns``. A sleep longer than ``WARM_AFTER_NS`` ends
+    ``WARM_NS`` before the wake-up instead: the loop goes round once more."""
+    if wake_ns is None or wake_ns - now_ns > beat_ns:
+        return beat_ns
+    ahead = wake_ns - now_ns - spin_ns
+    if ahead > WARM_AFTER_NS and spin_ns < WARM_NS:
+        return wake_ns - now_ns - WARM_NS
+    return max(0, ahead)
 
 
 class _Terminated(BaseException):
@@ -249,11 +271,7 @@ class Child:
             self._reports.extend(host.poll(now))
             self._say(now, beat_ns)
             wake = host.next_wake_ns()
-            now = clock()
-            if wake is None or wake - now > beat_ns:
-                timeout_ns = beat_ns
-            else:
-                timeout_ns = max(0, wake - now - spin_ns)
+            timeout_ns = sleep_ns(clock(), wake, spin_ns, beat_ns)
             writers = [fd] if self.out.waiting else []
             ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]
             if not ready and wake is not None and wake - clock() <= spin_ns:
