@@ -3,9 +3,9 @@
 ``child_main`` is what ``StepProcess`` (``realtime/process.py``, the server's
 side, which says why and how) spawns: it builds the robot, says ``hello``,
 then runs ``Child``, one thread that is the only owner of the robot and the
-clock: ``select`` until a little before the robot's next wake-up, spin to it,
-poll the robot, ``read`` what came, write what it can (``Outbox``, which
-never blocks).
+clock: ``select`` until a little before the robot's next wake-up (``sleep_ns``:
+a long sleep ends early, for one more round), spin to it, poll the robot,
+``read`` what came, write what it can (``Outbox``, which never blocks).
 """
 
 from __future__ import annotations
