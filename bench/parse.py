@@ -11,6 +11,9 @@ keyed by ``id(arm)``, and a fast path with checks of its own), read from git at
 ``protocol.Parser``. Both run in the same minutes on the same lines, so the
 ratio between them holds however busy the machine is. The promise of issue 11:
 a line never seen before is not more than 1.2x slower after than before.
+``--before COMMIT`` reads another commit's parser instead (one whose
+``protocol/parser.py`` has a module-level ``parse(line)``, as 59c482f's, issue
+20's baseline, has).
 
 Two mixes of 20,000 lines (bench/mixes.py): a realistic one, in which lines
 repeat as they do from a frontend, and one in which every line and every
@@ -24,6 +27,7 @@ least disturbed by other load.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import subprocess
 import types
@@ -44,12 +48,12 @@ BEFORE_COMMIT = "850120c501198420e359e98dff6354ce41b7a681"
 BEFORE_PATH = "src/halfstep/protocol/parser.py"
 
 
-def load_before() -> types.ModuleType:
-    """The parser of ``BEFORE_COMMIT``, as a module of its own (from git: needs a clone)."""
+def load_before(commit: str = BEFORE_COMMIT) -> types.ModuleType:
+    """The parser of ``commit``, as a module of its own (from git: needs a clone)."""
     root = Path(__file__).resolve().parent.parent
     try:
         source = subprocess.run(
-            ["git", "show", f"{BEFORE_COMMIT}:{BEFORE_PATH}"],
+            ["git", "show", f"{commit}:{BEFORE_PATH}"],
             cwd=root,
             capture_output=True,
             text=True,
@@ -57,11 +61,11 @@ def load_before() -> types.ModuleType:
         ).stdout
     except (OSError, subprocess.CalledProcessError) as error:
         raise SystemExit(
-            f"bench.parse reads the parser before from git ({BEFORE_COMMIT[:7]}), "
+            f"bench.parse reads the parser before from git ({commit[:7]}), "
             f"and could not: {error}; run it in a clone of the repository"
         ) from None
     module = types.ModuleType("bench_parser_before")
-    exec(compile(source, f"{BEFORE_COMMIT[:7]}:{BEFORE_PATH}", "exec"), module.__dict__)
+    exec(compile(source, f"{commit[:7]}:{BEFORE_PATH}", "exec"), module.__dict__)
     return module
 
 
@@ -156,10 +160,18 @@ def bench_mix(title: str, lines: list[str], before: Before) -> dict[str, Timing]
     return timings
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    options = argparse.ArgumentParser(prog="python -m bench.parse", description=__doc__)
+    options.add_argument(
+        "--before",
+        metavar="COMMIT",
+        default=BEFORE_COMMIT,
+        help=f"the commit whose parser is 'before' (default {BEFORE_COMMIT[:7]}, issue 11's)",
+    )
+    commit = options.parse_args(argv).before
     heading("parse: protocol.parse vs a bare split (target: within 4x), and before vs after")
-    before = Before(load_before())
-    print(f"  before: {BEFORE_COMMIT[:7]}:{BEFORE_PATH}; after: protocol.Parser")
+    before = Before(load_before(commit))
+    print(f"  before: {commit[:7]}:{BEFORE_PATH}; after: protocol.Parser")
     bench_mix("realistic mix", command_mix(LINES), before)
     distinct = bench_mix("all-distinct mix", command_mix(LINES, distinct=True), before)
     slowdown = distinct["after"].best / distinct["before"].best
