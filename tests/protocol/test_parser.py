@@ -5,6 +5,8 @@ from __future__ import annotations
 from fractions import Fraction
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from halfstep.protocol import (
     DEFAULT_ARM,
@@ -78,3 +80,42 @@ def test_parse_follows_the_arm_it_is_given_call_by_call() -> None:
         assert raised.value.column == 9
         # An arm equal to the default, but another object, judges the same.
         assert parse("C!W!0,L,D,40,1", ArmSpec()) == parse("C!W!0,L,D,40,1")
+
+
+# Values and periods from tiny to far past the limit (2^63-1 ns: at the default
+# 1 ms a half-step, about 9.2e12 half-steps at period 1, or 9.2e9 s).
+_DIGITS = st.one_of(
+    st.integers(0, 10**17).map(str),
+    st.decimals(0, 10**7, places=4, allow_nan=False, allow_infinity=False).map(
+        lambda d: format(d, "f")
+    ),
+    st.sampled_from(["0", "0.000", ".5", "9223372036", "9223372036854", "9223372036854775807"]),
+)
+_PERIODS = st.one_of(
+    st.integers(1, 10**16).map(str),
+    st.decimals(1, 10**9, places=4, allow_nan=False, allow_infinity=False).map(
+        lambda d: format(d, "f")
+    ),
+)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(
+    st.sampled_from("012345A"),
+    st.sampled_from("LRNI"),
+    st.sampled_from("HSUD"),
+    _DIGITS,
+    _PERIODS,
+)
+def test_a_period_spelt_with_a_leading_zero_reads_the_same(
+    motor: str, rotation: str, unit: str, value: str, period: str
+) -> None:
+    """The same instruction, whether or not the quick acceptance of a move far
+    from the limit reads it (it does not read a period spelt ``0...``): the
+    same command, or an error both ways, near the limit too."""
+    line = f"C!W!{motor},{rotation},{unit},{value},{period}"
+    spelt = f"C!W!{motor},{rotation},{unit},{value},0{period}"
+    one, other = outcome(Parser(), line), outcome(Parser(), spelt)
+    assert isinstance(one, tuple) == isinstance(other, tuple), (line, one, other)
+    if not isinstance(one, tuple):
+        assert one == other

@@ -7,9 +7,10 @@ fields well formed; only when it does not does the slow path (``_diagnose``)
 walk the fields to find the first offending character. Both paths then apply
 the same rules, in column order (``_place``, ``_check_unit``, ``_check_value``,
 ``_check_period``), so an error is always the leftmost fault and reads the
-same whichever path found it. The result is a ``Command`` or one
-``ProtocolError`` with a 1-based column; no other exception escapes, whatever
-the text.
+same whichever path found it (the usual move, in H, S or U far from the
+limit, passes them at once by their first estimates). The result is a
+``Command`` or one ``ProtocolError`` with a 1-based column; nothing else
+escapes, whatever the text.
 
 The rules read the fields as the line writes them (unit ``"U"``, rotation
 ``"I"``), as docs/protocol.md states them; the typed ``Instruction`` is built
@@ -220,6 +221,16 @@ class Parser:
         motor, rotation, unit, value_text, period_text = match.groups()
         # Motor, rotation and unit are one letter each here.
         motors = _place(motor, before, seen, pos + 1)
+        # Not in D, period 1 or more, lasting far less than the limit on every
+        # motor: each rule below would pass (their first estimates).
+        if (
+            unit != "D"
+            and (rotation != "I" or unit == "U")
+            and period_text[0] not in "0."
+            and self._surely_fits(unit, motors, value_text, float(period_text))
+        ):
+            value, period = Decimal(value_text), Decimal(period_text)
+            return Instruction(_MOTORS[motor], _ROTATIONS[rotation], _UNITS[unit], value, period)
         self._check_unit(rotation, unit, motors, pos + 5)
         value = Decimal(value_text)
         self._check_value(rotation, unit, motors, value, value_text=value_text, column=pos + 7)
@@ -303,6 +314,22 @@ class Parser:
             ):
                 # Value and period together: the value comes first on the line.
                 raise _value_too_large(value_text, value_column)
+
+    def _surely_fits(
+        self, unit: str, motors: tuple[Motor, ...], value_text: str, approx_period: float
+    ) -> bool:
+        """The value's and the period's rules, for unit H, S or U at a period of 1
+        or more: ``True`` when each passes by its first estimate (the same floats)."""
+        if unit == "H":
+            count = float(value_text) + 1
+        elif unit == "U" and value_text.strip("0."):
+            return False  # not 0: the value's rule says so
+        elif unit == "S" and float(value_text) * 1e9 > _SAFE_NS:
+            return False
+        else:
+            count = 1.0  # the interval itself
+        interval_ns = self._interval_ns
+        return all(count * interval_ns[m] * approx_period <= _SAFE_NS for m in motors)
 
     def _lasts_too_long(
         self,
