@@ -73,8 +73,10 @@ avr:
 # `make test TEST_JOBS=0` runs them in this one process, in file order.
 TEST_JOBS := $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
+# Tests marked serial (timing a loaded machine disturbs) run after, alone.
 pytest: dev browser mosquitto avr
-	$(BIN)/pytest -n $(TEST_JOBS)
+	$(BIN)/pytest -n $(TEST_JOBS) -m "not serial"
+	$(BIN)/pytest -m serial
 
 test: lint types pytest
 
