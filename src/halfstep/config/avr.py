@@ -110,7 +110,9 @@ def with_switches(settings: AvrSettings, tables: Mapping[Motor, Table]) -> AvrSe
     owner: dict[str, str] = {}
     for motor, table in tables.items():
         raw = table.raw("endstop")
-        pin = None if isinstance(raw, bool) else avr_pins.canonical(raw)  # type: ignore[arg-type]
+        pin = None
+        if isinstance(raw, int | str) and not isinstance(raw, bool):
+            pin = avr_pins.canonical(raw)
         if pin is None:
             hint = ""
             if isinstance(raw, str) and raw[:1] in ("^", "~", "!"):
