@@ -313,8 +313,10 @@ class StepTimer:
                 batch.append((due_ns, index))
             self._ready = None
             # Checked once for the batch, on its earliest step, before any write.
-            if batch and present - min(batch)[0] > self._behind_ns:
-                self._fall_behind(present - min(batch)[0])
+            if batch:
+                late = present - min(batch)[0]
+                if late > self._behind_ns:
+                    self._fall_behind(late)
             written = 0
             # When each step was made: the batch's one write at ``present``,
             # or each of the writes back to back on the clock (if known).
