@@ -240,9 +240,7 @@ class _Connection(asyncio.Protocol):
         self._unwritten += after - unread
         if isinstance(step, Drop):
             log.warning("%s: dropped: %s", self.peer, step.why)
-            self._closed = True
-            self._replies.clear()
-            transport.abort()
+            self.abort()
         elif isinstance(step, Wait):
             transport.pause_reading()
             step.pending.add_done_callback(self._answered)
