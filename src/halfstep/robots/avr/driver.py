@@ -233,8 +233,8 @@ class AvrRobot(ChunkFitter):
                 if head.to_switch:
                     # the board's word ends it: a run's interval after its last
                     # step (its switch read), and answers while it is out
-                    end += head.run.interval_ns
-                wakes.append(max(end, self._now + MS // 5) if head.to_switch else end)
+                    end = max(end + head.run.interval_ns, self._now + MS // 5)
+                wakes.append(end)
             for rs in axis.runs:
                 if rs.count is None or rs.sent < rs.count:
                     if axis.chunks - axis.done < self.queue_depth:
