@@ -35,14 +35,14 @@ def test_every_key() -> None:
     settings = parse_avr(table, "arm.toml", required=True)
     assert settings == AvrSettings(
         "/dev/ttyUSB0",
-        1_000_000,
-        100_000_000,
-        300_000_000,
-        0,
-        2000,
-        3_000_000_000,
-        20_000_000,
-        2000,  # one value in the file sets both bounds
+        baud=1_000_000,
+        lead_ns=20_000_000,
+        queue_ns=100_000_000,
+        deadman_ns=300_000_000,
+        max_error_ns=2000,
+        ramp_error_ns=2000,  # one value in the file sets both bounds
+        connect_timeout_ns=3_000_000_000,
+        idle_ns=0,
     )
 
 

@@ -13,8 +13,8 @@ import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from halfstep.config import avr_pins, serial_link
-from halfstep.config.serial_link import Board, open_table, read_link
+from halfstep.config import avr_pins
+from halfstep.config.serial_link import Board, LinkSettings, open_table, read_link
 from halfstep.config.table import Table
 from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
@@ -61,18 +61,12 @@ class AvrSwitch:
 
 
 @dataclass(frozen=True, slots=True)
-class AvrSettings:
+class AvrSettings(LinkSettings):
     """``[avr]``: the port and the timing."""
 
-    serial: str
     baud: int = DEFAULT_BAUD
-    queue_ns: int = serial_link.DEFAULT_QUEUE_MS * 1_000_000
-    deadman_ns: int = serial_link.DEFAULT_DEADMAN_MS * 1_000_000
-    idle_ns: int = DEFAULT_IDLE_MS * 1_000_000
-    max_error_ns: int = int(serial_link.DEFAULT_MAX_ERROR_US * 1000)
-    connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
-    ramp_error_ns: int = int(serial_link.DEFAULT_RAMP_ERROR_US * 1000)
+    idle_ns: int = DEFAULT_IDLE_MS * 1_000_000
     # Motor n's switch, if it has one (``[motor.N] endstop``).
     switches: tuple[AvrSwitch | None, ...] = ()
 
@@ -87,17 +81,7 @@ def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | No
         return None
     link = read_link(table, _BOARD)
     idle_ms = table.number("idle_ms", DEFAULT_IDLE_MS, low=0, high=60000, unit="milliseconds")
-    return AvrSettings(
-        link.serial,
-        link.baud,
-        link.queue_ns,
-        link.deadman_ns,
-        int(idle_ms * 1_000_000),
-        link.max_error_ns,
-        link.connect_timeout_ns,
-        link.lead_ns,
-        link.ramp_error_ns,
-    )
+    return AvrSettings(**link.values(), idle_ns=int(idle_ms * 1_000_000))
 
 
 def with_switches(settings: AvrSettings, tables: Mapping[Motor, Table]) -> AvrSettings:

@@ -15,8 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
-from halfstep.config import serial_link
-from halfstep.config.serial_link import Board, open_table, read_link
+from halfstep.config.serial_link import Board, LinkSettings, open_table, read_link
 from halfstep.config.table import Table
 from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
@@ -109,19 +108,13 @@ class KlipperMotor:
 
 
 @dataclass(frozen=True, slots=True)
-class KlipperSettings:
+class KlipperSettings(LinkSettings):
     """``[klipper]``: the port, the timing and the motors wired to the MCU."""
 
-    serial: str
     baud: int = DEFAULT_BAUD
-    motors: tuple[tuple[Motor, KlipperMotor], ...] = ()
-    queue_ns: int = serial_link.DEFAULT_QUEUE_MS * 1_000_000
-    deadman_ns: int = serial_link.DEFAULT_DEADMAN_MS * 1_000_000
-    max_error_ns: int = int(serial_link.DEFAULT_MAX_ERROR_US * 1000)
-    max_step_rate: int = DEFAULT_MAX_STEP_RATE
-    connect_timeout_ns: int = 10_000_000_000
     lead_ns: int = DEFAULT_LEAD_MS * 1_000_000
-    ramp_error_ns: int = int(serial_link.DEFAULT_RAMP_ERROR_US * 1000)
+    motors: tuple[tuple[Motor, KlipperMotor], ...] = ()
+    max_step_rate: int = DEFAULT_MAX_STEP_RATE
 
     def motor(self, motor: Motor) -> KlipperMotor | None:
         for number, settings in self.motors:
@@ -166,18 +159,7 @@ def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSetti
                 raise motor_table.error(None, f"pin {pin!r} is already used by motor {used[pin]}")
             used[pin] = number.char
         motors.append((number, motor))
-    return KlipperSettings(
-        link.serial,
-        link.baud,
-        tuple(motors),
-        link.queue_ns,
-        link.deadman_ns,
-        link.max_error_ns,
-        rate,
-        link.connect_timeout_ns,
-        link.lead_ns,
-        link.ramp_error_ns,
-    )
+    return KlipperSettings(**link.values(), motors=tuple(motors), max_step_rate=rate)
 
 
 def parse_endstop(table: Table) -> KlipperEndstop:

@@ -2,12 +2,13 @@
 rate, how far ahead steps are queued, the board's dead man's timeout, the
 steps' error, the lead and the connect timeout (``[klipper]`` and ``[avr]``;
 docs/klipper.md, docs/firmware.md). Each table names its own defaults and
-limits in a ``Board``."""
+limits in a ``Board``; each board's settings extend ``LinkSettings``."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from decimal import Decimal
+from typing import Any
 
 from halfstep.config.table import Table
 from halfstep.errors import ConfigError
@@ -41,17 +42,24 @@ class Board:
 
 
 @dataclass(frozen=True, slots=True)
-class Link:
-    """The keys both tables have, checked, in nanoseconds."""
+class LinkSettings:
+    """The keys both tables have, checked, in nanoseconds: the base of each
+    board's settings (``AvrSettings``, ``KlipperSettings``), which give
+    ``baud`` and ``lead_ns`` their board's defaults."""
 
     serial: str
     baud: int
-    queue_ns: int
-    deadman_ns: int
-    max_error_ns: int
-    ramp_error_ns: int
     lead_ns: int
-    connect_timeout_ns: int
+    queue_ns: int = DEFAULT_QUEUE_MS * 1_000_000
+    deadman_ns: int = DEFAULT_DEADMAN_MS * 1_000_000
+    max_error_ns: int = int(DEFAULT_MAX_ERROR_US * 1000)
+    ramp_error_ns: int = int(DEFAULT_RAMP_ERROR_US * 1000)
+    connect_timeout_ns: int = 10_000_000_000
+
+    def values(self) -> dict[str, Any]:
+        """The keys by name, to build a board's settings from:
+        ``AvrSettings(**link.values(), idle_ns=...)``."""
+        return {key.name: getattr(self, key.name) for key in fields(LinkSettings)}
 
 
 def open_table(
@@ -67,7 +75,7 @@ def open_table(
     return Table(source, board.table, value, keys)
 
 
-def read_link(table: Table, board: Board) -> Link:
+def read_link(table: Table, board: Board) -> LinkSettings:
     """``serial``, ``baud``, ``queue_ms``, ``deadman_ms``, ``max_error_us``,
     ``lead_ms`` and ``connect_timeout_s``, checked against ``board``'s
     defaults and limits."""
@@ -87,14 +95,14 @@ def read_link(table: Table, board: Board) -> Link:
     error_ns, ramp_ns = _step_errors(table)
     lead_ms = table.number("lead_ms", board.lead_ms, low=1, high=1000, unit="milliseconds")
     timeout_s = table.number("connect_timeout_s", 10, low=Decimal("0.1"), high=600, unit="seconds")
-    return Link(
+    return LinkSettings(
         serial,
         rate,
+        int(lead_ms * 1_000_000),
         int(queue * 1_000_000),
         int(deadman * 1_000_000),
         error_ns,
         ramp_ns,
-        int(lead_ms * 1_000_000),
         int(timeout_s * 1_000_000_000),
     )
 
@@ -119,7 +127,7 @@ __all__ = [
     "DEFAULT_QUEUE_MS",
     "DEFAULT_RAMP_ERROR_US",
     "Board",
-    "Link",
+    "LinkSettings",
     "open_table",
     "read_link",
 ]
