@@ -202,13 +202,15 @@ class StepTimer:
         clock_ns: Callable[[], int] | None = None,
     ) -> None:
         self.driver = driver
-        self._reinit_timeout_ns = reinit_timeout_ns
+        # The Robot's facts, fixed for the timer's life.
+        self.name = driver.name
+        self.lead_ns = lead_ns
+        self.max_step_rate = max_step_rate
+        self.reinit_timeout_ns = reinit_timeout_ns
         self._work_clock_ns = work_clock_ns  # bounds the time one poll takes
         # The clock the polls' times are read on, if known: a poll reads it
         # again after each write, and makes the steps due by then too.
         self._clock_ns = clock_ns
-        self._lead_ns = lead_ns
-        self._max_rate = max_step_rate
         self._behind_ns = behind_limit_ns
         self._pending: list[deque[_Pending]] = [deque() for _ in MOTORS]
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
@@ -234,22 +236,6 @@ class StepTimer:
         self._ready: tuple[int, list[int], list[tuple[Motor, int, int]]] | None = None
 
     # -- Robot ------------------------------------------------------------------
-
-    @property
-    def name(self) -> str:
-        return self.driver.name
-
-    @property
-    def lead_ns(self) -> int:
-        return self._lead_ns
-
-    @property
-    def max_step_rate(self) -> int:
-        return self._max_rate
-
-    @property
-    def reinit_timeout_ns(self) -> int:
-        return self._reinit_timeout_ns
 
     def fds(self) -> Sequence[int]:
         return ()
@@ -480,7 +466,7 @@ class StepTimer:
     def _fall_behind(self, behind_ns: int) -> None:
         raise RobotError(
             f"the step clock fell {behind_ns // MS} ms behind: this machine does not "
-            f"keep up with the steps asked for (the limit is {self._max_rate:,} "
+            f"keep up with the steps asked for (the limit is {self.max_step_rate:,} "
             "half-steps a second in all)"
         )
 
