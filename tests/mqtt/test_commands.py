@@ -20,6 +20,7 @@ from halfstep.protocol.lines import Overlong
 from halfstep.protocol.model import Command
 from halfstep.protocol.parser import MAX_LINE_BYTES, ProtocolError, parse
 from halfstep.protocol.replies import OK, Counters, Error, Reply
+from halfstep.server.scheduler import Scheduler
 
 ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 
@@ -67,7 +68,8 @@ class Bench:
 
 
 def within(test: Callable[[Bench], Coroutine[Any, Any, None]], **options: Any) -> Bench:
-    """Run ``test`` with the commands' task running beside it, then stop it."""
+    """Run ``test`` in an event loop (the commands' turns come from a
+    scheduler of their own, on it), then stop the commands."""
     sent: list[tuple[Request, str]] = []
 
     async def main() -> Bench:
@@ -77,11 +79,9 @@ def within(test: Callable[[Bench], Coroutine[Any, Any, None]], **options: Any) -
             Commands(clock, lambda r, t: sent.append((r, t)), clock_ns=lambda: 0, **options),
             sent,
         )
-        task = asyncio.create_task(bench.commands.run())
         try:
             await test(bench)
         finally:
-            task.cancel()
             bench.commands.stop()
         return bench
 
@@ -93,7 +93,7 @@ async def settle() -> None:
         await asyncio.sleep(0)
 
 
-def test_replies_go_in_order_each_to_its_request_and_a_turn_is_flushed_once() -> None:
+def test_replies_go_in_order_each_to_its_request_and_each_turn_is_flushed_once() -> None:
     async def test(bench: Bench) -> None:
         bench.take(b"C!W!0,L,H,10,1", "a/replies", b"1")
         bench.take(b"I!!\n", "b/replies", b"2")  # one trailing newline, as a TCP line
@@ -107,8 +107,10 @@ def test_replies_go_in_order_each_to_its_request_and_a_turn_is_flushed_once() ->
         ("b/replies", b"2"),
         (None, b"3"),
     ]
-    # Taken in one turn: one message of plan changes, not one a command.
-    assert bench.clock.log == ["C!W!0,L,H,10,1", "I!!", "I!!", "flush"]
+    # A client new to the scheduler has one line first (so it goes before
+    # the busy ones), then a turn for the rest: one message of plan changes
+    # a turn, not one a command.
+    assert bench.clock.log == ["C!W!0,L,H,10,1", "flush", "I!!", "I!!", "flush"]
     assert bench.commands.answered == 3
 
 
@@ -143,7 +145,8 @@ def test_what_cannot_run_is_answered_in_order_without_the_engine() -> None:
     assert replies[2].startswith("ERR the response topic has a wildcard")
     assert replies[3] == "ERR the line is too long"  # the engine's answer to an over-long line
     assert replies[4] == ZEROS
-    assert bench.clock.log == ["I!!", "<over-long>", "I!!", "flush"]  # the move never ran
+    # The move never ran (the first line was a turn of its own: see above).
+    assert bench.clock.log == ["I!!", "flush", "<over-long>", "I!!", "flush"]
 
 
 def test_past_max_pending_a_command_is_answered_at_once_and_never_run() -> None:
@@ -194,17 +197,98 @@ def test_a_failing_command_is_answered_and_the_ones_after_it_still_run(
 
     async def main() -> list[str]:
         commands = Commands(Broken(), lambda r, t: sent.append((r, t)), clock_ns=lambda: 0)
-        task = asyncio.create_task(commands.run())
         for payload in (b"I!!", b"X!!", b"I!!"):
             commands.take(Request(payload, None, None))
         await settle()
         commands.take(Request(b"I!!", None, b"later"))
         await settle()
-        task.cancel()
         return [text for _request, text in sent]
 
-    with caplog.at_level(logging.CRITICAL, logger="halfstep.mqtt"):
+    with caplog.at_level(logging.CRITICAL):
         replies = asyncio.run(main())
     failed = "ERR internal error; the command may not have run, and was dropped (see the log)"
     assert replies == [ZEROS, failed, failed, ZEROS]
-    assert "MQTT: a command failed" in caplog.text
+    assert "a client's turn failed; dropping it" in caplog.text
+
+
+def test_a_reinit_that_fails_answers_its_commands_and_the_later_ones_run(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    async def test(bench: Bench) -> None:
+        bench.take(b"R!!")
+        bench.take(b"I!!")
+        await settle()
+        bench.clock.reinit[0].set_exception(RuntimeError("the robot is gone"))
+        await settle()
+        bench.take(b"I!!", tag=b"later")
+        await settle()
+
+    with caplog.at_level(logging.CRITICAL, logger="halfstep.mqtt"):
+        bench = within(test)
+    failed = "ERR internal error; the command may not have run, and was dropped (see the log)"
+    assert bench.replies() == [failed, failed, ZEROS]
+    assert bench.sent[-1][0].correlation == b"later"
+    assert "MQTT: an R!! failed" in caplog.text
+
+
+def test_after_stop_no_command_is_entered_nor_answered() -> None:
+    async def test(bench: Bench) -> None:
+        bench.commands.stop()
+        bench.take(b"I!!")
+        await settle()
+
+    bench = within(test)
+    assert bench.replies() == []
+    assert bench.clock.log == []
+
+
+@dataclass
+class Lone:
+    """A TCP client as the scheduler sees it: one line, one turn."""
+
+    turns: list[str]
+
+    def turn(self, new: bool) -> bool:
+        self.turns.append("tcp")
+        return False
+
+    def end_round(self) -> None:
+        pass
+
+    def abort(self) -> None:
+        raise AssertionError("never aborted")
+
+    def __hash__(self) -> int:
+        return id(self)
+
+
+def test_commands_take_turns_in_the_shared_scheduler_and_a_lone_line_goes_first() -> None:
+    """serve's one Scheduler: a flood of MQTT commands is answered 16 to a
+    turn, and a client that becomes ready meanwhile has its line answered
+    before the flood's next turn, in the same round (docs/server.md 4)."""
+    turns: list[str] = []
+    calls: list[Callable[[], None]] = []
+    sent: list[tuple[Request, str]] = []
+    scheduler = Scheduler(clock_ns=lambda: 0, call_soon=calls.append)
+    clock = FakeClock()
+
+    def send(request: Request, text: str) -> None:
+        sent.append((request, text))
+        if len(sent) % 16 == 0:
+            turns.append(f"mqtt {len(sent)}")
+
+    commands = Commands(clock, send, clock_ns=lambda: 0, scheduler=scheduler)
+    for _ in range(40):
+        commands.take(Request(b"I!!", None, None))
+    assert len(calls) == 1  # one round called, nothing answered yet
+    assert sent == []
+    lone = Lone(turns)
+    # The first round: the flood's first line (new), then its turns; the
+    # lone client, ready before the round runs, goes after that one line.
+    scheduler.ready(lone)
+    calls.pop()()
+    assert len(sent) == 40
+    assert turns[0] == "tcp"
+    assert turns[1:] == ["mqtt 16", "mqtt 32"]
+    assert [text for _, text in sent] == [ZEROS] * 40
+    assert clock.log.count("I!!") == 40

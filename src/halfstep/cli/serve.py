@@ -338,8 +338,9 @@ async def _run_servers(
     backend: StepClock | _Noted = clock
     if hooks.entered is not None:
         backend = _Noted(clock, hooks.entered)
-    # One queue of turns for the TCP port and /ws: a lone line on either goes
-    # before the busy clients of both (docs/server.md, section 4).
+    # One queue of turns for the TCP port, /ws and the MQTT bridge's commands:
+    # a lone line on any goes before the busy clients of all (docs/server.md,
+    # section 4).
     scheduler = Scheduler()
     server = TcpServer(backend, config.server, security.auth, security.ssl, scheduler)
     try:
@@ -353,7 +354,8 @@ async def _run_servers(
         raise
     host, port = server.address
     if mqtt is not None:
-        await mqtt.start(clock, (host, port), web)  # returns at once; connects meanwhile
+        # Returns at once; connects meanwhile.
+        await mqtt.start(clock, (host, port), web, scheduler)
     # What start-up made (modules, the parser's tables, the panel's routes) is
     # never collected: the collector's full passes, which held every client's
     # reply for tens of milliseconds under load, look at what came since only.

@@ -53,6 +53,7 @@ from halfstep.mqtt.link import (
 )
 from halfstep.mqtt.topics import OFFLINE, ONLINE, Topics, info_payload, state_payloads
 from halfstep.protocol.replies import Error, format_reply
+from halfstep.server.scheduler import Scheduler
 
 if TYPE_CHECKING:
     import paho.mqtt.client as paho
@@ -90,7 +91,7 @@ class About:
 
 
 class Bridge:
-    def __init__(self, backend: Backend, link: Link) -> None:
+    def __init__(self, backend: Backend, link: Link, scheduler: Scheduler | None = None) -> None:
         self._backend = backend
         self._link = link
         self._settings = link.settings
@@ -99,7 +100,8 @@ class Bridge:
         self.fleet = FleetView(self._settings.prefix)
         self._client: paho.Client | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._commands = Commands(backend, self._answered_command)
+        # Its commands take turns with serve's TCP and /ws clients (one scheduler).
+        self._commands = Commands(backend, self._answered_command, scheduler=scheduler)
         self._tasks: list[asyncio.Task[None]] = []
         self._wake = asyncio.Event()
         self._published: dict[str, str] = {}
@@ -134,7 +136,6 @@ class Bridge:
         self._client = client
         self._tasks = [
             self._loop.create_task(self._keep_linked(client), name="mqtt link"),
-            self._loop.create_task(self._commands.run(), name="mqtt commands"),
             self._loop.create_task(self._publish_state(), name="mqtt state"),
         ]
 

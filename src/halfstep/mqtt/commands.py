@@ -4,10 +4,13 @@ How this works. Every command the bridge takes, from any caller, is a line
 of one ``Conversation`` (server/conversation.py, the per-client session TCP
 and ``/ws`` use): applied in the order the broker delivered them, one reply
 each, the lines behind an ``R!!`` (or a line held while the engine catches
-up) waiting for it, a turn's plan changes flushed as one message, and a turn
-of at most ``LINES_PER_TURN`` lines or ``TURN_NS`` before TCP and the panel
-get the loop. Rejected lines are logged and summed as a TCP client's are,
-under the peer name ``mqtt``.
+up) waiting for it, a turn's plan changes flushed as one message. Its turns
+come from serve's one ``Scheduler`` (server/scheduler.py), beside every TCP
+connection's and ``/ws`` socket's: commands with none before them go first,
+a flood of them takes its turns round robin with the busy clients, and a
+turn whose command fails (a bug) answers that command and every one after
+it with an ``ERR`` while later commands run as before. Rejected lines are
+logged and summed as a TCP client's are, under the peer name ``mqtt``.
 
 What is MQTT's own, and stays here:
 - a command that cannot run gets its answer without the engine, in order:
@@ -24,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,7 +36,8 @@ from typing import TypeAlias
 from halfstep.logs import Summary
 from halfstep.protocol.replies import Error, Reply, format_reply
 from halfstep.server import conversation
-from halfstep.server.conversation import Conversation, Pause, Wait, Write, message_line
+from halfstep.server.conversation import Conversation, Pause, Wait, message_line
+from halfstep.server.scheduler import Scheduler
 
 log = logging.getLogger("halfstep.mqtt")
 
@@ -66,7 +71,8 @@ def has_wildcard(topic: str) -> bool:
 
 
 class Commands:
-    """The bridge's commands, answered in order through ``send(request, reply_text)``."""
+    """The bridge's commands, answered in order through ``send(request, reply_text)``:
+    one ``scheduler.Client`` (without ``scheduler``, of a scheduler of its own)."""
 
     def __init__(
         self,
@@ -75,15 +81,17 @@ class Commands:
         *,
         max_pending: int = MAX_PENDING,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        scheduler: Scheduler | None = None,
     ) -> None:
         self._send = send
         self._max_pending = max_pending
         self.rejected = Summary(log, "lines rejected")
         self._backend = backend
         self._clock_ns = clock_ns
+        self._scheduler = scheduler or Scheduler(clock_ns=clock_ns)
         self._conversation = self._new_conversation()
         self._requests: collections.deque[Request] = collections.deque()  # not answered yet
-        self._more = asyncio.Event()
+        self._stopped = False
         self.answered = 0  # commands answered so far
 
     def take(self, request: Request) -> None:
@@ -98,25 +106,59 @@ class Commands:
             self._conversation.feed(request.payload, WILD_RESPONSE)
         else:
             self._conversation.feed(*message_line(request.payload))
-        self._more.set()
+        if not self._stopped and not self._conversation.waiting:
+            self._scheduler.ready(self)
 
-    async def run(self) -> None:
-        """Answer every command taken, as they come (the bridge's task)."""
-        while True:
-            await self._more.wait()
-            self._more.clear()
-            try:
-                await self._answer()
-            except Exception:  # a bug: never the end of every later command
-                log.critical("MQTT: a command failed", exc_info=True)
-                self._give_up()
+    # scheduler.Client: the scheduler runs the turns, beside TCP's and /ws's
+
+    def turn(self, new: bool) -> bool:
+        """One turn of commands (``new``: one), each reply sent as it is
+        answered; ``True``: commands are left."""
+        talk = self._conversation
+        if self._stopped or talk.waiting:
+            return False
+        replies: list[str] = []
+        try:
+            step, _ = talk.answer_turn(new, replies, 0)
+        finally:  # the replies of a turn that then failed are sent too, in order
+            for text in replies:
+                self.answered += 1
+                self._send(self._requests.popleft(), text)
+        if isinstance(step, Wait):
+            # R!! answers once the robot has re-initialised; the commands
+            # after it wait, as a TCP client's lines do.
+            step.pending.add_done_callback(lambda reply: self._reinitialised(talk, reply))
+        # Pause.IDLE: none left (never a Drop: no cap on unread replies).
+        return step is Pause.YIELD
+
+    def end_round(self) -> None:
+        """Nothing to write: each reply went to paho as it was answered."""
+
+    def abort(self) -> None:
+        """A turn failed (a bug): never the end of every later command."""
+        self._give_up()
+
+    def _reinitialised(
+        self, talk: Conversation[asyncio.Future[Reply]], reply: asyncio.Future[Reply]
+    ) -> None:
+        if self._stopped or talk is not self._conversation:
+            return  # given up or stopped meanwhile: its commands are answered
+        error = reply.exception() if not reply.cancelled() else asyncio.CancelledError()
+        if error is not None:
+            log.critical("MQTT: an R!! failed", exc_info=error)
+            self._give_up()
+            return
+        talk.answered(reply.result())
+        self._scheduler.ready(self)
 
     def _new_conversation(self) -> Conversation[asyncio.Future[Reply]]:
         return Conversation(
             self._backend,
             PEER,
             self.rejected,
-            max_output_bytes=0,  # never asked about unread bytes: see the module
+            # No cap on unread replies: they go to paho, not to a reader that
+            # may stall (see the module); a turn's count only its own.
+            max_output_bytes=sys.maxsize,
             overlong="an over-long message",
             clock_ns=self._clock_ns,
         )
@@ -131,22 +173,7 @@ class Commands:
 
     def stop(self) -> None:
         """No more commands: forget those not answered, send what the turn changed."""
+        self._stopped = True
         self._requests.clear()
         self._conversation.stop()
         self.rejected.flush_all()
-
-    async def _answer(self) -> None:
-        talk = self._conversation
-        while True:
-            step = talk.next_step()
-            if isinstance(step, Write):
-                self.answered += 1
-                self._send(self._requests.popleft(), step.text)
-            elif isinstance(step, Wait):
-                # R!! answers once the robot has re-initialised; the commands
-                # after it wait, as a TCP client's lines do.
-                talk.answered(await step.pending)
-            elif step is Pause.YIELD:
-                await asyncio.sleep(0)  # TCP's and the panel's turn
-            else:  # Pause.IDLE (a Drop needs unread bytes, which are never said)
-                return

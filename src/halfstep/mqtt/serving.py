@@ -7,8 +7,9 @@ life, in serve's order:
   settings checked, the password read, the TLS context made, paho imported;
   a refusal moves nothing;
 - ``fleet_json`` for the panel's fleet page (``/fleet.json``);
-- ``start(clock, tcp, web)`` once the TCP server and the panel listen (what
-  ``info`` and the discovery config say needs their addresses);
+- ``start(clock, tcp, web, scheduler)`` once the TCP server and the panel
+  listen (what ``info`` and the discovery config say needs their addresses;
+  its commands take turns in the scheduler of the TCP port and ``/ws``);
 - ``close()`` first in the shutdown: no more commands come in over MQTT.
 The bridge feeds lines to and reads state from the step clock through the
 calls the panel uses (``backend.Backend``), nothing else.
@@ -27,6 +28,7 @@ from halfstep.server.security import is_wildcard_host, machine_addresses
 
 if TYPE_CHECKING:
     from halfstep.mqtt.backend import Backend
+    from halfstep.server.scheduler import Scheduler
     from halfstep.web import WebServer
 
 _NOT_YET = '{"enabled":true,"instance":"","connected":false,"arms":[]}'
@@ -45,7 +47,13 @@ class ServeBridge:
         """The fleet view as JSON, for the panel's fleet page."""
         return self._bridge.fleet_json() if self._bridge is not None else _NOT_YET
 
-    async def start(self, backend: Backend, tcp: tuple[str, int], web: WebServer | None) -> None:
+    async def start(
+        self,
+        backend: Backend,
+        tcp: tuple[str, int],
+        web: WebServer | None,
+        scheduler: Scheduler | None = None,
+    ) -> None:
         """Begin connecting to the broker; returns at once."""
         host, port = tcp
         panel = web.url if web is not None else None
@@ -61,7 +69,7 @@ class ServeBridge:
             panel,
             tuple(motor.halfsteps_per_degree for motor in config.arm.motors),
         )
-        self._bridge = Bridge(backend, self._link)
+        self._bridge = Bridge(backend, self._link, scheduler)
         await self._bridge.start(about)
 
     async def close(self) -> None:
