@@ -15,7 +15,12 @@
  * chunks are dropped, up to the one marked RUN_HOME_END; a run queued after
  * it goes on). After the last step of the RUN_HOME_END chunk the switch is
  * read once more, one interval later (the `tail`), where the next step would
- * have been: a switch the last step pressed counts. The step counter then
+ * have been: a switch the last step pressed counts. A read that says
+ * pressed is read again SWITCH_CONFIRMS times, CONFIRM_TICKS apart, the
+ * step waiting: only if every read says pressed does the switch end the
+ * run, so a spike on its wire (a coil switching beside it) shorter than
+ * that does not; after a spike the step is made at once and the steps
+ * after it keep their ticks. The step counter then
  * is reported (motors_at_switch), so the host's count is exact. A chunk of
  * that homing run sent before the host heard of it (RUN_HOME without
  * RUN_HOME_START) is dropped as it comes, counted as finished: the switch
@@ -73,6 +78,8 @@ struct motor {
     uint8_t tail;          /* a homing run's steps are made: its last switch read is due */
     uint8_t at_switch;     /* a homing run stopped at the switch: to be reported */
     uint8_t home_over;     /* and its chunks still to come are dropped */
+    uint8_t confirms;      /* reads since the switch first read pressed (0: none) */
+    uint32_t due;          /* meanwhile, the tick of the step they hold */
     struct run queue[QUEUE_DEPTH];
 };
 
@@ -85,6 +92,12 @@ static const uint8_t shifts[MOTORS] = BOARD_SHIFTS;
 static volatile uint8_t *const switch_regs[] = SWITCH_PIN_REGS;
 static const char switch_ports[] = SWITCH_PORTS;
 static uint32_t idle_ticks = CLOCK_HZ; /* 1 s: a held 28BYJ-48 heats up */
+/* A homing switch that reads pressed is read this many times more, this far
+ * apart, before it counts (0.2 ms in all; Klipper's endstops sample 4 times
+ * over 45 us). Apart from them is more than one pass of the step interrupt
+ * (about 900 cycles), so each read is its own interrupt, at its tick. */
+#define SWITCH_CONFIRMS 2
+#define CONFIRM_TICKS (CLOCK_HZ / 10000) /* 0.1 ms */
 static uint32_t timer_next;
 static volatile uint8_t news, wrapped;
 static uint8_t timer_armed;
@@ -170,6 +183,7 @@ static void start_run(struct motor *mo)
 {
     struct run *run = &mo->queue[mo->head];
     mo->stepping = 1; /* tail is 0: the run before it was finished or dropped */
+    mo->confirms = 0;
     mo->left = run->count;
     mo->next = run->first;
     mo->interval = run->interval;
@@ -187,6 +201,7 @@ static void drop_runs(struct motor *mo, uint8_t n, uint32_t now)
     mo->len -= n;
     mo->stepping = 0;
     mo->tail = 0;
+    mo->confirms = 0;
     mo->left = 0;
     mo->stop_armed = 0;
     if (mo->len) {
@@ -320,8 +335,20 @@ static void run_events(uint32_t now)
             uint8_t flags = run->flags;
             if (flags & RUN_HOME) {
                 if (pressed(mo)) {
+                    if (mo->confirms < SWITCH_CONFIRMS) {
+                        /* read it again shortly, the step waiting */
+                        if (mo->confirms++ == 0)
+                            mo->due = mo->next;
+                        mo->next = now + CONFIRM_TICKS;
+                        continue;
+                    }
                     stop_at_switch(mo, now); /* no step more */
                     continue;
+                }
+                if (mo->confirms) {
+                    /* a spike: the step is made now, on its own tick's schedule */
+                    mo->confirms = 0;
+                    mo->next = mo->due;
                 }
                 if (mo->tail) {
                     finish_run(mo); /* read once more after its last step: released */

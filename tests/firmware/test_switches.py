@@ -90,6 +90,48 @@ def test_a_homing_run_stops_before_the_first_step_after_the_switch(mcu: SimMcu) 
     assert (status.int("steps"), status.int("position"), status.int("queued")) == (37, 37, 0)
 
 
+CONFIRM = 1600  # ticks between the reads that confirm a press (0.1 ms)
+
+
+def spiked(mcu: SimMcu, low: int, high: int) -> tuple[int, list[int]]:
+    """A seek of 60 steps whose switch reads pressed from ``low`` to ``high``
+    ticks around the tick the 38th step's coils would change on: that tick,
+    and the cycle of each step made."""
+    seek(mcu, count=60)
+    made_37 = run_until_step(mcu, 1, 37)
+    write_38 = made_37 + INTERVAL
+    mcu.set_pin("E4", 0, write_38 + low)
+    mcu.set_pin("E4", 1, write_38 + high)
+    mcu.run_to(mcu.cycle + 40 * MS)
+    return write_38, [cycle for cycle, _ in mcu.steps(1)]
+
+
+def test_a_spike_over_by_the_second_read_does_not_stop_a_homing_run(mcu: SimMcu) -> None:
+    """A read that says pressed is read again twice, 0.1 ms apart, the step
+    waiting: a spike on the wire (a coil switching beside it) over by then
+    ends nothing. The step it held is made at once, the next on its tick."""
+    write_38, made = spiked(mcu, -800, 800)  # covers the first read, not the next
+    assert len(made) == 60
+    assert at_switch(mcu) == []
+    assert CONFIRM <= made[37] - write_38 <= CONFIRM + 200  # held for one more read
+    assert made[38] == write_38 + INTERVAL  # the 39th on its own tick
+    assert made[59] == write_38 + 22 * INTERVAL
+
+
+def test_a_press_over_by_the_third_read_does_not_stop_it_either(mcu: SimMcu) -> None:
+    write_38, made = spiked(mcu, -800, CONFIRM + 800)
+    assert len(made) == 60
+    assert at_switch(mcu) == []
+    assert 2 * CONFIRM <= made[37] - write_38 <= 2 * (CONFIRM + 200)
+    assert made[38] == write_38 + INTERVAL
+
+
+def test_a_press_held_through_every_confirming_read_stops_it(mcu: SimMcu) -> None:
+    _, made = spiked(mcu, -800, 2 * CONFIRM + 800)
+    assert len(made) == 37
+    assert at_switch(mcu) == [(1, 37)]
+
+
 def test_pressed_at_the_start_makes_no_step(mcu: SimMcu) -> None:
     tick = seek(mcu, motor=3)
     mcu.set_pin("E4", 0)
