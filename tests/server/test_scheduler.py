@@ -90,6 +90,7 @@ class Talker:
                 return False
 
     def end_round(self) -> None:
+        assert not self.aborted, "told to write after it was dropped"
         if self._round:
             self.writes += 1
             self._written.extend(self._round)
@@ -259,6 +260,9 @@ def test_a_turn_that_raises_drops_that_client_alone(caplog: pytest.LogCaptureFix
         rig.scheduler.ready(bad)
         rig.scheduler.ready(good)
         assert rig.round() == ["good:C!!"]
+    # never told to write after it was dropped (end_round asserts it, and
+    # an end_round that raised would show as a second CRITICAL)
+    assert caplog.text.count("CRITICAL") == 1
     assert bad.aborted and not good.aborted
     assert "a client's turn failed; dropping it" in caplog.text
     assert rig.written == ["good:OK"]

@@ -61,11 +61,14 @@ def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> in
     ``wake_ns`` (``None``: none), spinning the last ``spin_ns``; the heartbeat
     is due every ``beat_ns``. A sleep longer than ``WARM_AFTER_NS`` ends
     ``WARM_NS`` before the wake-up instead: the loop goes round once more."""
-    if wake_ns is None or wake_ns - now_ns > beat_ns:
+    if wake_ns is None:
         return beat_ns
-    ahead = wake_ns - now_ns - spin_ns
+    left = wake_ns - now_ns
+    if left > beat_ns:
+        return beat_ns
+    ahead = left - spin_ns
     if ahead > WARM_AFTER_NS and spin_ns < WARM_NS:
-        return wake_ns - now_ns - WARM_NS
+        return left - WARM_NS
     return max(0, ahead)
 
 

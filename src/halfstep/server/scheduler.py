@@ -31,7 +31,8 @@ Invariants:
 - a round runs at least one turn and ends once ``round_ns`` has passed (the
   injected clock): nothing holds the loop longer than a round and a turn;
 - a turn or an ``end_round`` that raises is logged and that client alone is
-  aborted: the others, and the rounds, go on.
+  aborted (and not told to write after that): the others, and the rounds,
+  go on.
 """
 
 from __future__ import annotations
@@ -119,15 +120,17 @@ class Scheduler:
                 more = client.turn(first)
             except Exception:
                 log.critical("a client's turn failed; dropping it", exc_info=True)
-                more = False
-                _abort(client)
-            if more:
-                old.append(client)
-                busy[client] = None
-            else:
                 queued.discard(client)
                 busy.pop(client, None)
-                _end_round(client)  # no more turns for it this round: its replies go now
+                _abort(client)  # dropped: nothing of it is written
+            else:
+                if more:
+                    old.append(client)
+                    busy[client] = None
+                else:
+                    queued.discard(client)
+                    busy.pop(client, None)
+                    _end_round(client)  # no more turns for it this round: its replies go now
             now_ns = clock_ns()
             if now_ns >= ends_ns:
                 break

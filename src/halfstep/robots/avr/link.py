@@ -44,10 +44,12 @@ WINDOW_NS = 1_500_000
 # 3: queue_run has the ramp's add term; 4: its flags say a homing run, and
 # the board reads a switch per motor (config_switch, motor_at_switch).
 PROTOCOL = 4
-# config_switch's flags (firmware/avr/motors.h).
+# config_switch's flags (firmware/avr/motors.h), bits of one byte.
 SWITCH_PULL_UP = 1
 SWITCH_ACTIVE_HIGH = 2
-SWITCH_NONE = 2  # switch_state: the board has no switch there
+# switch_state's state, another field: 0 released, 1 pressed, 2 the board has
+# no switch there (the same number as SWITCH_ACTIVE_HIGH, by chance).
+SWITCH_NONE = 2
 _BOOTSTRAP = Dictionary.from_json(b"{}")
 
 
