@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from halfstep.engine.plan import RunDone
+from halfstep.engine.plan import RunDone, RunStarted
 from halfstep.robots import RobotError
 from halfstep.robots.klipper.driver import KlipperRobot
 
@@ -265,4 +265,30 @@ def test_a_lost_report_of_a_stop_is_asked_for_again(rig: Rig) -> None:
     assert rig.done_for([run]) == {run.run_id: len(rig.steps(1))}
     assert rig.mcu.sent("trsync_trigger")[-1]["reason"] == 3  # asked again
     rig.runs_again(1, 5, 30 * MS)
+    rig.assert_healthy()
+
+
+def test_a_plan_change_after_a_host_stall_reads_the_acks_before_writing(rig: Rig) -> None:
+    """The acks of what was sent before a stall are waiting on the port: a
+    plan change that comes first reads them, and sends no copies of blocks
+    the MCU already has (at 250000 baud a window's copy takes the wire from
+    the runs)."""
+    from halfstep.engine.plan import RunCut
+
+    run = rig.run(1, None, after_ns=10 * MS)
+    rig.start(run)
+    rig.advance(30 * MS, step_ns=MS)
+    before = rig.robot.transport.retransmits
+    other = rig.run(2, 50, after_ns=10 * MS)
+    rig.execute([RunStarted(other)])  # a block the MCU acks at once
+    rig.mcu.settle()
+    # The host stalls 20 ms (ten times the shortest retransmit timeout);
+    # the plan change is the first call after it.
+    rig.clock.now += 20 * MS
+    rig.mcu.settle()
+    at = rig.clock.now + 10 * MS
+    rig.execute([RunCut(run.run_id, run.motor, run.steps_until(at), at)])
+    assert rig.robot.transport.retransmits == before
+    rig.advance(100 * MS, step_ns=MS)
+    assert rig.done_for([other]) == {other.run_id: 50}
     rig.assert_healthy()

@@ -263,6 +263,9 @@ class KlipperRobot:
 
     def execute(self, changes: Sequence[PlanChange], now_ns: int) -> list[RunDone]:
         def apply() -> None:
+            # What the port holds first (acks, above all): after a stall, the
+            # write below then sends no copies of blocks the MCU already has.
+            self._link.read(now_ns)
             for change in changes:
                 if isinstance(change, RunStarted):
                     self._axes[change.run.motor].start(change.run, change.to_switch)
