@@ -267,3 +267,34 @@ def test_a_turn_that_raises_drops_that_client_alone(caplog: pytest.LogCaptureFix
     assert "a client's turn failed; dropping it" in caplog.text
     assert rig.written == ["good:OK"]
     assert not rig.scheduler.busy
+
+
+class FailsToWrite(Talker):
+    """A client whose writes raise (a bug)."""
+
+    def end_round(self) -> None:
+        assert not self.aborted, "told to write after it was dropped"
+        raise RuntimeError("a bug")
+
+
+def test_a_busy_client_whose_write_raises_is_dropped_and_has_no_turn_after(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    rig = make()
+    bad = FailsToWrite("bad", rig.backend, rig.written)
+    good = rig.client("good")
+    bad.feed(*["I!!"] * 200)  # lines left at the round's end: it writes then
+    rig.scheduler.ready(bad)
+    with caplog.at_level(logging.CRITICAL, "halfstep.server.scheduler"):
+        handled = rig.round()
+        assert handled and set(handled) == {"bad:I!!"}
+        assert bad.aborted
+        good.feed("C!!")
+        rig.scheduler.ready(good)
+        assert rig.round() == ["good:C!!"]
+    # Dropped once, and neither asked for a turn nor told to write after that
+    # (its end_round asserts it, and would show as a second CRITICAL).
+    assert caplog.text.count("CRITICAL") == 1
+    assert "writing a client's replies failed; dropping it" in caplog.text
+    assert rig.written == ["good:OK"]
+    assert rig.calls == [] and not rig.scheduler.busy

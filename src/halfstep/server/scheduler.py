@@ -135,7 +135,9 @@ class Scheduler:
             if now_ns >= ends_ns:
                 break
         for client in busy:
-            _end_round(client)
+            if not _end_round(client):  # dropped: no more turns (it is in the old list)
+                queued.discard(client)
+                old.remove(client)
         if queued:
             self._call()
 
@@ -149,12 +151,15 @@ class Scheduler:
             self._call_soon(self.run)
 
 
-def _end_round(client: Client) -> None:
+def _end_round(client: Client) -> bool:
+    """``False``: it raised, and the client was aborted."""
     try:
         client.end_round()
     except Exception:
         log.critical("writing a client's replies failed; dropping it", exc_info=True)
         _abort(client)
+        return False
+    return True
 
 
 def _abort(client: Client) -> None:
