@@ -1,7 +1,8 @@
 """The server's one queue of clients with lines to answer (docs/server.md, section 4).
 
-How this works. The TCP connections and the ``/ws`` sockets do not answer
-their lines in loop callbacks of their own: a client with lines waiting
+How this works. The TCP connections, the ``/ws`` sockets and the MQTT
+bridge's commands (one client, mqtt/commands.py) do not answer their lines
+in loop callbacks of their own: a client with lines waiting
 tells the one ``Scheduler`` it is ``ready``, and the scheduler runs its
 turns (``conversation.Conversation``'s: 16 lines or 0.1 ms) in *rounds*,
 one event-loop callback each:
@@ -56,7 +57,8 @@ ROUND_NS = 1_000_000
 
 
 class Client(Protocol):
-    """What the scheduler asks of a TCP connection or a ``/ws`` socket."""
+    """What the scheduler asks of a TCP connection, a ``/ws`` socket or the
+    MQTT bridge's commands."""
 
     def turn(self, new: bool) -> bool:
         """Answer one turn of lines (``new``: one line); ``True``: lines are left."""
