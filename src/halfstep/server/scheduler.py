@@ -1,7 +1,8 @@
 """The server's one queue of clients with lines to answer (docs/server.md, section 4).
 
-How this works. The TCP connections and the ``/ws`` sockets do not answer
-their lines in loop callbacks of their own: a client with lines waiting
+How this works. The TCP connections, the ``/ws`` sockets and the MQTT
+bridge's commands (one client, mqtt/commands.py) do not answer their lines
+in loop callbacks of their own: a client with lines waiting
 tells the one ``Scheduler`` it is ``ready``, and the scheduler runs its
 turns (``conversation.Conversation``'s: 16 lines or 0.1 ms) in *rounds*,
 one event-loop callback each:
@@ -56,7 +57,8 @@ ROUND_NS = 1_000_000
 
 
 class Client(Protocol):
-    """What the scheduler asks of a TCP connection or a ``/ws`` socket."""
+    """What the scheduler asks of a TCP connection, a ``/ws`` socket or the
+    MQTT bridge's commands."""
 
     def turn(self, new: bool) -> bool:
         """Answer one turn of lines (``new``: one line); ``True``: lines are left."""
@@ -135,7 +137,9 @@ class Scheduler:
             if now_ns >= ends_ns:
                 break
         for client in busy:
-            _end_round(client)
+            if not _end_round(client):  # dropped: no more turns (it is in the old list)
+                queued.discard(client)
+                old.remove(client)
         if queued:
             self._call()
 
@@ -149,12 +153,15 @@ class Scheduler:
             self._call_soon(self.run)
 
 
-def _end_round(client: Client) -> None:
+def _end_round(client: Client) -> bool:
+    """``False``: it raised, and the client was aborted."""
     try:
         client.end_round()
     except Exception:
         log.critical("writing a client's replies failed; dropping it", exc_info=True)
         _abort(client)
+        return False
+    return True
 
 
 def _abort(client: Client) -> None:
