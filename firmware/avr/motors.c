@@ -19,8 +19,9 @@
  * pressed is read again SWITCH_CONFIRMS times, CONFIRM_TICKS apart, the
  * step waiting: only if every read says pressed does the switch end the
  * run, so a spike on its wire (a coil switching beside it) shorter than
- * that does not; after a spike the step is made at once and the steps
- * after it keep their ticks. The step counter then
+ * that does not; after a spike the step is made at once and the rest of the
+ * run follows it at its intervals (never two steps closer than the run's
+ * interval; a run queued after it starts on its own tick). The step counter then
  * is reported (motors_at_switch), so the host's count is exact. A chunk of
  * that homing run sent before the host heard of it (RUN_HOME without
  * RUN_HOME_START) is dropped as it comes, counted as finished: the switch
@@ -32,6 +33,7 @@
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <stddef.h>
 
 /* IN1..IN4 for each of the eight half-steps: one coil, two, one, ... */
 static const uint8_t PHASES[8] = {0x1, 0x3, 0x2, 0x6, 0x4, 0xC, 0x8, 0x9};
@@ -79,9 +81,10 @@ struct motor {
     uint8_t at_switch;     /* a homing run stopped at the switch: to be reported */
     uint8_t home_over;     /* and its chunks still to come are dropped */
     uint8_t confirms;      /* reads since the switch first read pressed (0: none) */
-    uint32_t due;          /* meanwhile, the tick of the step they hold */
     struct run queue[QUEUE_DEPTH];
 };
+/* Every field before the queue is within reach of one pointer's ldd Y+q. */
+_Static_assert(offsetof(struct motor, queue) <= 64, "struct motor: keep the queue last");
 
 static volatile uint16_t clock_hi;  /* bits 16..31 */
 static volatile uint16_t clock_top; /* bits 32..47 */
@@ -337,19 +340,16 @@ static void run_events(uint32_t now)
                 if (pressed(mo)) {
                     if (mo->confirms < SWITCH_CONFIRMS) {
                         /* read it again shortly, the step waiting */
-                        if (mo->confirms++ == 0)
-                            mo->due = mo->next;
+                        mo->confirms++;
                         mo->next = now + CONFIRM_TICKS;
                         continue;
                     }
                     stop_at_switch(mo, now); /* no step more */
                     continue;
                 }
-                if (mo->confirms) {
-                    /* a spike: the step is made now, on its own tick's schedule */
-                    mo->confirms = 0;
-                    mo->next = mo->due;
-                }
+                /* a spike: the step is made now (mo->next is this read's
+                 * tick), the rest of the run at its intervals after it */
+                mo->confirms = 0;
                 if (mo->tail) {
                     finish_run(mo); /* read once more after its last step: released */
                     continue;

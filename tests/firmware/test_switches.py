@@ -109,13 +109,14 @@ def spiked(mcu: SimMcu, low: int, high: int) -> tuple[int, list[int]]:
 def test_a_spike_over_by_the_second_read_does_not_stop_a_homing_run(mcu: SimMcu) -> None:
     """A read that says pressed is read again twice, 0.1 ms apart, the step
     waiting: a spike on the wire (a coil switching beside it) over by then
-    ends nothing. The step it held is made at once, the next on its tick."""
+    ends nothing. The step it held is made at once, the rest of the run at
+    its interval after it: never two steps closer than that."""
     write_38, made = spiked(mcu, -800, 800)  # covers the first read, not the next
     assert len(made) == 60
     assert at_switch(mcu) == []
     assert CONFIRM <= made[37] - write_38 <= CONFIRM + 200  # held for one more read
-    assert made[38] == write_38 + INTERVAL  # the 39th on its own tick
-    assert made[59] == write_38 + 22 * INTERVAL
+    assert made[38] == made[37] + INTERVAL  # the 39th an interval after the held one
+    assert made[59] == made[37] + 22 * INTERVAL
 
 
 def test_a_press_over_by_the_third_read_does_not_stop_it_either(mcu: SimMcu) -> None:
@@ -123,7 +124,7 @@ def test_a_press_over_by_the_third_read_does_not_stop_it_either(mcu: SimMcu) -> 
     assert len(made) == 60
     assert at_switch(mcu) == []
     assert 2 * CONFIRM <= made[37] - write_38 <= 2 * (CONFIRM + 200)
-    assert made[38] == write_38 + INTERVAL
+    assert made[38] == made[37] + INTERVAL
 
 
 def test_a_press_held_through_every_confirming_read_stops_it(mcu: SimMcu) -> None:

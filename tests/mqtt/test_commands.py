@@ -292,3 +292,67 @@ def test_commands_take_turns_in_the_shared_scheduler_and_a_lone_line_goes_first(
     assert turns[1:] == ["mqtt 16", "mqtt 32"]
     assert [text for _, text in sent] == [ZEROS] * 40
     assert clock.log.count("I!!") == 40
+
+
+def test_a_turn_that_fails_midway_sends_its_replies_so_far_then_the_errs_in_order(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    sent: list[tuple[Request, str]] = []
+
+    async def main() -> None:
+        commands = Commands(Broken(), lambda r, t: sent.append((r, t)), clock_ns=lambda: 0)
+        for tag in (b"1", b"2", b"3", b"4", b"5"):
+            payload = b"X!!" if tag == b"4" else b"I!!"
+            commands.take(Request(payload, None, tag))
+        await settle()
+
+    with caplog.at_level(logging.CRITICAL):
+        asyncio.run(main())
+    failed = "ERR internal error; the command may not have run, and was dropped (see the log)"
+    # 1 is a turn of its own (new to the scheduler); 2 and 3 were answered in
+    # the turn that 4 broke, before it broke.
+    assert [(r.correlation, t) for r, t in sent] == [
+        (b"1", ZEROS),
+        (b"2", ZEROS),
+        (b"3", ZEROS),
+        (b"4", failed),
+        (b"5", failed),
+    ]
+
+
+def test_a_reply_that_cannot_be_sent_does_not_lose_the_ones_after_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    sent: list[bytes | None] = []
+
+    def send(request: Request, text: str) -> None:
+        if request.correlation == b"2":
+            raise RuntimeError("publish failed")
+        sent.append(request.correlation)
+
+    async def main() -> None:
+        commands = Commands(FakeClock(), send, clock_ns=lambda: 0)
+        for tag in (b"1", b"2", b"3"):
+            commands.take(Request(b"I!!", None, tag))
+        await settle()
+
+    with caplog.at_level(logging.CRITICAL, logger="halfstep.mqtt"):
+        asyncio.run(main())
+    assert sent == [b"1", b"3"]
+    assert "MQTT: a reply could not be sent" in caplog.text
+
+
+def test_commands_taken_before_stop_are_not_run_by_a_round_after_it() -> None:
+    calls: list[Callable[[], None]] = []
+    sent: list[tuple[Request, str]] = []
+    scheduler = Scheduler(clock_ns=lambda: 0, call_soon=calls.append)
+    clock = FakeClock()
+    commands = Commands(
+        clock, lambda r, t: sent.append((r, t)), clock_ns=lambda: 0, scheduler=scheduler
+    )
+    for _ in range(3):
+        commands.take(Request(b"C!W!0,L,H,10,1", None, None))
+    commands.stop()  # the bridge closing: before the round that was called runs
+    calls.pop()()
+    assert clock.log == []
+    assert sent == []

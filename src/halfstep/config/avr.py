@@ -123,8 +123,9 @@ def with_switches(settings: AvrSettings, tables: Mapping[Motor, Table]) -> AvrSe
         if debounce:
             raise table.error(
                 "endstop_debounce_us",
-                "the AVR firmware reads the switch before each step of a homing run (no "
-                "debounce to set): leave it out",
+                "the AVR firmware reads the switch before each step of a homing run and "
+                "takes a press only if it reads pressed 0.1 and 0.2 ms later too (nothing "
+                "to set): leave it out",
             )
         switches[motor] = AvrSwitch(pin, pull is Pull.UP, active is Level.HIGH)
     return dataclasses.replace(settings, switches=tuple(switches))

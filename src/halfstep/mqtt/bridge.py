@@ -142,11 +142,13 @@ class Bridge:
     async def close(self) -> None:
         """Say ``offline``, disconnect, let go: bounded, never hangs."""
         self._closing = True
+        # First: the scheduler runs no more of the commands taken, not even
+        # while the tasks below wind down.
+        self._commands.stop()
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
-        self._commands.stop()
         client, self._client = self._client, None
         if client is None:
             return

@@ -123,7 +123,11 @@ class Commands:
         finally:  # the replies of a turn that then failed are sent too, in order
             for text in replies:
                 self.answered += 1
-                self._send(self._requests.popleft(), text)
+                request = self._requests.popleft()
+                try:
+                    self._send(request, text)
+                except Exception:  # a bug: never the replies after it
+                    log.critical("MQTT: a reply could not be sent", exc_info=True)
         if isinstance(step, Wait):
             # R!! answers once the robot has re-initialised; the commands
             # after it wait, as a TCP client's lines do.
