@@ -124,7 +124,9 @@ class ServerRig:
         return client
 
     def start_web(self, ssl: SSLContext | None = None) -> Any:
-        """The web panel in this server's loop, on its host, port 0; closed with it."""
+        """The web panel in this server's loop, on its host, port 0; closed with it.
+
+        ``/ws`` takes its turns in the TCP server's scheduler, as in ``serve``."""
         from halfstep.config import HttpSettings
         from halfstep.server.security import Security
         from halfstep.web import WebServer, make_app
@@ -136,6 +138,7 @@ class ServerRig:
             HttpSettings(port=0),
             self.server.settings,
             security=Security(auth, ssl),
+            scheduler=self.server.scheduler,
         )
         web = WebServer(app)
         assert self._loop is not None
