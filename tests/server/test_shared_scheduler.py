@@ -14,12 +14,15 @@ import struct
 import threading
 from typing import Any
 
+import pytest
+
 from halfstep.mqtt.commands import Commands, Request
 
-from .conftest import TIMEOUT_S, ServerRig, wait_for
+from .conftest import TIMEOUT_S, ServeFn, ServerRig, wait_for
 
 STOP_ALL = "C!W!A,N,H,0,1"
 MOVE = "C!W!0,L,D,40,1"
+ZEROS = "OK 0:0 1:0 2:0 3:0 4:0 5:0"
 
 
 def script(tag: str, count: int) -> list[str]:
@@ -198,3 +201,48 @@ def test_clients_that_vanish_mid_reinit_leave_the_others_their_replies(
     server.wait_clients(1)
     assert steady.ask("R!!", "I!!")[0] == "OK"
     web.close()
+
+
+def _kernel_send_buffer_max() -> int:
+    """The most a socket's kernel send buffer may grow to (Linux), or a guess."""
+    try:
+        with open("/proc/sys/net/ipv4/tcp_wmem", encoding="ascii") as values:
+            return int(values.read().split()[2])
+    except (OSError, ValueError, IndexError):
+        return 4 * 1024 * 1024
+
+
+def test_a_websocket_that_stopped_reading_cannot_hold_the_shutdown(
+    serve: ServeFn, caplog: pytest.LogCaptureFixture
+) -> None:
+    # A cap high enough that the client is not dropped for its unread replies
+    # (any cap above asyncio's 64 KiB high-water mark would do, given time).
+    rig = serve(max_output_bytes=64 * 1024 * 1024)
+    port = rig.start_web().address[1]
+    probe = rig.connect()
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.settimeout(TIMEOUT_S)
+    sock.connect(("127.0.0.1", port))
+    stopping = threading.Thread(target=rig.stop)
+    try:
+        web = WsClient(port, sock)
+        # Replies (an ERR of about 100 bytes each) past what the kernel's
+        # buffers hold: the rest stay in the server's transport, which then
+        # stops writing until the client reads. It never does.
+        bad = "C!W!0,L,D,40,1,0"
+        count = (_kernel_send_buffer_max() + 2 * 1024 * 1024) // 90
+        for start in range(0, count, 2000):
+            web.send([bad] * min(2000, count - start))
+        web.send([MOVE])
+        # The move is the last message: once motor 0 turns, every reply is written.
+        wait_for(lambda: probe.ask("I!!")[0] != ZEROS, "the socket's messages answered")
+        stopping.start()
+        stopping.join(TIMEOUT_S)
+        assert not stopping.is_alive(), "the shutdown waited for a client that does not read"
+        dropped = [r.getMessage() for r in caplog.records if "WebSocket dropped" in r.getMessage()]
+        assert len(dropped) == 1 and "its close took more than 4 s" in dropped[0], dropped
+    finally:
+        sock.close()  # lets a shutdown that waited for it go on
+        if stopping.is_alive():
+            stopping.join(TIMEOUT_S)

@@ -16,6 +16,9 @@ Bounds, so no client can stall the others or grow memory:
   client is dropped, with a log line. Statuses never queue: a client that is
   behind gets only the newest one. The replies queued go out as one write
   of their frames, not one send each (``_Client.write``).
+- a close (shutdown, logout) takes ``CLOSE_BOUND_S`` at most: a client that
+  stopped reading, its replies still in the transport's buffer, is dropped
+  then, so it cannot hold the server's shutdown.
 
 Who may connect: see ``origin_refusal``.
 
@@ -86,6 +89,11 @@ SEND_TIMEOUT_S = 10.0
 _HEARTBEAT_S = 20.0
 # How long closing waits for the client's close frame.
 _CLOSE_TIMEOUT_S = 2.0
+# How long a close may take in all: writing the close frame, which waits for
+# the client to read what is written before it, then that wait. Past it the
+# socket is dropped: a client that stopped reading never holds a close (nor
+# the server's shutdown, which closes every socket).
+CLOSE_BOUND_S = 2 * _CLOSE_TIMEOUT_S
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,6 +221,18 @@ class _Client:
         if transport is not None:
             transport.abort()
 
+    async def close(self, code: int = WSCloseCode.OK, message: bytes = b"") -> None:
+        """Close the socket, ``CLOSE_BOUND_S`` at most; past that it is dropped.
+
+        aiohttp writes the close frame once the transport's buffer has drained,
+        and a client that stopped reading never drains it: its replies (up to
+        ``max_output_bytes``) wait there, and so would the close.
+        """
+        try:
+            await asyncio.wait_for(self.ws.close(code=code, message=message), CLOSE_BOUND_S)
+        except TimeoutError:
+            self.drop(f"its close took more than {CLOSE_BOUND_S:g} s (it does not read)")
+
     async def write(self) -> None:
         """Send the statuses, until the socket goes.
 
@@ -239,9 +259,7 @@ class _Client:
                 except (ConnectionError, RuntimeError):
                     return  # closing or closed: the reader sees it too
             if self._close_reason is not None and not self.dropped:
-                await self.ws.close(
-                    code=WSCloseCode.INTERNAL_ERROR, message=self._close_reason.encode()
-                )
+                await self.close(WSCloseCode.INTERNAL_ERROR, self._close_reason.encode())
                 return
 
 
@@ -362,7 +380,7 @@ class WebSocketEndpoint:
             Authenticator(TokenStore()), tls=False, same_origin=lambda request, origin: False
         )
         self._roster = self._login.auth.roster
-        self._closing_tasks: set[asyncio.Task[bool]] = set()
+        self._closing_tasks: set[asyncio.Task[None]] = set()
         self._backend = backend
         # Whose turn it is; serve shares one with the TCP port (docs/server.md, 4).
         self._scheduler = scheduler or Scheduler()
@@ -440,7 +458,7 @@ class WebSocketEndpoint:
             writer.cancel()
             await asyncio.gather(writer, return_exceptions=True)
             if not ws.closed and not client.dropped:
-                await ws.close()
+                await client.close()
             log.info("%s: WebSocket disconnected", client.peer)
         return ws
 
@@ -457,10 +475,7 @@ class WebSocketEndpoint:
         """Close every socket (server shutdown: the motors are stopped already)."""
         self._closing = True
         await asyncio.gather(
-            *(
-                c.ws.close(code=WSCloseCode.GOING_AWAY, message=b"server shutting down")
-                for c in self._clients
-            ),
+            *(c.close(WSCloseCode.GOING_AWAY, b"server shutting down") for c in self._clients),
             return_exceptions=True,
         )
 
@@ -469,7 +484,7 @@ class WebSocketEndpoint:
         for client in self._clients:
             if client.session == session:
                 closing = asyncio.create_task(
-                    client.ws.close(code=WSCloseCode.POLICY_VIOLATION, message=b"logged out")
+                    client.close(WSCloseCode.POLICY_VIOLATION, b"logged out")
                 )
                 self._closing_tasks.add(closing)
                 closing.add_done_callback(self._closing_tasks.discard)
