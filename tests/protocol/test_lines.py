@@ -202,3 +202,25 @@ def test_a_kept_lone_cr_makes_the_line_invalid_later() -> None:
     assert str(info.value) == (
         "column 12: byte 0x0D is not allowed: commands are printable ASCII only"
     )
+
+
+@pytest.mark.parametrize("piece", [1, 3, 5, 4096, 10_000])
+@pytest.mark.parametrize("size", [4097, 4098, 9000], ids=["at-newline", "mid-line", "flood"])
+def test_an_overlong_line_keeps_its_first_bytes_however_it_arrives(piece: int, size: int) -> None:
+    # What the AUTH gate reads an over-long line's first word from.
+    reader = LineReader()
+    data = b"AUTH " + b"t" * (size - 5) + b"\nI!!\n"
+    out: Out = []
+    for start in range(0, len(data), piece):
+        out += reader.feed(data[start : start + piece])
+    assert out == [LONG, b"I!!"]
+    first = out[0]
+    assert isinstance(first, Overlong) and first.head == b"AUTH ttt"
+    assert reader.buffered == 0
+
+
+def test_an_overlong_lines_head_is_its_own_after_blank_and_short_lines() -> None:
+    reader = LineReader(max_line_bytes=8)
+    out = reader.feed(b"\r\n\nI!!\nabcdefghij")
+    assert out == [b"I!!", Overlong(8)]
+    assert isinstance(out[1], Overlong) and out[1].head == b"abcdefgh"

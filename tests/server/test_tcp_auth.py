@@ -284,3 +284,22 @@ def test_refused_and_rejected_lines_of_an_ipv6_host_make_one_sum(
     sums = [m for m in messages if " more lines rejected from " in m]
     assert len(full) == 1, full
     assert len(sums) == 1 and sums[0].startswith("9 more lines rejected from "), sums
+
+
+def test_every_over_long_auth_line_is_a_failed_attempt_not_a_stray_line(serve: ServeFn) -> None:
+    # An AUTH line too long to hold a token is answered as any wrong one,
+    # whether it is the connection's first bytes or not: after blank lines,
+    # or as a retry after a failure, and however the network cuts it.
+    guarded = serve(auth=authenticator(policy=LimiterPolicy(max_failures=99, max_delay=0.01)))
+    client = guarded.connect()
+    long_auth = b"AUTH " + b"x" * 5000 + b"\n"
+    client.send(b"\r\n\n")
+    for start in range(0, len(long_auth), 3):
+        client.send(long_auth[start : start + 3])
+    assert client.lines(1) == [FAILED]
+    client.send(b"AUTH wrong\n" + long_auth + b"auth\t" + b"y" * 5000 + b"\n")
+    assert client.lines(3) == [FAILED, FAILED, FAILED]
+    # A long line whose first word is not AUTH is no attempt.
+    client.send(b"AUTHORIZE" + b"z" * 5000 + b"\n")
+    assert client.lines(1) == [NOT_YET]
+    assert client.ask(f"AUTH {GOOD}", "I!!") == ["OK", ZEROS]

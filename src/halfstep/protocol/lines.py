@@ -3,22 +3,32 @@
 How this works: bytes are buffered until a newline. A ``\\r`` right before it
 is dropped; blank lines vanish. A line longer than the limit is reported once,
 as soon as it is known to be too long, and its bytes are thrown away up to the
-next newline. The buffer never holds more than ``max_line_bytes + 1`` bytes (the
-extra one is a possible ``\\r``), whatever arrives.
+next newline (all but its first few, ``Overlong.head``). The buffer never
+holds more than ``max_line_bytes + 1`` bytes (the extra one is a possible
+``\\r``), whatever arrives.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from halfstep.protocol.parser import MAX_LINE_BYTES, OVERLONG_MESSAGE
+
+# How many of an over-long line's first bytes are kept (``Overlong.head``):
+# enough to tell an ``AUTH`` line (the word, then a space or a tab).
+HEAD_BYTES = 8
 
 
 @dataclass(frozen=True, slots=True)
 class Overlong:
-    """Stands for a line that was longer than the limit; it gets one ``ERR``."""
+    """Stands for a line that was longer than the limit; it gets one ``ERR``.
+
+    ``head``: the line's first ``HEAD_BYTES`` bytes (what the TCP port's
+    ``AUTH`` gate looks at); not part of its equality.
+    """
 
     limit: int = MAX_LINE_BYTES
+    head: bytes = field(default=b"", compare=False)
 
     @property
     def message(self) -> str:
@@ -32,7 +42,6 @@ class LineReader:
 
     def __init__(self, max_line_bytes: int = MAX_LINE_BYTES) -> None:
         self._limit = max_line_bytes
-        self._overlong = Overlong(max_line_bytes)
         self._buffer = bytearray()
         self._discarding = False
 
@@ -60,7 +69,7 @@ class LineReader:
                 if line.endswith(b"\r"):
                     line = line[:-1]
                 if len(line) > self._limit:
-                    out.append(self._overlong)
+                    out.append(Overlong(self._limit, line[:HEAD_BYTES]))
                 elif line:
                     out.append(line)
             start = newline + 1
@@ -69,7 +78,9 @@ class LineReader:
         if self._discarding or start == len(data):
             return
         if len(self._buffer) + len(data) - start > self._limit + 1:
-            out.append(self._overlong)
+            head = bytes(self._buffer[:HEAD_BYTES])
+            head += data[start : start + HEAD_BYTES - len(head)]
+            out.append(Overlong(self._limit, head))
             self._buffer.clear()
             self._discarding = True
         else:

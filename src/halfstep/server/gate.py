@@ -28,7 +28,6 @@ from collections.abc import Callable
 from halfstep.logs import Summary, host_of
 from halfstep.protocol.lines import Overlong
 from halfstep.server.auth import (
-    AUTH_WORD,
     Authenticator,
     AuthLine,
     Presence,
@@ -73,9 +72,6 @@ class AuthGate:
         self._failed = failed  # failed attempts, summed per host
         self._late = late  # connections closed for not authenticating in time
         self._admit = admit
-        # The connection's first bytes: an over-long first line is an AUTH line
-        # (and gets "authentication failed") if they are ``AUTH``.
-        self.head = b""
         self._refused = refused  # lines refused before AUTH: summed with the rejected ones
         self._transport = transport
         self._peer = peer
@@ -174,9 +170,9 @@ class AuthGate:
     def _auth_line(self, line: Line) -> AuthLine | None:
         if isinstance(line, bytes):
             return parse_auth_line(line)
-        if self._first and self.head.upper() == AUTH_WORD:
-            return AuthLine(None)  # an AUTH line too long to hold any token
-        return None
+        # Over-long: an AUTH line (its first word AUTH, as its first bytes
+        # say) too long to hold any token; "authentication failed" like any.
+        return None if parse_auth_line(line.head) is None else AuthLine(None)
 
     def _next_turn(self) -> None:
         self._timer = None

@@ -89,7 +89,6 @@ class _Connection(asyncio.Protocol):
     def __init__(self, server: TcpServer, ticket: Ticket) -> None:
         self._server = server
         self._ticket = ticket
-        self._head = b""  # the first bytes of the connection: an over-long AUTH line?
         self._reader = LineReader()
         self._conversation: Conversation[asyncio.Future[Reply]] | None = None
         self._transport: asyncio.Transport | None = None
@@ -170,11 +169,8 @@ class _Connection(asyncio.Protocol):
     def data_received(self, data: bytes) -> None:
         if self._closed:
             return
-        if len(self._head) < 4:
-            self._head = (self._head + data[:4])[:4]
         lines = self._reader.feed(data)
         if self._gate is not None and not self._gate.open:
-            self._gate.head = self._head
             # Not authenticated yet: the gate answers, nothing reaches the engine.
             lines = self._gate.feed(lines)
             if not lines:
