@@ -5,6 +5,7 @@ Behaviour is exact (which replies, in which order); time bounds are seconds.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import socket
 import struct
@@ -14,7 +15,10 @@ import tracemalloc
 
 import pytest
 
-from halfstep.protocol.parser import MAX_LINE_BYTES
+from halfstep.config import ServerSettings
+from halfstep.protocol.model import Command
+from halfstep.protocol.parser import MAX_LINE_BYTES, parse
+from halfstep.protocol.replies import Counters, Reply
 from halfstep.server import tcp
 
 from .conftest import TIMEOUT_S, Client, ServeFn, ServerRig, wait_for
@@ -416,3 +420,48 @@ def test_bytes_outside_printable_ascii_make_an_err(server: ServerRig, line: byte
     assert first.startswith("ERR ")
     assert first.isascii()
     assert second == ZEROS
+
+
+class _Cancelling:
+    """A backend whose ``R!!`` reply never comes: the future is cancelled (a bug)."""
+
+    def __init__(self) -> None:
+        self.waiting: list[asyncio.Future[Reply]] = []
+
+    def enter(self, line: object) -> tuple[Command | None, Reply | asyncio.Future[Reply]]:
+        if line == b"R!!":
+            later: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+            self.waiting.append(later)
+            return parse("R!!"), later
+        return parse("I!!"), Counters((0,) * 6)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_reply_future_that_is_cancelled_drops_the_client_not_hangs_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    async def main() -> bytes:
+        backend = _Cancelling()
+        server = tcp.TcpServer(backend, ServerSettings(port=0))  # type: ignore[arg-type]
+        await server.start()
+        host, port = server.address
+        reader, writer = await asyncio.open_connection(host, port)
+        writer.write(b"R!!\nI!!\n")
+        await writer.drain()
+        for _ in range(100):
+            if backend.waiting:
+                break
+            await asyncio.sleep(0.01)
+        backend.waiting[0].cancel()
+        # The connection ends (dropped), rather than the I!! waiting for ever.
+        data = await asyncio.wait_for(reader.read(), TIMEOUT_S)
+        writer.close()
+        await server.close()
+        return data
+
+    with caplog.at_level(logging.CRITICAL, logger="halfstep.server"):
+        data = asyncio.run(main())
+    assert data == b""  # no reply: neither to the R!! nor to the line behind it
+    assert "dropped: a reply it waited for failed" in caplog.text

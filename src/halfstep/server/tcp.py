@@ -32,7 +32,6 @@ from typing import TypeAlias
 from halfstep.config import ServerSettings
 from halfstep.logs import Summary, host_of
 from halfstep.protocol.lines import LineReader, Overlong
-from halfstep.protocol.parser import MAX_LINE_BYTES
 from halfstep.protocol.replies import Reply
 from halfstep.server import conversation
 from halfstep.server.admission import (
@@ -63,11 +62,6 @@ _READ_AHEAD_LINES = conversation.LINES_PER_TURN
 # what it sends is read and dropped meanwhile: closing with its first line
 # still unread would reset the connection, and it would never see the ERR.
 _REFUSED_GRACE_S = 1.0
-
-
-# The longest reply line a single line can get, newline included: an ERR
-# quotes at most the line itself, plus its explanation.
-_REPLY_BOUND = 2 * MAX_LINE_BYTES + 256
 
 
 # Whatever applies a line and answers it: the step clock (conversation.Backend).
@@ -273,6 +267,13 @@ class _Connection(asyncio.Protocol):
         conversation = self._conversation
         if conversation is None or self._transport is None or self._closed:
             return
+        error = _error(reply)
+        if error is not None:
+            # Never by the step clock, which answers every line: a bug. The
+            # lines after it would wait for ever; the client is dropped.
+            log.critical("%s: dropped: a reply it waited for failed", self.peer, exc_info=error)
+            self.abort()
+            return
         conversation.answered(reply.result())
         self._server.scheduler.ready(self)
 
@@ -280,6 +281,10 @@ class _Connection(asyncio.Protocol):
         self._closed = True
         if self._transport is not None:
             self._transport.close()
+
+
+def _error(reply: asyncio.Future[Reply]) -> BaseException | None:
+    return asyncio.CancelledError() if reply.cancelled() else reply.exception()
 
 
 def _peer_host(transport: asyncio.BaseTransport) -> str | None:
