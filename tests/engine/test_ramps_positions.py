@@ -127,8 +127,10 @@ def _fields(text: str) -> dict[str, str]:
     return dict(field.split("=", 1) for field in text[3:].split(" "))
 
 
-def _check_status(drive: Drive, where: _Positions, t_ns: int) -> None:
-    fields = _fields(drive.line("STATUS", t_ns))
+def _check_status(drive: Drive, where: _Positions, at_ns: int) -> None:
+    """``STATUS`` arriving at ``at_ns``: it tells the instant one lead later."""
+    fields = _fields(drive.line("STATUS", at_ns))
+    t_ns = at_ns + drive.lead_ns
     for motor in range(6):
         assert int(fields[f"{motor}.counter"]) == drive.plan_counter(motor, t_ns), (motor, fields)
         assert int(fields[f"{motor}.position"]) == where.at(motor, t_ns), (motor, fields)
@@ -175,11 +177,11 @@ def _check_limits(drive: Drive, where: _Positions) -> None:
 
 
 @settings(max_examples=120, deadline=None)
-@given(_arms(), _SCRIPTS)
+@given(_arms(), _SCRIPTS, st.sampled_from([0, 3 * MS]))
 def test_counters_positions_and_limits_follow_the_plan(
-    arm: ArmSpec, script: list[tuple[int, str]]
+    arm: ArmSpec, script: list[tuple[int, str]], lead_ns: int
 ) -> None:
-    drive = Drive(arm)
+    drive = Drive(arm, lead_ns)
     where = _Positions(drive)
     now = 0
     for gap, text in script:
@@ -190,9 +192,10 @@ def test_counters_positions_and_limits_follow_the_plan(
         reply = drive.line(text, now)
         if text.startswith("HOME HERE") and reply == "OK":
             motors = [int(m) for m in text[10:].split(",")] if text[10:] else list(range(6))
-            where.home_here(motors, now)
+            where.home_here(motors, now + drive.lead_ns)
         if text == "I!!":
-            assert reply == "OK " + " ".join(f"{m}:{drive.plan_counter(m, now)}" for m in range(6))
+            at = now + drive.lead_ns
+            assert reply == "OK " + " ".join(f"{m}:{drive.plan_counter(m, at)}" for m in range(6))
     for t in (now, now + 300 * MS, now + 60 * S):
         _check_status(drive, where, t)
     # Stop whatever never ends by itself, then let it come to rest.
