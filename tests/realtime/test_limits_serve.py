@@ -1,0 +1,94 @@
+"""Soft limits on the robot's every step (decisions.md 9), the whole path in
+virtual time: ramped or not, through catch-ups (``sets_per_turn``) and plan
+changes that reach the robot late, but within the lead.
+
+The engine's own checks (tests/engine/test_ramps_limits.py,
+tests/engine/test_ramps_positions.py) judge the plan; here the judge is the
+recording ``SimRobot`` behind a ``StepTimer`` (``rig.py``): with limits that
+always hold, no step the robot makes takes a motor outside them, every run
+ends on both sides, and once at rest each counter is the robot's steps.
+
+A plan change later than the lead is a stall: the robot makes steps past a
+cut before it arrives, the counters say so (docs/server.md, "Timing"), and
+a limit may then be crossed by as many; that is not tested here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from fractions import Fraction
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
+from realtime.rig import LEAD, MS, Rig
+
+S = 1000 * MS
+_VALUES = st.sampled_from(["0", "1", "7", "40", "300", "0.5", "0.02", "0.3", "2"])
+
+
+@st.composite
+def _line(draw: st.DrawFn) -> str:
+    if draw(st.integers(0, 8)) == 0:
+        return draw(st.sampled_from(["C!W!A,N,H,0,1", "I!!", "STATUS", "R!!"]))
+    body = []
+    for motor in draw(st.lists(st.sampled_from("0123"), min_size=1, max_size=3, unique=True)):
+        rotation = draw(st.sampled_from("LRNI"))
+        unit = "U" if rotation == "I" else draw(st.sampled_from("HSU"))
+        value = "0" if unit == "U" else draw(_VALUES)
+        body.append(f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '2']))}")
+    return f"{draw(st.sampled_from('CAAM'))}!{draw(st.sampled_from('WND'))}!{'|'.join(body)}"
+
+
+_BOUNDS = st.lists(
+    st.sampled_from([(None, None), (-300, 400), (0, 1000), (-50, None), (None, 5)]),
+    min_size=4,
+    max_size=4,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.sampled_from([None, 2000, 50_000, 10**6]), min_size=4, max_size=4),
+    _BOUNDS,
+    st.lists(
+        st.tuples(
+            st.sampled_from([0, 0, MS, 20 * MS, 300 * MS]),
+            _line(),
+            st.sampled_from([0, 0, LEAD - MS]),
+        ),
+        max_size=14,
+    ),
+    st.sampled_from([None, 2]),
+    st.sampled_from([0, 100_000, 2 * MS]),
+)
+def test_no_step_of_the_robot_leaves_the_limits(
+    accels: list[int | None],
+    bounds: list[tuple[int | None, int | None]],
+    script: list[tuple[int, str, int]],
+    sets_per_turn: int | None,
+    turn_ns: int,
+) -> None:
+    specs = list(DEFAULT_ARM.motors)
+    for motor, (accel, (low, high)) in enumerate(zip(accels, bounds, strict=True)):
+        ramp = None if accel is None else Fraction(accel)
+        specs[motor] = replace(specs[motor], accel=ramp, min=low, max=high, limits_always=True)
+    arm = ArmSpec(tuple(specs))
+    rig = Rig(arm=arm, sets_per_turn=sets_per_turn, turn_ns=turn_ns)
+    now = 0
+    for gap, text, delay in script:
+        now += gap
+        rig.delay_ns = delay
+        rig.line(text, now)
+    rig.delay_ns = 0
+    rig.line("C!W!A,N,H,0,1", now + MS)
+    rig.run_to(now + 200 * S)
+    assert rig.session.unpaired == 0, "every run ended on both sides"
+    assert list(rig.counters) == rig.made()  # no C!! among the lines
+    here = [0] * 6
+    for step in rig.robot.steps:
+        here[step.motor] += step.direction
+        low, high = arm.motors[step.motor].min, arm.motors[step.motor].max
+        assert low is None or here[step.motor] >= low, (step, here)
+        assert high is None or here[step.motor] <= high, (step, here)
