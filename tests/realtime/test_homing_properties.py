@@ -100,7 +100,7 @@ def _due_by(rig: Rig, motor: int, t_ns: int) -> int:
 
 @settings(max_examples=40, deadline=None)
 @given(
-    st.lists(st.sampled_from([None, 2000, 50_000]), min_size=2, max_size=2),
+    st.lists(st.sampled_from([None, 2000, 50_000, 10**6]), min_size=2, max_size=2),
     st.lists(st.tuples(_GAPS, _line()), max_size=10),
 )
 def test_counters_positions_and_limits_follow_the_robot(
