@@ -168,7 +168,9 @@ def _check_limits(drive: Drive, where: _Positions) -> None:
             holds = spec.limits_always or any(t <= first for t, _ in homes[1:])
             if not holds:
                 continue
-            assert [o for t, o in homes if t <= last][-1] == offset
+            # A HOME HERE at the instant of the run's last step comes after it
+            # (the step due at a line's instant is made first: ``made``).
+            assert [o for t, o in homes if t < last][-1] == offset
             # A run is monotonic: its far points are its ends.
             for t in (first, last):
                 position = drive.made(motor, t) + offset
