@@ -136,11 +136,12 @@ class _Window:
         exact_list, lo_list, hi_list = self.exact, self.lo, self.hi
         if len(exact_list) >= n:
             return n
-        scale, error, step_ns = self.scale, self.error, self.phase.step_ns
+        scale, error = self.scale, self.error
         origin, per_ns = self.clock.scaled(0), self.clock.scaled_ns(1)  # scaled: linear in t
         before = exact_list[-1] if exact_list else self._before
-        for k in range(self.k + len(exact_list), self.k + n):
-            exact = origin + step_ns(k) * per_ns
+        add_exact, add_lo, add_hi = exact_list.append, lo_list.append, hi_list.append
+        for step in self.phase.steps_ns(self.k + len(exact_list), self.k + n):
+            exact = origin + step * per_ns
             if exact - before < scale:
                 raise ValueError("steps closer together than one MCU tick cannot be queued")
             hi = exact // scale
@@ -150,9 +151,9 @@ class _Window:
             # these by a fraction of a tick.
             middle = (exact + before + 1) // 2 + scale
             lo = -(-(lo if lo > middle else middle) // scale)
-            exact_list.append(exact)
-            hi_list.append(hi)
-            lo_list.append(lo if lo < hi else hi)
+            add_exact(exact)
+            add_hi(hi)
+            add_lo(lo if lo < hi else hi)
             before = exact
         return n
 
@@ -169,21 +170,23 @@ def _extend(window: _Window, previous: int, add: int, limit: int) -> tuple[int, 
     known = window.fill(min(limit, 16))
     i = 0
     offset = previous  # previous + add * i (i + 1) / 2
-    while i < limit:
-        if i >= known:
-            known = window.fill(min(limit, 2 * known))
-            if i >= known:
-                break
-        n = i + 1
-        bound = -((offset - lo_list[i]) // n)
-        new_low = bound if bound > low else low
-        bound = (hi_list[i] - offset) // n
-        new_high = bound if bound < high else high
-        if new_low > new_high:
-            break
-        low, high, i = new_low, new_high, n
-        offset += add * n
-    return i, high
+    while True:
+        # The steps whose bounds are known, then more of them (doubling).
+        for n in range(i + 1, known + 1):  # n = i + 1
+            bound = -((offset - lo_list[i]) // n)
+            new_low = bound if bound > low else low
+            bound = (hi_list[i] - offset) // n
+            new_high = bound if bound < high else high
+            if new_low > new_high:
+                return i, high
+            low, high, i = new_low, new_high, n
+            offset += add * n
+        if i >= limit:
+            return i, high
+        more = window.fill(min(limit, 2 * known))
+        if more <= known:
+            return i, high
+        known = more
 
 
 def _fit_ramp(window: _Window, previous: int, limit: int, guess: int) -> Segment:
@@ -197,10 +200,11 @@ def _fit_ramp(window: _Window, previous: int, limit: int, guess: int) -> Segment
     best_add = guess
     tried = {guess}
 
-    def try_estimate(estimate: Fraction) -> None:
-        """Try the two whole adds nearest ``estimate``; keep the one that fits most."""
+    def try_estimate(numerator: int, denominator: int) -> None:
+        """Try the two whole adds nearest ``numerator / denominator`` (> 0);
+        keep the one that fits most."""
         nonlocal best_count, best_interval, best_add
-        for add in (math.floor(estimate), math.ceil(estimate)):
+        for add in (numerator // denominator, -(-numerator // denominator)):
             if MIN_ADD <= add <= MAX_ADD and add not in tried:
                 tried.add(add)
                 count, interval = _extend(window, previous, add, limit)
@@ -213,13 +217,13 @@ def _fit_ramp(window: _Window, previous: int, limit: int, guess: int) -> Segment
         # difference of the step before and the next two is the add that
         # puts both on time (two steps always fit one segment).
         ex = window.exact
-        try_estimate(Fraction(ex[1] - 2 * ex[0] + window.before, window.scale))
+        try_estimate(ex[1] - 2 * ex[0] + window.before, window.scale)
     span = max(1, best_count // 4)
     while best_count < limit and best_count >= 2 * span + 1 and 2 * span + 1 <= limit:
         if window.fill(2 * span + 1) < 2 * span + 1:
             break
         ex = window.exact
-        try_estimate(Fraction(ex[2 * span] - 2 * ex[span] + ex[0], span * span * window.scale))
+        try_estimate(ex[2 * span] - 2 * ex[span] + ex[0], span * span * window.scale)
         span *= 2
     if best_count == 0:  # no interval fits (bounds clipped): take the step on time
         return Segment(window.hi[0] - previous, 1, 0)

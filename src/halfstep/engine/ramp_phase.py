@@ -121,6 +121,24 @@ class Phase:
         """``floor`` of the instant this phase reaches ``u = k``, in integers."""
         return _step_time(self._k or self._integers(), k)
 
+    def steps_ns(self, first: int, stop: int) -> list[int]:
+        """``step_ns(k)`` for ``k`` from ``first`` up to ``stop`` (excluded), in
+        one loop: what a fit asks for, a step after the other."""
+        coefficients = self._k or self._integers()
+        if len(coefficients) == 3:
+            n1, n0, d = coefficients
+            return [(n1 * k + n0) // d for k in range(first, stop)]
+        p, q, a_n, b_n, d, sigma = coefficients
+        isqrt = math.isqrt
+        times = []
+        for k in range(first, stop):
+            y = a_n * k + b_n
+            root = isqrt(y // d)
+            if sigma < 0 and root * root * d != y:
+                root += 1
+            times.append((p + sigma * root) // q)
+        return times
+
 
 def _step_time(coefficients: tuple[int, ...], k: int) -> int:
     """A phase's step ``k`` from its integer coefficients (``_coefficients``)."""

@@ -296,19 +296,6 @@ class RampTicks(QueuedSteps):
             return math.ceil(motion.t0)
         return math.floor(motion.t0 - motion.u0 / motion.v0)  # it passed u = 0 then
 
-    def _within(self, k: int, count: int, horizon: float) -> int:
-        """How many of steps ``k .. k + count - 1`` are due by ``horizon`` (at least one)."""
-        if horizon == math.inf or self.ideal(k + count - 1) <= horizon:
-            return count
-        low, high = 1, count - 1  # step k is due by it (next_due); the last is not
-        while low < high:
-            middle = (low + high + 1) // 2
-            if self.ideal(k + middle - 1) <= horizon:
-                low = middle
-            else:
-                high = middle - 1
-        return low
-
     def _queued(self, limit: int | None, tail: int) -> None:
         self._fit_for = (limit, tail)  # the fit goes on from here while nothing changes
 
@@ -334,12 +321,30 @@ class RampTicks(QueuedSteps):
             self._rest = None
         segment = self._rest if self._rest is not None else next(self._fit)
         self._rest = None
-        count = self._within(k, segment.count, horizon)
+        count = _within(segment, previous, horizon)
         if count < segment.count:  # past the horizon: the same steps, sent in two parts
             self._rest = RampSegment(
                 segment.interval + count * segment.add, segment.count - count, segment.add
             )
         return QueueStep(segment.interval, count, segment.add)
+
+
+def _within(segment: RampSegment, previous: int, horizon: float) -> int:
+    """How many of ``segment``'s steps after the tick ``previous`` are queued by
+    ``horizon`` (at least one), on their queued ticks: the arithmetic of the
+    segment, not a step time each (a queued tick is never after its step's
+    exact one, and at most ``max_error_us`` before it)."""
+    count = segment.count
+    if horizon == math.inf or segment.tick(previous, count - 1) <= horizon:
+        return count
+    low, high = 1, count - 1  # the first step is due by it (next_due); the last is not
+    while low < high:
+        middle = (low + high + 1) // 2
+        if segment.tick(previous, middle - 1) <= horizon:
+            low = middle
+        else:
+            high = middle - 1
+    return low
 
 
 def run_clock(first_ns: int, first_tick: float, ticks_per_ns: float) -> TickClock:
