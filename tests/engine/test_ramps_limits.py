@@ -8,7 +8,6 @@ limits; and a move the walk took never meets the engine's safety net.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from fractions import Fraction
 
 from hypothesis import given, settings
@@ -18,26 +17,12 @@ from halfstep.engine import ramp
 from halfstep.engine.limits import Tail, Walk, chain_error
 from halfstep.engine.session import Session
 from halfstep.protocol import parse
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import MOTORS, ChainModifier, WaitMode
 from halfstep.protocol.replies import Error, format_reply
+from rigs.arms import limited_arm
 
 MS = 1_000_000
 S = 1000 * MS
-
-
-def _arm(accels: list[int | None], bounds: list[tuple[int | None, int | None]]) -> ArmSpec:
-    specs = [
-        replace(
-            spec,
-            accel=None if accel is None else Fraction(accel),
-            min=low,
-            max=high,
-            limits_always=True,
-        )
-        for spec, accel, (low, high) in zip(DEFAULT_ARM.motors, accels, bounds, strict=True)
-    ]
-    return ArmSpec(tuple(specs))
 
 
 def test_a_move_its_way_too_fast_is_checked_on_its_far_point() -> None:
@@ -46,7 +31,7 @@ def test_a_move_its_way_too_fast_is_checked_on_its_far_point() -> None:
     of 900 the walk refuses it on that far point, not on its end. (A motion
     the engine planned under the same limits never gets there: this one is
     given to the walk as it stands.)"""
-    arm = _arm([2000, None, None, None, None, None], [(None, 900)] + [(None, None)] * 5)
+    arm = limited_arm([2000, None, None, None, None, None], [(None, 900)] + [(None, None)] * 5)
     (going,) = ramp.keep_rate(ramp.at_rest(0), 1, MS, ramp.accel_per_ns2(2000))
     assert going.steps_by(S) == 750
     zero = [0] * 6
@@ -57,7 +42,7 @@ def test_a_move_its_way_too_fast_is_checked_on_its_far_point() -> None:
     assert isinstance(move, ChainModifier)
     walk.queued([(WaitMode.WAIT, move.instruction_set)])
     assert walk.error == Error("soft limit: motor 0 would reach 1000, its max is 900")
-    wide = _arm([2000, None, None, None, None, None], [(None, 1000)] + [(None, None)] * 5)
+    wide = limited_arm([2000, None, None, None, None, None], [(None, 1000)] + [(None, None)] * 5)
     tail = Tail([750, *zero[1:]], [750, *zero[1:]], [Fraction(0)] * 6, t_ns=S)
     tail.motions[0] = (going,)
     walk = Walk(wide, [False] * 6, tail)
@@ -67,7 +52,7 @@ def test_a_move_its_way_too_fast_is_checked_on_its_far_point() -> None:
 
 
 def test_u_toward_a_limit_in_a_queued_set_is_walked_as_the_engine_runs_it() -> None:
-    arm = _arm([2000, None, None, None, None, None], [(-10, 700)] + [(None, None)] * 5)
+    arm = limited_arm([2000, None, None, None, None, None], [(-10, 700)] + [(None, None)] * 5)
     session = Session(arm, robot=False)
     assert format_reply(session.answer("C!W!0,R,U,0,1", 0)) == "OK"  # rests on 700
     assert format_reply(session.answer("A!W!0,R,H,1,1", 0)).startswith("ERR soft limit")
@@ -111,7 +96,7 @@ def test_the_walk_ends_where_the_engine_ends(
     bounds: list[tuple[int | None, int | None]],
     script: list[tuple[int, str]],
 ) -> None:
-    arm = _arm(accels, bounds)
+    arm = limited_arm(accels, bounds)
     session = Session(arm, robot=False)
     engine = session.engine
     now = 0

@@ -25,16 +25,15 @@ refused ``too fast``, played with none.
 
 from __future__ import annotations
 
-from dataclasses import replace
-from fractions import Fraction
-
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halfstep.engine import Session, ramp
 from halfstep.engine.plan import PlanChange
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
+from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import Motor
+from rigs.arms import limited_arm
+from rigs.lines import chain_line
 
 from . import MS, S
 from .test_ramps_chain import Drive
@@ -42,44 +41,16 @@ from .test_ramps_chain import Drive
 _Bounds = tuple[int | None, int | None]
 
 
-def _arm(accels: list[int | None], bounds: list[_Bounds], always: list[bool]) -> ArmSpec:
-    specs = [
-        replace(
-            spec,
-            accel=None if accel is None else Fraction(accel),
-            min=low,
-            max=high,
-            limits_always=keep,
-        )
-        for spec, accel, (low, high), keep in zip(
-            DEFAULT_ARM.motors, accels, bounds, always, strict=True
-        )
-    ]
-    return ArmSpec(tuple(specs))
-
-
 _VALUES = st.sampled_from(["0", "1", "7", "40", "300", "900", "0.5", "0.02", "0.3", "2"])
 
 
-@st.composite
-def _instruction(draw: st.DrawFn, motor: str) -> str:
-    rotation = draw(st.sampled_from("LRNI"))
-    unit = "U" if rotation == "I" else draw(st.sampled_from("HDSU"))
-    value = "0" if unit == "U" else draw(_VALUES)
-    return f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '1', '2', '1.5']))}"
-
-
-@st.composite
-def _line(draw: st.DrawFn) -> str:
-    if draw(st.integers(0, 6)) == 0:
-        return draw(
-            st.sampled_from(
-                ["C!!", "C!W!A,N,H,0,1", "HOME HERE", "HOME HERE 0,1", "STATUS", "R!!", "I!!"]
-            )
-        )
-    motors = draw(st.lists(st.sampled_from("0123"), min_size=1, max_size=3, unique=True))
-    body = "|".join(draw(_instruction(motor)) for motor in motors)
-    return f"{draw(st.sampled_from('CAAM'))}!{draw(st.sampled_from('WND'))}!{body}"
+_LINES = chain_line(
+    values=_VALUES,
+    periods=("1", "1", "2", "1.5"),
+    actions="CAAM",
+    words=("C!!", "C!W!A,N,H,0,1", "HOME HERE", "HOME HERE 0,1", "STATUS", "R!!", "I!!"),
+    one_word_in=7,
+)
 
 
 _ACCELS = st.lists(st.sampled_from([None, 2000, 50_000, 10**6]), min_size=6, max_size=6)
@@ -94,11 +65,11 @@ _ALWAYS = st.lists(st.booleans(), min_size=6, max_size=6)
 @st.composite
 def _arms(draw: st.DrawFn) -> ArmSpec:
     """Ramps on some motors, soft limits on some (always, or once homed)."""
-    return _arm(draw(_ACCELS), draw(_BOUNDS), draw(_ALWAYS))
+    return limited_arm(draw(_ACCELS), draw(_BOUNDS), draw(_ALWAYS))
 
 
 _GAPS = st.sampled_from([0, 0, 3 * MS, 30 * MS, 300 * MS, S])
-_SCRIPTS = st.lists(st.tuples(_GAPS, _line()), max_size=12)
+_SCRIPTS = st.lists(st.tuples(_GAPS, _LINES), max_size=12)
 
 
 class _Positions:

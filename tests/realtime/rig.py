@@ -13,6 +13,8 @@ once. ``turn_ns`` is what one turn of a catch-up costs (0: nothing).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from halfstep.config import Config
 from halfstep.config.sim import SimSettings
 from halfstep.engine.outcomes import Accepted, Answered, Held, Outcome, Rejected, Waiting
@@ -82,6 +84,19 @@ class Rig:
         raise AssertionError(why)
 
     # driving
+
+    def play(self, script: Iterable[tuple[int, str, int]]) -> int:
+        """Each ``(gap, line, delay)``: the line ``gap`` after the one before,
+        its plan changes reaching the robot ``delay`` late; then every motor
+        stopped 1 ms after the last, on time. The last line's instant."""
+        now = 0
+        for gap, text, delay in script:
+            now += gap
+            self.delay_ns = delay
+            self.line(text, now)
+        self.delay_ns = 0
+        self.line("C!W!A,N,H,0,1", now + MS)
+        return now
 
     def line(self, text: bytes | str | Overlong, at_ns: int) -> Reply:
         """``text`` arrives at ``at_ns``; its reply (``R!!``: after the re-init;

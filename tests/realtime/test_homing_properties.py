@@ -29,6 +29,7 @@ from halfstep.engine.outcomes import Held
 from halfstep.engine.plan import Run, RunStarted
 from halfstep.protocol.replies import Status
 from realtime.rig import LEAD, MS, Rig, switched_rig
+from rigs.lines import chain_line
 
 S = 1000 * MS
 ENDSTOP = -60  # both switches, below the start, pressed at it and below
@@ -58,36 +59,25 @@ def _config(accel: list[int | None]) -> dict[str, Any]:
 _VALUES = st.sampled_from(["0", "1", "7", "40", "120", "0.05", "0.3"])
 
 
-@st.composite
-def _instruction(draw: st.DrawFn, motor: str) -> str:
-    rotation = draw(st.sampled_from("LRNI"))
-    unit = "U" if rotation == "I" else draw(st.sampled_from("HSU"))
-    value = "0" if unit == "U" else draw(_VALUES)
-    return f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '2']))}"
-
-
-@st.composite
-def _line(draw: st.DrawFn) -> str:
-    if draw(st.integers(0, 2)) == 0:
-        return draw(
-            st.sampled_from(
-                [
-                    "HOME",
-                    "HOME 1",
-                    "HOME 0,1",
-                    "HOME HERE",
-                    "HOME HERE 0",
-                    "C!!",
-                    "C!W!A,N,H,0,1",
-                    "C!W!A,N,U,0,1",
-                    "R!!",
-                    "STATUS",
-                ]
-            )
-        )
-    motors = draw(st.lists(st.sampled_from("012"), min_size=1, max_size=2, unique=True))
-    body = "|".join(draw(_instruction(m)) for m in motors)
-    return f"{draw(st.sampled_from('CAM'))}!{draw(st.sampled_from('WND'))}!{body}"
+_LINES = chain_line(
+    values=_VALUES,
+    units="HSU",
+    motors="012",
+    most=2,
+    words=(
+        "HOME",
+        "HOME 1",
+        "HOME 0,1",
+        "HOME HERE",
+        "HOME HERE 0",
+        "C!!",
+        "C!W!A,N,H,0,1",
+        "C!W!A,N,U,0,1",
+        "R!!",
+        "STATUS",
+    ),
+    one_word_in=3,
+)
 
 
 _GAPS = st.sampled_from([0, 2 * MS, 20 * MS, 100 * MS, 400 * MS])
@@ -101,7 +91,7 @@ def _due_by(rig: Rig, motor: int, t_ns: int) -> int:
 @settings(max_examples=40, deadline=None)
 @given(
     st.lists(st.sampled_from([None, 2000, 50_000, 10**6]), min_size=2, max_size=2),
-    st.lists(st.tuples(_GAPS, _line()), max_size=10),
+    st.lists(st.tuples(_GAPS, _LINES), max_size=10),
 )
 def test_counters_positions_and_limits_follow_the_robot(
     accel: list[int | None], script: list[tuple[int, str]]

@@ -15,30 +15,24 @@ a limit may then be crossed by as many; that is not tested here.
 
 from __future__ import annotations
 
-from dataclasses import replace
-from fractions import Fraction
-
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from realtime.rig import LEAD, MS, Rig
+from rigs.arms import limited_arm
+from rigs.lines import chain_line
 
 S = 1000 * MS
 _VALUES = st.sampled_from(["0", "1", "7", "40", "300", "0.5", "0.02", "0.3", "2"])
 
 
-@st.composite
-def _line(draw: st.DrawFn) -> str:
-    if draw(st.integers(0, 8)) == 0:
-        return draw(st.sampled_from(["C!W!A,N,H,0,1", "I!!", "STATUS", "R!!"]))
-    body = []
-    for motor in draw(st.lists(st.sampled_from("0123"), min_size=1, max_size=3, unique=True)):
-        rotation = draw(st.sampled_from("LRNI"))
-        unit = "U" if rotation == "I" else draw(st.sampled_from("HSU"))
-        value = "0" if unit == "U" else draw(_VALUES)
-        body.append(f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '2']))}")
-    return f"{draw(st.sampled_from('CAAM'))}!{draw(st.sampled_from('WND'))}!{'|'.join(body)}"
+_LINES = chain_line(
+    values=_VALUES,
+    units="HSU",
+    actions="CAAM",
+    words=("C!W!A,N,H,0,1", "I!!", "STATUS", "R!!"),
+    one_word_in=9,
+)
 
 
 _BOUNDS = st.lists(
@@ -55,7 +49,7 @@ _BOUNDS = st.lists(
     st.lists(
         st.tuples(
             st.sampled_from([0, 0, MS, 20 * MS, 300 * MS]),
-            _line(),
+            _LINES,
             st.sampled_from([0, 0, LEAD - MS]),
         ),
         max_size=14,
@@ -70,20 +64,9 @@ def test_no_step_of_the_robot_leaves_the_limits(
     sets_per_turn: int | None,
     turn_ns: int,
 ) -> None:
-    specs = list(DEFAULT_ARM.motors)
-    for motor, (accel, (low, high)) in enumerate(zip(accels, bounds, strict=True)):
-        ramp = None if accel is None else Fraction(accel)
-        specs[motor] = replace(specs[motor], accel=ramp, min=low, max=high, limits_always=True)
-    arm = ArmSpec(tuple(specs))
+    arm = limited_arm(accels, bounds)
     rig = Rig(arm=arm, sets_per_turn=sets_per_turn, turn_ns=turn_ns)
-    now = 0
-    for gap, text, delay in script:
-        now += gap
-        rig.delay_ns = delay
-        rig.line(text, now)
-    rig.delay_ns = 0
-    rig.line("C!W!A,N,H,0,1", now + MS)
-    rig.run_to(now + 200 * S)
+    rig.run_to(rig.play(script) + 200 * S)
     assert rig.session.unpaired == 0, "every run ended on both sides"
     assert list(rig.counters) == rig.made()  # no C!! among the lines
     here = [0] * 6

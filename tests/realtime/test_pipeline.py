@@ -183,13 +183,7 @@ _LINES = st.sampled_from(
 def test_counters_always_equal_the_steps_made(script: list[tuple[int, str, int]]) -> None:
     """Whatever the lines and however late the plan reaches the robot."""
     rig = Rig()
-    now = 0
-    for gap, text, delay in script:
-        now += gap
-        rig.delay_ns = delay
-        rig.line(text, now)
-    rig.delay_ns = 0
-    rig.line("C!W!A,N,H,0,1", now + MS)
+    now = rig.play(script)
     rig.run_to(now + 500 * MS)
     assert list(rig.counters) == rig.made()
     assert rig.session.unpaired == 0, "every run ended on both sides"

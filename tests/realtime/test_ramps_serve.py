@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from halfstep.cli.simulate import ScriptLine, run_script
 from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.replies import OK, Counters, format_reply
+from rigs.lines import chain_line
 
 from .rig import LEAD, MS, Rig
 
@@ -182,23 +183,13 @@ def test_stop_all_during_a_catch_up_lets_a_ramped_motor_slow_to_rest() -> None:
 _VALUES = st.sampled_from(["0", "1", "7", "40", "0.5", "0.02", "0.3", "2"])
 
 
-@st.composite
-def _line(draw: st.DrawFn) -> str:
-    if draw(st.integers(0, 9)) == 0:
-        return draw(st.sampled_from(["I!!", "C!!", "C!W!A,N,H,0,1", "STATUS"]))
-    body = []
-    for motor in draw(st.lists(st.sampled_from("0123"), min_size=1, max_size=3, unique=True)):
-        rotation = draw(st.sampled_from("LRNI"))
-        unit = "U" if rotation == "I" else draw(st.sampled_from("HDSU"))
-        value = "0" if unit == "U" else draw(_VALUES)
-        body.append(f"{motor},{rotation},{unit},{value},{draw(st.sampled_from(['1', '2']))}")
-    return f"{draw(st.sampled_from('CAM'))}!{draw(st.sampled_from('WND'))}!{'|'.join(body)}"
+_LINES = chain_line(values=_VALUES, words=("I!!", "C!!", "C!W!A,N,H,0,1", "STATUS"))
 
 
 @settings(max_examples=80, deadline=None)
 @given(
     st.lists(st.sampled_from([None, 2000, 10**6]), min_size=4, max_size=4),
-    st.lists(st.tuples(st.sampled_from([0, MS, 40 * MS, 300 * MS]), _line()), max_size=12),
+    st.lists(st.tuples(st.sampled_from([0, MS, 40 * MS, 300 * MS]), _LINES), max_size=12),
 )
 def test_the_robot_makes_exactly_the_steps_the_counters_count(
     accels: list[int | None], script: list[tuple[int, str]]
