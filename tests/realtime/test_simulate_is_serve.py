@@ -310,3 +310,35 @@ def test_simulate_answers_what_serve_answers_when_homing(
     event(f"HOME lines: {min(len(homed), 3)}")
     event(f"homed: {'.homed=true' in served[-1]}")
     assert [text.split(" ", 1)[1].rstrip("\n") for text in simulated] == served
+
+
+def test_a_stop_that_leaves_a_homing_motor_at_rest_unwatches_it_at_once() -> None:
+    """A stop cancels a ``HOME`` the instant its touch starts (a ramped motor
+    still at rest), and a move toward the switch comes at that same instant:
+    the motor is at rest, so the move is a plain one that goes past the
+    switch, in ``simulate`` as in ``serve`` (``serve`` runs a timer turn
+    between the two lines; the watch must not depend on it)."""
+    motors: dict[str, dict[str, object]] = {str(m): {} for m in range(6)}
+    motors["0"] = {
+        "interval": Decimal("0.0005"),
+        "accel": 10**6,
+        "endstop": 4,
+        "home": "R",
+        "home_backoff": 2,
+        "home_travel": 20,
+        "home_period": Decimal("2"),
+    }
+    cfg = parse_config({"motor": motors})
+    # The seek touches at 4 (4.5 ms), the back-off makes its last step at
+    # 7.5 ms and the touch starts from rest then: the stop comes with it.
+    script = _script([(0, "HOME"), (7_500_000, "C!W!A,N,H,0,1"), (0, "C!W!0,R,U,0,1")])
+    settings_ = cfg.robot_settings["sim"]
+    assert isinstance(settings_, SimSettings)
+    simulated: list[str] = []
+    run_script(script, cfg.arm, simulated.append, max_step_rate=4000, switches=settings_.switches)
+    rig = Rig(arm=cfg.arm, lead_ns=0, max_step_rate=4000)
+    rig.robot.switches[:] = settings_.switches
+    served = _served(rig, script)
+    assert [text.split(" ", 1)[1].rstrip("\n") for text in simulated] == served
+    # 50 ms of the move at 2,000 half-steps a second from 2, after the ramp
+    assert served[-2] == "OK 0:100 1:0 2:0 3:0 4:0 5:0"

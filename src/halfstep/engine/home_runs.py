@@ -176,8 +176,15 @@ class HomeRuns:
             else:
                 self._switch_runs.discard(done.run_id)
         self._at_switch = []
-        for motor in [m for m in self._watched if not engine.motion(m)]:
-            del self._watched[motor]
+        self.settle(engine)
+
+    def settle(self, engine: Engine) -> None:
+        """A watched motor the engine has at rest is watched no more: a run it
+        starts later is no switch run (the session asks after each line, so
+        two lines at one instant see what a timer turn between them would)."""
+        if self._watched:
+            for motor in [m for m in self._watched if not engine.motion(m)]:
+                del self._watched[motor]
 
 
 __all__ = ["HomeRuns"]

@@ -419,6 +419,7 @@ class Session:
         reply = engine.execute(command)
         if isinstance(reply, Error):
             return Rejected(reply, command)  # the chain is full
+        self._home_runs.settle(engine)  # a stop may have left a watched motor at rest
         self._tail = tail
         return Accepted(reply, command)
 
