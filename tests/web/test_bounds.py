@@ -18,7 +18,8 @@ from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.server.conversation import Conversation, Drop, Pause
 from halfstep.server.security import HostNames, is_loopback_host
 from halfstep.web import ws as ws_module
-from halfstep.web.ws import Access, _Client, origin_refusal
+from halfstep.web.hosts import Access, origin_refusal
+from halfstep.web.ws import _Client
 
 HOSTS = HostNames(frozenset({"localhost", "arm", "arm.local", "192.168.1.5", "arm.lab"}))
 ACCESS = Access(

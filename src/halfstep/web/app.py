@@ -29,12 +29,12 @@ from halfstep.server.httpwatch import Watched
 from halfstep.server.scheduler import Scheduler
 from halfstep.server.security import HostNames, Security, host_names, url
 from halfstep.web import quiet
-from halfstep.web.hosts import HostGuard, Refusals, local_address
+from halfstep.web.hosts import Access, HostGuard, Refusals, local_address
 from halfstep.web.login import Login
 from halfstep.web.poses import PoseRoutes
 from halfstep.web.quiet import expected_errors, quiet_aiohttp
 from halfstep.web.stream import Backend, StatusStream
-from halfstep.web.ws import Access, WebSocketEndpoint
+from halfstep.web.ws import WebSocketEndpoint
 
 STATIC = Path(__file__).with_name("static")
 

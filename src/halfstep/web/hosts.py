@@ -7,6 +7,10 @@ port, is answered 421 (400 with no or a malformed ``Host``) with a short
 plain body, and reaches no handler. That is what stops DNS rebinding: a
 hostile page re-pointed at this machine still sends its own name.
 
+A page's ``Origin`` is checked where a request can change something
+(``/ws``, a pose's change): ``origin_refusal`` says why it may not, against
+the configuration's ``Access``.
+
 Refusals, here and in the routes, go through one ``Summary``: the first from
 a host in an interval is logged in full, the rest are counted.
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 
 from aiohttp import web
 
@@ -77,3 +82,36 @@ class HostGuard:
 
 
 _REASONS = {400: "bad request", 421: "misdirected request"}
+
+
+@dataclass(frozen=True, slots=True)
+class Access:
+    """Who may open ``/ws``, from the configuration."""
+
+    origins: frozenset[str]  # [http] origins, lower case
+    hosts: HostNames  # the names the server is reachable as, and its scheme
+    max_clients: int
+    max_output_bytes: int
+
+
+def origin_refusal(origin: str | None, local: tuple[str, int] | None, access: Access) -> str | None:
+    """Why a page with this ``Origin`` may not open the socket (or change a pose), or ``None``.
+
+    A browser always sends ``Origin`` with a WebSocket, so a request without
+    one is no web page and is let in (it could use the TCP port as well). A
+    page may if it is the panel itself (its origin is this server: our
+    scheme, one of the host names the ``Host`` check accepts, the port the
+    request came in on, ``local``) or one of ``[http] origins``. The ``Host``
+    itself was checked before (``hosts.HostGuard``): a page of another site
+    that had its name re-pointed at this machine (DNS rebinding) never gets
+    here.
+    """
+    if origin is None:
+        return None
+    if origin.lower() in access.origins or access.hosts.same_origin(origin, local):
+        return None
+    port = f":{local[1]}" if local is not None else ""
+    return (
+        f"origin {origin[:100]!r} is neither the panel's own "
+        f"({access.hosts.scheme}://<its host name>{port}) nor in [http] origins"
+    )

@@ -10,7 +10,7 @@
 Errors are ``{"error": message}`` with status 400 (bad input), 404 (no such
 pose), 403 (a page of another origin) or 500 (the file cannot be used). The
 file is read and written in a worker thread, never on the event loop. Changes
-are refused to pages the WebSocket would refuse (``ws.origin_refusal``).
+are refused to pages the WebSocket would refuse (``hosts.origin_refusal``).
 """
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ from aiohttp import web
 
 from halfstep.poses import PoseError, PoseFile, check_counters, check_name, move_to
 from halfstep.protocol.arm import ArmSpec
-from halfstep.web.hosts import Refusals, local_address
-from halfstep.web.ws import Access, origin_refusal
+from halfstep.web.hosts import Access, Refusals, local_address, origin_refusal
 
 log = logging.getLogger(__name__)
 

@@ -20,7 +20,7 @@ Bounds, so no client can stall the others or grow memory:
   stopped reading, its replies still in the transport's buffer, is dropped
   then, so it cannot hold the server's shutdown.
 
-Who may connect: see ``origin_refusal``.
+Who may connect: see ``hosts.origin_refusal``.
 
 The dead man's switch (``?deadman=1``, what the panel uses): the motors this
 socket set turning with no end (``L``/``R`` with unit ``U``, by a ``C`` or
@@ -37,7 +37,6 @@ import collections
 import functools
 import logging
 import struct
-from dataclasses import dataclass
 
 from aiohttp import WSCloseCode, WSMsgType, web
 
@@ -70,8 +69,7 @@ from halfstep.server.conversation import (
 )
 from halfstep.server.httpwatch import Watched
 from halfstep.server.scheduler import Scheduler
-from halfstep.server.security import HostNames
-from halfstep.web.hosts import Refusals, local_address
+from halfstep.web.hosts import Access, Refusals, local_address, origin_refusal
 from halfstep.web.login import COOKIE, Login, unauthorized
 from halfstep.web.stream import Backend, StatusStream
 
@@ -94,39 +92,6 @@ _CLOSE_TIMEOUT_S = 2.0
 # socket is dropped: a client that stopped reading never holds a close (nor
 # the server's shutdown, which closes every socket).
 CLOSE_BOUND_S = 2 * _CLOSE_TIMEOUT_S
-
-
-@dataclass(frozen=True, slots=True)
-class Access:
-    """Who may open ``/ws``, from the configuration."""
-
-    origins: frozenset[str]  # [http] origins, lower case
-    hosts: HostNames  # the names the server is reachable as, and its scheme
-    max_clients: int
-    max_output_bytes: int
-
-
-def origin_refusal(origin: str | None, local: tuple[str, int] | None, access: Access) -> str | None:
-    """Why a page with this ``Origin`` may not open the socket (or change a pose), or ``None``.
-
-    A browser always sends ``Origin`` with a WebSocket, so a request without
-    one is no web page and is let in (it could use the TCP port as well). A
-    page may if it is the panel itself (its origin is this server: our
-    scheme, one of the host names the ``Host`` check accepts, the port the
-    request came in on, ``local``) or one of ``[http] origins``. The ``Host``
-    itself was checked before (``hosts.HostGuard``): a page of another site
-    that had its name re-pointed at this machine (DNS rebinding) never gets
-    here.
-    """
-    if origin is None:
-        return None
-    if origin.lower() in access.origins or access.hosts.same_origin(origin, local):
-        return None
-    port = f":{local[1]}" if local is not None else ""
-    return (
-        f"origin {origin[:100]!r} is neither the panel's own "
-        f"({access.hosts.scheme}://<its host name>{port}) nor in [http] origins"
-    )
 
 
 class _Client:
