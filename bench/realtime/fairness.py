@@ -135,10 +135,7 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     figures.append(
         Figure(
             f"lines/s, {PIPELINE_CLIENTS} clients pipelining",
-            "-" if base_rate is None else f"{base_rate:,.0f}",
-            "-"
-            if new_rate is None
-            else f"{new_rate:,.0f}" + ("" if ratio is None else f" ({ratio:.1f}x)"),
+            *_cells(base_rate, new_rate, ",.0f", ratio),
             f">= {TARGET_THROUGHPUT_RATIO:g}x the baseline",
             None if ratio is None else ratio >= TARGET_THROUGHPUT_RATIO,
         )
@@ -147,10 +144,12 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     figures.append(
         Figure(
             f"serve CPU us/line, {PIPELINE_CLIENTS} pipelining",
-            "-" if base_cpu is None else f"{base_cpu:.1f}",
-            "-"
-            if new_cpu is None
-            else f"{new_cpu:.1f}" + ("" if base_cpu is None else f" ({base_cpu / new_cpu:.1f}x)"),
+            *_cells(
+                base_cpu,
+                new_cpu,
+                ".1f",
+                None if base_cpu is None or not new_cpu else base_cpu / new_cpu,
+            ),
             "(no target: lines a second follow it)",
             None,
         )
@@ -173,8 +172,7 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
     figures.append(
         Figure(
             f"lines/s, {WEBSOCKETS} busy WebSockets",
-            "-" if base_ws is None else f"{base_ws:,.0f}",
-            "-" if new_ws is None else f"{new_ws:,.0f}",
+            *_cells(base_ws, new_ws, ",.0f"),
             "not lower than the baseline",
             None if base_ws is None or new_ws is None else new_ws >= base_ws,
         )
@@ -190,6 +188,16 @@ def report(sessions: dict[str, list[Session]], quick: bool) -> list[Figure]:
         )
     )
     return figures
+
+
+def _cells(
+    base: float | None, new: float | None, fmt: str, gain: float | None = None
+) -> tuple[str, str]:
+    """A figure's baseline and new cells (``-``: not measured), ``gain`` after the new one."""
+    new_cell = "-" if new is None else format(new, fmt)
+    if new is not None and gain is not None:
+        new_cell += f" ({gain:.1f}x)"
+    return ("-" if base is None else format(base, fmt)), new_cell
 
 
 if __name__ == "__main__":
