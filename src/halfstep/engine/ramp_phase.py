@@ -123,7 +123,8 @@ class Phase:
 
     def steps_ns(self, first: int, stop: int) -> list[int]:
         """``step_ns(k)`` for ``k`` from ``first`` up to ``stop`` (excluded), in
-        one loop: what a fit asks for, a step after the other."""
+        one loop: what a fit asks for, a step after the other (``_step_time``
+        inlined: a call a step was a tenth of a 10,000-step fit)."""
         coefficients = self._k or self._integers()
         if len(coefficients) == 3:
             n1, n0, d = coefficients
