@@ -1,9 +1,8 @@
 """The step clock: the thin asyncio shell around the ``Session`` (docs/server.md, "Timing").
 
-Every decision is the ``Session``'s (``engine/session.py``, pure, tested in virtual
-time): this gives it the OS clock, turns its tickets into futures, keeps its one
-timer, passes reports in and sends plan changes out, one message a ``flush()``;
-all in the event loop's thread: nothing blocks, nothing locks.
+Every decision is the ``Session``'s (``engine/session.py``, pure); this gives it the OS clock,
+turns its tickets into futures, keeps its one timer, passes reports in and sends plan changes out,
+one message a ``flush()``, in the event loop's thread: nothing blocks, nothing locks.
 """
 
 from __future__ import annotations
