@@ -32,6 +32,7 @@ import argparse
 import gc
 import inspect
 import logging
+import math
 import os
 import statistics
 import time
@@ -90,6 +91,9 @@ INTERVALS_NS = (1_000_000, 1_030_000, 1_070_000, 1_110_000, 1_130_000, 1_170_000
 LATE_STEPS = 1_000  # per motor and round: about 1 s constant, 1.25 s ramped
 ACCEL = 4_000  # half-steps/s**2: full rate (about 1,000/s) after 0.25 s and 125 steps
 SPIN_NS = 60_000  # the step process's default spin_us
+# Steps due this far or more from any step due at another instant: no other
+# motor's write or bookkeeping stands between their wake-up and their write.
+APART_NS = 30_000
 ROUNDS = 9  # pairs of rounds: an odd number, for the median
 
 
@@ -118,14 +122,14 @@ class _Late:
         self._told = None
         self._steps.append(told)
 
-    def lateness(self) -> list[int]:
-        """Each step's lateness (ns), in the order made."""
-        late: list[int] = []
+    def lateness(self) -> list[tuple[int, int]]:
+        """Each step's due instant and lateness (ns), in the order made."""
+        late: list[tuple[int, int]] = []
         for at, told in zip(self._times, self._steps, strict=True):
             if isinstance(told, int):
-                late.append(at - told)
+                late.append((told, at - told))
             else:
-                late.extend(at - due for _, _, due in told)
+                late.extend((due, at - due) for _, _, due in told)
         return late
 
     def open(self) -> None:
@@ -165,11 +169,17 @@ def _runs(t0: int, ramped: bool, steps: int) -> list[Run]:
 
 
 def _step_timer(driver: Any) -> StepTimer:
-    """A ``StepTimer`` told the clock of its polls' times, as the step
-    process's is (the registry builds it on the process's clock), so a poll
-    also makes the steps that come due while it writes; an older tree's has
-    no such parameter."""
-    if "clock_ns" in inspect.signature(StepTimer).parameters:
+    """A ``StepTimer`` as the registry builds it on the step process's
+    clock: told that clock, so a poll also makes the steps that come due
+    while it writes, and able to wait on it for a step due just after a
+    wake-up's; an older tree's has no such parameters."""
+    parameters = inspect.signature(StepTimer).parameters
+    if "spin_until" in parameters:
+        from halfstep.robots.steps import spin_on
+
+        clock = time.monotonic_ns
+        return StepTimer(driver, clock_ns=clock, spin_until=spin_on(clock))
+    if "clock_ns" in parameters:
         return StepTimer(driver, clock_ns=time.monotonic_ns)
     return StepTimer(driver)
 
@@ -182,7 +192,27 @@ def _sleep_ns(now_ns: int, wake_ns: int, spin_ns: int) -> int:
     return child_sleep_ns(now_ns, wake_ns, spin_ns, int(BEAT_S * 1e9))
 
 
-def _lateness_round(ramped: bool, steps: int) -> list[int]:
+def apart_lateness(late: list[tuple[int, int]]) -> list[int]:
+    """The lateness of the steps due ``APART_NS`` or more from any step
+    due at another instant (steps due at one instant are one write)."""
+    instants = sorted({due for due, _ in late})
+    index = {due: i for i, due in enumerate(instants)}
+    apart = []
+    for due, lateness in late:
+        i = index[due]
+        before = instants[i - 1] if i else None
+        after = instants[i + 1] if i + 1 < len(instants) else None
+        if (before is None or due - before >= APART_NS) and (
+            after is None or after - due >= APART_NS
+        ):
+            apart.append(lateness)
+    return apart
+
+
+Round = list[tuple[int, int]]  # each step's due instant and lateness (ns)
+
+
+def _lateness_round(ramped: bool, steps: int) -> Round:
     """One round, in the step process's loop (``realtime/child.py``): poll,
     sleep as long as it would (a long sleep ends early, and the loop goes
     round once more), spin the rest to the wake-up."""
@@ -212,10 +242,8 @@ def _percentile(values: Sequence[float], p: float) -> float:
     return float(ordered[min(len(ordered) - 1, int(p * len(ordered)))])
 
 
-def lateness(
-    rounds: int = ROUNDS, steps: int = LATE_STEPS
-) -> tuple[str, list[list[int]], list[list[int]]]:
-    """Step lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
+def lateness(rounds: int = ROUNDS, steps: int = LATE_STEPS) -> tuple[str, list[Round], list[Round]]:
+    """Step due instants and lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
     round of each kind, the pair's order swapped each time (constant first,
     then ramped first: neither kind always follows the other), with
     SCHED_FIFO where permitted and what start-up made frozen out of the
@@ -223,8 +251,8 @@ def lateness(
     mode = setup_scheduling(TimingSettings())
     gc.collect()
     gc.freeze()  # as the step process does once started (realtime/child.py)
-    constant: list[list[int]] = []
-    ramped: list[list[int]] = []
+    constant: list[Round] = []
+    ramped: list[Round] = []
     try:
         for pair in range(rounds):
             for kind in (False, True) if pair % 2 == 0 else (True, False):
@@ -244,6 +272,16 @@ def pair_ratios(constant: list[list[int]], ramped: list[list[int]], p: float) ->
     )
 
 
+def sign_test(wins: int, n: int) -> float:
+    """The two-sided sign test's p-value for ``wins`` of ``n`` pairs: how
+    likely a split at least this uneven is if neither kind is later (a
+    large p: the pairs cannot tell the kinds apart)."""
+    if n == 0:
+        return 1.0
+    tail = min(wins, n - wins)
+    return min(1.0, 2 * sum(math.comb(n, k) for k in range(tail + 1)) / 2**n)
+
+
 def _spread(ratios: list[float]) -> str:
     """Median, quartiles and range of sorted ``ratios``."""
     q1, q3 = _percentile(ratios, 0.25), _percentile(ratios, 0.75)
@@ -253,7 +291,9 @@ def _spread(ratios: list[float]) -> str:
     )
 
 
-def _lateness_rows(mode: str, constant: list[list[int]], ramped: list[list[int]]) -> None:
+def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[Round]) -> None:
+    constant = [[late for _, late in r] for r in constant_rounds]
+    ramped = [[late for _, late in r] for r in ramped_rounds]
     heading(f"StepTimer + GPIO driver (fake chip): step lateness, ramps vs constant ({mode})")
     print(
         f"  {len(constant)} pairs of rounds, each pair's order swapped; load average"
@@ -272,11 +312,33 @@ def _lateness_rows(mode: str, constant: list[list[int]], ramped: list[list[int]]
         ratios = pair_ratios(constant, ramped, p)
         label = f"p{p * 100:.0f} lateness, ramped / constant, by pair"
         print(f"  {label:<44} {_spread(ratios)}")
-        print(f"  {'':<44} ramped no later in {sum(x <= 1 for x in ratios)} of {len(ratios)}")
+        no_later = sum(x <= 1 for x in ratios)
+        print(
+            f"  {'':<44} ramped no later in {no_later} of {len(ratios)}"
+            f" (sign test, two-sided: p = {sign_test(no_later, len(ratios)):.2f})"
+        )
     pooled_c = [x for r in constant for x in r]
     pooled_r = [x for r in ramped for x in r]
     ratio = _percentile(pooled_r, 0.99) / max(1.0, _percentile(pooled_c, 0.99))
     print(ratio_row("p99 lateness, all rounds pooled", ratio, "target <= 1x"))
+    # The same, for the steps no other instant is near: what a ramped step
+    # costs, apart from how the motion's steps fall beside other motors'.
+    apart = {}
+    for label, rounds in (("constant", constant_rounds), ("ramped", ramped_rounds)):
+        kept = [x for r in rounds for x in apart_lateness(r)]
+        share = len(kept) / max(1, sum(len(r) for r in rounds))
+        apart[label] = _percentile(kept, 0.99)
+        print(
+            f"  steps {APART_NS // 1000} us or more from any other instant, {label:<8}"
+            f" {share:6.1%} of them   p99 {apart[label] / 1000:7.1f} us"
+        )
+    print(
+        ratio_row(
+            "p99 of those, ramped / constant, pooled",
+            apart["ramped"] / max(1.0, apart["constant"]),
+            "target <= 1x",
+        )
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

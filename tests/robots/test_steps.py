@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import pytest
 from hypothesis import event, example, given, settings
@@ -19,6 +19,7 @@ from halfstep.engine import ramp
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
+from halfstep.robots.steps import NEAR_NS
 
 from .contract import MS, US, VirtualClock, make_run
 
@@ -172,13 +173,30 @@ class SlowSim(SimRobot):
         self.clock.now += self.write_ns
 
 
-def slow_rig(write_ns: int, *, told_clock: bool, behind_limit_ns: int = 10**9) -> Rig:
+def slow_rig(
+    write_ns: int,
+    *,
+    told_clock: bool,
+    behind_limit_ns: int = 10**9,
+    robot: Callable[[VirtualClock], SimRobot] | None = None,
+    spins: list[int] | None = None,
+) -> Rig:
+    """A rig whose steps take ``write_ns`` each; with ``spins``, the timer
+    may wait on its clock (each wait's instant noted there, the virtual clock
+    moved on to it), as the step process's spins."""
     rig = Rig()
-    rig.robot = SlowSim(rig.clock, write_ns)
+    rig.robot = robot(rig.clock) if robot is not None else SlowSim(rig.clock, write_ns)
+
+    def spin_until(t_ns: int) -> None:
+        assert spins is not None
+        spins.append(t_ns)
+        rig.clock.now = max(rig.clock.now, t_ns)
+
     rig.timer = StepTimer(
         rig.robot,
         work_clock_ns=rig.clock,
         clock_ns=rig.clock if told_clock else None,
+        spin_until=spin_until if spins is not None else None,
         behind_limit_ns=behind_limit_ns,
     )
     rig.timer.open()
@@ -229,6 +247,150 @@ def test_steps_written_back_to_back_are_each_as_late_as_their_own_write() -> Non
         (2 * MS + 700 * US, 3 * MS + 100 * US),
     ]
     assert rig.ends() == {1: 2, 2: 2}
+
+
+def test_a_step_due_just_after_a_wake_ups_is_waited_for_and_made_in_its_poll() -> None:
+    """The shoulder's step is due 5 us after the base's (within ``NEAR_NS``):
+    the poll at the base's writes it, waits the 5 us on its clock, writes the
+    shoulder's on the dot, then does the bookkeeping of both."""
+    spins: list[int] = []
+    rig = slow_rig(0, told_clock=True, spins=spins)
+    rig.start(
+        make_run(1, Motor.BASE, count=2),
+        make_run(2, Motor.SHOULDER, -1, first_ns=MS + 5 * US, count=2),
+    )
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.SHOULDER, MS + 5 * US, MS + 5 * US),
+    ]
+    assert spins == [MS + 5 * US]
+    assert rig.timer.progress() == {1: 1, 2: 1}
+    assert rig.timer.next_wake_ns() == 2 * MS
+    rig.run_to(3 * MS)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps][2:] == [
+        (2 * MS, 2 * MS),
+        (2 * MS + 5 * US, 2 * MS + 5 * US),
+    ]
+    assert spins == [MS + 5 * US, 2 * MS + 5 * US]
+    assert rig.ends() == {1: 2, 2: 2}
+
+
+@pytest.mark.parametrize(
+    ("after_ns", "told_clock", "spin"),
+    [
+        (NEAR_NS + 1, True, True),  # too far: its own wake-up
+        (5 * US, False, True),  # no clock to wait on
+        (5 * US, True, False),  # no way to wait
+    ],
+)
+def test_a_step_not_waited_for_is_made_at_its_own_wake_up(
+    after_ns: int, told_clock: bool, spin: bool
+) -> None:
+    spins: list[int] = []
+    rig = slow_rig(0, told_clock=told_clock, spins=spins if spin else None)
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, first_ns=MS + after_ns, count=1),
+    )
+    rig.poll(MS)
+    assert [s.motor for s in rig.robot.steps] == [Motor.BASE]
+    assert rig.timer.next_wake_ns() == MS + after_ns
+    rig.run_to(2 * MS)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (MS, MS),
+        (MS + after_ns, MS + after_ns),
+    ]
+    assert spins == []
+
+
+def test_a_step_waited_for_that_fails_leaves_its_run_one_unsure_and_counts_the_first() -> None:
+    spins: list[int] = []
+    rig = slow_rig(
+        0, told_clock=True, robot=lambda clock: FailingSim(clock, fail_at=2), spins=spins
+    )
+    rig.start(
+        make_run(1, Motor.BASE, count=3),
+        make_run(2, Motor.SHOULDER, first_ns=MS + 5 * US, count=3),
+    )
+    with pytest.raises(RobotError, match="coil open"):
+        rig.poll(MS)
+    assert spins == [MS + 5 * US]
+    assert rig.made() == [(Motor.BASE, 1, MS)]
+    assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 1),
+        RunDone(2, Motor.SHOULDER, 1, 0, error_bound=1),
+    ]
+
+
+# Runs that often come due a few microseconds apart: (first step's offset,
+# interval, count, ramped) for up to four motors.
+_NEAR_RUNS = st.lists(
+    st.tuples(
+        st.sampled_from([0, 1, 5 * US, NEAR_NS - 1, NEAR_NS, NEAR_NS + 1, 300 * US]),
+        st.sampled_from([30 * US, MS, 1030 * US]),
+        st.integers(1, 10),
+        st.booleans(),
+    ),
+    min_size=1,
+    max_size=4,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(_NEAR_RUNS, st.sampled_from([0, 3 * US, 30 * US]), st.sampled_from([0, 2 * US, 25 * US]))
+def test_waiting_for_a_step_due_just_after_makes_no_step_later_and_none_early(
+    specs: list[tuple[int, int, int, bool]], write_ns: int, late_ns: int
+) -> None:
+    """The same runs, polled ``late_ns`` after each wake-up, each step taking
+    ``write_ns``: with waits, each run makes the same steps as without, none
+    before it is due, in no more polls. A step waited for is not left to a
+    wake-up of its own (and that wake-up's lateness); one that a poll
+    without waits would have made late, at the same time as another motor's,
+    may be left to its own instead: none is later than without by more than
+    the lateness of a poll."""
+
+    def drive(
+        spins: list[int] | None,
+    ) -> tuple[dict[Motor, list[tuple[int, int]]], dict[int, int], int]:
+        rig = slow_rig(write_ns, told_clock=True, spins=spins)
+        runs = []
+        for i, (offset, interval, count, ramped) in enumerate(specs):
+            first = MS + offset
+            if ramped:
+                run = ramped_run(
+                    i + 1,
+                    MOTORS[i],
+                    1,
+                    t0=first - interval,
+                    interval=interval,
+                    count=count,
+                    accel=10**7,
+                )
+            else:
+                run = make_run(i + 1, MOTORS[i], first_ns=first, interval_ns=interval, count=count)
+            runs.append(run)
+        rig.start(*runs)
+        polls = 0
+        while (wake := rig.timer.next_wake_ns()) is not None:
+            rig.poll(max(wake + late_ns, rig.clock.now))
+            polls += 1
+        made = {m: [(s.due_ns, s.at_ns) for s in rig.robot.steps if s.motor is m] for m in MOTORS}
+        return made, rig.ends(), polls
+
+    spins: list[int] = []
+    made, ends, polls = drive(spins)
+    plain, plain_ends, plain_polls = drive(None)
+    assert ends == plain_ends
+    for motor in MOTORS:
+        assert len(made[motor]) == len(plain[motor])
+        for (due, at), (_, plain_at) in zip(made[motor], plain[motor], strict=True):
+            assert due <= at <= plain_at + late_ns
+    if spins:
+        event("a step waited for")
+        assert polls <= plain_polls
+    else:
+        assert made == plain
 
 
 def test_a_poll_not_told_its_clock_makes_only_the_steps_due_by_its_time() -> None:
@@ -759,7 +921,7 @@ starts = st.tuples(
     st.just("start"),
     st.sampled_from([Motor.BASE, Motor.SHOULDER, Motor.PLIER]),  # often the same one
     st.sampled_from([1, -1]),
-    st.integers(1, 3 * MS),  # delay before the first step
+    st.integers(1, 3 * MS) | st.sampled_from([1, 5 * US, 20 * US]),  # delay before the first step
     st.sampled_from([US, 300 * US, MS, 1700 * US]),  # interval
     st.none() | st.integers(0, 12),  # count
     st.none() | st.sampled_from([10**6, 3 * 10**7]),  # accel: a ramped run
@@ -802,7 +964,9 @@ def ramped_run(
     return Run(run_id, motor, direction, first, interval, count, motion)
 
 
-@pytest.mark.parametrize("write_ns", [0, 40 * US])
+@pytest.mark.parametrize(
+    ("write_ns", "spin"), [(0, False), (40 * US, False), (0, True), (7 * US, True)]
+)
 @settings(max_examples=200, deadline=None)
 @given(ops)
 @example(  # a late cut with a run queued behind
@@ -836,12 +1000,17 @@ def ramped_run(
     ]
 )
 def test_random_plan_changes_keep_every_motor_and_run_accounted(
-    write_ns: int, ops: list[tuple]
+    write_ns: int, spin: bool, ops: list[tuple]
 ) -> None:
     """``write_ns``: each step takes that long on the clock the timer is told
-    of, so the steps that come due during a poll's writes are made in it."""
-    if write_ns:
-        rig = slow_rig(write_ns, told_clock=True, behind_limit_ns=10**15)
+    of, so the steps that come due during a poll's writes are made in it;
+    ``spin``: the timer may wait on that clock for a step due just after a
+    wake-up's."""
+    spins: list[int] = []
+    if write_ns or spin:
+        rig = slow_rig(
+            write_ns, told_clock=True, behind_limit_ns=10**15, spins=spins if spin else None
+        )
     else:
         rig = Rig(behind_limit_ns=10**15)  # a long stall is no fault here
     runs: dict[int, Run] = {}
@@ -951,6 +1120,8 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             break
         note(rig.poll(max(wake, rig.clock.now)))
     assert rig.timer.next_wake_ns() is None
+    if spins:
+        event("a step waited for")
 
     # Every run ended exactly once.
     assert ended == set(runs)

@@ -23,10 +23,12 @@ Build = Callable[[Any, Clock], Robot]
 def _build_sim(settings: object, clock_ns: Clock) -> Robot:
     from halfstep.config.sim import SimSettings
     from halfstep.robots.sim import SimRobot
-    from halfstep.robots.steps import StepTimer
+    from halfstep.robots.steps import StepTimer, spin_on
 
     switches = settings.switches if isinstance(settings, SimSettings) else ()
-    return StepTimer(SimRobot(clock_ns, switches=switches), clock_ns=clock_ns)
+    return StepTimer(
+        SimRobot(clock_ns, switches=switches), clock_ns=clock_ns, spin_until=spin_on(clock_ns)
+    )
 
 
 def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
@@ -35,9 +37,9 @@ def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
             "the gpio robot needs its [gpio] and [motor.N.driver] tables in the configuration"
         )
     from halfstep.robots.gpio.driver import GpioRobot
-    from halfstep.robots.steps import StepTimer
+    from halfstep.robots.steps import StepTimer, spin_on
 
-    return StepTimer(GpioRobot(settings), clock_ns=clock_ns)
+    return StepTimer(GpioRobot(settings), clock_ns=clock_ns, spin_until=spin_on(clock_ns))
 
 
 def _build_klipper(settings: Any, clock_ns: Clock) -> Robot:

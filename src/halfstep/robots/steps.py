@@ -16,10 +16,17 @@ ramped or not: this module never computes one.
 Steps due together. A driver that can make several motors' steps in one
 write (``BatchDriver``: GPIO lines) gets every step due at a wake-up in one
 ``step_batch``, so the last is not later than the first by the other writes.
-At the end of each call the timer tells it the next wake-up's steps if there
-are several (``prepare_batch``: it chooses their lines then), and at that
+At the end of each call the timer chooses the next wake-up's steps (``Ready``:
+one motor's, or several for a batcher, told to it then with
+``prepare_batch`` so that it chooses their lines ahead), and at that
 wake-up it writes them before any bookkeeping; any plan change or step in
-between forgets them. A ramped run's step instants cost a square root each,
+between forgets them. Steps due within ``NEAR_NS`` after them (other
+motors', each wake-up within ``NEAR_NS`` of the one before) are waited for
+on the clock (``spin_until``: the registry gives the step process's real
+clock one) and written as each comes due, and only then does the
+bookkeeping of them all follow: otherwise a step due 5 us after another
+would wait 10 to 40 us for that one's bookkeeping. None is waited for past
+the next step of a motor already written. A ramped run's step instants cost a square root each,
 so the next ``AHEAD_STEPS`` of them are computed ahead, at the end of a
 call, one at a time and only while the next step due is more than
 ``AHEAD_SLACK_NS`` away: no step waits for another motor's square root.
@@ -70,11 +77,11 @@ import logging
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import BatchDriver, RobotError, StepDriver, SwitchedDriver
+from halfstep.robots.step_runs import PendingRun, Ready, Wake
 
 log = logging.getLogger(__name__)
 
@@ -103,88 +110,28 @@ DEFAULT_BEHIND_LIMIT_NS = 500 * MS
 # away, so a step is never later for another motor's square root.
 AHEAD_STEPS = 8
 AHEAD_SLACK_NS = 50_000
+# A step due this soon after a wake-up's steps (another motor's) is waited
+# for and written before their bookkeeping, which with the loop's round
+# back to the next wake-up takes 10 to 40 us on a small machine: ramps leaving
+# their common speed-up make many such steps, and motors at nearby rates
+# make some (docs/performance.md 4.1: 20, 30, 45 and 60 us measured; 45 and 60
+# alike, the others later).
+NEAR_NS = 45_000
 
 
-@dataclass(slots=True)
-class _Pending:
-    run: Run
-    count: int | None  # as last told: a cut lowers it
-    delivered: int = 0
-    to_switch: bool = False  # a homing run: it ends at the motor's switch
-    at_switch: bool = False  # it did
-    checked: bool = False  # its switch read as it came up (pressed already: no step)
-    shift_ns: int = 0  # how far behind its plan the rest of the run is
-    cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
-    overran: bool = False  # its cut came late: it made steps past it
-    # The plan's instants of the next steps to make (delivered + 1, + 2, ...),
-    # once asked or computed ahead (a ramped step time costs a square root:
-    # ``StepTimer._fill_ahead`` computes them while no step is due), and of
-    # the last one made.
-    ahead: deque[int] = field(default_factory=deque)
-    made_ns: int | None = None
-    unsure: int = 0  # a step whose write raised: made or not, nobody knows
-    filling: bool = False  # in the step timer's queue of runs to compute ahead
+def spin_on(clock_ns: Callable[[], int] | None) -> Callable[[int], None] | None:
+    """A wait until an instant of ``clock_ns``, spinning (``StepTimer``'s
+    ``spin_until``: at most ``NEAR_NS`` at a time), if it is the real clock
+    (``time.monotonic_ns``, the step process's): a virtual one does not move
+    while it is read."""
+    if clock_ns is not time.monotonic_ns:
+        return None
 
-    def _instant(self, i: int) -> int:
-        """The plan's instant of step ``delivered + 1 + i``."""
-        ahead = self.ahead
-        while len(ahead) <= i:
-            ahead.append(self.run.step_ns(self.delivered + 1 + len(ahead)))
-        return ahead[i]
+    def spin_until(t_ns: int) -> None:
+        while time.monotonic_ns() < t_ns:
+            pass
 
-    def planned(self) -> int:
-        """The plan's instant of the next step to make (``delivered + 1``)."""
-        ahead = self.ahead
-        return ahead[0] if ahead else self._instant(0)
-
-    def fill(self, depth: int) -> bool:
-        """Compute the instant of one more of the next ``depth`` steps (none
-        past the run's count); ``False``: they all are."""
-        ahead = self.ahead
-        k = self.delivered + 1 + len(ahead)
-        count = self.count
-        if len(ahead) >= depth or (count is not None and k > count):
-            return False
-        ahead.append(self.run.step_ns(k))
-        return True
-
-    def hit(self) -> None:
-        """The switch is pressed: no step after the ones made."""
-        self.count = self.delivered
-        self.at_switch = True
-
-    def next_due(self) -> int | None:
-        count = self.count
-        if count is not None and self.delivered >= count:
-            return None
-        due = self.planned() + self.shift_ns
-        if self.shift_ns and self.cut_ns is not None and due > self.cut_ns:
-            return None  # shifted past its cut: not made
-        return due
-
-    def spacing(self) -> int:
-        """The plan's spacing from the next step to make to the one after it
-        (from the one before, for the run's last step): half of it is the
-        lateness the step may have before the rest of the run shifts."""
-        run = self.run
-        k = self.delivered + 1
-        planned = self.planned()
-        if run.count is None or k < run.count:
-            return self._instant(1) - planned
-        before = self.made_ns if self.made_ns is not None else run.step_ns(k - 1) if k > 1 else None
-        return planned - (run.start_ns if before is None else before)
-
-    def made(self) -> None:
-        """The next step was made."""
-        ahead = self.ahead
-        self.made_ns = ahead.popleft() if ahead else self.run.step_ns(self.delivered + 1)
-        self.delivered += 1
-
-    def done(self) -> RunDone:
-        run = self.run
-        return RunDone(
-            run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
-        )
+    return spin_until
 
 
 class StepTimer:
@@ -200,6 +147,7 @@ class StepTimer:
         reinit_timeout_ns: int = 0,
         work_clock_ns: Callable[[], int] = time.monotonic_ns,
         clock_ns: Callable[[], int] | None = None,
+        spin_until: Callable[[int], None] | None = None,
     ) -> None:
         self.driver = driver
         # The Robot's facts, fixed for the timer's life.
@@ -211,8 +159,12 @@ class StepTimer:
         # The clock the polls' times are read on, if known: a poll reads it
         # again after each write, and makes the steps due by then too.
         self._clock_ns = clock_ns
+        # How to wait on that clock until an instant (``spin_on``): a step due
+        # within NEAR_NS after a wake-up's is waited for and written before the
+        # wake-up's bookkeeping. Without it, it waits for that bookkeeping.
+        self._spin_until = spin_until if clock_ns is not None else None
         self._behind_ns = behind_limit_ns
-        self._pending: list[deque[_Pending]] = [deque() for _ in MOTORS]
+        self._pending: list[deque[PendingRun]] = [deque() for _ in MOTORS]
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
@@ -223,17 +175,16 @@ class StepTimer:
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
         # Ramped runs whose next steps' instants are to compute ahead (_fill_ahead).
-        self._to_fill: deque[_Pending] = deque()
+        self._to_fill: deque[PendingRun] = deque()
         self.steps_made = 0
         # A driver with switches (SwitchedDriver) is asked after each step of a homing run.
         self._switches = driver if isinstance(driver, SwitchedDriver) else None
         # A driver that writes several motors' steps at once (BatchDriver) is
         # given every step due at a wake-up in one call.
         self._batcher = driver if isinstance(driver, BatchDriver) else None
-        # The next wake-up's steps, told to the batcher ahead (_prepare): their
-        # due instant, motors (indices) and the list given to prepare_batch.
-        # Anything that changes the plan or makes a step forgets them.
-        self._ready: tuple[int, list[int], list[tuple[Motor, int, int]]] | None = None
+        # The next wake-up's steps, chosen ahead (_prepare) and written first
+        # thing at it. Anything that changes the plan or makes a step forgets them.
+        self._ready: Ready | None = None
 
     # -- Robot ------------------------------------------------------------------
 
@@ -259,28 +210,32 @@ class StepTimer:
         return self._take_ended()
 
     def poll(self, now_ns: int) -> list[RunDone]:
-        heap = self._heap
-        scheduled = self._scheduled
-        budget = STEPS_PER_POLL
+        ready = self._ready
         work_clock = self._work_clock_ns
         started = work_clock()
-        give_up = started + POLL_BUDGET_NS
-        batcher = self._batcher
+        budget = STEPS_PER_POLL
         clock = self._clock_ns
-        # The step process's clock is the work clock (time.monotonic_ns): one
-        # read after each batch then serves both.
-        shared = clock is work_clock
-        ready = self._ready
         # The present: the poll's time, read again on ``clock`` (if known)
         # after each write, so the steps that came due while the ones before
         # were written and counted are made in this call, not at the next.
         present = now_ns
-        if ready is not None and ready[0] <= now_ns:
-            # The wake-up told to the driver ahead: written first thing.
+        if (
+            ready is not None
+            and ready.first.due_ns <= now_ns
+            and (ready.near or ready.after is None or now_ns < ready.after)
+        ):
+            # The wake-up chosen ahead (``_prepare``): written first thing.
             self._ready = None
             budget -= self._step_ready(ready, now_ns)
             if clock is not None:
                 present = max(present, clock())
+        heap = self._heap
+        scheduled = self._scheduled
+        give_up = started + POLL_BUDGET_NS
+        batcher = self._batcher
+        # The step process's clock is the work clock (time.monotonic_ns): one
+        # read after each batch then serves both.
+        shared = clock is work_clock
         while heap and heap[0][0] <= present and budget > 0:
             # Every motor's step due now is written first, in one write if the
             # driver can (BatchDriver: steps due at one instant, as a ramp's
@@ -307,7 +262,7 @@ class StepTimer:
             # When each step was made: the batch's one write at ``present``,
             # or each of the writes back to back on the clock (if known).
             made_at: list[int] = []
-            stepping: _Pending | None = None
+            stepping: PendingRun | None = None
             together = False  # the batch's one write is under way
             try:
                 if batcher is not None and len(batch) > 1:
@@ -355,50 +310,99 @@ class StepTimer:
         self._fill_ahead(now_ns, started)
         return self._take_ended()
 
-    def _step_ready(
-        self, ready: tuple[int, list[int], list[tuple[Motor, int, int]]], now_ns: int
-    ) -> int:
-        """Make the steps ``_prepare`` told the driver of; how many."""
-        due_ns, indices, steps = ready
-        late = now_ns - due_ns
+    def _step_ready(self, ready: Ready, now_ns: int) -> int:
+        """Make the steps ``_prepare`` chose; how many."""
+        first = ready.first
+        late = now_ns - first.due_ns
         if late > self._behind_ns:
             self._fall_behind(late)
-        assert self._batcher is not None
+        self._write_wake(first)
+        made = [(first.due_ns, index) for index in first.indices]
+        made_at = [now_ns] * len(made)
+        try:
+            for near in ready.near:
+                # Due a few microseconds later: waited for, and written before
+                # the bookkeeping of the first (which would make them late).
+                assert self._spin_until is not None and self._clock_ns is not None
+                self._spin_until(near.due_ns)
+                at = max(near.due_ns, self._clock_ns())
+                self._write_wake(near)
+                made += [(near.due_ns, index) for index in near.indices]
+                made_at += [at] * len(near.indices)
+        finally:
+            self._account(made, made_at)
+        return len(made)
+
+    def _write_wake(self, wake: Wake) -> None:
+        """Write the steps of ``wake`` (one motor's, or a batch) and take them
+        off the heap; if the write raises, each of their runs is one step unsure."""
         written = False
         try:
-            self._batcher.step_batch(steps)
+            steps = wake.steps
+            if len(steps) == 1:
+                motor, direction, due_ns = steps[0]
+                self.driver.step(motor, direction, due_ns)
+            else:
+                assert self._batcher is not None
+                self._batcher.step_batch(steps)
             written = True
         finally:
             # Their heap entries are the top ones, at ``due_ns``: nothing
-            # changed since they were read (any change forgets ``_ready``).
+            # changed since they were chosen (any change forgets ``_ready``).
             heap = self._heap
-            while heap and heap[0][0] == due_ns:
+            while heap and heap[0][0] == wake.due_ns:
                 heapq.heappop(heap)
-            for index in indices:
+            for index in wake.indices:
                 self._scheduled[index] = None
                 if not written:
                     self._pending[index][0].unsure = 1  # made or not, nobody knows
-            if written:
-                self._account([(due_ns, index) for index in indices], [now_ns] * len(indices))
-        return len(indices)
 
     def _prepare(self) -> None:
-        """Tell a batcher the steps of the next wake-up if it has several
-        (not of a homing run: its switch is read as each step comes due)."""
+        """Choose the steps of the next wake-up now, so that ``poll`` writes
+        them first thing (``Ready``)."""
+        wake = self._wake_at(self.next_wake_ns())
+        if wake is None:
+            return
+        later = sorted({due for due in self._scheduled if due is not None and due > wake.due_ns})
+        after = later[0] if later else None
+        near: list[Wake] = []
+        if self._spin_until is not None:
+            # The wake-ups each due within NEAR_NS after the one before, while
+            # none of the motors before them has its own next step due first
+            # (so each motor is in one of them at most).
+            pending = self._pending
+            before = min(wake.due_ns + pending[i][0].run.interval_ns for i in wake.indices)
+            last = wake.due_ns
+            for due_ns in later:
+                if due_ns - last > NEAR_NS or due_ns >= before:
+                    break
+                last = due_ns
+                step = self._wake_at(due_ns)
+                if step is None:
+                    break
+                near.append(step)
+                before = min(
+                    before, *(due_ns + pending[i][0].run.interval_ns for i in step.indices)
+                )
         batcher = self._batcher
-        wake = self.next_wake_ns() if batcher is not None else None
-        if batcher is None or wake is None:
-            return
-        scheduled = self._scheduled
-        if scheduled.count(wake) < 2:
-            return  # one motor: ``step`` is as quick
+        if batcher is not None and len(wake.steps) > 1:
+            batcher.prepare_batch(wake.steps)
+        self._ready = Ready(wake, after, tuple(near))
+
+    def _wake_at(self, due_ns: int | None) -> Wake | None:
+        """The steps due at ``due_ns``, if ``poll`` may write them as one:
+        one motor's, or several in one write (not for a driver without
+        batches), and no homing run's (its switch is read as each step comes due)."""
+        if due_ns is None:
+            return None
         pending = self._pending
-        indices = [index for index, due in enumerate(scheduled) if due == wake]
+        indices = [index for index, due in enumerate(self._scheduled) if due == due_ns]
+        if len(indices) > 1 and self._batcher is None:
+            return None
         if any(pending[index][0].to_switch for index in indices):
-            return
-        steps = [(MOTORS[index], pending[index][0].run.direction, wake) for index in indices]
-        batcher.prepare_batch(steps)
-        self._ready = (wake, indices, steps)
+            return None
+        steps = [(MOTORS[index], pending[index][0].run.direction, due_ns) for index in indices]
+        return Wake(due_ns, indices, steps)
 
     def _fill_ahead(self, now_ns: int, started: int) -> None:
         """Compute ramped runs' next instants ahead while no step is due soon
@@ -415,7 +419,7 @@ class StepTimer:
                 to_fill.popleft()
                 pending.filling = False
 
-    def _to_compute_ahead(self, pending: _Pending) -> None:
+    def _to_compute_ahead(self, pending: PendingRun) -> None:
         if pending.run.motion is not None and not pending.filling:
             pending.filling = True
             self._to_fill.append(pending)
@@ -470,7 +474,7 @@ class StepTimer:
             "half-steps a second in all)"
         )
 
-    def _shift(self, pending: _Pending, k: int, late: int) -> None:
+    def _shift(self, pending: PendingRun, k: int, late: int) -> None:
         """Step ``k`` of ``pending`` was made ``late``: the rest of its run
         follows it at the plan's spacing (no burst)."""
         run = pending.run
@@ -490,7 +494,7 @@ class StepTimer:
 
     def _start(self, run: Run, to_switch: bool = False) -> None:
         queue = self._pending[run.motor]
-        pending = _Pending(run, run.count, to_switch=to_switch)
+        pending = PendingRun(run, run.count, to_switch=to_switch)
         queue.append(pending)
         self._to_compute_ahead(pending)
         if len(queue) == 1:
@@ -501,7 +505,7 @@ class StepTimer:
         switches = self._switches
         return switches is not None and switches.switch_pressed(motor)
 
-    def _begin(self, pending: _Pending) -> None:
+    def _begin(self, pending: PendingRun) -> None:
         """``pending`` is now its motor's first run: after a shifted run, it
         starts no earlier than that one really ended."""
         free = self._free_ns[pending.run.motor]

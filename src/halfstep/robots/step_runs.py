@@ -1,0 +1,119 @@
+"""The step timer's records (``robots/steps.py``): each run it is making
+(``PendingRun``: the steps made, the shift, the cut, the instants computed
+ahead) and the wake-ups it chooses ahead (``Wake``, ``Ready``)."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from halfstep.engine.plan import Run, RunDone
+from halfstep.protocol.model import Motor
+
+
+@dataclass(slots=True)
+class PendingRun:
+    """A run the step timer was told of and has not ended: queued behind its
+    motor's earlier runs, or making its steps."""
+
+    run: Run
+    count: int | None  # as last told: a cut lowers it
+    delivered: int = 0
+    to_switch: bool = False  # a homing run: it ends at the motor's switch
+    at_switch: bool = False  # it did
+    checked: bool = False  # its switch read as it came up (pressed already: no step)
+    shift_ns: int = 0  # how far behind its plan the rest of the run is
+    cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    overran: bool = False  # its cut came late: it made steps past it
+    # The plan's instants of the next steps to make (delivered + 1, + 2, ...),
+    # once asked or computed ahead (a ramped step time costs a square root:
+    # ``StepTimer._fill_ahead`` computes them while no step is due), and of
+    # the last one made.
+    ahead: deque[int] = field(default_factory=deque)
+    made_ns: int | None = None
+    unsure: int = 0  # a step whose write raised: made or not, nobody knows
+    filling: bool = False  # in the step timer's queue of runs to compute ahead
+
+    def _instant(self, i: int) -> int:
+        """The plan's instant of step ``delivered + 1 + i``."""
+        ahead = self.ahead
+        while len(ahead) <= i:
+            ahead.append(self.run.step_ns(self.delivered + 1 + len(ahead)))
+        return ahead[i]
+
+    def planned(self) -> int:
+        """The plan's instant of the next step to make (``delivered + 1``)."""
+        ahead = self.ahead
+        return ahead[0] if ahead else self._instant(0)
+
+    def fill(self, depth: int) -> bool:
+        """Compute the instant of one more of the next ``depth`` steps (none
+        past the run's count); ``False``: they all are."""
+        ahead = self.ahead
+        k = self.delivered + 1 + len(ahead)
+        count = self.count
+        if len(ahead) >= depth or (count is not None and k > count):
+            return False
+        ahead.append(self.run.step_ns(k))
+        return True
+
+    def hit(self) -> None:
+        """The switch is pressed: no step after the ones made."""
+        self.count = self.delivered
+        self.at_switch = True
+
+    def next_due(self) -> int | None:
+        count = self.count
+        if count is not None and self.delivered >= count:
+            return None
+        due = self.planned() + self.shift_ns
+        if self.shift_ns and self.cut_ns is not None and due > self.cut_ns:
+            return None  # shifted past its cut: not made
+        return due
+
+    def spacing(self) -> int:
+        """The plan's spacing from the next step to make to the one after it
+        (from the one before, for the run's last step): half of it is the
+        lateness the step may have before the rest of the run shifts."""
+        run = self.run
+        k = self.delivered + 1
+        planned = self.planned()
+        if run.count is None or k < run.count:
+            return self._instant(1) - planned
+        before = self.made_ns if self.made_ns is not None else run.step_ns(k - 1) if k > 1 else None
+        return planned - (run.start_ns if before is None else before)
+
+    def made(self) -> None:
+        """The next step was made."""
+        ahead = self.ahead
+        self.made_ns = ahead.popleft() if ahead else self.run.step_ns(self.delivered + 1)
+        self.delivered += 1
+
+    def done(self) -> RunDone:
+        run = self.run
+        return RunDone(
+            run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Wake:
+    """Steps due at one instant: their motors (indices) and the steps as
+    the driver is given them (motor, direction, due instant)."""
+
+    due_ns: int
+    indices: list[int]
+    steps: list[tuple[Motor, int, int]]
+
+
+@dataclass(frozen=True, slots=True)
+class Ready:
+    """The next wake-up, chosen ahead (``StepTimer._prepare``): its steps,
+    the next instant due after them (``None``: none), and the wake-ups that
+    follow it each within ``NEAR_NS`` of the one before, to be waited for
+    (each written as it comes due, or at once if it is already). A poll at or past ``after``
+    with none to wait for takes them all at once, on the usual path."""
+
+    first: Wake
+    after: int | None
+    near: tuple[Wake, ...]

@@ -1,0 +1,34 @@
+"""The gpio lateness bench's figures (bench/gpio.py): which steps count as
+apart from the others, and the sign test its pairs are read with."""
+
+from __future__ import annotations
+
+import pytest
+from bench.gpio import APART_NS, apart_lateness, sign_test
+
+
+def test_steps_near_another_instant_are_not_apart_but_steps_of_one_instant_are() -> None:
+    late = [
+        (0, 5),
+        (0, 6),  # the same instant: one write, still apart
+        (APART_NS, 7),  # exactly APART_NS after: apart
+        (3 * APART_NS, 8),
+        (3 * APART_NS + APART_NS - 1, 9),  # just under APART_NS after: neither is apart
+        (10 * APART_NS, 10),
+    ]
+    assert apart_lateness(late) == [5, 6, 7, 10]
+
+
+@pytest.mark.parametrize(
+    ("wins", "n", "p"),
+    [
+        (7, 15, 1.0),  # as even as 15 pairs can split
+        (3, 15, 1_152 / 2**15),  # 2 * (1 + 15 + 105 + 455) / 2**15
+        (15, 15, 2 / 2**15),
+        (0, 10, 2 / 2**10),
+        (5, 10, 1.0),
+        (0, 0, 1.0),
+    ],
+)
+def test_the_sign_test_is_the_two_sided_binomial_tail(wins: int, n: int, p: float) -> None:
+    assert sign_test(wins, n) == pytest.approx(p)
