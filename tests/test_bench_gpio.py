@@ -3,7 +3,14 @@ apart from the others, and the sign test its pairs are read with."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
+
+# The benches are run from the checkout (python -m bench.gpio), not installed.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from bench.gpio import APART_NS, apart_lateness, sign_test
 
 
