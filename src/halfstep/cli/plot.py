@@ -111,14 +111,6 @@ class RampSpan:
     stop_ns: int | None = None
 
     @property
-    def motor(self) -> Motor:
-        return self.run.motor
-
-    @property
-    def start_ns(self) -> int:
-        return self.run.start_ns
-
-    @property
     def until_ns(self) -> int | None:
         """When the span stops moving the motor (``None``: never)."""
         motion = self.run.motion
@@ -133,7 +125,7 @@ class RampSpan:
         motion = self.run.motion
         assert motion is not None
         until = self.until_ns
-        if t_ns < self.start_ns or (until is not None and t_ns >= until):
+        if t_ns < self.run.start_ns or (until is not None and t_ns >= until):
             return Fraction(0)
         return motion.speed_at(t_ns) * NS_PER_S * self.run.direction
 
@@ -151,7 +143,7 @@ class RampSpan:
                 span = end - start
                 found.update(int(start + span * i / RAMP_SAMPLES) for i in range(1, RAMP_SAMPLES))
             found.update((begin, finish, math.ceil(end)))
-        return {t for t in found if self.start_ns <= t <= last}
+        return {t for t in found if self.run.start_ns <= t <= last}
 
 
 def ramp_spans(events: Iterable[Event]) -> tuple[RampSpan, ...]:
@@ -186,15 +178,15 @@ def speeds_of(spans: Sequence[RampSpan], times: Sequence[int]) -> tuple[tuple[fl
     if not spans:
         return ()
     by_motor: dict[Motor, list[RampSpan]] = {}
-    for span in sorted(spans, key=lambda s: s.start_ns):
-        by_motor.setdefault(span.motor, []).append(span)
+    for span in sorted(spans, key=lambda s: s.run.start_ns):
+        by_motor.setdefault(span.run.motor, []).append(span)
     result: list[tuple[float, ...]] = []
     for motor in MOTORS:
         own = by_motor.get(motor)
         if not own:
             result.append(())
             continue
-        starts = [span.start_ns for span in own]
+        starts = [span.run.start_ns for span in own]
         values = []
         for t_ns in times:
             index = _bisect_right(starts, t_ns) - 1

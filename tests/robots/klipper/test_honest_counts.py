@@ -71,7 +71,7 @@ def test_a_shutdown_after_the_mcu_fell_behind_is_counted_exactly(rig: Rig) -> No
     assert rig.mcu.sent("clear_shutdown") and rig.mcu.sent("stepper_get_position")
     with rig.mcu.serving():
         rig.robot.reinit()
-    assert rig.robot.restarts == 1
+    assert rig.robot.connector.restarts == 1
     assert rig.mcu.shutdown_reason is None
     rig.runs_again(2, 12, 40 * MS)
     rig.assert_healthy()

@@ -108,19 +108,19 @@ def test_reconnect_reuses_the_configuration_and_r_restarts_the_firmware(
 ) -> None:
     port, _log = mcu
     robot = _robot(port)
-    assert robot.reconfigured == 1
+    assert robot.connector.reconfigured == 1
     robot.close()
     robot = _robot(port)
     try:
-        assert robot.reconfigured == 0
+        assert robot.connector.reconfigured == 0
         robot._send("emergency_stop")
         with pytest.raises(RobotError) as caught:
             _drive(robot, 0.2, [])
         assert "Command request" in str(caught.value)
         robot.halt()
         robot.reinit()  # config_reset: the firmware executes itself again
-        assert robot.restarts == 1
-        assert robot.reconfigured == 1
+        assert robot.connector.restarts == 1
+        assert robot.connector.reconfigured == 1
         now = time.monotonic_ns()
         run = Run(1, Motor.ELBOW, 1, now + 20 * MS, MS, 50)
         done = robot.execute([RunStarted(run)], now)
@@ -192,7 +192,7 @@ def test_another_configuration_restarts_the_firmware_and_configures_it_anew(
     robot = KlipperRobot(KlipperSettings(str(port), motors=motors(3)))
     robot.open()
     try:
-        assert (robot.restarts, robot.reconfigured) == (1, 1)
+        assert (robot.connector.restarts, robot.connector.reconfigured) == (1, 1)
         now = time.monotonic_ns()
         run = Run(1, Motor(2), -1, now + 20 * MS, MS, 40)  # the motor added
         done = robot.execute([RunStarted(run)], now)
@@ -311,7 +311,7 @@ def test_after_a_shutdown_mid_move_every_count_is_the_pulses_on_the_lines(
         for n, run in enumerate(runs):
             assert ends[run.run_id] == (len(_edges(log, n)), 0), n
         robot.reinit()  # restarts the firmware, as after any shutdown
-        assert robot.restarts == 1
+        assert robot.connector.restarts == 1
     finally:
         robot.close()
 

@@ -66,7 +66,7 @@ def test_a_second_host_joins_the_running_mcu_without_reconfiguring(rig: Rig) -> 
     run = rig.run(0, 5)
     rig.start(run)
     rig.advance(30 * MS)
-    assert rig.robot.reconfigured == 1
+    assert rig.robot.connector.reconfigured == 1
     rig.robot.close()
     seq = rig.mcu.expect_seq
     assert seq != 0
@@ -74,7 +74,7 @@ def test_a_second_host_joins_the_running_mcu_without_reconfiguring(rig: Rig) -> 
     with rig.mcu.serving():
         robot.open()
     try:
-        assert robot.reconfigured == 0  # same CRC: reused
+        assert robot.connector.reconfigured == 0  # same CRC: reused
         assert rig.mcu.boots == 1
         rig.robot = robot
         rig.runs_again(0, 7, 30 * MS, direction=-1)
@@ -94,7 +94,7 @@ def test_another_configuration_on_the_mcu_is_replaced(rig: Rig, tmp_path: Path) 
         robot.open()
     try:
         assert rig.mcu.boots == 2  # restarted, then configured
-        assert robot.reconfigured == 1
+        assert robot.connector.reconfigured == 1
         assert len(rig.mcu.steppers) == 2
     finally:
         robot.close()
@@ -118,7 +118,7 @@ def test_shutdown_mid_run_is_a_fault_and_r_restarts_the_firmware(rig: Rig) -> No
         rig.robot.reinit()
     assert rig.mcu.boots == 2
     assert rig.mcu.shutdown_reason is None
-    assert rig.robot.restarts == 1
+    assert rig.robot.connector.restarts == 1
     rig.runs_again(2, 12, 40 * MS)
     rig.assert_healthy()
 

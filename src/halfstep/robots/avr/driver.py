@@ -103,8 +103,12 @@ class _Axis:
 class AvrRobot(ChunkFitter):
     """The plan interface over the halfstep AVR firmware."""
 
+    name = "avr"
+
     def __init__(self, settings: AvrSettings, clock_ns: Callable[[], int] | None = None) -> None:
         super().__init__(settings, clock_ns)
+        self.lead_ns = settings.lead_ns
+        self.reinit_timeout_ns = settings.connect_timeout_ns
         self._axes = {motor: _Axis(motor) for motor in MOTORS}
         self._next_sync_ns = 0
         self._clock_sent_ns: int | None = None
@@ -117,21 +121,9 @@ class AvrRobot(ChunkFitter):
     # -- facts ------------------------------------------------------------------
 
     @property
-    def name(self) -> str:
-        return "avr"
-
-    @property
-    def lead_ns(self) -> int:
-        return self.settings.lead_ns
-
-    @property
     def max_step_rate(self) -> int:
         wired = sum(axis.wired for axis in self._axes.values())
         return max(1, wired * self._sync.freq // self.min_interval)
-
-    @property
-    def reinit_timeout_ns(self) -> int:
-        return self.settings.connect_timeout_ns
 
     def tick_at(self, host_ns: int) -> float:
         """The board's clock at host time ``host_ns``, in ticks (its 64-bit count)."""

@@ -90,6 +90,8 @@ SEGMENTS_PER_POLL = 128
 class KlipperRobot:
     """A ``Robot`` whose steps a Klipper MCU times."""
 
+    name = "klipper"
+
     def __init__(
         self,
         settings: KlipperSettings,
@@ -108,8 +110,11 @@ class KlipperRobot:
             rtt_ns=lambda: self._link.transport.rtt_ns,
         )
         self._axes = [Axis(m, settings.motor(m), self._ctx) for m in MOTORS]
-        self._connector = Connector(self._link, self._axes, self._ctx)
+        # How it connects and configures the MCU (it counts the restarts and
+        # configurations it asked for).
+        self.connector = Connector(self._link, self._axes, self._ctx)
         self._link.on_message = self._on_message
+        self._facts(settings)
 
     # -- Robot: facts ---------------------------------------------------------------
 
@@ -127,37 +132,14 @@ class KlipperRobot:
         self._ctx.deadman_ns = settings.deadman_ns
         self._ctx.queue_ns = settings.queue_ns
         self._ctx.ramp_error_ns = settings.ramp_error_ns
+        self._facts(settings)
 
-    @property
-    def name(self) -> str:
-        return "klipper"
-
-    @property
-    def lead_ns(self) -> int:
-        return self.settings.lead_ns
-
-    @property
-    def max_step_rate(self) -> int:
-        return self.settings.max_step_rate
-
-    @property
-    def reinit_timeout_ns(self) -> int:
-        """A re-init halts, disconnects and connects again within ``connect_timeout_s``."""
-        return self.settings.connect_timeout_ns + REINIT_MARGIN_NS
-
-    @property
-    def move_count(self) -> int:
-        return self._connector.move_count
-
-    @property
-    def reconfigured(self) -> int:
-        """How often this driver configured the MCU (a reused configuration is not)."""
-        return self._connector.reconfigured
-
-    @property
-    def restarts(self) -> int:
-        """Firmware restarts this driver asked for."""
-        return self._connector.restarts
+    def _facts(self, settings: KlipperSettings) -> None:
+        """The Robot's facts, from ``settings``: a re-init halts, disconnects
+        and connects again within ``connect_timeout_s``."""
+        self.lead_ns = settings.lead_ns
+        self.max_step_rate = settings.max_step_rate
+        self.reinit_timeout_ns = settings.connect_timeout_ns + REINIT_MARGIN_NS
 
     @property
     def dictionary(self) -> Dictionary:
@@ -176,7 +158,7 @@ class KlipperRobot:
     # -- Robot: life ------------------------------------------------------------------
 
     def open(self) -> None:
-        self._connector.connect(allow_restart=True, first=True)
+        self.connector.connect(allow_restart=True, first=True)
 
     def reinit(self) -> None:
         for axis in self._axes:
@@ -186,7 +168,7 @@ class KlipperRobot:
             # A host-side fault: the link may still be good; a fresh
             # connection checks everything again anyway.
             self._link.close()
-        self._connector.connect(allow_restart=True)
+        self.connector.connect(allow_restart=True)
 
     def close(self) -> None:
         self._link.close_for_good()
@@ -338,7 +320,7 @@ class KlipperRobot:
         low_water = sync.tick_at(now_ns + int(self.settings.queue_ns * REFILL_AT))
         budget = SEGMENTS_PER_POLL
         wired = sum(1 for a in self._axes if a.wired) or 1
-        per_axis = max(2, (self.move_count - QUEUE_RESERVE) // wired)
+        per_axis = max(2, (self.connector.move_count - QUEUE_RESERVE) // wired)
         try:
             for axis in self._axes:
                 budget = axis.service(now_ns, horizon, low_water, budget, per_axis)
@@ -348,7 +330,7 @@ class KlipperRobot:
     # -- the MCU's answers ----------------------------------------------------------------
 
     def _on_message(self, message: Message, now_ns: int) -> None:
-        if self._connector.on_message(message):
+        if self.connector.on_message(message):
             return
         name = message.name
         if name == "stepper_position":
