@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from halfstep.cli.main import _COMMANDS, main
+from halfstep.cli.common import COMMANDS
+from halfstep.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGES = sorted(path.stem for path in (ROOT / "docs").glob("*.md"))
@@ -42,7 +43,7 @@ def test_an_unknown_page_is_one_line_naming_the_pages(capsys: pytest.CaptureFixt
     assert err == f"halfstep: no page 'nope'; the pages are {', '.join(['README', *PAGES])}\n"
 
 
-@pytest.mark.parametrize("command", [None, *sorted(_COMMANDS)])
+@pytest.mark.parametrize("command", [None, *sorted(COMMANDS)])
 def test_help_names_pages_the_user_has_not_paths_of_a_checkout(
     command: str | None, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from halfstep.cli.main import _COMMANDS, build_parser
+from halfstep.cli.common import COMMANDS
+from halfstep.cli.main import build_parser
 
 # Loaded only by the commands that talk to a server or are one.
 HEAVY = (
@@ -126,4 +127,4 @@ def test_each_commands_line_of_help_is_its_modules() -> None:
     parser = build_parser()  # every command's module, in full
     (commands,) = (a for a in parser._actions if a.dest == "command")
     helps = {choice.dest: choice.help for choice in commands._choices_actions}
-    assert helps == _COMMANDS
+    assert helps == COMMANDS

@@ -23,6 +23,11 @@ from halfstep.errors import HalfstepError
 
 DAYS = 825
 
+_DESCRIPTION = (
+    "Make a self-signed TLS certificate and key for 'halfstep serve' (with the openssl command)."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep cert new                       this machine's names and addresses
@@ -39,14 +44,7 @@ and give clients the certificate to trust: halfstep send --ca cert.pem ...
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "cert",
-        help="make a self-signed TLS certificate for serve",
-        description="Make a self-signed TLS certificate and key for 'halfstep serve' "
-        "(with the openssl command).",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "cert", _DESCRIPTION, _EPILOG)
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     new = actions.add_parser("new", help="write cert.pem and key.pem")
     new.add_argument(

@@ -154,14 +154,11 @@ or the configuration cannot be read, 130 on Ctrl-C.
 """
 
 
+_DESCRIPTION = "Validate command lines without running them: a lint for frontend authors."
+
+
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "check",
-        help="validate command lines offline, one verdict per line",
-        description="Validate command lines without running them: a lint for frontend authors.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "check", _DESCRIPTION, _EPILOG)
     add_config_option(parser)
     parser.add_argument(
         "-q", "--errors-only", action="store_true", help="print only the invalid lines"

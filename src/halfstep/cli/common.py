@@ -13,6 +13,24 @@ EXIT_INVALID = 1  # check found an invalid line; send got an ERR
 EXIT_USAGE = 2  # bad options, unreadable or malformed files
 EXIT_INTERRUPTED = 130  # the shell's convention for a process ended by SIGINT (Ctrl-C)
 
+# Every subcommand, in the order ``halfstep --help`` lists them, and its line
+# of help there and in its own ``--help`` (``subparser``).
+COMMANDS = {
+    "serve": "run the real-time backend: TCP clients in, half-steps out",
+    "send": "send commands to a running backend and print each reply",
+    "shell": "type commands to a running backend and see each reply; Ctrl-C stops all",
+    "home": "home motors on their switches on a running backend (HOME)",
+    "simulate": "run a script of timed commands in virtual time",
+    "play": "play a timed script on a running backend, each line at its time",
+    "pose": "list, save and go to named poses (the six counters under a name)",
+    "check": "validate command lines offline, one verdict per line",
+    "token": "make, list or remove the tokens a server accepts",
+    "cert": "make a self-signed TLS certificate for serve",
+    "fleet": "list the arms on an MQTT broker, send a line to one or all of them",
+    "firmware": "build or flash halfstep's AVR firmware (Arduino Mega + ULN2003 boards)",
+    "docs": "print a page of the documentation (installed with halfstep)",
+}
+
 
 def note(text: str) -> None:
     """One line on stderr, ``halfstep: <text>``."""
@@ -52,15 +70,16 @@ def add_config_option(parser: argparse.ArgumentParser) -> None:
 def subparser(
     commands: argparse._SubParsersAction[argparse.ArgumentParser],
     name: str,
-    *,
-    help: str,
     description: str,
     epilog: str,
+    *,
+    help: str | None = None,
 ) -> argparse.ArgumentParser:
-    """A subcommand whose description and epilog keep their line breaks."""
+    """A subcommand whose description and epilog keep their line breaks;
+    its line of help is ``COMMANDS``' unless given."""
     return commands.add_parser(
         name,
-        help=help,
+        help=COMMANDS[name] if help is None else help,
         description=description,
         epilog=epilog,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -62,14 +62,11 @@ exit status: 0, or 2 for a page that does not exist.
 """
 
 
+_DESCRIPTION = "Print a page of halfstep's documentation, or list the pages."
+
+
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "docs",
-        help="print a page of the documentation (installed with halfstep)",
-        description="Print a page of halfstep's documentation, or list the pages.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "docs", _DESCRIPTION, _EPILOG)
     parser.add_argument(
         "page", nargs="?", metavar="PAGE", help="a page, such as protocol (default: list them)"
     )

@@ -31,13 +31,7 @@ simulator: 'halfstep docs firmware'.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "firmware",
-        help="build or flash halfstep's AVR firmware (Arduino Mega + ULN2003 boards)",
-        description=_DESCRIPTION,
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "firmware", _DESCRIPTION, _EPILOG)
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     boards = ", ".join(
         f"{name} ({b.mcu}, {b.motors} motors)" for name, b in firmware.BOARDS.items()

@@ -41,6 +41,12 @@ if TYPE_CHECKING:
     from halfstep.mqtt.fleet import FleetView
     from halfstep.mqtt.link import Link
 
+_DESCRIPTION = (
+    "The arms that bridge to an MQTT broker: list them, send a line to one "
+    "arm or to all of them and print each reply ('halfstep docs mqtt')."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep fleet                              the arms on the broker at 127.0.0.1:1883
@@ -77,14 +83,7 @@ CONNECT_TIMEOUT_S = 5.0
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "fleet",
-        help="list the arms on an MQTT broker, send a line to one or all of them",
-        description="The arms that bridge to an MQTT broker: list them, send a line to one "
-        "arm or to all of them and print each reply ('halfstep docs mqtt').",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "fleet", _DESCRIPTION, _EPILOG)
     parser.add_argument(
         "--config",
         metavar="FILE",

@@ -27,6 +27,12 @@ from halfstep.protocol.words import HomeHere, HomeSwitch, format_word, word_of
 # slow period can take minutes.
 HOME_TIMEOUT = 600.0
 
+_DESCRIPTION = (
+    "Send HOME (or HOME 1,2) to a running 'halfstep serve' and wait for its "
+    "reply: OK once every motor is homed on its switch, or an ERR naming the motor."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep home                 every motor with a switch ([motor.N] endstop)
@@ -48,14 +54,7 @@ Ctrl-C (every motor stopped).
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "home",
-        help="home motors on their switches on a running backend (HOME)",
-        description="Send HOME (or HOME 1,2) to a running 'halfstep serve' and wait for its "
-        "reply: OK once every motor is homed on its switch, or an ERR naming the motor.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "home", _DESCRIPTION, _EPILOG)
     parser.add_argument(
         "motors",
         nargs="?",

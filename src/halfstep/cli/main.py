@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from halfstep import __version__
-from halfstep.cli.common import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, note
+from halfstep.cli.common import COMMANDS, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, note
 from halfstep.errors import HalfstepError
 
 # Each command's module has ``add_parser(commands)``, which adds its subcommand
@@ -21,22 +21,7 @@ from halfstep.errors import HalfstepError
 # status. Only the module of the command being run is imported (the others
 # load the server, the client, asyncio...): ``--help``, ``check`` and
 # ``simulate`` start within 0.1 s of a bare interpreter (docs/performance.md).
-# The line of help is the module's own; a test keeps the two the same.
-_COMMANDS = {
-    "serve": "run the real-time backend: TCP clients in, half-steps out",
-    "send": "send commands to a running backend and print each reply",
-    "shell": "type commands to a running backend and see each reply; Ctrl-C stops all",
-    "home": "home motors on their switches on a running backend (HOME)",
-    "simulate": "run a script of timed commands in virtual time",
-    "play": "play a timed script on a running backend, each line at its time",
-    "pose": "list, save and go to named poses (the six counters under a name)",
-    "check": "validate command lines offline, one verdict per line",
-    "token": "make, list or remove the tokens a server accepts",
-    "cert": "make a self-signed TLS certificate for serve",
-    "fleet": "list the arms on an MQTT broker, send a line to one or all of them",
-    "firmware": "build or flash halfstep's AVR firmware (Arduino Mega + ULN2003 boards)",
-    "docs": "print a page of the documentation (installed with halfstep)",
-}
+# Their lines of help are COMMANDS (cli/common.py), the command's own too.
 
 _DESCRIPTION = """\
 halfstep drives a six-motor stepper robot arm (0 base, 1 shoulder, 2 elbow,
@@ -78,7 +63,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"halfstep {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    for name, help in _COMMANDS.items():
+    for name, help in COMMANDS.items():
         if command is None or name == command:
             importlib.import_module(f"halfstep.cli.{name}").add_parser(commands)
         else:
@@ -91,7 +76,7 @@ def _command_of(argv: Sequence[str]) -> str:
     # halfstep's own options take no value, so the first word that is not
     # an option is the command.
     first = next((word for word in argv if not word.startswith("-")), "")
-    return first if first in _COMMANDS else ""
+    return first if first in COMMANDS else ""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

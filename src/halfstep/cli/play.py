@@ -205,6 +205,13 @@ def play_dry(
 
 # -- the command ---------------------------------------------------------------
 
+_DESCRIPTION = (
+    "Play a timed script (simulate's format) on a running 'halfstep serve': "
+    "each line is sent at its time after the start and its reply printed as simulate "
+    "prints it."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep play examples/pick-and-place.script
@@ -229,15 +236,7 @@ Ctrl-C or SIGTERM.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "play",
-        help="play a timed script on a running backend, each line at its time",
-        description="Play a timed script (simulate's format) on a running 'halfstep serve': "
-        "each line is sent at its time after the start and its reply printed as simulate "
-        "prints it.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "play", _DESCRIPTION, _EPILOG)
     add_connection_options(parser)
     add_config_option(parser)
     parser.add_argument("--keep-going", action="store_true", help="go on after a line answered ERR")

@@ -36,6 +36,12 @@ class PoseAction(enum.StrEnum):
     DELETE = "delete"
 
 
+_DESCRIPTION = (
+    "Named poses: the six counters under a name, in a file beside the "
+    "configuration, shared with the web panel."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep pose list
@@ -62,14 +68,7 @@ bad file or name, or the server cannot be reached, 130 on Ctrl-C.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "pose",
-        help="list, save and go to named poses (the six counters under a name)",
-        description="Named poses: the six counters under a name, in a file beside the "
-        "configuration, shared with the web panel.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "pose", _DESCRIPTION, _EPILOG)
     parser.add_argument("action", choices=values(PoseAction), help="what to do")
     parser.add_argument("name", nargs="?", metavar="NAME", help="the pose (all but list)")
     add_connection_options(parser)

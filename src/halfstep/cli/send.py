@@ -255,15 +255,11 @@ printed first), 130 on Ctrl-C.
 """
 
 
+_DESCRIPTION = "Send command lines to a running 'halfstep serve' and print one reply line for each."
+
+
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "send",
-        help="send commands to a running backend and print each reply",
-        description="Send command lines to a running 'halfstep serve' and print one reply line "
-        "for each.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "send", _DESCRIPTION, _EPILOG)
     add_connection_options(parser)
     parser.add_argument(
         "commands",

@@ -58,6 +58,12 @@ if TYPE_CHECKING:
 log = logging.getLogger("halfstep.serve")
 
 
+_DESCRIPTION = (
+    "Run the real-time backend: one engine, any number of TCP clients, a "
+    "step clock that times every half-step."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep serve                         simulated robot on 127.0.0.1:7600
@@ -86,14 +92,7 @@ clients need none unless [auth] trust_loopback = false.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "serve",
-        help="run the real-time backend: TCP clients in, half-steps out",
-        description="Run the real-time backend: one engine, any number of TCP clients, a "
-        "step clock that times every half-step.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "serve", _DESCRIPTION, _EPILOG)
     parser.add_argument("--host", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="TCP port (default 7600; 0 picks a free one)")
     add_config_option(parser)

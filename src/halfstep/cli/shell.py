@@ -230,6 +230,12 @@ def run_shell(shell: Shell, read: Callable[[], str | None]) -> int:
             interrupted = True
 
 
+_DESCRIPTION = (
+    "An interactive prompt for a running 'halfstep serve': each line is sent, "
+    "each reply shown, and Ctrl-C stops every motor."
+)
+
+
 _EPILOG = f"""\
 an example session:
 
@@ -258,14 +264,7 @@ at start.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "shell",
-        help="type commands to a running backend and see each reply; Ctrl-C stops all",
-        description="An interactive prompt for a running 'halfstep serve': each line is sent, "
-        "each reply shown, and Ctrl-C stops every motor.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "shell", _DESCRIPTION, _EPILOG)
     add_connection_options(parser)
     parser.set_defaults(handler=run_command)
 

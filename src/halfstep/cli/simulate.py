@@ -244,6 +244,12 @@ def _run_with_switches(
     return session
 
 
+_DESCRIPTION = (
+    "Run a script of timed commands in virtual time, as fast as the machine "
+    "allows, and print each reply with its time."
+)
+
+
 _EPILOG = """\
 script format: one '<seconds> <command>' per line, times not decreasing;
 blank lines are skipped and '#' starts a comment. For example:
@@ -271,14 +277,7 @@ or the configuration is malformed (nothing is run then), 130 on Ctrl-C.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "simulate",
-        help="run a script of timed commands in virtual time",
-        description="Run a script of timed commands in virtual time, as fast as the machine "
-        "allows, and print each reply with its time.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "simulate", _DESCRIPTION, _EPILOG)
     add_config_option(parser)
     parser.add_argument(
         "--trace",

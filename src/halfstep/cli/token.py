@@ -16,6 +16,11 @@ from halfstep.cli.common import EXIT_OK, add_config_option, subparser
 from halfstep.config import load_config
 from halfstep.errors import HalfstepError
 
+_DESCRIPTION = (
+    "Make, list or remove the named tokens 'halfstep serve' accepts from clients off loopback."
+)
+
+
 _EPILOG = """\
 examples:
   halfstep token new laptop --file /etc/halfstep/tokens
@@ -31,14 +36,7 @@ A server reads its tokens when it starts.
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = subparser(
-        commands,
-        "token",
-        help="make, list or remove the tokens a server accepts",
-        description="Make, list or remove the named tokens 'halfstep serve' accepts from "
-        "clients off loopback.",
-        epilog=_EPILOG,
-    )
+    parser = subparser(commands, "token", _DESCRIPTION, _EPILOG)
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     new = actions.add_parser("new", help="make a token, print it once, store its hash")
     new.add_argument("name", metavar="NAME", help="what the token is called in logs and panel")
