@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from halfstep.config import avr_pins
-from halfstep.config.serial_link import Board, LinkSettings, open_table, read_link
+from halfstep.config.serial_link import Board, LinkSettings, open_board
 from halfstep.config.table import Table
 from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
@@ -23,16 +23,7 @@ from halfstep.protocol.model import Motor
 # Mega build's six motors at its fastest interval, 3,200 ticks of 16 MHz.
 DEFAULT_MAX_STEP_RATE = 6 * 16_000_000 // 3200
 
-_KEYS = (
-    "serial",
-    "baud",
-    "lead_ms",
-    "queue_ms",
-    "deadman_ms",
-    "idle_ms",
-    "max_error_us",
-    "connect_timeout_s",
-)
+_KEYS = ("idle_ms",)  # besides the link's (config/serial_link.py)
 
 DEFAULT_BAUD = 250_000  # the firmware's default (halfstep firmware build --baud)
 # A motor's coils are switched off after this long without a step.
@@ -76,10 +67,10 @@ class AvrSettings(LinkSettings):
 
 def parse_avr(value: object, source: str, *, required: bool) -> AvrSettings | None:
     """Check ``[avr]``; ``None`` when absent and not required."""
-    table = open_table(value, source, _BOARD, _KEYS, required=required)
-    if table is None:
+    opened = open_board(value, source, _BOARD, _KEYS, required=required)
+    if opened is None:
         return None
-    link = read_link(table, _BOARD)
+    table, link = opened
     idle_ms = table.number("idle_ms", DEFAULT_IDLE_MS, low=0, high=60000, unit="milliseconds")
     return AvrSettings(**link.values(), idle_ns=int(idle_ms * 1_000_000))
 

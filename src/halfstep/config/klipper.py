@@ -15,22 +15,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 
-from halfstep.config.serial_link import Board, LinkSettings, open_table, read_link
+from halfstep.config.serial_link import Board, LinkSettings, open_board
 from halfstep.config.table import Table
 from halfstep.errors import toml_value
 from halfstep.protocol.model import Motor
 
-_KEYS = (
-    "serial",
-    "baud",
-    "lead_ms",
-    "queue_ms",
-    "deadman_ms",
-    "max_error_us",
-    "max_step_rate",
-    "connect_timeout_s",
-    "motor",
-)
+_KEYS = ("max_step_rate", "motor")  # besides the link's (config/serial_link.py)
 _MOTOR_KEYS = (
     "step_pin",
     "dir_pin",
@@ -145,10 +135,10 @@ def _motor(table: Table) -> KlipperMotor:
 
 def parse_klipper(value: object, source: str, *, required: bool) -> KlipperSettings | None:
     """Check ``[klipper]``; ``None`` when absent and not required."""
-    table = open_table(value, source, _BOARD, _KEYS, required=required)
-    if table is None:
+    opened = open_board(value, source, _BOARD, _KEYS, required=required)
+    if opened is None:
         return None
-    link = read_link(table, _BOARD)
+    table, link = opened
     rate = table.integer("max_step_rate", DEFAULT_MAX_STEP_RATE, low=1, high=10_000_000)
     motors: list[tuple[Motor, KlipperMotor]] = []
     used: dict[str, str] = {}

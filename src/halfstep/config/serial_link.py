@@ -62,17 +62,31 @@ class LinkSettings:
         return {key.name: getattr(self, key.name) for key in fields(LinkSettings)}
 
 
-def open_table(
+# The link's keys, which every board's table has (``read_link``).
+LINK_KEYS = (
+    "serial",
+    "baud",
+    "lead_ms",
+    "queue_ms",
+    "deadman_ms",
+    "max_error_us",
+    "connect_timeout_s",
+)
+
+
+def open_board(
     value: object, source: str, board: Board, keys: tuple[str, ...], *, required: bool
-) -> Table | None:
-    """The board's table; ``None`` when absent and not required."""
+) -> tuple[Table, LinkSettings] | None:
+    """The board's table (``LINK_KEYS`` and its own ``keys``) and its link's
+    settings; ``None`` when absent and not required."""
     if value is None:
         if required:
             raise ConfigError(
                 f'{source}: {board.table}: robot = "{board.table}" needs {board.needs}'
             )
         return None
-    return Table(source, board.table, value, keys)
+    table = Table(source, board.table, value, (*LINK_KEYS, *keys))
+    return table, read_link(table, board)
 
 
 def read_link(table: Table, board: Board) -> LinkSettings:
@@ -126,8 +140,9 @@ __all__ = [
     "DEFAULT_MAX_ERROR_US",
     "DEFAULT_QUEUE_MS",
     "DEFAULT_RAMP_ERROR_US",
+    "LINK_KEYS",
     "Board",
     "LinkSettings",
-    "open_table",
+    "open_board",
     "read_link",
 ]
