@@ -8,6 +8,7 @@ says exactly which steps must have reached the driver, and when.
 from __future__ import annotations
 
 import logging
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 
@@ -19,7 +20,7 @@ from halfstep.engine import ramp
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
-from halfstep.robots.steps import NEAR_NS
+from halfstep.robots.steps import NEAR_NS, spin_on
 
 from .contract import MS, US, VirtualClock, make_run
 
@@ -1236,3 +1237,16 @@ def test_a_queued_homing_run_pressed_as_it_comes_up_makes_no_step() -> None:
     rig.run_to(100 * MS)
     assert [d for _, d, _ in rig.made()] == [1, 1]
     assert rig.done[-1] == RunDone(2, Motor.SHOULDER, -1, 0, at_switch=True)
+
+
+def test_a_wait_spins_on_the_real_clock_only() -> None:
+    """``spin_on`` (what the registry gives a timer built on the step
+    process's clock) waits until the instant on ``time.monotonic_ns``; a
+    virtual clock does not move while it is read, so it gets no wait."""
+    spin = spin_on(time.monotonic_ns)
+    assert spin is not None
+    target = time.monotonic_ns() + 20 * US
+    spin(target)
+    assert time.monotonic_ns() >= target
+    assert spin_on(VirtualClock()) is None
+    assert spin_on(None) is None
