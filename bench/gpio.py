@@ -16,8 +16,9 @@ without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
 in the step process's loop (sleep until ``SPIN_NS`` before the next
 wake-up, a sleep longer than 1 ms ending 0.3 ms early for one more round of
-the loop, spin to it, poll), once at a constant rate and once ramped
-(``accel = ACCEL`` on every motor); rounds come in pairs, one of each kind,
+the loop; after a sleep, a poll with nothing due yet; spin to the wake-up,
+poll), once at a constant rate and once ramped (``accel = ACCEL`` on every
+motor); rounds come in pairs, one of each kind,
 the order swapped from one pair to the next, so both see the same machine,
 and each pair's ratio is one sample: the median and spread of those, not one
 noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
@@ -231,6 +232,8 @@ def _lateness_round(ramped: bool, steps: int) -> Round:
         if pause > 0:
             time.sleep(pause / 1e9)
         if wake - clock() <= SPIN_NS:
+            if pause > 0:
+                timer.poll(clock())  # nothing due yet: warms the path, as the step process does
             while clock() < wake:
                 pass
     timer.close()

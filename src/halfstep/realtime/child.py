@@ -41,13 +41,14 @@ BEAT_S = 0.1
 # does not read can never stall the step loop.
 CHILD_LOG_BACKLOG = 256 * 1024
 RECV_BYTES = 256 * 1024
-# After a sleep longer than WARM_AFTER_NS the path from the wake-up to the
-# robot's write runs slower (what it needs has gone cold: about 11 to 17 us
-# after 2 ms, 4.5 us with no sleep; docs/performance.md 4.1), and only ramps
-# sleep that long, before wake-ups of several motors' steps: the loop then
-# wakes WARM_NS before the wake-up and goes round once more (a poll with
-# nothing due yet, which warms that path), then sleeps the short rest and
-# spins as usual. Never early: the poll makes only the steps due.
+# After a sleep the path from the wake-up to the robot's write runs slower
+# (what it needs has gone cold: about 11 to 17 us after 2 ms, 8 us after
+# 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So the loop polls
+# the robot once as its spin begins, with nothing due yet, which warms that
+# path; and after a sleep longer than WARM_AFTER_NS (only ramps sleep that
+# long, before wake-ups of several motors' steps) it also wakes WARM_NS
+# before the wake-up and goes round once more, then sleeps the short rest
+# and spins as usual. Never early: a poll makes only the steps due.
 WARM_AFTER_NS = 1_000_000
 WARM_NS = 300_000
 STOP_TIMEOUT_S = 2.0  # the longest a stop waits on the other side
@@ -278,6 +279,10 @@ class Child:
             writers = [fd] if self.out.waiting else []
             ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]
             if not ready and wake is not None and wake - clock() <= spin_ns:
+                if timeout_ns > 0:
+                    # Slept: the path to the write has gone cold. A poll with
+                    # nothing due yet warms it (WARM_NS's round, again).
+                    self._reports.extend(host.poll(clock()))
                 while clock() < wake:
                     if select.select(fds, [], [], 0)[0]:
                         break
