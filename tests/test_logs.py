@@ -63,6 +63,38 @@ def test_dropped_records_are_counted_in_the_log_once_it_is_read() -> None:
             stream.close()
 
 
+def test_dropped_records_are_counted_once_the_writer_catches_up_with_no_record_after() -> None:
+    """The burst is the last thing logged: the count still comes, right
+    after the last record the queue held."""
+    read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
+    stream = os.fdopen(write_end, "w", buffering=1)
+    logs = setup_logging("INFO", stream)
+    log = logging.getLogger("halfstep.test")
+    try:
+        for i in range(30_000):
+            log.info("record %d %s", i, "z" * 200)
+        assert logs.handler.dropped > 0  # the pipe is full and nobody read it yet
+        got = b""
+        deadline = time.monotonic() + 20
+        while b"log records were dropped" not in got and time.monotonic() < deadline:
+            try:
+                got += os.read(read_end, 1 << 20)
+            except BlockingIOError:
+                time.sleep(0.01)  # nothing more is logged
+        lines = got.decode().splitlines()
+        (said,) = [n for n, line in enumerate(lines) if "log records were dropped" in line]
+        assert "record 29999" not in got.decode()  # the burst's last were among the dropped
+        assert said == len(lines) - 1
+        assert int(lines[said].split(" log records")[0].rsplit(" ", 1)[1]) == 30_000 - said
+    finally:
+        os.close(read_end)
+        logs.close(timeout_s=10)
+        logging.getLogger().handlers.clear()
+        with contextlib.suppress(BrokenPipeError):
+            stream.close()
+
+
 class _Clock:
     def __init__(self) -> None:
         self.now = 100.0

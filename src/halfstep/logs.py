@@ -5,8 +5,8 @@ root logger: a record is put on a bounded queue and the caller goes on at
 once; a thread of its own writes the queue to stderr. If stderr blocks (a
 pipe nobody reads, a slow terminal) only that thread waits; once the queue
 is full, records are dropped and counted, and the count is logged as soon as
-the writer catches up. The event loop and the step clock never wait on a
-write.
+the writer catches up (its queue empty), whether or not more records follow.
+The event loop and the step clock never wait on a write.
 
 ``Summary`` rate-limits what is expected in bulk, such as rejected lines:
 the first is logged in full, the rest of an interval are counted and said in
@@ -102,20 +102,28 @@ class _Writer(threading.Thread):
 
     def run(self) -> None:
         while (record := self._records.get()) is not None:
-            dropped = self._source.take_dropped()
-            if dropped:
-                self._write(
-                    logging.makeLogRecord(
-                        {
-                            "name": "halfstep.logs",
-                            "levelno": logging.WARNING,
-                            "levelname": "WARNING",
-                            "msg": f"{dropped} log records were dropped: "
-                            "the log was not read fast enough",
-                        }
-                    )
-                )
             self._write(record)
+            if self._records.empty():
+                # Caught up: records are dropped only while the queue is full,
+                # so this is where they would have been, and it is said now,
+                # not at some later record that may never come.
+                self._say_dropped()
+        self._say_dropped()
+
+    def _say_dropped(self) -> None:
+        dropped = self._source.take_dropped()
+        if dropped:
+            self._write(
+                logging.makeLogRecord(
+                    {
+                        "name": "halfstep.logs",
+                        "levelno": logging.WARNING,
+                        "levelname": "WARNING",
+                        "msg": f"{dropped} log records were dropped: "
+                        "the log was not read fast enough",
+                    }
+                )
+            )
 
     def _write(self, record: logging.LogRecord) -> None:
         try:
