@@ -8,18 +8,46 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 
 import pytest
 
-from halfstep.logs import Summary, setup_logging
+from halfstep.logs import Logging, Summary, setup_logging
 
 
-def test_a_log_nobody_reads_never_blocks_the_caller() -> None:
+@contextlib.contextmanager
+def _logging_to_a_pipe() -> Iterator[tuple[Logging, logging.Logger, int]]:
+    """The log set up on a pipe nobody reads yet: its ``Logging``, a logger,
+    and the pipe's read end (not blocking)."""
     read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
     stream = os.fdopen(write_end, "w", buffering=1)
     logs = setup_logging("INFO", stream)
     try:
-        log = logging.getLogger("halfstep.test")
+        yield logs, logging.getLogger("halfstep.test"), read_end
+    finally:
+        os.close(read_end)  # a stuck writer's writes fail now: it drains silently
+        logs.close(timeout_s=10)
+        logging.getLogger().handlers.clear()
+        with contextlib.suppress(BrokenPipeError):
+            stream.close()
+
+
+def _read_until(read_end: int, text: bytes, waiting: Callable[[], None]) -> bytes:
+    """What the pipe gives until ``text`` is in it (20 s at most), calling
+    ``waiting`` each time nothing is there to read."""
+    got = b""
+    deadline = time.monotonic() + 20
+    while text not in got and time.monotonic() < deadline:
+        try:
+            got += os.read(read_end, 1 << 20)
+        except BlockingIOError:
+            waiting()
+    return got
+
+
+def test_a_log_nobody_reads_never_blocks_the_caller() -> None:
+    with _logging_to_a_pipe() as (logs, log, _):
         started = time.monotonic()
         for i in range(50_000):  # some MB: far more than the pipe holds
             log.info("line %d rejected: %s", i, "x" * 100)
@@ -29,70 +57,34 @@ def test_a_log_nobody_reads_never_blocks_the_caller() -> None:
         started = time.monotonic()
         logs.close(timeout_s=0.5)  # the writer is stuck: close does not wait for it
         assert time.monotonic() - started < 3
-    finally:
-        os.close(read_end)  # the stuck writer's writes fail now: it drains silently
-        logs.close(timeout_s=10)
-        logging.getLogger().handlers.clear()
-        with contextlib.suppress(BrokenPipeError):
-            stream.close()
 
 
 def test_dropped_records_are_counted_in_the_log_once_it_is_read() -> None:
-    read_end, write_end = os.pipe()
-    os.set_blocking(read_end, False)
-    stream = os.fdopen(write_end, "w", buffering=1)
-    logs = setup_logging("INFO", stream)
-    log = logging.getLogger("halfstep.test")
-    try:
+    with _logging_to_a_pipe() as (_, log, read_end):
         for i in range(30_000):
             log.info("record %d %s", i, "y" * 200)
-        got = b""
-        deadline = time.monotonic() + 20
-        while b"log records were dropped" not in got and time.monotonic() < deadline:
-            try:
-                got += os.read(read_end, 1 << 20)
-            except BlockingIOError:
-                log.info("one more")
-                time.sleep(0.01)
+
+        def one_more() -> None:
+            log.info("one more")
+            time.sleep(0.01)
+
+        got = _read_until(read_end, b"log records were dropped", one_more)
         assert b"log records were dropped: the log was not read fast enough" in got
-    finally:
-        os.close(read_end)
-        logs.close(timeout_s=10)
-        logging.getLogger().handlers.clear()
-        with contextlib.suppress(BrokenPipeError):
-            stream.close()
 
 
 def test_dropped_records_are_counted_once_the_writer_catches_up_with_no_record_after() -> None:
     """The burst is the last thing logged: the count still comes, right
     after the last record the queue held."""
-    read_end, write_end = os.pipe()
-    os.set_blocking(read_end, False)
-    stream = os.fdopen(write_end, "w", buffering=1)
-    logs = setup_logging("INFO", stream)
-    log = logging.getLogger("halfstep.test")
-    try:
+    with _logging_to_a_pipe() as (logs, log, read_end):
         for i in range(30_000):
             log.info("record %d %s", i, "z" * 200)
         assert logs.handler.dropped > 0  # the pipe is full and nobody read it yet
-        got = b""
-        deadline = time.monotonic() + 20
-        while b"log records were dropped" not in got and time.monotonic() < deadline:
-            try:
-                got += os.read(read_end, 1 << 20)
-            except BlockingIOError:
-                time.sleep(0.01)  # nothing more is logged
+        got = _read_until(read_end, b"log records were dropped", lambda: time.sleep(0.01))
         lines = got.decode().splitlines()
         (said,) = [n for n, line in enumerate(lines) if "log records were dropped" in line]
         assert "record 29999" not in got.decode()  # the burst's last were among the dropped
         assert said == len(lines) - 1
         assert int(lines[said].split(" log records")[0].rsplit(" ", 1)[1]) == 30_000 - said
-    finally:
-        os.close(read_end)
-        logs.close(timeout_s=10)
-        logging.getLogger().handlers.clear()
-        with contextlib.suppress(BrokenPipeError):
-            stream.close()
 
 
 class _Clock:
