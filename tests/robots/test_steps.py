@@ -1250,3 +1250,24 @@ def test_a_wait_spins_on_the_real_clock_only() -> None:
     assert time.monotonic_ns() >= target
     assert spin_on(VirtualClock()) is None
     assert spin_on(None) is None
+
+
+def test_no_step_is_waited_for_past_the_first_step_of_a_run_queued_behind() -> None:
+    """The base's slow run (1 ms) ends with its step at 1 ms; a fast run
+    (10 us) queued behind it makes its first step 10 us later. The shoulder's
+    step, due 20 us after the base's, is not waited for past that one: the
+    queued run's first step is made on the dot, not 10 us late (which would
+    shift the rest of that run)."""
+    spins: list[int] = []
+    rig = slow_rig(0, told_clock=True, spins=spins)
+    slow = make_run(1, Motor.BASE, count=1)
+    fast = make_run(2, Motor.BASE, first_ns=MS + 10 * US, interval_ns=10 * US, count=2)
+    rig.start(slow, fast, make_run(3, Motor.SHOULDER, first_ns=MS + 20 * US, count=1))
+    rig.run_to(2 * MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.BASE, MS + 10 * US, MS + 10 * US),
+        (Motor.BASE, MS + 20 * US, MS + 20 * US),
+        (Motor.SHOULDER, MS + 20 * US, MS + 20 * US),
+    ]
+    assert rig.ends() == {1: 1, 2: 2, 3: 1}

@@ -370,8 +370,7 @@ class StepTimer:
             # The wake-ups each due within NEAR_NS after the one before, while
             # none of the motors before them has its own next step due first
             # (so each motor is in one of them at most).
-            pending = self._pending
-            before = min(wake.due_ns + pending[i][0].run.interval_ns for i in wake.indices)
+            before = min(wake.due_ns + self._soonest_ns(i) for i in wake.indices)
             last = wake.due_ns
             for due_ns in later:
                 if due_ns - last > NEAR_NS or due_ns >= before:
@@ -381,13 +380,17 @@ class StepTimer:
                 if step is None:
                     break
                 near.append(step)
-                before = min(
-                    before, *(due_ns + pending[i][0].run.interval_ns for i in step.indices)
-                )
+                before = min(before, *(due_ns + self._soonest_ns(i) for i in step.indices))
         batcher = self._batcher
         if batcher is not None and len(wake.steps) > 1:
             batcher.prepare_batch(wake.steps)
         self._ready = Ready(wake, after, tuple(near))
+
+    def _soonest_ns(self, index: int) -> int:
+        """The least time from a step of motor ``index`` to its next: the
+        fastest interval of its runs, the queued ones too (a run's first step
+        may follow the last of the run before it by its own interval only)."""
+        return min(pending.run.interval_ns for pending in self._pending[index])
 
     def _wake_at(self, due_ns: int | None) -> Wake | None:
         """The steps due at ``due_ns``, if ``poll`` may write them as one:
