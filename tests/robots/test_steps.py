@@ -1271,3 +1271,43 @@ def test_no_step_is_waited_for_past_the_first_step_of_a_run_queued_behind() -> N
         (Motor.SHOULDER, MS + 20 * US, MS + 20 * US),
     ]
     assert rig.ends() == {1: 1, 2: 2, 3: 1}
+
+
+class BrokenSwitchSim(SimRobot):
+    """A recording sim whose base's switch cannot be read."""
+
+    def switch_pressed(self, motor: Motor) -> bool:
+        if motor is Motor.BASE:
+            raise RobotError("switch line open")
+        return super().switch_pressed(motor)
+
+
+@pytest.mark.parametrize("after_ns", [0, 5 * US])
+def test_every_step_written_is_counted_when_a_switch_read_raises_in_the_bookkeeping(
+    after_ns: int,
+) -> None:
+    """The base's run ends with its step at 1 ms, and the homing run queued
+    behind it reads its switch as it comes up, which raises; the shoulder's
+    step, due at the same instant or just after (waited for), was written
+    too: it is counted, and the halt that follows says so."""
+    spins: list[int] = []
+    rig = slow_rig(
+        0, told_clock=True, robot=lambda clock: BrokenSwitchSim(clock, record=True), spins=spins
+    )
+    rig.execute(
+        [
+            RunStarted(make_run(1, Motor.BASE, count=1)),
+            RunStarted(make_run(2, Motor.BASE, first_ns=2 * MS, count=3), to_switch=True),
+            RunStarted(make_run(3, Motor.SHOULDER, first_ns=MS + after_ns, count=2)),
+        ],
+        0,
+    )
+    with pytest.raises(RobotError, match="switch line open"):
+        rig.poll(MS)
+    assert rig.made() == [(Motor.BASE, 1, MS), (Motor.SHOULDER, 1, MS + after_ns)]
+    assert rig.timer.steps_made == 2
+    assert sorted(rig.timer.halt(), key=lambda d: d.run_id) == [
+        RunDone(1, Motor.BASE, 1, 1),
+        RunDone(2, Motor.BASE, 1, 0),
+        RunDone(3, Motor.SHOULDER, 1, 1),
+    ]

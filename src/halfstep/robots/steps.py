@@ -430,7 +430,10 @@ class StepTimer:
     def _account(self, written: list[tuple[int, int]], made_at: list[int]) -> None:
         """The steps ``written`` (due instant, motor) were made at ``made_at``
         (one time each): a step later than half its spacing shifts the rest
-        of its run."""
+        of its run. Each is counted before any switch is read (a read may
+        raise: the steps written are counted all the same), and a read that
+        raises leaves the other motors scheduled; the first such error is
+        raised once all are."""
         for (due_ns, index), at_ns in zip(written, made_at, strict=True):
             pending = self._pending[index][0]
             late = at_ns - due_ns
@@ -439,9 +442,17 @@ class StepTimer:
             pending.made()
             self._to_compute_ahead(pending)
             self.steps_made += 1
-            if pending.to_switch and self._pressed(MOTORS[index]):
-                pending.hit()  # the edge: the run ends at this step, as counted
-            self._schedule(MOTORS[index])
+        error: Exception | None = None
+        for _, index in written:  # each motor once: the steps of one wake-up or batch
+            try:
+                pending = self._pending[index][0]
+                if pending.to_switch and self._pressed(MOTORS[index]):
+                    pending.hit()  # the edge: the run ends at this step, as counted
+                self._schedule(MOTORS[index])
+            except Exception as failed:
+                error = error or failed
+        if error is not None:
+            raise error
 
     def progress(self) -> dict[int, int]:
         """The steps made so far of each run not over yet, by run id (the step
