@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 import os
 import subprocess
@@ -85,6 +86,47 @@ def test_dropped_records_are_counted_once_the_writer_catches_up_with_no_record_a
         assert "record 29999" not in got.decode()  # the burst's last were among the dropped
         assert said == len(lines) - 1
         assert int(lines[said].split(" log records")[0].rsplit(" ", 1)[1]) == 30_000 - said
+
+
+def test_dropped_records_are_counted_while_a_flood_keeps_the_queue_from_emptying() -> None:
+    """Records come faster than they are written, for ever (here: each write
+    logs one more, after a burst that filled the queue and dropped 5): the
+    queue is never empty, and the count is said all the same, once the
+    records that waited before the drops are written."""
+    from halfstep.logs import QUEUE_RECORDS
+
+    flood = 3 * QUEUE_RECORDS
+    log = logging.getLogger("halfstep.test")
+
+    class Flooded(io.StringIO):
+        def __init__(self) -> None:
+            super().__init__()
+            self.lines = 0
+
+        def write(self, text: str) -> int:
+            self.lines += 1
+            if self.lines == 1:
+                for i in range(QUEUE_RECORDS + 5):  # fills the queue: 5 dropped
+                    log.info("burst %d", i)
+            elif self.lines < flood:
+                log.info("flood %d", self.lines)  # the queue stays full
+            return super().write(text)
+
+    stream = Flooded()
+    logs = setup_logging("INFO", stream)
+    try:
+        log.info("first")
+        deadline = time.monotonic() + 60
+        while stream.lines < flood and time.monotonic() < deadline:
+            time.sleep(0.05)
+        lines = stream.getvalue().splitlines()
+        said = [n for n, line in enumerate(lines) if "log records were dropped" in line]
+        assert said, "the count never came"
+        assert lines[said[0] - 1].endswith(f"burst {QUEUE_RECORDS - 1}")  # after those that waited
+        assert lines[said[0]].split(" WARNING halfstep.logs: ")[1].startswith("5 log records")
+    finally:
+        logs.close(timeout_s=10)
+        logging.getLogger().handlers.clear()
 
 
 class _Clock:

@@ -5,8 +5,10 @@ root logger: a record is put on a bounded queue and the caller goes on at
 once; a thread of its own writes the queue to stderr. If stderr blocks (a
 pipe nobody reads, a slow terminal) only that thread waits; once the queue
 is full, records are dropped and counted, and the count is logged as soon as
-the writer catches up (its queue empty), whether or not more records follow.
-The event loop and the step clock never wait on a write.
+the writer catches up (its queue empty), whether or not more records follow,
+or, in a flood that never lets the queue empty, once the records that waited
+when the drops were seen are written. The event loop and the step clock
+never wait on a write.
 
 ``Summary`` rate-limits what is expected in bulk, such as rejected lines:
 the first is logged in full, the rest of an interval are counted and said in
@@ -101,13 +103,27 @@ class _Writer(threading.Thread):
             self._fd = None  # no file descriptor (a StringIO in tests): write to it
 
     def run(self) -> None:
-        while (record := self._records.get()) is not None:
+        records = self._records
+        # Records written since drops were first seen, while the queue never
+        # emptied (a flood): once it has held that many, the records that
+        # waited when the drops were seen are all out, and the count follows
+        # them, however long the flood goes on.
+        waited: int | None = None
+        while (record := records.get()) is not None:
             self._write(record)
-            if self._records.empty():
+            if records.empty():
                 # Caught up: records are dropped only while the queue is full,
                 # so this is where they would have been, and it is said now,
                 # not at some later record that may never come.
                 self._say_dropped()
+                waited = None
+            elif waited is not None:
+                waited += 1
+                if waited >= records.maxsize:
+                    self._say_dropped()
+                    waited = None
+            elif self._source.dropped:  # a peek: the count is taken under its lock
+                waited = 0
         self._say_dropped()
 
     def _say_dropped(self) -> None:
