@@ -370,8 +370,7 @@ class StepTimer:
             # The wake-ups each due within NEAR_NS after the one before, while
             # none of the motors before them has its own next step due first
             # (so each motor is in one of them at most).
-            pending = self._pending
-            before = min(wake.due_ns + pending[i][0].run.interval_ns for i in wake.indices)
+            before = min(wake.due_ns + self._soonest_ns(i) for i in wake.indices)
             last = wake.due_ns
             for due_ns in later:
                 if due_ns - last > NEAR_NS or due_ns >= before:
@@ -381,13 +380,17 @@ class StepTimer:
                 if step is None:
                     break
                 near.append(step)
-                before = min(
-                    before, *(due_ns + pending[i][0].run.interval_ns for i in step.indices)
-                )
+                before = min(before, *(due_ns + self._soonest_ns(i) for i in step.indices))
         batcher = self._batcher
         if batcher is not None and len(wake.steps) > 1:
             batcher.prepare_batch(wake.steps)
         self._ready = Ready(wake, after, tuple(near))
+
+    def _soonest_ns(self, index: int) -> int:
+        """The least time from a step of motor ``index`` to its next: the
+        fastest interval of its runs, the queued ones too (a run's first step
+        may follow the last of the run before it by its own interval only)."""
+        return min(pending.run.interval_ns for pending in self._pending[index])
 
     def _wake_at(self, due_ns: int | None) -> Wake | None:
         """The steps due at ``due_ns``, if ``poll`` may write them as one:
@@ -427,7 +430,10 @@ class StepTimer:
     def _account(self, written: list[tuple[int, int]], made_at: list[int]) -> None:
         """The steps ``written`` (due instant, motor) were made at ``made_at``
         (one time each): a step later than half its spacing shifts the rest
-        of its run."""
+        of its run. Each is counted before any switch is read (a read may
+        raise: the steps written are counted all the same), and a read that
+        raises leaves the other motors scheduled; the first such error is
+        raised once all are."""
         for (due_ns, index), at_ns in zip(written, made_at, strict=True):
             pending = self._pending[index][0]
             late = at_ns - due_ns
@@ -436,9 +442,17 @@ class StepTimer:
             pending.made()
             self._to_compute_ahead(pending)
             self.steps_made += 1
-            if pending.to_switch and self._pressed(MOTORS[index]):
-                pending.hit()  # the edge: the run ends at this step, as counted
-            self._schedule(MOTORS[index])
+        error: Exception | None = None
+        for _, index in written:  # each motor once: the steps of one wake-up or batch
+            try:
+                pending = self._pending[index][0]
+                if pending.to_switch and self._pressed(MOTORS[index]):
+                    pending.hit()  # the edge: the run ends at this step, as counted
+                self._schedule(MOTORS[index])
+            except Exception as failed:
+                error = error or failed
+        if error is not None:
+            raise error
 
     def progress(self) -> dict[int, int]:
         """The steps made so far of each run not over yet, by run id (the step
