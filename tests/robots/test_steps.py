@@ -1239,6 +1239,31 @@ def test_a_queued_homing_run_pressed_as_it_comes_up_makes_no_step() -> None:
     assert rig.done[-1] == RunDone(2, Motor.SHOULDER, -1, 0, at_switch=True)
 
 
+def test_a_wait_that_comes_back_early_writes_nothing_early() -> None:
+    """An injected wait that returns before the instant: the step waited for
+    is left to the usual path, made at its own due time."""
+    rig = slow_rig(0, told_clock=True, spins=None)
+    asked: list[int] = []
+    rig.timer = StepTimer(
+        rig.robot,
+        work_clock_ns=rig.clock,
+        clock_ns=rig.clock,
+        spin_until=asked.append,  # returns at once: the clock has not moved
+    )
+    rig.timer.open()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, first_ns=MS + 5 * US, count=1),
+    )
+    rig.poll(MS)
+    assert asked == [MS + 5 * US]
+    assert [(s.motor, s.due_ns, s.at_ns) for s in rig.robot.steps] == [(Motor.BASE, MS, MS)]
+    assert rig.timer.next_wake_ns() == MS + 5 * US
+    rig.run_to(2 * MS)
+    assert [(s.due_ns, s.at_ns) for s in rig.robot.steps] == [(MS, MS), (MS + 5 * US, MS + 5 * US)]
+    assert rig.ends() == {1: 1, 2: 1}
+
+
 def test_a_wait_spins_on_the_real_clock_only() -> None:
     """``spin_on`` (what the registry gives a timer built on the step
     process's clock) waits until the instant on ``time.monotonic_ns``; a

@@ -325,7 +325,9 @@ class StepTimer:
                 # the bookkeeping of the first (which would make them late).
                 assert self._spin_until is not None and self._clock_ns is not None
                 self._spin_until(near.due_ns)
-                at = max(near.due_ns, self._clock_ns())
+                at = self._clock_ns()
+                if at < near.due_ns:
+                    break  # the wait came back early: never early, the usual path makes them
                 self._write_wake(near)
                 made += [(near.due_ns, index) for index in near.indices]
                 made_at += [at] * len(near.indices)
@@ -347,8 +349,11 @@ class StepTimer:
                 self._batcher.step_batch(steps)
             written = True
         finally:
-            # Their heap entries are the top ones, at ``due_ns``: nothing
-            # changed since they were chosen (any change forgets ``_ready``).
+            # Their heap entries are at the top, at ``due_ns``, unless a stale
+            # entry lies before them (they then stay, stale once ``_scheduled``
+            # says None: skipped when popped). Nothing changed since they were
+            # chosen (any change forgets ``_ready``), so no live entry of
+            # another motor is popped.
             heap = self._heap
             while heap and heap[0][0] == wake.due_ns:
                 heapq.heappop(heap)
