@@ -176,7 +176,7 @@ def _step_timer(driver: Any) -> StepTimer:
     wake-up's; an older tree's has no such parameters."""
     parameters = inspect.signature(StepTimer).parameters
     if "spin_until" in parameters:
-        from halfstep.robots.steps import spin_on
+        from halfstep.robots.wakeups import spin_on
 
         clock = time.monotonic_ns
         return StepTimer(driver, clock_ns=clock, spin_until=spin_on(clock))

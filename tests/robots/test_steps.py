@@ -20,7 +20,7 @@ from halfstep.engine import ramp
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
-from halfstep.robots.steps import NEAR_NS, spin_on
+from halfstep.robots.wakeups import NEAR_NS, spin_on
 
 from .contract import MS, US, VirtualClock, make_run
 

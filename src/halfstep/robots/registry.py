@@ -23,7 +23,8 @@ Build = Callable[[Any, Clock], Robot]
 def _build_sim(settings: object, clock_ns: Clock) -> Robot:
     from halfstep.config.sim import SimSettings
     from halfstep.robots.sim import SimRobot
-    from halfstep.robots.steps import StepTimer, spin_on
+    from halfstep.robots.steps import StepTimer
+    from halfstep.robots.wakeups import spin_on
 
     switches = settings.switches if isinstance(settings, SimSettings) else ()
     return StepTimer(
@@ -37,7 +38,8 @@ def _build_gpio(settings: Any, clock_ns: Clock) -> Robot:
             "the gpio robot needs its [gpio] and [motor.N.driver] tables in the configuration"
         )
     from halfstep.robots.gpio.driver import GpioRobot
-    from halfstep.robots.steps import StepTimer, spin_on
+    from halfstep.robots.steps import StepTimer
+    from halfstep.robots.wakeups import spin_on
 
     return StepTimer(GpioRobot(settings), clock_ns=clock_ns, spin_until=spin_on(clock_ns))
 

@@ -1,6 +1,6 @@
-"""The step timer's records (``robots/steps.py``): each run it is making
-(``PendingRun``: the steps made, the shift, the cut, the instants computed
-ahead) and the wake-ups it chooses ahead (``Wake``, ``Ready``)."""
+"""The step timer's record of each run it is making (``robots/steps.py``):
+``PendingRun``, the steps made, the shift, the cut, the instants computed
+ahead."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from halfstep.engine.plan import Run, RunDone
-from halfstep.protocol.model import Motor
 
 
 @dataclass(slots=True)
@@ -94,26 +93,3 @@ class PendingRun:
         return RunDone(
             run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
         )
-
-
-@dataclass(frozen=True, slots=True)
-class Wake:
-    """Steps due at one instant: their motors (indices) and the steps as
-    the driver is given them (motor, direction, due instant)."""
-
-    due_ns: int
-    indices: list[int]
-    steps: list[tuple[Motor, int, int]]
-
-
-@dataclass(frozen=True, slots=True)
-class Ready:
-    """The next wake-up, chosen ahead (``StepTimer._prepare``): its steps,
-    the next instant due after them (``None``: none), and the wake-ups that
-    follow it each within ``NEAR_NS`` of the one before, to be waited for
-    (each written as it comes due, or at once if it is already). A poll at or past ``after``
-    with none to wait for takes them all at once, on the usual path."""
-
-    first: Wake
-    after: int | None
-    near: tuple[Wake, ...]

@@ -81,7 +81,8 @@ from collections.abc import Callable, Sequence
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import BatchDriver, RobotError, StepDriver, SwitchedDriver
-from halfstep.robots.step_runs import PendingRun, Ready, Wake
+from halfstep.robots.step_runs import PendingRun
+from halfstep.robots.wakeups import Ready, Wake, choose
 
 log = logging.getLogger(__name__)
 
@@ -110,28 +111,6 @@ DEFAULT_BEHIND_LIMIT_NS = 500 * MS
 # away, so a step is never later for another motor's square root.
 AHEAD_STEPS = 8
 AHEAD_SLACK_NS = 50_000
-# A step due this soon after a wake-up's steps (another motor's) is waited
-# for and written before their bookkeeping, which with the loop's round
-# back to the next wake-up takes 10 to 40 us on a small machine: ramps leaving
-# their common speed-up make many such steps, and motors at nearby rates
-# make some (docs/performance.md 4.1: 20, 30, 45 and 60 us measured; 45 and 60
-# alike, the others later).
-NEAR_NS = 45_000
-
-
-def spin_on(clock_ns: Callable[[], int] | None) -> Callable[[int], None] | None:
-    """A wait until an instant of ``clock_ns``, spinning (``StepTimer``'s
-    ``spin_until``: at most ``NEAR_NS`` at a time), if it is the real clock
-    (``time.monotonic_ns``, the step process's): a virtual one does not move
-    while it is read."""
-    if clock_ns is not time.monotonic_ns:
-        return None
-
-    def spin_until(t_ns: int) -> None:
-        while time.monotonic_ns() < t_ns:
-            pass
-
-    return spin_until
 
 
 class StepTimer:
@@ -364,53 +343,20 @@ class StepTimer:
 
     def _prepare(self) -> None:
         """Choose the steps of the next wake-up now, so that ``poll`` writes
-        them first thing (``Ready``)."""
-        wake = self._wake_at(self.next_wake_ns())
-        if wake is None:
+        them first thing (``Ready``), and tell a batcher its lines."""
+        ready = choose(
+            self._scheduled,
+            self._pending,
+            self.next_wake_ns(),
+            batched=self._batcher is not None,
+            waits=self._spin_until is not None,
+        )
+        if ready is None:
             return
-        later = sorted({due for due in self._scheduled if due is not None and due > wake.due_ns})
-        after = later[0] if later else None
-        near: list[Wake] = []
-        if self._spin_until is not None:
-            # The wake-ups each due within NEAR_NS after the one before, while
-            # none of the motors before them has its own next step due first
-            # (so each motor is in one of them at most).
-            before = min(wake.due_ns + self._soonest_ns(i) for i in wake.indices)
-            last = wake.due_ns
-            for due_ns in later:
-                if due_ns - last > NEAR_NS or due_ns >= before:
-                    break
-                last = due_ns
-                step = self._wake_at(due_ns)
-                if step is None:
-                    break
-                near.append(step)
-                before = min(before, *(due_ns + self._soonest_ns(i) for i in step.indices))
-        batcher = self._batcher
-        if batcher is not None and len(wake.steps) > 1:
-            batcher.prepare_batch(wake.steps)
-        self._ready = Ready(wake, after, tuple(near))
-
-    def _soonest_ns(self, index: int) -> int:
-        """The least time from a step of motor ``index`` to its next: the
-        fastest interval of its runs, the queued ones too (a run's first step
-        may follow the last of the run before it by its own interval only)."""
-        return min(pending.run.interval_ns for pending in self._pending[index])
-
-    def _wake_at(self, due_ns: int | None) -> Wake | None:
-        """The steps due at ``due_ns``, if ``poll`` may write them as one:
-        one motor's, or several in one write (not for a driver without
-        batches), and no homing run's (its switch is read as each step comes due)."""
-        if due_ns is None:
-            return None
-        pending = self._pending
-        indices = [index for index, due in enumerate(self._scheduled) if due == due_ns]
-        if len(indices) > 1 and self._batcher is None:
-            return None
-        if any(pending[index][0].to_switch for index in indices):
-            return None
-        steps = [(MOTORS[index], pending[index][0].run.direction, due_ns) for index in indices]
-        return Wake(due_ns, indices, steps)
+        steps = ready.first.steps
+        if self._batcher is not None and len(steps) > 1:
+            self._batcher.prepare_batch(steps)
+        self._ready = ready
 
     def _fill_ahead(self, now_ns: int, started: int) -> None:
         """Compute ramped runs' next instants ahead while no step is due soon
