@@ -6,6 +6,7 @@ import contextlib
 import io
 import logging
 import os
+import re
 import subprocess
 import sys
 import time
@@ -13,7 +14,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from halfstep.logs import Logging, Summary, setup_logging
+from halfstep.logs import QUEUE_RECORDS, Logging, Summary, setup_logging
 
 
 @contextlib.contextmanager
@@ -74,18 +75,43 @@ def test_dropped_records_are_counted_in_the_log_once_it_is_read() -> None:
 
 
 def test_dropped_records_are_counted_once_the_writer_catches_up_with_no_record_after() -> None:
-    """The burst is the last thing logged: the count still comes, right
-    after the last record the queue held."""
+    """The burst is the last thing logged: the count still comes, though no
+    record follows it. It follows the records queued before the first drop;
+    records queued later, between drops, may follow it (the writer may have
+    made room during the burst), and every record is either written or
+    counted."""
+    burst = 30_000
     with _logging_to_a_pipe() as (logs, log, read_end):
-        for i in range(30_000):
+        for i in range(burst):
             log.info("record %d %s", i, "z" * 200)
         assert logs.handler.dropped > 0  # the pipe is full and nobody read it yet
-        got = _read_until(read_end, b"log records were dropped", lambda: time.sleep(0.01))
-        lines = got.decode().splitlines()
-        (said,) = [n for n, line in enumerate(lines) if "log records were dropped" in line]
-        assert "record 29999" not in got.decode()  # the burst's last were among the dropped
-        assert said == len(lines) - 1
-        assert int(lines[said].split(" log records")[0].rsplit(" ", 1)[1]) == 30_000 - said
+        lines: list[str] = []
+        written: list[int] = []
+        dropped = 0
+        rest = b""
+        deadline = time.monotonic() + 20
+        while len(written) + dropped < burst and time.monotonic() < deadline:
+            try:
+                *complete, rest = (rest + os.read(read_end, 1 << 20)).split(b"\n")
+            except BlockingIOError:
+                time.sleep(0.01)
+                continue
+            for line in map(bytes.decode, complete):
+                lines.append(line)
+                if match := re.search(r"(\d+) log records were dropped", line):
+                    dropped += int(match[1])
+                elif match := re.search(r"record (\d+) z", line):
+                    written.append(int(match[1]))
+        assert len(written) + dropped == burst, "some records were neither written nor counted"
+        said = [n for n, line in enumerate(lines) if "log records were dropped" in line]
+        assert written == sorted(written)  # in the order they were logged
+        assert written[-1] < burst - 1  # the burst's last were among the dropped
+        after = len(lines) - 1 - said[-1]
+        assert after < QUEUE_RECORDS  # the count came a queue's length from the end at most
+        time.sleep(0.2)
+        assert rest == b""
+        with pytest.raises(BlockingIOError):
+            os.read(read_end, 1 << 20)  # and nothing more comes
 
 
 def test_dropped_records_are_counted_while_a_flood_keeps_the_queue_from_emptying() -> None:
@@ -93,8 +119,6 @@ def test_dropped_records_are_counted_while_a_flood_keeps_the_queue_from_emptying
     logs one more, after a burst that filled the queue and dropped 5): the
     queue is never empty, and the count is said all the same, once the
     records that waited before the drops are written."""
-    from halfstep.logs import QUEUE_RECORDS
-
     flood = 3 * QUEUE_RECORDS
     log = logging.getLogger("halfstep.test")
 
