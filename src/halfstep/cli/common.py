@@ -59,12 +59,11 @@ def checked_port(option: str, port: int, *, low: int = 0) -> int:
     return port
 
 
-def add_config_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--config",
-        metavar="FILE",
-        help="TOML configuration (motors' speed and degree scale): 'halfstep docs configuration'",
-    )
+_CONFIG_HELP = "TOML configuration (motors' speed and degree scale): 'halfstep docs configuration'"
+
+
+def add_config_option(parser: argparse.ArgumentParser, help: str = _CONFIG_HELP) -> None:
+    parser.add_argument("--config", metavar="FILE", help=help)
 
 
 def subparser(

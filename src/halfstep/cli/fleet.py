@@ -28,6 +28,7 @@ from halfstep.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_INVALID,
     EXIT_OK,
+    add_config_option,
     checked_port,
     note,
     subparser,
@@ -84,10 +85,8 @@ CONNECT_TIMEOUT_S = 5.0
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparser(commands, "fleet", _DESCRIPTION, _EPILOG)
-    parser.add_argument(
-        "--config",
-        metavar="FILE",
-        help="a configuration whose [mqtt] table names the broker, its TLS and credentials",
+    add_config_option(
+        parser, "a configuration whose [mqtt] table names the broker, its TLS and credentials"
     )
     parser.add_argument("--broker", metavar="HOST", help="the broker (default 127.0.0.1)")
     parser.add_argument("--broker-port", type=int, metavar="P", help="its port (default 1883)")

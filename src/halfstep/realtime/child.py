@@ -244,8 +244,8 @@ class Child:
         self._sock = sock
         self.out = out
         self._host = host
-        self._job = job
         self._clock = clock
+        self._parent_pid = job.parent_pid  # no longer the parent: the server died
         self._spin_ns = job.settings.spin_us * 1000
         self._reader = FrameReader()
         self._last_said = 0
@@ -289,7 +289,7 @@ class Child:
                 ready = select.select(fds, [], [], 0)[0]
             if fd in ready and not self.read():
                 return
-            if os.getppid() != self._job.parent_pid:
+            if os.getppid() != self._parent_pid:
                 self._halt("the server process went away")
                 return
 

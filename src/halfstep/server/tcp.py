@@ -256,8 +256,7 @@ class _Connection(asyncio.Protocol):
                 transport.resume_reading()
 
     def abort(self) -> None:
-        self._closed = True
-        self._replies.clear()
+        self._closed = True  # no reply is written now; end_round, connection_lost drop them
         if self._conversation is not None:
             self._conversation.stop()
         if self._transport is not None:

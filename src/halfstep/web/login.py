@@ -20,6 +20,7 @@ import html
 import logging
 import time
 from collections.abc import Awaitable, Callable
+from dataclasses import KW_ONLY, dataclass, field
 from pathlib import Path
 
 from aiohttp import web
@@ -49,32 +50,27 @@ _MESSAGES = {
 }
 
 
+@dataclass(eq=False)
 class Login:
     """The login routes and the middleware that names each request."""
 
-    def __init__(
-        self,
-        auth: Authenticator,
-        *,
-        tls: bool,
-        clock: Callable[[], float] = time.monotonic,
-        same_origin: Callable[[web.Request, str], bool],
-        refusals: Refusals | None = None,
-    ) -> None:
-        self.auth = auth
-        self._tls = tls
-        self._clock = clock
-        self._same_origin = same_origin
-        self._refusals = refusals or Refusals(log)
-        # Wrong tokens, summed per address as on the TCP port (docs/server.md, 6.4).
-        self._failed = Summary(log, "failed authentications")
-        # Closes the WebSockets of a session that logged out (set by the app).
-        self.close_session: Callable[[str], Awaitable[None]] | None = None
+    auth: Authenticator
+    _: KW_ONLY
+    tls: bool  # the cookie is sent over TLS only
+    same_origin: Callable[[web.Request, str], bool]
+    clock: Callable[[], float] = time.monotonic
+    refusals: Refusals = field(default_factory=lambda: Refusals(log))
+    # Closes the WebSockets of a session that logged out (set by the app).
+    close_session: Callable[[str], Awaitable[None]] | None = field(default=None, init=False)
+    # Wrong tokens, summed per address as on the TCP port (docs/server.md, 6.4).
+    _failed: Summary = field(
+        default_factory=lambda: Summary(log, "failed authentications"), init=False
+    )
 
     def flush_logs(self) -> None:
         """Say every count still open (the server is closing)."""
         self._failed.flush_all()
-        self._refusals.flush_all()
+        self.refusals.flush_all()
 
     def install(self, app: web.Application) -> None:
         app.middlewares.append(self._guard)
@@ -97,7 +93,7 @@ class Login:
         """The name ``request`` goes by and its session; ``(None, None)``: it may not in."""
         cookie = request.cookies.get(COOKIE)
         if cookie:
-            session = self.auth.sessions.get(cookie, self._clock())
+            session = self.auth.sessions.get(cookie, self.clock())
             if session is not None:
                 return session.name, session
         header = request.headers.get("Authorization", "")
@@ -110,22 +106,22 @@ class Login:
         """The token's name, through the failure limiter; ``None`` if refused or wrong."""
         peer = request.remote or "?"
         limiter = self.auth.limiter
-        decision = limiter.begin(peer, self._clock())
+        decision = limiter.begin(peer, self.clock())
         if decision.refused:
             log.debug("web %s: authentication refused: address locked out", peer)
             return None
-        wait = decision.at - self._clock()
+        wait = decision.at - self.clock()
         if wait > 0:
             try:
                 await asyncio.sleep(wait)
             except BaseException:
                 limiter.release(peer)
                 raise
-        if limiter.locked(peer, self._clock()):
+        if limiter.locked(peer, self.clock()):
             limiter.release(peer)
             return None
         name = self.auth.tokens.verify(token)
-        if limiter.finish(peer, self._clock(), ok=name is not None):
+        if limiter.finish(peer, self.clock(), ok=name is not None):
             policy = limiter.policy
             log.warning(
                 "web %s: %d failed attempts: address refused for %g s",
@@ -151,7 +147,7 @@ class Login:
                 return None
             return f"Sec-Fetch-Site is {site[:40]!r}"
         origin = request.headers.get("Origin")
-        if origin is None or self._same_origin(request, origin):
+        if origin is None or self.same_origin(request, origin):
             return None
         return f"from origin {origin[:100]!r}"
 
@@ -169,20 +165,20 @@ class Login:
     async def login(self, request: web.Request) -> web.StreamResponse:
         foreign = self._foreign(request)
         if foreign is not None:
-            self._refusals.refused(request, "login refused: %s", foreign, peer=_web(request))
+            self.refusals.refused(request, "login refused: %s", foreign, peer=_web(request))
             raise web.HTTPSeeOther("/login?m=origin")
         form = await request.post()
         token = form.get("token")
         if not isinstance(token, str) or not token.strip():
             raise web.HTTPSeeOther("/login?m=failed")
         peer = request.remote or "?"
-        if self.auth.limiter.locked(peer, self._clock()):
+        if self.auth.limiter.locked(peer, self.clock()):
             raise web.HTTPSeeOther("/login?m=locked")
         name = await self.check(request, token.strip().encode("utf-8", "replace"))
         if name is None:
-            locked = self.auth.limiter.locked(peer, self._clock())
+            locked = self.auth.limiter.locked(peer, self.clock())
             raise web.HTTPSeeOther("/login?m=locked" if locked else "/login?m=failed")
-        session = self.auth.sessions.create(name, self._clock())
+        session = self.auth.sessions.create(name, self.clock())
         log.info("web %s: logged in as %r", peer, name)
         response = web.HTTPSeeOther("/")
         response.set_cookie(
@@ -190,7 +186,7 @@ class Login:
             session.id,
             max_age=int(self.auth.sessions.lifetime),
             path="/",
-            secure=self._tls,
+            secure=self.tls,
             httponly=True,
             samesite="Strict",
         )
@@ -199,7 +195,7 @@ class Login:
     async def logout(self, request: web.Request) -> web.StreamResponse:
         foreign = self._foreign(request)
         if foreign is not None:
-            self._refusals.refused(request, "logout refused: %s", foreign, peer=_web(request))
+            self.refusals.refused(request, "logout refused: %s", foreign, peer=_web(request))
             raise web.HTTPForbidden(
                 text=f"forbidden: logout from another site's page ({foreign})\n"
             )
@@ -211,7 +207,7 @@ class Login:
                 log.info("web %s: %r logged out", request.remote, session.name)
                 if self.close_session is not None:
                     await self.close_session(cookie)
-        response.del_cookie(COOKIE, path="/", secure=self._tls, httponly=True, samesite="Strict")
+        response.del_cookie(COOKIE, path="/", secure=self.tls, httponly=True, samesite="Strict")
         raise response
 
     async def session(self, request: web.Request) -> web.StreamResponse:
