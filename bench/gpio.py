@@ -16,10 +16,11 @@ without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
 in the step process's loop (sleep until ``SPIN_NS`` before the next
 wake-up, a sleep longer than 1 ms ending 0.3 ms early for one more round of
-the loop; after a sleep, a poll with nothing due yet; spin to the wake-up,
+the loop; after a sleep, ``warm``: a poll with nothing due yet and the
+next wake-up's lines written again as they are; spin to the wake-up,
 poll), once at a constant rate and once ramped (``accel = ACCEL`` on every
-motor); rounds come in pairs, one of each kind,
-the order swapped from one pair to the next, so both see the same machine,
+motor); rounds come in pairs, one of each kind, the order swapped from one
+pair to the next, so both see the same machine,
 and each pair's ratio is one sample: the median and spread of those, not one
 noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
 fake chip's first write of the driver call that makes a step (one write for
@@ -114,6 +115,8 @@ class _Late:
         if hasattr(self.robot, "step_batch"):  # not in the tree before batches
             self.step_batch = self._step_batch
             self.prepare_batch = self.robot.prepare_batch
+        if hasattr(self.robot, "refresh"):  # nor before the warm poll's refresh
+            self.refresh = self.robot.refresh
 
     def _written(self, values: dict[int, object]) -> None:
         told = self._told
@@ -223,6 +226,7 @@ def _lateness_round(ramped: bool, steps: int) -> Round:
     clock = time.monotonic_ns
     t0 = clock() + 20_000_000
     timer.execute([RunStarted(r) for r in _runs(t0, ramped, steps)], clock())
+    warm = getattr(timer, "warm", timer.poll)  # an older tree's: a poll
     while True:
         timer.poll(clock())
         wake = timer.next_wake_ns()
@@ -233,7 +237,7 @@ def _lateness_round(ramped: bool, steps: int) -> Round:
             time.sleep(pause / 1e9)
         if wake - clock() <= SPIN_NS:
             if pause > 0:
-                timer.poll(clock())  # nothing due yet: warms the path, as the step process does
+                warm(clock())  # nothing due yet: warms the path, as the step process does
             while clock() < wake:
                 pass
     timer.close()

@@ -21,7 +21,8 @@ from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot
 from halfstep.robots.base import BatchDriver
-from halfstep.robots.steps import AHEAD_SLACK_NS, AHEAD_STEPS
+from halfstep.robots.steps import AHEAD_SLACK_NS, AHEAD_STEPS, StepTimer
+from halfstep.robots.wakeups import MERGE_NS
 
 from .contract import MS, US, VirtualClock, make_run
 from .test_steps import Rig
@@ -38,6 +39,7 @@ class BatchSim(SimRobot):
         self.calls: list[tuple[str, tuple[Step, ...], bool]] = []
         self.told: Sequence[Step] | None = None
         self.fail_batch = fail_batch  # the n-th batch (1-based) raises
+        self.refreshed: list[tuple[Motor, ...]] = []  # each refresh's motors
 
     def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
         self.told = steps
@@ -54,6 +56,9 @@ class BatchSim(SimRobot):
             raise RobotError("coils open")
         for motor, direction, due_ns in steps:
             SimRobot.step(self, motor, direction, due_ns)
+
+    def refresh(self, motors: Sequence[Motor]) -> None:
+        self.refreshed.append(tuple(motors))  # forgets nothing told ahead
 
     def idle(self, motor: Motor) -> None:
         self.told = None
@@ -268,14 +273,19 @@ _RUN = st.tuples(
 )
 
 
-def _runs(specs: list[tuple[int, int, int, int, int | None]]) -> list[Run]:
+def _runs(
+    specs: list[tuple[int, int, int, int, int | None]], shifts_ns: Sequence[int] = ()
+) -> list[Run]:
+    """The runs of ``specs``, each motor's moved later by its shift if given."""
     runs = []
     for i, (interval, first, count, direction, accel) in enumerate(specs):
         motor = MOTORS[i]
+        shift = shifts_ns[i] if i < len(shifts_ns) else 0
         if accel is None:
-            runs.append(Run(i + 1, motor, direction, (interval + first) * MS, interval * MS, count))
+            first_ns = (interval + first) * MS + shift
+            runs.append(Run(i + 1, motor, direction, first_ns, interval * MS, count))
         else:
-            state = ramp.at_rest(first * MS)
+            state = ramp.at_rest(first * MS + shift)
             (motion,) = ramp.move(state, direction, count, interval * MS, ramp.accel_per_ns2(accel))
             runs.append(
                 Run(i + 1, motor, direction, motion.time_of_step(1), interval * MS, count, motion)
@@ -383,3 +393,175 @@ def test_no_instant_is_computed_when_another_step_is_due_soon() -> None:
     for _, k, when in (entry for entry in log if entry[0] == "instant"):
         following = next(t for t in made if t > when)
         assert following - when >= AHEAD_SLACK_NS, (k, when, following)
+
+
+def waiting_batch_rig() -> tuple[Rig, BatchSim, list[int]]:
+    """A batching rig whose timer is told its clock and may wait on it (as
+    the step process's): each wait's instant noted, the clock moved on to it."""
+    clock = VirtualClock()
+    robot = BatchSim(clock)
+    spins: list[int] = []
+
+    def spin_until(t_ns: int) -> None:
+        spins.append(t_ns)
+        clock.now = max(clock.now, t_ns)
+
+    rig = Rig(robot)
+    rig.clock = clock
+    rig.timer = StepTimer(robot, work_clock_ns=clock, clock_ns=clock, spin_until=spin_until)
+    rig.timer.open()
+    return rig, robot, spins
+
+
+def test_steps_due_within_merge_ns_of_a_wake_up_are_in_its_write_at_the_last_instant() -> None:
+    """The shoulder's step is due 2 us after the base's, the elbow's 3 us
+    after: one write at the elbow's instant, the base's 3 us late, none
+    early; the timer wakes at that instant, not before."""
+    rig, robot, spins = waiting_batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, -1, first_ns=MS + 2 * US, count=1),
+        make_run(3, Motor.ELBOW, first_ns=MS + MERGE_NS, count=1),
+    )
+    assert rig.timer.next_wake_ns() == MS + MERGE_NS
+    rig.poll(MS + MERGE_NS)
+    written = (
+        (Motor.BASE, 1, MS),
+        (Motor.SHOULDER, -1, MS + 2 * US),
+        (Motor.ELBOW, 1, MS + 3 * US),
+    )
+    assert robot.calls == [("batch", written, True)]
+    assert [(s.due_ns, s.at_ns) for s in robot.steps] == [
+        (MS, MS + 3 * US),
+        (MS + 2 * US, MS + 3 * US),
+        (MS + 3 * US, MS + 3 * US),
+    ]
+    assert spins == []
+    assert rig.timer.next_wake_ns() is None
+    assert rig.ends() == {1: 1, 2: 1, 3: 1}
+
+
+def test_a_step_past_merge_ns_is_waited_for_and_written_on_its_own() -> None:
+    """Due ``MERGE_NS`` + 1 after the base's: the base's step is written on
+    the dot, the shoulder's waited for and written at its instant."""
+    rig, robot, spins = waiting_batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, first_ns=MS + MERGE_NS + 1, count=1),
+    )
+    assert rig.timer.next_wake_ns() == MS
+    rig.poll(MS)
+    assert [(s.motor, s.due_ns, s.at_ns) for s in robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.SHOULDER, MS + MERGE_NS + 1, MS + MERGE_NS + 1),
+    ]
+    assert [kind for kind, _, _ in robot.calls] == ["step", "step"]
+    assert spins == [MS + MERGE_NS + 1]
+
+
+def test_merge_ns_counts_from_the_first_step_not_from_the_one_before() -> None:
+    """Steps 2, 4 and 6 us apart in a chain: the first two go in one write,
+    at 2 us; the 4 us one is past ``MERGE_NS`` from the first, waited for."""
+    rig, robot, spins = waiting_batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.SHOULDER, first_ns=MS + 2 * US, count=1),
+        make_run(3, Motor.ELBOW, first_ns=MS + 4 * US, count=1),
+    )
+    rig.poll(rig.timer.next_wake_ns() or 0)
+    assert [(kind, [s[2] for s in steps]) for kind, steps, _ in robot.calls] == [
+        ("batch", [MS, MS + 2 * US]),
+        ("step", [MS + 4 * US]),
+    ]
+    assert [s.at_ns for s in robot.steps] == [MS + 2 * US, MS + 2 * US, MS + 4 * US]
+    assert spins == [MS + 4 * US]
+
+
+@pytest.mark.parametrize("waits", [False, True])
+def test_no_merge_past_a_motors_own_next_step_nor_without_a_clock_to_wait_on(
+    waits: bool,
+) -> None:
+    """The base steps every microsecond, the shoulder once, 1.5 us after the
+    base's first: not in the base's first write (the base's second is due
+    before it: each motor once a write), but in its second, at 1.5 us.
+    Without waits nothing is merged: every step on the dot."""
+    if waits:
+        rig, robot, _ = waiting_batch_rig()
+    else:
+        rig, robot = batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, interval_ns=US, count=3),
+        make_run(2, Motor.SHOULDER, first_ns=MS + 1_500, count=1),
+    )
+    rig.run_to(2 * MS)
+    merged = MS + 1_500 if waits else MS + US
+    assert [(s.motor, s.due_ns, s.at_ns) for s in robot.steps] == [
+        (Motor.BASE, MS, MS),
+        (Motor.BASE, MS + US, merged),
+        (Motor.SHOULDER, MS + 1_500, MS + 1_500),
+        (Motor.BASE, MS + 2 * US, MS + 2 * US),
+    ]
+    assert rig.ends() == {1: 3, 2: 1}
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(_RUN, min_size=2, max_size=6),
+    st.lists(st.sampled_from((0, 1, 2, 3, 4, 7, 40)), min_size=6, max_size=6),
+)
+def test_merged_writes_make_every_step_none_early_and_at_most_merge_ns_late(
+    specs: list[tuple[int, int, int, int, int | None]], shifts_us: list[int]
+) -> None:
+    """Motors whose steps fall a few microseconds apart, polled at each
+    wake-up: with waits the batching driver makes each motor's steps due at
+    the instants a plain driver makes them, none early, none more than
+    ``MERGE_NS`` late, each motor once a write."""
+    shifts = [us * US for us in shifts_us]
+    plain = Rig()
+    expected = _drive(plain, _runs(specs, shifts), [0])
+    rig, robot, _ = waiting_batch_rig()
+    made = _drive(rig, _runs(specs, shifts), [0])
+    for motor in MOTORS:
+        dues = [due for m, _, due, _ in expected if m is motor]
+        assert [due for m, _, due, _ in made if m is motor] == dues
+    assert all(due <= at <= due + MERGE_NS for _, _, due, at in made)
+    assert rig.ends() == plain.ends()
+    for _, steps, _ in robot.calls:
+        assert len({m for m, _, _ in steps}) == len(steps)
+        assert steps[-1][2] - steps[0][2] <= MERGE_NS
+
+
+def test_warm_refreshes_the_next_wake_ups_motors_and_writes_no_step() -> None:
+    """``warm`` before the wake-up: a poll with nothing due, then the
+    batcher's ``refresh`` of the motors of the wake-up chosen ahead (no step
+    made); the batch told ahead is still the one written at the wake-up."""
+    rig, robot = batch_rig()
+    rig.start(
+        make_run(1, Motor.BASE, count=1),
+        make_run(2, Motor.ELBOW, first_ns=MS, count=1),
+        make_run(3, Motor.HAND, first_ns=2 * MS, count=1),
+    )
+    rig.clock.now = MS - 60 * US
+    assert rig.timer.warm(rig.clock.now) == []
+    assert robot.refreshed == [(Motor.BASE, Motor.ELBOW)]
+    assert list(robot.steps) == []
+    rig.poll(MS)
+    assert robot.calls == [("batch", ((Motor.BASE, 1, MS), (Motor.ELBOW, 1, MS)), True)]
+    rig.clock.now = 2 * MS - 60 * US
+    rig.timer.warm(rig.clock.now)
+    assert robot.refreshed[1:] == [(Motor.HAND,)]
+    rig.run_to(3 * MS)
+    rig.clock.now = 3 * MS
+    rig.timer.warm(rig.clock.now)  # nothing left to wake for: nothing refreshed
+    assert robot.refreshed[2:] == []
+    assert rig.ends() == {1: 1, 2: 1, 3: 1}
+
+
+def test_warm_is_a_poll_for_a_driver_that_does_not_batch() -> None:
+    """A plain driver has nothing to refresh: ``warm`` makes what is due, as
+    ``poll`` does."""
+    rig = Rig()
+    rig.start(make_run(1, Motor.BASE, count=2))
+    rig.clock.now = MS
+    assert rig.timer.warm(MS) == []
+    assert rig.made() == [(Motor.BASE, 1, MS)]

@@ -97,6 +97,8 @@ def steps_on_the_lines(fake: FakeGpiod, settings: GpioSettings) -> list[Made]:
                 phases = HALF_STEP_PHASES if driver.mode == "half" else FULL_STEP_PHASES
                 new = phases.index(levels)
                 step = (new - phase[motor]) % len(phases)
+                if step == 0:
+                    continue  # the same phase again (a refresh): no step
                 assert step in (1, len(phases) - 1), f"motor {motor.value}: a phase skipped"
                 phase[motor] = new
                 made.append((motor, 1 if step == 1 else -1, write.t_ns))

@@ -8,14 +8,16 @@ same lines as one ``step`` after another.
 
 from __future__ import annotations
 
+import errno
 from typing import Any
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halfstep.engine.plan import Run, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
-from halfstep.robots import StepTimer
+from halfstep.robots import RobotError, StepTimer
 from halfstep.robots.base import BatchDriver
 from halfstep.robots.gpio import HALF_STEP_PHASES, GpioRobot, GpioSettings, StepDir, Uln2003
 
@@ -164,3 +166,59 @@ def test_batches_make_the_lines_one_step_after_another_makes(
 
     assert directions(batched_fake) == directions(single_fake)
     assert len(batched_fake.writes) <= len(single_fake.writes)
+
+
+def test_refresh_writes_the_lines_as_they_are_and_changes_none() -> None:
+    """``refresh`` (the step process's warm-up before a wake-up): one write
+    of the motors' lines at the values they have: a coil motor's phase, or
+    its coils off once released (or before its first step); a STEP/DIR
+    motor's STEP low, its DIR and ENABLE left alone. Closed: no write."""
+    fake = FakeGpiod()
+    robot = robot_on(fake, mixed_settings(release=True))
+    robot.refresh([Motor.BASE])
+    assert fake.writes == []
+    robot.open()
+    off = dict.fromkeys(COILS[0], 0)
+    robot.refresh([Motor.BASE, Motor.PLIER])
+    robot.step(Motor.BASE, 1, MS)
+    robot.step(Motor.PLIER, -1, MS)
+    before = len(fake.writes)
+    robot.refresh([Motor.BASE, Motor.PLIER])
+    robot.refresh([Motor.ELBOW])
+    robot.idle(Motor.BASE)
+    robot.refresh([Motor.BASE])
+    values = [w.values for w in fake.writes]
+    assert values[0] == {**off, PLIER_STEP: 0}
+    assert values[before] == {**coils(range(1), 1), PLIER_STEP: 0}
+    assert values[before + 1] == dict.fromkeys(COILS[2], 0)
+    assert values[-2:] == [off, off]  # the release, then the refresh of it
+    made = steps_on_the_lines(fake, mixed_settings())
+    assert [(motor, direction) for motor, direction, _ in made] == [
+        (Motor.BASE, 1),
+        (Motor.PLIER, -1),
+    ]
+
+
+def test_a_batch_told_ahead_is_written_the_same_after_a_refresh() -> None:
+    fake = FakeGpiod()
+    robot = robot_on(fake, two_stepdir_settings())
+    robot.open()
+    steps = [(Motor.BASE, 1, MS), (Motor.HAND, 1, MS), (Motor.PLIER, -1, MS)]
+    robot.prepare_batch(steps)
+    robot.refresh([motor for motor, _, _ in steps])
+    refreshed = len(fake.writes)
+    robot.step_batch(steps)
+    other = FakeGpiod()
+    plain = robot_on(other, two_stepdir_settings())
+    plain.open()
+    plain.step_batch(steps)
+    assert [w.values for w in fake.writes[refreshed:]] == [w.values for w in other.writes]
+
+
+def test_a_refresh_that_fails_is_a_robot_error() -> None:
+    fake = FakeGpiod()
+    robot = robot_on(fake, mixed_settings())
+    robot.open()
+    fake.fail_writes = OSError(errno.EIO, "Input/output error")
+    with pytest.raises(RobotError, match="gpio: write failed: input/output error"):
+        robot.refresh([Motor.BASE])

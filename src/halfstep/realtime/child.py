@@ -281,8 +281,9 @@ class Child:
             if not ready and wake is not None and wake - clock() <= spin_ns:
                 if timeout_ns > 0:
                     # Slept: the path to the write has gone cold. A poll with
-                    # nothing due yet warms it (WARM_NS's round, again).
-                    self._reports.extend(host.poll(clock()))
+                    # nothing due yet warms it, and the robot's own warming
+                    # (StepTimer.warm: the lines written again as they are).
+                    self._reports.extend(host.warm(clock()))
                 while clock() < wake:
                     if select.select(fds, [], [], 0)[0]:
                         break

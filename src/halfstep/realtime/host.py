@@ -16,11 +16,11 @@ its traceback at CRITICAL.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from halfstep.engine.plan import PlanChange, RunDone, RunStarted
-from halfstep.robots.base import Progress, Robot, RobotError
+from halfstep.robots.base import Progress, Robot, RobotError, Warming
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,7 @@ class RobotHost:
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+        self._warm = robot.warm if isinstance(robot, Warming) else robot.poll
         self._fault: str | None = None
 
     @property
@@ -68,10 +69,18 @@ class RobotHost:
             return self._failed(error)
 
     def poll(self, now_ns: int) -> list[Report]:
+        return self._poll(self.robot.poll, now_ns)
+
+    def warm(self, now_ns: int) -> list[Report]:
+        """``poll``, warming the path of the robot's next write if it can
+        (``Warming``): the step process's call after a sleep."""
+        return self._poll(self._warm, now_ns)
+
+    def _poll(self, poll: Callable[[int], list[RunDone]], now_ns: int) -> list[Report]:
         if self._fault is not None:
             return []
         try:
-            return _done(self.robot.poll(now_ns))
+            return _done(poll(now_ns))
         except Exception as error:
             return self._failed(error)
 

@@ -126,7 +126,8 @@ class BatchDriver(Protocol):
     def prepare_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
         """The next ``step_batch`` is likely to be given this very list:
         choose its lines now. A hint only: any other call of the driver
-        (``step``, ``idle``, ``reinit``...) forgets it. Never writes."""
+        (``step``, ``idle``, ``reinit``...) but ``refresh`` forgets it.
+        Never writes."""
         ...
 
     def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
@@ -137,6 +138,26 @@ class BatchDriver(Protocol):
         width kept). If it raises ``RobotError``, which of the steps were
         made is not known.
         """
+        ...
+
+    def refresh(self, motors: Sequence[Motor]) -> None:
+        """Write the lines of ``motors`` again as they are: no line changes,
+        no step. The step process calls it (``StepTimer.warm``) after a sleep,
+        as it begins to spin to the next wake-up, so that the calls that
+        wake-up's write makes are warm. Forgets nothing ``prepare_batch``
+        chose."""
+        ...
+
+
+@runtime_checkable
+class Warming(Protocol):
+    """A robot that can warm the path of its next write ahead (``StepTimer``):
+    the step process calls ``warm`` instead of ``poll`` after a sleep, as its
+    spin to the next wake-up begins."""
+
+    def warm(self, now_ns: int) -> list[RunDone]:
+        """``poll(now_ns)``, and whatever makes the next write's calls warm
+        without changing a line."""
         ...
 
 

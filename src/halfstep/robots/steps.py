@@ -26,10 +26,18 @@ on the clock (``spin_until``: the registry gives the step process's real
 clock one) and written as each comes due, and only then does the
 bookkeeping of them all follow: otherwise a step due 5 us after another
 would wait 10 to 40 us for that one's bookkeeping. None is waited for past
-the next step of a motor already written. A ramped run's step instants cost a square root each,
-so the next ``AHEAD_STEPS`` of them are computed ahead, at the end of a
-call, one at a time and only while the next step due is more than
-``AHEAD_SLACK_NS`` away: no step waits for another motor's square root.
+the next step of a motor already written. For a batcher, steps due within
+``MERGE_NS`` (3 us) of the wake-up's first go in its one write, at the last
+one's instant: the first are up to 3 us late where the write before them
+would make the later ones 5 to 6 us late; never early.
+
+A ramped run's step instants cost a square root each, so the next
+``AHEAD_STEPS`` of them are computed ahead, at the end of a call, one at a
+time and only while the next step due is more than ``AHEAD_SLACK_NS`` away:
+no step waits for another motor's square root. After a sleep the step
+process calls ``warm`` as its spin begins: a poll with nothing due yet,
+and a batcher's ``refresh`` of the next wake-up's motors (their lines
+written again as they are), so the calls of that wake-up's write are warm.
 
 No burst, ever (decisions.md 3). A step made later than half the plan's
 spacing to the run's next step (a stall, a slow poll) shifts the rest of that
@@ -289,14 +297,26 @@ class StepTimer:
         self._fill_ahead(now_ns, started)
         return self._take_ended()
 
+    def warm(self, now_ns: int) -> list[RunDone]:
+        """``poll``; then, if the next wake-up is chosen and the driver writes
+        batches, its motors' lines written again as they are
+        (``BatchDriver.refresh``: no line changes). The step process calls
+        this after a sleep, as its spin begins, so that the wake-up's write
+        finds the calls it makes warm (docs/performance.md 4.1)."""
+        done = self.poll(now_ns)
+        ready = self._ready
+        if ready is not None and self._batcher is not None:
+            self._batcher.refresh([motor for motor, _, _ in ready.first.steps])
+        return done
+
     def _step_ready(self, ready: Ready, now_ns: int) -> int:
         """Make the steps ``_prepare`` chose; how many."""
         first = ready.first
-        late = now_ns - first.due_ns
+        late = now_ns - first.steps[0][2]  # the earliest (a merged wake-up's)
         if late > self._behind_ns:
             self._fall_behind(late)
         self._write_wake(first)
-        made = [(first.due_ns, index) for index in first.indices]
+        made = first.made()
         made_at = [now_ns] * len(made)
         try:
             for near in ready.near:
@@ -308,7 +328,7 @@ class StepTimer:
                 if at < near.due_ns:
                     break  # the wait came back early: never early, the usual path makes them
                 self._write_wake(near)
-                made += [(near.due_ns, index) for index in near.indices]
+                made += near.made()
                 made_at += [at] * len(near.indices)
         finally:
             self._account(made, made_at)
@@ -328,13 +348,12 @@ class StepTimer:
                 self._batcher.step_batch(steps)
             written = True
         finally:
-            # Their heap entries are at the top, at ``due_ns``, unless a stale
-            # entry lies before them (they then stay, stale once ``_scheduled``
-            # says None: skipped when popped). Nothing changed since they were
-            # chosen (any change forgets ``_ready``), so no live entry of
-            # another motor is popped.
+            # Their heap entries are the live ones up to ``due_ns`` (stale
+            # entries may lie among them: popped too). Nothing changed since
+            # they were chosen (any change forgets ``_ready``), so no live
+            # entry of another motor is popped.
             heap = self._heap
-            while heap and heap[0][0] == wake.due_ns:
+            while heap and heap[0][0] <= wake.due_ns:
                 heapq.heappop(heap)
             for index in wake.indices:
                 self._scheduled[index] = None
@@ -412,6 +431,8 @@ class StepTimer:
         return {p.run.run_id: p.delivered for queue in self._pending for p in queue}
 
     def next_wake_ns(self) -> int | None:
+        if self._ready is not None:
+            return self._ready.first.due_ns  # a merged wake-up's: its last step's
         heap = self._heap
         while heap and self._scheduled[heap[0][1]] != heap[0][0]:
             heapq.heappop(heap)  # stale (a cut run's next step): no reason to wake

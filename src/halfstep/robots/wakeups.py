@@ -21,6 +21,11 @@ from halfstep.robots.step_runs import PendingRun
 # make some (docs/performance.md 4.1: 20, 30, 45 and 60 us measured; 45 and 60
 # alike, the others later).
 NEAR_NS = 45_000
+# Steps due this little after a wake-up's (other motors', for a driver that
+# writes several at once) go in its one write, at the last one's instant: the
+# first are late by this at most, where the next write after theirs would make
+# the later ones 5 to 6 us late (docs/performance.md 4.1). Never early.
+MERGE_NS = 3_000
 
 
 def spin_on(clock_ns: Callable[[], int] | None) -> Callable[[int], None] | None:
@@ -40,12 +45,18 @@ def spin_on(clock_ns: Callable[[], int] | None) -> Callable[[int], None] | None:
 
 @dataclass(frozen=True, slots=True)
 class Wake:
-    """Steps due at one instant: their motors (indices) and the steps as
-    the driver is given them (motor, direction, due instant)."""
+    """Steps written at one instant, ``due_ns``: their motors (indices) and
+    the steps as the driver is given them (motor, direction, due instant),
+    in time order; those of a merged wake-up (``MERGE_NS``) are due from
+    ``MERGE_NS`` before ``due_ns`` to ``due_ns``, the others at ``due_ns``."""
 
     due_ns: int
     indices: list[int]
     steps: list[tuple[Motor, int, int]]
+
+    def made(self) -> list[tuple[int, int]]:
+        """Each step's due instant and motor (index)."""
+        return [(due, index) for (_, _, due), index in zip(self.steps, self.indices, strict=True)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,12 +89,21 @@ def choose(
     if first is None:
         return None
     later = sorted({due for due in scheduled if due is not None and due > first.due_ns})
+    # No wake-up goes past the next step of a motor already in one (so each
+    # motor is in one of them at most).
+    before = first.due_ns + min(_soonest_ns(pending[i]) for i in first.indices)
+    if waits and batched:
+        start = first.due_ns
+        while later and later[0] - start <= MERGE_NS and later[0] < before:
+            wake = _wake_at(scheduled, pending, later[0], batched)
+            if wake is None:
+                break
+            del later[0]
+            first = Wake(wake.due_ns, first.indices + wake.indices, first.steps + wake.steps)
+            before = min(before, *(wake.due_ns + _soonest_ns(pending[i]) for i in wake.indices))
     near: list[Wake] = []
     if waits:
-        # The wake-ups each due within NEAR_NS after the one before, while
-        # none of the motors before them has its own next step due first
-        # (so each motor is in one of them at most).
-        before = min(first.due_ns + _soonest_ns(pending[i]) for i in first.indices)
+        # The wake-ups each due within NEAR_NS after the one before.
         last = first.due_ns
         for due in later:
             if due - last > NEAR_NS or due >= before:

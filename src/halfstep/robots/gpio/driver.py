@@ -42,12 +42,10 @@ import datetime
 import errno
 import glob
 import os
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from halfstep.config.gpio import (
-    CoilMode,
     Driver,
     GpioSettings,
     Level,
@@ -60,19 +58,13 @@ from halfstep.config.gpio import (
 )
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import RobotError
-
-# IN1..IN4 for a 28BYJ-48 on a ULN2003 board.
-HALF_STEP_PHASES = (
-    (1, 0, 0, 0),
-    (1, 1, 0, 0),
-    (0, 1, 0, 0),
-    (0, 1, 1, 0),
-    (0, 0, 1, 0),
-    (0, 0, 1, 1),
-    (0, 0, 0, 1),
-    (1, 0, 0, 1),
+from halfstep.robots.gpio.waveforms import (
+    CoilLines,
+    MotorLines,
+    StepDirLines,
+    UnwiredLines,
+    spin_ns,
 )
-FULL_STEP_PHASES = ((1, 1, 0, 0), (0, 1, 1, 0), (0, 0, 1, 1), (1, 0, 0, 1))
 
 _INSTALL_HINT = "the gpio robot needs the gpiod package: pip install 'halfstep[gpio]'"
 
@@ -83,145 +75,6 @@ def import_gpiod() -> Any:
     except ImportError:
         raise RobotError(_INSTALL_HINT) from None
     return gpiod
-
-
-class _Handler:
-    """One motor's lines; ``write`` is the request's ``set_values``.
-
-    ``stage`` puts one step's values in a batch's writes (module docstring):
-    ``first``, ``second`` (edges whose DIR/ENABLE is in ``first``) and
-    ``low`` (after the pulse); it returns the pulse to wait (ns, 0: none).
-    ``commit`` follows once the writes are made.
-    """
-
-    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
-        raise NotImplementedError
-
-    def stage(
-        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
-    ) -> int:
-        return 0
-
-    def commit(self, direction: int) -> None:
-        pass
-
-    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
-        pass
-
-    def reset(self) -> None:
-        pass
-
-
-class _NotWired(_Handler):
-    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
-        pass
-
-
-class _Coils(_Handler):
-    def __init__(
-        self, offsets: tuple[int, ...], mode: CoilMode, active: Any, inactive: Any
-    ) -> None:
-        phases = HALF_STEP_PHASES if mode == CoilMode.HALF else FULL_STEP_PHASES
-        self._writes = [
-            {o: active if bit else inactive for o, bit in zip(offsets, phase, strict=True)}
-            for phase in phases
-        ]
-        self._off = dict.fromkeys(offsets, inactive)
-        self._index = 0
-
-    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
-        index = (self._index + direction) % len(self._writes)
-        write(self._writes[index])
-        self._index = index
-
-    def stage(
-        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
-    ) -> int:
-        first.update(self._writes[(self._index + direction) % len(self._writes)])
-        return 0
-
-    def commit(self, direction: int) -> None:
-        self._index = (self._index + direction) % len(self._writes)
-
-    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
-        write(self._off)
-
-    def reset(self) -> None:
-        self._index = 0
-
-
-class _StepDir(_Handler):
-    def __init__(
-        self,
-        step: int,
-        dir_: int,
-        enable: int | None,
-        *,
-        pulse_ns: int,
-        values: tuple[Any, Any],
-        wait_ns: Callable[[int], None],
-    ) -> None:
-        active, inactive = values
-        self._step_line = step
-        self._high = {step: active}
-        self._low = {step: inactive}
-        self._dir_line = dir_
-        self._enable = enable
-        self._pulse_ns = pulse_ns
-        self._active = active
-        self._inactive = inactive
-        self._wait_ns = wait_ns
-        self._direction = 0  # unknown until the first step
-        self._enabled = False
-
-    def _setup(self, direction: int) -> dict[int, Any]:
-        """The DIR and ENABLE values to write before the edge (none: empty)."""
-        setup: dict[int, Any] = {}
-        if direction != self._direction:
-            setup[self._dir_line] = self._active if direction > 0 else self._inactive
-        if self._enable is not None and not self._enabled:
-            setup[self._enable] = self._active
-        return setup
-
-    def step(self, write: Callable[[dict[int, Any]], None], direction: int) -> None:
-        setup = self._setup(direction)
-        if setup:
-            write(setup)
-            self.commit(direction)
-        write(self._high)
-        self._wait_ns(self._pulse_ns)
-        write(self._low)
-
-    def stage(
-        self, first: dict[int, Any], second: dict[int, Any], low: dict[int, Any], direction: int
-    ) -> int:
-        edges = first
-        if direction != self._direction or (self._enable is not None and not self._enabled):
-            first.update(self._setup(direction))
-            edges = second  # after its DIR/ENABLE, never in the same write
-        edges[self._step_line] = self._active
-        low[self._step_line] = self._inactive
-        return self._pulse_ns
-
-    def commit(self, direction: int) -> None:
-        self._direction = direction
-        self._enabled = True
-
-    def release(self, write: Callable[[dict[int, Any]], None]) -> None:
-        if self._enable is not None and self._enabled:
-            write({self._enable: self._inactive})
-            self._enabled = False
-
-    def reset(self) -> None:
-        self._direction = 0
-        self._enabled = False
-
-
-def _spin_ns(duration_ns: int) -> None:
-    """Busy-wait: a STEP pulse is a few microseconds, far below any sleep."""
-    end = time.perf_counter_ns() + duration_ns
-    while time.perf_counter_ns() < end:
-        pass
 
 
 def _list_chips() -> list[str]:
@@ -236,7 +89,7 @@ class GpioRobot:
         settings: GpioSettings,
         *,
         gpiod_module: Any = None,
-        wait_ns: Callable[[int], None] = _spin_ns,
+        wait_ns: Callable[[int], None] = spin_ns,
         list_chips: Callable[[], list[str]] = _list_chips,
     ) -> None:
         if len(settings.drivers) != len(MOTORS):
@@ -247,7 +100,7 @@ class GpioRobot:
         self._list_chips = list_chips
         self._request: Any = None
         self._write: Callable[[dict[int, Any]], None] | None = None
-        self._handlers: list[_Handler] = []
+        self._handlers: list[MotorLines] = []
         self._energised = [False] * len(MOTORS)
         self._inputs: Any = None  # the switches' request
         self._switch_lines: list[int | None] = [None] * len(MOTORS)
@@ -259,8 +112,9 @@ class GpioRobot:
         self._second: dict[int, Any] = {}
         self._low: dict[int, Any] = {}
         self._pulse_ns = 0
+        self._present: dict[int, Any] = {}  # refresh's write
         # The steps the batch's writes were chosen for ahead (prepare_batch);
-        # any other call forgets them.
+        # any other call but refresh forgets them.
         self._staged: Sequence[tuple[Motor, int, int]] | None = None
 
     @property
@@ -324,6 +178,21 @@ class GpioRobot:
         for motor, direction, _ in steps:
             pulse_ns = max(pulse_ns, handlers[motor].stage(first, second, low, direction))
         self._pulse_ns = pulse_ns
+
+    def refresh(self, motors: Sequence[Motor]) -> None:
+        """Write ``motors``' lines as they are (``BatchDriver.refresh``)."""
+        write = self._write
+        if write is None:
+            return
+        values = self._present
+        values.clear()
+        for motor in motors:
+            self._handlers[motor].present(values, self._energised[motor])
+        if values:
+            try:
+                write(values)
+            except OSError as error:
+                raise RobotError(f"gpio: write failed: {_reason(error)}") from None
 
     def step_batch(self, steps: Sequence[tuple[Motor, int, int]]) -> None:
         """Several motors' steps in one write (two or three with STEP/DIR
@@ -524,14 +393,14 @@ class GpioRobot:
                     return f"line {offset} (motor {motor.value} {role}) is busy: used{by}"
         return "a line is busy (used by another program)"
 
-    def _handler(self, gpiod: Any, driver: Driver, offsets: tuple[int, ...]) -> _Handler:
+    def _handler(self, gpiod: Any, driver: Driver, offsets: tuple[int, ...]) -> MotorLines:
         active, inactive = gpiod.line.Value.ACTIVE, gpiod.line.Value.INACTIVE
         if isinstance(driver, Uln2003):
-            return _Coils(offsets, driver.mode, active, inactive)
+            return CoilLines(offsets, driver.mode, active, inactive)
         if isinstance(driver, StepDir):
             enable = offsets[2] if driver.enable is not None else None
             pulse_ns = driver.pulse_us * 1000
-            return _StepDir(
+            return StepDirLines(
                 offsets[0],
                 offsets[1],
                 enable,
@@ -540,7 +409,7 @@ class GpioRobot:
                 wait_ns=self._wait_ns,
             )
         assert isinstance(driver, NotWired)
-        return _NotWired()
+        return UnwiredLines()
 
     def _release(self, motor: Motor) -> None:
         self._staged = None
