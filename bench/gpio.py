@@ -15,12 +15,12 @@ Then step lateness in real time (issue 21, "with ramps no worse than
 without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
 1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
 in the step process's loop (sleep until ``SPIN_NS`` before the next
-wake-up, or 0.3 ms before it when it is more than 1 ms past that; after a
-sleep, ``warm``: a poll with nothing due yet and the next wake-up's lines
-written again as they are; spin to the wake-up, poll), once at a constant
-rate and once ramped (``accel = ACCEL`` on every motor); rounds come in
-pairs, one of each kind, the order swapped from one pair to the next, so
-both see the same machine,
+wake-up, a sleep longer than 1 ms ending 0.3 ms early for one more round of
+the loop; after a sleep, ``warm``: a poll with nothing due yet and the
+next wake-up's lines written again as they are; spin to the wake-up,
+poll), once at a constant rate and once ramped (``accel = ACCEL`` on every
+motor); rounds come in pairs, one of each kind, the order swapped from one
+pair to the next, so both see the same machine,
 and each pair's ratio is one sample: the median and spread of those, not one
 noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
 fake chip's first write of the driver call that makes a step (one write for
@@ -188,14 +188,12 @@ def _step_timer(driver: Any) -> StepTimer:
     return StepTimer(driver)
 
 
-def _sleep_ns(now_ns: int, wake_ns: int, spin_ns: int) -> tuple[int, int]:
-    """How long the step process sleeps before ``wake_ns``, and how long
-    before it the spin begins (an older tree's loop: until ``spin_ns``
-    before it; or its sleep only, the spin ``spin_ns``)."""
+def _sleep_ns(now_ns: int, wake_ns: int, spin_ns: int) -> int:
+    """How long the step process sleeps before ``wake_ns`` (an older tree's
+    loop: until ``spin_ns`` before it)."""
     if child_sleep_ns is None:
-        return max(0, wake_ns - now_ns - spin_ns), spin_ns
-    said: Any = child_sleep_ns(now_ns, wake_ns, spin_ns, int(BEAT_S * 1e9))
-    return said if isinstance(said, tuple) else (said, spin_ns)
+        return max(0, wake_ns - now_ns - spin_ns)
+    return child_sleep_ns(now_ns, wake_ns, spin_ns, int(BEAT_S * 1e9))
 
 
 def apart_lateness(late: list[tuple[int, int]]) -> list[int]:
@@ -234,10 +232,10 @@ def _lateness_round(ramped: bool, steps: int) -> Round:
         wake = timer.next_wake_ns()
         if wake is None:
             break
-        pause, spin = _sleep_ns(clock(), wake, SPIN_NS)
+        pause = _sleep_ns(clock(), wake, SPIN_NS)
         if pause > 0:
             time.sleep(pause / 1e9)
-        if wake - clock() <= spin:
+        if wake - clock() <= SPIN_NS:
             if pause > 0:
                 warm(clock())  # nothing due yet: warms the path, as the step process does
             while clock() < wake:

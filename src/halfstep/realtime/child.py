@@ -4,7 +4,7 @@
 side, which says why and how) spawns: it builds the robot, says ``hello``,
 then runs ``Child``, one thread that is the only owner of the robot and the
 clock: ``select`` until a little before the robot's next wake-up (``sleep_ns``:
-0.3 ms before it after a long wait), warm the robot, spin to it, poll it,
+a long sleep ends early, for one more round), spin to it, poll the robot,
 ``read`` what came, write what it can (``Outbox``, which never blocks).
 """
 
@@ -43,14 +43,12 @@ CHILD_LOG_BACKLOG = 256 * 1024
 RECV_BYTES = 256 * 1024
 # After a sleep the path from the wake-up to the robot's write runs slower
 # (what it needs has gone cold: about 11 to 17 us after 2 ms, 8 us after
-# 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So as its spin
-# begins the loop warms the robot (``RobotHost.warm``: a poll with nothing
-# due yet, and the lines written again as they are). And before a wake-up
-# more than WARM_AFTER_NS away (a slow motor's, a ramp's first steps) it
-# wakes WARM_NS before it and spins from there: a second, short sleep there
-# made such steps' p99 three times later (39 us where it is 11, one motor at
-# 5 ms a step; docs/performance.md 4.1). Never early: a poll makes only the
-# steps due.
+# 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So the loop polls
+# the robot once as its spin begins, with nothing due yet, which warms that
+# path; and after a sleep longer than WARM_AFTER_NS (only ramps sleep that
+# long, before wake-ups of several motors' steps) it also wakes WARM_NS
+# before the wake-up and goes round once more, then sleeps the short rest
+# and spins as usual. Never early: a poll makes only the steps due.
 WARM_AFTER_NS = 1_000_000
 WARM_NS = 300_000
 STOP_TIMEOUT_S = 2.0  # the longest a stop waits on the other side
@@ -59,20 +57,20 @@ _PR_SET_PDEATHSIG = 1
 RobotFactory = Callable[[Callable[[], int]], Robot]
 
 
-def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> tuple[int, int]:
+def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> int:
     """How long the loop sleeps at ``now_ns`` before the robot's wake-up
-    ``wake_ns`` (``None``: none), and how long before it the spin then begins:
-    ``spin_ns``, or ``WARM_NS`` for a wake-up more than ``WARM_AFTER_NS``
-    past the spin. The heartbeat is due every ``beat_ns``."""
+    ``wake_ns`` (``None``: none), spinning the last ``spin_ns``; the heartbeat
+    is due every ``beat_ns``. A sleep longer than ``WARM_AFTER_NS`` ends
+    ``WARM_NS`` before the wake-up instead: the loop goes round once more."""
     if wake_ns is None:
-        return beat_ns, spin_ns
+        return beat_ns
     left = wake_ns - now_ns
     if left > beat_ns:
-        return beat_ns, spin_ns
+        return beat_ns
     ahead = left - spin_ns
     if ahead > WARM_AFTER_NS and spin_ns < WARM_NS:
-        return left - WARM_NS, WARM_NS
-    return max(0, ahead), spin_ns
+        return left - WARM_NS
+    return max(0, ahead)
 
 
 class _Terminated(BaseException):
@@ -277,10 +275,10 @@ class Child:
             self._reports.extend(host.poll(now))
             self._say(now, beat_ns)
             wake = host.next_wake_ns()
-            timeout_ns, spin = sleep_ns(clock(), wake, spin_ns, beat_ns)
+            timeout_ns = sleep_ns(clock(), wake, spin_ns, beat_ns)
             writers = [fd] if self.out.waiting else []
             ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]
-            if not ready and wake is not None and wake - clock() <= spin:
+            if not ready and wake is not None and wake - clock() <= spin_ns:
                 if timeout_ns > 0:
                     # Slept: the path to the write has gone cold. A poll with
                     # nothing due yet warms it, and the robot's own warming

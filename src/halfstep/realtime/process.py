@@ -15,11 +15,10 @@ of plan changes; the child sends back reports (runs over, faults), its log
 records, and a heartbeat every ``BEAT_S``.
 
 The child's loop, single-threaded: ``select`` on its socket until
-``spin_us`` before the robot's next wake-up (0.3 ms before it when it is
-more than 1 ms past that: ``child.sleep_ns``), warm the robot (a poll with
-nothing due; ``RobotHost.warm``), spin to the wake-up while checking the
-socket, poll the robot (a bounded amount of work), read every message
-waiting, write what it can. It never blocks on a write: what the server has
+``spin_us`` before the robot's next wake-up (a sleep longer than 1 ms ends
+0.3 ms early, for one more round of the loop: ``child.sleep_ns``), spin to it
+while checking the socket, poll the robot (a bounded amount of work), read
+every message waiting, write what it can. It never blocks on a write: what the server has
 not read waits in a buffer; log records past ``CHILD_LOG_BACKLOG`` bytes are
 dropped and counted.
 
