@@ -565,3 +565,25 @@ def test_warm_is_a_poll_for_a_driver_that_does_not_batch() -> None:
     rig.clock.now = MS
     assert rig.timer.warm(MS) == []
     assert rig.made() == [(Motor.BASE, 1, MS)]
+
+
+class FailingRefresh(BatchSim):
+    """A batching sim whose ``refresh`` fails (a line that broke)."""
+
+    def refresh(self, motors: Sequence[Motor]) -> None:
+        raise RobotError("coils open")
+
+
+def test_a_refresh_that_fails_after_a_run_ended_in_its_poll_loses_no_run_done() -> None:
+    """``warm`` late enough that its poll makes the base's last step (its run
+    is over), then the refresh of the elbow's wake-up fails: the ``halt``
+    that follows reports the base's run too, each run exactly once."""
+    clock = VirtualClock()
+    rig = Rig(FailingRefresh(clock))
+    rig.clock = clock
+    rig.start(make_run(1, Motor.BASE, count=1), make_run(2, Motor.ELBOW, first_ns=2 * MS))
+    clock.now = MS
+    with pytest.raises(RobotError, match="coils open"):
+        rig.timer.warm(MS)
+    rig.done += rig.timer.halt()
+    assert rig.ends() == {1: 1, 2: 0}

@@ -306,7 +306,12 @@ class StepTimer:
         done = self.poll(now_ns)
         ready = self._ready
         if ready is not None and self._batcher is not None:
-            self._batcher.refresh([motor for motor, _, _ in ready.first.steps])
+            try:
+                self._batcher.refresh([motor for motor, _, _ in ready.first.steps])
+            except BaseException:
+                # The runs the poll ended are reported by the halt that follows.
+                self._ended[:0] = done
+                raise
         return done
 
     def _step_ready(self, ready: Ready, now_ns: int) -> int:
