@@ -10,6 +10,7 @@ driver must make the same steps at the same instants as a plain one.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Any
 
 import pytest
@@ -587,3 +588,51 @@ def test_a_refresh_that_fails_after_a_run_ended_in_its_poll_loses_no_run_done() 
         rig.timer.warm(MS)
     rig.done += rig.timer.halt()
     assert rig.ends() == {1: 1, 2: 0}
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(_RUN, min_size=2, max_size=6),
+    st.lists(st.sampled_from((0, 1, 2, 3, 4, 7)), min_size=6, max_size=6),
+    st.lists(st.sampled_from((0, -1_000, -2_000, -3_000, 1, 2_000, 300 * US)), min_size=1),
+    st.lists(st.tuples(st.integers(0, 20 * MS), st.integers(0, 5), st.integers(0, 12)), max_size=3),
+)
+def test_merged_wake_ups_polled_early_or_late_and_cut_keep_every_rule(
+    specs: list[tuple[int, int, int, int, int | None]],
+    shifts_us: list[int],
+    offsets: list[int],
+    cuts: list[tuple[int, int, int]],
+) -> None:
+    """Polls that come before a merged wake-up's instant (between its first
+    step's due and its write), on it or late, and cuts at any time: no step
+    early, each motor once a write, no two steps of a run closer than half
+    their spacing, each run ended once with the steps it made."""
+    rig, robot, _ = waiting_batch_rig()
+    runs = _runs(specs, [us * US for us in shifts_us])
+    rig.start(*runs)
+    pending_cuts = sorted(cuts)
+    n = 0
+    while (wake := rig.timer.next_wake_ns()) is not None:
+        offset = offsets[n % len(offsets)]
+        if offset < 0 and n % 2:
+            offset = 0  # a poll before the wake-up, then one on it: it moves on
+        t = max(rig.clock.now, wake + offset)
+        while pending_cuts and pending_cuts[0][0] <= t:
+            at, which, count = pending_cuts.pop(0)
+            run = runs[which % len(runs)]
+            count = min(count, run.count or 0)
+            cut_at = run.step_ns(count) if count else run.start_ns
+            rig.execute([RunCut(run.run_id, run.motor, count, cut_at)], max(rig.clock.now, at))
+        rig.poll(t)
+        n += 1
+    assert all(s.due_ns <= s.at_ns for s in robot.steps)
+    for _, steps, _ in robot.calls:
+        assert len({m for m, _, _ in steps}) == len(steps)
+    ends = rig.ends()
+    assert set(ends) == {run.run_id for run in runs}
+    for run in runs:
+        made = [s for s in robot.steps if s.motor is run.motor]
+        assert len(made) == ends[run.run_id]
+        assert [s.due_ns for s in made] == sorted(s.due_ns for s in made)
+        for k, (a, b) in enumerate(pairwise(made), start=1):
+            assert 2 * (b.at_ns - a.at_ns) >= run.step_ns(k + 1) - run.step_ns(k)
