@@ -109,9 +109,11 @@ def test_a_warm_that_raises_is_a_fault_and_the_next_is_nothing() -> None:
 
 
 def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step() -> None:
-    """Three steps 20 ms apart, in the child's loop on the real clock: in
-    each wait before a step there is a ``warm`` (the loop sleeps there, then
-    warms as its spin begins)."""
+    """Six steps 20 ms apart, in the child's loop on the real clock: the
+    loop sleeps before each, then warms the robot as its spin begins. A
+    sleep that overshoots into the step (a loaded machine) goes straight to
+    the step, so the test asks for a warm-up before one step at least, and
+    for none to make a step early."""
     ours, theirs = socket.socketpair()
     timer = NotedTimer(SimRobot(record=True))
     timer.open()
@@ -126,12 +128,12 @@ def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step() -> 
     thread.start()
     try:
         first = time.monotonic_ns() + 50 * MS
-        run = Run(1, Motor.BASE, 1, first, 20 * MS, 3)
+        run = Run(1, Motor.BASE, 1, first, 20 * MS, 6)
         ours.sendall(frame(("plan", [RunStarted(run)])))
         deadline = time.monotonic() + 10
-        while len(timer.sim.steps) < 3 and time.monotonic() < deadline:
+        while len(timer.sim.steps) < 6 and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert len(timer.sim.steps) == 3
+        assert len(timer.sim.steps) == 6
     finally:
         ours.close()  # the child sees the server gone, and returns
         thread.join(10)
@@ -139,4 +141,5 @@ def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step() -> 
         gc.unfreeze()
     assert not thread.is_alive()
     warmed = {made for kind, made in timer.calls if kind == "warm"}
-    assert {0, 1, 2} <= warmed  # before the first step, and between each two
+    assert warmed & set(range(6)), "no warm-up before any step"
+    assert all(step.at_ns >= step.due_ns for step in timer.sim.steps)
