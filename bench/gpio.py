@@ -26,6 +26,11 @@ noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
 fake chip's first write of the driver call that makes a step (one write for
 all the motors due at one wake-up where the driver batches them) minus the
 step's due time.
+
+Then the same in normal scheduling (``--normal-only``; no SCHED_FIFO, as for
+a user without root or CAP_SYS_NICE): the kernel's default timer slack for
+a normal thread (50 us: a sleep may end that late) against the none the
+step process asks for (``realtime/scheduling.py``), in pairs of rounds.
 """
 
 from __future__ import annotations
@@ -271,6 +276,54 @@ def lateness(rounds: int = ROUNDS, steps: int = LATE_STEPS) -> tuple[str, list[R
     return mode.value, constant, ramped
 
 
+DEFAULT_SLACK_NS = 50_000  # the kernel's timer slack for a normal thread
+NORMAL_ROUNDS = 6
+
+
+def normal(rounds: int = NORMAL_ROUNDS) -> None:
+    """Step lateness in normal scheduling (no SCHED_FIFO: a user without
+    root or CAP_SYS_NICE), with the kernel's default timer slack against
+    the none the step process asks for: ``rounds`` pairs, the order swapped
+    each pair, each a constant and a ramped round."""
+    try:
+        from halfstep.realtime.scheduling import TIMER_SLACK_NS, set_timer_slack_ns
+    except ImportError:  # an older tree: it kept the default slack
+        print("  (this tree sets no timer slack)")
+        return
+    heading("StepTimer + GPIO driver (fake chip): step lateness in normal scheduling, timer slack")
+    late: dict[tuple[int, bool], list[int]] = {}
+    gc.collect()
+    gc.freeze()
+    try:
+        for pair in range(rounds):
+            slacks = (DEFAULT_SLACK_NS, TIMER_SLACK_NS)
+            for slack in slacks if pair % 2 == 0 else slacks[::-1]:
+                if not set_timer_slack_ns(slack):
+                    print("  (the kernel takes no timer slack here)")
+                    return
+                for ramped in (False, True):
+                    rnd = _lateness_round(ramped, LATE_STEPS)
+                    late.setdefault((slack, ramped), []).extend(x for _, x in rnd)
+    finally:
+        gc.unfreeze()
+        set_timer_slack_ns(TIMER_SLACK_NS)
+    for ramped in (False, True):
+        kind = f"ramped, accel {ACCEL:,}" if ramped else "constant rate"
+        for slack in (DEFAULT_SLACK_NS, TIMER_SLACK_NS):
+            v = late[(slack, ramped)]
+            label = f"{kind}, slack {slack:,} ns"
+            print(
+                f"  {label:<36} p50 {_percentile(v, 0.5) / 1000:5.1f} us"
+                f"   p90 {_percentile(v, 0.9) / 1000:5.1f} us"
+                f"   p99 {_percentile(v, 0.99) / 1000:6.1f} us"
+            )
+        for p in (0.5, 0.99):
+            ratio = _percentile(late[(TIMER_SLACK_NS, ramped)], p) / max(
+                1.0, _percentile(late[(DEFAULT_SLACK_NS, ramped)], p)
+            )
+            print(ratio_row(f"{kind}: p{p * 100:.0f}, no slack / default", ratio))
+
+
 def pair_ratios(constant: list[list[int]], ramped: list[list[int]], p: float) -> list[float]:
     """Each pair's ramped percentile ``p`` over its constant one, sorted."""
     return sorted(
@@ -354,12 +407,22 @@ def main(argv: list[str] | None = None) -> None:
         "--rounds", type=int, default=ROUNDS, help="lateness rounds of each kind (pairs)"
     )
     parser.add_argument("--lateness-only", action="store_true", help="skip the cost per step")
+    parser.add_argument(
+        "--normal-only",
+        action="store_true",
+        help="only the lateness in normal scheduling, the default timer slack against none",
+    )
     args = parser.parse_args(argv or [])
-    if not args.lateness_only:
-        _cost()
     # A stall shifts a run and says so at WARNING: not news here (the figures are).
     logging.getLogger("halfstep.robots.steps").setLevel(logging.ERROR)
+    if args.normal_only:
+        normal()
+        return
+    if not args.lateness_only:
+        _cost()
     _lateness_rows(*lateness(args.rounds))
+    if not args.lateness_only:
+        normal()
 
 
 def _cost() -> None:

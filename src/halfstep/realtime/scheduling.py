@@ -1,12 +1,19 @@
-"""SCHED_FIFO for the step process, where it is permitted.
+"""SCHED_FIFO for the step process, where it is permitted; no timer slack.
 
 See ../shared/design/realtime-notes.md for the measurements behind it: FIFO
 removes timer slack and holds up under load; it needs root or CAP_SYS_NICE
 (the systemd unit in contrib/ grants it), and falls back cleanly otherwise.
+Without it the kernel may end a sleep up to the thread's timer slack late,
+50 us by default (most of the 60 us spin before a step), so the step process
+asks for none (``set_timer_slack_ns``): on the gpio bench in normal scheduling
+that took step lateness from p50 14.6 us, p99 56 us to 3.5 and 28 us
+(docs/performance.md 4.1, ``python -m bench.gpio --normal-only``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import enum
 import logging
 import os
@@ -32,11 +39,38 @@ _FIFO_HINT = (
 )
 
 
+# prctl's options (linux/prctl.h); 1 ns, as 0 would mean the default again.
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
+TIMER_SLACK_NS = 1
+
+
+def _prctl(option: int, value: int) -> int:
+    """``prctl(option, value)`` (Linux); -1 where there is none."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(option, ctypes.c_ulong(value), 0, 0, 0))
+    return -1
+
+
+def timer_slack_ns() -> int:
+    """The calling thread's timer slack (-1: not known here)."""
+    return _prctl(_PR_GET_TIMERSLACK, 0)
+
+
+def set_timer_slack_ns(slack_ns: int) -> bool:
+    """Set the calling thread's timer slack; whether the kernel took it."""
+    return _prctl(_PR_SET_TIMERSLACK, slack_ns) == 0
+
+
 def setup_scheduling(settings: TimingSettings) -> TimingMode:
-    """Ask for SCHED_FIFO for the calling thread as ``settings`` says; the mode had.
+    """Ask for SCHED_FIFO for the calling thread as ``settings`` says, and
+    for no timer slack (what a normal thread has; a FIFO one has none
+    anyway); the mode had.
 
     Raises ``TimingError`` when ``fifo`` is required and refused.
     """
+    set_timer_slack_ns(TIMER_SLACK_NS)
     wanted = settings.realtime
     if wanted == RealtimeMode.OFF:
         return TimingMode.NORMAL
