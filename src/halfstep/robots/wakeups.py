@@ -89,20 +89,20 @@ def choose(
     if first is None:
         return None
     later = sorted({due for due in scheduled if due is not None and due > first.due_ns})
-    # No wake-up goes past the next step of a motor already in one (so each
-    # motor is in one of them at most).
-    before = first.due_ns + min(_soonest_ns(pending[i]) for i in first.indices)
-    if waits and batched:
-        start = first.due_ns
-        while later and later[0] - start <= MERGE_NS and later[0] < before:
-            wake = _wake_at(scheduled, pending, later[0], batched)
-            if wake is None:
-                break
-            del later[0]
-            first = Wake(wake.due_ns, first.indices + wake.indices, first.steps + wake.steps)
-            before = min(before, *(wake.due_ns + _soonest_ns(pending[i]) for i in wake.indices))
     near: list[Wake] = []
     if waits:
+        # No wake-up goes past the next step of a motor already in one (so
+        # each motor is in one of them at most).
+        before = _next_step_at(first, pending)
+        if batched:
+            start = first.due_ns
+            while later and later[0] - start <= MERGE_NS and later[0] < before:
+                wake = _wake_at(scheduled, pending, later[0], batched)
+                if wake is None:
+                    break
+                del later[0]
+                first = Wake(wake.due_ns, first.indices + wake.indices, first.steps + wake.steps)
+                before = min(before, _next_step_at(wake, pending))
         # The wake-ups each due within NEAR_NS after the one before.
         last = first.due_ns
         for due in later:
@@ -113,8 +113,14 @@ def choose(
             if wake is None:
                 break
             near.append(wake)
-            before = min(before, *(due + _soonest_ns(pending[i]) for i in wake.indices))
+            before = min(before, _next_step_at(wake, pending))
     return Ready(first, later[0] if later else None, tuple(near))
+
+
+def _next_step_at(wake: Wake, pending: Sequence[deque[PendingRun]]) -> int:
+    """The soonest a motor of ``wake`` (steps all due at ``wake.due_ns``) may
+    step again."""
+    return wake.due_ns + min(_soonest_ns(pending[i]) for i in wake.indices)
 
 
 def _soonest_ns(runs: deque[PendingRun]) -> int:
