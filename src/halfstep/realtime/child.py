@@ -11,7 +11,6 @@ a long sleep ends early, for one more round), spin to it, poll the robot,
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import gc
 import logging
 import os
@@ -28,7 +27,7 @@ from typing import Any
 from halfstep.config import TimingSettings
 from halfstep.realtime.executor import Hello, StepClockStopped
 from halfstep.realtime.host import Report, RobotHost
-from halfstep.realtime.scheduling import TimingMode, setup_scheduling
+from halfstep.realtime.scheduling import TimingMode, prctl, setup_scheduling
 from halfstep.realtime.wire import FrameReader, frame
 from halfstep.robots.base import Robot
 
@@ -43,10 +42,11 @@ CHILD_LOG_BACKLOG = 256 * 1024
 RECV_BYTES = 256 * 1024
 # After a sleep the path from the wake-up to the robot's write runs slower
 # (what it needs has gone cold: about 11 to 17 us after 2 ms, 8 us after
-# 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So the loop polls
-# the robot once as its spin begins, with nothing due yet, which warms that
-# path; and after a sleep longer than WARM_AFTER_NS (only ramps sleep that
-# long, before wake-ups of several motors' steps) it also wakes WARM_NS
+# 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So the loop warms
+# the robot as its spin begins (``RobotHost.warm``: a poll with nothing due
+# yet, and gpio's lines written again as they are); and after a sleep
+# longer than WARM_AFTER_NS (only ramps sleep that long, before wake-ups of
+# several motors' steps) it also wakes WARM_NS
 # before the wake-up and goes round once more, then sleeps the short rest
 # and spins as usual. Never early: a poll makes only the steps due.
 WARM_AFTER_NS = 1_000_000
@@ -95,9 +95,7 @@ class Job:
 
 def _die_with_parent() -> None:
     """Ask the kernel for SIGTERM when the parent dies (Linux), if it can."""
-    with contextlib.suppress(Exception):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def child_main(sock: socket.socket, job: Job) -> None:

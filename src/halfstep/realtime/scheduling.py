@@ -6,7 +6,7 @@ removes timer slack and holds up under load; it needs root or CAP_SYS_NICE
 Without it the kernel may end a sleep up to the thread's timer slack late,
 50 us by default (most of the 60 us spin before a step), so the step process
 asks for none (``set_timer_slack_ns``): on the gpio bench in normal scheduling
-that took step lateness from p50 14.6 us, p99 56 us to 3.5 and 28 us
+that took step lateness from p50 13.9 us, p99 53 us to 3.4 and 25 us
 (docs/performance.md 4.1, ``python -m bench.gpio --normal-only``).
 """
 
@@ -45,8 +45,9 @@ _PR_GET_TIMERSLACK = 30
 TIMER_SLACK_NS = 1
 
 
-def _prctl(option: int, value: int) -> int:
-    """``prctl(option, value)`` (Linux); -1 where there is none."""
+def prctl(option: int, value: int) -> int:
+    """``prctl(option, value)`` for the calling thread (Linux); -1 where
+    there is none."""
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL(None, use_errno=True)
         return int(libc.prctl(option, ctypes.c_ulong(value), 0, 0, 0))
@@ -55,12 +56,12 @@ def _prctl(option: int, value: int) -> int:
 
 def timer_slack_ns() -> int:
     """The calling thread's timer slack (-1: not known here)."""
-    return _prctl(_PR_GET_TIMERSLACK, 0)
+    return prctl(_PR_GET_TIMERSLACK, 0)
 
 
 def set_timer_slack_ns(slack_ns: int) -> bool:
     """Set the calling thread's timer slack; whether the kernel took it."""
-    return _prctl(_PR_SET_TIMERSLACK, slack_ns) == 0
+    return prctl(_PR_SET_TIMERSLACK, slack_ns) == 0
 
 
 def setup_scheduling(settings: TimingSettings) -> TimingMode:
