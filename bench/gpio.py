@@ -12,20 +12,20 @@ The budget: six motors at full speed (1 ms per half-step) make 6,000 steps a
 second, so one step may cost at most 1/6000 s = 167 us of one core.
 
 Then step lateness in real time (issue 21, "with ramps no worse than
-without"): the same six runs of ``LATE_STEPS`` half-steps each, at about
-1 ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
-in the step process's loop (sleep until ``SPIN_NS`` before the next
-wake-up, a sleep longer than 1 ms ending 0.3 ms early for one more round of
-the loop; after a sleep, ``warm``: a poll with nothing due yet and the
-next wake-up's lines written again as they are; spin to the wake-up,
-poll), once at a constant rate and once ramped (``accel = ACCEL`` on every
-motor); rounds come in pairs, one of each kind, the order swapped from one
-pair to the next, so both see the same machine,
-and each pair's ratio is one sample: the median and spread of those, not one
-noisy round, are the comparison. Lateness is ``time.monotonic_ns()`` at the
-fake chip's first write of the driver call that makes a step (one write for
-all the motors due at one wake-up where the driver batches them) minus the
-step's due time.
+without"): the same six runs of ``LATE_STEPS`` half-steps each, at about 1
+ms per half-step, stepped by a ``StepTimer`` on the GPIO driver (fake chip)
+in the step process's loop (sleep until ``SPIN_NS`` before the next wake-up,
+or after a wait longer than 1 ms until a tenth of it before, at most 1 ms;
+after a sleep, ``warm``: a poll with nothing due yet and the next wake-up's
+lines written again as they are, and again ``SPIN_NS`` before the wake-up
+after a longer spin; spin to the wake-up, poll), once at a constant rate and
+once ramped (``accel = ACCEL`` on every motor); rounds come in pairs, one of
+each kind, the order swapped from one pair to the next, so both see the same
+machine, and each pair's ratio is one sample: the median and spread of
+those, not one noisy round, are the comparison. Lateness is
+``time.monotonic_ns()`` at the fake chip's first write of the driver call
+that makes a step (one write for all the motors due at one wake-up where the
+driver batches them) minus the step's due time.
 
 Then the same in normal scheduling (``--normal-only``; no SCHED_FIFO, as for
 a user without root or CAP_SYS_NICE): the kernel's default timer slack for
@@ -64,6 +64,10 @@ try:
     from halfstep.realtime.child import sleep_ns as child_sleep_ns
 except ImportError:  # an older tree: its loop slept until the spin
     child_sleep_ns = None  # type: ignore[assignment]
+try:
+    from halfstep.realtime.child import spin_before_ns
+except ImportError:  # an older tree: it spun ``spin_us`` before each wake-up
+    spin_before_ns = None  # type: ignore[assignment]
 
 STEPS = 60_000
 BUDGET_NS = 1e9 / 6_000  # six motors at 1 ms per half-step
@@ -193,6 +197,14 @@ def _step_timer(driver: Any) -> StepTimer:
     return StepTimer(driver)
 
 
+def _spin_before_ns(now_ns: int, wake_ns: int, spin_ns: int) -> int:
+    """How long before ``wake_ns`` the step process stops sleeping (an
+    older tree's loop: ``spin_ns`` before it)."""
+    if spin_before_ns is None:
+        return spin_ns
+    return spin_before_ns(now_ns, wake_ns, spin_ns)
+
+
 def _sleep_ns(now_ns: int, wake_ns: int, spin_ns: int) -> int:
     """How long the step process sleeps before ``wake_ns`` (an older tree's
     loop: until ``spin_ns`` before it)."""
@@ -221,31 +233,47 @@ def apart_lateness(late: list[tuple[int, int]]) -> list[int]:
 Round = list[tuple[int, int]]  # each step's due instant and lateness (ns)
 
 
-def _lateness_round(ramped: bool, steps: int) -> Round:
+def _lateness_round(
+    ramped: bool, steps: int, long_spin: bool = True, spun: list[tuple[int, int]] | None = None
+) -> Round:
     """One round, in the step process's loop (``realtime/child.py``): poll,
-    sleep as long as it would (a long sleep ends early, and the loop goes
-    round once more), spin the rest to the wake-up."""
+    sleep as long as it would (after a long wait, until a tenth of it
+    before the wake-up; ``long_spin=False``: ``SPIN_NS`` before every
+    wake-up), warm, spin the rest to the wake-up. ``spun`` is given the
+    round's time spinning and its whole time (ns)."""
     driver = _Late()
     timer = _step_timer(driver)
     timer.open()
     clock = time.monotonic_ns
-    t0 = clock() + 20_000_000
+    began = clock()
+    t0 = began + 20_000_000
     timer.execute([RunStarted(r) for r in _runs(t0, ramped, steps)], clock())
     warm = getattr(timer, "warm", timer.poll)  # an older tree's: a poll
+    spinning = 0
     while True:
         timer.poll(clock())
         wake = timer.next_wake_ns()
         if wake is None:
             break
-        pause = _sleep_ns(clock(), wake, SPIN_NS)
+        now = clock()
+        spin = _spin_before_ns(now, wake, SPIN_NS) if long_spin else SPIN_NS
+        pause = _sleep_ns(now, wake, spin)
         if pause > 0:
             time.sleep(pause / 1e9)
-        if wake - clock() <= SPIN_NS:
+        spin_from = clock()
+        if wake - spin_from <= spin:
             if pause > 0:
                 warm(clock())  # nothing due yet: warms the path, as the step process does
+                if spin > SPIN_NS:  # a long spin: warmed again as its last SPIN_NS begin
+                    while clock() < wake - SPIN_NS:
+                        pass
+                    warm(clock())
             while clock() < wake:
                 pass
+            spinning += clock() - spin_from
     timer.close()
+    if spun is not None:
+        spun.append((spinning, clock() - began))
     return driver.lateness()
 
 
@@ -324,6 +352,51 @@ def normal(rounds: int = NORMAL_ROUNDS) -> None:
             print(ratio_row(f"{kind}: p{p * 100:.0f}, no slack / default", ratio))
 
 
+LONG_SPIN_ROUNDS = 15
+
+
+def long_spin(rounds: int = LONG_SPIN_ROUNDS) -> None:
+    """What the long spin after a long wait (``child.spin_before_ns``)
+    buys, and costs: ``rounds`` pairs, the loop with it and without it
+    (``SPIN_NS`` before every wake-up) in swapped order, each a constant
+    and a ramped round; the ramped/constant p99 ratio of each loop, and the
+    share of the time it spins."""
+    if spin_before_ns is None:
+        print("  (this tree has no long spin)")
+        return
+    heading("StepTimer + GPIO driver (fake chip): step lateness with and without the long spin")
+    mode = setup_scheduling(TimingSettings())
+    late: dict[tuple[bool, bool], list[list[int]]] = {}
+    spun: dict[bool, list[tuple[int, int]]] = {True: [], False: []}
+    gc.collect()
+    gc.freeze()
+    try:
+        for pair in range(rounds):
+            for with_long in (True, False) if pair % 2 == 0 else (False, True):
+                for ramped in (False, True) if pair % 4 < 2 else (True, False):
+                    rnd = _lateness_round(ramped, LATE_STEPS, with_long, spun[with_long])
+                    late.setdefault((with_long, ramped), []).append([x for _, x in rnd])
+    finally:
+        gc.unfreeze()
+        if mode is TimingMode.FIFO:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    print(f"  {rounds} pairs ({mode.value}); load average {_load()} at the end")
+    for with_long in (False, True):
+        name = "long spin" if with_long else "no long spin"
+        constant, ramped = late[(with_long, False)], late[(with_long, True)]
+        pooled = [_percentile([x for r in k for x in r], 0.99) for k in (constant, ramped)]
+        share = sum(s for s, _ in spun[with_long]) / sum(t for _, t in spun[with_long])
+        print(
+            f"  {name:<13} p99 constant {pooled[0] / 1000:5.1f} us,"
+            f" ramped {pooled[1] / 1000:5.1f} us   spinning {share:5.1%} of the time"
+        )
+        ratios = pair_ratios(constant, ramped, 0.99)
+        print(
+            f"  {'':<13} p99 ramped / constant: pooled {pooled[1] / max(1.0, pooled[0]):.2f}x,"
+            f" by pair {_spread(ratios)}"
+        )
+
+
 def pair_ratios(constant: list[list[int]], ramped: list[list[int]], p: float) -> list[float]:
     """Each pair's ramped percentile ``p`` over its constant one, sorted."""
     return sorted(
@@ -342,6 +415,10 @@ def sign_test(wins: int, n: int) -> float:
     return min(1.0, 2 * sum(math.comb(n, k) for k in range(tail + 1)) / 2**n)
 
 
+def _load() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def _spread(ratios: list[float]) -> str:
     """Median, quartiles and range of sorted ``ratios``."""
     q1, q3 = _percentile(ratios, 0.25), _percentile(ratios, 0.75)
@@ -357,7 +434,7 @@ def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[
     heading(f"StepTimer + GPIO driver (fake chip): step lateness, ramps vs constant ({mode})")
     print(
         f"  {len(constant)} pairs of rounds, each pair's order swapped; load average"
-        f" {' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end"
+        f" {_load()} at the end"
     )
     for label, rounds in (("constant rate", constant), (f"ramped, accel {ACCEL:,}", ramped)):
         pooled = [x for r in rounds for x in r]
@@ -408,6 +485,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--lateness-only", action="store_true", help="skip the cost per step")
     parser.add_argument(
+        "--long-spin-only",
+        action="store_true",
+        help="only the lateness with and without the long spin after a long wait",
+    )
+    parser.add_argument(
         "--normal-only",
         action="store_true",
         help="only the lateness in normal scheduling, the default timer slack against none",
@@ -418,10 +500,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.normal_only:
         normal()
         return
+    if args.long_spin_only:
+        long_spin()
+        return
     if not args.lateness_only:
         _cost()
     _lateness_rows(*lateness(args.rounds))
     if not args.lateness_only:
+        long_spin()
         normal()
 
 

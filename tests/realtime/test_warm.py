@@ -15,7 +15,7 @@ import pytest
 from halfstep.engine.plan import PlanChange, Run, RunDone, RunStarted
 from halfstep.protocol.model import Motor
 from halfstep.realtime import child as child_module
-from halfstep.realtime.child import Child, Job, Outbox
+from halfstep.realtime.child import LONG_SPIN_NS, Child, Job, Outbox
 from halfstep.realtime.host import Done, Fault, RobotHost
 from halfstep.realtime.process import DEFAULT_TIMING
 from halfstep.realtime.scheduling import TimingMode
@@ -140,21 +140,19 @@ class VirtualSelect:
         return [], [], []
 
 
-def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """Three steps 20 ms apart, the child's loop on a virtual clock: before
-    each, it sleeps to 0.3 ms before the step, looks again (a poll), sleeps
-    to the spin, then warms the robot as the spin begins, 60 us before the
-    step; the step is made by the poll after the spin."""
+def run_child_on_a_virtual_clock(
+    monkeypatch: pytest.MonkeyPatch, runs: Sequence[Run], end_ns: int
+) -> NotedTimer:
+    """The child's loop on a virtual clock (``VirtualSelect``), on a
+    ``NotedTimer`` given ``runs``, until ``end_ns``."""
     clock = [0]
     ours, theirs = socket.socketpair()
-    fake = VirtualSelect(clock, 100 * MS, theirs.fileno(), ours)
+    fake = VirtualSelect(clock, end_ns, theirs.fileno(), ours)
     monkeypatch.setattr(child_module, "select", fake)
     timer = NotedTimer(SimRobot(lambda: clock[0], record=True), clock_ns=lambda: clock[0])
     timer.open()
     host = RobotHost(timer)
-    host.execute([RunStarted(Run(1, Motor.BASE, 1, 20 * MS, 20 * MS, 3))], 0)
+    host.execute([RunStarted(run) for run in runs], 0)
     child = Child(
         theirs,
         Outbox(theirs),
@@ -167,10 +165,53 @@ def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step(
     finally:
         gc.unfreeze()
         theirs.close()
+    return timer
+
+
+def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Steps 0.8 ms apart, the child's loop on a virtual clock: before
+    each, it sleeps until the spin, then warms the robot as the spin
+    begins, 60 us before the step; the step is made by the poll after the
+    spin."""
+    timer = run_child_on_a_virtual_clock(
+        monkeypatch, [Run(1, Motor.BASE, 1, MS, 800_000, 3)], 5 * MS
+    )
+    dues = [MS + k * 800_000 for k in range(3)]
     # Made by the poll after the spin, past the one look at the sockets
     # that follows it (1 us here).
-    assert [(s.due_ns, s.at_ns) for s in timer.sim.steps] == [
-        (k * 20 * MS, k * 20 * MS + 1_000) for k in (1, 2, 3)
-    ]
+    assert [(s.due_ns, s.at_ns) for s in timer.sim.steps] == [(due, due + 1_000) for due in dues]
     warms = [(at, made) for kind, made, at in timer.calls if kind == "warm"]
-    assert warms == [(k * 20 * MS - 60_000, k - 1) for k in (1, 2, 3)]
+    assert warms == [(due - 60_000, k) for k, due in enumerate(dues)]
+
+
+def test_after_a_long_wait_the_step_process_spins_longer_and_warms_twice(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Steps 20 ms and 5 ms apart: the loop sleeps until a tenth of the
+    wait before each step (at most LONG_SPIN_NS: 1 ms before the first, at
+    20 ms; 0.5 ms before the next two, 5 ms after each), warms the robot
+    there and again 60 us before the step, which the poll after the spin
+    makes; nothing is early."""
+    timer = run_child_on_a_virtual_clock(
+        monkeypatch, [Run(1, Motor.BASE, 1, 20 * MS, 5 * MS, 3)], 40 * MS
+    )
+    dues = [20 * MS, 25 * MS, 30 * MS]
+    # The virtual spin moves on by 1 us a look at the sockets, from an
+    # instant that is not on a microsecond after the first step: it may
+    # pass the wake-up by up to 1 us, then looks once more.
+    made = [(s.due_ns, s.at_ns - s.due_ns) for s in timer.sim.steps]
+    assert [due for due, _ in made] == dues
+    assert all(1_000 <= late < 2_000 for _, late in made), made
+    warms = [(at, made) for kind, made, at in timer.calls if kind == "warm"]
+    # The wait to each later step counts from the poll after the one before
+    # it; the spin is a tenth of that, rounded down.
+    before = [0, *(at for _, at in [(d, d + late) for d, late in made][:2])]
+    spins = [min(LONG_SPIN_NS, (due - t) // 10) for due, t in zip(dues, before, strict=True)]
+    assert spins[0] == LONG_SPIN_NS and all(490_000 < spin < 500_000 for spin in spins[1:])
+    assert [made for _, made in warms] == [0, 0, 1, 1, 2, 2]
+    for k, (due, spin) in enumerate(zip(dues, spins, strict=True)):
+        (at_start, _), (at_last, _) = warms[2 * k], warms[2 * k + 1]
+        assert at_start == due - spin
+        assert due - 60_000 <= at_last < due - 59_000

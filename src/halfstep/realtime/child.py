@@ -3,9 +3,10 @@
 ``child_main`` is what ``StepProcess`` (``realtime/process.py``, the server's
 side, which says why and how) spawns: it builds the robot, says ``hello``,
 then runs ``Child``, one thread that is the only owner of the robot and the
-clock: ``select`` until a little before the robot's next wake-up (``sleep_ns``:
-a long sleep ends early, for one more round), spin to it, poll the robot,
-``read`` what came, write what it can (``Outbox``, which never blocks).
+clock: ``select`` until a little before the robot's next wake-up
+(``spin_before_ns``: longer before one after a long wait), spin to it, poll
+the robot, ``read`` what came, write what it can (``Outbox``, which never
+blocks).
 """
 
 from __future__ import annotations
@@ -44,33 +45,56 @@ RECV_BYTES = 256 * 1024
 # (what it needs has gone cold: about 11 to 17 us after 2 ms, 8 us after
 # 0.5 ms, 4.5 us with no sleep; docs/performance.md 4.1). So the loop warms
 # the robot as its spin begins (``RobotHost.warm``: a poll with nothing due
-# yet, and gpio's lines written again as they are); and after a sleep
-# longer than WARM_AFTER_NS (only ramps sleep that long, before wake-ups of
-# several motors' steps) it also wakes WARM_NS
-# before the wake-up and goes round once more, then sleeps the short rest
-# and spins as usual. Never early: a poll makes only the steps due.
-WARM_AFTER_NS = 1_000_000
-WARM_NS = 300_000
+# yet, and gpio's lines written again as they are). And a wait longer than
+# LONG_WAIT_NS (a ramp's slow steps, a slow jog) ends in a longer spin: a
+# tenth of the wait (LONG_SPIN_SHARE), at most LONG_SPIN_NS, with the robot
+# warmed at its start and again ``spin_us`` before the wake-up. After a
+# long sleep a machine is slow to come back up to speed (on the bench's
+# virtual machine a step after 3 ms asleep was 12.6 us late at the median,
+# not 3.7), and a spin of a tenth costs at most a tenth of the time asleep.
+# Never early: a poll makes only the steps due.
+LONG_WAIT_NS = 1_000_000
+LONG_SPIN_SHARE = 10
+LONG_SPIN_NS = 1_000_000
 STOP_TIMEOUT_S = 2.0  # the longest a stop waits on the other side
 _PR_SET_PDEATHSIG = 1
 
 RobotFactory = Callable[[Callable[[], int]], Robot]
 
 
+def spin_before_ns(now_ns: int, wake_ns: int | None, spin_ns: int) -> int:
+    """How long before the robot's wake-up ``wake_ns`` the loop stops
+    sleeping and spins: ``spin_ns``, or after a wait of more than
+    ``LONG_WAIT_NS`` to it, a ``LONG_SPIN_SHARE``-th of the wait (at most
+    ``LONG_SPIN_NS``; never less than ``spin_ns``). With no spin
+    (``spin_us = 0``) never any."""
+    if wake_ns is None or spin_ns <= 0:
+        return spin_ns
+    left = wake_ns - now_ns
+    if left - spin_ns <= LONG_WAIT_NS:
+        return spin_ns
+    return max(spin_ns, min(LONG_SPIN_NS, left // LONG_SPIN_SHARE))
+
+
 def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> int:
     """How long the loop sleeps at ``now_ns`` before the robot's wake-up
-    ``wake_ns`` (``None``: none), spinning the last ``spin_ns``; the heartbeat
-    is due every ``beat_ns``. A sleep longer than ``WARM_AFTER_NS`` ends
-    ``WARM_NS`` before the wake-up instead: the loop goes round once more."""
+    ``wake_ns`` (``None``: none), spinning the last ``spin_ns`` (what
+    ``spin_before_ns`` gave); the heartbeat is due every ``beat_ns``."""
     if wake_ns is None:
         return beat_ns
     left = wake_ns - now_ns
     if left > beat_ns:
         return beat_ns
-    ahead = left - spin_ns
-    if ahead > WARM_AFTER_NS and spin_ns < WARM_NS:
-        return left - WARM_NS
-    return max(0, ahead)
+    return max(0, left - spin_ns)
+
+
+def spin_until(t_ns: int, fds: list[int], clock: Callable[[], int]) -> bool:
+    """Spin until ``t_ns`` on ``clock``, looking at ``fds`` all along:
+    whether it got there (``False``: one of them became ready first)."""
+    while clock() < t_ns:
+        if select.select(fds, [], [], 0)[0]:
+            return False
+    return True
 
 
 class _Terminated(BaseException):
@@ -273,18 +297,21 @@ class Child:
             self._reports.extend(host.poll(now))
             self._say(now, beat_ns)
             wake = host.next_wake_ns()
-            timeout_ns = sleep_ns(clock(), wake, spin_ns, beat_ns)
+            now = clock()
+            spin_here = spin_before_ns(now, wake, spin_ns)
+            timeout_ns = sleep_ns(now, wake, spin_here, beat_ns)
             writers = [fd] if self.out.waiting else []
             ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]
-            if not ready and wake is not None and wake - clock() <= spin_ns:
+            if not ready and wake is not None and wake - clock() <= spin_here:
                 if timeout_ns > 0:
                     # Slept: the path to the write has gone cold. A poll with
                     # nothing due yet warms it, and the robot's own warming
-                    # (StepTimer.warm: the lines written again as they are).
+                    # (StepTimer.warm: the lines written again as they are);
+                    # a long spin warms it again as its last spin_us begin.
                     self._reports.extend(host.warm(clock()))
-                while clock() < wake:
-                    if select.select(fds, [], [], 0)[0]:
-                        break
+                    if spin_here > spin_ns and spin_until(wake - spin_ns, fds, clock):
+                        self._reports.extend(host.warm(clock()))
+                spin_until(wake, fds, clock)
                 ready = select.select(fds, [], [], 0)[0]
             if fd in ready and not self.read():
                 return

@@ -15,8 +15,8 @@ of plan changes; the child sends back reports (runs over, faults), its log
 records, and a heartbeat every ``BEAT_S``.
 
 The child's loop, single-threaded: ``select`` on its socket until
-``spin_us`` before the robot's next wake-up (a sleep longer than 1 ms ends
-0.3 ms early, for one more round of the loop: ``child.sleep_ns``), spin to it
+``spin_us`` before the robot's next wake-up (after a wait longer than 1 ms,
+a tenth of it before, at most 1 ms: ``child.spin_before_ns``), spin to it
 while checking the socket, poll the robot (a bounded amount of work), read
 every message waiting, write what it can. It never blocks on a write: what the server has
 not read waits in a buffer; log records past ``CHILD_LOG_BACKLOG`` bytes are
