@@ -105,6 +105,8 @@ SPIN_NS = 60_000  # the step process's default spin_us
 # Steps due this far or more from any step due at another instant: no other
 # motor's write or bookkeeping stands between their wake-up and their write.
 APART_NS = 30_000
+# A motion's start: its first wake-ups come to a cold path.
+START_NS = 100_000_000
 ROUNDS = 9  # pairs of rounds: an odd number, for the median
 
 
@@ -367,14 +369,15 @@ def long_spin(rounds: int = LONG_SPIN_ROUNDS) -> None:
     heading("StepTimer + GPIO driver (fake chip): step lateness with and without the long spin")
     mode = setup_scheduling(TimingSettings())
     late: dict[tuple[bool, bool], list[list[int]]] = {}
-    spun: dict[bool, list[tuple[int, int]]] = {True: [], False: []}
+    spun: dict[tuple[bool, bool], list[tuple[int, int]]] = {}
     gc.collect()
     gc.freeze()
     try:
         for pair in range(rounds):
             for with_long in (True, False) if pair % 2 == 0 else (False, True):
                 for ramped in (False, True) if pair % 4 < 2 else (True, False):
-                    rnd = _lateness_round(ramped, LATE_STEPS, with_long, spun[with_long])
+                    kind = (with_long, ramped)
+                    rnd = _lateness_round(ramped, LATE_STEPS, with_long, spun.setdefault(kind, []))
                     late.setdefault((with_long, ramped), []).append([x for _, x in rnd])
     finally:
         gc.unfreeze()
@@ -385,10 +388,14 @@ def long_spin(rounds: int = LONG_SPIN_ROUNDS) -> None:
         name = "long spin" if with_long else "no long spin"
         constant, ramped = late[(with_long, False)], late[(with_long, True)]
         pooled = [_percentile([x for r in k for x in r], 0.99) for k in (constant, ramped)]
-        share = sum(s for s, _ in spun[with_long]) / sum(t for _, t in spun[with_long])
+        share = [
+            sum(s for s, _ in spun[(with_long, r)]) / sum(t for _, t in spun[(with_long, r)])
+            for r in (False, True)
+        ]
         print(
             f"  {name:<13} p99 constant {pooled[0] / 1000:5.1f} us,"
-            f" ramped {pooled[1] / 1000:5.1f} us   spinning {share:5.1%} of the time"
+            f" ramped {pooled[1] / 1000:5.1f} us   spinning {share[0]:5.1%} and"
+            f" {share[1]:5.1%} of the time"
         )
         ratios = pair_ratios(constant, ramped, 0.99)
         print(
@@ -474,6 +481,29 @@ def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[
             "p99 of those, ramped / constant, pooled",
             apart["ramped"] / max(1.0, apart["constant"]),
             "target <= 1x",
+        )
+    )
+    # A motion's first wake-ups are late for either kind (the path is cold
+    # after the round's start); a ramp has many more steps in them. Counted
+    # from each round's first step.
+    started = {}
+    for label, rounds in (("constant", constant_rounds), ("ramped", ramped_rounds)):
+        first, later = [], []
+        for r in rounds:
+            began = min(due for due, _ in r)
+            for due, late in r:
+                (first if due - began < START_NS else later).append(late)
+        started[label] = _percentile(later, 0.99)
+        print(
+            f"  first {START_NS // 1_000_000} ms of each round, {label:<8}"
+            f" {len(first) / max(1, len(first) + len(later)):6.1%} of the steps"
+            f"   p50 {_percentile(first, 0.5) / 1000:5.1f} us"
+            f"   p99 of the rest {started[label] / 1000:5.1f} us"
+        )
+    print(
+        ratio_row(
+            f"p99 past the first {START_NS // 1_000_000} ms, ramped / constant",
+            started["ramped"] / max(1.0, started["constant"]),
         )
     )
 

@@ -33,7 +33,8 @@ class TimingSettings:
     ``realtime`` is ``auto`` (SCHED_FIFO if permitted), ``fifo`` (required) or
     ``off``. ``spin_us`` is how long before a due step the step process
     stops sleeping and spins: small, because a FIFO thread that spins most of
-    a CPU is throttled by the kernel. ``lead_ns`` (``lead_ms`` in the file)
+    a CPU is throttled by the kernel (after a wait longer than 1 ms it spins
+    a tenth of the wait, at most 1 ms: ``realtime/child.py``); 0: never. ``lead_ns`` (``lead_ms`` in the file)
     raises the time commands take effect after they arrive above the robot
     driver's own.
     """
