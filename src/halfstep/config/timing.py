@@ -34,7 +34,8 @@ class TimingSettings:
     ``off``. ``spin_us`` is how long before a due step the step process
     stops sleeping and spins: small, because a FIFO thread that spins most of
     a CPU is throttled by the kernel (after a wait longer than 1 ms it spins
-    a tenth of the wait, at most 1 ms: ``realtime/child.py``); 0: never. ``lead_ns`` (``lead_ms`` in the file)
+    a tenth of the wait, at most 1 ms and never less than ``spin_us``:
+    ``realtime/child.py``); 0: never. ``lead_ns`` (``lead_ms`` in the file)
     raises the time commands take effect after they arrive above the robot
     driver's own.
     """
