@@ -50,8 +50,9 @@ RECV_BYTES = 256 * 1024
 # tenth of the wait (LONG_SPIN_SHARE), at most LONG_SPIN_NS, with the robot
 # warmed at its start and again ``spin_us`` before the wake-up. After a
 # long sleep a machine is slow to come back up to speed (on the bench's
-# virtual machine a step after 3 ms asleep was 12.6 us late at the median,
-# not 3.7), and a spin of a tenth costs at most a tenth of the time asleep.
+# virtual machine a batch of six steps after more than 3 ms asleep was
+# 12.6 us late at the median, after 1 to 3 ms 3.7), and a spin of a tenth
+# costs at most a tenth of the time asleep.
 # Never early: a poll makes only the steps due.
 LONG_WAIT_NS = 1_000_000
 LONG_SPIN_SHARE = 10
@@ -64,10 +65,10 @@ RobotFactory = Callable[[Callable[[], int]], Robot]
 
 def spin_before_ns(now_ns: int, wake_ns: int | None, spin_ns: int) -> int:
     """How long before the robot's wake-up ``wake_ns`` the loop stops
-    sleeping and spins: ``spin_ns``, or after a wait of more than
-    ``LONG_WAIT_NS`` to it, a ``LONG_SPIN_SHARE``-th of the wait (at most
-    ``LONG_SPIN_NS``; never less than ``spin_ns``). With no spin
-    (``spin_us = 0``) never any."""
+    sleeping and spins: ``spin_ns``, or where sleeping until then would be
+    a wait of more than ``LONG_WAIT_NS``, a ``LONG_SPIN_SHARE``-th of the
+    time to the wake-up (at most ``LONG_SPIN_NS``; never less than
+    ``spin_ns``). With no spin (``spin_us = 0``) never any."""
     if wake_ns is None or spin_ns <= 0:
         return spin_ns
     left = wake_ns - now_ns
