@@ -25,7 +25,14 @@ machine, and each pair's ratio is one sample: the median and spread of
 those, not one noisy round, are the comparison. Lateness is
 ``time.monotonic_ns()`` at the fake chip's first write of the driver call
 that makes a step (one write for all the motors due at one wake-up where the
-driver batches them) minus the step's due time.
+driver batches them) minus the step's due time; the steps of each round's
+first ``START_NS`` are also shown apart (a motion's first wake-ups are late
+for either kind).
+
+Then the loop with and without the longer spin after a long wait
+(``--long-spin-only``; without it: ``SPIN_NS`` before every wake-up), in
+pairs of rounds: each loop's ramped and constant p99, and its share of the
+time spinning.
 
 Then the same in normal scheduling (``--normal-only``; no SCHED_FIFO, as for
 a user without root or CAP_SYS_NICE): the kernel's default timer slack for
