@@ -272,7 +272,11 @@ def _lateness_round(
         spin_from = clock()
         if wake - spin_from <= spin:
             if pause > 0:
-                warm(clock())  # nothing due yet: warms the path, as the step process does
+                # Nothing due yet: warms the path, as the step process does
+                # (which goes round first if the warm-up ended a run).
+                if warm(clock()):
+                    spinning += clock() - spin_from
+                    continue
                 if spin > SPIN_NS:  # a long spin: warmed again as its last SPIN_NS begin
                     while clock() < wake - SPIN_NS:
                         pass

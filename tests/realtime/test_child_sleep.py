@@ -35,7 +35,17 @@ def test_a_wait_of_up_to_long_wait_spins_as_usual() -> None:
 def test_no_wake_up_or_a_far_one_sleeps_until_the_heartbeat() -> None:
     assert spin_before_ns(0, None, SPIN) == SPIN
     assert sleep_ns(0, None, SPIN, BEAT) == BEAT
-    assert sleep_ns(0, BEAT + 1, SPIN, BEAT) == BEAT
+    assert sleep_ns(0, BEAT + SPIN + 1, SPIN, BEAT) == BEAT
+
+
+def test_a_spin_that_would_begin_within_a_heartbeat_is_slept_to_not_past() -> None:
+    """A wake-up just past a heartbeat away: a heartbeat's sleep would end
+    inside its spin (a 1 ms one, at 100 ms), so the loop sleeps to the spin."""
+    wake = BEAT + 500 * US
+    spin = spin_before_ns(0, wake, SPIN)
+    assert spin == LONG_SPIN_NS
+    assert sleep_ns(0, wake, spin, BEAT) == wake - LONG_SPIN_NS < BEAT
+    assert sleep_ns(0, BEAT + SPIN, SPIN, BEAT) == BEAT  # the spin begins with the beat's round
 
 
 def test_a_long_wait_spins_a_tenth_of_it_at_most_long_spin() -> None:

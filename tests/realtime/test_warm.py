@@ -141,15 +141,24 @@ class VirtualSelect:
 
 
 def run_child_on_a_virtual_clock(
-    monkeypatch: pytest.MonkeyPatch, runs: Sequence[Run], end_ns: int
+    monkeypatch: pytest.MonkeyPatch,
+    runs: Sequence[Run],
+    end_ns: int,
+    fail_warm: bool = False,
+    waits: list[tuple[int, int]] | None = None,
 ) -> NotedTimer:
     """The child's loop on a virtual clock (``VirtualSelect``), on a
-    ``NotedTimer`` given ``runs``, until ``end_ns``."""
+    ``NotedTimer`` given ``runs``, until ``end_ns``; ``waits`` is given
+    each real wait of its ``select`` (when, how long)."""
     clock = [0]
     ours, theirs = socket.socketpair()
     fake = VirtualSelect(clock, end_ns, theirs.fileno(), ours)
+    if waits is not None:
+        fake.waits = waits
     monkeypatch.setattr(child_module, "select", fake)
-    timer = NotedTimer(SimRobot(lambda: clock[0], record=True), clock_ns=lambda: clock[0])
+    timer = NotedTimer(
+        SimRobot(lambda: clock[0], record=True), fail_warm, clock_ns=lambda: clock[0]
+    )
     timer.open()
     host = RobotHost(timer)
     host.execute([RunStarted(run) for run in runs], 0)
@@ -215,3 +224,31 @@ def test_after_a_long_wait_the_step_process_spins_longer_and_warms_twice(
         (at_start, _), (at_last, _) = warms[2 * k], warms[2 * k + 1]
         assert at_start == due - spin
         assert due - 60_000 <= at_last < due - 59_000
+
+
+def test_the_server_gone_during_a_long_spin_is_seen_at_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The server's side closes 0.5 ms into the 1 ms spin before a step at
+    20 ms: the spin looks at the socket all along, so the child sees it
+    there, warms no more, makes no step and stops."""
+    timer = run_child_on_a_virtual_clock(
+        monkeypatch, [Run(1, Motor.BASE, 1, 20 * MS, 5 * MS, 3)], 19 * MS + MS // 2
+    )
+    assert [(kind, at) for kind, _, at in timer.calls if kind == "warm"] == [("warm", 19 * MS)]
+    assert list(timer.sim.steps) == []
+
+
+def test_a_warm_that_faults_is_said_before_any_spin(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The warm-up at the start of a long spin fails (the robot faults): the
+    loop does not spin on to the step but goes round at once, says the fault
+    and sleeps until the heartbeat; no step is made."""
+    waits: list[tuple[int, int]] = []
+    timer = run_child_on_a_virtual_clock(
+        monkeypatch, [Run(1, Motor.BASE, 1, 20 * MS, 5 * MS, 3)], 50 * MS, True, waits
+    )
+    assert [(kind, at) for kind, _, at in timer.calls if kind == "warm"] == [("warm", 19 * MS)]
+    assert list(timer.sim.steps) == []
+    # The sleep to the spin, then at once (not 1 ms later) the heartbeat's.
+    assert waits[0] == (0, 19 * MS)
+    assert waits[1][0] == 19 * MS and waits[1][1] == int(child_module.BEAT_S * 1e9)

@@ -52,7 +52,7 @@ RECV_BYTES = 256 * 1024
 # long sleep a machine is slow to come back up to speed (on the bench's
 # virtual machine a batch of six steps after more than 3 ms asleep was
 # 12.6 us late at the median, after 1 to 3 ms 3.7), and a spin of a tenth
-# costs at most a tenth of the time asleep.
+# costs at most a tenth of a core.
 # Never early: a poll makes only the steps due.
 LONG_WAIT_NS = 1_000_000
 LONG_SPIN_SHARE = 10
@@ -84,8 +84,8 @@ def sleep_ns(now_ns: int, wake_ns: int | None, spin_ns: int, beat_ns: int) -> in
     if wake_ns is None:
         return beat_ns
     left = wake_ns - now_ns
-    if left > beat_ns:
-        return beat_ns
+    if left - spin_ns > beat_ns:
+        return beat_ns  # the spin begins after the heartbeat's round, never inside it
     return max(0, left - spin_ns)
 
 
@@ -309,7 +309,12 @@ class Child:
                     # nothing due yet warms it, and the robot's own warming
                     # (StepTimer.warm: the lines written again as they are);
                     # a long spin warms it again as its last spin_us begin.
-                    self._reports.extend(host.warm(clock()))
+                    warmed = host.warm(clock())
+                    if warmed:
+                        # A run ended or the robot faulted: said first, and the
+                        # next round spins to what is then the wake-up.
+                        self._reports.extend(warmed)
+                        continue
                     if spin_here > spin_ns and spin_until(wake - spin_ns, fds, clock):
                         self._reports.extend(host.warm(clock()))
                 spin_until(wake, fds, clock)
