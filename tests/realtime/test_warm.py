@@ -20,7 +20,7 @@ from halfstep.realtime.host import Done, Fault, RobotHost
 from halfstep.realtime.process import DEFAULT_TIMING
 from halfstep.realtime.scheduling import TimingMode
 from halfstep.robots import RobotError, SimRobot, StepTimer
-from halfstep.robots.base import Warming
+from halfstep.robots.base import Robot, Warming
 
 MS = 1_000_000
 
@@ -91,6 +91,7 @@ class NotedTimer(StepTimer):
 def test_a_robot_without_warm_is_polled() -> None:
     robot = Polled()
     assert not isinstance(robot, Warming)
+    assert not RobotHost(robot).times_steps
     assert RobotHost(robot).warm(7) == []
     assert robot.polls == [7]
 
@@ -99,6 +100,7 @@ def test_a_step_timer_is_warmed_and_makes_what_is_due() -> None:
     timer = NotedTimer(SimRobot(record=True))
     timer.open()
     host = RobotHost(timer)
+    assert host.times_steps
     host.execute([RunStarted(Run(1, Motor.BASE, 1, MS, MS, 1))], 0)
     assert host.warm(MS) == [Done((RunDone(1, Motor.BASE, 1, 1),))]
     assert timer.calls[0] == ("warm", 0, MS)
@@ -150,17 +152,36 @@ def run_child_on_a_virtual_clock(
     """The child's loop on a virtual clock (``VirtualSelect``), on a
     ``NotedTimer`` given ``runs``, until ``end_ns``; ``waits`` is given
     each real wait of its ``select`` (when, how long)."""
+
+    def timer_on(clock: list[int]) -> NotedTimer:
+        timer = NotedTimer(
+            SimRobot(lambda: clock[0], record=True), fail_warm, clock_ns=lambda: clock[0]
+        )
+        timer.open()
+        return timer
+
+    timer = run_robot_on_a_virtual_clock(monkeypatch, timer_on, runs, end_ns, waits)
+    assert isinstance(timer, NotedTimer)
+    return timer
+
+
+def run_robot_on_a_virtual_clock(
+    monkeypatch: pytest.MonkeyPatch,
+    robot_on: Callable[[list[int]], Robot],
+    runs: Sequence[Run],
+    end_ns: int,
+    waits: list[tuple[int, int]] | None = None,
+) -> Robot:
+    """The child's loop on a virtual clock, on the robot ``robot_on`` makes
+    on it, given ``runs``, until ``end_ns``."""
     clock = [0]
     ours, theirs = socket.socketpair()
     fake = VirtualSelect(clock, end_ns, theirs.fileno(), ours)
     if waits is not None:
         fake.waits = waits
     monkeypatch.setattr(child_module, "select", fake)
-    timer = NotedTimer(
-        SimRobot(lambda: clock[0], record=True), fail_warm, clock_ns=lambda: clock[0]
-    )
-    timer.open()
-    host = RobotHost(timer)
+    robot = robot_on(clock)
+    host = RobotHost(robot)
     host.execute([RunStarted(run) for run in runs], 0)
     child = Child(
         theirs,
@@ -174,7 +195,7 @@ def run_child_on_a_virtual_clock(
     finally:
         gc.unfreeze()
         theirs.close()
-    return timer
+    return robot
 
 
 def test_the_step_process_warms_the_robot_after_each_sleep_before_its_step(
@@ -252,3 +273,40 @@ def test_a_warm_that_faults_is_said_before_any_spin(monkeypatch: pytest.MonkeyPa
     # The sleep to the spin, then at once (not 1 ms later) the heartbeat's.
     assert waits[0] == (0, 19 * MS)
     assert waits[1][0] == 19 * MS and waits[1][1] == int(child_module.BEAT_S * 1e9)
+
+
+class Queued(Polled):
+    """A robot whose wake-ups are not steps (as an MCU's driver, which its
+    board times): no ``warm``; it wakes at each of ``wakes`` and notes each
+    poll on ``clock``."""
+
+    def __init__(self, clock: list[int], wakes: list[int]) -> None:
+        super().__init__()
+        self.clock = clock
+        self.wakes = wakes
+
+    def poll(self, now_ns: int) -> list[RunDone]:
+        super().poll(now_ns)
+        while self.wakes and self.wakes[0] <= now_ns:
+            del self.wakes[0]
+        return []
+
+    def next_wake_ns(self) -> int | None:
+        return self.wakes[0] if self.wakes else None
+
+
+def test_a_robot_that_does_not_time_steps_gets_no_long_spin(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A wake-up 20 ms away on a robot with no ``warm`` (klipper's, the AVR
+    board's): the loop sleeps until 60 us before it, as before any wake-up,
+    not until a tenth of the wait; its one poll at the spin's start is a
+    plain poll."""
+    waits: list[tuple[int, int]] = []
+    robot = run_robot_on_a_virtual_clock(
+        monkeypatch, lambda clock: Queued(clock, [20 * MS]), [], 30 * MS, waits
+    )
+    assert isinstance(robot, Queued) and not isinstance(robot, Warming)
+    assert waits[0] == (0, 20 * MS - 60_000)
+    assert 20 * MS - 60_000 in robot.polls  # the warm-up: a poll
+    assert any(20 * MS <= at < 20 * MS + 2_000 for at in robot.polls)  # the wake-up's

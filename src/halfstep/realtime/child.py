@@ -52,7 +52,9 @@ RECV_BYTES = 256 * 1024
 # long sleep a machine is slow to come back up to speed (on the bench's
 # virtual machine a batch of six steps after more than 3 ms asleep was
 # 12.6 us late at the median, after 1 to 3 ms 3.7), and a spin of a tenth
-# costs at most a tenth of a core.
+# costs at most a tenth of a core. Only for a robot that times its own
+# steps (``RobotHost.times_steps``: sim, gpio); the wake-ups of klipper's
+# and the AVR board's drivers are not steps (their boards time those).
 # Never early: a poll makes only the steps due.
 LONG_WAIT_NS = 1_000_000
 LONG_SPIN_SHARE = 10
@@ -293,13 +295,14 @@ class Child:
         spin_ns = self._spin_ns
         beat_ns = int(BEAT_S * 1e9)
         fds = [fd, *host.robot.fds()]
+        long_spins = host.times_steps  # the others' wake-ups are not steps
         while True:
             now = clock()
             self._reports.extend(host.poll(now))
             self._say(now, beat_ns)
             wake = host.next_wake_ns()
             now = clock()
-            spin_here = spin_before_ns(now, wake, spin_ns)
+            spin_here = spin_before_ns(now, wake, spin_ns) if long_spins else spin_ns
             timeout_ns = sleep_ns(now, wake, spin_here, beat_ns)
             writers = [fd] if self.out.waiting else []
             ready = select.select(fds, writers, [], timeout_ns / 1e9)[0]

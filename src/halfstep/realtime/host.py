@@ -47,6 +47,11 @@ class RobotHost:
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+        # A robot that warms the path of its next write times its steps
+        # itself (``StepTimer``): its wake-ups are steps, which the step
+        # process's longer spin before a far one makes on time. Another's
+        # (an MCU's queue, a serial link's timeouts) are not worth a spin.
+        self.times_steps = isinstance(robot, Warming)
         self._warm = robot.warm if isinstance(robot, Warming) else robot.poll
         self._fault: str | None = None
 
