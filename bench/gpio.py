@@ -43,6 +43,7 @@ step process asks for (``realtime/scheduling.py``), in pairs of rounds.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import inspect
 import logging
@@ -50,7 +51,7 @@ import math
 import os
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from bench import heading, measure, ratio_row, row
@@ -295,25 +296,33 @@ def _percentile(values: Sequence[float], p: float) -> float:
     return float(ordered[min(len(ordered) - 1, int(p * len(ordered)))])
 
 
-def lateness(rounds: int = ROUNDS, steps: int = LATE_STEPS) -> tuple[str, list[Round], list[Round]]:
-    """Step due instants and lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
-    round of each kind, the pair's order swapped each time (constant first,
-    then ramped first: neither kind always follows the other), with
-    SCHED_FIFO where permitted and what start-up made frozen out of the
-    garbage collector, as the step process has them; the mode had."""
-    mode = setup_scheduling(TimingSettings())
+@contextlib.contextmanager
+def _as_the_step_process(fifo: bool = True) -> Iterator[TimingMode]:
+    """SCHED_FIFO where permitted (``fifo``) and what start-up made frozen
+    out of the garbage collector, as the step process has them
+    (realtime/child.py), until the block is over; the mode had."""
+    mode = setup_scheduling(TimingSettings()) if fifo else TimingMode.NORMAL
     gc.collect()
-    gc.freeze()  # as the step process does once started (realtime/child.py)
-    constant: list[Round] = []
-    ramped: list[Round] = []
+    gc.freeze()
     try:
-        for pair in range(rounds):
-            for kind in (False, True) if pair % 2 == 0 else (True, False):
-                (ramped if kind else constant).append(_lateness_round(kind, steps))
+        yield mode
     finally:
         gc.unfreeze()
         if mode is TimingMode.FIFO:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def lateness(rounds: int = ROUNDS, steps: int = LATE_STEPS) -> tuple[str, list[Round], list[Round]]:
+    """Step due instants and lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
+    round of each kind, the pair's order swapped each time (constant first,
+    then ramped first: neither kind always follows the other), as the step
+    process runs (``_as_the_step_process``); the mode had."""
+    constant: list[Round] = []
+    ramped: list[Round] = []
+    with _as_the_step_process() as mode:
+        for pair in range(rounds):
+            for kind in (False, True) if pair % 2 == 0 else (True, False):
+                (ramped if kind else constant).append(_lateness_round(kind, steps))
     return mode.value, constant, ramped
 
 
@@ -333,21 +342,19 @@ def normal(rounds: int = NORMAL_ROUNDS) -> None:
         return
     heading("StepTimer + GPIO driver (fake chip): step lateness in normal scheduling, timer slack")
     late: dict[tuple[int, bool], list[int]] = {}
-    gc.collect()
-    gc.freeze()
-    try:
-        for pair in range(rounds):
-            slacks = (DEFAULT_SLACK_NS, TIMER_SLACK_NS)
-            for slack in slacks if pair % 2 == 0 else slacks[::-1]:
-                if not set_timer_slack_ns(slack):
-                    print("  (the kernel takes no timer slack here)")
-                    return
-                for ramped in (False, True):
-                    rnd = _lateness_round(ramped, LATE_STEPS)
-                    late.setdefault((slack, ramped), []).extend(x for _, x in rnd)
-    finally:
-        gc.unfreeze()
-        set_timer_slack_ns(TIMER_SLACK_NS)
+    with _as_the_step_process(fifo=False):
+        try:
+            for pair in range(rounds):
+                slacks = (DEFAULT_SLACK_NS, TIMER_SLACK_NS)
+                for slack in slacks if pair % 2 == 0 else slacks[::-1]:
+                    if not set_timer_slack_ns(slack):
+                        print("  (the kernel takes no timer slack here)")
+                        return
+                    for ramped in (False, True):
+                        rnd = _lateness_round(ramped, LATE_STEPS)
+                        late.setdefault((slack, ramped), []).extend(x for _, x in rnd)
+        finally:
+            set_timer_slack_ns(TIMER_SLACK_NS)
     for ramped in (False, True):
         kind = f"ramped, accel {ACCEL:,}" if ramped else "constant rate"
         for slack in (DEFAULT_SLACK_NS, TIMER_SLACK_NS):
@@ -378,22 +385,15 @@ def long_spin(rounds: int = LONG_SPIN_ROUNDS) -> None:
         print("  (this tree has no long spin)")
         return
     heading("StepTimer + GPIO driver (fake chip): step lateness with and without the long spin")
-    mode = setup_scheduling(TimingSettings())
     late: dict[tuple[bool, bool], list[list[int]]] = {}
     spun: dict[tuple[bool, bool], list[tuple[int, int]]] = {}
-    gc.collect()
-    gc.freeze()
-    try:
+    with _as_the_step_process() as mode:
         for pair in range(rounds):
             for with_long in (True, False) if pair % 2 == 0 else (False, True):
                 for ramped in (False, True) if pair % 4 < 2 else (True, False):
                     kind = (with_long, ramped)
                     rnd = _lateness_round(ramped, LATE_STEPS, with_long, spun.setdefault(kind, []))
                     late.setdefault((with_long, ramped), []).append([x for _, x in rnd])
-    finally:
-        gc.unfreeze()
-        if mode is TimingMode.FIFO:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     print(f"  {rounds} pairs ({mode.value}); load average {_load()} at the end")
     for with_long in (False, True):
         name = "long spin" if with_long else "no long spin"
