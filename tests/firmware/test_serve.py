@@ -28,6 +28,10 @@ from .sim import Built, SimMcu
 
 SEED = int(os.environ.get("HALFSTEP_AVR_SEED", "24"))
 ROUNDS = 4
+# generous: the default 10 ms is for a board with its own clock; here simavr
+# and the server share a machine that CI loads with the other tests, and a
+# run sent after its first step is a fault ("the host fell behind")
+LEAD = "lead_ms = 100\n"
 STARTUP = re.compile(r"serving on (?P<host>[0-9.]+):(?P<port>\d+)\b.*\(robot: avr;")
 
 
@@ -79,7 +83,7 @@ def _coil_steps(directory: Path) -> list[int]:
 
 def test_serve_drives_the_board_and_counts_what_the_coils_made(board: Path) -> None:
     config = board / "arm.toml"
-    config.write_text(f'robot = "avr"\n[avr]\nserial = "{board / "avr.pty"}"\n')
+    config.write_text(f'robot = "avr"\n[avr]\nserial = "{board / "avr.pty"}"\n{LEAD}')
     serve = served("--port", "0", "--no-http", "--config", str(config), startup=STARTUP)
     with serve as (process, client):
         assert client.ask("C!W!0,R,H,120,1|1,L,H,80,1|5,R,H,50,2") == ["OK"]
@@ -136,7 +140,7 @@ def test_home_on_the_boards_switches(built: Built, tmp_path: Path) -> None:
     with _harness(built, tmp_path, *SWITCHES) as directory:
         config = directory / "arm.toml"
         config.write_text(
-            f'robot = "avr"\n[avr]\nserial = "{directory / "avr.pty"}"\n{HOMING}'
+            f'robot = "avr"\n[avr]\nserial = "{directory / "avr.pty"}"\n{LEAD}{HOMING}'
             "[homing]\nhome_order = [[1], [2], [3]]\n"
         )
         # generous: simavr keeps the wall clock's pace only on an idle machine
