@@ -9,15 +9,21 @@ always hold, no step the robot makes takes a motor outside them, every run
 ends on both sides, and once at rest each counter is the robot's steps.
 
 A plan change later than the lead is a stall: the robot makes steps past a
-cut before it arrives, the counters say so (docs/server.md, "Timing"), and
-a limit may then be crossed by as many; that is not tested here.
+cut before it arrives, and the counters say so (docs/server.md, "Timing").
+The move after the cut was planned from the cut; once the robot reports the
+old run, the correction stops that move at the limit again from where the
+motor really is (``test_a_late_cut_...``). A motor that reached the limit
+before the report crosses it by the steps it made past it, and its counter
+says so.
 """
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from halfstep.protocol.replies import format_reply
 from realtime.rig import LEAD, MS, Rig
 from rigs.arms import limited_arm
 from rigs.lines import chain_line
@@ -75,3 +81,27 @@ def test_no_step_of_the_robot_leaves_the_limits(
         low, high = arm.motors[step.motor].min, arm.motors[step.motor].max
         assert low is None or here[step.motor] >= low, (step, here)
         assert high is None or here[step.motor] <= high, (step, here)
+
+
+@pytest.mark.parametrize("accel", [None, 2000])
+def test_a_late_cut_leaves_the_robot_short_of_the_limit_not_past_it(accel: int | None) -> None:
+    """A replace reaches the robot 30 ms late: the old run (toward max 2000)
+    makes 26 steps past its cut, and the new move, planned from the cut to
+    stop on 2000, would have ended 26 past it. It ends on it or short of it,
+    by at most the steps the stall cost: the robot shifted the new move by
+    its lateness, and a shifted run ends at its cut's instant (docs/server.md
+    3.3). The counters are the robot's steps."""
+    rig = Rig(arm=limited_arm([accel], [(None, 2000)]))
+    assert format_reply(rig.line("C!W!0,R,U,0,1", 0)) == "OK"
+    rig.run_to(S)
+    rig.delay_ns = 30 * MS
+    rig.line("C!W!0,R,U,0,1", S)
+    rig.delay_ns = 0
+    rig.run_to(10 * S)
+    assert 2000 - 30 <= rig.made()[0] <= 2000
+    assert list(rig.counters) == rig.made()
+    assert rig.session.unpaired == 0
+    # The late cut's steps past it, then the shifted run's steps short of its cut.
+    corrected = rig.session.take_corrections()
+    assert [(c.motor.value, c.delta > 0) for c in corrected] == [(0, True), (0, False)]
+    assert any(s.position == 2000 and s.t_ns > S for s in rig.session.take_limit_stops())

@@ -123,6 +123,10 @@ def describe(event: events.Event, arm: ArmSpec) -> str:
         who = _who(event.run.motor, arm)
         how = "cut" if event.cut else "over"
         return f"  {who} run {event.run.run_id} {how}: {_steps(event.run.motor, event.steps)} made"
+    if isinstance(event, events.RunShortened):
+        who = _who(event.run.motor, arm)
+        steps = _steps(event.run.motor, event.run.count or 0)
+        return f"  {who} run {event.run.run_id} cut to {steps} at a soft limit (a correction)"
     assert isinstance(event, events.CountersReset)
     return "counters reset to 0"
 

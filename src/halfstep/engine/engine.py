@@ -39,12 +39,13 @@ from halfstep.engine.events import (
     InstructionStarted,
     InstructionStopped,
     QueueDropped,
+    RunShortened,
     SetEnd,
     SetOver,
     SetStarted,
     StopReason,
 )
-from halfstep.engine.limits import Bounds, LimitStop, bounds, clip
+from halfstep.engine.limits import Bounds, LimitStop, bounds, clip, within
 from halfstep.engine.motion import NO_CARRY, Intervals, plan_instruction
 from halfstep.engine.motions import Motions
 from halfstep.engine.plan import Run
@@ -367,11 +368,42 @@ class Engine:
         cut delivered late, a fault): the counter then counts what the motor
         did (docs/server.md, "Timing"). Its position moves by ``moved`` (by
         default ``delta``: the two differ for steps due before a ``C!!``,
-        which the counter no longer counts). Nothing else changes.
+        which the counter no longer counts). The move under way, planned from
+        where the motor was thought to be, stops at a soft limit it would now
+        cross (engine/limits.py, ``within``; ``Motions.hold``).
         """
         self._base[motor] += delta
         if moved is not None:
             self._offset[motor] += moved - delta
+        limits = self._limits(motor) if self._limited else None
+        if limits is None:
+            return
+        current = self._current
+        active = None if current is None else current.actives.get(motor)
+        now = self._now_ns
+        if self._accel[motor] is not None:
+            if not self._motions.hold(motor, limits, active, current.index if current else 0, now):
+                return
+        else:
+            run = self._runs[motor]
+            if run is None or active is None or active.run is not run:
+                return
+            start = (
+                self._counter(motor) + self._offset[motor] - run.direction * run.steps_until(now)
+            )
+            cut = within(run, active.t0_ns, limits, start)
+            if cut is None:
+                return
+            run, end_ns = cut
+            self._runs[motor] = active.run = run
+            active.end_ns, active.carry_after = end_ns, None
+            rest = start + run.direction * (run.count or 0)
+            self._limit_stops.append(
+                LimitStop(now, motor, rest, "max" if run.direction > 0 else "min")
+            )
+            self._emit(RunShortened(now, run, end_ns))
+        self._due = None
+        self._settle()
 
     def _reset_counters(self) -> None:
         now = self._now_ns

@@ -94,6 +94,18 @@ class RampRunOver:
 
 
 @dataclass(frozen=True, slots=True)
+class RunShortened:
+    """A run under way keeps its first ``run.count`` steps, the last due by
+    ``end_ns``: a driver's correction showed its motor further along than
+    planned, and the rest would cross a soft limit (engine/limits.py,
+    ``within``). Its instruction now ends at ``end_ns``."""
+
+    t_ns: int
+    run: Run
+    end_ns: int
+
+
+@dataclass(frozen=True, slots=True)
 class QueueDropped:
     t_ns: int
     count: int
@@ -111,6 +123,7 @@ Event = (
     | InstructionStopped
     | RampRunStarted
     | RampRunOver
+    | RunShortened
     | QueueDropped
     | CountersReset
 )

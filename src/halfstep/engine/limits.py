@@ -27,7 +27,11 @@ Two guards, one rule for a move's end:
   safety net for what no check foresaw (a driver's correction, ``C!!``
   moving counter 0 under a queued ``I``). A move stopped at the limit ends
   there, as if that were its own end (a ``W`` set of ``U`` moves is then
-  over once each has reached its limit).
+  over once each has reached its limit). A correction that comes while a
+  move is under way (a cut that reached the driver late: the motor made
+  more steps before it than planned) is checked the same way, on the move
+  from where the motor really was (``within``; a ramped motor's motion is
+  planned again to rest on the limit, ``Motions.hold``).
 
 The walk is exact: for ``N`` sets (over at the first end) it stops every
 other move where the engine would. The end of the chain is kept (``Tail``),
@@ -42,12 +46,14 @@ Pure: time is passed in, nothing here reads a clock.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Protocol
 
 from halfstep.engine.motion import Intervals, Planned, plan_instruction
+from halfstep.engine.plan import Run
 from halfstep.engine.ramp import RampRun, State, accel_per_ns2, at_rest, slow_to_rest
 from halfstep.engine.ramping import accel_of, plan_motor, reach
 from halfstep.protocol.arm import ArmSpec, MotorSpec
@@ -108,6 +114,19 @@ def clip(
     if planned.count is not None and planned.count <= room:
         return planned, None
     return Planned(direction, room, t0_ns + room * interval_ns, None), bound
+
+
+def within(run: Run, t0_ns: int, limits: Bounds | None, start: int) -> tuple[Run, int] | None:
+    """``run`` (started at ``t0_ns``, from position ``start``) cut to stop at
+    the limit it would cross, and the instant its last step is due (``None``:
+    it crosses none). ``clip`` again for a run under way, with its start
+    where a driver's correction says it was."""
+    planned = Planned(run.direction, run.count, None, None)
+    planned, bound = clip(planned, limits, start, t0_ns, run.interval_ns)
+    if bound is None:
+        return None
+    assert planned.count is not None and planned.end_ns is not None, "clip gives an end"
+    return dataclasses.replace(run, count=planned.count), planned.end_ns
 
 
 def has_end(instruction: Instruction) -> bool:

@@ -25,7 +25,7 @@ from halfstep.engine.events import Event, InstructionStarted, RampRunOver, RampR
 from halfstep.engine.limits import Bounds, LimitStop
 from halfstep.engine.plan import Run
 from halfstep.engine.ramp import RampRun, State, at_rest, slow_to_rest
-from halfstep.engine.ramping import plan_motor
+from halfstep.engine.ramping import end_position, plan_motor, reach, rest_on
 from halfstep.protocol.arm import ArmSpec
 from halfstep.protocol.model import MOTORS, Instruction, Motor, Rotation
 
@@ -202,6 +202,52 @@ class Motions:
                     self._emit(RampRunStarted(now_ns, run, set_index))
             segments.append(_Segment(ramp, run, ramp.end_ns))
         return tuple(runs)
+
+    def hold(
+        self, motor: Motor, limits: Bounds, active: Active | None, set_index: int, now_ns: int
+    ) -> bool:
+        """A driver's correction moved ``motor``: if its motion, planned from
+        where the engine thought it was, would now step past a limit, plan it
+        again from its state at ``now_ns`` to rest on that limit (``rest_on``:
+        one too fast to rest on it stops beyond it, as near as it can, as a
+        move does as it starts). ``active``, its instruction under way (in set
+        ``set_index``), then ends once the motor rests. Whether it did."""
+        segments = self.segments[motor]
+        if not segments:
+            return False
+        # The base does not count the motion's runs: the position at their start.
+        low, high = reach(
+            tuple(seg.ramp for seg in segments), self._base[motor] + self._offset[motor]
+        )
+        if limits[1] is not None and (high is None or high > limits[1]):
+            direction, bound = 1, limits[1]
+        elif limits[0] is not None and (low is None or low < limits[0]):
+            direction, bound = -1, limits[0]
+        else:
+            return False
+        accel = self.accel[motor]
+        assert accel is not None
+        interval = self._fastest[motor]
+        state = self.take_state(motor, now_ns)
+        position = self._base[motor] + self._offset[motor]
+        ramps = rest_on(
+            state,
+            direction=direction,
+            bound=bound,
+            position=position,
+            interval_ns=interval,
+            accel=accel,
+        )
+        live = active is not None and not active.ended
+        runs = self.add(motor, ramps, interval, set_index if live else None, now_ns)
+        side = "max" if direction > 0 else "min"
+        self._limit_stops.append(LimitStop(now_ns, motor, end_position(ramps, position), side))
+        if active is not None and live:
+            kept = tuple(run.truncated(now_ns) for run in active.ramp_runs)
+            active.ramp_runs = (*kept, *runs)
+            active.end_ns = ramps[-1].end_ns if ramps else now_ns
+            active.carry_after = None
+        return True
 
     def take_state(self, motor: Motor, t_ns: int) -> State:
         """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,

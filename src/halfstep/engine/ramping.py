@@ -187,19 +187,41 @@ def clip_ramped(
     interval_ns: int,
     accel: Fraction,
 ) -> tuple[RampRun, ...] | None:
-    """``runs`` replanned to rest on ``bound`` if they would step past it
-    along ``direction`` (``None``: they do not, keep them).
-
-    ``position`` is the motor's at ``state``. A motor moving the other way
-    slows to rest first; one moving this way too fast to rest on the bound
-    slows to rest at A (it stops beyond it, as near as it can).
-    """
+    """``runs`` replanned to rest on ``bound`` (``rest_on``) if they would
+    step past it along ``direction`` (``None``: they do not, keep them).
+    ``position`` is the motor's at ``state``."""
     if bound is None:
         return None
     low, high = reach(runs, position)
     far = high if direction > 0 else low
     if far is not None and (far - bound) * direction <= 0:
         return None
+    return rest_on(
+        state,
+        direction=direction,
+        bound=bound,
+        position=position,
+        interval_ns=interval_ns,
+        accel=accel,
+    )
+
+
+def rest_on(
+    state: State,
+    *,
+    direction: int,
+    bound: int,
+    position: int,
+    interval_ns: int,
+    accel: Fraction,
+) -> tuple[RampRun, ...]:
+    """A motion from ``state`` (the motor at ``position``) to rest on
+    ``bound``, along ``direction``, at most as fast as ``interval_ns``.
+
+    A motor moving the other way slows to rest first; one moving this way
+    too fast to rest on the bound slows to rest at A (it stops beyond it,
+    as near as it can).
+    """
     before: tuple[RampRun, ...] = ()
     if not state.at_rest and state.direction != direction:
         slow = slow_to_rest(state, accel, interval_ns)
@@ -238,5 +260,6 @@ __all__ = [
     "plan_motor",
     "plan_ramped",
     "reach",
+    "rest_on",
     "shifted",
 ]

@@ -100,6 +100,12 @@ class Relay:
             self._started(event.run)
         elif isinstance(event, events.RampRunOver):
             self._ended(event.run, event.steps, event.t_ns, cut=event.cut)
+        elif isinstance(event, events.RunShortened):
+            # Under way, cut ahead to stop at a limit: it ends by itself then.
+            run = event.run
+            self._changes.append(
+                RunCut(run.run_id, run.motor, run.count or 0, event.end_ns + self.shift_ns)
+            )
 
     def _started(self, run: Run) -> None:
         """``run`` (an instruction's or a ramped motion's) to the driver, on its time line."""
