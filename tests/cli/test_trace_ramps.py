@@ -11,7 +11,7 @@ from fractions import Fraction
 
 from halfstep.cli.trace import describe, describe_motion, speed_text
 from halfstep.engine import ramp
-from halfstep.engine.events import InstructionStarted
+from halfstep.engine.events import InstructionStarted, RunShortened
 from halfstep.engine.plan import Run
 from halfstep.protocol.arm import DEFAULT_ARM
 from halfstep.protocol.model import Motor
@@ -112,3 +112,10 @@ def test_the_engines_slow_down_after_a_stop_all_is_traced_as_a_run_of_its_own() 
         "resting on half-step 250 of the run at 1.500000\n"
     ) in lines
     assert "1.500000 #   motor 0 (base) run 2 over: 250 half-steps made\n" in lines
+
+
+def test_a_run_cut_at_a_limit_by_a_correction_is_named() -> None:
+    run = Run(7, Motor.SHOULDER, 1, 4 * MS, 1 * MS, 5)
+    assert describe(RunShortened(3 * MS, run, 8 * MS), DEFAULT_ARM) == (
+        "  motor 1 (shoulder) run 7 cut to 5 half-steps at a soft limit (a correction)"
+    )
