@@ -19,10 +19,13 @@ or after a wait longer than 1 ms until a tenth of it before, at most 1 ms;
 after a sleep, ``warm``: a poll with nothing due yet and the next wake-up's
 lines written again as they are, and again ``SPIN_NS`` before the wake-up
 after a longer spin; spin to the wake-up, poll), once at a constant rate and
-once ramped (``accel = ACCEL`` on every motor); rounds come in pairs, one of
-each kind, the order swapped from one pair to the next, so both see the same
-machine, and each pair's ratio is one sample: the median and spread of
-those, not one noisy round, are the comparison. Lateness is
+once ramped (``accel = ACCEL`` on every motor), and at a constant rate
+again as the control; rounds come in groups, one of each, the order
+rotated through all six from one group to the next, so all see the same
+machine. The verdict ("no worse") is a rank test at 5 %: ramped's p99
+ranked among its group's three, against every order being as likely; the
+control's ratios, ranks and pooled figure show what the machine alone
+makes of the comparison (a stall of a few ms moves a pooled p99 by itself). Lateness is
 ``time.monotonic_ns()`` at the fake chip's first write of the driver call
 that makes a step (one write for all the motors due at one wake-up where the
 driver batches them) minus the step's due time; the steps of each round's
@@ -46,6 +49,7 @@ import argparse
 import contextlib
 import gc
 import inspect
+import itertools
 import logging
 import math
 import os
@@ -115,7 +119,7 @@ SPIN_NS = 60_000  # the step process's default spin_us
 APART_NS = 30_000
 # A motion's start: its first wake-ups come to a cold path.
 START_NS = 100_000_000
-ROUNDS = 9  # pairs of rounds: an odd number, for the median
+ROUNDS = 12  # groups of rounds: a multiple of six, so each order comes as often
 
 
 class _Late:
@@ -312,18 +316,66 @@ def _as_the_step_process(fifo: bool = True) -> Iterator[TimingMode]:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
-def lateness(rounds: int = ROUNDS, steps: int = LATE_STEPS) -> tuple[str, list[Round], list[Round]]:
-    """Step due instants and lateness (ns) constant and ramped, per round: ``rounds`` pairs, one
-    round of each kind, the pair's order swapped each time (constant first,
-    then ramped first: neither kind always follows the other), as the step
-    process runs (``_as_the_step_process``); the mode had."""
-    constant: list[Round] = []
-    ramped: list[Round] = []
+# Each group's three rounds (constant, ramped, constant again), in each of
+# the six orders in turn: no kind always comes first, last or after another.
+ORDERS = tuple(itertools.permutations(("constant", "ramped", "again")))
+
+
+def lateness(
+    rounds: int = ROUNDS, steps: int = LATE_STEPS
+) -> tuple[str, list[Round], list[Round], list[Round]]:
+    """Step due instants and lateness (ns) per round, constant, ramped and
+    constant again (the control: the same code against itself, which shows
+    what the machine alone makes of a comparison), in ``rounds`` groups of
+    one round of each, the group's order taken from ``ORDERS`` in turn, as
+    the step process runs (``_as_the_step_process``); the mode had."""
+    made: dict[str, list[Round]] = {"constant": [], "ramped": [], "again": []}
     with _as_the_step_process() as mode:
-        for pair in range(rounds):
-            for kind in (False, True) if pair % 2 == 0 else (True, False):
-                (ramped if kind else constant).append(_lateness_round(kind, steps))
-    return mode.value, constant, ramped
+        for group in range(rounds):
+            for kind in ORDERS[group % len(ORDERS)]:
+                made[kind].append(_lateness_round(kind == "ramped", steps))
+    return mode.value, made["constant"], made["ramped"], made["again"]
+
+
+def ranks(groups: Sequence[Sequence[float]], which: int) -> list[float]:
+    """The rank of each group's ``which``-th figure among the group's
+    (1: the lowest; tied figures share their mean rank)."""
+    out = []
+    for figures in groups:
+        x = figures[which]
+        below = sum(y < x for y in figures)
+        equal = sum(y == x for y in figures)  # x itself among them
+        out.append(below + (equal + 1) / 2)
+    return out
+
+
+def rank_test(ranks_: Sequence[float], kinds: int = 3) -> float:
+    """The one-sided p-value that a kind is later than the others, from its
+    rank in each group of ``kinds`` rounds: how likely a rank sum at least
+    this high is if every order of a group is as likely (no kind later
+    than another). Exact: the sum of uniform ranks, by convolution (a tie's
+    half rank rounds down: the test never errs toward "later")."""
+    counts = {0: 1}
+    for _ in ranks_:
+        step: dict[int, int] = {}
+        for total, ways in counts.items():
+            for r in range(1, kinds + 1):
+                step[total + r] = step.get(total + r, 0) + ways
+        counts = step
+    observed = sum(math.floor(r) for r in ranks_)
+    return sum(w for total, w in counts.items() if total >= observed) / kinds ** len(ranks_)
+
+
+def verdict(ranks_: Sequence[float]) -> str:
+    """Whether a kind is later than the other two rounds of its groups: the
+    rank test at 5 %. The ranks within a group, not a pooled figure, because
+    a stall of the machine (a few ms, every motor's steps late) lands in
+    whichever round it hits and moves a pooled p99 by itself (the control,
+    a second constant round, shows by how much)."""
+    p = rank_test(ranks_)
+    mean = sum(ranks_) / max(1, len(ranks_))
+    found = "later" if p < 0.05 else "not later"
+    return f"{found}: mean rank {mean:.2f} of 3 (2: as the others), rank test p = {p:.2f}"
 
 
 DEFAULT_SLACK_NS = 50_000  # the kernel's timer slack for a normal thread
@@ -413,6 +465,11 @@ def long_spin(rounds: int = LONG_SPIN_ROUNDS) -> None:
             f"  {'':<13} p99 ramped / constant: pooled {pooled[1] / max(1.0, pooled[0]):.2f}x,"
             f" by pair {_spread(ratios)}"
         )
+        no_later = sum(x <= 1 for x in ratios)
+        print(
+            f"  {'':<13} ramped no later in {no_later} of {len(ratios)}"
+            f" (sign test, two-sided: p = {sign_test(no_later, len(ratios)):.2f})"
+        )
 
 
 def pair_ratios(constant: list[list[int]], ramped: list[list[int]], p: float) -> list[float]:
@@ -446,15 +503,23 @@ def _spread(ratios: list[float]) -> str:
     )
 
 
-def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[Round]) -> None:
+def _lateness_rows(
+    mode: str, constant_rounds: list[Round], ramped_rounds: list[Round], again_rounds: list[Round]
+) -> None:
     constant = [[late for _, late in r] for r in constant_rounds]
     ramped = [[late for _, late in r] for r in ramped_rounds]
+    again = [[late for _, late in r] for r in again_rounds]
     heading(f"StepTimer + GPIO driver (fake chip): step lateness, ramps vs constant ({mode})")
     print(
-        f"  {len(constant)} pairs of rounds, each pair's order swapped; load average"
-        f" {_load()} at the end"
+        f"  {len(constant)} groups of three rounds (constant, ramped, constant again),"
+        f" in turn in each order; load average {_load()} at the end"
     )
-    for label, rounds in (("constant rate", constant), (f"ramped, accel {ACCEL:,}", ramped)):
+    kinds = (
+        ("constant rate", constant),
+        (f"ramped, accel {ACCEL:,}", ramped),
+        ("constant again", again),
+    )
+    for label, rounds in kinds:
         pooled = [x for r in rounds for x in r]
         p50, p99 = _percentile(pooled, 0.5), _percentile(pooled, 0.99)
         each = ", ".join(f"{_percentile(r, 0.99) / 1000:.0f}" for r in rounds)
@@ -464,18 +529,27 @@ def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[
         )
         print(f"  {'':<22} p99 of each round (us): {each}")
     for p in (0.99, 0.9):
-        ratios = pair_ratios(constant, ramped, p)
-        label = f"p{p * 100:.0f} lateness, ramped / constant, by pair"
-        print(f"  {label:<44} {_spread(ratios)}")
-        no_later = sum(x <= 1 for x in ratios)
-        print(
-            f"  {'':<44} ramped no later in {no_later} of {len(ratios)}"
-            f" (sign test, two-sided: p = {sign_test(no_later, len(ratios)):.2f})"
-        )
-    pooled_c = [x for r in constant for x in r]
-    pooled_r = [x for r in ramped for x in r]
-    ratio = _percentile(pooled_r, 0.99) / max(1.0, _percentile(pooled_c, 0.99))
-    print(ratio_row("p99 lateness, all rounds pooled", ratio, "target <= 1x"))
+        groups = [
+            [_percentile(r, p) for r in group]
+            for group in zip(constant, ramped, again, strict=True)
+        ]
+        for which, (name, rounds) in ((1, ("ramped", ramped)), (2, ("again", again))):
+            ratios = pair_ratios(constant, rounds, p)
+            print(f"  {f'p{p * 100:.0f}, {name} / constant, by group':<44} {_spread(ratios)}")
+            print(
+                f"  {f'p{p * 100:.0f}, {name} among its group':<44} {verdict(ranks(groups, which))}"
+            )
+    pooled_c = _percentile([x for r in constant for x in r], 0.99)
+    for name, rounds in (("ramped", ramped), ("again", again)):
+        pooled = _percentile([x for r in rounds for x in r], 0.99)
+        print(ratio_row(f"p99, {name} / constant, all rounds pooled", pooled / max(1.0, pooled_c)))
+    groups = [
+        [_percentile(r, 0.99) for r in group] for group in zip(constant, ramped, again, strict=True)
+    ]
+    print(
+        f"  {'p99 with ramps no worse than without':<44}"
+        f" {verdict(ranks(groups, 1))}   (target: not later)"
+    )
     # The same, for the steps no other instant is near: what a ramped step
     # costs, apart from how the motion's steps fall beside other motors'.
     apart = {}
@@ -491,7 +565,6 @@ def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[
         ratio_row(
             "p99 of those, ramped / constant, pooled",
             apart["ramped"] / max(1.0, apart["constant"]),
-            "target <= 1x",
         )
     )
     # A motion's first wake-ups are late for either kind (the path is cold
@@ -522,7 +595,7 @@ def _lateness_rows(mode: str, constant_rounds: list[Round], ramped_rounds: list[
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.gpio", description=__doc__)
     parser.add_argument(
-        "--rounds", type=int, default=ROUNDS, help="lateness rounds of each kind (pairs)"
+        "--rounds", type=int, default=ROUNDS, help="lateness rounds of each kind (groups of three)"
     )
     parser.add_argument("--lateness-only", action="store_true", help="skip the cost per step")
     parser.add_argument(
