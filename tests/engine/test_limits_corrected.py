@@ -164,3 +164,22 @@ def test_a_ramped_motion_too_fast_to_rest_on_the_limit_slows_to_rest_as_near_as_
     assert position(session, 5 * S) == 1100
     (stop,) = session.take_limit_stops()
     assert (stop.t_ns, stop.position, stop.bound) == (600 * MS, 1100, "max")
+
+
+def test_a_ramped_move_away_from_the_limit_after_a_reversal_is_kept() -> None:
+    """Replaced at 0.6 s (at 350, at full speed) by ``L,H,400``: the motor
+    slows to rest 250 further right, then goes back 400. The driver made 500
+    more of the first: from 850 it slows to 1100, past the max (it cannot
+    help it, as when the move started), then goes back to 700. The move is
+    the way away from the limit: a correction keeps it, it is not cut to a
+    rest at 1100."""
+    session, _ = session_for(2000, 1000)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    session.line("C!W!1,L,H,400,1", 600 * MS)
+    session.take_changes()
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 850)])
+    assert cuts(session.take_changes()) == []
+    assert session.take_limit_stops() == []
+    assert position(session, 5 * S) == 700

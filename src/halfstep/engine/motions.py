@@ -219,11 +219,16 @@ class Motions:
         low, high = reach(
             tuple(seg.ramp for seg in segments), self._base[motor] + self._offset[motor]
         )
-        if limits[1] is not None and (high is None or high > limits[1]):
-            direction, bound = 1, limits[1]
-        elif limits[0] is not None and (low is None or low < limits[0]):
-            direction, bound = -1, limits[0]
-        else:
+        # The limit of the way the motion ends going, as when it started
+        # (ramping.plan_motor): a slow-down the other way before it (a
+        # reversal) is what the motor cannot help, not a move to stop.
+        direction = next(
+            (seg.ramp.direction for seg in reversed(segments) if seg.ramp.count != 0),
+            segments[-1].ramp.direction,
+        )
+        bound = limits[1] if direction > 0 else limits[0]
+        far = high if direction > 0 else low
+        if bound is None or (far is not None and (far - bound) * direction <= 0):
             return False
         accel = self.accel[motor]
         assert accel is not None
