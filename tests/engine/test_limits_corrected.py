@@ -183,3 +183,24 @@ def test_a_ramped_move_away_from_the_limit_after_a_reversal_is_kept() -> None:
     assert cuts(session.take_changes()) == []
     assert session.take_limit_stops() == []
     assert position(session, 5 * S) == 700
+
+
+def test_a_slow_down_that_cannot_stop_nearer_goes_on_as_planned() -> None:
+    """A cancel at 0.6 s (at 350, at full speed) leaves motor 1 slowing to
+    rest 250 further right. The driver made 500 more of the first run: from
+    850 the slow-down ends on 1100, past the max, and no plan stops it
+    nearer. It goes on as it is: no run is cut and started again, and no
+    limit stop is logged for a plan that did not change."""
+    arm = limited_arm([None, 2000], [(None, None), (None, 1000)])
+    session = Session(arm)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    session.line("C!W!0,R,H,2,1", 600 * MS)
+    session.take_changes()
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 850)])
+    assert session.take_changes() == []
+    assert session.take_limit_stops() == []
+    for t_ms in range(610, 1300, 10):  # in turns: one jump would be a stall
+        session.advance(t_ms * MS)
+    assert position(session, 1300 * MS) == 1100

@@ -233,16 +233,19 @@ class Motions:
         accel = self.accel[motor]
         assert accel is not None
         interval = self._fastest[motor]
-        state = self.take_state(motor, now_ns)
-        position = self._base[motor] + self._offset[motor]
+        position = self.counter(motor, now_ns) + self._offset[motor]
         ramps = rest_on(
-            state,
+            self._state_at(motor, now_ns),
             direction=direction,
             bound=bound,
             position=position,
             interval_ns=interval,
             accel=accel,
         )
+        if far is not None and (end_position(ramps, position) - far) * direction >= 0:
+            # Too fast to stop any nearer (a slow-down already): it goes on as planned.
+            return False
+        self.take_state(motor, now_ns)
         live = active is not None and not active.ended
         runs = self.add(motor, ramps, interval, set_index if live else None, now_ns)
         side = "max" if direction > 0 else "min"
@@ -253,6 +256,14 @@ class Motions:
             active.end_ns = ramps[-1].end_ns if ramps else now_ns
             active.carry_after = None
         return True
+
+    def _state_at(self, motor: Motor, t_ns: int) -> State:
+        """The exact state ``motor``'s motion is in at ``t_ns`` (as ``take_state``, no cut)."""
+        state = at_rest(t_ns)
+        for seg in self.segments[motor]:
+            if seg.ramp.t0 <= t_ns:
+                state = seg.ramp.cut(t_ns)[1]
+        return state
 
     def take_state(self, motor: Motor, t_ns: int) -> State:
         """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
