@@ -207,10 +207,13 @@ class Motions:
         self, motor: Motor, limits: Bounds, active: Active | None, set_index: int, now_ns: int
     ) -> bool:
         """A driver's correction moved ``motor``: if its motion, planned from
-        where the engine thought it was, would now step past a limit, plan it
-        again from its state at ``now_ns`` to rest on that limit (``rest_on``:
-        one too fast to rest on it stops beyond it, as near as it can, as a
-        move does as it starts). ``active``, its instruction under way (in set
+        where the engine thought it was, would now step past the limit of the
+        way it ends going (a slow-down the other way before it, a reversal,
+        is not checked, as when it started), plan it again from its state at
+        ``now_ns`` to rest on that limit (``rest_on``: one too fast to rest on
+        it stops beyond it, as near as it can, as a move does as it starts;
+        one that would stop no nearer than planned, a slow-down already, goes
+        on as it is). ``active``, its instruction under way (in set
         ``set_index``), then ends once the motor rests. Whether it did."""
         segments = self.segments[motor]
         if not segments:
