@@ -204,3 +204,25 @@ def test_a_slow_down_that_cannot_stop_nearer_goes_on_as_planned() -> None:
     for t_ms in range(610, 1300, 10):  # in turns: one jump would be a stall
         session.advance(t_ms * MS)
     assert position(session, 1300 * MS) == 1100
+
+
+def test_a_run_the_driver_reported_before_the_engine_cut_it_is_counted_once() -> None:
+    """The driver made all 1000 steps of a run and said so before the engine
+    cut it (a stall that grew the shift: runs sent before it are ahead of the
+    engine); the engine then cuts it at 0.3 s, where it had counted 90. The
+    correction (910 more) comes while the engine is cutting the motion, from
+    its own event: the run is cut once, its steps counted once, and the
+    motor, at 1000 at 600 half-steps a second, slows to rest on 1090."""
+    session, _ = session_for(2000, 1000)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    assert first.count == 1000
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 1000)])
+    session.line("C!W!1,R,U,0,1", 300 * MS)
+    assert [c.run_id for c in cuts(session.take_changes())] == [first.run_id]
+    assert counter(session, 300 * MS) == 1000
+    for t_ms in range(310, 1000, 10):
+        session.advance(t_ms * MS)
+    assert position(session, S) == 1090
+    assert [s.position for s in session.take_limit_stops()] == [1090]

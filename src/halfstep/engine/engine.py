@@ -91,6 +91,11 @@ class Engine:
         self._homing: set[Motor] = set()  # being homed on a switch: no limit holds
         self._limited = any(arm[m].has_limits for m in MOTORS)  # else: no clip at all
         self._limit_stops: list[LimitStop] = []
+        # Listeners called and not yet returned: a correction made from one
+        # (the relay pairs a run the engine just ended with the driver's
+        # report) waits for the engine to be through (``_deferred``).
+        self._emitting = 0
+        self._deferred: list[Motor] = []
         self._carry = [NO_CARRY] * len(MOTORS)
         self._runs: list[Run | None] = [None] * len(MOTORS)
         self._current: CurrentSet | None = None
@@ -115,7 +120,7 @@ class Engine:
             limit_stops=self._limit_stops,
             next_run_id=self._next_run_id,
             cut=self._forget_due,
-            emit=listener,
+            emit=None if listener is None else self._emit,
         )
         self._ramped = self._motions.ramped
 
@@ -274,12 +279,14 @@ class Engine:
                 break
             self._now_ns = max(due, self._now_ns)
             budget = self._settle(budget)
+            self._check_deferred()
             if budget == 0:
                 next_due = self.next_deadline()
                 if next_due is not None and next_due <= now_ns:
                     return False
         self._now_ns = now_ns
         self._queue.release()
+        self._check_deferred()
         return True
 
     def apply(self, command: Command, now_ns: int) -> Reply:
@@ -296,8 +303,11 @@ class Engine:
         """Apply ``command`` at the instant reached (``now_ns``), with no advance:
         for a caller that has just advanced (``apply`` is both)."""
         if isinstance(command, SpecialAction):
-            return self._special(command.kind)
-        return self._modify(command)
+            reply = self._special(command.kind)
+        else:
+            reply = self._modify(command)
+        self._check_deferred()
+        return reply
 
     # -- commands ---------------------------------------------------------
 
@@ -375,7 +385,22 @@ class Engine:
         self._base[motor] += delta
         if moved is not None:
             self._offset[motor] += moved - delta
-        limits = self._limits(motor) if self._limited else None
+        if not self._limited:
+            return
+        self._deferred.append(motor)
+        if not self._emitting:
+            self._check_deferred()
+
+    def _check_deferred(self) -> None:
+        """The limit check of each correction made since the engine was last
+        through: never from inside a listener, while a motion or a set is
+        half changed (a cut's runs half counted, a set half started)."""
+        while self._deferred and not self._emitting:
+            self._check_corrected(self._deferred.pop(0))
+
+    def _check_corrected(self, motor: Motor) -> None:
+        """``motor`` was corrected: its move under way stops at a limit it would now cross."""
+        limits = self._limits(motor)
         if limits is None:
             return
         current = self._current
@@ -592,4 +617,8 @@ class Engine:
 
     def _emit(self, event: Event) -> None:
         if self._listener is not None:
-            self._listener(event)
+            self._emitting += 1
+            try:
+                self._listener(event)
+            finally:
+                self._emitting -= 1
