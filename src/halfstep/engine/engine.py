@@ -380,7 +380,10 @@ class Engine:
         default ``delta``: the two differ for steps due before a ``C!!``,
         which the counter no longer counts). The move under way, planned from
         where the motor was thought to be, stops at a soft limit it would now
-        cross (engine/limits.py, ``within``; ``Motions.hold``).
+        cross (engine/limits.py, ``within``; ``Motions.hold``): at once, or,
+        for a correction made from one of the engine's own events (a run it
+        just cut, which the driver had reported first), once the engine is
+        through with what it was doing.
         """
         self._base[motor] += delta
         if moved is not None:
