@@ -164,3 +164,65 @@ def test_a_ramped_motion_too_fast_to_rest_on_the_limit_slows_to_rest_as_near_as_
     assert position(session, 5 * S) == 1100
     (stop,) = session.take_limit_stops()
     assert (stop.t_ns, stop.position, stop.bound) == (600 * MS, 1100, "max")
+
+
+def test_a_ramped_move_away_from_the_limit_after_a_reversal_is_kept() -> None:
+    """Replaced at 0.6 s (at 350, at full speed) by ``L,H,400``: the motor
+    slows to rest 250 further right, then goes back 400. The driver made 500
+    more of the first: from 850 it slows to 1100, past the max (it cannot
+    help it, as when the move started), then goes back to 700. The move is
+    the way away from the limit: a correction keeps it, it is not cut to a
+    rest at 1100."""
+    session, _ = session_for(2000, 1000)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    session.line("C!W!1,L,H,400,1", 600 * MS)
+    session.take_changes()
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 850)])
+    assert cuts(session.take_changes()) == []
+    assert session.take_limit_stops() == []
+    assert position(session, 5 * S) == 700
+
+
+def test_a_slow_down_that_cannot_stop_nearer_goes_on_as_planned() -> None:
+    """A cancel at 0.6 s (at 350, at full speed) leaves motor 1 slowing to
+    rest 250 further right. The driver made 500 more of the first run: from
+    850 the slow-down ends on 1100, past the max, and no plan stops it
+    nearer. It goes on as it is: no run is cut and started again, and no
+    limit stop is logged for a plan that did not change."""
+    arm = limited_arm([None, 2000], [(None, None), (None, 1000)])
+    session = Session(arm)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    session.line("C!W!0,R,H,2,1", 600 * MS)
+    session.take_changes()
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 850)])
+    assert session.take_changes() == []
+    assert session.take_limit_stops() == []
+    for t_ms in range(610, 1300, 10):  # in turns: one jump would be a stall
+        session.advance(t_ms * MS)
+    assert position(session, 1300 * MS) == 1100
+
+
+def test_a_run_the_driver_reported_before_the_engine_cut_it_is_counted_once() -> None:
+    """The driver made all 1000 steps of a run and said so before the engine
+    cut it (a stall that grew the shift: runs sent before it are ahead of the
+    engine); the engine then cuts it at 0.3 s, where it had counted 90. The
+    correction (910 more) comes while the engine is cutting the motion, from
+    its own event: the run is cut once, its steps counted once, and the
+    motor, at 1000 at 600 half-steps a second, slows to rest on 1090."""
+    session, _ = session_for(2000, 1000)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    assert first.count == 1000
+    session.take_limit_stops()
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 1000)])
+    session.line("C!W!1,R,U,0,1", 300 * MS)
+    assert [c.run_id for c in cuts(session.take_changes())] == [first.run_id]
+    assert counter(session, 300 * MS) == 1000
+    for t_ms in range(310, 1000, 10):
+        session.advance(t_ms * MS)
+    assert position(session, S) == 1090
+    assert [s.position for s in session.take_limit_stops()] == [1090]

@@ -207,10 +207,13 @@ class Motions:
         self, motor: Motor, limits: Bounds, active: Active | None, set_index: int, now_ns: int
     ) -> bool:
         """A driver's correction moved ``motor``: if its motion, planned from
-        where the engine thought it was, would now step past a limit, plan it
-        again from its state at ``now_ns`` to rest on that limit (``rest_on``:
-        one too fast to rest on it stops beyond it, as near as it can, as a
-        move does as it starts). ``active``, its instruction under way (in set
+        where the engine thought it was, would now step past the limit of the
+        way it ends going (a slow-down the other way before it, a reversal,
+        is not checked, as when it started), plan it again from its state at
+        ``now_ns`` to rest on that limit (``rest_on``: one too fast to rest on
+        it stops beyond it, as near as it can, as a move does as it starts;
+        one that would stop no nearer than planned, a slow-down already, goes
+        on as it is). ``active``, its instruction under way (in set
         ``set_index``), then ends once the motor rests. Whether it did."""
         segments = self.segments[motor]
         if not segments:
@@ -219,25 +222,33 @@ class Motions:
         low, high = reach(
             tuple(seg.ramp for seg in segments), self._base[motor] + self._offset[motor]
         )
-        if limits[1] is not None and (high is None or high > limits[1]):
-            direction, bound = 1, limits[1]
-        elif limits[0] is not None and (low is None or low < limits[0]):
-            direction, bound = -1, limits[0]
-        else:
+        # The limit of the way the motion ends going, as when it started
+        # (ramping.plan_motor): a slow-down the other way before it (a
+        # reversal) is what the motor cannot help, not a move to stop.
+        direction = next(
+            (seg.ramp.direction for seg in reversed(segments) if seg.ramp.count != 0),
+            segments[-1].ramp.direction,
+        )
+        bound = limits[1] if direction > 0 else limits[0]
+        far = high if direction > 0 else low
+        if bound is None or (far is not None and (far - bound) * direction <= 0):
             return False
         accel = self.accel[motor]
         assert accel is not None
         interval = self._fastest[motor]
-        state = self.take_state(motor, now_ns)
-        position = self._base[motor] + self._offset[motor]
+        position = self.counter(motor, now_ns) + self._offset[motor]
         ramps = rest_on(
-            state,
+            self._state_at(motor, now_ns),
             direction=direction,
             bound=bound,
             position=position,
             interval_ns=interval,
             accel=accel,
         )
+        if far is not None and (end_position(ramps, position) - far) * direction >= 0:
+            # Too fast to stop any nearer (a slow-down already): it goes on as planned.
+            return False
+        self.take_state(motor, now_ns)
         live = active is not None and not active.ended
         runs = self.add(motor, ramps, interval, set_index if live else None, now_ns)
         side = "max" if direction > 0 else "min"
@@ -248,6 +259,14 @@ class Motions:
             active.end_ns = ramps[-1].end_ns if ramps else now_ns
             active.carry_after = None
         return True
+
+    def _state_at(self, motor: Motor, t_ns: int) -> State:
+        """The exact state ``motor``'s motion is in at ``t_ns`` (as ``take_state``, no cut)."""
+        state = at_rest(t_ns)
+        for seg in self.segments[motor]:
+            if seg.ramp.t0 <= t_ns:
+                state = seg.ramp.cut(t_ns)[1]
+        return state
 
     def take_state(self, motor: Motor, t_ns: int) -> State:
         """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
