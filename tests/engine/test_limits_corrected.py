@@ -106,6 +106,27 @@ def test_a_correction_that_finds_the_motor_already_past_stops_the_move_at_once()
     assert format_reply(session.answer("C!W!1,L,H,2,1", 7 * MS)) == "OK"
 
 
+def test_the_set_a_correction_ends_gives_way_at_the_next_advance_not_in_the_report() -> None:
+    """As above, with a queue behind: the report only stops the move (its
+    end is past); the sets after it start at the next advance, which has a
+    budget, so a driver's report never works through a long queue itself."""
+    session, _ = session_for(None, 10)
+    session.line("C!W!1,R,U,0,1", 0)
+    (first,) = started(session.take_changes())
+    session.line("C!W!1,R,U,0,1", 3 * MS)
+    session.line("A!W!1,L,H,0,1", 3 * MS)  # no step: over as soon as it starts
+    session.line("A!W!0,R,H,5,1", 3 * MS)
+    (second,) = started(session.take_changes())
+    session.advance(6 * MS)
+    session.driver_done([RunDone(first.run_id, SHOULDER, 1, 9)])
+    changes = session.take_changes()
+    assert cuts(changes) == [RunCut(second.run_id, SHOULDER, 1, 4 * MS)]
+    assert started(changes) == []
+    session.advance(6 * MS)
+    (base,) = started(session.take_changes())
+    assert (base.motor, base.count, base.first_ns) == (Motor.BASE, 5, 7 * MS)
+
+
 def test_a_correction_away_from_the_limit_leaves_the_move_as_it_is() -> None:
     """The driver made fewer steps than planned (a fault's estimate, say):
     the move after it has more room than it was given; it is not lengthened,

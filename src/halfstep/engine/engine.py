@@ -431,7 +431,10 @@ class Engine:
             )
             self._emit(RunShortened(now, run, end_ns))
         self._due = None
-        self._settle()
+        # The move stops if its end is past; a set it ends is left to the
+        # next advance, which has a budget (a queue of sets that take no time
+        # is not worked through here, in a driver's report).
+        self._settle(0)
 
     def _reset_counters(self) -> None:
         now = self._now_ns
