@@ -416,19 +416,14 @@ class Engine:
             run = self._runs[motor]
             if run is None or active is None or active.run is not run:
                 return
-            start = (
-                self._counter(motor) + self._offset[motor] - run.direction * run.steps_until(now)
-            )
-            cut = within(run, active.t0_ns, limits, start)
+            position = self._counter(motor) + self._offset[motor]
+            cut = within(run, active.t0_ns, limits, position, now)
             if cut is None:
                 return
-            run, end_ns = cut
+            run, end_ns, stop = cut
             self._runs[motor] = active.run = run
             active.end_ns, active.carry_after = end_ns, None
-            rest = start + run.direction * (run.count or 0)
-            self._limit_stops.append(
-                LimitStop(now, motor, rest, "max" if run.direction > 0 else "min")
-            )
+            self._limit_stops.append(stop)
             self._emit(RunShortened(now, run, end_ns))
         self._due = None
         # The move stops if its end is past; a set it ends is left to the

@@ -116,17 +116,22 @@ def clip(
     return Planned(direction, room, t0_ns + room * interval_ns, None), bound
 
 
-def within(run: Run, t0_ns: int, limits: Bounds | None, start: int) -> tuple[Run, int] | None:
-    """``run`` (started at ``t0_ns``, from position ``start``) cut to stop at
-    the limit it would cross, and the instant its last step is due (``None``:
-    it crosses none). ``clip`` again for a run under way, with its start
-    where a driver's correction says it was."""
+def within(
+    run: Run, t0_ns: int, limits: Bounds | None, position: int, now_ns: int
+) -> tuple[Run, int, LimitStop] | None:
+    """``run`` (under way since ``t0_ns``; its motor at ``position`` now, as
+    a driver's correction says) cut to stop at the limit it would cross: the
+    shorter run, the instant its last step is due, and the stop (``None``: it
+    crosses none). ``clip`` again, from where the run really started."""
+    start = position - run.direction * run.steps_until(now_ns)
     planned = Planned(run.direction, run.count, None, None)
     planned, bound = clip(planned, limits, start, t0_ns, run.interval_ns)
     if bound is None:
         return None
     assert planned.count is not None and planned.end_ns is not None, "clip gives an end"
-    return dataclasses.replace(run, count=planned.count), planned.end_ns
+    rest = start + run.direction * planned.count
+    stop = LimitStop(now_ns, run.motor, rest, "max" if run.direction > 0 else "min")
+    return dataclasses.replace(run, count=planned.count), planned.end_ns, stop
 
 
 def has_end(instruction: Instruction) -> bool:
