@@ -784,3 +784,24 @@ def test_example_configurations_load_and_open(name: str) -> None:
     robot.step(Motor.BASE, 1, 0)
     robot.close()
     assert fake.live_requests == []
+
+
+def test_a_release_that_failed_is_said_and_tried_again_at_the_next_idle(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The coils of a motor at rest are released (a 28BYJ-48 heats up if
+    they are not); a write that fails then is logged, and the motor counts
+    as energised still, so the next idle releases it."""
+    fake = FakeGpiod()
+    robot = robot_on(fake, uln_settings())
+    robot.open()
+    robot.step(Motor.ELBOW, 1, 0)
+    assert fake.levels(COILS[2]) == HALF_STEP_PHASES[1]
+    fake.fail_writes = OSError(errno.EIO, "Input/output error")
+    with caplog.at_level("WARNING", logger="halfstep.robots.gpio.driver"):
+        robot.idle(Motor.ELBOW)  # never raises
+    assert "releasing motor 2's lines failed (input/output error)" in caplog.text
+    assert fake.levels(COILS[2]) == HALF_STEP_PHASES[1]
+    fake.fail_writes = None
+    robot.idle_all()
+    assert fake.levels(COILS[2]) == (0, 0, 0, 0)

@@ -41,6 +41,7 @@ import contextlib
 import datetime
 import errno
 import glob
+import logging
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -65,6 +66,8 @@ from halfstep.robots.gpio.waveforms import (
     UnwiredLines,
     spin_ns,
 )
+
+log = logging.getLogger(__name__)
 
 _INSTALL_HINT = "the gpio robot needs the gpiod package: pip install 'halfstep[gpio]'"
 
@@ -416,9 +419,18 @@ class GpioRobot:
         write = self._write
         if write is None or not self._energised[motor]:
             return
-        # idle_all and close never raise; a broken line shows at the next step.
-        with contextlib.suppress(OSError):
+        # idle_all and close never raise; a broken line shows at the next
+        # step. A release that failed is tried again at the next idle: the
+        # coils may still be energised (a ULN2003's motor heats up).
+        try:
             self._handlers[motor].release(write)
+        except OSError as error:
+            log.warning(
+                "gpio: releasing motor %d's lines failed (%s): they may still be energised",
+                motor.value,
+                _reason(error),
+            )
+            return
         self._energised[motor] = False
 
     def _close_request(self) -> None:
