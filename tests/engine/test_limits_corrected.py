@@ -69,7 +69,9 @@ def test_a_late_cut_corrected_stops_the_move_after_it_on_the_limit() -> None:
     assert second.count == 7
     assert [s.position for s in session.take_limit_stops()] == [10, 10]  # each U, as it started
     session.driver_done([RunDone(first.run_id, SHOULDER, 1, 5)])
-    assert cuts(session.take_changes()) == [RunCut(second.run_id, SHOULDER, 5, 8 * MS)]
+    assert cuts(session.take_changes()) == [
+        RunCut(second.run_id, SHOULDER, 5, 8 * MS, by_count=True)
+    ]
     (shortened,) = [e for e in seen if isinstance(e, RunShortened)]
     assert (shortened.t_ns, shortened.run.count, shortened.end_ns) == (3 * MS, 5, 8 * MS)
     (stop,) = session.take_limit_stops()
@@ -97,7 +99,9 @@ def test_a_correction_that_finds_the_motor_already_past_stops_the_move_at_once()
     (second,) = started(session.take_changes())
     session.advance(6 * MS)
     session.driver_done([RunDone(first.run_id, SHOULDER, 1, 9)])
-    assert cuts(session.take_changes()) == [RunCut(second.run_id, SHOULDER, 1, 4 * MS)]
+    assert cuts(session.take_changes()) == [
+        RunCut(second.run_id, SHOULDER, 1, 4 * MS, by_count=True)
+    ]
     assert counter(session, 6 * MS) == 10
     session.driver_done([RunDone(second.run_id, SHOULDER, 1, 3)])
     assert counter(session, 7 * MS) == 12
@@ -120,7 +124,7 @@ def test_the_set_a_correction_ends_gives_way_at_the_next_advance_not_in_the_repo
     session.advance(6 * MS)
     session.driver_done([RunDone(first.run_id, SHOULDER, 1, 9)])
     changes = session.take_changes()
-    assert cuts(changes) == [RunCut(second.run_id, SHOULDER, 1, 4 * MS)]
+    assert cuts(changes) == [RunCut(second.run_id, SHOULDER, 1, 4 * MS, by_count=True)]
     assert started(changes) == []
     session.advance(6 * MS)
     (base,) = started(session.take_changes())
@@ -164,6 +168,9 @@ def test_a_ramped_motion_corrected_past_the_limit_is_planned_again_to_rest_on_it
     changes = session.take_changes()
     runs = started(changes)
     assert runs, "the motion is planned again from its state at the correction"
+    # The motion it was is cut by count: a driver late after a stall goes on
+    # to where the new plan starts.
+    assert cuts(changes) and all(c.by_count for c in cuts(changes))
     # Every new run's motion: from 370 at full speed it rests on 1000.
     assert made + sum(r.direction * (r.count or 0) for r in runs) == 1000
     assert all(r.motion is not None for r in runs)

@@ -19,6 +19,8 @@ says so.
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -84,13 +86,13 @@ def test_no_step_of_the_robot_leaves_the_limits(
 
 
 @pytest.mark.parametrize("accel", [None, 2000])
-def test_a_late_cut_leaves_the_robot_short_of_the_limit_not_past_it(accel: int | None) -> None:
+def test_a_late_cut_leaves_the_robot_on_the_limit_not_past_it(accel: int | None) -> None:
     """A replace reaches the robot 30 ms late: the old run (toward max 2000)
     makes 26 steps past its cut, and the new move, planned from the cut to
-    stop on 2000, would have ended 26 past it. It ends on it or short of it,
-    by at most the steps the stall cost: the robot shifted the new move by
-    its lateness, and a shifted run ends at its cut's instant (docs/server.md
-    3.3). The counters are the robot's steps."""
+    stop on 2000, would have ended 26 past it. Once the robot reports them
+    it is cut again, by count (the robot runs it late, shifted by the stall,
+    and a cut by count keeps its steps all the same): it ends on 2000
+    exactly, and the counters are the robot's steps."""
     rig = Rig(arm=limited_arm([accel], [(None, 2000)]))
     assert format_reply(rig.line("C!W!0,R,U,0,1", 0)) == "OK"
     rig.run_to(S)
@@ -98,10 +100,11 @@ def test_a_late_cut_leaves_the_robot_short_of_the_limit_not_past_it(accel: int |
     rig.line("C!W!0,R,U,0,1", S)
     rig.delay_ns = 0
     rig.run_to(10 * S)
-    assert 2000 - 30 <= rig.made()[0] <= 2000
+    assert rig.made()[0] == 2000
     assert list(rig.counters) == rig.made()
     assert rig.session.unpaired == 0
-    # The late cut's steps past it, then the shifted run's steps short of its cut.
-    corrected = rig.session.take_corrections()
-    assert [(c.motor.value, c.delta > 0) for c in corrected] == [(0, True), (0, False)]
+    times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2  # no burst
+    (corrected,) = rig.session.take_corrections()  # the late cut's steps past it
+    assert (corrected.motor.value, corrected.delta) == (0, 26)
     assert any(s.position == 2000 and s.t_ns > S for s in rig.session.take_limit_stops())

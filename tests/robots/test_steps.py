@@ -539,6 +539,21 @@ def test_a_shifted_run_ends_at_its_cut_instant_without_the_steps_it_could_not_ma
     assert rig.timer.next_wake_ns() is None
 
 
+def test_a_shifted_run_cut_by_count_keeps_its_count() -> None:
+    """The same stall and cut, by count (a run cut to stop on a soft limit:
+    its steps are a position): the shifted run makes its 6 steps, at the
+    plan's spacing after the stall, past the cut's instant."""
+    rig = Rig()
+    rig.start(make_run(1, Motor.WRIST, -1, count=None))
+    rig.run_to(2 * MS)
+    rig.poll(5 * MS)
+    assert rig.execute([RunCut(1, Motor.WRIST, 6, 6 * MS, by_count=True)], 5 * MS + 1) == []
+    rig.run_to(100 * MS)
+    assert rig.done == [RunDone(1, Motor.WRIST, -1, 6)]
+    assert [s.at_ns for s in rig.robot.steps] == [MS, 2 * MS, 5 * MS, 6 * MS, 7 * MS, 8 * MS]
+    assert rig.timer.next_wake_ns() is None
+
+
 def test_a_cut_of_a_finished_run_is_ignored() -> None:
     rig = Rig()
     rig.start(make_run(1, count=2))

@@ -85,12 +85,15 @@ class RampRunStarted:
 @dataclass(frozen=True, slots=True)
 class RampRunOver:
     """A ramped run is over: all its steps made (``cut`` False), or cut at
-    ``t_ns`` to its first ``steps`` (``run`` as it finally stands)."""
+    ``t_ns`` to its first ``steps`` (``run`` as it finally stands;
+    ``by_count``: to those steps even where a driver runs it late, as a
+    motion planned again to stop on a soft limit goes on from them)."""
 
     t_ns: int
     run: Run
     steps: int
     cut: bool
+    by_count: bool = False
 
 
 @dataclass(frozen=True, slots=True)

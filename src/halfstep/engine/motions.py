@@ -248,7 +248,9 @@ class Motions:
         if far is not None and (end_position(ramps, position) - far) * direction >= 0:
             # Too fast to stop any nearer (a slow-down already): it goes on as planned.
             return False
-        self.take_state(motor, now_ns)
+        # By count: the driver, late after a stall, goes on to where the new
+        # plan starts (its steps are a position, not a time).
+        self.take_state(motor, now_ns, by_count=True)
         live = active is not None and not active.ended
         runs = self.add(motor, ramps, interval, set_index if live else None, now_ns)
         side = "max" if direction > 0 else "min"
@@ -268,9 +270,10 @@ class Motions:
                 state = seg.ramp.cut(t_ns)[1]
         return state
 
-    def take_state(self, motor: Motor, t_ns: int) -> State:
+    def take_state(self, motor: Motor, t_ns: int, *, by_count: bool = False) -> State:
         """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
-        none after) and return the exact state it was in then."""
+        none after; ``by_count``: those steps even where a driver runs it
+        late) and return the exact state it was in then."""
         segments = self.segments[motor]
         state = at_rest(t_ns)
         for seg in segments:
@@ -283,7 +286,7 @@ class Motions:
                 kept = run.steps_until(t_ns)
                 self._base[motor] += run.direction * kept
                 if self._emit is not None:
-                    self._emit(RampRunOver(t_ns, run.truncated(t_ns), kept, True))
+                    self._emit(RampRunOver(t_ns, run.truncated(t_ns), kept, True, by_count))
         segments.clear()
         self._cut()
         return state

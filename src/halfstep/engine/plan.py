@@ -137,12 +137,20 @@ class RunStarted:
 
 @dataclass(frozen=True, slots=True)
 class RunCut:
-    """Run ``run_id`` keeps its first ``count`` steps, those due by ``at_ns``."""
+    """Run ``run_id`` keeps its first ``count`` steps, those due by ``at_ns``.
+
+    A driver that shifted the run (a stall: its steps follow the plan late,
+    never in a burst) ends it at ``at_ns`` all the same, with the steps made
+    by then: a cut is an instant of the chain (a set ends, the next starts).
+    ``by_count``: it keeps its ``count`` steps, shifted or not (a run cut to
+    stop on a soft limit, whose steps are a position, not a time).
+    """
 
     run_id: int
     motor: Motor
     count: int
     at_ns: int
+    by_count: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -99,12 +99,12 @@ class Relay:
         elif isinstance(event, events.RampRunStarted):
             self._started(event.run)
         elif isinstance(event, events.RampRunOver):
-            self._ended(event.run, event.steps, event.t_ns, cut=event.cut)
+            self._ended(event.run, event.steps, event.t_ns, cut=event.cut, by_count=event.by_count)
         elif isinstance(event, events.RunShortened):
             # Under way, cut ahead to stop at a limit: it ends by itself then.
             run = event.run
             self._changes.append(
-                RunCut(run.run_id, run.motor, run.count or 0, event.end_ns + self.shift_ns)
+                RunCut(run.run_id, run.motor, run.count or 0, event.end_ns + self.shift_ns, True)
             )
 
     def _started(self, run: Run) -> None:
@@ -121,10 +121,13 @@ class Relay:
             )
         self._changes.append(RunStarted(run, to_switch=to_switch))
 
-    def _ended(self, run: Run, steps: int, t_ns: int, *, cut: bool) -> None:
-        """``run`` ended in the engine after ``steps`` (``cut``: at ``t_ns``, early)."""
+    def _ended(self, run: Run, steps: int, t_ns: int, *, cut: bool, by_count: bool = False) -> None:
+        """``run`` ended in the engine after ``steps`` (``cut``: at ``t_ns``, early;
+        ``by_count``: to ``steps`` even where the driver runs it late)."""
         if cut:
-            self._changes.append(RunCut(run.run_id, run.motor, steps, t_ns + self.shift_ns))
+            self._changes.append(
+                RunCut(run.run_id, run.motor, steps, t_ns + self.shift_ns, by_count)
+            )
         self.correct(self._ledger.engine_final(run, steps))
 
     def driver_done(self, done: Iterable[RunDone]) -> None:

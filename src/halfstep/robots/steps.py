@@ -49,7 +49,8 @@ a run queued behind one whose cut came late (its steps went on past the
 next run's start until the cut arrived). A shifted run
 whose cut arrives ends at the cut's instant: the steps it could not make by
 then are not made, and its ``RunDone`` says what was (the session's ledger
-corrects the counter). Lateness within half the spacing shifts nothing.
+corrects the counter); a cut ``by_count`` (to stop on a soft limit) keeps its
+count, later. Lateness within half the spacing shifts nothing.
 
 Invariants (time only going forward):
 - each motor's steps reach the driver in order, none before it is due
@@ -509,11 +510,13 @@ class StepTimer:
             if pending.run.run_id == cut.run_id:
                 # A late cut (steps already made past it) ends the run now,
                 # with the steps really made: the planner corrects the counter.
-                # A shifted run also ends at the cut's instant (``next_due``).
+                # A shifted run also ends at the cut's instant (``next_due``),
+                # unless the cut is by count (to stop on a limit).
                 count = cut.count if pending.count is None else min(cut.count, pending.count)
                 pending.overran = pending.delivered > count
                 pending.count = max(count, pending.delivered)
-                pending.cut_ns = cut.at_ns
+                if not cut.by_count:
+                    pending.cut_ns = cut.at_ns
                 self._schedule(cut.motor)
                 return
 
