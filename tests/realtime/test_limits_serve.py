@@ -108,3 +108,27 @@ def test_a_late_cut_leaves_the_robot_on_the_limit_not_past_it(accel: int | None)
     (corrected,) = rig.session.take_corrections()  # the late cut's steps past it
     assert (corrected.motor.value, corrected.delta) == (0, 26)
     assert any(s.position == 2000 and s.t_ns > S for s in rig.session.take_limit_stops())
+
+
+@pytest.mark.parametrize("phase_us", [100, 600, 900])
+def test_a_ramped_move_stopped_on_the_limit_after_a_stall_makes_no_burst(phase_us: int) -> None:
+    """As above, ramped, with a ``STATUS`` just before the late cut arrives:
+    the engine's time, where the correction plans the move again to rest on
+    the limit, then falls between two steps. The move it was keeps its
+    count (by count), late by the stall; the new plan's first step follows
+    its last one at the plan's spacing, as it would within one run, not the
+    part of a spacing left after the correction's instant (a burst)."""
+    rig = Rig(arm=limited_arm([2000], [(None, 2000)]))
+    assert format_reply(rig.line("C!W!0,R,U,0,1", 0)) == "OK"
+    rig.run_to(S)
+    rig.delay_ns = 30 * MS
+    rig.line("C!W!0,R,U,0,1", S)
+    rig.delay_ns = 0
+    rig.line("STATUS", S + 29 * MS + phase_us * 1000)
+    rig.run_to(10 * S)
+    assert rig.made()[0] == 2000
+    assert list(rig.counters) == rig.made()
+    assert rig.session.unpaired == 0
+    times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
+    # At full speed (1 ms) until the slow-down: no two steps closer than half of it.
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2

@@ -46,7 +46,11 @@ actually made, so the driver never makes two steps of a run closer than half
 their planned spacing to catch up. A run queued behind a shifted one on the
 same motor starts no earlier than the shifted run really ended, and so does
 a run queued behind one whose cut came late (its steps went on past the
-next run's start until the cut arrived). A shifted run
+next run's start until the cut arrived); its first step then follows the
+last one made at the plan's spacing (at most its own first spacing), as a
+step of the same run would: a ramped run that goes on from an instant
+between two steps (a motion planned again) would otherwise make it a part of
+a spacing later. A shifted run
 whose cut arrives ends at the cut's instant: the steps it could not make by
 then are not made, and its ``RunDone`` says what was (the session's ledger
 corrects the counter); a cut ``by_count`` (to stop on a soft limit) keeps its
@@ -159,6 +163,9 @@ class StepTimer:
         # Per motor: where its last shifted run really ended (its last step's
         # shifted instant): the next run on the motor starts no earlier.
         self._free_ns: list[int | None] = [None] * len(MOTORS)
+        # ... and that step's planned instant: the next run's first step
+        # keeps the plan's spacing from it (``_begin``).
+        self._last_planned_ns: list[int | None] = [None] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -499,10 +506,23 @@ class StepTimer:
 
     def _begin(self, pending: PendingRun) -> None:
         """``pending`` is now its motor's first run: after a shifted run, it
-        starts no earlier than that one really ended."""
-        free = self._free_ns[pending.run.motor]
-        if free is not None:
-            pending.shift_ns = max(pending.shift_ns, free - pending.run.start_ns)
+        starts no earlier than that one really ended, and its first step
+        follows that one's last at the plan's spacing (at most its own, from
+        its first step to the next): a ramped run goes on from an instant
+        between two steps, its first step a part of a spacing after its
+        start, which would be a burst (decisions.md 3)."""
+        motor = pending.run.motor
+        free = self._free_ns[motor]
+        if free is None:
+            return
+        shift = max(pending.shift_ns, free - pending.run.start_ns)
+        last = self._last_planned_ns[motor]
+        if last is not None and (pending.count is None or pending.count > 0):
+            first = pending.planned()
+            if first > last:
+                gap = min(first - last, pending.spacing())
+                shift = max(shift, free + gap - first)
+        pending.shift_ns = shift
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -531,6 +551,7 @@ class StepTimer:
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
             self._free_ns = [None] * len(MOTORS)
+            self._last_planned_ns = [None] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -556,6 +577,11 @@ class StepTimer:
                 # Where its last step really was: a shifted run ends late, and
                 # a run cut late made steps past the start of the next one.
                 self._free_ns[motor] = over.made_ns + over.shift_ns
+                self._last_planned_ns[motor] = over.made_ns
+            elif over.made_ns is not None:
+                # On time: what follows keeps its plan (a run with no step,
+                # a cut motion's later part, leaves the one before it).
+                self._free_ns[motor] = self._last_planned_ns[motor] = None
             self._ended.append(over.done())
             if queue:
                 self._begin(queue[0])
