@@ -132,3 +132,23 @@ def test_a_ramped_move_stopped_on_the_limit_after_a_stall_makes_no_burst(phase_u
     times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
     # At full speed (1 ms) until the slow-down: no two steps closer than half of it.
     assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2
+
+
+@pytest.mark.parametrize("phase_us", [250, 625, 875])
+def test_a_ramped_move_after_a_late_cut_makes_no_burst(phase_us: int) -> None:
+    """A ramped replace between two steps reaches the robot 30 ms late: the
+    old run made steps past its cut until it came, and the new move, planned
+    from the cut, goes on from an instant between two steps. Its first step
+    follows the old run's last at the plan's spacing, not the part of one
+    left after the cut's instant (a burst)."""
+    rig = Rig(arm=limited_arm([2000], [(None, None)]))
+    assert format_reply(rig.line("C!W!0,R,U,0,1", 0)) == "OK"
+    rig.run_to(S)
+    rig.delay_ns = 30 * MS
+    rig.line("C!W!0,R,H,1000,1", S + phase_us * 1000)
+    rig.delay_ns = 0
+    rig.run_to(10 * S)
+    assert list(rig.counters) == rig.made()
+    assert rig.session.unpaired == 0
+    times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2

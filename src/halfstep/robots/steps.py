@@ -508,7 +508,8 @@ class StepTimer:
         """``pending`` is now its motor's first run: after a shifted run, it
         starts no earlier than that one really ended, and its first step
         follows that one's last at the plan's spacing (at most its own, from
-        its first step to the next): a ramped run goes on from an instant
+        its first step to the next; its own after a cut that came late): a
+        ramped run goes on from an instant
         between two steps, its first step a part of a spacing after its
         start, which would be a burst (decisions.md 3)."""
         motor = pending.run.motor
@@ -519,9 +520,11 @@ class StepTimer:
         last = self._last_planned_ns[motor]
         if last is not None and (pending.count is None or pending.count > 0):
             first = pending.planned()
-            if first > last:
-                gap = min(first - last, pending.spacing())
-                shift = max(shift, free + gap - first)
+            # Planned before that step (a cut that came late: steps were
+            # made past the start of this run): its own spacing.
+            spacing = pending.spacing()
+            gap = min(first - last, spacing) if first > last else spacing
+            shift = max(shift, free + gap - first)
         pending.shift_ns = shift
 
     def _cut(self, cut: RunCut) -> None:
