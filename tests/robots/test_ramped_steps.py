@@ -189,3 +189,32 @@ def test_a_stalled_ramp_cut_ends_at_the_cut_instant() -> None:
     ]
     assert rig.done == [RunDone(1, Motor.SHOULDER, 1, shifted)]
     assert shifted < kept
+
+
+def test_a_motion_planned_again_after_a_shifted_run_keeps_its_spacing() -> None:
+    """A ramped run at full speed (1 ms) is shifted by a stall, then cut by
+    count 0.9 ms after a step (a motion planned again to rest on a soft
+    limit: the new plan goes on from that instant, its first step 0.1 ms
+    after its start). The new plan's first step follows the shifted run's
+    last at the plan's spacing, 1 ms, not 0.1 ms (a burst)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, MS, 2000)
+    rig.start(old)
+    rig.run_to(S)  # cruising: a step each whole ms from 0.5 s
+    rig.poll(S + 5 * MS + MS // 10)  # a stall: the rest of the run follows 4.1 ms late
+    at = S + 10 * MS + 9 * MS // 10
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.keep_rate(state, 1, MS, a)
+    new = run_of(2, Motor.BASE, motion, MS)
+    assert new.first_ns == S + 11 * MS  # 0.1 ms after the new plan's start
+    cut = RunCut(1, Motor.BASE, kept, at, by_count=True)
+    rig.execute([cut, RunStarted(new)], S + 5 * MS + MS // 10 + 1)
+    rig.run_to(S + 40 * MS)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert rig.ends()[1] == kept
+    last_old = times[kept - 1]
+    assert last_old == S + 10 * MS + 4 * MS + MS // 10  # by count, shifted
+    assert times[kept] - last_old == MS
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2
