@@ -152,3 +152,35 @@ def test_a_ramped_move_after_a_late_cut_makes_no_burst(phase_us: int) -> None:
     assert rig.session.unpaired == 0
     times = [s.at_ns for s in rig.robot.steps if s.motor == 0]
     assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    st.lists(st.sampled_from([None, 2000, 50_000]), min_size=4, max_size=4),
+    _BOUNDS,
+    st.lists(
+        st.tuples(
+            st.sampled_from([0, MS, 20 * MS, 300 * MS]),
+            _LINES,
+            st.sampled_from([0, 0, 30 * MS, 100 * MS]),  # later than the lead: a stall
+        ),
+        max_size=12,
+    ),
+)
+def test_stalls_under_soft_limits_keep_the_counts_and_make_no_burst(
+    accels: list[int | None],
+    bounds: list[tuple[int | None, int | None]],
+    script: list[tuple[int, str, int]],
+) -> None:
+    """Plan changes that reach the robot late, so that cuts come after steps
+    past them and corrections re-clip moves to the limits (by count): every
+    run still ends on both sides, the counters are the robot's steps, and no
+    motor makes two steps at one instant."""
+    rig = Rig(arm=limited_arm(accels, bounds))
+    rig.run_to(rig.play(script) + 200 * S)
+    assert rig.session.unpaired == 0, "every run ended on both sides"
+    assert list(rig.counters) == rig.made()  # no C!! among the lines
+    last: dict[int, int] = {}
+    for step in rig.robot.steps:
+        assert step.at_ns > last.get(step.motor, -1), step
+        last[step.motor] = step.at_ns

@@ -45,9 +45,12 @@ class LocalExecutor:
         self._listener = listener
 
     def run_until(self, end_ns: int) -> None:
-        """Poll the robot at each wake-up up to ``end_ns``, as the step process would."""
+        """Poll the robot at each wake-up up to ``end_ns``, as the step process
+        would: at the wake-up, or at the clock's present if that is later (a
+        run that arrived after its first steps were due finds them late, as
+        the step process would, and follows them with no burst)."""
         while (wake := self.host.next_wake_ns()) is not None and wake <= end_ns:
-            self._report(self.host.poll(max(wake, 0)))
+            self._report(self.host.poll(max(wake, self._clock_ns(), 0)))
 
     # -- the Executor interface ----------------------------------------------------------
 
