@@ -5,7 +5,7 @@ A cut that reaches the driver late lets the motor make more steps than the
 engine planned before it; the correction says so once the driver reports the
 run. The move the motor went on with was planned (and clipped) from where the
 engine thought it was: it is stopped again at the limit from where the motor
-really was, as a move is as it starts (engine/limits.py, ``within``; a ramped
+really was, as a move is as it starts (engine/limits.py, ``Held.within``; a ramped
 motor's motion, ``Motions.hold``). Each line goes through the ``Session`` that
 ``serve`` runs, with a robot: plan changes out, reports in.
 """

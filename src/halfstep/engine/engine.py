@@ -45,7 +45,7 @@ from halfstep.engine.events import (
     SetStarted,
     StopReason,
 )
-from halfstep.engine.limits import Bounds, LimitStop, bounds, clip, within
+from halfstep.engine.limits import Held, LimitStop
 from halfstep.engine.motion import NO_CARRY, Intervals, plan_instruction
 from halfstep.engine.motions import Motions
 from halfstep.engine.plan import Run
@@ -87,13 +87,8 @@ class Engine:
         self._base = [0] * len(MOTORS)  # counter, not counting the active run
         # position - counter: positions follow every step; C!! moves it, not them.
         self._offset = [0] * len(MOTORS)
-        self._homed = [False] * len(MOTORS)
-        self._homing: set[Motor] = set()  # being homed on a switch: no limit holds
-        self._limited = any(arm[m].has_limits for m in MOTORS)  # else: no clip at all
-        self._limit_stops: list[LimitStop] = []
-        # Listeners called and not yet returned: a correction made from one
-        # (the relay pairs a run the engine just ended with the driver's
-        # report) waits for the engine to be through (``_deferred``).
+        self._held = Held(arm)  # the soft limits that hold, the stops made at them
+        # Listeners called and not yet returned; corrections made meanwhile.
         self._emitting = 0
         self._deferred: list[Motor] = []
         self._carry = [NO_CARRY] * len(MOTORS)
@@ -117,7 +112,7 @@ class Engine:
             base=self._base,
             offset=self._offset,
             carry=self._carry,
-            limit_stops=self._limit_stops,
+            limit_stops=self._held.stops,
             next_run_id=self._next_run_id,
             cut=self._forget_due,
             emit=None if listener is None else self._emit,
@@ -151,11 +146,11 @@ class Engine:
     @property
     def limited(self) -> bool:
         """Whether any motor has soft limits (engine/limits.py)."""
-        return self._limited
+        return self._held.any
 
     def homed(self) -> tuple[bool, ...]:
         """Whether each motor was homed (``HOME HERE``): its soft limits hold."""
-        return tuple(self._homed)
+        return tuple(self._held.homed)
 
     def moving(self, motor: Motor) -> bool:
         """Whether ``motor`` has a run with steps still due."""
@@ -167,24 +162,20 @@ class Engine:
     def home_here(self, motor: Motor) -> None:
         """Mark ``motor`` homed where it stands, at its ``home_position``."""
         self._offset[motor] = self._arm[motor].home_position - self._counter(motor)
-        self._homed[motor] = True
-        self._homing.discard(motor)
+        self._held.home(motor, homing=False)
 
     def start_homing(self, motor: Motor) -> None:
         """``motor`` is being homed on its switch (engine/homing.py): it is no
         longer homed, and no soft limit holds for it until ``home_here``."""
-        self._homed[motor] = False
-        self._homing.add(motor)
+        self._held.home(motor, homing=True)
 
     def stop_homing(self, motor: Motor) -> None:
         """Homing ``motor`` is over (homed, or failed): its limits hold as before."""
-        self._homing.discard(motor)
+        self._held.done_homing(motor)
 
     def take_limit_stops(self) -> list[LimitStop]:
         """The moves planned to stop at a soft limit since the last call."""
-        stops = self._limit_stops.copy()  # the list is shared with the motions
-        self._limit_stops.clear()
-        return stops
+        return self._held.take_stops()
 
     def carry(self, motor: Motor) -> Fraction:
         """The fraction of a half-step this motor's earlier moves left over."""
@@ -378,32 +369,30 @@ class Engine:
         cut delivered late, a fault): the counter then counts what the motor
         did (docs/server.md, "Timing"). Its position moves by ``moved`` (by
         default ``delta``: the two differ for steps due before a ``C!!``,
-        which the counter no longer counts). The move under way, planned from
-        where the motor was thought to be, stops at a soft limit it would now
-        cross (engine/limits.py, ``within``; ``Motions.hold``): at once, or,
-        for a correction made from one of the engine's own events (a run it
-        just cut, which the driver had reported first), once the engine is
-        through with what it was doing.
+        which the counter no longer counts). Then the limit check of the move
+        under way (``_check_corrected``), once the engine is through with an
+        event it is emitting (the relay pairs a run just cut with the report
+        the driver sent first).
         """
         self._base[motor] += delta
         if moved is not None:
             self._offset[motor] += moved - delta
-        if not self._limited:
+        if not self._held.any:
             return
         self._deferred.append(motor)
-        if not self._emitting:
-            self._check_deferred()
+        self._check_deferred()
 
     def _check_deferred(self) -> None:
-        """The limit check of each correction made since the engine was last
-        through: never from inside a listener, while a motion or a set is
-        half changed (a cut's runs half counted, a set half started)."""
+        """The limit check of each correction made, never from inside a listener
+        (a motion or a set half changed: a cut's runs half counted)."""
         while self._deferred and not self._emitting:
             self._check_corrected(self._deferred.pop(0))
 
     def _check_corrected(self, motor: Motor) -> None:
-        """``motor`` was corrected: its move under way stops at a limit it would now cross."""
-        limits = self._limits(motor)
+        """``motor`` was corrected: its move under way, planned from where it
+        was thought to be, stops at a limit it would now cross (a constant
+        run by count, ``Held.within``; a motion, ``Motions.hold``)."""
+        limits = self._held.of(motor)
         if limits is None:
             return
         current = self._current
@@ -417,19 +406,15 @@ class Engine:
             if run is None or active is None or active.run is not run:
                 return
             position = self._counter(motor) + self._offset[motor]
-            cut = within(run, active.t0_ns, limits, position, now)
+            cut = self._held.within(run, active.t0_ns, position, now)
             if cut is None:
                 return
-            run, end_ns, stop = cut
+            run, end_ns = cut
             self._runs[motor] = active.run = run
             active.end_ns, active.carry_after = end_ns, None
-            self._limit_stops.append(stop)
             self._emit(RunShortened(now, run, end_ns))
         self._due = None
-        # The move stops if its end is past; a set it ends is left to the
-        # next advance, which has a budget (a queue of sets that take no time
-        # is not worked through here, in a driver's report).
-        self._settle(0)
+        self._settle(0)  # a set it ends gives way at the next advance, which has a budget
 
     def _reset_counters(self) -> None:
         now = self._now_ns
@@ -522,7 +507,7 @@ class Engine:
     def _start(self, set_index: int, motor: Motor, instruction: Instruction, t0: int) -> Active:
         interval_ns = self._intervals.of(motor, instruction.period)
         if self._accel[motor] is not None:
-            limits = self._limits(motor) if self._limited else None
+            limits = self._held.of(motor) if self._held.any else None
             return self._motions.start(
                 set_index,
                 motor,
@@ -540,13 +525,9 @@ class Engine:
             counter=self._counter(motor),
             carry=self._carry[motor],
         )
-        if self._limited:
+        if self._held.any:
             position = self._counter(motor) + self._offset[motor]
-            planned, bound = clip(planned, self._limits(motor), position, t0, interval_ns)
-            if bound is not None:
-                side = "max" if planned.direction > 0 else "min"
-                stop = position + planned.direction * (planned.count or 0)
-                self._limit_stops.append(LimitStop(t0, motor, stop, side))
+            planned = self._held.clip(planned, motor, position, t0, interval_ns)
         run = None
         if planned.count != 0:
             self._run_count += 1
@@ -562,12 +543,6 @@ class Engine:
         if self._listener is not None:
             self._emit(InstructionStarted(t0, set_index, motor, instruction, run, planned.end_ns))
         return Active(instruction, motor, t0, planned.end_ns, run, planned.carry_after)
-
-    def _limits(self, motor: Motor) -> Bounds | None:
-        """The soft limits that hold for ``motor`` now (homing: none)."""
-        if motor in self._homing:
-            return None
-        return bounds(self._arm[motor], self._homed[motor])
 
     def _stop(self, current: CurrentSet, active: Active, t_ns: int, why: StopReason) -> None:
         """End ``active`` at ``t_ns``: the steps due by then are made, none after

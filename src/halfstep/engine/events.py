@@ -101,7 +101,7 @@ class RunShortened:
     """A run under way keeps its first ``run.count`` steps, the last due by
     ``end_ns``: a driver's correction showed its motor further along than
     planned, and the rest would cross a soft limit (engine/limits.py,
-    ``within``). Its instruction now ends at ``end_ns``."""
+    ``Held.within``). Its instruction now ends at ``end_ns``."""
 
     t_ns: int
     run: Run

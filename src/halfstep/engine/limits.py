@@ -30,7 +30,7 @@ Two guards, one rule for a move's end:
   over once each has reached its limit). A correction that comes while a
   move is under way (a cut that reached the driver late: the motor made
   more steps before it than planned) is checked the same way, on the move
-  from where the motor really was (``within``; a ramped motor's motion is
+  from where the motor really was (``Held.within``; a ramped motor's motion is
   planned again to rest on the limit, ``Motions.hold``).
 
 The walk is exact: for ``N`` sets (over at the first end) it stops every
@@ -91,6 +91,71 @@ class LimitStop:
     position: int
     bound: str  # "min" or "max"
 
+    @classmethod
+    def going(cls, t_ns: int, motor: Motor, position: int, direction: int) -> LimitStop:
+        """The stop of a move going ``direction``: at its max going up, else its min."""
+        return cls(t_ns, motor, position, "max" if direction > 0 else "min")
+
+
+class Held:
+    """Which motors' soft limits hold now, and the stops made at them: the
+    engine's book. A motor's limits hold once it is homed (or always), and
+    not while it is being homed on its switch (engine/homing.py)."""
+
+    def __init__(self, arm: ArmSpec) -> None:
+        self._arm = arm
+        self.any = any(arm[m].has_limits for m in MOTORS)  # else: no clip at all
+        self.homed = [False] * len(MOTORS)
+        self._homing: set[Motor] = set()
+        self.stops: list[LimitStop] = []  # shared with the motions, taken by the Session
+
+    def of(self, motor: Motor) -> Bounds | None:
+        """The soft limits that hold for ``motor`` now (homing: none)."""
+        if motor in self._homing:
+            return None
+        return bounds(self._arm[motor], self.homed[motor])
+
+    def home(self, motor: Motor, homing: bool) -> None:
+        """``motor`` homed where it stands (``homing`` False), or being homed."""
+        self.homed[motor] = not homing
+        if homing:
+            self._homing.add(motor)
+        else:
+            self._homing.discard(motor)
+
+    def done_homing(self, motor: Motor) -> None:
+        self._homing.discard(motor)
+
+    def clip(
+        self, planned: Planned, motor: Motor, position: int, t0_ns: int, interval_ns: int
+    ) -> Planned:
+        """``planned`` (from ``position``) stopped at a limit it would cross, the stop noted."""
+        planned, bound = clip(planned, self.of(motor), position, t0_ns, interval_ns)
+        if bound is not None:
+            stop = position + planned.direction * (planned.count or 0)
+            self.stops.append(LimitStop.going(t0_ns, motor, stop, planned.direction))
+        return planned
+
+    def within(self, run: Run, t0_ns: int, position: int, now_ns: int) -> tuple[Run, int] | None:
+        """``run`` (under way since ``t0_ns``; its motor at ``position`` now, as
+        a driver's correction says) cut to stop at the limit it would cross,
+        the stop noted: the shorter run and the instant its last step is due
+        (``None``: it crosses none). ``clip`` again, from where it really started."""
+        start = position - run.direction * run.steps_until(now_ns)
+        planned = Planned(run.direction, run.count, None, None)
+        planned, bound = clip(planned, self.of(run.motor), start, t0_ns, run.interval_ns)
+        if bound is None:
+            return None
+        assert planned.count is not None and planned.end_ns is not None, "clip gives an end"
+        rest = start + run.direction * planned.count
+        self.stops.append(LimitStop.going(now_ns, run.motor, rest, run.direction))
+        return dataclasses.replace(run, count=planned.count), planned.end_ns
+
+    def take_stops(self) -> list[LimitStop]:
+        stops = self.stops.copy()  # the list is shared: cleared, not replaced
+        self.stops.clear()
+        return stops
+
 
 def bounds(spec: MotorSpec, homed: bool) -> Bounds | None:
     """The limits that hold for this motor now, or ``None`` if none does."""
@@ -114,24 +179,6 @@ def clip(
     if planned.count is not None and planned.count <= room:
         return planned, None
     return Planned(direction, room, t0_ns + room * interval_ns, None), bound
-
-
-def within(
-    run: Run, t0_ns: int, limits: Bounds | None, position: int, now_ns: int
-) -> tuple[Run, int, LimitStop] | None:
-    """``run`` (under way since ``t0_ns``; its motor at ``position`` now, as
-    a driver's correction says) cut to stop at the limit it would cross: the
-    shorter run, the instant its last step is due, and the stop (``None``: it
-    crosses none). ``clip`` again, from where the run really started."""
-    start = position - run.direction * run.steps_until(now_ns)
-    planned = Planned(run.direction, run.count, None, None)
-    planned, bound = clip(planned, limits, start, t0_ns, run.interval_ns)
-    if bound is None:
-        return None
-    assert planned.count is not None and planned.end_ns is not None, "clip gives an end"
-    rest = start + run.direction * planned.count
-    stop = LimitStop(now_ns, run.motor, rest, "max" if run.direction > 0 else "min")
-    return dataclasses.replace(run, count=planned.count), planned.end_ns, stop
 
 
 def has_end(instruction: Instruction) -> bool:

@@ -253,8 +253,8 @@ class Motions:
         self.take_state(motor, now_ns, by_count=True)
         live = active is not None and not active.ended
         runs = self.add(motor, ramps, interval, set_index if live else None, now_ns)
-        side = "max" if direction > 0 else "min"
-        self._limit_stops.append(LimitStop(now_ns, motor, end_position(ramps, position), side))
+        stop = LimitStop.going(now_ns, motor, end_position(ramps, position), direction)
+        self._limit_stops.append(stop)
         if active is not None and live:
             kept = tuple(run.truncated(now_ns) for run in active.ramp_runs)
             active.ramp_runs = (*kept, *runs)
