@@ -70,6 +70,22 @@ class PendingRun:
             return None  # shifted past its cut: not made
         return due
 
+    def follow(self, made_ns: int, planned_ns: int) -> None:
+        """Come after a run whose last step was made at ``made_ns``, planned
+        at ``planned_ns`` (it was shifted, or cut late): start no earlier than
+        that step, and make the first step at the plan's spacing from it (at
+        most this run's own; its own if this run was planned to start before
+        that step). A ramped run that goes on from an instant between two
+        steps has its first step a part of a spacing after its start: without
+        this, a burst (decisions.md 3)."""
+        shift = max(self.shift_ns, made_ns - self.run.start_ns)
+        if self.count is None or self.count > 0:
+            first = self.planned()
+            spacing = self.spacing()
+            gap = min(first - planned_ns, spacing) if first > planned_ns else spacing
+            shift = max(shift, made_ns + gap - first)
+        self.shift_ns = shift
+
     def spacing(self) -> int:
         """The plan's spacing from the next step to make to the one after it
         (from the one before, for the run's last step): half of it is the

@@ -160,12 +160,10 @@ class StepTimer:
         self._heap: list[tuple[int, int]] = []  # (due_ns, motor); stale entries skipped
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
-        # Per motor: where its last shifted run really ended (its last step's
-        # shifted instant): the next run on the motor starts no earlier.
-        self._free_ns: list[int | None] = [None] * len(MOTORS)
-        # ... and that step's planned instant: the next run's first step
-        # keeps the plan's spacing from it (``_begin``).
-        self._last_planned_ns: list[int | None] = [None] * len(MOTORS)
+        # Per motor, after a shifted run or one cut late: its last step's
+        # instant, as made and as planned; the next run follows it
+        # (``PendingRun.follow``).
+        self._after: list[tuple[int, int] | None] = [None] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -505,27 +503,11 @@ class StepTimer:
         return switches is not None and switches.switch_pressed(motor)
 
     def _begin(self, pending: PendingRun) -> None:
-        """``pending`` is now its motor's first run: after a shifted run, it
-        starts no earlier than that one really ended, and its first step
-        follows that one's last at the plan's spacing (at most its own, from
-        its first step to the next; its own after a cut that came late): a
-        ramped run goes on from an instant
-        between two steps, its first step a part of a spacing after its
-        start, which would be a burst (decisions.md 3)."""
-        motor = pending.run.motor
-        free = self._free_ns[motor]
-        if free is None:
-            return
-        shift = max(pending.shift_ns, free - pending.run.start_ns)
-        last = self._last_planned_ns[motor]
-        if last is not None and (pending.count is None or pending.count > 0):
-            first = pending.planned()
-            # Planned before that step (a cut that came late: steps were
-            # made past the start of this run): its own spacing.
-            spacing = pending.spacing()
-            gap = min(first - last, spacing) if first > last else spacing
-            shift = max(shift, free + gap - first)
-        pending.shift_ns = shift
+        """``pending`` is now its motor's first run: after a shifted run or
+        one cut late, it follows that one's last step (``PendingRun.follow``)."""
+        after = self._after[pending.run.motor]
+        if after is not None:
+            pending.follow(*after)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -553,8 +535,7 @@ class StepTimer:
             self._to_fill.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
-            self._free_ns = [None] * len(MOTORS)
-            self._last_planned_ns = [None] * len(MOTORS)
+            self._after = [None] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -579,12 +560,11 @@ class StepTimer:
             if (over.shift_ns or over.overran) and over.made_ns is not None:
                 # Where its last step really was: a shifted run ends late, and
                 # a run cut late made steps past the start of the next one.
-                self._free_ns[motor] = over.made_ns + over.shift_ns
-                self._last_planned_ns[motor] = over.made_ns
+                self._after[motor] = (over.made_ns + over.shift_ns, over.made_ns)
             elif over.made_ns is not None:
                 # On time: what follows keeps its plan (a run with no step,
                 # a cut motion's later part, leaves the one before it).
-                self._free_ns[motor] = self._last_planned_ns[motor] = None
+                self._after[motor] = None
             self._ended.append(over.done())
             if queue:
                 self._begin(queue[0])
