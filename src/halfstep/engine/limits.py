@@ -127,14 +127,24 @@ class Held:
         self._homing.discard(motor)
 
     def clip(
-        self, planned: Planned, motor: Motor, position: int, t0_ns: int, interval_ns: int
+        self,
+        planned: Planned,
+        motor: Motor,
+        position: int,
+        t0_ns: int,
+        interval_ns: int,
+        *,
+        at_ns: int | None = None,
     ) -> Planned:
-        """``planned`` (from ``position``) stopped at a limit it would cross, the stop noted."""
-        planned, bound = clip(planned, self.of(motor), position, t0_ns, interval_ns)
+        """``planned`` (started at ``t0_ns`` from ``position``) stopped at a
+        limit it would cross, the stop noted (at ``at_ns``, by default the
+        start); ``planned`` itself if it crosses none."""
+        clipped, bound = clip(planned, self.of(motor), position, t0_ns, interval_ns)
         if bound is not None:
-            stop = position + planned.direction * (planned.count or 0)
-            self.stops.append(LimitStop.going(t0_ns, motor, stop, planned.direction))
-        return planned
+            stop = position + clipped.direction * (clipped.count or 0)
+            t_ns = t0_ns if at_ns is None else at_ns
+            self.stops.append(LimitStop.going(t_ns, motor, stop, clipped.direction))
+        return clipped
 
     def within(self, run: Run, t0_ns: int, position: int, now_ns: int) -> tuple[Run, int] | None:
         """``run`` (under way since ``t0_ns``; its motor at ``position`` now, as
@@ -143,13 +153,11 @@ class Held:
         (``None``: it crosses none). ``clip`` again, from where it really started."""
         start = position - run.direction * run.steps_until(now_ns)
         planned = Planned(run.direction, run.count, None, None)
-        planned, bound = clip(planned, self.of(run.motor), start, t0_ns, run.interval_ns)
-        if bound is None:
+        clipped = self.clip(planned, run.motor, start, t0_ns, run.interval_ns, at_ns=now_ns)
+        if clipped is planned:
             return None
-        assert planned.count is not None and planned.end_ns is not None, "clip gives an end"
-        rest = start + run.direction * planned.count
-        self.stops.append(LimitStop.going(now_ns, run.motor, rest, run.direction))
-        return dataclasses.replace(run, count=planned.count), planned.end_ns
+        assert clipped.count is not None and clipped.end_ns is not None, "clip gives an end"
+        return dataclasses.replace(run, count=clipped.count), clipped.end_ns
 
     def take_stops(self) -> list[LimitStop]:
         stops = self.stops.copy()  # the list is shared: cleared, not replaced

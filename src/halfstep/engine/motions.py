@@ -274,14 +274,10 @@ class Motions:
         """Cut ``motor``'s motion at ``t_ns`` (the steps due by then are made,
         none after; ``by_count``: those steps even where a driver runs it
         late) and return the exact state it was in then."""
+        state = self._state_at(motor, t_ns)
         segments = self.segments[motor]
-        state = at_rest(t_ns)
         for seg in segments:
-            ramp, run = seg.ramp, seg.run
-            if ramp.t0 <= t_ns:
-                kept, state = ramp.cut(t_ns)
-            else:
-                kept = 0
+            run = seg.run
             if run is not None:
                 kept = run.steps_until(t_ns)
                 self._base[motor] += run.direction * kept
