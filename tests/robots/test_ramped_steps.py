@@ -218,3 +218,29 @@ def test_a_motion_planned_again_after_a_shifted_run_keeps_its_spacing() -> None:
     assert last_old == S + 10 * MS + 4 * MS + MS // 10  # by count, shifted
     assert times[kept] - last_old == MS
     assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2
+
+
+def test_a_one_step_motion_planned_again_after_a_shifted_run_keeps_its_spacing() -> None:
+    """As above, for a slow motor (100 ms a step) whose motion planned again
+    is one step to rest: the run's own spacing is then only the time from
+    its start (the cut, 90 ms after a step) to that step, 15 ms. The step
+    follows the shifted run's last at the motion's spacing, 102.5 ms, where
+    it came at its plan, 40 ms after that step (a burst)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, 100 * MS, 2000)
+    rig.start(old)
+    rig.run_to(S)  # a step at each 2.5 ms past a tenth of a second
+    rig.poll(S + 65 * MS)  # a stall: the rest of the run follows 62.5 ms late
+    at = S + 190 * MS
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.move(state, 1, 1, 100 * MS, a)
+    new = run_of(2, Motor.BASE, motion, 100 * MS)
+    assert new.first_ns == at + 15 * MS
+    rig.execute([RunCut(1, Motor.BASE, kept, at, by_count=True), RunStarted(new)], S + 65 * MS + 1)
+    rig.run_to(3 * S)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert len(times) == kept + 1
+    assert times[-2:] == [S + 165 * MS, S + 267_500_000]
+    assert new.first_ns - old.step_ns(kept) == 102_500_000  # the motion's spacing

@@ -73,16 +73,22 @@ class PendingRun:
     def follow(self, made_ns: int, planned_ns: int) -> None:
         """Come after a run whose last step was made at ``made_ns``, planned
         at ``planned_ns`` (it was shifted, or cut late): start no earlier than
-        that step, and make the first step at the plan's spacing from it (at
-        most this run's own; its own if this run was planned to start before
-        that step). A ramped run that goes on from an instant between two
-        steps has its first step a part of a spacing after its start: without
-        this, a burst (decisions.md 3)."""
+        that step, and make the first step at the plan's spacing from it.
+        A ramped run that goes on with the motion (moving as it starts) keeps
+        the motion's spacing from that step: its first step is a part of a
+        spacing after its start, an instant between two steps, so without
+        this, a burst (decisions.md 3). Any other run keeps at most its own
+        spacing (its own if it was planned to start before that step)."""
         shift = max(self.shift_ns, made_ns - self.run.start_ns)
         if self.count is None or self.count > 0:
             first = self.planned()
-            spacing = self.spacing()
-            gap = min(first - planned_ns, spacing) if first > planned_ns else spacing
+            motion = self.run.motion
+            if first <= planned_ns:
+                gap = self.spacing()
+            elif motion is not None and motion.v0 > 0:
+                gap = first - planned_ns
+            else:
+                gap = min(first - planned_ns, self.spacing())
             shift = max(shift, made_ns + gap - first)
         self.shift_ns = shift
 
