@@ -20,6 +20,7 @@ from halfstep.engine import ramp
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots import RobotError, SimRobot, StepTimer
+from halfstep.robots.sim import StepRecord
 from halfstep.robots.wakeups import NEAR_NS, spin_on
 
 from .contract import MS, US, VirtualClock, make_run
@@ -948,6 +949,14 @@ ops = st.lists(
         starts,
         starts,  # twice as likely: most cases then have runs to stall, cut and queue
         st.tuples(st.just("cut"), st.integers(0, 50), offsets),
+        # A ramped run cut by count, its motion planned again from there in
+        # the same direction (as Motions.hold plans one to rest on a limit).
+        st.tuples(
+            st.just("go_on"),
+            st.integers(0, 50),
+            st.integers(0, 2 * MS),
+            st.none() | st.integers(0, 8),
+        ),
         polls,
         polls,
         st.tuples(st.just("wake"), st.integers(0, 3)),
@@ -1015,6 +1024,15 @@ def ramped_run(
         ("wake", 3),
     ]
 )
+@example(  # a shifted run's motion planned again as one step to rest
+    [
+        ("start", Motor.SHOULDER, 1, 1, 1700 * US, None, 3 * 10**7),
+        ("wake", 3),
+        ("poll", 6 * MS),
+        ("go_on", 0, MS // 2, 1),
+        ("wake", 3),
+    ]
+)
 def test_random_plan_changes_keep_every_motor_and_run_accounted(
     write_ns: int, spin: bool, ops: list[tuple]
 ) -> None:
@@ -1036,6 +1054,8 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
     cuts: dict[int, RunCut] = {}  # run_id -> its cut
     made_at_cut: dict[int, int] = {}  # run_id -> its steps already made when the cut came
     steps_at_cut: dict[int, int] = {}  # run_id -> the driver's step records when it came
+    accels: dict[int, int] = {}  # run_id -> a ramped run's accel
+    goes_on: dict[int, int] = {}  # run_id -> the run whose motion it goes on with
     batch: list[PlanChange] = []
 
     def live(run_id: int) -> bool:
@@ -1055,8 +1075,8 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             assert item.exact, "a software step timer knows every step it made"
             ended.add(item.run_id)
 
-    def cut(run: Run, at_ns: int) -> RunCut:
-        change = RunCut(run.run_id, run.motor, run.steps_until(at_ns), at_ns)
+    def cut(run: Run, at_ns: int, *, by_count: bool = False) -> RunCut:
+        change = RunCut(run.run_id, run.motor, run.steps_until(at_ns), at_ns, by_count=by_count)
         cuts[run.run_id] = change
         made_at_cut[run.run_id] = made_of(run.run_id)
         steps_at_cut[run.run_id] = len(rig.robot.steps)
@@ -1085,11 +1105,48 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
                     count=count,
                     accel=accel,
                 )
+                accels[run_id] = accel
             runs[run_id] = run
             order[motor].append(run_id)
             tail[motor] = (
                 run.first_ns if not run.count else max(run.first_ns, run.step_ns(run.count))
             )
+            batch.append(RunStarted(run))
+        elif op[0] == "go_on":
+            _, pick, ahead, count = op
+            candidates = [
+                r
+                for r in runs
+                if live(r) and runs[r].motion is not None and order[runs[r].motor][-1] == r
+            ]
+            if not candidates:
+                continue
+            old = runs[candidates[pick % len(candidates)]]
+            assert old.motion is not None
+            at = max(now + ahead, old.start_ns)
+            kept, state = old.motion.cut(at)
+            a = ramp.accel_per_ns2(accels[old.run_id])
+            if count is None:
+                motions = ramp.keep_rate(state, old.direction, old.interval_ns, a)
+            else:
+                motions = ramp.move(state, old.direction, count, old.interval_ns, a)
+            if len(motions) != 1:
+                continue  # too fast to rest on ``count``: it would reverse
+            (motion,) = motions
+            change = cut(old, at, by_count=True)
+            assert change.count == kept
+            batch.append(change)
+            event("a motion planned again from a cut by count")
+            run_id = len(runs) + 1
+            first = motion.time_of_step(1) if motion.count != 0 else at
+            run = Run(
+                run_id, old.motor, old.direction, first, old.interval_ns, motion.count, motion
+            )
+            runs[run_id] = run
+            accels[run_id] = accels[old.run_id]
+            goes_on[run_id] = old.run_id
+            order[old.motor].append(run_id)
+            tail[old.motor] = max(at, run.first_ns if not run.count else run.step_ns(run.count))
             batch.append(RunStarted(run))
         elif op[0] == "cut":
             _, pick, offset = op
@@ -1150,10 +1207,22 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
         assert len(made) == sum(steps[r] for r in order[motor])
         signed = sum(runs[r].direction * steps[r] for r in order[motor])
         assert rig.robot.positions[motor] == signed
+        last_made: dict[int, StepRecord] = {}  # run_id -> its last step made
         for run_id in order[motor]:
             run = runs[run_id]
             mine, made = made[: steps[run_id]], made[steps[run_id] :]
             assert all(s.direction == run.direction for s in mine)
+            if mine:
+                last_made[run_id] = mine[-1]
+            before_id = goes_on.get(run_id)
+            if before_id is not None and mine and before_id in last_made:
+                # Going on with the motion: its first step keeps at least half
+                # the plan's spacing from the last one the cut run made.
+                before = runs[before_id]
+                if steps[before_id] == cuts[before_id].count:
+                    gap = run.step_ns(1) - before.step_ns(steps[before_id])
+                    last = last_made[before_id]
+                    assert 2 * (mine[0].at_ns - last.at_ns) >= gap, f"run {run_id}: a burst"
             shift = 0  # how far behind its plan the run is, at each step
             for k, step in enumerate(mine, start=1):
                 planned = run.step_ns(k)
@@ -1180,6 +1249,8 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
                     assert steps[run_id] == before
                     continue
                 assert steps[run_id] <= change.count  # a stop may end it sooner
+                if change.by_count:
+                    continue  # its steps, however late (the check above)
                 # Once the cut arrived, nothing due after its instant was made.
                 later = [s for s in mine if record_index[id(s)] >= steps_at_cut[run_id]]
                 assert all(s.due_ns <= change.at_ns for s in later)
