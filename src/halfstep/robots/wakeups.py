@@ -16,11 +16,13 @@ from halfstep.robots.step_runs import PendingRun
 
 # A step due this soon after a wake-up's steps (another motor's) is waited
 # for and written before their bookkeeping, which with the loop's round
-# back to the next wake-up takes 10 to 40 us on a small machine: ramps leaving
-# their common speed-up make many such steps, and motors at nearby rates
-# make some (docs/performance.md 4.1: 20, 30, 45 and 60 us measured; 45 and 60
-# alike, the others later).
-NEAR_NS = 45_000
+# back to the next wake-up takes 10 to 40 us on a small machine, and up to
+# 100 after a batch: ramps leaving their common speed-up make many such
+# steps, and motors at nearby rates make some (docs/performance.md 4.1: 20,
+# 30, 45 and 60 us measured, 45 and 60 alike, the others later; since the
+# longer spin, 90 us against 45: p50 and the rounds' p99 lower for either
+# kind in each of four runs, for about a point more of a core spinning).
+NEAR_NS = 90_000
 # Steps due this little after a wake-up's (other motors', for a driver that
 # writes several at once) go in its one write, at the last one's instant: the
 # first are late by this at most, where the next write after theirs would make
