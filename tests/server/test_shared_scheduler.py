@@ -236,7 +236,13 @@ def test_a_websocket_that_stopped_reading_cannot_hold_the_shutdown(
             web.send([bad] * min(2000, count - start))
         web.send([MOVE])
         # The move is the last message: once motor 0 turns, every reply is written.
-        wait_for(lambda: probe.ask("I!!")[0] != ZEROS, "the socket's messages answered")
+        # Answering some 70,000 lines takes about 10 s on an idle 2-CPU
+        # machine: a generous bound, for one loaded with the other tests.
+        wait_for(
+            lambda: probe.ask("I!!")[0] != ZEROS,
+            "the socket's messages answered",
+            timeout_s=8 * TIMEOUT_S,
+        )
         stopping.start()
         stopping.join(TIMEOUT_S)
         assert not stopping.is_alive(), "the shutdown waited for a client that does not read"
