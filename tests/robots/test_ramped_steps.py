@@ -244,3 +244,89 @@ def test_a_one_step_motion_planned_again_after_a_shifted_run_keeps_its_spacing()
     assert len(times) == kept + 1
     assert times[-2:] == [S + 165 * MS, S + 267_500_000]
     assert new.first_ns - old.step_ns(kept) == 102_500_000  # the motion's spacing
+
+
+def test_a_motion_planned_again_after_a_shifted_run_cut_at_its_instant_keeps_its_spacing() -> None:
+    """As the first of these, but cut at its instant (a replace, a cancel's
+    slow-down: the chain's cut, not a limit's): the shifted run ends there
+    without the steps it could not make by then (7 to 10 ms), and the new
+    plan's first step follows its last made at the motion's spacing from the
+    plan's last step before the cut (1 ms), not from the last made's plan
+    (5 ms: a 5 ms pause at full speed, and the whole shift kept on)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, MS, 2000)
+    rig.start(old)
+    rig.run_to(S)
+    rig.poll(S + 5 * MS + MS // 10)  # a stall: the rest of the run follows 4.1 ms late
+    at = S + 10 * MS + 9 * MS // 10
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.keep_rate(state, 1, MS, a)
+    new = run_of(2, Motor.BASE, motion, MS)
+    assert new.first_ns == S + 11 * MS
+    rig.execute([RunCut(1, Motor.BASE, kept, at), RunStarted(new)], S + 5 * MS + MS // 10 + 1)
+    rig.run_to(S + 40 * MS)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    made = rig.ends()[1]
+    assert made == kept - 4  # up to the one planned at 6 ms, made at 10.1 ms
+    assert [t - S for t in times[made - 1 : made + 3]] == [
+        10 * MS + MS // 10,
+        11 * MS + MS // 10,  # the new plan's first, 0.1 ms behind it
+        12 * MS + MS // 10,
+        13 * MS + MS // 10,
+    ]
+
+
+def test_a_one_step_motion_planned_again_after_a_run_cut_at_its_instant_keeps_its_spacing() -> None:
+    """The slow motor's one step to rest, after a stall that loses the
+    shifted run's last planned step (at 102.5 ms) to a cut at its instant:
+    the step follows the last made (at 165 ms) at the motion's spacing,
+    102.5 ms, not a part of it (15 ms, a burst) nor that plus the steps lost
+    (202.5 ms, a pause)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, 100 * MS, 2000)
+    rig.start(old)
+    rig.run_to(S)
+    rig.poll(S + 165 * MS)  # a stall: the rest of the run follows 162.5 ms late
+    at = S + 190 * MS
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.move(state, 1, 1, 100 * MS, a)
+    new = run_of(2, Motor.BASE, motion, 100 * MS)
+    rig.execute([RunCut(1, Motor.BASE, kept, at), RunStarted(new)], S + 165 * MS + 1)
+    rig.run_to(3 * S)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert rig.ends() == {1: kept - 1, 2: 1}
+    assert times[-2:] == [S + 165 * MS, S + 267_500_000]
+    assert new.first_ns - old.step_ns(kept) == 102_500_000
+
+
+def test_a_slow_down_after_a_late_cut_keeps_its_spacing() -> None:
+    """A cut that comes late (the run made its step at 11 ms, past the cut
+    at 10.9 ms) and the slow-down planned from the cut's instant: the
+    slow-down's first step (planned 9 ns after that step) follows it at
+    the motion's spacing from the plan's last step before the cut (at 10 ms),
+    not 0.1 ms after it (a burst)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, MS, 2000)
+    rig.start(old)
+    at = S + 10 * MS + 9 * MS // 10
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    new = run_of(2, Motor.BASE, ramp.slow_to_rest(state, a, MS), MS)
+    assert new.first_ns == S + 11 * MS + 9
+    rig.run_to(S + 11 * MS)  # the step at 11 ms made: past the cut
+    rig.execute([RunCut(1, Motor.BASE, kept, at), RunStarted(new)], S + 11 * MS + 1)
+    rig.run_to(S + 600 * MS)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert rig.ends() == {1: kept + 1, 2: new.count}
+    assert [t - S for t in times[kept - 1 : kept + 3]] == [
+        10 * MS,
+        11 * MS,
+        12 * MS + 9,
+        13_001_212,
+    ]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2

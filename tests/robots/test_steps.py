@@ -949,13 +949,15 @@ ops = st.lists(
         starts,
         starts,  # twice as likely: most cases then have runs to stall, cut and queue
         st.tuples(st.just("cut"), st.integers(0, 50), offsets),
-        # A ramped run cut by count, its motion planned again from there in
-        # the same direction (as Motions.hold plans one to rest on a limit).
+        # A ramped run cut, its motion planned again from there in the same
+        # direction: by count (as Motions.hold plans one to rest on a limit)
+        # or at its instant (a replace, a cancel's slow-down).
         st.tuples(
             st.just("go_on"),
             st.integers(0, 50),
-            st.integers(0, 2 * MS),
+            st.integers(-2 * MS, 2 * MS),  # < 0: maybe a late cut
             st.none() | st.integers(0, 8),
+            st.booleans(),  # by count
         ),
         polls,
         polls,
@@ -1029,7 +1031,15 @@ def ramped_run(
         ("start", Motor.SHOULDER, 1, 1, 1700 * US, None, 3 * 10**7),
         ("wake", 3),
         ("poll", 6 * MS),
-        ("go_on", 0, MS // 2, 1),
+        ("go_on", 0, MS // 2, 1, True),
+        ("wake", 3),
+    ]
+)
+@example(  # a late cut (a step made past it), its motion planned again to rest from there
+    [
+        ("start", Motor.SHOULDER, 1, 1, 300 * US, None, 3 * 10**7),
+        ("wake", 1),
+        ("go_on", 0, -100 * US, 1, False),
         ("wake", 3),
     ]
 )
@@ -1113,7 +1123,7 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             )
             batch.append(RunStarted(run))
         elif op[0] == "go_on":
-            _, pick, ahead, count = op
+            _, pick, ahead, count, by_count = op
             candidates = [
                 r
                 for r in runs
@@ -1133,10 +1143,10 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             if len(motions) != 1:
                 continue  # too fast to rest on ``count``: it would reverse
             (motion,) = motions
-            change = cut(old, at, by_count=True)
+            change = cut(old, at, by_count=by_count)
             assert change.count == kept
             batch.append(change)
-            event("a motion planned again from a cut by count")
+            event(f"a motion planned again from a cut{' by count' if by_count else ''}")
             run_id = len(runs) + 1
             first = motion.time_of_step(1) if motion.count != 0 else at
             run = Run(
@@ -1216,11 +1226,15 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
                 last_made[run_id] = mine[-1]
             before_id = goes_on.get(run_id)
             if before_id is not None and mine and before_id in last_made:
-                # Going on with the motion: its first step keeps at least half
-                # the plan's spacing from the last one the cut run made.
-                before = runs[before_id]
-                if steps[before_id] == cuts[before_id].count:
-                    gap = run.step_ns(1) - before.step_ns(steps[before_id])
+                # Going on with the motion (moving as it starts: from rest, the
+                # plan has no spacing across the cut): its first step keeps at
+                # least half the plan's spacing (from the plan's last step
+                # before the cut to it) from the last one the cut run made,
+                # whether that run made fewer (shifted, cut at its instant) or
+                # more (a late cut) than its cut kept.
+                before, kept = runs[before_id], cuts[before_id].count
+                if kept and run.motion is not None and run.motion.v0 > 0:
+                    gap = run.step_ns(1) - before.step_ns(kept)
                     last = last_made[before_id]
                     assert 2 * (mine[0].at_ns - last.at_ns) >= gap, f"run {run_id}: a burst"
             shift = 0  # how far behind its plan the run is, at each step

@@ -23,6 +23,7 @@ class PendingRun:
     checked: bool = False  # its switch read as it came up (pressed already: no step)
     shift_ns: int = 0  # how far behind its plan the rest of the run is
     cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    kept: int | None = None  # the steps its cut gave it (the plan's, made or not)
     overran: bool = False  # its cut came late: it made steps past it
     # The plan's instants of the next steps to make (delivered + 1, + 2, ...),
     # once asked or computed ahead (a ramped step time costs a square root:
@@ -60,6 +61,8 @@ class PendingRun:
         """The switch is pressed: no step after the ones made."""
         self.count = self.delivered
         self.at_switch = True
+        if self.kept is not None:  # the steps after these were not made for the switch
+            self.kept = min(self.kept, self.delivered)
 
     def next_due(self) -> int | None:
         count = self.count
@@ -71,14 +74,15 @@ class PendingRun:
         return due
 
     def follow(self, made_ns: int, planned_ns: int) -> None:
-        """Come after a run whose last step was made at ``made_ns``, planned
-        at ``planned_ns`` (it was shifted, or cut late): start no earlier than
-        that step, and make the first step at the plan's spacing from it.
+        """Come after a run whose last step was made at ``made_ns``, and
+        whose plan's last step (before its cut, made or not: ``last_planned``)
+        is at ``planned_ns`` (it was shifted, or cut late): start no earlier
+        than that step, and make the first step at the plan's spacing from it.
         A ramped run that goes on with the motion (moving as it starts) keeps
-        the motion's spacing from that step: its first step is a part of a
-        spacing after its start, an instant between two steps, so without
-        this, a burst (decisions.md 3). Any other run keeps at most its own
-        spacing (its own if it was planned to start before that step)."""
+        the motion's spacing, from ``planned_ns`` to its first step: that step
+        is a part of a spacing after its start, an instant between two steps,
+        so without this, a burst (decisions.md 3). Any other run keeps at most
+        its own spacing (its own if it was planned to start before that step)."""
         shift = max(self.shift_ns, made_ns - self.run.start_ns)
         if self.count is None or self.count > 0:
             first = self.planned()
@@ -91,6 +95,22 @@ class PendingRun:
                 gap = min(first - planned_ns, self.spacing())
             shift = max(shift, made_ns + gap - first)
         self.shift_ns = shift
+
+    def last_planned(self) -> int:
+        """The plan's instant of the last step this run was to make, for the
+        run that follows it (``follow``): the last its cut kept, made or not,
+        else the last made. Not the last made after a cut: a shifted run cut
+        by its instant does not make the steps it could not make by then, and
+        what goes on with its motion from that instant keeps the motion's
+        spacing from the plan's last step, not from the last made (that
+        would keep the whole shift, a pause of its length at speed); a run
+        whose cut came late made steps past it. A cut that kept no step: the
+        last made (the plan's step before it was another run's)."""
+        kept = self.kept
+        if kept is not None and 0 < kept != self.delivered:
+            return self.run.step_ns(kept)
+        assert self.made_ns is not None
+        return self.made_ns
 
     def spacing(self) -> int:
         """The plan's spacing from the next step to make to the one after it

@@ -47,10 +47,9 @@ their planned spacing to catch up. A run queued behind a shifted one on the
 same motor starts no earlier than the shifted run really ended, and so does
 a run queued behind one whose cut came late (its steps went on past the
 next run's start until the cut arrived); its first step then follows the
-last one made at the plan's spacing (at most its own first spacing), as a
-step of the same run would: a ramped run that goes on from an instant
-between two steps (a motion planned again) would otherwise make it a part of
-a spacing later. A shifted run
+last one made at the plan's spacing (a ramped run that goes on moving: the
+motion's, from the plan's last step before the cut; any other: at most its
+own first), as a step of the same run would (``PendingRun.follow``). A shifted run
 whose cut arrives ends at the cut's instant: the steps it could not make by
 then are not made, and its ``RunDone`` says what was (the session's ledger
 corrects the counter); a cut ``by_count`` (to stop on a soft limit) keeps its
@@ -161,7 +160,8 @@ class StepTimer:
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
         # Per motor, after a shifted run or one cut late: its last step's
-        # instant, as made and as planned; the next run follows it
+        # instant as made, and the plan's last step's (``last_planned``: the
+        # last its cut kept, made or not); the next run follows it
         # (``PendingRun.follow``).
         self._after: list[tuple[int, int] | None] = [None] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
@@ -519,6 +519,7 @@ class StepTimer:
                 # unless the cut is by count (to stop on a limit).
                 count = cut.count if pending.count is None else min(cut.count, pending.count)
                 pending.overran = pending.delivered > count
+                pending.kept = count
                 pending.count = max(count, pending.delivered)
                 if not cut.by_count:
                     pending.cut_ns = cut.at_ns
@@ -560,7 +561,7 @@ class StepTimer:
             if (over.shift_ns or over.overran) and over.made_ns is not None:
                 # Where its last step really was: a shifted run ends late, and
                 # a run cut late made steps past the start of the next one.
-                self._after[motor] = (over.made_ns + over.shift_ns, over.made_ns)
+                self._after[motor] = (over.made_ns + over.shift_ns, over.last_planned())
             elif over.made_ns is not None:
                 # On time: what follows keeps its plan (a run with no step,
                 # a cut motion's later part, leaves the one before it).
