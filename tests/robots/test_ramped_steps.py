@@ -330,3 +330,79 @@ def test_a_slow_down_after_a_late_cut_keeps_its_spacing() -> None:
         13_001_212,
     ]
     assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2
+
+
+def test_a_motion_planned_again_after_a_run_that_lost_all_its_steps_keeps_its_spacing() -> None:
+    """Three parts of one motion at full speed (1 ms): the first shifted by a
+    stall (4.1 ms) and ended by count at 3.5 ms, the second (planned from
+    there) follows it so late that it makes none of its steps (4 to 6 ms)
+    before its cut at 6.5 ms, the third goes on from that instant. The third
+    follows the first's last step (3 ms, made at 7.1 ms) at the motion's
+    spacing from the plan's last step before its cut, the second's at 6 ms:
+    1 ms, not 4 (a pause at speed)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, MS, 2000)
+    rig.start(old)
+    rig.run_to(S)
+    at = S + 3 * MS + MS // 2
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.keep_rate(state, 1, MS, a)
+    second = run_of(2, Motor.BASE, motion, MS)
+    rig.execute([RunCut(1, Motor.BASE, kept, at, by_count=True), RunStarted(second)], S + 1)
+    rig.poll(S + 5 * MS + MS // 10)  # a stall: the rest of the first follows 4.1 ms late
+    at = S + 6 * MS + MS // 2
+    lost, state = motion.cut(at)
+    assert lost == 3
+    (motion,) = ramp.keep_rate(state, 1, MS, a)
+    third = run_of(3, Motor.BASE, motion, MS)
+    assert third.first_ns == S + 7 * MS
+    rig.execute([RunCut(2, Motor.BASE, lost, at), RunStarted(third)], S + 5 * MS + MS // 10 + 1)
+    rig.run_to(S + 40 * MS)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert rig.ends() == {1: kept, 2: 0}
+    assert [t - S for t in times[kept - 1 : kept + 3]] == [
+        7 * MS + MS // 10,  # the first's last, planned at 3 ms
+        8 * MS + MS // 10,  # the third's first, planned at 7 ms
+        9 * MS + MS // 10,
+        10 * MS + MS // 10,
+    ]
+
+
+def test_a_slow_down_after_a_late_cut_that_kept_no_step_keeps_its_spacing() -> None:
+    """A motion planned again at 10.5 ms (its first step at 11 ms) is cut at
+    10.8 ms, before that step, but the cut comes late: the step was made.
+    The slow-down planned from 10.8 ms follows it at the motion's spacing
+    from the plan's last step before the cut (the first run's, at 10 ms),
+    not 0.2 ms after it (a burst)."""
+    rig = Rig()
+    a = ramp.accel_per_ns2(2000)
+    old = from_rest(1, Motor.BASE, None, MS, 2000)
+    rig.start(old)
+    rig.run_to(S + 10 * MS)
+    at = S + 10 * MS + MS // 2
+    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
+    assert state is not None
+    (motion,) = ramp.keep_rate(state, 1, MS, a)
+    second = run_of(2, Motor.BASE, motion, MS)
+    rig.execute(
+        [RunCut(1, Motor.BASE, kept, at, by_count=True), RunStarted(second)], S + 10 * MS + 1
+    )
+    rig.run_to(S + 11 * MS)  # the second's first step
+    at = S + 10 * MS + 8 * MS // 10
+    none, state = motion.cut(at)
+    assert none == 0
+    third = run_of(3, Motor.BASE, ramp.slow_to_rest(state, a, MS), MS)
+    assert third.first_ns == S + 11 * MS + 39
+    rig.execute([RunCut(2, Motor.BASE, 0, at), RunStarted(third)], S + 11 * MS + 1)
+    rig.run_to(S + 700 * MS)
+    times = [s.at_ns for s in rig.robot.steps if s.motor is Motor.BASE]
+    assert rig.ends() == {1: kept, 2: 1, 3: third.count}
+    assert [t - S for t in times[kept - 1 : kept + 3]] == [
+        10 * MS,
+        11 * MS,
+        12 * MS + 39,
+        13_001_442,
+    ]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= MS // 2

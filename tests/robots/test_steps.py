@@ -1217,26 +1217,28 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
         assert len(made) == sum(steps[r] for r in order[motor])
         signed = sum(runs[r].direction * steps[r] for r in order[motor])
         assert rig.robot.positions[motor] == signed
-        last_made: dict[int, StepRecord] = {}  # run_id -> its last step made
+        previous: StepRecord | None = None  # the motor's last step made so far
         for run_id in order[motor]:
             run = runs[run_id]
             mine, made = made[: steps[run_id]], made[steps[run_id] :]
             assert all(s.direction == run.direction for s in mine)
-            if mine:
-                last_made[run_id] = mine[-1]
-            before_id = goes_on.get(run_id)
-            if before_id is not None and mine and before_id in last_made:
+            moving = run.motion is not None and run.motion.v0 > 0
+            if run_id in goes_on and mine and previous is not None and moving:
                 # Going on with the motion (moving as it starts: from rest, the
                 # plan has no spacing across the cut): its first step keeps at
                 # least half the plan's spacing (from the plan's last step
-                # before the cut to it) from the last one the cut run made,
-                # whether that run made fewer (shifted, cut at its instant) or
-                # more (a late cut) than its cut kept.
-                before, kept = runs[before_id], cuts[before_id].count
-                if kept and run.motion is not None and run.motion.v0 > 0:
-                    gap = run.step_ns(1) - before.step_ns(kept)
-                    last = last_made[before_id]
-                    assert 2 * (mine[0].at_ns - last.at_ns) >= gap, f"run {run_id}: a burst"
+                # before the cut, made or not, to it) from the last one made,
+                # whether the cut run made fewer (shifted, cut at its instant)
+                # or more (a late cut) than its cut kept, or none.
+                before_id = goes_on[run_id]
+                while cuts[before_id].count == 0 and before_id in goes_on:
+                    before_id = goes_on[before_id]  # that cut kept none: the one before
+                kept = cuts[before_id].count
+                if kept:
+                    gap = run.step_ns(1) - runs[before_id].step_ns(kept)
+                    assert 2 * (mine[0].at_ns - previous.at_ns) >= gap, f"run {run_id}: a burst"
+            if mine:
+                previous = mine[-1]
             shift = 0  # how far behind its plan the run is, at each step
             for k, step in enumerate(mine, start=1):
                 planned = run.step_ns(k)

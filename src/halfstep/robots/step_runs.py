@@ -74,9 +74,9 @@ class PendingRun:
         return due
 
     def follow(self, made_ns: int, planned_ns: int) -> None:
-        """Come after a run whose last step was made at ``made_ns``, and
-        whose plan's last step (before its cut, made or not: ``last_planned``)
-        is at ``planned_ns`` (it was shifted, or cut late): start no earlier
+        """Come after a run whose last step was made at ``made_ns``, where the
+        plan's last step before it (made or not: ``after``) is at
+        ``planned_ns`` (it was shifted, or cut late): start no earlier
         than that step, and make the first step at the plan's spacing from it.
         A ramped run that goes on with the motion (moving as it starts) keeps
         the motion's spacing, from ``planned_ns`` to its first step: that step
@@ -95,22 +95,6 @@ class PendingRun:
                 gap = min(first - planned_ns, self.spacing())
             shift = max(shift, made_ns + gap - first)
         self.shift_ns = shift
-
-    def last_planned(self) -> int:
-        """The plan's instant of the last step this run was to make, for the
-        run that follows it (``follow``): the last its cut kept, made or not,
-        else the last made. Not the last made after a cut: a shifted run cut
-        by its instant does not make the steps it could not make by then, and
-        what goes on with its motion from that instant keeps the motion's
-        spacing from the plan's last step, not from the last made (that
-        would keep the whole shift, a pause of its length at speed); a run
-        whose cut came late made steps past it. A cut that kept no step: the
-        last made (the plan's step before it was another run's)."""
-        kept = self.kept
-        if kept is not None and 0 < kept != self.delivered:
-            return self.run.step_ns(kept)
-        assert self.made_ns is not None
-        return self.made_ns
 
     def spacing(self) -> int:
         """The plan's spacing from the next step to make to the one after it
@@ -135,3 +119,33 @@ class PendingRun:
         return RunDone(
             run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
         )
+
+
+# What a motor's next run follows (``StepTimer._after``): the instant its last
+# step was really made, if off its plan (``None``: on time, the next run keeps
+# its plan), and the plan's instant of the last step it was to make.
+After = tuple[int | None, int | None]
+
+
+def after(over: PendingRun, before: After) -> After:
+    """What the motor's next run follows once ``over`` is over, ``before``
+    what ``over`` followed. The last step made, if off its plan (``over``
+    was shifted, or its cut came late); the plan's last step, made or not:
+    the last ``over``'s cut kept (a shifted run cut at its instant does not
+    make the steps it could not make by then, and the motion that goes on
+    from there keeps its spacing from the plan's last step, not from the last
+    made: that would keep the whole shift, a pause of its length at speed;
+    a run cut late made steps past it), the one before it if the cut kept
+    none, else the last made (a run that makes all its steps, or ends at its
+    switch). A run that made no step leaves the step made as it was, and
+    the plan's too unless its cut kept some (shifted past its cut: lost)."""
+    made, planned = before
+    kept, last = over.kept, over.made_ns
+    if kept is None or kept == over.delivered:
+        planned = last if last is not None else planned
+    elif kept > 0:
+        planned = over.run.step_ns(kept)
+    if last is not None:
+        made = last + over.shift_ns if over.shift_ns or over.overran else None
+        planned = last if planned is None else planned  # a late cut of a first run: its last made
+    return made, planned

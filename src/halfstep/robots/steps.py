@@ -93,7 +93,7 @@ from collections.abc import Callable, Sequence
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import BatchDriver, RobotError, StepDriver, SwitchedDriver
-from halfstep.robots.step_runs import PendingRun
+from halfstep.robots.step_runs import After, PendingRun, after
 from halfstep.robots.wakeups import Ready, Wake, choose
 
 log = logging.getLogger(__name__)
@@ -160,10 +160,9 @@ class StepTimer:
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
         # Per motor, after a shifted run or one cut late: its last step's
-        # instant as made, and the plan's last step's (``last_planned``: the
-        # last its cut kept, made or not); the next run follows it
-        # (``PendingRun.follow``).
-        self._after: list[tuple[int, int] | None] = [None] * len(MOTORS)
+        # instant as made (else ``None``), and the plan's last step's (made or
+        # not); the next run follows it (``step_runs.after``, ``follow``).
+        self._after: list[After] = [(None, None)] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -505,9 +504,10 @@ class StepTimer:
     def _begin(self, pending: PendingRun) -> None:
         """``pending`` is now its motor's first run: after a shifted run or
         one cut late, it follows that one's last step (``PendingRun.follow``)."""
-        after = self._after[pending.run.motor]
-        if after is not None:
-            pending.follow(*after)
+        made, planned = self._after[pending.run.motor]
+        if made is not None:
+            assert planned is not None  # a run made a step: ``after`` knows its plan's
+            pending.follow(made, planned)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -536,7 +536,7 @@ class StepTimer:
             self._to_fill.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
-            self._after = [None] * len(MOTORS)
+            self._after = [(None, None)] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -558,14 +558,10 @@ class StepTimer:
             if head.next_due() is not None:
                 break
             over = queue.popleft()
-            if (over.shift_ns or over.overran) and over.made_ns is not None:
-                # Where its last step really was: a shifted run ends late, and
-                # a run cut late made steps past the start of the next one.
-                self._after[motor] = (over.made_ns + over.shift_ns, over.last_planned())
-            elif over.made_ns is not None:
-                # On time: what follows keeps its plan (a run with no step,
-                # a cut motion's later part, leaves the one before it).
-                self._after[motor] = None
+            # Where its last step really was (a shifted run ends late, and a
+            # run cut late made steps past the start of the next one), and
+            # the plan's: a run with no step leaves the one before it's made.
+            self._after[motor] = after(over, self._after[motor])
             self._ended.append(over.done())
             if queue:
                 self._begin(queue[0])
