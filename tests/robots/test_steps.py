@@ -949,13 +949,15 @@ ops = st.lists(
         starts,
         starts,  # twice as likely: most cases then have runs to stall, cut and queue
         st.tuples(st.just("cut"), st.integers(0, 50), offsets),
-        # A ramped run cut by count, its motion planned again from there in
-        # the same direction (as Motions.hold plans one to rest on a limit).
+        # A ramped run cut, its motion planned again from there in the same
+        # direction: by count (as Motions.hold plans one to rest on a limit)
+        # or at its instant (a replace, a cancel's slow-down).
         st.tuples(
             st.just("go_on"),
             st.integers(0, 50),
-            st.integers(0, 2 * MS),
+            st.integers(-2 * MS, 2 * MS),  # < 0: maybe a late cut
             st.none() | st.integers(0, 8),
+            st.booleans(),  # by count
         ),
         polls,
         polls,
@@ -1029,7 +1031,15 @@ def ramped_run(
         ("start", Motor.SHOULDER, 1, 1, 1700 * US, None, 3 * 10**7),
         ("wake", 3),
         ("poll", 6 * MS),
-        ("go_on", 0, MS // 2, 1),
+        ("go_on", 0, MS // 2, 1, True),
+        ("wake", 3),
+    ]
+)
+@example(  # a late cut (a step made past it), its motion planned again to rest from there
+    [
+        ("start", Motor.SHOULDER, 1, 1, 300 * US, None, 3 * 10**7),
+        ("wake", 1),
+        ("go_on", 0, -100 * US, 1, False),
         ("wake", 3),
     ]
 )
@@ -1113,7 +1123,7 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             )
             batch.append(RunStarted(run))
         elif op[0] == "go_on":
-            _, pick, ahead, count = op
+            _, pick, ahead, count, by_count = op
             candidates = [
                 r
                 for r in runs
@@ -1133,10 +1143,10 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             if len(motions) != 1:
                 continue  # too fast to rest on ``count``: it would reverse
             (motion,) = motions
-            change = cut(old, at, by_count=True)
+            change = cut(old, at, by_count=by_count)
             assert change.count == kept
             batch.append(change)
-            event("a motion planned again from a cut by count")
+            event(f"a motion planned again from a cut{' by count' if by_count else ''}")
             run_id = len(runs) + 1
             first = motion.time_of_step(1) if motion.count != 0 else at
             run = Run(
@@ -1207,22 +1217,28 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
         assert len(made) == sum(steps[r] for r in order[motor])
         signed = sum(runs[r].direction * steps[r] for r in order[motor])
         assert rig.robot.positions[motor] == signed
-        last_made: dict[int, StepRecord] = {}  # run_id -> its last step made
+        previous: StepRecord | None = None  # the motor's last step made so far
         for run_id in order[motor]:
             run = runs[run_id]
             mine, made = made[: steps[run_id]], made[steps[run_id] :]
             assert all(s.direction == run.direction for s in mine)
+            moving = run.motion is not None and run.motion.v0 > 0
+            if run_id in goes_on and mine and previous is not None and moving:
+                # Going on with the motion (moving as it starts: from rest, the
+                # plan has no spacing across the cut): its first step keeps at
+                # least half the plan's spacing (from the plan's last step
+                # before the cut, made or not, to it) from the last one made,
+                # whether the cut run made fewer (shifted, cut at its instant)
+                # or more (a late cut) than its cut kept, or none.
+                before_id = goes_on[run_id]
+                while cuts[before_id].count == 0 and before_id in goes_on:
+                    before_id = goes_on[before_id]  # that cut kept none: the one before
+                kept = cuts[before_id].count
+                if kept:
+                    gap = run.step_ns(1) - runs[before_id].step_ns(kept)
+                    assert 2 * (mine[0].at_ns - previous.at_ns) >= gap, f"run {run_id}: a burst"
             if mine:
-                last_made[run_id] = mine[-1]
-            before_id = goes_on.get(run_id)
-            if before_id is not None and mine and before_id in last_made:
-                # Going on with the motion: its first step keeps at least half
-                # the plan's spacing from the last one the cut run made.
-                before = runs[before_id]
-                if steps[before_id] == cuts[before_id].count:
-                    gap = run.step_ns(1) - before.step_ns(steps[before_id])
-                    last = last_made[before_id]
-                    assert 2 * (mine[0].at_ns - last.at_ns) >= gap, f"run {run_id}: a burst"
+                previous = mine[-1]
             shift = 0  # how far behind its plan the run is, at each step
             for k, step in enumerate(mine, start=1):
                 planned = run.step_ns(k)

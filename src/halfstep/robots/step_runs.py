@@ -23,6 +23,7 @@ class PendingRun:
     checked: bool = False  # its switch read as it came up (pressed already: no step)
     shift_ns: int = 0  # how far behind its plan the rest of the run is
     cut_ns: int | None = None  # the instant of its cut: a shifted run ends there
+    kept: int | None = None  # the steps its cut gave it (the plan's, made or not)
     overran: bool = False  # its cut came late: it made steps past it
     # The plan's instants of the next steps to make (delivered + 1, + 2, ...),
     # once asked or computed ahead (a ramped step time costs a square root:
@@ -60,6 +61,8 @@ class PendingRun:
         """The switch is pressed: no step after the ones made."""
         self.count = self.delivered
         self.at_switch = True
+        if self.kept is not None:  # the steps after these were not made for the switch
+            self.kept = min(self.kept, self.delivered)
 
     def next_due(self) -> int | None:
         count = self.count
@@ -71,14 +74,15 @@ class PendingRun:
         return due
 
     def follow(self, made_ns: int, planned_ns: int) -> None:
-        """Come after a run whose last step was made at ``made_ns``, planned
-        at ``planned_ns`` (it was shifted, or cut late): start no earlier than
-        that step, and make the first step at the plan's spacing from it.
+        """Come after a run whose last step was made at ``made_ns``, where the
+        plan's last step before it (made or not: ``after``) is at
+        ``planned_ns`` (it was shifted, or cut late): start no earlier
+        than that step, and make the first step at the plan's spacing from it.
         A ramped run that goes on with the motion (moving as it starts) keeps
-        the motion's spacing from that step: its first step is a part of a
-        spacing after its start, an instant between two steps, so without
-        this, a burst (decisions.md 3). Any other run keeps at most its own
-        spacing (its own if it was planned to start before that step)."""
+        the motion's spacing, from ``planned_ns`` to its first step: that step
+        is a part of a spacing after its start, an instant between two steps,
+        so without this, a burst (decisions.md 3). Any other run keeps at most
+        its own spacing (its own if it was planned to start before that step)."""
         shift = max(self.shift_ns, made_ns - self.run.start_ns)
         if self.count is None or self.count > 0:
             first = self.planned()
@@ -115,3 +119,33 @@ class PendingRun:
         return RunDone(
             run.run_id, run.motor, run.direction, self.delivered, self.unsure, self.at_switch
         )
+
+
+# What a motor's next run follows (``StepTimer._after``): the instant its last
+# step was really made, if off its plan (``None``: on time, the next run keeps
+# its plan), and the plan's instant of the last step it was to make.
+After = tuple[int | None, int | None]
+
+
+def after(over: PendingRun, before: After) -> After:
+    """What the motor's next run follows once ``over`` is over, ``before``
+    what ``over`` followed. The last step made, if off its plan (``over``
+    was shifted, or its cut came late); the plan's last step, made or not:
+    the last ``over``'s cut kept (a shifted run cut at its instant does not
+    make the steps it could not make by then, and the motion that goes on
+    from there keeps its spacing from the plan's last step, not from the last
+    made: that would keep the whole shift, a pause of its length at speed;
+    a run cut late made steps past it), the one before it if the cut kept
+    none, else the last made (a run that makes all its steps, or ends at its
+    switch). A run that made no step leaves the step made as it was, and
+    the plan's too unless its cut kept some (shifted past its cut: lost)."""
+    made, planned = before
+    kept, last = over.kept, over.made_ns
+    if kept is None or kept == over.delivered:
+        planned = last if last is not None else planned
+    elif kept > 0:
+        planned = over.run.step_ns(kept)
+    if last is not None:
+        made = last + over.shift_ns if over.shift_ns or over.overran else None
+        planned = last if planned is None else planned  # a late cut of a first run: its last made
+    return made, planned

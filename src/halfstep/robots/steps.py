@@ -47,10 +47,9 @@ their planned spacing to catch up. A run queued behind a shifted one on the
 same motor starts no earlier than the shifted run really ended, and so does
 a run queued behind one whose cut came late (its steps went on past the
 next run's start until the cut arrived); its first step then follows the
-last one made at the plan's spacing (at most its own first spacing), as a
-step of the same run would: a ramped run that goes on from an instant
-between two steps (a motion planned again) would otherwise make it a part of
-a spacing later. A shifted run
+last one made at the plan's spacing (a ramped run that goes on moving: the
+motion's, from the plan's last step before the cut; any other: at most its
+own first), as a step of the same run would (``PendingRun.follow``). A shifted run
 whose cut arrives ends at the cut's instant: the steps it could not make by
 then are not made, and its ``RunDone`` says what was (the session's ledger
 corrects the counter); a cut ``by_count`` (to stop on a soft limit) keeps its
@@ -94,7 +93,7 @@ from collections.abc import Callable, Sequence
 from halfstep.engine.plan import Halt, PlanChange, Run, RunCut, RunDone, RunStarted
 from halfstep.protocol.model import MOTORS, Motor
 from halfstep.robots.base import BatchDriver, RobotError, StepDriver, SwitchedDriver
-from halfstep.robots.step_runs import PendingRun
+from halfstep.robots.step_runs import After, PendingRun, after
 from halfstep.robots.wakeups import Ready, Wake, choose
 
 log = logging.getLogger(__name__)
@@ -161,9 +160,9 @@ class StepTimer:
         self._scheduled: list[int | None] = [None] * len(MOTORS)  # the live entry per motor
         self._maybe_idle: set[Motor] = set()
         # Per motor, after a shifted run or one cut late: its last step's
-        # instant, as made and as planned; the next run follows it
-        # (``PendingRun.follow``).
-        self._after: list[tuple[int, int] | None] = [None] * len(MOTORS)
+        # instant as made (else ``None``), and the plan's last step's (made or
+        # not); the next run follows it (``step_runs.after``, ``follow``).
+        self._after: list[After] = [(None, None)] * len(MOTORS)
         # Runs over but not yet returned: a call that raises (a failed step, the
         # clock behind) leaves them here, and the ``halt`` that follows reports them.
         self._ended: list[RunDone] = []
@@ -505,9 +504,10 @@ class StepTimer:
     def _begin(self, pending: PendingRun) -> None:
         """``pending`` is now its motor's first run: after a shifted run or
         one cut late, it follows that one's last step (``PendingRun.follow``)."""
-        after = self._after[pending.run.motor]
-        if after is not None:
-            pending.follow(*after)
+        made, planned = self._after[pending.run.motor]
+        if made is not None:
+            assert planned is not None  # a run made a step: ``after`` knows its plan's
+            pending.follow(made, planned)
 
     def _cut(self, cut: RunCut) -> None:
         queue = self._pending[cut.motor]
@@ -519,6 +519,7 @@ class StepTimer:
                 # unless the cut is by count (to stop on a limit).
                 count = cut.count if pending.count is None else min(cut.count, pending.count)
                 pending.overran = pending.delivered > count
+                pending.kept = count
                 pending.count = max(count, pending.delivered)
                 if not cut.by_count:
                     pending.cut_ns = cut.at_ns
@@ -535,7 +536,7 @@ class StepTimer:
             self._to_fill.clear()
             self._heap.clear()
             self._scheduled = [None] * len(MOTORS)
-            self._after = [None] * len(MOTORS)
+            self._after = [(None, None)] * len(MOTORS)
 
     def _take_ended(self) -> list[RunDone]:
         done, self._ended = self._ended, []
@@ -557,14 +558,10 @@ class StepTimer:
             if head.next_due() is not None:
                 break
             over = queue.popleft()
-            if (over.shift_ns or over.overran) and over.made_ns is not None:
-                # Where its last step really was: a shifted run ends late, and
-                # a run cut late made steps past the start of the next one.
-                self._after[motor] = (over.made_ns + over.shift_ns, over.made_ns)
-            elif over.made_ns is not None:
-                # On time: what follows keeps its plan (a run with no step,
-                # a cut motion's later part, leaves the one before it).
-                self._after[motor] = None
+            # Where its last step really was (a shifted run ends late, and a
+            # run cut late made steps past the start of the next one), and
+            # the plan's: a run with no step leaves the one before it's made.
+            self._after[motor] = after(over, self._after[motor])
             self._ended.append(over.done())
             if queue:
                 self._begin(queue[0])
