@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import itertools
 import math
+from fractions import Fraction
 
 from halfstep.engine import ramp
 from halfstep.engine.plan import Run, RunCut, RunDone, RunStarted
+from halfstep.engine.ramp_phase import State
 from halfstep.protocol.model import Motor
 
 from .contract import MS
@@ -35,6 +37,21 @@ def from_rest(run_id: int, motor: Motor, count: int | None, interval_ns: int, ac
     else:
         (motion,) = ramp.move(ramp.at_rest(0), 1, count, interval_ns, a)
     return run_of(run_id, motor, motion, interval_ns)
+
+
+def moving(interval_ns: int = MS) -> tuple[Rig, Fraction, Run]:
+    """A rig whose base is on its way from rest at 0 (A = 2,000, ``interval_ns``
+    at full speed, no end), its acceleration (per ns^2) and the run."""
+    rig = Rig()
+    old = from_rest(1, Motor.BASE, None, interval_ns, 2000)
+    rig.start(old)
+    return rig, ramp.accel_per_ns2(2000), old
+
+
+def cut_at(run: Run, at_ns: int) -> tuple[int, State]:
+    """The steps ``run``'s motion keeps if cut at ``at_ns``, and its state then."""
+    assert run.motion is not None
+    return run.motion.cut(at_ns)
 
 
 def ceil_sqrt(n: int) -> int:
@@ -197,15 +214,11 @@ def test_a_motion_planned_again_after_a_shifted_run_keeps_its_spacing() -> None:
     limit: the new plan goes on from that instant, its first step 0.1 ms
     after its start). The new plan's first step follows the shifted run's
     last at the plan's spacing, 1 ms, not 0.1 ms (a burst)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, MS, 2000)
-    rig.start(old)
+    rig, a, old = moving()
     rig.run_to(S)  # cruising: a step each whole ms from 0.5 s
     rig.poll(S + 5 * MS + MS // 10)  # a stall: the rest of the run follows 4.1 ms late
     at = S + 10 * MS + 9 * MS // 10
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.keep_rate(state, 1, MS, a)
     new = run_of(2, Motor.BASE, motion, MS)
     assert new.first_ns == S + 11 * MS  # 0.1 ms after the new plan's start
@@ -226,15 +239,11 @@ def test_a_one_step_motion_planned_again_after_a_shifted_run_keeps_its_spacing()
     its start (the cut, 90 ms after a step) to that step, 15 ms. The step
     follows the shifted run's last at the motion's spacing, 102.5 ms, where
     it came at its plan, 40 ms after that step (a burst)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, 100 * MS, 2000)
-    rig.start(old)
+    rig, a, old = moving(100 * MS)
     rig.run_to(S)  # a step at each 2.5 ms past a tenth of a second
     rig.poll(S + 65 * MS)  # a stall: the rest of the run follows 62.5 ms late
     at = S + 190 * MS
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.move(state, 1, 1, 100 * MS, a)
     new = run_of(2, Motor.BASE, motion, 100 * MS)
     assert new.first_ns == at + 15 * MS
@@ -253,15 +262,11 @@ def test_a_motion_planned_again_after_a_shifted_run_cut_at_its_instant_keeps_its
     plan's first step follows its last made at the motion's spacing from the
     plan's last step before the cut (1 ms), not from the last made's plan
     (5 ms: a 5 ms pause at full speed, and the whole shift kept on)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, MS, 2000)
-    rig.start(old)
+    rig, a, old = moving()
     rig.run_to(S)
     rig.poll(S + 5 * MS + MS // 10)  # a stall: the rest of the run follows 4.1 ms late
     at = S + 10 * MS + 9 * MS // 10
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.keep_rate(state, 1, MS, a)
     new = run_of(2, Motor.BASE, motion, MS)
     assert new.first_ns == S + 11 * MS
@@ -284,15 +289,11 @@ def test_a_one_step_motion_planned_again_after_a_run_cut_at_its_instant_keeps_it
     the step follows the last made (at 165 ms) at the motion's spacing,
     102.5 ms, not a part of it (15 ms, a burst) nor that plus the steps lost
     (202.5 ms, a pause)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, 100 * MS, 2000)
-    rig.start(old)
+    rig, a, old = moving(100 * MS)
     rig.run_to(S)
     rig.poll(S + 165 * MS)  # a stall: the rest of the run follows 162.5 ms late
     at = S + 190 * MS
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.move(state, 1, 1, 100 * MS, a)
     new = run_of(2, Motor.BASE, motion, 100 * MS)
     rig.execute([RunCut(1, Motor.BASE, kept, at), RunStarted(new)], S + 165 * MS + 1)
@@ -309,13 +310,9 @@ def test_a_slow_down_after_a_late_cut_keeps_its_spacing() -> None:
     slow-down's first step (planned 9 ns after that step) follows it at
     the motion's spacing from the plan's last step before the cut (at 10 ms),
     not 0.1 ms after it (a burst)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, MS, 2000)
-    rig.start(old)
+    rig, a, old = moving()
     at = S + 10 * MS + 9 * MS // 10
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     new = run_of(2, Motor.BASE, ramp.slow_to_rest(state, a, MS), MS)
     assert new.first_ns == S + 11 * MS + 9
     rig.run_to(S + 11 * MS)  # the step at 11 ms made: past the cut
@@ -340,14 +337,10 @@ def test_a_motion_planned_again_after_a_run_that_lost_all_its_steps_keeps_its_sp
     follows the first's last step (3 ms, made at 7.1 ms) at the motion's
     spacing from the plan's last step before its cut, the second's at 6 ms:
     1 ms, not 4 (a pause at speed)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, MS, 2000)
-    rig.start(old)
+    rig, a, old = moving()
     rig.run_to(S)
     at = S + 3 * MS + MS // 2
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.keep_rate(state, 1, MS, a)
     second = run_of(2, Motor.BASE, motion, MS)
     rig.execute([RunCut(1, Motor.BASE, kept, at, by_count=True), RunStarted(second)], S + 1)
@@ -376,14 +369,10 @@ def test_a_slow_down_after_a_late_cut_that_kept_no_step_keeps_its_spacing() -> N
     The slow-down planned from 10.8 ms follows it at the motion's spacing
     from the plan's last step before the cut (the first run's, at 10 ms),
     not 0.2 ms after it (a burst)."""
-    rig = Rig()
-    a = ramp.accel_per_ns2(2000)
-    old = from_rest(1, Motor.BASE, None, MS, 2000)
-    rig.start(old)
+    rig, a, old = moving()
     rig.run_to(S + 10 * MS)
     at = S + 10 * MS + MS // 2
-    kept, state = old.motion.cut(at) if old.motion is not None else (0, None)
-    assert state is not None
+    kept, state = cut_at(old, at)
     (motion,) = ramp.keep_rate(state, 1, MS, a)
     second = run_of(2, Motor.BASE, motion, MS)
     rig.execute(
