@@ -31,7 +31,7 @@ from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.realtime import CLOCK_STOPPED, RobotRecipe, StepClock, StepProcess, TimingMode
 from halfstep.realtime.child import Child, Job, Outbox
 from halfstep.realtime.host import Done, RobotHost
-from halfstep.realtime.process import DEFAULT_TIMING
+from halfstep.realtime.process import DEFAULT_TIMING, TERM_GRACE_S
 from halfstep.realtime.wire import FrameReader, frame
 from halfstep.robots import RobotError, SimRobot, StepTimer
 
@@ -171,6 +171,92 @@ def test_a_killed_child_is_noticed_at_once(
     with caplog.at_level(logging.CRITICAL, logger="halfstep"):
         run(test)
     assert any("the step process stopped" in r.getMessage() for r in caplog.records)
+
+
+def test_a_child_stopped_by_sigterm_alone_is_a_fault_said_once_its_grace_is_over(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """SIGTERM to the step process alone: it stops every motor and says so;
+    the server refuses commands at once and, as no SIGTERM of its own came
+    within ``TERM_GRACE_S``, logs the CRITICAL with the reason."""
+    process, clock = started(journal_robot(str(tmp_path / "journal")))
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGTERM)
+        await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
+        assert clock.dead == "it received SIGTERM"
+        assert await answer(clock, "I!!") == CLOCK_STOPPED
+        assert not _critical(caplog)  # not yet: the server's own SIGTERM may follow
+        await wait_for(lambda: bool(_critical(caplog)), "the CRITICAL", 5)
+        await clock.close("test over")
+
+    with caplog.at_level(logging.DEBUG, logger="halfstep"):
+        run(test)
+    (said,) = _critical(caplog)
+    assert "the step process stopped (it received SIGTERM)" in said
+    assert "all motors stopped: SIGTERM received" in caplog.text  # the child's own line
+
+
+def test_a_sigterm_to_the_whole_group_is_a_shutdown_not_a_fault(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``systemctl stop`` and ``timeout`` send SIGTERM to the server and the
+    step process alike: the child may stop first, and the server, shutting
+    down a moment later, logs no CRITICAL for it (its socket's end closed, or
+    a write to it failed: either way its last words say SIGTERM)."""
+    process, clock = started(journal_robot(str(tmp_path / "journal")))
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGTERM)
+        await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
+        clock.halt("SIGTERM received")  # the server's own, as serve's handler does
+        await clock.close("shutting down")
+        await asyncio.sleep(2 * TERM_GRACE_S)
+
+    with caplog.at_level(logging.DEBUG, logger="halfstep"):
+        run(test)
+    assert not _critical(caplog)
+    assert "the step process is gone (it received SIGTERM)" in caplog.text
+    assert not _alive(process.pid)
+
+
+def test_a_write_to_a_child_stopped_by_sigterm_reads_its_last_words_first(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The server's next write, not its reader, may be the first to find the
+    child gone (a broken pipe): what the child said before it went (that it
+    stopped on SIGTERM) is read first, so the reason and the log are the same."""
+    process, clock = started(journal_robot(str(tmp_path / "journal")))
+
+    async def test() -> None:
+        clock.start()
+        assert await answer(clock, "C!W!0,R,U,0,1") == OK
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGTERM)
+        deadline = time.monotonic() + DEADLINE_S
+        while _alive(process.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)  # the event loop held: its reader sees nothing yet
+        assert clock.dead is None
+        clock.submit("C!W!1,R,D,10,1")  # a plan change to send: the write fails
+        clock.flush()
+        assert clock.dead == "it received SIGTERM"
+        clock.halt("SIGTERM received")
+        await clock.close("shutting down")
+        await asyncio.sleep(2 * TERM_GRACE_S)
+
+    with caplog.at_level(logging.DEBUG, logger="halfstep"):
+        run(test)
+    assert not _critical(caplog)
+
+
+def _critical(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.levelno >= logging.CRITICAL]
 
 
 def test_a_hung_child_gets_clients_an_err_within_a_second(tmp_path: Path) -> None:

@@ -285,6 +285,8 @@ class Child:
             self._loop()
         except _Terminated:
             self._halt("SIGTERM received (sent to the step process, or its server died)")
+            # The server tells a stop of its own process group from a fault.
+            self.out.put(("terminated",))
         finally:
             self._host.robot.close()
 

@@ -80,6 +80,11 @@ HANG_S = 0.6
 # not stepping: the plan stops, so the counters stop too (decisions.md 9).
 SILENT_S = 0.3
 _START_TIMEOUT_S = 60.0  # spawning re-imports halfstep: slow on a loaded machine
+# A child that stopped on SIGTERM (it said so): a SIGTERM reaches the whole
+# process group as a rule (``systemctl stop``, ``timeout``, ``kill -- -PGID``),
+# so the server's own, which shuts it down, follows within this; only a
+# child stopped alone (the server goes on without it) is then worth a CRITICAL.
+TERM_GRACE_S = 0.5
 # Bytes the server may have queued for a child that does not read before it
 # counts as hung: thousands of turns of plan changes.
 _OUTBOX_LIMIT = 8 * 1024 * 1024
@@ -123,6 +128,8 @@ class StepProcess:
         self._reinits: deque[asyncio.Future[str | None]] = deque()
         self._halted: asyncio.Future[None] | None = None  # the child's "halted", or EOF
         self._closing = False
+        self._terminated = False  # the child said it stopped on SIGTERM
+        self._broken = False  # a write to the child failed
         self._silent_told = False  # on_silent said, since the child was last heard
         self.dead: str | None = None  # why, once the child is gone
         # What the child said last of its runs not over: run id -> steps made.
@@ -257,7 +264,15 @@ class StepProcess:
         except (BlockingIOError, InterruptedError):
             sent = 0
         except OSError as error:
-            self._gone(f"its socket failed: {error}")
+            if self._broken:
+                return
+            # Nothing more goes out; its last words first (a child that
+            # stopped on SIGTERM says so), then it is gone.
+            self._broken = True
+            self._outbox.clear()
+            self._readable()
+            if self.dead is None:
+                self._gone(f"its socket failed: {error}")
             return
         del self._outbox[:sent]
         if self._outbox and self._loop is not None:
@@ -314,6 +329,8 @@ class StepProcess:
                 listener.on_reports(message[1])
             if self._halted is not None and not self._halted.done():
                 self._halted.set_result(None)
+        elif kind == "terminated":
+            self._terminated = True
         elif kind == "beat" and len(message) > 1:
             self.progress = message[1]  # and the time it came, noted above
 
@@ -349,15 +366,16 @@ class StepProcess:
     def _gone(self, why: str) -> None:
         if self.dead is not None:
             return
+        if self._terminated:
+            why = "it received SIGTERM"
         self.dead = why
         if self._closing:
             log.debug("the step process is gone (%s)", why)
+        elif self._terminated and self._loop is not None:
+            # Said once the server's own SIGTERM had its chance to come first.
+            self._loop.call_later(TERM_GRACE_S, self._say_gone, why)
         else:
-            log.critical(
-                "the step process stopped (%s): every motor is stopped; "
-                "commands are refused until the server is restarted",
-                why,
-            )
+            self._say_gone(why)
         self._detach()
         for future in self._reinits:
             if not future.done():
@@ -367,6 +385,16 @@ class StepProcess:
             self._halted.set_result(None)
         if self._listener is not None:
             self._listener.on_dead(why, self.progress)
+
+    def _say_gone(self, why: str) -> None:
+        if self._closing:  # shutting down too: the way out, not a fault
+            log.debug("the step process is gone (%s)", why)
+            return
+        log.critical(
+            "the step process stopped (%s): every motor is stopped; "
+            "commands are refused until the server is restarted",
+            why,
+        )
 
     def _detach(self) -> None:
         if self._watchdog is not None:
