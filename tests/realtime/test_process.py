@@ -255,6 +255,52 @@ def test_a_write_to_a_child_stopped_by_sigterm_reads_its_last_words_first(
     assert not _critical(caplog)
 
 
+def test_a_write_made_while_reading_the_childs_last_words_waits_for_the_rest(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The child's last reports (the runs its halt ended) come with its
+    ``terminated``, then its end closes. Handling those reports brings the
+    engine up to now, and the moves of a chain still due go out: that write
+    fails (the child is gone) while the reader is still on its way to
+    ``terminated``. The reason is still SIGTERM, the CRITICAL still waits out
+    the grace, and the server's own SIGTERM just after it is a shutdown."""
+    process, clock = started(journal_robot(str(tmp_path / "journal")))
+    sent: list[object] = []
+    original = process.send
+
+    def send(changes: list[object]) -> None:
+        sent.append(changes)
+        original(changes)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(process, "send", send)
+
+    async def test() -> None:
+        clock.start()
+        # Ten seconds of moves of 10 ms, each planned one lead ahead as it comes.
+        assert await answer(clock, "C!W!0,R,H,10,1") == OK
+        for _ in range(1000):
+            assert await answer(clock, "A!W!0,R,H,10,1") == OK
+        await asyncio.sleep(0.1)
+        assert process.pid is not None
+        os.kill(process.pid, signal.SIGTERM)
+        deadline = time.monotonic() + DEADLINE_S
+        while _alive(process.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)  # the event loop held: all it said, and its end, wait together
+        time.sleep(0.1)  # and the next moves are due
+        sent.clear()
+        await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
+        assert sent, "no plan change went out to find the child gone"
+        assert clock.dead == "it received SIGTERM"
+        clock.halt("SIGTERM received")  # the server's own, as serve's handler does
+        await clock.close("shutting down")
+        await asyncio.sleep(2 * TERM_GRACE_S)
+
+    with caplog.at_level(logging.DEBUG, logger="halfstep"):
+        run(test)
+    assert not _critical(caplog)
+    assert "the step process is gone (it received SIGTERM)" in caplog.text
+
+
 def _critical(caplog: pytest.LogCaptureFixture) -> list[str]:
     return [r.getMessage() for r in caplog.records if r.levelno >= logging.CRITICAL]
 

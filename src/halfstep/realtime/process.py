@@ -129,7 +129,8 @@ class StepProcess:
         self._halted: asyncio.Future[None] | None = None  # the child's "halted", or EOF
         self._closing = False
         self._terminated = False  # the child said it stopped on SIGTERM
-        self._broken = False  # a write to the child failed
+        self._broken: str | None = None  # why a write to the child failed
+        self._reading = False  # _readable is under way (a write may fail inside it)
         self._silent_told = False  # on_silent said, since the child was last heard
         self.dead: str | None = None  # why, once the child is gone
         # What the child said last of its runs not over: run id -> steps made.
@@ -247,7 +248,7 @@ class StepProcess:
     # -- the server's side of the socket -------------------------------------------
 
     def _put(self, message: Any) -> None:
-        if self.dead is not None or self._sock is None:
+        if self.dead is not None or self._sock is None or self._broken is not None:
             return
         self._outbox += frame(message)
         if len(self._outbox) > _OUTBOX_LIMIT:
@@ -264,15 +265,18 @@ class StepProcess:
         except (BlockingIOError, InterruptedError):
             sent = 0
         except OSError as error:
-            if self._broken:
-                return
             # Nothing more goes out; its last words first (a child that
-            # stopped on SIGTERM says so), then it is gone.
-            self._broken = True
+            # stopped on SIGTERM says so), then it is gone. A write made
+            # while _readable handles a message leaves them to it, which
+            # finds it gone before it returns: what it holds came first (a
+            # read from here would take what came after, "terminated" too).
+            self._broken = f"its socket failed: {error}"
             self._outbox.clear()
-            self._readable()
-            if self.dead is None:
-                self._gone(f"its socket failed: {error}")
+            if self._reading:
+                return
+            if self._loop is not None:  # attached: the socket does not block
+                self._readable()
+            self._gone(self._broken)  # nothing if the read found it gone
             return
         del self._outbox[:sent]
         if self._outbox and self._loop is not None:
@@ -285,8 +289,17 @@ class StepProcess:
 
     def _readable(self) -> None:
         sock = self._sock
-        if sock is None:
+        if sock is None or self._reading:
             return
+        self._reading = True
+        try:
+            self._read(sock)
+        finally:
+            self._reading = False
+            if self._broken is not None:  # a write failed meanwhile
+                self._gone(self._broken)  # (nothing if the read found it gone)
+
+    def _read(self, sock: socket.socket) -> None:
         while True:
             try:
                 data = sock.recv(RECV_BYTES)
