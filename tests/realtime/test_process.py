@@ -29,6 +29,7 @@ from halfstep.protocol.arm import DEFAULT_ARM, ArmSpec
 from halfstep.protocol.model import Motor
 from halfstep.protocol.replies import OK, Counters, Error, Reply
 from halfstep.realtime import CLOCK_STOPPED, RobotRecipe, StepClock, StepProcess, TimingMode
+from halfstep.realtime import child as child_module
 from halfstep.realtime.child import Child, Job, Outbox
 from halfstep.realtime.host import Done, RobotHost
 from halfstep.realtime.process import DEFAULT_TIMING, TERM_GRACE_S
@@ -536,3 +537,40 @@ def test_the_child_reports_the_runs_a_halt_ended_before_it_exits() -> None:
         for r in report.runs
     ]
     assert [(r.run_id, r.steps) for r in runs] == [(1, 5)]
+
+
+def test_a_sigterm_just_after_hello_still_halts_says_so_and_closes_the_robot(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The server takes commands once it has the child's ``hello``; a SIGTERM
+    from then on (``systemctl stop`` right after the start) is one to the step
+    loop: every motor stopped, ``terminated`` said (else the server logs a
+    CRITICAL for an ordinary stop), the robot closed."""
+    ours, theirs = socket.socketpair()
+    closed: list[bool] = []
+
+    class Closing(SimRobot):
+        def close(self) -> None:
+            closed.append(True)
+            super().close()
+
+    child = Child(
+        theirs,
+        Outbox(theirs),
+        RobotHost(StepTimer(Closing(record=True), work_clock_ns=lambda: 0)),
+        Job(None, DEFAULT_TIMING, 0, 0),  # type: ignore[arg-type]
+        lambda: 0,
+    )
+
+    def sigterm() -> None:  # what _on_sigterm raises, as the signal comes here
+        raise child_module._Terminated
+
+    monkeypatch.setattr(child_module.gc, "freeze", sigterm)
+    child.run(TimingMode.NORMAL)
+    ours.setblocking(False)
+    kinds = [message[0] for message in FrameReader().feed(ours.recv(1 << 20))]
+    ours.close()
+    theirs.close()
+    assert kinds[0] == "hello"
+    assert kinds[-1] == "terminated"
+    assert closed

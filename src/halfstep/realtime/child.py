@@ -278,10 +278,11 @@ class Child:
 
     def run(self, mode: TimingMode) -> None:
         robot = self._host.robot
-        hello = Hello.of(robot, mode, os.getpid())
-        self.out.put(("hello", hello))
-        gc.freeze()  # what start-up made is never collected: shorter GC pauses
+        # From "hello" on the server takes commands: a SIGTERM (one right
+        # after the start too) stops the motors, says so and closes the robot.
         try:
+            self.out.put(("hello", Hello.of(robot, mode, os.getpid())))
+            gc.freeze()  # what start-up made is never collected: shorter GC pauses
             self._loop()
         except _Terminated:
             self._halt("SIGTERM received (sent to the step process, or its server died)")
