@@ -183,10 +183,7 @@ def test_a_child_stopped_by_sigterm_alone_is_a_fault_said_once_its_grace_is_over
     process, clock = started(journal_robot(str(tmp_path / "journal")))
 
     async def test() -> None:
-        clock.start()
-        assert await answer(clock, "C!W!0,R,U,0,1") == OK
-        assert process.pid is not None
-        os.kill(process.pid, signal.SIGTERM)
+        await jog_then_sigterm(process, clock)
         await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
         assert clock.dead == "it received SIGTERM"
         assert await answer(clock, "I!!") == CLOCK_STOPPED
@@ -211,14 +208,9 @@ def test_a_sigterm_to_the_whole_group_is_a_shutdown_not_a_fault(
     process, clock = started(journal_robot(str(tmp_path / "journal")))
 
     async def test() -> None:
-        clock.start()
-        assert await answer(clock, "C!W!0,R,U,0,1") == OK
-        assert process.pid is not None
-        os.kill(process.pid, signal.SIGTERM)
+        await jog_then_sigterm(process, clock)
         await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
-        clock.halt("SIGTERM received")  # the server's own, as serve's handler does
-        await clock.close("shutting down")
-        await asyncio.sleep(2 * TERM_GRACE_S)
+        await shut_down_on_sigterm(clock)
 
     with caplog.at_level(logging.DEBUG, logger="halfstep"):
         run(test)
@@ -236,20 +228,13 @@ def test_a_write_to_a_child_stopped_by_sigterm_reads_its_last_words_first(
     process, clock = started(journal_robot(str(tmp_path / "journal")))
 
     async def test() -> None:
-        clock.start()
-        assert await answer(clock, "C!W!0,R,U,0,1") == OK
-        assert process.pid is not None
-        os.kill(process.pid, signal.SIGTERM)
-        deadline = time.monotonic() + DEADLINE_S
-        while _alive(process.pid) and time.monotonic() < deadline:
-            time.sleep(0.01)  # the event loop held: its reader sees nothing yet
+        await jog_then_sigterm(process, clock)
+        gone_while_held(process)  # the event loop held: its reader sees nothing yet
         assert clock.dead is None
         clock.submit("C!W!1,R,D,10,1")  # a plan change to send: the write fails
         clock.flush()
         assert clock.dead == "it received SIGTERM"
-        clock.halt("SIGTERM received")
-        await clock.close("shutting down")
-        await asyncio.sleep(2 * TERM_GRACE_S)
+        await shut_down_on_sigterm(clock)
 
     with caplog.at_level(logging.DEBUG, logger="halfstep"):
         run(test)
@@ -284,22 +269,40 @@ def test_a_write_made_while_reading_the_childs_last_words_waits_for_the_rest(
         await asyncio.sleep(0.1)
         assert process.pid is not None
         os.kill(process.pid, signal.SIGTERM)
-        deadline = time.monotonic() + DEADLINE_S
-        while _alive(process.pid) and time.monotonic() < deadline:
-            time.sleep(0.01)  # the event loop held: all it said, and its end, wait together
+        gone_while_held(process)  # all it said, and its end, wait together
         time.sleep(0.1)  # and the next moves are due
         sent.clear()
         await wait_for(lambda: clock.dead is not None, "the stop to be noticed", 5)
         assert sent, "no plan change went out to find the child gone"
         assert clock.dead == "it received SIGTERM"
-        clock.halt("SIGTERM received")  # the server's own, as serve's handler does
-        await clock.close("shutting down")
-        await asyncio.sleep(2 * TERM_GRACE_S)
+        await shut_down_on_sigterm(clock)
 
     with caplog.at_level(logging.DEBUG, logger="halfstep"):
         run(test)
     assert not _critical(caplog)
     assert "the step process is gone (it received SIGTERM)" in caplog.text
+
+
+async def jog_then_sigterm(process: StepProcess, clock: StepClock) -> None:
+    """Start the clock, jog the base, and send the step process SIGTERM."""
+    clock.start()
+    assert await answer(clock, "C!W!0,R,U,0,1") == OK
+    assert process.pid is not None
+    os.kill(process.pid, signal.SIGTERM)
+
+
+def gone_while_held(process: StepProcess) -> None:
+    """Wait, the event loop held (nothing read), until the child has exited."""
+    deadline = time.monotonic() + DEADLINE_S
+    while _alive(process.pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
+async def shut_down_on_sigterm(clock: StepClock) -> None:
+    """The server's own SIGTERM, as serve's handler takes it, and the grace after."""
+    clock.halt("SIGTERM received")
+    await clock.close("shutting down")
+    await asyncio.sleep(2 * TERM_GRACE_S)
 
 
 def _critical(caplog: pytest.LogCaptureFixture) -> list[str]:
