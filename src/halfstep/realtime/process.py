@@ -272,11 +272,10 @@ class StepProcess:
             # read from here would take what came after, "terminated" too).
             self._broken = f"its socket failed: {error}"
             self._outbox.clear()
-            if self._reading:
-                return
             if self._loop is not None:  # attached: the socket does not block
-                self._readable()
-            self._gone(self._broken)  # nothing if the read found it gone
+                self._readable()  # (or the read under way) ends in _gone
+            else:
+                self._gone(self._broken)
             return
         del self._outbox[:sent]
         if self._outbox and self._loop is not None:
@@ -382,9 +381,7 @@ class StepProcess:
         if self._terminated:
             why = "it received SIGTERM"
         self.dead = why
-        if self._closing:
-            log.debug("the step process is gone (%s)", why)
-        elif self._terminated and self._loop is not None:
+        if self._terminated and not self._closing and self._loop is not None:
             # Said once the server's own SIGTERM had its chance to come first.
             self._loop.call_later(TERM_GRACE_S, self._say_gone, why)
         else:
