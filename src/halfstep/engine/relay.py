@@ -104,7 +104,13 @@ class Relay:
             # Under way, cut ahead to stop at a limit: it ends by itself then.
             run = event.run
             self._changes.append(
-                RunCut(run.run_id, run.motor, run.count or 0, event.end_ns + self.shift_ns, True)
+                RunCut(
+                    run.run_id,
+                    run.motor,
+                    run.count or 0,
+                    event.end_ns + self.shift_ns,
+                    by_count=True,
+                )
             )
 
     def _started(self, run: Run) -> None:
@@ -126,7 +132,7 @@ class Relay:
         ``by_count``: to ``steps`` even where the driver runs it late)."""
         if cut:
             self._changes.append(
-                RunCut(run.run_id, run.motor, steps, t_ns + self.shift_ns, by_count)
+                RunCut(run.run_id, run.motor, steps, t_ns + self.shift_ns, by_count=by_count)
             )
         self.correct(self._ledger.engine_final(run, steps))
 
