@@ -528,12 +528,13 @@ def _lateness_rows(
             f"   p99 {p99 / 1000:7.1f} us   max {max(pooled) / 1000:8.1f} us"
         )
         print(f"  {'':<22} p99 of each round (us): {each}")
+    by_group: dict[float, list[list[float]]] = {}
     for p in (0.99, 0.9):
-        groups = [
+        groups = by_group[p] = [
             [_percentile(r, p) for r in group]
             for group in zip(constant, ramped, again, strict=True)
         ]
-        for which, (name, rounds) in ((1, ("ramped", ramped)), (2, ("again", again))):
+        for which, name, rounds in ((1, "ramped", ramped), (2, "again", again)):
             ratios = pair_ratios(constant, rounds, p)
             print(f"  {f'p{p * 100:.0f}, {name} / constant, by group':<44} {_spread(ratios)}")
             print(
@@ -543,12 +544,9 @@ def _lateness_rows(
     for name, rounds in (("ramped", ramped), ("again", again)):
         pooled = _percentile([x for r in rounds for x in r], 0.99)
         print(ratio_row(f"p99, {name} / constant, all rounds pooled", pooled / max(1.0, pooled_c)))
-    groups = [
-        [_percentile(r, 0.99) for r in group] for group in zip(constant, ramped, again, strict=True)
-    ]
     print(
         f"  {'p99 with ramps no worse than without':<44}"
-        f" {verdict(ranks(groups, 1))}   (target: not later)"
+        f" {verdict(ranks(by_group[0.99], 1))}   (target: not later)"
     )
     # The same, for the steps no other instant is near: what a ramped step
     # costs, apart from how the motion's steps fall beside other motors'.
