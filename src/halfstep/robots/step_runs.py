@@ -128,17 +128,19 @@ After = tuple[int | None, int | None]
 
 
 def after(over: PendingRun, before: After) -> After:
-    """What the motor's next run follows once ``over`` is over, ``before``
-    what ``over`` followed. The last step made, if off its plan (``over``
-    was shifted, or its cut came late); the plan's last step, made or not:
-    the last ``over``'s cut kept (a shifted run cut at its instant does not
-    make the steps it could not make by then, and the motion that goes on
-    from there keeps its spacing from the plan's last step, not from the last
-    made: that would keep the whole shift, a pause of its length at speed;
-    a run cut late made steps past it), the one before it if the cut kept
-    none, else the last made (a run that makes all its steps, or ends at its
-    switch). A run that made no step leaves the step made as it was, and
-    the plan's too unless its cut kept some (shifted past its cut: lost)."""
+    """What the motor's next run follows once ``over`` is over (``before``:
+    what ``over`` itself followed).
+
+    - The step made: ``over``'s last, at its real instant if off its plan
+      (shifted, or cut late), else ``None``; a run that made no step leaves
+      it as it was.
+    - The plan's step: the last one ``over``'s cut kept, made or not (a
+      shifted run cut at its instant loses the steps it could not make by
+      then, and the motion going on from there keeps its spacing from the
+      plan, not from the last made, which would keep the whole shift: a
+      pause at speed; a run cut late made steps past it). Without a cut,
+      or with all it kept made, its last made; a cut that kept none leaves
+      the one before."""
     made, planned = before
     kept, last = over.kept, over.made_ns
     if kept is None or kept == over.delivered:
