@@ -1043,6 +1043,15 @@ def ramped_run(
         ("wake", 3),
     ]
 )
+@example(  # a halt, then a cut of a run it stopped: no motion goes on from there
+    [
+        ("cut", 0, 0),
+        ("start", Motor.BASE, 1, 1, MS, None, 10**6),
+        ("wake", 2),
+        ("halt_change",),
+        ("go_on", 0, -112_686, None, False),
+    ]
+)
 def test_random_plan_changes_keep_every_motor_and_run_accounted(
     write_ns: int, spin: bool, ops: list[tuple]
 ) -> None:
@@ -1066,6 +1075,7 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
     steps_at_cut: dict[int, int] = {}  # run_id -> the driver's step records when it came
     accels: dict[int, int] = {}  # run_id -> a ramped run's accel
     goes_on: dict[int, int] = {}  # run_id -> the run whose motion it goes on with
+    halted: set[int] = set()  # runs a halt stopped: the motor at rest, no motion to go on with
     batch: list[PlanChange] = []
 
     def live(run_id: int) -> bool:
@@ -1127,7 +1137,10 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             candidates = [
                 r
                 for r in runs
-                if live(r) and runs[r].motion is not None and order[runs[r].motor][-1] == r
+                if live(r)
+                and r not in halted
+                and runs[r].motion is not None
+                and order[runs[r].motor][-1] == r
             ]
             if not candidates:
                 continue
@@ -1169,9 +1182,11 @@ def test_random_plan_changes_keep_every_motor_and_run_accounted(
             tail[run.motor] = max(tail[run.motor], now + max(offset, 0))
         elif op[0] == "halt_change":
             batch.append(Halt())
+            halted.update(runs)
             for motor in MOTORS:
                 tail[motor] = max(tail[motor], now)
         elif op[0] == "halt":
+            halted.update(runs)
             note(rig.execute(batch, now))
             batch = []
             done = rig.timer.halt()
